@@ -1,0 +1,317 @@
+// Python bindings of the egoga core: the one file that knows both C++ and Python.
+
+#include <nanobind/nanobind.h>
+#include <nanobind/ndarray.h>
+#include <nanobind/stl/string.h>
+#include <nanobind/stl/vector.h>
+
+#include <cstring>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+#include "egoga/backend.hpp"
+#include "egoga/camera.hpp"
+#include "egoga/cost.hpp"
+#include "egoga/errors.hpp"
+#include "egoga/ga_ops.hpp"
+#include "egoga/odometry.hpp"
+#include "egoga/philox.hpp"
+
+namespace nb = nanobind;
+using namespace nb::literals;
+
+namespace {
+
+using U8Image = nb::ndarray<const std::uint8_t, nb::ndim<2>, nb::device::cpu>;
+using MotionArray = nb::ndarray<const float, nb::ndim<2>, nb::device::cpu, nb::c_contig>;
+
+template <typename T>
+nb::ndarray<nb::numpy, T> to_numpy(std::vector<T> v, std::vector<size_t> shape) {
+  auto* heap = new std::vector<T>(std::move(v));
+  nb::capsule owner(heap, [](void* p) noexcept { delete static_cast<std::vector<T>*>(p); });
+  return nb::ndarray<nb::numpy, T>(heap->data(), shape.size(), shape.data(), owner);
+}
+
+std::vector<egoga::Motion> motions_from(const MotionArray& a) {
+  if (a.ndim() != 2 || a.shape(1) != 3) throw egoga::ConfigError("motions must be an (N, 3) array of (dx, dy, dtheta)");
+  std::vector<egoga::Motion> out(a.shape(0));
+  const float* p = a.data();
+  for (size_t i = 0; i < out.size(); ++i) out[i] = egoga::Motion{p[3 * i], p[3 * i + 1], p[3 * i + 2]};
+  return out;
+}
+
+egoga::ImageView view_of(const U8Image& img) {
+  egoga::ImageView v;
+  v.data = img.data();
+  v.height = static_cast<int>(img.shape(0));
+  v.width = static_cast<int>(img.shape(1));
+  if (img.stride(1) != 1) throw egoga::FrameError("frame rows must be contiguous (a C-ordered uint8 array)");
+  v.stride = static_cast<int>(img.stride(0));
+  return v;
+}
+
+nb::tuple motion_tuple(const egoga::Motion& m) { return nb::make_tuple(m.dx, m.dy, m.dtheta); }
+
+egoga::Motion motion_from(nb::handle h) {
+  auto t = nb::cast<std::vector<float>>(h);
+  if (t.size() != 3) throw egoga::ConfigError("a motion is a sequence of three numbers (dx, dy, dtheta)");
+  return egoga::Motion{t[0], t[1], t[2]};
+}
+
+}  // namespace
+
+NB_MODULE(_core, m) {
+  m.doc() = "egoga C++ core: BEV warp, GA search and the per-frame odometry step";
+
+  // Typed errors: the Python classes live in egoga.errors (pure Python, importable first).
+  nb::module_ errors = nb::module_::import_("egoga.errors");
+  static nb::object py_config_error = errors.attr("ConfigError");
+  static nb::object py_frame_error = errors.attr("FrameError");
+  static nb::object py_backend_error = errors.attr("BackendError");
+  static nb::object py_core_error = errors.attr("EgogaError");
+  nb::register_exception_translator([](const std::exception_ptr& p, void*) {
+    try {
+      std::rethrow_exception(p);
+    } catch (const egoga::ConfigError& e) {
+      PyErr_SetString(py_config_error.ptr(), e.what());
+    } catch (const egoga::FrameError& e) {
+      PyErr_SetString(py_frame_error.ptr(), e.what());
+    } catch (const egoga::BackendError& e) {
+      PyErr_SetString(py_backend_error.ptr(), e.what());
+    } catch (const egoga::Error& e) {
+      PyErr_SetString(py_core_error.ptr(), e.what());
+    }
+  });
+
+  nb::enum_<egoga::Device>(m, "Device")
+      .value("auto", egoga::Device::kAuto)
+      .value("cpu", egoga::Device::kCpu)
+      .value("cuda", egoga::Device::kCuda);
+  nb::enum_<egoga::BevMode>(m, "BevMode")
+      .value("project", egoga::BevMode::kProject)
+      .value("image", egoga::BevMode::kImage);
+
+  m.attr("FLAG_FIRST_FRAME") = static_cast<int>(egoga::kFlagFirstFrame);
+  m.attr("FLAG_TEXTURELESS") = static_cast<int>(egoga::kFlagTextureless);
+  m.attr("FLAG_NO_OVERLAP") = static_cast<int>(egoga::kFlagNoOverlap);
+  m.attr("FLAG_FALLBACK") = static_cast<int>(egoga::kFlagFallback);
+  m.attr("INVALID_COST") = egoga::kInvalidCost;
+  m.attr("COST_SCALE") = egoga::kCostScale;
+
+  nb::class_<egoga::CameraConfig>(m, "CameraConfig")
+      .def(nb::init<>())
+      .def_rw("width", &egoga::CameraConfig::width)
+      .def_rw("height_px", &egoga::CameraConfig::height_px)
+      .def_rw("fx", &egoga::CameraConfig::fx)
+      .def_rw("fy", &egoga::CameraConfig::fy)
+      .def_rw("cx", &egoga::CameraConfig::cx)
+      .def_rw("cy", &egoga::CameraConfig::cy)
+      .def_rw("height", &egoga::CameraConfig::height)
+      .def_rw("pitch", &egoga::CameraConfig::pitch)
+      .def_rw("roll", &egoga::CameraConfig::roll)
+      .def("check", &egoga::CameraConfig::check);
+
+  nb::class_<egoga::BevConfig>(m, "BevConfig")
+      .def(nb::init<>())
+      .def_rw("mode", &egoga::BevConfig::mode)
+      .def_rw("res", &egoga::BevConfig::res)
+      .def_rw("x_min", &egoga::BevConfig::x_min)
+      .def_rw("x_max", &egoga::BevConfig::x_max)
+      .def_rw("y_min", &egoga::BevConfig::y_min)
+      .def_rw("y_max", &egoga::BevConfig::y_max)
+      .def_rw("floor_res", &egoga::BevConfig::floor_res)
+      .def("check", &egoga::BevConfig::check);
+
+  auto motion_prop = [](auto member) {
+    return std::make_pair([member](const egoga::GaConfig& c) { return motion_tuple(c.*member); },
+                          [member](egoga::GaConfig& c, nb::handle h) { c.*member = motion_from(h); });
+  };
+  auto seed_sigma = motion_prop(&egoga::GaConfig::seed_sigma);
+  auto mutation_sigma = motion_prop(&egoga::GaConfig::mutation_sigma);
+  nb::class_<egoga::GaConfig>(m, "GaConfig")
+      .def(nb::init<>())
+      .def_rw("population", &egoga::GaConfig::population)
+      .def_rw("max_iter", &egoga::GaConfig::max_iter)
+      .def_rw("cost_threshold", &egoga::GaConfig::cost_threshold)
+      .def_rw("stall_generations", &egoga::GaConfig::stall_generations)
+      .def_rw("stall_rel_tol", &egoga::GaConfig::stall_rel_tol)
+      .def_rw("prior_seeds", &egoga::GaConfig::prior_seeds)
+      .def_prop_rw("seed_sigma", seed_sigma.first, seed_sigma.second)
+      .def_prop_rw("mutation_sigma", mutation_sigma.first, mutation_sigma.second)
+      .def_rw("mutation_decay", &egoga::GaConfig::mutation_decay)
+      .def_rw("mutation_min_scale", &egoga::GaConfig::mutation_min_scale)
+      .def_rw("crossover_rate", &egoga::GaConfig::crossover_rate)
+      .def_rw("min_overlap", &egoga::GaConfig::min_overlap)
+      .def_rw("seed", &egoga::GaConfig::seed)
+      .def("check", &egoga::GaConfig::check);
+
+  nb::class_<egoga::OdometryConfig>(m, "OdometryConfig")
+      .def(nb::init<>())
+      .def_rw("camera", &egoga::OdometryConfig::camera)
+      .def_rw("bev", &egoga::OdometryConfig::bev)
+      .def_rw("ga", &egoga::OdometryConfig::ga)
+      .def_rw("min_texture_std", &egoga::OdometryConfig::min_texture_std)
+      .def_rw("device", &egoga::OdometryConfig::device)
+      .def("check", &egoga::OdometryConfig::check);
+
+  nb::class_<egoga::FrameResult>(m, "FrameResult")
+      .def_ro("index", &egoga::FrameResult::index)
+      .def_ro("timestamp", &egoga::FrameResult::timestamp)
+      .def_prop_ro("motion", [](const egoga::FrameResult& r) { return motion_tuple(r.motion); })
+      .def_prop_ro("pose", [](const egoga::FrameResult& r) { return nb::make_tuple(r.pose.x, r.pose.y, r.pose.yaw); })
+      .def_ro("cost", &egoga::FrameResult::cost)
+      .def_ro("overlap", &egoga::FrameResult::overlap)
+      .def_ro("generations", &egoga::FrameResult::generations)
+      .def_ro("evaluations", &egoga::FrameResult::evaluations)
+      .def_ro("texture_std", &egoga::FrameResult::texture_std)
+      .def_ro("flags", &egoga::FrameResult::flags);
+
+  nb::class_<egoga::Odometry>(m, "Odometry")
+      .def(
+          "__init__",
+          [](egoga::Odometry* self, const egoga::OdometryConfig& cfg, const MotionArray& lut) {
+            new (self) egoga::Odometry(cfg, motions_from(lut));
+          },
+          "config"_a, "lut"_a)
+      .def(
+          "register_frame",
+          [](egoga::Odometry& o, const U8Image& img, double timestamp) {
+            const egoga::ImageView v = view_of(img);
+            nb::gil_scoped_release release;
+            return o.register_frame(v, timestamp);
+          },
+          "image"_a, "timestamp"_a, "Estimate the motion from the previous frame to this one.")
+      .def("reset", &egoga::Odometry::reset)
+      .def_prop_ro("device", &egoga::Odometry::device)
+      .def_prop_ro("device_note", &egoga::Odometry::device_note)
+      .def_prop_ro("frames", &egoga::Odometry::frames)
+      .def_prop_ro("pose", [](const egoga::Odometry& o) {
+        const egoga::Pose2 p = o.pose();
+        return nb::make_tuple(p.x, p.y, p.yaw);
+      })
+      .def_prop_ro("n_cells", [](const egoga::Odometry& o) { return o.bev_map().cells.size(); })
+      .def(
+          "load_frame",
+          [](egoga::Odometry& o, const U8Image& img, int slot) {
+            const egoga::FrameStats s = o.backend().load_frame(view_of(img), slot);
+            return nb::make_tuple(s.mean, s.stddev);
+          },
+          "image"_a, "slot"_a, "Resample a frame into BEV slot 0 or 1 (diagnostics); returns (mean, std).")
+      .def(
+          "evaluate",
+          [](egoga::Odometry& o, int ref_slot, int cur_slot, const MotionArray& cands) {
+            std::vector<std::uint32_t> overlap;
+            std::vector<double> cost = o.backend().evaluate(ref_slot, cur_slot, motions_from(cands), &overlap);
+            const size_t n = cost.size();
+            return nb::make_tuple(to_numpy(std::move(cost), {n}), to_numpy(std::move(overlap), {n}));
+          },
+          "ref_slot"_a, "cur_slot"_a, "candidates"_a, "Eq. 10 cost of explicit candidates between two BEV slots.")
+      .def(
+          "search",
+          [](egoga::Odometry& o, int ref_slot, int cur_slot, nb::handle prior, std::uint32_t frame) {
+            const egoga::SearchResult r = o.backend().search(ref_slot, cur_slot, motion_from(prior), frame);
+            nb::dict d;
+            d["motion"] = motion_tuple(r.motion);
+            d["cost"] = r.cost;
+            d["overlap"] = r.overlap;
+            d["generations"] = r.generations;
+            d["evaluations"] = r.evaluations;
+            return d;
+          },
+          "ref_slot"_a, "cur_slot"_a, "prior"_a, "frame"_a, "One GA search between two BEV slots (diagnostics).")
+      .def(
+          "bev",
+          [](egoga::Odometry& o, int slot) {
+            const egoga::BevGrid& g = o.bev_map().grid;
+            return to_numpy(o.backend().bev(slot), {size_t(g.rows), size_t(g.cols)});
+          },
+          "slot"_a);
+
+  m.def(
+      "build_bev_map",
+      [](const egoga::CameraConfig& cam, const egoga::BevConfig& bev) {
+        egoga::BevMap map = egoga::build_bev_map(cam, bev);
+        const size_t rows = map.grid.rows, cols = map.grid.cols;
+        nb::dict d;
+        d["rows"] = map.grid.rows;
+        d["cols"] = map.grid.cols;
+        d["res"] = map.grid.res;
+        d["x_max"] = map.grid.x_max;
+        d["y_max"] = map.grid.y_max;
+        d["map_u"] = to_numpy(std::move(map.map_u), {rows, cols});
+        d["map_v"] = to_numpy(std::move(map.map_v), {rows, cols});
+        d["valid"] = to_numpy(std::move(map.valid), {rows, cols});
+        d["valid4"] = to_numpy(std::move(map.valid4), {rows, cols});
+        const size_t n = map.cells.size();
+        d["cells"] = to_numpy(std::move(map.cells), {n});
+        return d;
+      },
+      "camera"_a, "bev"_a, "The inverse-perspective map of a camera onto the BEV grid.");
+  m.def(
+      "project_road_point",
+      [](const egoga::CameraConfig& cam, double x, double y) -> nb::object {
+        double u, v;
+        if (!egoga::project_road_point(cam, x, y, &u, &v)) return nb::none();
+        return nb::make_tuple(u, v);
+      },
+      "camera"_a, "x"_a, "y"_a, "Image (u, v) of road point (x, y) in the vehicle frame, None behind the camera.");
+  m.def(
+      "mounting_rotation",
+      [](const egoga::CameraConfig& cam) {
+        std::vector<double> R(9);
+        egoga::mounting_rotation(cam, R.data());
+        return to_numpy(std::move(R), {3, 3});
+      },
+      "camera"_a, "R_vehicle_camera of the mounting (3x3).");
+
+  // The shared host-device operators, exposed for unit tests against numpy references.
+  m.def(
+      "philox4x32_10",
+      [](std::uint32_t c0, std::uint32_t c1, std::uint32_t c2, std::uint32_t c3, std::uint32_t k0, std::uint32_t k1) {
+        const egoga::Philox4 r = egoga::philox4x32_10(c0, c1, c2, c3, k0, k1);
+        return nb::make_tuple(r.v[0], r.v[1], r.v[2], r.v[3]);
+      });
+  m.def("portable_sincos", [](double a) {
+    double s, c;
+    egoga::portable_sincos(a, &s, &c);
+    return nb::make_tuple(s, c);
+  });
+  m.def(
+      "seed_population",
+      [](const egoga::GaConfig& cfg, const MotionArray& lut, nb::handle prior, std::uint32_t frame) {
+        const std::vector<egoga::Motion> l = motions_from(lut);
+        const egoga::GaParams p = cfg.params(1);
+        std::vector<float> out(3 * static_cast<size_t>(p.population));
+        for (int i = 0; i < p.population; ++i) {
+          const egoga::Motion s = egoga::seed_candidate(i, p, l.data(), static_cast<int>(l.size()), motion_from(prior), frame);
+          out[3 * i] = s.dx;
+          out[3 * i + 1] = s.dy;
+          out[3 * i + 2] = s.dtheta;
+        }
+        return to_numpy(std::move(out), {size_t(p.population), 3});
+      },
+      "config"_a, "lut"_a, "prior"_a, "frame"_a, "Eq. 7 seed population.");
+  m.def(
+      "breed",
+      [](const egoga::GaConfig& cfg, const MotionArray& elite, int generation, std::uint32_t frame) {
+        const std::vector<egoga::Motion> e = motions_from(elite);
+        const egoga::GaParams p = cfg.params(1);
+        const int half = static_cast<int>(e.size());
+        if (2 * half != p.population) throw egoga::ConfigError("elite must hold population / 2 motions");
+        std::vector<float> out(3 * static_cast<size_t>(half));
+        for (int s = half; s < p.population; ++s) {
+          const egoga::Motion c = egoga::make_child(s, generation, p, e.data(), half, frame);
+          out[3 * (s - half)] = c.dx;
+          out[3 * (s - half) + 1] = c.dy;
+          out[3 * (s - half) + 2] = c.dtheta;
+        }
+        return to_numpy(std::move(out), {size_t(half), 3});
+      },
+      "config"_a, "elite"_a, "generation"_a, "frame"_a, "Eq. 12-13 children of a sorted elite half.");
+  m.def("mutation_scale", [](const egoga::GaConfig& cfg, int generation) {
+    return egoga::mutation_scale(cfg.params(1), generation);
+  });
+  m.def("has_cuda", &egoga::has_cuda, "True when a CUDA device is usable by egoga.");
+  m.def("built_with_cuda", &egoga::built_with_cuda, "True when egoga was compiled with the CUDA backend.");
+}

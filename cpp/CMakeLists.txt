@@ -1,0 +1,60 @@
+# The egoga C++17 core: no Python in here. Usable on its own (add_subdirectory or install).
+cmake_minimum_required(VERSION 3.18)
+
+if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
+endif()
+
+add_library(egoga_core STATIC
+  src/backend.cpp
+  src/camera.cpp
+  src/cpu_backend.cpp
+  src/odometry.cpp)
+target_include_directories(egoga_core PUBLIC
+  $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
+  $<INSTALL_INTERFACE:include>)
+target_compile_features(egoga_core PUBLIC cxx_std_17)
+set_target_properties(egoga_core PROPERTIES POSITION_INDEPENDENT_CODE ON)
+
+# Host and device must round alike: no contraction of a*b+c into FMA on the host either.
+if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
+  target_compile_options(egoga_core PRIVATE
+    $<$<COMPILE_LANGUAGE:CXX>:-Wall -Wextra -Wpedantic -Wshadow -Wconversion -Wno-sign-conversion -ffp-contract=off>)
+  target_compile_options(egoga_core INTERFACE $<$<COMPILE_LANGUAGE:CXX>:-ffp-contract=off>)
+endif()
+
+find_package(OpenMP COMPONENTS CXX)
+if(OpenMP_CXX_FOUND)
+  target_link_libraries(egoga_core PUBLIC OpenMP::OpenMP_CXX)
+  target_compile_definitions(egoga_core PRIVATE EGOGA_HAVE_OPENMP=1)
+else()
+  message(STATUS "egoga: OpenMP not found, the CPU backend runs single-threaded")
+endif()
+
+# Optional CUDA backend: switches itself off with a message when no toolkit is found.
+if(EGOGA_WITH_CUDA)
+  include(CheckLanguage)
+  check_language(CUDA)
+  if(CMAKE_CUDA_COMPILER)
+    if(NOT DEFINED CMAKE_CUDA_ARCHITECTURES)
+      # Turing, Ampere, Ada, Hopper (sm_90), plus PTX of the newest for later chips.
+      set(CMAKE_CUDA_ARCHITECTURES "75-real;80-real;86-real;89-real;90")
+    endif()
+    enable_language(CUDA)
+    find_package(CUDAToolkit REQUIRED)
+    message(STATUS "egoga: CUDA backend ON (nvcc ${CMAKE_CUDA_COMPILER_VERSION}, archs ${CMAKE_CUDA_ARCHITECTURES})")
+    add_library(egoga_cuda STATIC cuda/cuda_backend.cu)
+    target_include_directories(egoga_cuda PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/include ${CMAKE_CURRENT_SOURCE_DIR}/src)
+    target_compile_features(egoga_cuda PRIVATE cxx_std_17)
+    set_target_properties(egoga_cuda PROPERTIES POSITION_INDEPENDENT_CODE ON CUDA_STANDARD 17)
+    # --fmad=false: the device rounds a*b+c like the host (see egoga/hd.hpp).
+    target_compile_options(egoga_cuda PRIVATE $<$<COMPILE_LANGUAGE:CUDA>:--fmad=false -Xcompiler=-ffp-contract=off -lineinfo>)
+    target_link_libraries(egoga_cuda PRIVATE CUDA::cudart_static)
+    target_compile_definitions(egoga_core PRIVATE EGOGA_WITH_CUDA=1)
+    target_link_libraries(egoga_core PRIVATE egoga_cuda)
+  else()
+    message(STATUS "egoga: no CUDA toolkit found, building the CPU backend only")
+  endif()
+else()
+  message(STATUS "egoga: CUDA backend disabled (EGOGA_WITH_CUDA=OFF)")
+endif()

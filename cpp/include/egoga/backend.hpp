@@ -1,0 +1,89 @@
+#pragma once
+/// The compute-backend interface: BEV resampling of each frame and the GA search of each pair.
+/// The CPU implementation always exists; the CUDA one is compiled when the toolkit is found.
+
+#include <cstdint>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "egoga/camera.hpp"
+#include "egoga/ga_ops.hpp"
+#include "egoga/types.hpp"
+
+namespace egoga {
+
+/// Which backend to use: `kAuto` picks CUDA when a device is usable, else the CPU.
+enum class Device : int { kAuto = 0, kCpu = 1, kCuda = 2 };
+
+/// Texture statistics of one BEV, over its valid cells (grey levels).
+struct FrameStats {
+  double mean = 0.0;
+  double stddev = 0.0;
+};
+
+/// Outcome of one GA search.
+struct SearchResult {
+  Motion motion;                  ///< best candidate
+  double cost = 1.0e300;          ///< its MSE (grey levels^2), 1e300 if no candidate overlapped
+  std::uint32_t overlap = 0;      ///< its overlap in cells
+  int generations = 0;            ///< generations run after the seed
+  std::uint64_t evaluations = 0;  ///< candidate evaluations (warp + MSE) performed
+};
+
+/// Sentinel cost of a candidate below the minimum overlap.
+constexpr double kInvalidCost = 1.0e300;
+
+/// Statistics accumulator of a BEV (fixed point, 1/16 grey level: order-independent).
+struct StatsAccum {
+  std::uint64_t s1 = 0;
+  std::uint64_t s2 = 0;
+  std::uint64_t n = 0;
+};
+
+/// Adds one BEV value to `a` (shared by the CPU loop and the CUDA kernel).
+EGOGA_HD void accumulate_stat(float v, StatsAccum* a) {
+  const std::uint64_t q = static_cast<std::uint64_t>(v * 16.0f + 0.5f);
+  a->s1 += q;
+  a->s2 += q * q;
+  a->n += 1u;
+}
+
+/// Mean and standard deviation of an accumulator.
+FrameStats finish_stats(const StatsAccum& a);
+
+/// A compute backend. It holds two BEV slots (the previous and the current frame) and the
+/// search state; an Odometry owns one.
+class Backend {
+ public:
+  virtual ~Backend() = default;
+  /// "cpu" or "cuda:<device name>".
+  virtual std::string name() const = 0;
+  /// Set the camera's BEV map, the search parameters and the LUT (eq. 6 entries).
+  virtual void configure(const BevMap& map, const GaParams& params, const std::vector<Motion>& lut) = 0;
+  /// Resample an 8-bit frame into BEV slot `slot` (0 or 1); returns the BEV's texture statistics.
+  virtual FrameStats load_frame(const ImageView& image, int slot) = 0;
+  /// Eq. 7-14: GA search for the motion from the frame in `ref_slot` to the frame in `cur_slot`.
+  virtual SearchResult search(int ref_slot, int cur_slot, const Motion& prior, std::uint32_t frame) = 0;
+  /// Eq. 10 for explicit candidates (diagnostics, tests): the MSE of each, kInvalidCost below the
+  /// minimum overlap; `overlap` (if not null) receives each candidate's overlap in cells.
+  virtual std::vector<double> evaluate(int ref_slot, int cur_slot, const std::vector<Motion>& candidates,
+                                       std::vector<std::uint32_t>* overlap) = 0;
+  /// A copy of BEV slot `slot` (row-major, grid.rows x grid.cols, 0 in invalid cells).
+  virtual std::vector<float> bev(int slot) const = 0;
+};
+
+/// True when the library was built with CUDA and at least one device is usable.
+bool has_cuda();
+
+/// True when the library was built with the CUDA backend (a device may still be absent).
+bool built_with_cuda();
+
+/// Make a backend. For kAuto without a usable CUDA device, returns the CPU backend and writes
+/// the reason into `note` (if not null). For kCuda without one, throws BackendError.
+std::unique_ptr<Backend> make_backend(Device device, std::string* note);
+
+/// Make the CPU backend (std::thread or OpenMP parallel over candidates).
+std::unique_ptr<Backend> make_cpu_backend();
+
+}  // namespace egoga

@@ -1,0 +1,81 @@
+#pragma once
+/// Camera model, bird's-eye-view (BEV) grid and the inverse-perspective map between them.
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "egoga/cost.hpp"
+#include "egoga/types.hpp"
+
+namespace egoga {
+
+/// Pinhole camera and its mounting on the vehicle.
+///
+/// The vehicle frame (REP-103) has its origin on the road plane straight below the camera. The
+/// camera sits at height `height` and is rotated from a level, forward-looking camera by `pitch`
+/// (positive: optical axis tilted down towards the road) and then `roll` (about the optical axis,
+/// positive: clockwise as seen from behind the camera).
+struct CameraConfig {
+  int width = 0;        ///< image width [px]
+  int height_px = 0;    ///< image height [px]
+  double fx = 0.0;      ///< focal length along u [px]
+  double fy = 0.0;      ///< focal length along v [px]
+  double cx = 0.0;      ///< principal point u [px]
+  double cy = 0.0;      ///< principal point v [px]
+  double height = 1.65; ///< camera height above the road [m] (KITTI: 1.65)
+  double pitch = 0.0;   ///< downward tilt of the optical axis [rad]
+  double roll = 0.0;    ///< roll about the optical axis [rad]
+  /// Throws ConfigError if a value is missing, non-finite or out of range.
+  void check() const;
+};
+
+/// How the BEV is made from each frame.
+enum class BevMode : int {
+  kProject = 0,  ///< forward camera: inverse perspective mapping onto the road plane
+  kImage = 1,    ///< camera looking straight down at a planar floor: the image is the BEV
+};
+
+/// Metric extent and resolution of the BEV grid (vehicle frame).
+///
+/// Defaults (KITTI-sized): 0.10 m cells from 5 to 25 m ahead and 8 m to either side, a 200 x 160
+/// grid. Nearer than ~6 m the road leaves a KITTI image; beyond ~25 m one image row spans more than
+/// 0.3 m of road, so far cells only repeat interpolated pixels, and the planar-road assumption
+/// fails more often. 0.10 m keeps the cost at 32k cells per candidate while the bilinear sample
+/// still resolves motions far below one cell.
+struct BevConfig {
+  BevMode mode = BevMode::kProject;
+  double res = 0.10;     ///< cell size [m]
+  double x_min = 5.0;    ///< nearest forward distance [m]
+  double x_max = 25.0;   ///< farthest forward distance [m]
+  double y_min = -8.0;   ///< rightmost lateral offset [m]
+  double y_max = 8.0;    ///< leftmost lateral offset [m]
+  /// kImage only: metres per image pixel on the floor (0: derive from height / fx).
+  double floor_res = 0.0;
+  /// Throws ConfigError if the extent is empty or the grid is absurdly large.
+  void check() const;
+};
+
+/// The inverse-perspective map of one camera: for each BEV cell the image point it samples.
+struct BevMap {
+  BevGrid grid;                       ///< grid geometry used by the cost
+  int image_width = 0;                ///< expected frame width [px]
+  int image_height = 0;               ///< expected frame height [px]
+  std::vector<float> map_u;           ///< image u of each cell (row-major), -1 where invalid
+  std::vector<float> map_v;           ///< image v of each cell, -1 where invalid
+  std::vector<std::uint8_t> valid;    ///< 1 where the cell sees the road inside the image
+  std::vector<std::uint8_t> valid4;   ///< 1 where the cell and its +1 row/col neighbours are valid
+  std::vector<std::int32_t> cells;    ///< indices of valid cells (the reference cells of eq. 10)
+};
+
+/// Project a road point (vehicle frame, z = 0) into the image; returns false behind the camera.
+bool project_road_point(const CameraConfig& cam, double x, double y, double* u, double* v);
+
+/// Build the BEV map of a camera (kProject: inverse perspective mapping; kImage: identity).
+BevMap build_bev_map(const CameraConfig& cam, const BevConfig& bev);
+
+/// Rotation R_vehicle_camera (row-major 3x3) of the mounting: columns are the camera axes in
+/// the vehicle frame.
+void mounting_rotation(const CameraConfig& cam, double R[9]);
+
+}  // namespace egoga

@@ -1,0 +1,163 @@
+#pragma once
+/// The per-candidate cost (paper eq. 8-10, Algorithm 3) on the bird's-eye view, shared by host
+/// and device: the CPU loop and the CUDA kernel call exactly these functions.
+///
+/// Reference cell (r, c) of BEV k sits at vehicle-frame point p = (x(r), y(c)). A candidate motion
+/// M = (dx, dy, dtheta) is the pose of frame k+1 in frame k, so that point has coordinates
+/// q = R(dtheta)^T (p - t) in frame k+1 (eq. 9 written as a pull: we sample BEV k+1 at q instead
+/// of pushing its pixels, which leaves no holes). The cost is the mean of squared intensity
+/// differences over the cells where both samples are valid (eq. 10 over the valid overlap).
+///
+/// Squared differences are accumulated as integers in units of 1/256 grey level^2, so a sum does
+/// not depend on the order in which threads add it: CPU and GPU costs are bit-identical.
+
+#include <cstdint>
+
+#include "egoga/hd.hpp"
+#include "egoga/types.hpp"
+
+namespace egoga {
+
+/// Geometry of a BEV grid: row r runs along x (forward) from x_max down, column c along y (left)
+/// from y_max down; cell centres x(r) = x_max - (r + 0.5) res, y(c) = y_max - (c + 0.5) res.
+struct BevGrid {
+  int rows = 0;
+  int cols = 0;
+  float res = 0.0f;    ///< metres per cell
+  float x_max = 0.0f;  ///< forward edge of the grid [m]
+  float y_max = 0.0f;  ///< left edge of the grid [m]
+};
+
+/// Fixed-point scale of accumulated squared differences (1/256 grey level^2).
+constexpr float kCostScale = 256.0f;
+
+/// Integer accumulator of one candidate's cost.
+struct CostAccum {
+  std::uint64_t sse = 0;    ///< sum of squared differences, in 1/kCostScale units
+  std::uint32_t count = 0;  ///< number of cells in the valid overlap
+};
+
+/// sin and cos of a double angle from plain arithmetic (range reduction + Taylor series to x^27,
+/// error < 3e-15 on [-pi, pi]); used instead of libm so that host and device agree exactly.
+EGOGA_HD void portable_sincos(double a, double* s, double* c) {
+  const double kTwoPi = 6.283185307179586476925286766559;
+  const double kPi = 3.141592653589793238462643383280;
+  // Reduce to [-pi, pi] (exact enough for the small angles a GA produces; any angle is accepted).
+  double k = a / kTwoPi;
+  k = (k >= 0.0) ? static_cast<double>(static_cast<long long>(k + 0.5))
+                 : -static_cast<double>(static_cast<long long>(-k + 0.5));
+  double x = a - k * kTwoPi;
+  if (x > kPi) x -= kTwoPi;
+  if (x < -kPi) x += kTwoPi;
+  const double x2 = x * x;
+  // Horner form: sin = x (1 - x2/(2*3) (1 - x2/(4*5) (...))), cos = 1 - x2/(1*2) (1 - ...).
+  double sn = 1.0;
+  double cs = 1.0;
+  for (int n = 13; n >= 1; --n) {
+    sn = 1.0 - x2 / static_cast<double>((2 * n) * (2 * n + 1)) * sn;
+    cs = 1.0 - x2 / static_cast<double>((2 * n - 1) * (2 * n)) * cs;
+  }
+  *s = x * sn;
+  *c = cs;
+}
+
+/// Per-candidate warp coefficients: fractional source cell (r', c') in BEV k+1 of reference cell
+/// (r, c) is r' = r0 + ct*r + st*c, c' = c0 - st*r + ct*c (eq. 9 in BEV cells).
+struct WarpCoeffs {
+  float r0 = 0.0f;
+  float c0 = 0.0f;
+  float ct = 1.0f;
+  float st = 0.0f;
+};
+
+/// Eq. 9: warp coefficients of motion m on grid g (computed in double, rounded once to float).
+EGOGA_HD WarpCoeffs warp_coeffs(const BevGrid& g, const Motion& m) {
+  double s, c;
+  portable_sincos(static_cast<double>(m.dtheta), &s, &c);
+  const double res = static_cast<double>(g.res);
+  const double x_max = static_cast<double>(g.x_max);
+  const double y_max = static_cast<double>(g.y_max);
+  const double ex = (x_max - 0.5 * res) - static_cast<double>(m.dx);  // x(0) - dx
+  const double ey = (y_max - 0.5 * res) - static_cast<double>(m.dy);  // y(0) - dy
+  // q = R^T (p - t); (r', c') = ((x_max - qx) / res - 0.5, (y_max - qy) / res - 0.5).
+  WarpCoeffs w;
+  w.r0 = static_cast<float>((x_max - (c * ex + s * ey)) / res - 0.5);
+  w.c0 = static_cast<float>((y_max - (c * ey - s * ex)) / res - 0.5);
+  w.ct = static_cast<float>(c);
+  w.st = static_cast<float>(s);
+  return w;
+}
+
+/// Bilinear sample of a float BEV at fractional cell (r, c). `valid4[i]` is non-zero when cell i
+/// and its right, lower and lower-right neighbours are all valid. Returns false outside.
+EGOGA_HD bool sample_bev(const float* bev, const std::uint8_t* valid4, int rows, int cols, float r,
+                         float c, float* out) {
+  if (!(r >= 0.0f) || !(c >= 0.0f)) return false;  // also rejects NaN
+  const int r0 = static_cast<int>(r);
+  const int c0 = static_cast<int>(c);
+  if (r0 >= rows - 1 || c0 >= cols - 1) return false;
+  const int i = r0 * cols + c0;
+  if (valid4[i] == 0) return false;
+  const float fr = r - static_cast<float>(r0);
+  const float fc = c - static_cast<float>(c0);
+  const float top = bev[i] + fc * (bev[i + 1] - bev[i]);
+  const float bot = bev[i + cols] + fc * (bev[i + cols + 1] - bev[i + cols]);
+  *out = top + fr * (bot - top);
+  return true;
+}
+
+/// Bilinear sample of an 8-bit image at (u, v) in pixels (u right, v down; caller ensures
+/// 0 <= u <= width-1, 0 <= v <= height-1). The image-to-BEV resampling of every frame.
+EGOGA_HD float sample_u8(const std::uint8_t* img, int stride, int width, int height, float u, float v) {
+  int u0 = static_cast<int>(u);
+  int v0 = static_cast<int>(v);
+  if (u0 > width - 2) u0 = width - 2;
+  if (v0 > height - 2) v0 = height - 2;
+  const float fu = u - static_cast<float>(u0);
+  const float fv = v - static_cast<float>(v0);
+  const std::uint8_t* p = img + static_cast<std::int64_t>(v0) * stride + u0;
+  const float a = static_cast<float>(p[0]);
+  const float b = static_cast<float>(p[1]);
+  const float cc = static_cast<float>(p[stride]);
+  const float d = static_cast<float>(p[stride + 1]);
+  const float top = a + fu * (b - a);
+  const float bot = cc + fu * (d - cc);
+  return top + fv * (bot - top);
+}
+
+/// Eq. 10 for one reference cell: adds its squared difference to `acc` when the warped sample
+/// falls in the valid part of BEV k+1.
+EGOGA_HD void accumulate_cell(const float* ref, const float* cur, const std::uint8_t* valid4,
+                              const BevGrid& g, const WarpCoeffs& w, int cell, CostAccum* acc) {
+  const int r = cell / g.cols;
+  const int c = cell - r * g.cols;
+  const float fr = static_cast<float>(r);
+  const float fc = static_cast<float>(c);
+  const float rs = (w.r0 + w.ct * fr) + w.st * fc;
+  const float cs = (w.c0 - w.st * fr) + w.ct * fc;
+  float v;
+  if (!sample_bev(cur, valid4, g.rows, g.cols, rs, cs, &v)) return;
+  const float d = ref[cell] - v;
+  const float q = d * d * kCostScale;
+  // Round to nearest (ties away: the same in both builds) into the integer accumulator.
+  acc->sse += static_cast<std::uint64_t>(q + 0.5f);
+  acc->count += 1u;
+}
+
+/// Eq. 10 over a strided slice of the reference cell list: cells[begin], cells[begin+step], ...
+/// The CPU calls it with (0, n, 1); a CUDA thread with (threadIdx, n, blockDim).
+EGOGA_HD CostAccum cost_range(const float* ref, const float* cur, const std::uint8_t* valid4,
+                              const BevGrid& g, const WarpCoeffs& w, const std::int32_t* cells,
+                              int begin, int end, int step) {
+  CostAccum acc;
+  for (int k = begin; k < end; k += step) accumulate_cell(ref, cur, valid4, g, w, cells[k], &acc);
+  return acc;
+}
+
+/// Mean squared error (grey levels^2) of an accumulator; +infinity below the minimum overlap.
+EGOGA_HD double finish_cost(const CostAccum& acc, std::uint32_t min_count) {
+  if (acc.count == 0u || acc.count < min_count) return 1.0e300;
+  return static_cast<double>(acc.sse) / (static_cast<double>(kCostScale) * static_cast<double>(acc.count));
+}
+
+}  // namespace egoga

@@ -1,0 +1,115 @@
+#pragma once
+/// Genetic operators of the search (paper eq. 7, 11-14), shared by host and device.
+///
+/// Every operator is a pure function of its inputs and of Philox draws keyed by
+/// (seed, frame, generation, individual), so the CPU loop and the CUDA kernels build the same
+/// populations. Selection is a sort by (cost, position): ties resolve the same way everywhere.
+
+#include <cstdint>
+
+#include "egoga/hd.hpp"
+#include "egoga/philox.hpp"
+#include "egoga/types.hpp"
+
+namespace egoga {
+
+/// Numeric parameters of one search, as the operators see them (a POD copy of GaConfig).
+struct GaParams {
+  int population = 64;          ///< 2^alpha candidates
+  int max_iter = 40;            ///< eq. 14: MAX_iter generations after the seed
+  double cost_threshold = 0.0;  ///< eq. 14: stop when the best MSE is below this
+  int stall_generations = 8;    ///< stop after this many generations without improvement
+  double stall_rel_tol = 1e-4;  ///< improvement smaller than this (relative) counts as none
+  int prior_seeds = 8;          ///< constant-velocity seeds: the prior itself + perturbed copies
+  Motion seed_sigma{0.10f, 0.03f, 0.005f};      ///< eq. 7: half-width of seed perturbations
+  Motion mutation_sigma{0.05f, 0.02f, 0.004f};  ///< eq. 12: half-width of mutations at gen 1
+  float mutation_decay = 0.85f;      ///< mutation half-width shrinks by this each generation
+  float mutation_min_scale = 0.05f;  ///< ... down to this fraction of mutation_sigma
+  float crossover_rate = 0.3f;       ///< probability that a child is a crossover (eq. 13)
+  std::uint32_t min_count = 1;       ///< minimum overlap in cells (from min_overlap * valid cells)
+  std::uint64_t seed = 0;            ///< user seed of the Philox key
+};
+
+/// Eq. 7: candidate `i` of the seed population. Slots [0, prior_seeds) hold the constant-velocity
+/// prior (slot 0 unperturbed), the rest cycle through the LUT; all but slot 0 get a uniform
+/// perturbation of half-width seed_sigma.
+EGOGA_HD Motion seed_candidate(int i, const GaParams& p, const Motion* lut, int lut_size,
+                               const Motion& prior, std::uint32_t frame) {
+  const int n_prior = (lut_size > 0) ? p.prior_seeds : p.population;
+  Motion base;
+  if (i < n_prior) {
+    base = prior;
+    if (i == 0) return base;
+  } else {
+    base = lut[(i - n_prior) % lut_size];
+  }
+  const Philox4 r = draw(p.seed, frame, 0u, static_cast<std::uint32_t>(i), kRngSeed);
+  base.dx += p.seed_sigma.dx * to_symmetric(r.v[0]);
+  base.dy += p.seed_sigma.dy * to_symmetric(r.v[1]);
+  base.dtheta += p.seed_sigma.dtheta * to_symmetric(r.v[2]);
+  return base;
+}
+
+/// Mutation half-width scale at generation g >= 1: decay^(g-1), floored at mutation_min_scale.
+EGOGA_HD float mutation_scale(const GaParams& p, int generation) {
+  float s = 1.0f;
+  for (int g = 1; g < generation; ++g) s *= p.mutation_decay;
+  return (s < p.mutation_min_scale) ? p.mutation_min_scale : s;
+}
+
+/// Eq. 12-13: child in slot `slot` (>= half) of generation `generation`, bred from the sorted
+/// elite half `elite[0..half)`. A crossover averages two distinct parents; a mutation adds a
+/// uniform offset of half-width mutation_sigma * mutation_scale to one parent.
+EGOGA_HD Motion make_child(int slot, int generation, const GaParams& p, const Motion* elite, int half,
+                           std::uint32_t frame) {
+  const Philox4 r = draw(p.seed, frame, static_cast<std::uint32_t>(generation),
+                         static_cast<std::uint32_t>(slot), kRngChoice);
+  int a = static_cast<int>(to_unit(r.v[1]) * static_cast<float>(half));
+  if (a >= half) a = half - 1;
+  if (half > 1 && to_unit(r.v[0]) < p.crossover_rate) {
+    int b = static_cast<int>(to_unit(r.v[2]) * static_cast<float>(half - 1));
+    if (b >= half - 1) b = half - 2;
+    if (b >= a) b += 1;  // b uniform over the other parents
+    Motion c;
+    c.dx = 0.5f * (elite[a].dx + elite[b].dx);
+    c.dy = 0.5f * (elite[a].dy + elite[b].dy);
+    c.dtheta = 0.5f * (elite[a].dtheta + elite[b].dtheta);
+    return c;
+  }
+  const Philox4 m = draw(p.seed, frame, static_cast<std::uint32_t>(generation),
+                         static_cast<std::uint32_t>(slot), kRngMutation);
+  const float s = mutation_scale(p, generation);
+  Motion c = elite[a];
+  c.dx += p.mutation_sigma.dx * s * to_symmetric(m.v[0]);
+  c.dy += p.mutation_sigma.dy * s * to_symmetric(m.v[1]);
+  c.dtheta += p.mutation_sigma.dtheta * s * to_symmetric(m.v[2]);
+  return c;
+}
+
+/// Selection order: true when (cost_a, pos_a) ranks before (cost_b, pos_b).
+EGOGA_HD bool ranks_before(double cost_a, int pos_a, double cost_b, int pos_b) {
+  return cost_a < cost_b || (cost_a == cost_b && pos_a < pos_b);
+}
+
+/// Bookkeeping of the stopping test (eq. 14 plus a stall rule), updated once per generation.
+struct GaProgress {
+  double best = 1.0e300;   ///< best cost so far
+  int generation = 0;      ///< generations completed after the seed
+  int stalled = 0;         ///< consecutive generations without a relative improvement
+};
+
+/// Update `s` with the best cost after a generation; returns true when the search must stop.
+EGOGA_HD bool ga_update(GaProgress* s, double best_now, const GaParams& p) {
+  if (best_now < s->best * (1.0 - p.stall_rel_tol)) {
+    s->stalled = 0;
+  } else {
+    s->stalled += 1;
+  }
+  if (best_now < s->best) s->best = best_now;
+  if (s->best < p.cost_threshold) return true;                       // eq. 14: cost under th
+  if (s->generation >= p.max_iter) return true;                      // eq. 14: MAX_iter
+  if (p.stall_generations > 0 && s->stalled >= p.stall_generations) return true;
+  return false;
+}
+
+}  // namespace egoga

@@ -1,0 +1,93 @@
+#pragma once
+/// The per-frame odometry step: one estimator object, one call per frame.
+
+#include <cstdint>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "egoga/backend.hpp"
+#include "egoga/camera.hpp"
+#include "egoga/types.hpp"
+
+namespace egoga {
+
+/// Options of the genetic search (paper §3.4-3.7): the operator parameters (GaParams, every
+/// field documented there with its default) plus the overlap rule.
+struct GaConfig : GaParams {
+  double min_overlap = 0.3;  ///< minimum overlap, fraction of the reference's valid cells
+  /// Throws ConfigError if a value is out of range.
+  void check() const;
+  /// The POD parameters the operators use, for a reference of `n_cells` valid cells.
+  GaParams params(std::size_t n_cells) const;
+};
+
+/// All options of the estimator.
+struct OdometryConfig {
+  CameraConfig camera;
+  BevConfig bev;
+  GaConfig ga;
+  double min_texture_std = 2.0;  ///< BEV std (grey levels) below which a frame is textureless
+  Device device = Device::kAuto;
+  /// Throws ConfigError if any option is out of range.
+  void check() const;
+};
+
+/// Result of one `register_frame` call.
+struct FrameResult {
+  int index = 0;             ///< frame index in the sequence (0-based)
+  double timestamp = 0.0;    ///< the frame's timestamp [s]
+  Motion motion;             ///< motion from the previous frame to this one (vehicle frame)
+  Pose2 pose;                ///< pose of this frame in the first frame's vehicle frame
+  double cost = 0.0;         ///< best MSE of the search (grey levels^2); 0 for the first frame
+  double overlap = 0.0;      ///< valid overlap of the best candidate, fraction of reference cells
+  int generations = 0;       ///< generations run after the seed
+  std::uint64_t evaluations = 0;  ///< candidate evaluations performed
+  double texture_std = 0.0;  ///< BEV standard deviation of this frame (grey levels)
+  std::uint32_t flags = 0;   ///< FrameFlags bit mask
+};
+
+/// Planar visual odometry by GA search on the BEV. Owns the backend, the previous frame and the
+/// trajectory state; `register_frame` is the one per-frame call.
+class Odometry {
+ public:
+  /// `lut`: the representative motions (eq. 6); may be empty (then all seeds sit on the prior).
+  Odometry(const OdometryConfig& config, const std::vector<Motion>& lut);
+  ~Odometry();
+  Odometry(const Odometry&) = delete;
+  Odometry& operator=(const Odometry&) = delete;
+
+  /// Estimate the motion from the previous frame to `image`, compose it into the trajectory and
+  /// return it. The first frame gets the identity pose. Throws FrameError on a wrong-sized frame.
+  FrameResult register_frame(const ImageView& image, double timestamp);
+
+  /// Forget every frame: the next call starts a new trajectory.
+  void reset();
+
+  const OdometryConfig& config() const { return config_; }
+  const BevMap& bev_map() const { return map_; }
+  Backend& backend() { return *backend_; }
+  /// The backend's name ("cpu", "cuda:<name>").
+  std::string device() const { return backend_->name(); }
+  /// Why `device=auto` chose the CPU (empty otherwise).
+  const std::string& device_note() const { return device_note_; }
+  /// Current pose (that of the last registered frame).
+  Pose2 pose() const { return pose_; }
+  /// Number of frames registered since construction or reset.
+  int frames() const { return frames_; }
+
+ private:
+  OdometryConfig config_;
+  BevMap map_;
+  std::unique_ptr<Backend> backend_;
+  std::string device_note_;
+  int frames_ = 0;
+  int cur_slot_ = 0;
+  Pose2 pose_;
+  Motion prior_;
+  double last_dt_ = 0.0;
+  double last_timestamp_ = 0.0;
+  double last_std_ = 0.0;
+};
+
+}  // namespace egoga

@@ -1,0 +1,147 @@
+#include "egoga/camera.hpp"
+
+#include <cmath>
+#include <sstream>
+
+#include "egoga/errors.hpp"
+
+namespace egoga {
+
+namespace {
+
+[[noreturn]] void fail(const std::string& what) { throw ConfigError(what); }
+
+bool finite_positive(double v) { return std::isfinite(v) && v > 0.0; }
+
+}  // namespace
+
+void CameraConfig::check() const {
+  if (width < 2 || height_px < 2) {
+    std::ostringstream s;
+    s << "camera image size must be at least 2x2 pixels, got " << width << "x" << height_px;
+    fail(s.str());
+  }
+  if (!finite_positive(fx) || !finite_positive(fy)) {
+    std::ostringstream s;
+    s << "camera focal lengths must be finite and positive, got fx=" << fx << " fy=" << fy;
+    fail(s.str());
+  }
+  if (!std::isfinite(cx) || !std::isfinite(cy)) fail("camera principal point must be finite");
+  if (!finite_positive(height)) fail("camera height above the road must be finite and positive");
+  if (!std::isfinite(pitch) || std::fabs(pitch) > 1.5708) fail("camera pitch must be finite, |pitch| <= pi/2");
+  if (!std::isfinite(roll) || std::fabs(roll) > 0.8) fail("camera roll must be finite, |roll| <= 0.8 rad");
+}
+
+void BevConfig::check() const {
+  if (mode == BevMode::kImage) {
+    if (!std::isfinite(floor_res) || floor_res < 0.0) fail("bev.floor_res must be finite and >= 0");
+    return;
+  }
+  if (!finite_positive(res)) fail("bev.res must be finite and positive");
+  if (!std::isfinite(x_min) || !std::isfinite(x_max) || !(x_max > x_min))
+    fail("bev.x_max must be greater than bev.x_min");
+  if (!std::isfinite(y_min) || !std::isfinite(y_max) || !(y_max > y_min))
+    fail("bev.y_max must be greater than bev.y_min");
+  if (x_min <= 0.0) fail("bev.x_min must be positive: the road is seen ahead of the camera");
+  const double rows = std::round((x_max - x_min) / res);
+  const double cols = std::round((y_max - y_min) / res);
+  if (rows < 4 || cols < 4) fail("bev grid must be at least 4x4 cells; decrease bev.res");
+  if (rows * cols > 16.0e6) fail("bev grid exceeds 16 M cells; increase bev.res");
+}
+
+void mounting_rotation(const CameraConfig& cam, double R[9]) {
+  // R_vehicle_camera = Ry(pitch) * Rx(roll) * R_base, R_base mapping camera (x right, y down,
+  // z forward) to vehicle (x forward, y left, z up) for a level camera.
+  const double cp = std::cos(cam.pitch), sp = std::sin(cam.pitch);
+  const double cr = std::cos(cam.roll), sr = std::sin(cam.roll);
+  const double Ry[9] = {cp, 0, sp, 0, 1, 0, -sp, 0, cp};
+  const double Rx[9] = {1, 0, 0, 0, cr, -sr, 0, sr, cr};
+  const double Rb[9] = {0, 0, 1, -1, 0, 0, 0, -1, 0};
+  double T[9];
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j) {
+      double acc = 0.0;
+      for (int k = 0; k < 3; ++k) acc += Ry[3 * i + k] * Rx[3 * k + j];
+      T[3 * i + j] = acc;
+    }
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j) {
+      double acc = 0.0;
+      for (int k = 0; k < 3; ++k) acc += T[3 * i + k] * Rb[3 * k + j];
+      R[3 * i + j] = acc;
+    }
+}
+
+bool project_road_point(const CameraConfig& cam, double x, double y, double* u, double* v) {
+  double R[9];
+  mounting_rotation(cam, R);
+  // p_cam = R^T (p_vehicle - (0, 0, h)).
+  const double d[3] = {x, y, -cam.height};
+  double pc[3];
+  for (int j = 0; j < 3; ++j) pc[j] = R[0 * 3 + j] * d[0] + R[1 * 3 + j] * d[1] + R[2 * 3 + j] * d[2];
+  if (pc[2] < 1e-3) return false;
+  *u = cam.fx * pc[0] / pc[2] + cam.cx;
+  *v = cam.fy * pc[1] / pc[2] + cam.cy;
+  return true;
+}
+
+BevMap build_bev_map(const CameraConfig& cam, const BevConfig& bev) {
+  cam.check();
+  bev.check();
+  BevMap m;
+  m.image_width = cam.width;
+  m.image_height = cam.height_px;
+  BevGrid& g = m.grid;
+  if (bev.mode == BevMode::kImage) {
+    // The image is the BEV: row r = image row, column c = image column; image up is forward and
+    // image right is vehicle right; the principal point is the vehicle origin.
+    const double res = (bev.floor_res > 0.0) ? bev.floor_res : cam.height / cam.fx;
+    g.rows = cam.height_px;
+    g.cols = cam.width;
+    g.res = static_cast<float>(res);
+    g.x_max = static_cast<float>((cam.cy + 0.5) * res);
+    g.y_max = static_cast<float>((cam.cx + 0.5) * res);
+  } else {
+    g.rows = static_cast<int>(std::round((bev.x_max - bev.x_min) / bev.res));
+    g.cols = static_cast<int>(std::round((bev.y_max - bev.y_min) / bev.res));
+    g.res = static_cast<float>(bev.res);
+    g.x_max = static_cast<float>(bev.x_max);
+    g.y_max = static_cast<float>(bev.y_max);
+  }
+  const std::size_t n = static_cast<std::size_t>(g.rows) * static_cast<std::size_t>(g.cols);
+  m.map_u.assign(n, -1.0f);
+  m.map_v.assign(n, -1.0f);
+  m.valid.assign(n, 0);
+  m.valid4.assign(n, 0);
+  const double umax = cam.width - 1, vmax = cam.height_px - 1;
+  for (int r = 0; r < g.rows; ++r) {
+    for (int c = 0; c < g.cols; ++c) {
+      const std::size_t i = static_cast<std::size_t>(r) * g.cols + c;
+      double u, v;
+      if (bev.mode == BevMode::kImage) {
+        u = c;
+        v = r;
+      } else {
+        const double x = g.x_max - (r + 0.5) * g.res;
+        const double y = g.y_max - (c + 0.5) * g.res;
+        if (!project_road_point(cam, x, y, &u, &v)) continue;
+      }
+      if (!(u >= 0.0 && u <= umax && v >= 0.0 && v <= vmax)) continue;
+      m.map_u[i] = static_cast<float>(u);
+      m.map_v[i] = static_cast<float>(v);
+      m.valid[i] = 1;
+    }
+  }
+  for (int r = 0; r + 1 < g.rows; ++r)
+    for (int c = 0; c + 1 < g.cols; ++c) {
+      const std::size_t i = static_cast<std::size_t>(r) * g.cols + c;
+      m.valid4[i] = m.valid[i] & m.valid[i + 1] & m.valid[i + g.cols] & m.valid[i + g.cols + 1];
+    }
+  for (std::size_t i = 0; i < n; ++i)
+    if (m.valid[i]) m.cells.push_back(static_cast<std::int32_t>(i));
+  if (m.cells.empty())
+    throw ConfigError("the BEV grid sees no road inside the image: check camera height, pitch and bev extent");
+  return m;
+}
+
+}  // namespace egoga

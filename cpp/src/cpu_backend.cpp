@@ -1,0 +1,180 @@
+// CPU backend: the same host-device operators as the CUDA backend, looped on the host and
+// parallel over candidates (OpenMP when available).
+
+#include <algorithm>
+#include <cmath>
+#include <numeric>
+#include <sstream>
+
+#include "egoga/backend.hpp"
+#include "egoga/cost.hpp"
+#include "egoga/errors.hpp"
+#include "egoga/ga_ops.hpp"
+#include "ga_host.hpp"
+
+namespace egoga {
+
+FrameStats finish_stats(const StatsAccum& a) {
+  FrameStats s;
+  if (a.n == 0) return s;
+  const double n = static_cast<double>(a.n);
+  const double m = static_cast<double>(a.s1) / n;
+  const double var = static_cast<double>(a.s2) / n - m * m;
+  s.mean = m / 16.0;
+  s.stddev = std::sqrt(std::max(var, 0.0)) / 16.0;
+  return s;
+}
+
+void sort_population(std::vector<Motion>* pop, std::vector<double>* cost, std::vector<std::uint32_t>* count) {
+  const int n = static_cast<int>(pop->size());
+  std::vector<int> order(n);
+  std::iota(order.begin(), order.end(), 0);
+  std::sort(order.begin(), order.end(),
+            [&](int a, int b) { return ranks_before((*cost)[a], a, (*cost)[b], b); });
+  std::vector<Motion> p2(n);
+  std::vector<double> c2(n);
+  std::vector<std::uint32_t> n2(n);
+  for (int i = 0; i < n; ++i) {
+    p2[i] = (*pop)[order[i]];
+    c2[i] = (*cost)[order[i]];
+    n2[i] = (*count)[order[i]];
+  }
+  pop->swap(p2);
+  cost->swap(c2);
+  count->swap(n2);
+}
+
+namespace {
+
+class CpuBackend final : public Backend {
+ public:
+  std::string name() const override { return "cpu"; }
+
+  void configure(const BevMap& map, const GaParams& params, const std::vector<Motion>& lut) override {
+    map_ = map;
+    params_ = params;
+    lut_ = lut;
+    const std::size_t n = static_cast<std::size_t>(map_.grid.rows) * map_.grid.cols;
+    for (auto& b : bev_) b.assign(n, 0.0f);
+  }
+
+  FrameStats load_frame(const ImageView& image, int slot) override {
+    check_slot(slot);
+    if (image.width != map_.image_width || image.height != map_.image_height || image.data == nullptr) {
+      std::ostringstream s;
+      s << "frame is " << image.width << "x" << image.height << ", the camera expects "
+        << map_.image_width << "x" << map_.image_height;
+      throw FrameError(s.str());
+    }
+    std::vector<float>& out = bev_[slot];
+    const int n = static_cast<int>(out.size());
+    StatsAccum total;
+#if defined(EGOGA_HAVE_OPENMP)
+#pragma omp parallel
+#endif
+    {
+      StatsAccum local;
+#if defined(EGOGA_HAVE_OPENMP)
+#pragma omp for schedule(static)
+#endif
+      for (int i = 0; i < n; ++i) {
+        if (!map_.valid[i]) {
+          out[i] = 0.0f;
+          continue;
+        }
+        out[i] = sample_u8(image.data, image.stride, image.width, image.height, map_.map_u[i], map_.map_v[i]);
+        accumulate_stat(out[i], &local);
+      }
+#if defined(EGOGA_HAVE_OPENMP)
+#pragma omp critical
+#endif
+      {
+        total.s1 += local.s1;
+        total.s2 += local.s2;
+        total.n += local.n;
+      }
+    }
+    return finish_stats(total);
+  }
+
+  SearchResult search(int ref_slot, int cur_slot, const Motion& prior, std::uint32_t frame) override {
+    check_slot(ref_slot);
+    check_slot(cur_slot);
+    const int P = params_.population;
+    const int half = P / 2;
+    std::vector<Motion> pop(P);
+    std::vector<double> cost(P, kInvalidCost);
+    std::vector<std::uint32_t> count(P, 0);
+    // Eq. 7: seed population from the LUT and the constant-velocity prior.
+    for (int i = 0; i < P; ++i)
+      pop[i] = seed_candidate(i, params_, lut_.data(), static_cast<int>(lut_.size()), prior, frame);
+    evaluate_range(ref_slot, cur_slot, pop, &cost, &count, 0, P);
+    sort_population(&pop, &cost, &count);
+    GaProgress prog;
+    bool stop = ga_update(&prog, cost[0], params_);
+    while (!stop) {
+      prog.generation += 1;
+      // Eq. 11-13: the best half survives; the other half is refilled by mutation and crossover.
+      for (int s = half; s < P; ++s) pop[s] = make_child(s, prog.generation, params_, pop.data(), half, frame);
+      evaluate_range(ref_slot, cur_slot, pop, &cost, &count, half, P);
+      sort_population(&pop, &cost, &count);
+      stop = ga_update(&prog, cost[0], params_);  // eq. 14
+    }
+    SearchResult r;
+    r.motion = pop[0];
+    r.cost = cost[0];
+    r.overlap = count[0];
+    r.generations = prog.generation;
+    r.evaluations = static_cast<std::uint64_t>(P) + static_cast<std::uint64_t>(prog.generation) * (P - half);
+    return r;
+  }
+
+  std::vector<double> evaluate(int ref_slot, int cur_slot, const std::vector<Motion>& candidates,
+                               std::vector<std::uint32_t>* overlap) override {
+    check_slot(ref_slot);
+    check_slot(cur_slot);
+    std::vector<double> cost(candidates.size(), kInvalidCost);
+    std::vector<std::uint32_t> count(candidates.size(), 0);
+    evaluate_range(ref_slot, cur_slot, candidates, &cost, &count, 0, static_cast<int>(candidates.size()));
+    if (overlap) *overlap = count;
+    return cost;
+  }
+
+  std::vector<float> bev(int slot) const override {
+    check_slot(slot);
+    return bev_[slot];
+  }
+
+ private:
+  static void check_slot(int slot) {
+    if (slot != 0 && slot != 1) throw BackendError("BEV slot must be 0 or 1");
+  }
+
+  // Eq. 8-10 for candidates [begin, end): one call of the shared cost function per candidate.
+  void evaluate_range(int ref_slot, int cur_slot, const std::vector<Motion>& pop, std::vector<double>* cost,
+                      std::vector<std::uint32_t>* count, int begin, int end) const {
+    const float* ref = bev_[ref_slot].data();
+    const float* cur = bev_[cur_slot].data();
+    const int n_cells = static_cast<int>(map_.cells.size());
+#if defined(EGOGA_HAVE_OPENMP)
+#pragma omp parallel for schedule(dynamic, 1)
+#endif
+    for (int i = begin; i < end; ++i) {
+      const WarpCoeffs w = warp_coeffs(map_.grid, pop[i]);
+      const CostAccum acc = cost_range(ref, cur, map_.valid4.data(), map_.grid, w, map_.cells.data(), 0, n_cells, 1);
+      (*cost)[i] = finish_cost(acc, params_.min_count);
+      (*count)[i] = acc.count;
+    }
+  }
+
+  BevMap map_;
+  GaParams params_;
+  std::vector<Motion> lut_;
+  std::vector<float> bev_[2];
+};
+
+}  // namespace
+
+std::unique_ptr<Backend> make_cpu_backend() { return std::make_unique<CpuBackend>(); }
+
+}  // namespace egoga

@@ -1,0 +1,145 @@
+#include "egoga/odometry.hpp"
+
+#include <cmath>
+#include <sstream>
+
+#include "egoga/errors.hpp"
+
+namespace egoga {
+
+Pose2 compose(const Pose2& a, const Pose2& b) {
+  const double c = std::cos(a.yaw), s = std::sin(a.yaw);
+  Pose2 r;
+  r.x = a.x + c * b.x - s * b.y;
+  r.y = a.y + s * b.x + c * b.y;
+  r.yaw = std::remainder(a.yaw + b.yaw, 2.0 * M_PI);
+  return r;
+}
+
+namespace {
+
+[[noreturn]] void fail(const std::string& what) { throw ConfigError(what); }
+
+bool finite_nonneg(float v) { return std::isfinite(v) && v >= 0.0f; }
+
+}  // namespace
+
+void GaConfig::check() const {
+  if (population < 4 || population > 4096 || (population & (population - 1)) != 0) {
+    std::ostringstream s;
+    s << "ga.population must be a power of two in [4, 4096] (2^alpha), got " << population;
+    fail(s.str());
+  }
+  if (max_iter < 0 || max_iter > 100000) fail("ga.max_iter must be in [0, 100000]");
+  if (!std::isfinite(cost_threshold) || cost_threshold < 0.0) fail("ga.cost_threshold must be finite and >= 0");
+  if (stall_generations < 0) fail("ga.stall_generations must be >= 0");
+  if (!std::isfinite(stall_rel_tol) || stall_rel_tol < 0.0 || stall_rel_tol >= 1.0)
+    fail("ga.stall_rel_tol must be in [0, 1)");
+  if (prior_seeds < 1 || prior_seeds > population) fail("ga.prior_seeds must be in [1, population]");
+  for (const Motion* m : {&seed_sigma, &mutation_sigma})
+    if (!finite_nonneg(m->dx) || !finite_nonneg(m->dy) || !finite_nonneg(m->dtheta))
+      fail("ga.seed_sigma and ga.mutation_sigma must be finite and >= 0");
+  if (!(mutation_decay > 0.0f && mutation_decay <= 1.0f)) fail("ga.mutation_decay must be in (0, 1]");
+  if (!(mutation_min_scale >= 0.0f && mutation_min_scale <= 1.0f)) fail("ga.mutation_min_scale must be in [0, 1]");
+  if (!(crossover_rate >= 0.0f && crossover_rate <= 1.0f)) fail("ga.crossover_rate must be in [0, 1]");
+  if (!(min_overlap > 0.0 && min_overlap <= 1.0)) fail("ga.min_overlap must be in (0, 1]");
+}
+
+GaParams GaConfig::params(std::size_t n_cells) const {
+  GaParams p = *this;
+  const double need = std::ceil(min_overlap * static_cast<double>(n_cells));
+  p.min_count = static_cast<std::uint32_t>(need < 1.0 ? 1.0 : need);
+  return p;
+}
+
+void OdometryConfig::check() const {
+  camera.check();
+  bev.check();
+  ga.check();
+  if (!std::isfinite(min_texture_std) || min_texture_std < 0.0) fail("min_texture_std must be finite and >= 0");
+}
+
+Odometry::Odometry(const OdometryConfig& config, const std::vector<Motion>& lut) : config_(config) {
+  config_.check();
+  for (const Motion& m : lut)
+    if (!std::isfinite(m.dx) || !std::isfinite(m.dy) || !std::isfinite(m.dtheta))
+      throw ConfigError("the LUT holds a non-finite motion");
+  map_ = build_bev_map(config_.camera, config_.bev);
+  backend_ = make_backend(config_.device, &device_note_);
+  backend_->configure(map_, config_.ga.params(map_.cells.size()), lut);
+}
+
+Odometry::~Odometry() = default;
+
+void Odometry::reset() {
+  frames_ = 0;
+  cur_slot_ = 0;
+  pose_ = Pose2{};
+  prior_ = Motion{};
+  last_dt_ = 0.0;
+  last_timestamp_ = 0.0;
+  last_std_ = 0.0;
+}
+
+FrameResult Odometry::register_frame(const ImageView& image, double timestamp) {
+  if (image.data == nullptr) throw FrameError("frame has no pixel data");
+  if (image.width != config_.camera.width || image.height != config_.camera.height_px) {
+    std::ostringstream s;
+    s << "frame is " << image.width << "x" << image.height << " pixels, the camera expects "
+      << config_.camera.width << "x" << config_.camera.height_px;
+    throw FrameError(s.str());
+  }
+  if (image.stride < image.width) throw FrameError("frame stride is smaller than its width");
+  FrameResult r;
+  r.index = frames_;
+  r.timestamp = timestamp;
+  const int slot = (frames_ == 0) ? 0 : 1 - cur_slot_;
+  const FrameStats stats = backend_->load_frame(image, slot);
+  r.texture_std = stats.stddev;
+  if (frames_ == 0) {
+    r.flags = kFlagFirstFrame;
+    if (stats.stddev < config_.min_texture_std) r.flags |= kFlagTextureless;
+    r.pose = pose_;
+  } else {
+    // Constant-velocity prior, rescaled when the frame interval changes (dropped frames).
+    Motion prior = prior_;
+    const double dt = timestamp - last_timestamp_;
+    if (last_dt_ > 0.0 && dt > 0.0) {
+      const double k = dt / last_dt_;
+      if (k > 0.2 && k < 5.0) {
+        prior.dx = static_cast<float>(prior.dx * k);
+        prior.dy = static_cast<float>(prior.dy * k);
+        prior.dtheta = static_cast<float>(prior.dtheta * k);
+      }
+    }
+    const bool textureless = stats.stddev < config_.min_texture_std || last_std_ < config_.min_texture_std;
+    SearchResult s;
+    if (!textureless) s = backend_->search(cur_slot_, slot, prior, static_cast<std::uint32_t>(frames_));
+    r.generations = s.generations;
+    r.evaluations = s.evaluations;
+    if (textureless) {
+      r.flags |= kFlagTextureless | kFlagFallback;
+      r.motion = prior;
+      r.cost = kInvalidCost;
+    } else if (s.cost >= kInvalidCost) {
+      r.flags |= kFlagNoOverlap | kFlagFallback;
+      r.motion = prior;
+      r.cost = kInvalidCost;
+    } else {
+      r.motion = s.motion;
+      r.cost = s.cost;
+      r.overlap = static_cast<double>(s.overlap) / static_cast<double>(map_.cells.size());
+      prior_ = s.motion;
+    }
+    pose_ = compose(pose_, Pose2{r.motion.dx, r.motion.dy, r.motion.dtheta});
+    r.pose = pose_;
+    last_dt_ = dt;
+  }
+  last_timestamp_ = timestamp;
+  last_std_ = stats.stddev;
+  cur_slot_ = slot;
+  frames_ += 1;
+  return r;
+}
+
+}  // namespace egoga
