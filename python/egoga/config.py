@@ -1,0 +1,191 @@
+"""Configuration: one nested dict of sections, defaults taken from the C++ options structs.
+
+A config file (TOML or JSON) overrides any subset of it; unknown keys are errors. The resolved
+config (defaults + file + command line + the dataset's calibration) is written next to every
+result, and can be fed back with ``--config``.
+
+Sections:
+    camera:   height [m], pitch [rad, positive down], roll [rad]: ``null`` keeps the dataset's value
+    bev:      mode ("project" | "image" | null = dataset's), res, x_min, x_max, y_min, y_max [m], floor_res
+    ga:       the genetic search (egoga._core.GaConfig fields)
+    odometry: min_texture_std [grey levels]
+    lut:      alpha (K = 2^alpha, null = log2(ga.population)), seed, path (a LUT file, null = build)
+    device:   "auto" | "cpu" | "cuda"
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+from egoga import _core
+from egoga.datasets.base import CameraSpec
+from egoga.errors import ConfigError
+
+DEVICES = ("auto", "cpu", "cuda")
+BEV_MODES = {"project": _core.BevMode.project, "image": _core.BevMode.image}
+
+
+def _fields(obj) -> dict[str, Any]:
+    out = {}
+    for name in dir(obj):
+        if name.startswith("_") or name == "check":
+            continue
+        value = getattr(obj, name)
+        if callable(value):
+            continue
+        if isinstance(value, tuple):
+            value = [_short(v) for v in value]
+        out[name] = _short(value)
+    return out
+
+
+def _short(value):
+    # float32 fields of the C++ structs read back as e.g. 0.30000001192092896: keep 7 digits.
+    return float(f"{value:.7g}") if isinstance(value, float) else value
+
+
+def default_config() -> dict[str, Any]:
+    """The default configuration (a fresh dict)."""
+    bev = _fields(_core.BevConfig())
+    bev["mode"] = None
+    ga = _fields(_core.GaConfig())
+    core = _core.OdometryConfig()
+    return {
+        "camera": {"height": None, "pitch": None, "roll": None},
+        "bev": bev,
+        "ga": ga,
+        "odometry": {"min_texture_std": core.min_texture_std},
+        "lut": {"alpha": None, "seed": 0, "path": None},
+        "device": "auto",
+    }
+
+
+def merge(base: dict[str, Any], overrides: dict[str, Any], where: str = "config") -> dict[str, Any]:
+    """``base`` updated by ``overrides``; a key absent from ``base`` raises ConfigError."""
+    out = copy.deepcopy(base)
+    for key, value in overrides.items():
+        if key not in out:
+            raise ConfigError(f"{where}: unknown key {key!r} (known: {', '.join(sorted(out))})")
+        if isinstance(out[key], dict):
+            if not isinstance(value, dict):
+                raise ConfigError(f"{where}.{key} must be a table of options")
+            out[key] = merge(out[key], value, f"{where}.{key}")
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def load_config(path: str | Path | None, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Defaults, then the file at ``path`` (TOML or JSON), then ``overrides``."""
+    cfg = default_config()
+    if path is not None:
+        p = Path(path)
+        if not p.is_file():
+            raise ConfigError(f"{p}: config file not found")
+        try:
+            if p.suffix.lower() == ".json":
+                data = json.loads(p.read_text())
+            else:
+                try:
+                    import tomllib
+                except ModuleNotFoundError:  # Python < 3.11
+                    import tomli as tomllib
+                data = tomllib.loads(p.read_text())
+        except (ValueError, OSError) as e:
+            raise ConfigError(f"{p}: cannot parse config file: {e}") from None
+        if not isinstance(data, dict):
+            raise ConfigError(f"{p}: a config file is a table of sections")
+        data.pop("resolved_camera", None)  # written for reference in resolved configs
+        data.pop("egoga_version", None)
+        cfg = merge(cfg, data, str(p))
+    if overrides:
+        cfg = merge(cfg, overrides, "override")
+    validate(cfg)
+    return cfg
+
+
+def _set_fields(obj, values: dict[str, Any], where: str) -> None:
+    for key, value in values.items():
+        try:
+            setattr(obj, key, value)
+        except (TypeError, ValueError) as e:
+            raise ConfigError(f"{where}.{key}: invalid value {value!r} ({e})") from None
+
+
+def validate(cfg: dict[str, Any]) -> None:
+    """Raise ConfigError if a value is out of range (the C++ ``check()`` does the numeric part)."""
+    if cfg["device"] not in DEVICES:
+        raise ConfigError(f"device must be one of {', '.join(DEVICES)}, got {cfg['device']!r}")
+    mode = cfg["bev"]["mode"]
+    if mode is not None and mode not in BEV_MODES:
+        raise ConfigError(f"bev.mode must be 'project', 'image' or null, got {mode!r}")
+    ga = _core.GaConfig()
+    _set_fields(ga, cfg["ga"], "ga")
+    ga.check()
+    bev = _core.BevConfig()
+    _set_fields(bev, {k: v for k, v in cfg["bev"].items() if k != "mode"}, "bev")
+    bev.check()
+    alpha = cfg["lut"]["alpha"]
+    if alpha is not None and (not isinstance(alpha, int) or not 0 <= alpha <= 12):
+        raise ConfigError(f"lut.alpha must be an integer in [0, 12] (K = 2^alpha), got {alpha!r}")
+    for key in ("height", "pitch", "roll"):
+        v = cfg["camera"][key]
+        if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v)):
+            raise ConfigError(f"camera.{key} must be a finite number or null, got {v!r}")
+
+
+def lut_size(cfg: dict[str, Any]) -> int:
+    """K = 2^alpha entries (alpha defaults to log2 of the population: one seed per LUT entry)."""
+    alpha = cfg["lut"]["alpha"]
+    if alpha is None:
+        return int(cfg["ga"]["population"])
+    return 1 << int(alpha)
+
+
+def resolve_camera(cfg: dict[str, Any], spec: CameraSpec) -> CameraSpec:
+    """The dataset's calibration with the config's camera and BEV-mode overrides applied."""
+    from dataclasses import replace
+
+    kw = {k: v for k, v in cfg["camera"].items() if v is not None}
+    if cfg["bev"]["mode"] is not None:
+        kw["bev_mode"] = cfg["bev"]["mode"]
+    return replace(spec, **kw)
+
+
+def core_config(cfg: dict[str, Any], spec: CameraSpec) -> _core.OdometryConfig:
+    """The C++ options struct for a dataset's camera (checked)."""
+    cam = resolve_camera(cfg, spec)
+    oc = _core.OdometryConfig()
+    c = _core.CameraConfig()
+    _set_fields(c, {"width": cam.width, "height_px": cam.height_px, "fx": cam.fx, "fy": cam.fy,
+                    "cx": cam.cx, "cy": cam.cy, "height": cam.height, "pitch": cam.pitch,
+                    "roll": cam.roll}, "camera")
+    oc.camera = c
+    b = _core.BevConfig()
+    _set_fields(b, {k: v for k, v in cfg["bev"].items() if k not in ("mode", "floor_res")}, "bev")
+    b.mode = BEV_MODES[cam.bev_mode]
+    b.floor_res = cfg["bev"]["floor_res"] or cam.floor_res
+    oc.bev = b
+    g = _core.GaConfig()
+    _set_fields(g, cfg["ga"], "ga")
+    oc.ga = g
+    oc.min_texture_std = float(cfg["odometry"]["min_texture_std"])
+    oc.device = getattr(_core.Device, cfg["device"])
+    oc.check()
+    return oc
+
+
+def T_vehicle_camera(spec: CameraSpec):
+    """4x4 transform camera -> vehicle of a calibration (origin on the road below the camera)."""
+    import numpy as np
+
+    c = _core.CameraConfig()
+    c.pitch, c.roll, c.height = spec.pitch, spec.roll, spec.height
+    T = np.eye(4)
+    T[:3, :3] = np.asarray(_core.mounting_rotation(c))
+    T[2, 3] = spec.height
+    return T

@@ -1,0 +1,78 @@
+"""What a dataset is: a length, frames by index, a camera, optional ground truth."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    """Calibration of a dataset's camera, as read from its files (units: px, m, rad).
+
+    ``height`` is the camera's height above the road and ``pitch`` the downward tilt of its optical
+    axis; ``bev_mode`` is ``"project"`` for a forward camera (inverse perspective mapping) or
+    ``"image"`` for a camera looking straight down at a floor (the image is the BEV).
+    """
+
+    width: int
+    height_px: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    height: float = 1.65
+    pitch: float = 0.0
+    roll: float = 0.0
+    bev_mode: str = "project"
+    floor_res: float = 0.0
+
+
+@dataclass
+class Frame:
+    """One decoded frame: an 8-bit grayscale image (H, W), its timestamp [s] and its source."""
+
+    image: np.ndarray
+    timestamp: float
+    path: str = "<memory>"
+
+
+@dataclass
+class LutSource:
+    """Motions from which a dataset's default LUT is built (never from the sequence itself)."""
+
+    motions: np.ndarray  # (M, 3) dx, dy, dtheta per frame, vehicle frame
+    dt: np.ndarray  # (M,) frame intervals [s]
+    sources: list[str] = field(default_factory=list)
+
+
+class Dataset:
+    """Base class: subclasses set the attributes below and implement ``__getitem__``.
+
+    Attributes:
+        name: registry name ("kitti", "folder", "synthetic").
+        sequence: the sequence's identifier (used in output file names).
+        camera: the calibration.
+        timestamps: (N,) seconds.
+        gt_T_world_cam: (N, 3, 4) ground-truth camera poses (KITTI convention) or None.
+        gt_vehicle_poses: (N, 3) ground-truth planar poses (x, y, yaw) in the first vehicle frame, or
+            None; when only camera poses exist the pipeline derives these through the mounting.
+    """
+
+    name: str = "dataset"
+    sequence: str = "seq"
+    camera: CameraSpec
+    timestamps: np.ndarray
+    gt_T_world_cam: np.ndarray | None = None
+    gt_vehicle_poses: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return int(len(self.timestamps))
+
+    def __getitem__(self, index: int) -> Frame:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def lut_source(self, T_vehicle_camera: np.ndarray) -> LutSource | None:
+        """Motions for building this sequence's default LUT, or None when the dataset has none."""
+        return None

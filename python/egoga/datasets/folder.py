@@ -1,0 +1,77 @@
+"""A plain folder of images plus a calibration file (for users' own logs)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from egoga.datasets import _io
+from egoga.datasets.base import CameraSpec, Dataset, Frame
+from egoga.errors import CalibrationError, ConfigError, PosesError
+
+
+class FolderDataset(Dataset):
+    """Images of one folder in name order, with ``calib.txt`` beside them (or ``calib=PATH``).
+
+    The calibration file holds ``key: numbers`` lines: ``P0:`` (3x4 projection, KITTI style) or
+    ``K:`` (3x3 intrinsics, row-major), and optionally ``camera_height:`` [m], ``pitch:`` [rad,
+    positive down], ``roll:`` [rad], ``bev_mode: project|image`` and ``floor_res:`` [m/px, image mode].
+    Timestamps come from ``times.txt`` (one per frame, seconds) when present, else ``index / fps``.
+    Ground truth: an optional KITTI pose file ``poses.txt`` beside the images (``poses=PATH``).
+    """
+
+    name = "folder"
+
+    def __init__(self, root=None, sequence: str | None = None, calib=None, fps: float = 10.0,
+                 poses=None, max_frames=None):
+        if root is None:
+            raise ConfigError("the folder dataset needs --root (a folder of images)")
+        self.root = Path(root)
+        self.sequence = sequence or self.root.name
+        self.files = _io.list_images(self.root)
+        if max_frames is not None:
+            self.files = self.files[: int(max_frames)]
+        calib_path = Path(calib) if calib is not None else self.root / "calib.txt"
+        c = _io.parse_calib(calib_path)
+        fx, fy, cx, cy = _io.intrinsics_from_calib(calib_path, c)
+        mode = c.get("bev_mode", ["project"])
+        if len(mode) != 1 or mode[0] not in ("project", "image"):
+            raise CalibrationError(calib_path, "bev_mode must be 'project' or 'image'")
+        width, height = _io.image_size(self.files[0])
+        self.camera = CameraSpec(
+            width=width, height_px=height, fx=fx, fy=fy, cx=cx, cy=cy,
+            height=_io.scalar(calib_path, c, "camera_height", 1.65),
+            pitch=_io.scalar(calib_path, c, "pitch", 0.0),
+            roll=_io.scalar(calib_path, c, "roll", 0.0),
+            bev_mode=mode[0],
+            floor_res=_io.scalar(calib_path, c, "floor_res", 0.0),
+        )
+        n = len(self.files)
+        times_path = self.root / "times.txt"
+        if times_path.is_file():
+            from egoga.formats import read_times
+
+            t = read_times(times_path)
+            if len(t) < n:
+                raise PosesError(times_path, f"holds {len(t)} timestamps but the folder has {n} frames")
+            self.timestamps = np.asarray(t[:n], dtype=float)
+        else:
+            if not fps > 0:
+                raise ConfigError("fps must be positive")
+            self.timestamps = np.arange(n, dtype=float) / float(fps)
+        poses_path = Path(poses) if poses is not None else self.root / "poses.txt"
+        if poses_path.is_file():
+            from egoga.formats import read_kitti_poses
+
+            T = read_kitti_poses(poses_path)
+            if len(T) < n:
+                raise PosesError(poses_path, f"holds {len(T)} poses but the folder has {n} frames")
+            self.gt_T_world_cam = T[:n]
+        elif poses is not None:
+            raise PosesError(poses_path, "pose file not found")
+
+    def __getitem__(self, index: int) -> Frame:
+        path = self.files[index]
+        img = _io.load_gray(path, (self.camera.width, self.camera.height_px))
+        return Frame(image=img, timestamp=float(self.timestamps[index]), path=str(path))

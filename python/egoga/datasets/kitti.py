@@ -1,0 +1,87 @@
+"""KITTI odometry layout: ROOT/sequences/NN/{image_0/*.png, calib.txt, times.txt}, ROOT/poses/NN.txt."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from egoga.datasets import _io
+from egoga.datasets.base import CameraSpec, Dataset, Frame, LutSource
+from egoga.errors import ConfigError, DataError, PosesError
+
+#: KITTI's camera height above the road [m] (the recording platform's documentation).
+KITTI_CAMERA_HEIGHT = 1.65
+#: Frame interval when times.txt is absent [s] (KITTI records at 10 Hz).
+KITTI_DT = 0.1
+
+
+class KittiDataset(Dataset):
+    """One KITTI odometry sequence (left grayscale camera ``image_0`` by default).
+
+    Ground truth is read from ``ROOT/poses/NN.txt`` when present: it must hold at least one pose
+    per frame. Only the first N poses are used when the image folder holds the first N frames.
+    """
+
+    name = "kitti"
+
+    def __init__(self, root=None, sequence: str | None = None, camera: str = "image_0", max_frames=None):
+        if root is None:
+            raise ConfigError("the kitti dataset needs --root (the folder holding sequences/ and poses/)")
+        if sequence is None:
+            raise ConfigError("the kitti dataset needs --sequence (e.g. 00)")
+        self.root = Path(root)
+        self.sequence = str(sequence)
+        seq_dir = self.root / "sequences" / self.sequence
+        if not seq_dir.is_dir():
+            raise DataError(seq_dir, "sequence folder not found")
+        self.files = _io.list_images(seq_dir / camera)
+        if max_frames is not None:
+            self.files = self.files[: int(max_frames)]
+        calib_path = seq_dir / "calib.txt"
+        calib = _io.parse_calib(calib_path)
+        fx, fy, cx, cy = _io.intrinsics_from_calib(calib_path, calib, "P" + camera.split("_")[-1])
+        width, height = _io.image_size(self.files[0])
+        self.camera = CameraSpec(width=width, height_px=height, fx=fx, fy=fy, cx=cx, cy=cy,
+                                 height=KITTI_CAMERA_HEIGHT)
+        n = len(self.files)
+        times_path = seq_dir / "times.txt"
+        if times_path.is_file():
+            from egoga.formats import read_times
+
+            t = read_times(times_path)
+            if len(t) < n:
+                raise PosesError(times_path, f"holds {len(t)} timestamps but the sequence has {n} frames")
+            self.timestamps = np.asarray(t[:n], dtype=float)
+        else:
+            self.timestamps = np.arange(n, dtype=float) * KITTI_DT
+        poses_path = self.root / "poses" / f"{self.sequence}.txt"
+        self.poses_path = poses_path if poses_path.is_file() else None
+        if self.poses_path is not None:
+            from egoga.formats import read_kitti_poses
+
+            T = read_kitti_poses(poses_path)
+            if len(T) < n:
+                raise PosesError(poses_path, f"holds {len(T)} poses but the sequence has {n} frames")
+            self.gt_T_world_cam = T[:n]
+
+    def __getitem__(self, index: int) -> Frame:
+        path = self.files[index]
+        img = _io.load_gray(path, (self.camera.width, self.camera.height_px))
+        return Frame(image=img, timestamp=float(self.timestamps[index]), path=str(path))
+
+    def lut_source(self, T_vehicle_camera: np.ndarray) -> LutSource | None:
+        """Leave-one-sequence-out: motions of every other pose file under ROOT/poses."""
+        from egoga import lut
+
+        files = lut.leave_one_out_sources(self.root / "poses", self.sequence)
+        motions, dts, names = [], [], []
+        for f in files:
+            times = self.root / "times" / f.name
+            if not times.is_file():
+                times = self.root / "sequences" / f.stem / "times.txt"
+            m, dt = lut.motions_from_kitti(f, times if times.is_file() else None, T_vehicle_camera)
+            motions.append(m)
+            dts.append(dt)
+            names.append(str(f))
+        return LutSource(motions=np.concatenate(motions), dt=np.concatenate(dts), sources=names)
