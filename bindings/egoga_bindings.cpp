@@ -121,6 +121,7 @@ NB_MODULE(_core, m) {
       .def_rw("y_min", &egoga::BevConfig::y_min)
       .def_rw("y_max", &egoga::BevConfig::y_max)
       .def_rw("floor_res", &egoga::BevConfig::floor_res)
+      .def_rw("supersample", &egoga::BevConfig::supersample)
       .def("check", &egoga::BevConfig::check);
 
   auto motion_prop = [](auto member) {
@@ -143,6 +144,7 @@ NB_MODULE(_core, m) {
       .def_rw("mutation_min_scale", &egoga::GaConfig::mutation_min_scale)
       .def_rw("crossover_rate", &egoga::GaConfig::crossover_rate)
       .def_rw("min_overlap", &egoga::GaConfig::min_overlap)
+      .def_rw("residual_clamp", &egoga::GaConfig::residual_clamp)
       .def_rw("seed", &egoga::GaConfig::seed)
       .def("check", &egoga::GaConfig::check);
 
@@ -239,8 +241,10 @@ NB_MODULE(_core, m) {
         d["res"] = map.grid.res;
         d["x_max"] = map.grid.x_max;
         d["y_max"] = map.grid.y_max;
-        d["map_u"] = to_numpy(std::move(map.map_u), {rows, cols});
-        d["map_v"] = to_numpy(std::move(map.map_v), {rows, cols});
+        const size_t taps = map.taps;
+        d["taps"] = map.taps;
+        d["map_u"] = to_numpy(std::move(map.map_u), {taps, rows, cols});
+        d["map_v"] = to_numpy(std::move(map.map_v), {taps, rows, cols});
         d["valid"] = to_numpy(std::move(map.valid), {rows, cols});
         d["valid4"] = to_numpy(std::move(map.valid4), {rows, cols});
         const size_t n = map.cells.size();
@@ -312,6 +316,10 @@ NB_MODULE(_core, m) {
   m.def("mutation_scale", [](const egoga::GaConfig& cfg, int generation) {
     return egoga::mutation_scale(cfg.params(1), generation);
   });
+  m.def(
+      "selection_order",
+      [](const std::vector<double>& cost) { return egoga::selection_order(cost); },
+      "cost"_a, "Ranking of a population by the GA's selection order (best first).");
   m.def("has_cuda", &egoga::has_cuda, "True when a CUDA device is usable by egoga.");
   m.def("built_with_cuda", &egoga::built_with_cuda, "True when egoga was compiled with the CUDA backend.");
 }

@@ -43,6 +43,7 @@ void BevConfig::check() const {
   if (!std::isfinite(y_min) || !std::isfinite(y_max) || !(y_max > y_min))
     fail("bev.y_max must be greater than bev.y_min");
   if (x_min <= 0.0) fail("bev.x_min must be positive: the road is seen ahead of the camera");
+  if (supersample < 1 || supersample > 8) fail("bev.supersample must be in [1, 8]");
   const double rows = std::round((x_max - x_min) / res);
   const double cols = std::round((y_max - y_min) / res);
   if (rows < 4 || cols < 4) fail("bev grid must be at least 4x4 cells; decrease bev.res");
@@ -109,27 +110,43 @@ BevMap build_bev_map(const CameraConfig& cam, const BevConfig& bev) {
     g.y_max = static_cast<float>(bev.y_max);
   }
   const std::size_t n = static_cast<std::size_t>(g.rows) * static_cast<std::size_t>(g.cols);
-  m.map_u.assign(n, -1.0f);
-  m.map_v.assign(n, -1.0f);
+  const int ss = (bev.mode == BevMode::kImage) ? 1 : bev.supersample;
+  m.taps = ss * ss;
+  m.map_u.assign(n * m.taps, 0.0f);
+  m.map_v.assign(n * m.taps, 0.0f);
   m.valid.assign(n, 0);
   m.valid4.assign(n, 0);
   const double umax = cam.width - 1, vmax = cam.height_px - 1;
+  auto clamp = [](double a, double lo, double hi) { return a < lo ? lo : (a > hi ? hi : a); };
   for (int r = 0; r < g.rows; ++r) {
     for (int c = 0; c < g.cols; ++c) {
       const std::size_t i = static_cast<std::size_t>(r) * g.cols + c;
       double u, v;
       if (bev.mode == BevMode::kImage) {
-        u = c;
-        v = r;
-      } else {
-        const double x = g.x_max - (r + 0.5) * g.res;
-        const double y = g.y_max - (c + 0.5) * g.res;
-        if (!project_road_point(cam, x, y, &u, &v)) continue;
+        m.map_u[i] = static_cast<float>(c);
+        m.map_v[i] = static_cast<float>(r);
+        m.valid[i] = 1;
+        continue;
       }
+      const double x = g.x_max - (r + 0.5) * g.res;
+      const double y = g.y_max - (c + 0.5) * g.res;
+      // A cell is valid when its centre sees the road inside the image.
+      if (!project_road_point(cam, x, y, &u, &v)) continue;
       if (!(u >= 0.0 && u <= umax && v >= 0.0 && v <= vmax)) continue;
-      m.map_u[i] = static_cast<float>(u);
-      m.map_v[i] = static_cast<float>(v);
       m.valid[i] = 1;
+      for (int a = 0; a < ss; ++a)
+        for (int b = 0; b < ss; ++b) {
+          const double xt = x + ((a + 0.5) / ss - 0.5) * g.res;
+          const double yt = y + ((b + 0.5) / ss - 0.5) * g.res;
+          double ut = u, vt = v;
+          if (!project_road_point(cam, xt, yt, &ut, &vt)) {
+            ut = u;
+            vt = v;
+          }
+          const std::size_t t = static_cast<std::size_t>(a * ss + b);
+          m.map_u[t * n + i] = static_cast<float>(clamp(ut, 0.0, umax));
+          m.map_v[t * n + i] = static_cast<float>(clamp(vt, 0.0, vmax));
+        }
     }
   }
   for (int r = 0; r + 1 < g.rows; ++r)

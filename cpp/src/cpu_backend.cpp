@@ -25,12 +25,16 @@ FrameStats finish_stats(const StatsAccum& a) {
   return s;
 }
 
+std::vector<int> selection_order(const std::vector<double>& cost) {
+  std::vector<int> order(cost.size());
+  std::iota(order.begin(), order.end(), 0);
+  std::sort(order.begin(), order.end(), [&](int a, int b) { return ranks_before(cost[a], a, cost[b], b); });
+  return order;
+}
+
 void sort_population(std::vector<Motion>* pop, std::vector<double>* cost, std::vector<std::uint32_t>* count) {
   const int n = static_cast<int>(pop->size());
-  std::vector<int> order(n);
-  std::iota(order.begin(), order.end(), 0);
-  std::sort(order.begin(), order.end(),
-            [&](int a, int b) { return ranks_before((*cost)[a], a, (*cost)[b], b); });
+  const std::vector<int> order = selection_order(*cost);
   std::vector<Motion> p2(n);
   std::vector<double> c2(n);
   std::vector<std::uint32_t> n2(n);
@@ -82,7 +86,8 @@ class CpuBackend final : public Backend {
           out[i] = 0.0f;
           continue;
         }
-        out[i] = sample_u8(image.data, image.stride, image.width, image.height, map_.map_u[i], map_.map_v[i]);
+        out[i] = bev_cell_value(image.data, image.stride, image.width, image.height, map_.map_u.data(),
+                                map_.map_v.data(), n, map_.taps, i);
         accumulate_stat(out[i], &local);
       }
 #if defined(EGOGA_HAVE_OPENMP)
@@ -161,7 +166,7 @@ class CpuBackend final : public Backend {
 #endif
     for (int i = begin; i < end; ++i) {
       const WarpCoeffs w = warp_coeffs(map_.grid, pop[i]);
-      const CostAccum acc = cost_range(ref, cur, map_.valid4.data(), map_.grid, w, map_.cells.data(), 0, n_cells, 1);
+      const CostAccum acc = cost_range(ref, cur, map_.valid4.data(), map_.grid, w, params_.clamp_sq, map_.cells.data(), 0, n_cells, 1);
       (*cost)[i] = finish_cost(acc, params_.min_count);
       (*count)[i] = acc.count;
     }

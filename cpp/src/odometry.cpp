@@ -49,6 +49,7 @@ GaParams GaConfig::params(std::size_t n_cells) const {
   GaParams p = *this;
   const double need = std::ceil(min_overlap * static_cast<double>(n_cells));
   p.min_count = static_cast<std::uint32_t>(need < 1.0 ? 1.0 : need);
+  p.clamp_sq = (residual_clamp > 0.0) ? static_cast<float>(residual_clamp * residual_clamp) : 1.0e30f;
   return p;
 }
 

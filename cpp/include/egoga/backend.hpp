@@ -73,6 +73,10 @@ class Backend {
   virtual std::vector<float> bev(int slot) const = 0;
 };
 
+/// Eq. 11 selection order of a population: indices sorted by (cost, position), best first. The
+/// CUDA backend's on-device sort produces the same order.
+std::vector<int> selection_order(const std::vector<double>& cost);
+
 /// True when the library was built with CUDA and at least one device is usable.
 bool has_cuda();
 

@@ -52,6 +52,10 @@ struct BevConfig {
   double y_max = 8.0;    ///< leftmost lateral offset [m]
   /// kImage only: metres per image pixel on the floor (0: derive from height / fx).
   double floor_res = 0.0;
+  /// Anti-aliasing: each cell averages supersample x supersample image samples spread over its
+  /// footprint (kProject only). Near the car a 0.1 m cell covers ~14 x 5 KITTI pixels; sampling its
+  /// centre alone aliases fine road texture differently in consecutive frames.
+  int supersample = 4;
   /// Throws ConfigError if the extent is empty or the grid is absurdly large.
   void check() const;
 };
@@ -61,8 +65,9 @@ struct BevMap {
   BevGrid grid;                       ///< grid geometry used by the cost
   int image_width = 0;                ///< expected frame width [px]
   int image_height = 0;               ///< expected frame height [px]
-  std::vector<float> map_u;           ///< image u of each cell (row-major), -1 where invalid
-  std::vector<float> map_v;           ///< image v of each cell, -1 where invalid
+  int taps = 1;                       ///< image samples averaged per cell (supersample^2)
+  std::vector<float> map_u;           ///< image u of tap t of cell i at [t * cells + i]
+  std::vector<float> map_v;           ///< image v of tap t of cell i at [t * cells + i]
   std::vector<std::uint8_t> valid;    ///< 1 where the cell sees the road inside the image
   std::vector<std::uint8_t> valid4;   ///< 1 where the cell and its +1 row/col neighbours are valid
   std::vector<std::int32_t> cells;    ///< indices of valid cells (the reference cells of eq. 10)

@@ -125,10 +125,21 @@ EGOGA_HD float sample_u8(const std::uint8_t* img, int stride, int width, int hei
   return top + fv * (bot - top);
 }
 
+/// BEV value of cell `i`: the mean of its `taps` image samples (tap t at map[t * n + i]).
+EGOGA_HD float bev_cell_value(const std::uint8_t* img, int stride, int width, int height, const float* map_u,
+                              const float* map_v, int n, int taps, int i) {
+  float sum = 0.0f;
+  for (int t = 0; t < taps; ++t) {
+    const std::int64_t k = static_cast<std::int64_t>(t) * n + i;
+    sum += sample_u8(img, stride, width, height, map_u[k], map_v[k]);
+  }
+  return sum * (1.0f / static_cast<float>(taps));
+}
+
 /// Eq. 10 for one reference cell: adds its squared difference to `acc` when the warped sample
 /// falls in the valid part of BEV k+1.
 EGOGA_HD void accumulate_cell(const float* ref, const float* cur, const std::uint8_t* valid4,
-                              const BevGrid& g, const WarpCoeffs& w, int cell, CostAccum* acc) {
+                              const BevGrid& g, const WarpCoeffs& w, float clamp_sq, int cell, CostAccum* acc) {
   const int r = cell / g.cols;
   const int c = cell - r * g.cols;
   const float fr = static_cast<float>(r);
@@ -138,7 +149,8 @@ EGOGA_HD void accumulate_cell(const float* ref, const float* cur, const std::uin
   float v;
   if (!sample_bev(cur, valid4, g.rows, g.cols, rs, cs, &v)) return;
   const float d = ref[cell] - v;
-  const float q = d * d * kCostScale;
+  const float d2 = d * d;
+  const float q = ((d2 < clamp_sq) ? d2 : clamp_sq) * kCostScale;
   // Round to nearest (ties away: the same in both builds) into the integer accumulator.
   acc->sse += static_cast<std::uint64_t>(q + 0.5f);
   acc->count += 1u;
@@ -147,10 +159,10 @@ EGOGA_HD void accumulate_cell(const float* ref, const float* cur, const std::uin
 /// Eq. 10 over a strided slice of the reference cell list: cells[begin], cells[begin+step], ...
 /// The CPU calls it with (0, n, 1); a CUDA thread with (threadIdx, n, blockDim).
 EGOGA_HD CostAccum cost_range(const float* ref, const float* cur, const std::uint8_t* valid4,
-                              const BevGrid& g, const WarpCoeffs& w, const std::int32_t* cells,
+                              const BevGrid& g, const WarpCoeffs& w, float clamp_sq, const std::int32_t* cells,
                               int begin, int end, int step) {
   CostAccum acc;
-  for (int k = begin; k < end; k += step) accumulate_cell(ref, cur, valid4, g, w, cells[k], &acc);
+  for (int k = begin; k < end; k += step) accumulate_cell(ref, cur, valid4, g, w, clamp_sq, cells[k], &acc);
   return acc;
 }
 

@@ -26,6 +26,7 @@ struct GaParams {
   float mutation_decay = 0.85f;      ///< mutation half-width shrinks by this each generation
   float mutation_min_scale = 0.05f;  ///< ... down to this fraction of mutation_sigma
   float crossover_rate = 0.3f;       ///< probability that a child is a crossover (eq. 13)
+  float clamp_sq = 1.0e30f;          ///< squared residuals are clamped here (grey levels^2)
   std::uint32_t min_count = 1;       ///< minimum overlap in cells (from min_overlap * valid cells)
   std::uint64_t seed = 0;            ///< user seed of the Philox key
 };

@@ -16,6 +16,7 @@ namespace egoga {
 /// field documented there with its default) plus the overlap rule.
 struct GaConfig : GaParams {
   double min_overlap = 0.3;  ///< minimum overlap, fraction of the reference's valid cells
+  double residual_clamp = 0.0;  ///< robust cost: clamp |residual| at this (grey levels; 0: plain MSE)
   /// Throws ConfigError if a value is out of range.
   void check() const;
   /// The POD parameters the operators use, for a reference of `n_cells` valid cells.
