@@ -1,0 +1,347 @@
+"""Trajectory file formats (``shared/CONVENTIONS.md``, "Files written") and atomic file writes.
+
+* KITTI: N lines of 12 numbers, the row-major 3x4 ``T_world_cam`` of each frame.
+* TUM: ``timestamp tx ty tz qx qy qz qw`` per line, full precision.
+* Native CSV: ``frame,timestamp,x,y,yaw`` with a header row, vehicle frame.
+* KITTI ``times.txt``: one timestamp (s) per line.
+
+Numbers are written with Python's ``repr`` (the shortest text that reads back to the same double), so
+every writer round-trips exactly through its reader. Every writer goes through
+:func:`atomic_write_text`: a reader never sees a half-written file, and a failed write leaves nothing
+behind. Readers raise :class:`~egoga.errors.PosesError` naming the file and the line at fault.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from pathlib import Path
+from typing import Union
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from egoga.errors import ConfigError, DataError, PosesError
+
+__all__ = [
+    "CSV_HEADER",
+    "atomic_write_text",
+    "quaternion_to_rotation",
+    "read_csv",
+    "read_kitti_poses",
+    "read_times",
+    "read_tum",
+    "rotation_to_quaternion",
+    "write_csv",
+    "write_kitti_poses",
+    "write_tum",
+]
+
+PathLike = Union[str, "os.PathLike[str]"]
+
+#: Header row of the native CSV trajectory.
+CSV_HEADER = "frame,timestamp,x,y,yaw"
+
+
+# --------------------------------------------------------------------------------------------------
+# Atomic writes
+
+
+def _default_file_mode() -> int:
+    """Mode a plain ``open(path, "w")`` would give: 0o666 minus the process umask."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return 0o666 & ~int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    umask = os.umask(0o022)  # no other portable way to read it
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
+def atomic_write_text(path: PathLike, text: str, encoding: str = "utf-8") -> None:
+    """Write ``text`` to ``path`` atomically.
+
+    The text goes to a temporary file in the same directory, which is flushed, fsynced and then renamed
+    over ``path`` with :func:`os.replace`; the directory is fsynced afterwards (best effort). On any
+    failure the temporary file is removed and ``path`` is left as it was. Newlines are written as
+    given (no platform translation). OS errors are raised as :class:`~egoga.errors.DataError`.
+    """
+    target = Path(path)
+    directory = target.parent
+    try:
+        fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=directory)
+    except OSError as e:
+        raise DataError(target, f"cannot write: {e.strerror or e}") from e
+    try:
+        with os.fdopen(fd, "w", encoding=encoding, newline="") as f:
+            os.fchmod(f.fileno(), _default_file_mode())
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp_name, target)
+    except BaseException as e:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp_name)
+        if isinstance(e, OSError):
+            raise DataError(target, f"cannot write: {e.strerror or e}") from e
+        raise
+    with contextlib.suppress(OSError):  # make the rename itself durable
+        dir_fd = os.open(directory, os.O_RDONLY)
+        try:
+            os.fsync(dir_fd)
+        finally:
+            os.close(dir_fd)
+
+
+# --------------------------------------------------------------------------------------------------
+# Rotations
+
+
+def rotation_to_quaternion(R: ArrayLike) -> np.ndarray:
+    """Unit quaternions ``(qx, qy, qz, qw)`` of rotation matrices (3x3 or (..., 3, 3)), with qw >= 0.
+
+    Shepperd's method: the quaternion component of largest magnitude is found from the diagonal and
+    the others divided by it, so the result is accurate for every rotation (including 180 degrees).
+    """
+    m = np.asarray(R, dtype=float)
+    if m.shape[-2:] != (3, 3):
+        raise ConfigError(f"expected rotation matrices of shape (..., 3, 3), got {m.shape}")
+    m = m.reshape(-1, 3, 3)
+    r00, r11, r22 = m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]
+    # candidates 4*q_i^2 for w, x, y, z
+    cand = np.stack([1 + r00 + r11 + r22, 1 + r00 - r11 - r22, 1 - r00 + r11 - r22, 1 - r00 - r11 + r22], 1)
+    which = np.argmax(cand, axis=1)
+    q = np.empty((len(m), 4))  # (w, x, y, z)
+    s = 2.0 * np.sqrt(np.maximum(cand[np.arange(len(m)), which], 0.0))  # 4 * |q_i|
+    d21, d02, d10 = m[:, 2, 1] - m[:, 1, 2], m[:, 0, 2] - m[:, 2, 0], m[:, 1, 0] - m[:, 0, 1]
+    s01, s02, s12 = m[:, 0, 1] + m[:, 1, 0], m[:, 0, 2] + m[:, 2, 0], m[:, 1, 2] + m[:, 2, 1]
+    # for a rotation s = 4 |q_i| >= 2 (the four candidates sum to 4); other lanes are discarded
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rows = (
+            (0.25 * s, d21 / s, d02 / s, d10 / s),
+            (d21 / s, 0.25 * s, s01 / s, s02 / s),
+            (d02 / s, s01 / s, 0.25 * s, s12 / s),
+            (d10 / s, s02 / s, s12 / s, 0.25 * s),
+        )
+    for i, comps in enumerate(rows):
+        sel = which == i
+        q[sel] = np.stack(comps, axis=1)[sel]
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q[q[:, 0] < 0] *= -1.0
+    out = q[:, [1, 2, 3, 0]]
+    return out.reshape(np.shape(R)[:-2] + (4,))
+
+
+def quaternion_to_rotation(q: ArrayLike) -> np.ndarray:
+    """Rotation matrices of quaternions ``(qx, qy, qz, qw)`` ((4,) or (..., 4)); normalised first."""
+    a = np.asarray(q, dtype=float)
+    if a.shape[-1] != 4:
+        raise ConfigError(f"expected quaternions of shape (..., 4), got {a.shape}")
+    n = np.linalg.norm(a, axis=-1, keepdims=True)
+    if np.any(~np.isfinite(n)) or np.any(n < 1e-12):
+        raise ConfigError("quaternion of zero or non-finite norm")
+    x, y, z, w = np.moveaxis(a / n, -1, 0)
+    R = np.empty(a.shape[:-1] + (3, 3))
+    R[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    R[..., 0, 1] = 2 * (x * y - z * w)
+    R[..., 0, 2] = 2 * (x * z + y * w)
+    R[..., 1, 0] = 2 * (x * y + z * w)
+    R[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    R[..., 1, 2] = 2 * (y * z - x * w)
+    R[..., 2, 0] = 2 * (x * z - y * w)
+    R[..., 2, 1] = 2 * (y * z + x * w)
+    R[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return R
+
+
+# --------------------------------------------------------------------------------------------------
+# Reading helpers
+
+
+def _read_lines(path: PathLike, what: str) -> list[str]:
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError as e:
+        raise PosesError(p, f"{what} not found") from e
+    except IsADirectoryError as e:
+        raise PosesError(p, f"is a directory, expected a {what}") from e
+    except UnicodeDecodeError as e:
+        raise PosesError(p, f"not a text file ({e.reason} at byte {e.start})") from e
+    except OSError as e:
+        raise PosesError(p, f"cannot read: {e.strerror or e}") from e
+    lines = text.splitlines()
+    while lines and not lines[-1].strip():  # trailing blank lines only; a blank line inside is an error
+        lines.pop()
+    if not lines:
+        raise PosesError(p, f"is empty (no {what} lines)")
+    return lines
+
+
+def _parse_numbers(
+    path: PathLike, lineno: int, line: str, expected: int, sep: str | None = None
+) -> list[float]:
+    tokens = line.split(sep) if sep else line.split()
+    tokens = [t.strip() for t in tokens]
+    if len(tokens) != expected:
+        got = 0 if not line.strip() else len(tokens)
+        raise PosesError(path, f"line {lineno}: expected {expected} number{'s' * (expected != 1)}, got {got}")
+    values = []
+    for tok in tokens:
+        try:
+            v = float(tok)
+        except ValueError:
+            raise PosesError(path, f"line {lineno}: {tok!r} is not a number") from None
+        if not np.isfinite(v):
+            raise PosesError(path, f"line {lineno}: non-finite number {tok!r}")
+        values.append(v)
+    return values
+
+
+def _fmt(x: float) -> str:
+    return repr(float(x))
+
+
+def _as_pose_stack(path: PathLike, T: ArrayLike, name: str) -> np.ndarray:
+    m = np.asarray(T, dtype=float)
+    if m.ndim != 3 or m.shape[1:] not in ((3, 4), (4, 4)):
+        raise ConfigError(f"{name}: expected poses of shape (N, 3, 4) or (N, 4, 4), got {m.shape}")
+    if len(m) == 0:
+        raise PosesError(path, "refusing to write an empty trajectory")
+    bad = np.flatnonzero(~np.all(np.isfinite(m), axis=(1, 2)))
+    if bad.size:
+        raise PosesError(path, f"refusing to write: pose {bad[0]} has non-finite entries")
+    return m[:, :3, :]
+
+
+# --------------------------------------------------------------------------------------------------
+# KITTI
+
+
+def read_kitti_poses(path: PathLike) -> np.ndarray:
+    """Read a KITTI pose file: (N, 3, 4) float64, row k the 3x4 ``T_world_cam`` of frame k.
+
+    Raises :class:`~egoga.errors.PosesError` for a missing or empty file, or a line that does not hold
+    exactly 12 finite numbers (the message names the line). Trailing blank lines are allowed.
+    """
+    lines = _read_lines(path, "pose file")
+    rows = [_parse_numbers(path, i, line, 12) for i, line in enumerate(lines, start=1)]
+    return np.asarray(rows, dtype=float).reshape(-1, 3, 4)
+
+
+def write_kitti_poses(path: PathLike, T_world_cam: ArrayLike) -> None:
+    """Write poses (N, 3, 4) or (N, 4, 4) as a KITTI pose file (12 numbers a line), atomically."""
+    m = _as_pose_stack(path, T_world_cam, "T_world_cam")
+    text = "".join(" ".join(_fmt(v) for v in row) + "\n" for row in m.reshape(-1, 12))
+    atomic_write_text(path, text)
+
+
+def read_times(path: PathLike) -> np.ndarray:
+    """Read a KITTI ``times.txt``: (N,) float64 timestamps in seconds, one per line.
+
+    Raises :class:`~egoga.errors.PosesError` for a missing or empty file, a line that is not exactly one
+    finite number, or a timestamp that is not after the previous one.
+    """
+    lines = _read_lines(path, "timestamp file")
+    t = np.array([_parse_numbers(path, i, line, 1)[0] for i, line in enumerate(lines, start=1)])
+    bad = np.flatnonzero(np.diff(t) <= 0)
+    if bad.size:
+        i = bad[0] + 1
+        raise PosesError(
+            path,
+            f"line {i + 1}: timestamp {float(t[i])!r} is not after the previous one ({float(t[i - 1])!r})",
+        )
+    return t
+
+
+# --------------------------------------------------------------------------------------------------
+# TUM
+
+
+def write_tum(path: PathLike, timestamps: ArrayLike, T_world_cam: ArrayLike) -> None:
+    """Write a TUM trajectory ``timestamp tx ty tz qx qy qz qw`` (full precision), atomically.
+
+    ``T_world_cam`` is (N, 3, 4) or (N, 4, 4); ``timestamps`` is (N,) seconds.
+    """
+    m = _as_pose_stack(path, T_world_cam, "T_world_cam")
+    t = np.asarray(timestamps, dtype=float).reshape(-1)
+    if t.shape != (len(m),):
+        raise ConfigError(f"timestamps: expected {len(m)} values (one per pose), got {np.shape(timestamps)}")
+    if not np.all(np.isfinite(t)):
+        raise PosesError(path, "refusing to write non-finite timestamps")
+    q = rotation_to_quaternion(m[:, :, :3])
+    rows = np.concatenate([t[:, None], m[:, :, 3], q], axis=1)
+    text = "".join(" ".join(_fmt(v) for v in row) + "\n" for row in rows)
+    atomic_write_text(path, text)
+
+
+def read_tum(path: PathLike) -> tuple[np.ndarray, np.ndarray]:
+    """Read a TUM trajectory: ``(timestamps (N,), T_world_cam (N, 3, 4))``.
+
+    Lines starting with ``#`` are comments. Quaternions are normalised; a zero quaternion, a line of
+    other than 8 numbers or a non-finite number raise :class:`~egoga.errors.PosesError`.
+    """
+    lines = _read_lines(path, "TUM trajectory")
+    rows = []
+    for i, line in enumerate(lines, start=1):
+        if line.lstrip().startswith("#"):
+            continue
+        v = _parse_numbers(path, i, line, 8)
+        if np.linalg.norm(v[4:]) < 1e-12:
+            raise PosesError(path, f"line {i}: zero quaternion")
+        rows.append(v)
+    if not rows:
+        raise PosesError(path, "holds no poses (only comments)")
+    a = np.asarray(rows)
+    T = np.empty((len(a), 3, 4))
+    T[:, :, :3] = quaternion_to_rotation(a[:, 4:])
+    T[:, :, 3] = a[:, 1:4]
+    return a[:, 0].copy(), T
+
+
+# --------------------------------------------------------------------------------------------------
+# Native CSV
+
+
+def write_csv(path: PathLike, frames: ArrayLike, timestamps: ArrayLike, poses: ArrayLike) -> None:
+    """Write the native CSV ``frame,timestamp,x,y,yaw`` (header row, vehicle frame), atomically.
+
+    ``frames`` (N,) integers, ``timestamps`` (N,) seconds, ``poses`` (N, 3) ``(x, y, yaw)`` in metres
+    and radians.
+    """
+    f = np.asarray(frames)
+    p = np.asarray(poses, dtype=float)
+    t = np.asarray(timestamps, dtype=float)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ConfigError(f"poses: expected shape (N, 3), got {p.shape}")
+    if f.shape != (len(p),) or t.shape != (len(p),):
+        raise ConfigError(
+            f"frames {f.shape} and timestamps {t.shape} must each hold one value per pose ({len(p)})"
+        )
+    if f.size and not (np.issubdtype(f.dtype, np.integer) or np.all(np.mod(f, 1) == 0)):
+        raise ConfigError("frames must be integers")
+    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(t))):
+        raise PosesError(path, "refusing to write non-finite poses or timestamps")
+    lines = [CSV_HEADER]
+    lines += [f"{int(fi)},{_fmt(ti)},{_fmt(x)},{_fmt(y)},{_fmt(yaw)}" for fi, ti, (x, y, yaw) in zip(f, t, p)]
+    atomic_write_text(path, "\n".join(lines) + "\n")
+
+
+def read_csv(path: PathLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Read the native CSV: ``(frames (N,) int64, timestamps (N,), poses (N, 3))``."""
+    lines = _read_lines(path, "CSV trajectory")
+    header = lines[0].strip().replace(" ", "")
+    if header != CSV_HEADER:
+        raise PosesError(path, f"line 1: expected header {CSV_HEADER!r}, got {lines[0].strip()!r}")
+    rows = [_parse_numbers(path, i, line, 5, sep=",") for i, line in enumerate(lines[1:], start=2)]
+    if not rows:
+        raise PosesError(path, "holds a header but no poses")
+    a = np.asarray(rows)
+    if np.any(np.mod(a[:, 0], 1) != 0):
+        i = int(np.flatnonzero(np.mod(a[:, 0], 1) != 0)[0]) + 2
+        raise PosesError(path, f"line {i}: frame number {a[i - 2, 0]!r} is not an integer")
+    return a[:, 0].astype(np.int64), a[:, 1].copy(), a[:, 2:].copy()

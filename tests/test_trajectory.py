@@ -1,0 +1,183 @@
+"""Tests of egoga.trajectory: SE(2)/SE(3) helpers and camera <-> vehicle conversion."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from egoga import trajectory as tr
+from egoga.errors import ConfigError
+from egoga.formats import read_kitti_poses
+
+H = 1.65
+
+
+def _random_motions(rng: np.random.Generator, n: int) -> np.ndarray:
+    return np.stack([rng.uniform(0.0, 1.5, n), rng.normal(0.0, 0.05, n), rng.normal(0.0, 0.05, n)], axis=1)
+
+
+def _matrix_chain(motions: np.ndarray, start=(0.0, 0.0, 0.0)) -> np.ndarray:
+    T = tr.se2_matrix(*start)
+    out = [tr.se2_from_matrix(T)]
+    for m in motions:
+        T = T @ tr.se2_matrix(*m)
+        out.append(tr.se2_from_matrix(T))
+    return np.array(out)
+
+
+def _Ry(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def test_se2_matrix_round_trip_and_structure():
+    rng = np.random.default_rng(1)
+    p = np.stack([rng.normal(0, 10, 50), rng.normal(0, 10, 50), rng.uniform(-np.pi, np.pi, 50)], axis=1)
+    M = tr.se2_matrix(p[:, 0], p[:, 1], p[:, 2])
+    assert M.shape == (50, 3, 3)
+    np.testing.assert_allclose(M[:, 2], np.tile([0.0, 0.0, 1.0], (50, 1)))
+    np.testing.assert_allclose(np.linalg.det(M[:, :2, :2]), 1.0)
+    np.testing.assert_allclose(tr.se2_from_matrix(M), p, atol=1e-12)
+    np.testing.assert_allclose(tr.se2_from_matrix(tr.se2_matrix(1.0, 2.0, 0.5)), [1.0, 2.0, 0.5])
+
+
+def test_compose_matches_matrix_products_and_relative_inverts_it():
+    rng = np.random.default_rng(2)
+    m = _random_motions(rng, 300)
+    start = (3.0, -2.0, 2.5)
+    poses = tr.compose_motions(m, start=start)
+    ref = _matrix_chain(m, start)
+    np.testing.assert_allclose(poses[:, :2], ref[:, :2], atol=1e-9)
+    np.testing.assert_allclose(tr.wrap_angle(poses[:, 2] - ref[:, 2]), 0.0, atol=1e-12)
+    np.testing.assert_allclose(tr.relative_motions(poses), m, atol=1e-9)
+    assert poses.shape == (301, 3)
+    np.testing.assert_allclose(poses[0], start)
+
+
+def test_compose_wraps_yaw_and_relative_handles_the_seam():
+    # a full left circle: 40 steps of 1 m turning 9 degrees -> yaw crosses +pi
+    m = np.tile([1.0, 0.0, np.radians(9.0)], (40, 1))
+    poses = tr.compose_motions(m)
+    assert np.all(np.abs(poses[:, 2]) <= np.pi)
+    assert np.any(poses[:, 2] < 0)  # wrapped past +pi
+    np.testing.assert_allclose(poses[-1], [0.0, 0.0, 0.0], atol=1e-9)  # closed polygon
+    np.testing.assert_allclose(tr.relative_motions(poses), m, atol=1e-12)
+    # a left turn is positive yaw and moves to +y (REP-103)
+    assert poses[5, 1] > 0 and poses[5, 2] > 0
+
+
+def test_se3_from_se2_embeds_the_planar_pose():
+    T = tr.se3_from_se2(1.0, -2.0, 0.3)
+    S = tr.se2_matrix(1.0, -2.0, 0.3)
+    np.testing.assert_allclose(T[:2, :2], S[:2, :2])
+    np.testing.assert_allclose(T[:3, 3], [1.0, -2.0, 0.0])
+    np.testing.assert_allclose(T[2], [0.0, 0.0, 1.0, 0.0])
+    np.testing.assert_allclose(T[3], [0.0, 0.0, 0.0, 1.0])
+
+
+def test_level_mounting_maps_camera_axes_to_vehicle_axes():
+    R = tr.level_mounting_rotation()
+    np.testing.assert_array_equal(R, [[0, 0, 1], [-1, 0, 0], [0, -1, 0]])
+    # conventions: x_vehicle = z_cam, y_vehicle = -x_cam, z_vehicle = -y_cam
+    np.testing.assert_allclose(R @ [0, 0, 1], [1, 0, 0])
+    np.testing.assert_allclose(R @ [1, 0, 0], [0, -1, 0])
+    np.testing.assert_allclose(R @ [0, 1, 0], [0, 0, -1])
+
+
+def test_positive_pitch_tilts_the_optical_axis_down_and_roll_keeps_it():
+    R = tr.level_mounting_rotation(pitch=0.1)
+    axis = R @ [0.0, 0.0, 1.0]
+    assert axis[2] < 0 and axis[0] > 0
+    np.testing.assert_allclose(axis, [np.cos(0.1), 0.0, -np.sin(0.1)], atol=1e-12)
+    Rr = tr.level_mounting_rotation(roll=0.2)
+    np.testing.assert_allclose(Rr @ [0.0, 0.0, 1.0], [1.0, 0.0, 0.0], atol=1e-12)
+    R2 = tr.level_mounting_rotation(0.05, -0.03)
+    np.testing.assert_allclose(R2.T @ R2, np.eye(3), atol=1e-12)
+    assert np.linalg.det(R2) == pytest.approx(1.0)
+
+
+def test_T_vehicle_camera_puts_the_origin_on_the_road_below_the_camera():
+    T = tr.T_vehicle_camera(tr.level_mounting_rotation(), H)
+    np.testing.assert_allclose(T[:3, 3], [0.0, 0.0, H])
+    # a road point 10 m ahead of a level camera is (0, h, 10) in the camera (y down)
+    np.testing.assert_allclose(T @ [0.0, H, 10.0, 1.0], [10.0, 0.0, 0.0, 1.0])
+    with pytest.raises(ConfigError):
+        tr.T_vehicle_camera(np.eye(3) * 2.0, H)
+    with pytest.raises(ConfigError):
+        tr.T_vehicle_camera(np.diag([1.0, 1.0, -1.0]), H)  # reflection
+    with pytest.raises(ConfigError):
+        tr.T_vehicle_camera(np.eye(3), -1.0)
+
+
+def test_kitti_right_turn_is_negative_yaw():
+    # level camera: 1 m forward along z_cam, then +0.1 rad about y_cam (down): a right turn
+    T_w_c = np.zeros((2, 3, 4))
+    T_w_c[0, :, :3] = np.eye(3)
+    T_w_c[1, :, :3] = _Ry(0.1)
+    T_w_c[1, :, 3] = [0.0, 0.0, 1.0]
+    m = tr.kitti_to_vehicle_motions(T_w_c, tr.T_vehicle_camera(tr.level_mounting_rotation(), H))
+    np.testing.assert_allclose(m, [[1.0, 0.0, -0.1]], atol=1e-12)
+    # lateral: moving along +x_cam (right) is -y in the vehicle frame
+    T_w_c[1, :, :3] = np.eye(3)
+    T_w_c[1, :, 3] = [0.5, 0.0, 0.0]
+    m = tr.kitti_to_vehicle_motions(T_w_c, tr.T_vehicle_camera(tr.level_mounting_rotation(), H))
+    np.testing.assert_allclose(m, [[0.0, -0.5, 0.0]], atol=1e-12)
+
+
+@pytest.mark.parametrize("pitch,roll", [(0.0, 0.0), (0.03, -0.01), (-0.2, 0.05)])
+def test_vehicle_to_kitti_to_vehicle_round_trip(pitch, roll):
+    rng = np.random.default_rng(3)
+    poses = tr.compose_motions(_random_motions(rng, 200))
+    T_vc = tr.T_vehicle_camera(tr.level_mounting_rotation(pitch, roll), H)
+    T_c0_ck = tr.vehicle_to_kitti(poses, T_vc)
+    assert T_c0_ck.shape == (201, 3, 4)
+    np.testing.assert_array_equal(T_c0_ck[0], np.eye(4)[:3])  # exactly identity
+    np.testing.assert_allclose(tr.kitti_to_vehicle_poses(T_c0_ck, T_vc), poses, atol=1e-9)
+    np.testing.assert_allclose(
+        tr.kitti_to_vehicle_motions(T_c0_ck, T_vc), tr.relative_motions(poses), atol=1e-9
+    )
+    # (N, 4, 4) input gives the same motions
+    np.testing.assert_allclose(
+        tr.kitti_to_vehicle_motions(tr.to_homogeneous(T_c0_ck), T_vc),
+        tr.kitti_to_vehicle_motions(T_c0_ck, T_vc),
+        atol=0,
+    )
+
+
+def test_kitti_to_vehicle_to_kitti_round_trip_with_pitched_camera():
+    rng = np.random.default_rng(4)
+    T_vc = tr.T_vehicle_camera(tr.level_mounting_rotation(0.04, 0.01), H)
+    # planar vehicle motion seen by the pitched camera, in a world frame that is not camera 0
+    T_w_c = tr.to_homogeneous(tr.vehicle_to_kitti(tr.compose_motions(_random_motions(rng, 120)), T_vc))
+    T_world_c0 = np.eye(4)
+    T_world_c0[:3, :3] = _Ry(0.7)
+    T_world_c0[:3, 3] = [5.0, -1.0, 2.0]
+    T_w_c = T_world_c0 @ T_w_c
+    back = tr.vehicle_to_kitti(tr.kitti_to_vehicle_poses(T_w_c, T_vc), T_vc)
+    expected = tr.invert_se3(T_w_c[0]) @ T_w_c  # relative to camera 0
+    np.testing.assert_allclose(back, expected[:, :3], atol=1e-9)
+
+
+def test_ignoring_the_pitch_breaks_planarity():
+    # the same planar drive seen by a pitched camera, converted as if the camera were level
+    rng = np.random.default_rng(5)
+    poses = tr.compose_motions(_random_motions(rng, 100))
+    T_vc_pitched = tr.T_vehicle_camera(tr.level_mounting_rotation(0.05), H)
+    T_c = tr.vehicle_to_kitti(poses, T_vc_pitched)
+    wrong = tr.kitti_to_vehicle_poses(T_c, tr.T_vehicle_camera(tr.level_mounting_rotation(), H))
+    path = np.sum(np.hypot(*np.diff(poses[:, :2], axis=0).T))
+    # forward motion gets scaled by cos(pitch) and part of it goes into z: metres of error
+    assert np.max(np.hypot(*(wrong[:, :2] - poses[:, :2]).T)) > 1e-3 * path
+
+
+@pytest.mark.kitti
+def test_kitti_sequence_00_turns_right(kitti_root):
+    T = read_kitti_poses(kitti_root / "poses" / "00.txt")[:160]
+    T_vc = tr.T_vehicle_camera(tr.level_mounting_rotation(), H)
+    poses = tr.kitti_to_vehicle_poses(T, T_vc)
+    motions = tr.kitti_to_vehicle_motions(T, T_vc)
+    # data README: one 86 degree turn in frames 0-159; KITTI turns right there (negative yaw)
+    assert np.degrees(poses[-1, 2]) == pytest.approx(-86.0, abs=2.0)
+    assert np.sum(np.hypot(motions[:, 0], motions[:, 1])) == pytest.approx(117.0, abs=1.5)
+    assert np.all(motions[:, 0] > 0)  # driving forward all along
+    # composing the projected motions stays close to projecting the poses (the road is nearly flat)
+    np.testing.assert_allclose(tr.compose_motions(motions), poses, atol=0.1)
