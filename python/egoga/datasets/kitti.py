@@ -16,16 +16,47 @@ KITTI_CAMERA_HEIGHT = 1.65
 KITTI_DT = 0.1
 
 
+def estimate_pitch(poses_dir: Path, sequence: str, min_step: float = 0.5) -> float:
+    """Mounting pitch of the camera relative to the road, from the *other* sequences' ground truth.
+
+    KITTI's calib.txt holds no mounting. The vehicle drives along the road, so the direction of
+    travel in the camera frame, atan2(-t_y, t_z) of each relative camera motion longer than
+    ``min_step`` metres, is the camera's downward pitch plus the road's local slope change; its median
+    over every other pose file (the same leave-one-out as the LUT) is the pitch (about 0.019 rad,
+    1.1 deg, on KITTI). Returns 0 when no other pose file exists.
+    """
+    from egoga import lut
+    from egoga.formats import read_kitti_poses
+    from egoga.trajectory import invert_se3, to_homogeneous
+
+    try:
+        files = lut.leave_one_out_sources(poses_dir, sequence)
+    except PosesError:
+        return 0.0
+    angles = []
+    for f in files:
+        T = to_homogeneous(read_kitti_poses(f))
+        rel = invert_se3(T[:-1]) @ T[1:]
+        t = rel[:, :3, 3]
+        keep = t[:, 2] > min_step
+        angles.append(np.arctan2(-t[keep, 1], t[keep, 2]))
+    angles = np.concatenate(angles) if angles else np.zeros(0)
+    return float(np.median(angles)) if len(angles) else 0.0
+
+
 class KittiDataset(Dataset):
     """One KITTI odometry sequence (left grayscale camera ``image_0`` by default).
 
     Ground truth is read from ``ROOT/poses/NN.txt`` when present: it must hold at least one pose
     per frame. Only the first N poses are used when the image folder holds the first N frames.
+    The camera is 1.65 m above the road; its pitch is estimated from the other sequences' poses
+    (:func:`estimate_pitch`) unless given (``pitch=`` or the config's ``camera.pitch``).
     """
 
     name = "kitti"
 
-    def __init__(self, root=None, sequence: str | None = None, camera: str = "image_0", max_frames=None):
+    def __init__(self, root=None, sequence: str | None = None, camera: str = "image_0", max_frames=None,
+                 pitch: float | str = "auto"):
         if root is None:
             raise ConfigError("the kitti dataset needs --root (the folder holding sequences/ and poses/)")
         if sequence is None:
@@ -42,8 +73,10 @@ class KittiDataset(Dataset):
         calib = _io.parse_calib(calib_path)
         fx, fy, cx, cy = _io.intrinsics_from_calib(calib_path, calib, "P" + camera.split("_")[-1])
         width, height = _io.image_size(self.files[0])
+        if pitch == "auto":
+            pitch = estimate_pitch(self.root / "poses", self.sequence)
         self.camera = CameraSpec(width=width, height_px=height, fx=fx, fy=fy, cx=cx, cy=cy,
-                                 height=KITTI_CAMERA_HEIGHT)
+                                 height=KITTI_CAMERA_HEIGHT, pitch=float(pitch))
         n = len(self.files)
         times_path = seq_dir / "times.txt"
         if times_path.is_file():

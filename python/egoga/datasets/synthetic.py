@@ -12,6 +12,7 @@ import numpy as np
 
 from egoga.datasets.base import CameraSpec, Dataset, Frame, LutSource
 from egoga.errors import ConfigError
+from egoga.trajectory import compose_motions, level_mounting_rotation
 
 #: Half-resolution KITTI-like camera (fx, fy, cx, cy at 620x188), 1.65 m high, pitched 0.02 rad down.
 DEFAULT_CAMERA = CameraSpec(width=620, height_px=188, fx=359.4, fy=359.4, cx=303.6, cy=92.6,
@@ -71,24 +72,6 @@ def car_motions(n: int, seed: int, dt: float = DT) -> np.ndarray:
     return np.stack([d * np.cos(dtheta / 2), d * np.sin(dtheta / 2), dtheta], axis=1)
 
 
-def _compose(motions: np.ndarray) -> np.ndarray:
-    poses = np.zeros((len(motions) + 1, 3))
-    for i, (dx, dy, dth) in enumerate(motions):
-        x, y, th = poses[i]
-        c, s = np.cos(th), np.sin(th)
-        poses[i + 1] = (x + c * dx - s * dy, y + s * dx + c * dy, np.arctan2(np.sin(th + dth), np.cos(th + dth)))
-    return poses
-
-
-def _mounting(cam: CameraSpec) -> np.ndarray:
-    cp, sp = np.cos(cam.pitch), np.sin(cam.pitch)
-    cr, sr = np.cos(cam.roll), np.sin(cam.roll)
-    Ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
-    Rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
-    Rb = np.array([[0, 0, 1], [-1, 0, 0], [0, -1, 0]], dtype=float)
-    return Ry @ Rx @ Rb
-
-
 class SyntheticDataset(Dataset):
     """Rendered road sequence with exact ground truth.
 
@@ -120,9 +103,9 @@ class SyntheticDataset(Dataset):
         self.black_frames = {int(i) for i in black_frames}
         self.supersample = int(supersample)
         self.motions = car_motions(frames - 1, self.seed + 1000)
-        self.gt_vehicle_poses = _compose(self.motions)
+        self.gt_vehicle_poses = compose_motions(self.motions)
         self.timestamps = np.arange(frames, dtype=float) * DT
-        self._R_vc = _mounting(self.camera)
+        self._R_vc = level_mounting_rotation(self.camera.pitch, self.camera.roll)
         self._rays = self._make_rays()
 
     def _make_rays(self):

@@ -1,0 +1,334 @@
+"""The pipeline: owns the frame loop, the timing and every output of a run.
+
+The per-frame recipe lives once, in the C++ ``Odometry.register_frame``; this module only feeds
+frames to it, times it, evaluates the trajectory against ground truth and writes the results.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import tempfile
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from egoga import __version__, _core, config as config_mod
+from egoga.datasets.base import Dataset
+from egoga.errors import BackendError, EgogaError, FrameError
+
+#: KITTI devkit segment lengths [m], and the short ones used for sequences under 800 m.
+STANDARD_LENGTHS = (100, 200, 300, 400, 500, 600, 700, 800)
+SHORT_LENGTHS = (10, 20, 30, 40, 50)
+
+FLAG_NAMES = {
+    _core.FLAG_FIRST_FRAME: "first",
+    _core.FLAG_TEXTURELESS: "textureless",
+    _core.FLAG_NO_OVERLAP: "no_overlap",
+    _core.FLAG_FALLBACK: "fallback",
+}
+
+
+def flag_names(flags: int) -> list[str]:
+    """Names of the bits set in a frame's flag mask."""
+    return [name for bit, name in FLAG_NAMES.items() if flags & bit]
+
+
+@dataclass
+class RunResult:
+    """Everything a run produced (also what was written to disk, when an output folder was given)."""
+
+    sequence: str
+    device: str
+    device_note: str
+    frames: int
+    seconds: float  # estimator time (register_frame calls), decode excluded
+    wall_seconds: float  # whole loop, decode included
+    poses: np.ndarray  # (N, 3) estimated x, y, yaw in the first vehicle frame
+    motions: np.ndarray  # (N-1, 3) estimated per-pair motions
+    timestamps: np.ndarray  # (N,)
+    T_cam0_cam: np.ndarray  # (N, 3, 4) estimated camera poses, KITTI convention
+    per_frame: list[dict[str, Any]]
+    summary: dict[str, Any]
+    config: dict[str, Any]
+    gt_poses: np.ndarray | None = None
+    out_dir: Path | None = None
+    files: list[str] = field(default_factory=list)
+
+
+class OdometryPipeline:
+    """Run the estimator over a dataset and evaluate and write the results.
+
+    Args:
+        dataset: any :class:`egoga.datasets.Dataset`.
+        config: a resolved configuration dict (see :mod:`egoga.config`).
+        out_dir: folder for the result files (None: write nothing).
+        segment_lengths: KITTI segment lengths [m]; None picks the standard 100-800 m when the
+            ground-truth path is at least 800 m long, else 10-50 m.
+        progress: show a rich progress bar.
+    """
+
+    def __init__(self, dataset: Dataset, config: dict[str, Any], out_dir: str | Path | None = None,
+                 segment_lengths=None, progress: bool = False, plot: bool = False):
+        self.dataset = dataset
+        self.config = config
+        self.out_dir = Path(out_dir) if out_dir is not None else None
+        self.segment_lengths = tuple(segment_lengths) if segment_lengths else None
+        self.progress = progress
+        self.plot = plot
+        self.camera = config_mod.resolve_camera(config, dataset.camera)
+        self.T_vehicle_camera = config_mod.T_vehicle_camera(self.camera)
+        self.lut = None
+
+    # -- setup -------------------------------------------------------------------------------
+    def build_lut(self):
+        """The LUT of this run: the config's file, else built from the dataset's other sequences."""
+        from egoga import lut as lut_mod
+
+        path = self.config["lut"]["path"]
+        if path:
+            return lut_mod.load_lut(path)
+        source = self.dataset.lut_source(self.T_vehicle_camera)
+        if source is None:
+            return None
+        return lut_mod.build_lut(source.motions, source.dt, config_mod.lut_size(self.config),
+                                 seed=int(self.config["lut"]["seed"]), sources=source.sources)
+
+    def make_odometry(self) -> _core.Odometry:
+        """The C++ estimator for this dataset's camera and this run's LUT."""
+        core_cfg = config_mod.core_config(self.config, self.dataset.camera)
+        if self.lut is None:
+            self.lut = self.build_lut()
+        lut = np.zeros((0, 3), np.float32) if self.lut is None else np.ascontiguousarray(self.lut.motions, np.float32)
+        return _core.Odometry(core_cfg, lut)
+
+    # -- run ---------------------------------------------------------------------------------
+    def run(self) -> RunResult:
+        """Process every frame, evaluate, and write the outputs (all of them or none)."""
+        odo = self.make_odometry()
+        n = len(self.dataset)
+        if n < 1:
+            raise FrameError(getattr(self.dataset, "root", "<dataset>"), "the dataset holds no frames")
+        per_frame: list[dict[str, Any]] = []
+        poses = np.zeros((n, 3))
+        times = np.zeros(n)
+        est_seconds = 0.0
+        t_wall = time.perf_counter()
+        with ThreadPoolExecutor(max_workers=1) as pool, _progress(self.progress, n, self.dataset.sequence) as bar:
+            future = pool.submit(self.dataset.__getitem__, 0)
+            for i in range(n):
+                frame = future.result()  # decode errors surface here, naming the file
+                if i + 1 < n:
+                    future = pool.submit(self.dataset.__getitem__, i + 1)  # decode ahead
+                t0 = time.perf_counter()
+                try:
+                    r = odo.register_frame(frame.image, frame.timestamp)
+                except FrameError as e:
+                    raise FrameError(frame.path, e.problem) from None
+                except BackendError:
+                    raise
+                est_seconds += time.perf_counter() - t0
+                poses[i] = r.pose
+                times[i] = frame.timestamp
+                per_frame.append(_frame_record(r))
+                bar(i)
+        wall = time.perf_counter() - t_wall
+        motions = poses_to_motions(per_frame)
+        from egoga import trajectory
+
+        T_cam0_cam = trajectory.vehicle_to_kitti(poses, self.T_vehicle_camera)
+        result = RunResult(
+            sequence=self.dataset.sequence, device=odo.device, device_note=odo.device_note, frames=n,
+            seconds=est_seconds, wall_seconds=wall, poses=poses, motions=motions, timestamps=times,
+            T_cam0_cam=T_cam0_cam, per_frame=per_frame, summary={}, config=self.resolved_config(),
+        )
+        result.gt_poses = self.gt_vehicle_poses()
+        result.summary = self.summarize(result)
+        if self.out_dir is not None:
+            self.write(result)
+        return result
+
+    def gt_vehicle_poses(self) -> np.ndarray | None:
+        """Ground-truth planar poses in the first vehicle frame (through the mounting for KITTI)."""
+        if self.dataset.gt_vehicle_poses is not None:
+            return np.asarray(self.dataset.gt_vehicle_poses, float)
+        if self.dataset.gt_T_world_cam is not None:
+            from egoga import trajectory
+
+            return trajectory.kitti_to_vehicle_poses(self.dataset.gt_T_world_cam, self.T_vehicle_camera)
+        return None
+
+    def resolved_config(self) -> dict[str, Any]:
+        """The config as run, with the dataset's resolved calibration for reference."""
+        cfg = json.loads(json.dumps(self.config))
+        cam = self.camera
+        cfg["camera"] = {"height": cam.height, "pitch": cam.pitch, "roll": cam.roll}
+        cfg["bev"]["mode"] = cam.bev_mode
+        cfg["resolved_camera"] = {k: getattr(cam, k) for k in cam.__dataclass_fields__}
+        cfg["egoga_version"] = __version__
+        return cfg
+
+    # -- evaluation --------------------------------------------------------------------------
+    def summarize(self, r: RunResult) -> dict[str, Any]:
+        """summary.json: timing, device, flags and, with ground truth, the error statistics."""
+        from egoga import metrics, trajectory
+
+        pairs = max(r.frames - 1, 0)
+        flagged = {name: sum(1 for f in r.per_frame[1:] if name in f["flags"]) for name in
+                   ("textureless", "no_overlap", "fallback")}
+        s: dict[str, Any] = {
+            "egoga_version": __version__,
+            "dataset": self.dataset.name,
+            "sequence": r.sequence,
+            "frames": r.frames,
+            "pairs": pairs,
+            "seconds": r.seconds,
+            "wall_seconds": r.wall_seconds,
+            "pairs_per_s": pairs / r.seconds if r.seconds > 0 else None,
+            "device": r.device,
+            "device_note": r.device_note or None,
+            "lut_size": 0 if self.lut is None else int(len(self.lut.motions)),
+            "lut_sources": [] if self.lut is None else list(self.lut.sources),
+            "flagged_pairs": flagged,
+            "evaluations_per_pair": float(np.mean([f["evaluations"] for f in r.per_frame[1:]])) if pairs else 0.0,
+            "generations_per_pair": float(np.mean([f["generations"] for f in r.per_frame[1:]])) if pairs else 0.0,
+        }
+        gt = r.gt_poses
+        if gt is not None and pairs > 0:
+            gt_m = trajectory.relative_motions(gt)
+            s["per_frame_error"] = metrics.motion_errors(r.motions, gt_m)
+            s["path_length_m"] = float(metrics.path_length(gt))
+            lengths = self.segment_lengths or (STANDARD_LENGTHS if s["path_length_m"] >= 800 else SHORT_LENGTHS)
+            if self.dataset.gt_T_world_cam is not None:
+                T_gt = _as_4x4(self.dataset.gt_T_world_cam)
+                T_gt = np.linalg.inv(T_gt[0]) @ T_gt
+            else:
+                T_gt = _as_4x4(trajectory.vehicle_to_kitti(gt, self.T_vehicle_camera))
+            s["kitti"] = metrics.kitti_segment_errors(T_gt, _as_4x4(r.T_cam0_cam), lengths=lengths)
+            s["ate"] = metrics.ate_se2(r.poses, gt)
+            for k, rec in enumerate(r.per_frame[1:]):
+                rec["gt_dx"], rec["gt_dy"], rec["gt_dtheta"] = (float(v) for v in gt_m[k])
+        return _jsonable(s)
+
+    # -- output ------------------------------------------------------------------------------
+    def write(self, r: RunResult) -> None:
+        """Write every result file into ``out_dir``: all of them, or none on failure."""
+        from egoga import formats
+
+        out = self.out_dir
+        out.mkdir(parents=True, exist_ok=True)
+        seq = r.sequence
+        tmp = Path(tempfile.mkdtemp(prefix=".egoga-", dir=out))
+        try:
+            formats.write_kitti_poses(tmp / f"{seq}_poses_kitti.txt", r.T_cam0_cam)
+            formats.write_tum(tmp / f"{seq}_poses_tum.txt", r.timestamps, r.T_cam0_cam)
+            formats.write_csv(tmp / f"{seq}_poses.csv", np.arange(r.frames), r.timestamps, r.poses)
+            formats.atomic_write_text(tmp / f"{seq}_frames.csv", _frames_csv(r.per_frame))
+            formats.atomic_write_text(tmp / "config.json", json.dumps(r.config, indent=2) + "\n")
+            formats.atomic_write_text(tmp / "summary.json", json.dumps(r.summary, indent=2) + "\n")
+            if self.plot:
+                from egoga import plots
+
+                plots.plot_trajectory(tmp / f"{seq}_trajectory.png", r.poses, r.gt_poses, title=seq)
+            names = sorted(p.name for p in tmp.iterdir())
+            for name in names:  # same filesystem: each rename is atomic
+                os.replace(tmp / name, out / name)
+            r.out_dir = out
+            r.files = names
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+def poses_to_motions(per_frame: list[dict[str, Any]]) -> np.ndarray:
+    """(N-1, 3) motions of the frame records (frame 0 has none)."""
+    return np.array([[f["dx"], f["dy"], f["dtheta"]] for f in per_frame[1:]], dtype=float).reshape(-1, 3)
+
+
+def _frame_record(r) -> dict[str, Any]:
+    dx, dy, dth = r.motion
+    x, y, yaw = r.pose
+    cost = r.cost if r.cost < _core.INVALID_COST else math.nan
+    return {"frame": r.index, "timestamp": r.timestamp, "dx": dx, "dy": dy, "dtheta": dth, "x": x, "y": y,
+            "yaw": yaw, "cost": cost, "overlap": r.overlap, "generations": r.generations,
+            "evaluations": r.evaluations, "texture_std": r.texture_std, "flags": flag_names(r.flags)}
+
+
+FRAME_COLUMNS = ("frame", "timestamp", "dx", "dy", "dtheta", "x", "y", "yaw", "cost", "overlap", "generations",
+                 "evaluations", "texture_std", "flags", "gt_dx", "gt_dy", "gt_dtheta")
+
+
+def _frames_csv(per_frame: list[dict[str, Any]]) -> str:
+    lines = [",".join(FRAME_COLUMNS)]
+    for f in per_frame:
+        row = []
+        for c in FRAME_COLUMNS:
+            v = f.get(c, "")
+            if c == "flags":
+                v = "|".join(v)
+            elif isinstance(v, float):
+                v = repr(v)
+            row.append(str(v))
+        lines.append(",".join(row))
+    return "\n".join(lines) + "\n"
+
+
+def _as_4x4(T: np.ndarray) -> np.ndarray:
+    T = np.asarray(T, float)
+    if T.shape[1:] == (4, 4):
+        return T
+    out = np.tile(np.eye(4), (len(T), 1, 1))
+    out[:, :3, :] = T.reshape(len(T), 3, 4)
+    return out
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, (np.floating, float)):
+        v = float(x)
+        return v if math.isfinite(v) else None
+    if isinstance(x, np.integer):
+        return int(x)
+    return x
+
+
+class _progress:
+    """A rich progress bar when enabled, else a no-op callable."""
+
+    def __init__(self, enabled: bool, total: int, label: str):
+        self.enabled, self.total, self.label = enabled, total, label
+        self._p = None
+
+    def __enter__(self):
+        if self.enabled:
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+            self._p = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                               TextColumn("{task.fields[rate]}"), TimeRemainingColumn(), transient=True)
+            self._p.__enter__()
+            self._task = self._p.add_task(self.label, total=self.total, rate="")
+            self._t0 = time.perf_counter()
+        return self._advance
+
+    def _advance(self, i: int) -> None:
+        if self._p is not None:
+            el = time.perf_counter() - self._t0
+            self._p.update(self._task, completed=i + 1, rate=f"{(i + 1) / el:.1f} fr/s" if el > 0 else "")
+
+    def __exit__(self, *exc):
+        if self._p is not None:
+            self._p.__exit__(*exc)
+        return False
+
+
+__all__ = ["OdometryPipeline", "RunResult", "EgogaError", "flag_names"]
