@@ -16,7 +16,10 @@ namespace egoga {
 /// field documented there with its default) plus the overlap rule.
 struct GaConfig : GaParams {
   double min_overlap = 0.3;  ///< minimum overlap, fraction of the reference's valid cells
-  double residual_clamp = 0.0;  ///< robust cost: clamp |residual| at this (grey levels; 0: plain MSE)
+  /// Robust cost: squared residuals are clamped at residual_clamp^2 (grey levels; 0 gives the paper's
+  /// plain MSE). Parked cars, kerbs and walls stand above the road and move faster than it on the
+  /// BEV; unclamped, their high contrast pulls KITTI forward estimates up by 30-50 %.
+  double residual_clamp = 25.0;
   /// Throws ConfigError if a value is out of range.
   void check() const;
   /// The POD parameters the operators use, for a reference of `n_cells` valid cells.

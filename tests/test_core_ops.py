@@ -1,0 +1,244 @@
+"""The shared host-device operators against direct numpy references (eq. 7, 9-13, Philox)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from egoga import _core
+
+
+def test_philox_known_answers():
+    # Random123's known-answer vectors for philox4x32-10.
+    assert _core.philox4x32_10(0, 0, 0, 0, 0, 0) == (0x6627E8D5, 0xE169C58D, 0xBC57AC4C, 0x9B00DBD8)
+    f = 0xFFFFFFFF
+    assert _core.philox4x32_10(f, f, f, f, f, f) == (0x408F276D, 0x41C83B0E, 0xA20BC7C6, 0x6D5451FD)
+    pi = (0x243F6A88, 0x85A308D3, 0x13198A2E, 0x03707344, 0xA4093822, 0x299F31D0)
+    assert _core.philox4x32_10(*pi) == (0xD16CFE09, 0x94FDCCEB, 0x5001E420, 0x24126EA1)
+
+
+@pytest.mark.parametrize("a", [0.0, 1e-6, -0.03, 0.2, 1.0, -2.5, 3.1, 10.0, -100.0])
+def test_portable_sincos_matches_libm(a):
+    s, c = _core.portable_sincos(a)
+    assert s == pytest.approx(math.sin(a), abs=2e-14)
+    assert c == pytest.approx(math.cos(a), abs=2e-14)
+
+
+def _two_frame_odometry(rng, mode="project", clamp=0.0, supersample=1):
+    cam = _core.CameraConfig()
+    cam.width, cam.height_px = 160, 90
+    cam.fx = cam.fy = 100.0
+    cam.cx, cam.cy = 80.0, 30.0
+    cam.height, cam.pitch = 1.5, 0.05
+    cfg = _core.OdometryConfig()
+    cfg.camera = cam
+    bev = _core.BevConfig()
+    bev.res, bev.x_min, bev.x_max, bev.y_min, bev.y_max = 0.2, 3.0, 12.0, -4.0, 4.0
+    bev.supersample = supersample
+    bev.mode = getattr(_core.BevMode, mode)
+    cfg.bev = bev
+    cfg.ga.residual_clamp = clamp
+    cfg.device = _core.Device.cpu
+    odo = _core.Odometry(cfg, np.zeros((0, 3), np.float32))
+    # Smooth random images (so bilinear sampling has something to interpolate).
+    imgs = []
+    for _ in range(2):
+        small = rng.uniform(0, 255, (12, 20))
+        big = np.kron(small, np.ones((8, 8)))[:90, :160]
+        imgs.append(np.ascontiguousarray(np.clip(big + rng.normal(0, 10, big.shape), 0, 255).astype(np.uint8)))
+    odo.load_frame(imgs[0], 0)
+    odo.load_frame(imgs[1], 1)
+    return odo, cam, bev
+
+
+def _reference_cost(bev1, bev2, grid, motion, clamp=np.inf):
+    """Eq. 9-10 directly: pull every valid reference cell through the motion, bilinear sample, MSE."""
+    rows, cols = grid["rows"], grid["cols"]
+    res, x_max, y_max = float(grid["res"]), float(grid["x_max"]), float(grid["y_max"])
+    dx, dy, dth = (float(v) for v in motion)
+    r, c = np.divmod(grid["cells"].astype(np.int64), cols)
+    x = x_max - (r + 0.5) * res
+    y = y_max - (c + 0.5) * res
+    # q = R(dth)^T (p - t): the reference point in frame k+1.
+    qx = math.cos(dth) * (x - dx) + math.sin(dth) * (y - dy)
+    qy = -math.sin(dth) * (x - dx) + math.cos(dth) * (y - dy)
+    rs = (x_max - qx) / res - 0.5
+    cs = (y_max - qy) / res - 0.5
+    r0 = np.floor(rs).astype(np.int64)
+    c0 = np.floor(cs).astype(np.int64)
+    ok = (rs >= 0) & (cs >= 0) & (r0 < rows - 1) & (c0 < cols - 1)
+    ok[ok] &= grid["valid4"][r0[ok], c0[ok]] > 0
+    fr, fc = rs - r0, cs - c0
+    r0, c0, fr, fc = r0[ok], c0[ok], fr[ok], fc[ok]
+    b = bev2.astype(np.float64)
+    top = b[r0, c0] + fc * (b[r0, c0 + 1] - b[r0, c0])
+    bot = b[r0 + 1, c0] + fc * (b[r0 + 1, c0 + 1] - b[r0 + 1, c0])
+    v = top + fr * (bot - top)
+    d2 = (bev1[r[ok], c[ok]].astype(np.float64) - v) ** 2
+    d2 = np.minimum(d2, clamp)
+    return d2.mean(), int(ok.sum())
+
+
+@pytest.mark.parametrize("clamp", [0.0, 30.0])
+def test_warp_and_masked_mse_match_numpy(clamp):
+    rng = np.random.default_rng(1)
+    odo, cam, bev = _two_frame_odometry(rng, clamp=clamp)
+    grid = _core.build_bev_map(cam, bev)
+    b1, b2 = odo.bev(0), odo.bev(1)
+    cands = np.column_stack([rng.uniform(-1, 2, 40), rng.uniform(-0.5, 0.5, 40), rng.uniform(-0.1, 0.1, 40)])
+    cands = cands.astype(np.float32)
+    cost, overlap = odo.evaluate(0, 1, cands)
+    for m, c, n in zip(cands, cost, overlap):
+        ref, n_ref = _reference_cost(b1, b2, grid, m, clamp=clamp * clamp if clamp > 0 else np.inf)
+        # Cells exactly on a sampling boundary may fall either side in float32 vs float64: allow a
+        # handful, and 1e-3 relative for float32 interpolation plus the 1/256 fixed-point rounding.
+        assert abs(int(n) - n_ref) <= 3
+        assert c == pytest.approx(ref, rel=2e-3, abs=0.05)
+
+
+def test_identity_motion_on_identical_frames_costs_zero():
+    rng = np.random.default_rng(2)
+    odo, *_ = _two_frame_odometry(rng)
+    cost, overlap = odo.evaluate(0, 0, np.zeros((1, 3), np.float32))
+    assert cost[0] == 0.0
+    # Cells on the edge of the valid region have no valid bilinear neighbourhood: most, not all.
+    assert 0.8 * odo.n_cells < overlap[0] <= odo.n_cells
+
+
+def test_minimum_overlap_rule_rejects_far_candidates():
+    rng = np.random.default_rng(3)
+    odo, *_ = _two_frame_odometry(rng)
+    cost, overlap = odo.evaluate(0, 1, np.array([[50.0, 0, 0], [0.1, 0, 0]], np.float32))
+    assert overlap[0] == 0 and cost[0] == _core.INVALID_COST
+    assert cost[1] < _core.INVALID_COST
+
+
+def test_bev_value_is_tap_mean():
+    rng = np.random.default_rng(4)
+    odo, cam, bev = _two_frame_odometry(rng, supersample=3)
+    grid = _core.build_bev_map(cam, bev)
+    assert grid["taps"] == 9
+    img = np.ascontiguousarray(rng.integers(0, 256, (90, 160)).astype(np.uint8))
+    odo.load_frame(img, 0)
+    b = odo.bev(0)
+    f = img.astype(np.float64)
+
+    def bilinear(u, v):
+        u0 = np.minimum(np.floor(u).astype(int), 158)
+        v0 = np.minimum(np.floor(v).astype(int), 88)
+        fu, fv = u - u0, v - v0
+        top = f[v0, u0] + fu * (f[v0, u0 + 1] - f[v0, u0])
+        bot = f[v0 + 1, u0] + fu * (f[v0 + 1, u0 + 1] - f[v0 + 1, u0])
+        return top + fv * (bot - top)
+
+    ref = np.mean([bilinear(grid["map_u"][t], grid["map_v"][t]) for t in range(9)], axis=0)
+    valid = grid["valid"] > 0
+    np.testing.assert_allclose(b[valid], ref[valid], atol=1e-3)
+    assert np.all(b[~valid] == 0)
+
+
+def test_selection_keeps_best_half_with_stable_ties():
+    cost = [5.0, 1.0, 3.0, 1.0, 9.0, 0.5, 3.0, 7.0]
+    order = _core.selection_order(cost)
+    assert order == [5, 1, 3, 2, 6, 0, 7, 4]
+    best_half = set(order[:4])
+    assert best_half == {5, 1, 3, 2}
+    assert max(cost[i] for i in best_half) <= min(cost[i] for i in set(range(8)) - best_half)
+
+
+def _elite(rng, n=16):
+    return np.column_stack([rng.uniform(0.5, 1.5, n), rng.uniform(-0.1, 0.1, n),
+                            rng.uniform(-0.05, 0.05, n)]).astype(np.float32)
+
+
+def test_crossover_averages_two_distinct_parents():
+    rng = np.random.default_rng(5)
+    cfg = _core.GaConfig()
+    cfg.population, cfg.crossover_rate = 32, 1.0
+    elite = _elite(rng)
+    kids = _core.breed(cfg, elite, 3, 7)
+    pair_means = {}
+    for a in range(16):
+        for b in range(16):
+            if a != b:
+                pair_means[(a, b)] = (elite[a] + elite[b]) * np.float32(0.5)
+    for k in kids:
+        assert any(np.array_equal(k, m) for m in pair_means.values()), k
+
+
+def test_mutation_is_bounded_and_decays():
+    rng = np.random.default_rng(6)
+    cfg = _core.GaConfig()
+    cfg.population, cfg.crossover_rate = 32, 0.0
+    cfg.mutation_sigma = (0.05, 0.02, 0.004)
+    cfg.mutation_decay, cfg.mutation_min_scale = 0.5, 0.1
+    elite = _elite(rng)
+    sigma = np.array(cfg.mutation_sigma, np.float64)
+    for gen, scale in ((1, 1.0), (2, 0.5), (3, 0.25), (10, 0.1)):
+        assert _core.mutation_scale(cfg, gen) == pytest.approx(scale)
+        offsets = []
+        for k in _core.breed(cfg, elite, gen, 11):
+            # The parent is the elite member whose offset lies inside the bound.
+            inside = [np.all(np.abs(k - e) <= sigma * scale * (1 + 1e-5)) for e in elite]
+            assert any(inside), (gen, k)
+            j = int(np.argmax(inside))
+            offsets.append(np.abs(k - elite[j]) / (sigma * scale))
+        # Offsets are uniform in [-1, 1): over 16 children they are not all tiny.
+        assert np.max(offsets) > 0.5
+
+
+def test_seed_population_eq7():
+    rng = np.random.default_rng(7)
+    cfg = _core.GaConfig()
+    cfg.population, cfg.prior_seeds = 32, 4
+    lut = _elite(rng, 10)
+    prior = (1.0, 0.01, 0.002)
+    pop = _core.seed_population(cfg, lut, prior, 5)
+    assert pop.shape == (32, 3)
+    np.testing.assert_array_equal(pop[0], np.float32(prior))  # slot 0: the prior itself
+    sigma = np.array(cfg.seed_sigma) * (1 + 1e-5)
+    assert np.all(np.abs(pop[1:4] - np.float32(prior)) <= sigma)
+    for i in range(4, 32):
+        assert np.all(np.abs(pop[i] - lut[(i - 4) % 10]) <= sigma)
+    # Deterministic in (seed, frame); another frame or seed gives other perturbations.
+    np.testing.assert_array_equal(pop, _core.seed_population(cfg, lut, prior, 5))
+    assert not np.array_equal(pop, _core.seed_population(cfg, lut, prior, 6))
+    cfg.seed = 99
+    assert not np.array_equal(pop, _core.seed_population(cfg, lut, prior, 5))
+
+
+def test_ga_search_recovers_a_known_warp():
+    """The GA finds a motion applied exactly to a BEV (image mode: the image is the BEV)."""
+    rng = np.random.default_rng(8)
+    from scipy.ndimage import gaussian_filter, map_coordinates
+
+    img = gaussian_filter(rng.uniform(0, 255, (180, 240)), 3.0)
+    img = 128 + (img - img.mean()) * (60 / img.std())
+    cam = _core.CameraConfig()
+    cam.width, cam.height_px, cam.fx, cam.fy, cam.cx, cam.cy, cam.height = 240, 180, 200.0, 200.0, 120.0, 90.0, 2.0
+    cfg = _core.OdometryConfig()
+    cfg.camera = cam
+    cfg.bev.mode = _core.BevMode.image
+    cfg.device = _core.Device.cpu
+    cfg.ga.max_iter, cfg.ga.stall_generations = 60, 0
+    # A coarse LUT grid (eq. 6) around zero: the search must refine it to the true motion.
+    g = np.linspace(-1, 1, 4)
+    lut = np.array([(0.2 * a, 0.1 * b, 0.06 * c) for a in g for b in g for c in g], np.float32)
+    odo = _core.Odometry(cfg, lut)
+    res = cam.height / cam.fx  # metres per pixel on the floor
+    true = np.array([0.12, -0.05, 0.03])
+    # Frame k+1 sees floor point p at q = R^T (p - t); render it by pulling from frame k.
+    rr, cc = np.mgrid[0:180, 0:240].astype(float)
+    qx, qy = (cam.cy - rr) * res, (cam.cx - cc) * res  # frame k+1 cell -> vehicle coords in k+1
+    c, s = math.cos(true[2]), math.sin(true[2])
+    px, py = c * qx - s * qy + true[0], s * qx + c * qy + true[1]
+    r_src, c_src = cam.cy - px / res, cam.cx - py / res
+    img2 = map_coordinates(img, [r_src, c_src], order=1, mode="nearest")
+    odo.load_frame(np.ascontiguousarray(img.astype(np.uint8)), 0)
+    odo.load_frame(np.ascontiguousarray(np.clip(img2, 0, 255).astype(np.uint8)), 1)
+    r = odo.search(0, 1, (0.0, 0.0, 0.0), 1)
+    err = np.abs(np.array(r["motion"]) - true)
+    # 1 px = 1 cm here: the GA resolves the warp to a fraction of a pixel and of a milliradian.
+    assert err[0] < 3e-3 and err[1] < 3e-3 and err[2] < 1e-3, (r, true)
