@@ -15,6 +15,7 @@ from typing import Optional
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from egoga.errors import EgogaError
@@ -35,10 +36,11 @@ def _fail_cleanly(fn):
                 warnings.simplefilter("always")
                 result = fn(*args, **kwargs)
             for w in caught:
-                console.print(f"[yellow]warning:[/] {w.message}")
+                console.print(f"[yellow]warning:[/] {escape(str(w.message))}", soft_wrap=True,
+                              highlight=False)
             return result
         except EgogaError as e:
-            console.print(f"[bold red]error:[/] {e}", soft_wrap=True, highlight=False)
+            console.print(f"[bold red]error:[/] {escape(str(e))}", soft_wrap=True, highlight=False)
             raise typer.Exit(code=2) from None
 
     return wrapper
@@ -86,9 +88,9 @@ def run(
                             plot=plot)
     result = pipe.run()
     if result.device_note and cfg["device"] == "auto":
-        console.print(f"[yellow]note:[/] running on the CPU: {result.device_note}")
+        console.print(f"[yellow]note:[/] running on the CPU: {escape(result.device_note)}")
     out_console.print(summary_table(result.summary))
-    out_console.print(f"results in [bold]{out}[/]")
+    out_console.print(f"results in [bold]{escape(str(out))}[/]")
 
 
 def summary_table(s: dict) -> Table:

@@ -112,7 +112,10 @@ def _set_fields(obj, values: dict[str, Any], where: str) -> None:
     for key, value in values.items():
         try:
             setattr(obj, key, value)
-        except (TypeError, ValueError) as e:
+        except (TypeError, RuntimeError):  # nanobind: a multi-line overload list, or std::bad_cast
+            expected = type(getattr(obj, key)).__name__
+            raise ConfigError(f"{where}.{key}: invalid value {value!r} (expected {expected})") from None
+        except ValueError as e:
             raise ConfigError(f"{where}.{key}: invalid value {value!r} ({e})") from None
 
 
@@ -136,6 +139,15 @@ def validate(cfg: dict[str, Any]) -> None:
         v = cfg["camera"][key]
         if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v)):
             raise ConfigError(f"camera.{key} must be a finite number or null, got {v!r}")
+    seed = cfg["lut"]["seed"]
+    if not isinstance(seed, int) or isinstance(seed, bool):
+        raise ConfigError(f"lut.seed must be an integer, got {seed!r}")
+    path = cfg["lut"]["path"]
+    if path is not None and not isinstance(path, str):
+        raise ConfigError(f"lut.path must be a file name or null, got {path!r}")
+    v = cfg["odometry"]["min_texture_std"]
+    if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+        raise ConfigError(f"odometry.min_texture_std must be a finite number >= 0 [grey levels], got {v!r}")
 
 
 def lut_size(cfg: dict[str, Any]) -> int:

@@ -104,10 +104,20 @@ class KittiDataset(Dataset):
         return Frame(image=img, timestamp=float(self.timestamps[index]), path=str(path))
 
     def lut_source(self, T_vehicle_camera: np.ndarray) -> LutSource | None:
-        """Leave-one-sequence-out: motions of every other pose file under ROOT/poses."""
+        """Leave-one-sequence-out: motions of every other pose file under ROOT/poses.
+
+        None (a run without a LUT, with a warning) when ROOT/poses holds no other sequence's poses,
+        as for a tree of one unannotated sequence; a malformed pose file is still an error.
+        """
+        import warnings
+
         from egoga import lut
 
-        files = lut.leave_one_out_sources(self.root / "poses", self.sequence)
+        try:
+            files = lut.leave_one_out_sources(self.root / "poses", self.sequence)
+        except PosesError as e:
+            warnings.warn(f"no motion LUT: {e} (pass --lut FILE to seed the search)", stacklevel=2)
+            return None
         motions, dts, names = [], [], []
         for f in files:
             times = self.root / "times" / f.name

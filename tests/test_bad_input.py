@@ -1,0 +1,292 @@
+"""Bad input: each defect gives a typed error naming the file and the problem; through the CLI one line
+on stderr, exit code 2 and no result file left behind. Bad config values are ConfigErrors naming the key.
+
+The fake KITTI trees are generated (Pillow PNGs of smooth noise), so nothing here needs the KITTI data.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from egoga import config as config_mod
+from egoga.cli import app
+from egoga.datasets import KittiDataset
+from egoga.errors import CalibrationError, ConfigError, DataError, EgogaError, FrameError, PosesError
+from egoga.pipeline import OdometryPipeline
+from PIL import Image
+from typer.testing import CliRunner
+
+N, W, H = 4, 160, 64
+P0 = "P0: 150 0 80 0 0 150 20 0 0 0 1 0\n"  # ground from ~4 m (bottom row) to the horizon (row 20)
+
+
+def _texture(seed: int, w: int = W, h: int = H) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    small = Image.fromarray(rng.integers(0, 256, (h // 4, w // 4), dtype=np.uint8))
+    return np.asarray(small.resize((w, h), Image.BILINEAR))
+
+
+def make_tree(root: Path, n: int = N) -> Path:
+    """ROOT/sequences/00/{image_0/*.png, calib.txt, times.txt}, no poses/ (an unannotated sequence)."""
+    seq = root / "sequences" / "00"
+    (seq / "image_0").mkdir(parents=True)
+    for i in range(n):
+        Image.fromarray(_texture(i)).save(seq / "image_0" / f"{i:06d}.png")
+    (seq / "calib.txt").write_text(P0)
+    (seq / "times.txt").write_text("".join(f"{0.1 * i:.6e}\n" for i in range(n)))
+    return seq
+
+
+def _frame(seq: Path, i: int) -> Path:
+    return seq / "image_0" / f"{i:06d}.png"
+
+
+def _write_poses(root: Path, count: int) -> Path:
+    (root / "poses").mkdir(exist_ok=True)
+    p = root / "poses" / "00.txt"
+    p.write_text("".join(f"1 0 0 0 0 1 0 0 0 0 1 {1.0 * i}\n" for i in range(count)))
+    return p
+
+
+# Each defect: (break the tree, error class, the file at fault relative to the sequence folder or
+# ROOT, a regex the problem must match). "at_run" marks defects found while decoding, after the
+# dataset opened.
+def _corrupt(seq):
+    _frame(seq, 2).write_bytes(b"\x89PNX this is not a png at all" * 8)
+
+
+def _other_size(seq):
+    Image.fromarray(_texture(9, 120, 48)).save(_frame(seq, 2))
+
+
+def _corrupt_first(seq):
+    _frame(seq, 0).write_bytes(b"garbage")
+
+
+def _no_calib(seq):
+    (seq / "calib.txt").unlink()
+
+
+def _p0_11(seq):
+    (seq / "calib.txt").write_text("P0: 150 0 80 0 0 150 20 0 0 0 1\n")
+
+
+def _p0_text(seq):
+    (seq / "calib.txt").write_text("P0: 150 0 80 0 0 fy 20 0 0 0 1 0\n")
+
+
+def _calib_no_colon(seq):
+    (seq / "calib.txt").write_text("P0 150 0 80 0 0 150 20 0 0 0 1 0\n")
+
+
+def _p0_nan(seq):
+    (seq / "calib.txt").write_text("P0: nan 0 80 0 0 150 20 0 0 0 1 0\n")
+
+
+def _p0_zero_fx(seq):
+    (seq / "calib.txt").write_text("P0: 0 0 80 0 0 150 20 0 0 0 1 0\n")
+
+
+def _no_p0(seq):
+    (seq / "calib.txt").write_text("P1: 150 0 80 0 0 150 20 0 0 0 1 0\n")
+
+
+def _short_poses(seq):
+    _write_poses(seq.parents[1], N - 2)
+
+
+def _bad_pose_line(seq):
+    p = _write_poses(seq.parents[1], N)
+    lines = p.read_text().splitlines()
+    lines[2] = "1 0 0 0 0 1 0 0 0 0 1"  # 11 numbers on line 3
+    p.write_text("\n".join(lines) + "\n")
+
+
+def _empty_folder(seq):
+    for p in (seq / "image_0").iterdir():
+        p.unlink()
+
+
+def _short_times(seq):
+    (seq / "times.txt").write_text("0.0\n0.1\n")
+
+
+def _times_not_increasing(seq):
+    (seq / "times.txt").write_text("0.0\n0.1\n0.1\n0.3\n")
+
+
+CALIB = "sequences/00/calib.txt"
+FRAME0 = "sequences/00/image_0/000000.png"
+FRAME2 = "sequences/00/image_0/000002.png"
+DEFECTS = {
+    "corrupt_frame": (_corrupt, FrameError, FRAME2, r"cannot decode image", True),
+    "frame_other_size": (_other_size, FrameError, FRAME2,
+                         r"frame is 120x48 pixels, the sequence's frames are 160x64", True),
+    "corrupt_first_frame": (_corrupt_first, FrameError, FRAME0, r"cannot read image", False),
+    "missing_calib": (_no_calib, CalibrationError, CALIB, r"calibration file not found", False),
+    "p0_11_numbers": (_p0_11, CalibrationError, CALIB, r"P0 must hold 12 numbers.*got 11", False),
+    "p0_not_numeric": (_p0_text, CalibrationError, CALIB, r"line 1: P0 .*not a number", False),
+    "calib_no_colon": (_calib_no_colon, CalibrationError, CALIB, r"line 1: expected 'key: values'", False),
+    "p0_nan": (_p0_nan, CalibrationError, CALIB, r"fx is not finite", False),
+    "p0_zero_fx": (_p0_zero_fx, CalibrationError, CALIB, r"focal lengths must be positive.*fx=0", False),
+    "no_p0": (_no_p0, CalibrationError, CALIB, r"no P0 .* or K .* entry", False),
+    "short_poses": (_short_poses, PosesError, "poses/00.txt", r"holds 2 poses but the sequence has 4 frames",
+                    False),
+    "bad_pose_line": (_bad_pose_line, PosesError, "poses/00.txt", r"line 3: expected 12 numbers, got 11",
+                      False),
+    "empty_image_folder": (_empty_folder, FrameError, "sequences/00/image_0", r"holds no images", False),
+    "short_times": (_short_times, PosesError, "sequences/00/times.txt",
+                    r"holds 2 timestamps but the sequence has 4 frames", False),
+    "times_not_increasing": (_times_not_increasing, PosesError, "sequences/00/times.txt",
+                             r"line 3: timestamp 0.1 is not after the previous one", False),
+}
+
+CPU = {"device": "cpu"}
+
+
+def _run(root: Path, out: Path | None = None):
+    ds = KittiDataset(root=root, sequence="00")
+    return OdometryPipeline(ds, config_mod.load_config(None, CPU), out_dir=out).run()
+
+
+def test_intact_tree_runs(tmp_path):
+    """The control: the generated tree without a defect runs (no poses/: no LUT, a warning)."""
+    make_tree(tmp_path)
+    with pytest.warns(UserWarning, match="no motion LUT"):
+        r = _run(tmp_path, tmp_path / "out")
+    assert r.frames == N and r.poses.shape == (N, 3) and np.all(np.isfinite(r.poses))
+    assert (tmp_path / "out" / "00_poses_kitti.txt").is_file()
+
+
+@pytest.mark.parametrize("name", list(DEFECTS))
+def test_defect_raises_typed_error(tmp_path, name):
+    brk, cls, rel, problem, at_run = DEFECTS[name]
+    seq = make_tree(tmp_path)
+    brk(seq)
+    out = tmp_path / "out"
+    if at_run:  # the tree opens (frame 0 is fine); decoding frame 2 fails mid-run
+        ds = KittiDataset(root=tmp_path, sequence="00")
+        pipe = OdometryPipeline(ds, config_mod.load_config(None, CPU), out_dir=out)
+        with pytest.warns(UserWarning, match="no motion LUT"), pytest.raises(cls) as ei:
+            pipe.run()
+    else:
+        with pytest.raises(cls) as ei:
+            _run(tmp_path, out)
+    e = ei.value
+    assert isinstance(e, DataError) and isinstance(e, EgogaError)
+    assert e.path == str(tmp_path / rel)
+    assert str(e).startswith(str(tmp_path / rel) + ": ")
+    assert re.search(problem, e.problem), e.problem
+    assert not out.exists()  # nothing written, not even the folder
+
+
+def test_frame_deleted_after_open(tmp_path):
+    """A frame listed when the dataset opened but gone when it is decoded: FrameError naming it."""
+    seq = make_tree(tmp_path)
+    ds = KittiDataset(root=tmp_path, sequence="00")
+    _frame(seq, 3).unlink()
+    out = tmp_path / "out"
+    out.mkdir()  # an existing result folder stays as it was
+    pipe = OdometryPipeline(ds, config_mod.load_config(None, CPU), out_dir=out)
+    with pytest.warns(UserWarning), pytest.raises(FrameError, match="frame file not found") as ei:
+        pipe.run()
+    assert ei.value.path == str(_frame(seq, 3))
+    assert list(out.iterdir()) == []
+
+
+@pytest.mark.parametrize("name", list(DEFECTS))
+def test_defect_through_cli(tmp_path, name):
+    brk, _, rel, problem, _ = DEFECTS[name]
+    seq = make_tree(tmp_path)
+    brk(seq)
+    out = tmp_path / "out"
+    out.mkdir()
+    res = CliRunner().invoke(app, ["run", "--dataset", "kitti", "--root", str(tmp_path), "--sequence", "00",
+                                   "--out", str(out), "--device", "cpu", "--no-plot"])
+    assert res.exit_code == 2, res.output
+    assert res.stdout == ""
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1, res.stderr  # one line, no traceback
+    assert lines[0].startswith(f"error: {tmp_path / rel}: ")
+    assert re.search(problem, lines[0])
+    assert list(out.iterdir()) == []  # no result file, no temporary folder
+
+
+def test_intact_tree_through_cli(tmp_path):
+    make_tree(tmp_path)
+    out = tmp_path / "out"
+    res = CliRunner().invoke(app, ["run", "--dataset", "kitti", "--root", str(tmp_path), "--sequence", "00",
+                                   "--out", str(out), "--device", "cpu", "--no-plot"])
+    assert res.exit_code == 0, res.output
+    assert "warning: no motion LUT" in res.stderr
+    assert len((out / "00_poses_kitti.txt").read_text().splitlines()) == N
+
+
+# -- config --------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("overrides, message", [
+    ({"ga": {"population": 48}}, r"ga\.population must be a power of two.*48"),
+    ({"device": "tpu"}, r"device must be one of auto, cpu, cuda, got 'tpu'"),
+    ({"bev": {"res": 0.0}}, r"bev\.res must be finite and positive"),
+    ({"bev": {"res": -0.1}}, r"bev\.res must be finite and positive"),
+    ({"bev": {"res": "fine"}}, r"bev\.res: invalid value 'fine' \(expected float\)"),
+    ({"bev": {"mode": "topdown"}}, r"bev\.mode must be 'project', 'image' or null"),
+    ({"bev": {"x_min": 30.0}}, r"bev\.x_max must be greater than bev\.x_min"),
+    ({"ga": {"population": "many"}}, r"ga\.population: invalid value 'many' \(expected int\)"),
+    ({"ga": {"mutation_sigma": [0.1, 0.1]}}, r"ga\.mutation_sigma: invalid value"),
+    ({"ga": 64}, r"ga must be a table of options"),
+    ({"lut": {"alpha": 13}}, r"lut\.alpha must be an integer in \[0, 12\]"),
+    ({"lut": {"seed": "zero"}}, r"lut\.seed must be an integer"),
+    ({"lut": {"path": 3}}, r"lut\.path must be a file name or null"),
+    ({"camera": {"pitch": float("nan")}}, r"camera\.pitch must be a finite number or null"),
+    ({"odometry": {"min_texture_std": "low"}}, r"odometry\.min_texture_std must be a finite number"),
+    ({"odometry": {"min_texture_std": -1.0}}, r"odometry\.min_texture_std must be a finite number >= 0"),
+    ({"gaa": {}}, r"unknown key 'gaa' \(known: bev, camera, device, ga, lut, odometry\)"),
+    ({"ga": {"pop": 64}}, r"override\.ga: unknown key 'pop'"),
+])
+def test_bad_config_value(overrides, message):
+    with pytest.raises(ConfigError, match=message) as ei:
+        config_mod.load_config(None, overrides)
+    assert isinstance(ei.value, EgogaError)
+    assert "\n" not in str(ei.value)  # the CLI prints it as one line
+
+
+def test_config_file_errors(tmp_path):
+    with pytest.raises(ConfigError, match="config file not found"):
+        config_mod.load_config(tmp_path / "missing.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[ga\npopulation = 64\n")
+    with pytest.raises(ConfigError, match=r"bad\.toml: cannot parse config file"):
+        config_mod.load_config(bad)
+    lst = tmp_path / "list.json"
+    lst.write_text("[1, 2]")
+    with pytest.raises(ConfigError, match="a config file is a table of sections"):
+        config_mod.load_config(lst)
+    unk = tmp_path / "unknown.toml"
+    unk.write_text("[ga]\npopulaton = 64\n")
+    with pytest.raises(ConfigError, match=rf"{unk}\.ga: unknown key 'populaton'"):
+        config_mod.load_config(unk)
+
+
+def test_config_error_through_cli_is_one_intact_line(tmp_path):
+    """The message is printed verbatim: brackets in it are not taken for rich markup."""
+    cfg = tmp_path / "c.json"
+    cfg.write_text(json.dumps({"ga": {"x[/y]": 1}}))
+    out = tmp_path / "out"
+    res = CliRunner().invoke(app, ["run", "-n", "3", "--config", str(cfg), "--out", str(out)])
+    assert res.exit_code == 2
+    lines = res.stderr.strip().splitlines()
+    assert lines == [f"error: {cfg}.ga: unknown key 'x[/y]' (known: " + ", ".join(
+        sorted(config_mod.default_config()["ga"])) + ")"]
+    assert not out.exists()
+
+
+def test_unknown_dataset_through_cli(tmp_path):
+    res = CliRunner().invoke(app, ["run", "--dataset", "euroc", "--out", str(tmp_path / "o")])
+    assert res.exit_code == 2
+    assert res.stderr.strip().splitlines() == [
+        "error: unknown dataset 'euroc'; choose one of folder, kitti, synthetic"]

@@ -1,0 +1,214 @@
+"""Datasets: the registry, the folder and KITTI readers, the synthetic renderer."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from egoga import config as config_mod
+from egoga.datasets import DATASETS, FolderDataset, KittiDataset, SyntheticDataset, open_dataset
+from egoga.datasets.kitti import estimate_pitch
+from egoga.errors import CalibrationError, ConfigError, DataError, PosesError
+from PIL import Image
+
+W, H = 160, 64
+
+
+def _texture(seed: int, w: int = W, h: int = H) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    small = Image.fromarray(rng.integers(0, 256, (h // 4, w // 4), dtype=np.uint8))
+    return np.asarray(small.resize((w, h), Image.BILINEAR))
+
+
+def _folder(tmp_path: Path, n: int = 4, calib: str | None = "K: 150 0 80 0 150 20 0 0 1\n") -> Path:
+    root = tmp_path / "log"
+    root.mkdir()
+    for i in range(n):
+        Image.fromarray(_texture(i)).save(root / f"img_{i:03d}.png")
+    if calib is not None:
+        (root / "calib.txt").write_text(calib)
+    return root
+
+
+# -- registry ------------------------------------------------------------------------------------
+
+def test_registry():
+    assert set(DATASETS) == {"kitti", "folder", "synthetic"}
+    assert DATASETS["kitti"] is KittiDataset and DATASETS["folder"] is FolderDataset
+    ds = open_dataset("synthetic", frames=3)
+    assert isinstance(ds, SyntheticDataset) and len(ds) == 3
+
+
+def test_unknown_dataset_is_a_config_error():
+    with pytest.raises(ConfigError, match="unknown dataset 'euroc'.*folder, kitti, synthetic"):
+        open_dataset("euroc")
+
+
+# -- folder --------------------------------------------------------------------------------------
+
+def test_folder_with_k_and_options(tmp_path):
+    root = _folder(tmp_path, calib="# a user's camera\nK: 150 0 80.5 0 151 20.25 0 0 1\n"
+                                   "camera_height: 0.8\npitch: 0.05\nroll: -0.01\nbev_mode: image\n"
+                                   "floor_res: 0.002\n")
+    ds = open_dataset("folder", root=root)
+    assert ds.name == "folder" and ds.sequence == "log" and len(ds) == 4
+    c = ds.camera
+    assert (c.width, c.height_px) == (W, H)
+    assert (c.fx, c.fy, c.cx, c.cy) == (150, 151, 80.5, 20.25)
+    assert (c.height, c.pitch, c.roll, c.bev_mode, c.floor_res) == (0.8, 0.05, -0.01, "image", 0.002)
+    # no times.txt: index / fps, default 10 Hz
+    np.testing.assert_allclose(ds.timestamps, [0.0, 0.1, 0.2, 0.3])
+    f = ds[2]
+    assert f.image.dtype == np.uint8 and f.image.shape == (H, W)
+    assert np.array_equal(f.image, _texture(2))  # lossless PNG, frames in name order
+    assert f.path.endswith("img_002.png") and f.timestamp == pytest.approx(0.2)
+    assert ds.gt_T_world_cam is None
+
+
+def test_folder_defaults_fps_and_max_frames(tmp_path):
+    root = _folder(tmp_path, n=5)
+    ds = FolderDataset(root=root, fps=4.0, max_frames=3)
+    assert len(ds) == 3 and len(ds.files) == 3
+    np.testing.assert_allclose(ds.timestamps, [0.0, 0.25, 0.5])
+    c = ds.camera
+    assert (c.height, c.pitch, c.roll, c.bev_mode) == (1.65, 0.0, 0.0, "project")  # documented defaults
+
+
+def test_folder_times_and_poses(tmp_path):
+    root = _folder(tmp_path, n=3)
+    (root / "times.txt").write_text("10.0\n10.05\n10.2\n10.3\n")  # longer than the folder: first n used
+    (root / "poses.txt").write_text("".join(f"1 0 0 0 0 1 0 0 0 0 1 {0.5 * i}\n" for i in range(3)))
+    ds = FolderDataset(root=root)
+    np.testing.assert_allclose(ds.timestamps, [10.0, 10.05, 10.2])
+    assert ds.gt_T_world_cam.shape == (3, 3, 4)
+    np.testing.assert_allclose(ds.gt_T_world_cam[:, 2, 3], [0.0, 0.5, 1.0])
+
+
+def test_folder_colour_frames_become_grey(tmp_path):
+    root = _folder(tmp_path, n=2)
+    rgb = np.zeros((H, W, 3), np.uint8)
+    rgb[..., 1] = 200  # pure green: ITU-R 601 luma 0.587 * 200 = 117
+    Image.fromarray(rgb).save(root / "img_001.png")
+    img = FolderDataset(root=root)[1].image
+    assert img.shape == (H, W) and img.dtype == np.uint8
+    assert abs(int(img[0, 0]) - 117) <= 1  # PIL's integer luma rounds
+
+
+def test_folder_bad_bev_mode(tmp_path):
+    root = _folder(tmp_path, calib="K: 150 0 80 0 150 20 0 0 1\nbev_mode: topdown\n")
+    with pytest.raises(CalibrationError, match="bev_mode") as ei:
+        FolderDataset(root=root)
+    assert ei.value.path == str(root / "calib.txt")
+
+
+def test_folder_needs_root():
+    with pytest.raises(ConfigError, match="--root"):
+        open_dataset("folder")
+
+
+def test_folder_calib_elsewhere(tmp_path):
+    root = _folder(tmp_path, calib=None)
+    other = tmp_path / "cam.txt"
+    other.write_text("P0: 200 0 79 0 0 200 30 0 0 0 1 0\n")
+    ds = FolderDataset(root=root, calib=other)
+    assert (ds.camera.fx, ds.camera.cx, ds.camera.cy) == (200, 79, 30)
+
+
+# -- KITTI ---------------------------------------------------------------------------------------
+
+@pytest.mark.kitti
+def test_kitti_06_subset(kitti_root):
+    ds = KittiDataset(root=kitti_root, sequence="06")
+    assert ds.name == "kitti" and ds.sequence == "06"
+    assert len(ds) == 51  # the shared subset holds the first 51 frames
+    c = ds.camera
+    assert (c.width, c.height_px) == (1226, 370)
+    assert c.fx == pytest.approx(707.0912) and c.cy == pytest.approx(183.1104)
+    assert c.height == pytest.approx(1.65)
+    # pitch from the other sequences' poses (never 06's own): ~1.1 deg down on KITTI
+    assert 0.018 <= c.pitch <= 0.020
+    assert c.pitch == estimate_pitch(kitti_root / "poses", "06")
+    assert ds.gt_T_world_cam.shape == (51, 3, 4)  # the first 51 of 06's 1101 poses
+    np.testing.assert_allclose(ds.gt_T_world_cam[0], np.eye(4)[:3], atol=1e-6)
+    assert ds.timestamps.shape == (51,) and np.all(np.diff(ds.timestamps) > 0)
+    f = ds[50]
+    assert f.image.shape == (370, 1226) and f.image.dtype == np.uint8
+    assert f.path.endswith("000050.png")
+    assert f.image.std() > 10  # a real, textured road scene
+
+
+@pytest.mark.kitti
+def test_kitti_max_frames_and_lut_source(kitti_root):
+    ds = KittiDataset(root=kitti_root, sequence="06", max_frames=7, pitch=0.0)
+    assert len(ds) == 7 and ds.gt_T_world_cam.shape == (7, 3, 4) and ds.camera.pitch == 0.0
+    src = ds.lut_source(config_mod.T_vehicle_camera(ds.camera))
+    assert src is not None and len(src.motions) == len(src.dt) > 1000
+    assert src.sources and not any(s.endswith("06.txt") for s in src.sources)  # leave-one-out
+    assert np.median(src.motions[:, 0]) > 0.5  # forward driving at ~10 m/s, 10 Hz
+
+
+def test_kitti_needs_root_and_sequence(tmp_path):
+    with pytest.raises(ConfigError, match="--root"):
+        KittiDataset(sequence="00")
+    with pytest.raises(ConfigError, match="--sequence"):
+        KittiDataset(root=tmp_path)
+    with pytest.raises(DataError, match="sequence folder not found") as ei:
+        KittiDataset(root=tmp_path, sequence="05")
+    assert ei.value.path == str(tmp_path / "sequences" / "05")
+
+
+def _kitti_tree(tmp_path: Path, n: int = 3) -> Path:
+    seq = tmp_path / "sequences" / "00"
+    (seq / "image_0").mkdir(parents=True)
+    for i in range(n):
+        Image.fromarray(_texture(i)).save(seq / "image_0" / f"{i:06d}.png")
+    (seq / "calib.txt").write_text("P0: 150 0 80 0 0 150 20 0 0 0 1 0\nP1: 150 0 80 -50 0 150 20 0 0 0 1 0\n")
+    return seq
+
+
+def test_kitti_without_poses(tmp_path):
+    """An unannotated tree (no poses/): no ground truth, 10 Hz times, pitch 0, and no LUT (warned)."""
+    _kitti_tree(tmp_path)
+    ds = KittiDataset(root=tmp_path, sequence="00")
+    assert len(ds) == 3 and ds.gt_T_world_cam is None
+    assert ds.camera.pitch == 0.0 and (ds.camera.fx, ds.camera.cx) == (150, 80)
+    np.testing.assert_allclose(ds.timestamps, [0.0, 0.1, 0.2])
+    with pytest.warns(UserWarning, match="no motion LUT"):
+        assert ds.lut_source(config_mod.T_vehicle_camera(ds.camera)) is None
+
+
+def test_kitti_bad_other_pose_file_is_still_an_error(tmp_path):
+    _kitti_tree(tmp_path)
+    (tmp_path / "poses").mkdir()
+    (tmp_path / "poses" / "01.txt").write_text("1 0 0 0 0 1 0 0 0 0 1\n")  # 11 numbers
+    ds = KittiDataset(root=tmp_path, sequence="00", pitch=0.0)
+    with pytest.raises(PosesError, match="expected 12 numbers") as ei:
+        ds.lut_source(config_mod.T_vehicle_camera(ds.camera))
+    assert ei.value.path == str(tmp_path / "poses" / "01.txt")
+
+
+# -- synthetic -----------------------------------------------------------------------------------
+
+def test_synthetic_is_deterministic():
+    a, b = SyntheticDataset(frames=3), SyntheticDataset(frames=3)
+    assert np.array_equal(a[1].image, b[1].image)
+    assert not np.array_equal(a[1].image, SyntheticDataset(frames=3, seed=1)[1].image)
+    assert not np.array_equal(a[0].image, a[1].image)  # the camera moves
+    np.testing.assert_allclose(a.timestamps, [0.0, 0.1, 0.2])
+    assert a.gt_vehicle_poses.shape == (3, 3) and np.array_equal(a.gt_vehicle_poses[0], [0, 0, 0])
+    assert np.all((a.motions[:, 0] > 0.4) & (a.motions[:, 0] < 1.4))  # 4-14 m/s at 10 Hz
+
+
+def test_synthetic_options():
+    ds = SyntheticDataset(frames=10, max_frames=4, black_frames=[2])
+    assert len(ds) == 4
+    assert not ds[2].image.any() and ds[1].image.std() > 10
+    with pytest.raises(IndexError):
+        ds[4]
+    with pytest.raises(ConfigError, match="no --root"):
+        SyntheticDataset(root="/data")
+    with pytest.raises(ConfigError, match="at least 2 frames"):
+        SyntheticDataset(frames=1)
+    src = ds.lut_source(np.eye(4))
+    assert f"synthetic seed {ds.seed}" not in src.sources and len(src.sources) == 8

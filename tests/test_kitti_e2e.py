@@ -1,0 +1,169 @@
+"""KITTI sequence 06 (the shared 51-frame subset) end to end through the ``egoga`` command line.
+
+Skipped when ../shared/data/kitti (or $EGOGA_KITTI_ROOT) is absent.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from egoga import config as config_mod
+from egoga import formats, trajectory
+from egoga.cli import app
+from egoga.datasets.base import CameraSpec
+from typer.testing import CliRunner
+
+pytestmark = pytest.mark.kitti
+
+N = 51  # frames of the shared 06 subset
+
+
+@pytest.fixture(scope="module")
+def run06(kitti_root, tmp_path_factory):
+    out = tmp_path_factory.mktemp("kitti06") / "out"
+    res = CliRunner().invoke(app, ["run", "--dataset", "kitti", "--root", str(kitti_root), "--sequence", "06",
+                                   "--out", str(out), "--no-plot", "--device", "cpu"])
+    assert res.exit_code == 0, res.output
+    return out, res
+
+
+def test_exit_and_files(run06):
+    out, res = run06
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["06_frames.csv", "06_poses.csv", "06_poses_kitti.txt", "06_poses_tum.txt", "config.json",
+                     "summary.json"]  # and no leftover temporary folder
+    assert "pairs/s" in res.stdout
+
+
+def test_kitti_file(run06):
+    out, _ = run06
+    lines = (out / "06_poses_kitti.txt").read_text().splitlines()
+    assert len(lines) == N  # one line per input frame
+    rows = np.array([[float(v) for v in line.split()] for line in lines])
+    assert rows.shape == (N, 12) and np.all(np.isfinite(rows))
+    T = formats.read_kitti_poses(out / "06_poses_kitti.txt")
+    assert T.shape == (N, 3, 4)
+    assert np.array_equal(T[0], np.eye(4)[:3])  # exactly identity, as KITTI files require
+    # every pose is a rotation (orthonormal to rounding of a few float ops)
+    R = T[:, :, :3]
+    np.testing.assert_allclose(R @ np.swapaxes(R, 1, 2), np.broadcast_to(np.eye(3), (N, 3, 3)), atol=1e-12)
+
+
+def test_tum_and_csv_match_kitti(run06):
+    out, _ = run06
+    T = formats.read_kitti_poses(out / "06_poses_kitti.txt")
+    tum_lines = (out / "06_poses_tum.txt").read_text().splitlines()
+    assert len(tum_lines) == N and all(len(line.split()) == 8 for line in tum_lines)
+    t_tum, T_tum = formats.read_tum(out / "06_poses_tum.txt")
+    # quaternion <-> matrix round trip: a few ulps of 1
+    np.testing.assert_allclose(T_tum, T, atol=1e-12)
+
+    assert (out / "06_poses.csv").read_text().splitlines()[0] == "frame,timestamp,x,y,yaw"
+    frames, t_csv, poses = formats.read_csv(out / "06_poses.csv")
+    assert len(frames) == N and list(frames) == list(range(N))
+    assert np.array_equal(t_csv, t_tum)
+    # the vehicle poses converted back through the run's mounting equal the CSV's
+    cfg = json.loads((out / "config.json").read_text())
+    cam = CameraSpec(**cfg["resolved_camera"])
+    T_vc = config_mod.T_vehicle_camera(cam)
+    np.testing.assert_allclose(trajectory.kitti_to_vehicle_poses(T, T_vc), poses, atol=1e-9)
+
+
+def test_timestamps_are_the_sequence_times(run06, kitti_root):
+    out, _ = run06
+    t_ref = formats.read_times(kitti_root / "sequences" / "06" / "times.txt")[:N]
+    _, t_csv, _ = formats.read_csv(out / "06_poses.csv")
+    assert np.array_equal(t_csv, t_ref)
+
+
+def test_config_feeds_back(run06):
+    out, _ = run06
+    cfg = config_mod.load_config(out / "config.json")
+    written = json.loads((out / "config.json").read_text())
+    assert written["device"] == "cpu"
+    assert cfg["device"] == "cpu"
+    # the dataset's calibration became explicit camera values
+    assert cfg["camera"]["height"] == pytest.approx(1.65)
+    assert 0.015 < cfg["camera"]["pitch"] < 0.022
+    assert cfg["bev"]["mode"] == "project"
+    assert cfg["ga"] == written["ga"] and cfg["bev"] == written["bev"]
+
+
+def test_config_rerun_reproduces_poses(run06, kitti_root, tmp_path):
+    """--config with the written config.json (pitch now explicit) reproduces the run exactly.
+
+    The estimator is causal, so the first 6 frames of a rerun equal the first 6 poses of the full run.
+    """
+    out, _ = run06
+    out2 = tmp_path / "again"
+    res = CliRunner().invoke(app, ["run", "--dataset", "kitti", "--root", str(kitti_root), "--sequence", "06",
+                                   "-n", "6", "--config", str(out / "config.json"), "--out", str(out2),
+                                   "--no-plot"])
+    assert res.exit_code == 0, res.output
+    _, _, p_full = formats.read_csv(out / "06_poses.csv")
+    _, _, p_again = formats.read_csv(out2 / "06_poses.csv")
+    assert len(p_again) == 6
+    assert np.array_equal(p_again, p_full[:6])
+
+
+def test_summary(run06):
+    out, _ = run06
+    s = json.loads((out / "summary.json").read_text())
+    assert s["frames"] == N and s["pairs"] == N - 1
+    assert s["seconds"] > 0 and s["pairs_per_s"] > 0
+    assert s["device"] == "cpu"
+    assert s["lut_size"] == 64 and len(s["lut_sources"]) >= 1
+    assert not any(src.endswith("06.txt") for src in s["lut_sources"])  # leave-one-out
+    e = s["per_frame_error"]
+    assert e["frames"] == N - 1
+    # 06 moves ~1.2 m/frame; today the forward error is ~0.10 m mean. 0.25 m is 2.5x that and still
+    # far below a gross failure (e.g. 0.6 m error for a 1.8 m/frame estimate).
+    assert e["dx_mean_abs_m"] < 0.25
+    assert e["dy_mean_abs_m"] < 0.1  # today 0.01 m
+    assert e["dtheta_mean_abs_deg"] < 0.5  # today 0.09 deg
+    k = s["kitti"]
+    assert s["path_length_m"] == pytest.approx(60, abs=5)
+    assert k["lengths"] == [10, 20, 30, 40, 50]  # short segments: the subset is ~60 m long
+    assert k["segments"] > 0
+    assert math.isfinite(k["t_err_pct"]) and 0 < k["t_err_pct"] < 20  # today 3.6 %
+    assert math.isfinite(k["r_err_deg_per_100m"]) and k["r_err_deg_per_100m"] > 0
+    a = s["ate"]
+    assert 0 < a["rmse_m"] < 3.0  # today 0.38 m over 60 m
+    assert a["path_length_m"] == pytest.approx(s["path_length_m"])
+
+
+def test_frames_csv(run06):
+    out, _ = run06
+    lines = (out / "06_frames.csv").read_text().splitlines()
+    header = lines[0].split(",")
+    assert header[:5] == ["frame", "timestamp", "dx", "dy", "dtheta"] and "flags" in header
+    assert len(lines) == N + 1
+    assert lines[1].split(",")[header.index("flags")] == "first"
+
+
+def test_lut_build_and_use(kitti_root, tmp_path):
+    lut_path = tmp_path / "x.csv"
+    runner = CliRunner()
+    res = runner.invoke(app, ["lut", "build", "--root", str(kitti_root), "--exclude", "06", "--alpha", "4",
+                              "--out", str(lut_path)])
+    assert res.exit_code == 0, res.output
+    from egoga.lut import load_lut
+
+    table = load_lut(lut_path)
+    assert len(table) == 16 and table.alpha == 4
+    assert not any(src.endswith("06.txt") for src in table.source)
+    assert np.all(np.isfinite(table.motions))
+    assert np.all(table.motions[:, 0] >= -0.5)  # KITTI drives forward: no representative backs up
+
+    out = tmp_path / "out"
+    res = runner.invoke(app, ["run", "--dataset", "kitti", "--root", str(kitti_root), "--sequence", "06",
+                              "-n", "6", "--lut", str(lut_path), "--out", str(out), "--no-plot",
+                              "--device", "cpu"])
+    assert res.exit_code == 0, res.output
+    s = json.loads((out / "summary.json").read_text())
+    assert s["lut_size"] == 16 and s["frames"] == 6
+    assert json.loads((out / "config.json").read_text())["lut"]["path"] == str(lut_path)
+    assert len((out / "06_poses_kitti.txt").read_text().splitlines()) == 6

@@ -1,0 +1,154 @@
+"""OdometryPipeline: the textureless fallback, the files it writes and their round trips, all-or-nothing
+output. Runs on the synthetic sequence (no data needed), CPU backend."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from egoga import config as config_mod
+from egoga import formats, trajectory
+from egoga.datasets import SyntheticDataset
+from egoga.errors import DataError
+from egoga.pipeline import OdometryPipeline
+from PIL import Image
+
+FRAMES = 8
+BLACK = 4  # frame 4 is all black: pairs 3->4 and 4->5 (records 4 and 5) have nothing to register
+
+
+@pytest.fixture(scope="module")
+def black_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("black") / "out"
+    ds = SyntheticDataset(frames=FRAMES, black_frames=[BLACK])
+    pipe = OdometryPipeline(ds, config_mod.load_config(None, {"device": "cpu"}), out_dir=out)
+    return ds, pipe, pipe.run(), out
+
+
+def test_textureless_frame_falls_back_to_the_prior(black_run):
+    ds, _, r, _ = black_run
+    assert r.frames == FRAMES and r.poses.shape == (FRAMES, 3) and np.all(np.isfinite(r.poses))
+    assert [f["frame"] for f in r.per_frame] == list(range(FRAMES))
+    flags = [f["flags"] for f in r.per_frame]
+    assert flags[0] == ["first"]
+    for k in (BLACK, BLACK + 1):
+        assert "textureless" in flags[k] and "fallback" in flags[k], flags
+    assert all(flags[k] == [] for k in range(1, FRAMES) if k not in (BLACK, BLACK + 1)), flags
+    assert r.per_frame[BLACK]["texture_std"] == 0.0
+    # the fallback is the constant-velocity prior: the last good motion (record 3), exactly
+    good = r.motions[BLACK - 2]  # record 3 = motion 3 -> pair index 2
+    np.testing.assert_array_equal(r.motions[BLACK - 1], good)
+    np.testing.assert_array_equal(r.motions[BLACK], good)
+    assert np.isnan(r.per_frame[BLACK]["cost"]) and r.per_frame[BLACK]["evaluations"] == 0
+    s = r.summary["flagged_pairs"]
+    assert s == {"textureless": 2, "no_overlap": 0, "fallback": 2}
+    # the prior is close to the truth (speed changes slowly), and the search recovers after the black
+    # frame: every registered pair within one 0.1 m BEV cell and 0.22 deg (see test_synthetic.py)
+    err = np.abs(r.motions - ds.motions)
+    registered = [k for k in range(FRAMES - 1) if k not in (BLACK - 1, BLACK)]
+    assert err[registered, :2].max() < 0.1 and np.degrees(err[registered, 2]).max() < 0.22
+    assert err[:, 0].max() < 0.1  # the constant-velocity guess: speed changes < 1 m/s over 0.2 s
+    # the pose chain goes on through the fallback pairs
+    np.testing.assert_allclose(trajectory.compose_motions(r.motions), r.poses, atol=1e-6)
+
+
+def test_frames_csv_carries_the_flags(black_run):
+    _, _, r, out = black_run
+    lines = (out / f"{r.sequence}_frames.csv").read_text().splitlines()
+    header = lines[0].split(",")
+    rows = [dict(zip(header, line.split(","))) for line in lines[1:]]
+    assert len(rows) == FRAMES
+    assert [int(row["frame"]) for row in rows] == list(range(FRAMES))
+    assert rows[0]["flags"] == "first"
+    for k in (BLACK, BLACK + 1):
+        assert set(rows[k]["flags"].split("|")) == {"textureless", "fallback"}
+    assert all(rows[k]["flags"] == "" for k in (1, 2, 3, 6, 7))
+    for k in range(FRAMES):  # numbers written with repr: exact
+        assert float(rows[k]["dx"]) == r.per_frame[k]["dx"]
+    # ground truth is written beside the estimate (none for frame 0)
+    assert rows[0]["gt_dx"] == ""
+    gt_dx = trajectory.relative_motions(r.gt_poses)[:, 0]
+    np.testing.assert_allclose([float(row["gt_dx"]) for row in rows[1:]], gt_dx, atol=1e-12)
+
+
+def test_output_files_round_trip(black_run):
+    _, pipe, r, out = black_run
+    seq = r.sequence
+    expected = [f"{seq}_frames.csv", f"{seq}_poses.csv", f"{seq}_poses_kitti.txt", f"{seq}_poses_tum.txt",
+                "config.json", "summary.json"]
+    assert sorted(r.files) == sorted(p.name for p in out.iterdir()) == sorted(expected)
+    assert r.out_dir == out
+
+    # KITTI: one line of 12 numbers per input frame, the first the identity, exactly what was estimated
+    kitti_lines = (out / f"{seq}_poses_kitti.txt").read_text().splitlines()
+    assert len(kitti_lines) == FRAMES and all(len(line.split()) == 12 for line in kitti_lines)
+    T = formats.read_kitti_poses(out / f"{seq}_poses_kitti.txt")
+    assert np.array_equal(T[0], np.eye(4)[:3])
+    assert np.array_equal(T, r.T_cam0_cam)  # repr round trip
+
+    # TUM: same timestamps and poses (quaternion <-> matrix: a few ulps)
+    t_tum, T_tum = formats.read_tum(out / f"{seq}_poses_tum.txt")
+    assert np.array_equal(t_tum, r.timestamps)
+    np.testing.assert_allclose(T_tum, T, atol=1e-12)
+
+    # CSV: the vehicle poses, exactly
+    frames, t_csv, poses = formats.read_csv(out / f"{seq}_poses.csv")
+    assert list(frames) == list(range(FRAMES)) and np.array_equal(t_csv, r.timestamps)
+    assert np.array_equal(poses, r.poses)
+
+    # the camera poses converted back through the run's mounting give the CSV's vehicle poses
+    # (a pitched mounting: conjugation by T_vehicle_camera and back, rounding ~1e-15 per op)
+    T_vc = config_mod.T_vehicle_camera(pipe.camera)
+    assert pipe.camera.pitch == pytest.approx(0.02)  # the synthetic camera is pitched: a real test
+    np.testing.assert_allclose(trajectory.kitti_to_vehicle_poses(T, T_vc), poses, atol=1e-9)
+    np.testing.assert_allclose(trajectory.kitti_to_vehicle_poses(T_tum, T_vc), poses, atol=1e-9)
+
+
+def test_summary_and_config_files(black_run):
+    _, _, r, out = black_run
+    s = json.loads((out / "summary.json").read_text())
+    assert s == json.loads(json.dumps(r.summary))
+    assert s["frames"] == FRAMES and s["pairs"] == FRAMES - 1 and s["device"] == "cpu"
+    assert s["seconds"] > 0 and s["pairs_per_s"] > 0
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["resolved_camera"]["width"] == 620 and cfg["camera"]["pitch"] == pytest.approx(0.02)
+    back = config_mod.load_config(out / "config.json")  # the resolved config feeds back
+    assert back["device"] == "cpu" and back["camera"] == cfg["camera"] and back["ga"] == cfg["ga"]
+
+
+def test_no_out_dir_writes_nothing(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    r = OdometryPipeline(SyntheticDataset(frames=2), config_mod.load_config(None, {"device": "cpu"})).run()
+    assert r.out_dir is None and r.files == [] and r.frames == 2
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_failed_write_leaves_nothing_behind(tmp_path, monkeypatch):
+    """A failure while writing (here the CSV writer, after the KITTI and TUM files) leaves the result
+    folder as it was: earlier results with the same names untouched, no new file, no temporary folder."""
+    out = tmp_path / "out"
+    out.mkdir()
+    ds = SyntheticDataset(frames=3)
+    old = out / f"{ds.sequence}_poses_kitti.txt"
+    old.write_text("an earlier run\n")
+
+    def broken(path, *a, **k):
+        raise DataError(path, "disk full")
+
+    monkeypatch.setattr(formats, "write_csv", broken)
+    pipe = OdometryPipeline(ds, config_mod.load_config(None, {"device": "cpu"}), out_dir=out)
+    with pytest.raises(DataError, match="disk full"):
+        pipe.run()
+    assert sorted(p.name for p in out.iterdir()) == [old.name]
+    assert old.read_text() == "an earlier run\n"
+
+
+def test_plot_written(tmp_path):
+    out = tmp_path / "out"
+    ds = SyntheticDataset(frames=3)
+    r = OdometryPipeline(ds, config_mod.load_config(None, {"device": "cpu"}), out_dir=out, plot=True).run()
+    png = out / f"{ds.sequence}_trajectory.png"
+    assert png.name in r.files
+    with Image.open(png) as im:
+        assert im.format == "PNG" and im.width > 100 and im.height > 100
