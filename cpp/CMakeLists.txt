@@ -1,5 +1,7 @@
 # The egoga C++17 core: no Python in here. Usable on its own (add_subdirectory or install).
 cmake_minimum_required(VERSION 3.18)
+project(egoga_core_standalone LANGUAGES CXX)
+option(EGOGA_WITH_CUDA "Build the CUDA backend when a CUDA toolkit is found" ON)
 
 if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
   set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)

@@ -14,15 +14,16 @@
 
 namespace egoga {
 
-FrameStats finish_stats(const StatsAccum& a) {
-  FrameStats s;
-  if (a.n == 0) return s;
-  const double n = static_cast<double>(a.n);
-  const double m = static_cast<double>(a.s1) / n;
-  const double var = static_cast<double>(a.s2) / n - m * m;
-  s.mean = m / 16.0;
-  s.stddev = std::sqrt(std::max(var, 0.0)) / 16.0;
-  return s;
+StepResult Backend::process(const ImageView& image, int slot, int ref_slot, double ref_std, const Motion& prior,
+                            std::uint32_t frame, double min_texture_std) {
+  StepResult r;
+  r.stats = load_frame(image, slot);
+  if (ref_slot < 0) return r;
+  r.textureless = r.stats.stddev < min_texture_std || ref_std < min_texture_std;
+  if (r.textureless) return r;
+  r.search = search(ref_slot, slot, prior, frame);
+  r.searched = true;
+  return r;
 }
 
 std::vector<int> selection_order(const std::vector<double>& cost) {

@@ -25,9 +25,9 @@ bool finite_nonneg(float v) { return std::isfinite(v) && v >= 0.0f; }
 }  // namespace
 
 void GaConfig::check() const {
-  if (population < 4 || population > 4096 || (population & (population - 1)) != 0) {
+  if (population < 4 || population > 1024 || (population & (population - 1)) != 0) {
     std::ostringstream s;
-    s << "ga.population must be a power of two in [4, 4096] (2^alpha), got " << population;
+    s << "ga.population must be a power of two in [4, 1024] (2^alpha), got " << population;
     fail(s.str());
   }
   if (max_iter < 0 || max_iter > 100000) fail("ga.max_iter must be in [0, 100000]");
@@ -95,34 +95,33 @@ FrameResult Odometry::register_frame(const ImageView& image, double timestamp) {
   r.index = frames_;
   r.timestamp = timestamp;
   const int slot = (frames_ == 0) ? 0 : 1 - cur_slot_;
-  const FrameStats stats = backend_->load_frame(image, slot);
-  r.texture_std = stats.stddev;
+  // Constant-velocity prior, rescaled when the frame interval changes (dropped frames).
+  Motion prior = prior_;
+  const double dt = timestamp - last_timestamp_;
+  if (frames_ > 0 && last_dt_ > 0.0 && dt > 0.0) {
+    const double k = dt / last_dt_;
+    if (k > 0.2 && k < 5.0) {
+      prior.dx = static_cast<float>(prior.dx * k);
+      prior.dy = static_cast<float>(prior.dy * k);
+      prior.dtheta = static_cast<float>(prior.dtheta * k);
+    }
+  }
+  const StepResult step = backend_->process(image, slot, frames_ == 0 ? -1 : cur_slot_, last_std_, prior,
+                                            static_cast<std::uint32_t>(frames_), config_.min_texture_std);
+  r.texture_std = step.stats.stddev;
   if (frames_ == 0) {
     r.flags = kFlagFirstFrame;
-    if (stats.stddev < config_.min_texture_std) r.flags |= kFlagTextureless;
+    if (step.stats.stddev < config_.min_texture_std) r.flags |= kFlagTextureless;
     r.pose = pose_;
   } else {
-    // Constant-velocity prior, rescaled when the frame interval changes (dropped frames).
-    Motion prior = prior_;
-    const double dt = timestamp - last_timestamp_;
-    if (last_dt_ > 0.0 && dt > 0.0) {
-      const double k = dt / last_dt_;
-      if (k > 0.2 && k < 5.0) {
-        prior.dx = static_cast<float>(prior.dx * k);
-        prior.dy = static_cast<float>(prior.dy * k);
-        prior.dtheta = static_cast<float>(prior.dtheta * k);
-      }
-    }
-    const bool textureless = stats.stddev < config_.min_texture_std || last_std_ < config_.min_texture_std;
-    SearchResult s;
-    if (!textureless) s = backend_->search(cur_slot_, slot, prior, static_cast<std::uint32_t>(frames_));
+    const SearchResult& s = step.search;
     r.generations = s.generations;
     r.evaluations = s.evaluations;
-    if (textureless) {
-      r.flags |= kFlagTextureless | kFlagFallback;
+    if (step.textureless) {
+      r.flags |= kFlagTextureless | kFlagFallback;  // fall back on the constant-velocity motion
       r.motion = prior;
       r.cost = kInvalidCost;
-    } else if (s.cost >= kInvalidCost) {
+    } else if (!step.searched || s.cost >= kInvalidCost) {
       r.flags |= kFlagNoOverlap | kFlagFallback;
       r.motion = prior;
       r.cost = kInvalidCost;
@@ -137,7 +136,7 @@ FrameResult Odometry::register_frame(const ImageView& image, double timestamp) {
     last_dt_ = dt;
   }
   last_timestamp_ = timestamp;
-  last_std_ = stats.stddev;
+  last_std_ = step.stats.stddev;
   cur_slot_ = slot;
   frames_ += 1;
   return r;

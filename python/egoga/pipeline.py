@@ -12,6 +12,7 @@ import os
 import shutil
 import tempfile
 import time
+import warnings
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -106,7 +107,10 @@ class OdometryPipeline:
         if self.lut is None:
             self.lut = self.build_lut()
         lut = np.zeros((0, 3), np.float32) if self.lut is None else np.ascontiguousarray(self.lut.motions, np.float32)
-        return _core.Odometry(core_cfg, lut)
+        odo = _core.Odometry(core_cfg, lut)
+        if odo.device_note and self.config["device"] == "auto":
+            warnings.warn(f"device='auto' runs on the CPU: {odo.device_note}", RuntimeWarning, stacklevel=2)
+        return odo
 
     # -- run ---------------------------------------------------------------------------------
     def run(self) -> RunResult:

@@ -2,6 +2,7 @@
 /// The compute-backend interface: BEV resampling of each frame and the GA search of each pair.
 /// The CPU implementation always exists; the CUDA one is compiled when the toolkit is found.
 
+#include <cmath>
 #include <cstdint>
 #include <memory>
 #include <string>
@@ -12,6 +13,8 @@
 #include "egoga/types.hpp"
 
 namespace egoga {
+
+using std::sqrt;
 
 /// Which backend to use: `kAuto` picks CUDA when a device is usable, else the CPU.
 enum class Device : int { kAuto = 0, kCpu = 1, kCuda = 2 };
@@ -49,8 +52,26 @@ EGOGA_HD void accumulate_stat(float v, StatsAccum* a) {
   a->n += 1u;
 }
 
-/// Mean and standard deviation of an accumulator.
-FrameStats finish_stats(const StatsAccum& a);
+/// Mean and standard deviation of an accumulator (shared: the CUDA kernel takes the same
+/// textureless decision as the host).
+EGOGA_HD FrameStats finish_stats(const StatsAccum& a) {
+  FrameStats s;
+  if (a.n == 0) return s;
+  const double n = static_cast<double>(a.n);
+  const double m = static_cast<double>(a.s1) / n;
+  const double var = static_cast<double>(a.s2) / n - m * m;
+  s.mean = m / 16.0;
+  s.stddev = sqrt(var > 0.0 ? var : 0.0) / 16.0;
+  return s;
+}
+
+/// Outcome of one odometry step of a backend (Backend::process).
+struct StepResult {
+  FrameStats stats;          ///< texture statistics of the new frame's BEV
+  bool textureless = false;  ///< the new or the reference frame is below min_texture_std
+  bool searched = false;     ///< a search ran (a reference existed and both frames had texture)
+  SearchResult search;       ///< its outcome when searched
+};
 
 /// A compute backend. It holds two BEV slots (the previous and the current frame) and the
 /// search state; an Odometry owns one.
@@ -71,6 +92,12 @@ class Backend {
                                        std::vector<std::uint32_t>* overlap) = 0;
   /// A copy of BEV slot `slot` (row-major, grid.rows x grid.cols, 0 in invalid cells).
   virtual std::vector<float> bev(int slot) const = 0;
+  /// One odometry step: resample `image` into `slot`; when `ref_slot` >= 0 and both this frame and
+  /// the reference (texture std `ref_std`) reach `min_texture_std`, search the motion from the
+  /// reference to it. The base version calls load_frame and search; the CUDA backend fuses them
+  /// into one stream sequence with a single host synchronisation.
+  virtual StepResult process(const ImageView& image, int slot, int ref_slot, double ref_std, const Motion& prior,
+                             std::uint32_t frame, double min_texture_std);
 };
 
 /// Eq. 11 selection order of a population: indices sorted by (cost, position), best first. The

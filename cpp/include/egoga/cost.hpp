@@ -50,12 +50,18 @@ EGOGA_HD void portable_sincos(double a, double* s, double* c) {
   if (x > kPi) x -= kTwoPi;
   if (x < -kPi) x += kTwoPi;
   const double x2 = x * x;
-  // Horner form: sin = x (1 - x2/(2*3) (1 - x2/(4*5) (...))), cos = 1 - x2/(1*2) (1 - ...).
+  // Horner form: sin = x (1 - x2/(2*3) (1 - x2/(4*5) (...))), cos = 1 - x2/(1*2) (1 - ...). The
+  // reciprocals are exact compile-time constants once unrolled; host and device round alike.
   double sn = 1.0;
   double cs = 1.0;
+#if defined(__CUDACC__)
+#pragma unroll
+#endif
   for (int n = 13; n >= 1; --n) {
-    sn = 1.0 - x2 / static_cast<double>((2 * n) * (2 * n + 1)) * sn;
-    cs = 1.0 - x2 / static_cast<double>((2 * n - 1) * (2 * n)) * cs;
+    const double inv_s = 1.0 / static_cast<double>((2 * n) * (2 * n + 1));
+    const double inv_c = 1.0 / static_cast<double>((2 * n - 1) * (2 * n));
+    sn = 1.0 - (x2 * inv_s) * sn;
+    cs = 1.0 - (x2 * inv_c) * cs;
   }
   *s = x * sn;
   *c = cs;
@@ -136,24 +142,29 @@ EGOGA_HD float bev_cell_value(const std::uint8_t* img, int stride, int width, in
   return sum * (1.0f / static_cast<float>(taps));
 }
 
-/// Eq. 10 for one reference cell: adds its squared difference to `acc` when the warped sample
-/// falls in the valid part of BEV k+1.
-EGOGA_HD void accumulate_cell(const float* ref, const float* cur, const std::uint8_t* valid4,
-                              const BevGrid& g, const WarpCoeffs& w, float clamp_sq, int cell, CostAccum* acc) {
-  const int r = cell / g.cols;
-  const int c = cell - r * g.cols;
-  const float fr = static_cast<float>(r);
-  const float fc = static_cast<float>(c);
+/// Eq. 9-10 for one reference sample: reference value `ref_value` at cell (fr, fc) (row and column
+/// as floats), warped by `w` into BEV k+1; adds its squared difference to `acc` when the warped
+/// sample falls in the valid part of BEV k+1. The innermost step of both backends.
+EGOGA_HD void accumulate_sample(float ref_value, float fr, float fc, const float* cur, const std::uint8_t* valid4,
+                                const BevGrid& g, const WarpCoeffs& w, float clamp_sq, CostAccum* acc) {
   const float rs = (w.r0 + w.ct * fr) + w.st * fc;
   const float cs = (w.c0 - w.st * fr) + w.ct * fc;
   float v;
   if (!sample_bev(cur, valid4, g.rows, g.cols, rs, cs, &v)) return;
-  const float d = ref[cell] - v;
+  const float d = ref_value - v;
   const float d2 = d * d;
   const float q = ((d2 < clamp_sq) ? d2 : clamp_sq) * kCostScale;
   // Round to nearest (ties away: the same in both builds) into the integer accumulator.
   acc->sse += static_cast<std::uint64_t>(q + 0.5f);
   acc->count += 1u;
+}
+
+/// Eq. 10 for reference cell index `cell` of BEV k (row-major).
+EGOGA_HD void accumulate_cell(const float* ref, const float* cur, const std::uint8_t* valid4,
+                              const BevGrid& g, const WarpCoeffs& w, float clamp_sq, int cell, CostAccum* acc) {
+  const int r = cell / g.cols;
+  const int c = cell - r * g.cols;
+  accumulate_sample(ref[cell], static_cast<float>(r), static_cast<float>(c), cur, valid4, g, w, clamp_sq, acc);
 }
 
 /// Eq. 10 over a strided slice of the reference cell list: cells[begin], cells[begin+step], ...

@@ -15,7 +15,7 @@ namespace egoga {
 
 /// Numeric parameters of one search, as the operators see them (a POD copy of GaConfig).
 struct GaParams {
-  int population = 64;          ///< 2^alpha candidates
+  int population = 64;          ///< 2^alpha candidates (4..1024)
   int max_iter = 40;            ///< eq. 14: MAX_iter generations after the seed
   double cost_threshold = 0.0;  ///< eq. 14: stop when the best MSE is below this
   int stall_generations = 8;    ///< stop after this many generations without improvement

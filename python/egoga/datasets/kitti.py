@@ -16,6 +16,17 @@ KITTI_CAMERA_HEIGHT = 1.65
 KITTI_DT = 0.1
 
 
+def _full_times(root: Path, poses_file: Path) -> Path | None:
+    """The timestamps of a whole pose file: ROOT/times/NN.txt, else ROOT/sequences/NN/times.txt when it
+    covers every pose (a sequence folder holding only the first frames has a shorter one)."""
+    from egoga.formats import read_kitti_poses, read_times
+
+    for cand in (root / "times" / poses_file.name, root / "sequences" / poses_file.stem / "times.txt"):
+        if cand.is_file() and len(read_times(cand)) == len(read_kitti_poses(poses_file)):
+            return cand
+    return None
+
+
 def estimate_pitch(poses_dir: Path, sequence: str, min_step: float = 0.5) -> float:
     """Mounting pitch of the camera relative to the road, from the *other* sequences' ground truth.
 
@@ -120,10 +131,7 @@ class KittiDataset(Dataset):
             return None
         motions, dts, names = [], [], []
         for f in files:
-            times = self.root / "times" / f.name
-            if not times.is_file():
-                times = self.root / "sequences" / f.stem / "times.txt"
-            m, dt = lut.motions_from_kitti(f, times if times.is_file() else None, T_vehicle_camera)
+            m, dt = lut.motions_from_kitti(f, _full_times(self.root, f), T_vehicle_camera)
             motions.append(m)
             dts.append(dt)
             names.append(str(f))

@@ -1,0 +1,105 @@
+"""Throughput and latency of the estimator on a real sequence, CPU and CUDA in one run.
+
+Frames are decoded into host memory first; the timed region is `register_frame` (frame in host
+memory -> pose), one call per frame, over the whole sequence, repeated. Reports per device:
+pairs/s (steady state), per-pair latency (median, p99), candidate evaluations/s and BEV cell
+samples/s, plus the work per pair (cells x candidates x generations).
+
+    python benchmarks/bench_throughput.py --root ../shared/data/kitti --sequence 07 --out bench.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import egoga
+from egoga import config as config_mod
+from egoga.datasets import open_dataset
+from egoga.pipeline import OdometryPipeline
+
+
+def bench_device(pipe: OdometryPipeline, frames: list, device: str, passes: int) -> dict:
+    pipe.config = config_mod.merge(pipe.config, {"device": device})
+    odo = pipe.make_odometry()
+    # Warm-up: one short pass (allocations, module load, clocks).
+    for img, t in frames[: min(10, len(frames))]:
+        odo.register_frame(img, t)
+    lat, evals, gens = [], 0, []
+    t_total = 0.0
+    for _ in range(passes):
+        odo.reset()
+        t0 = time.perf_counter()
+        for k, (img, t) in enumerate(frames):
+            a = time.perf_counter()
+            r = odo.register_frame(img, t)
+            b = time.perf_counter()
+            if k > 0:
+                lat.append(b - a)
+                evals += r.evaluations
+                gens.append(r.generations)
+        t_total += time.perf_counter() - t0
+    pairs = passes * (len(frames) - 1)
+    n_cells = odo.n_cells
+    lat_ms = np.array(lat) * 1e3
+    return {
+        "device": odo.device,
+        "pairs": pairs,
+        "seconds": t_total,
+        "pairs_per_s": pairs / t_total,
+        "latency_ms_median": float(np.median(lat_ms)),
+        "latency_ms_p99": float(np.percentile(lat_ms, 99)),
+        "latency_ms_min": float(lat_ms.min()),
+        "evaluations_per_pair": evals / pairs,
+        "generations_per_pair": float(statistics.mean(gens)),
+        "candidate_evaluations_per_s": evals / t_total,
+        "cell_samples_per_s": evals * n_cells / t_total,
+        "reference_cells": n_cells,
+    }
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--dataset", default="kitti")
+    ap.add_argument("--root", default=None)
+    ap.add_argument("--sequence", default="07")
+    ap.add_argument("--devices", default="cpu,cuda")
+    ap.add_argument("--passes", type=int, default=3, help="passes over the sequence per device")
+    ap.add_argument("--cpu-passes", type=int, default=1)
+    ap.add_argument("--max-frames", type=int, default=None)
+    ap.add_argument("--config", default=None)
+    ap.add_argument("--out", default=None, help="write the results as JSON here")
+    args = ap.parse_args(argv)
+
+    ds = open_dataset(args.dataset, root=args.root, sequence=args.sequence, max_frames=args.max_frames)
+    cfg = config_mod.load_config(args.config)
+    pipe = OdometryPipeline(ds, cfg)
+    frames = [(ds[i].image, ds[i].timestamp) for i in range(len(ds))]
+    results = {"sequence": ds.sequence, "frames": len(frames), "image": [ds.camera.width, ds.camera.height_px],
+               "config": cfg, "host": platform.node(), "python": sys.version.split()[0],
+               "egoga": egoga.__version__, "date": time.strftime("%Y-%m-%d"), "runs": []}
+    for dev in [d.strip() for d in args.devices.split(",") if d.strip()]:
+        if dev == "cuda" and not egoga.has_cuda():
+            print(f"skip {dev}: no usable CUDA device", file=sys.stderr)
+            continue
+        passes = args.cpu_passes if dev == "cpu" else args.passes
+        r = bench_device(pipe, frames, dev, passes)
+        results["runs"].append(r)
+        print(f"{r['device']:>32s}  {r['pairs_per_s']:9.1f} pairs/s  latency median {r['latency_ms_median']:.3f} ms"
+              f"  p99 {r['latency_ms_p99']:.3f} ms  {r['candidate_evaluations_per_s']:.3e} cand/s"
+              f"  {r['cell_samples_per_s']:.3e} samples/s  ({r['evaluations_per_pair']:.0f} cand/pair,"
+              f" {r['generations_per_pair']:.1f} gen/pair, {r['reference_cells']} cells)")
+    if args.out:
+        Path(args.out).write_text(json.dumps(results, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

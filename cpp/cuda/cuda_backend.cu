@@ -1,0 +1,609 @@
+// CUDA backend: the whole GA search of a frame pair in one cooperative kernel, on the same
+// host-device operators (egoga/cost.hpp, egoga/ga_ops.hpp) as the CPU backend.
+//
+// Layout of one search (one launch, no host round trip per generation):
+//   every block keeps its own copy of the population in shared memory; in each generation the
+//   blocks split the reference cells, each warp accumulates whole candidates over its block's
+//   cells, and adds its integer partial sums to a global accumulator (atomics on integers are
+//   order-independent, so the costs are bit-identical to the CPU's). After one grid-wide barrier
+//   every block reads the same sums, sorts and breeds the same population (same Philox draws),
+//   and takes the same stopping decision: no second barrier, no host in the loop.
+
+#include <cooperative_groups.h>
+#include <cuda_runtime.h>
+
+#include <algorithm>
+#include <cstring>
+#include <memory>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include "egoga/backend.hpp"
+#include "egoga/cost.hpp"
+#include "egoga/errors.hpp"
+#include "egoga/ga_ops.hpp"
+
+namespace cg = cooperative_groups;
+
+namespace egoga {
+
+namespace {
+
+constexpr int kThreads = 256;
+constexpr int kWarps = kThreads / 32;
+constexpr int kMaxPopulation = 1024;
+
+void check(cudaError_t e, const char* what) {
+  if (e != cudaSuccess) {
+    std::ostringstream s;
+    s << "CUDA error in " << what << ": " << cudaGetErrorName(e) << ": " << cudaGetErrorString(e);
+    throw BackendError(s.str());
+  }
+}
+
+#define EGOGA_CK(call) check((call), #call)
+
+/// Device-side copy of the BEV map.
+struct DeviceMap {
+  const float* map_u;
+  const float* map_v;
+  const std::uint8_t* valid;
+  const std::uint8_t* valid4;
+  const std::int32_t* cells;
+  int n;        // grid cells
+  int n_cells;  // valid (reference) cells
+  int taps;
+  BevGrid grid;
+  int img_w;
+  int img_h;
+};
+
+/// Result of one search, written by block 0.
+struct DeviceResult {
+  Motion motion;
+  double cost;
+  std::uint32_t count;
+  int generations;
+  unsigned long long evaluations;
+};
+
+/// Integer accumulator in global memory (one per candidate and buffer).
+struct DeviceAccum {
+  unsigned long long sse;
+  unsigned long long count;
+};
+
+__device__ void warp_sum(unsigned long long* a, unsigned long long* b) {
+  for (int o = 16; o > 0; o >>= 1) {
+    *a += __shfl_down_sync(0xffffffffu, *a, o);
+    *b += __shfl_down_sync(0xffffffffu, *b, o);
+  }
+}
+
+// BEV of one frame (the image-to-BEV resampling, bev_cell_value) plus its texture statistics.
+__global__ void bev_kernel(const std::uint8_t* img, int stride, DeviceMap m, float* out, StatsAccum* stats) {
+  StatsAccum local;
+  for (int i = blockIdx.x * blockDim.x + threadIdx.x; i < m.n; i += gridDim.x * blockDim.x) {
+    float v = 0.0f;
+    if (m.valid[i]) {
+      v = bev_cell_value(img, stride, m.img_w, m.img_h, m.map_u, m.map_v, m.n, m.taps, i);
+      accumulate_stat(v, &local);
+    }
+    out[i] = v;
+  }
+  unsigned long long s1 = local.s1, s2 = local.s2, n = local.n;
+  for (int o = 16; o > 0; o >>= 1) {
+    s1 += __shfl_down_sync(0xffffffffu, s1, o);
+    s2 += __shfl_down_sync(0xffffffffu, s2, o);
+    n += __shfl_down_sync(0xffffffffu, n, o);
+  }
+  if ((threadIdx.x & 31) == 0) {
+    atomicAdd(reinterpret_cast<unsigned long long*>(&stats->s1), s1);
+    atomicAdd(reinterpret_cast<unsigned long long*>(&stats->s2), s2);
+    atomicAdd(reinterpret_cast<unsigned long long*>(&stats->n), n);
+  }
+}
+
+/// Shared-memory state of one block: its copy of the population and its slice of the reference.
+struct BlockPop {
+  Motion* pop;
+  Motion* tmp_pop;
+  double* cost;
+  double* tmp_cost;
+  std::uint32_t* count;
+  std::uint32_t* tmp_count;
+  int* order;
+  WarpCoeffs* coeffs;
+  float* ref_value;  // reference BEV value of each cell of the slice
+  float* ref_r;      // its row, as float
+  float* ref_c;      // its column, as float
+};
+
+/// Dynamic shared memory of the GA kernel for population P and a slice of `slice` cells.
+std::size_t ga_smem_bytes(int P, int slice) {
+  return static_cast<std::size_t>(P) * (2 * sizeof(double) + 2 * sizeof(Motion) + 2 * sizeof(std::uint32_t) +
+                                        sizeof(int) + sizeof(WarpCoeffs)) +
+         static_cast<std::size_t>(slice) * 3 * sizeof(float);
+}
+
+// Eq. 11: sort the population by (cost, position) with a bitonic network (P is a power of two).
+__device__ void block_sort(BlockPop s, int P) {
+  double* key = s.tmp_cost;
+  int* idx = s.order;
+  for (int i = threadIdx.x; i < P; i += blockDim.x) {
+    key[i] = s.cost[i];
+    idx[i] = i;
+  }
+  __syncthreads();
+  for (int k = 2; k <= P; k <<= 1) {
+    for (int j = k >> 1; j > 0; j >>= 1) {
+      for (int i = threadIdx.x; i < P; i += blockDim.x) {
+        const int l = i ^ j;
+        if (l > i) {
+          const bool ascending = (i & k) == 0;
+          const bool l_first = ranks_before(key[l], idx[l], key[i], idx[i]);
+          if (l_first == ascending) {
+            const double tk = key[i];
+            key[i] = key[l];
+            key[l] = tk;
+            const int ti = idx[i];
+            idx[i] = idx[l];
+            idx[l] = ti;
+          }
+        }
+      }
+      __syncthreads();
+    }
+  }
+  for (int i = threadIdx.x; i < P; i += blockDim.x) {
+    s.tmp_pop[i] = s.pop[idx[i]];
+    s.tmp_count[i] = s.count[idx[i]];
+  }
+  __syncthreads();
+  for (int i = threadIdx.x; i < P; i += blockDim.x) {
+    s.pop[i] = s.tmp_pop[i];
+    s.count[i] = s.tmp_count[i];
+    s.cost[i] = key[i];
+  }
+  __syncthreads();
+}
+
+// Eq. 8-10 for candidates [first, last) over this block's slice of the reference cells: each warp
+// takes whole candidates and adds its integer partial sums to acc[e].
+__device__ void evaluate_slice(const BlockPop& s, int first, int last, int slice, const float* cur,
+                               const DeviceMap& m, float clamp_sq, DeviceAccum* acc) {
+  const int warp = threadIdx.x >> 5;
+  const int lane = threadIdx.x & 31;
+  for (int e = first + warp; e < last; e += kWarps) {
+    const WarpCoeffs w = s.coeffs[e];
+    CostAccum a;
+    for (int k = lane; k < slice; k += 32)
+      accumulate_sample(s.ref_value[k], s.ref_r[k], s.ref_c[k], cur, m.valid4, m.grid, w, clamp_sq, &a);
+    unsigned long long sse = a.sse, cnt = a.count;
+    warp_sum(&sse, &cnt);
+    if (lane == 0 && cnt > 0) {
+      atomicAdd(&acc[e].sse, sse);
+      atomicAdd(&acc[e].count, cnt);
+    }
+  }
+}
+
+/// Per-search inputs of the GA kernel.
+struct SearchArgs {
+  GaParams p;
+  const Motion* lut;
+  int lut_size;
+  Motion prior;
+  std::uint32_t frame;
+  const float* ref;
+  const float* cur;
+  const StatsAccum* cur_stats;  // texture statistics of the new frame (textureless test)
+  double ref_std;               // texture std of the reference frame
+  double min_texture_std;
+  int has_ref;                  // 0 for the first frame: nothing to search
+};
+
+// One odometry step's search (eq. 7-14) in one cooperative launch: grid.sync() is the only barrier
+// per generation. Writes result->generations = -1 when no search ran (first or textureless frame).
+__global__ void __launch_bounds__(kThreads) ga_kernel(DeviceMap m, SearchArgs a, DeviceAccum* accum /* [3][P] */,
+                                                      DeviceResult* result) {
+  cg::grid_group grid = cg::this_grid();
+  extern __shared__ __align__(16) unsigned char smem[];
+  const GaParams& p = a.p;
+  const int P = p.population;
+  const int half = P / 2;
+  const int per_block = (m.n_cells + gridDim.x - 1) / gridDim.x;
+  const int cell_begin = min(m.n_cells, static_cast<int>(blockIdx.x) * per_block);
+  const int slice = min(m.n_cells, cell_begin + per_block) - cell_begin;
+  BlockPop s;
+  s.cost = reinterpret_cast<double*>(smem);
+  s.tmp_cost = s.cost + P;
+  s.coeffs = reinterpret_cast<WarpCoeffs*>(s.tmp_cost + P);
+  s.pop = reinterpret_cast<Motion*>(s.coeffs + P);
+  s.tmp_pop = s.pop + P;
+  s.count = reinterpret_cast<std::uint32_t*>(s.tmp_pop + P);
+  s.tmp_count = s.count + P;
+  s.order = reinterpret_cast<int*>(s.tmp_count + P);
+  s.ref_value = reinterpret_cast<float*>(s.order + P);
+  s.ref_r = s.ref_value + per_block;
+  s.ref_c = s.ref_r + per_block;
+  __shared__ int stop_flag;
+  __shared__ GaProgress prog;
+
+  // Textureless frames are not searched (the host falls back on the prior): the same decision in
+  // every block, from the same integer statistics.
+  if (threadIdx.x == 0) {
+    const FrameStats st = finish_stats(*a.cur_stats);
+    stop_flag = (!a.has_ref || st.stddev < a.min_texture_std || a.ref_std < a.min_texture_std) ? 1 : 0;
+  }
+  __syncthreads();
+  if (stop_flag) {
+    if (blockIdx.x == 0 && threadIdx.x == 0) result->generations = -1;
+    return;
+  }
+  // This block's slice of the reference: values and cell coordinates, once per search.
+  for (int k = threadIdx.x; k < slice; k += blockDim.x) {
+    const int cell = m.cells[cell_begin + k];
+    const int r = cell / m.grid.cols;
+    s.ref_value[k] = a.ref[cell];
+    s.ref_r[k] = static_cast<float>(r);
+    s.ref_c[k] = static_cast<float>(cell - r * m.grid.cols);
+  }
+  // Eq. 7: every block seeds the same population.
+  for (int i = threadIdx.x; i < P; i += blockDim.x) {
+    s.pop[i] = seed_candidate(i, p, a.lut, a.lut_size, a.prior, a.frame);
+    s.cost[i] = kInvalidCost;
+    s.count[i] = 0u;
+    s.coeffs[i] = warp_coeffs(m.grid, s.pop[i]);  // eq. 9 coefficients, once per candidate
+  }
+  if (threadIdx.x == 0) prog = GaProgress();
+  __syncthreads();
+
+  int generation = 0;
+  int first = 0;  // candidates [first, P) are evaluated this generation
+  for (;;) {
+    DeviceAccum* acc = accum + static_cast<std::size_t>(generation % 3) * P;
+    if (blockIdx.x == 0) {
+      // Zero the buffer of the next generation (nobody reads it any more: see the file comment).
+      DeviceAccum* next = accum + static_cast<std::size_t>((generation + 1) % 3) * P;
+      for (int i = threadIdx.x; i < P; i += blockDim.x) next[i] = DeviceAccum{0ull, 0ull};
+    }
+    evaluate_slice(s, first, P, slice, a.cur, m, p.clamp_sq, acc);
+    grid.sync();
+    for (int i = first + threadIdx.x; i < P; i += blockDim.x) {
+      CostAccum c;
+      // L2 reads (__ldcg): other blocks' atomics are not in this SM's L1.
+      c.sse = __ldcg(&acc[i].sse);
+      c.count = static_cast<std::uint32_t>(__ldcg(&acc[i].count));
+      s.cost[i] = finish_cost(c, p.min_count);
+      s.count[i] = c.count;
+    }
+    __syncthreads();
+    block_sort(s, P);
+    if (threadIdx.x == 0) {
+      prog.generation = generation;
+      stop_flag = ga_update(&prog, s.cost[0], p) ? 1 : 0;  // eq. 14
+    }
+    __syncthreads();
+    if (stop_flag) break;
+    generation += 1;
+    // Eq. 12-13: refill the worse half from the sorted elite half.
+    for (int slot = half + threadIdx.x; slot < P; slot += blockDim.x) {
+      const Motion child = make_child(slot, generation, p, s.pop, half, a.frame);
+      s.tmp_pop[slot] = child;
+      s.coeffs[slot] = warp_coeffs(m.grid, child);
+    }
+    __syncthreads();
+    for (int slot = half + threadIdx.x; slot < P; slot += blockDim.x) s.pop[slot] = s.tmp_pop[slot];
+    __syncthreads();
+    first = half;
+  }
+  if (blockIdx.x == 0 && threadIdx.x == 0) {
+    result->motion = s.pop[0];
+    result->cost = s.cost[0];
+    result->count = s.count[0];
+    result->generations = generation;
+    result->evaluations = static_cast<unsigned long long>(P) + static_cast<unsigned long long>(generation) * (P - half);
+  }
+}
+
+// Eq. 8-10 for explicit candidates (diagnostics): one block per candidate.
+__global__ void evaluate_kernel(DeviceMap m, float clamp_sq, const Motion* cands, int n, const float* ref,
+                                const float* cur, DeviceAccum* out) {
+  const int e = blockIdx.x;
+  if (e >= n) return;
+  const WarpCoeffs w = warp_coeffs(m.grid, cands[e]);
+  const CostAccum a = cost_range(ref, cur, m.valid4, m.grid, w, clamp_sq, m.cells, threadIdx.x, m.n_cells, blockDim.x);
+  unsigned long long sse = a.sse, cnt = a.count;
+  warp_sum(&sse, &cnt);
+  if ((threadIdx.x & 31) == 0) {
+    atomicAdd(&out[e].sse, sse);
+    atomicAdd(&out[e].count, cnt);
+  }
+}
+
+template <typename T>
+struct DeviceBuffer {
+  T* ptr = nullptr;
+  std::size_t size = 0;
+  void resize(std::size_t n, const char* what) {
+    if (n == size) return;
+    release();
+    if (n > 0) check(cudaMalloc(reinterpret_cast<void**>(&ptr), n * sizeof(T)), what);
+    size = n;
+  }
+  void upload(const T* src, std::size_t n, cudaStream_t st, const char* what) {
+    resize(n, what);
+    if (n > 0) check(cudaMemcpyAsync(ptr, src, n * sizeof(T), cudaMemcpyHostToDevice, st), what);
+  }
+  void release() {
+    if (ptr) cudaFree(ptr);
+    ptr = nullptr;
+    size = 0;
+  }
+  ~DeviceBuffer() { release(); }
+};
+
+template <typename T>
+struct PinnedBuffer {
+  T* ptr = nullptr;
+  std::size_t size = 0;
+  void resize(std::size_t n, const char* what) {
+    if (n <= size) return;
+    release();
+    check(cudaMallocHost(reinterpret_cast<void**>(&ptr), n * sizeof(T)), what);
+    size = n;
+  }
+  void release() {
+    if (ptr) cudaFreeHost(ptr);
+    ptr = nullptr;
+    size = 0;
+  }
+  ~PinnedBuffer() { release(); }
+};
+
+class CudaBackend final : public Backend {
+ public:
+  CudaBackend() {
+    EGOGA_CK(cudaGetDevice(&device_));
+    cudaDeviceProp prop;
+    EGOGA_CK(cudaGetDeviceProperties(&prop, device_));
+    name_ = std::string("cuda:") + prop.name;
+    sm_count_ = prop.multiProcessorCount;
+    if (!prop.cooperativeLaunch) throw BackendError("CUDA device " + std::string(prop.name) + " lacks cooperative launch");
+    EGOGA_CK(cudaStreamCreateWithFlags(&stream_, cudaStreamNonBlocking));
+  }
+  ~CudaBackend() override {
+    if (stream_) cudaStreamDestroy(stream_);
+  }
+
+  std::string name() const override { return name_; }
+
+  void configure(const BevMap& map, const GaParams& params, const std::vector<Motion>& lut) override {
+    if (params.population > kMaxPopulation)
+      throw BackendError("the CUDA backend supports populations up to 1024 candidates");
+    map_ = map;
+    params_ = params;
+    const std::size_t n = static_cast<std::size_t>(map.grid.rows) * map.grid.cols;
+    map_u_.upload(map.map_u.data(), map.map_u.size(), stream_, "upload BEV map");
+    map_v_.upload(map.map_v.data(), map.map_v.size(), stream_, "upload BEV map");
+    valid_.upload(map.valid.data(), map.valid.size(), stream_, "upload BEV mask");
+    valid4_.upload(map.valid4.data(), map.valid4.size(), stream_, "upload BEV mask");
+    cells_.upload(map.cells.data(), map.cells.size(), stream_, "upload BEV cells");
+    lut_.upload(lut.data(), lut.size(), stream_, "upload LUT");
+    lut_size_ = static_cast<int>(lut.size());
+    bev_.resize(2 * n, "allocate BEVs");
+    EGOGA_CK(cudaMemsetAsync(bev_.ptr, 0, 2 * n * sizeof(float), stream_));
+    accum_.resize(3 * static_cast<std::size_t>(params.population), "allocate accumulators");
+    EGOGA_CK(cudaMemsetAsync(accum_.ptr, 0, accum_.size * sizeof(DeviceAccum), stream_));
+    stats_.resize(2, "allocate statistics");
+    EGOGA_CK(cudaMemsetAsync(stats_.ptr, 0, 2 * sizeof(StatsAccum), stream_));
+    result_.resize(1, "allocate result");
+    h_stats_.resize(1, "pinned statistics");
+    h_result_.resize(1, "pinned result");
+    img_.resize(static_cast<std::size_t>(map.image_width) * map.image_height, "allocate frame");
+    h_img_.resize(static_cast<std::size_t>(map.image_width) * map.image_height, "pinned frame");
+    dm_.map_u = map_u_.ptr;
+    dm_.map_v = map_v_.ptr;
+    dm_.valid = valid_.ptr;
+    dm_.valid4 = valid4_.ptr;
+    dm_.cells = cells_.ptr;
+    dm_.n = static_cast<int>(n);
+    dm_.n_cells = static_cast<int>(map.cells.size());
+    dm_.taps = map.taps;
+    dm_.grid = map.grid;
+    dm_.img_w = map.image_width;
+    dm_.img_h = map.image_height;
+    // One block per multiprocessor: each generation is latency-bound (one grid barrier), and the
+    // fewer the blocks the cheaper the barrier; each block holds ~n_cells / SMs reference cells.
+    blocks_ = std::max(1, std::min(sm_count_, (dm_.n_cells + 31) / 32));
+    const int slice = (dm_.n_cells + blocks_ - 1) / blocks_;
+    smem_bytes_ = ga_smem_bytes(params.population, slice);
+    EGOGA_CK(cudaFuncSetAttribute(ga_kernel, cudaFuncAttributeMaxDynamicSharedMemorySize,
+                                  static_cast<int>(smem_bytes_)));
+    int per_sm = 0;
+    EGOGA_CK(cudaOccupancyMaxActiveBlocksPerMultiprocessor(&per_sm, ga_kernel, kThreads, smem_bytes_));
+    if (per_sm < 1) throw BackendError("the GA kernel does not fit on this CUDA device");
+    EGOGA_CK(cudaStreamSynchronize(stream_));
+  }
+
+  FrameStats load_frame(const ImageView& image, int slot) override {
+    enqueue_frame(image, slot);
+    EGOGA_CK(cudaMemcpyAsync(h_stats_.ptr, stats_.ptr + slot, sizeof(StatsAccum), cudaMemcpyDeviceToHost, stream_));
+    EGOGA_CK(cudaStreamSynchronize(stream_));
+    return finish_stats(*h_stats_.ptr);
+  }
+
+  SearchResult search(int ref_slot, int cur_slot, const Motion& prior, std::uint32_t frame) override {
+    check_slot(ref_slot);
+    check_slot(cur_slot);
+    enqueue_search(ref_slot, cur_slot, 0.0, prior, frame, -1.0, true);
+    EGOGA_CK(cudaMemcpyAsync(h_result_.ptr, result_.ptr, sizeof(DeviceResult), cudaMemcpyDeviceToHost, stream_));
+    EGOGA_CK(cudaStreamSynchronize(stream_));
+    return to_search_result(*h_result_.ptr);
+  }
+
+  // The fused step: upload + BEV + textureless test + search, one synchronisation.
+  StepResult process(const ImageView& image, int slot, int ref_slot, double ref_std, const Motion& prior,
+                     std::uint32_t frame, double min_texture_std) override {
+    enqueue_frame(image, slot);
+    const bool has_ref = ref_slot >= 0;
+    if (has_ref) {
+      check_slot(ref_slot);
+      enqueue_search(ref_slot, slot, ref_std, prior, frame, min_texture_std, true);
+      EGOGA_CK(cudaMemcpyAsync(h_result_.ptr, result_.ptr, sizeof(DeviceResult), cudaMemcpyDeviceToHost, stream_));
+    }
+    EGOGA_CK(cudaMemcpyAsync(h_stats_.ptr, stats_.ptr + slot, sizeof(StatsAccum), cudaMemcpyDeviceToHost, stream_));
+    EGOGA_CK(cudaStreamSynchronize(stream_));
+    StepResult r;
+    r.stats = finish_stats(*h_stats_.ptr);
+    if (!has_ref) return r;
+    r.textureless = r.stats.stddev < min_texture_std || ref_std < min_texture_std;
+    r.searched = h_result_.ptr->generations >= 0;
+    if (r.searched) r.search = to_search_result(*h_result_.ptr);
+    return r;
+  }
+
+  std::vector<double> evaluate(int ref_slot, int cur_slot, const std::vector<Motion>& candidates,
+                               std::vector<std::uint32_t>* overlap) override {
+    check_slot(ref_slot);
+    check_slot(cur_slot);
+    const int n = static_cast<int>(candidates.size());
+    std::vector<double> cost(candidates.size(), kInvalidCost);
+    if (overlap) overlap->assign(candidates.size(), 0u);
+    if (n == 0) return cost;
+    DeviceBuffer<Motion> d_c;
+    DeviceBuffer<DeviceAccum> d_a;
+    d_c.upload(candidates.data(), candidates.size(), stream_, "upload candidates");
+    d_a.resize(candidates.size(), "allocate accumulators");
+    EGOGA_CK(cudaMemsetAsync(d_a.ptr, 0, d_a.size * sizeof(DeviceAccum), stream_));
+    evaluate_kernel<<<n, kThreads, 0, stream_>>>(dm_, params_.clamp_sq, d_c.ptr, n, bev_.ptr + ref_slot * dm_.n,
+                                                 bev_.ptr + cur_slot * dm_.n, d_a.ptr);
+    EGOGA_CK(cudaGetLastError());
+    std::vector<DeviceAccum> h(candidates.size());
+    EGOGA_CK(cudaMemcpyAsync(h.data(), d_a.ptr, h.size() * sizeof(DeviceAccum), cudaMemcpyDeviceToHost, stream_));
+    EGOGA_CK(cudaStreamSynchronize(stream_));
+    for (int i = 0; i < n; ++i) {
+      CostAccum a;
+      a.sse = h[i].sse;
+      a.count = static_cast<std::uint32_t>(h[i].count);
+      cost[i] = finish_cost(a, params_.min_count);
+      if (overlap) (*overlap)[i] = a.count;
+    }
+    return cost;
+  }
+
+  std::vector<float> bev(int slot) const override {
+    check_slot(slot);
+    std::vector<float> out(static_cast<std::size_t>(dm_.n));
+    check(cudaMemcpy(out.data(), bev_.ptr + slot * dm_.n, out.size() * sizeof(float), cudaMemcpyDeviceToHost),
+          "download BEV");
+    return out;
+  }
+
+ private:
+  static void check_slot(int slot) {
+    if (slot != 0 && slot != 1) throw BackendError("BEV slot must be 0 or 1");
+  }
+
+  static SearchResult to_search_result(const DeviceResult& d) {
+    SearchResult r;
+    r.motion = d.motion;
+    r.cost = d.cost;
+    r.overlap = d.count;
+    r.generations = d.generations;
+    r.evaluations = d.evaluations;
+    return r;
+  }
+
+  // Stage the 8-bit frame in pinned memory once, upload it, resample it on the device (no sync).
+  void enqueue_frame(const ImageView& image, int slot) {
+    check_slot(slot);
+    if (image.width != map_.image_width || image.height != map_.image_height || image.data == nullptr) {
+      std::ostringstream s;
+      s << "frame is " << image.width << "x" << image.height << ", the camera expects " << map_.image_width << "x"
+        << map_.image_height;
+      throw FrameError(s.str());
+    }
+    const std::size_t w = static_cast<std::size_t>(image.width);
+    if (static_cast<std::size_t>(image.stride) == w) {
+      std::memcpy(h_img_.ptr, image.data, w * image.height);
+    } else {
+      for (int r = 0; r < image.height; ++r)
+        std::memcpy(h_img_.ptr + r * w, image.data + static_cast<std::size_t>(r) * image.stride, w);
+    }
+    EGOGA_CK(cudaMemcpyAsync(img_.ptr, h_img_.ptr, w * image.height, cudaMemcpyHostToDevice, stream_));
+    EGOGA_CK(cudaMemsetAsync(stats_.ptr + slot, 0, sizeof(StatsAccum), stream_));
+    const int blocks = std::min((dm_.n + kThreads - 1) / kThreads, 4 * sm_count_);
+    bev_kernel<<<blocks, kThreads, 0, stream_>>>(img_.ptr, image.width, dm_, bev_.ptr + slot * dm_.n,
+                                                 stats_.ptr + slot);
+    EGOGA_CK(cudaGetLastError());
+  }
+
+  void enqueue_search(int ref_slot, int cur_slot, double ref_std, const Motion& prior, std::uint32_t frame,
+                      double min_texture_std, bool has_ref) {
+    DeviceMap m = dm_;
+    SearchArgs a;
+    a.p = params_;
+    a.lut = lut_.ptr;
+    a.lut_size = lut_size_;
+    a.prior = prior;
+    a.frame = frame;
+    a.ref = bev_.ptr + ref_slot * dm_.n;
+    a.cur = bev_.ptr + cur_slot * dm_.n;
+    a.cur_stats = stats_.ptr + cur_slot;
+    a.ref_std = ref_std;
+    a.min_texture_std = min_texture_std;
+    a.has_ref = has_ref ? 1 : 0;
+    DeviceAccum* accum = accum_.ptr;
+    DeviceResult* result = result_.ptr;
+    void* args[] = {&m, &a, &accum, &result};
+    EGOGA_CK(cudaMemsetAsync(accum_.ptr, 0, accum_.size * sizeof(DeviceAccum), stream_));
+    EGOGA_CK(cudaLaunchCooperativeKernel(reinterpret_cast<void*>(ga_kernel), dim3(blocks_), dim3(kThreads), args,
+                                         smem_bytes_, stream_));
+    EGOGA_CK(cudaGetLastError());
+  }
+
+  int device_ = 0;
+  int sm_count_ = 0;
+  int blocks_ = 1;
+  std::size_t smem_bytes_ = 0;
+  std::string name_;
+  cudaStream_t stream_ = nullptr;
+  BevMap map_;
+  GaParams params_;
+  DeviceMap dm_{};
+  int lut_size_ = 0;
+  DeviceBuffer<float> map_u_, map_v_, bev_;
+  DeviceBuffer<std::uint8_t> valid_, valid4_, img_;
+  DeviceBuffer<std::int32_t> cells_;
+  DeviceBuffer<Motion> lut_;
+  DeviceBuffer<DeviceAccum> accum_;
+  DeviceBuffer<StatsAccum> stats_;
+  DeviceBuffer<DeviceResult> result_;
+  PinnedBuffer<StatsAccum> h_stats_;
+  PinnedBuffer<DeviceResult> h_result_;
+  PinnedBuffer<std::uint8_t> h_img_;
+};
+
+}  // namespace
+
+bool cuda_device_usable(std::string* why) {
+  int n = 0;
+  const cudaError_t e = cudaGetDeviceCount(&n);
+  if (e != cudaSuccess) {
+    if (why) *why = std::string("no usable CUDA device (") + cudaGetErrorString(e) + ")";
+    cudaGetLastError();  // clear the sticky-free error state
+    return false;
+  }
+  if (n == 0) {
+    if (why) *why = "no CUDA device is visible";
+    return false;
+  }
+  return true;
+}
+
+std::unique_ptr<Backend> make_cuda_backend() { return std::make_unique<CudaBackend>(); }
+
+}  // namespace egoga

@@ -1,0 +1,99 @@
+"""CUDA backend: CPU/GPU parity (runs where a CUDA device is usable) and device selection errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import egoga
+from egoga import _core, config as config_mod
+from egoga.datasets.synthetic import SyntheticDataset
+from egoga.errors import BackendError
+from egoga.pipeline import OdometryPipeline
+
+gpu = pytest.mark.skipif(not egoga.has_cuda(), reason="no usable CUDA device")
+
+
+def _odometry(device: str, frames: int = 10, **ga):
+    ds = SyntheticDataset(frames=frames, seed=3)
+    cfg = config_mod.load_config(None, {"device": device, "ga": ga} if ga else {"device": device})
+    pipe = OdometryPipeline(ds, cfg)
+    return ds, pipe, pipe.make_odometry()
+
+
+@pytest.mark.skipif(egoga.has_cuda(), reason="a CUDA device is usable here")
+def test_cuda_request_without_device_raises_typed_error():
+    with pytest.raises(BackendError, match="cuda"):
+        _odometry("cuda")
+
+
+@pytest.mark.skipif(egoga.has_cuda(), reason="a CUDA device is usable here")
+def test_auto_falls_back_to_cpu_with_a_warning():
+    with pytest.warns(RuntimeWarning, match="CPU"):
+        _, _, odo = _odometry("auto")
+    assert odo.device == "cpu"
+
+
+@gpu
+def test_auto_picks_cuda():
+    _, _, odo = _odometry("auto")
+    assert odo.device.startswith("cuda")
+
+
+@gpu
+def test_bev_and_costs_bit_identical():
+    ds, _, cpu = _odometry("cpu")
+    _, _, gpu_ = _odometry("cuda")
+    rng = np.random.default_rng(0)
+    cands = np.column_stack([rng.uniform(0.5, 1.5, 64), rng.uniform(-0.2, 0.2, 64),
+                             rng.uniform(-0.05, 0.05, 64)]).astype(np.float32)
+    for k in (0, 5):
+        for odo in (cpu, gpu_):
+            odo.load_frame(ds[k].image, 0)
+            odo.load_frame(ds[k + 1].image, 1)
+        np.testing.assert_array_equal(cpu.bev(0), gpu_.bev(0))
+        np.testing.assert_array_equal(cpu.bev(1), gpu_.bev(1))
+        c_cpu, n_cpu = cpu.evaluate(0, 1, cands)
+        c_gpu, n_gpu = gpu_.evaluate(0, 1, cands)
+        np.testing.assert_array_equal(n_cpu, n_gpu)
+        np.testing.assert_array_equal(c_cpu, c_gpu)
+
+
+@gpu
+@pytest.mark.parametrize("population", [16, 64, 256])
+def test_search_parity(population):
+    """Same frames, seed and settings: the same motions, generations and costs (bit for bit: the shared
+    host-device operators round alike and every reduction is an integer sum)."""
+    ds, _, cpu = _odometry("cpu", frames=12, population=population, prior_seeds=min(8, population))
+    _, _, gpu_ = _odometry("cuda", frames=12, population=population, prior_seeds=min(8, population))
+    for i in range(len(ds)):
+        f = ds[i]
+        a = cpu.register_frame(f.image, f.timestamp)
+        b = gpu_.register_frame(f.image, f.timestamp)
+        assert a.generations == b.generations
+        assert a.evaluations == b.evaluations
+        assert a.flags == b.flags
+        np.testing.assert_allclose(a.motion[:2], b.motion[:2], atol=1e-4, rtol=0)
+        np.testing.assert_allclose(a.motion[2], b.motion[2], atol=1e-5, rtol=0)
+        assert a.motion == b.motion  # exact, by construction
+        assert a.cost == b.cost
+
+
+@gpu
+def test_cuda_pipeline_runs_end_to_end(tmp_path):
+    ds = SyntheticDataset(frames=20, seed=1)
+    cfg = config_mod.load_config(None, {"device": "cuda"})
+    r = OdometryPipeline(ds, cfg, out_dir=tmp_path).run()
+    assert r.device.startswith("cuda")
+    assert r.summary["per_frame_error"]["dx_mean_abs_m"] < 0.01
+    assert (tmp_path / "summary.json").is_file()
+
+
+@gpu
+def test_too_large_population_is_a_typed_error():
+    cfg = config_mod.load_config(None, {"device": "cuda"})
+    ds = SyntheticDataset(frames=3)
+    oc = config_mod.core_config(cfg, ds.camera)
+    oc.ga.population = 2048
+    with pytest.raises(egoga.errors.ConfigError):
+        _core.Odometry(oc, np.zeros((0, 3), np.float32))
