@@ -48,6 +48,18 @@ def bench_device(pipe: OdometryPipeline, frames: list, device: str, passes: int)
         t_total += time.perf_counter() - t0
     pairs = passes * (len(frames) - 1)
     n_cells = odo.n_cells
+    # Breakdown: the frame upload + BEV alone, and the search alone (diagnostic entry points).
+    t_load, t_search = [], []
+    for k in range(1, min(len(frames), 60)):
+        a = time.perf_counter()
+        odo.load_frame(frames[k - 1][0], 0)
+        b = time.perf_counter()
+        odo.load_frame(frames[k][0], 1)
+        c = time.perf_counter()
+        odo.search(0, 1, (0.8, 0.0, 0.0), k)
+        d = time.perf_counter()
+        t_load += [b - a, c - b]
+        t_search.append(d - c)
     lat_ms = np.array(lat) * 1e3
     return {
         "device": odo.device,
@@ -62,6 +74,8 @@ def bench_device(pipe: OdometryPipeline, frames: list, device: str, passes: int)
         "candidate_evaluations_per_s": evals / t_total,
         "cell_samples_per_s": evals * n_cells / t_total,
         "reference_cells": n_cells,
+        "load_frame_ms_median": float(np.median(t_load) * 1e3),
+        "search_ms_median": float(np.median(t_search) * 1e3),
     }
 
 
@@ -95,7 +109,8 @@ def main(argv=None) -> int:
         print(f"{r['device']:>32s}  {r['pairs_per_s']:9.1f} pairs/s  latency median {r['latency_ms_median']:.3f} ms"
               f"  p99 {r['latency_ms_p99']:.3f} ms  {r['candidate_evaluations_per_s']:.3e} cand/s"
               f"  {r['cell_samples_per_s']:.3e} samples/s  ({r['evaluations_per_pair']:.0f} cand/pair,"
-              f" {r['generations_per_pair']:.1f} gen/pair, {r['reference_cells']} cells)")
+              f" {r['generations_per_pair']:.1f} gen/pair, {r['reference_cells']} cells; load_frame"
+              f" {r['load_frame_ms_median']:.3f} ms, search {r['search_ms_median']:.3f} ms)")
     if args.out:
         Path(args.out).write_text(json.dumps(results, indent=2) + "\n")
     return 0

@@ -19,3 +19,7 @@ fi
 if [ "${SKIP_BENCH:-0}" != 1 ]; then
   python3 benchmarks/bench_throughput.py --root "$EGOGA_KITTI_ROOT" --sequence ${SEQ:-07} ${BENCH_ARGS:-} --out "$OUT/bench.json" 2>&1 | tee "$OUT/bench.log"
 fi
+for b in ${BLOCK_VARIANTS:-}; do
+  echo "--- EGOGA_CUDA_BLOCKS=$b"
+  EGOGA_CUDA_BLOCKS=$b python3 benchmarks/bench_throughput.py --root "$EGOGA_KITTI_ROOT" --sequence ${SEQ:-07} --devices cuda --passes 2 --out "$OUT/bench_blocks$b.json" 2>&1 | tail -1
+done

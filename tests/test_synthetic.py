@@ -8,7 +8,7 @@ bilinear taps, so a correct registration lands well inside a cell (measured on 2
 * max |dx|, |dy| error < res = one cell: no pair was registered onto a neighbouring cell's minimum;
 * mean yaw error < 0.05 deg (2-3x the measured mean);
 * max yaw error < the rotation that moves the BEV's far corner by one cell,
-  atan(res / hypot(x_max, y_max)) = 0.22 deg for the default 25 m x +-8 m grid.
+  atan(res / hypot(x_max, y_max)) = 0.23 deg for the default 25 m x +-4 m grid.
 """
 
 from __future__ import annotations
@@ -46,7 +46,7 @@ def _bounds(cfg):
 def _check_accuracy(ds, r):
     res, yaw_max_deg = _bounds(r.config)
     assert res == pytest.approx(0.1)
-    assert yaw_max_deg == pytest.approx(0.218, abs=1e-3)
+    assert yaw_max_deg == pytest.approx(0.226, abs=1e-3)
 
     # independent of egoga.metrics: the estimate against the renderer's own motions
     assert r.motions.shape == ds.motions.shape == (FRAMES - 1, 3)

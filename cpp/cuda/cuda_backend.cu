@@ -13,6 +13,7 @@
 #include <cuda_runtime.h>
 
 #include <algorithm>
+#include <cstdlib>
 #include <cstring>
 #include <memory>
 #include <sstream>
@@ -418,6 +419,11 @@ class CudaBackend final : public Backend {
     // One block per multiprocessor: each generation is latency-bound (one grid barrier), and the
     // fewer the blocks the cheaper the barrier; each block holds ~n_cells / SMs reference cells.
     blocks_ = std::max(1, std::min(sm_count_, (dm_.n_cells + 31) / 32));
+    // Benchmarks may override the block count (never more than can be co-resident, checked below).
+    if (const char* env = std::getenv("EGOGA_CUDA_BLOCKS")) {
+      const int b = std::atoi(env);
+      if (b > 0) blocks_ = b;
+    }
     const int slice = (dm_.n_cells + blocks_ - 1) / blocks_;
     smem_bytes_ = ga_smem_bytes(params.population, slice);
     EGOGA_CK(cudaFuncSetAttribute(ga_kernel, cudaFuncAttributeMaxDynamicSharedMemorySize,
@@ -425,6 +431,7 @@ class CudaBackend final : public Backend {
     int per_sm = 0;
     EGOGA_CK(cudaOccupancyMaxActiveBlocksPerMultiprocessor(&per_sm, ga_kernel, kThreads, smem_bytes_));
     if (per_sm < 1) throw BackendError("the GA kernel does not fit on this CUDA device");
+    if (blocks_ > per_sm * sm_count_) throw BackendError("EGOGA_CUDA_BLOCKS exceeds the co-resident block limit");
     EGOGA_CK(cudaStreamSynchronize(stream_));
   }
 

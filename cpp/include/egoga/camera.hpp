@@ -38,18 +38,20 @@ enum class BevMode : int {
 
 /// Metric extent and resolution of the BEV grid (vehicle frame).
 ///
-/// Defaults (KITTI-sized): 0.10 m cells from 5 to 25 m ahead and 8 m to either side, a 200 x 160
+/// Defaults (KITTI-sized): 0.10 m cells from 5 to 25 m ahead and 4 m to either side, a 200 x 80
 /// grid. Nearer than ~6 m the road leaves a KITTI image; beyond ~25 m one image row spans more than
 /// 0.3 m of road, so far cells only repeat interpolated pixels, and the planar-road assumption
-/// fails more often. 0.10 m keeps the cost at 32k cells per candidate while the bilinear sample
-/// still resolves motions far below one cell.
+/// fails more often. Wider than +-4 m the grid takes in parked cars and facades, which stand above
+/// the road and move faster than it on the BEV (KITTI 07: segment error 34 % at +-8 m, 11 % at +-4 m).
+/// 0.10 m keeps the cost at ~16k cells per candidate while the bilinear sample still resolves
+/// motions far below one cell.
 struct BevConfig {
   BevMode mode = BevMode::kProject;
   double res = 0.10;     ///< cell size [m]
   double x_min = 5.0;    ///< nearest forward distance [m]
   double x_max = 25.0;   ///< farthest forward distance [m]
-  double y_min = -8.0;   ///< rightmost lateral offset [m]
-  double y_max = 8.0;    ///< leftmost lateral offset [m]
+  double y_min = -4.0;   ///< rightmost lateral offset [m]
+  double y_max = 4.0;    ///< leftmost lateral offset [m]
   /// kImage only: metres per image pixel on the floor (0: derive from height / fx).
   double floor_res = 0.0;
   /// Anti-aliasing: each cell averages supersample x supersample image samples spread over its
