@@ -12,13 +12,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from PIL import Image
+from typer.testing import CliRunner
+
 from egoga import config as config_mod
 from egoga.cli import app
 from egoga.datasets import KittiDataset
 from egoga.errors import CalibrationError, ConfigError, DataError, EgogaError, FrameError, PosesError
 from egoga.pipeline import OdometryPipeline
-from PIL import Image
-from typer.testing import CliRunner
 
 N, W, H = 4, 160, 64
 P0 = "P0: 150 0 80 0 0 150 20 0 0 0 1 0\n"  # ground from ~4 m (bottom row) to the horizon (row 20)

@@ -6,11 +6,12 @@ import json
 
 import numpy as np
 import pytest
+from typer.testing import CliRunner
+
 from egoga import __version__, formats
 from egoga import config as config_mod
 from egoga.cli import app
 from egoga.errors import ConfigError
-from typer.testing import CliRunner
 
 runner = CliRunner()
 

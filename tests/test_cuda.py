@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 import egoga
-from egoga import _core, config as config_mod
+from egoga import _core
+from egoga import config as config_mod
 from egoga.datasets.synthetic import SyntheticDataset
 from egoga.errors import BackendError
 from egoga.pipeline import OdometryPipeline

@@ -6,11 +6,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from PIL import Image
+
 from egoga import config as config_mod
 from egoga.datasets import DATASETS, FolderDataset, KittiDataset, SyntheticDataset, open_dataset
 from egoga.datasets.kitti import estimate_pitch
 from egoga.errors import CalibrationError, ConfigError, DataError, PosesError
-from PIL import Image
 
 W, H = 160, 64
 

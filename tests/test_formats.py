@@ -7,6 +7,7 @@ import stat
 
 import numpy as np
 import pytest
+
 from egoga import formats as fm
 from egoga.errors import DataError, PosesError
 

@@ -10,11 +10,12 @@ import math
 
 import numpy as np
 import pytest
+from typer.testing import CliRunner
+
 from egoga import config as config_mod
 from egoga import formats, trajectory
 from egoga.cli import app
 from egoga.datasets.base import CameraSpec
-from typer.testing import CliRunner
 
 pytestmark = pytest.mark.kitti
 

@@ -6,6 +6,7 @@ import time
 
 import numpy as np
 import pytest
+
 from egoga import lut as lm
 from egoga import trajectory as tr
 from egoga.errors import ConfigError, DataError, PosesError

@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+
 from egoga import metrics as mt
 from egoga import trajectory as tr
 from egoga.errors import ConfigError

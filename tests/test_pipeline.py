@@ -7,12 +7,13 @@ import json
 
 import numpy as np
 import pytest
+from PIL import Image
+
 from egoga import config as config_mod
 from egoga import formats, trajectory
 from egoga.datasets import SyntheticDataset
 from egoga.errors import DataError
 from egoga.pipeline import OdometryPipeline
-from PIL import Image
 
 FRAMES = 8
 BLACK = 4  # frame 4 is all black: pairs 3->4 and 4->5 (records 4 and 5) have nothing to register

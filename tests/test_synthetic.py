@@ -17,6 +17,7 @@ import math
 
 import numpy as np
 import pytest
+
 from egoga import config as config_mod
 from egoga.datasets import SyntheticDataset
 from egoga.pipeline import OdometryPipeline

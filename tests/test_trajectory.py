@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from egoga import trajectory as tr
 from egoga.errors import ConfigError
 from egoga.formats import read_kitti_poses

@@ -87,38 +87,40 @@ def run(
     pipe = OdometryPipeline(ds, cfg, out_dir=out, segment_lengths=lengths, progress=progress and sys.stderr.isatty(),
                             plot=plot)
     result = pipe.run()
-    if result.device_note and cfg["device"] == "auto":
-        console.print(f"[yellow]note:[/] running on the CPU: {escape(result.device_note)}")
     out_console.print(summary_table(result.summary))
     out_console.print(f"results in [bold]{escape(str(out))}[/]")
 
 
 def summary_table(s: dict) -> Table:
     """A short table of a run's summary."""
-    t = Table(title=f"egoga - {s['dataset']} {s['sequence']}", show_header=True)
+    t = Table(title=escape(f"egoga - {s['dataset']} {s['sequence']}"), show_header=True)
     t.add_column("metric")
+
+    def row(label: str, value: str) -> None:  # labels carry [units], which are not rich markup
+        t.add_row(escape(label), escape(value))
+
     t.add_column("value", justify="right")
-    t.add_row("frames", str(s["frames"]))
-    t.add_row("device", str(s["device"]))
+    row("frames", str(s["frames"]))
+    row("device", str(s["device"]))
     pps = s.get("pairs_per_s")
-    t.add_row("pairs/s", f"{pps:.1f}" if pps else "-")
+    row("pairs/s", f"{pps:.1f}" if pps else "-")
     flagged = sum(s["flagged_pairs"].values())
     if flagged:
-        t.add_row("flagged pairs", ", ".join(f"{k}: {v}" for k, v in s["flagged_pairs"].items() if v))
+        row("flagged pairs", ", ".join(f"{k}: {v}" for k, v in s["flagged_pairs"].items() if v))
     e = s.get("per_frame_error")
     if e:
-        t.add_row("forward error, mean |.| / rmse [m]", f"{e['dx_mean_abs_m']:.4f} / {e['dx_rmse_m']:.4f}")
-        t.add_row("lateral error, mean |.| / rmse [m]", f"{e['dy_mean_abs_m']:.4f} / {e['dy_rmse_m']:.4f}")
-        t.add_row("yaw error, mean |.| / rmse [deg]",
+        row("forward error, mean |.| / rmse [m]", f"{e['dx_mean_abs_m']:.4f} / {e['dx_rmse_m']:.4f}")
+        row("lateral error, mean |.| / rmse [m]", f"{e['dy_mean_abs_m']:.4f} / {e['dy_rmse_m']:.4f}")
+        row("yaw error, mean |.| / rmse [deg]",
                   f"{e['dtheta_mean_abs_deg']:.4f} / {e['dtheta_rmse_deg']:.4f}")
     k = s.get("kitti")
     if k and k.get("segments"):
         lengths = k["lengths"]
-        t.add_row(f"KITTI t_err ({lengths[0]:g}-{lengths[-1]:g} m) [%]", f"{k['t_err_pct']:.3f}")
-        t.add_row("KITTI r_err [deg/100 m]", f"{k['r_err_deg_per_100m']:.3f}")
+        row(f"KITTI t_err ({lengths[0]:g}-{lengths[-1]:g} m) [%]", f"{k['t_err_pct']:.3f}")
+        row("KITTI r_err [deg/100 m]", f"{k['r_err_deg_per_100m']:.3f}")
     a = s.get("ate")
     if a:
-        t.add_row("ATE rmse (SE(2)-aligned) [m]", f"{a['rmse_m']:.3f}")
+        row("ATE rmse (SE(2)-aligned) [m]", f"{a['rmse_m']:.3f}")
     return t
 
 
@@ -134,7 +136,8 @@ def lut_build(
     seed: int = typer.Option(0, "--seed", help="k-means seed"),
 ) -> None:
     """Cluster the ground-truth motions of ROOT/poses into a LUT (leave-one-out with --exclude)."""
-    from egoga import config as config_mod, lut as lut_mod
+    from egoga import config as config_mod
+    from egoga import lut as lut_mod
     from egoga.datasets.base import CameraSpec
 
     spec = CameraSpec(width=2, height_px=2, fx=1, fy=1, cx=0, cy=0, height=height, pitch=pitch)

@@ -20,7 +20,8 @@ from typing import Any
 
 import numpy as np
 
-from egoga import __version__, _core, config as config_mod
+from egoga import __version__, _core
+from egoga import config as config_mod
 from egoga.datasets.base import Dataset
 from egoga.errors import BackendError, EgogaError, FrameError
 
