@@ -26,12 +26,16 @@ from egoga.datasets import open_dataset
 from egoga.pipeline import OdometryPipeline
 
 
-def bench_device(pipe: OdometryPipeline, frames: list, device: str, passes: int) -> dict:
+def bench_device(pipe: OdometryPipeline, frames: list, device: str, passes: int, warmup_s: float) -> dict:
     pipe.config = config_mod.merge(pipe.config, {"device": device})
     odo = pipe.make_odometry()
-    # Warm-up: one short pass (allocations, module load, clocks).
-    for img, t in frames[: min(10, len(frames))]:
-        odo.register_frame(img, t)
+    # Warm-up: allocations, module load, and at least `warmup_s` of work so that the clocks have
+    # ramped up (a GPU idle during the CPU run starts at its idle clock).
+    t_end = time.perf_counter() + warmup_s
+    while time.perf_counter() < t_end:
+        odo.reset()
+        for img, t in frames[: min(40, len(frames))]:
+            odo.register_frame(img, t)
     lat, evals, gens = [], 0, []
     t_total = 0.0
     for _ in range(passes):
@@ -85,8 +89,9 @@ def main(argv=None) -> int:
     ap.add_argument("--root", default=None)
     ap.add_argument("--sequence", default="07")
     ap.add_argument("--devices", default="cpu,cuda")
-    ap.add_argument("--passes", type=int, default=3, help="passes over the sequence per device")
+    ap.add_argument("--passes", type=int, default=10, help="passes over the sequence per device")
     ap.add_argument("--cpu-passes", type=int, default=1)
+    ap.add_argument("--warmup", type=float, default=2.0, help="seconds of untimed work per device first")
     ap.add_argument("--max-frames", type=int, default=None)
     ap.add_argument("--config", default=None)
     ap.add_argument("--out", default=None, help="write the results as JSON here")
@@ -104,7 +109,7 @@ def main(argv=None) -> int:
             print(f"skip {dev}: no usable CUDA device", file=sys.stderr)
             continue
         passes = args.cpu_passes if dev == "cpu" else args.passes
-        r = bench_device(pipe, frames, dev, passes)
+        r = bench_device(pipe, frames, dev, passes, args.warmup)
         results["runs"].append(r)
         print(f"{r['device']:>32s}  {r['pairs_per_s']:9.1f} pairs/s  latency median {r['latency_ms_median']:.3f} ms"
               f"  p99 {r['latency_ms_p99']:.3f} ms  {r['candidate_evaluations_per_s']:.3e} cand/s"

@@ -23,3 +23,12 @@ for b in ${BLOCK_VARIANTS:-}; do
   echo "--- EGOGA_CUDA_BLOCKS=$b"
   EGOGA_CUDA_BLOCKS=$b python3 benchmarks/bench_throughput.py --root "$EGOGA_KITTI_ROOT" --sequence ${SEQ:-07} --devices cuda --passes 2 --out "$OUT/bench_blocks$b.json" 2>&1 | tail -1
 done
+if [ "${NCU:-0}" = 1 ]; then
+  timeout 240 ncu --clock-control none -k regex:ga_kernel -s 20 -c 2 --section SpeedOfLight --section LaunchStats \
+    --section Occupancy --section WarpStateStats --section SchedulerStats --section MemoryWorkloadAnalysis \
+    python3 -m egoga.cli run -n 30 --device cuda --no-plot --no-progress --out /tmp/ncu_run > "$OUT/ncu.txt" 2>&1
+  grep -E "Duration|Elapsed Cycles|SM Frequency|Compute \(SM\) Throughput|Memory Throughput|Achieved Occupancy|Stall|Warp Cycles Per Issued|Issued Warp|No Eligible|L1/TEX Hit|L2 Hit|Registers|Block Size|Grid Size" "$OUT/ncu.txt" | head -60
+fi
+if [ "${GENS:-0}" = 1 ]; then
+  python3 benchmarks/bench_generations.py --root "$EGOGA_KITTI_ROOT" --device cuda 2>&1 | tee "$OUT/generations.log"
+fi

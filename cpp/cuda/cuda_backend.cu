@@ -128,8 +128,33 @@ std::size_t ga_smem_bytes(int P, int slice) {
          static_cast<std::size_t>(slice) * 3 * sizeof(float);
 }
 
+// Eq. 11 for small populations: each element's rank is the number of elements that rank before it
+// under (cost, position), a strict total order, so the ranks are a permutation: the same order as
+// the CPU's std::sort, with two barriers instead of a bitonic network's log2(P)^2 / 2.
+__device__ void block_rank_sort(BlockPop s, int P) {
+  for (int i = threadIdx.x; i < P; i += blockDim.x) {
+    const double ci = s.cost[i];
+    int rank = 0;
+    for (int j = 0; j < P; ++j) rank += ranks_before(s.cost[j], j, ci, i) ? 1 : 0;
+    s.tmp_pop[rank] = s.pop[i];
+    s.tmp_count[rank] = s.count[i];
+    s.tmp_cost[rank] = ci;
+  }
+  __syncthreads();
+  for (int i = threadIdx.x; i < P; i += blockDim.x) {
+    s.pop[i] = s.tmp_pop[i];
+    s.count[i] = s.tmp_count[i];
+    s.cost[i] = s.tmp_cost[i];
+  }
+  __syncthreads();
+}
+
 // Eq. 11: sort the population by (cost, position) with a bitonic network (P is a power of two).
 __device__ void block_sort(BlockPop s, int P) {
+  if (P <= 256) {
+    block_rank_sort(s, P);
+    return;
+  }
   double* key = s.tmp_cost;
   int* idx = s.order;
   for (int i = threadIdx.x; i < P; i += blockDim.x) {
@@ -171,21 +196,39 @@ __device__ void block_sort(BlockPop s, int P) {
 }
 
 // Eq. 8-10 for candidates [first, last) over this block's slice of the reference cells: each warp
-// takes whole candidates and adds its integer partial sums to acc[e].
+// takes whole candidates, four at a time and interleaved (four independent load chains per lane),
+// and adds its integer partial sums to acc[e].
 __device__ void evaluate_slice(const BlockPop& s, int first, int last, int slice, const float* cur,
                                const DeviceMap& m, float clamp_sq, DeviceAccum* acc) {
+  constexpr int kInterleave = 4;
   const int warp = threadIdx.x >> 5;
   const int lane = threadIdx.x & 31;
-  for (int e = first + warp; e < last; e += kWarps) {
-    const WarpCoeffs w = s.coeffs[e];
-    CostAccum a;
-    for (int k = lane; k < slice; k += 32)
-      accumulate_sample(s.ref_value[k], s.ref_r[k], s.ref_c[k], cur, m.valid4, m.grid, w, clamp_sq, &a);
-    unsigned long long sse = a.sse, cnt = a.count;
-    warp_sum(&sse, &cnt);
-    if (lane == 0 && cnt > 0) {
-      atomicAdd(&acc[e].sse, sse);
-      atomicAdd(&acc[e].count, cnt);
+  for (int e0 = first + warp; e0 < last; e0 += kInterleave * kWarps) {
+    WarpCoeffs w[kInterleave];
+    bool on[kInterleave];
+    CostAccum a[kInterleave];
+#pragma unroll
+    for (int j = 0; j < kInterleave; ++j) {
+      const int e = e0 + j * kWarps;
+      on[j] = e < last;
+      w[j] = s.coeffs[on[j] ? e : e0];
+    }
+    for (int k = lane; k < slice; k += 32) {
+      const float rv = s.ref_value[k];
+      const float fr = s.ref_r[k];
+      const float fc = s.ref_c[k];
+#pragma unroll
+      for (int j = 0; j < kInterleave; ++j)
+        if (on[j]) accumulate_sample(rv, fr, fc, cur, m.valid4, m.grid, w[j], clamp_sq, &a[j]);
+    }
+#pragma unroll
+    for (int j = 0; j < kInterleave; ++j) {
+      unsigned long long sse = a[j].sse, cnt = a[j].count;
+      warp_sum(&sse, &cnt);
+      if (on[j] && lane == 0 && cnt > 0) {
+        atomicAdd(&acc[e0 + j * kWarps].sse, sse);
+        atomicAdd(&acc[e0 + j * kWarps].count, cnt);
+      }
     }
   }
 }
@@ -388,7 +431,6 @@ class CudaBackend final : public Backend {
     params_ = params;
     const std::size_t n = static_cast<std::size_t>(map.grid.rows) * map.grid.cols;
     map_u_.upload(map.map_u.data(), map.map_u.size(), stream_, "upload BEV map");
-    map_v_.upload(map.map_v.data(), map.map_v.size(), stream_, "upload BEV map");
     valid_.upload(map.valid.data(), map.valid.size(), stream_, "upload BEV mask");
     valid4_.upload(map.valid4.data(), map.valid4.size(), stream_, "upload BEV mask");
     cells_.upload(map.cells.data(), map.cells.size(), stream_, "upload BEV cells");
@@ -416,6 +458,26 @@ class CudaBackend final : public Backend {
     dm_.grid = map.grid;
     dm_.img_w = map.image_width;
     dm_.img_h = map.image_height;
+    // Only the image rows the map samples travel (KITTI: the road below the horizon, ~40 %): the
+    // device map's v is shifted by the first row; v - row0 is exact in float (integer row0 <= v <
+    // 2^24), so the bilinear weights, and the BEV, are bit-identical to the host's.
+    {
+      float vmin = static_cast<float>(map.image_height - 1), vmax = 0.0f;
+      for (float v : map.map_v) {
+        vmin = std::min(vmin, v);
+        vmax = std::max(vmax, v);
+      }
+      row0_ = std::max(0, static_cast<int>(vmin));
+      row1_ = std::min(map.image_height - 1, static_cast<int>(vmax) + 1);
+      if (row1_ - row0_ + 1 < 2) row1_ = std::min(map.image_height - 1, row0_ + 1);
+      if (row1_ - row0_ + 1 < 2) row0_ = std::max(0, row1_ - 1);
+      std::vector<float> v_shifted(map.map_v.size());
+      for (std::size_t i = 0; i < v_shifted.size(); ++i) v_shifted[i] = map.map_v[i] - static_cast<float>(row0_);
+      map_v_.upload(v_shifted.data(), v_shifted.size(), stream_, "upload BEV map");
+      EGOGA_CK(cudaStreamSynchronize(stream_));  // v_shifted is a local
+      dm_.img_h = row1_ - row0_ + 1;
+      dm_.map_v = map_v_.ptr;
+    }
     // One block per multiprocessor: each generation is latency-bound (one grid barrier), and the
     // fewer the blocks the cheaper the barrier; each block holds ~n_cells / SMs reference cells.
     blocks_ = std::max(1, std::min(sm_count_, (dm_.n_cells + 31) / 32));
@@ -534,13 +596,14 @@ class CudaBackend final : public Backend {
       throw FrameError(s.str());
     }
     const std::size_t w = static_cast<std::size_t>(image.width);
+    const int rows = row1_ - row0_ + 1;
+    const std::uint8_t* src = image.data + static_cast<std::size_t>(row0_) * image.stride;
     if (static_cast<std::size_t>(image.stride) == w) {
-      std::memcpy(h_img_.ptr, image.data, w * image.height);
+      std::memcpy(h_img_.ptr, src, w * rows);
     } else {
-      for (int r = 0; r < image.height; ++r)
-        std::memcpy(h_img_.ptr + r * w, image.data + static_cast<std::size_t>(r) * image.stride, w);
+      for (int r = 0; r < rows; ++r) std::memcpy(h_img_.ptr + r * w, src + static_cast<std::size_t>(r) * image.stride, w);
     }
-    EGOGA_CK(cudaMemcpyAsync(img_.ptr, h_img_.ptr, w * image.height, cudaMemcpyHostToDevice, stream_));
+    EGOGA_CK(cudaMemcpyAsync(img_.ptr, h_img_.ptr, w * rows, cudaMemcpyHostToDevice, stream_));
     EGOGA_CK(cudaMemsetAsync(stats_.ptr + slot, 0, sizeof(StatsAccum), stream_));
     const int blocks = std::min((dm_.n + kThreads - 1) / kThreads, 4 * sm_count_);
     bev_kernel<<<blocks, kThreads, 0, stream_>>>(img_.ptr, image.width, dm_, bev_.ptr + slot * dm_.n,
@@ -582,6 +645,8 @@ class CudaBackend final : public Backend {
   GaParams params_;
   DeviceMap dm_{};
   int lut_size_ = 0;
+  int row0_ = 0;  // first and last image rows the BEV map samples (the uploaded band)
+  int row1_ = 0;
   DeviceBuffer<float> map_u_, map_v_, bev_;
   DeviceBuffer<std::uint8_t> valid_, valid4_, img_;
   DeviceBuffer<std::int32_t> cells_;

@@ -109,6 +109,7 @@ BevMap build_bev_map(const CameraConfig& cam, const BevConfig& bev) {
     g.x_max = static_cast<float>(bev.x_max);
     g.y_max = static_cast<float>(bev.y_max);
   }
+  g.inv_res = 1.0 / static_cast<double>(g.res);
   const std::size_t n = static_cast<std::size_t>(g.rows) * static_cast<std::size_t>(g.cols);
   const int ss = (bev.mode == BevMode::kImage) ? 1 : bev.supersample;
   m.taps = ss * ss;

@@ -26,6 +26,7 @@ struct BevGrid {
   float res = 0.0f;    ///< metres per cell
   float x_max = 0.0f;  ///< forward edge of the grid [m]
   float y_max = 0.0f;  ///< left edge of the grid [m]
+  double inv_res = 0.0;  ///< 1 / res, computed once on the host (no division per candidate)
 };
 
 /// Fixed-point scale of accumulated squared differences (1/256 grey level^2).
@@ -41,9 +42,10 @@ struct CostAccum {
 /// error < 3e-15 on [-pi, pi]); used instead of libm so that host and device agree exactly.
 EGOGA_HD void portable_sincos(double a, double* s, double* c) {
   const double kTwoPi = 6.283185307179586476925286766559;
+  const double kInvTwoPi = 0.159154943091895335768883763373;
   const double kPi = 3.141592653589793238462643383280;
   // Reduce to [-pi, pi] (exact enough for the small angles a GA produces; any angle is accepted).
-  double k = a / kTwoPi;
+  double k = a * kInvTwoPi;
   k = (k >= 0.0) ? static_cast<double>(static_cast<long long>(k + 0.5))
                  : -static_cast<double>(static_cast<long long>(-k + 0.5));
   double x = a - k * kTwoPi;
@@ -87,8 +89,8 @@ EGOGA_HD WarpCoeffs warp_coeffs(const BevGrid& g, const Motion& m) {
   const double ey = (y_max - 0.5 * res) - static_cast<double>(m.dy);  // y(0) - dy
   // q = R^T (p - t); (r', c') = ((x_max - qx) / res - 0.5, (y_max - qy) / res - 0.5).
   WarpCoeffs w;
-  w.r0 = static_cast<float>((x_max - (c * ex + s * ey)) / res - 0.5);
-  w.c0 = static_cast<float>((y_max - (c * ey - s * ex)) / res - 0.5);
+  w.r0 = static_cast<float>((x_max - (c * ex + s * ey)) * g.inv_res - 0.5);
+  w.c0 = static_cast<float>((y_max - (c * ey - s * ex)) * g.inv_res - 0.5);
   w.ct = static_cast<float>(c);
   w.st = static_cast<float>(s);
   return w;

@@ -18,7 +18,7 @@ struct GaParams {
   int population = 64;          ///< 2^alpha candidates (4..1024)
   int max_iter = 40;            ///< eq. 14: MAX_iter generations after the seed
   double cost_threshold = 0.0;  ///< eq. 14: stop when the best MSE is below this
-  int stall_generations = 8;    ///< stop after this many generations without improvement
+  int stall_generations = 5;    ///< stop after this many generations without improvement
   double stall_rel_tol = 1e-4;  ///< improvement smaller than this (relative) counts as none
   int prior_seeds = 8;          ///< constant-velocity seeds: the prior itself + perturbed copies
   Motion seed_sigma{0.10f, 0.03f, 0.005f};      ///< eq. 7: half-width of seed perturbations
