@@ -36,20 +36,28 @@ def bench_device(pipe: OdometryPipeline, frames: list, device: str, passes: int,
         odo.reset()
         for img, t in frames[: min(40, len(frames))]:
             odo.register_frame(img, t)
-    lat, evals, gens = [], 0, []
+    images = [img for img, _ in frames]
+    stamps = [t for _, t in frames]
+    # Throughput: whole passes through register_frames (the backend overlaps frame k+1's upload
+    # and BEV with the search of pair k).
+    evals, gens = 0, []
     t_total = 0.0
     for _ in range(passes):
         odo.reset()
         t0 = time.perf_counter()
+        results = odo.register_frames(images, stamps)
+        t_total += time.perf_counter() - t0
+        evals += sum(r.evaluations for r in results[1:])
+        gens += [r.generations for r in results[1:]]
+    # Latency: one register_frame call per frame (frame in host memory -> pose).
+    lat = []
+    for _ in range(max(1, passes // 2)):
+        odo.reset()
         for k, (img, t) in enumerate(frames):
             a = time.perf_counter()
-            r = odo.register_frame(img, t)
-            b = time.perf_counter()
+            odo.register_frame(img, t)
             if k > 0:
-                lat.append(b - a)
-                evals += r.evaluations
-                gens.append(r.generations)
-        t_total += time.perf_counter() - t0
+                lat.append(time.perf_counter() - a)
     pairs = passes * (len(frames) - 1)
     n_cells = odo.n_cells
     # Breakdown: the frame upload + BEV alone, and the search alone (diagnostic entry points).
@@ -65,7 +73,9 @@ def bench_device(pipe: OdometryPipeline, frames: list, device: str, passes: int,
         t_load += [b - a, c - b]
         t_search.append(d - c)
     lat_ms = np.array(lat) * 1e3
+    single_pairs_per_s = len(lat) / float(np.sum(lat))
     return {
+        "single_frame_pairs_per_s": single_pairs_per_s,
         "device": odo.device,
         "pairs": pairs,
         "seconds": t_total,
@@ -111,7 +121,8 @@ def main(argv=None) -> int:
         passes = args.cpu_passes if dev == "cpu" else args.passes
         r = bench_device(pipe, frames, dev, passes, args.warmup)
         results["runs"].append(r)
-        print(f"{r['device']:>32s}  {r['pairs_per_s']:9.1f} pairs/s  latency median {r['latency_ms_median']:.3f} ms"
+        print(f"{r['device']:>32s}  {r['pairs_per_s']:9.1f} pairs/s (batched; {r['single_frame_pairs_per_s']:.1f}"
+              f" one call per frame)  latency median {r['latency_ms_median']:.3f} ms"
               f"  p99 {r['latency_ms_p99']:.3f} ms  {r['candidate_evaluations_per_s']:.3e} cand/s"
               f"  {r['cell_samples_per_s']:.3e} samples/s  ({r['evaluations_per_pair']:.0f} cand/pair,"
               f" {r['generations_per_pair']:.1f} gen/pair, {r['reference_cells']} cells; load_frame"

@@ -184,6 +184,17 @@ NB_MODULE(_core, m) {
             return o.register_frame(v, timestamp);
           },
           "image"_a, "timestamp"_a, "Estimate the motion from the previous frame to this one.")
+      .def(
+          "register_frames",
+          [](egoga::Odometry& o, const std::vector<U8Image>& images, const std::vector<double>& timestamps) {
+            std::vector<egoga::ImageView> views;
+            views.reserve(images.size());
+            for (const U8Image& img : images) views.push_back(view_of(img));
+            nb::gil_scoped_release release;
+            return o.register_frames(views, timestamps);
+          },
+          "images"_a, "timestamps"_a,
+          "register_frame for consecutive frames; the CUDA backend overlaps the next frame's upload with the search.")
       .def("reset", &egoga::Odometry::reset)
       .def_prop_ro("device", &egoga::Odometry::device)
       .def_prop_ro("device_note", &egoga::Odometry::device_note)

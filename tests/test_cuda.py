@@ -98,3 +98,45 @@ def test_too_large_population_is_a_typed_error():
     oc.ga.population = 2048
     with pytest.raises(egoga.errors.ConfigError):
         _core.Odometry(oc, np.zeros((0, 3), np.float32))
+
+
+def _frames(n=12, seed=3):
+    ds = SyntheticDataset(frames=n, seed=seed)
+    fr = [ds[i] for i in range(n)]
+    return [f.image for f in fr], [f.timestamp for f in fr]
+
+
+def test_batched_frames_match_single_frames_cpu():
+    images, ts = _frames()
+    _, _, a = _odometry("cpu")
+    _, _, b = _odometry("cpu")
+    single = [a.register_frame(i, t) for i, t in zip(images, ts)]
+    batch = b.register_frames(images, ts)
+    assert [r.motion for r in single] == [r.motion for r in batch]
+    assert [r.pose for r in single] == [r.pose for r in batch]
+    assert [r.texture_std for r in single] == [r.texture_std for r in batch]
+
+
+def test_batched_frames_reject_a_wrong_sized_frame_before_any_work():
+    images, ts = _frames(4)
+    _, _, odo = _odometry("cpu")
+    images[2] = np.zeros((10, 10), np.uint8)
+    with pytest.raises(egoga.errors.FrameError, match="frame 2 of the batch"):
+        odo.register_frames(images, ts)
+    assert odo.frames == 0
+
+
+@gpu
+def test_batched_frames_parity_with_prefetch():
+    """The CUDA batch path (next frame uploaded during the search) gives the CPU's results exactly,
+    including a textureless frame in the middle of the batch."""
+    ds = SyntheticDataset(frames=14, seed=5, black_frames=[7])
+    images = [ds[i].image for i in range(14)]
+    ts = [ds[i].timestamp for i in range(14)]
+    _, _, cpu = _odometry("cpu")
+    _, _, gpu_ = _odometry("cuda")
+    a = [cpu.register_frame(i, t) for i, t in zip(images, ts)]
+    b = gpu_.register_frames(images, ts)
+    for x, y in zip(a, b):
+        assert x.motion == y.motion and x.pose == y.pose and x.flags == y.flags and x.cost == y.cost
+    assert b[7].flags & _core.FLAG_TEXTURELESS

@@ -417,8 +417,12 @@ class CudaBackend final : public Backend {
     sm_count_ = prop.multiProcessorCount;
     if (!prop.cooperativeLaunch) throw BackendError("CUDA device " + std::string(prop.name) + " lacks cooperative launch");
     EGOGA_CK(cudaStreamCreateWithFlags(&stream_, cudaStreamNonBlocking));
+    EGOGA_CK(cudaStreamCreateWithFlags(&prefetch_stream_, cudaStreamNonBlocking));
+    EGOGA_CK(cudaEventCreateWithFlags(&prefetch_done_, cudaEventDisableTiming));
   }
   ~CudaBackend() override {
+    if (prefetch_done_) cudaEventDestroy(prefetch_done_);
+    if (prefetch_stream_) cudaStreamDestroy(prefetch_stream_);
     if (stream_) cudaStreamDestroy(stream_);
   }
 
@@ -436,17 +440,19 @@ class CudaBackend final : public Backend {
     cells_.upload(map.cells.data(), map.cells.size(), stream_, "upload BEV cells");
     lut_.upload(lut.data(), lut.size(), stream_, "upload LUT");
     lut_size_ = static_cast<int>(lut.size());
-    bev_.resize(2 * n, "allocate BEVs");
-    EGOGA_CK(cudaMemsetAsync(bev_.ptr, 0, 2 * n * sizeof(float), stream_));
+    bev_.resize(kSlots * n, "allocate BEVs");
+    EGOGA_CK(cudaMemsetAsync(bev_.ptr, 0, kSlots * n * sizeof(float), stream_));
     accum_.resize(3 * static_cast<std::size_t>(params.population), "allocate accumulators");
     EGOGA_CK(cudaMemsetAsync(accum_.ptr, 0, accum_.size * sizeof(DeviceAccum), stream_));
-    stats_.resize(2, "allocate statistics");
-    EGOGA_CK(cudaMemsetAsync(stats_.ptr, 0, 2 * sizeof(StatsAccum), stream_));
+    stats_.resize(kSlots, "allocate statistics");
+    EGOGA_CK(cudaMemsetAsync(stats_.ptr, 0, kSlots * sizeof(StatsAccum), stream_));
     result_.resize(1, "allocate result");
     h_stats_.resize(1, "pinned statistics");
     h_result_.resize(1, "pinned result");
-    img_.resize(static_cast<std::size_t>(map.image_width) * map.image_height, "allocate frame");
-    h_img_.resize(static_cast<std::size_t>(map.image_width) * map.image_height, "pinned frame");
+    for (int b = 0; b < 2; ++b) {
+      img_[b].resize(static_cast<std::size_t>(map.image_width) * map.image_height, "allocate frame");
+      h_img_[b].resize(static_cast<std::size_t>(map.image_width) * map.image_height, "pinned frame");
+    }
     dm_.map_u = map_u_.ptr;
     dm_.map_v = map_v_.ptr;
     dm_.valid = valid_.ptr;
@@ -498,7 +504,7 @@ class CudaBackend final : public Backend {
   }
 
   FrameStats load_frame(const ImageView& image, int slot) override {
-    enqueue_frame(image, slot);
+    enqueue_frame(image, slot, stream_, 0);
     EGOGA_CK(cudaMemcpyAsync(h_stats_.ptr, stats_.ptr + slot, sizeof(StatsAccum), cudaMemcpyDeviceToHost, stream_));
     EGOGA_CK(cudaStreamSynchronize(stream_));
     return finish_stats(*h_stats_.ptr);
@@ -513,22 +519,35 @@ class CudaBackend final : public Backend {
     return to_search_result(*h_result_.ptr);
   }
 
-  // The fused step: upload + BEV + textureless test + search, one synchronisation.
-  StepResult process(const ImageView& image, int slot, int ref_slot, double ref_std, const Motion& prior,
-                     std::uint32_t frame, double min_texture_std) override {
-    enqueue_frame(image, slot);
-    const bool has_ref = ref_slot >= 0;
+  // The fused step: upload + BEV + textureless test + search, one synchronisation; the next
+  // frame is copied, uploaded and resampled on a second stream while the search runs.
+  StepResult process(const StepRequest& q) override {
+    check_slot(q.slot);
+    if (q.uploaded) {
+      // Resampled by the previous step on the prefetch stream: order the search after it.
+      EGOGA_CK(cudaStreamWaitEvent(stream_, prefetch_done_, 0));
+    } else {
+      enqueue_frame(q.image, q.slot, stream_, 0);
+    }
+    const bool has_ref = q.ref_slot >= 0;
     if (has_ref) {
-      check_slot(ref_slot);
-      enqueue_search(ref_slot, slot, ref_std, prior, frame, min_texture_std, true);
+      check_slot(q.ref_slot);
+      enqueue_search(q.ref_slot, q.slot, q.ref_std, q.prior, q.frame, q.min_texture_std, true);
       EGOGA_CK(cudaMemcpyAsync(h_result_.ptr, result_.ptr, sizeof(DeviceResult), cudaMemcpyDeviceToHost, stream_));
     }
-    EGOGA_CK(cudaMemcpyAsync(h_stats_.ptr, stats_.ptr + slot, sizeof(StatsAccum), cudaMemcpyDeviceToHost, stream_));
+    EGOGA_CK(cudaMemcpyAsync(h_stats_.ptr, stats_.ptr + q.slot, sizeof(StatsAccum), cudaMemcpyDeviceToHost, stream_));
+    if (q.next != nullptr) {
+      check_slot(q.next_slot);
+      // The previous prefetch read the staging buffer long ago; make sure before reusing it.
+      EGOGA_CK(cudaEventSynchronize(prefetch_done_));
+      enqueue_frame(*q.next, q.next_slot, prefetch_stream_, 1);
+      EGOGA_CK(cudaEventRecord(prefetch_done_, prefetch_stream_));
+    }
     EGOGA_CK(cudaStreamSynchronize(stream_));
     StepResult r;
     r.stats = finish_stats(*h_stats_.ptr);
     if (!has_ref) return r;
-    r.textureless = r.stats.stddev < min_texture_std || ref_std < min_texture_std;
+    r.textureless = r.stats.stddev < q.min_texture_std || q.ref_std < q.min_texture_std;
     r.searched = h_result_.ptr->generations >= 0;
     if (r.searched) r.search = to_search_result(*h_result_.ptr);
     return r;
@@ -573,7 +592,7 @@ class CudaBackend final : public Backend {
 
  private:
   static void check_slot(int slot) {
-    if (slot != 0 && slot != 1) throw BackendError("BEV slot must be 0 or 1");
+    if (slot < 0 || slot >= kSlots) throw BackendError("BEV slot must be 0, 1 or 2");
   }
 
   static SearchResult to_search_result(const DeviceResult& d) {
@@ -586,8 +605,9 @@ class CudaBackend final : public Backend {
     return r;
   }
 
-  // Stage the 8-bit frame in pinned memory once, upload it, resample it on the device (no sync).
-  void enqueue_frame(const ImageView& image, int slot) {
+  // Stage the 8-bit frame in pinned buffer `buf` (0: main, 1: prefetch), upload it, resample it
+  // into `slot` on stream `st` (no sync).
+  void enqueue_frame(const ImageView& image, int slot, cudaStream_t st, int buf) {
     check_slot(slot);
     if (image.width != map_.image_width || image.height != map_.image_height || image.data == nullptr) {
       std::ostringstream s;
@@ -598,16 +618,16 @@ class CudaBackend final : public Backend {
     const std::size_t w = static_cast<std::size_t>(image.width);
     const int rows = row1_ - row0_ + 1;
     const std::uint8_t* src = image.data + static_cast<std::size_t>(row0_) * image.stride;
+    std::uint8_t* staging = h_img_[buf].ptr;
     if (static_cast<std::size_t>(image.stride) == w) {
-      std::memcpy(h_img_.ptr, src, w * rows);
+      std::memcpy(staging, src, w * rows);
     } else {
-      for (int r = 0; r < rows; ++r) std::memcpy(h_img_.ptr + r * w, src + static_cast<std::size_t>(r) * image.stride, w);
+      for (int r = 0; r < rows; ++r) std::memcpy(staging + r * w, src + static_cast<std::size_t>(r) * image.stride, w);
     }
-    EGOGA_CK(cudaMemcpyAsync(img_.ptr, h_img_.ptr, w * rows, cudaMemcpyHostToDevice, stream_));
-    EGOGA_CK(cudaMemsetAsync(stats_.ptr + slot, 0, sizeof(StatsAccum), stream_));
+    EGOGA_CK(cudaMemcpyAsync(img_[buf].ptr, staging, w * rows, cudaMemcpyHostToDevice, st));
+    EGOGA_CK(cudaMemsetAsync(stats_.ptr + slot, 0, sizeof(StatsAccum), st));
     const int blocks = std::min((dm_.n + kThreads - 1) / kThreads, 4 * sm_count_);
-    bev_kernel<<<blocks, kThreads, 0, stream_>>>(img_.ptr, image.width, dm_, bev_.ptr + slot * dm_.n,
-                                                 stats_.ptr + slot);
+    bev_kernel<<<blocks, kThreads, 0, st>>>(img_[buf].ptr, image.width, dm_, bev_.ptr + slot * dm_.n, stats_.ptr + slot);
     EGOGA_CK(cudaGetLastError());
   }
 
@@ -640,7 +660,9 @@ class CudaBackend final : public Backend {
   int blocks_ = 1;
   std::size_t smem_bytes_ = 0;
   std::string name_;
-  cudaStream_t stream_ = nullptr;
+  cudaStream_t stream_ = nullptr;           // searches, and frames not prefetched
+  cudaStream_t prefetch_stream_ = nullptr;  // the next frame's upload and BEV, during a search
+  cudaEvent_t prefetch_done_ = nullptr;
   BevMap map_;
   GaParams params_;
   DeviceMap dm_{};
@@ -648,7 +670,8 @@ class CudaBackend final : public Backend {
   int row0_ = 0;  // first and last image rows the BEV map samples (the uploaded band)
   int row1_ = 0;
   DeviceBuffer<float> map_u_, map_v_, bev_;
-  DeviceBuffer<std::uint8_t> valid_, valid4_, img_;
+  DeviceBuffer<std::uint8_t> valid_, valid4_;
+  DeviceBuffer<std::uint8_t> img_[2];  // main and prefetch copies of the uploaded band
   DeviceBuffer<std::int32_t> cells_;
   DeviceBuffer<Motion> lut_;
   DeviceBuffer<DeviceAccum> accum_;
@@ -656,7 +679,7 @@ class CudaBackend final : public Backend {
   DeviceBuffer<DeviceResult> result_;
   PinnedBuffer<StatsAccum> h_stats_;
   PinnedBuffer<DeviceResult> h_result_;
-  PinnedBuffer<std::uint8_t> h_img_;
+  PinnedBuffer<std::uint8_t> h_img_[2];
 };
 
 }  // namespace

@@ -14,15 +14,21 @@
 
 namespace egoga {
 
-StepResult Backend::process(const ImageView& image, int slot, int ref_slot, double ref_std, const Motion& prior,
-                            std::uint32_t frame, double min_texture_std) {
+StepResult Backend::process(const StepRequest& q) {
   StepResult r;
-  r.stats = load_frame(image, slot);
-  if (ref_slot < 0) return r;
-  r.textureless = r.stats.stddev < min_texture_std || ref_std < min_texture_std;
-  if (r.textureless) return r;
-  r.search = search(ref_slot, slot, prior, frame);
-  r.searched = true;
+  if (q.uploaded) {
+    r.stats = slot_stats_[q.slot];
+  } else {
+    r.stats = load_frame(q.image, q.slot);
+  }
+  if (q.ref_slot >= 0) {
+    r.textureless = r.stats.stddev < q.min_texture_std || q.ref_std < q.min_texture_std;
+    if (!r.textureless) {
+      r.search = search(q.ref_slot, q.slot, q.prior, q.frame);
+      r.searched = true;
+    }
+  }
+  if (q.next != nullptr) load_frame(*q.next, q.next_slot);
   return r;
 }
 
@@ -100,7 +106,8 @@ class CpuBackend final : public Backend {
         total.n += local.n;
       }
     }
-    return finish_stats(total);
+    slot_stats_[slot] = finish_stats(total);
+    return slot_stats_[slot];
   }
 
   SearchResult search(int ref_slot, int cur_slot, const Motion& prior, std::uint32_t frame) override {
@@ -153,7 +160,7 @@ class CpuBackend final : public Backend {
 
  private:
   static void check_slot(int slot) {
-    if (slot != 0 && slot != 1) throw BackendError("BEV slot must be 0 or 1");
+    if (slot < 0 || slot >= kSlots) throw BackendError("BEV slot must be 0, 1 or 2");
   }
 
   // Eq. 8-10 for candidates [begin, end): one call of the shared cost function per candidate.
@@ -176,7 +183,7 @@ class CpuBackend final : public Backend {
   BevMap map_;
   GaParams params_;
   std::vector<Motion> lut_;
-  std::vector<float> bev_[2];
+  std::vector<float> bev_[kSlots];
 };
 
 }  // namespace

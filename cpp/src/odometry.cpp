@@ -75,6 +75,7 @@ Odometry::~Odometry() = default;
 void Odometry::reset() {
   frames_ = 0;
   cur_slot_ = 0;
+  next_uploaded_ = false;
   pose_ = Pose2{};
   prior_ = Motion{};
   last_dt_ = 0.0;
@@ -82,7 +83,7 @@ void Odometry::reset() {
   last_std_ = 0.0;
 }
 
-FrameResult Odometry::register_frame(const ImageView& image, double timestamp) {
+void Odometry::check_frame(const ImageView& image) const {
   if (image.data == nullptr) throw FrameError("frame has no pixel data");
   if (image.width != config_.camera.width || image.height != config_.camera.height_px) {
     std::ostringstream s;
@@ -91,10 +92,39 @@ FrameResult Odometry::register_frame(const ImageView& image, double timestamp) {
     throw FrameError(s.str());
   }
   if (image.stride < image.width) throw FrameError("frame stride is smaller than its width");
+}
+
+FrameResult Odometry::register_frame(const ImageView& image, double timestamp) {
+  check_frame(image);
+  next_uploaded_ = false;
+  return step(image, timestamp, nullptr);
+}
+
+std::vector<FrameResult> Odometry::register_frames(const std::vector<ImageView>& images,
+                                                   const std::vector<double>& timestamps) {
+  if (images.size() != timestamps.size()) throw FrameError("register_frames: one timestamp per frame");
+  for (std::size_t i = 0; i < images.size(); ++i) {
+    try {
+      check_frame(images[i]);
+    } catch (const FrameError& e) {
+      throw FrameError("frame " + std::to_string(i) + " of the batch: " + e.what());
+    }
+  }
+  std::vector<FrameResult> out;
+  out.reserve(images.size());
+  next_uploaded_ = false;
+  for (std::size_t i = 0; i < images.size(); ++i)
+    out.push_back(step(images[i], timestamps[i], i + 1 < images.size() ? &images[i + 1] : nullptr));
+  next_uploaded_ = false;
+  return out;
+}
+
+FrameResult Odometry::step(const ImageView& image, double timestamp, const ImageView* next) {
   FrameResult r;
   r.index = frames_;
   r.timestamp = timestamp;
-  const int slot = (frames_ == 0) ? 0 : 1 - cur_slot_;
+  // Slots rotate over three: previous frame (reference), this frame, the next one (prefetch).
+  const int slot = (frames_ == 0) ? 0 : (cur_slot_ + 1) % kSlots;
   // Constant-velocity prior, rescaled when the frame interval changes (dropped frames).
   Motion prior = prior_;
   const double dt = timestamp - last_timestamp_;
@@ -106,8 +136,19 @@ FrameResult Odometry::register_frame(const ImageView& image, double timestamp) {
       prior.dtheta = static_cast<float>(prior.dtheta * k);
     }
   }
-  const StepResult step = backend_->process(image, slot, frames_ == 0 ? -1 : cur_slot_, last_std_, prior,
-                                            static_cast<std::uint32_t>(frames_), config_.min_texture_std);
+  StepRequest q;
+  q.image = image;
+  q.slot = slot;
+  q.uploaded = next_uploaded_ && frames_ > 0;
+  q.ref_slot = frames_ == 0 ? -1 : cur_slot_;
+  q.ref_std = last_std_;
+  q.prior = prior;
+  q.frame = static_cast<std::uint32_t>(frames_);
+  q.min_texture_std = config_.min_texture_std;
+  q.next = next;
+  q.next_slot = (slot + 1) % kSlots;
+  const StepResult step = backend_->process(q);
+  next_uploaded_ = next != nullptr;
   r.texture_std = step.stats.stddev;
   if (frames_ == 0) {
     r.flags = kFlagFirstFrame;

@@ -23,7 +23,7 @@ import numpy as np
 from egoga import __version__, _core
 from egoga import config as config_mod
 from egoga.datasets.base import Dataset
-from egoga.errors import BackendError, EgogaError, FrameError
+from egoga.errors import ConfigError, EgogaError, FrameError
 
 #: KITTI devkit segment lengths [m], and the short ones used for sequences under 800 m.
 STANDARD_LENGTHS = (100, 200, 300, 400, 500, 600, 700, 800)
@@ -74,16 +74,21 @@ class OdometryPipeline:
         segment_lengths: KITTI segment lengths [m]; None picks the standard 100-800 m when the
             ground-truth path is at least 800 m long, else 10-50 m.
         progress: show a rich progress bar.
+        plot: write a trajectory plot with the results.
+        chunk: frames decoded ahead and handed to the estimator per call.
     """
 
     def __init__(self, dataset: Dataset, config: dict[str, Any], out_dir: str | Path | None = None,
-                 segment_lengths=None, progress: bool = False, plot: bool = False):
+                 segment_lengths=None, progress: bool = False, plot: bool = False, chunk: int = 32):
         self.dataset = dataset
         self.config = config
         self.out_dir = Path(out_dir) if out_dir is not None else None
         self.segment_lengths = tuple(segment_lengths) if segment_lengths else None
         self.progress = progress
         self.plot = plot
+        if chunk < 1:
+            raise ConfigError("chunk must be at least 1")
+        self.chunk = int(chunk)
         self.camera = config_mod.resolve_camera(config, dataset.camera)
         self.T_vehicle_camera = config_mod.T_vehicle_camera(self.camera)
         self.lut = None
@@ -125,24 +130,32 @@ class OdometryPipeline:
         times = np.zeros(n)
         est_seconds = 0.0
         t_wall = time.perf_counter()
+        cam = self.dataset.camera
+        chunk = self.chunk
+
+        def decode(a: int, b: int):
+            return [self.dataset[i] for i in range(a, b)]  # decode errors name the file
+
         with ThreadPoolExecutor(max_workers=1) as pool, _progress(self.progress, n, self.dataset.sequence) as bar:
-            future = pool.submit(self.dataset.__getitem__, 0)
-            for i in range(n):
-                frame = future.result()  # decode errors surface here, naming the file
-                if i + 1 < n:
-                    future = pool.submit(self.dataset.__getitem__, i + 1)  # decode ahead
+            future = pool.submit(decode, 0, min(chunk, n))
+            for first in range(0, n, chunk):
+                frames = future.result()
+                last = first + len(frames)
+                if last < n:
+                    future = pool.submit(decode, last, min(last + chunk, n))  # decode ahead
+                for f in frames:
+                    if f.image.shape != (cam.height_px, cam.width) or f.image.dtype != np.uint8:
+                        raise FrameError(f.path, f"frame is {f.image.shape[1]}x{f.image.shape[0]} "
+                                         f"{f.image.dtype}, the camera expects {cam.width}x{cam.height_px} uint8")
                 t0 = time.perf_counter()
-                try:
-                    r = odo.register_frame(frame.image, frame.timestamp)
-                except FrameError as e:
-                    raise FrameError(frame.path, e.problem) from None
-                except BackendError:
-                    raise
+                # One call per chunk: the backend overlaps each frame's upload with the previous search.
+                results = odo.register_frames([f.image for f in frames], [f.timestamp for f in frames])
                 est_seconds += time.perf_counter() - t0
-                poses[i] = r.pose
-                times[i] = frame.timestamp
-                per_frame.append(_frame_record(r))
-                bar(i)
+                for f, r in zip(frames, results):
+                    poses[r.index] = r.pose
+                    times[r.index] = f.timestamp
+                    per_frame.append(_frame_record(r))
+                bar(last - 1)
         wall = time.perf_counter() - t_wall
         motions = poses_to_motions(per_frame)
         from egoga import trajectory

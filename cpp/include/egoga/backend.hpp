@@ -65,6 +65,23 @@ EGOGA_HD FrameStats finish_stats(const StatsAccum& a) {
   return s;
 }
 
+/// Number of BEV slots of a backend: the reference, the current and the next (prefetched) frame.
+constexpr int kSlots = 3;
+
+/// One odometry step asked of a backend (Backend::process).
+struct StepRequest {
+  ImageView image;                  ///< the new frame
+  int slot = 0;                     ///< BEV slot it goes into
+  bool uploaded = false;            ///< it is already in `slot` (the previous step's `next`)
+  int ref_slot = -1;                ///< slot of the previous frame; -1 for the first frame
+  double ref_std = 0.0;             ///< texture std of the previous frame (grey levels)
+  Motion prior;                     ///< constant-velocity prior (seeds, fallback)
+  std::uint32_t frame = 0;          ///< frame index (Philox counter)
+  double min_texture_std = 0.0;     ///< textureless threshold
+  const ImageView* next = nullptr;  ///< the frame after this one, to resample ahead (may be null)
+  int next_slot = -1;               ///< its slot
+};
+
 /// Outcome of one odometry step of a backend (Backend::process).
 struct StepResult {
   FrameStats stats;          ///< texture statistics of the new frame's BEV
@@ -92,12 +109,13 @@ class Backend {
                                        std::vector<std::uint32_t>* overlap) = 0;
   /// A copy of BEV slot `slot` (row-major, grid.rows x grid.cols, 0 in invalid cells).
   virtual std::vector<float> bev(int slot) const = 0;
-  /// One odometry step: resample `image` into `slot`; when `ref_slot` >= 0 and both this frame and
-  /// the reference (texture std `ref_std`) reach `min_texture_std`, search the motion from the
-  /// reference to it. The base version calls load_frame and search; the CUDA backend fuses them
-  /// into one stream sequence with a single host synchronisation.
-  virtual StepResult process(const ImageView& image, int slot, int ref_slot, double ref_std, const Motion& prior,
-                             std::uint32_t frame, double min_texture_std);
+  /// One odometry step (see StepRequest). The base version calls load_frame and search (and
+  /// load_frame for the next frame); the CUDA backend fuses them into one stream sequence with a
+  /// single host synchronisation, and uploads and resamples the next frame while the search runs.
+  virtual StepResult process(const StepRequest& q);
+
+ protected:
+  FrameStats slot_stats_[kSlots];  ///< statistics of the frame resampled into each slot
 };
 
 /// Eq. 11 selection order of a population: indices sorted by (cost, position), best first. The

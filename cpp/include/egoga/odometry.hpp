@@ -65,6 +65,13 @@ class Odometry {
   /// return it. The first frame gets the identity pose. Throws FrameError on a wrong-sized frame.
   FrameResult register_frame(const ImageView& image, double timestamp);
 
+  /// register_frame for a batch of consecutive frames, with the same results; a backend may
+  /// overlap work on frame k+1 with the search of frame k (the CUDA backend uploads and resamples
+  /// the next frame while the current search runs). Throws FrameError (naming the frame's index in
+  /// the batch) before any frame is registered if one has the wrong size.
+  std::vector<FrameResult> register_frames(const std::vector<ImageView>& images,
+                                           const std::vector<double>& timestamps);
+
   /// Forget every frame: the next call starts a new trajectory.
   void reset();
 
@@ -81,12 +88,16 @@ class Odometry {
   int frames() const { return frames_; }
 
  private:
+  void check_frame(const ImageView& image) const;
+  FrameResult step(const ImageView& image, double timestamp, const ImageView* next);
+
   OdometryConfig config_;
   BevMap map_;
   std::unique_ptr<Backend> backend_;
   std::string device_note_;
   int frames_ = 0;
   int cur_slot_ = 0;
+  bool next_uploaded_ = false;  // the previous step resampled this frame already (inside a batch)
   Pose2 pose_;
   Motion prior_;
   double last_dt_ = 0.0;
