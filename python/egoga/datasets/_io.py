@@ -121,3 +121,25 @@ def scalar(path: Path, calib: dict, key: str, default: float) -> float:
     if len(vals) != 1 or not math.isfinite(vals[0]):
         raise CalibrationError(path, f"{key} must be one finite number")
     return float(vals[0])
+
+
+def first_timestamps(path: Path, n: int, what: str) -> np.ndarray:
+    """The first ``n`` timestamps of a times.txt; PosesError if it holds fewer (``what``: "sequence")."""
+    from egoga.errors import PosesError
+    from egoga.formats import read_times
+
+    t = read_times(path)
+    if len(t) < n:
+        raise PosesError(path, f"holds {len(t)} timestamps but the {what} has {n} frames")
+    return np.asarray(t[:n], dtype=float)
+
+
+def first_poses(path: Path, n: int, what: str) -> np.ndarray:
+    """The first ``n`` poses of a KITTI pose file; PosesError if it holds fewer."""
+    from egoga.errors import PosesError
+    from egoga.formats import read_kitti_poses
+
+    T = read_kitti_poses(path)
+    if len(T) < n:
+        raise PosesError(path, f"holds {len(T)} poses but the {what} has {n} frames")
+    return T[:n]

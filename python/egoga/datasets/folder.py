@@ -50,24 +50,14 @@ class FolderDataset(Dataset):
         n = len(self.files)
         times_path = self.root / "times.txt"
         if times_path.is_file():
-            from egoga.formats import read_times
-
-            t = read_times(times_path)
-            if len(t) < n:
-                raise PosesError(times_path, f"holds {len(t)} timestamps but the folder has {n} frames")
-            self.timestamps = np.asarray(t[:n], dtype=float)
+            self.timestamps = _io.first_timestamps(times_path, n, "folder")
         else:
             if not fps > 0:
                 raise ConfigError("fps must be positive")
             self.timestamps = np.arange(n, dtype=float) / float(fps)
         poses_path = Path(poses) if poses is not None else self.root / "poses.txt"
         if poses_path.is_file():
-            from egoga.formats import read_kitti_poses
-
-            T = read_kitti_poses(poses_path)
-            if len(T) < n:
-                raise PosesError(poses_path, f"holds {len(T)} poses but the folder has {n} frames")
-            self.gt_T_world_cam = T[:n]
+            self.gt_T_world_cam = _io.first_poses(poses_path, n, "folder")
         elif poses is not None:
             raise PosesError(poses_path, "pose file not found")
 

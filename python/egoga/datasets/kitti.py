@@ -91,23 +91,13 @@ class KittiDataset(Dataset):
         n = len(self.files)
         times_path = seq_dir / "times.txt"
         if times_path.is_file():
-            from egoga.formats import read_times
-
-            t = read_times(times_path)
-            if len(t) < n:
-                raise PosesError(times_path, f"holds {len(t)} timestamps but the sequence has {n} frames")
-            self.timestamps = np.asarray(t[:n], dtype=float)
+            self.timestamps = _io.first_timestamps(times_path, n, "sequence")
         else:
             self.timestamps = np.arange(n, dtype=float) * KITTI_DT
         poses_path = self.root / "poses" / f"{self.sequence}.txt"
         self.poses_path = poses_path if poses_path.is_file() else None
         if self.poses_path is not None:
-            from egoga.formats import read_kitti_poses
-
-            T = read_kitti_poses(poses_path)
-            if len(T) < n:
-                raise PosesError(poses_path, f"holds {len(T)} poses but the sequence has {n} frames")
-            self.gt_T_world_cam = T[:n]
+            self.gt_T_world_cam = _io.first_poses(poses_path, n, "sequence")
 
     def __getitem__(self, index: int) -> Frame:
         path = self.files[index]
