@@ -34,7 +34,14 @@ std::unique_ptr<Backend> make_backend(Device device, std::string* note) {
   if (device == Device::kCpu) return make_cpu_backend();
 #if defined(EGOGA_WITH_CUDA)
   std::string why;
-  if (cuda_device_usable(&why)) return make_cuda_backend();
+  if (cuda_device_usable(&why)) {
+    try {
+      return make_cuda_backend();
+    } catch (const BackendError& e) {
+      if (device == Device::kCuda) throw;
+      why = e.what();  // device=auto: fall back to the CPU below
+    }
+  }
 #else
   const std::string why = "egoga was built without the CUDA backend (no CUDA toolkit at build time)";
 #endif

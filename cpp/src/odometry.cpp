@@ -67,7 +67,15 @@ Odometry::Odometry(const OdometryConfig& config, const std::vector<Motion>& lut)
       throw ConfigError("the LUT holds a non-finite motion");
   map_ = build_bev_map(config_.camera, config_.bev);
   backend_ = make_backend(config_.device, &device_note_);
-  backend_->configure(map_, config_.ga.params(map_.cells.size()), lut);
+  try {
+    backend_->configure(map_, config_.ga.params(map_.cells.size()), lut);
+  } catch (const BackendError& e) {
+    // device=auto: a GPU that cannot take the job (out of memory, ...) falls back to the CPU.
+    if (config_.device != Device::kAuto || backend_->name() == "cpu") throw;
+    device_note_ = e.what();
+    backend_ = make_cpu_backend();
+    backend_->configure(map_, config_.ga.params(map_.cells.size()), lut);
+  }
 }
 
 Odometry::~Odometry() = default;
