@@ -279,7 +279,7 @@ __global__ void __launch_bounds__(kThreads) ga_kernel(DeviceMap m, SearchArgs a,
   // every block, from the same integer statistics.
   if (threadIdx.x == 0) {
     const FrameStats st = finish_stats(*a.cur_stats);
-    stop_flag = (!a.has_ref || st.stddev < a.min_texture_std || a.ref_std < a.min_texture_std) ? 1 : 0;
+    stop_flag = (!a.has_ref || textureless_pair(st.stddev, a.ref_std, a.min_texture_std)) ? 1 : 0;
   }
   __syncthreads();
   if (stop_flag) {
@@ -547,7 +547,7 @@ class CudaBackend final : public Backend {
     StepResult r;
     r.stats = finish_stats(*h_stats_.ptr);
     if (!has_ref) return r;
-    r.textureless = r.stats.stddev < q.min_texture_std || q.ref_std < q.min_texture_std;
+    r.textureless = textureless_pair(r.stats.stddev, q.ref_std, q.min_texture_std);
     r.searched = h_result_.ptr->generations >= 0;
     if (r.searched) r.search = to_search_result(*h_result_.ptr);
     return r;

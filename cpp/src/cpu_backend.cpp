@@ -22,7 +22,7 @@ StepResult Backend::process(const StepRequest& q) {
     r.stats = load_frame(q.image, q.slot);
   }
   if (q.ref_slot >= 0) {
-    r.textureless = r.stats.stddev < q.min_texture_std || q.ref_std < q.min_texture_std;
+    r.textureless = textureless_pair(r.stats.stddev, q.ref_std, q.min_texture_std);
     if (!r.textureless) {
       r.search = search(q.ref_slot, q.slot, q.prior, q.frame);
       r.searched = true;

@@ -82,6 +82,12 @@ struct StepRequest {
   int next_slot = -1;               ///< its slot
 };
 
+/// The textureless rule of a pair: either frame's BEV std below the threshold (shared by the host
+/// step and the CUDA kernel, which skips the search on the same decision).
+EGOGA_HD bool textureless_pair(double cur_std, double ref_std, double min_texture_std) {
+  return cur_std < min_texture_std || ref_std < min_texture_std;
+}
+
 /// Outcome of one odometry step of a backend (Backend::process).
 struct StepResult {
   FrameStats stats;          ///< texture statistics of the new frame's BEV
