@@ -60,3 +60,19 @@ if(EGOGA_WITH_CUDA)
 else()
   message(STATUS "egoga: CUDA backend disabled (EGOGA_WITH_CUDA=OFF)")
 endif()
+
+# Standalone C++ test of the core (no Python): cmake -S cpp -B build -DEGOGA_BUILD_TESTS=ON.
+option(EGOGA_BUILD_TESTS "Build the C++ core test" OFF)
+if(EGOGA_BUILD_TESTS)
+  enable_testing()
+  add_executable(egoga_core_test tests/test_core.cpp)
+  target_link_libraries(egoga_core_test PRIVATE egoga_core)
+  add_test(NAME egoga_core_test COMMAND egoga_core_test)
+endif()
+
+# Install the core for use from other CMake projects (find the headers in include/egoga).
+if(NOT SKBUILD)
+  include(GNUInstallDirs)
+  install(TARGETS egoga_core EXPORT egogaTargets ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR})
+  install(DIRECTORY include/egoga DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
+endif()

@@ -1,0 +1,104 @@
+// Standalone test of the C++ core (no Python): built with -DEGOGA_BUILD_TESTS=ON, run by ctest and
+// by tests/test_cpp_standalone.py. Exits non-zero on the first failed check.
+
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <vector>
+
+#include "egoga/backend.hpp"
+#include "egoga/errors.hpp"
+#include "egoga/odometry.hpp"
+#include "egoga/philox.hpp"
+
+namespace {
+
+int failures = 0;
+
+void expect(bool ok, const char* what) {
+  if (!ok) {
+    std::printf("FAILED: %s\n", what);
+    ++failures;
+  }
+}
+
+// A smooth random floor texture (sum of sinusoids), 240 x 180, 1 cm per pixel.
+std::vector<std::uint8_t> floor_image(double dx, double dy, double dth, int w, int h, double res, double cx,
+                                      double cy) {
+  std::vector<std::uint8_t> img(static_cast<std::size_t>(w) * h);
+  const double c = std::cos(dth), s = std::sin(dth);
+  for (int r = 0; r < h; ++r)
+    for (int k = 0; k < w; ++k) {
+      // pixel (r, k) of frame k+1 -> vehicle coords in frame k+1 -> in frame k (eq. 9)
+      const double qx = (cy - r) * res, qy = (cx - k) * res;
+      const double X = c * qx - s * qy + dx, Y = s * qx + c * qy + dy;
+      const double v = 128 + 40 * std::sin(9.1 * X + 1.3) * std::cos(7.3 * Y) + 30 * std::sin(4.2 * X - 5.7 * Y) +
+                       20 * std::cos(13.0 * Y + 2.0 * X);
+      img[static_cast<std::size_t>(r) * w + k] = static_cast<std::uint8_t>(std::lround(std::fmin(255, std::fmax(0, v))));
+    }
+  return img;
+}
+
+}  // namespace
+
+int main() {
+  // Philox-4x32-10 known answer (Random123).
+  const egoga::Philox4 p = egoga::philox4x32_10(0, 0, 0, 0, 0, 0);
+  expect(p.v[0] == 0x6627E8D5u && p.v[1] == 0xE169C58Du && p.v[2] == 0xBC57AC4Cu && p.v[3] == 0x9B00DBD8u,
+         "philox known answer");
+
+  // A down-looking camera over a textured floor: the image is the BEV; recover a known motion.
+  egoga::OdometryConfig cfg;
+  cfg.camera.width = 240;
+  cfg.camera.height_px = 180;
+  cfg.camera.fx = cfg.camera.fy = 200.0;
+  cfg.camera.cx = 120.0;
+  cfg.camera.cy = 90.0;
+  cfg.camera.height = 2.0;  // 1 cm per pixel
+  cfg.bev.mode = egoga::BevMode::kImage;
+  cfg.device = egoga::Device::kCpu;
+  cfg.ga.max_iter = 60;
+  std::vector<egoga::Motion> lut;
+  for (int a = -2; a <= 2; ++a)
+    for (int b = -2; b <= 2; ++b) lut.push_back(egoga::Motion{0.05f * a, 0.03f * b, 0.0f});
+  egoga::Odometry odo(cfg, lut);
+  const double res = 0.01;
+  const auto f0 = floor_image(0, 0, 0, 240, 180, res, 120, 90);
+  const auto f1 = floor_image(0.07, -0.02, 0.01, 240, 180, res, 120, 90);
+  egoga::ImageView v0{f0.data(), 240, 180, 240}, v1{f1.data(), 240, 180, 240};
+  const egoga::FrameResult r0 = odo.register_frame(v0, 0.0);
+  const egoga::FrameResult r1 = odo.register_frame(v1, 0.1);
+  expect((r0.flags & egoga::kFlagFirstFrame) != 0, "first frame flagged");
+  expect(std::fabs(r1.motion.dx - 0.07) < 2e-3, "dx recovered to 2 mm");
+  expect(std::fabs(r1.motion.dy + 0.02) < 2e-3, "dy recovered to 2 mm");
+  // 3 mrad turns the image's corners (1.5 m out) by 4.5 mm, under half a pixel: about the resolution
+  // an 8-bit 240 x 180 image of this texture allows.
+  expect(std::fabs(r1.motion.dtheta - 0.01) < 3e-3, "dtheta recovered to 3 mrad");
+  expect(std::fabs(odo.pose().x - r1.motion.dx) < 1e-6, "pose composed");
+  std::printf("motion %.4f %.4f %.5f cost %.2f generations %d\n", r1.motion.dx, r1.motion.dy, r1.motion.dtheta,
+              r1.cost, r1.generations);
+
+  // A frame of another size is a typed error.
+  bool threw = false;
+  try {
+    egoga::ImageView small{f0.data(), 100, 100, 100};
+    odo.register_frame(small, 0.2);
+  } catch (const egoga::FrameError&) {
+    threw = true;
+  }
+  expect(threw, "wrong-sized frame throws FrameError");
+
+  // A bad option is a typed error.
+  threw = false;
+  try {
+    egoga::OdometryConfig bad = cfg;
+    bad.ga.population = 48;
+    egoga::Odometry o(bad, lut);
+  } catch (const egoga::ConfigError&) {
+    threw = true;
+  }
+  expect(threw, "population 48 throws ConfigError");
+
+  if (failures == 0) std::printf("1 passed, 0 failed\n");
+  return failures == 0 ? EXIT_SUCCESS : EXIT_FAILURE;
+}
