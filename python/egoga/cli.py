@@ -132,7 +132,8 @@ def lut_build(
     exclude: Optional[str] = typer.Option(None, "--exclude", "-x", help="sequence left out (the one evaluated)"),
     alpha: int = typer.Option(6, "--alpha", "-a", help="K = 2^alpha representatives"),
     height: float = typer.Option(1.65, "--camera-height", help="camera height above the road [m]"),
-    pitch: float = typer.Option(0.0, "--pitch", help="camera pitch, positive down [rad]"),
+    pitch: Optional[float] = typer.Option(
+        None, "--pitch", help="camera pitch, positive down [rad] [default: estimated from the poses, as egoga run]"),
     seed: int = typer.Option(0, "--seed", help="k-means seed"),
 ) -> None:
     """Cluster the ground-truth motions of ROOT/poses into a LUT (leave-one-out with --exclude)."""
@@ -140,6 +141,10 @@ def lut_build(
     from egoga import lut as lut_mod
     from egoga.datasets.base import CameraSpec
 
+    if pitch is None:  # the same mounting as `egoga run --dataset kitti` uses
+        from egoga.datasets.kitti import estimate_pitch
+
+        pitch = estimate_pitch(root / "poses", exclude)
     spec = CameraSpec(width=2, height_px=2, fx=1, fy=1, cx=0, cy=0, height=height, pitch=pitch)
     T_vc = config_mod.T_vehicle_camera(spec)
     table = lut_mod.build_lut_from_kitti(root, exclude, 1 << alpha, T_vc, seed=seed)

@@ -27,7 +27,7 @@ def _full_times(root: Path, poses_file: Path) -> Path | None:
     return None
 
 
-def estimate_pitch(poses_dir: Path, sequence: str, min_step: float = 0.5) -> float:
+def estimate_pitch(poses_dir: Path, sequence: str | None, min_step: float = 0.5) -> float:
     """Mounting pitch of the camera relative to the road, from the *other* sequences' ground truth.
 
     KITTI's calib.txt holds no mounting. The vehicle drives along the road, so the direction of
