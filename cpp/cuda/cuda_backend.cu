@@ -609,12 +609,7 @@ class CudaBackend final : public Backend {
   // into `slot` on stream `st` (no sync).
   void enqueue_frame(const ImageView& image, int slot, cudaStream_t st, int buf) {
     check_slot(slot);
-    if (image.width != map_.image_width || image.height != map_.image_height || image.data == nullptr) {
-      std::ostringstream s;
-      s << "frame is " << image.width << "x" << image.height << ", the camera expects " << map_.image_width << "x"
-        << map_.image_height;
-      throw FrameError(s.str());
-    }
+    check_frame(image, map_);
     const std::size_t w = static_cast<std::size_t>(image.width);
     const int rows = row1_ - row0_ + 1;
     const std::uint8_t* src = image.data + static_cast<std::size_t>(row0_) * image.stride;

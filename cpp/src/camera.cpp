@@ -4,6 +4,7 @@
 #include <sstream>
 
 #include "egoga/errors.hpp"
+#include "egoga/types.hpp"
 
 namespace egoga {
 
@@ -71,6 +72,17 @@ void mounting_rotation(const CameraConfig& cam, double R[9]) {
       for (int k = 0; k < 3; ++k) acc += T[3 * i + k] * Rb[3 * k + j];
       R[3 * i + j] = acc;
     }
+}
+
+void check_frame(const ImageView& image, const BevMap& map) {
+  if (image.data == nullptr) throw FrameError("frame has no pixel data");
+  if (image.width != map.image_width || image.height != map.image_height) {
+    std::ostringstream s;
+    s << "frame is " << image.width << "x" << image.height << " pixels, the camera expects " << map.image_width
+      << "x" << map.image_height;
+    throw FrameError(s.str());
+  }
+  if (image.stride < image.width) throw FrameError("frame stride is smaller than its width");
 }
 
 bool project_road_point(const CameraConfig& cam, double x, double y, double* u, double* v) {

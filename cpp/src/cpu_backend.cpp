@@ -71,12 +71,7 @@ class CpuBackend final : public Backend {
 
   FrameStats load_frame(const ImageView& image, int slot) override {
     check_slot(slot);
-    if (image.width != map_.image_width || image.height != map_.image_height || image.data == nullptr) {
-      std::ostringstream s;
-      s << "frame is " << image.width << "x" << image.height << ", the camera expects "
-        << map_.image_width << "x" << map_.image_height;
-      throw FrameError(s.str());
-    }
+    check_frame(image, map_);
     std::vector<float>& out = bev_[slot];
     const int n = static_cast<int>(out.size());
     StatsAccum total;

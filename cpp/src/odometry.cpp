@@ -91,19 +91,8 @@ void Odometry::reset() {
   last_std_ = 0.0;
 }
 
-void Odometry::check_frame(const ImageView& image) const {
-  if (image.data == nullptr) throw FrameError("frame has no pixel data");
-  if (image.width != config_.camera.width || image.height != config_.camera.height_px) {
-    std::ostringstream s;
-    s << "frame is " << image.width << "x" << image.height << " pixels, the camera expects "
-      << config_.camera.width << "x" << config_.camera.height_px;
-    throw FrameError(s.str());
-  }
-  if (image.stride < image.width) throw FrameError("frame stride is smaller than its width");
-}
-
 FrameResult Odometry::register_frame(const ImageView& image, double timestamp) {
-  check_frame(image);
+  check_frame(image, map_);
   next_uploaded_ = false;
   return step(image, timestamp, nullptr);
 }
@@ -113,7 +102,7 @@ std::vector<FrameResult> Odometry::register_frames(const std::vector<ImageView>&
   if (images.size() != timestamps.size()) throw FrameError("register_frames: one timestamp per frame");
   for (std::size_t i = 0; i < images.size(); ++i) {
     try {
-      check_frame(images[i]);
+      check_frame(images[i], map_);
     } catch (const FrameError& e) {
       throw FrameError("frame " + std::to_string(i) + " of the batch: " + e.what());
     }

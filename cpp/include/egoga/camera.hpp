@@ -75,6 +75,10 @@ struct BevMap {
   std::vector<std::int32_t> cells;    ///< indices of valid cells (the reference cells of eq. 10)
 };
 
+/// Throws FrameError unless `image` has pixel data, a valid stride and the map's image size (the
+/// one frame check, used by the estimator and by every backend's direct entry points).
+void check_frame(const ImageView& image, const BevMap& map);
+
 /// Project a road point (vehicle frame, z = 0) into the image; returns false behind the camera.
 bool project_road_point(const CameraConfig& cam, double x, double y, double* u, double* v);
 

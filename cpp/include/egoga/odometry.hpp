@@ -88,7 +88,6 @@ class Odometry {
   int frames() const { return frames_; }
 
  private:
-  void check_frame(const ImageView& image) const;
   FrameResult step(const ImageView& image, double timestamp, const ImageView* next);
 
   OdometryConfig config_;
