@@ -193,11 +193,8 @@ def core_config(cfg: dict[str, Any], spec: CameraSpec) -> _core.OdometryConfig:
 
 def T_vehicle_camera(spec: CameraSpec):
     """4x4 transform camera -> vehicle of a calibration (origin on the road below the camera)."""
-    import numpy as np
+    from egoga.trajectory import T_vehicle_camera as T_vc
 
     c = _core.CameraConfig()
     c.pitch, c.roll, c.height = spec.pitch, spec.roll, spec.height
-    T = np.eye(4)
-    T[:3, :3] = np.asarray(_core.mounting_rotation(c))
-    T[2, 3] = spec.height
-    return T
+    return T_vc(_core.mounting_rotation(c), spec.height)  # the core's mounting rotation

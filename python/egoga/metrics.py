@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from egoga.errors import ConfigError
-from egoga.trajectory import to_homogeneous
+from egoga.trajectory import _as_poses2, to_homogeneous
 
 __all__ = [
     "KITTI_LENGTHS",
@@ -33,13 +33,6 @@ def _as_pose_stack(T: ArrayLike, name: str) -> np.ndarray:
     if np.ndim(T) != 3:
         raise ConfigError(f"{name}: expected poses of shape (N, 3, 4) or (N, 4, 4), got {np.shape(T)}")
     return to_homogeneous(T)
-
-
-def _as_poses2(poses: ArrayLike, name: str) -> np.ndarray:
-    p = np.asarray(poses, dtype=float)
-    if p.ndim != 2 or p.shape[1] != 3:
-        raise ConfigError(f"{name}: expected an array of shape (N, 3), got {p.shape}")
-    return p
 
 
 def trajectory_distances(T: ArrayLike) -> np.ndarray:

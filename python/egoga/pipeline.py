@@ -223,12 +223,11 @@ class OdometryPipeline:
             s["per_frame_error"] = metrics.motion_errors(r.motions, gt_m)
             s["path_length_m"] = float(metrics.path_length(gt))
             lengths = self.segment_lengths or (STANDARD_LENGTHS if s["path_length_m"] >= 800 else SHORT_LENGTHS)
-            if self.dataset.gt_T_world_cam is not None:
-                T_gt = _as_4x4(self.dataset.gt_T_world_cam)
-                T_gt = np.linalg.inv(T_gt[0]) @ T_gt
-            else:
-                T_gt = _as_4x4(trajectory.vehicle_to_kitti(gt, self.T_vehicle_camera))
-            s["kitti"] = metrics.kitti_segment_errors(T_gt, _as_4x4(r.T_cam0_cam), lengths=lengths)
+            # Segment errors compare relative poses, so either ground truth's world frame will do.
+            T_gt = self.dataset.gt_T_world_cam
+            if T_gt is None:
+                T_gt = trajectory.vehicle_to_kitti(gt, self.T_vehicle_camera)
+            s["kitti"] = metrics.kitti_segment_errors(T_gt, r.T_cam0_cam, lengths=lengths)
             s["ate"] = metrics.ate_se2(r.poses, gt)
             for k, rec in enumerate(r.per_frame[1:]):
                 rec["gt_dx"], rec["gt_dy"], rec["gt_dtheta"] = (float(v) for v in gt_m[k])
@@ -294,15 +293,6 @@ def _frames_csv(per_frame: list[dict[str, Any]]) -> str:
             row.append(str(v))
         lines.append(",".join(row))
     return "\n".join(lines) + "\n"
-
-
-def _as_4x4(T: np.ndarray) -> np.ndarray:
-    T = np.asarray(T, float)
-    if T.shape[1:] == (4, 4):
-        return T
-    out = np.tile(np.eye(4), (len(T), 1, 1))
-    out[:, :3, :] = T.reshape(len(T), 3, 4)
-    return out
 
 
 def _jsonable(x):
