@@ -19,10 +19,13 @@ KITTI_DT = 0.1
 def _full_times(root: Path, poses_file: Path) -> Path | None:
     """The timestamps of a whole pose file: ROOT/times/NN.txt, else ROOT/sequences/NN/times.txt when it
     covers every pose (a sequence folder holding only the first frames has a shorter one)."""
-    from egoga.formats import read_kitti_poses, read_times
+    from egoga.formats import read_times
 
+    # Count the poses without parsing them: motions_from_kitti reads (and checks) the file next.
+    with open(poses_file, encoding="utf-8", errors="replace") as fh:
+        n_poses = sum(1 for line in fh if line.strip())
     for cand in (root / "times" / poses_file.name, root / "sequences" / poses_file.stem / "times.txt"):
-        if cand.is_file() and len(read_times(cand)) == len(read_kitti_poses(poses_file)):
+        if cand.is_file() and len(read_times(cand)) == n_poses:
             return cand
     return None
 
