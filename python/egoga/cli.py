@@ -1,4 +1,4 @@
-"""The ``egoga`` command line: ``egoga run``, ``egoga lut build``, ``egoga info``.
+"""The ``egoga`` command line: ``egoga run``, ``lut build``, ``eval``, ``experiment``, ``synth``, ``info``.
 
 Library errors (:class:`egoga.errors.EgogaError`) become one line on stderr and exit code 2; this
 is the only place that turns exceptions into exit codes.
@@ -24,6 +24,11 @@ app = typer.Typer(add_completion=False, no_args_is_help=False, rich_markup_mode=
                   help="egoga: planar ego-motion from camera frames by genetic search on a bird's-eye view.")
 lut_app = typer.Typer(add_completion=False, help="Build and inspect motion lookup tables (Algorithm 1).")
 app.add_typer(lut_app, name="lut")
+experiment_app = typer.Typer(add_completion=False,
+                             help="Reproduce the paper's experiments: KITTI tables and plots, indoor suite, robustness.")
+app.add_typer(experiment_app, name="experiment")
+synth_app = typer.Typer(add_completion=False, help="Generate synthetic datasets with exact ground truth.")
+app.add_typer(synth_app, name="synth")
 console = Console(stderr=True)
 out_console = Console(width=None if sys.stdout.isatty() else 110)
 
@@ -150,6 +155,15 @@ def lut_build(
     table = lut_mod.build_lut_from_kitti(root, exclude, 1 << alpha, T_vc, seed=seed)
     table.save(out)
     out_console.print(f"wrote {len(table.motions)} representatives from {len(table.source)} pose files to {out}")
+
+
+# -- evaluation and KITTI experiment (egoga eval, egoga experiment kitti) ---------------------------
+
+# -- end evaluation and KITTI experiment -----------------------------------------------------------
+
+# -- indoor and robustness (egoga synth indoor, egoga experiment indoor, egoga experiment robustness) -
+
+# -- end indoor and robustness ---------------------------------------------------------------------
 
 
 @app.command()
