@@ -161,9 +161,13 @@ def lut_build(
 
 # -- end evaluation and KITTI experiment -----------------------------------------------------------
 
-# -- indoor and robustness (egoga synth indoor, egoga experiment indoor, egoga experiment robustness) -
+# -- indoor suite (egoga synth indoor, egoga experiment indoor) -----------------------------------
 
-# -- end indoor and robustness ---------------------------------------------------------------------
+# -- end indoor suite ------------------------------------------------------------------------------
+
+# -- robustness (egoga experiment robustness) -------------------------------------------------------
+
+# -- end robustness --------------------------------------------------------------------------------
 
 
 @app.command()
