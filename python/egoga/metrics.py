@@ -1,4 +1,5 @@
-"""Evaluation maths: KITTI segment errors, per-frame motion errors, planar ATE and drift.
+"""Evaluation maths: KITTI segment errors (one sequence or pooled), per-frame motion errors, planar ATE
+and drift, planar RPE.
 
 No file I/O here (see :mod:`egoga.formats`). Radians inside; the returned dicts report angles in
 degrees (keys ending ``_deg``) and lengths in metres (keys ending ``_m``).
@@ -20,8 +21,13 @@ __all__ = [
     "align_se2",
     "ate_se2",
     "kitti_segment_errors",
+    "kitti_segment_errors_pooled",
+    "kitti_segments",
     "motion_errors",
     "path_length",
+    "rpe_pairs",
+    "rpe_se2",
+    "summarize_segments",
     "trajectory_distances",
 ]
 
@@ -42,6 +48,89 @@ def trajectory_distances(T: ArrayLike) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(steps)])
 
 
+def _check_lengths(lengths: Sequence[float], step: int) -> list:
+    if int(step) != step or step < 1:
+        raise ConfigError(f"step must be a positive integer, got {step}")
+    try:
+        lengths_used = [int(L) if float(L).is_integer() else float(L) for L in lengths]
+    except (TypeError, ValueError):
+        raise ConfigError(f"lengths must be numbers (metres), got {lengths!r}") from None
+    if not lengths_used or any(not (L > 0 and math.isfinite(L)) for L in lengths_used):
+        raise ConfigError(f"lengths must be positive and finite, got {list(lengths)}")
+    return lengths_used
+
+
+def kitti_segments(
+    T_gt: ArrayLike,
+    T_est: ArrayLike,
+    lengths: Sequence[float] = KITTI_LENGTHS,
+    step: int = 10,
+) -> dict:
+    """Every KITTI devkit segment of one sequence, unaveraged (calcSequenceErrors).
+
+    For every ``first_frame`` in ``range(0, N, step)`` and every segment length ``L`` (in that order of
+    loops, lengths innermost as in the devkit), ``last_frame`` is the first frame whose ground-truth
+    path distance exceeds that of ``first_frame`` by more than ``L`` (lastFrameFromSegmentLength);
+    segments that run past the end are skipped. Then
+
+        pose_error = inv(inv(est[first]) est[last]) inv(gt[first]) gt[last]
+        t_err = |translation(pose_error)| / L,  r_err = acos(clip((trace(R_error) - 1) / 2)) / L
+
+    Returns arrays of equal length: ``first``, ``last`` (frame indices), ``length`` [m], ``t_err``
+    [fraction, m/m] and ``r_err`` [rad/m], plus ``lengths`` (the lengths asked for). Pool several
+    sequences by concatenating these arrays (:func:`kitti_segment_errors_pooled`).
+    """
+    gt = _as_pose_stack(T_gt, "T_gt")
+    est = _as_pose_stack(T_est, "T_est")
+    if len(gt) != len(est):
+        raise ConfigError(f"ground truth has {len(gt)} poses but the estimate has {len(est)}")
+    lengths_used = _check_lengths(lengths, step)
+
+    dist = trajectory_distances(gt)
+    first_frames = np.arange(0, len(gt), int(step))
+    inv_gt, inv_est = np.linalg.inv(gt), np.linalg.inv(est)  # general inverse, as the devkit's Matrix::inv
+
+    cols: dict[str, list[np.ndarray]] = {"first": [], "last": [], "length": [], "t_err": [], "r_err": []}
+    order: list[np.ndarray] = []
+    for j, L in enumerate(lengths_used):
+        # lastFrameFromSegmentLength: first i >= first with dist[i] > dist[first] + L (dist is sorted)
+        last = np.searchsorted(dist, dist[first_frames] + L, side="right")
+        ok = last < len(gt)
+        f, la = first_frames[ok], last[ok]
+        delta_gt = inv_gt[f] @ gt[la]
+        delta_est = inv_est[f] @ est[la]
+        err = np.linalg.inv(delta_est) @ delta_gt
+        d = 0.5 * (err[:, 0, 0] + err[:, 1, 1] + err[:, 2, 2] - 1.0)
+        cols["first"].append(f)
+        cols["last"].append(la)
+        cols["length"].append(np.full(len(f), float(L)))
+        cols["t_err"].append(np.linalg.norm(err[:, :3, 3], axis=1) / L)
+        cols["r_err"].append(np.arccos(np.clip(d, -1.0, 1.0)) / L)
+        order.append(f * len(lengths_used) + j)
+    # the devkit's order: by first frame, then by length
+    idx = np.argsort(np.concatenate(order), kind="stable")
+    out: dict = {k: np.concatenate(v)[idx] for k, v in cols.items()}
+    out["first"] = out["first"].astype(np.int64)
+    out["last"] = out["last"].astype(np.int64)
+    out["lengths"] = lengths_used
+    return out
+
+
+def summarize_segments(segments: dict, lengths: Sequence[float] | None = None) -> dict:
+    """Devkit averages of segments from :func:`kitti_segments` (one sequence or several concatenated).
+
+    ``t_err_pct`` is the mean of ``t_err`` over all segments times 100 and ``r_err_deg_per_100m`` the
+    mean of ``r_err`` in deg/m times 100 (saveStats); ``per_length`` holds the same per segment length
+    (the devkit's error-vs-path-length plot). Returns the dict of :func:`kitti_segment_errors`.
+    """
+    lengths_used = list(segments["lengths"] if lengths is None else lengths)
+    t, r, seg_len = (np.asarray(segments[k], float) for k in ("t_err", "r_err", "length"))
+    out = _summary(t, r)
+    out["lengths"] = lengths_used
+    out["per_length"] = {L: _summary(t[seg_len == float(L)], r[seg_len == float(L)]) for L in lengths_used}
+    return out
+
+
 def kitti_segment_errors(
     T_gt: ArrayLike,
     T_est: ArrayLike,
@@ -50,54 +139,39 @@ def kitti_segment_errors(
 ) -> dict:
     """KITTI odometry segment errors: a double-precision port of the devkit's evaluate_odometry.cpp.
 
-    For every ``first_frame`` in ``range(0, N, step)`` and every segment length ``L``, ``last_frame`` is
-    the first frame whose ground-truth path distance exceeds that of ``first_frame`` by more than ``L``
-    (lastFrameFromSegmentLength); segments that run past the end are skipped. Then
-
-        pose_error = inv(inv(est[first]) est[last]) inv(gt[first]) gt[last]
-        t_err = |translation(pose_error)| / L,  r_err = acos(clip((trace(R_error) - 1) / 2)) / L
-
-    and the results are averaged over all segments (and per length). The devkit scores only whole
-    sequences; this function takes any pair of equally long trajectories.
+    The segments are those of :func:`kitti_segments`; their errors are averaged over all segments (and
+    per length). The devkit scores only whole sequences; this function takes any pair of equally long
+    trajectories.
 
     Returns ``{"t_err_pct", "r_err_deg_per_100m", "segments", "lengths", "per_length": {L: {...}}}``.
     When no segment fits (a trajectory shorter than the shortest length) ``segments`` is 0 and the
     errors are NaN.
     """
-    gt = _as_pose_stack(T_gt, "T_gt")
-    est = _as_pose_stack(T_est, "T_est")
-    if len(gt) != len(est):
-        raise ConfigError(f"ground truth has {len(gt)} poses but the estimate has {len(est)}")
-    if int(step) != step or step < 1:
-        raise ConfigError(f"step must be a positive integer, got {step}")
-    lengths_used = [int(L) if float(L).is_integer() else float(L) for L in lengths]
-    if not lengths_used or any(not (L > 0 and math.isfinite(L)) for L in lengths_used):
-        raise ConfigError(f"lengths must be positive and finite, got {list(lengths)}")
+    return summarize_segments(kitti_segments(T_gt, T_est, lengths, step))
 
-    dist = trajectory_distances(gt)
-    first_frames = np.arange(0, len(gt), int(step))
-    inv_gt, inv_est = np.linalg.inv(gt), np.linalg.inv(est)  # general inverse, as the devkit's Matrix::inv
 
-    per_length: dict = {}
-    all_t: list[np.ndarray] = []
-    all_r: list[np.ndarray] = []
-    for L in lengths_used:
-        # lastFrameFromSegmentLength: first i >= first with dist[i] > dist[first] + L (dist is sorted)
-        last = np.searchsorted(dist, dist[first_frames] + L, side="right")
-        ok = last < len(gt)
-        f, la = first_frames[ok], last[ok]
-        delta_gt = inv_gt[f] @ gt[la]
-        delta_est = inv_est[f] @ est[la]
-        err = np.linalg.inv(delta_est) @ delta_gt
-        t_err = np.linalg.norm(err[:, :3, 3], axis=1) / L
-        d = 0.5 * (err[:, 0, 0] + err[:, 1, 1] + err[:, 2, 2] - 1.0)
-        r_err = np.arccos(np.clip(d, -1.0, 1.0)) / L
-        all_t.append(t_err)
-        all_r.append(r_err)
-        per_length[L] = _summary(t_err, r_err)
-    out = _summary(np.concatenate(all_t), np.concatenate(all_r))
-    out["lengths"] = lengths_used
-    out["per_length"] = per_length
+def kitti_segment_errors_pooled(
+    pairs: Sequence[tuple[ArrayLike, ArrayLike]],
+    lengths: Sequence[float] = KITTI_LENGTHS,
+    step: int = 10,
+) -> dict:
+    """The devkit's overall score of several sequences: every segment of every sequence, averaged.
+
+    ``pairs`` is a sequence of ``(T_gt, T_est)``, one per sequence. As evaluate_odometry.cpp appends each
+    sequence's segment errors to one list before saveStats, a long sequence weighs by its number of
+    segments (not one vote per sequence). Returns the dict of :func:`kitti_segment_errors` plus
+    ``sequences`` (the number of pairs) and ``per_sequence`` (each pair's own summary, in order).
+    """
+    pairs = list(pairs)
+    if not pairs:
+        raise ConfigError("kitti_segment_errors_pooled needs at least one (T_gt, T_est) pair")
+    lengths_used = _check_lengths(lengths, step)
+    segs = [kitti_segments(g, e, lengths_used, step) for g, e in pairs]
+    pooled = {k: np.concatenate([s[k] for s in segs]) for k in ("first", "last", "length", "t_err", "r_err")}
+    pooled["lengths"] = lengths_used
+    out = summarize_segments(pooled)
+    out["sequences"] = len(pairs)
+    out["per_sequence"] = [summarize_segments(s) for s in segs]
     return out
 
 
@@ -203,3 +277,86 @@ def _in_first_frame(p: np.ndarray) -> np.ndarray:
     c, s = math.cos(p[0, 2]), math.sin(p[0, 2])
     d = p[-1, :2] - p[0, :2]
     return np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
+
+
+def rpe_pairs(gt_poses: ArrayLike, delta: float = 1, unit: str = "frames", all_pairs: bool = False) -> np.ndarray:
+    """Index pairs ``(i, j)`` (M, 2) of the relative pose error, chosen on the ground truth as evo does.
+
+    * ``unit="frames"``: ``(0, d), (d, 2d), ...`` (evo's default); with ``all_pairs`` every ``(i, i + d)``.
+      ``delta`` must be a positive integer.
+    * ``unit="m"``: walking the ground-truth positions, a frame is taken as soon as the path
+      travelled since the last frame taken (or since frame 0) reaches ``delta`` metres; consecutive
+      taken frames form the pairs (evo's ``filter_pairs_by_path``: the first pair therefore starts at
+      the first frame ``delta`` metres from the start, not at frame 0). ``all_pairs`` is not offered.
+    """
+    g = _as_poses2(gt_poses, "gt_poses")
+    n = len(g)
+    if unit in ("frames", "f"):
+        if isinstance(delta, bool) or float(delta) != int(delta) or int(delta) < 1:
+            raise ConfigError(f"RPE delta in frames must be a positive integer, got {delta!r}")
+        d = int(delta)
+        if all_pairs:
+            i = np.arange(0, max(n - d, 0))
+        else:
+            i = np.arange(0, n, d)
+            i = i[i + d < n]
+        return np.stack([i, i + d], axis=1).astype(np.int64).reshape(-1, 2)
+    if unit in ("m", "meters", "metres"):
+        if all_pairs:
+            raise ConfigError("RPE with delta in metres uses consecutive pairs only (all_pairs=False)")
+        if not (isinstance(delta, (int, float)) and not isinstance(delta, bool) and math.isfinite(delta)
+                and delta > 0):
+            raise ConfigError(f"RPE delta in metres must be positive and finite, got {delta!r}")
+        steps = np.concatenate([[0.0], np.linalg.norm(np.diff(g[:, :2], axis=0), axis=1)])
+        ids, acc = [], 0.0
+        for k in range(n):
+            acc += steps[k]
+            if acc >= delta:
+                ids.append(k)
+                acc = 0.0
+        ids_a = np.asarray(ids, dtype=np.int64)
+        if len(ids_a) < 2:
+            return np.zeros((0, 2), np.int64)
+        return np.stack([ids_a[:-1], ids_a[1:]], axis=1)
+    raise ConfigError(f"RPE unit must be 'frames' or 'm', got {unit!r}")
+
+
+def rpe_se2(est_poses: ArrayLike, gt_poses: ArrayLike, delta: float = 1, unit: str = "frames",
+            all_pairs: bool = False) -> dict:
+    """Relative pose error of planar poses (N, 3) over pairs of frames ``delta`` apart (evo-style).
+
+    For each pair ``(i, j)`` of :func:`rpe_pairs`, ``E = inv(inv(G_i) G_j) inv(P_i) P_j`` in SE(2)
+    (G ground truth, P estimate). The translation error is ``|t(E)|`` [m], the rotation error
+    ``|yaw(E)|`` [deg]. Relative poses do not change when a whole trajectory is moved rigidly, so the
+    RPE needs no alignment (a planar position + yaw alignment would leave it unchanged).
+
+    Returns ``trans_rmse_m``, ``trans_mean_m``, ``trans_median_m``, ``trans_max_m``, ``rot_rmse_deg``,
+    ``rot_mean_deg``, ``rot_median_deg``, ``rot_max_deg``, ``pairs`` (the number of pairs), ``delta`` and
+    ``unit``; with no pair the statistics are NaN.
+    """
+    e = _as_poses2(est_poses, "est_poses")
+    g = _as_poses2(gt_poses, "gt_poses")
+    if e.shape != g.shape:
+        raise ConfigError(f"est has {len(e)} poses but gt has {len(g)}")
+    ij = rpe_pairs(g, delta, unit, all_pairs)
+    i, j = ij[:, 0], ij[:, 1]
+
+    def rel(p):  # inv(P_i) P_j as (dx, dy, dyaw)
+        d = p[j, :2] - p[i, :2]
+        c, s = np.cos(p[i, 2]), np.sin(p[i, 2])
+        return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], p[j, 2] - p[i, 2]], axis=1)
+
+    rg, re_ = rel(g), rel(e)
+    # E = inv(Rg) Re: translation R(-yaw_g) (t_e - t_g), yaw yaw_e - yaw_g
+    c, s = np.cos(rg[:, 2]), np.sin(rg[:, 2])
+    dt = re_[:, :2] - rg[:, :2]
+    t_err = np.hypot(c * dt[:, 0] + s * dt[:, 1], -s * dt[:, 0] + c * dt[:, 1])
+    r_err = np.degrees(np.abs(np.arctan2(np.sin(re_[:, 2] - rg[:, 2]), np.cos(re_[:, 2] - rg[:, 2]))))
+    out: dict = {"pairs": int(len(ij)), "delta": delta, "unit": "m" if unit in ("m", "meters", "metres") else "frames"}
+    for name, unit_s, v in (("trans", "m", t_err), ("rot", "deg", r_err)):
+        n = len(v)
+        out[f"{name}_rmse_{unit_s}"] = float(np.sqrt(np.mean(v * v))) if n else math.nan
+        out[f"{name}_mean_{unit_s}"] = float(np.mean(v)) if n else math.nan
+        out[f"{name}_median_{unit_s}"] = float(np.median(v)) if n else math.nan
+        out[f"{name}_max_{unit_s}"] = float(np.max(v)) if n else math.nan
+    return out
