@@ -10,6 +10,7 @@ Sections:
     ga:       the genetic search (egoga._core.GaConfig fields)
     odometry: min_texture_std [grey levels]
     lut:      alpha (K = 2^alpha, null = log2(ga.population)), seed, path (a LUT file, null = build)
+    disturb:  seeded frame disturbances for robustness runs, all off by default (see egoga.disturb)
     device:   "auto" | "cpu" | "cuda"
 """
 
@@ -22,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from egoga import _core
+from egoga import disturb as disturb_mod
 from egoga.datasets.base import CameraSpec
 from egoga.errors import ConfigError
 
@@ -60,6 +62,7 @@ def default_config() -> dict[str, Any]:
         "ga": ga,
         "odometry": {"min_texture_std": core.min_texture_std},
         "lut": {"alpha": None, "seed": 0, "path": None},
+        "disturb": dict(disturb_mod.DEFAULTS),
         "device": "auto",
     }
 
@@ -148,6 +151,8 @@ def validate(cfg: dict[str, Any]) -> None:
     v = cfg["odometry"]["min_texture_std"]
     if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
         raise ConfigError(f"odometry.min_texture_std must be a finite number >= 0 [grey levels], got {v!r}")
+    if "disturb" in cfg:
+        disturb_mod.check_spec(cfg["disturb"])
 
 
 def lut_size(cfg: dict[str, Any]) -> int:

@@ -80,6 +80,10 @@ class OdometryPipeline:
 
     def __init__(self, dataset: Dataset, config: dict[str, Any], out_dir: str | Path | None = None,
                  segment_lengths=None, progress: bool = False, plot: bool = False, chunk: int = 32):
+        from egoga import disturb
+
+        if disturb.is_active(config.get("disturb")):  # robustness runs: the config's disturbances
+            dataset = disturb.DisturbedDataset(dataset, config["disturb"])
         self.dataset = dataset
         self.config = config
         self.out_dir = Path(out_dir) if out_dir is not None else None

@@ -1,0 +1,250 @@
+"""Seeded image disturbances, applied to any dataset: the robustness the paper claims, made measurable.
+
+:class:`DisturbedDataset` wraps a dataset and returns the same camera, timestamps and ground truth with
+modified frames. Each disturbance is switched on by a non-zero value in the config's ``disturb`` section
+(:data:`DEFAULTS`), and every frame is a pure function of ``(seed, source frame index)``, so a run is
+reproducible and frame ``i`` is disturbed alike whatever else is switched on.
+
+Disturbances, applied in this order (the scene, then the optics, then the sensor):
+
+``drop_every`` (int, 0 = off, else >= 2)
+    Dropped frames: every ``drop_every``-th frame (source indices ``n-1, 2n-1, ...``) is removed.
+    The kept frames keep their own timestamps and ground truth, so the estimator sees a motion of
+    twice the length across each gap (its constant-velocity prior is rescaled by the frame
+    interval), and evaluation compares against the ground truth of the kept frames.
+``blur_px`` (float, pixels)
+    Motion blur along the flow of a forward-moving camera: each pixel is averaged over a segment of
+    the ray from the focus of expansion (FOE, the image of the vehicle's forward axis) through it, of
+    length proportional to its distance from the FOE (zero at the FOE, ``blur_px`` at the image
+    point farthest from it), as a forward translation smears the image radially. For a camera
+    whose optical axis is nearly perpendicular to the direction of travel (``bev_mode = image``,
+    a camera looking down at a floor) the flow is a translation and the blur is linear, ``blur_px``
+    long, along the projected direction of travel. ``ceil(blur_px) + 1`` bilinear samples.
+``occluder_fraction`` (float in [0, 0.5])
+    Three moving occluders (dark, bright, dark: grey levels 20 / 235), axis-aligned rectangles that
+    together cover ``occluder_fraction`` of the frame. Each lives in its own third of the image
+    rows, so they never overlap, and slides sideways by 2-6 px per frame, wrapping around the
+    image's left and right edges: the covered fraction is the same in every frame (to the pixel
+    rounding), and the occluders move against the scene.
+``gain_jitter``, ``offset_jitter`` (float; fraction, grey levels)
+    Brightness and exposure changes between frames: frame ``i`` becomes ``g_i * I + o_i`` with
+    ``g_i = 1 + gain_jitter * u`` and ``o_i = offset_jitter * v``, ``u, v`` uniform in [-1, 1] and drawn
+    independently per frame (consecutive frames differ by up to twice the jitter).
+``noise_sigma`` (float, grey levels)
+    Additive zero-mean Gaussian sensor noise of standard deviation ``noise_sigma``, independent per
+    pixel and frame.
+
+The result is rounded and clipped to 8 bits once, at the end. ``seed`` (int >= 0) keys every draw.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from egoga.datasets.base import Dataset, Frame
+from egoga.errors import ConfigError
+
+#: The config's ``disturb`` section: every disturbance off.
+DEFAULTS: dict[str, Any] = {
+    "noise_sigma": 0.0,
+    "blur_px": 0.0,
+    "occluder_fraction": 0.0,
+    "gain_jitter": 0.0,
+    "offset_jitter": 0.0,
+    "drop_every": 0,
+    "seed": 0,
+}
+
+#: Grey levels of the three occluders (dark, bright, dark).
+OCCLUDER_LEVELS = (20.0, 235.0, 20.0)
+MAX_OCCLUDER_FRACTION = 0.5
+
+# Purposes of the random streams (one Philox-like SeedSequence key per purpose).
+_NOISE, _PHOTO, _OCCL = 1, 2, 3
+
+
+def _number(spec: dict[str, Any], key: str, lo: float, hi: float, unit: str) -> float:
+    v = spec[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not lo <= v <= hi:
+        rng = f"[{lo:g}, {hi:g}]" if math.isfinite(hi) else f">= {lo:g}"
+        raise ConfigError(f"disturb.{key} must be a number in {rng} {unit}, got {v!r}".rstrip())
+    return float(v)
+
+
+def check_spec(spec: dict[str, Any]) -> dict[str, Any]:
+    """The ``disturb`` section validated and normalised (floats, ints); ConfigError names the key."""
+    unknown = sorted(set(spec) - set(DEFAULTS))
+    if unknown:
+        raise ConfigError(f"disturb: unknown key {unknown[0]!r} (known: {', '.join(sorted(DEFAULTS))})")
+    s = {**DEFAULTS, **spec}
+    out: dict[str, Any] = {
+        "noise_sigma": _number(s, "noise_sigma", 0.0, 255.0, "[grey levels]"),
+        "blur_px": _number(s, "blur_px", 0.0, 200.0, "[px]"),
+        "occluder_fraction": _number(s, "occluder_fraction", 0.0, MAX_OCCLUDER_FRACTION, "(of the frame)"),
+        "gain_jitter": _number(s, "gain_jitter", 0.0, 0.9, "(relative gain)"),
+        "offset_jitter": _number(s, "offset_jitter", 0.0, 255.0, "[grey levels]"),
+    }
+    for key in ("drop_every", "seed"):
+        v = s[key]
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise ConfigError(f"disturb.{key} must be an integer, got {v!r}")
+    if s["drop_every"] == 1 or s["drop_every"] < 0:
+        raise ConfigError(f"disturb.drop_every must be 0 (off) or >= 2 (drop every n-th frame), "
+                          f"got {s['drop_every']!r}")
+    if s["seed"] < 0:
+        raise ConfigError(f"disturb.seed must be >= 0, got {s['seed']!r}")
+    out["drop_every"] = int(s["drop_every"])
+    out["seed"] = int(s["seed"])
+    return out
+
+
+def is_active(spec: dict[str, Any] | None) -> bool:
+    """True when a ``disturb`` section switches any disturbance on (the seed alone does not)."""
+    if not spec:
+        return False
+    return any(spec.get(k, 0) for k in DEFAULTS if k != "seed")
+
+
+def kept_indices(n: int, drop_every: int) -> np.ndarray:
+    """Source indices kept when every ``drop_every``-th of ``n`` frames is dropped (0: all kept)."""
+    idx = np.arange(n)
+    if drop_every >= 2:
+        idx = idx[idx % drop_every != drop_every - 1]
+    return idx
+
+
+class DisturbedDataset(Dataset):
+    """``dataset`` with its frames disturbed as ``spec`` (the config's ``disturb`` section) says.
+
+    Same name, sequence, camera and LUT source as the wrapped dataset; timestamps and ground truth
+    are those of the kept frames. Frame ``i`` is source frame ``source_index[i]`` disturbed by a pure
+    function of ``(spec["seed"], source_index[i])``; a decode error of the source names its file.
+    """
+
+    def __init__(self, dataset: Dataset, spec: dict[str, Any]):
+        self.base = dataset
+        self.spec = check_spec(spec)
+        self.name = dataset.name
+        self.sequence = dataset.sequence
+        self.camera = dataset.camera
+        if hasattr(dataset, "root"):
+            self.root = dataset.root
+        self.source_index = kept_indices(len(dataset), self.spec["drop_every"])
+        self.timestamps = np.asarray(dataset.timestamps, float)[self.source_index]
+        if dataset.gt_T_world_cam is not None:
+            self.gt_T_world_cam = np.asarray(dataset.gt_T_world_cam)[self.source_index]
+        if dataset.gt_vehicle_poses is not None:
+            # source frame 0 is always kept, so these stay relative to the first kept frame
+            self.gt_vehicle_poses = np.asarray(dataset.gt_vehicle_poses, float)[self.source_index]
+        self._occluders = self._make_occluders() if self.spec["occluder_fraction"] > 0 else None
+
+    def __len__(self) -> int:
+        return int(len(self.source_index))
+
+    def __getitem__(self, index: int) -> Frame:
+        if not 0 <= index < len(self):
+            raise IndexError(index)
+        src = int(self.source_index[index])
+        f = self.base[src]
+        return Frame(image=self.disturb(f.image, src), timestamp=float(self.timestamps[index]), path=f.path)
+
+    def lut_source(self, T_vehicle_camera: np.ndarray):
+        """The wrapped dataset's LUT source (the estimator is not told about the disturbance)."""
+        return self.base.lut_source(T_vehicle_camera)
+
+    # -- the disturbances ------------------------------------------------------------------------
+    def disturb(self, image: np.ndarray, src: int) -> np.ndarray:
+        """Source frame ``src``'s image (uint8) disturbed: blur, occluders, gain/offset, noise."""
+        s = self.spec
+        img = image.astype(np.float32)
+        if s["blur_px"] > 0:
+            img = self.blur(img)
+        if self._occluders is not None:
+            mask_vals = self.occluder_layer(src)
+            m = ~np.isnan(mask_vals)
+            img[m] = mask_vals[m]
+        if s["gain_jitter"] > 0 or s["offset_jitter"] > 0:
+            g, o = self.photometric(src)
+            img = img * np.float32(g) + np.float32(o)
+        if s["noise_sigma"] > 0:
+            rng = np.random.default_rng([s["seed"], src, _NOISE])
+            img = img + rng.standard_normal(img.shape, dtype=np.float32) * np.float32(s["noise_sigma"])
+        return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+    def photometric(self, src: int) -> tuple[float, float]:
+        """(gain, offset [grey levels]) of source frame ``src``."""
+        u, v = np.random.default_rng([self.spec["seed"], src, _PHOTO]).uniform(-1.0, 1.0, 2)
+        return 1.0 + self.spec["gain_jitter"] * float(u), self.spec["offset_jitter"] * float(v)
+
+    def focus_of_expansion(self) -> tuple[np.ndarray, np.ndarray | None]:
+        """(FOE (u, v) px, None) for a forward camera, else (None, unit flow direction in the image)."""
+        from egoga import config as config_mod
+
+        cam = self.camera
+        R_vc = config_mod.T_vehicle_camera(cam)[:3, :3]
+        d = R_vc.T @ np.array([1.0, 0.0, 0.0])  # the direction of travel in the camera frame
+        if cam.bev_mode == "project" and d[2] > 0.3:
+            return np.array([cam.fx * d[0] / d[2] + cam.cx, cam.fy * d[1] / d[2] + cam.cy]), None
+        flow = np.array([cam.fx * d[0], cam.fy * d[1]])
+        n = np.linalg.norm(flow)
+        return None, (flow / n if n > 0 else np.array([0.0, -1.0]))
+
+    def blur(self, img: np.ndarray) -> np.ndarray:
+        """Radial (forward camera) or linear (downward camera) motion blur of ``blur_px`` (float32 image)."""
+        import cv2
+
+        L = self.spec["blur_px"]
+        h, w = img.shape
+        n = int(math.ceil(L)) + 1
+        ts = np.linspace(-0.5, 0.5, n, dtype=np.float32)
+        u, v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+        foe, direction = self.focus_of_expansion()
+        acc = np.zeros_like(img)
+        if foe is not None:
+            corners = np.array([[0, 0], [w - 1, 0], [0, h - 1], [w - 1, h - 1]], float)
+            r_max = float(np.max(np.linalg.norm(corners - foe, axis=1)))
+            du, dv = u - np.float32(foe[0]), v - np.float32(foe[1])
+            for t in ts:  # a point at distance r from the FOE is smeared over t * L * r / r_max
+                k = np.float32(t * L / r_max)
+                acc += cv2.remap(img, u + k * du, v + k * dv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+        else:
+            for t in ts:
+                acc += cv2.remap(img, u + np.float32(t * L * direction[0]), v + np.float32(t * L * direction[1]),
+                                 cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+        return acc / np.float32(n)
+
+    def _make_occluders(self) -> list[dict[str, float]]:
+        cam = self.camera
+        h, w = cam.height_px, cam.width
+        rng = np.random.default_rng([self.spec["seed"], _OCCL])
+        area = self.spec["occluder_fraction"] * w * h / 3.0
+        out = []
+        for i in range(3):
+            band0, band1 = round(i * h / 3), round((i + 1) * h / 3)
+            bh = band1 - band0
+            rh = max(1, min(bh, round(bh * rng.uniform(0.7, 1.0))))
+            rw = min(w, max(1, round(area / rh)))
+            if rw == w:  # too wide for the band's height: use the whole band
+                rh = min(bh, max(1, round(area / w)))
+            out.append({
+                "row0": band0 + int(rng.integers(0, bh - rh + 1)), "rows": rh, "cols": rw,
+                "x0": float(rng.uniform(0, w)), "speed": float(rng.uniform(2.0, 6.0) * rng.choice([-1, 1])),
+                "level": OCCLUDER_LEVELS[i],
+            })
+        return out
+
+    def occluder_layer(self, src: int) -> np.ndarray:
+        """(H, W) float32: the occluders' grey level where they cover source frame ``src``, NaN elsewhere."""
+        cam = self.camera
+        layer = np.full((cam.height_px, cam.width), np.nan, np.float32)
+        for oc in self._occluders or []:
+            x = int(math.floor(oc["x0"] + oc["speed"] * src)) % cam.width
+            cols = (x + np.arange(oc["cols"])) % cam.width  # wraps around the side edges
+            layer[oc["row0"]:oc["row0"] + oc["rows"], cols] = oc["level"]
+        return layer
+
+
+__all__ = ["DEFAULTS", "DisturbedDataset", "check_spec", "is_active", "kept_indices"]
