@@ -20,6 +20,7 @@ __all__ = [
     "KITTI_LENGTHS",
     "align_se2",
     "ate_se2",
+    "check_segment_lengths",
     "kitti_segment_errors",
     "kitti_segment_errors_pooled",
     "kitti_segments",
@@ -48,7 +49,8 @@ def trajectory_distances(T: ArrayLike) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(steps)])
 
 
-def _check_lengths(lengths: Sequence[float], step: int) -> list:
+def check_segment_lengths(lengths: Sequence[float], step: int = 10) -> list:
+    """Segment lengths as a list (integral ones as int), checked positive and finite; step checked >= 1."""
     if int(step) != step or step < 1:
         raise ConfigError(f"step must be a positive integer, got {step}")
     try:
@@ -84,7 +86,7 @@ def kitti_segments(
     est = _as_pose_stack(T_est, "T_est")
     if len(gt) != len(est):
         raise ConfigError(f"ground truth has {len(gt)} poses but the estimate has {len(est)}")
-    lengths_used = _check_lengths(lengths, step)
+    lengths_used = check_segment_lengths(lengths, step)
 
     dist = trajectory_distances(gt)
     first_frames = np.arange(0, len(gt), int(step))
@@ -165,7 +167,7 @@ def kitti_segment_errors_pooled(
     pairs = list(pairs)
     if not pairs:
         raise ConfigError("kitti_segment_errors_pooled needs at least one (T_gt, T_est) pair")
-    lengths_used = _check_lengths(lengths, step)
+    lengths_used = check_segment_lengths(lengths, step)
     segs = [kitti_segments(g, e, lengths_used, step) for g, e in pairs]
     pooled = {k: np.concatenate([s[k] for s in segs]) for k in ("first", "last", "length", "t_err", "r_err")}
     pooled["lengths"] = lengths_used

@@ -1,0 +1,340 @@
+"""Scoring trajectories: KITTI devkit segment errors (pooled over sequences), planar ATE and RPE.
+
+This module joins the maths of :mod:`egoga.metrics` to the files of :mod:`egoga.formats`; it is what
+``egoga eval`` and the KITTI experiment call, so every method is scored by the same code.
+
+* :func:`evaluate` scores in-memory trajectories (KITTI camera poses, optionally with the planar
+  vehicle poses the estimator produced).
+* :func:`load_pairs` reads ground-truth / estimate files (KITTI or TUM) or folders of them.
+* :func:`evaluate_files` is both together: ``egoga eval`` from Python.
+
+Planar metrics (ATE, RPE) need vehicle-frame poses. Files hold camera poses, which are converted
+through a camera mounting (``pitch`` down-positive [rad], ``camera_height`` [m]); for KITTI the
+pipeline uses the pitch estimated from the other sequences (~0.0185 rad). The KITTI segment errors
+are computed on the camera poses themselves, exactly as the devkit does, and do not depend on it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from egoga import metrics
+from egoga.errors import ConfigError, PosesError
+
+__all__ = [
+    "EvalReport",
+    "SequenceEval",
+    "TrajectoryPair",
+    "default_lengths",
+    "evaluate",
+    "evaluate_files",
+    "load_pairs",
+]
+
+
+@dataclass
+class TrajectoryPair:
+    """One sequence to score: ground truth and estimate, KITTI camera poses (N, 3, 4) each."""
+
+    name: str
+    T_gt: np.ndarray
+    T_est: np.ndarray
+    gt_poses: np.ndarray | None = None  # (N, 3) planar vehicle poses; None: derived through the mounting
+    est_poses: np.ndarray | None = None
+    source: str = ""
+
+
+@dataclass
+class SequenceEval:
+    """Scores of one sequence (see :func:`evaluate`)."""
+
+    name: str
+    frames: int
+    path_length_m: float
+    kitti: dict[str, Any]  # metrics.kitti_segment_errors
+    ate: dict[str, Any]  # metrics.ate_se2
+    rpe: dict[str, Any]  # metrics.rpe_se2
+    segments: dict[str, Any] = field(repr=False, default_factory=dict)  # metrics.kitti_segments
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready summary (segment arrays left out)."""
+        return _jsonable({"name": self.name, "frames": self.frames, "path_length_m": self.path_length_m,
+                          "kitti": self.kitti, "ate": self.ate, "rpe": self.rpe})
+
+
+@dataclass
+class EvalReport:
+    """Per-sequence scores and the pooled ("all") row.
+
+    ``pooled["kitti"]`` averages every segment of every sequence (the devkit's overall number);
+    ``pooled["ate_rmse_m"]`` is the RMSE over all frames of all sequences (each sequence aligned on
+    its own), ``pooled["rpe"]`` the RMSE over all RPE pairs.
+    """
+
+    sequences: list[SequenceEval]
+    pooled: dict[str, Any]
+    lengths: list
+    step: int
+    rpe_delta: float
+    rpe_unit: str
+
+    @property
+    def metric_label(self) -> str:
+        """How the KITTI numbers were computed, for table captions."""
+        return kitti_label(self.lengths, self.step)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready report."""
+        return _jsonable({"metric": self.metric_label, "lengths": self.lengths, "step": self.step,
+                          "rpe_delta": self.rpe_delta, "rpe_unit": self.rpe_unit,
+                          "sequences": [s.to_dict() for s in self.sequences], "pooled": self.pooled})
+
+
+def kitti_label(lengths: Sequence[float], step: int = 10) -> str:
+    """E.g. "KITTI devkit t_err [%] / r_err [deg/100 m], segments 10–50 m every 10 frames"."""
+    ls = list(lengths)
+    if len(ls) > 2 and np.allclose(np.diff(ls), ls[1] - ls[0]):
+        span = f"{ls[0]:g}–{ls[-1]:g} m"
+    else:
+        span = ", ".join(f"{v:g}" for v in ls) + " m"
+    return f"KITTI devkit t_err [%] / r_err [deg/100 m], segments {span} every {step} frames"
+
+
+def default_lengths(path_lengths_m: Sequence[float]) -> tuple:
+    """The pipeline's rule applied to a set of sequences: 100–800 m when the longest path is at least
+    800 m (the devkit's lengths, which it uses for every sequence, short ones included), else 10–50 m.
+    One set of lengths for all sequences, so that the pooled number is a devkit-style average."""
+    from egoga.pipeline import SHORT_LENGTHS, STANDARD_LENGTHS
+
+    longest = max(path_lengths_m) if len(path_lengths_m) else 0.0
+    return STANDARD_LENGTHS if longest >= 800.0 else SHORT_LENGTHS
+
+
+def _mounting(pitch: float, camera_height: float) -> np.ndarray:
+    from egoga import config as config_mod
+    from egoga.datasets.base import CameraSpec
+
+    if not (math.isfinite(pitch) and math.isfinite(camera_height)):
+        raise ConfigError(f"pitch and camera height must be finite, got {pitch!r}, {camera_height!r}")
+    spec = CameraSpec(width=2, height_px=2, fx=1, fy=1, cx=0, cy=0, height=camera_height, pitch=pitch)
+    return config_mod.T_vehicle_camera(spec)
+
+
+def evaluate(
+    pairs: Sequence[TrajectoryPair],
+    lengths: Sequence[float] | None = None,
+    step: int = 10,
+    rpe_delta: float = 1,
+    rpe_unit: str = "frames",
+    T_vehicle_camera: np.ndarray | None = None,
+    pitch: float = 0.0,
+    camera_height: float = 1.65,
+) -> EvalReport:
+    """Score each pair and pool them.
+
+    ``lengths`` None: :func:`default_lengths` of the ground-truth paths. Planar poses missing from a
+    pair are derived from its camera poses through ``T_vehicle_camera`` (else a mounting of ``pitch``
+    and ``camera_height``). Per sequence: KITTI segment errors, ATE after a planar position + yaw
+    alignment (:func:`metrics.ate_se2`), RPE (:func:`metrics.rpe_se2`).
+    """
+    from egoga import trajectory
+
+    pairs = list(pairs)
+    if not pairs:
+        raise ConfigError("nothing to evaluate: no (ground truth, estimate) pair given")
+    T_vc = _mounting(pitch, camera_height) if T_vehicle_camera is None else np.asarray(T_vehicle_camera, float)
+    prepared = []
+    for p in pairs:
+        T_gt, T_est = trajectory.to_homogeneous(p.T_gt), trajectory.to_homogeneous(p.T_est)
+        if T_gt.ndim != 3 or T_est.shape != T_gt.shape:
+            raise ConfigError(f"{p.name}: ground truth {np.shape(p.T_gt)} and estimate {np.shape(p.T_est)} "
+                              "must be pose stacks of the same length")
+        if len(T_gt) < 2:
+            raise PosesError(p.source or p.name, f"needs at least 2 poses to evaluate, got {len(T_gt)}")
+        g = p.gt_poses if p.gt_poses is not None else trajectory.kitti_to_vehicle_poses(T_gt, T_vc)
+        e = p.est_poses if p.est_poses is not None else trajectory.kitti_to_vehicle_poses(T_est, T_vc)
+        prepared.append((p, T_gt, T_est, np.asarray(g, float), np.asarray(e, float)))
+    if lengths is None:
+        lengths = default_lengths([float(metrics.trajectory_distances(T_gt)[-1]) for _, T_gt, _, _, _ in prepared])
+    lengths_used = metrics.check_segment_lengths(lengths, step)
+    seqs: list[SequenceEval] = []
+    for p, T_gt, T_est, g, e in prepared:
+        seg = metrics.kitti_segments(T_gt, T_est, lengths_used, step)
+        seqs.append(SequenceEval(
+            name=p.name, frames=len(T_gt), path_length_m=metrics.path_length(g),
+            kitti=metrics.summarize_segments(seg), ate=metrics.ate_se2(e, g),
+            rpe=metrics.rpe_se2(e, g, rpe_delta, rpe_unit), segments=seg))
+    return EvalReport(sequences=seqs, pooled=pool(seqs, lengths_used), lengths=lengths_used, step=int(step),
+                      rpe_delta=rpe_delta, rpe_unit=seqs[0].rpe["unit"])
+
+
+def pool(seqs: Sequence[SequenceEval], lengths: Sequence[float]) -> dict[str, Any]:
+    """The "all" row of several sequences: devkit-pooled segment errors, pooled ATE and RPE RMSE."""
+    segs = {k: np.concatenate([np.asarray(s.segments[k], float) for s in seqs])
+            for k in ("t_err", "r_err", "length")}
+    segs["lengths"] = list(lengths)
+    frames = np.array([s.frames for s in seqs])
+    ate = np.array([s.ate["rmse_m"] for s in seqs])
+    n_rpe = np.array([s.rpe["pairs"] for s in seqs])
+
+    def pooled_rmse(key: str) -> float:
+        if n_rpe.sum() == 0:
+            return math.nan
+        v = np.array([s.rpe[key] if s.rpe["pairs"] else 0.0 for s in seqs])
+        return float(np.sqrt(np.sum(n_rpe * v * v) / n_rpe.sum()))
+
+    return {
+        "sequences": len(seqs),
+        "frames": int(frames.sum()),
+        "path_length_m": float(sum(s.path_length_m for s in seqs)),
+        "kitti": metrics.summarize_segments(segs),
+        "ate_rmse_m": float(np.sqrt(np.sum(frames * ate * ate) / frames.sum())),
+        "rpe": {"pairs": int(n_rpe.sum()), "trans_rmse_m": pooled_rmse("trans_rmse_m"),
+                "rot_rmse_deg": pooled_rmse("rot_rmse_deg")},
+    }
+
+
+# -- files ---------------------------------------------------------------------------------------
+
+
+def _sniff_format(path: Path) -> str:
+    """"kitti" (12 numbers a line) or "tum" (8); anything else is a PosesError."""
+    try:
+        with open(path, encoding="utf-8", errors="replace") as fh:
+            for line in fh:
+                s = line.strip()
+                if s and not s.startswith("#"):
+                    n = len(s.split())
+                    if n == 12:
+                        return "kitti"
+                    if n == 8:
+                        return "tum"
+                    raise PosesError(path, f"first pose line holds {n} numbers: expected 12 (KITTI) or 8 (TUM)")
+    except FileNotFoundError:
+        raise PosesError(path, "pose file not found") from None
+    except IsADirectoryError:
+        raise PosesError(path, "is a directory, expected a pose file") from None
+    raise PosesError(path, "is empty (no pose lines)")
+
+
+def _read(path: Path, fmt: str) -> tuple[np.ndarray | None, np.ndarray]:
+    from egoga import formats
+
+    kind = _sniff_format(path) if fmt == "auto" else fmt
+    if kind == "kitti":
+        return None, formats.read_kitti_poses(path)
+    if kind == "tum":
+        return formats.read_tum(path)
+    raise ConfigError(f"format must be auto, kitti or tum, got {fmt!r}")
+
+
+def _associate(t_gt: np.ndarray, t_est: np.ndarray, max_diff: float) -> tuple[np.ndarray, np.ndarray]:
+    """Indices (gt, est) of timestamps matched to the nearest one within ``max_diff`` seconds."""
+    order = np.argsort(t_gt)
+    ts = t_gt[order]
+    k = np.clip(np.searchsorted(ts, t_est), 1, max(len(ts) - 1, 1))
+    left, right = ts[np.maximum(k - 1, 0)], ts[np.minimum(k, len(ts) - 1)]
+    nearest = np.where(np.abs(t_est - left) <= np.abs(t_est - right), k - 1, k)
+    nearest = np.clip(nearest, 0, len(ts) - 1)
+    ok = np.abs(ts[nearest] - t_est) <= max_diff
+    gi, ei = order[nearest[ok]], np.flatnonzero(ok)
+    _, first = np.unique(gi, return_index=True)  # one estimate per ground-truth stamp
+    keep = np.sort(first)
+    return gi[keep], ei[keep]
+
+
+def _load_pair(gt_path: Path, est_path: Path, name: str, truncate_gt: bool, fmt: str,
+               t_max_diff: float) -> TrajectoryPair:
+    t_gt, T_gt = _read(gt_path, fmt)
+    t_est, T_est = _read(est_path, fmt)
+    if t_gt is not None and t_est is not None:  # both TUM: associate by timestamps
+        gi, ei = _associate(t_gt, t_est, t_max_diff)
+        if len(gi) < 2:
+            raise PosesError(est_path, f"fewer than 2 timestamps match {gt_path} within {t_max_diff} s")
+        T_gt, T_est = T_gt[gi], T_est[ei]
+    elif len(T_gt) != len(T_est):
+        if len(T_gt) > len(T_est) and truncate_gt:
+            T_gt = T_gt[: len(T_est)]
+        elif len(T_gt) > len(T_est):
+            raise PosesError(est_path, f"holds {len(T_est)} poses but the ground truth {gt_path} holds "
+                             f"{len(T_gt)}; pass --truncate-gt to score the estimate against the first "
+                             f"{len(T_est)} ground-truth poses (an estimate of the first frames only)")
+        else:
+            raise PosesError(est_path, f"holds {len(T_est)} poses, more than the {len(T_gt)} of the ground "
+                             f"truth {gt_path}")
+    return TrajectoryPair(name=name, T_gt=T_gt, T_est=T_est, source=str(est_path))
+
+
+def _sequence_name(p: Path) -> str:
+    stem = p.stem
+    for suffix in ("_poses_kitti", "_poses_tum"):
+        if stem.endswith(suffix):
+            return stem[: -len(suffix)]
+    return stem
+
+
+def load_pairs(paths: Sequence[str | Path], truncate_gt: bool = False, fmt: str = "auto",
+               t_max_diff: float = 0.01) -> list[TrajectoryPair]:
+    """Read ``GT EST [GT EST ...]``: pose files (KITTI, or TUM: auto-detected), or folders.
+
+    For two folders, every ``*.txt`` in the estimate folder is one sequence, named by its stem (minus
+    ``_poses_kitti`` / ``_poses_tum``, as ``egoga run`` writes), paired with ``<name>.txt`` in the
+    ground-truth folder. KITTI files pair pose k with pose k; two TUM files are associated by timestamp
+    (nearest within ``t_max_diff`` seconds). A ground truth longer than the estimate is an error unless
+    ``truncate_gt`` (then its first poses are used: an estimate of a sequence's first frames).
+    """
+    ps = [Path(p) for p in paths]
+    if not ps or len(ps) % 2:
+        raise ConfigError(f"expected pairs of GT EST paths, got {len(ps)} path(s)")
+    out: list[TrajectoryPair] = []
+    for gt, est in zip(ps[::2], ps[1::2]):
+        if gt.is_dir() != est.is_dir():
+            raise ConfigError(f"{gt} and {est}: pair two files or two folders")
+        if gt.is_dir():
+            ests = sorted(est.glob("*.txt"))
+            if not ests:
+                raise PosesError(est, "folder holds no *.txt pose files")
+            for e in ests:
+                name = _sequence_name(e)
+                g = gt / f"{name}.txt"
+                if not g.is_file():
+                    raise PosesError(g, f"no ground truth for the estimate {e}")
+                out.append(_load_pair(g, e, name, truncate_gt, fmt, t_max_diff))
+        else:
+            out.append(_load_pair(gt, est, _sequence_name(est), truncate_gt, fmt, t_max_diff))
+    names = [p.name for p in out]
+    if len(set(names)) != len(names):  # keep rows apart: name them by file instead
+        for p in out:
+            p.name = p.source
+    return out
+
+
+def evaluate_files(paths: Sequence[str | Path], lengths: Sequence[float] | None = None, step: int = 10,
+                   rpe_delta: float = 1, rpe_unit: str = "frames", pitch: float = 0.0,
+                   camera_height: float = 1.65, truncate_gt: bool = False, fmt: str = "auto",
+                   t_max_diff: float = 0.01) -> EvalReport:
+    """``egoga eval`` from Python: :func:`load_pairs` then :func:`evaluate`."""
+    pairs = load_pairs(paths, truncate_gt=truncate_gt, fmt=fmt, t_max_diff=t_max_diff)
+    return evaluate(pairs, lengths=lengths, step=step, rpe_delta=rpe_delta, rpe_unit=rpe_unit, pitch=pitch,
+                    camera_height=camera_height)
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, (np.floating, float)):
+        v = float(x)
+        return v if math.isfinite(v) else None
+    if isinstance(x, np.integer):
+        return int(x)
+    return x
