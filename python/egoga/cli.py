@@ -167,6 +167,48 @@ def lut_build(
 
 # -- robustness (egoga experiment robustness) -------------------------------------------------------
 
+@experiment_app.command("robustness")
+@_fail_cleanly
+def experiment_robustness(
+    dataset: str = typer.Option("synthetic", "--dataset", "-d", help="kitti | folder | synthetic"),
+    root: Optional[Path] = typer.Option(None, "--root", "-r", help="dataset root"),
+    sequence: Optional[str] = typer.Option(None, "--sequence", "-s", help="sequence id, e.g. 06"),
+    out: Optional[Path] = typer.Option(None, "--out", "-o",
+                                       help="result folder [default: results/robustness_<seq>_<time>]"),
+    levels: Optional[str] = typer.Option(
+        None, "--levels", help="e.g. 'noise=5,10;blur=4,8' (noise, blur, occluders, gain, offset, drop) "
+                               "[default: three levels of each]"),
+    config: Optional[Path] = typer.Option(None, "--config", "-c", help="TOML or JSON base config file"),
+    device: Optional[str] = typer.Option(None, "--device", help="auto | cpu | cuda (overrides the config)"),
+    max_frames: Optional[int] = typer.Option(None, "--max-frames", "-n", help="use only the first N frames"),
+    seed: int = typer.Option(0, "--seed", help="seed of the disturbances"),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="show a progress bar"),
+) -> None:
+    """Error of each disturbance (noise, blur, occluders, gain, offset, dropped frames) relative to the clean
+    run, as one table: robustness.md, robustness.csv, summary.json."""
+    from egoga import config as config_mod
+    from egoga.experiments import robustness
+
+    cfg = config_mod.load_config(config)
+    parsed = robustness.parse_levels(levels) if levels is not None else None
+    if out is None:
+        out = Path("results") / f"robustness_{sequence or dataset}_{time.strftime('%Y%m%d-%H%M%S')}"
+    res = robustness.run_robustness_experiment(dataset, root=root, sequence=sequence, out=out, levels=parsed,
+                                               device=device, max_frames=max_frames, config=cfg, seed=seed,
+                                               progress=progress and sys.stderr.isatty())
+    t = Table(title=escape(f"egoga robustness - {res.summary['dataset']} {res.summary['sequence']}"))
+    for col in ("disturbance", "level", "dx [m]", "yaw [deg]", "t_err [%]", "ATE [m]", "flagged", "x t_err",
+                "x ATE"):
+        t.add_column(escape(col), justify="left" if col == "disturbance" else "right")
+    for r in res.rows:
+        t.add_row(r["disturbance"], "-" if r["level"] is None else f"{r['level']:g}",
+                  *(robustness._fmt(r[k], d) for k, d in (("dx_mean_abs_m", 4), ("dtheta_mean_abs_deg", 4),
+                                                          ("t_err_pct", 2), ("ate_rmse_m", 3))),
+                  str(r["flagged_pairs"]), robustness._fmt(r["ratio_t_err"], 2), robustness._fmt(r["ratio_ate"], 2))
+    out_console.print(t)
+    out_console.print(f"results in [bold]{escape(str(out))}[/]")
+
+
 # -- end robustness --------------------------------------------------------------------------------
 
 

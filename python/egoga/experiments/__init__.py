@@ -1,0 +1,2 @@
+"""Reproductions of the paper's experiments, one module each (imported on demand, not here):
+``egoga.experiments.kitti`` (Tables 2 and 3, Fig. 3/4, the LUT-length study)."""

@@ -1,0 +1,274 @@
+"""Robustness experiment: the error of every disturbance of :mod:`egoga.disturb`, relative to the clean run.
+
+One clean run, then one run per disturbance and level (the config's ``disturb`` section set to that
+one disturbance), all on the same dataset, LUT, device and KITTI segment lengths (those the clean run
+picks). The result is one table, written as ``robustness.md`` (markdown), ``robustness.csv`` and
+``summary.json`` (every run's summary and disturbance), all of them or none.
+
+Per-frame errors compare each estimated pair with the ground truth of the same pair; with dropped
+frames a pair spans the gap (twice the motion), so its per-frame errors are of longer motions and the
+trajectory errors (t_err, r_err, ATE) are the comparable figures.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import os
+import shutil
+import tempfile
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from egoga import __version__
+from egoga.errors import ConfigError
+
+#: name -> (config key of the ``disturb`` section, unit, default levels)
+DISTURBANCES: dict[str, tuple[str, str, tuple[float, ...]]] = {
+    "noise": ("noise_sigma", "sigma [grey levels]", (5.0, 10.0, 20.0)),
+    "blur": ("blur_px", "length [px]", (4.0, 8.0, 16.0)),
+    "occluders": ("occluder_fraction", "fraction of the frame", (0.1, 0.2, 0.3)),
+    "gain": ("gain_jitter", "+- relative gain", (0.05, 0.1, 0.2)),
+    "offset": ("offset_jitter", "+- grey levels", (5.0, 10.0, 20.0)),
+    "drop": ("drop_every", "every n-th frame dropped", (4, 3, 2)),
+}
+
+#: Columns of robustness.csv, in order.
+COLUMNS = ("disturbance", "level", "frames", "pairs", "dx_mean_abs_m", "dy_mean_abs_m", "dtheta_mean_abs_deg",
+           "t_err_pct", "r_err_deg_per_100m", "ate_rmse_m", "flagged_pairs", "textureless", "no_overlap",
+           "ratio_dx", "ratio_dy", "ratio_dtheta", "ratio_t_err", "ratio_ate")
+_RATIOS = {"ratio_dx": "dx_mean_abs_m", "ratio_dy": "dy_mean_abs_m", "ratio_dtheta": "dtheta_mean_abs_deg",
+           "ratio_t_err": "t_err_pct", "ratio_ate": "ate_rmse_m"}
+
+
+@dataclass
+class RobustnessResult:
+    """The table (one dict per run, the clean run first), the whole summary and the files written."""
+
+    rows: list[dict[str, Any]]
+    summary: dict[str, Any]
+    markdown: str
+    out_dir: Path | None = None
+    files: list[str] = field(default_factory=list)
+
+
+def parse_levels(text: str) -> dict[str, tuple[float, ...]]:
+    """``"noise=5,10;blur=4"`` -> ``{"noise": (5.0, 10.0), "blur": (4.0,)}`` (names of :data:`DISTURBANCES`)."""
+    out: dict[str, tuple[float, ...]] = {}
+    for part in text.split(";"):
+        if not part.strip():
+            continue
+        name, eq, values = part.partition("=")
+        name = name.strip()
+        if not eq or name not in DISTURBANCES:
+            raise ConfigError(f"levels: expected NAME=v1,v2 with NAME one of {', '.join(DISTURBANCES)}, "
+                              f"got {part.strip()!r}")
+        try:
+            vals = tuple(float(v) for v in values.split(",") if v.strip())
+        except ValueError:
+            raise ConfigError(f"levels: {name} takes comma-separated numbers, got {values.strip()!r}") from None
+        if not vals:
+            raise ConfigError(f"levels: {name} has no value")
+        out[name] = vals
+    if not out:
+        raise ConfigError("levels: no disturbance given")
+    return out
+
+
+def _level_value(name: str, level: float):
+    if DISTURBANCES[name][0] == "drop_every":
+        if float(level) != int(level):
+            raise ConfigError(f"levels: drop takes integers (drop every n-th frame), got {level!r}")
+        return int(level)
+    return float(level)
+
+
+def run_robustness_experiment(dataset: str = "synthetic", root=None, sequence: str | None = None,
+                              out: str | Path | None = None,
+                              levels: Mapping[str, Sequence[float]] | None = None, device: str | None = None,
+                              max_frames: int | None = None, progress: bool = False,
+                              config: dict[str, Any] | None = None, seed: int = 0,
+                              segment_lengths: Sequence[float] | None = None) -> RobustnessResult:
+    """Run the clean sequence and each disturbance at each level; write the table to ``out``.
+
+    Args:
+        dataset, root, sequence, max_frames: the dataset, as for ``egoga run`` (default: synthetic).
+        out: result folder (None: write nothing).
+        levels: disturbance name -> levels (default :data:`DISTURBANCES`'s); e.g. ``{"noise": (5, 10)}``.
+        device: "auto" | "cpu" | "cuda" (overrides ``config``'s).
+        progress: show a progress bar over the runs.
+        config: a resolved base configuration (default: the defaults); its ``disturb`` section is
+            replaced by each run's.
+        seed: the disturbances' seed.
+        segment_lengths: KITTI segment lengths [m] (default: as the clean run picks them).
+    """
+    from egoga import config as config_mod
+    from egoga import disturb
+    from egoga.datasets import open_dataset
+    from egoga.pipeline import OdometryPipeline
+
+    base = copy.deepcopy(config) if config is not None else config_mod.default_config()
+    if device is not None:
+        base["device"] = device
+    base["disturb"] = dict(disturb.DEFAULTS, seed=int(seed))
+    config_mod.validate(base)
+    plan: list[tuple[str, Any]] = [("clean", None)]
+    for name, lv in (levels if levels is not None else {k: v[2] for k, v in DISTURBANCES.items()}).items():
+        if name not in DISTURBANCES:
+            raise ConfigError(f"levels: unknown disturbance {name!r} (known: {', '.join(DISTURBANCES)})")
+        plan += [(name, _level_value(name, v)) for v in lv]
+    cfgs = []
+    for name, level in plan:  # every config checked before the first run
+        cfg = copy.deepcopy(base)
+        if name != "clean":
+            cfg["disturb"][DISTURBANCES[name][0]] = level
+        config_mod.validate(cfg)
+        cfgs.append(cfg)
+
+    ds = open_dataset(dataset, root=root, sequence=sequence, max_frames=max_frames)
+    if ds.gt_vehicle_poses is None and ds.gt_T_world_cam is None:
+        raise ConfigError(f"the robustness experiment needs ground truth; {ds.name} {ds.sequence} has none")
+    t0 = time.perf_counter()
+    rows, runs, lut, lengths = [], [], None, tuple(segment_lengths) if segment_lengths else None
+    with _bar(progress, len(plan), f"robustness {ds.sequence}") as advance:
+        for (name, level), cfg in zip(plan, cfgs):
+            pipe = OdometryPipeline(ds, cfg, segment_lengths=lengths)
+            pipe.lut = lut  # one LUT for every run (built by the clean run)
+            r = pipe.run()
+            if name == "clean":
+                lut = pipe.lut
+                lengths = tuple(r.summary["kitti"]["lengths"])
+                base_device = r.device
+                for c in cfgs:  # 'auto' resolved once: one fallback warning, the same device for all
+                    c["device"] = base_device
+            rows.append(_row(name, level, r.summary))
+            runs.append({"disturbance": name, "level": level, "disturb": r.config["disturb"], "summary": r.summary})
+            advance(f"{name} {level if level is not None else ''}".strip())
+    clean = rows[0]
+    for row in rows:
+        for k, src in _RATIOS.items():
+            row[k] = _ratio(row[src], clean[src])
+    md = markdown_table(rows)
+    summary = _jsonable({
+        "egoga_version": __version__, "experiment": "robustness", "dataset": ds.name, "sequence": ds.sequence,
+        "frames": len(ds), "device": runs[0]["summary"]["device"], "segment_lengths_m": list(lengths),
+        "seed": int(seed), "seconds": time.perf_counter() - t0, "config": cfgs[0],
+        "units": {name: unit for name, (_, unit, _) in DISTURBANCES.items()},
+        "table": rows, "runs": runs,
+    })
+    result = RobustnessResult(rows=rows, summary=summary, markdown=md)
+    if out is not None:
+        result.files = _write_all(Path(out), {
+            "robustness.md": md,
+            "robustness.csv": csv_table(rows),
+            "summary.json": json.dumps(summary, indent=2) + "\n",
+        })
+        result.out_dir = Path(out)
+    return result
+
+
+def _row(name: str, level, s: dict[str, Any]) -> dict[str, Any]:
+    e, k, a, f = s["per_frame_error"], s["kitti"], s["ate"], s["flagged_pairs"]
+    return {"disturbance": name, "level": level, "frames": s["frames"], "pairs": s["pairs"],
+            "dx_mean_abs_m": e["dx_mean_abs_m"], "dy_mean_abs_m": e["dy_mean_abs_m"],
+            "dtheta_mean_abs_deg": e["dtheta_mean_abs_deg"], "t_err_pct": k["t_err_pct"],
+            "r_err_deg_per_100m": k["r_err_deg_per_100m"], "ate_rmse_m": a["rmse_m"],
+            "flagged_pairs": f["fallback"], "textureless": f["textureless"], "no_overlap": f["no_overlap"]}
+
+
+def _ratio(v, ref):
+    if v is None or ref is None or not math.isfinite(v) or not math.isfinite(ref) or ref == 0:
+        return math.nan
+    return v / ref
+
+
+def _fmt(v, digits: int) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "-"
+    return f"{v:.{digits}f}"
+
+
+def markdown_table(rows: list[dict[str, Any]]) -> str:
+    """The table as markdown: errors, flags, and each error's ratio to the clean run's (x)."""
+    head = ("| disturbance | level | pairs | dx [m] | dy [m] | yaw [deg] | t_err [%] | r_err [deg/100 m] | "
+            "ATE [m] | flagged | x dx | x dy | x yaw | x t_err | x ATE |")
+    lines = [head, "|" + "---|" * 15]
+    for r in rows:
+        level = "-" if r["level"] is None else f"{r['level']:g}"
+        lines.append("| " + " | ".join([
+            r["disturbance"], level, str(r["pairs"]), _fmt(r["dx_mean_abs_m"], 4), _fmt(r["dy_mean_abs_m"], 4),
+            _fmt(r["dtheta_mean_abs_deg"], 4), _fmt(r["t_err_pct"], 2), _fmt(r["r_err_deg_per_100m"], 2),
+            _fmt(r["ate_rmse_m"], 3), str(r["flagged_pairs"]), _fmt(r["ratio_dx"], 2), _fmt(r["ratio_dy"], 2),
+            _fmt(r["ratio_dtheta"], 2), _fmt(r["ratio_t_err"], 2), _fmt(r["ratio_ate"], 2)]) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def csv_table(rows: list[dict[str, Any]]) -> str:
+    """The table as CSV (:data:`COLUMNS`; full precision, empty for a missing value)."""
+    lines = [",".join(COLUMNS)]
+    for r in rows:
+        cells = []
+        for c in COLUMNS:
+            v = r.get(c)
+            if v is None or (isinstance(v, float) and not math.isfinite(v)):
+                cells.append("")
+            else:
+                cells.append(repr(v) if isinstance(v, float) else str(v))
+        lines.append(",".join(cells))
+    return "\n".join(lines) + "\n"
+
+
+def _write_all(out: Path, texts: dict[str, str]) -> list[str]:
+    """Write every file into ``out`` through a temporary folder: all of them, or none on failure."""
+    from egoga import formats
+
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=".egoga-", dir=out))
+    try:
+        for name, text in texts.items():
+            formats.atomic_write_text(tmp / name, text)
+        for name in texts:  # same filesystem: each rename is atomic
+            os.replace(tmp / name, out / name)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return sorted(texts)
+
+
+def _jsonable(x):
+    from egoga.pipeline import _jsonable as j
+
+    return j(x)
+
+
+class _bar:
+    """A rich progress bar over the runs when enabled, else a no-op callable."""
+
+    def __init__(self, enabled: bool, total: int, label: str):
+        self.enabled, self.total, self.label, self._p = enabled, total, label, None
+
+    def __enter__(self):
+        if self.enabled:
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+            self._p = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                               TextColumn("{task.fields[run]}"), TimeElapsedColumn(), transient=True)
+            self._p.__enter__()
+            self._task = self._p.add_task(self.label, total=self.total, run="clean")
+        return self._advance
+
+    def _advance(self, run: str) -> None:
+        if self._p is not None:
+            self._p.update(self._task, advance=1, run=run)
+
+    def __exit__(self, *exc):
+        if self._p is not None:
+            self._p.__exit__(*exc)
+        return False
+
+
+__all__ = ["DISTURBANCES", "RobustnessResult", "csv_table", "markdown_table", "parse_levels",
+           "run_robustness_experiment"]
