@@ -85,10 +85,12 @@ def plot_error_vs_length(path: str | Path, per_method: Mapping[str, Mapping], ti
     if not per_method:
         raise ConfigError("plot_error_vs_length: no method to draw")
     fig, (ax_t, ax_r) = plt.subplots(1, 2, figsize=(10, 4.2), dpi=110)
+    drawn = 0
     for k, (label, per_length) in enumerate(per_method.items()):
         pts = sorted((float(L), v) for L, v in per_length.items() if v.get("segments"))
         if not pts:
             continue
+        drawn += 1
         L = [p[0] for p in pts]
         style = dict(color=COLORS[k % len(COLORS)], marker="o", ms=4, lw=1.5, label=label)
         ax_t.plot(L, [p[1]["t_err_pct"] for p in pts], **style)
@@ -100,7 +102,11 @@ def plot_error_vs_length(path: str | Path, per_method: Mapping[str, Mapping], ti
     for ax in (ax_t, ax_r):
         ax.grid(True, alpha=0.3)
         ax.set_ylim(bottom=0)
-        ax.legend(loc="best", fontsize=8)
+        if drawn:
+            ax.legend(loc="best", fontsize=8)
+        else:  # e.g. a path shorter than the shortest segment
+            ax.text(0.5, 0.5, "no segment of these lengths fits the path", ha="center", va="center",
+                    transform=ax.transAxes)
     if title:
         fig.suptitle(title)
     _save(fig, path)
