@@ -159,6 +159,143 @@ def lut_build(
 
 # -- evaluation and KITTI experiment (egoga eval, egoga experiment kitti) ---------------------------
 
+
+def _parse_list(text: Optional[str], what: str, kind=float) -> Optional[list]:
+    """Comma-separated values; None or "" gives None, "none" an empty list."""
+    if text is None or not text.strip():
+        return None
+    if text.strip().lower() == "none":
+        return []
+    try:
+        return [kind(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise typer.BadParameter(f"{what}: expected comma-separated values, got {text!r}") from None
+
+
+def _fmt(v, digits: int = 2) -> str:
+    return "-" if v is None or v != v else f"{v:.{digits}f}"  # v != v: NaN
+
+
+@app.command("eval")
+@_fail_cleanly
+def eval_cmd(
+    paths: list[Path] = typer.Argument(..., help="GT EST [GT EST ...]: KITTI or TUM pose files, or two folders "
+                                       "(each EST/NN.txt scored against GT/NN.txt)"),
+    segments: Optional[str] = typer.Option(
+        None, "--segments", help="KITTI segment lengths [m], e.g. 10,20,30,40,50 [default: 100-800 m when the "
+        "longest ground-truth path is at least 800 m, else 10-50 m]"),
+    step: int = typer.Option(10, "--step", help="segments start every STEP frames (the devkit: 10)"),
+    delta: float = typer.Option(1, "--delta", help="RPE: distance of the frames compared"),
+    delta_unit: str = typer.Option("f", "--delta-unit", help="RPE: f (frames) | m (metres of ground-truth path)"),
+    pitch: float = typer.Option(0.0, "--pitch", help="camera pitch, positive down [rad], used to turn camera poses "
+                                "into planar vehicle poses for ATE/RPE (egoga on KITTI: ~0.0185)"),
+    camera_height: float = typer.Option(1.65, "--camera-height", help="camera height above the road [m]"),
+    truncate_gt: bool = typer.Option(False, "--truncate-gt",
+                                     help="score an estimate of the first N frames against the first N GT poses"),
+    fmt: str = typer.Option("auto", "--format", help="auto | kitti | tum"),
+    t_max_diff: float = typer.Option(0.01, "--t-max-diff", help="TUM: largest timestamp difference matched [s]"),
+    json_out: Optional[Path] = typer.Option(None, "--json", help="also write the report as JSON"),
+) -> None:
+    """Score trajectories: KITTI devkit t_err / r_err (pooled over all pairs), planar ATE and RPE."""
+    import json as json_mod
+
+    from egoga import evaluation
+    from egoga.formats import atomic_write_text
+
+    unit = {"f": "frames", "frames": "frames", "m": "m"}.get(delta_unit)
+    if unit is None:
+        raise typer.BadParameter("--delta-unit is f (frames) or m (metres)")
+    report = evaluation.evaluate_files(
+        paths, lengths=_parse_list(segments, "--segments"), step=step, rpe_delta=delta, rpe_unit=unit, pitch=pitch,
+        camera_height=camera_height, truncate_gt=truncate_gt, fmt=fmt, t_max_diff=t_max_diff)
+    rpe = f"RPE {delta:g} {'frame' if unit == 'frames' else 'm'}"
+    t = Table(title=escape(report.metric_label),
+              caption="all: every segment of every sequence (the devkit's average); ATE after a planar "
+              "position + yaw alignment" if len(report.sequences) > 1 else None)
+    for col in ("sequence", "frames", "path [m]", "t_err [%]", "r_err [deg/100 m]", "segments", "ATE [m]",
+                f"{rpe} trans [m]", f"{rpe} rot [deg]"):
+        t.add_column(escape(col), justify="left" if col == "sequence" else "right")
+    for s in report.sequences:
+        t.add_row(escape(s.name), str(s.frames), _fmt(s.path_length_m, 1), _fmt(s.kitti["t_err_pct"], 3),
+                  _fmt(s.kitti["r_err_deg_per_100m"], 3), str(s.kitti["segments"]), _fmt(s.ate["rmse_m"], 3),
+                  _fmt(s.rpe["trans_rmse_m"], 4), _fmt(s.rpe["rot_rmse_deg"], 4))
+    if len(report.sequences) > 1:
+        p = report.pooled
+        t.add_row("all", str(p["frames"]), _fmt(p["path_length_m"], 1), _fmt(p["kitti"]["t_err_pct"], 3),
+                  _fmt(p["kitti"]["r_err_deg_per_100m"], 3), str(p["kitti"]["segments"]), _fmt(p["ate_rmse_m"], 3),
+                  _fmt(p["rpe"]["trans_rmse_m"], 4), _fmt(p["rpe"]["rot_rmse_deg"], 4), style="bold")
+    out_console.print(t)
+    if json_out is not None:
+        atomic_write_text(json_out, json_mod.dumps(report.to_dict(), indent=2) + "\n")
+        out_console.print(f"report in [bold]{escape(str(json_out))}[/]")
+
+
+@experiment_app.command("kitti")
+@_fail_cleanly
+def experiment_kitti(
+    root: Path = typer.Option(..., "--root", "-r", help="KITTI root (sequences/NN/image_0, poses/NN.txt)"),
+    out: Optional[Path] = typer.Option(None, "--out", "-o", help="results folder [default: results/kitti_<time>]"),
+    sequences: Optional[str] = typer.Option(None, "--sequences", "-s",
+                                            help="e.g. 00,07 [default: every sequence with images and poses]"),
+    lut_sizes: str = typer.Option("16,32,64,128,256,512", "--lut-sizes",
+                                  help="LUT sizes K = 2^alpha of the ablation, or none"),
+    ablation_population: str = typer.Option(
+        "linked", "--ablation-population", help="linked (population = K, as the paper) or a fixed population"),
+    baselines: str = typer.Option("orb_vo,ecc_bev,phase_bev", "--baselines",
+                                  help="baselines run on the same frames, or none"),
+    max_frames: Optional[int] = typer.Option(None, "--max-frames", "-n", help="use only the first N frames"),
+    device: Optional[str] = typer.Option(None, "--device", help="auto | cpu | cuda for egoga (overrides the config)"),
+    segments: Optional[str] = typer.Option(
+        None, "--segments", help="KITTI segment lengths [m] [default: 100-800 m when the longest path is at least "
+        "800 m, else 10-50 m]"),
+    config: Optional[Path] = typer.Option(None, "--config", "-c", help="TOML or JSON config file"),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="show a progress bar"),
+) -> None:
+    """Table 2 (egoga per sequence, leave-one-out LUT), Table 3 (baselines), trajectory and error plots,
+    the LUT-size ablation: one results folder."""
+    from egoga import config as config_mod
+    from egoga.experiments.kitti import run_kitti_experiment
+
+    pop = ablation_population.strip().lower()
+    if pop != "linked":
+        try:
+            pop = int(pop)
+        except ValueError:
+            raise typer.BadParameter("--ablation-population is 'linked' or an integer") from None
+    if out is None:
+        out = Path("results") / f"kitti_{time.strftime('%Y%m%d-%H%M%S')}"
+    res = run_kitti_experiment(
+        root, out, sequences=_parse_list(sequences, "--sequences", str) or None,
+        lut_sizes=_parse_list(lut_sizes, "--lut-sizes", int) or (), ablation_population=pop,
+        baselines=_parse_list(baselines, "--baselines", str) or (), max_frames=max_frames, device=device,
+        segments=_parse_list(segments, "--segments"), config=config_mod.load_config(config),
+        progress=progress and sys.stderr.isatty())
+    t = Table(title=escape(f"KITTI {', '.join(res.sequences)}: {res.metric}"))
+    for col in ["method"] + [f"{s} t_err / r_err" for s in res.sequences] + ["all t_err [%]", "all r_err",
+                                                                            "all ATE [m]", "pairs/s"]:
+        t.add_column(escape(col), justify="left" if col == "method" else "right")
+    for m in res.methods:
+        rep, runs = res.reports[m], res.runs[m]
+        by = {s.name: s for s in rep.sequences}
+        pairs = sum(r.pairs for r in runs.values())
+        secs = sum(r.seconds for r in runs.values())
+        p = rep.pooled["kitti"]
+        t.add_row(escape(m), *[f"{_fmt(by[s].kitti['t_err_pct'])} / {_fmt(by[s].kitti['r_err_deg_per_100m'])}"
+                               for s in res.sequences],
+                  _fmt(p["t_err_pct"]), _fmt(p["r_err_deg_per_100m"]), _fmt(rep.pooled["ate_rmse_m"]),
+                  _fmt(pairs / secs if secs > 0 else None, 1))
+    out_console.print(t)
+    if res.ablation:
+        a = Table(title="LUT-size ablation (pooled)")
+        for col in ("K", "population", "t_err [%]", "r_err [deg/100 m]", "pairs/s"):
+            a.add_column(escape(col), justify="right")
+        for row in res.ablation:
+            k = row.report.pooled["kitti"]
+            a.add_row(str(row.lut_size), str(row.population), _fmt(k["t_err_pct"]), _fmt(k["r_err_deg_per_100m"]),
+                      _fmt(row.pairs_per_s, 1))
+        out_console.print(a)
+    out_console.print(f"results in [bold]{escape(str(out))}[/] (table2.md, table3.md, lut_ablation.md, plots)")
+
 # -- end evaluation and KITTI experiment -----------------------------------------------------------
 
 # -- indoor suite (egoga synth indoor, egoga experiment indoor) -----------------------------------

@@ -1,0 +1,250 @@
+"""The evaluation pinned by hand-computed cases: KITTI segment errors (one sequence and pooled the
+devkit's way), planar ATE and RPE, and ``egoga eval`` on pose files and folders."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from egoga import evaluation as ev
+from egoga import formats
+from egoga import metrics as mt
+from egoga import trajectory as tr
+from egoga.cli import app
+from egoga.errors import ConfigError, PosesError
+
+runner = CliRunner()
+T_VC = tr.T_vehicle_camera(tr.level_mounting_rotation(0.0), 1.65)  # level camera 1.65 m above the road
+
+
+def _straight(n: int) -> np.ndarray:
+    """Planar poses of a straight drive, 1 m per frame along x."""
+    p = np.zeros((n, 3))
+    p[:, 0] = np.arange(n, dtype=float)
+    return p
+
+
+def _yaw_drift(n: int, eps: float) -> np.ndarray:
+    """1 m forward then eps rad left, every frame: the estimate of a straight drive with yaw drift."""
+    return tr.compose_motions(np.tile([1.0, 0.0, eps], (n - 1, 1)))
+
+
+def _cam(poses: np.ndarray) -> np.ndarray:
+    return tr.vehicle_to_kitti(poses, T_VC)
+
+
+def _n_segments(n: int, L: int, step: int = 10) -> int:
+    """Segments of length L on a straight 1 m/frame drive of n frames: first frames f = 0, step, ... with
+    f + L + 1 <= n - 1 (the segment ends at the first frame strictly beyond L metres)."""
+    return (n - 2 - L) // step + 1
+
+
+# -- KITTI segment errors ----------------------------------------------------------------------------
+
+
+def test_pure_scale_error_single_and_pooled():
+    # sequence A: 300 frames, 2 % too long; B: 150 frames, 4 % too long. A segment of length L spans
+    # L + 1 frames (L + 1 m), so its error is s (L + 1) / L.
+    lengths = (10, 20)
+    a_gt, b_gt = _straight(300), _straight(150)
+    a_est, b_est = a_gt * [1.02, 1, 1], b_gt * [1.04, 1, 1]
+    res_a = mt.kitti_segment_errors(_cam(a_gt), _cam(a_est), lengths)
+    for L in lengths:
+        assert res_a["per_length"][L]["t_err_pct"] == pytest.approx(2.0 * (L + 1) / L, rel=1e-9)
+        assert res_a["per_length"][L]["segments"] == _n_segments(300, L)
+    assert res_a["r_err_deg_per_100m"] == pytest.approx(0.0, abs=1e-5)
+
+    pooled = mt.kitti_segment_errors_pooled([(_cam(a_gt), _cam(a_est)), (_cam(b_gt), _cam(b_est))], lengths)
+    # devkit: one list of every segment of both sequences, then one mean
+    num = den = 0.0
+    for n, s in ((300, 0.02), (150, 0.04)):
+        for L in lengths:
+            k = _n_segments(n, L)
+            num += k * s * (L + 1) / L
+            den += k
+    assert pooled["segments"] == den == 29 + 28 + 14 + 13
+    assert pooled["t_err_pct"] == pytest.approx(100 * num / den, rel=1e-9)
+    # ... which is not the mean of the two sequences' numbers (B has fewer segments)
+    per_seq = [s["t_err_pct"] for s in pooled["per_sequence"]]
+    assert abs(np.mean(per_seq) - pooled["t_err_pct"]) > 0.1
+    assert pooled["sequences"] == 2
+    assert pooled["per_length"][10]["segments"] == 29 + 14
+
+
+def test_pure_yaw_drift():
+    # estimate: 1 m forward then eps left every frame; ground truth straight. Over a segment of m = L + 1
+    # frames the rotation error is m eps; the translation error is the gap between the chord of the
+    # estimate's arc, sum_k (cos k eps, sin k eps), and the ground truth's (m, 0).
+    eps, n, lengths = 0.002, 200, (10, 30)
+    res = mt.kitti_segment_errors(_cam(_straight(n)), _cam(_yaw_drift(n, eps)), lengths)
+    for L in lengths:
+        m = L + 1
+        r_expected = math.degrees(m * eps) / L * 100
+        cx = math.sin(m * eps / 2) * math.cos((m - 1) * eps / 2) / math.sin(eps / 2)
+        cy = math.sin(m * eps / 2) * math.sin((m - 1) * eps / 2) / math.sin(eps / 2)
+        t_expected = math.hypot(m - cx, cy) / L * 100
+        assert res["per_length"][L]["r_err_deg_per_100m"] == pytest.approx(r_expected, rel=1e-6)
+        assert res["per_length"][L]["t_err_pct"] == pytest.approx(t_expected, rel=1e-6)
+
+
+def test_identical_trajectories_score_zero():
+    rng = np.random.default_rng(5)
+    gt = tr.compose_motions(np.stack([rng.uniform(0.8, 1.2, 99), rng.normal(0, 0.02, 99),
+                                      rng.normal(0, 0.01, 99)], 1))
+    T = _cam(gt)
+    rep = ev.evaluate([ev.TrajectoryPair("a", T, T.copy()), ev.TrajectoryPair("b", T, T.copy())],
+                      lengths=(10, 20))
+    for s in rep.sequences + [None]:
+        k = rep.pooled["kitti"] if s is None else s.kitti
+        assert k["segments"] > 0
+        assert k["t_err_pct"] == pytest.approx(0.0, abs=1e-10)
+        assert k["r_err_deg_per_100m"] == pytest.approx(0.0, abs=1e-4)  # acos(1 - 1e-16) ~ 1e-8 rad
+    assert rep.pooled["ate_rmse_m"] == pytest.approx(0.0, abs=1e-9)
+    assert rep.pooled["rpe"]["trans_rmse_m"] == pytest.approx(0.0, abs=1e-9)
+    assert rep.pooled["rpe"]["rot_rmse_deg"] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_kitti_segments_order_and_bad_lengths():
+    seg = mt.kitti_segments(_cam(_straight(60)), _cam(_straight(60)), lengths=(20, 10))
+    # devkit order: by first frame, then by the lengths in the order given
+    assert list(zip(seg["first"][:4], seg["length"][:4])) == [(0, 20.0), (0, 10.0), (10, 20.0), (10, 10.0)]
+    assert np.all(seg["last"] == seg["first"] + seg["length"] + 1)
+    for bad in ((), (10, -5), (10, float("nan")), ("ten",)):
+        with pytest.raises(ConfigError):
+            mt.kitti_segments(_cam(_straight(60)), _cam(_straight(60)), lengths=bad)
+    with pytest.raises(ConfigError):
+        mt.kitti_segment_errors_pooled([])
+
+
+def test_default_lengths_follow_the_longest_path():
+    assert ev.default_lengths([52.0, 117.0]) == (10, 20, 30, 40, 50)
+    assert ev.default_lengths([394.0, 3724.0]) == (100, 200, 300, 400, 500, 600, 700, 800)
+
+
+# -- ATE and RPE ------------------------------------------------------------------------------------
+
+
+def test_ate_of_a_scale_error_on_a_line():
+    # positions i and (1 + s) i: the best rigid (no scale) alignment matches the means, leaving
+    # s (i - mean), whose RMSE is s * sqrt((n^2 - 1) / 12)
+    n, s = 101, 0.03
+    res = mt.ate_se2(_straight(n) * [1 + s, 1, 1], _straight(n))
+    assert res["rmse_m"] == pytest.approx(s * math.sqrt((n * n - 1) / 12), rel=1e-9)
+
+
+def test_rpe_of_a_scale_error():
+    n, s = 101, 0.03
+    gt, est = _straight(n), _straight(n) * [1 + s, 1, 1]
+    one = mt.rpe_se2(est, gt)
+    assert one["pairs"] == n - 1
+    assert one["trans_rmse_m"] == pytest.approx(s, rel=1e-9) and one["trans_max_m"] == pytest.approx(s, rel=1e-9)
+    assert one["rot_rmse_deg"] == pytest.approx(0.0, abs=1e-12)
+    ten = mt.rpe_se2(est, gt, delta=10)  # evo's default: consecutive pairs (0, 10), (10, 20), ..., (90, 100)
+    assert ten["pairs"] == 10 and ten["trans_rmse_m"] == pytest.approx(10 * s, rel=1e-9)
+    assert mt.rpe_se2(est, gt, delta=10, all_pairs=True)["pairs"] == n - 10
+
+
+def test_rpe_of_yaw_drift_is_rotation_only():
+    # each frame moves 1 m forward then turns eps: relative to the ground truth's (1, 0, 0) the error
+    # pose of every 1-frame pair is (0, 0, eps)
+    eps, n = 0.004, 80
+    res = mt.rpe_se2(_yaw_drift(n, eps), _straight(n))
+    assert res["rot_rmse_deg"] == pytest.approx(math.degrees(eps), rel=1e-9)
+    assert res["trans_rmse_m"] == pytest.approx(0.0, abs=1e-12)
+    # RPE needs no alignment: moving the whole estimate rigidly changes nothing
+    T = tr.se2_matrix(3.0, -2.0, 0.7)
+    est = _yaw_drift(n, eps)
+    moved = tr.se2_from_matrix(T @ tr.se2_matrix(est[:, 0], est[:, 1], est[:, 2]))
+    assert mt.rpe_se2(moved, _straight(n))["rot_rmse_deg"] == pytest.approx(res["rot_rmse_deg"], rel=1e-9)
+
+
+def test_rpe_pairs_in_metres_follow_evo():
+    # 0.5 m per frame, delta 10 m: a frame is taken each time 10 m have been travelled since the last one
+    # (the first at frame 20, not frame 0), pairs between consecutive taken frames
+    gt = _straight(101) * [0.5, 1, 1]
+    pairs = mt.rpe_pairs(gt, 10, "m")
+    np.testing.assert_array_equal(pairs, [[20, 40], [40, 60], [60, 80], [80, 100]])
+    res = mt.rpe_se2(gt * [1.1, 1, 1], gt, 10, "m")
+    assert res["unit"] == "m" and res["trans_rmse_m"] == pytest.approx(1.0, rel=1e-9)  # 10 % of 10 m
+    for bad in (dict(delta=0), dict(delta=1.5), dict(delta=1, unit="s"), dict(delta=5, unit="m", all_pairs=True)):
+        with pytest.raises(ConfigError):
+            mt.rpe_pairs(gt, **bad)
+    empty = mt.rpe_se2(gt, gt, delta=1000)
+    assert empty["pairs"] == 0 and math.isnan(empty["trans_rmse_m"])
+
+
+def test_pooled_ate_and_rpe_weigh_by_counts():
+    a, b = _straight(50), _straight(150)
+    rep = ev.evaluate([ev.TrajectoryPair("a", _cam(a), _cam(a * [1.02, 1, 1])),
+                       ev.TrajectoryPair("b", _cam(b), _cam(b * [1.04, 1, 1]))], lengths=(10,))
+    ra, rb = rep.sequences
+    assert ra.rpe["trans_rmse_m"] == pytest.approx(0.02, rel=1e-6)
+    assert rep.pooled["rpe"]["trans_rmse_m"] == pytest.approx(math.sqrt((49 * 0.02**2 + 149 * 0.04**2) / 198),
+                                                               rel=1e-6)
+    ate = math.sqrt((50 * ra.ate["rmse_m"] ** 2 + 150 * rb.ate["rmse_m"] ** 2) / 200)
+    assert rep.pooled["ate_rmse_m"] == pytest.approx(ate, rel=1e-12)
+    assert rep.pooled["frames"] == 200 and rep.pooled["sequences"] == 2
+
+
+# -- files and the CLI ------------------------------------------------------------------------------
+
+
+def _write_pair(d, name: str, gt: np.ndarray, est: np.ndarray):
+    (d / "gt").mkdir(exist_ok=True)
+    (d / "est").mkdir(exist_ok=True)
+    formats.write_kitti_poses(d / "gt" / f"{name}.txt", _cam(gt))
+    formats.write_kitti_poses(d / "est" / f"{name}_poses_kitti.txt", _cam(est))
+    return d / "gt" / f"{name}.txt", d / "est" / f"{name}_poses_kitti.txt"
+
+
+def test_eval_cli_files_folders_json(tmp_path):
+    g1, e1 = _write_pair(tmp_path, "00", _straight(300), _straight(300) * [1.02, 1, 1])
+    g2, e2 = _write_pair(tmp_path, "01", _straight(150), _straight(150) * [1.04, 1, 1])
+    expected = mt.kitti_segment_errors_pooled([(_cam(_straight(300)), _cam(_straight(300) * [1.02, 1, 1])),
+                                               (_cam(_straight(150)), _cam(_straight(150) * [1.04, 1, 1]))],
+                                              (10, 20))
+    out = tmp_path / "report.json"
+    res = runner.invoke(app, ["eval", str(tmp_path / "gt"), str(tmp_path / "est"), "--segments", "10,20",
+                              "--json", str(out)])
+    assert res.exit_code == 0, res.output
+    rep = json.loads(out.read_text())
+    assert [s["name"] for s in rep["sequences"]] == ["00", "01"]  # names from the files, suffix dropped
+    assert rep["pooled"]["kitti"]["t_err_pct"] == pytest.approx(expected["t_err_pct"], rel=1e-12)
+    assert rep["pooled"]["kitti"]["segments"] == 84
+    assert "segments 10, 20 m every 10 frames" in rep["metric"]
+    assert f"{expected['t_err_pct']:.3f}" in res.stdout and "│ all " in res.stdout
+    # the same pairs given as files
+    res2 = runner.invoke(app, ["eval", str(g1), str(e1), str(g2), str(e2), "--segments", "10,20"])
+    assert res2.exit_code == 0 and f"{expected['t_err_pct']:.3f}" in res2.stdout
+
+
+def test_eval_tum_matches_kitti(tmp_path):
+    gt, est = _straight(120), _yaw_drift(120, 0.003)
+    t = np.arange(120) * 0.1
+    formats.write_tum(tmp_path / "gt.tum", t, _cam(gt))
+    formats.write_tum(tmp_path / "est.tum", t[::2] + 0.001, _cam(est)[::2])  # every other frame, stamps jittered
+    rep = ev.evaluate_files([tmp_path / "gt.tum", tmp_path / "est.tum"], lengths=(10, 20), step=5)
+    direct = mt.kitti_segment_errors(_cam(gt)[::2], _cam(est)[::2], (10, 20), step=5)
+    assert rep.sequences[0].frames == 60
+    assert rep.sequences[0].kitti["t_err_pct"] == pytest.approx(direct["t_err_pct"], rel=1e-9)
+    assert rep.sequences[0].kitti["r_err_deg_per_100m"] == pytest.approx(direct["r_err_deg_per_100m"], rel=1e-6)
+
+
+def test_eval_bad_input_is_one_line_and_exit_2(tmp_path):
+    g, e = _write_pair(tmp_path, "00", _straight(100), _straight(60))
+    res = runner.invoke(app, ["eval", str(g), str(e)])
+    assert res.exit_code == 2 and "--truncate-gt" in res.output and "holds 60 poses" in res.output
+    res = runner.invoke(app, ["eval", str(g), str(e), "--truncate-gt", "--segments", "10"])
+    assert res.exit_code == 0, res.output
+    assert runner.invoke(app, ["eval", str(g)]).exit_code == 2  # odd number of paths
+    (tmp_path / "bad.txt").write_text("1 2 3\n")
+    res = runner.invoke(app, ["eval", str(g), str(tmp_path / "bad.txt")])
+    assert res.exit_code == 2 and "expected 12 (KITTI) or 8 (TUM)" in res.output
+    with pytest.raises(PosesError):
+        ev.load_pairs([tmp_path / "gt", tmp_path])  # folder of estimates: bad.txt has no ground truth
+    with pytest.raises(ConfigError):
+        ev.load_pairs([g, tmp_path / "gt"])  # a file paired with a folder
