@@ -1,7 +1,8 @@
 """Monocular feature VO: ORB matches, essential matrix, scale from the camera height (the VISO2-M idea).
 
 On the raw image (not the BEV): ORB keypoints (Rublee et al., ICCV 2011), brute-force Hamming
-matching with Lowe's ratio test, ``cv2.findEssentialMat`` (five-point RANSAC, Nister 2004) and
+matching with Lowe's ratio test, ``cv2.findEssentialMat`` (Nister's five-point solver in OpenCV's
+USAC loop; its classic RANSAC raised inside the solver on some noise-free synthetic pairs) and
 ``cv2.recoverPose`` (cheirality) give the rotation and the direction of the translation. Monocular VO
 has no metric scale; as libviso2's mono odometry (Geiger et al., IV 2011) does, the inliers below the
 horizon are triangulated, their heights below the camera along the calibrated road normal are voted on
@@ -33,10 +34,10 @@ class OrbVo(Baseline):
     Attributes:
         n_features, fast_threshold: ORB keypoints per frame and FAST corner threshold (grey levels; 10
             instead of OpenCV's 20 so that smooth road texture gets keypoints too).
-        bucket_px, per_bucket: at most ``per_bucket`` keypoints (the strongest) per square cell of
-            ``bucket_px`` pixels, out of ``4 n_features`` detected.
+        buckets: (columns, rows) of cells over the image; each keeps its strongest keypoints, at most
+            ``n_features`` over all of them, out of ``4 n_features`` detected.
         ratio: Lowe's ratio test on the two nearest Hamming neighbours.
-        ransac_px: RANSAC threshold (epipolar distance, pixels).
+        ransac_px: RANSAC threshold (epipolar distance, pixels; 0.5 beat 1.0 on synthetic and KITTI 06).
         min_matches, min_inliers, min_ground: below these the pair falls back.
         below_horizon_deg: ground candidates look at least this far below the horizon.
         ground_sigma: relative width of the height vote (a fraction of the height).
@@ -45,11 +46,10 @@ class OrbVo(Baseline):
     name = "orb_vo"
     description = "monocular ORB + essential matrix (RANSAC), scale from the camera height over the road"
     n_features = 3000
-    bucket_px = 50
-    per_bucket = 12
+    buckets = (16, 8)
     fast_threshold = 10
     ratio = 0.8
-    ransac_px = 1.0
+    ransac_px = 0.5
     min_matches = 30
     min_inliers = 20
     min_ground = 10
@@ -68,12 +68,14 @@ class OrbVo(Baseline):
     def prepare(self, image: np.ndarray):
         # Bucketing (as libviso2): the strongest keypoints of each cell, so that the road gets its share.
         keypoints = sorted(self.orb.detect(image, None), key=lambda k: -k.response)
-        per_cell: dict[tuple[int, int], int] = {}
+        cols, rows = self.buckets
+        cap = -(-self.n_features // (cols * rows))
+        count = np.zeros((rows, cols), dtype=int)
         kept = []
         for k in keypoints:
-            cell = (int(k.pt[0]) // self.bucket_px, int(k.pt[1]) // self.bucket_px)
-            if per_cell.get(cell, 0) < self.per_bucket:
-                per_cell[cell] = per_cell.get(cell, 0) + 1
+            r, c = int(k.pt[1] * rows / image.shape[0]), int(k.pt[0] * cols / image.shape[1])
+            if count[r, c] < cap:
+                count[r, c] += 1
                 kept.append(k)
         keypoints, descriptors = self.orb.compute(image, kept)
         return np.array([k.pt for k in keypoints], dtype=np.float64).reshape(-1, 2), descriptors
@@ -93,7 +95,7 @@ class OrbVo(Baseline):
         if self.camera.bev_mode == "image":
             return self._floor_motion(p0, p1)
         try:
-            E, mask = cv2.findEssentialMat(p0, p1, self.K, cv2.RANSAC, 0.999, self.ransac_px)
+            E, mask = cv2.findEssentialMat(p0, p1, self.K, cv2.USAC_DEFAULT, 0.999, self.ransac_px)
             if E is None or E.shape[0] < 3:
                 return None, ["few_inliers"]
             # Triangulated inliers in camera k, in units of the (unit) baseline; 1e4 keeps far points too.

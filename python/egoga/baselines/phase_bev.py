@@ -1,20 +1,28 @@
-"""Phase correlation of consecutive BEVs: rotation first, then translation (Reddy & Chatterji, IEEE TIP 1996).
+"""Phase correlation of consecutive BEVs: rotation from the spectra first, then translation
+(after Reddy & Chatterji, IEEE TIP 1996).
 
 The magnitude of an image's Fourier transform does not change when the image shifts, and rotates
-with it. The scale of the BEV is known (1), so a *polar* resampling of the magnitude spectra turns the
-rotation into a circular shift along the angle axis, which ``cv2.phaseCorrelate`` measures (the
-log-polar resampling of the original method is needed only when the scale is unknown). Frame k+1's
-BEV is then derotated about the grid centre and ``cv2.phaseCorrelate`` measures the remaining shift
-(sub-cell, by its 5x5 weighted centroid). :func:`motion_from_pixel_warp` turns the pixel rotation and
-shift into the motion about the vehicle origin (eq. 9).
+with it. The scale of the BEV is known (1), so a *polar* resampling of the magnitude spectra (not the
+log-polar one, needed only for an unknown scale) turns the rotation into a circular shift along the
+angle axis, with no radial shift. Frame k+1's BEV is then derotated about the grid centre and
+``cv2.phaseCorrelate`` measures the remaining shift (sub-cell, by its 5x5 weighted centroid).
+:func:`motion_from_pixel_warp` turns the pixel rotation and shift into the motion about the vehicle
+origin (eq. 9). A second pass repeats both steps on frame k+1's BEV aligned by the first, when the
+two windows see nearly the same road.
+
+Where this departs from the textbook recipe, measured on the synthetic sequence: the angular shift
+is found by a plain (not whitened) circular cross-correlation of the polar spectra, summed over
+radii and searched within the yaw-rate bound. ``cv2.phaseCorrelate`` on the polar spectra whitens
+every angular frequency equally, and its global peak sat on what does not move between frames (the
+window's and the trapezoid's own spectra, the BEV's anisotropic resolution): 0 or 90 deg, mean yaw
+error 0.55 deg, i.e. no rotation seen; the plain correlation gives 0.05 deg.
 
 Before every FFT the BEV's invalid cells (outside the trapezoid the camera sees) are set to its valid
-mean and a Hanning window is applied. The spectrum is weighted by a high-pass ramp (the window's and
-the trapezoid's own spectra, which do not move, live at low frequencies).
+mean and a Hanning window is applied; the spectra are weighted by |frequency| (high-pass) and only
+radii 2-40 % of Nyquist are kept (the road texture's band).
 
-Fallback (previous motion): a textureless BEV, an implausible result. Not done: no search over the
-pi ambiguity of the magnitude spectrum (|dtheta| < pi/2 assumed), no iteration of the two steps,
-no robustness to objects above the road.
+Fallback (previous motion): a textureless BEV, an implausible result. Not done: no robustness to
+objects above the road; no search beyond +-MAX_YAW_RATE * dt of rotation.
 """
 
 from __future__ import annotations
@@ -22,15 +30,15 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from egoga.baselines._common import Baseline, motion_from_pixel_warp
+from egoga.baselines._common import MAX_YAW_RATE, Baseline, motion_from_pixel_warp
 
 
 class PhaseBev(Baseline):
-    """Polar phase correlation of BEV spectra (rotation), then ``cv2.phaseCorrelate`` (translation).
+    """Rotation from polar BEV spectra, then translation by ``cv2.phaseCorrelate``, two passes.
 
     Attributes:
         angle_bins, radius_bins: size of the polar spectrum (one bin = 360 / angle_bins degrees before the
-            sub-bin centroid); coarse on purpose, see the module docstring.
+            parabolic sub-bin refinement).
         radius_band: the band of spectral radii used, as fractions of the Nyquist radius.
         passes: rotation + translation passes (each on frame k+1's BEV aligned by the previous ones).
     """
@@ -66,6 +74,21 @@ class PhaseBev(Baseline):
         band = polar[:, int(self.radius_band[0] * half):int(self.radius_band[1] * half)]
         return cv2.resize(band, (self.radius_bins, self.angle_bins), interpolation=cv2.INTER_AREA)
 
+    def _rotation(self, ref_polar: np.ndarray, img_polar: np.ndarray, max_angle: float) -> float:
+        """Angle [rad] by which frame k+1's spectrum is turned: the peak of the circular cross-correlation of
+        the polar spectra along the angle axis (summed over radii: the scale is 1, so no radial shift),
+        searched within +-max_angle, refined by a parabola through the peak and its neighbours."""
+        n = self.angle_bins
+        A, B = np.fft.rfft(ref_polar, axis=0), np.fft.rfft(img_polar, axis=0)
+        corr = np.fft.irfft(np.conj(A) * B, n=n, axis=0).sum(axis=1)
+        shifts = np.arange(-int(np.ceil(max_angle / (2 * np.pi) * n)), int(np.ceil(max_angle / (2 * np.pi) * n)) + 1)
+        c = corr[shifts % n]
+        j = int(np.argmax(c))
+        offset = 0.0
+        if 0 < j < len(c) - 1 and c[j - 1] - 2 * c[j] + c[j + 1] < 0:
+            offset = 0.5 * (c[j - 1] - c[j + 1]) / (c[j - 1] - 2 * c[j] + c[j + 1])
+        return 2.0 * np.pi * (shifts[j] + offset) / n
+
     def _warp(self, img: np.ndarray, W: np.ndarray, interpolation=cv2.INTER_LINEAR) -> np.ndarray:
         """``out(P) = img(W P)`` (OpenCV's WARP_INVERSE_MAP)."""
         size = (self.grid.cols, self.grid.rows)
@@ -83,10 +106,8 @@ class PhaseBev(Baseline):
             ref = self.filled(prev, valid).astype(np.float64)
             img = self.filled(aligned, valid).astype(np.float64)
             # Rotation: a circular shift of the polar spectrum along its angle rows.
-            (_, shift_rows), _ = cv2.phaseCorrelate(self._polar_spectrum(ref * self.window),
-                                                    self._polar_spectrum(img * self.window))
-            phi = 2.0 * np.pi * shift_rows / self.angle_bins
-            phi = (phi + np.pi / 2) % np.pi - np.pi / 2  # |F| is point-symmetric: phi is known modulo pi
+            phi = self._rotation(self._polar_spectrum(ref * self.window), self._polar_spectrum(img * self.window),
+                                 MAX_YAW_RATE * dt)
             # Derotate about the grid centre C: img'(P) = img(Rp (P - C) + C).
             Rp = np.array([[np.cos(phi), -np.sin(phi)], [np.sin(phi), np.cos(phi)]])
             W_rot = np.hstack([Rp, (C - Rp @ C)[:, None]])
