@@ -149,7 +149,7 @@ def test_accuracy_synthetic(name, synthetic, synthetic_results):
         assert np.abs(err[:, 0]).max() < 0.03 and np.abs(err[:, 1]).max() < 0.08
         assert yaw_deg.max() < 0.3 and yaw_deg.mean() < 0.1
     else:
-        # Measured: scale 0.97-1.09 (median 1.00), yaw mean 0.17 deg, max 0.47 deg. Monocular five-point
+        # Measured: scale 0.97-1.09 (median 1.03), yaw mean 0.17 deg, max 0.47 deg. Monocular five-point
         # on a half-size 620x188 image of smooth texture with scale from triangulated road points: each
         # pair's scale within 15 %, their median within 5 %, yaw within 1 deg per pair.
         assert ok.all()

@@ -1,6 +1,7 @@
 """Monocular feature VO: ORB matches, essential matrix, scale from the camera height (the VISO2-M idea).
 
-On the raw image (not the BEV): ORB keypoints (Rublee et al., ICCV 2011), brute-force Hamming
+On the raw image (not the BEV): ORB keypoints (Rublee et al., ICCV 2011), bucketed over a 16 x 8 grid as
+libviso2 does so that the road keeps its share of them, brute-force Hamming
 matching with Lowe's ratio test, ``cv2.findEssentialMat`` (Nister's five-point solver in OpenCV's
 USAC loop; its classic RANSAC raised inside the solver on some noise-free synthetic pairs) and
 ``cv2.recoverPose`` (cheirality) give the rotation and the direction of the translation. Monocular VO
