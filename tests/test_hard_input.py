@@ -1,0 +1,314 @@
+"""Hard input for the whole pipeline, mid-sequence: each case behaves as specified, or is marked xfail(strict)
+with the measured behaviour when the fix belongs in the C++ core.
+
+* a truncated, corrupt or empty PNG, or a frame of another size, after the first chunk of frames: a
+  FrameError naming the file (also through a disturbance), through the CLI one ``error: <file>: ...``
+  line, exit code 2 and no output file (test_bad_input.py covers the same defects at frame 2 of 4);
+* a black, saturated or uniform frame: its two pairs flagged ``textureless`` + ``fallback``, the motion
+  the constant-velocity prior, the trajectory finite, the next pairs registered again;
+* a duplicated frame: zero motion for that pair;
+* a motion faster than every LUT entry: found by following the prior, or flagged;
+* a long run: resident memory grows only by the per-frame records.
+
+Sequences are synthetic road frames (155 x 47 camera, a quarter of the built-in one) written as PNG
+folders (images + calib.txt + poses.txt), run on the CPU with the synthetic sequence's LUT passed as a
+file (the folder dataset has no LUT source of its own).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+import json
+import math
+import shutil
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+from typer.testing import CliRunner
+
+from egoga import config as config_mod
+from egoga import formats, trajectory
+from egoga.cli import app
+from egoga.datasets import FolderDataset, SyntheticDataset
+from egoga.datasets.base import Dataset, Frame
+from egoga.datasets.synthetic import DEFAULT_CAMERA
+from egoga.errors import FrameError
+from egoga.lut import load_lut
+from egoga.pipeline import OdometryPipeline
+
+D = DEFAULT_CAMERA
+SMALL = replace(D, width=155, height_px=47, fx=D.fx / 4, fy=D.fy / 4, cx=D.cx / 4, cy=D.cy / 4)
+RES = 0.1  # the default BEV cell [m]
+#: A lighter search for the file-defect cases, where only the error matters.
+LIGHT = {"bev": {"res": 0.2}, "ga": {"population": 16, "max_iter": 10}}
+
+
+@pytest.fixture(scope="module")
+def lut_file(tmp_path_factory):
+    """The synthetic sequence's default LUT (motions of 8 other seeds: 0.39-1.0 m per frame, no stop)."""
+    path = tmp_path_factory.mktemp("lut") / "lut.csv"
+    ds = SyntheticDataset(frames=2, camera=SMALL)
+    OdometryPipeline(ds, config_mod.load_config(None, {"device": "cpu"})).build_lut().save(path)
+    return path
+
+
+def make_folder(root: Path, motions: np.ndarray | None = None, frames: int = 12) -> SyntheticDataset:
+    """Render a synthetic sequence with the given per-frame motions into ROOT (PNGs, calib.txt, poses.txt)."""
+    ds = SyntheticDataset(frames=frames if motions is None else len(motions) + 1, camera=SMALL)
+    if motions is not None:
+        ds.motions = np.asarray(motions, float)
+        ds.gt_vehicle_poses = trajectory.compose_motions(ds.motions)
+    root.mkdir(parents=True)
+    for i in range(len(ds)):
+        Image.fromarray(ds[i].image).save(root / f"{i:06d}.png")
+    c = SMALL
+    (root / "calib.txt").write_text(f"P0: {c.fx} 0 {c.cx} 0 0 {c.fy} {c.cy} 0 0 0 1 0\n"
+                                    f"camera_height: {c.height}\npitch: {c.pitch}\n")
+    T = trajectory.vehicle_to_kitti(ds.gt_vehicle_poses, config_mod.T_vehicle_camera(c))
+    formats.write_kitti_poses(root / "poses.txt", T)
+    return ds
+
+
+def _cfg(lut_path, **overrides):
+    return config_mod.load_config(None, {"device": "cpu", "lut": {"path": str(lut_path)}, **overrides})
+
+
+def _run(root: Path, lut_path, out=None, chunk: int = 32, **overrides):
+    return OdometryPipeline(FolderDataset(root=root), _cfg(lut_path, **overrides), out_dir=out, chunk=chunk).run()
+
+
+def _frame(root: Path, i: int) -> Path:
+    return root / f"{i:06d}.png"
+
+
+# -- file defects after the first chunk -------------------------------------------------------------
+
+BAD = 6  # frame 6 of 8: with chunk=2, decoded ahead while the estimator runs frames 4-5
+
+
+def _truncated(p: Path):
+    p.write_bytes(p.read_bytes()[: p.stat().st_size // 2])
+
+
+def _zeroed_idat(p: Path):
+    data = bytearray(p.read_bytes())
+    i = data.index(b"IDAT") + 40
+    data[i:i + 32] = bytes(32)  # the zlib stream is broken, the header intact
+    p.write_bytes(bytes(data))
+
+
+def _empty(p: Path):
+    p.write_bytes(b"")
+
+
+def _other_size(p: Path):
+    Image.fromarray(np.full((46, 155), 128, np.uint8)).save(p)
+
+
+DEFECTS = {
+    "truncated_png": (_truncated, r"cannot decode image: image file is truncated"),
+    "corrupt_zlib_stream": (_zeroed_idat, r"cannot decode image: broken data stream"),
+    "empty_file": (_empty, r"cannot decode image: cannot identify image file"),
+    "frame_other_size": (_other_size, r"frame is 155x46 pixels, the sequence's frames are 155x47"),
+}
+
+
+@pytest.mark.parametrize("disturbed", [False, True], ids=["plain", "disturbed"])
+@pytest.mark.parametrize("name", list(DEFECTS))
+def test_file_defect_mid_sequence_names_the_file(tmp_path, lut_file, name, disturbed):
+    brk, problem = DEFECTS[name]
+    root = tmp_path / "seq"
+    make_folder(root, frames=8)
+    brk(_frame(root, BAD))
+    out = tmp_path / "out"
+    extra = {"disturb": {"noise_sigma": 5.0, "occluder_fraction": 0.2}} if disturbed else {}
+    with pytest.raises(FrameError) as ei:
+        _run(root, lut_file, out=out, chunk=2, **LIGHT, **extra)
+    assert ei.value.path == str(_frame(root, BAD))
+    assert str(ei.value).startswith(f"{_frame(root, BAD)}: ")
+    assert __import__("re").search(problem, ei.value.problem), ei.value.problem
+    assert not out.exists()  # all or nothing: not even the folder
+
+
+@pytest.mark.parametrize("name", list(DEFECTS))
+def test_file_defect_mid_sequence_through_cli(tmp_path, lut_file, name):
+    brk, problem = DEFECTS[name]
+    root = tmp_path / "seq"
+    make_folder(root, frames=8)
+    brk(_frame(root, BAD))
+    cfg = tmp_path / "c.json"
+    cfg.write_text(json.dumps({"lut": {"path": str(lut_file)}, **LIGHT}))
+    out = tmp_path / "out"
+    out.mkdir()
+    res = CliRunner().invoke(app, ["run", "--dataset", "folder", "--root", str(root), "--out", str(out),
+                                   "--device", "cpu", "--no-plot", "--config", str(cfg)])
+    assert res.exit_code == 2, res.output
+    assert res.stdout == ""
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1, res.stderr
+    assert lines[0].startswith(f"error: {_frame(root, BAD)}: ")
+    assert __import__("re").search(problem, lines[0])
+    assert list(out.iterdir()) == []
+
+
+def test_in_memory_frame_of_another_size_is_a_frame_error(lut_file):
+    """A dataset that does not check sizes itself: the pipeline's (and the disturbance's) check names it."""
+    base = SyntheticDataset(frames=8, camera=SMALL)
+
+    class Odd(Dataset):
+        name, sequence, camera, timestamps = "odd", "odd", SMALL, base.timestamps
+
+        def __getitem__(self, i):
+            img = base[i].image
+            return Frame(img[:-1] if i == 6 else img, float(self.timestamps[i]), f"<odd frame {i}>")
+
+    for extra in ({}, {"disturb": {"blur_px": 3.0}}):
+        pipe = OdometryPipeline(Odd(), _cfg(lut_file, **LIGHT, **extra), chunk=2)
+        with pytest.raises(FrameError, match=r"frame is 155x46 uint8, the camera expects 155x47 uint8") as ei:
+            pipe.run()
+        assert ei.value.path == "<odd frame 6>"
+
+
+# -- textureless frames ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("level", [0, 255, 128], ids=["black", "saturated", "uniform_grey"])
+def test_textureless_frame_mid_sequence_falls_back_to_the_prior(tmp_path, lut_file, level):
+    root = tmp_path / "seq"
+    ds = make_folder(root, frames=8)
+    K = 4
+    Image.fromarray(np.full((SMALL.height_px, SMALL.width), level, np.uint8)).save(_frame(root, K))
+    r = _run(root, lut_file, **LIGHT)
+    flags = [f["flags"] for f in r.per_frame]
+    assert np.all(np.isfinite(r.poses)) and r.frames == 8
+    for k in (K, K + 1):  # the pairs into and out of the frame
+        assert set(flags[k]) == {"textureless", "fallback"}, flags
+        assert math.isnan(r.per_frame[k]["cost"]) and r.per_frame[k]["evaluations"] == 0
+    assert all(flags[k] == [] for k in range(1, 8) if k not in (K, K + 1)), flags
+    assert r.per_frame[K]["texture_std"] == 0.0
+    # the constant-velocity prior: the last registered motion, exactly, for both pairs
+    np.testing.assert_array_equal(r.motions[K - 1], r.motions[K - 2])
+    np.testing.assert_array_equal(r.motions[K], r.motions[K - 2])
+    # registered pairs (before and after) within one BEV cell; the prior within one cell too
+    err = np.abs(r.motions - ds.motions)
+    assert err[:, :2].max() < RES, err
+    assert r.summary["flagged_pairs"] == {"textureless": 2, "no_overlap": 0, "fallback": 2}
+
+
+def test_black_first_frame_falls_back_with_no_motion(tmp_path, lut_file):
+    root = tmp_path / "seq"
+    ds = make_folder(root, frames=5)
+    Image.fromarray(np.zeros((SMALL.height_px, SMALL.width), np.uint8)).save(_frame(root, 0))
+    r = _run(root, lut_file)
+    assert set(r.per_frame[0]["flags"]) == {"first", "textureless"}
+    assert set(r.per_frame[1]["flags"]) == {"textureless", "fallback"}
+    np.testing.assert_array_equal(r.motions[0], [0.0, 0.0, 0.0])  # no prior yet: no motion
+    assert np.all(np.isfinite(r.poses))
+    assert np.abs(r.motions[1:] - ds.motions[1:])[:, :2].max() < RES  # registered from the next pair on
+
+
+# -- duplicated frames ----------------------------------------------------------------------------
+
+DUP = 3  # frame 4 is a byte copy of frame 3: the car stood still for that pair (ground truth too)
+
+
+def _duplicated(root: Path) -> np.ndarray:
+    m = SyntheticDataset(frames=7, camera=SMALL).motions.copy()
+    m[DUP] = 0.0
+    make_folder(root, m)
+    shutil.copyfile(_frame(root, DUP), _frame(root, DUP + 1))
+    return m
+
+
+def _check_zero_motion(r, m):
+    est = r.motions[DUP]
+    assert abs(est[0]) < RES / 2 and abs(est[1]) < RES / 2 and abs(math.degrees(est[2])) < 0.1, est
+    assert r.per_frame[DUP + 1]["flags"] == []
+    assert np.abs(r.motions - m)[:, :2].max() < RES  # and the pairs after it
+
+
+def test_duplicated_frame_is_zero_motion_when_the_lut_holds_a_stop(tmp_path, lut_file):
+    """A LUT with a stationary entry seeded (KITTI's leave-one-out LUT has one; measured on 06 with frame 5
+    duplicated: 0.006 m) finds the exact match of a duplicated frame."""
+    root = tmp_path / "seq"
+    m = _duplicated(root)
+    lut = load_lut(lut_file)
+    # slot 8 (the first LUT seed) gets the stop; only the first population - prior_seeds = 56 entries seed
+    stop = dataclasses.replace(lut, motions=np.vstack([[0.0, 0.0, 0.0], lut.motions[:-1]]))
+    stop.save(tmp_path / "lut_stop.csv")
+    r = _run(root, tmp_path / "lut_stop.csv")
+    assert r.per_frame[DUP + 1]["cost"] < 2.0  # the image matched itself (noise-free copy: only BEV interpolation)
+    _check_zero_motion(r, m)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "core: with no near-zero LUT entry the search cannot reach zero motion from the constant-velocity prior "
+    "(1.08 m): measured dx = 0.40 m, unflagged; seed_candidate has no zero-motion seed"))
+def test_duplicated_frame_is_zero_motion_with_the_default_lut(tmp_path, lut_file):
+    root = tmp_path / "seq"
+    m = _duplicated(root)
+    r = _run(root, lut_file)
+    _check_zero_motion(r, m)
+
+
+# -- motion faster than every LUT entry -----------------------------------------------------------
+
+def test_fast_motion_reached_through_the_prior(tmp_path, lut_file):
+    """Speed ramping up by 0.1 m per frame (10 m/s^2 at 10 Hz, a hard stop's deceleration) from 1.2 to 2.3 m/frame,
+    2.3 times the LUT's fastest entry: the constant-velocity seeds follow it, every pair within one cell,
+    nothing flagged. (At 0.15 m per frame the prior lags: 0.18 m errors.)"""
+    assert load_lut(lut_file).motions[:, 0].max() < 1.01
+    ramp = np.array([[1.2 + 0.1 * k, 0.0, 0.0] for k in range(12)])
+    root = tmp_path / "seq"
+    make_folder(root, ramp)
+    r = _run(root, lut_file)
+    assert np.abs(r.motions - ramp)[:, :2].max() < RES
+    assert all(f["flags"] == [] for f in r.per_frame[1:])
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "core: a motion beyond every LUT entry and the prior's reach is neither found nor flagged: at 5 m/frame "
+    "the estimates are 0.05-1.0 m, at 30 m/frame (no overlap between frames at all) 0.3-1.2 m, with no flag "
+    "and a normal overlap (0.9); a high cost (~10x a registered pair's) is the only trace"))
+@pytest.mark.parametrize("speed", [5.0, 30.0])
+def test_fast_motion_out_of_reach_is_found_or_flagged(tmp_path, lut_file, speed):
+    m = np.tile([speed, 0.0, 0.0], (4, 1))
+    root = tmp_path / "seq"
+    make_folder(root, m)
+    r = _run(root, lut_file)
+    for k, rec in enumerate(r.per_frame[1:]):
+        found = abs(r.motions[k, 0] - speed) < RES and abs(r.motions[k, 1]) < RES
+        assert found or "fallback" in rec["flags"], (k, r.motions[k], rec["flags"])
+
+
+# -- long run -------------------------------------------------------------------------------------
+
+def _bench_memory():
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_memory.py"
+    spec = importlib.util.spec_from_file_location("bench_memory", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_long_run_memory_grows_only_by_the_frame_records():
+    """1000 frames at 160 x 49 (benchmarks/bench_memory.py, CI size): after 200 frames of warm-up the resident
+    memory grows by at most 1.5x the per-frame records' own size (list over-allocation, allocator pages)
+    plus 1 MiB (page and arena granularity, the frames decoded ahead). Measured: 0.7 MB over 800 frames,
+    records 0.92 KB each, bound 2.1 MB. A leaked 160 x 49 frame per pair (7.8 KB) would add 6.3 MB."""
+    from threadpoolctl import threadpool_limits
+
+    bench = _bench_memory()
+    cfg = config_mod.load_config(None, {"device": "cpu", "bev": {"res": 0.4, "supersample": 1},
+                                        "ga": {"population": 16, "max_iter": 10}})
+    with threadpool_limits(limits=1, user_api="openmp"):  # one thread: fast on a busy machine as on an idle one
+        res = bench.long_run(1000, 160, cfg, sample_every=100, warmup=200)
+    assert [s["frame"] for s in res["samples"]][-1] == 999 and len(res["samples"]) == 11
+    assert 500 < res["record_bytes"] < 2000  # ~15 values in a dict
+    after = 1000 - 1 - 200
+    bound_mb = after * 1.5 * res["record_bytes"] / 1e6 + 1.048576
+    assert 0 <= res["growth_after_warmup_mb"] < bound_mb, res
+    assert res["flagged_pairs"]["fallback"] == 0
