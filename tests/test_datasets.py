@@ -35,14 +35,14 @@ def _folder(tmp_path: Path, n: int = 4, calib: str | None = "K: 150 0 80 0 150 2
 # -- registry ------------------------------------------------------------------------------------
 
 def test_registry():
-    assert set(DATASETS) == {"kitti", "folder", "synthetic"}
+    assert set(DATASETS) == {"kitti", "folder", "synthetic", "indoor"}
     assert DATASETS["kitti"] is KittiDataset and DATASETS["folder"] is FolderDataset
     ds = open_dataset("synthetic", frames=3)
     assert isinstance(ds, SyntheticDataset) and len(ds) == 3
 
 
 def test_unknown_dataset_is_a_config_error():
-    with pytest.raises(ConfigError, match="unknown dataset 'euroc'.*folder, kitti, synthetic"):
+    with pytest.raises(ConfigError, match="unknown dataset 'euroc'.*folder, indoor, kitti, synthetic"):
         open_dataset("euroc")
 
 

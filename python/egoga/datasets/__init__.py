@@ -6,6 +6,7 @@ from collections.abc import Callable
 
 from egoga.datasets.base import CameraSpec, Dataset, Frame, LutSource
 from egoga.datasets.folder import FolderDataset
+from egoga.datasets.indoor import IndoorDataset
 from egoga.datasets.kitti import KittiDataset
 from egoga.datasets.synthetic import SyntheticDataset
 from egoga.errors import ConfigError
@@ -15,6 +16,7 @@ DATASETS: dict[str, Callable[..., Dataset]] = {
     "kitti": KittiDataset,
     "folder": FolderDataset,
     "synthetic": SyntheticDataset,
+    "indoor": IndoorDataset,
 }
 
 
@@ -33,6 +35,7 @@ __all__ = [
     "Dataset",
     "FolderDataset",
     "Frame",
+    "IndoorDataset",
     "KittiDataset",
     "LutSource",
     "SyntheticDataset",
