@@ -228,3 +228,14 @@ def test_kitti_few_frames(name, kitti_root, cfg):
     T_vc = config_mod.T_vehicle_camera(config_mod.resolve_camera(cfg, ds.camera))
     gt = trajectory.kitti_to_vehicle_motions(ds.gt_T_world_cam, T_vc)
     assert np.all(np.abs(res.motions[:, 0] - gt[:, 0]) < 0.5 * gt[:, 0])
+
+
+def test_disturbed_frames_as_the_pipeline(synthetic):
+    """With the config's ``disturb`` section on, a baseline sees the pipeline's frames (here every 4th dropped)."""
+    from egoga import disturb
+
+    cfg = config_mod.load_config(None, {"disturb": {"noise_sigma": 2.0, "drop_every": 4}})
+    est = BASELINES["ecc_bev"](synthetic, cfg)
+    n = len(disturb.DisturbedDataset(synthetic, cfg["disturb"]))
+    assert isinstance(est.dataset, disturb.DisturbedDataset) and n < len(synthetic)
+    _check_result(est.run(), n, "ecc_bev")

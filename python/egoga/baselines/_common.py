@@ -104,13 +104,18 @@ class Baseline:
     Args:
         dataset: any :class:`egoga.datasets.Dataset`.
         config: a resolved configuration dict (:func:`egoga.config.load_config`); the baselines read
-            its camera overrides, the BEV grid and ``odometry.min_texture_std``.
+            its camera overrides, the BEV grid, ``odometry.min_texture_std`` and, as the pipeline, its
+            ``disturb`` section (then ``self.dataset`` is the disturbed dataset: one pose per kept frame).
     """
 
     name = "baseline"
     description = ""
 
     def __init__(self, dataset: Dataset, config: dict):
+        from egoga import disturb
+
+        if disturb.is_active(config.get("disturb")):  # the same disturbed frames as the pipeline sees
+            dataset = disturb.DisturbedDataset(dataset, config["disturb"])
         self.dataset = dataset
         self.config = config
         self.camera = config_mod.resolve_camera(config, dataset.camera)
