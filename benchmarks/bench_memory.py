@@ -7,7 +7,8 @@ getrusage) is sampled every ``--sample-every`` frames from inside the dataset's 
 The pipeline keeps one record per frame by design (motion, pose, cost, flags: a dict of ~15 values),
 so memory grows linearly with the frame count; the benchmark measures that record's size and
 reports the growth after warm-up beside it: measured slope minus the records' slope is what a leak
-would add.
+would add. The record is measured after the run, with the three ground-truth fields the evaluation
+adds (72 bytes more than during the loop).
 
     python benchmarks/bench_memory.py --frames 10000 --out memory.json
 
