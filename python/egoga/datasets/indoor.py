@@ -76,6 +76,8 @@ PHOTO_TEXTURES = ("brick", "grass", "gravel", "camera", "coins", "moon", "text",
 TEXTURES = tuple(PROCEDURAL_TEXTURES) + PHOTO_TEXTURES
 #: Seeds of the LUT source lie at ``seed + LUT_SEED_OFFSET + i``: disjoint from any suite's seeds.
 LUT_SEED_OFFSET = 100_000
+#: Texture (grey-level std) every tenth frame of a sequence must see where the floor is placed.
+PLACEMENT_MIN_STD = 12.0
 #: Number of other seeds whose motions (every motion type) make up the LUT source.
 LUT_SOURCE_SEEDS = 4
 
@@ -127,10 +129,10 @@ def indoor_poses(motion: str, frames: int, seed: int) -> np.ndarray:
     steps = n - 1
     sign = 1.0 if rng.random() < 0.5 else -1.0
     if motion in ("straight", "sideways"):
-        # mean step 2.5-4.5 cm (peak twice that), a small wobble across the run and in heading
+        # mean step 2.5-4.5 cm (peak 4/3 of it), a small wobble across the run and in heading
         length = rng.uniform(0.025, 0.045) * steps
-        wobble = rng.uniform(-0.02, 0.02) * np.sin(np.pi * u)
-        yaw = np.radians(rng.uniform(-3.0, 3.0)) * np.sin(np.pi * u)
+        wobble = rng.uniform(-0.02, 0.02) * np.sin(np.pi * e)
+        yaw = np.radians(rng.uniform(-3.0, 3.0)) * np.sin(np.pi * e)
         along = sign * length * e
         x, y = (along, wobble) if motion == "straight" else (wobble, along)
         return np.stack([x, y, yaw], axis=1)
@@ -325,12 +327,31 @@ class IndoorDataset(Dataset):
             raise ConfigError("an indoor sequence needs at least 2 frames")
         self.gt_vehicle_poses = poses[:n]
         self.timestamps = np.arange(n, dtype=float) * DT
-        # where the first frame lies on the floor: a seeded placement and heading
-        rng = np.random.default_rng([self.seed, 7, 20261212])
-        self.T_world_first = np.array([rng.uniform(-50.0, 50.0), rng.uniform(-50.0, 50.0),
-                                       rng.uniform(-np.pi, np.pi)])
-        self._world = _compose(self.T_world_first, self.gt_vehicle_poses)
         self._px, self._py = self._pixel_samples()
+        self.T_world_first = self._placement()
+        self._world = _compose(self.T_world_first, self.gt_vehicle_poses)
+
+    def _placement(self, candidates: int = 16, min_std: float = PLACEMENT_MIN_STD) -> np.ndarray:
+        """Where the first frame lies on the floor (x, y, heading): the first of ``candidates`` seeded
+        draws under which every tenth frame sees texture (grey-level std >= ``min_std`` on a coarse
+        grid; photographs hold flat sky, table and paper), else the draw whose least textured frame is
+        the most textured."""
+        rng = np.random.default_rng([self.seed, 7, 20261212])
+        px, py = self._px[::8, ::8, 0, 0], self._py[::8, ::8, 0, 0]
+        best, best_score = None, -1.0
+        for _ in range(candidates):
+            cand = np.array([rng.uniform(-50.0, 50.0), rng.uniform(-50.0, 50.0), rng.uniform(-np.pi, np.pi)])
+            score = math.inf
+            for x, y, th in _compose(cand, self.gt_vehicle_poses[::10]):
+                c, s = math.cos(th), math.sin(th)
+                g = self.texture.sample((x + c * px - s * py).astype(np.float32),
+                                        (y + s * px + c * py).astype(np.float32))
+                score = min(score, float(np.std(g)))
+            if score >= min_std:
+                return cand
+            if score > best_score:
+                best, best_score = cand, score
+        return best
 
     @property
     def closed(self) -> bool:
@@ -356,13 +377,18 @@ class IndoorDataset(Dataset):
 
     def render(self, index: int) -> np.ndarray:
         """Render frame ``index`` (uint8, H x W)."""
-        x, y, th = self._world[index]
+        return self.render_at(self._world[index], noise_key=index)
+
+    def render_at(self, pose_world, noise_key: int | None = None) -> np.ndarray:
+        """The floor seen from the world pose ``(x, y, yaw)`` (uint8, H x W); sensor noise is added when
+        ``noise_key`` (the frame index keying its random draws) is given."""
+        x, y, th = (float(v) for v in pose_world)
         c, s = math.cos(th), math.sin(th)
         X = (x + c * self._px - s * self._py).astype(np.float32)
         Y = (y + s * self._px + c * self._py).astype(np.float32)
         img = self.texture.sample(X, Y).mean(axis=(2, 3), dtype=np.float64)
-        if self.noise > 0:
-            rng = np.random.default_rng([self.seed, index, 11])
+        if self.noise > 0 and noise_key is not None:
+            rng = np.random.default_rng([self.seed, int(noise_key), 11])
             img = img + rng.normal(0.0, self.noise, img.shape)
         return np.clip(np.rint(img), 0, 255).astype(np.uint8)
 
@@ -396,11 +422,14 @@ def indoor_lut_source(seed: int) -> LutSource:
 #: and y (about the largest change of motion between two frames, 9 mm at the steepest speed ramp)
 #: and +-0.04 rad in yaw (the turn rate changes by up to 1.7 deg per frame); mutations start at half
 #: that. The LUT's features (direction, speed) do not tell turns on the spot apart, so turns are
-#: tracked from the constant-velocity prior: 16 of the 64 seeds sit on it instead of 8. Measured on
-#: square-gravel-01 (160 frames, 4 turns of 90 deg): loop-closure gap 0.19 cm over 2.39 m, against
-#: 129 cm with the defaults.
+#: tracked from the constant-velocity prior: 16 of the 64 seeds sit on it instead of 8. A search
+#: stops after 10 generations without improvement instead of 5: with mutations this wide, 5 often
+#: end the search on the prior itself and carry its error on while the motion is steady. Measured on
+#: six sequences (16-121 frames, see docs/PERFORMANCE.md "Indoor suite"): mean yaw error per pair
+#: 0.002-0.009 deg against 0.008-0.059 deg with 5 stall generations, at 1.4x the generations;
+#: square-gravel-01 (4 turns of 90 deg): loop-closure gap 0.2 mm, 129 cm with the default settings.
 INDOOR_CONFIG = {"ga": {"seed_sigma": [0.01, 0.01, 0.04], "mutation_sigma": [0.005, 0.005, 0.02],
-                        "prior_seeds": 16}}
+                        "prior_seeds": 16, "stall_generations": 10}}
 
 
 def indoor_config(path=None, overrides: dict | None = None) -> dict:
@@ -478,6 +507,12 @@ def _write_sequence(ds: IndoorDataset, folder, cfg: dict) -> dict:
     return info
 
 
+def _check_free(out, overwrite: bool) -> None:
+    out = Path(out)
+    if not overwrite and out.exists() and not (out.is_dir() and not any(out.iterdir())):
+        raise ConfigError(f"{out} exists and is not empty; remove it or pass overwrite (--force)")
+
+
 def _publish(tmp, out, overwrite: bool) -> None:
     """Move the finished folder ``tmp`` to ``out`` in one rename (replacing ``out`` when allowed)."""
     out = Path(out)
@@ -516,6 +551,7 @@ def write_indoor_dataset(ds: IndoorDataset, out_dir, config: dict | None = None,
     """
     from egoga import formats
 
+    _check_free(out_dir, overwrite)
     cfg = config if config is not None else indoor_config()
     tmp = _staging(out_dir)
     try:
@@ -586,6 +622,7 @@ def write_indoor_suite(out, specs=None, config: dict | None = None, overwrite: b
     specs = list(default_suite() if specs is None else specs)
     if not specs:
         raise ConfigError("an indoor suite needs at least one sequence")
+    _check_free(out, overwrite)
     names = [s.name for s in specs]
     if len(set(names)) != len(names):
         raise ConfigError("an indoor suite lists a sequence twice")
