@@ -300,6 +300,90 @@ def experiment_kitti(
 
 # -- indoor suite (egoga synth indoor, egoga experiment indoor) -----------------------------------
 
+def _indoor_suite(sequences: Optional[str], frames: Optional[int], quick: bool):
+    """The --sequences / --frames / --quick choice as a list of indoor sequence specs."""
+    from egoga.experiments.indoor import resolve_suite
+
+    text = (sequences or "").strip()
+    if text.isdigit():
+        return resolve_suite(n_sequences=int(text), frames=frames, quick=quick)
+    names = [v.strip() for v in text.split(",") if v.strip()]
+    return resolve_suite(names or None, frames=frames, quick=quick)
+
+
+_INDOOR_SEQUENCES_HELP = ("N (the first N of the default suite) or names <motion>[-<texture>][-<seed>], e.g. "
+                          "loop,square-brick-3 [default: the 24-sequence suite]")
+
+
+@synth_app.command("indoor")
+@_fail_cleanly
+def synth_indoor(
+    out: Path = typer.Option(..., "--out", "-o", help="folder to write: one folder dataset per sequence"),
+    sequences: Optional[str] = typer.Option(None, "--sequences", "-s", help=_INDOOR_SEQUENCES_HELP),
+    frames: Optional[int] = typer.Option(None, "--frames", help="frames per sequence [default: each motion's]"),
+    quick: bool = typer.Option(False, "--quick", help="the CI-sized suite (4 short sequences)"),
+    noise: float = typer.Option(1.0, "--noise", help="sensor noise [grey levels]"),
+    force: bool = typer.Option(False, "--force", help="replace OUT when it exists"),
+) -> None:
+    """Render indoor sequences (a downward camera over a textured floor moving in x, y and yaw) as
+    folder datasets: PNG frames, calib.txt, times.txt, poses.txt, lut.csv, config.json.
+
+    Run one with: egoga run --dataset folder --root OUT/SEQ --lut OUT/SEQ/lut.csv --config OUT/config.json
+    """
+    from egoga.datasets.indoor import write_indoor_suite
+
+    specs = _indoor_suite(sequences, frames, quick)
+    infos = write_indoor_suite(out, specs, overwrite=force, noise=noise)
+    t = Table(title=escape(f"indoor suite: {len(infos)} sequences"))
+    for col in ("sequence", "motion", "texture", "frames", "closed"):
+        t.add_column(col, justify="right" if col == "frames" else "left")
+    for i in infos:
+        t.add_row(escape(i["sequence"]), i["motion"], i["texture"], str(i["frames"]), "yes" if i["closed"] else "")
+    out_console.print(t)
+    out_console.print(f"wrote [bold]{escape(str(out))}[/]; run a sequence with "
+                      f"egoga run --dataset folder --root {escape(str(out))}/SEQ --lut {escape(str(out))}/SEQ/lut.csv "
+                      f"--config {escape(str(out))}/config.json", soft_wrap=True)
+
+
+@experiment_app.command("indoor")
+@_fail_cleanly
+def experiment_indoor(
+    out: Optional[Path] = typer.Option(None, "--out", "-o", help="results folder [default: results/indoor_<time>]"),
+    sequences: Optional[str] = typer.Option(None, "--sequences", "-s", help=_INDOOR_SEQUENCES_HELP),
+    frames: Optional[int] = typer.Option(None, "--frames", help="frames per sequence [default: each motion's]"),
+    quick: bool = typer.Option(False, "--quick", help="the CI-sized suite (4 short sequences, about 75 pairs)"),
+    device: str = typer.Option("cpu", "--device", help="auto | cpu | cuda"),
+    config: Optional[Path] = typer.Option(None, "--config", "-c", help="config file merged over the indoor settings"),
+    noise: float = typer.Option(1.0, "--noise", help="sensor noise [grey levels]"),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="show a progress bar"),
+) -> None:
+    """The indoor suite (the paper's Fig. 5 analog): per-sequence errors, the loop-closure gap and a
+    plot of the loops, in one results folder (indoor.md/.csv, loops.png, summary.json)."""
+    from egoga.experiments.indoor import run_indoor_experiment
+
+    specs = _indoor_suite(sequences, frames, quick)
+    if out is None:
+        out = Path("results") / f"indoor_{time.strftime('%Y%m%d-%H%M%S')}"
+    res = run_indoor_experiment(out, specs, device=device, config=config, noise=noise,
+                                progress=progress and sys.stderr.isatty())
+
+    def f(v, digits=2):
+        return "-" if v is None else f"{v:.{digits}f}"
+
+    t = Table(title=escape(f"indoor suite: {len(res.rows)} sequences, {res.summary['pairs']} pairs"))
+    for col in ("sequence", "frames", "path [m]", "dx [mm]", "dy [mm]", "yaw [deg]", "end [mm]", "drift [%]"):
+        t.add_column(escape(col), justify="left" if col == "sequence" else "right")
+    for r in res.rows:
+        t.add_row(escape(r["sequence"] + (" (closed)" if r["closed"] else "")), str(r["frames"]), f(r["path_m"]),
+                  f(r["dx_mean_abs_mm"], 3), f(r["dy_mean_abs_mm"], 3), f(r["yaw_mean_abs_deg"], 3),
+                  f(r["end_error_mm"], 1), f(r["drift_pct"]))
+    out_console.print(t)
+    loops = res.summary["loops"]
+    if loops["sequences"]:
+        out_console.print(f"loop-closure gap: median {f(loops['gap_pct_median'])} %, max {f(loops['gap_pct_max'])} % "
+                          f"of the path over {loops['sequences']} closed loops")
+    out_console.print(f"results in [bold]{escape(str(out))}[/] (indoor.md, indoor.csv, loops.png, summary.json)")
+
 # -- end indoor suite ------------------------------------------------------------------------------
 
 # -- robustness (egoga experiment robustness) -------------------------------------------------------
