@@ -583,7 +583,7 @@ class SequenceSpec:
         return IndoorDataset(motion=self.motion, texture=self.texture, seed=self.seed, frames=self.frames, **options)
 
 
-#: Size of the default suite: four sequences of each motion type, each texture twice.
+#: Size of the default suite: four sequences of each motion type, on four different textures each.
 DEFAULT_SUITE_SIZE = 24
 
 
