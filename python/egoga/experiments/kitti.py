@@ -189,7 +189,8 @@ def run_kitti_experiment(
     if device is not None:
         cfg["device"] = device
     config_mod.validate(cfg)
-    if max_frames is not None and (isinstance(max_frames, bool) or int(max_frames) != max_frames or max_frames < 2):
+    if max_frames is not None and (not isinstance(max_frames, (int, np.integer)) or isinstance(max_frames, bool)
+                                   or max_frames < 2):
         raise ConfigError(f"max_frames must be an integer >= 2, got {max_frames!r}")
     seqs = list(sequences) if sequences else find_sequences(root)
     if not seqs:
@@ -199,16 +200,16 @@ def run_kitti_experiment(
     for s in seqs:
         if not (root / "poses" / f"{s}.txt").is_file():
             raise DataError(root / "poses" / f"{s}.txt", f"no ground truth for sequence {s}: it cannot be scored")
-    sizes = [int(k) for k in lut_sizes]
+    sizes = list(lut_sizes)
     ablation_cfgs = _ablation_configs(cfg, sizes, ablation_population)
+    sizes = [k for k, *_ in ablation_cfgs]
     baseline_classes = _baseline_classes(baselines)
-    lengths_arg = None
-    if segments:
-        from egoga.metrics import check_segment_lengths
+    from egoga.metrics import check_segment_lengths
 
-        lengths_arg = check_segment_lengths(segments, step)
+    check_segment_lengths([1.0], step)  # a bad step fails now, not after every run
+    lengths_arg = check_segment_lengths(segments, step) if segments else None
 
-    n_jobs = len(seqs) * (1 + len(baseline_classes) + sum(1 for c in ablation_cfgs if c[3] != cfg))
+    n_jobs = len(seqs) * (1 + len(baseline_classes) + sum(1 for c in ablation_cfgs if c[3] is not cfg))
     with warnings.catch_warnings(record=True) as caught, _Bar(progress, n_jobs) as bar:
         warnings.simplefilter("always")
         result = _run(root, seqs, cfg, baseline_classes, ablation_cfgs, max_frames, lengths_arg, step, bar)
@@ -238,6 +239,7 @@ def _ablation_configs(cfg: dict, sizes: list[int], population: str | int) -> lis
     out = []
     for k in sizes:
         alpha = _lut_alpha(k)
+        k = 1 << alpha
         if population == "linked":
             pop = k
         elif isinstance(population, (int, np.integer)) and not isinstance(population, bool):
