@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -134,8 +135,16 @@ def test_sequence_names_and_bad_input():
         IndoorDataset(motion="square", frames=60)
     with pytest.raises(ConfigError, match="takes no --root"):
         open_dataset("indoor", root="somewhere")
+    cam = indoor.DEFAULT_CAMERA
     with pytest.raises(ConfigError, match="square pixels"):
-        IndoorDataset(camera=indoor.DEFAULT_CAMERA.__class__(**{**indoor.DEFAULT_CAMERA.__dict__, "fy": 120.0}))
+        IndoorDataset(camera=replace(cam, fy=120.0))
+    with pytest.raises(ConfigError, match="looks straight down"):
+        IndoorDataset(camera=replace(cam, pitch=0.0))
+    with pytest.raises(ConfigError, match="floor_res must be height / fx"):
+        IndoorDataset(camera=replace(cam, floor_res=0.005))
+    small = IndoorDataset(camera=replace(cam, width=64, height_px=48, fx=50.0, fy=50.0, cx=31.5, cy=23.5,
+                                         floor_res=0.0), sequence="straight-noise-1", frames=4)
+    assert small.camera.floor_res == 0.01 and small[1].image.shape == (48, 64)
     with pytest.raises(ConfigError, match="unknown floor texture"):
         indoor.FloorTexture("marble")
 

@@ -310,8 +310,14 @@ class IndoorDataset(Dataset):
                               f"(fx == fy), got bev_mode {cam.bev_mode!r}, fx={cam.fx}, fy={cam.fy}")
         if not (cam.height > 0 and math.isfinite(cam.height)):
             raise ConfigError(f"the indoor camera height must be positive, got {cam.height}")
-        if cam.floor_res <= 0 or not math.isclose(cam.floor_res, cam.height / cam.fx, rel_tol=1e-9):
+        if abs(cam.pitch - math.pi / 2) > 1e-9 or cam.roll != 0.0:
+            raise ConfigError("the indoor camera looks straight down: its mounting is pitch = pi/2, roll = 0, "
+                              f"got pitch={cam.pitch}, roll={cam.roll}")
+        if cam.floor_res == 0.0:
             self.camera = cam = replace(cam, floor_res=cam.height / cam.fx)
+        elif not math.isclose(cam.floor_res, cam.height / cam.fx, rel_tol=1e-9):
+            raise ConfigError(f"the indoor camera's floor_res must be height / fx = {cam.height / cam.fx!r} m "
+                              f"(or 0), got {cam.floor_res!r}")
         if not (math.isfinite(noise) and noise >= 0):
             raise ConfigError(f"noise must be >= 0 grey levels, got {noise!r}")
         if isinstance(supersample, bool) or int(supersample) != supersample or not 1 <= supersample <= 8:
