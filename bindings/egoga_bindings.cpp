@@ -33,12 +33,37 @@ nb::ndarray<nb::numpy, T> to_numpy(std::vector<T> v, std::vector<size_t> shape) 
   return nb::ndarray<nb::numpy, T>(heap->data(), shape.size(), shape.data(), owner);
 }
 
+egoga::Motion motion_of(const float* p, size_t n) {
+  egoga::Motion m{p[0], p[1], p[2]};
+  if (n == 7) {
+    m.pitch = p[3];
+    m.dpitch = p[4];
+    m.roll = p[5];
+    m.droll = p[6];
+  }
+  return m;
+}
+
+/// (N, 3) planar motions, or (N, 7) with the plane genes (pitch, dpitch, roll, droll).
 std::vector<egoga::Motion> motions_from(const MotionArray& a) {
-  if (a.ndim() != 2 || a.shape(1) != 3) throw egoga::ConfigError("motions must be an (N, 3) array of (dx, dy, dtheta)");
+  if (a.ndim() != 2 || (a.shape(1) != 3 && a.shape(1) != 7))
+    throw egoga::ConfigError("motions must be an (N, 3) array of (dx, dy, dtheta) or (N, 7) with (pitch, dpitch, roll, droll)");
+  const size_t w = a.shape(1);
   std::vector<egoga::Motion> out(a.shape(0));
   const float* p = a.data();
-  for (size_t i = 0; i < out.size(); ++i) out[i] = egoga::Motion{p[3 * i], p[3 * i + 1], p[3 * i + 2]};
+  for (size_t i = 0; i < out.size(); ++i) out[i] = motion_of(p + w * i, w);
   return out;
+}
+
+/// (N, 7) array of motions with their plane genes.
+nb::ndarray<nb::numpy, float> genes_array(const std::vector<egoga::Motion>& ms) {
+  std::vector<float> out(7 * ms.size());
+  for (size_t i = 0; i < ms.size(); ++i) {
+    const egoga::Motion& m = ms[i];
+    const float g[7] = {m.dx, m.dy, m.dtheta, m.pitch, m.dpitch, m.roll, m.droll};
+    for (int j = 0; j < 7; ++j) out[7 * i + j] = g[j];
+  }
+  return to_numpy(std::move(out), {ms.size(), 7});
 }
 
 egoga::ImageView view_of(const U8Image& img) {
@@ -55,8 +80,13 @@ nb::tuple motion_tuple(const egoga::Motion& m) { return nb::make_tuple(m.dx, m.d
 
 egoga::Motion motion_from(nb::handle h) {
   auto t = nb::cast<std::vector<float>>(h);
-  if (t.size() != 3) throw egoga::ConfigError("a motion is a sequence of three numbers (dx, dy, dtheta)");
-  return egoga::Motion{t[0], t[1], t[2]};
+  if (t.size() != 3 && t.size() != 7)
+    throw egoga::ConfigError("a motion is three numbers (dx, dy, dtheta), or seven with (pitch, dpitch, roll, droll)");
+  return motion_of(t.data(), t.size());
+}
+
+nb::tuple genes_tuple(const egoga::Motion& m) {
+  return nb::make_tuple(m.dx, m.dy, m.dtheta, m.pitch, m.dpitch, m.roll, m.droll);
 }
 
 }  // namespace
@@ -128,6 +158,20 @@ NB_MODULE(_core, m) {
     return std::make_pair([member](const egoga::GaConfig& c) { return motion_tuple(c.*member); },
                           [member](egoga::GaConfig& c, nb::handle h) { c.*member = motion_from(h); });
   };
+  auto plane_prop = [](auto member) {
+    return std::make_pair(
+        [member](const egoga::GaConfig& c) {
+          const egoga::PlaneSigma& p = c.*member;
+          return nb::make_tuple(p.pitch, p.dpitch, p.roll, p.droll);
+        },
+        [member](egoga::GaConfig& c, nb::handle h) {
+          auto t = nb::cast<std::vector<float>>(h);
+          if (t.size() != 4) throw egoga::ConfigError("plane sigmas are four numbers (pitch, dpitch, roll, droll)");
+          c.*member = egoga::PlaneSigma{t[0], t[1], t[2], t[3]};
+        });
+  };
+  auto plane_seed_sigma = plane_prop(&egoga::GaConfig::plane_seed_sigma);
+  auto plane_mutation_sigma = plane_prop(&egoga::GaConfig::plane_mutation_sigma);
   auto seed_sigma = motion_prop(&egoga::GaConfig::seed_sigma);
   auto mutation_sigma = motion_prop(&egoga::GaConfig::mutation_sigma);
   nb::class_<egoga::GaConfig>(m, "GaConfig")
@@ -140,6 +184,9 @@ NB_MODULE(_core, m) {
       .def_rw("prior_seeds", &egoga::GaConfig::prior_seeds)
       .def_prop_rw("seed_sigma", seed_sigma.first, seed_sigma.second)
       .def_prop_rw("mutation_sigma", mutation_sigma.first, mutation_sigma.second)
+      .def_prop_rw("plane_seed_sigma", plane_seed_sigma.first, plane_seed_sigma.second)
+      .def_prop_rw("plane_mutation_sigma", plane_mutation_sigma.first, plane_mutation_sigma.second)
+      .def_rw("plane_smoothing", &egoga::GaConfig::plane_smoothing)
       .def_rw("mutation_decay", &egoga::GaConfig::mutation_decay)
       .def_rw("mutation_min_scale", &egoga::GaConfig::mutation_min_scale)
       .def_rw("crossover_rate", &egoga::GaConfig::crossover_rate)
@@ -161,12 +208,18 @@ NB_MODULE(_core, m) {
       .def_ro("index", &egoga::FrameResult::index)
       .def_ro("timestamp", &egoga::FrameResult::timestamp)
       .def_prop_ro("motion", [](const egoga::FrameResult& r) { return motion_tuple(r.motion); })
+      .def_prop_ro("genes", [](const egoga::FrameResult& r) { return genes_tuple(r.motion); },
+                   "(dx, dy, dtheta, pitch, dpitch, roll, droll) of the search's best candidate")
       .def_prop_ro("pose", [](const egoga::FrameResult& r) { return nb::make_tuple(r.pose.x, r.pose.y, r.pose.yaw); })
       .def_ro("cost", &egoga::FrameResult::cost)
       .def_ro("overlap", &egoga::FrameResult::overlap)
       .def_ro("generations", &egoga::FrameResult::generations)
       .def_ro("evaluations", &egoga::FrameResult::evaluations)
       .def_ro("texture_std", &egoga::FrameResult::texture_std)
+      .def_ro("pitch", &egoga::FrameResult::pitch)
+      .def_ro("roll", &egoga::FrameResult::roll)
+      .def_ro("dpitch", &egoga::FrameResult::dpitch)
+      .def_ro("droll", &egoga::FrameResult::droll)
       .def_ro("flags", &egoga::FrameResult::flags);
 
   nb::class_<egoga::Odometry>(m, "Odometry")
@@ -226,6 +279,7 @@ NB_MODULE(_core, m) {
             const egoga::SearchResult r = o.backend().search(ref_slot, cur_slot, motion_from(prior), frame);
             nb::dict d;
             d["motion"] = motion_tuple(r.motion);
+            d["genes"] = genes_tuple(r.motion);
             d["cost"] = r.cost;
             d["overlap"] = r.overlap;
             d["generations"] = r.generations;
@@ -297,16 +351,12 @@ NB_MODULE(_core, m) {
       [](const egoga::GaConfig& cfg, const MotionArray& lut, nb::handle prior, std::uint32_t frame) {
         const std::vector<egoga::Motion> l = motions_from(lut);
         const egoga::GaParams p = cfg.params(1);
-        std::vector<float> out(3 * static_cast<size_t>(p.population));
-        for (int i = 0; i < p.population; ++i) {
-          const egoga::Motion s = egoga::seed_candidate(i, p, l.data(), static_cast<int>(l.size()), motion_from(prior), frame);
-          out[3 * i] = s.dx;
-          out[3 * i + 1] = s.dy;
-          out[3 * i + 2] = s.dtheta;
-        }
-        return to_numpy(std::move(out), {size_t(p.population), 3});
+        std::vector<egoga::Motion> out;
+        for (int i = 0; i < p.population; ++i)
+          out.push_back(egoga::seed_candidate(i, p, l.data(), static_cast<int>(l.size()), motion_from(prior), frame));
+        return genes_array(out);
       },
-      "config"_a, "lut"_a, "prior"_a, "frame"_a, "Eq. 7 seed population.");
+      "config"_a, "lut"_a, "prior"_a, "frame"_a, "Eq. 7 seed population, (population, 7) with the plane genes.");
   m.def(
       "breed",
       [](const egoga::GaConfig& cfg, const MotionArray& elite, int generation, std::uint32_t frame) {
@@ -314,16 +364,20 @@ NB_MODULE(_core, m) {
         const egoga::GaParams p = cfg.params(1);
         const int half = static_cast<int>(e.size());
         if (2 * half != p.population) throw egoga::ConfigError("elite must hold population / 2 motions");
-        std::vector<float> out(3 * static_cast<size_t>(half));
-        for (int s = half; s < p.population; ++s) {
-          const egoga::Motion c = egoga::make_child(s, generation, p, e.data(), half, frame);
-          out[3 * (s - half)] = c.dx;
-          out[3 * (s - half) + 1] = c.dy;
-          out[3 * (s - half) + 2] = c.dtheta;
-        }
-        return to_numpy(std::move(out), {size_t(half), 3});
+        std::vector<egoga::Motion> out;
+        for (int s = half; s < p.population; ++s) out.push_back(egoga::make_child(s, generation, p, e.data(), half, frame));
+        return genes_array(out);
       },
-      "config"_a, "elite"_a, "generation"_a, "frame"_a, "Eq. 12-13 children of a sorted elite half.");
+      "config"_a, "elite"_a, "generation"_a, "frame"_a,
+      "Eq. 12-13 children of a sorted elite half, (population / 2, 7) with the plane genes.");
+  m.def(
+      "warp_coeffs",
+      [](const egoga::OdometryConfig& cfg, nb::handle motion) {
+        const egoga::BevMap map = egoga::build_bev_map(cfg.camera, cfg.bev);
+        const egoga::WarpCoeffs w = egoga::warp_coeffs(map.grid, motion_from(motion));
+        return nb::make_tuple(w.h[0], w.h[1], w.h[2], w.h[3], w.h[4], w.h[5], w.h[6], w.h[7]);
+      },
+      "config"_a, "motion"_a, "Eq. 9 homography (h0..h7) of a motion (3 or 7 genes) on the config's BEV grid.");
   m.def("mutation_scale", [](const egoga::GaConfig& cfg, int generation) {
     return egoga::mutation_scale(cfg.params(1), generation);
   });

@@ -53,19 +53,43 @@ def _two_frame_odometry(rng, mode="project", clamp=0.0, supersample=1):
     return odo, cam, bev
 
 
-def _reference_cost(bev1, bev2, grid, motion, clamp=np.inf):
-    """Eq. 9-10 directly: pull every valid reference cell through the motion, bilinear sample, MSE."""
-    rows, cols = grid["rows"], grid["cols"]
-    res, x_max, y_max = float(grid["res"]), float(grid["x_max"]), float(grid["y_max"])
-    dx, dy, dth = (float(v) for v in motion)
-    r, c = np.divmod(grid["cells"].astype(np.int64), cols)
+def _attitude(roll, pitch):
+    cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
+    Rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    Ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    return Rx @ Ry
+
+
+def _ground_hit(px, py, R, h):
+    """Road point met by the ray from the camera (0, 0, h) along R (p - C), for road points p."""
+    v = np.stack([px, py, np.full_like(px, -h)])
+    w = np.tensordot(R, v, axes=1)
+    t = -h / w[2]
+    return t * w[0], t * w[1]
+
+
+def _reference_warp(r, c, res, x_max, y_max, motion, h):
+    """Eq. 9 by explicit ray geometry: source cell (r', c') in BEV k+1 of reference cells (r, c)."""
+    m = [float(v) for v in motion] + [0.0] * (7 - len(motion))
+    dx, dy, dth, pitch, dpitch, roll, droll = m
     x = x_max - (r + 0.5) * res
     y = y_max - (c + 0.5) * res
+    if h > 0:  # frame k's attitude error: the nominal cell shows the true road point p
+        x, y = _ground_hit(x, y, _attitude(roll, pitch), h)
     # q = R(dth)^T (p - t): the reference point in frame k+1.
     qx = math.cos(dth) * (x - dx) + math.sin(dth) * (y - dy)
     qy = -math.sin(dth) * (x - dx) + math.cos(dth) * (y - dy)
-    rs = (x_max - qx) / res - 0.5
-    cs = (y_max - qy) / res - 0.5
+    if h > 0:  # where frame k+1's camera, with its attitude error, put q on its nominal BEV
+        qx, qy = _ground_hit(qx, qy, _attitude(roll + droll, pitch + dpitch).T, h)
+    return (x_max - qx) / res - 0.5, (y_max - qy) / res - 0.5
+
+
+def _reference_cost(bev1, bev2, grid, motion, clamp=np.inf, camera_height=0.0):
+    """Eq. 9-10 directly: pull every valid reference cell through the motion, bilinear sample, MSE."""
+    rows, cols = grid["rows"], grid["cols"]
+    res, x_max, y_max = float(grid["res"]), float(grid["x_max"]), float(grid["y_max"])
+    r, c = np.divmod(grid["cells"].astype(np.int64), cols)
+    rs, cs = _reference_warp(r, c, res, x_max, y_max, motion, camera_height)
     r0 = np.floor(rs).astype(np.int64)
     c0 = np.floor(cs).astype(np.int64)
     ok = (rs >= 0) & (cs >= 0) & (r0 < rows - 1) & (c0 < cols - 1)
@@ -96,6 +120,51 @@ def test_warp_and_masked_mse_match_numpy(clamp):
         # handful, and 1e-3 relative for float32 interpolation plus the 1/256 fixed-point rounding.
         assert abs(int(n) - n_ref) <= 3
         assert c == pytest.approx(ref, rel=2e-3, abs=0.05)
+
+
+def _plane_candidates(rng, n):
+    return np.column_stack([rng.uniform(-1, 2, n), rng.uniform(-0.5, 0.5, n), rng.uniform(-0.1, 0.1, n)]
+                           + [rng.uniform(-0.01, 0.01, n) for _ in range(4)]).astype(np.float32)
+
+
+def test_plane_genes_warp_is_the_ray_geometry():
+    """The eq. 9 homography with attitude errors equals the explicit ray construction."""
+    rng = np.random.default_rng(11)
+    odo, cam, bev = _two_frame_odometry(rng)
+    cfg = _core.OdometryConfig()
+    cfg.camera, cfg.bev = cam, bev
+    grid = _core.build_bev_map(cam, bev)
+    r, c = np.divmod(grid["cells"].astype(np.int64), grid["cols"])
+    for m in _plane_candidates(rng, 20):
+        h = np.array(_core.warp_coeffs(cfg, tuple(m.tolist())), np.float64)
+        d = h[6] * r + h[7] * c + 1.0
+        rs, cs = (h[0] * r + h[1] * c + h[2]) / d, (h[3] * r + h[4] * c + h[5]) / d
+        rr, cr = _reference_warp(r, c, float(grid["res"]), float(grid["x_max"]), float(grid["y_max"]), m, cam.height)
+        # Float32 coefficients of cell coordinates up to ~60: 1e-3 cell is 0.2 mm on this grid.
+        np.testing.assert_allclose(rs, rr, atol=1e-3)
+        np.testing.assert_allclose(cs, cr, atol=1e-3)
+    # Without attitude errors the warp is the paper's rigid eq. 9 (no projective row).
+    h = _core.warp_coeffs(cfg, (0.5, 0.1, 0.02))
+    assert h[6] == 0.0 and h[7] == 0.0
+    assert h[0] == pytest.approx(math.cos(0.02), abs=1e-7) and h[1] == pytest.approx(math.sin(0.02), abs=1e-7)
+
+
+def test_plane_genes_cost_matches_numpy():
+    rng = np.random.default_rng(12)
+    odo, cam, bev = _two_frame_odometry(rng, clamp=30.0)
+    grid = _core.build_bev_map(cam, bev)
+    b1, b2 = odo.bev(0), odo.bev(1)
+    cands = _plane_candidates(rng, 30)
+    cost, overlap = odo.evaluate(0, 1, cands)
+    for m, c, n in zip(cands, cost, overlap):
+        ref, n_ref = _reference_cost(b1, b2, grid, m, clamp=900.0, camera_height=cam.height)
+        assert abs(int(n) - n_ref) <= 3
+        assert c == pytest.approx(ref, rel=2e-3, abs=0.05)
+    # In image mode (a camera looking down at a floor) the attitude genes do not move the warp.
+    odo_img, cam_i, bev_i = _two_frame_odometry(rng, mode="image")
+    planar = cands.copy()
+    planar[:, 3:] = 0.0
+    np.testing.assert_array_equal(odo_img.evaluate(0, 1, cands)[0], odo_img.evaluate(0, 1, planar)[0])
 
 
 def test_identity_motion_on_identical_frames_costs_zero():
@@ -148,17 +217,24 @@ def test_selection_keeps_best_half_with_stable_ties():
     assert max(cost[i] for i in best_half) <= min(cost[i] for i in set(range(8)) - best_half)
 
 
-def _elite(rng, n=16):
-    return np.column_stack([rng.uniform(0.5, 1.5, n), rng.uniform(-0.1, 0.1, n),
-                            rng.uniform(-0.05, 0.05, n)]).astype(np.float32)
+def _elite(rng, n=16, plane=False):
+    cols = [rng.uniform(0.5, 1.5, n), rng.uniform(-0.1, 0.1, n), rng.uniform(-0.05, 0.05, n)]
+    if plane:  # the ground-plane genes (pitch, dpitch, roll, droll)
+        cols += [rng.uniform(-0.01, 0.01, n) for _ in range(4)]
+    return np.column_stack(cols).astype(np.float32)
+
+
+def _all_sigmas(cfg, which):
+    return np.array(list(getattr(cfg, f"{which}_sigma")) + list(getattr(cfg, f"plane_{which}_sigma")), np.float64)
 
 
 def test_crossover_averages_two_distinct_parents():
     rng = np.random.default_rng(5)
     cfg = _core.GaConfig()
     cfg.population, cfg.crossover_rate = 32, 1.0
-    elite = _elite(rng)
+    elite = _elite(rng, plane=True)
     kids = _core.breed(cfg, elite, 3, 7)
+    assert kids.shape == (16, 7)
     pair_means = {}
     for a in range(16):
         for b in range(16):
@@ -173,9 +249,10 @@ def test_mutation_is_bounded_and_decays():
     cfg = _core.GaConfig()
     cfg.population, cfg.crossover_rate = 32, 0.0
     cfg.mutation_sigma = (0.05, 0.02, 0.004)
+    cfg.plane_mutation_sigma = (0.002, 0.003, 0.002, 0.001)
     cfg.mutation_decay, cfg.mutation_min_scale = 0.5, 0.1
-    elite = _elite(rng)
-    sigma = np.array(cfg.mutation_sigma, np.float64)
+    elite = _elite(rng, plane=True)
+    sigma = _all_sigmas(cfg, "mutation")
     for gen, scale in ((1, 1.0), (2, 0.5), (3, 0.25), (10, 0.1)):
         assert _core.mutation_scale(cfg, gen) == pytest.approx(scale)
         offsets = []
@@ -193,16 +270,23 @@ def test_seed_population_eq7():
     rng = np.random.default_rng(7)
     cfg = _core.GaConfig()
     cfg.population, cfg.prior_seeds = 32, 4
+    cfg.plane_seed_sigma = (0.008, 0.005, 0.008, 0.002)
     lut = _elite(rng, 10)
-    prior = (1.0, 0.01, 0.002)
-    pop = _core.seed_population(cfg, lut, prior, 5)
-    assert pop.shape == (32, 3)
-    np.testing.assert_array_equal(pop[0], np.float32(prior))  # slot 0: the prior itself
-    sigma = np.array(cfg.seed_sigma) * (1 + 1e-5)
-    assert np.all(np.abs(pop[1:4] - np.float32(prior)) <= sigma)
-    for i in range(4, 32):
-        assert np.all(np.abs(pop[i] - lut[(i - 4) % 10]) <= sigma)
+    prior = np.float32([1.0, 0.01, 0.002, 0.004, 0.001, -0.003, 0.0005])  # with plane genes
+    pop = _core.seed_population(cfg, lut, tuple(prior.tolist()), 5)
+    assert pop.shape == (32, 7)
+    np.testing.assert_array_equal(pop[0], prior)  # slot 0: the prior itself
+    # The last slot: no motion (a stop or a repeated frame), on the prior's attitude.
+    np.testing.assert_array_equal(pop[31], np.concatenate([np.zeros(3, np.float32), prior[3:]]))
+    sigma = _all_sigmas(cfg, "seed") * (1 + 1e-5)
+    assert np.all(np.abs(pop[1:4] - prior) <= sigma)
+    for i in range(4, 31):  # LUT motion, the prior's attitude, each perturbed within its bound
+        base = np.concatenate([lut[(i - 4) % 10], prior[3:]])
+        assert np.all(np.abs(pop[i] - base) <= sigma)
+    # Every gene is perturbed somewhere (the perturbations are uniform in [-sigma, sigma)).
+    assert np.all(np.max(np.abs(pop[1:31] - pop[0]), axis=0)[3:] > 0.3 * sigma[3:])
     # Deterministic in (seed, frame); another frame or seed gives other perturbations.
+    prior = tuple(prior.tolist())
     np.testing.assert_array_equal(pop, _core.seed_population(cfg, lut, prior, 5))
     assert not np.array_equal(pop, _core.seed_population(cfg, lut, prior, 6))
     cfg.seed = 99

@@ -46,8 +46,9 @@ def test_bev_and_costs_bit_identical():
     ds, _, cpu = _odometry("cpu")
     _, _, gpu_ = _odometry("cuda")
     rng = np.random.default_rng(0)
-    cands = np.column_stack([rng.uniform(0.5, 1.5, 64), rng.uniform(-0.2, 0.2, 64),
-                             rng.uniform(-0.05, 0.05, 64)]).astype(np.float32)
+    cands = np.column_stack([rng.uniform(0.5, 1.5, 64), rng.uniform(-0.2, 0.2, 64), rng.uniform(-0.05, 0.05, 64)]
+                            + [rng.uniform(-0.01, 0.01, 64) for _ in range(4)]).astype(np.float32)
+    cands[:16, 3:] = 0.0  # rigid warps (no attitude genes) and homographies
     for k in (0, 5):
         for odo in (cpu, gpu_):
             odo.load_frame(ds[k].image, 0)
@@ -77,6 +78,7 @@ def test_search_parity(population):
         np.testing.assert_allclose(a.motion[:2], b.motion[:2], atol=1e-4, rtol=0)
         np.testing.assert_allclose(a.motion[2], b.motion[2], atol=1e-5, rtol=0)
         assert a.motion == b.motion  # exact, by construction
+        assert a.genes == b.genes and a.pitch == b.pitch and a.dpitch == b.dpitch
         assert a.cost == b.cost
 
 
@@ -140,3 +142,19 @@ def test_batched_frames_parity_with_prefetch():
     for x, y in zip(a, b):
         assert x.motion == y.motion and x.pose == y.pose and x.flags == y.flags and x.cost == y.cost
     assert b[7].flags & _core.FLAG_TEXTURELESS
+
+
+@gpu
+def test_search_parity_on_kitti(kitti_root):
+    """Real frames, where the attitude genes move: CPU and GPU searches agree bit for bit."""
+    from egoga.datasets import open_dataset
+
+    ds = open_dataset("kitti", root=kitti_root, sequence="07", max_frames=10)
+    odos = [OdometryPipeline(ds, config_mod.load_config(None, {"device": d})).make_odometry() for d in ("cpu", "cuda")]
+    moved = False
+    for i in range(len(ds)):
+        f = ds[i]
+        a, b = (o.register_frame(f.image, f.timestamp) for o in odos)
+        assert a.genes == b.genes and a.cost == b.cost and a.generations == b.generations and a.flags == b.flags
+        moved = moved or a.dpitch != 0.0
+    assert moved

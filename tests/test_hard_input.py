@@ -73,8 +73,15 @@ def make_folder(root: Path, motions: np.ndarray | None = None, frames: int = 12)
     return ds
 
 
+#: The rendered road is exactly planar under a fixed mounting, so these cases search the paper's three
+#: motion genes only: at 155x47 pixels the attitude genes add ~4 cm of search noise to every pair and
+#: the one-cell tolerances below would then measure that instead of the hard input.
+PLANAR = {"plane_seed_sigma": [0.0] * 4, "plane_mutation_sigma": [0.0] * 4}
+
+
 def _cfg(lut_path, **overrides):
-    return config_mod.load_config(None, {"device": "cpu", "lut": {"path": str(lut_path)}, **overrides})
+    ga = {**PLANAR, **overrides.pop("ga", {})}
+    return config_mod.load_config(None, {"device": "cpu", "lut": {"path": str(lut_path)}, "ga": ga, **overrides})
 
 
 def _run(root: Path, lut_path, out=None, chunk: int = 32, **overrides):
@@ -244,9 +251,6 @@ def test_duplicated_frame_is_zero_motion_when_the_lut_holds_a_stop(tmp_path, lut
     _check_zero_motion(r, m)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "core: with no near-zero LUT entry the search cannot reach zero motion from the constant-velocity prior "
-    "(1.08 m): measured dx = 0.40 m, unflagged; seed_candidate has no zero-motion seed"))
 def test_duplicated_frame_is_zero_motion_with_the_default_lut(tmp_path, lut_file):
     root = tmp_path / "seq"
     m = _duplicated(root)

@@ -66,11 +66,28 @@ def test_tum_and_csv_match_kitti(run06):
     frames, t_csv, poses = formats.read_csv(out / "06_poses.csv")
     assert len(frames) == N and list(frames) == list(range(N))
     assert np.array_equal(t_csv, t_tum)
-    # the vehicle poses converted back through the run's mounting equal the CSV's
+    # The KITTI poses are the CSV's planar motions lifted by the attitude changes of 06_frames.csv,
+    # through the run's mounting.
     cfg = json.loads((out / "config.json").read_text())
     cam = CameraSpec(**cfg["resolved_camera"])
     T_vc = config_mod.T_vehicle_camera(cam)
-    np.testing.assert_allclose(trajectory.kitti_to_vehicle_poses(T, T_vc), poses, atol=1e-9)
+    rows = _frames_table(out)
+    motions = trajectory.relative_motions(poses)
+    lifted = trajectory.lift_to_kitti(motions, rows["dpitch"][1:], rows["droll"][1:], T_vc)
+    np.testing.assert_allclose(lifted, T, atol=1e-9)
+    # The lift climbs and banks: the written camera poses are not those of a flat trajectory.
+    assert np.abs(trajectory.vehicle_to_kitti(poses, T_vc) - T).max() > 1e-4
+
+
+def _frames_table(out) -> dict:
+    lines = (out / "06_frames.csv").read_text().splitlines()
+    header = lines[0].split(",")
+    cols = {h: [] for h in header}
+    for line in lines[1:]:
+        for h, v in zip(header, line.split(",")):
+            cols[h].append(v)
+    names = ("dx", "dy", "dtheta", "pitch", "roll", "dpitch", "droll")
+    return {h: np.array([float(x) for x in cols[h]]) for h in names}
 
 
 def test_timestamps_are_the_sequence_times(run06, kitti_root):
@@ -143,6 +160,10 @@ def test_frames_csv(run06):
     assert header[:5] == ["frame", "timestamp", "dx", "dy", "dtheta"] and "flags" in header
     assert len(lines) == N + 1
     assert lines[1].split(",")[header.index("flags")] == "first"
+    # The attitude of every frame relative to the nominal mounting (plane genes): small, not all zero.
+    rows = _frames_table(out)
+    for name in ("pitch", "dpitch"):
+        assert np.all(np.abs(rows[name]) < 0.05) and np.any(rows[name] != 0.0), name
 
 
 def test_lut_build_and_use(kitti_root, tmp_path):

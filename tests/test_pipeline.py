@@ -98,12 +98,14 @@ def test_output_files_round_trip(black_run):
     assert list(frames) == list(range(FRAMES)) and np.array_equal(t_csv, r.timestamps)
     assert np.array_equal(poses, r.poses)
 
-    # the camera poses converted back through the run's mounting give the CSV's vehicle poses
-    # (a pitched mounting: conjugation by T_vehicle_camera and back, rounding ~1e-15 per op)
+    # the camera poses are the CSV's planar motions lifted by the measured attitude changes, through
+    # the run's mounting (a pitched mounting: conjugation by T_vehicle_camera, rounding ~1e-15 per op)
     T_vc = config_mod.T_vehicle_camera(pipe.camera)
     assert pipe.camera.pitch == pytest.approx(0.02)  # the synthetic camera is pitched: a real test
-    np.testing.assert_allclose(trajectory.kitti_to_vehicle_poses(T, T_vc), poses, atol=1e-9)
-    np.testing.assert_allclose(trajectory.kitti_to_vehicle_poses(T_tum, T_vc), poses, atol=1e-9)
+    lifted = trajectory.lift_to_kitti(trajectory.relative_motions(poses), [f["dpitch"] for f in r.per_frame[1:]],
+                                      [f["droll"] for f in r.per_frame[1:]], T_vc)
+    np.testing.assert_allclose(lifted, T, atol=1e-9)
+    np.testing.assert_allclose(lifted, T_tum, atol=1e-9)
 
 
 def test_summary_and_config_files(black_run):

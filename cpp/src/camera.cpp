@@ -120,6 +120,7 @@ BevMap build_bev_map(const CameraConfig& cam, const BevConfig& bev) {
     g.res = static_cast<float>(bev.res);
     g.x_max = static_cast<float>(bev.x_max);
     g.y_max = static_cast<float>(bev.y_max);
+    g.plane_h = static_cast<float>(cam.height);  // the plane genes apply to a projected road
   }
   g.inv_res = 1.0 / static_cast<double>(g.res);
   const std::size_t n = static_cast<std::size_t>(g.rows) * static_cast<std::size_t>(g.cols);

@@ -39,6 +39,10 @@ void GaConfig::check() const {
   for (const Motion* m : {&seed_sigma, &mutation_sigma})
     if (!finite_nonneg(m->dx) || !finite_nonneg(m->dy) || !finite_nonneg(m->dtheta))
       fail("ga.seed_sigma and ga.mutation_sigma must be finite and >= 0");
+  for (const PlaneSigma* m : {&plane_seed_sigma, &plane_mutation_sigma})
+    if (!finite_nonneg(m->pitch) || !finite_nonneg(m->dpitch) || !finite_nonneg(m->roll) || !finite_nonneg(m->droll))
+      fail("ga.plane_seed_sigma and ga.plane_mutation_sigma must be finite and >= 0");
+  if (!(plane_smoothing >= 0.0 && plane_smoothing <= 1.0)) fail("ga.plane_smoothing must be in [0, 1]");
   if (!(mutation_decay > 0.0f && mutation_decay <= 1.0f)) fail("ga.mutation_decay must be in (0, 1]");
   if (!(mutation_min_scale >= 0.0f && mutation_min_scale <= 1.0f)) fail("ga.mutation_min_scale must be in [0, 1]");
   if (!(crossover_rate >= 0.0f && crossover_rate <= 1.0f)) fail("ga.crossover_rate must be in [0, 1]");
@@ -66,6 +70,10 @@ Odometry::Odometry(const OdometryConfig& config, const std::vector<Motion>& lut)
     if (!std::isfinite(m.dx) || !std::isfinite(m.dy) || !std::isfinite(m.dtheta))
       throw ConfigError("the LUT holds a non-finite motion");
   map_ = build_bev_map(config_.camera, config_.bev);
+  if (map_.grid.plane_h <= 0.0f) {  // the image is the BEV: no road plane to re-project
+    config_.ga.plane_seed_sigma = PlaneSigma{};
+    config_.ga.plane_mutation_sigma = PlaneSigma{};
+  }
   backend_ = make_backend(config_.device, &device_note_);
   try {
     backend_->configure(map_, config_.ga.params(map_.cells.size()), lut);
@@ -167,8 +175,20 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
       r.motion = s.motion;
       r.cost = s.cost;
       r.overlap = static_cast<double>(s.overlap) / static_cast<double>(map_.cells.size());
+      // Constant velocity for the motion; the running mean of the attitude seeds the next search.
+      const float w = static_cast<float>(config_.ga.plane_smoothing);
+      const float pitch = (1.0f - w) * prior_.pitch + w * (s.motion.pitch + s.motion.dpitch);
+      const float roll = (1.0f - w) * prior_.roll + w * (s.motion.roll + s.motion.droll);
       prior_ = s.motion;
+      prior_.pitch = pitch;
+      prior_.dpitch = 0.0f;
+      prior_.roll = roll;
+      prior_.droll = 0.0f;
     }
+    r.pitch = static_cast<double>(r.motion.pitch) + static_cast<double>(r.motion.dpitch);
+    r.roll = static_cast<double>(r.motion.roll) + static_cast<double>(r.motion.droll);
+    r.dpitch = static_cast<double>(r.motion.dpitch);
+    r.droll = static_cast<double>(r.motion.droll);
     pose_ = compose(pose_, Pose2{r.motion.dx, r.motion.dy, r.motion.dtheta});
     r.pose = pose_;
     last_dt_ = dt;

@@ -24,8 +24,8 @@ app = typer.Typer(add_completion=False, no_args_is_help=False, rich_markup_mode=
                   help="egoga: planar ego-motion from camera frames by genetic search on a bird's-eye view.")
 lut_app = typer.Typer(add_completion=False, help="Build and inspect motion lookup tables (Algorithm 1).")
 app.add_typer(lut_app, name="lut")
-experiment_app = typer.Typer(add_completion=False,
-                             help="Reproduce the paper's experiments: KITTI tables and plots, indoor suite, robustness.")
+experiment_app = typer.Typer(
+    add_completion=False, help="Reproduce the paper's experiments: KITTI tables and plots, indoor suite, robustness.")
 app.add_typer(experiment_app, name="experiment")
 synth_app = typer.Typer(add_completion=False, help="Generate synthetic datasets with exact ground truth.")
 app.add_typer(synth_app, name="synth")

@@ -164,7 +164,9 @@ class OdometryPipeline:
         motions = poses_to_motions(per_frame)
         from egoga import trajectory
 
-        T_cam0_cam = trajectory.vehicle_to_kitti(poses, self.T_vehicle_camera)
+        # The camera poses climb and bank with the attitude changes the search measured (3-D lift).
+        T_cam0_cam = trajectory.lift_to_kitti(motions, [f["dpitch"] for f in per_frame[1:]],
+                                              [f["droll"] for f in per_frame[1:]], self.T_vehicle_camera)
         result = RunResult(
             sequence=self.dataset.sequence, device=odo.device, device_note=odo.device_note, frames=n,
             seconds=est_seconds, wall_seconds=wall, poses=poses, motions=motions, timestamps=times,
@@ -277,11 +279,13 @@ def _frame_record(r) -> dict[str, Any]:
     cost = r.cost if r.cost < _core.INVALID_COST else math.nan
     return {"frame": r.index, "timestamp": r.timestamp, "dx": dx, "dy": dy, "dtheta": dth, "x": x, "y": y,
             "yaw": yaw, "cost": cost, "overlap": r.overlap, "generations": r.generations,
-            "evaluations": r.evaluations, "texture_std": r.texture_std, "flags": flag_names(r.flags)}
+            "evaluations": r.evaluations, "texture_std": r.texture_std, "pitch": r.pitch, "roll": r.roll,
+            "dpitch": r.dpitch, "droll": r.droll, "flags": flag_names(r.flags)}
 
 
 FRAME_COLUMNS = ("frame", "timestamp", "dx", "dy", "dtheta", "x", "y", "yaw", "cost", "overlap", "generations",
-                 "evaluations", "texture_std", "flags", "gt_dx", "gt_dy", "gt_dtheta")
+                 "evaluations", "texture_std", "pitch", "roll", "dpitch", "droll", "flags", "gt_dx", "gt_dy",
+                 "gt_dtheta")
 
 
 def _frames_csv(per_frame: list[dict[str, Any]]) -> str:

@@ -27,6 +27,7 @@ __all__ = [
     "kitti_to_vehicle_motions",
     "kitti_to_vehicle_poses",
     "level_mounting_rotation",
+    "lift_to_kitti",
     "project_se3_to_se2",
     "relative_motions",
     "se2_from_matrix",
@@ -233,4 +234,46 @@ def vehicle_to_kitti(poses: ArrayLike, T_vehicle_camera: ArrayLike) -> np.ndarra
     # identity exactly rather than T_c_v * T_v_c (off by ~1e-16 for a pitched mounting).
     M_minus_I = se3_from_se2(p[:, 0], p[:, 1], p[:, 2]) - np.eye(4)
     T = invert_se3(T_v_c) @ M_minus_I @ T_v_c + np.eye(4)
+    return T[:, :3, :]
+
+
+def _rot(axis: int, angle: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotations about the vehicle axis ``axis`` (0 = x, 1 = y, 2 = z)."""
+    a = np.asarray(angle, dtype=float)
+    c, s = np.cos(a), np.sin(a)
+    R = np.zeros(a.shape + (3, 3))
+    i, j = [(1, 2), (2, 0), (0, 1)][axis]
+    R[..., axis, axis] = 1.0
+    R[..., i, i] = c
+    R[..., j, j] = c
+    R[..., i, j] = -s
+    R[..., j, i] = s
+    return R
+
+
+def lift_to_kitti(motions: ArrayLike, dpitch: ArrayLike, droll: ArrayLike, T_vehicle_camera: ArrayLike) -> np.ndarray:
+    """KITTI camera poses (N, 3, 4) of planar motions (N-1, 3) lifted to 3-D by the camera's attitude changes.
+
+    Each step is ``D_k = [Rz(dtheta) Ry(dpitch) Rx(droll) | (dx, dy, 0)]`` in the vehicle frame of
+    frame k, so the trajectory climbs and banks with the pitch and roll changes the search measured
+    between consecutive frames (the plane genes, ``FrameResult.dpitch`` / ``droll``); the camera pose
+    is ``T_c0_ck = T_c_v * (D_0 ... D_k-1) * T_v_c``, the identity for frame 0. With zero pitch and roll
+    changes this equals :func:`vehicle_to_kitti` of the composed planar poses.
+    """
+    m = _as_poses2(motions, "motions")
+    dp = np.asarray(dpitch, dtype=float).reshape(-1)
+    dr = np.asarray(droll, dtype=float).reshape(-1)
+    if dp.shape != (len(m),) or dr.shape != (len(m),):
+        raise ConfigError(f"lift_to_kitti: need one pitch and roll change per motion ({len(m)}), "
+                          f"got {dp.shape} and {dr.shape}")
+    T_v_c = _check_T_vc(T_vehicle_camera)
+    D = np.tile(np.eye(4), (len(m), 1, 1))
+    D[:, :3, :3] = _rot(2, m[:, 2]) @ _rot(1, dp) @ _rot(0, dr)
+    D[:, 0, 3] = m[:, 0]
+    D[:, 1, 3] = m[:, 1]
+    V = np.empty((len(m) + 1, 4, 4))
+    V[0] = np.eye(4)
+    for k in range(len(m)):
+        V[k + 1] = V[k] @ D[k]
+    T = invert_se3(T_v_c) @ (V - np.eye(4)) @ T_v_c + np.eye(4)  # exact identity for frame 0
     return T[:, :3, :]

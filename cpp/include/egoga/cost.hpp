@@ -27,6 +27,9 @@ struct BevGrid {
   float x_max = 0.0f;  ///< forward edge of the grid [m]
   float y_max = 0.0f;  ///< left edge of the grid [m]
   double inv_res = 0.0;  ///< 1 / res, computed once on the host (no division per candidate)
+  /// Camera height [m] for the plane genes (Motion::pitch, dpitch, roll, droll); 0 ignores them (a
+  /// camera looking down at a floor, where the image itself is the BEV).
+  float plane_h = 0.0f;
 };
 
 /// Fixed-point scale of accumulated squared differences (1/256 grey level^2).
@@ -69,30 +72,86 @@ EGOGA_HD void portable_sincos(double a, double* s, double* c) {
   *c = cs;
 }
 
-/// Per-candidate warp coefficients: fractional source cell (r', c') in BEV k+1 of reference cell
-/// (r, c) is r' = r0 + ct*r + st*c, c' = c0 - st*r + ct*c (eq. 9 in BEV cells).
+/// Per-candidate warp: the fractional source cell (r', c') in BEV k+1 of reference cell (r, c) is
+/// the plane homography r' = (h0 r + h1 c + h2) / d, c' = (h3 r + h4 c + h5) / d with
+/// d = h6 r + h7 c + 1 (eq. 9 in BEV cells; h6 = h7 = 0 and a rotation block for a pure planar motion).
 struct WarpCoeffs {
-  float r0 = 0.0f;
-  float c0 = 0.0f;
-  float ct = 1.0f;
-  float st = 0.0f;
+  float h[8] = {1.0f, 0.0f, 0.0f, 0.0f, 1.0f, 0.0f, 0.0f, 0.0f};
 };
 
-/// Eq. 9: warp coefficients of motion m on grid g (computed in double, rounded once to float).
+/// 3x3 matrix product c = a * b (row-major, double).
+EGOGA_HD void mat3_mul(const double* a, const double* b, double* c) {
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j) {
+      double v = 0.0;
+      for (int k = 0; k < 3; ++k) v += a[3 * i + k] * b[3 * k + j];
+      c[3 * i + j] = v;
+    }
+}
+
+/// Rx(roll) * Ry(pitch) (vehicle frame: pitch about y, positive tilts x down; roll about x,
+/// positive lifts the left side), from portable sin/cos.
+EGOGA_HD void attitude_matrix(double roll, double pitch, double* R) {
+  double sr, cr, sp, cp;
+  portable_sincos(roll, &sr, &cr);
+  portable_sincos(pitch, &sp, &cp);
+  R[0] = cp;       R[1] = 0.0; R[2] = sp;
+  R[3] = sr * sp;  R[4] = cr;  R[5] = -sr * cp;
+  R[6] = -cr * sp; R[7] = sr;  R[8] = cr * cp;
+}
+
+/// Eq. 9: warp of candidate m on grid g (composed in double, rounded once to float).
+///
+/// Reference cell u = (r, c, 1) sits at nominal point p' = (x(r), y(c)) of BEV k. With the plane
+/// genes (grid.plane_h > 0) the chain is: the ray from the camera C = (0, 0, h) through p' turned by
+/// frame k's attitude error A1 = Rx(roll) Ry(pitch) meets the road at the true point p; the motion
+/// gives q = R(dtheta)^T (p - t) in frame k+1; the ray from C to q, seen with frame k+1's attitude
+/// error A2 = Rx(roll + droll) Ry(pitch + dpitch), met the road at q' in frame k+1's nominal BEV. Every step
+/// is projective, so (r', c') = H u with H = Cinv D A2^T E M D A1 B:
+///   B u = p' - C (the ray), D = diag(1, 1, -1/h) (ray -> road point), E = diag(1, 1, -h)
+///   (road point -> ray), M the planar motion, Cinv metres -> cells. Without plane genes
+///   D E = I and D B = the cell -> metre map, so H is the rigid motion of the paper's eq. 9.
 EGOGA_HD WarpCoeffs warp_coeffs(const BevGrid& g, const Motion& m) {
   double s, c;
   portable_sincos(static_cast<double>(m.dtheta), &s, &c);
   const double res = static_cast<double>(g.res);
-  const double x_max = static_cast<double>(g.x_max);
-  const double y_max = static_cast<double>(g.y_max);
-  const double ex = (x_max - 0.5 * res) - static_cast<double>(m.dx);  // x(0) - dx
-  const double ey = (y_max - 0.5 * res) - static_cast<double>(m.dy);  // y(0) - dy
-  // q = R^T (p - t); (r', c') = ((x_max - qx) / res - 0.5, (y_max - qy) / res - 0.5).
+  const double x0 = static_cast<double>(g.x_max) - 0.5 * res;  // x(0)
+  const double y0 = static_cast<double>(g.y_max) - 0.5 * res;  // y(0)
+  const double tx = static_cast<double>(m.dx);
+  const double ty = static_cast<double>(m.dy);
+  // q = R^T (p - t) in homogeneous road coordinates.
+  const double M[9] = {c, s, -(c * tx + s * ty), -s, c, s * tx - c * ty, 0.0, 0.0, 1.0};
+  // (r', c') = ((x_max - qx) / res - 0.5, (y_max - qy) / res - 0.5).
+  const double Cinv[9] = {-g.inv_res, 0.0, x0 * g.inv_res, 0.0, -g.inv_res, y0 * g.inv_res, 0.0, 0.0, 1.0};
+  double H[9];
+  double T1[9];
+  const bool plane = g.plane_h > 0.0f && (m.pitch != 0.0f || m.dpitch != 0.0f || m.roll != 0.0f || m.droll != 0.0f);
+  if (!plane) {
+    const double A[9] = {-res, 0.0, x0, 0.0, -res, y0, 0.0, 0.0, 1.0};  // cell -> metres
+    mat3_mul(M, A, T1);
+    mat3_mul(Cinv, T1, H);
+  } else {
+    const double h = static_cast<double>(g.plane_h);
+    const double B[9] = {-res, 0.0, x0, 0.0, -res, y0, 0.0, 0.0, -h};
+    const double D[9] = {1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, -1.0 / h};
+    const double E[9] = {1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, -h};
+    double A1[9], A2[9], A2t[9], T2[9];
+    attitude_matrix(static_cast<double>(m.roll), static_cast<double>(m.pitch), A1);
+    attitude_matrix(static_cast<double>(m.roll) + static_cast<double>(m.droll),
+                    static_cast<double>(m.pitch) + static_cast<double>(m.dpitch), A2);
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 3; ++j) A2t[3 * i + j] = A2[3 * j + i];
+    mat3_mul(A1, B, T1);   // turned ray
+    mat3_mul(D, T1, T2);   // true road point p
+    mat3_mul(M, T2, T1);   // q
+    mat3_mul(E, T1, T2);   // ray to q
+    mat3_mul(A2t, T2, T1); // as frame k+1's nominal camera sees it
+    mat3_mul(D, T1, T2);   // q'
+    mat3_mul(Cinv, T2, H);
+  }
   WarpCoeffs w;
-  w.r0 = static_cast<float>((x_max - (c * ex + s * ey)) * g.inv_res - 0.5);
-  w.c0 = static_cast<float>((y_max - (c * ey - s * ex)) * g.inv_res - 0.5);
-  w.ct = static_cast<float>(c);
-  w.st = static_cast<float>(s);
+  const double n = 1.0 / H[8];
+  for (int i = 0; i < 8; ++i) w.h[i] = static_cast<float>(H[i] * n);
   return w;
 }
 
@@ -149,8 +208,9 @@ EGOGA_HD float bev_cell_value(const std::uint8_t* img, int stride, int width, in
 /// sample falls in the valid part of BEV k+1. The innermost step of both backends.
 EGOGA_HD void accumulate_sample(float ref_value, float fr, float fc, const float* cur, const std::uint8_t* valid4,
                                 const BevGrid& g, const WarpCoeffs& w, float clamp_sq, CostAccum* acc) {
-  const float rs = (w.r0 + w.ct * fr) + w.st * fc;
-  const float cs = (w.c0 - w.st * fr) + w.ct * fc;
+  const float inv_d = 1.0f / ((w.h[6] * fr + w.h[7] * fc) + 1.0f);
+  const float rs = ((w.h[0] * fr + w.h[1] * fc) + w.h[2]) * inv_d;
+  const float cs = ((w.h[3] * fr + w.h[4] * fc) + w.h[5]) * inv_d;
   float v;
   if (!sample_bev(cur, valid4, g.rows, g.cols, rs, cs, &v)) return;
   const float d = ref_value - v;

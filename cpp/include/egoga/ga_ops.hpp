@@ -13,6 +13,14 @@
 
 namespace egoga {
 
+/// Half-widths of the four ground-plane genes of a Motion [rad].
+struct PlaneSigma {
+  float pitch = 0.0f;
+  float dpitch = 0.0f;
+  float roll = 0.0f;
+  float droll = 0.0f;
+};
+
 /// Numeric parameters of one search, as the operators see them (a POD copy of GaConfig).
 struct GaParams {
   int population = 64;          ///< 2^alpha candidates (4..1024)
@@ -23,6 +31,11 @@ struct GaParams {
   int prior_seeds = 8;          ///< constant-velocity seeds: the prior itself + perturbed copies
   Motion seed_sigma{0.10f, 0.03f, 0.005f};      ///< eq. 7: half-width of seed perturbations
   Motion mutation_sigma{0.05f, 0.02f, 0.004f};  ///< eq. 12: half-width of mutations at gen 1
+  /// Half-widths of the ground-plane genes (pitch, dpitch, roll, droll) [rad]: seeds and
+  /// mutations at gen 1 (all zero: the paper's 3-DoF search on the nominal mounting). Consecutive
+  /// KITTI frames differ by 0.15 deg (0.0026 rad) in pitch (std) and less in roll.
+  PlaneSigma plane_seed_sigma{0.008f, 0.005f, 0.008f, 0.0f};
+  PlaneSigma plane_mutation_sigma{0.002f, 0.003f, 0.002f, 0.0f};
   float mutation_decay = 0.85f;      ///< mutation half-width shrinks by this each generation
   float mutation_min_scale = 0.05f;  ///< ... down to this fraction of mutation_sigma
   float crossover_rate = 0.3f;       ///< probability that a child is a crossover (eq. 13)
@@ -31,23 +44,41 @@ struct GaParams {
   std::uint64_t seed = 0;            ///< user seed of the Philox key
 };
 
+/// Adds uniform offsets of half-widths `sigma * scale` to the plane genes of `m`, from `r`.
+EGOGA_HD void perturb_plane(Motion* m, const PlaneSigma& sigma, float scale, const Philox4& r) {
+  m->pitch += sigma.pitch * scale * to_symmetric(r.v[0]);
+  m->dpitch += sigma.dpitch * scale * to_symmetric(r.v[1]);
+  m->roll += sigma.roll * scale * to_symmetric(r.v[2]);
+  m->droll += sigma.droll * scale * to_symmetric(r.v[3]);
+}
+
 /// Eq. 7: candidate `i` of the seed population. Slots [0, prior_seeds) hold the constant-velocity
-/// prior (slot 0 unperturbed), the rest cycle through the LUT; all but slot 0 get a uniform
-/// perturbation of half-width seed_sigma.
+/// prior (slot 0 unperturbed), the rest cycle through the LUT, except the last slot, which holds no
+/// motion at all (a stop, or a repeated frame, is found whatever the prior and the LUT). All but
+/// slot 0 and the last get a uniform perturbation of half-width seed_sigma. The plane genes of every seed start from the prior's
+/// (the attitude carried over from the previous frame) and are perturbed by plane_seed_sigma.
 EGOGA_HD Motion seed_candidate(int i, const GaParams& p, const Motion* lut, int lut_size,
                                const Motion& prior, std::uint32_t frame) {
   const int n_prior = (lut_size > 0) ? p.prior_seeds : p.population;
-  Motion base;
-  if (i < n_prior) {
-    base = prior;
-    if (i == 0) return base;
-  } else {
-    base = lut[(i - n_prior) % lut_size];
+  Motion base = prior;
+  if (i == 0) return base;
+  if (i == p.population - 1) {
+    base.dx = 0.0f;
+    base.dy = 0.0f;
+    base.dtheta = 0.0f;
+    return base;
+  }
+  if (i >= n_prior) {
+    const Motion& l = lut[(i - n_prior) % lut_size];
+    base.dx = l.dx;
+    base.dy = l.dy;
+    base.dtheta = l.dtheta;
   }
   const Philox4 r = draw(p.seed, frame, 0u, static_cast<std::uint32_t>(i), kRngSeed);
   base.dx += p.seed_sigma.dx * to_symmetric(r.v[0]);
   base.dy += p.seed_sigma.dy * to_symmetric(r.v[1]);
   base.dtheta += p.seed_sigma.dtheta * to_symmetric(r.v[2]);
+  perturb_plane(&base, p.plane_seed_sigma, 1.0f, draw(p.seed, frame, 0u, static_cast<std::uint32_t>(i), kRngPlane));
   return base;
 }
 
@@ -75,6 +106,10 @@ EGOGA_HD Motion make_child(int slot, int generation, const GaParams& p, const Mo
     c.dx = 0.5f * (elite[a].dx + elite[b].dx);
     c.dy = 0.5f * (elite[a].dy + elite[b].dy);
     c.dtheta = 0.5f * (elite[a].dtheta + elite[b].dtheta);
+    c.pitch = 0.5f * (elite[a].pitch + elite[b].pitch);
+    c.dpitch = 0.5f * (elite[a].dpitch + elite[b].dpitch);
+    c.roll = 0.5f * (elite[a].roll + elite[b].roll);
+    c.droll = 0.5f * (elite[a].droll + elite[b].droll);
     return c;
   }
   const Philox4 m = draw(p.seed, frame, static_cast<std::uint32_t>(generation),
@@ -84,6 +119,8 @@ EGOGA_HD Motion make_child(int slot, int generation, const GaParams& p, const Mo
   c.dx += p.mutation_sigma.dx * s * to_symmetric(m.v[0]);
   c.dy += p.mutation_sigma.dy * s * to_symmetric(m.v[1]);
   c.dtheta += p.mutation_sigma.dtheta * s * to_symmetric(m.v[2]);
+  perturb_plane(&c, p.plane_mutation_sigma, s,
+                draw(p.seed, frame, static_cast<std::uint32_t>(generation), static_cast<std::uint32_t>(slot), kRngPlane));
   return c;
 }
 

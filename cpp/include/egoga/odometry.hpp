@@ -20,6 +20,11 @@ struct GaConfig : GaParams {
   /// plain MSE). Parked cars, kerbs and walls stand above the road and move faster than it on the
   /// BEV; unclamped, their high contrast pulls KITTI forward estimates up by 30-50 %.
   double residual_clamp = 25.0;
+  /// The plane genes of the next search are seeded around a running mean of the attitudes found:
+  /// mean <- (1 - plane_smoothing) mean + plane_smoothing * (frame k+1's pitch and roll). One
+  /// pair pins the attitude poorly (forward motion and pitch trade off along a shallow valley of
+  /// the cost), so the mean is slow; 1 carries the last attitude over unchanged.
+  double plane_smoothing = 0.1;
   /// Throws ConfigError if a value is out of range.
   void check() const;
   /// The POD parameters the operators use, for a reference of `n_cells` valid cells.
@@ -48,6 +53,10 @@ struct FrameResult {
   int generations = 0;       ///< generations run after the seed
   std::uint64_t evaluations = 0;  ///< candidate evaluations performed
   double texture_std = 0.0;  ///< BEV standard deviation of this frame (grey levels)
+  double pitch = 0.0;        ///< this frame's pitch relative to the nominal mounting, down positive [rad]
+  double roll = 0.0;         ///< this frame's roll relative to the nominal mounting, left side up [rad]
+  double dpitch = 0.0;       ///< camera pitch change from the previous frame (Motion::dpitch) [rad]
+  double droll = 0.0;        ///< camera roll change from the previous frame (Motion::droll) [rad]
   std::uint32_t flags = 0;   ///< FrameFlags bit mask
 };
 

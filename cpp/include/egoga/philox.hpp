@@ -21,6 +21,7 @@ enum RngPurpose : std::uint32_t {
   kRngSeed = 1u,        ///< eq. 7: perturbation of a seeded candidate
   kRngChoice = 2u,      ///< operator and parent choice of a child
   kRngMutation = 3u,    ///< eq. 12: mutation offsets
+  kRngPlane = 4u,       ///< perturbations of the ground-plane genes (seed and mutation)
 };
 
 EGOGA_HD std::uint32_t mulhilo32(std::uint32_t a, std::uint32_t b, std::uint32_t* hi) {

@@ -8,11 +8,22 @@
 namespace egoga {
 
 /// A planar motion: the pose of frame k+1 expressed in frame k (vehicle frame, REP-103:
-/// x forward, y left, yaw counter-clockwise), metres and radians.
+/// x forward, y left, yaw counter-clockwise), metres and radians; plus the ground-plane genes of
+/// the search, the camera's attitude relative to the road that both BEVs were made with.
+///
+/// The BEVs are resampled with the nominal mounting (CameraConfig pitch and roll). A real camera
+/// pitches with the suspension and the road's slope: an attitude error of 0.1 deg moves a road
+/// point 15 m ahead by 0.24 m on the BEV, and consecutive KITTI frames differ by 0.15 deg (std) in
+/// pitch. The plane genes undo that in the warp (cost.hpp: warp_coeffs), so the planar motion is
+/// measured on the road as it really lies.
 struct Motion {
   float dx = 0.0f;      ///< forward displacement [m]
   float dy = 0.0f;      ///< lateral displacement, left positive [m]
   float dtheta = 0.0f;  ///< yaw change, counter-clockwise positive [rad]
+  float pitch = 0.0f;   ///< frame k's pitch relative to the nominal mounting, down positive [rad]
+  float dpitch = 0.0f;  ///< frame k+1's pitch minus frame k's [rad]
+  float roll = 0.0f;    ///< frame k's roll relative to the nominal mounting, about x, left side up [rad]
+  float droll = 0.0f;   ///< frame k+1's roll minus frame k's [rad]
 };
 
 /// A planar pose (x, y, yaw) of the vehicle in the frame of the first vehicle pose; double
