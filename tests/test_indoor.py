@@ -3,16 +3,19 @@
 The default indoor camera sees the floor at res = height / fx = 4 mm per pixel; its image corner lies
 r = hypot(80, 60) = 100 px from the principal point, so a yaw of atan(1 / r) = 0.57 deg moves it by one
 pixel. Tolerances are set against that pixel (the estimator samples frame k+1 bilinearly and so resolves
-motions far below one pixel). Measured on the CI suite below (``--quick``: 16-30 frames, ga.seed 0, the
-indoor search settings): per-pair mean |error| 0.005-0.066 mm in dx and dy, worst pair 0.87 mm; yaw mean
-0.003-0.021 deg, worst pair 0.28 deg; end-point drift 0.057-0.069 % of the path, loop-closure gap 0.61 mm
-over 0.90 m (0.068 %).
+motions far below one pixel). Measured on the CI suite below (``--quick``: 16-40 frames, ga.seed 0, the
+indoor search settings): per-pair mean |error| 0.005-0.036 mm in dx and dy, worst pair 0.12 mm; yaw mean
+0.002-0.005 deg, worst pair 0.029 deg; end-point drift 0.022-0.079 % of the path, loop-closure gap
+0.26 mm over 1.22 m. The search's seed moves these: ga.seed 1 on the same loop gives a worst pair of
+0.91 mm and a gap of 0.05 %, and a 30-frame loop (motion changing by 13 mm per frame) fails single
+pairs by 5 mm, which is why the CI loop has 40 frames. The bounds therefore follow the pixel, not the
+one measurement:
 
-* mean |dx|, |dy| < res / 10 = 0.4 mm (6x the worst measured mean);
-* max |dx|, |dy| < res / 2 = 2 mm: no pair registered half a pixel away (2.3x the worst measured);
-* mean |yaw| < a corner shift of 0.2 px, atan(0.2 / 100) = 0.115 deg (5x the worst measured mean);
-* max |yaw| < a corner shift of 1 px, 0.57 deg (2x the worst measured);
-* drift and loop-closure gap < 0.5 % of the path (7x the worst measured).
+* mean |dx|, |dy| < res / 10 = 0.4 mm;
+* max |dx|, |dy| < res / 2 = 2 mm: no pair registered half a pixel away (2.2x ga.seed 1's worst);
+* mean |yaw| < a corner shift of 0.2 px, atan(0.2 / 100) = 0.115 deg;
+* max |yaw| < a corner shift of 1 px, 0.57 deg;
+* drift and loop-closure gap < 0.5 % of the path (6x the worst measured).
 """
 
 from __future__ import annotations
@@ -95,7 +98,7 @@ def test_motions_are_bounded_and_start_and_end_at_rest(motion):
         assert p.shape == (indoor.DEFAULT_FRAMES[motion], 3) and np.array_equal(p[0], np.zeros(3))
         m = relative_motions(p)
         step = np.hypot(m[:, 0], m[:, 1])
-        assert step.max() < 0.095 and np.degrees(np.abs(m[:, 2])).max() < 10.5
+        assert step.max() < 0.08 and np.degrees(np.abs(m[:, 2])).max() < 10.05
         assert step[0] < 1e-3 and step[-1] < 1e-3 and abs(m[0, 2]) < 1e-3 and abs(m[-1, 2]) < 1e-3
         if motion in ("straight", "sideways"):
             along, across = (0, 1) if motion == "straight" else (1, 0)
@@ -251,7 +254,7 @@ def test_experiment_quick_writes_every_file(quick):
         assert np.asarray(im.convert("L")).std() > 5  # something is drawn
     s = json.loads((out / "summary.json").read_text())
     assert [r["sequence"] for r in s["sequences"]] == [sp.name for sp in specs]
-    assert s["plotted"] == ["loop-camera-03"] and s["loops"]["sequences"] == 1
+    assert s["plotted"] == ["loop-brick-03"] and s["loops"]["sequences"] == 1
     assert s["pairs"] == sum(sp.frames - 1 for sp in specs) and s["files"] == names
     assert sorted(p.name for p in (out / "runs").iterdir()) == sorted(sp.name for sp in specs)
     assert "loop-closure gap" in stdout

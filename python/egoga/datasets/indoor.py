@@ -115,8 +115,8 @@ def _segment(kind: str, n: int, amount: float) -> np.ndarray:
 def indoor_poses(motion: str, frames: int, seed: int) -> np.ndarray:
     """Ground-truth poses (frames, 3) ``(x, y, yaw)`` of a motion type, in the first frame's vehicle frame.
 
-    Every segment starts and ends at rest; per-frame steps peak at 5-9 cm (0.5-0.9 m/s at 10 Hz) and
-    4-10 deg. The seed draws speeds, sizes and directions. See the module docstring for the motion types.
+    Every segment starts and ends at rest; per-frame steps stay below 8 cm (0.8 m/s at 10 Hz) and
+    10 deg (100 deg/s). The seed draws speeds, sizes and directions. See the module docstring for the motion types.
     """
     if motion not in MOTIONS:
         raise ConfigError(f"unknown indoor motion {motion!r}; choose one of {', '.join(MOTIONS)}")
@@ -425,15 +425,16 @@ def indoor_lut_source(seed: int) -> LutSource:
 
 #: Search settings for the indoor camera (merged over the defaults by :func:`indoor_config`).
 #: The defaults are sized for a car on 0.1 m cells; here a cell is 4 mm. Seeds spread +-10 mm in x
-#: and y (about the largest change of motion between two frames, 9 mm at the steepest speed ramp)
-#: and +-0.04 rad in yaw (the turn rate changes by up to 1.7 deg per frame); mutations start at half
+#: and y (about the largest change of motion between two frames, 10-12 mm on the steepest speed
+#: ramps) and +-0.04 rad in yaw (the turn rate changes by up to 1.7 deg per frame); mutations start at half
 #: that. The LUT's features (direction, speed) do not tell turns on the spot apart, so turns are
 #: tracked from the constant-velocity prior: 16 of the 64 seeds sit on it instead of 8. A search
 #: stops after 10 generations without improvement instead of 5: with mutations this wide, 5 often
 #: end the search on the prior itself and carry its error on while the motion is steady. Measured on
-#: six sequences (16-121 frames, see docs/PERFORMANCE.md "Indoor suite"): mean yaw error per pair
-#: 0.002-0.009 deg against 0.008-0.059 deg with 5 stall generations, at 1.4x the generations;
-#: square-gravel-01 (4 turns of 90 deg): loop-closure gap 0.2 mm, 129 cm with the default settings.
+#: six sequences (16-121 frames, docs/PERFORMANCE.md "Indoor suite"): mean yaw error per pair
+#: 0.002-0.021 deg against 0.008-0.044 deg with 5 stall generations, at 1.5x the generations;
+#: square-gravel-01 (121 frames, four 90 deg turns on the spot): loop-closure gap 0.03 mm over
+#: 1.37 m, against 1.09 m with the default settings.
 INDOOR_CONFIG = {"ga": {"seed_sigma": [0.01, 0.01, 0.04], "mutation_sigma": [0.005, 0.005, 0.02],
                         "prior_seeds": 16, "stall_generations": 10}}
 
@@ -612,8 +613,10 @@ def default_suite(n: int | None = None, frames: int | None = None) -> list[Seque
 
 
 #: The CI-sized suite of ``--quick``: one of each motion type but the square (its turns need 121 frames).
+#: The loop keeps 40 frames: in 30 its motion changes by up to 13 mm per frame, past the indoor seed
+#: spread, and single pairs fail (brick's periodic pattern then locks onto the next brick).
 QUICK_SUITE = (SequenceSpec("straight", "gravel", 0, 16), SequenceSpec("sideways", "brick", 1, 16),
-               SequenceSpec("spin", "grass", 2, 16), SequenceSpec("loop", "camera", 3, 30))
+               SequenceSpec("spin", "grass", 2, 16), SequenceSpec("loop", "brick", 3, 40))
 
 
 def write_indoor_suite(out, specs=None, config: dict | None = None, overwrite: bool = False, **options):
