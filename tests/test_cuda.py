@@ -85,7 +85,10 @@ def test_search_parity(population):
 @gpu
 def test_cuda_pipeline_runs_end_to_end(tmp_path):
     ds = SyntheticDataset(frames=20, seed=1)
-    cfg = config_mod.load_config(None, {"device": "cuda"})
+    # The rendered road is exactly planar under a fixed mounting: the paper's three genes (the default
+    # attitude genes add ~2 cm of search noise there; tests/test_synthetic.py measures both).
+    planar = {"plane_seed_sigma": [0.0] * 4, "plane_mutation_sigma": [0.0] * 4}
+    cfg = config_mod.load_config(None, {"device": "cuda", "ga": planar})
     r = OdometryPipeline(ds, cfg, out_dir=tmp_path).run()
     assert r.device.startswith("cuda")
     assert r.summary["per_frame_error"]["dx_mean_abs_m"] < 0.01

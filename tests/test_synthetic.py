@@ -1,5 +1,9 @@
 """The whole CPU pipeline on the built-in synthetic sequence, whose motion is known exactly.
 
+The rendered road is exactly planar and the camera's mounting fixed, the world of the paper's eq. 9:
+these tests search its three motion genes (``PLANAR``); the attitude genes, which real cameras need,
+are measured on a pitching camera at the end.
+
 Tolerances are set against the BEV grid: one cell is ``bev.res`` = 0.1 m. The cost is evaluated with
 bilinear taps, so a correct registration lands well inside a cell (measured on 25 frames, ga.seed
 0-5: mean |error| 2-5 mm in dx and dy, worst pair 5 cm; yaw mean 0.016-0.022 deg, worst 0.17 deg).
@@ -25,8 +29,12 @@ from egoga.pipeline import OdometryPipeline
 FRAMES = 25  # ~3 s of CPU estimation per run at ~8-10 pairs/s
 
 
+#: The paper's 3-DoF search (no attitude genes).
+PLANAR = {"plane_seed_sigma": [0.0] * 4, "plane_mutation_sigma": [0.0] * 4}
+
+
 def _run(ga_seed: int = 0):
-    cfg = config_mod.load_config(None, {"device": "cpu", "ga": {"seed": ga_seed}})
+    cfg = config_mod.load_config(None, {"device": "cpu", "ga": {"seed": ga_seed, **PLANAR}})
     ds = SyntheticDataset(frames=FRAMES)
     return ds, OdometryPipeline(ds, cfg).run()
 
@@ -102,3 +110,26 @@ def test_other_ga_seed_differs_but_is_accurate(base):
     assert r2.config["ga"]["seed"] == 1
     assert not np.array_equal(r1.motions, r2.motions)  # the seed does reach the search
     _check_accuracy(ds, r2)
+
+
+def test_attitude_genes_follow_a_pitching_camera():
+    """A camera pitching on its suspension (KITTI-like, 0.15 deg between frames): the default search's
+    attitude genes recover the pitch changes the renderer applied, and the planar motion comes out more
+    accurate than with the paper's three genes on the same frames.
+
+    Measured (ga.seed 0): dpitch correlation 0.92 with the truth, error std 0.00035 rad (0.41 of the
+    changes' own std); mean |dx| error 3.6 cm against 6.9 cm for the 3-DoF search, which reads every
+    pitch change as motion.
+    """
+    ds = SyntheticDataset(frames=FRAMES, body_pitch=0.003)
+    true_dpitch = np.diff(ds.pitch_offsets)
+    assert true_dpitch.std() > 0.0005  # the camera really pitches from frame to frame (0.05 deg std)
+    runs = {}
+    for name, ga in (("attitude", {}), ("planar", PLANAR)):
+        runs[name] = OdometryPipeline(ds, config_mod.load_config(None, {"device": "cpu", "ga": ga})).run()
+    dp = np.array([f["dpitch"] for f in runs["attitude"].per_frame[1:]])
+    assert np.corrcoef(dp, true_dpitch)[0, 1] > 0.8
+    assert np.std(dp - true_dpitch) < 0.6 * true_dpitch.std()  # measured 0.41
+    assert all(f["dpitch"] == 0.0 for f in runs["planar"].per_frame)
+    dx_err = {k: np.abs(r.motions[:, 0] - ds.motions[:, 0]).mean() for k, r in runs.items()}
+    assert dx_err["attitude"] < 0.75 * dx_err["planar"], dx_err

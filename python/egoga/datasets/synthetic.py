@@ -12,7 +12,7 @@ import numpy as np
 
 from egoga.datasets.base import CameraSpec, Dataset, Frame, LutSource
 from egoga.errors import ConfigError
-from egoga.trajectory import compose_motions, level_mounting_rotation
+from egoga.trajectory import T_vehicle_camera, compose_motions, invert_se3, level_mounting_rotation, se3_from_se2
 
 #: Half-resolution KITTI-like camera (fx, fy, cx, cy at 620x188), 1.65 m high, pitched 0.02 rad down.
 DEFAULT_CAMERA = CameraSpec(width=620, height_px=188, fx=359.4, fy=359.4, cx=303.6, cy=92.6,
@@ -81,13 +81,17 @@ class SyntheticDataset(Dataset):
         noise: standard deviation of per-frame sensor noise [grey levels].
         black_frames: indices rendered all black (to exercise the textureless fallback).
         supersample: rays per pixel side (2: 4 rays averaged, against aliasing).
+        body_pitch: amplitude [rad] of the camera's pitching on the suspension: frame k is rendered
+            with the mounting pitch plus ``body_pitch * sin(2 pi k / 23) + body_pitch / 3 * sin(2 pi k / 7)``
+            (``pitch_offsets``; KITTI's consecutive frames differ by 0.15 deg std, about what 0.003 gives).
+            0 (the default): a fixed mounting, the world of the paper's eq. 9.
     """
 
     name = "synthetic"
 
     def __init__(self, root=None, sequence: str | None = None, frames: int = 100, seed: int | None = None,
                  noise: float = 1.0, black_frames=(), supersample: int = 2, camera: CameraSpec | None = None,
-                 max_frames=None):
+                 max_frames=None, body_pitch: float = 0.0):
         if root is not None:
             raise ConfigError("the synthetic dataset takes no --root")
         if seed is None:
@@ -105,17 +109,28 @@ class SyntheticDataset(Dataset):
         self.motions = car_motions(frames - 1, self.seed + 1000)
         self.gt_vehicle_poses = compose_motions(self.motions)
         self.timestamps = np.arange(frames, dtype=float) * DT
-        self._R_vc = level_mounting_rotation(self.camera.pitch, self.camera.roll)
-        self._rays = self._make_rays()
+        if not (np.isfinite(body_pitch) and abs(body_pitch) < 0.1):
+            raise ConfigError(f"body_pitch must be finite and below 0.1 rad, got {body_pitch}")
+        k = np.arange(frames, dtype=float)
+        #: (N,) pitch of each frame's camera relative to the mounting [rad, down positive]
+        self.pitch_offsets = float(body_pitch) * (np.sin(2 * np.pi * k / 23.0) + np.sin(2 * np.pi * k / 7.0) / 3.0)
+        self._rays = self._make_rays(0.0) if body_pitch == 0 else None
+        if body_pitch != 0:  # the camera poses pitch with the body (KITTI convention, first pose identity)
+            p = self.gt_vehicle_poses
+            C = np.array([T_vehicle_camera(level_mounting_rotation(self.camera.pitch + o, self.camera.roll),
+                                           self.camera.height) for o in self.pitch_offsets])
+            C = se3_from_se2(p[:, 0], p[:, 1], p[:, 2]) @ C
+            self.gt_T_world_cam = (invert_se3(C[0]) @ C)[:, :3, :]
 
-    def _make_rays(self):
+    def _make_rays(self, pitch_offset: float):
         cam, s = self.camera, self.supersample
+        R_vc = level_mounting_rotation(cam.pitch + pitch_offset, cam.roll)
         off = (np.arange(s) + 0.5) / s - 0.5
         u = (np.arange(cam.width)[None, :, None, None] + off[None, None, None, :])
         v = (np.arange(cam.height_px)[:, None, None, None] + off[None, None, :, None])
         u, v = np.broadcast_arrays(u, v)
         d_cam = np.stack([(u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy, np.ones_like(u)], axis=-1)
-        d_veh = d_cam @ self._R_vc.T  # (H, W, s, s, 3)
+        d_veh = d_cam @ R_vc.T  # (H, W, s, s, 3)
         down = d_veh[..., 2] < -1e-6
         t = np.where(down, cam.height / np.where(down, -d_veh[..., 2], 1.0), np.inf)
         hit = down & (t * np.hypot(d_veh[..., 0], d_veh[..., 1]) < MAX_RENDER_DISTANCE)
@@ -127,7 +142,7 @@ class SyntheticDataset(Dataset):
         cam = self.camera
         if index in self.black_frames:
             return np.zeros((cam.height_px, cam.width), dtype=np.uint8)
-        px, py, hit = self._rays
+        px, py, hit = self._rays if self._rays is not None else self._make_rays(float(self.pitch_offsets[index]))
         x, y, th = self.gt_vehicle_poses[index]
         c, s = np.cos(th), np.sin(th)
         X = (x + c * px[hit] - s * py[hit]).astype(np.float32)
