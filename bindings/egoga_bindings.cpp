@@ -126,6 +126,7 @@ NB_MODULE(_core, m) {
   m.attr("FLAG_TEXTURELESS") = static_cast<int>(egoga::kFlagTextureless);
   m.attr("FLAG_NO_OVERLAP") = static_cast<int>(egoga::kFlagNoOverlap);
   m.attr("FLAG_FALLBACK") = static_cast<int>(egoga::kFlagFallback);
+  m.attr("FLAG_LOW_CONFIDENCE") = static_cast<int>(egoga::kFlagLowConfidence);
   m.attr("INVALID_COST") = egoga::kInvalidCost;
   m.attr("COST_SCALE") = egoga::kCostScale;
 
@@ -201,6 +202,7 @@ NB_MODULE(_core, m) {
       .def_rw("bev", &egoga::OdometryConfig::bev)
       .def_rw("ga", &egoga::OdometryConfig::ga)
       .def_rw("min_texture_std", &egoga::OdometryConfig::min_texture_std)
+      .def_rw("min_confidence", &egoga::OdometryConfig::min_confidence)
       .def_rw("device", &egoga::OdometryConfig::device)
       .def("check", &egoga::OdometryConfig::check);
 
@@ -216,6 +218,7 @@ NB_MODULE(_core, m) {
       .def_ro("generations", &egoga::FrameResult::generations)
       .def_ro("evaluations", &egoga::FrameResult::evaluations)
       .def_ro("texture_std", &egoga::FrameResult::texture_std)
+      .def_ro("confidence", &egoga::FrameResult::confidence)
       .def_ro("pitch", &egoga::FrameResult::pitch)
       .def_ro("roll", &egoga::FrameResult::roll)
       .def_ro("dpitch", &egoga::FrameResult::dpitch)

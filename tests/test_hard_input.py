@@ -1,13 +1,13 @@
-"""Hard input for the whole pipeline, mid-sequence: each case behaves as specified, or is marked xfail(strict)
-with the measured behaviour when the fix belongs in the C++ core.
+"""Hard input for the whole pipeline, mid-sequence: each case behaves as specified.
 
 * a truncated, corrupt or empty PNG, or a frame of another size, after the first chunk of frames: a
   FrameError naming the file (also through a disturbance), through the CLI one ``error: <file>: ...``
   line, exit code 2 and no output file (test_bad_input.py covers the same defects at frame 2 of 4);
 * a black, saturated or uniform frame: its two pairs flagged ``textureless`` + ``fallback``, the motion
   the constant-velocity prior, the trajectory finite, the next pairs registered again;
-* a duplicated frame: zero motion for that pair;
-* a motion faster than every LUT entry: found by following the prior, or flagged;
+* a duplicated frame: zero motion for that pair (the zero-motion seed), with either LUT;
+* a motion faster than every LUT entry: found by following the prior, or flagged ``low_confidence`` +
+  ``fallback`` (a best cost no better than that of unrelated frames);
 * a long run: resident memory grows only by the per-frame records.
 
 Sequences are synthetic road frames (155 x 47 camera, a quarter of the built-in one) written as PNG
@@ -202,7 +202,7 @@ def test_textureless_frame_mid_sequence_falls_back_to_the_prior(tmp_path, lut_fi
     # registered pairs (before and after) within one BEV cell; the prior within one cell too
     err = np.abs(r.motions - ds.motions)
     assert err[:, :2].max() < RES, err
-    assert r.summary["flagged_pairs"] == {"textureless": 2, "no_overlap": 0, "fallback": 2}
+    assert r.summary["flagged_pairs"] == {"textureless": 2, "no_overlap": 0, "low_confidence": 0, "fallback": 2}
 
 
 def test_black_first_frame_falls_back_with_no_motion(tmp_path, lut_file):
@@ -276,10 +276,6 @@ def test_fast_motion_reached_through_the_prior(tmp_path, lut_file):
     assert all(f["flags"] == [] for f in r.per_frame[1:])
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "core: a motion beyond every LUT entry and the prior's reach is neither found nor flagged: at 5 m/frame "
-    "the estimates are 0.05-1.0 m, at 30 m/frame (no overlap between frames at all) 0.3-1.2 m, with no flag "
-    "and a normal overlap (0.9); a high cost (~10x a registered pair's) is the only trace"))
 @pytest.mark.parametrize("speed", [5.0, 30.0])
 def test_fast_motion_out_of_reach_is_found_or_flagged(tmp_path, lut_file, speed):
     m = np.tile([speed, 0.0, 0.0], (4, 1))
@@ -289,6 +285,8 @@ def test_fast_motion_out_of_reach_is_found_or_flagged(tmp_path, lut_file, speed)
     for k, rec in enumerate(r.per_frame[1:]):
         found = abs(r.motions[k, 0] - speed) < RES and abs(r.motions[k, 1]) < RES
         assert found or "fallback" in rec["flags"], (k, r.motions[k], rec["flags"])
+        if not found:  # the search's best is no better than unrelated frames: flagged as such
+            assert "low_confidence" in rec["flags"] and rec["confidence"] < 0.5, rec
 
 
 # -- long run -------------------------------------------------------------------------------------

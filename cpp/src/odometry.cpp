@@ -22,6 +22,19 @@ namespace {
 
 bool finite_nonneg(float v) { return std::isfinite(v) && v >= 0.0f; }
 
+/// Expected clamped squared difference E[min(d^2, c^2)] of two independent Gaussian grey levels of
+/// standard deviations s1 and s2 (d ~ N(0, s1^2 + s2^2)); c <= 0: no clamp, E[d^2].
+double unrelated_cost(double s1, double s2, double c) {
+  const double v = s1 * s1 + s2 * s2;
+  if (c <= 0.0) return v;
+  if (v <= 0.0) return 0.0;
+  const double sd = std::sqrt(v);
+  const double a = c / sd;
+  const double inside = std::erf(a / std::sqrt(2.0));                  // P(|d| < c)
+  const double pdf = std::exp(-0.5 * a * a) / std::sqrt(2.0 * M_PI);  // phi(a)
+  return v * inside - 2.0 * c * sd * pdf + c * c * (1.0 - inside);
+}
+
 }  // namespace
 
 void GaConfig::check() const {
@@ -62,6 +75,7 @@ void OdometryConfig::check() const {
   bev.check();
   ga.check();
   if (!std::isfinite(min_texture_std) || min_texture_std < 0.0) fail("min_texture_std must be finite and >= 0");
+  if (!(min_confidence >= 0.0 && min_confidence < 1.0)) fail("min_confidence must be in [0, 1)");
 }
 
 Odometry::Odometry(const OdometryConfig& config, const std::vector<Motion>& lut) : config_(config) {
@@ -175,6 +189,15 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
       r.motion = s.motion;
       r.cost = s.cost;
       r.overlap = static_cast<double>(s.overlap) / static_cast<double>(map_.cells.size());
+      // Confidence: the cost against what two unrelated frames of these textures would cost.
+      const double unrelated = unrelated_cost(last_std_, step.stats.stddev, config_.ga.residual_clamp);
+      r.confidence = unrelated > 0.0 ? 1.0 - s.cost / unrelated : 0.0;
+      if (r.confidence < 0.0) r.confidence = 0.0;
+    }
+    if (r.cost < kInvalidCost && r.confidence < config_.min_confidence) {
+      r.flags |= kFlagLowConfidence | kFlagFallback;  // nothing like the previous frame was found
+      r.motion = prior;
+    } else if (r.cost < kInvalidCost) {
       // Constant velocity for the motion; the running mean of the attitude seeds the next search.
       const float w = static_cast<float>(config_.ga.plane_smoothing);
       const float pitch = (1.0f - w) * prior_.pitch + w * (s.motion.pitch + s.motion.dpitch);

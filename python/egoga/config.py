@@ -8,7 +8,7 @@ Sections:
     camera:   height [m], pitch [rad, positive down], roll [rad]: ``null`` keeps the dataset's value
     bev:      mode ("project" | "image" | null = dataset's), res, x_min, x_max, y_min, y_max [m], floor_res
     ga:       the genetic search (egoga._core.GaConfig fields)
-    odometry: min_texture_std [grey levels]
+    odometry: min_texture_std [grey levels], min_confidence (below it a pair falls back, flagged low_confidence)
     lut:      alpha (K = 2^alpha, null = log2(ga.population)), seed, path (a LUT file, null = build)
     disturb:  seeded frame disturbances for robustness runs, all off by default (see egoga.disturb)
     device:   "auto" | "cpu" | "cuda"
@@ -60,7 +60,7 @@ def default_config() -> dict[str, Any]:
         "camera": {"height": None, "pitch": None, "roll": None},
         "bev": bev,
         "ga": ga,
-        "odometry": {"min_texture_std": core.min_texture_std},
+        "odometry": {"min_texture_std": core.min_texture_std, "min_confidence": _short(core.min_confidence)},
         "lut": {"alpha": None, "seed": 0, "path": None},
         "disturb": dict(disturb_mod.DEFAULTS),
         "device": "auto",
@@ -151,6 +151,9 @@ def validate(cfg: dict[str, Any]) -> None:
     v = cfg["odometry"]["min_texture_std"]
     if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
         raise ConfigError(f"odometry.min_texture_std must be a finite number >= 0 [grey levels], got {v!r}")
+    v = cfg["odometry"]["min_confidence"]
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 <= v < 1.0):
+        raise ConfigError(f"odometry.min_confidence must be a number in [0, 1), got {v!r}")
     if "disturb" in cfg:
         disturb_mod.check_spec(cfg["disturb"])
 
@@ -191,6 +194,7 @@ def core_config(cfg: dict[str, Any], spec: CameraSpec) -> _core.OdometryConfig:
     _set_fields(g, cfg["ga"], "ga")
     oc.ga = g
     oc.min_texture_std = float(cfg["odometry"]["min_texture_std"])
+    oc.min_confidence = float(cfg["odometry"]["min_confidence"])
     oc.device = getattr(_core.Device, cfg["device"])
     oc.check()
     return oc

@@ -34,6 +34,7 @@ FLAG_NAMES = {
     _core.FLAG_TEXTURELESS: "textureless",
     _core.FLAG_NO_OVERLAP: "no_overlap",
     _core.FLAG_FALLBACK: "fallback",
+    _core.FLAG_LOW_CONFIDENCE: "low_confidence",
 }
 
 
@@ -205,7 +206,7 @@ class OdometryPipeline:
 
         pairs = max(r.frames - 1, 0)
         flagged = {name: sum(1 for f in r.per_frame[1:] if name in f["flags"]) for name in
-                   ("textureless", "no_overlap", "fallback")}
+                   ("textureless", "no_overlap", "low_confidence", "fallback")}
         s: dict[str, Any] = {
             "egoga_version": __version__,
             "dataset": self.dataset.name,
@@ -279,12 +280,12 @@ def _frame_record(r) -> dict[str, Any]:
     cost = r.cost if r.cost < _core.INVALID_COST else math.nan
     return {"frame": r.index, "timestamp": r.timestamp, "dx": dx, "dy": dy, "dtheta": dth, "x": x, "y": y,
             "yaw": yaw, "cost": cost, "overlap": r.overlap, "generations": r.generations,
-            "evaluations": r.evaluations, "texture_std": r.texture_std, "pitch": r.pitch, "roll": r.roll,
+            "evaluations": r.evaluations, "texture_std": r.texture_std, "confidence": r.confidence, "pitch": r.pitch, "roll": r.roll,
             "dpitch": r.dpitch, "droll": r.droll, "flags": flag_names(r.flags)}
 
 
 FRAME_COLUMNS = ("frame", "timestamp", "dx", "dy", "dtheta", "x", "y", "yaw", "cost", "overlap", "generations",
-                 "evaluations", "texture_std", "pitch", "roll", "dpitch", "droll", "flags", "gt_dx", "gt_dy",
+                 "evaluations", "texture_std", "confidence", "pitch", "roll", "dpitch", "droll", "flags", "gt_dx", "gt_dy",
                  "gt_dtheta")
 
 

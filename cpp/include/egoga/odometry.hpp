@@ -37,6 +37,10 @@ struct OdometryConfig {
   BevConfig bev;
   GaConfig ga;
   double min_texture_std = 2.0;  ///< BEV std (grey levels) below which a frame is textureless
+  /// A pair whose confidence (FrameResult::confidence) is below this is flagged low_confidence and
+  /// falls back on the constant-velocity motion; 0 never falls back. Measured: KITTI pairs 0.51-0.99
+  /// (shared subsets), the synthetic road 0.67-0.81 at 155 x 47 px, frames that do not overlap 0-0.13.
+  double min_confidence = 0.25;
   Device device = Device::kAuto;
   /// Throws ConfigError if any option is out of range.
   void check() const;
@@ -53,6 +57,9 @@ struct FrameResult {
   int generations = 0;       ///< generations run after the seed
   std::uint64_t evaluations = 0;  ///< candidate evaluations performed
   double texture_std = 0.0;  ///< BEV standard deviation of this frame (grey levels)
+  /// 1 - cost / (the clamped MSE of two unrelated frames of these textures, taken as independent
+  /// Gaussian grey levels): 1 for a perfect registration, about 0 for frames that do not overlap.
+  double confidence = 0.0;
   double pitch = 0.0;        ///< this frame's pitch relative to the nominal mounting, down positive [rad]
   double roll = 0.0;         ///< this frame's roll relative to the nominal mounting, left side up [rad]
   double dpitch = 0.0;       ///< camera pitch change from the previous frame (Motion::dpitch) [rad]

@@ -52,6 +52,7 @@ enum FrameFlags : std::uint32_t {
   kFlagTextureless = 1u << 1,  ///< frame (or the previous one) has too little texture
   kFlagNoOverlap = 1u << 2,    ///< no candidate reached the minimum overlap
   kFlagFallback = 1u << 3,     ///< the motion is the constant-velocity prediction, not a search
+  kFlagLowConfidence = 1u << 4,  ///< the best cost is close to that of unrelated frames (see FrameResult::confidence)
 };
 
 }  // namespace egoga
