@@ -182,3 +182,24 @@ def test_kitti_sequence_00_turns_right(kitti_root):
     assert np.all(motions[:, 0] > 0)  # driving forward all along
     # composing the projected motions stays close to projecting the poses (the road is nearly flat)
     np.testing.assert_allclose(tr.compose_motions(motions), poses, atol=0.1)
+
+
+def test_lift_to_kitti_flat_equals_planar_and_climbs_with_pitch():
+    from egoga import trajectory as tr
+
+    rng = np.random.default_rng(3)
+    m = np.column_stack([rng.uniform(0.5, 1.5, 12), rng.uniform(-0.05, 0.05, 12), rng.uniform(-0.03, 0.03, 12)])
+    T_vc = tr.T_vehicle_camera(tr.level_mounting_rotation(0.02), 1.65)
+    flat = tr.lift_to_kitti(m, np.zeros(12), np.zeros(12), T_vc)
+    np.testing.assert_allclose(flat, tr.vehicle_to_kitti(tr.compose_motions(m), T_vc), atol=1e-12)
+    np.testing.assert_array_equal(flat[0], np.eye(4)[:3])
+    # Straight on at 1 m per frame with the nose 0.01 rad up per frame (negative pitch is up): after
+    # k frames the vehicle is pitched up by 0.01 k and has climbed sum_j sin(0.01 j) metres.
+    straight = np.tile([1.0, 0.0, 0.0], (10, 1))
+    T = tr.to_homogeneous(tr.lift_to_kitti(straight, np.full(10, -0.01), np.zeros(10), T_vc))
+    V = T_vc @ T @ tr.invert_se3(T_vc)  # back to the vehicle frame of frame 0
+    climb = np.concatenate([[0.0], np.cumsum(np.sin(0.01 * np.arange(10)))])
+    np.testing.assert_allclose(V[:, 2, 3], climb, atol=1e-12)
+    np.testing.assert_allclose(np.arctan2(-V[:, 2, 0], V[:, 0, 0]), -0.01 * np.arange(11), atol=1e-12)  # Ry angle
+    with pytest.raises(ConfigError):
+        tr.lift_to_kitti(straight, np.zeros(9), np.zeros(10), T_vc)
