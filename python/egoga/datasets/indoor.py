@@ -431,10 +431,10 @@ def indoor_lut_source(seed: int) -> LutSource:
 #: tracked from the constant-velocity prior: 16 of the 64 seeds sit on it instead of 8. A search
 #: stops after 10 generations without improvement instead of 5: with mutations this wide, 5 often
 #: end the search on the prior itself and carry its error on while the motion is steady. Measured on
-#: six sequences (16-121 frames, docs/PERFORMANCE.md "Indoor suite"): mean yaw error per pair
-#: 0.002-0.021 deg against 0.008-0.044 deg with 5 stall generations, at 1.5x the generations;
-#: square-gravel-01 (121 frames, four 90 deg turns on the spot): loop-closure gap 0.03 mm over
-#: 1.37 m, against 1.09 m with the default settings.
+#: five sequences (16-121 frames, docs/PERFORMANCE.md "Indoor suite"): mean yaw error per pair
+#: 0.002-0.009 deg against 0.004-0.015 deg with 5 stall generations, at 1.4x the generations;
+#: square-gravel-01 (121 frames, four 90 deg turns on the spot): loop-closure gap 0.08 mm over
+#: 1.37 m (1.8 mm with 5 stall generations), against 1.29 m with the default settings.
 INDOOR_CONFIG = {"ga": {"seed_sigma": [0.01, 0.01, 0.04], "mutation_sigma": [0.005, 0.005, 0.02],
                         "prior_seeds": 16, "stall_generations": 10}}
 
