@@ -280,13 +280,13 @@ def _frame_record(r) -> dict[str, Any]:
     cost = r.cost if r.cost < _core.INVALID_COST else math.nan
     return {"frame": r.index, "timestamp": r.timestamp, "dx": dx, "dy": dy, "dtheta": dth, "x": x, "y": y,
             "yaw": yaw, "cost": cost, "overlap": r.overlap, "generations": r.generations,
-            "evaluations": r.evaluations, "texture_std": r.texture_std, "confidence": r.confidence, "pitch": r.pitch, "roll": r.roll,
-            "dpitch": r.dpitch, "droll": r.droll, "flags": flag_names(r.flags)}
+            "evaluations": r.evaluations, "texture_std": r.texture_std, "confidence": r.confidence,
+            "pitch": r.pitch, "roll": r.roll, "dpitch": r.dpitch, "droll": r.droll, "flags": flag_names(r.flags)}
 
 
 FRAME_COLUMNS = ("frame", "timestamp", "dx", "dy", "dtheta", "x", "y", "yaw", "cost", "overlap", "generations",
-                 "evaluations", "texture_std", "confidence", "pitch", "roll", "dpitch", "droll", "flags", "gt_dx", "gt_dy",
-                 "gt_dtheta")
+                 "evaluations", "texture_std", "confidence", "pitch", "roll", "dpitch", "droll", "flags",
+                 "gt_dx", "gt_dy", "gt_dtheta")
 
 
 def _frames_csv(per_frame: list[dict[str, Any]]) -> str:
