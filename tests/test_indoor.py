@@ -287,3 +287,21 @@ def test_experiment_recovers_the_known_motions(quick):
         assert row["flagged_pairs"] == 0
     loop = s["sequences"][-1]
     assert loop["closed"] and s["loops"]["gap_pct_max"] == loop["drift_pct"] < 0.5
+
+
+def test_egoga_run_on_the_indoor_dataset_uses_its_search_settings(tmp_path):
+    """`egoga run --dataset indoor` layers INDOOR_CONFIG under the command line: no --config needed."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from egoga.cli import app
+    from egoga.datasets.indoor import INDOOR_CONFIG
+
+    out = tmp_path / "run"
+    res = CliRunner().invoke(app, ["run", "--dataset", "indoor", "--sequence", "straight", "-n", "6", "--device",
+                                   "cpu", "--no-plot", "--no-progress", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    cfg = json.loads((out / "config.json").read_text())
+    for key, value in INDOOR_CONFIG["ga"].items():
+        assert cfg["ga"][key] == value, key

@@ -79,7 +79,6 @@ def run(
         overrides["device"] = device
     if lut is not None:
         overrides["lut"] = {"path": str(lut)}
-    cfg = config_mod.load_config(config, overrides)
     lengths = None
     if segments:
         try:
@@ -87,6 +86,7 @@ def run(
         except ValueError:
             raise typer.BadParameter("--segments takes comma-separated lengths in metres") from None
     ds = open_dataset(dataset, root=root, sequence=sequence, max_frames=max_frames)
+    cfg = config_mod.load_config(config, overrides, base=ds.config_defaults)
     if out is None:
         out = Path("results") / f"{ds.sequence}_{time.strftime('%Y%m%d-%H%M%S')}"
     pipe = OdometryPipeline(ds, cfg, out_dir=out, segment_lengths=lengths, progress=progress and sys.stderr.isatty(),

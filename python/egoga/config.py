@@ -82,9 +82,13 @@ def merge(base: dict[str, Any], overrides: dict[str, Any], where: str = "config"
     return out
 
 
-def load_config(path: str | Path | None, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Defaults, then the file at ``path`` (TOML or JSON), then ``overrides``."""
+def load_config(path: str | Path | None, overrides: dict[str, Any] | None = None,
+                base: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Defaults, then ``base`` (a dataset's ``config_defaults``), then the file at ``path`` (TOML or
+    JSON), then ``overrides``."""
     cfg = default_config()
+    if base:
+        cfg = merge(cfg, base, "dataset defaults")
     if path is not None:
         p = Path(path)
         if not p.is_file():

@@ -291,6 +291,11 @@ class IndoorDataset(Dataset):
     """
     name = "indoor"
 
+    @property
+    def config_defaults(self) -> dict:
+        """The indoor search settings (:data:`INDOOR_CONFIG`), layered under a run's config file."""
+        return INDOOR_CONFIG
+
     def __init__(self, root=None, sequence: str | None = None, motion: str | None = None,
                  texture: str | None = None, seed: int | None = None, frames: int | None = None,
                  noise: float = 1.0, supersample: int = 4, camera: CameraSpec | None = None,
