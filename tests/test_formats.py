@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import stat
 
@@ -298,3 +299,40 @@ def test_read_real_kitti_files(kitti_root):
     assert T.shape == (4541, 3, 4) and t.shape == (4541,)
     np.testing.assert_allclose(T[0], np.eye(4)[:3], atol=1e-6)
     np.testing.assert_allclose(np.diff(t).mean(), 0.1, atol=0.005)  # KITTI's 10 Hz
+
+
+def test_staged_folder_moves_everything_or_nothing(tmp_path):
+    out = tmp_path / "out"
+    with fm.staged_folder(out) as tmp:
+        fm.atomic_write_text(tmp / "a.txt", "a\n")
+        (tmp / "runs").mkdir()
+        fm.atomic_write_text(tmp / "runs" / "x.txt", "new\n")
+    assert sorted(p.name for p in out.iterdir()) == ["a.txt", "runs"]
+    assert (out / "runs" / "x.txt").read_text() == "new\n"
+    # A failure inside the block moves nothing and leaves no temporary folder.
+    with pytest.raises(RuntimeError):
+        with fm.staged_folder(out) as tmp:
+            fm.atomic_write_text(tmp / "b.txt", "b\n")
+            raise RuntimeError("failed half-way")
+    assert sorted(p.name for p in out.iterdir()) == ["a.txt", "runs"]
+    # A folder replaces the previous folder of the same name whole.
+    (out / "runs" / "old.txt").write_text("stale\n")
+    with fm.staged_folder(out) as tmp:
+        (tmp / "runs").mkdir()
+        fm.atomic_write_text(tmp / "runs" / "y.txt", "y\n")
+    assert sorted(p.name for p in (out / "runs").iterdir()) == ["y.txt"]
+    assert sorted(p.name for p in out.iterdir()) == ["a.txt", "runs"]
+
+
+def test_staged_folder_os_error_is_a_data_error(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder\n")
+    with pytest.raises(DataError, match="cannot create the results folder"):
+        with fm.staged_folder(blocker / "out"):
+            pass
+
+
+def test_to_jsonable():
+    x = {1: (np.float32(0.5), np.int64(3), np.array([1.0, np.nan]), np.bool_(True)), "inf": float("inf")}
+    assert fm.to_jsonable(x) == {"1": [0.5, 3, [1.0, None], True], "inf": None}
+    assert json.loads(json.dumps(fm.to_jsonable(x))) == fm.to_jsonable(x)

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from egoga import metrics
+from egoga import formats, metrics
 from egoga.errors import ConfigError, PosesError
 
 __all__ = [
@@ -64,7 +64,7 @@ class SequenceEval:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready summary (segment arrays left out)."""
-        return _jsonable({"name": self.name, "frames": self.frames, "path_length_m": self.path_length_m,
+        return formats.to_jsonable({"name": self.name, "frames": self.frames, "path_length_m": self.path_length_m,
                           "kitti": self.kitti, "ate": self.ate, "rpe": self.rpe})
 
 
@@ -91,7 +91,7 @@ class EvalReport:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready report."""
-        return _jsonable({"metric": self.metric_label, "lengths": self.lengths, "step": self.step,
+        return formats.to_jsonable({"metric": self.metric_label, "lengths": self.lengths, "step": self.step,
                           "rpe_delta": self.rpe_delta, "rpe_unit": self.rpe_unit,
                           "sequences": [s.to_dict() for s in self.sequences], "pooled": self.pooled})
 
@@ -323,18 +323,3 @@ def evaluate_files(paths: Sequence[str | Path], lengths: Sequence[float] | None 
     pairs = load_pairs(paths, truncate_gt=truncate_gt, fmt=fmt, t_max_diff=t_max_diff)
     return evaluate(pairs, lengths=lengths, step=step, rpe_delta=rpe_delta, rpe_unit=rpe_unit, pitch=pitch,
                     camera_height=camera_height)
-
-
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, (np.floating, float)):
-        v = float(x)
-        return v if math.isfinite(v) else None
-    if isinstance(x, np.integer):
-        return int(x)
-    return x

@@ -14,8 +14,11 @@ behind. Readers raise :class:`~egoga.errors.PosesError` naming the file and the 
 from __future__ import annotations
 
 import contextlib
+import math
 import os
+import shutil
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Union
 
@@ -33,6 +36,8 @@ __all__ = [
     "read_times",
     "read_tum",
     "rotation_to_quaternion",
+    "staged_folder",
+    "to_jsonable",
     "write_csv",
     "write_kitti_poses",
     "write_tum",
@@ -95,6 +100,58 @@ def atomic_write_text(path: PathLike, text: str, encoding: str = "utf-8") -> Non
             os.fsync(dir_fd)
         finally:
             os.close(dir_fd)
+
+
+@contextlib.contextmanager
+def staged_folder(out: PathLike) -> Iterator[Path]:
+    """A results folder written all together or not at all.
+
+    Yields a temporary folder inside ``out`` (created if needed). When the block ends without an
+    error, every entry of the temporary folder is moved into ``out`` by a same-filesystem rename (a
+    folder replaces a previous folder of the same name whole); on an error nothing is moved. The
+    temporary folder is removed in every case. OS errors are raised as
+    :class:`~egoga.errors.DataError` naming ``out``.
+    """
+    out = Path(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=".egoga-", dir=out))
+    except OSError as e:
+        raise DataError(out, f"cannot create the results folder: {e.strerror or e}") from None
+    try:
+        yield tmp
+        for entry in sorted(tmp.iterdir()):
+            dst = out / entry.name
+            if entry.is_dir() and dst.is_dir():
+                trash = Path(tempfile.mkdtemp(prefix=".egoga-old-", dir=out))
+                os.replace(dst, trash / entry.name)
+                os.replace(entry, dst)
+                shutil.rmtree(trash, ignore_errors=True)
+            else:
+                os.replace(entry, dst)
+    except OSError as e:
+        raise DataError(out, f"cannot write the results: {e.strerror or e}") from None
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def to_jsonable(x):
+    """``x`` with numpy scalars and arrays turned into Python numbers and lists, tuples into lists,
+    dict keys into strings, and non-finite floats into None (JSON has no NaN)."""
+    if isinstance(x, dict):
+        return {str(k): to_jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [to_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return to_jsonable(x.tolist())
+    if isinstance(x, (np.floating, float)):
+        v = float(x)
+        return v if math.isfinite(v) else None
+    if isinstance(x, np.bool_):
+        return bool(x)
+    if isinstance(x, np.integer):
+        return int(x)
+    return x
 
 
 # --------------------------------------------------------------------------------------------------

@@ -8,9 +8,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import shutil
-import tempfile
 import time
 import warnings
 from concurrent.futures import ThreadPoolExecutor
@@ -202,7 +199,7 @@ class OdometryPipeline:
     # -- evaluation --------------------------------------------------------------------------
     def summarize(self, r: RunResult) -> dict[str, Any]:
         """summary.json: timing, device, flags and, with ground truth, the error statistics."""
-        from egoga import metrics, trajectory
+        from egoga import formats, metrics, trajectory
 
         pairs = max(r.frames - 1, 0)
         flagged = {name: sum(1 for f in r.per_frame[1:] if name in f["flags"]) for name in
@@ -238,18 +235,15 @@ class OdometryPipeline:
             s["ate"] = metrics.ate_se2(r.poses, gt)
             for k, rec in enumerate(r.per_frame[1:]):
                 rec["gt_dx"], rec["gt_dy"], rec["gt_dtheta"] = (float(v) for v in gt_m[k])
-        return _jsonable(s)
+        return formats.to_jsonable(s)
 
     # -- output ------------------------------------------------------------------------------
     def write(self, r: RunResult) -> None:
         """Write every result file into ``out_dir``: all of them, or none on failure."""
         from egoga import formats
 
-        out = self.out_dir
-        out.mkdir(parents=True, exist_ok=True)
         seq = r.sequence
-        tmp = Path(tempfile.mkdtemp(prefix=".egoga-", dir=out))
-        try:
+        with formats.staged_folder(self.out_dir) as tmp:
             formats.write_kitti_poses(tmp / f"{seq}_poses_kitti.txt", r.T_cam0_cam)
             formats.write_tum(tmp / f"{seq}_poses_tum.txt", r.timestamps, r.T_cam0_cam)
             formats.write_csv(tmp / f"{seq}_poses.csv", np.arange(r.frames), r.timestamps, r.poses)
@@ -261,12 +255,8 @@ class OdometryPipeline:
 
                 plots.plot_trajectory(tmp / f"{seq}_trajectory.png", r.poses, r.gt_poses, title=seq)
             names = sorted(p.name for p in tmp.iterdir())
-            for name in names:  # same filesystem: each rename is atomic
-                os.replace(tmp / name, out / name)
-            r.out_dir = out
-            r.files = names
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
+        r.out_dir = self.out_dir
+        r.files = names
 
 
 def poses_to_motions(per_frame: list[dict[str, Any]]) -> np.ndarray:
@@ -302,21 +292,6 @@ def _frames_csv(per_frame: list[dict[str, Any]]) -> str:
             row.append(str(v))
         lines.append(",".join(row))
     return "\n".join(lines) + "\n"
-
-
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, (np.floating, float)):
-        v = float(x)
-        return v if math.isfinite(v) else None
-    if isinstance(x, np.integer):
-        return int(x)
-    return x
 
 
 class _progress:

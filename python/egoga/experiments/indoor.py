@@ -23,12 +23,11 @@ The results folder (written whole or not at all):
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
 import platform
-import shutil
-import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -37,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from egoga.errors import ConfigError, DataError
+from egoga.errors import ConfigError
 
 __all__ = ["COLUMNS", "IndoorExperimentResult", "resolve_suite", "run_indoor_experiment"]
 
@@ -109,6 +108,7 @@ def run_indoor_experiment(out: str | Path | None, sequences: Sequence | None = N
         progress: show a progress bar per sequence.
         noise: sensor noise of the rendered frames [grey levels].
     """
+    from egoga import formats
     from egoga.datasets import indoor
     from egoga.pipeline import OdometryPipeline
 
@@ -116,8 +116,7 @@ def run_indoor_experiment(out: str | Path | None, sequences: Sequence | None = N
     cfg = indoor.indoor_config(config, {"device": device})
     datasets = [s.dataset(noise=noise) for s in specs]  # bad specs fail before any run
     out = Path(out) if out is not None else None
-    tmp = _staging(out) if out is not None else None
-    try:
+    with formats.staged_folder(out) if out is not None else contextlib.nullcontext(None) as tmp:
         rows, poses, summaries = [], {}, {}
         t0 = time.perf_counter()
         for ds in datasets:
@@ -132,12 +131,9 @@ def run_indoor_experiment(out: str | Path | None, sequences: Sequence | None = N
         summary = _summary(rows, by_motion, specs, datasets, resolved, seconds, noise)
         res = IndoorExperimentResult(rows=rows, by_motion=by_motion, poses=poses, summary=summary, config=resolved)
         if tmp is not None:
-            res.files = _write(tmp, out, res)
+            res.files = _write(tmp, res)
             res.out = out
-        return res
-    finally:
-        if tmp is not None:
-            shutil.rmtree(tmp, ignore_errors=True)
+    return res
 
 
 # -- scoring --------------------------------------------------------------------------------------
@@ -310,53 +306,16 @@ def plot_loops(path: str | Path, res: IndoorExperimentResult) -> list[str]:
     return names
 
 
-def _staging(out: Path) -> Path:
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        return Path(tempfile.mkdtemp(prefix=".egoga-", dir=out))
-    except OSError as e:
-        raise DataError(out, f"cannot create the results folder: {e.strerror or e}") from None
-
-
-def _write(tmp: Path, out: Path, res: IndoorExperimentResult) -> list[str]:
-    """Write every result file into ``tmp`` and move them into ``out``: all of them, or none."""
+def _write(tmp: Path, res: IndoorExperimentResult) -> list[str]:
+    """Write the experiment's own files into the staging folder ``tmp``; returns every name it holds."""
     from egoga import formats
 
-    try:
-        md, csv = tables(res)
-        formats.atomic_write_text(tmp / "indoor.md", md)
-        formats.atomic_write_text(tmp / "indoor.csv", csv)
-        res.summary["plotted"] = plot_loops(tmp / "loops.png", res)
-        formats.atomic_write_text(tmp / "config.json", json.dumps(res.config, indent=2) + "\n")
-        names = sorted(p.name for p in tmp.iterdir()) + ["summary.json"]
-        res.summary["files"] = names
-        formats.atomic_write_text(tmp / "summary.json", json.dumps(_jsonable(res.summary), indent=2) + "\n")
-        for name in names:  # same filesystem: each rename is atomic
-            src, dst = tmp / name, out / name
-            if src.is_dir() and dst.is_dir():  # replace a whole previous folder
-                trash = Path(tempfile.mkdtemp(prefix=".egoga-old-", dir=out))
-                os.replace(dst, trash / name)
-                os.replace(src, dst)
-                shutil.rmtree(trash, ignore_errors=True)
-            else:
-                os.replace(src, dst)
-        return names
-    except OSError as e:
-        raise DataError(out, f"cannot write the results: {e.strerror or e}") from None
-
-
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, (np.floating, float)):
-        v = float(x)
-        return v if math.isfinite(v) else None
-    if isinstance(x, np.integer):
-        return int(x)
-    if isinstance(x, np.bool_):
-        return bool(x)
-    return x
+    md, csv = tables(res)
+    formats.atomic_write_text(tmp / "indoor.md", md)
+    formats.atomic_write_text(tmp / "indoor.csv", csv)
+    res.summary["plotted"] = plot_loops(tmp / "loops.png", res)
+    formats.atomic_write_text(tmp / "config.json", json.dumps(res.config, indent=2) + "\n")
+    names = sorted(p.name for p in tmp.iterdir()) + ["summary.json"]
+    res.summary["files"] = names
+    formats.atomic_write_text(tmp / "summary.json", json.dumps(formats.to_jsonable(res.summary), indent=2) + "\n")
+    return names

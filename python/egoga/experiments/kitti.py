@@ -32,8 +32,6 @@ import json
 import math
 import os
 import platform
-import shutil
-import tempfile
 import time
 import warnings
 from collections.abc import Sequence
@@ -506,9 +504,9 @@ def _table_ablation(res: KittiExperimentResult) -> tuple[str, str]:
 
 def _summary(res: KittiExperimentResult) -> dict[str, Any]:
     from egoga import __version__
-    from egoga.evaluation import _jsonable
+    from egoga.formats import to_jsonable
 
-    return _jsonable({
+    return to_jsonable({
         "egoga_version": __version__,
         "date": time.strftime("%Y-%m-%d"),
         "machine": {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
@@ -540,12 +538,7 @@ def _write(out: Path, res: KittiExperimentResult, cfg: dict) -> list[str]:
     """Write every result file into ``out``: all of them, or none on failure."""
     from egoga import formats, plots
 
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=".egoga-", dir=out))
-    except OSError as e:
-        raise DataError(out, f"cannot create the results folder: {e.strerror or e}") from None
-    try:
+    with formats.staged_folder(out) as tmp:
         t2md, t2csv = _table2(res)
         t3md, t3csv = _table3(res)
         formats.atomic_write_text(tmp / "table2.md", t2md)
@@ -586,20 +579,7 @@ def _write(out: Path, res: KittiExperimentResult, cfg: dict) -> list[str]:
         names = sorted(p.name for p in tmp.iterdir()) + ["summary.json"]
         res.summary["files"] = names
         formats.atomic_write_text(tmp / "summary.json", json.dumps(res.summary, indent=2) + "\n")
-        for name in names:  # same filesystem: each rename is atomic
-            src, dst = tmp / name, out / name
-            if src.is_dir() and dst.is_dir():  # replace a whole previous folder
-                trash = Path(tempfile.mkdtemp(prefix=".egoga-old-", dir=out))
-                os.replace(dst, trash / name)
-                os.replace(src, dst)
-                shutil.rmtree(trash, ignore_errors=True)
-            else:
-                os.replace(src, dst)
-        return names
-    except OSError as e:
-        raise DataError(out, f"cannot write the results: {e.strerror or e}") from None
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+    return names
 
 
 def _short_metric(res: KittiExperimentResult) -> str:

@@ -15,16 +15,13 @@ from __future__ import annotations
 import copy
 import json
 import math
-import os
-import shutil
-import tempfile
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from egoga import __version__
+from egoga import __version__, formats
 from egoga.errors import ConfigError
 
 #: name -> (config key of the ``disturb`` section, unit, default levels)
@@ -153,7 +150,7 @@ def run_robustness_experiment(dataset: str = "synthetic", root=None, sequence: s
         for k, src in _RATIOS.items():
             row[k] = _ratio(row[src], clean[src])
     md = markdown_table(rows)
-    summary = _jsonable({
+    summary = formats.to_jsonable({
         "egoga_version": __version__, "experiment": "robustness", "dataset": ds.name, "sequence": ds.sequence,
         "frames": len(ds), "device": runs[0]["summary"]["device"], "segment_lengths_m": list(lengths),
         "seed": int(seed), "seconds": time.perf_counter() - t0, "config": cfgs[0],
@@ -223,25 +220,11 @@ def csv_table(rows: list[dict[str, Any]]) -> str:
 
 
 def _write_all(out: Path, texts: dict[str, str]) -> list[str]:
-    """Write every file into ``out`` through a temporary folder: all of them, or none on failure."""
-    from egoga import formats
-
-    out.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=".egoga-", dir=out))
-    try:
+    """Write every file into ``out``: all of them, or none on failure."""
+    with formats.staged_folder(out) as tmp:
         for name, text in texts.items():
             formats.atomic_write_text(tmp / name, text)
-        for name in texts:  # same filesystem: each rename is atomic
-            os.replace(tmp / name, out / name)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
     return sorted(texts)
-
-
-def _jsonable(x):
-    from egoga.pipeline import _jsonable as j
-
-    return j(x)
 
 
 class _bar:
