@@ -381,6 +381,9 @@ NB_MODULE(_core, m) {
         return nb::make_tuple(w.h[0], w.h[1], w.h[2], w.h[3], w.h[4], w.h[5], w.h[6], w.h[7]);
       },
       "config"_a, "motion"_a, "Eq. 9 homography (h0..h7) of a motion (3 or 7 genes) on the config's BEV grid.");
+  m.def(
+      "lut_seed_count", [](const egoga::GaConfig& cfg, int lut_size) { return egoga::lut_seed_count(cfg.params(1), lut_size); },
+      "config"_a, "lut_size"_a, "Number of LUT entries that seed a search (eq. 7).");
   m.def("mutation_scale", [](const egoga::GaConfig& cfg, int generation) {
     return egoga::mutation_scale(cfg.params(1), generation);
   });

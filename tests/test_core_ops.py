@@ -326,3 +326,16 @@ def test_ga_search_recovers_a_known_warp():
     err = np.abs(np.array(r["motion"]) - true)
     # 1 px = 1 cm here: the GA resolves the warp to a fraction of a pixel and of a milliradian.
     assert err[0] < 3e-3 and err[1] < 3e-3 and err[2] < 1e-3, (r, true)
+
+
+def test_lut_seed_count_matches_the_seed_population():
+    rng = np.random.default_rng(13)
+    cfg = _core.GaConfig()
+    cfg.population, cfg.prior_seeds = 32, 4
+    cfg.seed_sigma = (0.0, 0.0, 0.0)
+    cfg.plane_seed_sigma = (0.0, 0.0, 0.0, 0.0)
+    for k in (5, 27, 40):
+        lut = _elite(rng, k)
+        pop = _core.seed_population(cfg, lut, (9.0, 0.0, 0.0), 1)
+        used = {tuple(row[:3]) for row in pop} & {tuple(row) for row in lut}
+        assert _core.lut_seed_count(cfg, k) == len(used) == min(k, 32 - 4 - 1)

@@ -108,7 +108,7 @@ def test_table3_and_ablation(experiment):
     assert [(r["lut_size"], r["alpha"], r["population"]) for r in abl] == [("16", "4", "16"), ("64", "6", "64")]
     # K = 64 with population 64 is the main run's setting: reused, so it scores the same
     assert abl[1]["reused_main_run"] == "True" and abl[1]["t_err_pct"] == t2_all["t_err_pct"]
-    assert abl[0]["lut_seeds"] == "8" and abl[1]["lut_seeds"] == "56"  # population minus 8 prior seeds
+    assert abl[0]["lut_seeds"] == "7" and abl[1]["lut_seeds"] == "55"  # population minus 8 prior seeds, 1 zero seed
     assert "population = K" in (out / "lut_ablation.md").read_text()
 
 

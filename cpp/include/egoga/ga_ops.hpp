@@ -82,6 +82,15 @@ EGOGA_HD Motion seed_candidate(int i, const GaParams& p, const Motion* lut, int 
   return base;
 }
 
+/// Number of LUT entries that seed a search (eq. 7): the slots after the prior seeds and before the
+/// zero-motion slot, each holding one entry while the LUT lasts (see seed_candidate).
+EGOGA_HD int lut_seed_count(const GaParams& p, int lut_size) {
+  if (lut_size <= 0) return 0;
+  const int slots = p.population - p.prior_seeds - 1;
+  if (slots <= 0) return 0;
+  return slots < lut_size ? slots : lut_size;
+}
+
 /// Mutation half-width scale at generation g >= 1: decay^(g-1), floored at mutation_min_scale.
 EGOGA_HD float mutation_scale(const GaParams& p, int generation) {
   float s = 1.0f;

@@ -89,7 +89,7 @@ class AblationRow:
     lut_size: int
     alpha: int
     population: int
-    lut_seeds: int  # LUT entries that seed a search: min(K, population - prior_seeds)
+    lut_seeds: int  # LUT entries that seed a search (_core.lut_seed_count)
     report: Any  # egoga.evaluation.EvalReport
     seconds: float
     pairs: int
@@ -118,7 +118,7 @@ class KittiExperimentResult:
     population: int
     lut_size: int
     summary: dict[str, Any]
-    prior_seeds: int = 0  # constant-velocity seeds of every search (the rest come from the LUT)
+    prior_seeds: int = 0  # constant-velocity seeds of every search (then the LUT, then one zero-motion seed)
     gt: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict, repr=False)  # seq -> (T, poses)
     files: list[str] = field(default_factory=list)
 
@@ -342,7 +342,7 @@ def _run(root, seqs, cfg, baseline_classes, ablation_cfgs, max_frames, lengths_a
         by_seq = ablation_runs[k]
         ablation.append(AblationRow(
             lut_size=k, alpha=alpha, population=pop,
-            lut_seeds=min(k, max(pop - int(c["ga"]["prior_seeds"]), 0)), report=score(by_seq),
+            lut_seeds=_lut_seeds(c, k), report=score(by_seq),
             seconds=float(sum(r.seconds for r in by_seq.values())),
             pairs=int(sum(r.pairs for r in by_seq.values())), reused_main_run=c is cfg))
     metric = evaluation.kitti_label(lengths, step)
@@ -473,8 +473,8 @@ def _table_ablation(res: KittiExperimentResult) -> tuple[str, str]:
         "# LUT-size ablation (the paper's LUT-length study)",
         "",
         f"egoga with LUT K = 2^alpha (leave-one-sequence-out), {pop_txt}; {res.prior_seeds} of the population "
-        "are constant-velocity seeds, the rest cycle through the LUT (largest clusters first), so a search is "
-        "seeded by \"LUT seeds/search\" entries.",
+        "are constant-velocity seeds and one a zero-motion seed, the rest cycle through the LUT (largest clusters "
+        "first), so a search is seeded by \"LUT seeds/search\" entries.",
         f"Metric: {res.metric}, pooled over all sequences. pairs/s over all sequences, estimator time only.",
         "",
         "| " + " | ".join(head) + " |",
@@ -580,6 +580,16 @@ def _write(out: Path, res: KittiExperimentResult, cfg: dict) -> list[str]:
         res.summary["files"] = names
         formats.atomic_write_text(tmp / "summary.json", json.dumps(res.summary, indent=2) + "\n")
     return names
+
+
+def _lut_seeds(cfg: dict, lut_size: int) -> int:
+    """LUT entries that seed one search under ``cfg`` (the core's own count)."""
+    from egoga import _core
+    from egoga import config as config_mod
+
+    g = _core.GaConfig()
+    config_mod._set_fields(g, cfg["ga"], "ga")
+    return int(_core.lut_seed_count(g, int(lut_size)))
 
 
 def _short_metric(res: KittiExperimentResult) -> str:
