@@ -5,6 +5,8 @@
 #include <nanobind/stl/string.h>
 #include <nanobind/stl/vector.h>
 
+#include <optional>
+
 #include <cstring>
 #include <stdexcept>
 #include <string>
@@ -53,6 +55,14 @@ std::vector<egoga::Motion> motions_from(const MotionArray& a) {
   const float* p = a.data();
   for (size_t i = 0; i < out.size(); ++i) out[i] = motion_of(p + w * i, w);
   return out;
+}
+
+/// None, or a (dtheta, dpitch, droll) sequence [rad]: a RotationPrior.
+std::optional<egoga::RotationPrior> rotation_from(nb::handle h) {
+  if (h.is_none()) return std::nullopt;
+  const std::vector<float> v = nb::cast<std::vector<float>>(h);
+  if (v.size() != 3) throw egoga::ConfigError("a rotation prior is (dtheta, dpitch, droll) or None");
+  return egoga::RotationPrior{v[0], v[1], v[2]};
 }
 
 /// (N, 7) array of motions with their plane genes.
@@ -127,6 +137,7 @@ NB_MODULE(_core, m) {
   m.attr("FLAG_NO_OVERLAP") = static_cast<int>(egoga::kFlagNoOverlap);
   m.attr("FLAG_FALLBACK") = static_cast<int>(egoga::kFlagFallback);
   m.attr("FLAG_LOW_CONFIDENCE") = static_cast<int>(egoga::kFlagLowConfidence);
+  m.attr("FLAG_ROTATION_PRIOR") = static_cast<int>(egoga::kFlagRotationPrior);
   m.attr("INVALID_COST") = egoga::kInvalidCost;
   m.attr("COST_SCALE") = egoga::kCostScale;
 
@@ -234,22 +245,29 @@ NB_MODULE(_core, m) {
           "config"_a, "lut"_a)
       .def(
           "register_frame",
-          [](egoga::Odometry& o, const U8Image& img, double timestamp) {
+          [](egoga::Odometry& o, const U8Image& img, double timestamp, nb::handle rotation) {
             const egoga::ImageView v = view_of(img);
+            const std::optional<egoga::RotationPrior> rot = rotation_from(rotation);
             nb::gil_scoped_release release;
-            return o.register_frame(v, timestamp);
+            return o.register_frame(v, timestamp, rot);
           },
-          "image"_a, "timestamp"_a, "Estimate the motion from the previous frame to this one.")
+          "image"_a, "timestamp"_a, "rotation"_a = nb::none(),
+          "Estimate the motion from the previous frame to this one. rotation: None, or the measured "
+          "(dtheta, dpitch, droll) from the previous frame [rad], which the search then keeps.")
       .def(
           "register_frames",
-          [](egoga::Odometry& o, const std::vector<U8Image>& images, const std::vector<double>& timestamps) {
+          [](egoga::Odometry& o, const std::vector<U8Image>& images, const std::vector<double>& timestamps,
+             nb::handle rotations) {
             std::vector<egoga::ImageView> views;
             views.reserve(images.size());
             for (const U8Image& img : images) views.push_back(view_of(img));
+            std::vector<std::optional<egoga::RotationPrior>> rots;
+            if (!rotations.is_none())
+              for (nb::handle h : rotations) rots.push_back(rotation_from(h));
             nb::gil_scoped_release release;
-            return o.register_frames(views, timestamps);
+            return o.register_frames(views, timestamps, rots);
           },
-          "images"_a, "timestamps"_a,
+          "images"_a, "timestamps"_a, "rotations"_a = nb::none(),
           "register_frame for consecutive frames; the CUDA backend overlaps the next frame's upload with the search.")
       .def("reset", &egoga::Odometry::reset)
       .def_prop_ro("device", &egoga::Odometry::device)
@@ -278,8 +296,8 @@ NB_MODULE(_core, m) {
           "ref_slot"_a, "cur_slot"_a, "candidates"_a, "Eq. 10 cost of explicit candidates between two BEV slots.")
       .def(
           "search",
-          [](egoga::Odometry& o, int ref_slot, int cur_slot, nb::handle prior, std::uint32_t frame) {
-            const egoga::SearchResult r = o.backend().search(ref_slot, cur_slot, motion_from(prior), frame);
+          [](egoga::Odometry& o, int ref_slot, int cur_slot, nb::handle prior, std::uint32_t frame, bool lock_rotation) {
+            const egoga::SearchResult r = o.backend().search(ref_slot, cur_slot, motion_from(prior), frame, lock_rotation);
             nb::dict d;
             d["motion"] = motion_tuple(r.motion);
             d["genes"] = genes_tuple(r.motion);
@@ -289,7 +307,8 @@ NB_MODULE(_core, m) {
             d["evaluations"] = r.evaluations;
             return d;
           },
-          "ref_slot"_a, "cur_slot"_a, "prior"_a, "frame"_a, "One GA search between two BEV slots (diagnostics).")
+          "ref_slot"_a, "cur_slot"_a, "prior"_a, "frame"_a, "lock_rotation"_a = false,
+          "One GA search between two BEV slots (diagnostics); lock_rotation keeps the prior's dtheta, dpitch, droll.")
       .def(
           "bev",
           [](egoga::Odometry& o, int slot) {

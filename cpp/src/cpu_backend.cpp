@@ -24,7 +24,7 @@ StepResult Backend::process(const StepRequest& q) {
   if (q.ref_slot >= 0) {
     r.textureless = textureless_pair(r.stats.stddev, q.ref_std, q.min_texture_std);
     if (!r.textureless) {
-      r.search = search(q.ref_slot, q.slot, q.prior, q.frame);
+      r.search = search(q.ref_slot, q.slot, q.prior, q.frame, q.lock_rotation);
       r.searched = true;
     }
   }
@@ -105,28 +105,31 @@ class CpuBackend final : public Backend {
     return slot_stats_[slot];
   }
 
-  SearchResult search(int ref_slot, int cur_slot, const Motion& prior, std::uint32_t frame) override {
+  SearchResult search(int ref_slot, int cur_slot, const Motion& prior, std::uint32_t frame,
+                      bool lock_rotation) override {
     check_slot(ref_slot);
     check_slot(cur_slot);
-    const int P = params_.population;
+    GaParams params = params_;
+    params.lock_rotation = lock_rotation;
+    const int P = params.population;
     const int half = P / 2;
     std::vector<Motion> pop(P);
     std::vector<double> cost(P, kInvalidCost);
     std::vector<std::uint32_t> count(P, 0);
     // Eq. 7: seed population from the LUT and the constant-velocity prior.
     for (int i = 0; i < P; ++i)
-      pop[i] = seed_candidate(i, params_, lut_.data(), static_cast<int>(lut_.size()), prior, frame);
+      pop[i] = seed_candidate(i, params, lut_.data(), static_cast<int>(lut_.size()), prior, frame);
     evaluate_range(ref_slot, cur_slot, pop, &cost, &count, 0, P);
     sort_population(&pop, &cost, &count);
     GaProgress prog;
-    bool stop = ga_update(&prog, cost[0], params_);
+    bool stop = ga_update(&prog, cost[0], params);
     while (!stop) {
       prog.generation += 1;
       // Eq. 11-13: the best half survives; the other half is refilled by mutation and crossover.
-      for (int s = half; s < P; ++s) pop[s] = make_child(s, prog.generation, params_, pop.data(), half, frame);
+      for (int s = half; s < P; ++s) pop[s] = make_child(s, prog.generation, params, pop.data(), half, frame);
       evaluate_range(ref_slot, cur_slot, pop, &cost, &count, half, P);
       sort_population(&pop, &cost, &count);
-      stop = ga_update(&prog, cost[0], params_);  // eq. 14
+      stop = ga_update(&prog, cost[0], params);  // eq. 14
     }
     SearchResult r;
     r.motion = pop[0];

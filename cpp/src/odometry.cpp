@@ -113,32 +113,54 @@ void Odometry::reset() {
   last_std_ = 0.0;
 }
 
-FrameResult Odometry::register_frame(const ImageView& image, double timestamp) {
+namespace {
+
+void check_rotation(const std::optional<RotationPrior>& r, const std::string& where) {
+  if (!r) return;
+  const float lim = 0.5f;  // rad per frame: 29 deg, far beyond any vehicle between two frames
+  for (float v : {r->dtheta, r->dpitch, r->droll})
+    if (!std::isfinite(v) || std::fabs(v) > lim)
+      throw ConfigError(where + "rotation prior must be finite and below 0.5 rad per frame, got (" +
+                        std::to_string(r->dtheta) + ", " + std::to_string(r->dpitch) + ", " +
+                        std::to_string(r->droll) + ")");
+}
+
+}  // namespace
+
+FrameResult Odometry::register_frame(const ImageView& image, double timestamp,
+                                     const std::optional<RotationPrior>& rotation) {
   check_frame(image, map_);
+  check_rotation(rotation, "");
   next_uploaded_ = false;
-  return step(image, timestamp, nullptr);
+  return step(image, timestamp, nullptr, rotation);
 }
 
 std::vector<FrameResult> Odometry::register_frames(const std::vector<ImageView>& images,
-                                                   const std::vector<double>& timestamps) {
+                                                   const std::vector<double>& timestamps,
+                                                   const std::vector<std::optional<RotationPrior>>& rotations) {
   if (images.size() != timestamps.size()) throw FrameError("register_frames: one timestamp per frame");
+  if (!rotations.empty() && rotations.size() != images.size())
+    throw ConfigError("register_frames: rotations must be empty or hold one entry per frame");
   for (std::size_t i = 0; i < images.size(); ++i) {
     try {
       check_frame(images[i], map_);
     } catch (const FrameError& e) {
       throw FrameError("frame " + std::to_string(i) + " of the batch: " + e.what());
     }
+    if (!rotations.empty()) check_rotation(rotations[i], "frame " + std::to_string(i) + " of the batch: ");
   }
   std::vector<FrameResult> out;
   out.reserve(images.size());
   next_uploaded_ = false;
   for (std::size_t i = 0; i < images.size(); ++i)
-    out.push_back(step(images[i], timestamps[i], i + 1 < images.size() ? &images[i + 1] : nullptr));
+    out.push_back(step(images[i], timestamps[i], i + 1 < images.size() ? &images[i + 1] : nullptr,
+                       rotations.empty() ? std::nullopt : rotations[i]));
   next_uploaded_ = false;
   return out;
 }
 
-FrameResult Odometry::step(const ImageView& image, double timestamp, const ImageView* next) {
+FrameResult Odometry::step(const ImageView& image, double timestamp, const ImageView* next,
+                           const std::optional<RotationPrior>& rotation) {
   FrameResult r;
   r.index = frames_;
   r.timestamp = timestamp;
@@ -155,7 +177,14 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
       prior.dtheta = static_cast<float>(prior.dtheta * k);
     }
   }
+  const bool locked = rotation.has_value() && frames_ > 0;
+  if (locked) {  // measured outside the search: the seeds, the search and any fallback keep it
+    prior.dtheta = rotation->dtheta;
+    prior.dpitch = rotation->dpitch;
+    prior.droll = rotation->droll;
+  }
   StepRequest q;
+  q.lock_rotation = locked;
   q.image = image;
   q.slot = slot;
   q.uploaded = next_uploaded_ && frames_ > 0;
@@ -175,6 +204,7 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
     r.pose = pose_;
   } else {
     const SearchResult& s = step.search;
+    if (locked) r.flags |= kFlagRotationPrior;
     r.generations = s.generations;
     r.evaluations = s.evaluations;
     if (step.textureless) {

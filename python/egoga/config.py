@@ -10,6 +10,9 @@ Sections:
     ga:       the genetic search (egoga._core.GaConfig fields)
     odometry: min_texture_std [grey levels], min_confidence (below it a pair falls back, flagged low_confidence)
     lut:      alpha (K = 2^alpha, null = log2(ga.population)), seed, path (a LUT file, null = build)
+    rotation: source ("image": measured from tracked corners and kept by the search, see
+              egoga.rotation; "none": searched by the GA; null = "image" for a projecting camera,
+              "none" for a camera looking down at a floor), features, min_inliers, ransac_px
     disturb:  seeded frame disturbances for robustness runs, all off by default (see egoga.disturb)
     device:   "auto" | "cpu" | "cuda"
 """
@@ -28,6 +31,7 @@ from egoga.datasets.base import CameraSpec
 from egoga.errors import ConfigError
 
 DEVICES = ("auto", "cpu", "cuda")
+ROTATION_SOURCES = (None, "image", "none")
 BEV_MODES = {"project": _core.BevMode.project, "image": _core.BevMode.image}
 
 
@@ -62,6 +66,7 @@ def default_config() -> dict[str, Any]:
         "ga": ga,
         "odometry": {"min_texture_std": core.min_texture_std, "min_confidence": _short(core.min_confidence)},
         "lut": {"alpha": None, "seed": 0, "path": None},
+        "rotation": {"source": None, "features": 1000, "min_inliers": 30, "ransac_px": 0.5},
         "disturb": dict(disturb_mod.DEFAULTS),
         "device": "auto",
     }
@@ -158,8 +163,27 @@ def validate(cfg: dict[str, Any]) -> None:
     v = cfg["odometry"]["min_confidence"]
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 <= v < 1.0):
         raise ConfigError(f"odometry.min_confidence must be a number in [0, 1), got {v!r}")
+    rot = cfg["rotation"]
+    if rot["source"] not in ROTATION_SOURCES:
+        raise ConfigError(f"rotation.source must be 'image', 'none' or null, got {rot['source']!r}")
+    for key in ("features", "min_inliers"):
+        v = rot[key]
+        if isinstance(v, bool) or not isinstance(v, int) or not 8 <= v <= 100000:
+            raise ConfigError(f"rotation.{key} must be an integer in [8, 100000], got {v!r}")
+    v = rot["ransac_px"]
+    if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+        raise ConfigError(f"rotation.ransac_px must be a positive number [pixels], got {v!r}")
     if "disturb" in cfg:
         disturb_mod.check_spec(cfg["disturb"])
+
+
+def rotation_source(cfg: dict[str, Any], spec: CameraSpec) -> str:
+    """"image" or "none" for this camera: the config's choice, else by the BEV mode (a camera looking
+    down at a floor sees one plane head-on, where the essential matrix is degenerate)."""
+    src = cfg["rotation"]["source"]
+    if src is not None:
+        return src
+    return "none" if resolve_camera(cfg, spec).bev_mode == "image" else "image"
 
 
 def lut_size(cfg: dict[str, Any]) -> int:

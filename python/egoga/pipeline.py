@@ -32,6 +32,7 @@ FLAG_NAMES = {
     _core.FLAG_NO_OVERLAP: "no_overlap",
     _core.FLAG_FALLBACK: "fallback",
     _core.FLAG_LOW_CONFIDENCE: "low_confidence",
+    _core.FLAG_ROTATION_PRIOR: "rotation_prior",
 }
 
 
@@ -48,7 +49,7 @@ class RunResult:
     device: str
     device_note: str
     frames: int
-    seconds: float  # estimator time (register_frame calls), decode excluded
+    seconds: float  # estimator time (register_frame calls), decode and the rotation front end excluded
     wall_seconds: float  # whole loop, decode included
     poses: np.ndarray  # (N, 3) estimated x, y, yaw in the first vehicle frame
     motions: np.ndarray  # (N-1, 3) estimated per-pair motions
@@ -57,6 +58,7 @@ class RunResult:
     per_frame: list[dict[str, Any]]
     summary: dict[str, Any]
     config: dict[str, Any]
+    rotation_seconds: float = 0.0  # the image rotation front end (egoga.rotation), in the decode thread
     gt_poses: np.ndarray | None = None
     out_dir: Path | None = None
     files: list[str] = field(default_factory=list)
@@ -120,6 +122,16 @@ class OdometryPipeline:
             warnings.warn(f"device='auto' runs on the CPU: {odo.device_note}", RuntimeWarning, stacklevel=2)
         return odo
 
+    def make_rotation(self):
+        """The image rotation front end (egoga.rotation.ImageRotation), or None when the GA searches it."""
+        if config_mod.rotation_source(self.config, self.dataset.camera) != "image":
+            return None
+        from egoga.rotation import ImageRotation
+
+        r = self.config["rotation"]
+        return ImageRotation.for_camera(self.camera, self.T_vehicle_camera, features=r["features"],
+                                        min_inliers=r["min_inliers"], ransac_px=r["ransac_px"])
+
     # -- run ---------------------------------------------------------------------------------
     def run(self) -> RunResult:
         """Process every frame, evaluate, and write the outputs (all of them or none)."""
@@ -134,29 +146,46 @@ class OdometryPipeline:
         t_wall = time.perf_counter()
         cam = self.dataset.camera
         chunk = self.chunk
+        rotation = self.make_rotation()
+        rot_seconds = [0.0]
+        last_image = [None]
 
         def decode(a: int, b: int):
-            return [self.dataset[i] for i in range(a, b)]  # decode errors name the file
+            frames = [self.dataset[i] for i in range(a, b)]  # decode errors name the file
+            for f in frames:
+                if f.image.shape != (cam.height_px, cam.width) or f.image.dtype != np.uint8:
+                    raise FrameError(f.path, f"frame is {f.image.shape[1]}x{f.image.shape[0]} "
+                                     f"{f.image.dtype}, the camera expects {cam.width}x{cam.height_px} uint8")
+            # The rotation of each pair from the image, here so that it overlaps the previous search.
+            rots = []
+            t0 = time.perf_counter()
+            for f in frames:
+                est = None
+                if rotation is not None and last_image[0] is not None:
+                    est = rotation.estimate(last_image[0], f.image)
+                rots.append(est)
+                last_image[0] = f.image
+            rot_seconds[0] += time.perf_counter() - t0
+            return frames, rots
 
         with ThreadPoolExecutor(max_workers=1) as pool, _progress(self.progress, n, self.dataset.sequence) as bar:
             future = pool.submit(decode, 0, min(chunk, n))
             for first in range(0, n, chunk):
-                frames = future.result()
+                frames, rots = future.result()
                 last = first + len(frames)
                 if last < n:
                     future = pool.submit(decode, last, min(last + chunk, n))  # decode ahead
-                for f in frames:
-                    if f.image.shape != (cam.height_px, cam.width) or f.image.dtype != np.uint8:
-                        raise FrameError(f.path, f"frame is {f.image.shape[1]}x{f.image.shape[0]} "
-                                         f"{f.image.dtype}, the camera expects {cam.width}x{cam.height_px} uint8")
                 t0 = time.perf_counter()
                 # One call per chunk: the backend overlaps each frame's upload with the previous search.
-                results = odo.register_frames([f.image for f in frames], [f.timestamp for f in frames])
+                results = odo.register_frames([f.image for f in frames], [f.timestamp for f in frames],
+                                              [None if e is None else e.as_prior() for e in rots])
                 est_seconds += time.perf_counter() - t0
-                for f, r in zip(frames, results):
+                for f, r, e in zip(frames, results, rots):
                     poses[r.index] = r.pose
                     times[r.index] = f.timestamp
-                    per_frame.append(_frame_record(r))
+                    rec = _frame_record(r)
+                    rec["rotation"] = "" if e is None else e.model
+                    per_frame.append(rec)
                 bar(last - 1)
         wall = time.perf_counter() - t_wall
         motions = poses_to_motions(per_frame)
@@ -167,7 +196,7 @@ class OdometryPipeline:
                                               [f["droll"] for f in per_frame[1:]], self.T_vehicle_camera)
         result = RunResult(
             sequence=self.dataset.sequence, device=odo.device, device_note=odo.device_note, frames=n,
-            seconds=est_seconds, wall_seconds=wall, poses=poses, motions=motions, timestamps=times,
+            seconds=est_seconds, wall_seconds=wall, rotation_seconds=rot_seconds[0], poses=poses, motions=motions, timestamps=times,
             T_cam0_cam=T_cam0_cam, per_frame=per_frame, summary={}, config=self.resolved_config(),
         )
         result.gt_poses = self.gt_vehicle_poses()
@@ -203,7 +232,7 @@ class OdometryPipeline:
 
         pairs = max(r.frames - 1, 0)
         flagged = {name: sum(1 for f in r.per_frame[1:] if name in f["flags"]) for name in
-                   ("textureless", "no_overlap", "low_confidence", "fallback")}
+                   ("textureless", "no_overlap", "low_confidence", "fallback", "rotation_prior")}
         s: dict[str, Any] = {
             "egoga_version": __version__,
             "dataset": self.dataset.name,
@@ -213,6 +242,8 @@ class OdometryPipeline:
             "seconds": r.seconds,
             "wall_seconds": r.wall_seconds,
             "pairs_per_s": pairs / r.seconds if r.seconds > 0 else None,
+            "rotation_source": config_mod.rotation_source(self.config, self.dataset.camera),
+            "rotation_seconds": r.rotation_seconds,
             "device": r.device,
             "device_note": r.device_note or None,
             "lut_size": 0 if self.lut is None else int(len(self.lut.motions)),
@@ -275,7 +306,7 @@ def _frame_record(r) -> dict[str, Any]:
 
 
 FRAME_COLUMNS = ("frame", "timestamp", "dx", "dy", "dtheta", "x", "y", "yaw", "cost", "overlap", "generations",
-                 "evaluations", "texture_std", "confidence", "pitch", "roll", "dpitch", "droll", "flags",
+                 "evaluations", "texture_std", "confidence", "pitch", "roll", "dpitch", "droll", "rotation", "flags",
                  "gt_dx", "gt_dy", "gt_dtheta")
 
 

@@ -3,6 +3,7 @@
 
 #include <cstdint>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -79,14 +80,20 @@ class Odometry {
 
   /// Estimate the motion from the previous frame to `image`, compose it into the trajectory and
   /// return it. The first frame gets the identity pose. Throws FrameError on a wrong-sized frame.
-  FrameResult register_frame(const ImageView& image, double timestamp);
+  /// `rotation` (optional): the rotation from the previous frame measured outside the search
+  /// (image features, a gyro); the search then keeps it and finds the translation and the attitude
+  /// (flag kFlagRotationPrior), and a fallback motion keeps it too. Ignored on the first frame.
+  FrameResult register_frame(const ImageView& image, double timestamp,
+                             const std::optional<RotationPrior>& rotation = std::nullopt);
 
   /// register_frame for a batch of consecutive frames, with the same results; a backend may
   /// overlap work on frame k+1 with the search of frame k (the CUDA backend uploads and resamples
   /// the next frame while the current search runs). Throws FrameError (naming the frame's index in
   /// the batch) before any frame is registered if one has the wrong size.
+  /// `rotations`: empty, or one optional RotationPrior per frame (as register_frame's).
   std::vector<FrameResult> register_frames(const std::vector<ImageView>& images,
-                                           const std::vector<double>& timestamps);
+                                           const std::vector<double>& timestamps,
+                                           const std::vector<std::optional<RotationPrior>>& rotations = {});
 
   /// Forget every frame: the next call starts a new trajectory.
   void reset();
@@ -104,7 +111,8 @@ class Odometry {
   int frames() const { return frames_; }
 
  private:
-  FrameResult step(const ImageView& image, double timestamp, const ImageView* next);
+  FrameResult step(const ImageView& image, double timestamp, const ImageView* next,
+                   const std::optional<RotationPrior>& rotation);
 
   OdometryConfig config_;
   BevMap map_;

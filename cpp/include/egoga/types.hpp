@@ -26,6 +26,16 @@ struct Motion {
   float droll = 0.0f;   ///< frame k+1's roll minus frame k's [rad]
 };
 
+/// The rotation from frame k to frame k+1 measured outside the search (image features, a gyro):
+/// the yaw change and the camera's pitch and roll changes, in the conventions of Motion. Given to
+/// Odometry::register_frame, it fixes those three genes for the pair's search, which then finds
+/// the translation and the camera's absolute attitude only.
+struct RotationPrior {
+  float dtheta = 0.0f;  ///< yaw change, counter-clockwise positive [rad] (Motion::dtheta)
+  float dpitch = 0.0f;  ///< camera pitch change, down positive [rad] (Motion::dpitch)
+  float droll = 0.0f;   ///< camera roll change, left side up [rad] (Motion::droll)
+};
+
 /// A planar pose (x, y, yaw) of the vehicle in the frame of the first vehicle pose; double
 /// precision so that long trajectories do not accumulate float rounding.
 struct Pose2 {
@@ -53,6 +63,7 @@ enum FrameFlags : std::uint32_t {
   kFlagNoOverlap = 1u << 2,    ///< no candidate reached the minimum overlap
   kFlagFallback = 1u << 3,     ///< the motion is the constant-velocity prediction, not a search
   kFlagLowConfidence = 1u << 4,  ///< the best cost is close to that of unrelated frames (see FrameResult::confidence)
+  kFlagRotationPrior = 1u << 5,  ///< dtheta, dpitch and droll are the caller's RotationPrior, not searched
 };
 
 }  // namespace egoga

@@ -1,0 +1,165 @@
+"""Rotation between consecutive frames from the image itself (the camera's yaw, pitch and roll changes).
+
+Why: the BEV search pins the translation, but its yaw is the weak part of it. On the KITTI subsets
+the BEV's yaw error is 0.07 deg per pair and up to 7 % of the turn rate in slow turns (things that
+are not road, kerbs and walls, lean the cost's minimum), and its roll changes are too poor for the
+3-D output, while the devkit's r_err integrates exactly these. A relative rotation needs no road
+plane: tracked corners anywhere in the image (buildings, trees, the far field) give it through the
+epipolar geometry. So the pipeline measures the rotation here and hands it to the core as a
+``RotationPrior`` (``Odometry.register_frame(..., rotation=...)``); the GA then searches the
+translation and the camera's absolute attitude only. Measured on the shared KITTI subsets (00, 01,
+06, 07; docs/PERFORMANCE.md): 0.010-0.026 deg mean yaw error per pair, and 0.015-0.025 deg in pitch
+and roll.
+
+Method, per pair (OpenCV):
+
+1. Shi-Tomasi corners in frame k, tracked into frame k+1 by pyramidal Lucas-Kanade and back; a track
+   is kept when it returns within ``fb_px`` of where it started.
+2. A camera that only rotated (a stopped car) maps the image by the infinite homography
+   ``K R K^-1``: a RANSAC homography whose ``K^-1 H K`` is a rotation (within ``pure_tol``) for at
+   least ``pure_inliers`` of the tracks gives R directly.
+3. Otherwise the essential matrix (Nister's five-point solver in OpenCV's USAC loop), decomposed
+   into its two rotations; the one closer to the identity is the camera's (the other is the first
+   turned half a revolution about the baseline, no vehicle does that between two frames). No
+   cheirality test is needed, so slow pairs whose triangulation fails still get their rotation.
+4. The camera rotation goes to the vehicle frame through the mounting,
+   ``R_v = R_vc R_ck_ck1 R_vc^T``, and is split as R_v = Rz(dtheta) Ry(dpitch) Rx(droll), the
+   conventions of the core's Motion (pitch down positive, roll left side up).
+
+No estimate (None, and the GA searches the rotation as before) when too few tracks or inliers
+survive, or the rotation is implausible (over ``max_angle`` between two frames).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from egoga.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class RotationEstimate:
+    """One pair's rotation in the vehicle frame [rad] and how it was found."""
+
+    dtheta: float  # yaw change, counter-clockwise positive
+    dpitch: float  # camera pitch change, down positive
+    droll: float  # camera roll change, left side up
+    inliers: int  # tracks that agree with the model
+    model: str  # "essential" or "rotation" (a pure rotation: the camera did not move)
+
+    def as_prior(self) -> tuple[float, float, float]:
+        """(dtheta, dpitch, droll): what ``Odometry.register_frame(rotation=...)`` takes."""
+        return (self.dtheta, self.dpitch, self.droll)
+
+
+def vehicle_rotation_angles(R_v: np.ndarray) -> tuple[float, float, float]:
+    """(yaw, pitch, roll) of a vehicle-frame rotation R_v = Rz(yaw) Ry(pitch) Rx(roll)."""
+    R_v = np.asarray(R_v, dtype=float)
+    yaw = float(np.arctan2(R_v[1, 0], R_v[0, 0]))
+    pitch = float(np.arcsin(np.clip(-R_v[2, 0], -1.0, 1.0)))
+    roll = float(np.arctan2(R_v[2, 1], R_v[2, 2]))
+    return yaw, pitch, roll
+
+
+def _angle(R: np.ndarray) -> float:
+    return float(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
+
+
+def _nearest_rotation(M: np.ndarray) -> np.ndarray:
+    U, _, Vt = np.linalg.svd(M)
+    R = U @ Vt
+    return R if np.linalg.det(R) > 0 else -R
+
+
+class ImageRotation:
+    """Per-pair rotation from tracked corners (see the module docstring).
+
+    Args:
+        K: 3x3 intrinsics of the (rectified) image.
+        R_vehicle_camera: 3x3 mounting rotation (camera axes in the vehicle frame).
+        features: corners detected per frame.
+        min_inliers: fewer inliers (or tracks) than this give no estimate.
+        ransac_px: RANSAC threshold of the essential matrix (pixels).
+        fb_px: forward-backward tracking tolerance (pixels).
+        pure_tol, pure_inliers: the pure-rotation test of step 2.
+        max_angle: rotations larger than this between two frames are rejected [rad].
+    """
+
+    def __init__(self, K, R_vehicle_camera, features: int = 1000, min_inliers: int = 30, ransac_px: float = 0.5,
+                 fb_px: float = 0.5, pure_tol: float = 0.003, pure_inliers: float = 0.7, max_angle: float = 0.3):
+        self.K = np.asarray(K, dtype=float).reshape(3, 3)
+        self.K_inv = np.linalg.inv(self.K)
+        self.R_vc = np.asarray(R_vehicle_camera, dtype=float).reshape(3, 3)
+        if int(features) < 8 or int(min_inliers) < 8:
+            raise ConfigError("rotation.features and rotation.min_inliers must be at least 8")
+        for name, v in (("ransac_px", ransac_px), ("fb_px", fb_px), ("pure_tol", pure_tol), ("max_angle", max_angle)):
+            if not (np.isfinite(v) and v > 0):
+                raise ConfigError(f"rotation.{name} must be positive, got {v}")
+        if not (0.0 < pure_inliers <= 1.0):
+            raise ConfigError(f"rotation.pure_inliers must be in (0, 1], got {pure_inliers}")
+        self.features = int(features)
+        self.min_inliers = int(min_inliers)
+        self.ransac_px = float(ransac_px)
+        self.fb_px = float(fb_px)
+        self.pure_tol = float(pure_tol)
+        self.pure_inliers = float(pure_inliers)
+        self.max_angle = float(max_angle)
+
+    @classmethod
+    def for_camera(cls, camera, T_vehicle_camera, **options) -> "ImageRotation":
+        """From a resolved CameraSpec and its 4x4 mounting (egoga.config.resolve_camera / T_vehicle_camera)."""
+        K = np.array([[camera.fx, 0.0, camera.cx], [0.0, camera.fy, camera.cy], [0.0, 0.0, 1.0]])
+        return cls(K, np.asarray(T_vehicle_camera)[:3, :3], **options)
+
+    def tracks(self, prev: np.ndarray, cur: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Corners of `prev` and where they are in `cur`, forward-backward checked: (N, 2) each."""
+        p0 = cv2.goodFeaturesToTrack(prev, self.features, 0.01, 10, blockSize=7)
+        if p0 is None or len(p0) < self.min_inliers:
+            return np.zeros((0, 2)), np.zeros((0, 2))
+        lk = dict(winSize=(21, 21), maxLevel=3)
+        p1, st, _ = cv2.calcOpticalFlowPyrLK(prev, cur, p0, None, **lk)
+        pb, st2, _ = cv2.calcOpticalFlowPyrLK(cur, prev, p1, None, **lk)
+        ok = (st[:, 0] == 1) & (st2[:, 0] == 1) & (np.linalg.norm(pb - p0, axis=2)[:, 0] < self.fb_px)
+        return p0[ok, 0].astype(np.float64), p1[ok, 0].astype(np.float64)
+
+    def camera_rotation(self, q0: np.ndarray, q1: np.ndarray) -> tuple[np.ndarray, int, str] | None:
+        """R (x_k+1 = R x_k + t, camera axes), its inlier count and model, or None."""
+        if len(q0) < self.min_inliers:
+            return None
+        try:
+            H, hmask = cv2.findHomography(q0, q1, cv2.RANSAC, 1.0)
+            if H is not None and hmask is not None and hmask.mean() >= self.pure_inliers:
+                M = self.K_inv @ H @ self.K
+                d = np.linalg.det(M)
+                if d > 0:
+                    M = M / np.cbrt(d)
+                    R = _nearest_rotation(M)
+                    if np.abs(M - R).max() < self.pure_tol:
+                        return R, int(hmask.sum()), "rotation"
+            E, mask = cv2.findEssentialMat(q0, q1, self.K, cv2.USAC_DEFAULT, 0.999, self.ransac_px)
+        except cv2.error:  # a degenerate sample (all tracks on a line, ...)
+            return None
+        if E is None or E.shape[0] < 3 or mask is None:
+            return None
+        n = int(mask.sum())
+        if n < self.min_inliers:
+            return None
+        R1, R2, _ = cv2.decomposeEssentialMat(E[:3])
+        R = R1 if _angle(R1) <= _angle(R2) else R2
+        return R, n, "essential"
+
+    def estimate(self, prev: np.ndarray, cur: np.ndarray) -> RotationEstimate | None:
+        """The rotation from frame `prev` to frame `cur` (8-bit images), or None."""
+        q0, q1 = self.tracks(prev, cur)
+        found = self.camera_rotation(q0, q1)
+        if found is None:
+            return None
+        R, n, model = found
+        if not np.all(np.isfinite(R)) or _angle(R) > self.max_angle:
+            return None
+        R_v = self.R_vc @ R.T @ self.R_vc.T  # camera k+1 in camera k, in vehicle axes
+        yaw, pitch, roll = vehicle_rotation_angles(R_v)
+        return RotationEstimate(yaw, pitch, roll, n, model)
