@@ -296,8 +296,8 @@ NB_MODULE(_core, m) {
           "ref_slot"_a, "cur_slot"_a, "candidates"_a, "Eq. 10 cost of explicit candidates between two BEV slots.")
       .def(
           "search",
-          [](egoga::Odometry& o, int ref_slot, int cur_slot, nb::handle prior, std::uint32_t frame, bool lock_rotation) {
-            const egoga::SearchResult r = o.backend().search(ref_slot, cur_slot, motion_from(prior), frame, lock_rotation);
+          [](egoga::Odometry& o, int ref_slot, int cur_slot, nb::handle prior, std::uint32_t frame, std::uint32_t locked) {
+            const egoga::SearchResult r = o.backend().search(ref_slot, cur_slot, motion_from(prior), frame, locked);
             nb::dict d;
             d["motion"] = motion_tuple(r.motion);
             d["genes"] = genes_tuple(r.motion);
@@ -307,8 +307,8 @@ NB_MODULE(_core, m) {
             d["evaluations"] = r.evaluations;
             return d;
           },
-          "ref_slot"_a, "cur_slot"_a, "prior"_a, "frame"_a, "lock_rotation"_a = false,
-          "One GA search between two BEV slots (diagnostics); lock_rotation keeps the prior's dtheta, dpitch, droll.")
+          "ref_slot"_a, "cur_slot"_a, "prior"_a, "frame"_a, "locked"_a = 0,
+          "One GA search between two BEV slots (diagnostics); locked: mask of genes kept from the prior (1 dtheta, 2 dpitch, 4 droll).")
       .def(
           "bev",
           [](egoga::Odometry& o, int slot) {

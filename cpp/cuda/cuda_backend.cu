@@ -511,10 +511,10 @@ class CudaBackend final : public Backend {
   }
 
   SearchResult search(int ref_slot, int cur_slot, const Motion& prior, std::uint32_t frame,
-                      bool lock_rotation) override {
+                      std::uint32_t locked) override {
     check_slot(ref_slot);
     check_slot(cur_slot);
-    enqueue_search(ref_slot, cur_slot, 0.0, prior, lock_rotation, frame, -1.0, true);
+    enqueue_search(ref_slot, cur_slot, 0.0, prior, locked, frame, -1.0, true);
     EGOGA_CK(cudaMemcpyAsync(h_result_.ptr, result_.ptr, sizeof(DeviceResult), cudaMemcpyDeviceToHost, stream_));
     EGOGA_CK(cudaStreamSynchronize(stream_));
     return to_search_result(*h_result_.ptr);
@@ -533,7 +533,7 @@ class CudaBackend final : public Backend {
     const bool has_ref = q.ref_slot >= 0;
     if (has_ref) {
       check_slot(q.ref_slot);
-      enqueue_search(q.ref_slot, q.slot, q.ref_std, q.prior, q.lock_rotation, q.frame, q.min_texture_std, true);
+      enqueue_search(q.ref_slot, q.slot, q.ref_std, q.prior, q.locked, q.frame, q.min_texture_std, true);
       EGOGA_CK(cudaMemcpyAsync(h_result_.ptr, result_.ptr, sizeof(DeviceResult), cudaMemcpyDeviceToHost, stream_));
     }
     EGOGA_CK(cudaMemcpyAsync(h_stats_.ptr, stats_.ptr + q.slot, sizeof(StatsAccum), cudaMemcpyDeviceToHost, stream_));
@@ -627,12 +627,12 @@ class CudaBackend final : public Backend {
     EGOGA_CK(cudaGetLastError());
   }
 
-  void enqueue_search(int ref_slot, int cur_slot, double ref_std, const Motion& prior, bool lock_rotation,
+  void enqueue_search(int ref_slot, int cur_slot, double ref_std, const Motion& prior, std::uint32_t locked,
                       std::uint32_t frame, double min_texture_std, bool has_ref) {
     DeviceMap m = dm_;
     SearchArgs a;
     a.p = params_;
-    a.p.lock_rotation = lock_rotation;
+    a.p.locked = locked;
     a.lut = lut_.ptr;
     a.lut_size = lut_size_;
     a.prior = prior;

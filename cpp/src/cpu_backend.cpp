@@ -24,7 +24,7 @@ StepResult Backend::process(const StepRequest& q) {
   if (q.ref_slot >= 0) {
     r.textureless = textureless_pair(r.stats.stddev, q.ref_std, q.min_texture_std);
     if (!r.textureless) {
-      r.search = search(q.ref_slot, q.slot, q.prior, q.frame, q.lock_rotation);
+      r.search = search(q.ref_slot, q.slot, q.prior, q.frame, q.locked);
       r.searched = true;
     }
   }
@@ -106,11 +106,11 @@ class CpuBackend final : public Backend {
   }
 
   SearchResult search(int ref_slot, int cur_slot, const Motion& prior, std::uint32_t frame,
-                      bool lock_rotation) override {
+                      std::uint32_t locked) override {
     check_slot(ref_slot);
     check_slot(cur_slot);
     GaParams params = params_;
-    params.lock_rotation = lock_rotation;
+    params.locked = locked;
     const int P = params.population;
     const int half = P / 2;
     std::vector<Motion> pop(P);

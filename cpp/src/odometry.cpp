@@ -119,8 +119,8 @@ void check_rotation(const std::optional<RotationPrior>& r, const std::string& wh
   if (!r) return;
   const float lim = 0.5f;  // rad per frame: 29 deg, far beyond any vehicle between two frames
   for (float v : {r->dtheta, r->dpitch, r->droll})
-    if (!std::isfinite(v) || std::fabs(v) > lim)
-      throw ConfigError(where + "rotation prior must be finite and below 0.5 rad per frame, got (" +
+    if (!std::isnan(v) && !(std::fabs(v) <= lim))
+      throw ConfigError(where + "rotation prior must be NaN (not measured) or below 0.5 rad per frame, got (" +
                         std::to_string(r->dtheta) + ", " + std::to_string(r->dpitch) + ", " +
                         std::to_string(r->droll) + ")");
 }
@@ -177,14 +177,24 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
       prior.dtheta = static_cast<float>(prior.dtheta * k);
     }
   }
-  const bool locked = rotation.has_value() && frames_ > 0;
-  if (locked) {  // measured outside the search: the seeds, the search and any fallback keep it
-    prior.dtheta = rotation->dtheta;
-    prior.dpitch = rotation->dpitch;
-    prior.droll = rotation->droll;
+  // Measured outside the search (NaN: not measured): the seeds, the search and any fallback keep it.
+  std::uint32_t locked = 0u;
+  if (rotation.has_value() && frames_ > 0) {
+    if (!std::isnan(rotation->dtheta)) {
+      prior.dtheta = rotation->dtheta;
+      locked |= kLockDtheta;
+    }
+    if (!std::isnan(rotation->dpitch)) {
+      prior.dpitch = rotation->dpitch;
+      locked |= kLockDpitch;
+    }
+    if (!std::isnan(rotation->droll)) {
+      prior.droll = rotation->droll;
+      locked |= kLockDroll;
+    }
   }
   StepRequest q;
-  q.lock_rotation = locked;
+  q.locked = locked;
   q.image = image;
   q.slot = slot;
   q.uploaded = next_uploaded_ && frames_ > 0;
@@ -204,7 +214,7 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
     r.pose = pose_;
   } else {
     const SearchResult& s = step.search;
-    if (locked) r.flags |= kFlagRotationPrior;
+    if (locked != 0u) r.flags |= kFlagRotationPrior;
     r.generations = s.generations;
     r.evaluations = s.evaluations;
     if (step.textureless) {

@@ -12,7 +12,8 @@ Sections:
     lut:      alpha (K = 2^alpha, null = log2(ga.population)), seed, path (a LUT file, null = build)
     rotation: source ("image": measured from tracked corners and kept by the search, see
               egoga.rotation; "none": searched by the GA; null = "image" for a projecting camera,
-              "none" for a camera looking down at a floor), features, min_inliers, ransac_px
+              "none" for a camera looking down at a floor), lock (the measured genes the search keeps,
+              out of dtheta, dpitch, droll; the others it searches), features, min_inliers, ransac_px
     disturb:  seeded frame disturbances for robustness runs, all off by default (see egoga.disturb)
     device:   "auto" | "cpu" | "cuda"
 """
@@ -32,6 +33,7 @@ from egoga.errors import ConfigError
 
 DEVICES = ("auto", "cpu", "cuda")
 ROTATION_SOURCES = (None, "image", "none")
+ROTATION_GENES = ("dtheta", "dpitch", "droll")
 BEV_MODES = {"project": _core.BevMode.project, "image": _core.BevMode.image}
 
 
@@ -66,7 +68,8 @@ def default_config() -> dict[str, Any]:
         "ga": ga,
         "odometry": {"min_texture_std": core.min_texture_std, "min_confidence": _short(core.min_confidence)},
         "lut": {"alpha": None, "seed": 0, "path": None},
-        "rotation": {"source": None, "features": 1000, "min_inliers": 30, "ransac_px": 0.5},
+        "rotation": {"source": None, "lock": ["dtheta", "dpitch", "droll"], "features": 1000, "min_inliers": 30,
+                     "ransac_px": 0.5},
         "disturb": dict(disturb_mod.DEFAULTS),
         "device": "auto",
     }
@@ -166,6 +169,10 @@ def validate(cfg: dict[str, Any]) -> None:
     rot = cfg["rotation"]
     if rot["source"] not in ROTATION_SOURCES:
         raise ConfigError(f"rotation.source must be 'image', 'none' or null, got {rot['source']!r}")
+    lock = rot["lock"]
+    if not isinstance(lock, list) or any(g not in ROTATION_GENES for g in lock) or len(set(lock)) != len(lock):
+        raise ConfigError(f"rotation.lock must be a list of distinct genes out of {', '.join(ROTATION_GENES)}, "
+                          f"got {lock!r}")
     for key in ("features", "min_inliers"):
         v = rot[key]
         if isinstance(v, bool) or not isinstance(v, int) or not 8 <= v <= 100000:

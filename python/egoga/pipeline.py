@@ -147,6 +147,7 @@ class OdometryPipeline:
         cam = self.dataset.camera
         chunk = self.chunk
         rotation = self.make_rotation()
+        lock = tuple(self.config["rotation"]["lock"])
         rot_seconds = [0.0]
         last_image = [None]
 
@@ -178,13 +179,15 @@ class OdometryPipeline:
                 t0 = time.perf_counter()
                 # One call per chunk: the backend overlaps each frame's upload with the previous search.
                 results = odo.register_frames([f.image for f in frames], [f.timestamp for f in frames],
-                                              [None if e is None else e.as_prior() for e in rots])
+                                              [None if e is None else e.as_prior(lock) for e in rots])
                 est_seconds += time.perf_counter() - t0
                 for f, r, e in zip(frames, results, rots):
                     poses[r.index] = r.pose
                     times[r.index] = f.timestamp
                     rec = _frame_record(r)
                     rec["rotation"] = "" if e is None else e.model
+                    if e is not None and r.index > 0:  # the output's attitude changes: measured ones first
+                        rec["dpitch"], rec["droll"] = e.dpitch, e.droll
                     per_frame.append(rec)
                 bar(last - 1)
         wall = time.perf_counter() - t_wall

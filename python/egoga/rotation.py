@@ -32,6 +32,7 @@ survive, or the rotation is implausible (over ``max_angle`` between two frames).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -50,9 +51,10 @@ class RotationEstimate:
     inliers: int  # tracks that agree with the model
     model: str  # "essential" or "rotation" (a pure rotation: the camera did not move)
 
-    def as_prior(self) -> tuple[float, float, float]:
-        """(dtheta, dpitch, droll): what ``Odometry.register_frame(rotation=...)`` takes."""
-        return (self.dtheta, self.dpitch, self.droll)
+    def as_prior(self, genes=("dtheta", "dpitch", "droll")) -> tuple[float, float, float]:
+        """(dtheta, dpitch, droll) as ``Odometry.register_frame(rotation=...)`` takes it: NaN for the
+        genes not in ``genes`` (the search finds those)."""
+        return tuple(float(getattr(self, g)) if g in genes else math.nan for g in ("dtheta", "dpitch", "droll"))
 
 
 def vehicle_rotation_angles(R_v: np.ndarray) -> tuple[float, float, float]:

@@ -76,7 +76,7 @@ struct StepRequest {
   int ref_slot = -1;                ///< slot of the previous frame; -1 for the first frame
   double ref_std = 0.0;             ///< texture std of the previous frame (grey levels)
   Motion prior;                     ///< constant-velocity prior (seeds, fallback)
-  bool lock_rotation = false;       ///< the prior's rotation genes are measured: search the rest only
+  std::uint32_t locked = 0u;        ///< GaParams::locked: rotation genes measured outside, kept from the prior
   std::uint32_t frame = 0;          ///< frame index (Philox counter)
   double min_texture_std = 0.0;     ///< textureless threshold
   const ImageView* next = nullptr;  ///< the frame after this one, to resample ahead (may be null)
@@ -109,9 +109,9 @@ class Backend {
   /// Resample an 8-bit frame into BEV slot `slot` (0 or 1); returns the BEV's texture statistics.
   virtual FrameStats load_frame(const ImageView& image, int slot) = 0;
   /// Eq. 7-14: GA search for the motion from the frame in `ref_slot` to the frame in `cur_slot`.
-  /// `lock_rotation`: dtheta, dpitch and droll stay the prior's (GaParams::lock_rotation).
+  /// `locked`: a LockedGenes mask of genes that stay the prior's (GaParams::locked).
   virtual SearchResult search(int ref_slot, int cur_slot, const Motion& prior, std::uint32_t frame,
-                              bool lock_rotation) = 0;
+                              std::uint32_t locked) = 0;
   /// Eq. 10 for explicit candidates (diagnostics, tests): the MSE of each, kInvalidCost below the
   /// minimum overlap; `overlap` (if not null) receives each candidate's overlap in cells.
   virtual std::vector<double> evaluate(int ref_slot, int cur_slot, const std::vector<Motion>& candidates,

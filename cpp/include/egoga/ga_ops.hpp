@@ -42,19 +42,23 @@ struct GaParams {
   float clamp_sq = 1.0e30f;          ///< squared residuals are clamped here (grey levels^2)
   std::uint32_t min_count = 1;       ///< minimum overlap in cells (from min_overlap * valid cells)
   std::uint64_t seed = 0;            ///< user seed of the Philox key
-  /// Set per search by Odometry (not a user option): dtheta, dpitch and droll of every candidate
-  /// stay those of the prior (a RotationPrior measured outside the search); the search moves the
-  /// translation and the absolute attitude only.
-  bool lock_rotation = false;
+  /// Set per search by Odometry (not a user option): a LockedGenes mask of the rotation genes that
+  /// stay the prior's in every candidate (measured outside the search, a RotationPrior).
+  std::uint32_t locked = 0u;
 };
 
-/// The plane half-widths that a search may move: with the rotation locked, not the changes.
-EGOGA_HD PlaneSigma free_plane_sigma(const PlaneSigma& s, bool lock_rotation) {
+/// Bits of GaParams::locked.
+enum LockedGenes : std::uint32_t {
+  kLockDtheta = 1u << 0,
+  kLockDpitch = 1u << 1,
+  kLockDroll = 1u << 2,
+};
+
+/// The plane half-widths that a search may move: not those of locked genes.
+EGOGA_HD PlaneSigma free_plane_sigma(const PlaneSigma& s, std::uint32_t locked) {
   PlaneSigma r = s;
-  if (lock_rotation) {
-    r.dpitch = 0.0f;
-    r.droll = 0.0f;
-  }
+  if (locked & kLockDpitch) r.dpitch = 0.0f;
+  if (locked & kLockDroll) r.droll = 0.0f;
   return r;
 }
 
@@ -71,8 +75,8 @@ EGOGA_HD void perturb_plane(Motion* m, const PlaneSigma& sigma, float scale, con
 /// motion at all (a stop, or a repeated frame, is found whatever the prior and the LUT). All but
 /// slot 0 and the last get a uniform perturbation of half-width seed_sigma. The plane genes of every seed start from the prior's
 /// (the attitude carried over from the previous frame) and are perturbed by plane_seed_sigma.
-/// With p.lock_rotation, every seed keeps the prior's dtheta, dpitch and droll (LUT entries and
-/// the zero-motion slot give the translation only).
+/// Genes locked by p.locked keep the prior's value in every seed (LUT entries and the zero-motion
+/// slot then give the translation only).
 EGOGA_HD Motion seed_candidate(int i, const GaParams& p, const Motion* lut, int lut_size,
                                const Motion& prior, std::uint32_t frame) {
   const int n_prior = (lut_size > 0) ? p.prior_seeds : p.population;
@@ -81,20 +85,20 @@ EGOGA_HD Motion seed_candidate(int i, const GaParams& p, const Motion* lut, int 
   if (i == p.population - 1) {
     base.dx = 0.0f;
     base.dy = 0.0f;
-    if (!p.lock_rotation) base.dtheta = 0.0f;
+    if (!(p.locked & kLockDtheta)) base.dtheta = 0.0f;
     return base;
   }
   if (i >= n_prior) {
     const Motion& l = lut[(i - n_prior) % lut_size];
     base.dx = l.dx;
     base.dy = l.dy;
-    if (!p.lock_rotation) base.dtheta = l.dtheta;
+    if (!(p.locked & kLockDtheta)) base.dtheta = l.dtheta;
   }
   const Philox4 r = draw(p.seed, frame, 0u, static_cast<std::uint32_t>(i), kRngSeed);
   base.dx += p.seed_sigma.dx * to_symmetric(r.v[0]);
   base.dy += p.seed_sigma.dy * to_symmetric(r.v[1]);
-  if (!p.lock_rotation) base.dtheta += p.seed_sigma.dtheta * to_symmetric(r.v[2]);
-  perturb_plane(&base, free_plane_sigma(p.plane_seed_sigma, p.lock_rotation), 1.0f, draw(p.seed, frame, 0u, static_cast<std::uint32_t>(i), kRngPlane));
+  if (!(p.locked & kLockDtheta)) base.dtheta += p.seed_sigma.dtheta * to_symmetric(r.v[2]);
+  perturb_plane(&base, free_plane_sigma(p.plane_seed_sigma, p.locked), 1.0f, draw(p.seed, frame, 0u, static_cast<std::uint32_t>(i), kRngPlane));
   return base;
 }
 
@@ -143,8 +147,8 @@ EGOGA_HD Motion make_child(int slot, int generation, const GaParams& p, const Mo
   Motion c = elite[a];
   c.dx += p.mutation_sigma.dx * s * to_symmetric(m.v[0]);
   c.dy += p.mutation_sigma.dy * s * to_symmetric(m.v[1]);
-  if (!p.lock_rotation) c.dtheta += p.mutation_sigma.dtheta * s * to_symmetric(m.v[2]);
-  perturb_plane(&c, free_plane_sigma(p.plane_mutation_sigma, p.lock_rotation), s,
+  if (!(p.locked & kLockDtheta)) c.dtheta += p.mutation_sigma.dtheta * s * to_symmetric(m.v[2]);
+  perturb_plane(&c, free_plane_sigma(p.plane_mutation_sigma, p.locked), s,
                 draw(p.seed, frame, static_cast<std::uint32_t>(generation), static_cast<std::uint32_t>(slot), kRngPlane));
   return c;
 }

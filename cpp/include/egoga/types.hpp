@@ -28,8 +28,9 @@ struct Motion {
 
 /// The rotation from frame k to frame k+1 measured outside the search (image features, a gyro):
 /// the yaw change and the camera's pitch and roll changes, in the conventions of Motion. Given to
-/// Odometry::register_frame, it fixes those three genes for the pair's search, which then finds
-/// the translation and the camera's absolute attitude only.
+/// Odometry::register_frame, it fixes those genes for the pair's search, which then finds the
+/// translation and the camera's absolute attitude only. A NaN component is not measured: the
+/// search finds it as without a prior.
 struct RotationPrior {
   float dtheta = 0.0f;  ///< yaw change, counter-clockwise positive [rad] (Motion::dtheta)
   float dpitch = 0.0f;  ///< camera pitch change, down positive [rad] (Motion::dpitch)
@@ -63,7 +64,7 @@ enum FrameFlags : std::uint32_t {
   kFlagNoOverlap = 1u << 2,    ///< no candidate reached the minimum overlap
   kFlagFallback = 1u << 3,     ///< the motion is the constant-velocity prediction, not a search
   kFlagLowConfidence = 1u << 4,  ///< the best cost is close to that of unrelated frames (see FrameResult::confidence)
-  kFlagRotationPrior = 1u << 5,  ///< dtheta, dpitch and droll are the caller's RotationPrior, not searched
+  kFlagRotationPrior = 1u << 5,  ///< the caller's RotationPrior fixed some of dtheta, dpitch, droll (not searched)
 };
 
 }  // namespace egoga
