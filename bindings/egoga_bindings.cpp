@@ -65,6 +65,14 @@ std::optional<egoga::RotationPrior> rotation_from(nb::handle h) {
   return egoga::RotationPrior{v[0], v[1], v[2]};
 }
 
+/// None (every cell), or (kappa, half_width): a Corridor.
+egoga::Corridor corridor_from(nb::handle h) {
+  if (h.is_none()) return egoga::Corridor{};
+  const std::vector<float> v = nb::cast<std::vector<float>>(h);
+  if (v.size() != 2) throw egoga::ConfigError("a corridor is (kappa, half_width) or None");
+  return egoga::Corridor{v[0], v[1]};
+}
+
 /// (N, 7) array of motions with their plane genes.
 nb::ndarray<nb::numpy, float> genes_array(const std::vector<egoga::Motion>& ms) {
   std::vector<float> out(7 * ms.size());
@@ -199,6 +207,7 @@ NB_MODULE(_core, m) {
       .def_prop_rw("plane_seed_sigma", plane_seed_sigma.first, plane_seed_sigma.second)
       .def_prop_rw("plane_mutation_sigma", plane_mutation_sigma.first, plane_mutation_sigma.second)
       .def_rw("plane_smoothing", &egoga::GaConfig::plane_smoothing)
+      .def_rw("corridor_half_width", &egoga::GaConfig::corridor_half_width)
       .def_rw("mutation_decay", &egoga::GaConfig::mutation_decay)
       .def_rw("mutation_min_scale", &egoga::GaConfig::mutation_min_scale)
       .def_rw("crossover_rate", &egoga::GaConfig::crossover_rate)
@@ -287,17 +296,24 @@ NB_MODULE(_core, m) {
           "image"_a, "slot"_a, "Resample a frame into BEV slot 0 or 1 (diagnostics); returns (mean, std).")
       .def(
           "evaluate",
-          [](egoga::Odometry& o, int ref_slot, int cur_slot, const MotionArray& cands) {
+          [](egoga::Odometry& o, int ref_slot, int cur_slot, const MotionArray& cands, nb::handle corridor) {
             std::vector<std::uint32_t> overlap;
-            std::vector<double> cost = o.backend().evaluate(ref_slot, cur_slot, motions_from(cands), &overlap);
+            std::vector<double> cost =
+                o.backend().evaluate(ref_slot, cur_slot, motions_from(cands), &overlap, corridor_from(corridor));
             const size_t n = cost.size();
             return nb::make_tuple(to_numpy(std::move(cost), {n}), to_numpy(std::move(overlap), {n}));
           },
-          "ref_slot"_a, "cur_slot"_a, "candidates"_a, "Eq. 10 cost of explicit candidates between two BEV slots.")
+          "ref_slot"_a, "cur_slot"_a, "candidates"_a, "corridor"_a = nb::none(),
+          "Eq. 10 cost of explicit candidates between two BEV slots; corridor: None (every cell) or "
+          "(kappa [1/m], half_width [m]), the cells a search with that corridor would use.")
       .def(
           "search",
-          [](egoga::Odometry& o, int ref_slot, int cur_slot, nb::handle prior, std::uint32_t frame, std::uint32_t locked) {
-            const egoga::SearchResult r = o.backend().search(ref_slot, cur_slot, motion_from(prior), frame, locked);
+          [](egoga::Odometry& o, int ref_slot, int cur_slot, nb::handle prior, std::uint32_t frame, std::uint32_t locked,
+             nb::handle corridor) {
+            egoga::SearchControl control;
+            control.locked = locked;
+            control.corridor = corridor_from(corridor);
+            const egoga::SearchResult r = o.backend().search(ref_slot, cur_slot, motion_from(prior), frame, control);
             nb::dict d;
             d["motion"] = motion_tuple(r.motion);
             d["genes"] = genes_tuple(r.motion);
@@ -307,7 +323,7 @@ NB_MODULE(_core, m) {
             d["evaluations"] = r.evaluations;
             return d;
           },
-          "ref_slot"_a, "cur_slot"_a, "prior"_a, "frame"_a, "locked"_a = 0,
+          "ref_slot"_a, "cur_slot"_a, "prior"_a, "frame"_a, "locked"_a = 0, "corridor"_a = nb::none(),
           "One GA search between two BEV slots (diagnostics); locked: mask of genes kept from the prior (1 dtheta, 2 dpitch, 4 droll).")
       .def(
           "bev",

@@ -214,8 +214,9 @@ __device__ void evaluate_slice(const BlockPop& s, int first, int last, int slice
       w[j] = s.coeffs[on[j] ? e : e0];
     }
     for (int k = lane; k < slice; k += 32) {
-      const float rv = s.ref_value[k];
       const float fr = s.ref_r[k];
+      if (fr < 0.0f) continue;  // outside the corridor
+      const float rv = s.ref_value[k];
       const float fc = s.ref_c[k];
 #pragma unroll
       for (int j = 0; j < kInterleave; ++j)
@@ -236,6 +237,7 @@ __device__ void evaluate_slice(const BlockPop& s, int first, int last, int slice
 /// Per-search inputs of the GA kernel.
 struct SearchArgs {
   GaParams p;
+  Corridor corridor;  // reference cells outside it are left out of every cost
   const Motion* lut;
   int lut_size;
   Motion prior;
@@ -290,9 +292,11 @@ __global__ void __launch_bounds__(kThreads) ga_kernel(DeviceMap m, SearchArgs a,
   for (int k = threadIdx.x; k < slice; k += blockDim.x) {
     const int cell = m.cells[cell_begin + k];
     const int r = cell / m.grid.cols;
+    const float fr = static_cast<float>(r);
+    const float fc = static_cast<float>(cell - r * m.grid.cols);
     s.ref_value[k] = a.ref[cell];
-    s.ref_r[k] = static_cast<float>(r);
-    s.ref_c[k] = static_cast<float>(cell - r * m.grid.cols);
+    s.ref_r[k] = in_corridor(m.grid, a.corridor, fr, fc) ? fr : -1.0f;  // -1: outside, skipped
+    s.ref_c[k] = fc;
   }
   // Eq. 7: every block seeds the same population.
   for (int i = threadIdx.x; i < P; i += blockDim.x) {
@@ -353,12 +357,13 @@ __global__ void __launch_bounds__(kThreads) ga_kernel(DeviceMap m, SearchArgs a,
 }
 
 // Eq. 8-10 for explicit candidates (diagnostics): one block per candidate.
-__global__ void evaluate_kernel(DeviceMap m, float clamp_sq, const Motion* cands, int n, const float* ref,
-                                const float* cur, DeviceAccum* out) {
+__global__ void evaluate_kernel(DeviceMap m, float clamp_sq, Corridor corridor, const Motion* cands, int n,
+                                const float* ref, const float* cur, DeviceAccum* out) {
   const int e = blockIdx.x;
   if (e >= n) return;
   const WarpCoeffs w = warp_coeffs(m.grid, cands[e]);
-  const CostAccum a = cost_range(ref, cur, m.valid4, m.grid, w, clamp_sq, m.cells, threadIdx.x, m.n_cells, blockDim.x);
+  const CostAccum a = cost_range(ref, cur, m.valid4, m.grid, w, clamp_sq, m.cells, threadIdx.x, m.n_cells, blockDim.x,
+                                 corridor);
   unsigned long long sse = a.sse, cnt = a.count;
   warp_sum(&sse, &cnt);
   if ((threadIdx.x & 31) == 0) {
@@ -511,10 +516,10 @@ class CudaBackend final : public Backend {
   }
 
   SearchResult search(int ref_slot, int cur_slot, const Motion& prior, std::uint32_t frame,
-                      std::uint32_t locked) override {
+                      const SearchControl& control) override {
     check_slot(ref_slot);
     check_slot(cur_slot);
-    enqueue_search(ref_slot, cur_slot, 0.0, prior, locked, frame, -1.0, true);
+    enqueue_search(ref_slot, cur_slot, 0.0, prior, control, frame, -1.0, true);
     EGOGA_CK(cudaMemcpyAsync(h_result_.ptr, result_.ptr, sizeof(DeviceResult), cudaMemcpyDeviceToHost, stream_));
     EGOGA_CK(cudaStreamSynchronize(stream_));
     return to_search_result(*h_result_.ptr);
@@ -533,7 +538,7 @@ class CudaBackend final : public Backend {
     const bool has_ref = q.ref_slot >= 0;
     if (has_ref) {
       check_slot(q.ref_slot);
-      enqueue_search(q.ref_slot, q.slot, q.ref_std, q.prior, q.locked, q.frame, q.min_texture_std, true);
+      enqueue_search(q.ref_slot, q.slot, q.ref_std, q.prior, q.control, q.frame, q.min_texture_std, true);
       EGOGA_CK(cudaMemcpyAsync(h_result_.ptr, result_.ptr, sizeof(DeviceResult), cudaMemcpyDeviceToHost, stream_));
     }
     EGOGA_CK(cudaMemcpyAsync(h_stats_.ptr, stats_.ptr + q.slot, sizeof(StatsAccum), cudaMemcpyDeviceToHost, stream_));
@@ -555,9 +560,13 @@ class CudaBackend final : public Backend {
   }
 
   std::vector<double> evaluate(int ref_slot, int cur_slot, const std::vector<Motion>& candidates,
-                               std::vector<std::uint32_t>* overlap) override {
+                               std::vector<std::uint32_t>* overlap, const Corridor& corridor) override {
     check_slot(ref_slot);
     check_slot(cur_slot);
+    SearchControl control;
+    control.corridor = corridor;
+    Corridor used;
+    const GaParams params = search_params(params_, map_, control, &used);
     const int n = static_cast<int>(candidates.size());
     std::vector<double> cost(candidates.size(), kInvalidCost);
     if (overlap) overlap->assign(candidates.size(), 0u);
@@ -567,7 +576,7 @@ class CudaBackend final : public Backend {
     d_c.upload(candidates.data(), candidates.size(), stream_, "upload candidates");
     d_a.resize(candidates.size(), "allocate accumulators");
     EGOGA_CK(cudaMemsetAsync(d_a.ptr, 0, d_a.size * sizeof(DeviceAccum), stream_));
-    evaluate_kernel<<<n, kThreads, 0, stream_>>>(dm_, params_.clamp_sq, d_c.ptr, n, bev_.ptr + ref_slot * dm_.n,
+    evaluate_kernel<<<n, kThreads, 0, stream_>>>(dm_, params.clamp_sq, used, d_c.ptr, n, bev_.ptr + ref_slot * dm_.n,
                                                  bev_.ptr + cur_slot * dm_.n, d_a.ptr);
     EGOGA_CK(cudaGetLastError());
     std::vector<DeviceAccum> h(candidates.size());
@@ -577,7 +586,7 @@ class CudaBackend final : public Backend {
       CostAccum a;
       a.sse = h[i].sse;
       a.count = static_cast<std::uint32_t>(h[i].count);
-      cost[i] = finish_cost(a, params_.min_count);
+      cost[i] = finish_cost(a, params.min_count);
       if (overlap) (*overlap)[i] = a.count;
     }
     return cost;
@@ -627,12 +636,11 @@ class CudaBackend final : public Backend {
     EGOGA_CK(cudaGetLastError());
   }
 
-  void enqueue_search(int ref_slot, int cur_slot, double ref_std, const Motion& prior, std::uint32_t locked,
+  void enqueue_search(int ref_slot, int cur_slot, double ref_std, const Motion& prior, const SearchControl& control,
                       std::uint32_t frame, double min_texture_std, bool has_ref) {
     DeviceMap m = dm_;
     SearchArgs a;
-    a.p = params_;
-    a.p.locked = locked;
+    a.p = search_params(params_, map_, control, &a.corridor);
     a.lut = lut_.ptr;
     a.lut_size = lut_size_;
     a.prior = prior;

@@ -1,5 +1,6 @@
 // Backend selection: CPU always, CUDA when compiled in and a device is usable.
 
+#include <cmath>
 #include <string>
 
 #include "egoga/backend.hpp"
@@ -12,6 +13,27 @@ namespace egoga {
 std::unique_ptr<Backend> make_cuda_backend();
 bool cuda_device_usable(std::string* why);
 #endif
+
+GaParams search_params(const GaParams& base, const BevMap& map, const SearchControl& c, Corridor* corridor) {
+  GaParams p = base;
+  p.locked = c.locked;
+  *corridor = c.corridor;
+  if (!(corridor->half_width > 0.0f)) return p;
+  const std::size_t n = map.cells.size();
+  std::size_t inside = 0;
+  for (const std::int32_t cell : map.cells) {
+    const int r = cell / map.grid.cols;
+    if (in_corridor(map.grid, *corridor, static_cast<float>(r), static_cast<float>(cell - r * map.grid.cols))) ++inside;
+  }
+  if (4 * inside < n) {  // the path leaves the grid: the whole grid rather than a sliver of it
+    *corridor = Corridor{};
+    return p;
+  }
+  const double need = std::ceil(static_cast<double>(base.min_count) * static_cast<double>(inside) /
+                                static_cast<double>(n > 0 ? n : 1));
+  p.min_count = static_cast<std::uint32_t>(need < 1.0 ? 1.0 : need);
+  return p;
+}
 
 bool built_with_cuda() {
 #if defined(EGOGA_WITH_CUDA)

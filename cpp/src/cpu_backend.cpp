@@ -24,7 +24,7 @@ StepResult Backend::process(const StepRequest& q) {
   if (q.ref_slot >= 0) {
     r.textureless = textureless_pair(r.stats.stddev, q.ref_std, q.min_texture_std);
     if (!r.textureless) {
-      r.search = search(q.ref_slot, q.slot, q.prior, q.frame, q.locked);
+      r.search = search(q.ref_slot, q.slot, q.prior, q.frame, q.control);
       r.searched = true;
     }
   }
@@ -106,11 +106,11 @@ class CpuBackend final : public Backend {
   }
 
   SearchResult search(int ref_slot, int cur_slot, const Motion& prior, std::uint32_t frame,
-                      std::uint32_t locked) override {
+                      const SearchControl& control) override {
     check_slot(ref_slot);
     check_slot(cur_slot);
-    GaParams params = params_;
-    params.locked = locked;
+    Corridor corridor;
+    const GaParams params = search_params(params_, map_, control, &corridor);
     const int P = params.population;
     const int half = P / 2;
     std::vector<Motion> pop(P);
@@ -119,7 +119,7 @@ class CpuBackend final : public Backend {
     // Eq. 7: seed population from the LUT and the constant-velocity prior.
     for (int i = 0; i < P; ++i)
       pop[i] = seed_candidate(i, params, lut_.data(), static_cast<int>(lut_.size()), prior, frame);
-    evaluate_range(ref_slot, cur_slot, pop, &cost, &count, 0, P);
+    evaluate_range(ref_slot, cur_slot, pop, &cost, &count, 0, P, params, corridor);
     sort_population(&pop, &cost, &count);
     GaProgress prog;
     bool stop = ga_update(&prog, cost[0], params);
@@ -127,7 +127,7 @@ class CpuBackend final : public Backend {
       prog.generation += 1;
       // Eq. 11-13: the best half survives; the other half is refilled by mutation and crossover.
       for (int s = half; s < P; ++s) pop[s] = make_child(s, prog.generation, params, pop.data(), half, frame);
-      evaluate_range(ref_slot, cur_slot, pop, &cost, &count, half, P);
+      evaluate_range(ref_slot, cur_slot, pop, &cost, &count, half, P, params, corridor);
       sort_population(&pop, &cost, &count);
       stop = ga_update(&prog, cost[0], params);  // eq. 14
     }
@@ -141,12 +141,16 @@ class CpuBackend final : public Backend {
   }
 
   std::vector<double> evaluate(int ref_slot, int cur_slot, const std::vector<Motion>& candidates,
-                               std::vector<std::uint32_t>* overlap) override {
+                               std::vector<std::uint32_t>* overlap, const Corridor& corridor) override {
     check_slot(ref_slot);
     check_slot(cur_slot);
     std::vector<double> cost(candidates.size(), kInvalidCost);
     std::vector<std::uint32_t> count(candidates.size(), 0);
-    evaluate_range(ref_slot, cur_slot, candidates, &cost, &count, 0, static_cast<int>(candidates.size()));
+    SearchControl control;
+    control.corridor = corridor;
+    Corridor used;
+    const GaParams params = search_params(params_, map_, control, &used);
+    evaluate_range(ref_slot, cur_slot, candidates, &cost, &count, 0, static_cast<int>(candidates.size()), params, used);
     if (overlap) *overlap = count;
     return cost;
   }
@@ -163,7 +167,8 @@ class CpuBackend final : public Backend {
 
   // Eq. 8-10 for candidates [begin, end): one call of the shared cost function per candidate.
   void evaluate_range(int ref_slot, int cur_slot, const std::vector<Motion>& pop, std::vector<double>* cost,
-                      std::vector<std::uint32_t>* count, int begin, int end) const {
+                      std::vector<std::uint32_t>* count, int begin, int end, const GaParams& params,
+                      const Corridor& corridor) const {
     const float* ref = bev_[ref_slot].data();
     const float* cur = bev_[cur_slot].data();
     const int n_cells = static_cast<int>(map_.cells.size());
@@ -172,8 +177,9 @@ class CpuBackend final : public Backend {
 #endif
     for (int i = begin; i < end; ++i) {
       const WarpCoeffs w = warp_coeffs(map_.grid, pop[i]);
-      const CostAccum acc = cost_range(ref, cur, map_.valid4.data(), map_.grid, w, params_.clamp_sq, map_.cells.data(), 0, n_cells, 1);
-      (*cost)[i] = finish_cost(acc, params_.min_count);
+      const CostAccum acc = cost_range(ref, cur, map_.valid4.data(), map_.grid, w, params.clamp_sq, map_.cells.data(),
+                                       0, n_cells, 1, corridor);
+      (*cost)[i] = finish_cost(acc, params.min_count);
       (*count)[i] = acc.count;
     }
   }

@@ -56,6 +56,8 @@ void GaConfig::check() const {
     if (!finite_nonneg(m->pitch) || !finite_nonneg(m->dpitch) || !finite_nonneg(m->roll) || !finite_nonneg(m->droll))
       fail("ga.plane_seed_sigma and ga.plane_mutation_sigma must be finite and >= 0");
   if (!(plane_smoothing >= 0.0 && plane_smoothing <= 1.0)) fail("ga.plane_smoothing must be in [0, 1]");
+  if (!(corridor_half_width >= 0.0 && corridor_half_width <= 1000.0))
+    fail("ga.corridor_half_width must be in [0, 1000] m (0: the whole BEV)");
   if (!(mutation_decay > 0.0f && mutation_decay <= 1.0f)) fail("ga.mutation_decay must be in (0, 1]");
   if (!(mutation_min_scale >= 0.0f && mutation_min_scale <= 1.0f)) fail("ga.mutation_min_scale must be in [0, 1]");
   if (!(crossover_rate >= 0.0f && crossover_rate <= 1.0f)) fail("ga.crossover_rate must be in [0, 1]");
@@ -194,7 +196,12 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
     }
   }
   StepRequest q;
-  q.locked = locked;
+  q.control.locked = locked;
+  if (config_.ga.corridor_half_width > 0.0 && map_.grid.plane_h > 0.0f) {
+    // The path ahead bends as the vehicle turns now: curvature dtheta / dx of this pair's prior.
+    q.control.corridor.half_width = static_cast<float>(config_.ga.corridor_half_width);
+    q.control.corridor.kappa = (prior.dx > 0.2f) ? prior.dtheta / prior.dx : 0.0f;
+  }
   q.image = image;
   q.slot = slot;
   q.uploaded = next_uploaded_ && frames_ > 0;

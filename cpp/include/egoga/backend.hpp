@@ -9,6 +9,7 @@
 #include <vector>
 
 #include "egoga/camera.hpp"
+#include "egoga/cost.hpp"
 #include "egoga/ga_ops.hpp"
 #include "egoga/types.hpp"
 
@@ -65,6 +66,17 @@ EGOGA_HD FrameStats finish_stats(const StatsAccum& a) {
   return s;
 }
 
+/// Per-search controls that the odometry step derives from its prior.
+struct SearchControl {
+  std::uint32_t locked = 0u;  ///< LockedGenes: rotation genes measured outside, kept from the prior
+  Corridor corridor;          ///< the reference cells the cost runs over (half_width 0: all)
+};
+
+/// The parameters of one search: `base` with `c.locked`, and the minimum overlap scaled to the
+/// cells of the corridor. A corridor holding under a quarter of the grid's cells (a sharp turn
+/// leaves the grid) is switched off in `*corridor`.
+GaParams search_params(const GaParams& base, const BevMap& map, const SearchControl& c, Corridor* corridor);
+
 /// Number of BEV slots of a backend: the reference, the current and the next (prefetched) frame.
 constexpr int kSlots = 3;
 
@@ -76,7 +88,7 @@ struct StepRequest {
   int ref_slot = -1;                ///< slot of the previous frame; -1 for the first frame
   double ref_std = 0.0;             ///< texture std of the previous frame (grey levels)
   Motion prior;                     ///< constant-velocity prior (seeds, fallback)
-  std::uint32_t locked = 0u;        ///< GaParams::locked: rotation genes measured outside, kept from the prior
+  SearchControl control;            ///< locked genes and the corridor of this search
   std::uint32_t frame = 0;          ///< frame index (Philox counter)
   double min_texture_std = 0.0;     ///< textureless threshold
   const ImageView* next = nullptr;  ///< the frame after this one, to resample ahead (may be null)
@@ -109,13 +121,14 @@ class Backend {
   /// Resample an 8-bit frame into BEV slot `slot` (0 or 1); returns the BEV's texture statistics.
   virtual FrameStats load_frame(const ImageView& image, int slot) = 0;
   /// Eq. 7-14: GA search for the motion from the frame in `ref_slot` to the frame in `cur_slot`.
-  /// `locked`: a LockedGenes mask of genes that stay the prior's (GaParams::locked).
+  /// `control`: genes that stay the prior's (GaParams::locked) and the cost's corridor.
   virtual SearchResult search(int ref_slot, int cur_slot, const Motion& prior, std::uint32_t frame,
-                              std::uint32_t locked) = 0;
+                              const SearchControl& control) = 0;
   /// Eq. 10 for explicit candidates (diagnostics, tests): the MSE of each, kInvalidCost below the
-  /// minimum overlap; `overlap` (if not null) receives each candidate's overlap in cells.
+  /// minimum overlap; `overlap` (if not null) receives each candidate's overlap in cells. Over the
+  /// cells of `corridor` (default: all), with the minimum overlap scaled as a search scales it.
   virtual std::vector<double> evaluate(int ref_slot, int cur_slot, const std::vector<Motion>& candidates,
-                                       std::vector<std::uint32_t>* overlap) = 0;
+                                       std::vector<std::uint32_t>* overlap, const Corridor& corridor) = 0;
   /// A copy of BEV slot `slot` (row-major, grid.rows x grid.cols, 0 in invalid cells).
   virtual std::vector<float> bev(int slot) const = 0;
   /// One odometry step (see StepRequest). The base version calls load_frame and search (and

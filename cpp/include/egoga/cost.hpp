@@ -11,6 +11,7 @@
 /// Squared differences are accumulated as integers in units of 1/256 grey level^2, so a sum does
 /// not depend on the order in which threads add it: CPU and GPU costs are bit-identical.
 
+#include <cmath>
 #include <cstdint>
 
 #include "egoga/hd.hpp"
@@ -221,6 +222,32 @@ EGOGA_HD void accumulate_sample(float ref_value, float fr, float fc, const float
   acc->count += 1u;
 }
 
+/// The vehicle's path ahead on the BEV: the reference cells within `half_width` metres of the arc
+/// of curvature `kappa` [1/m, left positive] that leaves the origin along +x. The cost runs over
+/// these cells only: the road the vehicle is about to drive over is road, while the BEV's sides
+/// hold kerbs, pavements and parked cars, which stand above the road and so move faster than it
+/// on the BEV (they pull the forward estimate up). half_width <= 0: every cell.
+struct Corridor {
+  float kappa = 0.0f;       ///< path curvature [1/m]
+  float half_width = 0.0f;  ///< half width [m]; <= 0 switches the corridor off
+};
+
+/// True when reference cell (fr, fc) lies in the corridor (double arithmetic: the same decision on
+/// host and device).
+EGOGA_HD bool in_corridor(const BevGrid& g, const Corridor& k, float fr, float fc) {
+  if (!(k.half_width > 0.0f)) return true;
+  const double x = static_cast<double>(g.x_max) - (static_cast<double>(fr) + 0.5) * static_cast<double>(g.res);
+  const double y = static_cast<double>(g.y_max) - (static_cast<double>(fc) + 0.5) * static_cast<double>(g.res);
+  double d = y;  // straight ahead: the lateral offset
+  const double kappa = static_cast<double>(k.kappa);
+  if (kappa > 1e-4 || kappa < -1e-4) {  // distance to the arc: circle of radius 1/kappa centred at (0, 1/kappa)
+    const double rc = 1.0 / kappa;
+    const double dy = y - rc;
+    d = sqrt(x * x + dy * dy) - (rc > 0.0 ? rc : -rc);
+  }
+  return (d < 0.0 ? -d : d) <= static_cast<double>(k.half_width);
+}
+
 /// Eq. 10 for reference cell index `cell` of BEV k (row-major).
 EGOGA_HD void accumulate_cell(const float* ref, const float* cur, const std::uint8_t* valid4,
                               const BevGrid& g, const WarpCoeffs& w, float clamp_sq, int cell, CostAccum* acc) {
@@ -229,13 +256,21 @@ EGOGA_HD void accumulate_cell(const float* ref, const float* cur, const std::uin
   accumulate_sample(ref[cell], static_cast<float>(r), static_cast<float>(c), cur, valid4, g, w, clamp_sq, acc);
 }
 
-/// Eq. 10 over a strided slice of the reference cell list: cells[begin], cells[begin+step], ...
-/// The CPU calls it with (0, n, 1); a CUDA thread with (threadIdx, n, blockDim).
+/// Eq. 10 over a strided slice of the reference cell list: cells[begin], cells[begin+step], ...,
+/// those of them in the corridor. The CPU calls it with (0, n, 1); a CUDA thread with
+/// (threadIdx, n, blockDim).
 EGOGA_HD CostAccum cost_range(const float* ref, const float* cur, const std::uint8_t* valid4,
                               const BevGrid& g, const WarpCoeffs& w, float clamp_sq, const std::int32_t* cells,
-                              int begin, int end, int step) {
+                              int begin, int end, int step, const Corridor& corridor = Corridor{}) {
   CostAccum acc;
-  for (int k = begin; k < end; k += step) accumulate_cell(ref, cur, valid4, g, w, clamp_sq, cells[k], &acc);
+  for (int k = begin; k < end; k += step) {
+    const int cell = cells[k];
+    if (corridor.half_width > 0.0f) {
+      const int r = cell / g.cols;
+      if (!in_corridor(g, corridor, static_cast<float>(r), static_cast<float>(cell - r * g.cols))) continue;
+    }
+    accumulate_cell(ref, cur, valid4, g, w, clamp_sq, cell, &acc);
+  }
   return acc;
 }
 

@@ -26,6 +26,10 @@ struct GaConfig : GaParams {
   /// pair pins the attitude poorly (forward motion and pitch trade off along a shallow valley of
   /// the cost), so the mean is slow; 1 carries the last attitude over unchanged.
   double plane_smoothing = 0.1;
+  /// Half width [m] of the corridor the cost runs over: the BEV cells along the path the vehicle is
+  /// about to drive (the arc of its prior's curvature, dtheta / dx), see cost.hpp Corridor. 0: the
+  /// whole BEV (the paper's setting).
+  double corridor_half_width = 0.0;
   /// Throws ConfigError if a value is out of range.
   void check() const;
   /// The POD parameters the operators use, for a reference of `n_cells` valid cells.
