@@ -13,7 +13,9 @@ Sections:
     rotation: source ("image": measured from tracked corners and kept by the search, see
               egoga.rotation; "none": searched by the GA; null = "image" for a projecting camera,
               "none" for a camera looking down at a floor), lock (the measured genes the search keeps,
-              out of dtheta, dpitch, droll; the others it searches), features, min_inliers, ransac_px
+              out of dtheta, dpitch, droll; the others it searches), max_sigma_deg (a pair whose measured
+              yaw has a first-order standard deviation above this is searched instead), features,
+              min_inliers, ransac_px
     disturb:  seeded frame disturbances for robustness runs, all off by default (see egoga.disturb)
     device:   "auto" | "cpu" | "cuda"
 """
@@ -68,8 +70,8 @@ def default_config() -> dict[str, Any]:
         "ga": ga,
         "odometry": {"min_texture_std": core.min_texture_std, "min_confidence": _short(core.min_confidence)},
         "lut": {"alpha": None, "seed": 0, "path": None},
-        "rotation": {"source": None, "lock": ["dtheta", "dpitch", "droll"], "features": 1000, "min_inliers": 30,
-                     "ransac_px": 0.5},
+        "rotation": {"source": None, "lock": ["dtheta", "dpitch", "droll"], "max_sigma_deg": 0.01,
+                     "features": 1000, "min_inliers": 30, "ransac_px": 0.5},
         "disturb": dict(disturb_mod.DEFAULTS),
         "device": "auto",
     }
@@ -177,9 +179,10 @@ def validate(cfg: dict[str, Any]) -> None:
         v = rot[key]
         if isinstance(v, bool) or not isinstance(v, int) or not 8 <= v <= 100000:
             raise ConfigError(f"rotation.{key} must be an integer in [8, 100000], got {v!r}")
-    v = rot["ransac_px"]
-    if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-        raise ConfigError(f"rotation.ransac_px must be a positive number [pixels], got {v!r}")
+    for key, unit in (("ransac_px", "pixels"), ("max_sigma_deg", "degrees")):
+        v = rot[key]
+        if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise ConfigError(f"rotation.{key} must be a positive number [{unit}], got {v!r}")
     if "disturb" in cfg:
         disturb_mod.check_spec(cfg["disturb"])
 

@@ -148,6 +148,7 @@ class OdometryPipeline:
         chunk = self.chunk
         rotation = self.make_rotation()
         lock = tuple(self.config["rotation"]["lock"])
+        max_sigma = math.radians(float(self.config["rotation"]["max_sigma_deg"]))
         rot_seconds = [0.0]
         last_image = [None]
 
@@ -164,7 +165,7 @@ class OdometryPipeline:
                 est = None
                 if rotation is not None and last_image[0] is not None:
                     est = rotation.estimate(last_image[0], f.image)
-                rots.append(est)
+                rots.append(est if est is not None and est.precise(max_sigma) else None)
                 last_image[0] = f.image
             rot_seconds[0] += time.perf_counter() - t0
             return frames, rots
@@ -179,14 +180,14 @@ class OdometryPipeline:
                 t0 = time.perf_counter()
                 # One call per chunk: the backend overlaps each frame's upload with the previous search.
                 results = odo.register_frames([f.image for f in frames], [f.timestamp for f in frames],
-                                              [None if e is None else e.as_prior(lock) for e in rots])
+                                              [e.as_prior(lock) if e is not None else None for e in rots])
                 est_seconds += time.perf_counter() - t0
                 for f, r, e in zip(frames, results, rots):
                     poses[r.index] = r.pose
                     times[r.index] = f.timestamp
                     rec = _frame_record(r)
-                    rec["rotation"] = "" if e is None else e.model
-                    if e is not None and r.index > 0:  # the output's attitude changes: measured ones first
+                    rec["rotation"] = "" if e is None or r.index == 0 else e.model
+                    if e is not None and r.index > 0:  # the output's attitude changes: the measured ones
                         rec["dpitch"], rec["droll"] = e.dpitch, e.droll
                     per_frame.append(rec)
                 bar(last - 1)

@@ -41,6 +41,10 @@ import numpy as np
 from egoga.errors import ConfigError
 
 
+#: The rotation genes of the core's Motion, in RotationPrior order.
+GENES = ("dtheta", "dpitch", "droll")
+
+
 @dataclass(frozen=True)
 class RotationEstimate:
     """One pair's rotation in the vehicle frame [rad] and how it was found."""
@@ -50,11 +54,19 @@ class RotationEstimate:
     droll: float  # camera roll change, left side up
     inliers: int  # tracks that agree with the model
     model: str  # "essential" or "rotation" (a pure rotation: the camera did not move)
+    #: first-order standard deviations of (dtheta, dpitch, droll) [rad] from the fit's residuals
+    sigma: tuple[float, float, float] = (math.inf, math.inf, math.inf)
 
-    def as_prior(self, genes=("dtheta", "dpitch", "droll")) -> tuple[float, float, float]:
-        """(dtheta, dpitch, droll) as ``Odometry.register_frame(rotation=...)`` takes it: NaN for the
-        genes not in ``genes`` (the search finds those)."""
-        return tuple(float(getattr(self, g)) if g in genes else math.nan for g in ("dtheta", "dpitch", "droll"))
+    def as_prior(self, genes=GENES) -> tuple[float, float, float]:
+        """(dtheta, dpitch, droll) as ``Odometry.register_frame(rotation=...)`` takes it: NaN (the
+        search finds it) for a gene not in ``genes``."""
+        return tuple(float(getattr(self, g)) if g in genes else math.nan for g in GENES)
+
+    def precise(self, max_sigma: float) -> bool:
+        """True when the yaw's standard deviation is at most ``max_sigma`` [rad]. Yaw is the gene the
+        epipolar fit pins worst (it trades off against the lateral direction of the translation),
+        at about twice the pitch's and roll's sigma, so it stands for the whole estimate."""
+        return self.sigma[0] <= max_sigma
 
 
 def vehicle_rotation_angles(R_v: np.ndarray) -> tuple[float, float, float]:
@@ -68,6 +80,27 @@ def vehicle_rotation_angles(R_v: np.ndarray) -> tuple[float, float, float]:
 
 def _angle(R: np.ndarray) -> float:
     return float(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
+
+
+def _skew(w) -> np.ndarray:
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+def _exp_so3(w) -> np.ndarray:
+    th = float(np.linalg.norm(w))
+    K = _skew(w)
+    if th < 1e-12:
+        return np.eye(3) + K
+    return np.eye(3) + np.sin(th) / th * K + (1.0 - np.cos(th)) / th**2 * (K @ K)
+
+
+def _sampson(R: np.ndarray, t: np.ndarray, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
+    """Signed Sampson distances of normalised correspondences to the epipolar geometry (R, t)."""
+    E = _skew(t) @ R
+    Ex1 = x1 @ E.T
+    Etx2 = x2 @ E
+    den = np.sqrt(Ex1[:, 0] ** 2 + Ex1[:, 1] ** 2 + Etx2[:, 0] ** 2 + Etx2[:, 1] ** 2) + 1e-300
+    return np.sum(x2 * Ex1, axis=1) / den
 
 
 def _nearest_rotation(M: np.ndarray) -> np.ndarray:
@@ -127,8 +160,43 @@ class ImageRotation:
         ok = (st[:, 0] == 1) & (st2[:, 0] == 1) & (np.linalg.norm(pb - p0, axis=2)[:, 0] < self.fb_px)
         return p0[ok, 0].astype(np.float64), p1[ok, 0].astype(np.float64)
 
-    def camera_rotation(self, q0: np.ndarray, q1: np.ndarray) -> tuple[np.ndarray, int, str] | None:
-        """R (x_k+1 = R x_k + t, camera axes), its inlier count and model, or None."""
+    def _to_angles(self, R: np.ndarray) -> np.ndarray:
+        """(dtheta, dpitch, droll) of camera rotation R (x_k+1 = R x_k + t) in the vehicle frame."""
+        return np.array(vehicle_rotation_angles(self.R_vc @ R.T @ self.R_vc.T))
+
+    def _sigma(self, R: np.ndarray, t: np.ndarray, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
+        """First-order standard deviations of (dtheta, dpitch, droll): the Sampson residuals' covariance
+        propagated through the Jacobian of the five-parameter (R, direction of t) fit."""
+        f = float(self.K[0, 0])
+        basis = np.linalg.svd(t[None, :])[2][1:]  # two directions orthogonal to t
+
+        def residuals(p):
+            tp = t + p[3] * basis[0] + p[4] * basis[1]
+            return f * _sampson(_exp_so3(p[:3]) @ R, tp / np.linalg.norm(tp), x1, x2)
+
+        eps = 1e-6
+        r0 = residuals(np.zeros(5))
+        J = np.empty((len(r0), 5))
+        for i in range(5):
+            d = np.zeros(5)
+            d[i] = eps
+            J[:, i] = (residuals(d) - residuals(-d)) / (2 * eps)
+        dof = max(len(r0) - 5, 1)
+        try:
+            C = (float(r0 @ r0) / dof) * np.linalg.inv(J.T @ J)
+        except np.linalg.LinAlgError:
+            return np.full(3, np.inf)
+        G = np.empty((3, 3))
+        for i in range(3):
+            d = np.zeros(3)
+            d[i] = eps
+            G[:, i] = (self._to_angles(_exp_so3(d) @ R) - self._to_angles(_exp_so3(-d) @ R)) / (2 * eps)
+        var = np.diag(G @ C[:3, :3] @ G.T)
+        return np.sqrt(np.where(np.isfinite(var) & (var >= 0), var, np.inf))
+
+    def camera_rotation(self, q0: np.ndarray, q1: np.ndarray) -> tuple[np.ndarray, int, str, np.ndarray] | None:
+        """R (x_k+1 = R x_k + t, camera axes), its inlier count, model and the (dtheta, dpitch, droll)
+        standard deviations, or None."""
         if len(q0) < self.min_inliers:
             return None
         try:
@@ -140,7 +208,8 @@ class ImageRotation:
                     M = M / np.cbrt(d)
                     R = _nearest_rotation(M)
                     if np.abs(M - R).max() < self.pure_tol:
-                        return R, int(hmask.sum()), "rotation"
+                        return R, int(hmask.sum()), "rotation", self._pure_sigma(R, q0[hmask.ravel() > 0],
+                                                                                 q1[hmask.ravel() > 0])
             E, mask = cv2.findEssentialMat(q0, q1, self.K, cv2.USAC_DEFAULT, 0.999, self.ransac_px)
         except cv2.error:  # a degenerate sample (all tracks on a line, ...)
             return None
@@ -149,9 +218,42 @@ class ImageRotation:
         n = int(mask.sum())
         if n < self.min_inliers:
             return None
-        R1, R2, _ = cv2.decomposeEssentialMat(E[:3])
+        R1, R2, t = cv2.decomposeEssentialMat(E[:3])
         R = R1 if _angle(R1) <= _angle(R2) else R2
-        return R, n, "essential"
+        keep = mask.ravel() > 0
+        x1, x2 = self._normalised(q0[keep]), self._normalised(q1[keep])
+        return R, n, "essential", self._sigma(R, t.ravel(), x1, x2)
+
+    def _normalised(self, q: np.ndarray) -> np.ndarray:
+        return np.hstack([q, np.ones((len(q), 1))]) @ self.K_inv.T
+
+    def _pure_sigma(self, R: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
+        """Standard deviations of a pure rotation fitted to the tracks (reprojection residuals)."""
+        f = float(self.K[0, 0])
+        x1 = self._normalised(q0)
+
+        def residuals(w):
+            p = x1 @ (_exp_so3(w) @ R).T
+            return f * ((p[:, :2] / p[:, 2:3]) - self._normalised(q1)[:, :2]).ravel()
+
+        eps = 1e-6
+        r0 = residuals(np.zeros(3))
+        J = np.empty((len(r0), 3))
+        for i in range(3):
+            d = np.zeros(3)
+            d[i] = eps
+            J[:, i] = (residuals(d) - residuals(-d)) / (2 * eps)
+        try:
+            C = (float(r0 @ r0) / max(len(r0) - 3, 1)) * np.linalg.inv(J.T @ J)
+        except np.linalg.LinAlgError:
+            return np.full(3, np.inf)
+        G = np.empty((3, 3))
+        for i in range(3):
+            d = np.zeros(3)
+            d[i] = eps
+            G[:, i] = (self._to_angles(_exp_so3(d) @ R) - self._to_angles(_exp_so3(-d) @ R)) / (2 * eps)
+        var = np.diag(G @ C @ G.T)
+        return np.sqrt(np.where(np.isfinite(var) & (var >= 0), var, np.inf))
 
     def estimate(self, prev: np.ndarray, cur: np.ndarray) -> RotationEstimate | None:
         """The rotation from frame `prev` to frame `cur` (8-bit images), or None."""
@@ -159,9 +261,8 @@ class ImageRotation:
         found = self.camera_rotation(q0, q1)
         if found is None:
             return None
-        R, n, model = found
+        R, n, model, sigma = found
         if not np.all(np.isfinite(R)) or _angle(R) > self.max_angle:
             return None
-        R_v = self.R_vc @ R.T @ self.R_vc.T  # camera k+1 in camera k, in vehicle axes
-        yaw, pitch, roll = vehicle_rotation_angles(R_v)
-        return RotationEstimate(yaw, pitch, roll, n, model)
+        yaw, pitch, roll = self._to_angles(R)  # camera k+1 in camera k, in vehicle axes
+        return RotationEstimate(float(yaw), float(pitch), float(roll), n, model, tuple(float(v) for v in sigma))

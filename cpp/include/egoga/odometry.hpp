@@ -28,8 +28,10 @@ struct GaConfig : GaParams {
   double plane_smoothing = 0.1;
   /// Half width [m] of the corridor the cost runs over: the BEV cells along the path the vehicle is
   /// about to drive (the arc of its prior's curvature, dtheta / dx), see cost.hpp Corridor. 0: the
-  /// whole BEV (the paper's setting).
-  double corridor_half_width = 0.0;
+  /// whole BEV (the paper's setting). Ignored in image mode (a floor seen from above is all floor).
+  /// 1.5 m, half a lane: pooled KITTI t_err 2.65 % against 4.67 % over the whole +-4 m BEV, and
+  /// flat within 1.0-2.5 m (docs/PERFORMANCE.md).
+  double corridor_half_width = 1.5;
   /// Throws ConfigError if a value is out of range.
   void check() const;
   /// The POD parameters the operators use, for a reference of `n_cells` valid cells.
