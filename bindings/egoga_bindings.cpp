@@ -146,6 +146,9 @@ NB_MODULE(_core, m) {
   m.attr("FLAG_FALLBACK") = static_cast<int>(egoga::kFlagFallback);
   m.attr("FLAG_LOW_CONFIDENCE") = static_cast<int>(egoga::kFlagLowConfidence);
   m.attr("FLAG_ROTATION_PRIOR") = static_cast<int>(egoga::kFlagRotationPrior);
+  m.attr("LOCK_DTHETA") = static_cast<int>(egoga::kLockDtheta);
+  m.attr("LOCK_DPITCH") = static_cast<int>(egoga::kLockDpitch);
+  m.attr("LOCK_DROLL") = static_cast<int>(egoga::kLockDroll);
   m.attr("INVALID_COST") = egoga::kInvalidCost;
   m.attr("COST_SCALE") = egoga::kCostScale;
 
@@ -386,27 +389,33 @@ NB_MODULE(_core, m) {
   });
   m.def(
       "seed_population",
-      [](const egoga::GaConfig& cfg, const MotionArray& lut, nb::handle prior, std::uint32_t frame) {
+      [](const egoga::GaConfig& cfg, const MotionArray& lut, nb::handle prior, std::uint32_t frame,
+         std::uint32_t locked) {
         const std::vector<egoga::Motion> l = motions_from(lut);
-        const egoga::GaParams p = cfg.params(1);
+        egoga::GaParams p = cfg.params(1);
+        p.locked = locked;
         std::vector<egoga::Motion> out;
         for (int i = 0; i < p.population; ++i)
           out.push_back(egoga::seed_candidate(i, p, l.data(), static_cast<int>(l.size()), motion_from(prior), frame));
         return genes_array(out);
       },
-      "config"_a, "lut"_a, "prior"_a, "frame"_a, "Eq. 7 seed population, (population, 7) with the plane genes.");
+      "config"_a, "lut"_a, "prior"_a, "frame"_a, "locked"_a = 0,
+      "Eq. 7 seed population, (population, 7) with the plane genes; locked: LockedGenes mask "
+      "(1 dtheta, 2 dpitch, 4 droll) kept from the prior.");
   m.def(
       "breed",
-      [](const egoga::GaConfig& cfg, const MotionArray& elite, int generation, std::uint32_t frame) {
+      [](const egoga::GaConfig& cfg, const MotionArray& elite, int generation, std::uint32_t frame,
+         std::uint32_t locked) {
         const std::vector<egoga::Motion> e = motions_from(elite);
-        const egoga::GaParams p = cfg.params(1);
+        egoga::GaParams p = cfg.params(1);
+        p.locked = locked;
         const int half = static_cast<int>(e.size());
         if (2 * half != p.population) throw egoga::ConfigError("elite must hold population / 2 motions");
         std::vector<egoga::Motion> out;
         for (int s = half; s < p.population; ++s) out.push_back(egoga::make_child(s, generation, p, e.data(), half, frame));
         return genes_array(out);
       },
-      "config"_a, "elite"_a, "generation"_a, "frame"_a,
+      "config"_a, "elite"_a, "generation"_a, "frame"_a, "locked"_a = 0,
       "Eq. 12-13 children of a sorted elite half, (population / 2, 7) with the plane genes.");
   m.def(
       "warp_coeffs",
@@ -416,6 +425,20 @@ NB_MODULE(_core, m) {
         return nb::make_tuple(w.h[0], w.h[1], w.h[2], w.h[3], w.h[4], w.h[5], w.h[6], w.h[7]);
       },
       "config"_a, "motion"_a, "Eq. 9 homography (h0..h7) of a motion (3 or 7 genes) on the config's BEV grid.");
+  m.def(
+      "in_corridor",
+      [](const egoga::OdometryConfig& cfg, float kappa, float half_width) {
+        const egoga::BevMap map = egoga::build_bev_map(cfg.camera, cfg.bev);
+        std::vector<std::uint8_t> out(map.cells.size());
+        for (std::size_t i = 0; i < map.cells.size(); ++i) {
+          const int r = map.cells[i] / map.grid.cols;
+          out[i] = egoga::in_corridor(map.grid, egoga::Corridor{kappa, half_width}, static_cast<float>(r),
+                                      static_cast<float>(map.cells[i] - r * map.grid.cols)) ? 1 : 0;
+        }
+        const size_t n = out.size();
+        return to_numpy(std::move(out), {n});
+      },
+      "config"_a, "kappa"_a, "half_width"_a, "Per valid BEV cell (build_bev_map's cells): 1 inside the corridor.");
   m.def(
       "lut_seed_count", [](const egoga::GaConfig& cfg, int lut_size) { return egoga::lut_seed_count(cfg.params(1), lut_size); },
       "config"_a, "lut_size"_a, "Number of LUT entries that seed a search (eq. 7).");

@@ -246,7 +246,7 @@ def test_intact_tree_through_cli(tmp_path):
     ({"camera": {"pitch": float("nan")}}, r"camera\.pitch must be a finite number or null"),
     ({"odometry": {"min_texture_std": "low"}}, r"odometry\.min_texture_std must be a finite number"),
     ({"odometry": {"min_texture_std": -1.0}}, r"odometry\.min_texture_std must be a finite number >= 0"),
-    ({"gaa": {}}, r"unknown key 'gaa' \(known: bev, camera, device, disturb, ga, lut, odometry\)"),
+    ({"gaa": {}}, r"unknown key 'gaa' \(known: bev, camera, device, disturb, ga, lut, odometry, rotation\)"),
     ({"ga": {"pop": 64}}, r"override\.ga: unknown key 'pop'"),
 ])
 def test_bad_config_value(overrides, message):

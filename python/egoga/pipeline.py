@@ -236,7 +236,7 @@ class OdometryPipeline:
 
         pairs = max(r.frames - 1, 0)
         flagged = {name: sum(1 for f in r.per_frame[1:] if name in f["flags"]) for name in
-                   ("textureless", "no_overlap", "low_confidence", "fallback", "rotation_prior")}
+                   ("textureless", "no_overlap", "low_confidence", "fallback")}
         s: dict[str, Any] = {
             "egoga_version": __version__,
             "dataset": self.dataset.name,
@@ -248,6 +248,7 @@ class OdometryPipeline:
             "pairs_per_s": pairs / r.seconds if r.seconds > 0 else None,
             "rotation_source": config_mod.rotation_source(self.config, self.dataset.camera),
             "rotation_seconds": r.rotation_seconds,
+            "rotation_prior_pairs": sum(1 for f in r.per_frame[1:] if "rotation_prior" in f["flags"]),
             "device": r.device,
             "device_note": r.device_note or None,
             "lut_size": 0 if self.lut is None else int(len(self.lut.motions)),

@@ -1,0 +1,178 @@
+"""The image rotation front end (egoga.rotation): known rotations of a rendered 3-D scene, signs,
+pure rotations, refusals, and the shared KITTI frames."""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import numpy as np
+import pytest
+
+from egoga.rotation import GENES, ImageRotation, RotationEstimate, vehicle_rotation_angles
+
+W, H, F = 640, 240, 400.0
+K = np.array([[F, 0.0, W / 2], [0.0, F, H / 2], [0.0, 0.0, 1.0]])
+#: A level forward camera: camera x right, y down, z forward in vehicle x forward, y left, z up.
+R_VC = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+CAM_HEIGHT = 1.6
+
+
+def _rot(axis, a):
+    c, s = math.cos(a), math.sin(a)
+    if axis == "x":
+        return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+    if axis == "y":
+        return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+
+
+def _vehicle_R(yaw, pitch, roll):
+    return _rot("z", yaw) @ _rot("y", pitch) @ _rot("x", roll)
+
+
+def _noise(rng_table, a, b, cell):
+    """Two-octave value noise of plane coordinates (a, b) [m], bilinear on a random table."""
+    out = np.zeros_like(a)
+    for octave, weight in ((1.0, 0.65), (0.37, 0.35)):
+        u, v = a / (cell * octave), b / (cell * octave)
+        u0, v0 = np.floor(u), np.floor(v)
+        fu, fv = u - u0, v - v0
+        n = rng_table.shape[0]
+        i0, j0 = u0.astype(np.int64) % n, v0.astype(np.int64) % n
+        i1, j1 = (i0 + 1) % n, (j0 + 1) % n
+        t = rng_table
+        top = t[i0, j0] + fu * (t[i1, j0] - t[i0, j0])
+        bot = t[i0, j1] + fu * (t[i1, j1] - t[i0, j1])
+        out += weight * (top + fv * (bot - top))
+    return out
+
+
+def _render(T_c1_c, table, ss=2):
+    """8-bit view of a street (road, two house fronts, a far wall) from camera pose T_c1_c (frame-1
+    camera coordinates: x right, y down, z forward; the road is y = CAM_HEIGHT); ss x ss samples
+    per pixel, averaged (no aliasing of the far texture)."""
+    uu, vv = np.meshgrid((np.arange(W * ss) + 0.5) / ss, (np.arange(H * ss) + 0.5) / ss)
+    d = np.stack([(uu - K[0, 2]) / F, (vv - K[1, 2]) / F, np.ones_like(uu)], -1) @ T_c1_c[:3, :3].T
+    o = T_c1_c[:3, 3]
+    best = np.full(uu.shape, np.inf)
+    img = np.zeros(uu.shape)
+    # (axis, offset, in-plane axes, texture cell [m]): road, right and left facades, far wall
+    for axis, off, (ia, ib), cell in ((1, CAM_HEIGHT, (0, 2), 0.08), (0, 7.0, (1, 2), 0.15), (0, -8.0, (1, 2), 0.15),
+                                      (2, 60.0, (0, 1), 0.6)):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (off - o[axis]) / d[..., axis]
+        hit = (t > 0.1) & (t < best)
+        p = o + t[..., None] * d
+        val = _noise(table, p[..., ia] + 31.0 * axis, p[..., ib], cell)
+        best = np.where(hit, t, best)
+        img = np.where(hit, val, img)
+    img = img.reshape(H, ss, W, ss).mean(axis=(1, 3))
+    return np.clip(np.round(img), 0, 255).astype(np.uint8)
+
+
+def _table(seed):
+    return np.random.default_rng(seed).uniform(20, 235, (256, 256))
+
+
+@functools.lru_cache(maxsize=4)
+def _first(seed=0):
+    return _render(np.eye(4), _table(seed))
+
+
+def _pair(yaw, pitch, roll, forward, seed=0):
+    """Two frames of the street, the second after a vehicle motion (translation along x, then the rotation)."""
+    table = _table(seed)
+    T_v = np.eye(4)
+    T_v[:3, :3] = _vehicle_R(yaw, pitch, roll)
+    T_v[:3, 3] = [forward, 0.0, 0.0]
+    T_vc = np.eye(4)
+    T_vc[:3, :3] = R_VC
+    T_vc[:3, 3] = [0.0, 0.0, CAM_HEIGHT]
+    T_c1_c2 = np.linalg.inv(T_vc) @ T_v @ T_vc
+    return _first(seed), _render(T_c1_c2, table)
+
+
+def _front_end(**kw):
+    return ImageRotation(K, R_VC, **kw)
+
+
+def test_vehicle_rotation_angles_invert_the_composition():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        a = rng.uniform(-0.3, 0.3, 3)
+        np.testing.assert_allclose(vehicle_rotation_angles(_vehicle_R(*a)), a, atol=1e-12)
+
+
+@pytest.mark.parametrize("yaw,pitch,roll", [(0.035, 0.004, -0.003), (-0.02, -0.003, 0.005)])
+def test_rotation_of_a_street_is_recovered_with_its_signs(yaw, pitch, roll):
+    """Forward 1 m with a turn, nose-down pitch and a roll: each angle with its sign (left turn
+    positive, pitch down positive, roll left side up) to 0.05 deg. Measured on this scene: 0.007-0.033
+    deg (about 470 tracks); a sign or axis mix-up would be off by 0.3-4 deg."""
+    a, b = _pair(yaw, pitch, roll, forward=1.0)
+    est = _front_end().estimate(a, b)
+    assert isinstance(est, RotationEstimate) and est.model == "essential"
+    err = np.degrees(np.abs(np.array([est.dtheta, est.dpitch, est.droll]) - [yaw, pitch, roll]))
+    assert err.max() < 0.05, err
+    assert est.inliers > 200
+    # the first-order sigmas: finite, below the pipeline's gate (0.01 deg), yaw the worst-pinned
+    sd = np.degrees(est.sigma)
+    assert np.all(np.isfinite(sd)) and sd[0] < 0.01 and est.precise(math.radians(0.01))
+    assert est.as_prior() == (est.dtheta, est.dpitch, est.droll)
+    only_yaw = est.as_prior(("dtheta",))
+    assert only_yaw[0] == est.dtheta and math.isnan(only_yaw[1]) and math.isnan(only_yaw[2])
+
+
+def test_a_standing_camera_that_turns_is_a_pure_rotation():
+    a, b = _pair(0.02, 0.0, 0.0, forward=0.0)
+    est = _front_end().estimate(a, b)
+    assert est is not None and est.model == "rotation"
+    # measured 0.003 / 0.018 / 0.005 deg: the homography of about 850 tracks
+    assert abs(math.degrees(est.dtheta) - math.degrees(0.02)) < 0.03
+    assert abs(est.dpitch) < math.radians(0.03) and abs(est.droll) < math.radians(0.03)
+    # identical frames: the identity, as a pure rotation
+    same = _front_end().estimate(a, a.copy())
+    assert same.model == "rotation" and max(abs(v) for v in same.as_prior()) < 1e-9
+
+
+def test_no_estimate_without_texture_or_from_unrelated_frames():
+    fe = _front_end()
+    black = np.zeros((H, W), np.uint8)
+    assert fe.estimate(black, black) is None
+    a, b = _first(1), _first(2)  # two streets altogether
+    est = fe.estimate(a, b)
+    assert est is None or not est.precise(math.radians(0.01))
+
+
+def test_bad_options_are_config_errors():
+    from egoga.errors import ConfigError
+
+    for kw in ({"features": 4}, {"ransac_px": 0.0}, {"pure_inliers": 1.5}, {"max_angle": math.nan}):
+        with pytest.raises(ConfigError):
+            _front_end(**kw)
+    assert GENES == ("dtheta", "dpitch", "droll")
+
+
+def test_kitti_rotations_match_ground_truth(kitti_root):
+    """The shared KITTI 06 frames: per-pair yaw, pitch and roll changes against the ground truth's."""
+    from egoga import config as config_mod
+    from egoga.datasets import open_dataset
+    from egoga.trajectory import to_homogeneous
+
+    ds = open_dataset("kitti", root=kitti_root, sequence="06")
+    cfg = config_mod.load_config(None, {"device": "cpu"})
+    cam = config_mod.resolve_camera(cfg, ds.camera)
+    T_vc = config_mod.T_vehicle_camera(cam)
+    fe = ImageRotation.for_camera(cam, T_vc)
+    G = to_homogeneous(ds.gt_T_world_cam)
+    errs, precise = [], 0
+    for k in range(len(ds) - 1):
+        est = fe.estimate(ds[k].image, ds[k + 1].image)
+        assert est is not None
+        precise += est.precise(math.radians(0.01))
+        T = T_vc @ np.linalg.inv(G[k]) @ G[k + 1] @ np.linalg.inv(T_vc)
+        errs.append(np.array(est.as_prior()) - vehicle_rotation_angles(T[:3, :3]))
+    e = np.degrees(np.abs(errs))
+    # Measured: 0.026 / 0.016 / 0.020 deg mean on the 50 pairs of 06 (docs/PERFORMANCE.md).
+    assert e.mean(axis=0).max() < 0.05, e.mean(axis=0)
+    assert precise == len(ds) - 1
