@@ -248,6 +248,12 @@ def test_intact_tree_through_cli(tmp_path):
     ({"odometry": {"min_texture_std": -1.0}}, r"odometry\.min_texture_std must be a finite number >= 0"),
     ({"gaa": {}}, r"unknown key 'gaa' \(known: bev, camera, device, disturb, ga, lut, odometry, rotation\)"),
     ({"ga": {"pop": 64}}, r"override\.ga: unknown key 'pop'"),
+    ({"ga": {"corridor_half_width": -1.0}}, r"ga\.corridor_half_width must be in \[0, 1000\] m"),
+    ({"rotation": {"source": "imu"}}, r"rotation\.source must be 'image', 'none' or null"),
+    ({"rotation": {"lock": ["yaw"]}}, r"rotation\.lock must be a list of distinct genes"),
+    ({"rotation": {"lock": ["dtheta", "dtheta"]}}, r"rotation\.lock must be a list of distinct genes"),
+    ({"rotation": {"features": 4}}, r"rotation\.features must be an integer in \[8, 100000\]"),
+    ({"rotation": {"max_sigma_deg": 0}}, r"rotation\.max_sigma_deg must be a positive number"),
 ])
 def test_bad_config_value(overrides, message):
     with pytest.raises(ConfigError, match=message) as ei:

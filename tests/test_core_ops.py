@@ -339,3 +339,118 @@ def test_lut_seed_count_matches_the_seed_population():
         pop = _core.seed_population(cfg, lut, (9.0, 0.0, 0.0), 1)
         used = {tuple(row[:3]) for row in pop} & {tuple(row) for row in lut}
         assert _core.lut_seed_count(cfg, k) == len(used) == min(k, 32 - 4 - 1)
+
+
+# -- rotation measured outside the search (RotationPrior) and the corridor ---------------------------
+
+ALL_LOCKS = _core.LOCK_DTHETA | _core.LOCK_DPITCH | _core.LOCK_DROLL
+
+
+def test_locked_genes_keep_the_prior_in_seeds_and_children():
+    rng = np.random.default_rng(21)
+    cfg = _core.GaConfig()
+    cfg.plane_seed_sigma = (0.008, 0.005, 0.008, 0.004)
+    cfg.plane_mutation_sigma = (0.002, 0.003, 0.002, 0.002)
+    prior = (0.9, 0.02, 0.031, 0.004, -0.0021, 0.001, 0.0013)
+    lut = _elite(rng, 40)
+    f32 = np.float32
+    for locked, cols in ((ALL_LOCKS, (2, 4, 6)), (_core.LOCK_DTHETA, (2,)), (_core.LOCK_DPITCH | _core.LOCK_DROLL, (4, 6))):
+        pop = _core.seed_population(cfg, lut, prior, 3, locked=locked)
+        for c in cols:  # every seed, LUT entries and the zero-motion slot included, keeps the prior's
+            assert np.all(pop[:, c] == f32(prior[c])), (locked, c)
+        free = [c for c in (0, 1, 3, 5) + tuple(k for k in (2, 4, 6) if k not in cols)]
+        assert all(np.unique(pop[:, c]).size > 10 for c in free)  # the others still spread
+        elite = pop[np.argsort(rng.uniform(size=len(pop)))[: len(pop) // 2]]
+        kids = _core.breed(cfg, np.ascontiguousarray(elite), 2, 3, locked=locked)
+        for c in cols:
+            assert np.all(kids[:, c] == f32(prior[c]))
+    # unlocked: the LUT's yaw and the perturbations come back
+    pop = _core.seed_population(cfg, lut, prior, 3)
+    assert np.unique(pop[:, 2]).size > 10 and pop[-1, 2] == 0.0
+
+
+def _synthetic_odometry(**ga):
+    from egoga import config as config_mod
+    from egoga.datasets.synthetic import SyntheticDataset
+
+    ds = SyntheticDataset(frames=4)
+    cfg = config_mod.load_config(None, {"device": "cpu", "ga": ga})
+    # a coarse grid of car motions for the seeds (the renderer's are 0.4-1.1 m and +-2 deg per frame)
+    lut = np.array([(dx, 0.0, th) for dx in np.linspace(0.4, 1.2, 8) for th in np.radians([-2, -1, 0, 1, 2])],
+                   np.float32)
+    return ds, _core.Odometry(config_mod.core_config(cfg, ds.camera), lut)
+
+
+def test_register_frame_keeps_a_measured_rotation():
+    ds, odo = _synthetic_odometry()
+    rot = (0.0123, 0.0011, -0.0007)
+    r0 = odo.register_frame(ds[0].image, 0.0, rotation=rot)  # the first frame has no pair: ignored
+    assert not r0.flags & _core.FLAG_ROTATION_PRIOR
+    r1 = odo.register_frame(ds[1].image, 0.1, rotation=rot)
+    assert r1.flags & _core.FLAG_ROTATION_PRIOR
+    g = r1.genes
+    assert (g[2], g[4], g[6]) == tuple(float(np.float32(v)) for v in rot)
+    assert r1.dpitch == float(np.float32(rot[1])) and r1.droll == float(np.float32(rot[2]))
+    # NaN: not measured, searched (the yaw comes from the search, the rest is kept)
+    r2 = odo.register_frame(ds[2].image, 0.2, rotation=(math.nan, 0.0005, 0.0))
+    assert r2.flags & _core.FLAG_ROTATION_PRIOR and r2.genes[4] == float(np.float32(0.0005))
+    assert abs(r2.motion[2] - ds.motions[1][2]) < math.radians(0.2)  # searched, near the truth
+    r3 = odo.register_frame(ds[3].image, 0.3)
+    assert not r3.flags & _core.FLAG_ROTATION_PRIOR
+
+
+@pytest.mark.parametrize("rot", [(math.inf, 0.0, 0.0), (0.0, 0.6, 0.0), (0.0, 0.0, -0.51)])
+def test_bad_rotation_prior_is_a_config_error(rot):
+    ds, odo = _synthetic_odometry()
+    odo.register_frame(ds[0].image, 0.0)
+    with pytest.raises(ValueError, match="rotation prior"):
+        odo.register_frame(ds[1].image, 0.1, rotation=rot)
+    with pytest.raises(ValueError, match="rotations must be empty or hold one entry per frame"):
+        odo.register_frames([ds[1].image, ds[2].image], [0.1, 0.2], [None])
+    with pytest.raises(ValueError, match="rotation prior"):
+        odo.register_frames([ds[1].image, ds[2].image], [0.1, 0.2], [None, rot])
+    assert odo.frames == 1  # nothing registered by the refused calls
+
+
+def _reference_in_corridor(grid, kappa, half_width):
+    r, c = np.divmod(grid["cells"].astype(np.int64), grid["cols"])
+    x = float(grid["x_max"]) - (r + 0.5) * float(grid["res"])
+    y = float(grid["y_max"]) - (c + 0.5) * float(grid["res"])
+    if abs(kappa) <= 1e-4:
+        d = y
+    else:
+        rc = 1.0 / kappa
+        d = np.hypot(x, y - rc) - abs(rc)
+    return np.abs(d) <= half_width
+
+
+@pytest.mark.parametrize("kappa", [0.0, 0.03, -0.05])
+def test_corridor_cells_and_cost_match_numpy(kappa):
+    rng = np.random.default_rng(22)
+    odo, cam, bev = _two_frame_odometry(rng, clamp=30.0)
+    cfg = _core.OdometryConfig()
+    cfg.camera, cfg.bev = cam, bev
+    grid = _core.build_bev_map(cam, bev)
+    inside = _core.in_corridor(cfg, kappa, 1.5).astype(bool)
+    ref_inside = _reference_in_corridor(grid, kappa, 1.5)
+    assert (inside != ref_inside).sum() <= 2  # cells exactly on the edge (float32 inputs)
+    assert 0.25 * inside.size < inside.sum() < 0.6 * inside.size
+    b1, b2 = odo.bev(0), odo.bev(1)
+    sub = dict(grid, cells=grid["cells"][inside])
+    for m in _plane_candidates(rng, 12):
+        (c,), (n,) = odo.evaluate(0, 1, m[None], corridor=(kappa, 1.5))
+        ref, n_ref = _reference_cost(b1, b2, sub, m, clamp=900.0, camera_height=cam.height)
+        assert abs(int(n) - n_ref) <= 3
+        assert c == pytest.approx(ref, rel=2e-3, abs=0.05)
+
+
+def test_a_corridor_that_leaves_the_grid_is_switched_off():
+    rng = np.random.default_rng(23)
+    odo, cam, bev = _two_frame_odometry(rng)
+    cands = _plane_candidates(rng, 8)
+    full = odo.evaluate(0, 1, cands)
+    tight = odo.evaluate(0, 1, cands, corridor=(0.5, 0.3))  # a 2 m radius turn: a sliver of the grid
+    np.testing.assert_array_equal(full[0], tight[0])
+    np.testing.assert_array_equal(full[1], tight[1])
+    off = odo.evaluate(0, 1, cands, corridor=(0.0, 0.0))
+    np.testing.assert_array_equal(full[0], off[0])

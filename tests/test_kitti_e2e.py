@@ -134,6 +134,9 @@ def test_summary(run06):
     assert s["seconds"] > 0 and s["pairs_per_s"] > 0
     assert s["device"] == "cpu"
     assert s["lut_size"] == 64 and len(s["lut_sources"]) >= 1
+    # the rotation comes from the image on these frames (every pair passes the sigma gate today)
+    assert s["rotation_source"] == "image" and s["rotation_prior_pairs"] >= 0.9 * (N - 1)
+    assert s["rotation_seconds"] > 0
     assert not any(src.endswith("06.txt") for src in s["lut_sources"])  # leave-one-out
     e = s["per_frame_error"]
     assert e["frames"] == N - 1
@@ -164,6 +167,12 @@ def test_frames_csv(run06):
     rows = _frames_table(out)
     for name in ("pitch", "dpitch"):
         assert np.all(np.abs(rows[name]) < 0.05) and np.any(rows[name] != 0.0), name
+    # which pairs kept the image's rotation, and their flag
+    col = [line.split(",") for line in lines[1:]]
+    model = [c[header.index("rotation")] for c in col]
+    flags = [c[header.index("flags")] for c in col]
+    assert model[0] == "" and all(m in ("", "essential", "rotation") for m in model)
+    assert all((m != "") == ("rotation_prior" in f) for m, f in zip(model[1:], flags[1:]))
 
 
 def test_lut_build_and_use(kitti_root, tmp_path):

@@ -155,3 +155,21 @@ def test_plot_written(tmp_path):
     assert png.name in r.files
     with Image.open(png) as im:
         assert im.format == "PNG" and im.width > 100 and im.height > 100
+
+
+def test_rotation_gate_leaves_the_synthetic_road_to_the_search():
+    """The built-in road is one smooth plane at 620 x 188 px: its tracked corners pin the yaw to about
+    0.02-0.035 deg (first-order sigma), above rotation.max_sigma_deg = 0.01, so no pair keeps the
+    image's rotation and the run is the search's alone, bit for bit."""
+    ds = SyntheticDataset(frames=FRAMES)
+    runs = {src: OdometryPipeline(ds, config_mod.load_config(None, {"device": "cpu", "rotation": {"source": src}})).run()
+            for src in ("image", "none")}
+    assert runs["image"].summary["rotation_source"] == "image"
+    assert runs["image"].summary["rotation_prior_pairs"] == 0
+    assert runs["none"].summary["rotation_source"] == "none" and runs["none"].summary["rotation_seconds"] == 0.0
+    np.testing.assert_array_equal(runs["image"].poses, runs["none"].poses)
+    # a looser gate lets them in: the same front end, the same frames, now kept by the search
+    loose = config_mod.load_config(None, {"device": "cpu", "rotation": {"max_sigma_deg": 1.0}})
+    r = OdometryPipeline(ds, loose).run()
+    assert r.summary["rotation_prior_pairs"] == FRAMES - 1
+    assert all("rotation_prior" in f["flags"] and f["rotation"] == "essential" for f in r.per_frame[1:])

@@ -159,13 +159,14 @@ class OdometryPipeline:
                     raise FrameError(f.path, f"frame is {f.image.shape[1]}x{f.image.shape[0]} "
                                      f"{f.image.dtype}, the camera expects {cam.width}x{cam.height_px} uint8")
             # The rotation of each pair from the image, here so that it overlaps the previous search.
-            rots = []
+            rots = [None] * len(frames)
+            if rotation is None:
+                return frames, rots
             t0 = time.perf_counter()
-            for f in frames:
-                est = None
-                if rotation is not None and last_image[0] is not None:
+            for i, f in enumerate(frames):
+                if last_image[0] is not None:
                     est = rotation.estimate(last_image[0], f.image)
-                rots.append(est if est is not None and est.precise(max_sigma) else None)
+                    rots[i] = est if est is not None and est.precise(max_sigma) else None
                 last_image[0] = f.image
             rot_seconds[0] += time.perf_counter() - t0
             return frames, rots
