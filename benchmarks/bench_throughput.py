@@ -5,6 +5,10 @@ memory -> pose), one call per frame, over the whole sequence, repeated. Reports 
 pairs/s (steady state), per-pair latency (median, p99), candidate evaluations/s and BEV cell
 samples/s, plus the work per pair (cells x candidates x generations).
 
+The image rotation front end (egoga.rotation, on the CPU, as the pipeline runs it: one thread per
+core over the pairs) is timed on its own first; its rotations are then handed to every
+register_frame call, as in the pipeline (``--rotation none``: the search finds the rotation too).
+
     python benchmarks/bench_throughput.py --root ../shared/data/kitti --sequence 07 --out bench.json
 """
 
@@ -26,7 +30,34 @@ from egoga.datasets import open_dataset
 from egoga.pipeline import OdometryPipeline
 
 
-def bench_device(pipe: OdometryPipeline, frames: list, device: str, passes: int, warmup_s: float) -> dict:
+def rotation_priors(pipe: OdometryPipeline, frames: list, workers: int) -> tuple[list, dict]:
+    """The pipeline's image rotations of every pair (None for the first frame and refused pairs), and
+    the front end's timing with `workers` threads."""
+    import math
+    from concurrent.futures import ThreadPoolExecutor
+
+    fe = pipe.make_rotation()
+    if fe is None:
+        return [None] * len(frames), {"front_end": "none"}
+    lock = tuple(pipe.config["rotation"]["lock"])
+    max_sigma = math.radians(pipe.config["rotation"]["max_sigma_deg"])
+    pairs = list(zip([f[0] for f in frames[:-1]], [f[0] for f in frames[1:]]))
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        t0 = time.perf_counter()
+        ests = list(pool.map(lambda ab: fe.estimate(*ab), pairs))
+        wall = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for ab in pairs[: min(20, len(pairs))]:
+        fe.estimate(*ab)
+    one = (time.perf_counter() - t0) / min(20, len(pairs))
+    priors = [None] + [e.as_prior(lock) if e is not None and e.precise(max_sigma) else None for e in ests]
+    return priors, {"front_end": "image", "workers": workers, "front_end_pairs_per_s": len(pairs) / wall,
+                    "front_end_ms_per_pair_one_thread": one * 1e3,
+                    "pairs_with_rotation": sum(p is not None for p in priors)}
+
+
+def bench_device(pipe: OdometryPipeline, frames: list, device: str, passes: int, warmup_s: float,
+                 priors: list) -> dict:
     pipe.config = config_mod.merge(pipe.config, {"device": device})
     odo = pipe.make_odometry()
     # Warm-up: allocations, module load, and at least `warmup_s` of work so that the clocks have
@@ -34,8 +65,8 @@ def bench_device(pipe: OdometryPipeline, frames: list, device: str, passes: int,
     t_end = time.perf_counter() + warmup_s
     while time.perf_counter() < t_end:
         odo.reset()
-        for img, t in frames[: min(40, len(frames))]:
-            odo.register_frame(img, t)
+        for (img, t), rot in zip(frames[: min(40, len(frames))], priors):
+            odo.register_frame(img, t, rot)
     images = [img for img, _ in frames]
     stamps = [t for _, t in frames]
     # Throughput: whole passes through register_frames (the backend overlaps frame k+1's upload
@@ -45,7 +76,7 @@ def bench_device(pipe: OdometryPipeline, frames: list, device: str, passes: int,
     for _ in range(passes):
         odo.reset()
         t0 = time.perf_counter()
-        results = odo.register_frames(images, stamps)
+        results = odo.register_frames(images, stamps, priors)
         t_total += time.perf_counter() - t0
         evals += sum(r.evaluations for r in results[1:])
         gens += [r.generations for r in results[1:]]
@@ -53,9 +84,9 @@ def bench_device(pipe: OdometryPipeline, frames: list, device: str, passes: int,
     lat = []
     for _ in range(max(1, passes // 2)):
         odo.reset()
-        for k, (img, t) in enumerate(frames):
+        for k, ((img, t), rot) in enumerate(zip(frames, priors)):
             a = time.perf_counter()
-            odo.register_frame(img, t)
+            odo.register_frame(img, t, rot)
             if k > 0:
                 lat.append(time.perf_counter() - a)
     pairs = passes * (len(frames) - 1)
@@ -105,21 +136,32 @@ def main(argv=None) -> int:
     ap.add_argument("--max-frames", type=int, default=None)
     ap.add_argument("--config", default=None)
     ap.add_argument("--out", default=None, help="write the results as JSON here")
+    ap.add_argument("--rotation", default=None, choices=["image", "none"],
+                    help="rotation.source (default: the config's, image on KITTI)")
+    ap.add_argument("--workers", type=int, default=0, help="front-end threads (0: one per core)")
     args = ap.parse_args(argv)
 
     ds = open_dataset(args.dataset, root=args.root, sequence=args.sequence, max_frames=args.max_frames)
-    cfg = config_mod.load_config(args.config)
+    cfg = config_mod.load_config(args.config, {"rotation": {"source": args.rotation}} if args.rotation else None)
     pipe = OdometryPipeline(ds, cfg)
     frames = [(ds[i].image, ds[i].timestamp) for i in range(len(ds))]
     results = {"sequence": ds.sequence, "frames": len(frames), "image": [ds.camera.width, ds.camera.height_px],
                "config": cfg, "host": platform.node(), "python": sys.version.split()[0],
                "egoga": egoga.__version__, "date": time.strftime("%Y-%m-%d"), "runs": []}
+    import os
+
+    priors, fe = rotation_priors(pipe, frames, args.workers or (os.cpu_count() or 1))
+    results["rotation_front_end"] = fe
+    if fe["front_end"] == "image":
+        print(f"rotation front end: {fe['front_end_pairs_per_s']:.1f} pairs/s with {fe['workers']} threads, "
+              f"{fe['front_end_ms_per_pair_one_thread']:.1f} ms per pair on one; {fe['pairs_with_rotation']} of "
+              f"{len(frames) - 1} pairs kept its rotation")
     for dev in [d.strip() for d in args.devices.split(",") if d.strip()]:
         if dev == "cuda" and not egoga.has_cuda():
             print(f"skip {dev}: no usable CUDA device", file=sys.stderr)
             continue
         passes = args.cpu_passes if dev == "cpu" else args.passes
-        r = bench_device(pipe, frames, dev, passes, args.warmup)
+        r = bench_device(pipe, frames, dev, passes, args.warmup, priors)
         results["runs"].append(r)
         print(f"{r['device']:>32s}  {r['pairs_per_s']:9.1f} pairs/s (batched; {r['single_frame_pairs_per_s']:.1f}"
               f" one call per frame)  latency median {r['latency_ms_median']:.3f} ms"

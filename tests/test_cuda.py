@@ -161,3 +161,52 @@ def test_search_parity_on_kitti(kitti_root):
         assert a.genes == b.genes and a.cost == b.cost and a.generations == b.generations and a.flags == b.flags
         moved = moved or a.dpitch != 0.0
     assert moved
+
+
+@gpu
+def test_corridor_costs_bit_identical():
+    ds, _, cpu = _odometry("cpu")
+    _, _, gpu_ = _odometry("cuda")
+    rng = np.random.default_rng(1)
+    cands = np.column_stack([rng.uniform(0.5, 1.5, 32), rng.uniform(-0.2, 0.2, 32), rng.uniform(-0.05, 0.05, 32)]
+                            + [rng.uniform(-0.01, 0.01, 32) for _ in range(4)]).astype(np.float32)
+    for odo in (cpu, gpu_):
+        odo.load_frame(ds[2].image, 0)
+        odo.load_frame(ds[3].image, 1)
+    for corridor in ((0.0, 1.5), (0.04, 1.5), (-0.03, 1.0), (0.5, 0.3)):
+        c_cpu, n_cpu = cpu.evaluate(0, 1, cands, corridor=corridor)
+        c_gpu, n_gpu = gpu_.evaluate(0, 1, cands, corridor=corridor)
+        np.testing.assert_array_equal(n_cpu, n_gpu)
+        np.testing.assert_array_equal(c_cpu, c_gpu)
+
+
+@gpu
+def test_search_parity_with_locked_rotation_and_corridor():
+    """A measured rotation (locked genes) and a curved corridor: the GPU search is the CPU's."""
+    ds, _, cpu = _odometry("cpu")
+    _, _, gpu_ = _odometry("cuda")
+    locks = _core.LOCK_DTHETA | _core.LOCK_DPITCH | _core.LOCK_DROLL
+    for odo in (cpu, gpu_):
+        odo.load_frame(ds[4].image, 0)
+        odo.load_frame(ds[5].image, 1)
+    prior = (1.0, 0.0, float(ds.motions[4][2]), 0.001, 0.0005, -0.001, 0.0002)
+    for locked, corridor in ((locks, (0.02, 1.5)), (_core.LOCK_DTHETA, None), (0, (0.0, 1.5))):
+        a = cpu.search(0, 1, prior, 5, locked=locked, corridor=corridor)
+        b = gpu_.search(0, 1, prior, 5, locked=locked, corridor=corridor)
+        assert a == b
+        if locked & _core.LOCK_DTHETA:
+            assert a["genes"][2] == float(np.float32(prior[2]))
+
+
+@gpu
+def test_rotation_prior_parity_on_kitti(kitti_root):
+    """The default pipeline on real frames (image rotation kept by the search, corridor on): the CUDA
+    run's trajectory is the CPU run's, bit for bit."""
+    from egoga.datasets import open_dataset
+
+    ds = open_dataset("kitti", root=kitti_root, sequence="06", max_frames=12)
+    runs = [OdometryPipeline(ds, config_mod.load_config(None, {"device": d})).run() for d in ("cpu", "cuda")]
+    assert runs[0].summary["rotation_prior_pairs"] >= 10
+    np.testing.assert_array_equal(runs[0].poses, runs[1].poses)
+    keys = ("dx", "dy", "dtheta", "pitch", "roll", "dpitch", "droll", "cost", "generations", "flags", "rotation")
+    assert [[f[k] for k in keys] for f in runs[0].per_frame] == [[f[k] for k in keys] for f in runs[1].per_frame]

@@ -15,7 +15,7 @@ Sections:
               "none" for a camera looking down at a floor), lock (the measured genes the search keeps,
               out of dtheta, dpitch, droll; the others it searches), max_sigma_deg (a pair whose measured
               yaw has a first-order standard deviation above this is searched instead), features,
-              min_inliers, ransac_px
+              min_inliers, ransac_px, workers (threads over the pairs of a chunk; 0: one per core)
     disturb:  seeded frame disturbances for robustness runs, all off by default (see egoga.disturb)
     device:   "auto" | "cpu" | "cuda"
 """
@@ -71,7 +71,7 @@ def default_config() -> dict[str, Any]:
         "odometry": {"min_texture_std": core.min_texture_std, "min_confidence": _short(core.min_confidence)},
         "lut": {"alpha": None, "seed": 0, "path": None},
         "rotation": {"source": None, "lock": ["dtheta", "dpitch", "droll"], "max_sigma_deg": 0.01,
-                     "features": 1000, "min_inliers": 30, "ransac_px": 0.5},
+                     "features": 1000, "min_inliers": 30, "ransac_px": 0.5, "workers": 0},
         "disturb": dict(disturb_mod.DEFAULTS),
         "device": "auto",
     }
@@ -175,6 +175,9 @@ def validate(cfg: dict[str, Any]) -> None:
     if not isinstance(lock, list) or any(g not in ROTATION_GENES for g in lock) or len(set(lock)) != len(lock):
         raise ConfigError(f"rotation.lock must be a list of distinct genes out of {', '.join(ROTATION_GENES)}, "
                           f"got {lock!r}")
+    v = rot["workers"]
+    if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= 1024:
+        raise ConfigError(f"rotation.workers must be an integer in [0, 1024] (0: one per core), got {v!r}")
     for key in ("features", "min_inliers"):
         v = rot[key]
         if isinstance(v, bool) or not isinstance(v, int) or not 8 <= v <= 100000:

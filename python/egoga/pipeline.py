@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
 import warnings
 from concurrent.futures import ThreadPoolExecutor
@@ -58,7 +59,7 @@ class RunResult:
     per_frame: list[dict[str, Any]]
     summary: dict[str, Any]
     config: dict[str, Any]
-    rotation_seconds: float = 0.0  # the image rotation front end (egoga.rotation), in the decode thread
+    rotation_seconds: float = 0.0  # the image rotation front end (egoga.rotation), wall time in the decode thread
     gt_poses: np.ndarray | None = None
     out_dir: Path | None = None
     files: list[str] = field(default_factory=list)
@@ -163,6 +164,14 @@ class OdometryPipeline:
             if rotation is None:
                 return frames, rots
             t0 = time.perf_counter()
+            prev = [last_image[0]] + [f.image for f in frames[:-1]]
+            ests = list(rot_pool.map(lambda ab: None if ab[0] is None else rotation.estimate(*ab),
+                                     zip(prev, [f.image for f in frames])))
+            rots = [e if e is not None and e.precise(max_sigma) else None for e in ests]
+            last_image[0] = frames[-1].image if frames else last_image[0]
+            rot_seconds[0] += time.perf_counter() - t0
+            return frames, rots
+            t0 = time.perf_counter()
             for i, f in enumerate(frames):
                 if last_image[0] is not None:
                     est = rotation.estimate(last_image[0], f.image)
@@ -171,7 +180,9 @@ class OdometryPipeline:
             rot_seconds[0] += time.perf_counter() - t0
             return frames, rots
 
-        with ThreadPoolExecutor(max_workers=1) as pool, _progress(self.progress, n, self.dataset.sequence) as bar:
+        workers = int(self.config["rotation"]["workers"]) or (os.cpu_count() or 1)
+        with ThreadPoolExecutor(max_workers=1) as pool, ThreadPoolExecutor(max_workers=workers) as rot_pool, \
+                _progress(self.progress, n, self.dataset.sequence) as bar:
             future = pool.submit(decode, 0, min(chunk, n))
             for first in range(0, n, chunk):
                 frames, rots = future.result()
