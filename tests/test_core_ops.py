@@ -354,7 +354,8 @@ def test_locked_genes_keep_the_prior_in_seeds_and_children():
     prior = (0.9, 0.02, 0.031, 0.004, -0.0021, 0.001, 0.0013)
     lut = _elite(rng, 40)
     f32 = np.float32
-    for locked, cols in ((ALL_LOCKS, (2, 4, 6)), (_core.LOCK_DTHETA, (2,)), (_core.LOCK_DPITCH | _core.LOCK_DROLL, (4, 6))):
+    cases = ((ALL_LOCKS, (2, 4, 6)), (_core.LOCK_DTHETA, (2,)), (_core.LOCK_DPITCH | _core.LOCK_DROLL, (4, 6)))
+    for locked, cols in cases:
         pop = _core.seed_population(cfg, lut, prior, 3, locked=locked)
         for c in cols:  # every seed, LUT entries and the zero-motion slot included, keeps the prior's
             assert np.all(pop[:, c] == f32(prior[c])), (locked, c)

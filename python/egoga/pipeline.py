@@ -212,7 +212,8 @@ class OdometryPipeline:
                                               [f["droll"] for f in per_frame[1:]], self.T_vehicle_camera)
         result = RunResult(
             sequence=self.dataset.sequence, device=odo.device, device_note=odo.device_note, frames=n,
-            seconds=est_seconds, wall_seconds=wall, rotation_seconds=rot_seconds[0], poses=poses, motions=motions, timestamps=times,
+            seconds=est_seconds, wall_seconds=wall, rotation_seconds=rot_seconds[0], poses=poses, motions=motions,
+            timestamps=times,
             T_cam0_cam=T_cam0_cam, per_frame=per_frame, summary={}, config=self.resolved_config(),
         )
         result.gt_poses = self.gt_vehicle_poses()

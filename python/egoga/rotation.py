@@ -40,7 +40,6 @@ import numpy as np
 
 from egoga.errors import ConfigError
 
-
 #: The rotation genes of the core's Motion, in RotationPrior order.
 GENES = ("dtheta", "dpitch", "droll")
 
@@ -144,7 +143,7 @@ class ImageRotation:
         self.max_angle = float(max_angle)
 
     @classmethod
-    def for_camera(cls, camera, T_vehicle_camera, **options) -> "ImageRotation":
+    def for_camera(cls, camera, T_vehicle_camera, **options) -> ImageRotation:
         """From a resolved CameraSpec and its 4x4 mounting (egoga.config.resolve_camera / T_vehicle_camera)."""
         K = np.array([[camera.fx, 0.0, camera.cx], [0.0, camera.fy, camera.cy], [0.0, 0.0, 1.0]])
         return cls(K, np.asarray(T_vehicle_camera)[:3, :3], **options)
@@ -164,9 +163,32 @@ class ImageRotation:
         """(dtheta, dpitch, droll) of camera rotation R (x_k+1 = R x_k + t) in the vehicle frame."""
         return np.array(vehicle_rotation_angles(self.R_vc @ R.T @ self.R_vc.T))
 
-    def _sigma(self, R: np.ndarray, t: np.ndarray, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
-        """First-order standard deviations of (dtheta, dpitch, droll): the Sampson residuals' covariance
-        propagated through the Jacobian of the five-parameter (R, direction of t) fit."""
+    def _angle_sigmas(self, R: np.ndarray, residuals, n_params: int) -> np.ndarray:
+        """First-order standard deviations of (dtheta, dpitch, droll) of a fit about R: the residuals'
+        variance through the fit's Jacobian (parameters: a rotation vector applied to R, then
+        `n_params - 3` others), then through the angles' Jacobian."""
+        eps = 1e-6
+
+        def jacobian(fun, n):
+            cols = []
+            for i in range(n):
+                d = np.zeros(n)
+                d[i] = eps
+                cols.append((fun(d) - fun(-d)) / (2 * eps))
+            return np.stack(cols, axis=-1)
+
+        r0 = residuals(np.zeros(n_params))
+        J = jacobian(residuals, n_params)
+        try:
+            C = (float(r0 @ r0) / max(len(r0) - n_params, 1)) * np.linalg.inv(J.T @ J)
+        except np.linalg.LinAlgError:
+            return np.full(3, np.inf)
+        G = jacobian(lambda w: self._to_angles(_exp_so3(w) @ R), 3)
+        var = np.diag(G @ C[:3, :3] @ G.T)
+        return np.sqrt(np.where(np.isfinite(var) & (var >= 0), var, np.inf))
+
+    def _essential_sigma(self, R: np.ndarray, t: np.ndarray, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
+        """Sigmas of the five-parameter (R, direction of t) fit, from its Sampson residuals."""
         f = float(self.K[0, 0])
         basis = np.linalg.svd(t[None, :])[2][1:]  # two directions orthogonal to t
 
@@ -174,25 +196,18 @@ class ImageRotation:
             tp = t + p[3] * basis[0] + p[4] * basis[1]
             return f * _sampson(_exp_so3(p[:3]) @ R, tp / np.linalg.norm(tp), x1, x2)
 
-        eps = 1e-6
-        r0 = residuals(np.zeros(5))
-        J = np.empty((len(r0), 5))
-        for i in range(5):
-            d = np.zeros(5)
-            d[i] = eps
-            J[:, i] = (residuals(d) - residuals(-d)) / (2 * eps)
-        dof = max(len(r0) - 5, 1)
-        try:
-            C = (float(r0 @ r0) / dof) * np.linalg.inv(J.T @ J)
-        except np.linalg.LinAlgError:
-            return np.full(3, np.inf)
-        G = np.empty((3, 3))
-        for i in range(3):
-            d = np.zeros(3)
-            d[i] = eps
-            G[:, i] = (self._to_angles(_exp_so3(d) @ R) - self._to_angles(_exp_so3(-d) @ R)) / (2 * eps)
-        var = np.diag(G @ C[:3, :3] @ G.T)
-        return np.sqrt(np.where(np.isfinite(var) & (var >= 0), var, np.inf))
+        return self._angle_sigmas(R, residuals, 5)
+
+    def _pure_sigma(self, R: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
+        """Sigmas of a pure rotation fitted to the tracks, from its reprojection residuals."""
+        f = float(self.K[0, 0])
+        x1, x2 = self._normalised(q0), self._normalised(q1)
+
+        def residuals(w):
+            p = x1 @ (_exp_so3(w) @ R).T
+            return f * ((p[:, :2] / p[:, 2:3]) - x2[:, :2]).ravel()
+
+        return self._angle_sigmas(R, residuals, 3)
 
     def camera_rotation(self, q0: np.ndarray, q1: np.ndarray) -> tuple[np.ndarray, int, str, np.ndarray] | None:
         """R (x_k+1 = R x_k + t, camera axes), its inlier count, model and the (dtheta, dpitch, droll)
@@ -222,38 +237,10 @@ class ImageRotation:
         R = R1 if _angle(R1) <= _angle(R2) else R2
         keep = mask.ravel() > 0
         x1, x2 = self._normalised(q0[keep]), self._normalised(q1[keep])
-        return R, n, "essential", self._sigma(R, t.ravel(), x1, x2)
+        return R, n, "essential", self._essential_sigma(R, t.ravel(), x1, x2)
 
     def _normalised(self, q: np.ndarray) -> np.ndarray:
         return np.hstack([q, np.ones((len(q), 1))]) @ self.K_inv.T
-
-    def _pure_sigma(self, R: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
-        """Standard deviations of a pure rotation fitted to the tracks (reprojection residuals)."""
-        f = float(self.K[0, 0])
-        x1 = self._normalised(q0)
-
-        def residuals(w):
-            p = x1 @ (_exp_so3(w) @ R).T
-            return f * ((p[:, :2] / p[:, 2:3]) - self._normalised(q1)[:, :2]).ravel()
-
-        eps = 1e-6
-        r0 = residuals(np.zeros(3))
-        J = np.empty((len(r0), 3))
-        for i in range(3):
-            d = np.zeros(3)
-            d[i] = eps
-            J[:, i] = (residuals(d) - residuals(-d)) / (2 * eps)
-        try:
-            C = (float(r0 @ r0) / max(len(r0) - 3, 1)) * np.linalg.inv(J.T @ J)
-        except np.linalg.LinAlgError:
-            return np.full(3, np.inf)
-        G = np.empty((3, 3))
-        for i in range(3):
-            d = np.zeros(3)
-            d[i] = eps
-            G[:, i] = (self._to_angles(_exp_so3(d) @ R) - self._to_angles(_exp_so3(-d) @ R)) / (2 * eps)
-        var = np.diag(G @ C @ G.T)
-        return np.sqrt(np.where(np.isfinite(var) & (var >= 0), var, np.inf))
 
     def estimate(self, prev: np.ndarray, cur: np.ndarray) -> RotationEstimate | None:
         """The rotation from frame `prev` to frame `cur` (8-bit images), or None."""
