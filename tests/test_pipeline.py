@@ -162,7 +162,8 @@ def test_rotation_gate_leaves_the_synthetic_road_to_the_search():
     0.02-0.035 deg (first-order sigma), above rotation.max_sigma_deg = 0.01, so no pair keeps the
     image's rotation and the run is the search's alone, bit for bit."""
     ds = SyntheticDataset(frames=FRAMES)
-    cfgs = {src: config_mod.load_config(None, {"device": "cpu", "rotation": {"source": src}}) for src in ("image", "none")}
+    cfgs = {src: config_mod.load_config(None, {"device": "cpu", "rotation": {"source": src}})
+            for src in ("image", "none")}
     runs = {src: OdometryPipeline(ds, cfg).run() for src, cfg in cfgs.items()}
     assert runs["image"].summary["rotation_source"] == "image"
     assert runs["image"].summary["rotation_prior_pairs"] == 0
