@@ -19,11 +19,34 @@ GaParams search_params(const GaParams& base, const BevMap& map, const SearchCont
   p.locked = c.locked;
   *corridor = c.corridor;
   if (!(corridor->half_width > 0.0f)) return p;
+  // Count the corridor's cells row by row: x is fixed along a row, so the test is an interval of
+  // (y - centre)^2. Only the minimum overlap and the off switch below depend on the count, so the
+  // cells within rounding of the edge may fall either way here (in_corridor decides the cost).
   const std::size_t n = map.cells.size();
+  const BevGrid& g = map.grid;
+  const double kappa = static_cast<double>(corridor->kappa);
+  const double w = static_cast<double>(corridor->half_width);
+  const bool straight = !(kappa > 1e-4 || kappa < -1e-4);
+  const double rc = straight ? 0.0 : 1.0 / kappa;
+  const double arc = rc > 0.0 ? rc : -rc;
+  const double inner = arc - w > 0.0 ? arc - w : 0.0;
   std::size_t inside = 0;
-  for (const std::int32_t cell : map.cells) {
-    const int r = cell / map.grid.cols;
-    if (in_corridor(map.grid, *corridor, static_cast<float>(r), static_cast<float>(cell - r * map.grid.cols))) ++inside;
+  const double res = static_cast<double>(g.res);
+  std::int64_t row_begin = 0, row_end = 0;  // the cells of the current row: [row_begin, row_end)
+  double lo = 0.0, hi = 0.0;
+  for (const std::int32_t cell : map.cells) {  // row-major, ascending
+    if (cell >= row_end) {
+      const std::int64_t r = cell / g.cols;
+      row_begin = r * g.cols;
+      row_end = row_begin + g.cols;
+      const double x = static_cast<double>(g.x_max) - (static_cast<double>(r) + 0.5) * res;
+      lo = straight ? -w : inner * inner - x * x;
+      hi = straight ? w : (arc + w) * (arc + w) - x * x;
+    }
+    const double y = static_cast<double>(g.y_max) - (static_cast<double>(cell - row_begin) + 0.5) * res;
+    const double dy = y - rc;
+    const double v = straight ? y : dy * dy;
+    inside += (v >= lo && v <= hi) ? 1u : 0u;
   }
   if (4 * inside < n) {  // the path leaves the grid: the whole grid rather than a sliver of it
     *corridor = Corridor{};

@@ -72,7 +72,7 @@ struct BevMap {
   std::vector<float> map_v;           ///< image v of tap t of cell i at [t * cells + i]
   std::vector<std::uint8_t> valid;    ///< 1 where the cell sees the road inside the image
   std::vector<std::uint8_t> valid4;   ///< 1 where the cell and its +1 row/col neighbours are valid
-  std::vector<std::int32_t> cells;    ///< indices of valid cells (the reference cells of eq. 10)
+  std::vector<std::int32_t> cells;    ///< indices of valid cells, ascending (the reference cells of eq. 10)
 };
 
 /// Throws FrameError unless `image` has pixel data, a valid stride and the map's image size (the
