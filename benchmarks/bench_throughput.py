@@ -34,7 +34,8 @@ def rotation_priors(pipe: OdometryPipeline, frames: list, workers: int) -> tuple
     """The pipeline's image rotations of every pair (None for the first frame and refused pairs), and
     the front end's timing with `workers` threads."""
     import math
-    from concurrent.futures import ThreadPoolExecutor
+
+    from egoga.rotation import pair_threads
 
     fe = pipe.make_rotation()
     if fe is None:
@@ -42,7 +43,7 @@ def rotation_priors(pipe: OdometryPipeline, frames: list, workers: int) -> tuple
     lock = tuple(pipe.config["rotation"]["lock"])
     max_sigma = math.radians(pipe.config["rotation"]["max_sigma_deg"])
     pairs = list(zip([f[0] for f in frames[:-1]], [f[0] for f in frames[1:]]))
-    with ThreadPoolExecutor(max_workers=workers) as pool:
+    with pair_threads(workers) as pool:
         t0 = time.perf_counter()
         ests = list(pool.map(lambda ab: fe.estimate(*ab), pairs))
         wall = time.perf_counter() - t0

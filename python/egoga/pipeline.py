@@ -180,8 +180,10 @@ class OdometryPipeline:
             rot_seconds[0] += time.perf_counter() - t0
             return frames, rots
 
+        from egoga.rotation import pair_threads
+
         workers = int(self.config["rotation"]["workers"]) or (os.cpu_count() or 1)
-        with ThreadPoolExecutor(max_workers=1) as pool, ThreadPoolExecutor(max_workers=workers) as rot_pool, \
+        with ThreadPoolExecutor(max_workers=1) as pool, pair_threads(workers if rotation else 1) as rot_pool, \
                 _progress(self.progress, n, self.dataset.sequence) as bar:
             future = pool.submit(decode, 0, min(chunk, n))
             for first in range(0, n, chunk):

@@ -32,6 +32,7 @@ survive, or the rotation is implausible (over ``max_angle`` between two frames).
 
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import dataclass
 
@@ -253,3 +254,21 @@ class ImageRotation:
             return None
         yaw, pitch, roll = self._to_angles(R)  # camera k+1 in camera k, in vehicle axes
         return RotationEstimate(float(yaw), float(pitch), float(roll), n, model, tuple(float(v) for v in sigma))
+
+
+@contextlib.contextmanager
+def pair_threads(workers: int):
+    """A thread pool for ImageRotation.estimate over many pairs. With more than one worker, OpenCV's
+    own thread pool is switched off meanwhile (restored after): on a 16-core host, 16 Python threads
+    over single-threaded OpenCV gave 221 pairs/s against 136 with OpenCV's threads on as well
+    (KITTI 07, benchmarks/bench_rotation.py)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    previous = cv2.getNumThreads()
+    if workers > 1:
+        cv2.setNumThreads(1)
+    try:
+        with ThreadPoolExecutor(max_workers=max(1, int(workers))) as pool:
+            yield pool
+    finally:
+        cv2.setNumThreads(previous)
