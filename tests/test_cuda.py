@@ -41,13 +41,18 @@ def test_auto_picks_cuda():
     assert odo.device.startswith("cuda")
 
 
+def _candidates(seed: int, n: int) -> np.ndarray:
+    """(n, 7) random car motions with attitude genes."""
+    rng = np.random.default_rng(seed)
+    return np.column_stack([rng.uniform(0.5, 1.5, n), rng.uniform(-0.2, 0.2, n), rng.uniform(-0.05, 0.05, n)]
+                           + [rng.uniform(-0.01, 0.01, n) for _ in range(4)]).astype(np.float32)
+
+
 @gpu
 def test_bev_and_costs_bit_identical():
     ds, _, cpu = _odometry("cpu")
     _, _, gpu_ = _odometry("cuda")
-    rng = np.random.default_rng(0)
-    cands = np.column_stack([rng.uniform(0.5, 1.5, 64), rng.uniform(-0.2, 0.2, 64), rng.uniform(-0.05, 0.05, 64)]
-                            + [rng.uniform(-0.01, 0.01, 64) for _ in range(4)]).astype(np.float32)
+    cands = _candidates(0, 64)
     cands[:16, 3:] = 0.0  # rigid warps (no attitude genes) and homographies
     for k in (0, 5):
         for odo in (cpu, gpu_):
@@ -167,9 +172,7 @@ def test_search_parity_on_kitti(kitti_root):
 def test_corridor_costs_bit_identical():
     ds, _, cpu = _odometry("cpu")
     _, _, gpu_ = _odometry("cuda")
-    rng = np.random.default_rng(1)
-    cands = np.column_stack([rng.uniform(0.5, 1.5, 32), rng.uniform(-0.2, 0.2, 32), rng.uniform(-0.05, 0.05, 32)]
-                            + [rng.uniform(-0.01, 0.01, 32) for _ in range(4)]).astype(np.float32)
+    cands = _candidates(1, 32)
     for odo in (cpu, gpu_):
         odo.load_frame(ds[2].image, 0)
         odo.load_frame(ds[3].image, 1)
