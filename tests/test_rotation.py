@@ -142,6 +142,8 @@ def test_no_estimate_without_texture_or_from_unrelated_frames():
     a, b = _first(1), _first(2)  # two streets altogether
     est = fe.estimate(a, b)
     assert est is None or not est.precise(math.radians(0.01))
+    tiny = np.random.default_rng(3).integers(0, 255, (6, 9), dtype=np.uint8)  # smaller than the LK window
+    assert fe.estimate(tiny, tiny) is None
 
 
 def test_bad_options_are_config_errors():

@@ -151,12 +151,16 @@ class ImageRotation:
 
     def tracks(self, prev: np.ndarray, cur: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Corners of `prev` and where they are in `cur`, forward-backward checked: (N, 2) each."""
-        p0 = cv2.goodFeaturesToTrack(prev, self.features, 0.01, 10, blockSize=7)
-        if p0 is None or len(p0) < self.min_inliers:
-            return np.zeros((0, 2)), np.zeros((0, 2))
-        lk = dict(winSize=(21, 21), maxLevel=3)
-        p1, st, _ = cv2.calcOpticalFlowPyrLK(prev, cur, p0, None, **lk)
-        pb, st2, _ = cv2.calcOpticalFlowPyrLK(cur, prev, p1, None, **lk)
+        none = np.zeros((0, 2)), np.zeros((0, 2))
+        try:
+            p0 = cv2.goodFeaturesToTrack(prev, self.features, 0.01, 10, blockSize=7)
+            if p0 is None or len(p0) < self.min_inliers:
+                return none
+            lk = dict(winSize=(21, 21), maxLevel=3)
+            p1, st, _ = cv2.calcOpticalFlowPyrLK(prev, cur, p0, None, **lk)
+            pb, st2, _ = cv2.calcOpticalFlowPyrLK(cur, prev, p1, None, **lk)
+        except cv2.error:  # an image OpenCV cannot track in (too small for the window, ...): no estimate
+            return none
         ok = (st[:, 0] == 1) & (st2[:, 0] == 1) & (np.linalg.norm(pb - p0, axis=2)[:, 0] < self.fb_px)
         return p0[ok, 0].astype(np.float64), p1[ok, 0].astype(np.float64)
 
