@@ -201,14 +201,16 @@ def test_lut_build_and_use(kitti_root, tmp_path):
 
 
 def test_rotation_threads_do_not_change_the_result(kitti_root):
-    """The front end's pairs spread over threads (rotation.workers) give the one-thread run bit for bit."""
+    """The front end's pairs spread over threads (rotation.workers), in chunks of 5 frames (pairs across
+    chunk boundaries), give the one-thread, one-chunk run bit for bit."""
     from egoga import config as config_mod
     from egoga.datasets import open_dataset
     from egoga.pipeline import OdometryPipeline
 
     ds = open_dataset("kitti", root=kitti_root, sequence="06", max_frames=12)
     runs = [OdometryPipeline(ds, config_mod.load_config(None, {"device": "cpu", "rotation": {"workers": w}}),
-                             chunk=5).run() for w in (1, 3)]
+                             chunk=c).run() for w, c in ((1, 32), (3, 5))]
     assert runs[0].summary["rotation_prior_pairs"] >= 10
+    assert runs[0].summary["rotation_prior_pairs"] == runs[1].summary["rotation_prior_pairs"]
     np.testing.assert_array_equal(runs[0].poses, runs[1].poses)
     np.testing.assert_array_equal(runs[0].T_cam0_cam, runs[1].T_cam0_cam)
