@@ -33,25 +33,22 @@ from egoga.pipeline import OdometryPipeline
 def rotation_priors(pipe: OdometryPipeline, frames: list, workers: int) -> tuple[list, dict]:
     """The pipeline's image rotations of every pair (None for the first frame and refused pairs), and
     the front end's timing with `workers` threads."""
-    import math
-
     from egoga.rotation import pair_threads
 
     fe = pipe.make_rotation()
     if fe is None:
         return [None] * len(frames), {"front_end": "none"}
     lock = tuple(pipe.config["rotation"]["lock"])
-    max_sigma = math.radians(pipe.config["rotation"]["max_sigma_deg"])
     pairs = list(zip([f[0] for f in frames[:-1]], [f[0] for f in frames[1:]]))
     with pair_threads(workers) as pool:
         t0 = time.perf_counter()
-        ests = list(pool.map(lambda ab: fe.estimate(*ab), pairs))
+        ests = fe.estimate_pairs(pairs, pool)  # as the pipeline runs it: gated by rotation.max_sigma_deg
         wall = time.perf_counter() - t0
     t0 = time.perf_counter()
     for ab in pairs[: min(20, len(pairs))]:
         fe.estimate(*ab)
     one = (time.perf_counter() - t0) / min(20, len(pairs))
-    priors = [None] + [e.as_prior(lock) if e is not None and e.precise(max_sigma) else None for e in ests]
+    priors = [None] + [e.as_prior(lock) if e is not None else None for e in ests]
     return priors, {"front_end": "image", "workers": workers, "front_end_pairs_per_s": len(pairs) / wall,
                     "front_end_ms_per_pair_one_thread": one * 1e3,
                     "pairs_with_rotation": sum(p is not None for p in priors)}

@@ -131,7 +131,8 @@ class OdometryPipeline:
 
         r = self.config["rotation"]
         return ImageRotation.for_camera(self.camera, self.T_vehicle_camera, features=r["features"],
-                                        min_inliers=r["min_inliers"], ransac_px=r["ransac_px"])
+                                        min_inliers=r["min_inliers"], ransac_px=r["ransac_px"],
+                                        max_sigma=math.radians(float(r["max_sigma_deg"])))
 
     # -- run ---------------------------------------------------------------------------------
     def run(self) -> RunResult:
@@ -149,7 +150,6 @@ class OdometryPipeline:
         chunk = self.chunk
         rotation = self.make_rotation()
         lock = tuple(self.config["rotation"]["lock"])
-        max_sigma = math.radians(float(self.config["rotation"]["max_sigma_deg"]))
         rot_seconds = [0.0]
         last_image = [None]
 
@@ -160,23 +160,13 @@ class OdometryPipeline:
                     raise FrameError(f.path, f"frame is {f.image.shape[1]}x{f.image.shape[0]} "
                                      f"{f.image.dtype}, the camera expects {cam.width}x{cam.height_px} uint8")
             # The rotation of each pair from the image, here so that it overlaps the previous search.
-            rots = [None] * len(frames)
             if rotation is None:
-                return frames, rots
+                return frames, [None] * len(frames)
             t0 = time.perf_counter()
-            prev = [last_image[0]] + [f.image for f in frames[:-1]]
-            ests = list(rot_pool.map(lambda ab: None if ab[0] is None else rotation.estimate(*ab),
-                                     zip(prev, [f.image for f in frames])))
-            rots = [e if e is not None and e.precise(max_sigma) else None for e in ests]
-            last_image[0] = frames[-1].image if frames else last_image[0]
-            rot_seconds[0] += time.perf_counter() - t0
-            return frames, rots
-            t0 = time.perf_counter()
-            for i, f in enumerate(frames):
-                if last_image[0] is not None:
-                    est = rotation.estimate(last_image[0], f.image)
-                    rots[i] = est if est is not None and est.precise(max_sigma) else None
-                last_image[0] = f.image
+            images = [f.image for f in frames]
+            rots = rotation.estimate_pairs(list(zip([last_image[0]] + images[:-1], images)), rot_pool)
+            if images:
+                last_image[0] = images[-1]
             rot_seconds[0] += time.perf_counter() - t0
             return frames, rots
 

@@ -121,16 +121,19 @@ class ImageRotation:
         fb_px: forward-backward tracking tolerance (pixels).
         pure_tol, pure_inliers: the pure-rotation test of step 2.
         max_angle: rotations larger than this between two frames are rejected [rad].
+        max_sigma: estimate_pairs keeps an estimate only when it is this precise (RotationEstimate.precise) [rad].
     """
 
     def __init__(self, K, R_vehicle_camera, features: int = 1000, min_inliers: int = 30, ransac_px: float = 0.5,
-                 fb_px: float = 0.5, pure_tol: float = 0.003, pure_inliers: float = 0.7, max_angle: float = 0.3):
+                 fb_px: float = 0.5, pure_tol: float = 0.003, pure_inliers: float = 0.7, max_angle: float = 0.3,
+                 max_sigma: float = math.radians(0.01)):
         self.K = np.asarray(K, dtype=float).reshape(3, 3)
         self.K_inv = np.linalg.inv(self.K)
         self.R_vc = np.asarray(R_vehicle_camera, dtype=float).reshape(3, 3)
         if int(features) < 8 or int(min_inliers) < 8:
             raise ConfigError("rotation.features and rotation.min_inliers must be at least 8")
-        for name, v in (("ransac_px", ransac_px), ("fb_px", fb_px), ("pure_tol", pure_tol), ("max_angle", max_angle)):
+        for name, v in (("ransac_px", ransac_px), ("fb_px", fb_px), ("pure_tol", pure_tol), ("max_angle", max_angle),
+                        ("max_sigma", max_sigma)):
             if not (np.isfinite(v) and v > 0):
                 raise ConfigError(f"rotation.{name} must be positive, got {v}")
         if not (0.0 < pure_inliers <= 1.0):
@@ -142,6 +145,7 @@ class ImageRotation:
         self.pure_tol = float(pure_tol)
         self.pure_inliers = float(pure_inliers)
         self.max_angle = float(max_angle)
+        self.max_sigma = float(max_sigma)
 
     @classmethod
     def for_camera(cls, camera, T_vehicle_camera, **options) -> ImageRotation:
@@ -258,6 +262,17 @@ class ImageRotation:
             return None
         yaw, pitch, roll = self._to_angles(R)  # camera k+1 in camera k, in vehicle axes
         return RotationEstimate(float(yaw), float(pitch), float(roll), n, model, tuple(float(v) for v in sigma))
+
+    def estimate_pairs(self, pairs, pool) -> list[RotationEstimate | None]:
+        """estimate() of every (prev, cur) pair over the executor `pool`, keeping only the precise ones
+        (None for a pair without a previous frame, refused, or above max_sigma)."""
+        def one(ab):
+            if ab[0] is None:
+                return None
+            e = self.estimate(*ab)
+            return e if e is not None and e.precise(self.max_sigma) else None
+
+        return list(pool.map(one, pairs))
 
 
 @contextlib.contextmanager
