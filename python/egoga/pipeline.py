@@ -170,11 +170,12 @@ class OdometryPipeline:
             rot_seconds[0] += time.perf_counter() - t0
             return frames, rots
 
+        from egoga.progress import ProgressBar
         from egoga.rotation import pair_threads
 
         workers = int(self.config["rotation"]["workers"]) or (os.cpu_count() or 1)
         with ThreadPoolExecutor(max_workers=1) as pool, pair_threads(workers if rotation else 1) as rot_pool, \
-                _progress(self.progress, n, self.dataset.sequence) as bar:
+                ProgressBar(self.progress, n, self.dataset.sequence) as bar:
             future = pool.submit(decode, 0, min(chunk, n))
             for first in range(0, n, chunk):
                 frames, rots = future.result()
@@ -194,7 +195,8 @@ class OdometryPipeline:
                     if e is not None and r.index > 0:  # the output's attitude changes: the measured ones
                         rec["dpitch"], rec["droll"] = e.dpitch, e.droll
                     per_frame.append(rec)
-                bar(last - 1)
+                el = time.perf_counter() - t_wall
+                bar.update(completed=last, note=f"{last / el:.1f} fr/s" if el > 0 else "")
         wall = time.perf_counter() - t_wall
         motions = poses_to_motions(per_frame)
         from egoga import trajectory
@@ -333,35 +335,6 @@ def _frames_csv(per_frame: list[dict[str, Any]]) -> str:
             row.append(str(v))
         lines.append(",".join(row))
     return "\n".join(lines) + "\n"
-
-
-class _progress:
-    """A rich progress bar when enabled, else a no-op callable."""
-
-    def __init__(self, enabled: bool, total: int, label: str):
-        self.enabled, self.total, self.label = enabled, total, label
-        self._p = None
-
-    def __enter__(self):
-        if self.enabled:
-            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
-            self._p = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                               TextColumn("{task.fields[rate]}"), TimeRemainingColumn(), transient=True)
-            self._p.__enter__()
-            self._task = self._p.add_task(self.label, total=self.total, rate="")
-            self._t0 = time.perf_counter()
-        return self._advance
-
-    def _advance(self, i: int) -> None:
-        if self._p is not None:
-            el = time.perf_counter() - self._t0
-            self._p.update(self._task, completed=i + 1, rate=f"{(i + 1) / el:.1f} fr/s" if el > 0 else "")
-
-    def __exit__(self, *exc):
-        if self._p is not None:
-            self._p.__exit__(*exc)
-        return False
 
 
 __all__ = ["OdometryPipeline", "RunResult", "EgogaError", "flag_names"]

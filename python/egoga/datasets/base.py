@@ -80,3 +80,12 @@ class Dataset:
     def lut_source(self, T_vehicle_camera: np.ndarray) -> LutSource | None:
         """Motions for building this sequence's default LUT, or None when the dataset has none."""
         return None
+
+
+def to_frame_image(img: np.ndarray, noise: float, rng_key) -> np.ndarray:
+    """A rendered float image as an 8-bit frame: plus Gaussian sensor noise of std ``noise`` drawn from
+    ``np.random.default_rng(rng_key)`` (none when ``noise <= 0`` or the key is None), rounded, clipped.
+    The renderers' shared last step."""
+    if noise > 0 and rng_key is not None:
+        img = img + np.random.default_rng(rng_key).normal(0.0, noise, img.shape)
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8)

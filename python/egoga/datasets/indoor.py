@@ -48,7 +48,7 @@ from pathlib import Path
 
 import numpy as np
 
-from egoga.datasets.base import CameraSpec, Dataset, Frame, LutSource
+from egoga.datasets.base import CameraSpec, Dataset, Frame, LutSource, to_frame_image
 from egoga.datasets.synthetic import road_texture
 from egoga.errors import ConfigError, DataError
 
@@ -398,10 +398,7 @@ class IndoorDataset(Dataset):
         X = (x + c * self._px - s * self._py).astype(np.float32)
         Y = (y + s * self._px + c * self._py).astype(np.float32)
         img = self.texture.sample(X, Y).mean(axis=(2, 3), dtype=np.float64)
-        if self.noise > 0 and noise_key is not None:
-            rng = np.random.default_rng([self.seed, int(noise_key), 11])
-            img = img + rng.normal(0.0, self.noise, img.shape)
-        return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+        return to_frame_image(img, self.noise, None if noise_key is None else [self.seed, int(noise_key), 11])
 
     def __getitem__(self, index: int) -> Frame:
         if not 0 <= index < len(self):

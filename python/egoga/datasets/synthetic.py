@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from egoga.datasets.base import CameraSpec, Dataset, Frame, LutSource
+from egoga.datasets.base import CameraSpec, Dataset, Frame, LutSource, to_frame_image
 from egoga.errors import ConfigError
 from egoga.trajectory import T_vehicle_camera, compose_motions, invert_se3, level_mounting_rotation, se3_from_se2
 
@@ -149,11 +149,7 @@ class SyntheticDataset(Dataset):
         Y = (y + s * px[hit] + c * py[hit]).astype(np.float32)
         samples = np.full(hit.shape, 128.0, dtype=np.float32)  # haze / sky
         samples[hit] = road_texture(X, Y, self.seed)
-        img = samples.mean(axis=(2, 3))
-        if self.noise > 0:
-            rng = np.random.default_rng([self.seed, index])
-            img = img + rng.normal(0.0, self.noise, img.shape)
-        return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+        return to_frame_image(samples.mean(axis=(2, 3)), self.noise, [self.seed, index])
 
     def __getitem__(self, index: int) -> Frame:
         if not 0 <= index < len(self):

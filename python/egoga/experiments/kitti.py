@@ -42,6 +42,7 @@ from typing import Any
 import numpy as np
 
 from egoga.errors import ConfigError, DataError, EgogaError
+from egoga.progress import ProgressBar
 
 __all__ = [
     "DEFAULT_BASELINES",
@@ -208,7 +209,8 @@ def run_kitti_experiment(
     lengths_arg = check_segment_lengths(segments, step) if segments else None
 
     n_jobs = len(seqs) * (1 + len(baseline_classes) + sum(1 for c in ablation_cfgs if c[3] is not cfg))
-    with warnings.catch_warnings(record=True) as caught, _Bar(progress, n_jobs) as bar:
+    bar = ProgressBar(progress, n_jobs, "KITTI experiment", elapsed=True)
+    with warnings.catch_warnings(record=True) as caught, bar:
         warnings.simplefilter("always")
         result = _run(root, seqs, cfg, baseline_classes, ablation_cfgs, max_frames, lengths_arg, step, bar)
     seen = set()
@@ -272,12 +274,12 @@ def _baseline_classes(names: Sequence[str]) -> dict[str, Any]:
     return {n: BASELINES[n] for n in names}
 
 
-def _run_egoga(ds, cfg: dict, bar: _Bar, label: str) -> MethodRun:
+def _run_egoga(ds, cfg: dict, bar: ProgressBar, label: str) -> MethodRun:
     from egoga.pipeline import OdometryPipeline
 
-    bar.start(label)
+    bar.update(label=label)
     r = OdometryPipeline(ds, cfg).run()
-    bar.done()
+    bar.update(advance=1)
     return MethodRun(method="egoga", sequence=ds.sequence, poses=r.poses, T_cam=r.T_cam0_cam, seconds=r.seconds,
                      device=r.device, flagged=dict(r.summary["flagged_pairs"]))
 
@@ -305,10 +307,10 @@ def _run(root, seqs, cfg, baseline_classes, ablation_cfgs, max_frames, lengths_a
         T_vc = pipe.T_vehicle_camera
         gt[seq] = (np.asarray(ds.gt_T_world_cam, float), pipe.gt_vehicle_poses())
         for name, cls in baseline_classes.items():
-            bar.start(f"{seq}: {name}")
+            bar.update(label=f"{seq}: {name}")
             est = cls(ds, cfg)
             res = est.run(progress=False)
-            bar.done()
+            bar.update(advance=1)
             poses = np.asarray(res.poses, float)
             if poses.shape != (len(ds), 3) or not np.all(np.isfinite(poses)):
                 raise EgogaError(f"baseline {name} on {seq}: expected {len(ds)} finite planar poses (N, 3), "
@@ -597,37 +599,4 @@ def _short_metric(res: KittiExperimentResult) -> str:
     return f"segments {ls[0]:g}–{ls[-1]:g} m"
 
 
-# -- progress -------------------------------------------------------------------------------------
-
-
-class _Bar:
-    """A rich progress bar over the experiment's runs when enabled, else no-ops."""
-
-    def __init__(self, enabled: bool, total: int):
-        self.enabled, self.total = enabled, total
-        self._p = None
-
-    def __enter__(self):
-        if self.enabled and self.total:
-            from rich.console import Console
-            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-            self._p = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                               TimeElapsedColumn(), console=Console(stderr=True), transient=True)
-            self._p.__enter__()
-            self._task = self._p.add_task("KITTI experiment", total=self.total)
-        return self
-
-    def start(self, label: str) -> None:
-        if self._p is not None:
-            self._p.update(self._task, description=label)
-
-    def done(self) -> None:
-        if self._p is not None:
-            self._p.advance(self._task)
-
-    def __exit__(self, *exc):
-        if self._p is not None:
-            self._p.__exit__(*exc)
-        return False
 

@@ -23,6 +23,7 @@ from typing import Any
 
 from egoga import __version__, formats
 from egoga.errors import ConfigError
+from egoga.progress import ProgressBar
 
 #: name -> (config key of the ``disturb`` section, unit, default levels)
 DISTURBANCES: dict[str, tuple[str, str, tuple[float, ...]]] = {
@@ -131,7 +132,7 @@ def run_robustness_experiment(dataset: str = "synthetic", root=None, sequence: s
         raise ConfigError(f"the robustness experiment needs ground truth; {ds.name} {ds.sequence} has none")
     t0 = time.perf_counter()
     rows, runs, lut, lengths = [], [], None, tuple(segment_lengths) if segment_lengths else None
-    with _bar(progress, len(plan), f"robustness {ds.sequence}") as advance:
+    with ProgressBar(progress, len(plan), f"robustness {ds.sequence}", elapsed=True) as bar:
         for (name, level), cfg in zip(plan, cfgs):
             pipe = OdometryPipeline(ds, cfg, segment_lengths=lengths)
             pipe.lut = lut  # one LUT for every run (built by the clean run)
@@ -144,7 +145,7 @@ def run_robustness_experiment(dataset: str = "synthetic", root=None, sequence: s
                     c["device"] = base_device
             rows.append(_row(name, level, r.summary))
             runs.append({"disturbance": name, "level": level, "disturb": r.config["disturb"], "summary": r.summary})
-            advance(f"{name} {level if level is not None else ''}".strip())
+            bar.update(advance=1, note=f"{name} {level if level is not None else ''}".strip())
     clean = rows[0]
     for row in rows:
         for k, src in _RATIOS.items():
@@ -225,32 +226,6 @@ def _write_all(out: Path, texts: dict[str, str]) -> list[str]:
         for name, text in texts.items():
             formats.atomic_write_text(tmp / name, text)
     return sorted(texts)
-
-
-class _bar:
-    """A rich progress bar over the runs when enabled, else a no-op callable."""
-
-    def __init__(self, enabled: bool, total: int, label: str):
-        self.enabled, self.total, self.label, self._p = enabled, total, label, None
-
-    def __enter__(self):
-        if self.enabled:
-            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-            self._p = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                               TextColumn("{task.fields[run]}"), TimeElapsedColumn(), transient=True)
-            self._p.__enter__()
-            self._task = self._p.add_task(self.label, total=self.total, run="clean")
-        return self._advance
-
-    def _advance(self, run: str) -> None:
-        if self._p is not None:
-            self._p.update(self._task, advance=1, run=run)
-
-    def __exit__(self, *exc):
-        if self._p is not None:
-            self._p.__exit__(*exc)
-        return False
 
 
 __all__ = ["DISTURBANCES", "RobustnessResult", "csv_table", "markdown_table", "parse_levels",
