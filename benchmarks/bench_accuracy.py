@@ -4,6 +4,12 @@
 
 For each sequence: per-frame errors (forward, lateral, yaw; mean |.| and RMSE), KITTI segment errors
 (lengths as the pipeline picks them: 10-50 m for the short shared subsets), planar ATE, pairs/s.
+
+Reference trajectories: every ``ROOT/results/KITTI_<seq>_<NAME>.txt`` (another system's KITTI pose file
+for the whole sequence, e.g. ORB-SLAM2 stereo) is scored on the same frames and segments three ways:
+NAME against the ground truth, egoga against the ground truth, and egoga against NAME. Where two
+systems agree much better with each other than either does with the ground truth, the ground truth's
+own error dominates that figure. ``path ratio`` is a trajectory's path length over the ground truth's.
 """
 
 from __future__ import annotations
@@ -13,9 +19,59 @@ import json
 import time
 from pathlib import Path
 
+import numpy as np
+
 from egoga import config as config_mod
+from egoga import formats, metrics, trajectory
 from egoga.datasets import open_dataset
 from egoga.pipeline import OdometryPipeline
+
+
+def _path(T: np.ndarray) -> float:
+    return float(np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=1).sum())
+
+
+def _axis_rotation_gap(T_a: np.ndarray, T_b: np.ndarray, gap: int = 10) -> list[float]:
+    """Mean |rotation difference| [deg] about the camera's x (pitch), y (yaw) and z (roll) axes between
+    the motions of two trajectories over `gap` frames."""
+    from scipy.spatial.transform import Rotation
+
+    out = []
+    for i in range(len(T_a) - gap):
+        ra = np.linalg.inv(T_a[i]) @ T_a[i + gap]
+        rb = np.linalg.inv(T_b[i]) @ T_b[i + gap]
+        out.append(Rotation.from_matrix(rb[:3, :3].T @ ra[:3, :3]).as_rotvec())
+    return [float(v) for v in np.degrees(np.abs(np.array(out)).mean(axis=0))]
+
+
+def reference_rows(root: Path, seq: str, T_gt: np.ndarray, T_est: np.ndarray, lengths) -> list[dict]:
+    """Scores against each reference trajectory of `seq` found under ROOT/results (see the module doc)."""
+    rows = []
+    for ref_file in sorted((root / "results").glob(f"KITTI_{seq}_*.txt")):
+        name = ref_file.stem.split("_", 2)[2]
+        T_ref = trajectory.to_homogeneous(formats.read_kitti_poses(ref_file))[: len(T_est)]
+        if len(T_ref) < len(T_est):
+            print(f"  {name}: {len(T_ref)} poses for {len(T_est)} frames, skipped", flush=True)
+            continue
+        row = {"reference": name, "file": ref_file.name}
+        for key, (a, b) in {"ref_vs_gt": (T_gt, T_ref), "egoga_vs_gt": (T_gt, T_est),
+                            "egoga_vs_ref": (T_ref, T_est)}.items():
+            k = metrics.kitti_segment_errors(a, b, lengths)
+            row[key] = {"t_err_pct": k["t_err_pct"], "r_err_deg_per_100m": k["r_err_deg_per_100m"]}
+        row["path_ratio"] = {"ref": _path(T_ref) / _path(T_gt), "egoga": _path(T_est) / _path(T_gt)}
+        row["rotation_gap10_deg_xyz"] = {"ref_vs_gt": _axis_rotation_gap(T_ref, T_gt),
+                                         "egoga_vs_gt": _axis_rotation_gap(T_est, T_gt),
+                                         "egoga_vs_ref": _axis_rotation_gap(T_est, T_ref)}
+        rows.append(row)
+        print(f"  {name:>8s}: vs GT t_err {row['ref_vs_gt']['t_err_pct']:.2f} % r_err "
+              f"{row['ref_vs_gt']['r_err_deg_per_100m']:.2f} | egoga vs {name} t_err "
+              f"{row['egoga_vs_ref']['t_err_pct']:.2f} % r_err {row['egoga_vs_ref']['r_err_deg_per_100m']:.2f} | "
+              f"path ratio to GT: {name} {row['path_ratio']['ref']:.4f}, egoga {row['path_ratio']['egoga']:.4f}",
+              flush=True)
+        g = row["rotation_gap10_deg_xyz"]
+        print("            rotation over 10 frames, mean |diff| about camera x / y / z [deg]: " +
+              " | ".join(f"{k} " + " / ".join(f"{v:.3f}" for v in g[k]) for k in g), flush=True)
+    return rows
 
 
 def main(argv=None) -> int:
@@ -41,6 +97,9 @@ def main(argv=None) -> int:
               f"{e['dtheta_mean_abs_deg']:.3f}/{e['dtheta_rmse_deg']:.3f} deg | t_err {k['t_err_pct']:.2f} % "
               f"r_err {k['r_err_deg_per_100m']:.2f} deg/100m ({k['lengths'][0]:g}-{k['lengths'][-1]:g} m) | "
               f"ATE {a['rmse_m']:.2f} m | {s['pairs_per_s']:.1f} pairs/s on {s['device']}", flush=True)
+        T_gt = trajectory.to_homogeneous(ds.gt_T_world_cam)
+        rows[-1]["references"] = reference_rows(Path(args.root), seq.strip(), T_gt,
+                                                trajectory.to_homogeneous(r.T_cam0_cam), k["lengths"])
     if args.out:
         Path(args.out).write_text(json.dumps({"date": time.strftime("%Y-%m-%d"), "config": cfg, "runs": rows},
                                              indent=2) + "\n")
