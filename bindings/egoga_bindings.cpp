@@ -1,7 +1,9 @@
 // Python bindings of the egoga core: the one file that knows both C++ and Python.
 
+#include <algorithm>
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
+#include <nanobind/stl/pair.h>
 #include <nanobind/stl/string.h>
 #include <nanobind/stl/vector.h>
 
@@ -226,6 +228,7 @@ NB_MODULE(_core, m) {
       .def_rw("ga", &egoga::OdometryConfig::ga)
       .def_rw("min_texture_std", &egoga::OdometryConfig::min_texture_std)
       .def_rw("min_confidence", &egoga::OdometryConfig::min_confidence)
+      .def_rw("normalize_intensity", &egoga::OdometryConfig::normalize_intensity)
       .def_rw("device", &egoga::OdometryConfig::device)
       .def("check", &egoga::OdometryConfig::check);
 
@@ -449,6 +452,26 @@ NB_MODULE(_core, m) {
       "selection_order",
       [](const std::vector<double>& cost) { return egoga::selection_order(cost); },
       "cost"_a, "Ranking of a population by the GA's selection order (best first).");
+  m.def(
+      "grey_moments",
+      [](const U8Image& img) {
+        const egoga::GreyMoments g = egoga::grey_moments(view_of(img));
+        return nb::make_tuple(g.mean, g.stddev);
+      },
+      "image"_a, "(mean, standard deviation) of a frame's grey levels.");
+  m.def(
+      "map_grey_levels",
+      [](const U8Image& img, std::pair<double, double> from, std::pair<double, double> to) {
+        const egoga::ImageView v = view_of(img);
+        std::vector<std::uint8_t> buf;
+        egoga::map_grey_levels(v, egoga::GreyMoments{from.first, from.second},
+                               egoga::GreyMoments{to.first, to.second}, &buf);
+        return to_numpy(std::move(buf), {size_t(v.height), size_t(v.width)});
+      },
+      "image"_a, "source"_a, "target"_a,
+      "The affine grey-level map taking moments source = (mean, std) to target, rounded and clipped to 8 "
+      "bits: what OdometryConfig.normalize_intensity applies to each frame, onto its running reference.");
+  m.attr("GREY_REFERENCE_RATE") = egoga::kGreyReferenceRate;
   m.def("has_cuda", &egoga::has_cuda, "True when a CUDA device is usable by egoga.");
   m.def("built_with_cuda", &egoga::built_with_cuda, "True when egoga was compiled with the CUDA backend.");
 }

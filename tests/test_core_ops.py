@@ -455,3 +455,99 @@ def test_a_corridor_that_leaves_the_grid_is_switched_off():
     np.testing.assert_array_equal(full[1], tight[1])
     off = odo.evaluate(0, 1, cands, corridor=(0.0, 0.0))
     np.testing.assert_array_equal(full[0], off[0])
+
+
+# -- photometric normalisation (OdometryConfig.normalize_intensity) --------------------------------
+
+def test_grey_moments_and_map_match_numpy():
+    rng = np.random.default_rng(7)
+    img = np.clip(rng.normal(90, 30, (47, 155)), 0, 255).astype(np.uint8)
+    g = img.astype(np.float64)
+    m, s = _core.grey_moments(img)
+    assert m == pytest.approx(g.mean(), rel=1e-12) and s == pytest.approx(g.std(), rel=1e-9)
+    target = (131.5, 41.0)
+    out = _core.map_grey_levels(img, (m, s), target)
+    ref = np.clip(np.floor(target[0] + target[1] / s * (g - m) + 0.5), 0, 255).astype(np.uint8)
+    np.testing.assert_array_equal(out, ref)
+    assert abs(out.mean() - target[0]) < 0.5 and abs(out.std() - target[1]) < 0.5
+    # a view whose rows are not adjacent in memory (every other row of a taller array)
+    tall = np.zeros((94, 155), np.uint8)
+    tall[::2] = img
+    assert _core.grey_moments(tall[::2]) == (m, s)
+    np.testing.assert_array_equal(_core.map_grey_levels(tall[::2], (m, s), target), out)
+    assert _core.grey_moments(np.full((4, 5), 7, np.uint8)) == (7.0, 0.0)
+    with pytest.raises(ValueError, match="source standard deviation must be positive"):
+        _core.map_grey_levels(img, (m, 0.0), target)
+
+
+def _normalized_odometry(normalize, frames=5):
+    from egoga import config as config_mod
+    from egoga.datasets.synthetic import SyntheticDataset
+
+    ds = SyntheticDataset(frames=frames)
+    cfg = config_mod.load_config(None, {"device": "cpu", "odometry": {"normalize_intensity": normalize}})
+    lut = np.array([(dx, 0.0, th) for dx in np.linspace(0.4, 1.2, 8) for th in np.radians([-2, -1, 0, 1, 2])],
+                   np.float32)
+    return ds, _core.Odometry(config_mod.core_config(cfg, ds.camera), lut)
+
+
+def _reference_normalized_frames(images, min_std):
+    """numpy model of the core's running grey-level reference."""
+    out, ref = [], None
+    for im in images:
+        m, s = _core.grey_moments(im)
+        if not (s >= min_std and s > 0):
+            out.append(im)
+            continue
+        if ref is None:
+            ref = (m, s)
+            out.append(im)
+            continue
+        g = im.astype(np.float64)
+        out.append(np.clip(np.floor(ref[0] + ref[1] / s * (g - m) + 0.5), 0, 255).astype(np.uint8))
+        r = _core.GREY_REFERENCE_RATE
+        ref = ((1 - r) * ref[0] + r * m, (1 - r) * ref[1] + r * s)
+    return out
+
+
+def test_normalized_run_registers_the_mapped_frames():
+    """normalize_intensity = the raw run of the frames mapped onto the running reference (numpy model),
+    through both entry points, a textureless frame passing through untouched; reset() forgets it."""
+    ds, on = _normalized_odometry(True, frames=6)
+    _, off = _normalized_odometry(False, frames=6)
+    rng = np.random.default_rng(3)
+    gains = 1.0 + 0.2 * rng.uniform(-1, 1, len(ds))
+    images = [np.clip(np.rint(ds[i].image * gains[i] + 8 * rng.uniform(-1, 1)), 0, 255).astype(np.uint8)
+              for i in range(len(ds))]
+    images[3] = np.full_like(images[3], 40)  # textureless: passed as it is, the reference left alone
+    t = list(ds.timestamps)
+    mapped = _reference_normalized_frames(images, 2.0)
+    expect = off.register_frames(mapped, t)
+    got = on.register_frames(images, t)
+    on.reset()
+    single = [on.register_frame(im, ti) for im, ti in zip(images, t)]
+    for a, b, c in zip(expect, got, single):
+        assert a.motion == b.motion == c.motion and a.cost == b.cost == c.cost and a.flags == b.flags == c.flags
+    assert got[3].flags & _core.FLAG_TEXTURELESS and got[4].flags & _core.FLAG_TEXTURELESS
+    off.reset()
+    raw = off.register_frames(images, t)
+    assert any(a.cost != b.cost for a, b in zip(raw[1:], got[1:]))  # the mapping did change the frames
+
+
+def test_normalized_run_takes_out_a_per_frame_gain():
+    """Every other frame at twice the contrast (exact in 8 bits): with normalize_intensity the run is
+    as accurate as on the unchanged frames; on raw grey levels every pair is lost."""
+    def errors(normalize, frames):
+        ds, odo = _normalized_odometry(normalize)
+        r = odo.register_frames(frames, list(ds.timestamps))[1:]
+        return np.abs(np.array([x.motion for x in r]) - ds.motions).max(axis=0), [x.confidence for x in r]
+
+    ds, _ = _normalized_odometry(True)
+    base = [ds[i].image // 2 for i in range(len(ds))]  # 0..127, so 2 g + 1 is exact in 8 bits
+    changed = [2 * b + 1 if i % 2 else b for i, b in enumerate(base)]
+    clean, _ = errors(True, base)
+    norm, conf = errors(True, changed)
+    assert np.all(norm[:2] <= clean[:2] + 0.005) and np.degrees(norm[2]) < 0.2, (norm, clean)
+    assert min(conf) > 0.5
+    raw, raw_conf = errors(False, changed)  # measured: 1.08 m off, confidence 0 (every pair falls back)
+    assert raw[0] > 0.5 and max(raw_conf) < 0.25, (raw, raw_conf)

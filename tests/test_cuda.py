@@ -15,9 +15,10 @@ from egoga.pipeline import OdometryPipeline
 gpu = pytest.mark.skipif(not egoga.has_cuda(), reason="no usable CUDA device")
 
 
-def _odometry(device: str, frames: int = 10, **ga):
+def _odometry(device: str, frames: int = 10, odometry: dict | None = None, **ga):
     ds = SyntheticDataset(frames=frames, seed=3)
-    cfg = config_mod.load_config(None, {"device": device, "ga": ga} if ga else {"device": device})
+    over = {"device": device, **({"ga": ga} if ga else {}), **({"odometry": odometry} if odometry else {})}
+    cfg = config_mod.load_config(None, over)
     pipe = OdometryPipeline(ds, cfg)
     return ds, pipe, pipe.make_odometry()
 
@@ -137,14 +138,20 @@ def test_batched_frames_reject_a_wrong_sized_frame_before_any_work():
 
 
 @gpu
-def test_batched_frames_parity_with_prefetch():
+@pytest.mark.parametrize("normalize", [False, True], ids=["raw", "normalized"])
+def test_batched_frames_parity_with_prefetch(normalize):
     """The CUDA batch path (next frame uploaded during the search) gives the CPU's results exactly,
-    including a textureless frame in the middle of the batch."""
+    including a textureless frame in the middle of the batch; with normalize_intensity the uploads
+    come from the core's normalised copies."""
     ds = SyntheticDataset(frames=14, seed=5, black_frames=[7])
     images = [ds[i].image for i in range(14)]
+    if normalize:  # per-frame gain and offset, which the normalisation takes out
+        images = [np.clip(np.rint(im * (1.0 + 0.15 * (-1) ** i) + 5 * i), 0, 255).astype(np.uint8)
+                  for i, im in enumerate(images)]
     ts = [ds[i].timestamp for i in range(14)]
-    _, _, cpu = _odometry("cpu")
-    _, _, gpu_ = _odometry("cuda")
+    odo = {"normalize_intensity": normalize}
+    _, _, cpu = _odometry("cpu", odometry=odo)
+    _, _, gpu_ = _odometry("cuda", odometry=odo)
     a = [cpu.register_frame(i, t) for i, t in zip(images, ts)]
     b = gpu_.register_frames(images, ts)
     for x, y in zip(a, b):

@@ -182,13 +182,15 @@ def test_in_memory_frame_of_another_size_is_a_frame_error(lut_file):
 
 # -- textureless frames ---------------------------------------------------------------------------
 
+@pytest.mark.parametrize("normalize", [False, True], ids=["raw", "normalized"])
 @pytest.mark.parametrize("level", [0, 255, 128], ids=["black", "saturated", "uniform_grey"])
-def test_textureless_frame_mid_sequence_falls_back_to_the_prior(tmp_path, lut_file, level):
+def test_textureless_frame_mid_sequence_falls_back_to_the_prior(tmp_path, lut_file, level, normalize):
+    # normalize_intensity must not stretch a uniform frame's nothing into texture
     root = tmp_path / "seq"
     ds = make_folder(root, frames=8)
     K = 4
     Image.fromarray(np.full((SMALL.height_px, SMALL.width), level, np.uint8)).save(_frame(root, K))
-    r = _run(root, lut_file, **LIGHT)
+    r = _run(root, lut_file, **LIGHT, odometry={"normalize_intensity": normalize})
     flags = [f["flags"] for f in r.per_frame]
     assert np.all(np.isfinite(r.poses)) and r.frames == 8
     for k in (K, K + 1):  # the pairs into and out of the frame

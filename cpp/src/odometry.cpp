@@ -113,6 +113,58 @@ void Odometry::reset() {
   last_dt_ = 0.0;
   last_timestamp_ = 0.0;
   last_std_ = 0.0;
+  grey_ref_ = GreyMoments{};
+}
+
+GreyMoments grey_moments(const ImageView& in) {
+  std::uint64_t hist[256] = {};
+  for (int v = 0; v < in.height; ++v) {
+    const std::uint8_t* row = in.data + static_cast<std::int64_t>(v) * in.stride;
+    for (int u = 0; u < in.width; ++u) hist[row[u]] += 1u;
+  }
+  const double n = static_cast<double>(in.width) * static_cast<double>(in.height);
+  double sum = 0.0, sum2 = 0.0;
+  for (int g = 0; g < 256; ++g) {
+    sum += static_cast<double>(g) * static_cast<double>(hist[g]);
+    sum2 += static_cast<double>(g) * static_cast<double>(g) * static_cast<double>(hist[g]);
+  }
+  GreyMoments m;
+  if (!(n > 0.0)) return m;
+  m.mean = sum / n;
+  const double var = sum2 / n - m.mean * m.mean;
+  m.stddev = var > 0.0 ? std::sqrt(var) : 0.0;
+  return m;
+}
+
+ImageView map_grey_levels(const ImageView& in, const GreyMoments& from, const GreyMoments& to,
+                          std::vector<std::uint8_t>* buf) {
+  if (!(from.stddev > 0.0)) throw ConfigError("map_grey_levels: the source standard deviation must be positive");
+  const double gain = to.stddev / from.stddev;
+  std::uint8_t lut[256];
+  for (int g = 0; g < 256; ++g) {
+    const double y = std::round(to.mean + gain * (static_cast<double>(g) - from.mean));
+    lut[g] = static_cast<std::uint8_t>(y < 0.0 ? 0.0 : (y > 255.0 ? 255.0 : y));
+  }
+  buf->resize(static_cast<std::size_t>(in.width) * static_cast<std::size_t>(in.height));
+  for (int v = 0; v < in.height; ++v) {
+    const std::uint8_t* row = in.data + static_cast<std::int64_t>(v) * in.stride;
+    std::uint8_t* out = buf->data() + static_cast<std::size_t>(v) * static_cast<std::size_t>(in.width);
+    for (int u = 0; u < in.width; ++u) out[u] = lut[row[u]];
+  }
+  return ImageView{buf->data(), in.width, in.height, in.width};
+}
+
+ImageView Odometry::normalized(const ImageView& image, std::vector<std::uint8_t>* buf) {
+  const GreyMoments m = grey_moments(image);
+  if (!(m.stddev >= config_.min_texture_std) || !(m.stddev > 0.0)) return image;  // nothing to map
+  if (!(grey_ref_.stddev > 0.0)) {  // the first textured frame sets the reference
+    grey_ref_ = m;
+    return image;
+  }
+  const ImageView out = map_grey_levels(image, m, grey_ref_, buf);
+  grey_ref_.mean = (1.0 - kGreyReferenceRate) * grey_ref_.mean + kGreyReferenceRate * m.mean;
+  grey_ref_.stddev = (1.0 - kGreyReferenceRate) * grey_ref_.stddev + kGreyReferenceRate * m.stddev;
+  return out;
 }
 
 namespace {
@@ -134,7 +186,9 @@ FrameResult Odometry::register_frame(const ImageView& image, double timestamp,
   check_frame(image, map_);
   check_rotation(rotation, "");
   next_uploaded_ = false;
-  return step(image, timestamp, nullptr, rotation);
+  std::vector<std::uint8_t> buf;
+  const ImageView view = config_.normalize_intensity ? normalized(image, &buf) : image;
+  return step(view, timestamp, nullptr, rotation);
 }
 
 std::vector<FrameResult> Odometry::register_frames(const std::vector<ImageView>& images,
@@ -151,11 +205,16 @@ std::vector<FrameResult> Odometry::register_frames(const std::vector<ImageView>&
     }
     if (!rotations.empty()) check_rotation(rotations[i], "frame " + std::to_string(i) + " of the batch: ");
   }
+  // Normalised copies live until the batch ends: frame i + 1 is uploaded during frame i's search.
+  std::vector<ImageView> views = images;
+  std::vector<std::vector<std::uint8_t>> bufs(config_.normalize_intensity ? images.size() : 0);
+  for (std::size_t i = 0; i < bufs.size(); ++i)
+    views[i] = normalized(images[i], &bufs[i]);
   std::vector<FrameResult> out;
   out.reserve(images.size());
   next_uploaded_ = false;
-  for (std::size_t i = 0; i < images.size(); ++i)
-    out.push_back(step(images[i], timestamps[i], i + 1 < images.size() ? &images[i + 1] : nullptr,
+  for (std::size_t i = 0; i < views.size(); ++i)
+    out.push_back(step(views[i], timestamps[i], i + 1 < views.size() ? &views[i + 1] : nullptr,
                        rotations.empty() ? std::nullopt : rotations[i]));
   next_uploaded_ = false;
   return out;

@@ -8,7 +8,9 @@ Sections:
     camera:   height [m], pitch [rad, positive down], roll [rad]: ``null`` keeps the dataset's value
     bev:      mode ("project" | "image" | null = dataset's), res, x_min, x_max, y_min, y_max [m], floor_res
     ga:       the genetic search (egoga._core.GaConfig fields)
-    odometry: min_texture_std [grey levels], min_confidence (below it a pair falls back, flagged low_confidence)
+    odometry: min_texture_std [grey levels], min_confidence (below it a pair falls back, flagged low_confidence),
+              normalize_intensity (each frame's grey levels mapped to one mean and standard deviation before
+              the cost: invariant to per-frame gain and offset; off = the paper's raw grey levels)
     lut:      alpha (K = 2^alpha, null = log2(ga.population)), seed, path (a LUT file, null = build)
     rotation: source ("image": measured from tracked corners and kept by the search, see
               egoga.rotation; "none": searched by the GA; null = "image" for a projecting camera,
@@ -68,7 +70,8 @@ def default_config() -> dict[str, Any]:
         "camera": {"height": None, "pitch": None, "roll": None},
         "bev": bev,
         "ga": ga,
-        "odometry": {"min_texture_std": core.min_texture_std, "min_confidence": _short(core.min_confidence)},
+        "odometry": {"min_texture_std": core.min_texture_std, "min_confidence": _short(core.min_confidence),
+                     "normalize_intensity": core.normalize_intensity},
         "lut": {"alpha": None, "seed": 0, "path": None},
         "rotation": {"source": None, "lock": ["dtheta", "dpitch", "droll"], "max_sigma_deg": 0.01,
                      "features": 1000, "min_inliers": 30, "ransac_px": 0.5, "workers": 0},
@@ -168,6 +171,9 @@ def validate(cfg: dict[str, Any]) -> None:
     v = cfg["odometry"]["min_confidence"]
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 <= v < 1.0):
         raise ConfigError(f"odometry.min_confidence must be a number in [0, 1), got {v!r}")
+    v = cfg["odometry"]["normalize_intensity"]
+    if not isinstance(v, bool):
+        raise ConfigError(f"odometry.normalize_intensity must be true or false, got {v!r}")
     rot = cfg["rotation"]
     if rot["source"] not in ROTATION_SOURCES:
         raise ConfigError(f"rotation.source must be 'image', 'none' or null, got {rot['source']!r}")
@@ -236,6 +242,7 @@ def core_config(cfg: dict[str, Any], spec: CameraSpec) -> _core.OdometryConfig:
     oc.ga = g
     oc.min_texture_std = float(cfg["odometry"]["min_texture_std"])
     oc.min_confidence = float(cfg["odometry"]["min_confidence"])
+    oc.normalize_intensity = bool(cfg["odometry"]["normalize_intensity"])
     oc.device = getattr(_core.Device, cfg["device"])
     oc.check()
     return oc

@@ -42,6 +42,17 @@ def flag_names(flags: int) -> list[str]:
     return [name for bit, name in FLAG_NAMES.items() if flags & bit]
 
 
+def _grey_matched(image: np.ndarray, reference: np.ndarray | None, min_std: float) -> np.ndarray:
+    """`image` with its grey-level mean and standard deviation mapped onto `reference`'s (as is when
+    either has less texture than `min_std`, or there is no reference)."""
+    if reference is None:
+        return image
+    src, ref = _core.grey_moments(image), _core.grey_moments(reference)
+    if not (src[1] >= min_std and src[1] > 0 and ref[1] >= min_std):
+        return image
+    return _core.map_grey_levels(image, src, ref)
+
+
 @dataclass
 class RunResult:
     """Everything a run produced (also what was written to disk, when an output folder was given)."""
@@ -153,6 +164,9 @@ class OdometryPipeline:
         rot_seconds = [0.0]
         last_image = [None]
 
+        normalize = bool(self.config["odometry"]["normalize_intensity"])
+        min_std = float(self.config["odometry"]["min_texture_std"])
+
         def decode(a: int, b: int):
             frames = [self.dataset[i] for i in range(a, b)]  # decode errors name the file
             for f in frames:
@@ -164,7 +178,10 @@ class OdometryPipeline:
                 return frames, [None] * len(frames)
             t0 = time.perf_counter()
             images = [f.image for f in frames]
-            rots = rotation.estimate_pairs(list(zip([last_image[0]] + images[:-1], images)), rot_pool)
+            pairs = list(zip([last_image[0]] + images[:-1], images))
+            if normalize:  # tracking assumes constant brightness too: each frame onto its pair's first
+                pairs = [(a, _grey_matched(b, a, min_std)) for a, b in pairs]
+            rots = rotation.estimate_pairs(pairs, rot_pool)
             if images:
                 last_image[0] = images[-1]
             rot_seconds[0] += time.perf_counter() - t0

@@ -38,6 +38,22 @@ struct GaConfig : GaParams {
   GaParams params(std::size_t n_cells) const;
 };
 
+/// Grey-level mean and standard deviation of a frame (exact: from its histogram).
+struct GreyMoments {
+  double mean = 0.0;
+  double stddev = 0.0;
+};
+GreyMoments grey_moments(const ImageView& image);
+
+/// The affine grey-level map that takes moments `from` to `to`, applied to `in` (rounded, clipped
+/// to 8 bits) into `buf` (width x height, contiguous); returns the view of `buf`. `from.stddev`
+/// must be positive.
+ImageView map_grey_levels(const ImageView& in, const GreyMoments& from, const GreyMoments& to,
+                          std::vector<std::uint8_t>* buf);
+
+/// Weight of each frame in the running grey-level reference of OdometryConfig::normalize_intensity.
+inline constexpr double kGreyReferenceRate = 0.1;
+
 /// All options of the estimator.
 struct OdometryConfig {
   CameraConfig camera;
@@ -48,6 +64,15 @@ struct OdometryConfig {
   /// falls back on the constant-velocity motion; 0 never falls back. Measured: KITTI pairs 0.51-0.99
   /// (shared subsets), the synthetic road 0.67-0.81 at 155 x 47 px, frames that do not overlap 0-0.13.
   double min_confidence = 0.25;
+  /// Photometric normalisation (off: the paper's cost on raw grey levels). Before its BEV is
+  /// resampled, each frame's grey levels are mapped affinely onto a running reference mean and
+  /// standard deviation (the first textured frame's, then a running mean of every frame's with
+  /// weight kGreyReferenceRate), so a per-frame gain and offset (auto-exposure) leave the cost
+  /// nearly unchanged while the contrast stays the camera's (the residual clamp and the confidence
+  /// keep their meaning). A frame whose standard deviation is below min_texture_std is passed as it
+  /// is and leaves the reference alone, so a uniform frame is still found textureless. Measured on
+  /// KITTI in docs/PERFORMANCE.md.
+  bool normalize_intensity = false;
   Device device = Device::kAuto;
   /// Throws ConfigError if any option is out of range.
   void check() const;
@@ -132,6 +157,11 @@ class Odometry {
   double last_dt_ = 0.0;
   double last_timestamp_ = 0.0;
   double last_std_ = 0.0;
+  GreyMoments grey_ref_;  // normalize_intensity's running reference (stddev 0: none yet)
+
+  /// normalize_intensity: `image` mapped onto the running reference (into `buf`), which then moves
+  /// towards the frame's own moments; `image` itself when there is nothing to map.
+  ImageView normalized(const ImageView& image, std::vector<std::uint8_t>* buf);
 };
 
 }  // namespace egoga
