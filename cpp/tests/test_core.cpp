@@ -78,6 +78,39 @@ int main() {
   std::printf("motion %.4f %.4f %.5f cost %.2f generations %d\n", r1.motion.dx, r1.motion.dy, r1.motion.dtheta,
               r1.cost, r1.generations);
 
+  // Photometric normalisation: the pair at half contrast, and again with the second frame at
+  // twice that contrast plus one level (exact in 8 bits): both are mapped onto the same reference,
+  // so the two runs agree exactly; on raw grey levels they do not.
+  std::vector<std::uint8_t> h0(f0.size()), h1(f1.size()), g1(f1.size());
+  for (std::size_t i = 0; i < f0.size(); ++i) {
+    h0[i] = static_cast<std::uint8_t>(f0[i] / 2);
+    h1[i] = static_cast<std::uint8_t>(f1[i] / 2);
+    g1[i] = static_cast<std::uint8_t>(2 * h1[i] + 1);
+  }
+  const egoga::ImageView vh0{h0.data(), 240, 180, 240}, vh1{h1.data(), 240, 180, 240}, vg1{g1.data(), 240, 180, 240};
+  egoga::OdometryConfig ncfg = cfg;
+  ncfg.normalize_intensity = true;
+  egoga::FrameResult rn[2], rr[2];
+  for (int k = 0; k < 2; ++k) {
+    egoga::Odometry on(ncfg, lut), raw(cfg, lut);
+    on.register_frame(vh0, 0.0);
+    raw.register_frame(vh0, 0.0);
+    rn[k] = on.register_frame(k == 0 ? vh1 : vg1, 0.1);
+    rr[k] = raw.register_frame(k == 0 ? vh1 : vg1, 0.1);
+  }
+  expect(rn[0].motion.dx == rn[1].motion.dx && rn[0].motion.dy == rn[1].motion.dy &&
+             rn[0].motion.dtheta == rn[1].motion.dtheta && rn[0].cost == rn[1].cost,
+         "normalize_intensity: an exposure change leaves the result unchanged");
+  expect(std::fabs(rn[1].motion.dx - 0.07) < 3e-3 && std::fabs(rn[1].motion.dy + 0.02) < 3e-3,
+         "normalize_intensity: translation recovered at half contrast");
+  expect(rr[0].cost != rr[1].cost, "raw grey levels: the exposure change does change the cost");
+  const egoga::GreyMoments m0 = egoga::grey_moments(v0);
+  std::vector<std::uint8_t> back;
+  egoga::map_grey_levels(vg1, egoga::grey_moments(vg1), m0, &back);
+  const egoga::GreyMoments mb = egoga::grey_moments(egoga::ImageView{back.data(), 240, 180, 240});
+  expect(std::fabs(mb.mean - m0.mean) < 0.5 && std::fabs(mb.stddev - m0.stddev) < 0.5,
+         "map_grey_levels reaches the target moments");
+
   // A frame of another size is a typed error.
   bool threw = false;
   try {
