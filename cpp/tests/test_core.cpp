@@ -88,11 +88,12 @@ int main() {
     g1[i] = static_cast<std::uint8_t>(2 * h1[i] + 1);
   }
   const egoga::ImageView vh0{h0.data(), 240, 180, 240}, vh1{h1.data(), 240, 180, 240}, vg1{g1.data(), 240, 180, 240};
-  egoga::OdometryConfig ncfg = cfg;
+  egoga::OdometryConfig ncfg = cfg, rcfg = cfg;
   ncfg.normalize_intensity = true;
+  rcfg.normalize_intensity = false;
   egoga::FrameResult rn[2], rr[2];
   for (int k = 0; k < 2; ++k) {
-    egoga::Odometry on(ncfg, lut), raw(cfg, lut);
+    egoga::Odometry on(ncfg, lut), raw(rcfg, lut);
     on.register_frame(vh0, 0.0);
     raw.register_frame(vh0, 0.0);
     rn[k] = on.register_frame(k == 0 ? vh1 : vg1, 0.1);

@@ -72,7 +72,7 @@ struct OdometryConfig {
   /// keep their meaning). A frame whose standard deviation is below min_texture_std is passed as it
   /// is and leaves the reference alone, so a uniform frame is still found textureless. Measured on
   /// KITTI in docs/PERFORMANCE.md.
-  bool normalize_intensity = false;
+  bool normalize_intensity = true;
   Device device = Device::kAuto;
   /// Throws ConfigError if any option is out of range.
   void check() const;
