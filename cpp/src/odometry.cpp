@@ -117,10 +117,24 @@ void Odometry::reset() {
 }
 
 GreyMoments grey_moments(const ImageView& in) {
+  // An integer histogram, rows spread over threads: the same moments whatever the thread count.
   std::uint64_t hist[256] = {};
-  for (int v = 0; v < in.height; ++v) {
-    const std::uint8_t* row = in.data + static_cast<std::int64_t>(v) * in.stride;
-    for (int u = 0; u < in.width; ++u) hist[row[u]] += 1u;
+#if defined(EGOGA_HAVE_OPENMP)
+#pragma omp parallel
+#endif
+  {
+    std::uint64_t local[256] = {};
+#if defined(EGOGA_HAVE_OPENMP)
+#pragma omp for nowait
+#endif
+    for (int v = 0; v < in.height; ++v) {
+      const std::uint8_t* row = in.data + static_cast<std::int64_t>(v) * in.stride;
+      for (int u = 0; u < in.width; ++u) local[row[u]] += 1u;
+    }
+#if defined(EGOGA_HAVE_OPENMP)
+#pragma omp critical(egoga_grey_hist)
+#endif
+    for (int g = 0; g < 256; ++g) hist[g] += local[g];
   }
   const double n = static_cast<double>(in.width) * static_cast<double>(in.height);
   double sum = 0.0, sum2 = 0.0;
@@ -146,6 +160,9 @@ ImageView map_grey_levels(const ImageView& in, const GreyMoments& from, const Gr
     lut[g] = static_cast<std::uint8_t>(y < 0.0 ? 0.0 : (y > 255.0 ? 255.0 : y));
   }
   buf->resize(static_cast<std::size_t>(in.width) * static_cast<std::size_t>(in.height));
+#if defined(EGOGA_HAVE_OPENMP)
+#pragma omp parallel for
+#endif
   for (int v = 0; v < in.height; ++v) {
     const std::uint8_t* row = in.data + static_cast<std::int64_t>(v) * in.stride;
     std::uint8_t* out = buf->data() + static_cast<std::size_t>(v) * static_cast<std::size_t>(in.width);
