@@ -255,6 +255,8 @@ def test_intact_tree_through_cli(tmp_path):
     ({"rotation": {"lock": ["dtheta", "dtheta"]}}, r"rotation\.lock must be a list of distinct genes"),
     ({"rotation": {"features": 4}}, r"rotation\.features must be an integer in \[8, 100000\]"),
     ({"rotation": {"max_sigma_deg": 0}}, r"rotation\.max_sigma_deg must be a positive number"),
+    ({"rotation": {"window_px": 10}}, r"rotation\.window_px must be an odd integer in \[5, 101\]"),
+    ({"rotation": {"levels": 9}}, r"rotation\.levels must be an integer in \[0, 6\]"),
 ])
 def test_bad_config_value(overrides, message):
     with pytest.raises(ConfigError, match=message) as ei:

@@ -17,7 +17,8 @@ Sections:
               "none" for a camera looking down at a floor), lock (the measured genes the search keeps,
               out of dtheta, dpitch, droll; the others it searches), max_sigma_deg (a pair whose measured
               yaw has a first-order standard deviation above this is searched instead), features,
-              min_inliers, ransac_px, workers (threads over the pairs of a chunk; 0: one per core)
+              min_inliers, ransac_px, window_px and levels (the Lucas-Kanade window, odd, and pyramid levels),
+              workers (threads over the pairs of a chunk; 0: one per core)
     disturb:  seeded frame disturbances for robustness runs, all off by default (see egoga.disturb)
     device:   "auto" | "cpu" | "cuda"
 """
@@ -74,7 +75,8 @@ def default_config() -> dict[str, Any]:
                      "normalize_intensity": core.normalize_intensity},
         "lut": {"alpha": None, "seed": 0, "path": None},
         "rotation": {"source": None, "lock": ["dtheta", "dpitch", "droll"], "max_sigma_deg": 0.01,
-                     "features": 1000, "min_inliers": 30, "ransac_px": 0.5, "workers": 0},
+                     "features": 1000, "min_inliers": 30, "ransac_px": 0.5, "window_px": 11, "levels": 3,
+                     "workers": 0},
         "disturb": dict(disturb_mod.DEFAULTS),
         "device": "auto",
     }
@@ -188,6 +190,12 @@ def validate(cfg: dict[str, Any]) -> None:
         v = rot[key]
         if isinstance(v, bool) or not isinstance(v, int) or not 8 <= v <= 100000:
             raise ConfigError(f"rotation.{key} must be an integer in [8, 100000], got {v!r}")
+    v = rot["window_px"]
+    if isinstance(v, bool) or not isinstance(v, int) or v < 5 or v > 101 or v % 2 == 0:
+        raise ConfigError(f"rotation.window_px must be an odd integer in [5, 101] (pixels), got {v!r}")
+    v = rot["levels"]
+    if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= 6:
+        raise ConfigError(f"rotation.levels must be an integer in [0, 6], got {v!r}")
     for key, unit in (("ransac_px", "pixels"), ("max_sigma_deg", "degrees")):
         v = rot[key]
         if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):

@@ -143,6 +143,7 @@ class OdometryPipeline:
         r = self.config["rotation"]
         return ImageRotation.for_camera(self.camera, self.T_vehicle_camera, features=r["features"],
                                         min_inliers=r["min_inliers"], ransac_px=r["ransac_px"],
+                                        window_px=r["window_px"], levels=r["levels"],
                                         max_sigma=math.radians(float(r["max_sigma_deg"])))
 
     # -- run ---------------------------------------------------------------------------------

@@ -122,11 +122,12 @@ class ImageRotation:
         pure_tol, pure_inliers: the pure-rotation test of step 2.
         max_angle: rotations larger than this between two frames are rejected [rad].
         max_sigma: estimate_pairs keeps an estimate only when it is this precise (RotationEstimate.precise) [rad].
+        window_px, levels: the Lucas-Kanade window (pixels, odd) and pyramid levels above the image.
     """
 
     def __init__(self, K, R_vehicle_camera, features: int = 1000, min_inliers: int = 30, ransac_px: float = 0.5,
                  fb_px: float = 0.5, pure_tol: float = 0.003, pure_inliers: float = 0.7, max_angle: float = 0.3,
-                 max_sigma: float = math.radians(0.01)):
+                 max_sigma: float = math.radians(0.01), window_px: int = 11, levels: int = 3):
         self.K = np.asarray(K, dtype=float).reshape(3, 3)
         self.K_inv = np.linalg.inv(self.K)
         self.R_vc = np.asarray(R_vehicle_camera, dtype=float).reshape(3, 3)
@@ -146,6 +147,11 @@ class ImageRotation:
         self.pure_inliers = float(pure_inliers)
         self.max_angle = float(max_angle)
         self.max_sigma = float(max_sigma)
+        if int(window_px) < 5 or int(window_px) % 2 == 0 or not (0 <= int(levels) <= 6):  # config.py checks types
+            raise ConfigError(f"rotation.window_px must be odd and >= 5 and rotation.levels in [0, 6], got "
+                              f"{window_px}, {levels}")
+        self.window_px = int(window_px)
+        self.levels = int(levels)
 
     @classmethod
     def for_camera(cls, camera, T_vehicle_camera, **options) -> ImageRotation:
@@ -160,7 +166,7 @@ class ImageRotation:
             p0 = cv2.goodFeaturesToTrack(prev, self.features, 0.01, 10, blockSize=7)
             if p0 is None or len(p0) < self.min_inliers:
                 return none
-            lk = dict(winSize=(21, 21), maxLevel=3)
+            lk = dict(winSize=(self.window_px, self.window_px), maxLevel=self.levels)
             p1, st, _ = cv2.calcOpticalFlowPyrLK(prev, cur, p0, None, **lk)
             pb, st2, _ = cv2.calcOpticalFlowPyrLK(cur, prev, p1, None, **lk)
         except cv2.error:  # an image OpenCV cannot track in (too small for the window, ...): no estimate
@@ -224,7 +230,10 @@ class ImageRotation:
         if len(q0) < self.min_inliers:
             return None
         try:
-            H, hmask = cv2.findHomography(q0, q1, cv2.RANSAC, 1.0)
+            # The pure-rotation test needs pure_inliers (70 %) of the tracks on one homography; at that
+            # share 200 four-point samples all miss an outlier-free one with probability
+            # (1 - 0.7^4)^200 < 1e-23, so the cap only cuts short the pairs that fail the test anyway.
+            H, hmask = cv2.findHomography(q0, q1, cv2.RANSAC, 1.0, maxIters=200)
             if H is not None and hmask is not None and hmask.mean() >= self.pure_inliers:
                 M = self.K_inv @ H @ self.K
                 d = np.linalg.det(M)
