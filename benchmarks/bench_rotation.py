@@ -5,6 +5,12 @@ over the CPU: Python threads (OpenCV's own threads on or off) or worker processe
 
 One line per variant: pairs/s over every pair of the sequence (frames decoded first), and the result
 is checked to be the same rotations in every variant.
+
+    python benchmarks/bench_rotation.py --root ../shared/data/kitti --accuracy 00,01,06,07 --windows 21,11
+
+The tracking window's trade-off instead: per window size, the per-pair rotation errors against the
+ground truth (mean |.| of yaw, pitch and roll changes in the vehicle frame, pairs that pass the
+sigma gate) and the time per pair on one OpenCV thread, over every pair of each sequence.
 """
 
 from __future__ import annotations
@@ -37,13 +43,60 @@ def _estimate(ab):
     return None if e is None else e.as_prior()
 
 
+def accuracy(root: str, sequences: list[str], windows: list[int]) -> list[dict]:
+    """Per-pair rotation errors and time per pair for each Lucas-Kanade window size (see the module doc)."""
+    from egoga.rotation import vehicle_rotation_angles
+    from egoga.trajectory import to_homogeneous
+
+    cv2.setNumThreads(1)
+    data = []
+    for seq in sequences:
+        ds = open_dataset("kitti", root=root, sequence=seq)
+        cam = config_mod.resolve_camera(config_mod.load_config(None, {"device": "cpu"}), ds.camera)
+        data.append((seq, cam, config_mod.T_vehicle_camera(cam), to_homogeneous(ds.gt_T_world_cam),
+                     [ds[i].image for i in range(len(ds))]))
+    rows = []
+    for w in windows:
+        seconds, pairs, row = 0.0, 0, {"window_px": w, "sequences": {}}
+        for seq, cam, T_vc, G, imgs in data:
+            fe = ImageRotation.for_camera(cam, T_vc, window_px=w)
+            errs, gated = [], 0
+            for k in range(len(imgs) - 1):
+                t0 = time.perf_counter()
+                e = fe.estimate(imgs[k], imgs[k + 1])
+                seconds += time.perf_counter() - t0
+                pairs += 1
+                if e is None or not e.precise(fe.max_sigma):
+                    continue
+                gated += 1
+                T = T_vc @ np.linalg.inv(G[k]) @ G[k + 1] @ np.linalg.inv(T_vc)
+                errs.append(np.array(e.as_prior()) - vehicle_rotation_angles(T[:3, :3]))
+            mean = np.degrees(np.abs(np.array(errs))).mean(axis=0) if errs else np.full(3, np.nan)
+            row["sequences"][seq] = {"pairs": len(imgs) - 1, "gated": gated,
+                                     "mean_abs_err_deg": dict(zip(("dtheta", "dpitch", "droll"), map(float, mean)))}
+        row["ms_per_pair"] = 1e3 * seconds / max(pairs, 1)
+        rows.append(row)
+        print(f"window {w:3d} px: {row['ms_per_pair']:6.1f} ms/pair | " + " | ".join(
+            f"{seq} " + " / ".join(f"{v:.4f}" for v in r["mean_abs_err_deg"].values()) + f" ({r['gated']}/{r['pairs']})"
+            for seq, r in row["sequences"].items()), flush=True)
+    return rows
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--root", required=True)
     ap.add_argument("--sequence", default="07")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--out", default=None)
+    ap.add_argument("--accuracy", default=None, help="comma-separated sequences: the window trade-off instead")
+    ap.add_argument("--windows", default="21,15,11,9", help="window sizes for --accuracy (odd pixels)")
     args = ap.parse_args(argv)
+    if args.accuracy:
+        rows = accuracy(args.root, [s.strip() for s in args.accuracy.split(",")],
+                        [int(w) for w in args.windows.split(",")])
+        if args.out:
+            Path(args.out).write_text(json.dumps({"date": time.strftime("%Y-%m-%d"), "runs": rows}, indent=2) + "\n")
+        return 0
     ds = open_dataset("kitti", root=args.root, sequence=args.sequence)
     cfg = config_mod.load_config(None, {"device": "cpu"})
     cam = config_mod.resolve_camera(cfg, ds.camera)
