@@ -222,17 +222,22 @@ std::vector<FrameResult> Odometry::register_frames(const std::vector<ImageView>&
     }
     if (!rotations.empty()) check_rotation(rotations[i], "frame " + std::to_string(i) + " of the batch: ");
   }
-  // Normalised copies live until the batch ends: frame i + 1 is uploaded during frame i's search.
-  std::vector<ImageView> views = images;
-  std::vector<std::vector<std::uint8_t>> bufs(config_.normalize_intensity ? images.size() : 0);
-  for (std::size_t i = 0; i < bufs.size(); ++i)
-    views[i] = normalized(images[i], &bufs[i]);
+  // Normalised just in time, in frame order (the running reference's order): frame i + 1 before
+  // frame i's step, which uploads it during its search. Three buffers: frame i + 1's overwrites
+  // frame i - 2's, which no step uses any more.
+  const bool norm = config_.normalize_intensity;
+  std::vector<std::uint8_t> ring[3];
   std::vector<FrameResult> out;
   out.reserve(images.size());
   next_uploaded_ = false;
-  for (std::size_t i = 0; i < views.size(); ++i)
-    out.push_back(step(views[i], timestamps[i], i + 1 < views.size() ? &views[i + 1] : nullptr,
+  ImageView cur = images.empty() ? ImageView{} : (norm ? normalized(images[0], &ring[0]) : images[0]);
+  for (std::size_t i = 0; i < images.size(); ++i) {
+    ImageView next{};
+    if (i + 1 < images.size()) next = norm ? normalized(images[i + 1], &ring[(i + 1) % 3]) : images[i + 1];
+    out.push_back(step(cur, timestamps[i], i + 1 < images.size() ? &next : nullptr,
                        rotations.empty() ? std::nullopt : rotations[i]));
+    cur = next;
+  }
   next_uploaded_ = false;
   return out;
 }
