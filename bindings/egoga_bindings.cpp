@@ -472,6 +472,15 @@ NB_MODULE(_core, m) {
       "The affine grey-level map taking moments source = (mean, std) to target, rounded and clipped to 8 "
       "bits: what OdometryConfig.normalize_intensity applies to each frame, onto its running reference.");
   m.attr("GREY_REFERENCE_RATE") = egoga::kGreyReferenceRate;
+  m.def(
+      "bev_footprint",
+      [](const egoga::CameraConfig& cam, const egoga::BevConfig& bev) {
+        const egoga::PixelBox b = egoga::bev_footprint(egoga::build_bev_map(cam, bev));
+        return nb::make_tuple(b.u0, b.v0, b.u1, b.v1);
+      },
+      "camera"_a, "bev"_a,
+      "(u0, v0, u1, v1), half-open: the pixels the BEV resampling reads, where normalize_intensity "
+      "maps a frame.");
   m.def("has_cuda", &egoga::has_cuda, "True when a CUDA device is usable by egoga.");
   m.def("built_with_cuda", &egoga::built_with_cuda, "True when egoga was compiled with the CUDA backend.");
 }

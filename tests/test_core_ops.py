@@ -480,6 +480,23 @@ def test_grey_moments_and_map_match_numpy():
         _core.map_grey_levels(img, (m, 0.0), target)
 
 
+def test_bev_footprint_holds_every_tap():
+    """The box normalize_intensity works in: every tap's bilinear neighbourhood, and no more."""
+    from egoga import config as config_mod
+    from egoga.datasets.synthetic import SyntheticDataset
+
+    cam = config_mod.core_config(config_mod.load_config(None, {}), SyntheticDataset(frames=2).camera)
+    for c in (cam.camera,):
+        m = _core.build_bev_map(c, cam.bev)
+        u0, v0, u1, v1 = _core.bev_footprint(c, cam.bev)
+        valid = m["valid"].astype(bool)  # the backends resample valid cells only
+        iu = np.minimum(m["map_u"][:, valid].astype(int), c.width - 2)
+        iv = np.minimum(m["map_v"][:, valid].astype(int), c.height_px - 2)
+        assert (u0, v0, u1, v1) == (iu.min(), iv.min(), iu.max() + 2, iv.max() + 2)
+        assert 0 <= u0 < u1 <= c.width and 0 <= v0 < v1 <= c.height_px
+        assert (u1 - u0) * (v1 - v0) < c.width * c.height_px  # a forward camera: the sky is never read
+
+
 def _normalized_odometry(normalize, frames=5):
     from egoga import config as config_mod
     from egoga.datasets.synthetic import SyntheticDataset

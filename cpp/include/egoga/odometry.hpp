@@ -43,13 +43,25 @@ struct GreyMoments {
   double mean = 0.0;
   double stddev = 0.0;
 };
-GreyMoments grey_moments(const ImageView& image);
 
-/// The affine grey-level map that takes moments `from` to `to`, applied to `in` (rounded, clipped
-/// to 8 bits) into `buf` (width x height, contiguous); returns the view of `buf`. `from.stddev`
-/// must be positive.
+/// A pixel rectangle [u0, u1) x [v0, v1); the default (all zero) is the whole image.
+struct PixelBox {
+  int u0 = 0, v0 = 0, u1 = 0, v1 = 0;
+};
+
+/// The moments over `box` of `image`.
+GreyMoments grey_moments(const ImageView& image, const PixelBox& box = {});
+
+/// The affine grey-level map that takes moments `from` to `to`, applied to the pixels of `box` of
+/// `in` (rounded, clipped to 8 bits) into `buf` (width x height, contiguous; the pixels outside
+/// `box` keep what `buf` held, zero when it is new); returns the view of `buf`. `from.stddev` must
+/// be positive.
 ImageView map_grey_levels(const ImageView& in, const GreyMoments& from, const GreyMoments& to,
-                          std::vector<std::uint8_t>* buf);
+                          std::vector<std::uint8_t>* buf, const PixelBox& box = {});
+
+/// The pixels the BEV resampling of `map` reads (every valid cell's taps with their bilinear
+/// neighbourhood, clamped as sample_u8 clamps); the whole image if such a tap lies outside it.
+PixelBox bev_footprint(const BevMap& map);
 
 /// Weight of each frame in the running grey-level reference of OdometryConfig::normalize_intensity.
 inline constexpr double kGreyReferenceRate = 0.1;
@@ -158,6 +170,7 @@ class Odometry {
   double last_timestamp_ = 0.0;
   double last_std_ = 0.0;
   GreyMoments grey_ref_;  // normalize_intensity's running reference (stddev 0: none yet)
+  PixelBox footprint_;    // the pixels the BEV reads: where normalize_intensity maps a frame
 
   /// normalize_intensity: `image` mapped onto the running reference (into `buf`), which then moves
   /// towards the frame's own moments; `image` itself when there is nothing to map.
