@@ -214,3 +214,27 @@ def test_rotation_threads_do_not_change_the_result(kitti_root):
     assert runs[0].summary["rotation_prior_pairs"] == runs[1].summary["rotation_prior_pairs"]
     np.testing.assert_array_equal(runs[0].poses, runs[1].poses)
     np.testing.assert_array_equal(runs[0].T_cam0_cam, runs[1].T_cam0_cam)
+
+
+def test_normalized_run_survives_exposure_jitter(kitti_root):
+    """A +-20 % per-frame gain (egoga.disturb, seeded) on 20 pairs of 06: with the default photometric
+    normalisation the forward error stays at the clean run's (measured x1.06, no fallback); on raw grey
+    levels the same frames cost x2.5 and 4 pairs fall back, so the disturbance is a real one."""
+    from egoga import config as config_mod
+    from egoga.datasets import open_dataset
+    from egoga.pipeline import OdometryPipeline
+
+    ds = open_dataset("kitti", root=kitti_root, sequence="06", max_frames=21)
+
+    def run(normalize, gain):
+        cfg = config_mod.load_config(None, {"device": "cpu", "odometry": {"normalize_intensity": normalize},
+                                            "disturb": {"gain_jitter": gain}})
+        s = OdometryPipeline(ds, cfg).run().summary
+        return s["per_frame_error"]["dx_mean_abs_m"], s["flagged_pairs"]["fallback"]
+
+    clean, _ = run(True, 0.0)
+    jitter, fallbacks = run(True, 0.2)
+    assert jitter < 1.3 * clean and fallbacks == 0, (jitter, clean, fallbacks)
+    raw_clean, _ = run(False, 0.0)
+    raw_jitter, _ = run(False, 0.2)
+    assert raw_jitter > 1.8 * raw_clean, (raw_jitter, raw_clean)
