@@ -246,7 +246,7 @@ def test_intact_tree_through_cli(tmp_path):
     ({"camera": {"pitch": float("nan")}}, r"camera\.pitch must be a finite number or null"),
     ({"odometry": {"min_texture_std": "low"}}, r"odometry\.min_texture_std must be a finite number"),
     ({"odometry": {"min_texture_std": -1.0}}, r"odometry\.min_texture_std must be a finite number >= 0"),
-    ({"odometry": {"normalize_intensity": 1}}, r"odometry\.normalize_intensity must be true or false, got 1"),
+    ({"odometry": {"normalize_intensity": 1}}, r"odometry\.normalize_intensity must be true, false or null, got 1"),
     ({"gaa": {}}, r"unknown key 'gaa' \(known: bev, camera, device, disturb, ga, lut, odometry, rotation\)"),
     ({"ga": {"pop": 64}}, r"override\.ga: unknown key 'pop'"),
     ({"ga": {"corridor_half_width": -1.0}}, r"ga\.corridor_half_width must be in \[0, 1000\] m"),

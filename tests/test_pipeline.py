@@ -174,3 +174,21 @@ def test_rotation_gate_leaves_the_synthetic_road_to_the_search():
     r = OdometryPipeline(ds, loose).run()
     assert r.summary["rotation_prior_pairs"] == FRAMES - 1
     assert all("rotation_prior" in f["flags"] and f["rotation"] == "essential" for f in r.per_frame[1:])
+
+
+def test_normalize_intensity_default_follows_the_camera():
+    """null: on for a projecting camera (road, auto-exposure), off for a camera looking down at a floor;
+    an explicit value wins; the pipeline's summary reports what ran."""
+    from egoga.datasets import IndoorDataset
+
+    road, floor = SyntheticDataset(frames=3).camera, IndoorDataset(frames=16).camera
+    cfg = config_mod.load_config(None, {})
+    assert config_mod.normalize_intensity(cfg, road) is True
+    assert config_mod.normalize_intensity(cfg, floor) is False
+    assert config_mod.core_config(cfg, road).normalize_intensity is True
+    assert config_mod.core_config(cfg, floor).normalize_intensity is False
+    for v in (True, False):
+        over = config_mod.load_config(None, {"odometry": {"normalize_intensity": v}})
+        assert config_mod.normalize_intensity(over, road) is v and config_mod.normalize_intensity(over, floor) is v
+    r = OdometryPipeline(SyntheticDataset(frames=3), config_mod.load_config(None, {"device": "cpu"})).run()
+    assert r.summary["normalize_intensity"] is True

@@ -9,8 +9,9 @@ Sections:
     bev:      mode ("project" | "image" | null = dataset's), res, x_min, x_max, y_min, y_max [m], floor_res
     ga:       the genetic search (egoga._core.GaConfig fields)
     odometry: min_texture_std [grey levels], min_confidence (below it a pair falls back, flagged low_confidence),
-              normalize_intensity (each frame's grey levels mapped to one mean and standard deviation before
-              the cost: invariant to per-frame gain and offset; off = the paper's raw grey levels)
+              normalize_intensity (each frame's grey levels mapped onto a running mean and standard deviation
+              before the cost: invariant to per-frame gain and offset; false = the paper's raw grey levels;
+              null = true for a projecting camera, false for a camera looking down at a floor)
     lut:      alpha (K = 2^alpha, null = log2(ga.population)), seed, path (a LUT file, null = build)
     rotation: source ("image": measured from tracked corners and kept by the search, see
               egoga.rotation; "none": searched by the GA; null = "image" for a projecting camera,
@@ -72,7 +73,7 @@ def default_config() -> dict[str, Any]:
         "bev": bev,
         "ga": ga,
         "odometry": {"min_texture_std": core.min_texture_std, "min_confidence": _short(core.min_confidence),
-                     "normalize_intensity": core.normalize_intensity},
+                     "normalize_intensity": None},
         "lut": {"alpha": None, "seed": 0, "path": None},
         "rotation": {"source": None, "lock": ["dtheta", "dpitch", "droll"], "max_sigma_deg": 0.01,
                      "features": 1000, "min_inliers": 30, "ransac_px": 0.5, "window_px": 11, "levels": 3,
@@ -174,8 +175,8 @@ def validate(cfg: dict[str, Any]) -> None:
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 <= v < 1.0):
         raise ConfigError(f"odometry.min_confidence must be a number in [0, 1), got {v!r}")
     v = cfg["odometry"]["normalize_intensity"]
-    if not isinstance(v, bool):
-        raise ConfigError(f"odometry.normalize_intensity must be true or false, got {v!r}")
+    if v is not None and not isinstance(v, bool):
+        raise ConfigError(f"odometry.normalize_intensity must be true, false or null, got {v!r}")
     rot = cfg["rotation"]
     if rot["source"] not in ROTATION_SOURCES:
         raise ConfigError(f"rotation.source must be 'image', 'none' or null, got {rot['source']!r}")
@@ -211,6 +212,17 @@ def rotation_source(cfg: dict[str, Any], spec: CameraSpec) -> str:
     if src is not None:
         return src
     return "none" if resolve_camera(cfg, spec).bev_mode == "image" else "image"
+
+
+def normalize_intensity(cfg: dict[str, Any], spec: CameraSpec) -> bool:
+    """odometry.normalize_intensity for this camera: the config's choice, else by the BEV mode. On a
+    road it takes out auto-exposure at no cost on clean frames; on a floor seen from above the view's
+    content changes its global moments as it slides, and the indoor suite's loop-closure gap doubled
+    (docs/PERFORMANCE.md)."""
+    v = cfg["odometry"]["normalize_intensity"]
+    if v is not None:
+        return bool(v)
+    return resolve_camera(cfg, spec).bev_mode != "image"
 
 
 def lut_size(cfg: dict[str, Any]) -> int:
@@ -250,7 +262,7 @@ def core_config(cfg: dict[str, Any], spec: CameraSpec) -> _core.OdometryConfig:
     oc.ga = g
     oc.min_texture_std = float(cfg["odometry"]["min_texture_std"])
     oc.min_confidence = float(cfg["odometry"]["min_confidence"])
-    oc.normalize_intensity = bool(cfg["odometry"]["normalize_intensity"])
+    oc.normalize_intensity = normalize_intensity(cfg, spec)
     oc.device = getattr(_core.Device, cfg["device"])
     oc.check()
     return oc

@@ -165,7 +165,7 @@ class OdometryPipeline:
         rot_seconds = [0.0]
         last_image = [None]
 
-        normalize = bool(self.config["odometry"]["normalize_intensity"])
+        normalize = config_mod.normalize_intensity(self.config, self.dataset.camera)
         min_std = float(self.config["odometry"]["min_texture_std"])
 
         def decode(a: int, b: int):
@@ -272,6 +272,7 @@ class OdometryPipeline:
             "wall_seconds": r.wall_seconds,
             "pairs_per_s": pairs / r.seconds if r.seconds > 0 else None,
             "rotation_source": config_mod.rotation_source(self.config, self.dataset.camera),
+            "normalize_intensity": config_mod.normalize_intensity(self.config, self.dataset.camera),
             "rotation_seconds": r.rotation_seconds,
             "rotation_prior_pairs": sum(1 for f in r.per_frame[1:] if "rotation_prior" in f["flags"]),
             "device": r.device,

@@ -76,7 +76,8 @@ struct OdometryConfig {
   /// falls back on the constant-velocity motion; 0 never falls back. Measured: KITTI pairs 0.51-0.99
   /// (shared subsets), the synthetic road 0.67-0.81 at 155 x 47 px, frames that do not overlap 0-0.13.
   double min_confidence = 0.25;
-  /// Photometric normalisation (off: the paper's cost on raw grey levels). Before its BEV is
+  /// Photometric normalisation (off, the default: the paper's cost on raw grey levels; the Python
+  /// pipeline turns it on for a projecting camera, see egoga.config.normalize_intensity). Before its BEV is
   /// resampled, each frame's grey levels are mapped affinely onto a running reference mean and
   /// standard deviation (the first textured frame's, then a running mean of every frame's with
   /// weight kGreyReferenceRate), so a per-frame gain and offset (auto-exposure) leave the cost
@@ -84,7 +85,7 @@ struct OdometryConfig {
   /// keep their meaning). A frame whose standard deviation is below min_texture_std is passed as it
   /// is and leaves the reference alone, so a uniform frame is still found textureless. Measured on
   /// KITTI in docs/PERFORMANCE.md.
-  bool normalize_intensity = true;
+  bool normalize_intensity = false;
   Device device = Device::kAuto;
   /// Throws ConfigError if any option is out of range.
   void check() const;
