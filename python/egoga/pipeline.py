@@ -42,13 +42,11 @@ def flag_names(flags: int) -> list[str]:
     return [name for bit, name in FLAG_NAMES.items() if flags & bit]
 
 
-def _grey_matched(image: np.ndarray, reference: np.ndarray | None, min_std: float) -> np.ndarray:
-    """`image` with its grey-level mean and standard deviation mapped onto `reference`'s (as is when
-    either has less texture than `min_std`, or there is no reference)."""
-    if reference is None:
-        return image
-    src, ref = _core.grey_moments(image), _core.grey_moments(reference)
-    if not (src[1] >= min_std and src[1] > 0 and ref[1] >= min_std):
+def _grey_matched(image: np.ndarray, src: tuple[float, float], ref: tuple[float, float] | None,
+                  min_std: float) -> np.ndarray:
+    """`image` (grey-level moments `src`) mapped onto the moments `ref` of its pair's first frame (as is
+    when either has less texture than `min_std`, or there is no first frame)."""
+    if ref is None or not (src[1] >= min_std and src[1] > 0 and ref[1] >= min_std):
         return image
     return _core.map_grey_levels(image, src, ref)
 
@@ -164,6 +162,7 @@ class OdometryPipeline:
         lock = tuple(self.config["rotation"]["lock"])
         rot_seconds = [0.0]
         last_image = [None]
+        last_moments = [None]  # the grey-level moments of last_image (normalize_intensity)
 
         normalize = config_mod.normalize_intensity(self.config, self.dataset.camera)
         min_std = float(self.config["odometry"]["min_texture_std"])
@@ -181,7 +180,11 @@ class OdometryPipeline:
             images = [f.image for f in frames]
             pairs = list(zip([last_image[0]] + images[:-1], images))
             if normalize:  # tracking assumes constant brightness too: each frame onto its pair's first
-                pairs = [(a, _grey_matched(b, a, min_std)) for a, b in pairs]
+                moments = [_core.grey_moments(im) for im in images]  # once per frame, carried over chunks
+                firsts = [last_moments[0]] + moments[:-1]
+                pairs = [(a, _grey_matched(b, mb, ma, min_std)) for (a, b), mb, ma in zip(pairs, moments, firsts)]
+                if moments:
+                    last_moments[0] = moments[-1]
             rots = rotation.estimate_pairs(pairs, rot_pool)
             if images:
                 last_image[0] = images[-1]
