@@ -39,9 +39,9 @@ def rotation_priors(pipe: OdometryPipeline, frames: list, workers: int) -> tuple
     if fe is None:
         return [None] * len(frames), {"front_end": "none"}
     lock = tuple(pipe.config["rotation"]["lock"])
-    pairs = list(zip([f[0] for f in frames[:-1]], [f[0] for f in frames[1:]]))
     with pair_threads(workers) as pool:
         t0 = time.perf_counter()
+        pairs = pipe.rotation_pairs([f[0] for f in frames])[0][1:]  # as the pipeline pairs them
         ests = fe.estimate_pairs(pairs, pool)  # as the pipeline runs it: gated by rotation.max_sigma_deg
         wall = time.perf_counter() - t0
     t0 = time.perf_counter()

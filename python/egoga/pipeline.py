@@ -144,6 +144,23 @@ class OdometryPipeline:
                                         window_px=r["window_px"], levels=r["levels"],
                                         max_sigma=math.radians(float(r["max_sigma_deg"])))
 
+    def rotation_pairs(self, images: list, last=(None, None)) -> tuple[list, tuple]:
+        """The (previous, current) image pairs of consecutive frames as the rotation front end takes them:
+        with normalize_intensity each pair's second frame mapped onto its first's grey-level moments
+        (tracking assumes constant brightness too). `last`: (image, moments) of the frame before
+        `images[0]` ((None, None) at the start); returns the pairs and the new `last`."""
+        normalize = config_mod.normalize_intensity(self.config, self.dataset.camera)
+        min_std = float(self.config["odometry"]["min_texture_std"])
+        pairs = list(zip([last[0]] + images[:-1], images))
+        if not images:
+            return pairs, last
+        if not normalize:
+            return pairs, (images[-1], None)
+        moments = [_core.grey_moments(im) for im in images]  # once per frame
+        firsts = [last[1]] + moments[:-1]
+        pairs = [(a, _grey_matched(b, mb, ma, min_std)) for (a, b), mb, ma in zip(pairs, moments, firsts)]
+        return pairs, (images[-1], moments[-1])
+
     # -- run ---------------------------------------------------------------------------------
     def run(self) -> RunResult:
         """Process every frame, evaluate, and write the outputs (all of them or none)."""
@@ -161,11 +178,7 @@ class OdometryPipeline:
         rotation = self.make_rotation()
         lock = tuple(self.config["rotation"]["lock"])
         rot_seconds = [0.0]
-        last_image = [None]
-        last_moments = [None]  # the grey-level moments of last_image (normalize_intensity)
-
-        normalize = config_mod.normalize_intensity(self.config, self.dataset.camera)
-        min_std = float(self.config["odometry"]["min_texture_std"])
+        prev_frame = [(None, None)]  # the previous chunk's last frame and its grey-level moments
 
         def decode(a: int, b: int):
             frames = [self.dataset[i] for i in range(a, b)]  # decode errors name the file
@@ -177,17 +190,8 @@ class OdometryPipeline:
             if rotation is None:
                 return frames, [None] * len(frames)
             t0 = time.perf_counter()
-            images = [f.image for f in frames]
-            pairs = list(zip([last_image[0]] + images[:-1], images))
-            if normalize:  # tracking assumes constant brightness too: each frame onto its pair's first
-                moments = [_core.grey_moments(im) for im in images]  # once per frame, carried over chunks
-                firsts = [last_moments[0]] + moments[:-1]
-                pairs = [(a, _grey_matched(b, mb, ma, min_std)) for (a, b), mb, ma in zip(pairs, moments, firsts)]
-                if moments:
-                    last_moments[0] = moments[-1]
+            pairs, prev_frame[0] = self.rotation_pairs([f.image for f in frames], prev_frame[0])
             rots = rotation.estimate_pairs(pairs, rot_pool)
-            if images:
-                last_image[0] = images[-1]
             rot_seconds[0] += time.perf_counter() - t0
             return frames, rots
 
