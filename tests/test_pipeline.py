@@ -192,3 +192,40 @@ def test_normalize_intensity_default_follows_the_camera():
         assert config_mod.normalize_intensity(over, road) is v and config_mod.normalize_intensity(over, floor) is v
     r = OdometryPipeline(SyntheticDataset(frames=3), config_mod.load_config(None, {"device": "cpu"})).run()
     assert r.summary["normalize_intensity"] is True
+
+
+def test_summary_reports_the_attitude_found(black_run):
+    """summary.json's attitude: the nominal mounting, where its pitch came from, and the absolute
+    pitch and roll of the searched pairs (nominal + genes), the black frame's fallback pairs left out."""
+    ds, _, r, _ = black_run
+    a = r.summary["attitude"]
+    assert a["height_m"] == ds.camera.height and a["nominal_pitch_rad"] == ds.camera.pitch
+    assert a["nominal_roll_rad"] == ds.camera.roll and a["pitch_from"] == "dataset"
+    searched = [f for f in r.per_frame[1:] if "fallback" not in f["flags"]]
+    assert a["pairs"] == len(searched) == FRAMES - 3  # pairs 3->4 and 4->5 fell back
+    for key, nominal in (("pitch", ds.camera.pitch), ("roll", ds.camera.roll)):
+        v = nominal + np.array([f[key] for f in searched])
+        assert a[f"{key}_rad"]["median"] == pytest.approx(np.median(v), abs=1e-12)
+        assert a[f"{key}_rad"]["p05"] <= a[f"{key}_rad"]["median"] <= a[f"{key}_rad"]["p95"]
+    # the search moved the attitude genes: the reported pitch is not just the nominal
+    assert a["pitch_rad"]["p95"] - a["pitch_rad"]["p05"] > 1e-4
+    # the synthetic road is rendered at the nominal pitch: the found pitch stays within 0.01 rad of it
+    # (the genes' seed half-width is 0.008 rad around a running mean that starts at the nominal)
+    assert abs(a["pitch_rad"]["median"] - ds.camera.pitch) < 0.01
+
+
+def test_summary_attitude_of_a_config_pitch_and_of_a_floor_camera():
+    """An explicit camera.pitch is the nominal the summary reports (pitch_from "config"); a floor camera
+    has no attitude genes, so its reported attitude is the nominal exactly."""
+    from egoga.datasets import IndoorDataset
+
+    ds = SyntheticDataset(frames=3)
+    cfg = config_mod.load_config(None, {"device": "cpu", "camera": {"pitch": ds.camera.pitch + 0.004}})
+    a = OdometryPipeline(ds, cfg).run().summary["attitude"]
+    assert a["pitch_from"] == "config" and a["nominal_pitch_rad"] == pytest.approx(ds.camera.pitch + 0.004)
+    floor = IndoorDataset(motion="straight", frames=4)
+    a = OdometryPipeline(floor, config_mod.load_config(None, {"device": "cpu"}, base=floor.config_defaults)).run()
+    a = a.summary["attitude"]
+    assert a["pairs"] == 3
+    assert a["pitch_rad"] == {"median": floor.camera.pitch, "p05": floor.camera.pitch, "p95": floor.camera.pitch}
+    assert a["roll_rad"]["median"] == floor.camera.roll

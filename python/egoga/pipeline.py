@@ -289,6 +289,7 @@ class OdometryPipeline:
             "flagged_pairs": flagged,
             "evaluations_per_pair": float(np.mean([f["evaluations"] for f in r.per_frame[1:]])) if pairs else 0.0,
             "generations_per_pair": float(np.mean([f["generations"] for f in r.per_frame[1:]])) if pairs else 0.0,
+            "attitude": self.attitude_summary(r.per_frame),
         }
         gt = r.gt_poses
         if gt is not None and pairs > 0:
@@ -305,6 +306,29 @@ class OdometryPipeline:
             for k, rec in enumerate(r.per_frame[1:]):
                 rec["gt_dx"], rec["gt_dy"], rec["gt_dtheta"] = (float(v) for v in gt_m[k])
         return formats.to_jsonable(s)
+
+    def attitude_summary(self, per_frame: list[dict[str, Any]]) -> dict[str, Any]:
+        """The camera's attitude on the road as the search found it: the nominal mounting the BEVs were
+        resampled with, and the absolute pitch and roll (nominal + each searched pair's attitude
+        genes; fallback pairs left out) as median and 5th / 95th percentiles [rad]. ``pitch_from``
+        says where the nominal pitch came from: the config's ``camera.pitch``, or the dataset (KITTI:
+        the other sequences' poses). One pair pins the absolute pitch weakly (it trades off against
+        the forward motion), so each pair's pitch leans towards the seeds' running mean, which starts
+        at the nominal (docs/PERFORMANCE.md measures how far). A floor camera (image mode) has no
+        attitude genes and reports the nominal."""
+        cam = self.camera
+        searched = [f for f in per_frame[1:] if "fallback" not in f["flags"]]
+
+        def stats(key: str, nominal: float) -> dict[str, float] | None:
+            if not searched:
+                return None
+            v = nominal + np.array([f[key] for f in searched], dtype=float)
+            p5, p50, p95 = np.percentile(v, [5, 50, 95])
+            return {"median": float(p50), "p05": float(p5), "p95": float(p95)}
+
+        return {"height_m": cam.height, "nominal_pitch_rad": cam.pitch, "nominal_roll_rad": cam.roll,
+                "pitch_from": "config" if self.config["camera"]["pitch"] is not None else "dataset",
+                "pairs": len(searched), "pitch_rad": stats("pitch", cam.pitch), "roll_rad": stats("roll", cam.roll)}
 
     # -- output ------------------------------------------------------------------------------
     def write(self, r: RunResult) -> None:
