@@ -238,3 +238,44 @@ def test_normalized_run_survives_exposure_jitter(kitti_root):
     raw_clean, _ = run(False, 0.0)
     raw_jitter, _ = run(False, 0.2)
     assert raw_jitter > 1.8 * raw_clean, (raw_jitter, raw_clean)
+
+
+def test_a_stop_reads_as_no_motion_and_the_drive_resumes(kitti_root):
+    """The car stops: 07's frame 15 seen 6 times (fresh sensor noise of 2 grey levels on every frame,
+    as a standing camera gives), between frames 0-15 and 16-25 of the drive. Every pair of the stop
+    comes out at rest, no pair is flagged, and the first pair after it (frame 15 -> 16, 0.2 m) is
+    found again rather than taken from the constant-velocity prior of the stop (zero).
+
+    Measured here: at most 3.4 mm forward during the stop; the first pair after it 0.188 m against the
+    truth's 0.214 m (the prior of the stop would give 0); the moving pairs within 0.055 m. The same
+    at speed (07 frames 0-60, frame 60 x 15, frames 61-99): at most 7 mm forward during the stop."""
+    from egoga.datasets import open_dataset
+    from egoga.datasets.base import Dataset, Frame
+    from egoga.pipeline import OdometryPipeline
+
+    src = open_dataset("kitti", root=kitti_root, sequence="07", max_frames=26)
+    order = list(range(16)) + [15] * 5 + list(range(16, 26))
+
+    class Stopped(Dataset):
+        name, sequence, camera = "kitti", "07", src.camera
+
+        def __init__(self):
+            self.timestamps = np.arange(len(order)) * 0.1
+            self.gt_T_world_cam = src.gt_T_world_cam[order]
+
+        def __getitem__(self, i):
+            img = src[order[i]].image.astype(float) + np.random.default_rng(i).normal(0.0, 2.0, (src.camera.height_px, src.camera.width))
+            return Frame(image=np.clip(np.rint(img), 0, 255).astype(np.uint8), timestamp=float(self.timestamps[i]))
+
+        def lut_source(self, T_vehicle_camera):
+            return src.lut_source(T_vehicle_camera)
+
+    r = OdometryPipeline(Stopped(), config_mod.load_config(None, {"device": "cpu"})).run()
+    assert r.summary["flagged_pairs"]["fallback"] == 0, r.summary["flagged_pairs"]
+    stop = r.motions[15:20]  # motions into frames 16..20 of the run: frame 15 against itself
+    assert np.abs(stop[:, :2]).max() < 0.02 and np.degrees(np.abs(stop[:, 2])).max() < 0.01, stop
+    gt = trajectory.relative_motions(r.gt_poses)
+    assert gt[20, 0] > 0.15  # the drive resumes: frame 15 -> 16 of the sequence
+    assert abs(r.motions[20, 0] - gt[20, 0]) < 0.05, (r.motions[20], gt[20])
+    moving = [k for k in range(len(order) - 1) if not 15 <= k < 20]
+    assert np.abs(r.motions[moving, 0] - gt[moving, 0]).max() < 0.08
