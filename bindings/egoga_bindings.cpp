@@ -229,6 +229,7 @@ NB_MODULE(_core, m) {
       .def_rw("min_texture_std", &egoga::OdometryConfig::min_texture_std)
       .def_rw("min_confidence", &egoga::OdometryConfig::min_confidence)
       .def_rw("normalize_intensity", &egoga::OdometryConfig::normalize_intensity)
+      .def_rw("lut_dt", &egoga::OdometryConfig::lut_dt)
       .def_rw("device", &egoga::OdometryConfig::device)
       .def("check", &egoga::OdometryConfig::check);
 
@@ -315,9 +316,11 @@ NB_MODULE(_core, m) {
       .def(
           "search",
           [](egoga::Odometry& o, int ref_slot, int cur_slot, nb::handle prior, std::uint32_t frame, std::uint32_t locked,
-             nb::handle corridor) {
+             nb::handle corridor, float lut_scale) {
+            if (!(std::isfinite(lut_scale) && lut_scale > 0.0f)) throw egoga::ConfigError("lut_scale must be finite and > 0");
             egoga::SearchControl control;
             control.locked = locked;
+            control.lut_scale = lut_scale;
             control.corridor = corridor_from(corridor);
             const egoga::SearchResult r = o.backend().search(ref_slot, cur_slot, motion_from(prior), frame, control);
             nb::dict d;
@@ -329,8 +332,9 @@ NB_MODULE(_core, m) {
             d["evaluations"] = r.evaluations;
             return d;
           },
-          "ref_slot"_a, "cur_slot"_a, "prior"_a, "frame"_a, "locked"_a = 0, "corridor"_a = nb::none(),
-          "One GA search between two BEV slots (diagnostics); locked: mask of genes kept from the prior (1 dtheta, 2 dpitch, 4 droll).")
+          "ref_slot"_a, "cur_slot"_a, "prior"_a, "frame"_a, "locked"_a = 0, "corridor"_a = nb::none(), "lut_scale"_a = 1.0f,
+          "One GA search between two BEV slots (diagnostics); locked: mask of genes kept from the prior (1 dtheta, 2 dpitch, 4 droll); "
+          "lut_scale: the LUT's motions seed it times this.")
       .def(
           "bev",
           [](egoga::Odometry& o, int slot) {
@@ -393,18 +397,20 @@ NB_MODULE(_core, m) {
   m.def(
       "seed_population",
       [](const egoga::GaConfig& cfg, const MotionArray& lut, nb::handle prior, std::uint32_t frame,
-         std::uint32_t locked) {
+         std::uint32_t locked, float lut_scale) {
         const std::vector<egoga::Motion> l = motions_from(lut);
+        if (!(std::isfinite(lut_scale) && lut_scale > 0.0f)) throw egoga::ConfigError("lut_scale must be finite and > 0");
         egoga::GaParams p = cfg.params(1);
         p.locked = locked;
+        p.lut_scale = lut_scale;
         std::vector<egoga::Motion> out;
         for (int i = 0; i < p.population; ++i)
           out.push_back(egoga::seed_candidate(i, p, l.data(), static_cast<int>(l.size()), motion_from(prior), frame));
         return genes_array(out);
       },
-      "config"_a, "lut"_a, "prior"_a, "frame"_a, "locked"_a = 0,
+      "config"_a, "lut"_a, "prior"_a, "frame"_a, "locked"_a = 0, "lut_scale"_a = 1.0f,
       "Eq. 7 seed population, (population, 7) with the plane genes; locked: LockedGenes mask "
-      "(1 dtheta, 2 dpitch, 4 droll) kept from the prior.");
+      "(1 dtheta, 2 dpitch, 4 droll) kept from the prior; lut_scale: the LUT's motions times this.");
   m.def(
       "breed",
       [](const egoga::GaConfig& cfg, const MotionArray& elite, int generation, std::uint32_t frame,

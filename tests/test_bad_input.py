@@ -155,9 +155,9 @@ def _run(root: Path, out: Path | None = None):
 
 
 def test_intact_tree_runs(tmp_path):
-    """The control: the generated tree without a defect runs (no poses/: no LUT, a warning)."""
+    """The control: the generated tree without a defect runs (no poses/: the built-in road motions seed the LUT, warned)."""
     make_tree(tmp_path)
-    with pytest.warns(UserWarning, match="no motion LUT"):
+    with pytest.warns(UserWarning, match="built-in road motions"):
         r = _run(tmp_path, tmp_path / "out")
     assert r.frames == N and r.poses.shape == (N, 3) and np.all(np.isfinite(r.poses))
     assert (tmp_path / "out" / "00_poses_kitti.txt").is_file()
@@ -172,7 +172,7 @@ def test_defect_raises_typed_error(tmp_path, name):
     if at_run:  # the tree opens (frame 0 is fine); decoding frame 2 fails mid-run
         ds = KittiDataset(root=tmp_path, sequence="00")
         pipe = OdometryPipeline(ds, config_mod.load_config(None, CPU), out_dir=out)
-        with pytest.warns(UserWarning, match="no motion LUT"), pytest.raises(cls) as ei:
+        with pytest.warns(UserWarning, match="built-in road motions"), pytest.raises(cls) as ei:
             pipe.run()
     else:
         with pytest.raises(cls) as ei:
@@ -223,7 +223,7 @@ def test_intact_tree_through_cli(tmp_path):
     res = CliRunner().invoke(app, ["run", "--dataset", "kitti", "--root", str(tmp_path), "--sequence", "00",
                                    "--out", str(out), "--device", "cpu", "--no-plot"])
     assert res.exit_code == 0, res.output
-    assert "warning: no motion LUT" in res.stderr
+    assert "built-in road motions" in res.stderr and "mounting pitch" in res.stderr
     assert len((out / "00_poses_kitti.txt").read_text().splitlines()) == N
 
 

@@ -8,6 +8,9 @@ import numpy as np
 import pytest
 
 from egoga import _core
+from egoga import config as config_mod
+from egoga import trajectory
+from egoga.errors import ConfigError
 
 
 def test_philox_known_answers():
@@ -291,6 +294,53 @@ def test_seed_population_eq7():
     assert not np.array_equal(pop, _core.seed_population(cfg, lut, prior, 6))
     cfg.seed = 99
     assert not np.array_equal(pop, _core.seed_population(cfg, lut, prior, 5))
+
+
+def test_seed_population_scales_the_lut_seeds_only():
+    """lut_scale multiplies the LUT seeds' motion (a pair twice the LUT's frame interval is seeded at
+    twice its motions); the prior's slots, the zero-motion slot and every perturbation stay the same."""
+    rng = np.random.default_rng(9)
+    cfg = _core.GaConfig()
+    cfg.population, cfg.prior_seeds = 32, 4
+    lut = _elite(rng, 10)
+    prior = (1.0, 0.01, 0.002, 0.004, 0.001, -0.003, 0.0005)
+    one = _core.seed_population(cfg, lut, prior, 5)
+    two = _core.seed_population(cfg, lut, prior, 5, lut_scale=2.0)
+    np.testing.assert_array_equal(two[:4], one[:4])
+    np.testing.assert_array_equal(two[31], one[31])
+    np.testing.assert_array_equal(two[:, 3:], one[:, 3:])
+    for i in range(4, 31):  # same draw, base motion doubled: the difference is the LUT entry itself
+        np.testing.assert_allclose(two[i, :3] - one[i, :3], lut[(i - 4) % 10, :3], rtol=1e-5, atol=1e-6)
+    locked = _core.seed_population(cfg, lut, prior, 5, locked=_core.LOCK_DTHETA, lut_scale=2.0)
+    assert np.all(locked[:, 2] == np.float32(prior[2]))  # a locked yaw is the prior's, unscaled
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ConfigError, match="lut_scale"):
+            _core.seed_population(cfg, lut, prior, 5, lut_scale=bad)
+
+
+def test_a_dropped_frame_is_seeded_at_its_own_interval():
+    """OdometryConfig.lut_dt: the first pair spans two frame intervals (frame 1 lost), starting from a
+    zero prior, and the LUT holds one entry, one interval's true motion. Seeded at twice it, the search
+    finds the pair's motion; with lut_dt = 0 (the entry as it is) it stays near the single interval's."""
+    from egoga.datasets import SyntheticDataset
+
+    ds = SyntheticDataset(frames=3, seed=2)
+    truth = trajectory.compose_motions(ds.motions)[2]  # frame 0 -> frame 2
+    dt = float(ds.timestamps[1] - ds.timestamps[0])
+    found = {}
+    for lut_dt in (0.0, dt):
+        cfg = config_mod.core_config(config_mod.load_config(None, {"device": "cpu", "ga": {"prior_seeds": 1}}),
+                                     ds.camera)
+        cfg.lut_dt = lut_dt
+        odo = _core.Odometry(cfg, np.float32(ds.motions[:1]))
+        odo.register_frame(ds[0].image, float(ds.timestamps[0]))
+        found[lut_dt] = odo.register_frame(ds[2].image, float(ds.timestamps[2])).motion
+    assert abs(found[dt][0] - truth[0]) < 0.05, (found, truth)
+    assert abs(found[0.0][0] - truth[0]) > 0.3, (found, truth)
+    for bad in (-0.1, float("nan"), float("inf")):
+        cfg.lut_dt = bad
+        with pytest.raises(ConfigError, match="lut_dt"):
+            cfg.check()
 
 
 def test_ga_search_recovers_a_known_warp():

@@ -220,3 +220,26 @@ def test_rotation_prior_parity_on_kitti(kitti_root):
     np.testing.assert_array_equal(runs[0].poses, runs[1].poses)
     keys = ("dx", "dy", "dtheta", "pitch", "roll", "dpitch", "droll", "cost", "generations", "flags", "rotation")
     assert [[f[k] for k in keys] for f in runs[0].per_frame] == [[f[k] for k in keys] for f in runs[1].per_frame]
+
+
+@gpu
+def test_lut_scale_parity():
+    """LUT seeds scaled for a longer pair (a dropped frame): the GPU search and the batched GPU run are
+    the CPU's, bit for bit."""
+    ds, pipe, cpu = _odometry("cpu")
+    _, _, gpu_ = _odometry("cuda")
+    for odo in (cpu, gpu_):
+        odo.load_frame(ds[4].image, 0)
+        odo.load_frame(ds[6].image, 1)
+    prior = (2.0 * float(ds.motions[4][0]), 0.0, 0.0)
+    for scale in (0.5, 2.0):
+        assert cpu.search(0, 1, prior, 5, lut_scale=scale) == gpu_.search(0, 1, prior, 5, lut_scale=scale)
+    # frame 3 dropped: pair 2 -> 4 spans two intervals, and the pipeline's lut_dt scales its seeds
+    keep = [0, 1, 2, 4, 5, 6]
+    images, ts = [ds[i].image for i in keep], [ds[i].timestamp for i in keep]
+    _, _, cpu = _odometry("cpu")
+    _, _, gpu_ = _odometry("cuda")
+    a = [cpu.register_frame(i, t) for i, t in zip(images, ts)]
+    b = gpu_.register_frames(images, ts)
+    for x, y in zip(a, b):
+        assert x.motion == y.motion and x.pose == y.pose and x.flags == y.flags and x.cost == y.cost

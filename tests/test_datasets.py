@@ -129,7 +129,7 @@ def test_kitti_06_subset(kitti_root):
     assert c.height == pytest.approx(1.65)
     # pitch from the other sequences' poses (never 06's own): ~1.1 deg down on KITTI
     assert 0.018 <= c.pitch <= 0.020
-    assert c.pitch == estimate_pitch(kitti_root / "poses", "06")
+    assert c.pitch == estimate_pitch(kitti_root / "poses", "06") and ds.pitch_source == "other sequences' poses"
     assert ds.gt_T_world_cam.shape == (51, 3, 4)  # the first 51 of 06's 1101 poses
     np.testing.assert_allclose(ds.gt_T_world_cam[0], np.eye(4)[:3], atol=1e-6)
     assert ds.timestamps.shape == (51,) and np.all(np.diff(ds.timestamps) > 0)
@@ -169,14 +169,51 @@ def _kitti_tree(tmp_path: Path, n: int = 3) -> Path:
 
 
 def test_kitti_without_poses(tmp_path):
-    """An unannotated tree (no poses/): no ground truth, 10 Hz times, pitch 0, and no LUT (warned)."""
+    """An unannotated tree (no poses/): no ground truth, 10 Hz times, KITTI's mounting pitch (warned: no
+    other sequence to estimate it from; a level camera would scale every forward motion), and no LUT
+    (warned)."""
+    from egoga.datasets.kitti import KITTI_MOUNTING_PITCH
+
     _kitti_tree(tmp_path)
-    ds = KittiDataset(root=tmp_path, sequence="00")
+    with pytest.warns(UserWarning, match="mounting pitch 0.0187 rad"):
+        ds = KittiDataset(root=tmp_path, sequence="00")
     assert len(ds) == 3 and ds.gt_T_world_cam is None
-    assert ds.camera.pitch == 0.0 and (ds.camera.fx, ds.camera.cx) == (150, 80)
+    assert ds.camera.pitch == KITTI_MOUNTING_PITCH and ds.pitch_source == "KITTI mounting default"
+    assert (ds.camera.fx, ds.camera.cx) == (150, 80)
+    given = KittiDataset(root=tmp_path, sequence="00", pitch=0.01)  # given: no estimate, no warning
+    assert given.camera.pitch == 0.01 and given.pitch_source == "given"
     np.testing.assert_allclose(ds.timestamps, [0.0, 0.1, 0.2])
-    with pytest.warns(UserWarning, match="no motion LUT"):
-        assert ds.lut_source(config_mod.T_vehicle_camera(ds.camera)) is None
+    assert ds.lut_source(config_mod.T_vehicle_camera(ds.camera)) is None  # the pipeline falls back, warned
+
+
+def _pose_file(path: Path, pitch: float, n: int = 20, step: float = 1.0) -> None:
+    """A camera driving straight on a road it looks down at by `pitch`: each step moves it along
+    (0, -sin pitch, cos pitch) of its own frame (KITTI camera axes: x right, y down, z forward)."""
+    lines = []
+    for k in range(n):
+        t = k * step * np.array([0.0, -np.sin(pitch), np.cos(pitch)])
+        lines.append(" ".join(f"{v:.9f}" for v in np.hstack([np.eye(3), t[:, None]]).ravel()))
+    path.write_text("\n".join(lines) + "\n")
+
+
+def test_estimate_pitch_is_the_other_sequences_direction_of_travel(tmp_path):
+    """The median over the other pose files of the direction of travel in the camera frame; the
+    sequence's own file never counts; None when no other file (or no step over min_step) is left."""
+    poses = tmp_path / "poses"
+    poses.mkdir()
+    _pose_file(poses / "01.txt", 0.02)
+    _pose_file(poses / "02.txt", 0.03, n=41)  # twice the steps of 01: the median is 02's
+    _pose_file(poses / "05.txt", -0.5)  # the sequence's own, excluded below
+    assert estimate_pitch(poses, "05") == pytest.approx(0.03, abs=1e-9)
+    assert estimate_pitch(poses, "02") == pytest.approx(np.median([0.02] * 19 + [-0.5] * 19), abs=1e-9)
+    assert estimate_pitch(poses, None) == pytest.approx(0.03, abs=1e-9)  # 40 of 78 steps
+    assert estimate_pitch(tmp_path / "none", "01") is None  # no folder
+    only = tmp_path / "only"
+    only.mkdir()
+    _pose_file(only / "01.txt", 0.02)
+    assert estimate_pitch(only, "01") is None  # nothing but its own
+    _pose_file(only / "03.txt", 0.02, step=0.1)  # every step under min_step (0.5 m): a standing car
+    assert estimate_pitch(only, "01") is None
 
 
 def test_kitti_bad_other_pose_file_is_still_an_error(tmp_path):

@@ -279,3 +279,32 @@ def test_a_stop_reads_as_no_motion_and_the_drive_resumes(kitti_root):
     assert abs(r.motions[20, 0] - gt[20, 0]) < 0.05, (r.motions[20], gt[20])
     moving = [k for k in range(len(order) - 1) if not 15 <= k < 20]
     assert np.abs(r.motions[moving, 0] - gt[moving, 0]).max() < 0.08
+
+
+def test_a_sequence_alone_runs_on_kittis_mounting_pitch_and_the_built_in_motions(kitti_root, tmp_path):
+    """ROOT holding one sequence and its own poses only (no other sequence for the leave-one-out pitch
+    and LUT): the run warns twice, takes KITTI's mounting pitch rather than a level camera and seeds
+    its LUT from the built-in road motions without the sequence's own, reports both in summary.json,
+    and stays accurate. 06, 21 frames, mean forward error: measured 0.0106 m, against 0.0118 m with the
+    leave-one-out pitch and LUT, 0.160 m without any LUT (the search cannot reach a car already at
+    12 m/s from a zero prior) and 0.076 m on a level camera."""
+    from egoga.datasets import open_dataset
+    from egoga.datasets.kitti import KITTI_MOUNTING_PITCH
+    from egoga.pipeline import OdometryPipeline
+
+    (tmp_path / "sequences").mkdir()
+    (tmp_path / "poses").mkdir()
+    (tmp_path / "sequences" / "06").symlink_to(kitti_root / "sequences" / "06", target_is_directory=True)
+    (tmp_path / "poses" / "06.txt").symlink_to(kitti_root / "poses" / "06.txt")
+    with pytest.warns(UserWarning, match="no other sequence's poses"):
+        ds = open_dataset("kitti", root=tmp_path, sequence="06", max_frames=21)
+    assert ds.camera.pitch == KITTI_MOUNTING_PITCH
+    cfg = config_mod.load_config(None, {"device": "cpu"})
+    with pytest.warns(UserWarning, match="built-in road motions"):
+        s = OdometryPipeline(ds, cfg).run().summary
+    assert s["lut_size"] == 64 and s["attitude"]["pitch_from"] == "KITTI mounting default"
+    (src,) = s["lut_sources"]
+    assert "built-in road motions" in src and "05 07" in src and " 06 " not in src  # not its own motions
+    assert s["attitude"]["nominal_pitch_rad"] == KITTI_MOUNTING_PITCH
+    assert s["flagged_pairs"]["fallback"] == 0
+    assert s["per_frame_error"]["dx_mean_abs_m"] < 0.02, s["per_frame_error"]

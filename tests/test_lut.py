@@ -220,3 +220,68 @@ def test_kitti_lut_leaving_out_06(kitti_root):
     assert np.all(lut.speed < 30.0) and np.max(lut.speed) > 20.0  # KITTI tops out near 27 m/s
     assert np.sum(lut.speed < 0.5) <= 2  # stopped frames take about one entry
     assert np.all(np.abs(lut.motions[:, 2]) < np.radians(10.0))  # per-frame yaw of a car at 10 Hz
+
+
+def test_built_in_road_motions():
+    """The package's road motions: per KITTI sequence 00-10, 64 cluster means of its ground truth with
+    their sizes (a model, not the poses); a sequence's own left out on request, rescaled to another
+    frame interval, and clustered again by weighted k-means like any source."""
+    r = lm.road_motions()
+    m, dt, w = r.motions, r.dt, r.weight
+    assert m.shape == (11 * 64, 3) and dt.shape == w.shape == (len(m),) and np.all(np.isfinite(m))
+    assert np.all(w >= 1) and 20000 < w.sum() < 25000  # KITTI 00-10: 23 190 motions
+    assert np.allclose(np.median(dt), 0.1, atol=0.005)  # KITTI's 10 Hz
+    assert "KITTI 00 01 02 03 04 05 06 07 08 09 10" in r.sources[0]
+    assert np.max(np.hypot(m[:, 0], m[:, 1]) / dt) > 20  # motorway speeds are in (sequence 01)
+    r6 = lm.road_motions(exclude="06")
+    assert len(r6.motions) == 10 * 64 and "06" not in r6.sources[0].split(": ")[1].split()
+    np.testing.assert_array_equal(lm.road_motions(exclude=6).motions, r6.motions)  # 6 and "06" alike
+    r20 = lm.road_motions(dt=0.05)  # a 20 Hz camera moves half as far per frame
+    assert np.all(r20.dt == 0.05)
+    np.testing.assert_allclose(r20.motions, m * (0.05 / dt)[:, None])
+    with pytest.raises(ConfigError, match="frame interval"):
+        lm.road_motions(dt=0.0)
+    lut = lm.build_lut(r6.motions, r6.dt, 64, sources=r6.sources, weights=r6.weight)
+    assert lut.k == 64 and lut.count.sum() == int(r6.weight.sum())  # every motion of the 10 sequences counted
+    assert np.max(lut.speed) > 20
+    with pytest.raises(ConfigError, match="weights"):
+        lm.build_lut(r6.motions, r6.dt, 8, weights=-r6.weight)
+
+
+def test_weighted_clusters_count_their_weights():
+    """k-means sample weights: a motion of weight 3 pulls like three copies of it."""
+    rng = np.random.default_rng(4)
+    motions, dt = _driving_motions(rng, n=300, n_stationary=0)
+    copies = lm.build_lut(np.concatenate([motions, motions[:50], motions[:50]]),
+                          np.concatenate([dt, dt[:50], dt[:50]]), k=8, seed=1)
+    w = np.ones(len(motions))
+    w[:50] = 3
+    weighted = lm.build_lut(motions, dt, k=8, seed=1, weights=w)
+    assert weighted.count.sum() == copies.count.sum() == 400
+    np.testing.assert_allclose(np.sort(weighted.speed), np.sort(copies.speed), rtol=0.05)
+
+
+def test_write_road_motions_round_trip(tmp_path, monkeypatch):
+    """write_road_motions over a pose folder, read back by road_motions (the package's file swapped)."""
+    from egoga import config as config_mod
+    from egoga.datasets.base import CameraSpec
+
+    poses = tmp_path / "poses"
+    poses.mkdir()
+    for name, steps in (("00", [1.0, 1.0, 1.0, 2.0, 2.0, 2.0]), ("03", [0.5, 0.5, 0.5, 1.5, 1.5, 1.5])):
+        z = np.concatenate([[0.0], np.cumsum(steps)])
+        lines = [" ".join(f"{v:.6f}" for v in np.hstack([np.eye(3), [[0.0], [0.0], [zk]]]).ravel()) for zk in z]
+        (poses / f"{name}.txt").write_text("\n".join(lines) + "\n")
+    out = tmp_path / "bank.npz"
+    T_vc = config_mod.T_vehicle_camera(CameraSpec(2, 2, 1, 1, 0, 0, height=1.65, pitch=0.0))
+    assert lm.write_road_motions(tmp_path, T_vc, out, clusters=2) == 4  # two clusters per file
+    monkeypatch.setattr(lm, "ROAD_MOTIONS", out)
+    r = lm.road_motions()
+    assert np.allclose(r.dt, 0.1) and "00 03" in r.sources[0] and r.weight.sum() == 12
+    order = np.argsort(r.motions[:, 0])  # the clusters' means: 0.5, 1.0, 1.5, 2.0 m forward
+    np.testing.assert_allclose(r.motions[order], [[0.5, 0, 0], [1.0, 0, 0], [1.5, 0, 0], [2.0, 0, 0]], atol=1e-6)
+    assert len(lm.road_motions(exclude="03").motions) == 2
+    (tmp_path / "bad.npz").write_bytes(b"not an npz")
+    monkeypatch.setattr(lm, "ROAD_MOTIONS", tmp_path / "bad.npz")
+    with pytest.raises(DataError, match="built-in road motions"):
+        lm.road_motions()

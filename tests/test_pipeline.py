@@ -229,3 +229,25 @@ def test_summary_attitude_of_a_config_pitch_and_of_a_floor_camera():
     assert a["pairs"] == 3
     assert a["pitch_rad"] == {"median": floor.camera.pitch, "p05": floor.camera.pitch, "p95": floor.camera.pitch}
     assert a["roll_rad"]["median"] == floor.camera.roll
+
+
+def test_lut_recorded_at_another_frame_rate_is_rescaled():
+    """A LUT entry whose frame interval is more than 5 % off the dataset's is rescaled to it before it
+    seeds the search (a 20 Hz LUT on a 10 Hz camera: twice the motion per frame); one within 5 % is kept
+    as recorded, bit for bit."""
+    from egoga import lut as lut_mod
+
+    ds = SyntheticDataset(frames=3)
+    frame_dt = float(np.median(np.diff(ds.timestamps)))
+    motions = np.array([[0.5, 0.01, 0.002], [0.7, -0.02, -0.001], [0.0, 0.0, 0.0]])
+    pipe = OdometryPipeline(ds, config_mod.load_config(None, {"device": "cpu"}))
+    assert pipe.frame_interval() == pytest.approx(frame_dt)
+    pipe.lut = lut_mod.Lut(motions=motions, direction=np.zeros(3), speed=np.zeros(3), count=np.ones(3, int),
+                           dt=np.array([frame_dt / 2, frame_dt * 1.04, frame_dt / 2]))
+    got = pipe.lut_motions()
+    assert got.dtype == np.float32 and got.shape == (3, 3)
+    np.testing.assert_allclose(got[0], motions[0] * 2, rtol=1e-6)
+    np.testing.assert_array_equal(got[1], motions[1].astype(np.float32))
+    np.testing.assert_array_equal(got[2], 0.0)
+    pipe.lut = None
+    assert pipe.lut_motions().shape == (0, 3)

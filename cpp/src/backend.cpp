@@ -17,6 +17,7 @@ bool cuda_device_usable(std::string* why);
 GaParams search_params(const GaParams& base, const BevMap& map, const SearchControl& c, Corridor* corridor) {
   GaParams p = base;
   p.locked = c.locked;
+  p.lut_scale = c.lut_scale;
   *corridor = c.corridor;
   if (!(corridor->half_width > 0.0f)) return p;
   // Count the corridor's cells row by row: x is fixed along a row, so the test is an interval of

@@ -79,6 +79,7 @@ void OdometryConfig::check() const {
   ga.check();
   if (!std::isfinite(min_texture_std) || min_texture_std < 0.0) fail("min_texture_std must be finite and >= 0");
   if (!(min_confidence >= 0.0 && min_confidence < 1.0)) fail("min_confidence must be in [0, 1)");
+  if (!std::isfinite(lut_dt) || lut_dt < 0.0) fail("lut_dt must be finite and >= 0 (s; 0: none)");
 }
 
 Odometry::Odometry(const OdometryConfig& config, const std::vector<Motion>& lut) : config_(config) {
@@ -317,6 +318,12 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
   }
   StepRequest q;
   q.control.locked = locked;
+  if (config_.lut_dt > 0.0 && frames_ > 0 && dt > 0.0) {
+    // The LUT's motions at this pair's own frame interval (a dropped frame); timestamp jitter of a
+    // few per cent (KITTI's: under 1 %) leaves them as they are.
+    const double k = std::min(5.0, std::max(0.2, dt / config_.lut_dt));
+    if (std::abs(k - 1.0) > kLutRescaleTolerance) q.control.lut_scale = static_cast<float>(k);
+  }
   if (config_.ga.corridor_half_width > 0.0 && map_.grid.plane_h > 0.0f) {
     // The path ahead bends as the vehicle turns now: curvature dtheta / dx of this pair's prior.
     q.control.corridor.half_width = static_cast<float>(config_.ga.corridor_half_width);

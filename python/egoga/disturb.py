@@ -130,6 +130,7 @@ class DisturbedDataset(Dataset):
         self.name = dataset.name
         self.sequence = dataset.sequence
         self.camera = dataset.camera
+        self.pitch_source = dataset.pitch_source
         if hasattr(dataset, "root"):
             self.root = dataset.root
         self.source_index = kept_indices(len(dataset), self.spec["drop_every"])

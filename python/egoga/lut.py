@@ -56,7 +56,17 @@ __all__ = [
     "load_lut",
     "motion_features",
     "motions_from_kitti",
+    "ROAD_MOTIONS",
+    "RoadMotions",
+    "road_motions",
+    "write_road_motions",
 ]
+
+#: The built-in road motions (package data): per KITTI odometry sequence 00-10, the mean vehicle
+#: motions of 64 k-means clusters of its ground truth and their sizes (:func:`write_road_motions`).
+#: A road camera's LUT is built from them when its dataset brings no ground truth of other sequences
+#: (:func:`road_motions`).
+ROAD_MOTIONS = Path(__file__).parent / "data" / "road_motions.npz"
 
 PathLike = Union[str, "os.PathLike[str]"]
 
@@ -224,12 +234,15 @@ class MotionClusters:
 
 
 def cluster_motions(
-    motions: ArrayLike, dt: ArrayLike, k: int, seed: int = 0, stationary_speed: float = 0.5
+    motions: ArrayLike, dt: ArrayLike, k: int, seed: int = 0, stationary_speed: float = 0.5,
+    weights: ArrayLike | None = None,
 ) -> MotionClusters:
     """Algorithm 1: cluster (direction, speed) of the motions into k groups and pick representatives.
 
-    See the module docstring for the feature choice. Raises :class:`~egoga.errors.ConfigError` when
-    ``k < 1`` or ``k`` exceeds the number of distinct motions (distinct clustering features).
+    See the module docstring for the feature choice. ``weights`` (M,), positive: each motion counts
+    as that many (k-means sample weights; the built-in road motions are cluster means weighted by
+    their members). Raises :class:`~egoga.errors.ConfigError` when ``k < 1`` or ``k`` exceeds the
+    number of distinct motions (distinct clustering features).
     """
     from sklearn.cluster import KMeans  # heavy import, only needed here
     from threadpoolctl import threadpool_limits  # a dependency of scikit-learn
@@ -240,6 +253,11 @@ def cluster_motions(
     k = int(k)
     if not (math.isfinite(stationary_speed) and stationary_speed >= 0):
         raise ConfigError(f"stationary_speed must be >= 0 (m/s), got {stationary_speed}")
+    w = None
+    if weights is not None:
+        w = np.asarray(weights, dtype=float)
+        if w.shape != (len(m),) or not np.all(np.isfinite(w)) or np.any(w <= 0):
+            raise ConfigError(f"weights: expected {len(m)} positive finite numbers, got shape {w.shape}")
     direction, speed = motion_features(m, d)
     # stationary motions: their direction is noise, cluster them as straight ahead
     raw = np.stack([np.where(speed < stationary_speed, 0.0, direction), speed], axis=1)
@@ -255,10 +273,10 @@ def cluster_motions(
     # One thread: the LUT then does not depend on the core count (threaded reductions may sum in another
     # order), and for these small 2-D problems it is faster than OpenMP (8x on KITTI on 2 busy cores).
     with threadpool_limits(limits=1):
-        km = KMeans(n_clusters=k, n_init=KMEANS_N_INIT, random_state=seed).fit(feats)
+        km = KMeans(n_clusters=k, n_init=KMEANS_N_INIT, random_state=seed).fit(feats, sample_weight=w)
     labels = km.labels_.astype(np.int64)
     centres = km.cluster_centers_.astype(float)
-    counts = np.bincount(labels, minlength=k)
+    counts = np.bincount(labels, minlength=k) if w is None else np.bincount(labels, weights=w, minlength=k)
     if np.any(counts == 0):  # sklearn relocates empty clusters; guard anyway
         raise ConfigError(f"k-means left {int(np.sum(counts == 0))} of {k} clusters empty; use a smaller k")
     # representative: member nearest its centre (eq. 6 keeps that real motion)
@@ -288,6 +306,7 @@ def build_lut(
     seed: int = 0,
     sources: Sequence[str] = (),
     stationary_speed: float = 0.5,
+    weights: ArrayLike | None = None,
 ) -> Lut:
     """Build a K-entry LUT from ground-truth motions (M, 3) and their frame intervals dt (M,) (s).
 
@@ -297,14 +316,15 @@ def build_lut(
     m, d = _check_motions(motions, dt)
     if isinstance(sources, (str, os.PathLike)):
         sources = [sources]
-    cl = cluster_motions(m, d, k, seed=seed, stationary_speed=stationary_speed)
+    cl = cluster_motions(m, d, k, seed=seed, stationary_speed=stationary_speed, weights=weights)
     direction, speed = motion_features(m, d)
     r = cl.representatives
     return Lut(
         motions=m[r],
         direction=direction[r],
         speed=speed[r],
-        count=np.bincount(cl.labels, minlength=len(r)),
+        count=np.bincount(cl.labels, minlength=len(r)) if weights is None
+        else np.rint(np.bincount(cl.labels, weights=np.asarray(weights, float), minlength=len(r))).astype(np.int64),
         dt=d[r],
         source=[str(x) for x in sources],
     )
@@ -397,3 +417,87 @@ def build_lut_from_kitti(
         sources=[str(f) for f in files],
         stationary_speed=stationary_speed,
     )
+
+
+# --------------------------------------------------------------------------------------------------
+# The built-in road motions
+
+
+def write_road_motions(root: PathLike, T_vehicle_camera: ArrayLike, path: PathLike = ROAD_MOTIONS,
+                       clusters: int = 64, seed: int = 0) -> int:
+    """Summarise every KITTI pose file under ``root/poses`` into ``clusters`` motion clusters each
+    (Algorithm 1's k-means on that sequence's vehicle motions, through ``T_vehicle_camera``) and write
+    each cluster's mean motion, mean frame interval, member count and sequence name to ``path``
+    (compressed npz, written whole or not at all); returns the number of clusters written. Cluster
+    means, not the poses: the file is a model of how road vehicles move, from which a LUT is built
+    again by weighted k-means (:func:`road_motions`). This is how the package's :data:`ROAD_MOTIONS`
+    was made, from KITTI's ground truth with its mounting::
+
+        from egoga import config, lut
+        from egoga.datasets.base import CameraSpec
+        from egoga.datasets.kitti import KITTI_CAMERA_HEIGHT, KITTI_MOUNTING_PITCH
+        spec = CameraSpec(2, 2, 1, 1, 0, 0, height=KITTI_CAMERA_HEIGHT, pitch=KITTI_MOUNTING_PITCH)
+        lut.write_road_motions("../shared/data/kitti", config.T_vehicle_camera(spec))
+    """
+    r = Path(root)
+    files = leave_one_out_sources(r / "poses", None)
+    motions, dts, counts, names = [], [], [], []
+    for f in files:
+        m, d = motions_from_kitti(f, _times_for(r, f.stem), T_vehicle_camera)
+        cl = cluster_motions(m, d, min(int(clusters), len(m)), seed=seed)
+        for c in range(len(cl.representatives)):
+            members = cl.labels == c
+            motions.append(m[members].mean(axis=0))
+            dts.append(d[members].mean())
+            counts.append(int(members.sum()))
+            names.append(f.stem)
+    tmp = Path(path).with_name(Path(path).name + ".tmp.npz")
+    np.savez_compressed(tmp, motions=np.array(motions, np.float32), dt=np.array(dts, np.float32),
+                        count=np.array(counts, np.int64), sequence=np.array(names))
+    os.replace(tmp, path)
+    return len(motions)
+
+
+@dataclass
+class RoadMotions:
+    """The built-in road motions as :func:`road_motions` returns them: cluster means (M, 3) at frame
+    intervals dt (M,), each standing for ``weight`` ground-truth motions, and a description."""
+
+    motions: np.ndarray
+    dt: np.ndarray
+    weight: np.ndarray
+    sources: list[str]
+
+
+def road_motions(exclude: str | None = None, dt: float | None = None) -> RoadMotions:
+    """The built-in road motions (:data:`ROAD_MOTIONS`): per KITTI sequence 00-10, the mean motions of
+    64 k-means clusters of its ground truth, with their member counts as weights.
+
+    ``exclude``: a KITTI sequence name (``"06"``) whose own clusters are left out, as the
+    leave-one-out LUT does. ``dt``: the frame interval [s] of the camera the LUT is for; each motion
+    is rescaled from its own interval to it (a 20 Hz camera moves half as far per frame as KITTI's
+    10 Hz one), and the intervals all become ``dt``. Raises :class:`~egoga.errors.DataError` if the
+    package file is missing or malformed.
+    """
+    try:
+        with np.load(ROAD_MOTIONS, allow_pickle=False) as z:
+            m = np.asarray(z["motions"], float)
+            d = np.asarray(z["dt"], float)
+            w = np.asarray(z["count"], float)
+            seq = np.asarray(z["sequence"]).astype(str)
+    except (OSError, KeyError, ValueError) as e:
+        raise DataError(ROAD_MOTIONS, f"cannot read the built-in road motions: {e}") from None
+    n = len(m)
+    if m.ndim != 2 or m.shape[1] != 3 or d.shape != (n,) or w.shape != (n,) or seq.shape != (n,) or np.any(w <= 0):
+        raise DataError(ROAD_MOTIONS, "malformed built-in road motions")
+    keep = np.ones(n, bool) if exclude is None else seq != _sequence_name(exclude)
+    m, d, w = m[keep], d[keep], w[keep]
+    if dt is not None:
+        if not (math.isfinite(dt) and dt > 0):
+            raise ConfigError(f"dt must be a positive frame interval [s], got {dt}")
+        m = m * (dt / d)[:, None]
+        d = np.full(len(m), float(dt))
+    used = sorted(set(seq[keep]))
+    text = (f"built-in road motions ({ROAD_MOTIONS.name}): cluster means of KITTI {' '.join(used)} "
+            f"({int(w.sum())} motions)")
+    return RoadMotions(motions=m, dt=d, weight=w, sources=[text])

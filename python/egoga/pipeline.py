@@ -109,25 +109,64 @@ class OdometryPipeline:
 
     # -- setup -------------------------------------------------------------------------------
     def build_lut(self):
-        """The LUT of this run: the config's file, else built from the dataset's other sequences."""
+        """The LUT of this run: the config's file, else built from the dataset's LUT source (other
+        sequences' ground truth), else, for a road camera, from the built-in road motions (warned);
+        None for a floor camera without a source."""
         from egoga import lut as lut_mod
 
         path = self.config["lut"]["path"]
         if path:
             return lut_mod.load_lut(path)
         source = self.dataset.lut_source(self.T_vehicle_camera)
-        if source is None:
+        k = config_mod.lut_size(self.config)
+        weights = None
+        if source is not None:
+            motions, dt, sources = source.motions, source.dt, source.sources
+        elif self.camera.bev_mode == "project":
+            # A road camera without ground truth of other sequences: the built-in road motions, at this
+            # camera's frame interval (the search cannot reach a car already moving from a zero prior).
+            frame_dt = self.frame_interval() or lut_mod.KITTI_DT
+            exclude = self.dataset.sequence if self.dataset.name == "kitti" else None
+            road = lut_mod.road_motions(exclude=exclude, dt=frame_dt)
+            motions, dt, sources, weights = road.motions, road.dt, road.sources, road.weight
+            k = min(k, len(motions))  # a LUT larger than the built-in clusters: all of them
+            warnings.warn(f"the LUT is built from egoga's {sources[0]} (at {frame_dt:.4g} s per frame); "
+                          "pass --lut FILE for motions of your own vehicle", UserWarning, stacklevel=2)
+        else:
             return None
-        return lut_mod.build_lut(source.motions, source.dt, config_mod.lut_size(self.config),
-                                 seed=int(self.config["lut"]["seed"]), sources=source.sources)
+        return lut_mod.build_lut(motions, dt, k, seed=int(self.config["lut"]["seed"]), sources=sources,
+                                 weights=weights)
+
+    def frame_interval(self) -> float | None:
+        """The dataset's frame interval [s]: the median step of its timestamps (None for fewer than two
+        frames or timestamps that do not increase)."""
+        steps = np.diff(np.asarray(self.dataset.timestamps, float))
+        return float(np.median(steps)) if len(steps) and np.all(steps > 0) else None
+
+    def lut_motions(self) -> np.ndarray:
+        """The LUT's motions as the search is seeded with them: per frame of this dataset. An entry
+        recorded at a frame interval more than 5 % off this dataset's (a LUT file from a 10 Hz
+        camera used on a 30 Hz one) is rescaled to it; the LUT's own rate is kept otherwise (KITTI's
+        sequences differ from each other by under 1 %)."""
+        if self.lut is None:
+            return np.zeros((0, 3), np.float32)
+        m = np.asarray(self.lut.motions, float)
+        frame_dt = self.frame_interval()
+        if frame_dt is not None:
+            ratio = frame_dt / np.asarray(self.lut.dt, float)
+            far = np.abs(ratio - 1.0) > 0.05
+            m = np.where(far[:, None], m * ratio[:, None], m)
+        return np.ascontiguousarray(m, np.float32)
 
     def make_odometry(self) -> _core.Odometry:
         """The C++ estimator for this dataset's camera and this run's LUT."""
         core_cfg = config_mod.core_config(self.config, self.dataset.camera)
         if self.lut is None:
             self.lut = self.build_lut()
-        lut = np.zeros((0, 3), np.float32) if self.lut is None else np.ascontiguousarray(self.lut.motions, np.float32)
-        odo = _core.Odometry(core_cfg, lut)
+        frame_dt = self.frame_interval()
+        if self.lut is not None and frame_dt is not None:
+            core_cfg.lut_dt = frame_dt  # lut_motions() is per frame at this interval; a longer pair scales it
+        odo = _core.Odometry(core_cfg, self.lut_motions())
         if odo.device_note and self.config["device"] == "auto":
             warnings.warn(f"device='auto' runs on the CPU: {odo.device_note}", RuntimeWarning, stacklevel=2)
         return odo
@@ -311,8 +350,8 @@ class OdometryPipeline:
         """The camera's attitude on the road as the search found it: the nominal mounting the BEVs were
         resampled with, and the absolute pitch and roll (nominal + each searched pair's attitude
         genes; fallback pairs left out) as median and 5th / 95th percentiles [rad]. ``pitch_from``
-        says where the nominal pitch came from: the config's ``camera.pitch``, or the dataset (KITTI:
-        the other sequences' poses). One pair pins the absolute pitch weakly (it trades off against
+        says where the nominal pitch came from: "config" (``camera.pitch``), or the dataset's
+        ``pitch_source`` (KITTI: "other sequences' poses" or "KITTI mounting default"), else "dataset". One pair pins the absolute pitch weakly (it trades off against
         the forward motion), so each pair's pitch leans towards the seeds' running mean, which starts
         at the nominal (docs/PERFORMANCE.md measures how far). A floor camera (image mode) has no
         attitude genes and reports the nominal."""
@@ -327,7 +366,8 @@ class OdometryPipeline:
             return {"median": float(p50), "p05": float(p5), "p95": float(p95)}
 
         return {"height_m": cam.height, "nominal_pitch_rad": cam.pitch, "nominal_roll_rad": cam.roll,
-                "pitch_from": "config" if self.config["camera"]["pitch"] is not None else "dataset",
+                "pitch_from": "config" if self.config["camera"]["pitch"] is not None
+                else self.dataset.pitch_source,
                 "pairs": len(searched), "pitch_rad": stats("pitch", cam.pitch), "roll_rad": stats("roll", cam.roll)}
 
     # -- output ------------------------------------------------------------------------------

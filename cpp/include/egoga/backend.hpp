@@ -70,6 +70,7 @@ EGOGA_HD FrameStats finish_stats(const StatsAccum& a) {
 struct SearchControl {
   std::uint32_t locked = 0u;  ///< LockedGenes: rotation genes measured outside, kept from the prior
   Corridor corridor;          ///< the reference cells the cost runs over (half_width 0: all)
+  float lut_scale = 1.0f;     ///< the LUT's motions seed this search times this (GaParams::lut_scale)
 };
 
 /// The parameters of one search: `base` with `c.locked`, and the minimum overlap scaled to the

@@ -45,6 +45,9 @@ struct GaParams {
   /// Set per search by Odometry (not a user option): a LockedGenes mask of the rotation genes that
   /// stay the prior's in every candidate (measured outside the search, a RotationPrior).
   std::uint32_t locked = 0u;
+  /// Set per search by Odometry (not a user option): the LUT's motions seed this search times this,
+  /// the pair's frame interval over the LUT's (OdometryConfig::lut_dt); 1 seeds them as they are.
+  float lut_scale = 1.0f;
 };
 
 /// Bits of GaParams::locked.
@@ -90,9 +93,9 @@ EGOGA_HD Motion seed_candidate(int i, const GaParams& p, const Motion* lut, int 
   }
   if (i >= n_prior) {
     const Motion& l = lut[(i - n_prior) % lut_size];
-    base.dx = l.dx;
-    base.dy = l.dy;
-    if (!(p.locked & kLockDtheta)) base.dtheta = l.dtheta;
+    base.dx = l.dx * p.lut_scale;
+    base.dy = l.dy * p.lut_scale;
+    if (!(p.locked & kLockDtheta)) base.dtheta = l.dtheta * p.lut_scale;
   }
   const Philox4 r = draw(p.seed, frame, 0u, static_cast<std::uint32_t>(i), kRngSeed);
   base.dx += p.seed_sigma.dx * to_symmetric(r.v[0]);

@@ -66,6 +66,10 @@ PixelBox bev_footprint(const BevMap& map);
 /// Weight of each frame in the running grey-level reference of OdometryConfig::normalize_intensity.
 inline constexpr double kGreyReferenceRate = 0.1;
 
+/// Relative frame-interval difference from OdometryConfig::lut_dt under which a pair's LUT seeds are
+/// left unscaled (timestamp jitter).
+inline constexpr double kLutRescaleTolerance = 0.05;
+
 /// All options of the estimator.
 struct OdometryConfig {
   CameraConfig camera;
@@ -86,6 +90,13 @@ struct OdometryConfig {
   /// is and leaves the reference alone, so a uniform frame is still found textureless. Measured on
   /// KITTI in docs/PERFORMANCE.md.
   bool normalize_intensity = false;
+  /// Frame interval [s] the LUT's motions were recorded at; 0 (the default): none, the LUT seeds
+  /// every pair as it is. When set, a pair whose own interval differs by more than
+  /// kLutRescaleTolerance (a dropped frame, a camera that stuttered) is seeded with the LUT's motions
+  /// scaled by its interval over this one (clamped to 0.2-5, as the constant-velocity prior is). The
+  /// Python pipeline sets it to the dataset's median frame interval, to which it has already rescaled
+  /// the LUT.
+  double lut_dt = 0.0;
   Device device = Device::kAuto;
   /// Throws ConfigError if any option is out of range.
   void check() const;

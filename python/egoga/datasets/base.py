@@ -58,6 +58,8 @@ class Dataset:
         gt_T_world_cam: (N, 3, 4) ground-truth camera poses (KITTI convention) or None.
         gt_vehicle_poses: (N, 3) ground-truth planar poses (x, y, yaw) in the first vehicle frame, or
             None; when only camera poses exist the pipeline derives these through the mounting.
+        pitch_source: where ``camera.pitch`` came from, as ``summary.json`` reports it (KITTI: "other
+            sequences' poses", "KITTI mounting default" or "given"); "dataset" when the data fixes it.
         config_defaults: config sections this kind of data needs instead of the defaults (e.g. the
             indoor camera's millimetre search spreads), or None; ``egoga run`` layers them under the
             config file and the command line (``config.load_config(..., base=...)``).
@@ -69,6 +71,7 @@ class Dataset:
     timestamps: np.ndarray
     gt_T_world_cam: np.ndarray | None = None
     gt_vehicle_poses: np.ndarray | None = None
+    pitch_source: str = "dataset"
     config_defaults: dict | None = None
 
     def __len__(self) -> int:

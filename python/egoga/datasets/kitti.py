@@ -14,6 +14,11 @@ from egoga.errors import ConfigError, DataError, PosesError
 KITTI_CAMERA_HEIGHT = 1.65
 #: Frame interval when times.txt is absent [s] (KITTI records at 10 Hz).
 KITTI_DT = 0.1
+#: KITTI's mounting pitch [rad, down positive] when ROOT/poses holds no other sequence to estimate it
+#: from (:func:`estimate_pitch`): the median direction of travel in the camera frame over the
+#: ground truth of sequences 00-10 (0.01871; leave-one-out medians 0.0183-0.0190). A level camera
+#: (pitch 0) instead costs 01 and 06 of the shared subsets 8.7 and 4.0 % t_err against 3.1 and 1.3.
+KITTI_MOUNTING_PITCH = 0.0187
 
 
 def _full_times(root: Path, poses_file: Path) -> Path | None:
@@ -30,14 +35,14 @@ def _full_times(root: Path, poses_file: Path) -> Path | None:
     return None
 
 
-def estimate_pitch(poses_dir: Path, sequence: str | None, min_step: float = 0.5) -> float:
+def estimate_pitch(poses_dir: Path, sequence: str | None, min_step: float = 0.5) -> float | None:
     """Mounting pitch of the camera relative to the road, from the *other* sequences' ground truth.
 
     KITTI's calib.txt holds no mounting. The vehicle drives along the road, so the direction of
     travel in the camera frame, atan2(-t_y, t_z) of each relative camera motion longer than
     ``min_step`` metres, is the camera's downward pitch plus the road's local slope change; its median
     over every other pose file (the same leave-one-out as the LUT) is the pitch (about 0.019 rad,
-    1.1 deg, on KITTI). Returns 0 when no other pose file exists.
+    1.1 deg, on KITTI). Returns None when no other pose file exists (or none holds such a step).
     """
     from egoga import lut
     from egoga.formats import read_kitti_poses
@@ -46,7 +51,7 @@ def estimate_pitch(poses_dir: Path, sequence: str | None, min_step: float = 0.5)
     try:
         files = lut.leave_one_out_sources(poses_dir, sequence)
     except PosesError:
-        return 0.0
+        return None
     angles = []
     for f in files:
         T = to_homogeneous(read_kitti_poses(f))
@@ -55,7 +60,7 @@ def estimate_pitch(poses_dir: Path, sequence: str | None, min_step: float = 0.5)
         keep = t[:, 2] > min_step
         angles.append(np.arctan2(-t[keep, 1], t[keep, 2]))
     angles = np.concatenate(angles) if angles else np.zeros(0)
-    return float(np.median(angles)) if len(angles) else 0.0
+    return float(np.median(angles)) if len(angles) else None
 
 
 class KittiDataset(Dataset):
@@ -64,7 +69,9 @@ class KittiDataset(Dataset):
     Ground truth is read from ``ROOT/poses/NN.txt`` when present: it must hold at least one pose
     per frame. Only the first N poses are used when the image folder holds the first N frames.
     The camera is 1.65 m above the road; its pitch is estimated from the other sequences' poses
-    (:func:`estimate_pitch`) unless given (``pitch=`` or the config's ``camera.pitch``).
+    (:func:`estimate_pitch`) unless given (``pitch=`` or the config's ``camera.pitch``), and is
+    :data:`KITTI_MOUNTING_PITCH` (with a warning) when ROOT/poses holds no other sequence.
+    ``pitch_source`` says which.
     """
 
     name = "kitti"
@@ -87,8 +94,16 @@ class KittiDataset(Dataset):
         calib = _io.parse_calib(calib_path)
         fx, fy, cx, cy = _io.intrinsics_from_calib(calib_path, calib, "P" + camera.split("_")[-1])
         width, height = _io.image_size(self.files[0])
+        self.pitch_source = "given"
         if pitch == "auto":
-            pitch = estimate_pitch(self.root / "poses", self.sequence)
+            pitch, self.pitch_source = estimate_pitch(self.root / "poses", self.sequence), "other sequences' poses"
+            if pitch is None:
+                import warnings
+
+                warnings.warn(f"{self.root / 'poses'} holds no other sequence's poses to estimate the camera "
+                              f"pitch from: using KITTI's mounting pitch {KITTI_MOUNTING_PITCH} rad (set "
+                              "camera.pitch to override)", stacklevel=2)
+                pitch, self.pitch_source = KITTI_MOUNTING_PITCH, "KITTI mounting default"
         self.camera = CameraSpec(width=width, height_px=height, fx=fx, fy=fy, cx=cx, cy=cy,
                                  height=KITTI_CAMERA_HEIGHT, pitch=float(pitch))
         n = len(self.files)
@@ -110,17 +125,15 @@ class KittiDataset(Dataset):
     def lut_source(self, T_vehicle_camera: np.ndarray) -> LutSource | None:
         """Leave-one-sequence-out: motions of every other pose file under ROOT/poses.
 
-        None (a run without a LUT, with a warning) when ROOT/poses holds no other sequence's poses,
-        as for a tree of one unannotated sequence; a malformed pose file is still an error.
+        None when ROOT/poses holds no other sequence's poses, as for a tree of one sequence (the
+        pipeline then takes the built-in road motions, with a warning: ``lut.road_motions``); a
+        malformed pose file is still an error.
         """
-        import warnings
-
         from egoga import lut
 
         try:
             files = lut.leave_one_out_sources(self.root / "poses", self.sequence)
-        except PosesError as e:
-            warnings.warn(f"no motion LUT: {e} (pass --lut FILE to seed the search)", stacklevel=2)
+        except PosesError:
             return None
         motions, dts, names = [], [], []
         for f in files:
