@@ -155,7 +155,8 @@ def _run(root: Path, out: Path | None = None):
 
 
 def test_intact_tree_runs(tmp_path):
-    """The control: the generated tree without a defect runs (no poses/: the built-in road motions seed the LUT, warned)."""
+    """The control: the generated tree without a defect runs (no poses/: the built-in road motions seed
+    the LUT, warned)."""
     make_tree(tmp_path)
     with pytest.warns(UserWarning, match="built-in road motions"):
         r = _run(tmp_path, tmp_path / "out")

@@ -7,9 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from egoga import _core
+from egoga import _core, trajectory
 from egoga import config as config_mod
-from egoga import trajectory
 from egoga.errors import ConfigError
 
 

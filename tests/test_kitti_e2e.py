@@ -264,7 +264,8 @@ def test_a_stop_reads_as_no_motion_and_the_drive_resumes(kitti_root):
             self.gt_T_world_cam = src.gt_T_world_cam[order]
 
         def __getitem__(self, i):
-            img = src[order[i]].image.astype(float) + np.random.default_rng(i).normal(0.0, 2.0, (src.camera.height_px, src.camera.width))
+            shape = (src.camera.height_px, src.camera.width)
+            img = src[order[i]].image.astype(float) + np.random.default_rng(i).normal(0.0, 2.0, shape)
             return Frame(image=np.clip(np.rint(img), 0, 255).astype(np.uint8), timestamp=float(self.timestamps[i]))
 
         def lut_source(self, T_vehicle_camera):

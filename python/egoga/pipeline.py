@@ -351,9 +351,10 @@ class OdometryPipeline:
         resampled with, and the absolute pitch and roll (nominal + each searched pair's attitude
         genes; fallback pairs left out) as median and 5th / 95th percentiles [rad]. ``pitch_from``
         says where the nominal pitch came from: "config" (``camera.pitch``), or the dataset's
-        ``pitch_source`` (KITTI: "other sequences' poses" or "KITTI mounting default"), else "dataset". One pair pins the absolute pitch weakly (it trades off against
-        the forward motion), so each pair's pitch leans towards the seeds' running mean, which starts
-        at the nominal (docs/PERFORMANCE.md measures how far). A floor camera (image mode) has no
+        ``pitch_source`` (KITTI: "other sequences' poses" or "KITTI mounting default"), else "dataset".
+        One pair pins the absolute pitch weakly (it trades off against the forward motion), so each
+        pair's pitch leans towards the seeds' running mean, which starts at the nominal
+        (docs/PERFORMANCE.md measures how far). A floor camera (image mode) has no
         attitude genes and reports the nominal."""
         cam = self.camera
         searched = [f for f in per_frame[1:] if "fallback" not in f["flags"]]
