@@ -147,11 +147,9 @@ def lut_build(
     from egoga.datasets.base import CameraSpec
 
     if pitch is None:  # the same mounting as `egoga run --dataset kitti` uses
-        from egoga.datasets.kitti import KITTI_MOUNTING_PITCH, estimate_pitch
+        from egoga.datasets.kitti import mounting_pitch
 
-        pitch = estimate_pitch(root / "poses", exclude)
-        if pitch is None:  # no pose file left: the LUT build below says so
-            pitch = KITTI_MOUNTING_PITCH
+        pitch = mounting_pitch(root / "poses", exclude)[0]
     spec = CameraSpec(width=2, height_px=2, fx=1, fy=1, cx=0, cy=0, height=height, pitch=pitch)
     T_vc = config_mod.T_vehicle_camera(spec)
     table = lut_mod.build_lut_from_kitti(root, exclude, 1 << alpha, T_vc, seed=seed)

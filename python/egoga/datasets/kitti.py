@@ -63,6 +63,20 @@ def estimate_pitch(poses_dir: Path, sequence: str | None, min_step: float = 0.5)
     return float(np.median(angles)) if len(angles) else None
 
 
+def mounting_pitch(poses_dir: Path, sequence: str | None) -> tuple[float, str]:
+    """The camera pitch a run of ``sequence`` uses and where it came from: :func:`estimate_pitch` over
+    the other pose files ("other sequences' poses"), else :data:`KITTI_MOUNTING_PITCH` with a warning
+    ("KITTI mounting default")."""
+    pitch = estimate_pitch(poses_dir, sequence)
+    if pitch is not None:
+        return pitch, "other sequences' poses"
+    import warnings
+
+    warnings.warn(f"{poses_dir} holds no other sequence's poses to estimate the camera pitch from: using "
+                  f"KITTI's mounting pitch {KITTI_MOUNTING_PITCH} rad (set camera.pitch to override)", stacklevel=3)
+    return KITTI_MOUNTING_PITCH, "KITTI mounting default"
+
+
 class KittiDataset(Dataset):
     """One KITTI odometry sequence (left grayscale camera ``image_0`` by default).
 
@@ -96,14 +110,7 @@ class KittiDataset(Dataset):
         width, height = _io.image_size(self.files[0])
         self.pitch_source = "given"
         if pitch == "auto":
-            pitch, self.pitch_source = estimate_pitch(self.root / "poses", self.sequence), "other sequences' poses"
-            if pitch is None:
-                import warnings
-
-                warnings.warn(f"{self.root / 'poses'} holds no other sequence's poses to estimate the camera "
-                              f"pitch from: using KITTI's mounting pitch {KITTI_MOUNTING_PITCH} rad (set "
-                              "camera.pitch to override)", stacklevel=2)
-                pitch, self.pitch_source = KITTI_MOUNTING_PITCH, "KITTI mounting default"
+            pitch, self.pitch_source = mounting_pitch(self.root / "poses", self.sequence)
         self.camera = CameraSpec(width=width, height_px=height, fx=fx, fy=fy, cx=cx, cy=cy,
                                  height=KITTI_CAMERA_HEIGHT, pitch=float(pitch))
         n = len(self.files)
