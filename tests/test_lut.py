@@ -224,8 +224,8 @@ def test_kitti_lut_leaving_out_06(kitti_root):
 
 def test_built_in_road_motions():
     """The package's road motions: per KITTI sequence 00-10, 64 cluster means of its ground truth with
-    their sizes (a model, not the poses); a sequence's own left out on request, rescaled to another
-    frame interval, and clustered again by weighted k-means like any source."""
+    their sizes (a model, not the poses); a sequence's own left out on request, and clustered again by
+    weighted k-means like any source."""
     r = lm.road_motions()
     m, dt, w = r.motions, r.dt, r.weight
     assert m.shape == (11 * 64, 3) and dt.shape == w.shape == (len(m),) and np.all(np.isfinite(m))
@@ -236,11 +236,6 @@ def test_built_in_road_motions():
     r6 = lm.road_motions(exclude="06")
     assert len(r6.motions) == 10 * 64 and "06" not in r6.sources[0].split(": ")[1].split()
     np.testing.assert_array_equal(lm.road_motions(exclude=6).motions, r6.motions)  # 6 and "06" alike
-    r20 = lm.road_motions(dt=0.05)  # a 20 Hz camera moves half as far per frame
-    assert np.all(r20.dt == 0.05)
-    np.testing.assert_allclose(r20.motions, m * (0.05 / dt)[:, None])
-    with pytest.raises(ConfigError, match="frame interval"):
-        lm.road_motions(dt=0.0)
     lut = lm.build_lut(r6.motions, r6.dt, 64, sources=r6.sources, weights=r6.weight)
     assert lut.k == 64 and lut.count.sum() == int(r6.weight.sum())  # every motion of the 10 sequences counted
     assert np.max(lut.speed) > 20

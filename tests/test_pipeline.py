@@ -231,23 +231,21 @@ def test_summary_attitude_of_a_config_pitch_and_of_a_floor_camera():
     assert a["roll_rad"]["median"] == floor.camera.roll
 
 
-def test_lut_recorded_at_another_frame_rate_is_rescaled():
-    """A LUT entry whose frame interval is more than 5 % off the dataset's is rescaled to it before it
-    seeds the search (a 20 Hz LUT on a 10 Hz camera: twice the motion per frame); one within 5 % is kept
-    as recorded, bit for bit."""
-    from egoga import lut as lut_mod
+def test_lut_recorded_at_another_frame_rate_seeds_alike():
+    """A LUT recorded at twice the camera's frame rate (each entry half the motion, over half the
+    interval) seeds the search exactly as the camera's own LUT: the core scales each entry to the pair's
+    interval (OdometryConfig::lut_dt, set from the LUT's intervals), and x / 2 * 2 is exact in floats,
+    so the two runs are bit-identical. Without the scale they differ."""
+    import dataclasses
 
-    ds = SyntheticDataset(frames=3)
-    frame_dt = float(np.median(np.diff(ds.timestamps)))
-    motions = np.array([[0.5, 0.01, 0.002], [0.7, -0.02, -0.001], [0.0, 0.0, 0.0]])
-    pipe = OdometryPipeline(ds, config_mod.load_config(None, {"device": "cpu"}))
-    assert pipe.frame_interval() == pytest.approx(frame_dt)
-    pipe.lut = lut_mod.Lut(motions=motions, direction=np.zeros(3), speed=np.zeros(3), count=np.ones(3, int),
-                           dt=np.array([frame_dt / 2, frame_dt * 1.04, frame_dt / 2]))
-    got = pipe.lut_motions()
-    assert got.dtype == np.float32 and got.shape == (3, 3)
-    np.testing.assert_allclose(got[0], motions[0] * 2, rtol=1e-6)
-    np.testing.assert_array_equal(got[1], motions[1].astype(np.float32))
-    np.testing.assert_array_equal(got[2], 0.0)
-    pipe.lut = None
-    assert pipe.lut_motions().shape == (0, 3)
+    ds = SyntheticDataset(frames=6)
+    cfg = config_mod.load_config(None, {"device": "cpu"})
+    native = OdometryPipeline(ds, cfg)
+    r_native = native.run()
+    half_lut = dataclasses.replace(native.lut, motions=native.lut.motions / 2, dt=native.lut.dt / 2)
+    half = OdometryPipeline(ds, cfg)
+    half.lut = half_lut
+    np.testing.assert_array_equal(half.run().motions, r_native.motions)
+    unscaled = OdometryPipeline(ds, cfg)
+    unscaled.lut = dataclasses.replace(half_lut, dt=native.lut.dt)  # the same halves, claimed at the camera's rate
+    assert not np.array_equal(unscaled.run().motions, r_native.motions)

@@ -243,8 +243,8 @@ FrameResult Odometry::register_frame(const ImageView& image, double timestamp,
   check_frame(image, map_);
   check_rotation(rotation, "");
   next_uploaded_ = false;
-  std::vector<std::uint8_t> buf;
-  const ImageView view = config_.normalize_intensity ? normalized(image, &buf) : image;
+  // One buffer across calls: each step uploads its frame before it returns (no prefetch here).
+  const ImageView view = config_.normalize_intensity ? normalized(image, &norm_buf_) : image;
   return step(view, timestamp, nullptr, rotation);
 }
 
@@ -319,9 +319,9 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
   StepRequest q;
   q.control.locked = locked;
   if (config_.lut_dt > 0.0 && frames_ > 0 && dt > 0.0) {
-    // The LUT's motions at this pair's own frame interval (a dropped frame); timestamp jitter of a
-    // few per cent (KITTI's: under 1 %) leaves them as they are.
-    const double k = std::min(5.0, std::max(0.2, dt / config_.lut_dt));
+    // The LUT's motions at this pair's own frame interval (a camera at another rate than the LUT's,
+    // a dropped frame); timestamp jitter of a few per cent (KITTI's: under 1 %) leaves them alone.
+    const double k = std::min(kLutScaleMax, std::max(1.0 / kLutScaleMax, dt / config_.lut_dt));
     if (std::abs(k - 1.0) > kLutRescaleTolerance) q.control.lut_scale = static_cast<float>(k);
   }
   if (config_.ga.corridor_half_width > 0.0 && map_.grid.plane_h > 0.0f) {

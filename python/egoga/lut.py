@@ -469,15 +469,14 @@ class RoadMotions:
     sources: list[str]
 
 
-def road_motions(exclude: str | None = None, dt: float | None = None) -> RoadMotions:
+def road_motions(exclude: str | None = None) -> RoadMotions:
     """The built-in road motions (:data:`ROAD_MOTIONS`): per KITTI sequence 00-10, the mean motions of
     64 k-means clusters of its ground truth, with their member counts as weights.
 
     ``exclude``: a KITTI sequence name (``"06"``) whose own clusters are left out, as the
-    leave-one-out LUT does. ``dt``: the frame interval [s] of the camera the LUT is for; each motion
-    is rescaled from its own interval to it (a 20 Hz camera moves half as far per frame as KITTI's
-    10 Hz one), and the intervals all become ``dt``. Raises :class:`~egoga.errors.DataError` if the
-    package file is missing or malformed.
+    leave-one-out LUT does. The motions are per frame of KITTI's 10 Hz; the core scales the LUT to
+    each pair's own frame interval (``OdometryConfig::lut_dt``). Raises
+    :class:`~egoga.errors.DataError` if the package file is missing or malformed.
     """
     try:
         with np.load(ROAD_MOTIONS, allow_pickle=False) as z:
@@ -492,11 +491,6 @@ def road_motions(exclude: str | None = None, dt: float | None = None) -> RoadMot
         raise DataError(ROAD_MOTIONS, "malformed built-in road motions")
     keep = np.ones(n, bool) if exclude is None else seq != _sequence_name(exclude)
     m, d, w = m[keep], d[keep], w[keep]
-    if dt is not None:
-        if not (math.isfinite(dt) and dt > 0):
-            raise ConfigError(f"dt must be a positive frame interval [s], got {dt}")
-        m = m * (dt / d)[:, None]
-        d = np.full(len(m), float(dt))
     used = sorted(set(seq[keep]))
     text = (f"built-in road motions ({ROAD_MOTIONS.name}): cluster means of KITTI {' '.join(used)} "
             f"({int(w.sum())} motions)")

@@ -123,50 +123,31 @@ class OdometryPipeline:
         if source is not None:
             motions, dt, sources = source.motions, source.dt, source.sources
         elif self.camera.bev_mode == "project":
-            # A road camera without ground truth of other sequences: the built-in road motions, at this
-            # camera's frame interval (the search cannot reach a car already moving from a zero prior).
-            frame_dt = self.frame_interval() or lut_mod.KITTI_DT
+            # A road camera without ground truth of other sequences: the built-in road motions (the
+            # search cannot reach a car already moving from a zero prior).
             exclude = self.dataset.sequence if self.dataset.name == "kitti" else None
-            road = lut_mod.road_motions(exclude=exclude, dt=frame_dt)
+            road = lut_mod.road_motions(exclude=exclude)
             motions, dt, sources, weights = road.motions, road.dt, road.sources, road.weight
             k = min(k, len(motions))  # a LUT larger than the built-in clusters: all of them
-            warnings.warn(f"the LUT is built from egoga's {sources[0]} (at {frame_dt:.4g} s per frame); "
-                          "pass --lut FILE for motions of your own vehicle", UserWarning, stacklevel=2)
+            warnings.warn(f"the LUT is built from egoga's {sources[0]}; pass --lut FILE for motions of "
+                          "your own vehicle", UserWarning, stacklevel=2)
         else:
             return None
         return lut_mod.build_lut(motions, dt, k, seed=int(self.config["lut"]["seed"]), sources=sources,
                                  weights=weights)
-
-    def frame_interval(self) -> float | None:
-        """The dataset's frame interval [s]: the median step of its timestamps (None for fewer than two
-        frames or timestamps that do not increase)."""
-        steps = np.diff(np.asarray(self.dataset.timestamps, float))
-        return float(np.median(steps)) if len(steps) and np.all(steps > 0) else None
-
-    def lut_motions(self) -> np.ndarray:
-        """The LUT's motions as the search is seeded with them: per frame of this dataset. An entry
-        recorded at a frame interval more than 5 % off this dataset's (a LUT file from a 10 Hz
-        camera used on a 30 Hz one) is rescaled to it; the LUT's own rate is kept otherwise (KITTI's
-        sequences differ from each other by under 1 %)."""
-        if self.lut is None:
-            return np.zeros((0, 3), np.float32)
-        m = np.asarray(self.lut.motions, float)
-        frame_dt = self.frame_interval()
-        if frame_dt is not None:
-            ratio = frame_dt / np.asarray(self.lut.dt, float)
-            far = np.abs(ratio - 1.0) > 0.05
-            m = np.where(far[:, None], m * ratio[:, None], m)
-        return np.ascontiguousarray(m, np.float32)
 
     def make_odometry(self) -> _core.Odometry:
         """The C++ estimator for this dataset's camera and this run's LUT."""
         core_cfg = config_mod.core_config(self.config, self.dataset.camera)
         if self.lut is None:
             self.lut = self.build_lut()
-        frame_dt = self.frame_interval()
-        if self.lut is not None and frame_dt is not None:
-            core_cfg.lut_dt = frame_dt  # lut_motions() is per frame at this interval; a longer pair scales it
-        odo = _core.Odometry(core_cfg, self.lut_motions())
+        if self.lut is None:
+            lut = np.zeros((0, 3), np.float32)
+        else:  # per frame of the LUT's interval; the core scales them to each pair's own (a dropped frame,
+            # a camera at another rate than the LUT's)
+            lut = np.ascontiguousarray(self.lut.motions, np.float32)
+            core_cfg.lut_dt = float(np.median(self.lut.dt))
+        odo = _core.Odometry(core_cfg, lut)
         if odo.device_note and self.config["device"] == "auto":
             warnings.warn(f"device='auto' runs on the CPU: {odo.device_note}", RuntimeWarning, stacklevel=2)
         return odo

@@ -69,6 +69,9 @@ inline constexpr double kGreyReferenceRate = 0.1;
 /// Relative frame-interval difference from OdometryConfig::lut_dt under which a pair's LUT seeds are
 /// left unscaled (timestamp jitter).
 inline constexpr double kLutRescaleTolerance = 0.05;
+/// The LUT's scale per pair (OdometryConfig::lut_dt) is clamped to [1 / kLutScaleMax, kLutScaleMax]:
+/// a 10 Hz LUT on a 200 Hz camera, or a gap of 20 frames, and no further (broken timestamps).
+inline constexpr double kLutScaleMax = 20.0;
 
 /// All options of the estimator.
 struct OdometryConfig {
@@ -92,10 +95,9 @@ struct OdometryConfig {
   bool normalize_intensity = false;
   /// Frame interval [s] the LUT's motions were recorded at; 0 (the default): none, the LUT seeds
   /// every pair as it is. When set, a pair whose own interval differs by more than
-  /// kLutRescaleTolerance (a dropped frame, a camera that stuttered) is seeded with the LUT's motions
-  /// scaled by its interval over this one (clamped to 0.2-5, as the constant-velocity prior is). The
-  /// Python pipeline sets it to the dataset's median frame interval, to which it has already rescaled
-  /// the LUT.
+  /// kLutRescaleTolerance (a camera at another rate than the LUT's, a dropped frame) is seeded with
+  /// the LUT's motions scaled by its interval over this one (clamped by kLutScaleMax). The Python
+  /// pipeline sets it to the median interval of the LUT's entries.
   double lut_dt = 0.0;
   Device device = Device::kAuto;
   /// Throws ConfigError if any option is out of range.
@@ -183,6 +185,7 @@ class Odometry {
   double last_std_ = 0.0;
   GreyMoments grey_ref_;  // normalize_intensity's running reference (stddev 0: none yet)
   PixelBox footprint_;    // the pixels the BEV reads: where normalize_intensity maps a frame
+  std::vector<std::uint8_t> norm_buf_;  // register_frame's normalised copy, reused frame after frame
 
   /// normalize_intensity: `image` mapped onto the running reference (into `buf`), which then moves
   /// towards the frame's own moments; `image` itself when there is nothing to map.
