@@ -9,6 +9,7 @@ import pytest
 from PIL import Image
 
 from egoga import config as config_mod
+from egoga.calibration import kitti_height
 from egoga.datasets import DATASETS, FolderDataset, KittiDataset, SyntheticDataset, open_dataset
 from egoga.datasets.kitti import estimate_pitch
 from egoga.errors import CalibrationError, ConfigError, DataError, PosesError
@@ -126,7 +127,9 @@ def test_kitti_06_subset(kitti_root):
     c = ds.camera
     assert (c.width, c.height_px) == (1226, 370)
     assert c.fx == pytest.approx(707.0912) and c.cy == pytest.approx(183.1104)
-    assert c.height == pytest.approx(1.65)
+    # the effective height calibrated on egoga's runs of the other subsets (never 06's own run)
+    assert (c.height, ds.height_source) == kitti_height("06")
+    assert 1.65 < c.height < 1.70 and ds.height_source == "egoga's runs on other sequences (00, 01, 07)"
     # pitch from the other sequences' poses (never 06's own): ~1.1 deg down on KITTI
     assert 0.018 <= c.pitch <= 0.020
     assert c.pitch == estimate_pitch(kitti_root / "poses", "06") and ds.pitch_source == "other sequences' poses"
@@ -180,8 +183,12 @@ def test_kitti_without_poses(tmp_path):
     assert len(ds) == 3 and ds.gt_T_world_cam is None
     assert ds.camera.pitch == KITTI_MOUNTING_PITCH and ds.pitch_source == "KITTI mounting default"
     assert (ds.camera.fx, ds.camera.cx) == (150, 80)
-    given = KittiDataset(root=tmp_path, sequence="00", pitch=0.01)  # given: no estimate, no warning
+    # the height does not need the tree: it comes from the package's records of the other sequences
+    assert (ds.camera.height, ds.height_source) == kitti_height("00")
+    assert ds.height_source == "egoga's runs on other sequences (01, 06, 07)"
+    given = KittiDataset(root=tmp_path, sequence="00", pitch=0.01, height=1.7)  # given: no estimate, no warning
     assert given.camera.pitch == 0.01 and given.pitch_source == "given"
+    assert given.camera.height == 1.7 and given.height_source == "given"
     np.testing.assert_allclose(ds.timestamps, [0.0, 0.1, 0.2])
     assert ds.lut_source(config_mod.T_vehicle_camera(ds.camera)) is None  # the pipeline falls back, warned
 

@@ -14,6 +14,7 @@ from typer.testing import CliRunner
 
 from egoga import config as config_mod
 from egoga import formats, trajectory
+from egoga.calibration import kitti_height
 from egoga.cli import app
 from egoga.datasets.base import CameraSpec
 
@@ -104,7 +105,7 @@ def test_config_feeds_back(run06):
     assert written["device"] == "cpu"
     assert cfg["device"] == "cpu"
     # the dataset's calibration became explicit camera values
-    assert cfg["camera"]["height"] == pytest.approx(1.65)
+    assert cfg["camera"]["height"] == pytest.approx(kitti_height("06")[0])  # calibrated on 00, 01, 07
     assert 0.015 < cfg["camera"]["pitch"] < 0.022
     assert cfg["bev"]["mode"] == "project"
     assert cfg["ga"] == written["ga"] and cfg["bev"] == written["bev"]
@@ -219,7 +220,9 @@ def test_rotation_threads_do_not_change_the_result(kitti_root):
 def test_normalized_run_survives_exposure_jitter(kitti_root):
     """A +-20 % per-frame gain (egoga.disturb, seeded) on 20 pairs of 06: with the default photometric
     normalisation the forward error stays at the clean run's (measured x1.06, no fallback); on raw grey
-    levels the same frames cost x2.5 and 4 pairs fall back, so the disturbance is a real one."""
+    levels the same frames cost x2.5 and 4 pairs fall back, so the disturbance is a real one. The camera
+    height is pinned at KITTI's documented 1.65 m: 06's own scale is right there, and the calibrated
+    height (2 % higher on 06) would add the same 2 % forward bias to every run compared."""
     from egoga import config as config_mod
     from egoga.datasets import open_dataset
     from egoga.pipeline import OdometryPipeline
@@ -228,7 +231,7 @@ def test_normalized_run_survives_exposure_jitter(kitti_root):
 
     def run(normalize, gain):
         cfg = config_mod.load_config(None, {"device": "cpu", "odometry": {"normalize_intensity": normalize},
-                                            "disturb": {"gain_jitter": gain}})
+                                            "disturb": {"gain_jitter": gain}, "camera": {"height": 1.65}})
         s = OdometryPipeline(ds, cfg).run().summary
         return s["per_frame_error"]["dx_mean_abs_m"], s["flagged_pairs"]["fallback"]
 
@@ -286,9 +289,11 @@ def test_a_sequence_alone_runs_on_kittis_mounting_pitch_and_the_built_in_motions
     """ROOT holding one sequence and its own poses only (no other sequence for the leave-one-out pitch
     and LUT): the run warns twice, takes KITTI's mounting pitch rather than a level camera and seeds
     its LUT from the built-in road motions without the sequence's own, reports both in summary.json,
-    and stays accurate. 06, 21 frames, mean forward error: measured 0.0106 m, against 0.0118 m with the
-    leave-one-out pitch and LUT, 0.160 m without any LUT (the search cannot reach a car already at
-    12 m/s from a zero prior) and 0.076 m on a level camera."""
+    and stays accurate. 06, 21 frames, mean forward error: measured 0.0234 m (0.0106 m at the documented
+    camera height 1.65 m: the height calibrated on the other subsets makes 06 2 % long, 0.024 m a
+    pair), against 0.160 m without any LUT (the search cannot reach a car already at 12 m/s from a zero
+    prior) and 0.076 m on a level camera. The height needs no other sequence in ROOT: it comes from the
+    package's scale records."""
     from egoga.datasets import open_dataset
     from egoga.datasets.kitti import KITTI_MOUNTING_PITCH
     from egoga.pipeline import OdometryPipeline
@@ -300,6 +305,7 @@ def test_a_sequence_alone_runs_on_kittis_mounting_pitch_and_the_built_in_motions
     with pytest.warns(UserWarning, match="no other sequence's poses"):
         ds = open_dataset("kitti", root=tmp_path, sequence="06", max_frames=21)
     assert ds.camera.pitch == KITTI_MOUNTING_PITCH
+    assert (ds.camera.height, ds.height_source) == kitti_height("06")
     cfg = config_mod.load_config(None, {"device": "cpu"})
     with pytest.warns(UserWarning, match="built-in road motions"):
         s = OdometryPipeline(ds, cfg).run().summary
@@ -308,4 +314,5 @@ def test_a_sequence_alone_runs_on_kittis_mounting_pitch_and_the_built_in_motions
     assert "built-in road motions" in src and "05 07" in src and " 06 " not in src  # not its own motions
     assert s["attitude"]["nominal_pitch_rad"] == KITTI_MOUNTING_PITCH
     assert s["flagged_pairs"]["fallback"] == 0
-    assert s["per_frame_error"]["dx_mean_abs_m"] < 0.02, s["per_frame_error"]
+    assert s["attitude"]["height_from"] == ds.height_source
+    assert s["per_frame_error"]["dx_mean_abs_m"] < 0.04, s["per_frame_error"]

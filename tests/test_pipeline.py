@@ -200,7 +200,7 @@ def test_summary_reports_the_attitude_found(black_run):
     ds, _, r, _ = black_run
     a = r.summary["attitude"]
     assert a["height_m"] == ds.camera.height and a["nominal_pitch_rad"] == ds.camera.pitch
-    assert a["nominal_roll_rad"] == ds.camera.roll and a["pitch_from"] == "dataset"
+    assert a["nominal_roll_rad"] == ds.camera.roll and a["pitch_from"] == "dataset" and a["height_from"] == "dataset"
     searched = [f for f in r.per_frame[1:] if "fallback" not in f["flags"]]
     assert a["pairs"] == len(searched) == FRAMES - 3  # pairs 3->4 and 4->5 fell back
     for key, nominal in (("pitch", ds.camera.pitch), ("roll", ds.camera.roll)):
@@ -223,6 +223,7 @@ def test_summary_attitude_of_a_config_pitch_and_of_a_floor_camera():
     cfg = config_mod.load_config(None, {"device": "cpu", "camera": {"pitch": ds.camera.pitch + 0.004}})
     a = OdometryPipeline(ds, cfg).run().summary["attitude"]
     assert a["pitch_from"] == "config" and a["nominal_pitch_rad"] == pytest.approx(ds.camera.pitch + 0.004)
+    assert a["height_from"] == "dataset" and a["height_m"] == ds.camera.height
     floor = IndoorDataset(motion="straight", frames=4)
     a = OdometryPipeline(floor, config_mod.load_config(None, {"device": "cpu"}, base=floor.config_defaults)).run()
     a = a.summary["attitude"]

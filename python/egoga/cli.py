@@ -1,4 +1,5 @@
-"""The ``egoga`` command line: ``egoga run``, ``lut build``, ``eval``, ``experiment``, ``synth``, ``info``.
+"""The ``egoga`` command line: ``egoga run``, ``lut build``, ``calibrate height``, ``eval``, ``experiment``,
+``synth``, ``info``.
 
 Library errors (:class:`egoga.errors.EgogaError`) become one line on stderr and exit code 2; this
 is the only place that turns exceptions into exit codes.
@@ -29,6 +30,9 @@ experiment_app = typer.Typer(
 app.add_typer(experiment_app, name="experiment")
 synth_app = typer.Typer(add_completion=False, help="Generate synthetic datasets with exact ground truth.")
 app.add_typer(synth_app, name="synth")
+calibrate_app = typer.Typer(add_completion=False,
+                            help="Calibrate the camera from runs that have ground truth (the effective height).")
+app.add_typer(calibrate_app, name="calibrate")
 console = Console(stderr=True)
 out_console = Console(width=None if sys.stdout.isatty() else 110)
 
@@ -155,6 +159,36 @@ def lut_build(
     table = lut_mod.build_lut_from_kitti(root, exclude, 1 << alpha, T_vc, seed=seed)
     table.save(out)
     out_console.print(f"wrote {len(table.motions)} representatives from {len(table.source)} pose files to {out}")
+
+
+@calibrate_app.command("height")
+@_fail_cleanly
+def calibrate_height(
+    runs: list[Path] = typer.Argument(..., help="output folders of `egoga run` on sequences with ground truth"),
+    exclude: Optional[str] = typer.Option(None, "--exclude", "-x", help="sequence left out (the one evaluated)"),
+    out: Optional[Path] = typer.Option(None, "--out", "-o", help="also write the runs' scale table (CSV), the "
+                                       "format of egoga/data/kitti_scale.csv"),
+) -> None:
+    """The camera height at which the runs' path lengths match their ground truth (monocular scale)."""
+    from egoga import calibration
+
+    records = [calibration.scale_record(r) for r in runs]
+    t = Table(title="scale per run")
+    for c in ("sequence", "pairs", "estimated [m]", "ground truth [m]", "ratio", "height [m]"):
+        t.add_column(c, justify="left" if c == "sequence" else "right")
+    for r in records:
+        t.add_row(r.sequence, str(r.pairs), f"{r.estimated_path_m:.2f}", f"{r.gt_path_m:.2f}", f"{r.ratio:.4f}",
+                  f"{r.height_m:.4f}")
+    out_console.print(t)
+    h = calibration.effective_height(records, exclude=exclude)
+    if h is None:
+        raise EgogaError(f"no run is left once sequence {exclude} is excluded")
+    used = [r.sequence for r in records if exclude is None or r.sequence != exclude]
+    out_console.print(f"effective camera height from {', '.join(used)}: {h:.4f} m  "
+                      f"(config: {escape('[camera]')} height = {h:.4f})", highlight=False)
+    if out is not None:
+        calibration.write_scale_table(records, out, comment="egoga scale records: egoga calibrate height")
+        out_console.print(f"wrote {len(records)} records to {out}")
 
 
 # -- evaluation and KITTI experiment (egoga eval, egoga experiment kitti) ---------------------------

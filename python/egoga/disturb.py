@@ -131,6 +131,7 @@ class DisturbedDataset(Dataset):
         self.sequence = dataset.sequence
         self.camera = dataset.camera
         self.pitch_source = dataset.pitch_source
+        self.height_source = dataset.height_source
         if hasattr(dataset, "root"):
             self.root = dataset.root
         self.source_index = kept_indices(len(dataset), self.spec["drop_every"])

@@ -316,6 +316,10 @@ class OdometryPipeline:
             gt_m = trajectory.relative_motions(gt)
             s["per_frame_error"] = metrics.motion_errors(r.motions, gt_m)
             s["path_length_m"] = float(metrics.path_length(gt))
+            # The run's scale, as `egoga calibrate height` reads it (egoga.calibration.scale_record).
+            est_path = float(metrics.path_length(r.poses))
+            s["scale"] = {"estimated_path_m": est_path, "gt_path_m": s["path_length_m"],
+                          "ratio": est_path / s["path_length_m"] if s["path_length_m"] > 0 else None}
             lengths = self.segment_lengths or (STANDARD_LENGTHS if s["path_length_m"] >= 800 else SHORT_LENGTHS)
             # Segment errors compare relative poses, so either ground truth's world frame will do.
             T_gt = self.dataset.gt_T_world_cam
@@ -330,7 +334,8 @@ class OdometryPipeline:
     def attitude_summary(self, per_frame: list[dict[str, Any]]) -> dict[str, Any]:
         """The camera's attitude on the road as the search found it: the nominal mounting the BEVs were
         resampled with, and the absolute pitch and roll (nominal + each searched pair's attitude
-        genes; fallback pairs left out) as median and 5th / 95th percentiles [rad]. ``pitch_from``
+        genes; fallback pairs left out) as median and 5th / 95th percentiles [rad]. ``height_from``
+        says where the height came from ("config", or the dataset's ``height_source``). ``pitch_from``
         says where the nominal pitch came from: "config" (``camera.pitch``), or the dataset's
         ``pitch_source`` (KITTI: "other sequences' poses" or "KITTI mounting default"), else "dataset".
         One pair pins the absolute pitch weakly (it trades off against the forward motion), so each
@@ -347,7 +352,10 @@ class OdometryPipeline:
             p5, p50, p95 = np.percentile(v, [5, 50, 95])
             return {"median": float(p50), "p05": float(p5), "p95": float(p95)}
 
-        return {"height_m": cam.height, "nominal_pitch_rad": cam.pitch, "nominal_roll_rad": cam.roll,
+        return {"height_m": cam.height,
+                "height_from": "config" if self.config["camera"]["height"] is not None
+                else self.dataset.height_source,
+                "nominal_pitch_rad": cam.pitch, "nominal_roll_rad": cam.roll,
                 "pitch_from": "config" if self.config["camera"]["pitch"] is not None
                 else self.dataset.pitch_source,
                 "pairs": len(searched), "pitch_rad": stats("pitch", cam.pitch), "roll_rad": stats("roll", cam.roll)}

@@ -60,6 +60,8 @@ class Dataset:
             None; when only camera poses exist the pipeline derives these through the mounting.
         pitch_source: where ``camera.pitch`` came from, as ``summary.json`` reports it (KITTI: "other
             sequences' poses", "KITTI mounting default" or "given"); "dataset" when the data fixes it.
+        height_source: where ``camera.height`` came from, the same way (KITTI: "egoga's runs on other
+            sequences (...)", "KITTI documentation" or "given").
         config_defaults: config sections this kind of data needs instead of the defaults (e.g. the
             indoor camera's millimetre search spreads), or None; ``egoga run`` layers them under the
             config file and the command line (``config.load_config(..., base=...)``).
@@ -72,6 +74,7 @@ class Dataset:
     gt_T_world_cam: np.ndarray | None = None
     gt_vehicle_poses: np.ndarray | None = None
     pitch_source: str = "dataset"
+    height_source: str = "dataset"
     config_defaults: dict | None = None
 
     def __len__(self) -> int:

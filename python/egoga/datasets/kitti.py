@@ -10,7 +10,9 @@ from egoga.datasets import _io
 from egoga.datasets.base import CameraSpec, Dataset, Frame, LutSource
 from egoga.errors import ConfigError, DataError, PosesError
 
-#: KITTI's camera height above the road [m] (the recording platform's documentation).
+#: KITTI's camera height above the road [m] (the recording platform's documentation). A run uses the
+#: effective height calibrated on egoga's runs of the other sequences instead
+#: (:func:`egoga.calibration.kitti_height`), this one only when there are none.
 KITTI_CAMERA_HEIGHT = 1.65
 #: Frame interval when times.txt is absent [s] (KITTI records at 10 Hz).
 KITTI_DT = 0.1
@@ -82,16 +84,18 @@ class KittiDataset(Dataset):
 
     Ground truth is read from ``ROOT/poses/NN.txt`` when present: it must hold at least one pose
     per frame. Only the first N poses are used when the image folder holds the first N frames.
-    The camera is 1.65 m above the road; its pitch is estimated from the other sequences' poses
-    (:func:`estimate_pitch`) unless given (``pitch=`` or the config's ``camera.pitch``), and is
-    :data:`KITTI_MOUNTING_PITCH` (with a warning) when ROOT/poses holds no other sequence.
-    ``pitch_source`` says which.
+    The camera's height is the effective height calibrated on egoga's runs of the *other*
+    sequences (:func:`egoga.calibration.kitti_height`, about 1.68 m against the documented 1.65 m)
+    unless given (``height=`` or the config's ``camera.height``); ``height_source`` says which. Its
+    pitch is estimated from the other sequences' poses (:func:`estimate_pitch`) unless given
+    (``pitch=`` or the config's ``camera.pitch``), and is :data:`KITTI_MOUNTING_PITCH` (with a warning)
+    when ROOT/poses holds no other sequence. ``pitch_source`` says which.
     """
 
     name = "kitti"
 
     def __init__(self, root=None, sequence: str | None = None, camera: str = "image_0", max_frames=None,
-                 pitch: float | str = "auto"):
+                 pitch: float | str = "auto", height: float | str = "auto"):
         if root is None:
             raise ConfigError("the kitti dataset needs --root (the folder holding sequences/ and poses/)")
         if sequence is None:
@@ -107,12 +111,17 @@ class KittiDataset(Dataset):
         calib_path = seq_dir / "calib.txt"
         calib = _io.parse_calib(calib_path)
         fx, fy, cx, cy = _io.intrinsics_from_calib(calib_path, calib, "P" + camera.split("_")[-1])
-        width, height = _io.image_size(self.files[0])
+        width, height_px = _io.image_size(self.files[0])
         self.pitch_source = "given"
         if pitch == "auto":
             pitch, self.pitch_source = mounting_pitch(self.root / "poses", self.sequence)
-        self.camera = CameraSpec(width=width, height_px=height, fx=fx, fy=fy, cx=cx, cy=cy,
-                                 height=KITTI_CAMERA_HEIGHT, pitch=float(pitch))
+        self.height_source = "given"
+        if height == "auto":
+            from egoga.calibration import kitti_height
+
+            height, self.height_source = kitti_height(self.sequence)
+        self.camera = CameraSpec(width=width, height_px=height_px, fx=fx, fy=fy, cx=cx, cy=cy,
+                                 height=float(height), pitch=float(pitch))
         n = len(self.files)
         times_path = seq_dir / "times.txt"
         if times_path.is_file():
