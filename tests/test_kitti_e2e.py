@@ -201,6 +201,22 @@ def test_lut_build_and_use(kitti_root, tmp_path):
     assert len((out / "06_poses_kitti.txt").read_text().splitlines()) == 6
 
 
+def test_lut_build_gives_the_runs_own_table(kitti_root, tmp_path):
+    """`egoga lut build --exclude 06` with its defaults is the LUT `egoga run` builds for 06: the same
+    poses, mounting pitch, camera height (the effective one for 06) and k-means seed, bit for bit."""
+    from egoga.datasets import open_dataset
+    from egoga.lut import load_lut
+    from egoga.pipeline import OdometryPipeline
+
+    lut_path = tmp_path / "lut06.csv"
+    res = CliRunner().invoke(app, ["lut", "build", "--root", str(kitti_root), "--exclude", "06",
+                                   "--out", str(lut_path)])
+    assert res.exit_code == 0, res.output
+    ds = open_dataset("kitti", root=kitti_root, sequence="06")
+    own = OdometryPipeline(ds, config_mod.load_config(None, {"device": "cpu"})).build_lut()
+    np.testing.assert_array_equal(load_lut(lut_path).motions, own.motions)
+
+
 def test_rotation_threads_do_not_change_the_result(kitti_root):
     """The front end's pairs spread over threads (rotation.workers), in chunks of 5 frames (pairs across
     chunk boundaries), give the one-thread, one-chunk run bit for bit."""

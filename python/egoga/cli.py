@@ -140,7 +140,9 @@ def lut_build(
     out: Path = typer.Option(..., "--out", "-o", help="LUT file to write (CSV)"),
     exclude: Optional[str] = typer.Option(None, "--exclude", "-x", help="sequence left out (the one evaluated)"),
     alpha: int = typer.Option(6, "--alpha", "-a", help="K = 2^alpha representatives"),
-    height: float = typer.Option(1.65, "--camera-height", help="camera height above the road [m]"),
+    height: Optional[float] = typer.Option(
+        None, "--camera-height", help="camera height above the road [m] [default: the effective height for the "
+        "excluded sequence, as egoga run]"),
     pitch: Optional[float] = typer.Option(
         None, "--pitch", help="camera pitch, positive down [rad] [default: estimated from the poses, as egoga run]"),
     seed: int = typer.Option(0, "--seed", help="k-means seed"),
@@ -154,6 +156,10 @@ def lut_build(
         from egoga.datasets.kitti import mounting_pitch
 
         pitch = mounting_pitch(root / "poses", exclude)[0]
+    if height is None:  # likewise the height (egoga.calibration.kitti_height)
+        from egoga.calibration import kitti_height
+
+        height = kitti_height(exclude)[0]
     spec = CameraSpec(width=2, height_px=2, fx=1, fy=1, cx=0, cy=0, height=height, pitch=pitch)
     T_vc = config_mod.T_vehicle_camera(spec)
     table = lut_mod.build_lut_from_kitti(root, exclude, 1 << alpha, T_vc, seed=seed)
