@@ -1,9 +1,13 @@
 """Accuracy (and CPU/GPU speed) of full runs over KITTI sequences: one table, one JSON.
 
     python benchmarks/bench_accuracy.py --root ../shared/data/kitti --sequences 00,07,06,01 --device cpu
+    python benchmarks/bench_accuracy.py --root ../shared/data/kitti --seeds 0,1,2,3     # the GA's seed spread
 
 For each sequence: per-frame errors (forward, lateral, yaw; mean |.| and RMSE), KITTI segment errors
-(lengths as the pipeline picks them: 10-50 m for the short shared subsets), planar ATE, pairs/s.
+(lengths as the pipeline picks them: 10-50 m for the short shared subsets), planar ATE, pairs/s, the
+camera height the run used and where it came from, and the run's scale (estimated over ground-truth
+path length). Then the devkit's pooled score over all the sequences (every segment of every sequence
+averaged), per GA seed (``--seeds``, each overriding ``ga.seed``), and its mean over the seeds.
 
 Reference trajectories: every ``ROOT/results/KITTI_<seq>_<NAME>.txt`` (another system's KITTI pose file
 for the whole sequence, e.g. ORB-SLAM2 stereo) is scored on the same frames and segments three ways:
@@ -80,28 +84,48 @@ def main(argv=None) -> int:
     ap.add_argument("--sequences", default="00,07,06,01")
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--config", default=None)
+    ap.add_argument("--seeds", default=None, help="GA seeds, comma-separated [default: the config's ga.seed]")
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
     cfg = config_mod.load_config(args.config, {"device": args.device})
-    rows = []
-    for seq in args.sequences.split(","):
-        ds = open_dataset("kitti", root=args.root, sequence=seq.strip())
-        r = OdometryPipeline(ds, cfg).run()
-        s = r.summary
-        e, k, a = s["per_frame_error"], s["kitti"], s["ate"]
-        rows.append({"sequence": seq, "frames": s["frames"], "path_m": s["path_length_m"], "device": s["device"],
-                     "pairs_per_s": s["pairs_per_s"], "per_frame_error": e, "kitti": k, "ate": a,
-                     "flagged": s["flagged_pairs"]})
-        print(f"{seq}: {s['frames']:4d} fr {s['path_length_m']:6.1f} m | fwd {e['dx_mean_abs_m']:.3f}/"
-              f"{e['dx_rmse_m']:.3f} m | lat {e['dy_mean_abs_m']:.3f}/{e['dy_rmse_m']:.3f} m | yaw "
-              f"{e['dtheta_mean_abs_deg']:.3f}/{e['dtheta_rmse_deg']:.3f} deg | t_err {k['t_err_pct']:.2f} % "
-              f"r_err {k['r_err_deg_per_100m']:.2f} deg/100m ({k['lengths'][0]:g}-{k['lengths'][-1]:g} m) | "
-              f"ATE {a['rmse_m']:.2f} m | {s['pairs_per_s']:.1f} pairs/s on {s['device']}", flush=True)
-        T_gt = trajectory.to_homogeneous(ds.gt_T_world_cam)
-        rows[-1]["references"] = reference_rows(Path(args.root), seq.strip(), T_gt,
-                                                trajectory.to_homogeneous(r.T_cam0_cam), k["lengths"])
+    seeds = [int(v) for v in args.seeds.split(",")] if args.seeds else [int(cfg["ga"]["seed"])]
+    rows, pooled = [], []
+    for seed in seeds:
+        cfg_s = config_mod.load_config(args.config, {"device": args.device, "ga": {"seed": seed}})
+        pairs = []
+        for seq in (v.strip() for v in args.sequences.split(",")):
+            ds = open_dataset("kitti", root=args.root, sequence=seq)
+            r = OdometryPipeline(ds, cfg_s).run()
+            s = r.summary
+            e, k, a, att = s["per_frame_error"], s["kitti"], s["ate"], s["attitude"]
+            rows.append({"seed": seed, "sequence": seq, "frames": s["frames"], "path_m": s["path_length_m"],
+                         "device": s["device"], "pairs_per_s": s["pairs_per_s"], "per_frame_error": e, "kitti": k,
+                         "ate": a, "flagged": s["flagged_pairs"], "height_m": att["height_m"],
+                         "height_from": att["height_from"], "scale": s["scale"]})
+            print(f"seed {seed} {seq}: {s['frames']:4d} fr {s['path_length_m']:6.1f} m | fwd {e['dx_mean_abs_m']:.3f}/"
+                  f"{e['dx_rmse_m']:.3f} m | lat {e['dy_mean_abs_m']:.3f}/{e['dy_rmse_m']:.3f} m | yaw "
+                  f"{e['dtheta_mean_abs_deg']:.3f}/{e['dtheta_rmse_deg']:.3f} deg | t_err {k['t_err_pct']:.2f} % "
+                  f"r_err {k['r_err_deg_per_100m']:.2f} deg/100m ({k['lengths'][0]:g}-{k['lengths'][-1]:g} m) | "
+                  f"ATE {a['rmse_m']:.2f} m | height {att['height_m']:.4f} m, scale {s['scale']['ratio']:.4f} | "
+                  f"{s['pairs_per_s']:.1f} pairs/s on {s['device']}", flush=True)
+            T_gt = trajectory.to_homogeneous(ds.gt_T_world_cam)
+            T_est = trajectory.to_homogeneous(r.T_cam0_cam)
+            pairs.append((T_gt, T_est))
+            rows[-1]["references"] = reference_rows(Path(args.root), seq, T_gt, T_est, k["lengths"])
+        lengths = rows[-1]["kitti"]["lengths"]
+        p = metrics.kitti_segment_errors_pooled(pairs, lengths=lengths)
+        pooled.append({"seed": seed, "t_err_pct": p["t_err_pct"], "r_err_deg_per_100m": p["r_err_deg_per_100m"],
+                       "segments": p["segments"]})
+        print(f"seed {seed} pooled ({lengths[0]:g}-{lengths[-1]:g} m, {p['segments']} segments): t_err "
+              f"{p['t_err_pct']:.2f} % r_err {p['r_err_deg_per_100m']:.2f} deg/100m", flush=True)
+    mean = {"t_err_pct": float(np.mean([p["t_err_pct"] for p in pooled])),
+            "r_err_deg_per_100m": float(np.mean([p["r_err_deg_per_100m"] for p in pooled]))}
+    if len(seeds) > 1:
+        print(f"mean over seeds {','.join(map(str, seeds))}: t_err {mean['t_err_pct']:.2f} % r_err "
+              f"{mean['r_err_deg_per_100m']:.2f} deg/100m", flush=True)
     if args.out:
-        Path(args.out).write_text(json.dumps({"date": time.strftime("%Y-%m-%d"), "config": cfg, "runs": rows},
+        Path(args.out).write_text(json.dumps({"date": time.strftime("%Y-%m-%d"), "config": cfg, "seeds": seeds,
+                                              "runs": rows, "pooled": pooled, "pooled_mean": mean},
                                              indent=2) + "\n")
     return 0
 
