@@ -332,3 +332,67 @@ def test_a_sequence_alone_runs_on_kittis_mounting_pitch_and_the_built_in_motions
     assert s["flagged_pairs"]["fallback"] == 0
     assert s["attitude"]["height_from"] == ds.height_source
     assert s["per_frame_error"]["dx_mean_abs_m"] < 0.04, s["per_frame_error"]
+
+
+def _pitched_06(kitti_root, root, delta, n=21):
+    """A KITTI tree whose 06 camera looks down ``delta`` [rad] more than the real one: the first n frames
+    warped by the rotation's homography K Rx K^-1 (the rows that leave the image black), its poses
+    turned with the camera, the other sequences' poses beside it. A camera on another rig, as 03's."""
+    import cv2
+
+    from egoga.datasets.kitti import KittiDataset
+
+    seq = root / "sequences" / "06"
+    (seq / "image_0").mkdir(parents=True)
+    (seq / "calib.txt").write_bytes((kitti_root / "sequences" / "06" / "calib.txt").read_bytes())
+    (root / "poses").mkdir()
+    for p in (kitti_root / "poses").glob("*.txt"):
+        if p.stem != "06":
+            (root / "poses" / p.name).symlink_to(p.resolve())
+    c, s = math.cos(delta), math.sin(delta)
+    Rx = np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+    poses = np.loadtxt(kitti_root / "poses" / "06.txt")[:n].reshape(-1, 3, 4)
+    poses[:, :, :3] = poses[:, :, :3] @ Rx.T  # the new camera's axes: Rx(-delta) of the old
+    np.savetxt(root / "poses" / "06.txt", poses.reshape(n, 12))
+    cam = KittiDataset(kitti_root, "06", max_frames=1, check_pitch=False).camera
+    K = np.array([[cam.fx, 0.0, cam.cx], [0.0, cam.fy, cam.cy], [0.0, 0.0, 1.0]])
+    H = K @ Rx @ np.linalg.inv(K)
+    for f in sorted((kitti_root / "sequences" / "06" / "image_0").glob("*.png"))[:n]:
+        img = cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
+        cv2.imwrite(str(seq / "image_0" / f.name), cv2.warpPerspective(img, H, img.shape[::-1]))
+    return root
+
+
+def test_a_camera_pitched_otherwise_is_caught_by_its_own_frames(kitti_root, tmp_path):
+    """06's camera turned 0.026 rad (1.5 deg) further down, as sequence 03's rig differs from the others:
+    the other sequences' pitch is then wrong by that much, the frames' own direction of travel says so,
+    and the dataset takes the frames' pitch, warned. Measured: 0.0508 rad against the truth's 0.0445
+    (06's image estimate reads 0.006 above the shared subsets' mean offset, inside the 0.008 bound) and
+    a mean forward error of 0.051 m a pair, against 0.30 m with the check off (the other sequences'
+    0.0185). The real 06 is left as it is (its frames agree to 0.007)."""
+    from egoga.datasets.kitti import KittiDataset, mounting_pitch
+    from egoga.pipeline import OdometryPipeline
+
+    delta = 0.026
+    root = _pitched_06(kitti_root, tmp_path / "k", delta)
+    others, _ = mounting_pitch(root / "poses", "06")
+    with pytest.warns(UserWarning, match="own direction of travel puts the camera pitch at"):
+        ds = KittiDataset(root, "06")
+    assert abs(ds.camera.pitch - (others + delta)) < 0.008, ds.camera.pitch
+    assert ds.pitch_source.startswith("the frames' direction of travel (20 pairs; the other sequences' poses gave")
+    plain = KittiDataset(root, "06", check_pitch=False)
+    assert plain.camera.pitch == others and plain.pitch_source == "other sequences' poses"
+    given = KittiDataset(root, "06", pitch=0.03)  # a given pitch is the user's: not checked
+    assert given.camera.pitch == 0.03 and given.pitch_source == "given"
+    cfg = config_mod.load_config(None, {"device": "cpu"})
+    checked = OdometryPipeline(ds, cfg).run().summary
+    assert checked["attitude"]["pitch_from"] == ds.pitch_source
+    unchecked = OdometryPipeline(plain, cfg).run().summary
+    err, err_off = checked["per_frame_error"]["dx_mean_abs_m"], unchecked["per_frame_error"]["dx_mean_abs_m"]
+    assert err < 0.08 and err < 0.3 * err_off, (err, err_off)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the real camera: no warning, the other sequences' pitch
+        real = KittiDataset(kitti_root, "06", max_frames=21)
+    assert real.camera.pitch == mounting_pitch(kitti_root / "poses", "06")[0]

@@ -178,3 +178,39 @@ def test_kitti_rotations_match_ground_truth(kitti_root):
     # Measured: 0.026 / 0.016 / 0.020 deg mean on the 50 pairs of 06 (docs/PERFORMANCE.md).
     assert e.mean(axis=0).max() < 0.05, e.mean(axis=0)
     assert precise == len(ds) - 1
+
+
+def _drive(pitch, n=12, seed=0):
+    """n frames of the street from a camera pitched down by ``pitch`` [rad], driving 0.9 m a frame
+    along the road (ss=1: direction_of_travel_pitch needs the tracks, not alias-free texture)."""
+    table = _table(seed)
+    frames = []
+    for k in range(n):
+        T = np.eye(4)
+        T[:3, :3] = _rot("x", -pitch)  # its optical axis (0, sin pitch, cos pitch) of the level camera
+        T[:3, 3] = [0.0, 0.0, 0.9 * k]
+        frames.append(_render(T, table, ss=1))
+    return frames
+
+
+@pytest.mark.parametrize("pitch", [0.0, 0.045])
+def test_direction_of_travel_pitch_reads_the_mounting(pitch):
+    """A camera driving straight along the road: the median elevation of its motion direction is its
+    pitch. Measured 0.0017 and 0.0016 rad high (11 pairs each); the 0.004 bound is a third of the KITTI
+    check's tolerance (KITTI_PITCH_CHECK_TOL), and a sign error would read -pitch."""
+    from egoga.rotation import direction_of_travel_pitch
+
+    est = direction_of_travel_pitch(_drive(pitch), K)
+    assert est is not None and est[1] == 11
+    assert abs(est[0] - pitch) < 0.004, est
+
+
+def test_direction_of_travel_pitch_needs_motion_and_pairs():
+    from egoga.rotation import direction_of_travel_pitch
+
+    frames = _drive(0.02)
+    assert direction_of_travel_pitch([frames[0]] * 12, K) is None  # a standing car: no flow
+    assert direction_of_travel_pitch(frames[:6], K) is None  # 5 pairs, under min_pairs
+    est = direction_of_travel_pitch(frames[:6], K, min_pairs=5)
+    assert est is not None and est[1] == 5 and abs(est[0] - 0.02) < 0.004
+    assert direction_of_travel_pitch(frames, K, max_pairs=4, min_pairs=4)[1] == 4  # reads no further

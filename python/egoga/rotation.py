@@ -300,3 +300,40 @@ def pair_threads(workers: int):
             yield pool
     finally:
         cv2.setNumThreads(previous)
+
+
+def direction_of_travel_pitch(images, K, max_pairs: int = 60, min_flow_px: float = 2.0,
+                              min_pairs: int = 10) -> tuple[float, int] | None:
+    """The camera's pitch as its own frames show it: the median elevation of the direction of travel.
+
+    For consecutive 8-bit frames of ``images`` (an iterable, at most ``max_pairs`` + 1 read), each
+    pair's tracked corners give an essential matrix and the camera's motion direction ``c`` in the
+    first frame's axes (``cv2.recoverPose``); a pair whose median corner flow is under ``min_flow_px``
+    pins no direction and is skipped. The vehicle drives along the road, so ``atan2(-c_y, c_z)`` is the
+    camera's downward pitch relative to the road, as :func:`egoga.datasets.kitti.estimate_pitch` takes
+    it from ground truth. On KITTI this image estimate reads 0.003-0.009 rad lower than the ground
+    truth's (docs/PERFORMANCE.md), too coarse to replace it but enough to tell a mounting 1.5 deg off.
+    Returns ``(pitch, pairs used)``, or None with fewer than ``min_pairs`` usable pairs.
+    """
+    rot = ImageRotation(K, np.eye(3))
+    elevations = []
+    prev = None
+    for i, img in enumerate(images):
+        if i > max_pairs:
+            break
+        if prev is not None:
+            q0, q1 = rot.tracks(prev, img)
+            if len(q0) >= rot.min_inliers and np.median(np.linalg.norm(q1 - q0, axis=1)) >= min_flow_px:
+                try:
+                    E, mask = cv2.findEssentialMat(q0, q1, rot.K, cv2.USAC_DEFAULT, 0.999, rot.ransac_px)
+                    if E is not None and E.shape == (3, 3) and mask is not None and int(mask.sum()) >= rot.min_inliers:
+                        _, R, t, _ = cv2.recoverPose(E, q0, q1, rot.K, mask=mask)
+                        c = (-R.T @ t).ravel()  # the second camera's centre in the first camera's axes
+                        if c[2] > 0:
+                            elevations.append(math.atan2(-c[1], math.hypot(c[0], c[2])))
+                except cv2.error:
+                    pass
+        prev = img
+    if len(elevations) < min_pairs:
+        return None
+    return float(np.median(elevations)), len(elevations)

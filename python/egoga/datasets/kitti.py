@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +22,15 @@ KITTI_DT = 0.1
 #: ground truth of sequences 00-10 (0.01871; leave-one-out medians 0.0183-0.0190). A level camera
 #: (pitch 0) instead costs 01 and 06 of the shared subsets 8.7 and 4.0 % t_err against 3.1 and 1.3.
 KITTI_MOUNTING_PITCH = 0.0187
+#: How much lower the images' own direction of travel (:func:`egoga.rotation.direction_of_travel_pitch`)
+#: reads than each shared subset's own ground truth: the mean of -0.0090, -0.0090, -0.0004, -0.0088 rad
+#: on 00, 01, 06, 07 (all pairs of each) [rad].
+KITTI_IMAGE_PITCH_OFFSET = -0.0068
+#: The images overrule the other sequences' pitch when the two disagree by more than this, once
+#: KITTI_IMAGE_PITCH_OFFSET is taken off [rad]: 1.8 times the largest disagreement on the shared
+#: subsets (0.0064), and half of sequence 03's mounting (its own direction of travel, -0.0069, is
+#: 0.026 rad from the other sequences' median), whose run would otherwise start 1.5 deg off.
+KITTI_PITCH_CHECK_TOL = 0.012
 
 
 def _full_times(root: Path, poses_file: Path) -> Path | None:
@@ -79,6 +89,40 @@ def mounting_pitch(poses_dir: Path, sequence: str | None) -> tuple[float, str]:
     return KITTI_MOUNTING_PITCH, "KITTI mounting default"
 
 
+@functools.lru_cache(maxsize=32)
+def _image_pitch(files: tuple[str, ...], K: tuple[float, ...]) -> tuple[float, int] | None:
+    from egoga.rotation import direction_of_travel_pitch
+
+    try:
+        size = _io.image_size(files[0])
+        return direction_of_travel_pitch((_io.load_gray(f, size) for f in files), np.asarray(K).reshape(3, 3))
+    except DataError:  # a bad frame: no check here; the run reports the frame when it reaches it
+        return None
+
+
+def checked_pitch(pitch: float, source: str, files: list, fx: float, fy: float, cx: float, cy: float,
+                  max_pairs: int = 60) -> tuple[float, str]:
+    """``(pitch, source)``, unless the sequence's own frames say the camera is mounted otherwise.
+
+    The frames' direction of travel (:func:`egoga.rotation.direction_of_travel_pitch` over the first
+    ``max_pairs`` pairs), less :data:`KITTI_IMAGE_PITCH_OFFSET`, replaces ``pitch`` with a warning when
+    the two differ by more than :data:`KITTI_PITCH_CHECK_TOL`: a camera on another rig (sequence 03) or
+    a mounting changed. Within the tolerance, and when too few pairs move, ``pitch`` stands."""
+    K = (fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0)
+    est = _image_pitch(tuple(str(f) for f in files[: max_pairs + 1]), K)
+    if est is None:
+        return pitch, source
+    seen = est[0] - KITTI_IMAGE_PITCH_OFFSET
+    if abs(seen - pitch) <= KITTI_PITCH_CHECK_TOL:
+        return pitch, source
+    import warnings
+
+    warnings.warn(f"the frames' own direction of travel puts the camera pitch at {seen:.4f} rad, {seen - pitch:+.4f} "
+                  f"from the {source} ({pitch:.4f}): using the frames' (set camera.pitch to override)",
+                  stacklevel=3)
+    return seen, f"the frames' direction of travel ({est[1]} pairs; the {source} gave {pitch:.4f})"
+
+
 class KittiDataset(Dataset):
     """One KITTI odometry sequence (left grayscale camera ``image_0`` by default).
 
@@ -89,13 +133,15 @@ class KittiDataset(Dataset):
     unless given (``height=`` or the config's ``camera.height``); ``height_source`` says which. Its
     pitch is estimated from the other sequences' poses (:func:`estimate_pitch`) unless given
     (``pitch=`` or the config's ``camera.pitch``), and is :data:`KITTI_MOUNTING_PITCH` (with a warning)
-    when ROOT/poses holds no other sequence. ``pitch_source`` says which.
+    when ROOT/poses holds no other sequence. Either is checked against the sequence's own frames
+    (:func:`checked_pitch`), which overrule it when they put the camera more than 0.012 rad away (a
+    camera on another rig: sequence 03); ``check_pitch=False`` skips that. ``pitch_source`` says which.
     """
 
     name = "kitti"
 
     def __init__(self, root=None, sequence: str | None = None, camera: str = "image_0", max_frames=None,
-                 pitch: float | str = "auto", height: float | str = "auto"):
+                 pitch: float | str = "auto", height: float | str = "auto", check_pitch: bool = True):
         if root is None:
             raise ConfigError("the kitti dataset needs --root (the folder holding sequences/ and poses/)")
         if sequence is None:
@@ -115,6 +161,8 @@ class KittiDataset(Dataset):
         self.pitch_source = "given"
         if pitch == "auto":
             pitch, self.pitch_source = mounting_pitch(self.root / "poses", self.sequence)
+            if check_pitch:
+                pitch, self.pitch_source = checked_pitch(pitch, self.pitch_source, self.files, fx, fy, cx, cy)
         self.height_source = "given"
         if height == "auto":
             from egoga.calibration import kitti_height
