@@ -18,7 +18,6 @@ file (the folder dataset has no LUT source of its own).
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import json
 import math
 import shutil
@@ -293,26 +292,36 @@ def test_fast_motion_out_of_reach_is_found_or_flagged(tmp_path, lut_file, speed)
 
 # -- long run -------------------------------------------------------------------------------------
 
-def _bench_memory():
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_memory.py"
-    spec = importlib.util.spec_from_file_location("bench_memory", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+_LONG_RUN = """
+import json, sys
+sys.path.insert(0, sys.argv[1])
+import bench_memory
+from threadpoolctl import threadpool_limits
+from egoga import config as config_mod
+cfg = config_mod.load_config(None, {"device": "cpu", "bev": {"res": 0.4, "supersample": 1},
+                                    "ga": {"population": 16, "max_iter": 10}})
+with threadpool_limits(limits=1, user_api="openmp"):  # one thread: fast on a busy machine as on an idle one
+    res = bench_memory.long_run(1000, 160, cfg, sample_every=100, warmup=200)
+print(json.dumps(res))
+"""
 
 
 def test_long_run_memory_grows_only_by_the_frame_records():
     """1000 frames at 160 x 49 (benchmarks/bench_memory.py, CI size): after 200 frames of warm-up the resident
     memory grows by at most 1.5x the per-frame records' own size (list over-allocation, allocator pages)
     plus 1 MiB (page and arena granularity, the frames decoded ahead). Measured: 0.7 MB over 800 frames,
-    records 0.92 KB each, bound 2.1 MB. A leaked 160 x 49 frame per pair (7.8 KB) would add 6.3 MB."""
-    from threadpoolctl import threadpool_limits
+    records 0.92 KB each, bound 2.1 MB. A leaked 160 x 49 frame per pair (7.8 KB) would add 6.3 MB.
 
-    bench = _bench_memory()
-    cfg = config_mod.load_config(None, {"device": "cpu", "bev": {"res": 0.4, "supersample": 1},
-                                        "ga": {"population": 16, "max_iter": 10}})
-    with threadpool_limits(limits=1, user_api="openmp"):  # one thread: fast on a busy machine as on an idle one
-        res = bench.long_run(1000, 160, cfg, sample_every=100, warmup=200)
+    In a fresh interpreter: inside the suite's process, memory that earlier tests left for the collector
+    can be handed back in the middle of the run (seen: -24 MB), which says nothing of this run."""
+    import subprocess
+    import sys
+
+    bench_dir = Path(__file__).resolve().parents[1] / "benchmarks"
+    proc = subprocess.run([sys.executable, "-c", _LONG_RUN, str(bench_dir)], capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    res = json.loads(proc.stdout.strip().splitlines()[-1])
     assert [s["frame"] for s in res["samples"]][-1] == 999 and len(res["samples"]) == 11
     assert 500 < res["record_bytes"] < 2000  # ~15 values in a dict
     after = 1000 - 1 - 200
