@@ -248,7 +248,7 @@ def test_intact_tree_through_cli(tmp_path):
     ({"odometry": {"min_texture_std": "low"}}, r"odometry\.min_texture_std must be a finite number"),
     ({"odometry": {"min_texture_std": -1.0}}, r"odometry\.min_texture_std must be a finite number >= 0"),
     ({"odometry": {"normalize_intensity": 1}}, r"odometry\.normalize_intensity must be true, false or null, got 1"),
-    ({"gaa": {}}, r"unknown key 'gaa' \(known: bev, camera, device, disturb, ga, lut, odometry, rotation\)"),
+    ({"gaa": {}}, r"unknown key 'gaa' \(known: bev, camera, device, disturb, ga, lut, odometry, output, rotation\)"),
     ({"ga": {"pop": 64}}, r"override\.ga: unknown key 'pop'"),
     ({"ga": {"corridor_half_width": -1.0}}, r"ga\.corridor_half_width must be in \[0, 1000\] m"),
     ({"rotation": {"source": "imu"}}, r"rotation\.source must be 'image', 'none' or null"),
@@ -258,6 +258,9 @@ def test_intact_tree_through_cli(tmp_path):
     ({"rotation": {"max_sigma_deg": 0}}, r"rotation\.max_sigma_deg must be a positive number"),
     ({"rotation": {"window_px": 10}}, r"rotation\.window_px must be an odd integer in \[5, 101\]"),
     ({"rotation": {"levels": 9}}, r"rotation\.levels must be an integer in \[0, 6\]"),
+    ({"output": {"roll_leak_per_m": -0.001}}, r"output\.roll_leak_per_m must be a number in \[0, 1\]"),
+    ({"output": {"roll_leak_per_m": float("nan")}}, r"output\.roll_leak_per_m must be a number in \[0, 1\]"),
+    ({"output": {"roll_leak_per_m": True}}, r"output\.roll_leak_per_m must be a number in \[0, 1\]"),
 ])
 def test_bad_config_value(overrides, message):
     with pytest.raises(ConfigError, match=message) as ei:

@@ -74,7 +74,9 @@ def test_tum_and_csv_match_kitti(run06):
     T_vc = config_mod.T_vehicle_camera(cam)
     rows = _frames_table(out)
     motions = trajectory.relative_motions(poses)
-    lifted = trajectory.lift_to_kitti(motions, rows["dpitch"][1:], rows["droll"][1:], T_vc)
+    lifted = trajectory.lift_to_kitti(motions, rows["dpitch"][1:], rows["droll"][1:], T_vc,
+                                      roll_leak_per_m=cfg["output"]["roll_leak_per_m"])
+    assert cfg["output"]["roll_leak_per_m"] == config_mod.ROLL_LEAK_PER_M > 0
     np.testing.assert_allclose(lifted, T, atol=1e-9)
     # The lift climbs and banks: the written camera poses are not those of a flat trajectory.
     assert np.abs(trajectory.vehicle_to_kitti(poses, T_vc) - T).max() > 1e-4
@@ -396,3 +398,25 @@ def test_a_camera_pitched_otherwise_is_caught_by_its_own_frames(kitti_root, tmp_
         warnings.simplefilter("error")  # the real camera: no warning, the other sequences' pitch
         real = KittiDataset(kitti_root, "06", max_frames=21)
     assert real.camera.pitch == mounting_pitch(kitti_root / "poses", "06")[0]
+
+
+def test_the_roll_leak_bounds_a_roll_bias_over_a_whole_sequence(kitti_root, tmp_path):
+    """benchmarks/bench_lift.py on the ground truth of 00 and 05 (full length, 100-800 m segments): the
+    true changes lift the planar motions almost exactly, the flat output does not, and a roll bias of
+    0.015 deg per pair costs less with the default leak than summed as measured (measured 0.83 / 0.46
+    against 1.91 / 1.09; no bias: 0.42 against 0.46 % t_err)."""
+    import importlib.util
+
+    path = __import__("pathlib").Path(__file__).resolve().parents[1] / "benchmarks" / "bench_lift.py"
+    spec = importlib.util.spec_from_file_location("bench_lift", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    out = tmp_path / "lift.json"
+    assert bench.main(["--root", str(kitti_root), "--sequences", "00,05", "--leaks", f"0,{config_mod.ROLL_LEAK_PER_M}",
+                       "--biases", "0:0,0:0.015", "--json", str(out)]) == 0
+    r = json.loads(out.read_text())
+    assert r["true"]["t_err"] < 0.4 and r["true"]["r_err"] < 0.01 and r["flat"]["r_err"] > 0.5
+    cell = {(g["roll_bias_deg"], g["leak_per_m"]): g for g in r["grid"]}
+    biased_sum, biased_leak = cell[(0.015, 0.0)], cell[(0.015, config_mod.ROLL_LEAK_PER_M)]
+    assert biased_leak["t_err"] < 0.6 * biased_sum["t_err"] and biased_leak["r_err"] < 0.7 * biased_sum["r_err"]
+    assert cell[(0.0, config_mod.ROLL_LEAK_PER_M)]["t_err"] < cell[(0.0, 0.0)]["t_err"] + 0.3

@@ -103,7 +103,8 @@ def test_output_files_round_trip(black_run):
     T_vc = config_mod.T_vehicle_camera(pipe.camera)
     assert pipe.camera.pitch == pytest.approx(0.02)  # the synthetic camera is pitched: a real test
     lifted = trajectory.lift_to_kitti(trajectory.relative_motions(poses), [f["dpitch"] for f in r.per_frame[1:]],
-                                      [f["droll"] for f in r.per_frame[1:]], T_vc)
+                                      [f["droll"] for f in r.per_frame[1:]], T_vc,
+                                      roll_leak_per_m=pipe.config["output"]["roll_leak_per_m"])
     np.testing.assert_allclose(lifted, T, atol=1e-9)
     np.testing.assert_allclose(lifted, T_tum, atol=1e-9)
 

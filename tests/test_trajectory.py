@@ -184,6 +184,57 @@ def test_kitti_sequence_00_turns_right(kitti_root):
     np.testing.assert_allclose(tr.compose_motions(motions), poses, atol=0.1)
 
 
+def test_leaky_sum_forgets_a_bias_and_follows_short_changes():
+    from egoga import trajectory as tr
+
+    rng = np.random.default_rng(5)
+    c = rng.normal(0.0, 1e-3, 200)
+    d = np.full(200, 1.0)
+    np.testing.assert_array_equal(tr.leaky_sum(c, d, 0.0), c)  # no leak: the changes themselves
+    # a constant bias b per metre-long step settles at b / lambda instead of growing as b k
+    b, lam = 2e-4, 0.01
+    total = np.cumsum(tr.leaky_sum(np.full(2000, b), np.full(2000, 1.0), lam))
+    assert total[-1] == pytest.approx(b / lam, rel=1e-6) and total.max() <= b / lam * (1 + 1e-9)
+    # over a short stretch it follows the changes: 10 m of a 0.001 /m leak keeps 99 % of a step
+    out = tr.leaky_sum(np.r_[0.05, np.zeros(9)], np.full(10, 1.0), 0.001)
+    assert np.sum(out) == pytest.approx(0.05 * 0.999 ** 9, rel=1e-12)
+    # a standing vehicle leaks nothing; a step longer than 1 / lambda removes the sum at most
+    np.testing.assert_array_equal(np.cumsum(tr.leaky_sum([0.1, 0.0, 0.0], [1.0, 0.0, 0.0], 0.5)), 0.1)
+    assert np.cumsum(tr.leaky_sum([0.1, 0.0], [1.0, 50.0], 0.5))[-1] == pytest.approx(0.0, abs=1e-15)
+    for bad in (-1e-3, 1.5, float("nan")):
+        with pytest.raises(ConfigError, match="leak_per_m"):
+            tr.leaky_sum(c, d, bad)
+    with pytest.raises(ConfigError, match="one distance per change"):
+        tr.leaky_sum(c, d[:5], 0.001)
+
+
+def test_lift_with_a_roll_leak_keeps_a_biased_roll_off_the_climb():
+    """A flat road driven in circles (1 m steps, yaw 0.02 rad each: a 50 m radius) with a roll bias of
+    1e-4 rad per step: summed as measured, the bank grows to 0.2 rad over 2000 m and the circles climb
+    and dive by 9.8 m; with a 0.01 /m leak the bank settles at b / lambda = 0.01 rad and the height
+    spans 0.72 m (0.001 /m: 0.086 rad and 4.4 m after 2000 m, still growing towards 0.1). The planar
+    path is the same either way."""
+    from egoga import trajectory as tr
+
+    n = 2000
+    m = np.tile([1.0, 0.0, 0.02], (n, 1))
+    T_vc = tr.T_vehicle_camera(tr.level_mounting_rotation(0.02), 1.65)
+    dr = np.full(n, 1e-4)
+
+    def height(leak):
+        T = tr.to_homogeneous(tr.lift_to_kitti(m, np.zeros(n), dr, T_vc, roll_leak_per_m=leak))
+        V = T_vc @ T @ tr.invert_se3(T_vc)
+        return V[:, 2, 3], V[:, :2, 3]
+
+    z0, xy0 = height(0.0)
+    z1, xy1 = height(0.01)
+    assert np.ptp(z0) > 5.0  # a 0.2 rad bank at the end: a 50 m circle rises and falls by metres
+    assert np.ptp(z1) < 0.25 * np.ptp(z0)
+    np.testing.assert_allclose(tr.lift_to_kitti(m, np.zeros(n), dr, T_vc, roll_leak_per_m=0.0),
+                               tr.lift_to_kitti(m, np.zeros(n), dr, T_vc))  # 0 is the plain sum
+    assert np.abs(xy1 - xy0).max() < 0.05 * np.abs(xy0).max()
+
+
 def test_lift_to_kitti_flat_equals_planar_and_climbs_with_pitch():
     from egoga import trajectory as tr
 

@@ -62,6 +62,13 @@ def _short(value):
     return float(f"{value:.7g}") if isinstance(value, float) else value
 
 
+#: Decay of the written trajectory's accumulated roll towards level, per metre driven
+#: (:func:`egoga.trajectory.lift_to_kitti`): chosen on the ground truth of KITTI 00-10 with the front
+#: end's per-pair roll noise and the range of biases measured on the shared subsets
+#: (benchmarks/bench_lift.py; docs/PERFORMANCE.md, "The 3-D lift over whole sequences").
+ROLL_LEAK_PER_M = 0.001
+
+
 def default_config() -> dict[str, Any]:
     """The default configuration (a fresh dict)."""
     bev = _fields(_core.BevConfig())
@@ -79,6 +86,7 @@ def default_config() -> dict[str, Any]:
                      "features": 1000, "min_inliers": 30, "ransac_px": 0.5, "window_px": 11, "levels": 3,
                      "workers": 0},
         "disturb": dict(disturb_mod.DEFAULTS),
+        "output": {"roll_leak_per_m": ROLL_LEAK_PER_M},
         "device": "auto",
     }
 
@@ -203,6 +211,9 @@ def validate(cfg: dict[str, Any]) -> None:
             raise ConfigError(f"rotation.{key} must be a positive number [{unit}], got {v!r}")
     if "disturb" in cfg:
         disturb_mod.check_spec(cfg["disturb"])
+    v = cfg["output"]["roll_leak_per_m"]
+    if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and 0 <= v <= 1):
+        raise ConfigError(f"output.roll_leak_per_m must be a number in [0, 1] [1/m], got {v!r}")
 
 
 def rotation_source(cfg: dict[str, Any], spec: CameraSpec) -> str:

@@ -248,7 +248,8 @@ class OdometryPipeline:
 
         # The camera poses climb and bank with the attitude changes the search measured (3-D lift).
         T_cam0_cam = trajectory.lift_to_kitti(motions, [f["dpitch"] for f in per_frame[1:]],
-                                              [f["droll"] for f in per_frame[1:]], self.T_vehicle_camera)
+                                              [f["droll"] for f in per_frame[1:]], self.T_vehicle_camera,
+                                              roll_leak_per_m=float(self.config["output"]["roll_leak_per_m"]))
         result = RunResult(
             sequence=self.dataset.sequence, device=odo.device, device_note=odo.device_note, frames=n,
             seconds=est_seconds, wall_seconds=wall, rotation_seconds=rot_seconds[0], poses=poses, motions=motions,

@@ -14,6 +14,8 @@ Pure numpy: nothing here needs the C++ extension.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -27,6 +29,7 @@ __all__ = [
     "kitti_to_vehicle_motions",
     "kitti_to_vehicle_poses",
     "level_mounting_rotation",
+    "leaky_sum",
     "lift_to_kitti",
     "project_se3_to_se2",
     "relative_motions",
@@ -251,7 +254,33 @@ def _rot(axis: int, angle: np.ndarray) -> np.ndarray:
     return R
 
 
-def lift_to_kitti(motions: ArrayLike, dpitch: ArrayLike, droll: ArrayLike, T_vehicle_camera: ArrayLike) -> np.ndarray:
+def leaky_sum(changes: ArrayLike, distances: ArrayLike, leak_per_m: float) -> np.ndarray:
+    """Per-step changes of an angle whose running sum decays towards zero by ``leak_per_m`` per metre.
+
+    ``out_k = changes_k - leak_per_m * distances_k * sum(out_0 .. out_k-1)``: the sum of ``out`` follows
+    that of ``changes`` over short distances and forgets a constant bias b per step, settling at
+    ``b / (leak_per_m * distance per step)`` instead of growing without bound. ``leak_per_m = 0`` returns
+    ``changes`` unchanged; a standing vehicle (distance 0) leaks nothing.
+    """
+    c = np.asarray(changes, dtype=float).reshape(-1)
+    d = np.asarray(distances, dtype=float).reshape(-1)
+    lam = float(leak_per_m)
+    if not (math.isfinite(lam) and 0.0 <= lam <= 1.0):
+        raise ConfigError(f"leak_per_m must be a number in [0, 1] [1/m], got {leak_per_m!r}")
+    if d.shape != c.shape:
+        raise ConfigError(f"leaky_sum: need one distance per change ({c.shape}), got {d.shape}")
+    if lam == 0.0:
+        return c.copy()
+    out = np.empty_like(c)
+    total = 0.0
+    for k in range(len(c)):
+        out[k] = c[k] - lam * min(abs(d[k]), 1.0 / lam) * total
+        total += out[k]
+    return out
+
+
+def lift_to_kitti(motions: ArrayLike, dpitch: ArrayLike, droll: ArrayLike, T_vehicle_camera: ArrayLike,
+                  roll_leak_per_m: float = 0.0) -> np.ndarray:
     """KITTI camera poses (N, 3, 4) of planar motions (N-1, 3) lifted to 3-D by the camera's attitude changes.
 
     Each step is ``D_k = [Rz(dtheta) Ry(dpitch) Rx(droll) | (dx, dy, 0)]`` in the vehicle frame of
@@ -259,6 +288,11 @@ def lift_to_kitti(motions: ArrayLike, dpitch: ArrayLike, droll: ArrayLike, T_veh
     between consecutive frames (the plane genes, ``FrameResult.dpitch`` / ``droll``); the camera pose
     is ``T_c0_ck = T_c_v * (D_0 ... D_k-1) * T_v_c``, the identity for frame 0. With zero pitch and roll
     changes this equals :func:`vehicle_to_kitti` of the composed planar poses.
+
+    ``roll_leak_per_m`` > 0 lets the accumulated roll decay towards level (:func:`leaky_sum` over each
+    step's planar distance): a road's bank is bounded, while a small bias of the measured roll changes
+    summed over kilometres would bank the trajectory without limit and turn every later turn into a
+    climb (docs/PERFORMANCE.md, "The 3-D lift over whole sequences").
     """
     m = _as_poses2(motions, "motions")
     dp = np.asarray(dpitch, dtype=float).reshape(-1)
@@ -267,6 +301,7 @@ def lift_to_kitti(motions: ArrayLike, dpitch: ArrayLike, droll: ArrayLike, T_veh
         raise ConfigError(f"lift_to_kitti: need one pitch and roll change per motion ({len(m)}), "
                           f"got {dp.shape} and {dr.shape}")
     T_v_c = _check_T_vc(T_vehicle_camera)
+    dr = leaky_sum(dr, np.hypot(m[:, 0], m[:, 1]), roll_leak_per_m)
     D = np.tile(np.eye(4), (len(m), 1, 1))
     D[:, :3, :3] = _rot(2, m[:, 2]) @ _rot(1, dp) @ _rot(0, dr)
     D[:, 0, 3] = m[:, 0]
