@@ -22,9 +22,10 @@ KITTI_DT = 0.1
 #: ground truth of sequences 00-10 (0.01871; leave-one-out medians 0.0183-0.0190). A level camera
 #: (pitch 0) instead costs 01 and 06 of the shared subsets 8.7 and 4.0 % t_err against 3.1 and 1.3.
 KITTI_MOUNTING_PITCH = 0.0187
-#: How much lower the images' own direction of travel (:func:`egoga.rotation.direction_of_travel_pitch`)
-#: reads than each shared subset's own ground truth: the mean of -0.0090, -0.0090, -0.0004, -0.0088 rad
-#: on 00, 01, 06, 07 (all pairs of each) [rad].
+#: How much lower the images' own direction of travel (:func:`egoga.rotation.direction_of_travel_pitch`,
+#: first 60 pairs) reads than the pitch from the other sequences' poses: the mean of -0.0090, -0.0090,
+#: -0.0004, -0.0088 rad on the shared subsets 00, 01, 06, 07 [rad]. (Against each subset's own ground
+#: truth over the same pairs: -0.0108, -0.0053, -0.0032, -0.0010.)
 KITTI_IMAGE_PITCH_OFFSET = -0.0068
 #: The images overrule the other sequences' pitch when the two disagree by more than this, once
 #: KITTI_IMAGE_PITCH_OFFSET is taken off [rad]: 1.8 times the largest disagreement on the shared
