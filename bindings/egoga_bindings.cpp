@@ -229,6 +229,8 @@ NB_MODULE(_core, m) {
       .def_rw("min_texture_std", &egoga::OdometryConfig::min_texture_std)
       .def_rw("min_confidence", &egoga::OdometryConfig::min_confidence)
       .def_rw("normalize_intensity", &egoga::OdometryConfig::normalize_intensity)
+      .def_rw("accel_scale", &egoga::OdometryConfig::accel_scale)
+      .def_rw("accel_window", &egoga::OdometryConfig::accel_window)
       .def_rw("lut_dt", &egoga::OdometryConfig::lut_dt)
       .def_rw("device", &egoga::OdometryConfig::device)
       .def("check", &egoga::OdometryConfig::check);
@@ -250,6 +252,7 @@ NB_MODULE(_core, m) {
       .def_ro("roll", &egoga::FrameResult::roll)
       .def_ro("dpitch", &egoga::FrameResult::dpitch)
       .def_ro("droll", &egoga::FrameResult::droll)
+      .def_ro("accel", &egoga::FrameResult::accel)
       .def_ro("flags", &egoga::FrameResult::flags);
 
   nb::class_<egoga::Odometry>(m, "Odometry")

@@ -617,3 +617,65 @@ def test_normalized_run_takes_out_a_per_frame_gain():
     assert min(conf) > 0.5
     raw, raw_conf = errors(False, changed)  # measured: 1.08 m off, confidence 0 (every pair falls back)
     assert raw[0] > 0.5 and max(raw_conf) < 0.25, (raw, raw_conf)
+
+
+def _slope(t, v):
+    t, v = np.asarray(t, float), np.asarray(v, float)
+    tc = t - t.mean()
+    return float(tc @ (v - v.mean()) / (tc @ tc))
+
+
+def test_accel_scale_scales_each_pair_by_the_recent_slope_of_the_searched_speeds():
+    """OdometryConfig.accel_scale: a pair's translation times 1 + s * a, a the least-squares slope of
+    the searched speeds over accel_window seconds (this pair included; none before 4 pairs). The
+    searched speeds, recovered from the output as dx / (1 + s a) / dt, must give back every reported
+    a, and a follows the synthetic car's own braking (-0.9 to -1.1 m/s^2): measured mean |error| 0.32
+    and mean error -0.09 m/s^2 against the true speeds' slope over the same pairs (up to 0.82 on one
+    pair: the searched speeds scatter by about 5 cm/s, and 4-7 of them span 0.3-0.6 s)."""
+    from egoga import config as config_mod
+    from egoga.datasets.synthetic import SyntheticDataset
+
+    ds = SyntheticDataset(frames=14, seed=4)  # braking at about 1 m/s^2
+    cfg = config_mod.load_config(None, {"device": "cpu"})
+    oc = config_mod.core_config(cfg, ds.camera)
+    assert oc.accel_scale == 0.0  # the synthetic body does not pitch: off unless asked
+    oc.accel_scale, s = 0.05, 0.05
+    assert oc.accel_window == pytest.approx(0.65)
+    lut = np.array([(dx, 0.0, th) for dx in np.linspace(0.4, 1.2, 8) for th in np.radians([-2, -1, 0, 1, 2])],
+                   np.float32)
+    odo = _core.Odometry(oc, lut)
+    rs = [odo.register_frame(ds[i].image, float(ds.timestamps[i])) for i in range(len(ds))]
+    assert all(r.flags & _core.FLAG_FALLBACK == 0 for r in rs[1:])
+    t = np.array([r.timestamp for r in rs])
+    dx = np.array([r.motion[0] for r in rs])
+    dy = np.array([r.motion[1] for r in rs])
+    acc = np.array([r.accel for r in rs])
+    assert np.all(acc[:4] == 0.0)  # the first frame and pairs 1-3: under 4 speeds
+    raw = dx / np.clip(1.0 + s * acc, 0.9, 1.1) / 0.1  # the factor's clamp: kAccelScaleMax
+    true_v = np.r_[0.0, np.hypot(ds.motions[:, 0], ds.motions[:, 1]) / 0.1]
+    true_a = []
+    for k in range(4, len(rs)):
+        win = [j for j in range(1, k + 1) if t[j] >= t[k] - 0.65 - 1e-9]
+        assert len(win) == min(k, 7)
+        assert acc[k] == pytest.approx(_slope(t[win], raw[win]), abs=1e-4)
+        true_a.append(_slope(t[win], true_v[win]))
+    dev = acc[4:] - np.array(true_a)
+    assert np.abs(dev).mean() < 0.5 and abs(dev.mean()) < 0.25, dev
+    assert np.abs(acc[4:]).max() > 0.3  # the car does accelerate: a real correction
+    # output only: the searches themselves are those of a run without it (the prior stays the search's)
+    oc.accel_scale = 0.0
+    plain = _core.Odometry(oc, lut)
+    dx0 = np.array([plain.register_frame(ds[i].image, float(ds.timestamps[i])).motion[0] for i in range(len(ds))])
+    np.testing.assert_allclose(raw * 0.1, dx0, rtol=1e-6)
+    assert np.abs(dx[4:] / dx0[4:] - 1.0).max() > 0.01
+    oc.accel_scale = s
+    # dy is scaled alike (the factor is a scale of the translation); the yaw is left alone
+    g = [r.genes for r in rs[4:]]
+    np.testing.assert_allclose([x[1] for x in g], dy[4:])
+    for bad in (0.2, math.nan):
+        oc.accel_scale = bad
+        with pytest.raises(ValueError, match="accel_scale"):
+            oc.check()
+    oc.accel_scale, oc.accel_window = 0.01, 0.01
+    with pytest.raises(ValueError, match="accel_window"):
+        oc.check()

@@ -4,6 +4,7 @@ output. Runs on the synthetic sequence (no data needed), CPU backend."""
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -175,6 +176,29 @@ def test_rotation_gate_leaves_the_synthetic_road_to_the_search():
     r = OdometryPipeline(ds, loose).run()
     assert r.summary["rotation_prior_pairs"] == FRAMES - 1
     assert all("rotation_prior" in f["flags"] and f["rotation"] == "essential" for f in r.per_frame[1:])
+
+
+def test_accel_scale_default_follows_the_camera():
+    """null: 0.01 s^2/m for a road camera on a car (KITTI, a folder of road frames), the camera's own
+    value where it has one (0 for the synthetic road, whose body does not pitch), 0 for a floor camera;
+    an explicit value wins; summary.json and frames.csv report it."""
+    from dataclasses import replace
+
+    from egoga.datasets import IndoorDataset
+
+    synth, floor = SyntheticDataset(frames=3).camera, IndoorDataset(frames=16).camera
+    road = replace(synth, accel_scale=None)
+    cfg = config_mod.load_config(None, {})
+    assert config_mod.accel_scale(cfg, road) == config_mod.ACCEL_SCALE_ROAD == 0.01
+    assert config_mod.accel_scale(cfg, synth) == 0.0 and config_mod.accel_scale(cfg, floor) == 0.0
+    assert config_mod.core_config(cfg, road).accel_scale == pytest.approx(0.01)
+    over = config_mod.load_config(None, {"odometry": {"accel_scale": 0.02, "accel_window": 1.0}})
+    assert config_mod.accel_scale(over, synth) == 0.02 and config_mod.accel_scale(over, floor) == 0.02
+    assert config_mod.core_config(over, synth).accel_window == pytest.approx(1.0)
+    r = OdometryPipeline(SyntheticDataset(frames=6), over).run()
+    assert r.summary["accel_scale"] == 0.02
+    acc = [f["accel"] for f in r.per_frame]
+    assert acc[:4] == [0.0] * 4 and all(math.isfinite(a) for a in acc) and acc[5] != 0.0
 
 
 def test_normalize_intensity_default_follows_the_camera():

@@ -80,6 +80,8 @@ void OdometryConfig::check() const {
   if (!std::isfinite(min_texture_std) || min_texture_std < 0.0) fail("min_texture_std must be finite and >= 0");
   if (!(min_confidence >= 0.0 && min_confidence < 1.0)) fail("min_confidence must be in [0, 1)");
   if (!std::isfinite(lut_dt) || lut_dt < 0.0) fail("lut_dt must be finite and >= 0 (s; 0: none)");
+  if (!(std::abs(accel_scale) <= 0.1)) fail("accel_scale must be a number in [-0.1, 0.1] (s^2/m; 0: none)");
+  if (!(accel_window >= 0.05 && accel_window <= 10.0)) fail("accel_window must be in [0.05, 10] (s)");
 }
 
 Odometry::Odometry(const OdometryConfig& config, const std::vector<Motion>& lut) : config_(config) {
@@ -117,9 +119,30 @@ void Odometry::reset() {
   last_timestamp_ = 0.0;
   last_std_ = 0.0;
   grey_ref_ = GreyMoments{};
+  speeds_.clear();
 }
 
 namespace {
+
+/// Slope of the least-squares line through (time, speed) points [m/s^2]; 0 with fewer than 4 or no
+/// spread in time.
+double speed_slope(const std::deque<std::pair<double, double>>& pts) {
+  const std::size_t n = pts.size();
+  if (n < 4) return 0.0;
+  double mt = 0.0, mv = 0.0;
+  for (const auto& p : pts) {
+    mt += p.first;
+    mv += p.second;
+  }
+  mt /= static_cast<double>(n);
+  mv /= static_cast<double>(n);
+  double stt = 0.0, stv = 0.0;
+  for (const auto& p : pts) {
+    stt += (p.first - mt) * (p.first - mt);
+    stv += (p.first - mt) * (p.second - mv);
+  }
+  return stt > 0.0 ? stv / stt : 0.0;
+}
 
 PixelBox resolved(const PixelBox& b, const ImageView& in) {
   if (b.u1 <= b.u0 || b.v1 <= b.v0) return PixelBox{0, 0, in.width, in.height};
@@ -372,11 +395,21 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
       r.flags |= kFlagLowConfidence | kFlagFallback;  // nothing like the previous frame was found
       r.motion = prior;
     } else if (r.cost < kInvalidCost) {
+      if (config_.accel_scale != 0.0 && dt > 0.0) {
+        // The body pitches with the acceleration: the searched speeds' recent slope scales this
+        // pair's translation (OdometryConfig::accel_scale).
+        speeds_.emplace_back(timestamp, static_cast<double>(s.motion.dx) / dt);
+        while (speeds_.front().first < timestamp - config_.accel_window - 1e-9) speeds_.pop_front();
+        r.accel = speed_slope(speeds_);
+        const double f = std::min(1.0 + kAccelScaleMax, std::max(1.0 - kAccelScaleMax, 1.0 + config_.accel_scale * r.accel));
+        r.motion.dx = static_cast<float>(static_cast<double>(r.motion.dx) * f);
+        r.motion.dy = static_cast<float>(static_cast<double>(r.motion.dy) * f);
+      }
       // Constant velocity for the motion; the running mean of the attitude seeds the next search.
       const float w = static_cast<float>(config_.ga.plane_smoothing);
       const float pitch = (1.0f - w) * prior_.pitch + w * (s.motion.pitch + s.motion.dpitch);
       const float roll = (1.0f - w) * prior_.roll + w * (s.motion.roll + s.motion.droll);
-      prior_ = s.motion;
+      prior_ = s.motion;  // the search's own motion: a corrected prior would lean the next search its way
       prior_.pitch = pitch;
       prior_.dpitch = 0.0f;
       prior_.roll = roll;

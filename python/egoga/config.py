@@ -80,7 +80,7 @@ def default_config() -> dict[str, Any]:
         "bev": bev,
         "ga": ga,
         "odometry": {"min_texture_std": core.min_texture_std, "min_confidence": _short(core.min_confidence),
-                     "normalize_intensity": None},
+                     "normalize_intensity": None, "accel_scale": None, "accel_window": _short(core.accel_window)},
         "lut": {"alpha": None, "seed": 0, "path": None},
         "rotation": {"source": None, "lock": ["dtheta", "dpitch", "droll"], "max_sigma_deg": 0.01,
                      "features": 1000, "min_inliers": 30, "ransac_px": 0.5, "window_px": 11, "levels": 3,
@@ -185,6 +185,12 @@ def validate(cfg: dict[str, Any]) -> None:
     v = cfg["odometry"]["normalize_intensity"]
     if v is not None and not isinstance(v, bool):
         raise ConfigError(f"odometry.normalize_intensity must be true, false or null, got {v!r}")
+    v = cfg["odometry"]["accel_scale"]
+    if v is not None and (isinstance(v, bool) or not (isinstance(v, (int, float)) and abs(v) <= 0.1)):
+        raise ConfigError(f"odometry.accel_scale must be a number in [-0.1, 0.1] [s^2/m] or null, got {v!r}")
+    v = cfg["odometry"]["accel_window"]
+    if isinstance(v, bool) or not (isinstance(v, (int, float)) and 0.05 <= v <= 10):
+        raise ConfigError(f"odometry.accel_window must be a number in [0.05, 10] [s], got {v!r}")
     rot = cfg["rotation"]
     if rot["source"] not in ROTATION_SOURCES:
         raise ConfigError(f"rotation.source must be 'image', 'none' or null, got {rot['source']!r}")
@@ -236,6 +242,25 @@ def normalize_intensity(cfg: dict[str, Any], spec: CameraSpec) -> bool:
     return resolve_camera(cfg, spec).bev_mode != "image"
 
 
+#: odometry.accel_scale of a projecting camera on a car [s^2/m]: the translation grows by 1 % per m/s²
+#: of acceleration. Chosen leave-one-out on the shared KITTI subsets (each subset's best over the other
+#: three: 0.0075-0.0125) and about a passenger car's pitch gradient, 0.05 deg per m/s² at the BEV's
+#: 20 m (docs/PERFORMANCE.md, "Body pitch under acceleration").
+ACCEL_SCALE_ROAD = 0.01
+
+
+def accel_scale(cfg: dict[str, Any], spec: CameraSpec) -> float:
+    """odometry.accel_scale for this camera: the config's choice, else the camera's own
+    (``CameraSpec.accel_scale``), else ACCEL_SCALE_ROAD for a projecting camera and 0 for one looking
+    down at a floor (the image is the BEV: a pitch hardly changes its scale)."""
+    v = cfg["odometry"]["accel_scale"]
+    if v is not None:
+        return float(v)
+    if spec.accel_scale is not None:
+        return float(spec.accel_scale)
+    return ACCEL_SCALE_ROAD if resolve_camera(cfg, spec).bev_mode != "image" else 0.0
+
+
 def lut_size(cfg: dict[str, Any]) -> int:
     """K = 2^alpha entries (alpha defaults to log2 of the population: one seed per LUT entry)."""
     alpha = cfg["lut"]["alpha"]
@@ -274,6 +299,8 @@ def core_config(cfg: dict[str, Any], spec: CameraSpec) -> _core.OdometryConfig:
     oc.min_texture_std = float(cfg["odometry"]["min_texture_std"])
     oc.min_confidence = float(cfg["odometry"]["min_confidence"])
     oc.normalize_intensity = normalize_intensity(cfg, spec)
+    oc.accel_scale = accel_scale(cfg, spec)
+    oc.accel_window = float(cfg["odometry"]["accel_window"])
     oc.device = getattr(_core.Device, cfg["device"])
     oc.check()
     return oc

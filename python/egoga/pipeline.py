@@ -301,6 +301,7 @@ class OdometryPipeline:
             "pairs_per_s": pairs / r.seconds if r.seconds > 0 else None,
             "rotation_source": config_mod.rotation_source(self.config, self.dataset.camera),
             "normalize_intensity": config_mod.normalize_intensity(self.config, self.dataset.camera),
+            "accel_scale": config_mod.accel_scale(self.config, self.dataset.camera),
             "rotation_seconds": r.rotation_seconds,
             "rotation_prior_pairs": sum(1 for f in r.per_frame[1:] if "rotation_prior" in f["flags"]),
             "device": r.device,
@@ -395,11 +396,13 @@ def _frame_record(r) -> dict[str, Any]:
     return {"frame": r.index, "timestamp": r.timestamp, "dx": dx, "dy": dy, "dtheta": dth, "x": x, "y": y,
             "yaw": yaw, "cost": cost, "overlap": r.overlap, "generations": r.generations,
             "evaluations": r.evaluations, "texture_std": r.texture_std, "confidence": r.confidence,
-            "pitch": r.pitch, "roll": r.roll, "dpitch": r.dpitch, "droll": r.droll, "flags": flag_names(r.flags)}
+            "pitch": r.pitch, "roll": r.roll, "dpitch": r.dpitch, "droll": r.droll, "accel": r.accel,
+            "flags": flag_names(r.flags)}
 
 
 FRAME_COLUMNS = ("frame", "timestamp", "dx", "dy", "dtheta", "x", "y", "yaw", "cost", "overlap", "generations",
-                 "evaluations", "texture_std", "confidence", "pitch", "roll", "dpitch", "droll", "rotation", "flags",
+                 "evaluations", "texture_std", "confidence", "pitch", "roll", "dpitch", "droll", "accel", "rotation",
+                 "flags",
                  "gt_dx", "gt_dy", "gt_dtheta")
 
 

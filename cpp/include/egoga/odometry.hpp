@@ -2,6 +2,7 @@
 /// The per-frame odometry step: one estimator object, one call per frame.
 
 #include <cstdint>
+#include <deque>
 #include <memory>
 #include <optional>
 #include <string>
@@ -63,6 +64,9 @@ ImageView map_grey_levels(const ImageView& in, const GreyMoments& from, const Gr
 /// neighbourhood, clamped as sample_u8 clamps); the whole image if such a tap lies outside it.
 PixelBox bev_footprint(const BevMap& map);
 
+/// Largest change of a pair's translation by OdometryConfig::accel_scale (a fraction).
+constexpr double kAccelScaleMax = 0.1;
+
 /// Weight of each frame in the running grey-level reference of OdometryConfig::normalize_intensity.
 inline constexpr double kGreyReferenceRate = 0.1;
 
@@ -99,6 +103,20 @@ struct OdometryConfig {
   /// the LUT's motions scaled by its interval over this one (clamped by kLutScaleMax). The Python
   /// pipeline sets it to the median interval of the LUT's entries.
   double lut_dt = 0.0;
+  /// Forward scale per unit of the vehicle's longitudinal acceleration [s^2/m]; 0 (the default):
+  /// none. A car's body pitches nose-up as it accelerates and nose-down as it brakes, faster than
+  /// the attitude genes' running mean follows, and a BEV seen nose-up reads the motion short. When
+  /// set, each searched pair's translation (dx, dy) is multiplied by 1 + accel_scale * a, where a is
+  /// the slope of the least-squares line through the searched speeds of the pairs that end within
+  /// accel_window seconds (this one included; a = 0 with fewer than 4), the factor clamped to
+  /// 1 -+ kAccelScaleMax.
+  /// The correction is of the output only: the next pair's constant-velocity prior stays the
+  /// search's own motion (fed back, the corrected motion leant the next search its way: KITTI's
+  /// pooled t_err 2.31 % against 2.10 % so). FrameResult::accel reports a. The Python pipeline sets
+  /// 0.01 for a projecting camera
+  /// (egoga.config.accel_scale; measured in docs/PERFORMANCE.md).
+  double accel_scale = 0.0;
+  double accel_window = 0.65;  ///< span of accel_scale's acceleration fit [s] (0.05-10): 7 pairs at 10 Hz
   Device device = Device::kAuto;
   /// Throws ConfigError if any option is out of range.
   void check() const;
@@ -122,6 +140,9 @@ struct FrameResult {
   double roll = 0.0;         ///< this frame's roll relative to the nominal mounting, left side up [rad]
   double dpitch = 0.0;       ///< camera pitch change from the previous frame (Motion::dpitch) [rad]
   double droll = 0.0;        ///< camera roll change from the previous frame (Motion::droll) [rad]
+  /// Longitudinal acceleration OdometryConfig::accel_scale corrected this pair for [m/s^2]; 0 when
+  /// off, on a fallback and before 4 pairs.
+  double accel = 0.0;
   std::uint32_t flags = 0;   ///< FrameFlags bit mask
 };
 
@@ -186,6 +207,8 @@ class Odometry {
   GreyMoments grey_ref_;  // normalize_intensity's running reference (stddev 0: none yet)
   PixelBox footprint_;    // the pixels the BEV reads: where normalize_intensity maps a frame
   std::vector<std::uint8_t> norm_buf_;  // register_frame's normalised copy, reused frame after frame
+  /// accel_scale: (end time, searched speed) of the pairs within accel_window seconds, oldest first.
+  std::deque<std::pair<double, double>> speeds_;
 
   /// normalize_intensity: `image` mapped onto the running reference (into `buf`), which then moves
   /// towards the frame's own moments; `image` itself when there is nothing to map.

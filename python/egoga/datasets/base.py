@@ -14,6 +14,10 @@ class CameraSpec:
     ``height`` is the camera's height above the road and ``pitch`` the downward tilt of its optical
     axis; ``bev_mode`` is ``"project"`` for a forward camera (inverse perspective mapping) or
     ``"image"`` for a camera looking straight down at a floor (the image is the BEV).
+    ``accel_scale`` is the forward scale per m/s² of longitudinal acceleration that the mounting
+    needs (a sprung car body pitches as it accelerates and brakes: ``odometry.accel_scale``); None
+    leaves it to egoga's default for the camera, 0 says the camera does not pitch with the vehicle's
+    acceleration (the synthetic road).
     """
 
     width: int
@@ -27,6 +31,7 @@ class CameraSpec:
     roll: float = 0.0
     bev_mode: str = "project"
     floor_res: float = 0.0
+    accel_scale: float | None = None
 
 
 @dataclass
