@@ -620,14 +620,14 @@ def test_normalized_run_takes_out_a_per_frame_gain():
 
 
 def _slope(t, v):
+    """Theil-Sen: the median of the slopes between every two points."""
     t, v = np.asarray(t, float), np.asarray(v, float)
-    tc = t - t.mean()
-    return float(tc @ (v - v.mean()) / (tc @ tc))
+    return float(np.median([(v[j] - v[i]) / (t[j] - t[i]) for i in range(len(t)) for j in range(i + 1, len(t))]))
 
 
 def test_accel_scale_scales_each_pair_by_the_recent_slope_of_the_searched_speeds():
-    """OdometryConfig.accel_scale: a pair's translation times 1 + s * a, a the least-squares slope of
-    the searched speeds over accel_window seconds (this pair included; none before 4 pairs). The
+    """OdometryConfig.accel_scale: a pair's translation times 1 + s * a, a the Theil-Sen slope of
+    the searched speeds over accel_window seconds (this pair included; none before 5 pairs). The
     searched speeds, recovered from the output as dx / (1 + s a) / dt, must give back every reported
     a, and a follows the synthetic car's own braking (-0.9 to -1.1 m/s^2): measured mean |error| 0.32
     and mean error -0.09 m/s^2 against the true speeds' slope over the same pairs (up to 0.82 on one
@@ -650,28 +650,28 @@ def test_accel_scale_scales_each_pair_by_the_recent_slope_of_the_searched_speeds
     dx = np.array([r.motion[0] for r in rs])
     dy = np.array([r.motion[1] for r in rs])
     acc = np.array([r.accel for r in rs])
-    assert np.all(acc[:4] == 0.0)  # the first frame and pairs 1-3: under 4 speeds
+    assert np.all(acc[:5] == 0.0)  # the first frame and pairs 1-4: under 5 speeds
     raw = dx / np.clip(1.0 + s * acc, 0.9, 1.1) / 0.1  # the factor's clamp: kAccelScaleMax
     true_v = np.r_[0.0, np.hypot(ds.motions[:, 0], ds.motions[:, 1]) / 0.1]
     true_a = []
-    for k in range(4, len(rs)):
+    for k in range(5, len(rs)):
         win = [j for j in range(1, k + 1) if t[j] >= t[k] - 0.65 - 1e-9]
         assert len(win) == min(k, 7)
         assert acc[k] == pytest.approx(_slope(t[win], raw[win]), abs=1e-4)
         true_a.append(_slope(t[win], true_v[win]))
-    dev = acc[4:] - np.array(true_a)
+    dev = acc[5:] - np.array(true_a)
     assert np.abs(dev).mean() < 0.5 and abs(dev.mean()) < 0.25, dev
-    assert np.abs(acc[4:]).max() > 0.3  # the car does accelerate: a real correction
+    assert np.abs(acc[5:]).max() > 0.3  # the car does accelerate: a real correction
     # output only: the searches themselves are those of a run without it (the prior stays the search's)
     oc.accel_scale = 0.0
     plain = _core.Odometry(oc, lut)
     dx0 = np.array([plain.register_frame(ds[i].image, float(ds.timestamps[i])).motion[0] for i in range(len(ds))])
     np.testing.assert_allclose(raw * 0.1, dx0, rtol=1e-6)
-    assert np.abs(dx[4:] / dx0[4:] - 1.0).max() > 0.01
+    assert np.abs(dx[5:] / dx0[5:] - 1.0).max() > 0.01
     oc.accel_scale = s
     # dy is scaled alike (the factor is a scale of the translation); the yaw is left alone
-    g = [r.genes for r in rs[4:]]
-    np.testing.assert_allclose([x[1] for x in g], dy[4:])
+    g = [r.genes for r in rs[5:]]
+    np.testing.assert_allclose([x[1] for x in g], dy[5:])
     for bad in (0.2, math.nan):
         oc.accel_scale = bad
         with pytest.raises(ValueError, match="accel_scale"):

@@ -76,11 +76,16 @@ def make_folder(root: Path, motions: np.ndarray | None = None, frames: int = 12)
 #: motion genes only: at 155x47 pixels the attitude genes add ~4 cm of search noise to every pair and
 #: the one-cell tolerances below would then measure that instead of the hard input.
 PLANAR = {"plane_seed_sigma": [0.0] * 4, "plane_mutation_sigma": [0.0] * 4}
+#: Nor does the rendered camera pitch as the car accelerates, which a folder of road frames is taken to
+#: do (odometry.accel_scale 0.01): the ramp below, at 10 m/s^2, would be read 10 % long.
+RIGID = {"accel_scale": 0.0}
 
 
 def _cfg(lut_path, **overrides):
     ga = {**PLANAR, **overrides.pop("ga", {})}
-    return config_mod.load_config(None, {"device": "cpu", "lut": {"path": str(lut_path)}, "ga": ga, **overrides})
+    odo = {**RIGID, **overrides.pop("odometry", {})}
+    return config_mod.load_config(None, {"device": "cpu", "lut": {"path": str(lut_path)}, "ga": ga, "odometry": odo,
+                                         **overrides})
 
 
 def _run(root: Path, lut_path, out=None, chunk: int = 32, **overrides):
@@ -257,6 +262,19 @@ def test_duplicated_frame_is_zero_motion_with_the_default_lut(tmp_path, lut_file
     m = _duplicated(root)
     r = _run(root, lut_file)
     _check_zero_motion(r, m)
+
+
+def test_duplicated_frame_does_not_tilt_the_acceleration_correction(tmp_path, lut_file):
+    """With odometry.accel_scale on (a road camera's default), the stop of a duplicated frame is one speed
+    far off among the window's 5-7: the Theil-Sen slope ignores it, so the pairs after it keep their
+    one-cell accuracy (a least-squares slope read 3-9 m/s^2 there, 3-9 % of the motion). The stop
+    itself stays zero whatever the factor."""
+    root = tmp_path / "seq"
+    m = _duplicated(root)
+    r = _run(root, lut_file, odometry={"accel_scale": 0.01})
+    assert r.summary["accel_scale"] == 0.01
+    _check_zero_motion(r, m)
+    assert max(abs(f["accel"]) for f in r.per_frame) < 2.0, [f["accel"] for f in r.per_frame]
 
 
 # -- motion faster than every LUT entry -----------------------------------------------------------

@@ -124,24 +124,28 @@ void Odometry::reset() {
 
 namespace {
 
-/// Slope of the least-squares line through (time, speed) points [m/s^2]; 0 with fewer than 4 or no
-/// spread in time.
+/// Theil-Sen slope of (time, speed) points [m/s^2]: the median of the slopes between every two
+/// points, so that one speed far off (a duplicated frame, a stop, a bad search) does not tilt it.
+/// 0 with fewer than 5 points (with 4, one point far off holds half the slopes) or no spread in time.
 double speed_slope(const std::deque<std::pair<double, double>>& pts) {
   const std::size_t n = pts.size();
-  if (n < 4) return 0.0;
-  double mt = 0.0, mv = 0.0;
-  for (const auto& p : pts) {
-    mt += p.first;
-    mv += p.second;
+  if (n < 5) return 0.0;
+  std::vector<double> slopes;
+  slopes.reserve(n * (n - 1) / 2);
+  for (std::size_t i = 0; i < n; ++i)
+    for (std::size_t j = i + 1; j < n; ++j) {
+      const double dt = pts[j].first - pts[i].first;
+      if (dt > 0.0) slopes.push_back((pts[j].second - pts[i].second) / dt);
+    }
+  if (slopes.empty()) return 0.0;
+  const std::size_t mid = slopes.size() / 2;
+  std::nth_element(slopes.begin(), slopes.begin() + static_cast<std::ptrdiff_t>(mid), slopes.end());
+  double m = slopes[mid];
+  if (slopes.size() % 2 == 0) {  // the mean of the two middle slopes: the lower is the max of the lower half
+    const double lo = *std::max_element(slopes.begin(), slopes.begin() + static_cast<std::ptrdiff_t>(mid));
+    m = 0.5 * (m + lo);
   }
-  mt /= static_cast<double>(n);
-  mv /= static_cast<double>(n);
-  double stt = 0.0, stv = 0.0;
-  for (const auto& p : pts) {
-    stt += (p.first - mt) * (p.first - mt);
-    stv += (p.first - mt) * (p.second - mv);
-  }
-  return stt > 0.0 ? stv / stt : 0.0;
+  return m;
 }
 
 PixelBox resolved(const PixelBox& b, const ImageView& in) {
@@ -399,7 +403,8 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
         // The body pitches with the acceleration: the searched speeds' recent slope scales this
         // pair's translation (OdometryConfig::accel_scale).
         speeds_.emplace_back(timestamp, static_cast<double>(s.motion.dx) / dt);
-        while (speeds_.front().first < timestamp - config_.accel_window - 1e-9) speeds_.pop_front();
+        while (speeds_.front().first < timestamp - config_.accel_window - 1e-9 || speeds_.size() > kAccelMaxPoints)
+          speeds_.pop_front();
         r.accel = speed_slope(speeds_);
         const double f = std::min(1.0 + kAccelScaleMax, std::max(1.0 - kAccelScaleMax, 1.0 + config_.accel_scale * r.accel));
         r.motion.dx = static_cast<float>(static_cast<double>(r.motion.dx) * f);

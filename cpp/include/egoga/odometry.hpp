@@ -1,6 +1,7 @@
 #pragma once
 /// The per-frame odometry step: one estimator object, one call per frame.
 
+#include <cstddef>
 #include <cstdint>
 #include <deque>
 #include <memory>
@@ -66,6 +67,8 @@ PixelBox bev_footprint(const BevMap& map);
 
 /// Largest change of a pair's translation by OdometryConfig::accel_scale (a fraction).
 constexpr double kAccelScaleMax = 0.1;
+/// Most speeds in OdometryConfig::accel_scale's fit (the newest; a fast camera's 0.65 s holds more).
+constexpr std::size_t kAccelMaxPoints = 32;
 
 /// Weight of each frame in the running grey-level reference of OdometryConfig::normalize_intensity.
 inline constexpr double kGreyReferenceRate = 0.1;
@@ -107,13 +110,13 @@ struct OdometryConfig {
   /// none. A car's body pitches nose-up as it accelerates and nose-down as it brakes, faster than
   /// the attitude genes' running mean follows, and a BEV seen nose-up reads the motion short. When
   /// set, each searched pair's translation (dx, dy) is multiplied by 1 + accel_scale * a, where a is
-  /// the slope of the least-squares line through the searched speeds of the pairs that end within
-  /// accel_window seconds (this one included; a = 0 with fewer than 4), the factor clamped to
-  /// 1 -+ kAccelScaleMax.
-  /// The correction is of the output only: the next pair's constant-velocity prior stays the
-  /// search's own motion (fed back, the corrected motion leant the next search its way: KITTI's
-  /// pooled t_err 2.31 % against 2.10 % so). FrameResult::accel reports a. The Python pipeline sets
-  /// 0.01 for a projecting camera
+  /// the Theil-Sen slope (the median of the slopes between every two points, robust to a duplicated
+  /// frame or a stop) of the searched speeds of the pairs that end within accel_window seconds (this
+  /// one included, at most kAccelMaxPoints; a = 0 with fewer than 5), the factor clamped to
+  /// 1 -+ kAccelScaleMax. The correction is of the output only: the next pair's constant-velocity
+  /// prior stays the search's own motion (fed back, the corrected motion leant the next search its
+  /// way: KITTI's pooled t_err 2.31 % against 2.11 % at GA seed 0, with a least-squares slope).
+  /// FrameResult::accel reports a. The Python pipeline sets 0.01 for a projecting camera
   /// (egoga.config.accel_scale; measured in docs/PERFORMANCE.md).
   double accel_scale = 0.0;
   double accel_window = 0.65;  ///< span of accel_scale's acceleration fit [s] (0.05-10): 7 pairs at 10 Hz
@@ -141,7 +144,7 @@ struct FrameResult {
   double dpitch = 0.0;       ///< camera pitch change from the previous frame (Motion::dpitch) [rad]
   double droll = 0.0;        ///< camera roll change from the previous frame (Motion::droll) [rad]
   /// Longitudinal acceleration OdometryConfig::accel_scale corrected this pair for [m/s^2]; 0 when
-  /// off, on a fallback and before 4 pairs.
+  /// off, on a fallback and with fewer than 5 searched pairs in the window.
   double accel = 0.0;
   std::uint32_t flags = 0;   ///< FrameFlags bit mask
 };
