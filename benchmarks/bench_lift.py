@@ -27,9 +27,9 @@ from pathlib import Path
 import numpy as np
 
 from egoga import config as config_mod
-from egoga import metrics, trajectory
+from egoga import formats, metrics, trajectory
 from egoga.datasets.base import CameraSpec
-from egoga.datasets.kitti import KITTI_MOUNTING_PITCH
+from egoga.datasets.kitti import KITTI_CAMERA_HEIGHT, KITTI_MOUNTING_PITCH
 from egoga.rotation import vehicle_rotation_angles
 
 #: (pitch, roll) bias per pair [deg]: none, the subsets' pooled, and the range of single subsets.
@@ -54,7 +54,7 @@ def measured_errors(run_dir: Path, root: Path) -> dict:
     header = lines[0].split(",")
     rows = [dict(zip(header, line.split(","))) for line in lines[1:]]
     est = np.array([[float(r[k]) for k in ("dtheta", "dpitch", "droll")] for r in rows[1:]])
-    poses = np.loadtxt(root / "poses" / f"{seq}.txt").reshape(-1, 3, 4)[: len(rows)]
+    poses = formats.read_kitti_poses(root / "poses" / f"{seq}.txt")[: len(rows)]
     _, gt = true_motions(poses, T_vc)
     err = np.degrees(est - gt)
     out = {"sequence": seq, "pairs": len(err)}
@@ -83,12 +83,10 @@ def main(argv=None) -> int:
         print(f"run {r['sequence']} ({r['pairs']} pairs), error per pair [deg]: " + "; ".join(parts))
 
     seqs = a.sequences.split(",") if a.sequences else sorted(p.stem for p in (a.root / "poses").glob("*.txt"))
-    cam = CameraSpec(width=1241, height_px=376, fx=718.856, fy=718.856, cx=607.19, cy=185.2, height=1.65,
-                     pitch=KITTI_MOUNTING_PITCH)
-    T_vc = config_mod.T_vehicle_camera(cam)
+    T_vc = trajectory.T_vehicle_camera(trajectory.level_mounting_rotation(KITTI_MOUNTING_PITCH), KITTI_CAMERA_HEIGHT)
     data = {}
     for s in seqs:
-        P = np.loadtxt(a.root / "poses" / f"{s}.txt").reshape(-1, 3, 4)
+        P = formats.read_kitti_poses(a.root / "poses" / f"{s}.txt")
         data[s] = (P, *true_motions(P, T_vc))
     leaks = [float(x) for x in a.leaks.split(",")]
     biases = [tuple(float(v) for v in b.split(":")) for b in a.biases.split(",")]

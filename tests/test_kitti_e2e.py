@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -407,7 +408,7 @@ def test_the_roll_leak_bounds_a_roll_bias_over_a_whole_sequence(kitti_root, tmp_
     against 1.91 / 1.09; no bias: 0.42 against 0.46 % t_err)."""
     import importlib.util
 
-    path = __import__("pathlib").Path(__file__).resolve().parents[1] / "benchmarks" / "bench_lift.py"
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_lift.py"
     spec = importlib.util.spec_from_file_location("bench_lift", path)
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)

@@ -243,19 +243,29 @@ class ImageRotation:
                     if np.abs(M - R).max() < self.pure_tol:
                         return R, int(hmask.sum()), "rotation", self._pure_sigma(R, q0[hmask.ravel() > 0],
                                                                                  q1[hmask.ravel() > 0])
-            E, mask = cv2.findEssentialMat(q0, q1, self.K, cv2.USAC_DEFAULT, 0.999, self.ransac_px)
         except cv2.error:  # a degenerate sample (all tracks on a line, ...)
             return None
-        if E is None or E.shape[0] < 3 or mask is None:
+        found = self.essential(q0, q1)
+        if found is None:
             return None
+        E, mask = found
         n = int(mask.sum())
-        if n < self.min_inliers:
-            return None
-        R1, R2, t = cv2.decomposeEssentialMat(E[:3])
+        R1, R2, t = cv2.decomposeEssentialMat(E)
         R = R1 if _angle(R1) <= _angle(R2) else R2
         keep = mask.ravel() > 0
         x1, x2 = self._normalised(q0[keep]), self._normalised(q1[keep])
         return R, n, "essential", self._essential_sigma(R, t.ravel(), x1, x2)
+
+    def essential(self, q0: np.ndarray, q1: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """The essential matrix of tracks q0 -> q1 (RANSAC at ransac_px) and its inlier mask, or None
+        when OpenCV finds none or fewer than min_inliers tracks agree."""
+        try:
+            E, mask = cv2.findEssentialMat(q0, q1, self.K, cv2.USAC_DEFAULT, 0.999, self.ransac_px)
+        except cv2.error:  # a degenerate sample (all tracks on a line, ...)
+            return None
+        if E is None or E.shape[0] < 3 or mask is None or int(mask.sum()) < self.min_inliers:
+            return None
+        return E[:3], mask
 
     def _normalised(self, q: np.ndarray) -> np.ndarray:
         return np.hstack([q, np.ones((len(q), 1))]) @ self.K_inv.T
@@ -323,16 +333,18 @@ def direction_of_travel_pitch(images, K, max_pairs: int = 60, min_flow_px: float
             break
         if prev is not None:
             q0, q1 = rot.tracks(prev, img)
+            found = None
             if len(q0) >= rot.min_inliers and np.median(np.linalg.norm(q1 - q0, axis=1)) >= min_flow_px:
+                found = rot.essential(q0, q1)
+            if found is not None:
                 try:
-                    E, mask = cv2.findEssentialMat(q0, q1, rot.K, cv2.USAC_DEFAULT, 0.999, rot.ransac_px)
-                    if E is not None and E.shape == (3, 3) and mask is not None and int(mask.sum()) >= rot.min_inliers:
-                        _, R, t, _ = cv2.recoverPose(E, q0, q1, rot.K, mask=mask)
-                        c = (-R.T @ t).ravel()  # the second camera's centre in the first camera's axes
-                        if c[2] > 0:
-                            elevations.append(math.atan2(-c[1], math.hypot(c[0], c[2])))
+                    _, R, t, _ = cv2.recoverPose(found[0], q0, q1, rot.K, mask=found[1])
                 except cv2.error:
-                    pass
+                    R = None
+                if R is not None:
+                    c = (-R.T @ t).ravel()  # the second camera's centre in the first camera's axes
+                    if c[2] > 0:
+                        elevations.append(math.atan2(-c[1], math.hypot(c[0], c[2])))
         prev = img
     if len(elevations) < min_pairs:
         return None
