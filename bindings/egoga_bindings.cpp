@@ -232,6 +232,9 @@ NB_MODULE(_core, m) {
       .def_rw("accel_scale", &egoga::OdometryConfig::accel_scale)
       .def_rw("accel_window", &egoga::OdometryConfig::accel_window)
       .def_rw("lut_dt", &egoga::OdometryConfig::lut_dt)
+      .def_rw("nonholonomic", &egoga::OdometryConfig::nonholonomic)
+      .def_rw("lever_arm", &egoga::OdometryConfig::lever_arm)
+      .def_rw("crab_angle", &egoga::OdometryConfig::crab_angle)
       .def_rw("device", &egoga::OdometryConfig::device)
       .def("check", &egoga::OdometryConfig::check);
 
@@ -429,6 +432,13 @@ NB_MODULE(_core, m) {
       },
       "config"_a, "elite"_a, "generation"_a, "frame"_a, "locked"_a = 0,
       "Eq. 12-13 children of a sorted elite half, (population / 2, 7) with the plane genes.");
+  m.def(
+      "kinematic_dy",
+      [](double dx, double dtheta, double lever_arm, double crab_angle) {
+        return egoga::kinematic_dy(dx, dtheta, lever_arm, crab_angle);
+      },
+      "dx"_a, "dtheta"_a, "lever_arm"_a, "crab_angle"_a = 0.0,
+      "Lateral motion [m] of a car's vehicle origin that does not slide sideways (odometry.hpp: kinematic_dy).");
   m.def(
       "warp_coeffs",
       [](const egoga::OdometryConfig& cfg, nb::handle motion) {

@@ -679,3 +679,51 @@ def test_accel_scale_scales_each_pair_by_the_recent_slope_of_the_searched_speeds
     oc.accel_scale, oc.accel_window = 0.01, 0.01
     with pytest.raises(ValueError, match="accel_window"):
         oc.check()
+
+
+def test_kinematic_dy_is_the_arc_of_the_rear_axle():
+    """odometry.hpp kinematic_dy against the geometry: the rear axle L behind the origin drives a
+    circular arc along its heading (turned by the crab angle), and the origin rides on the body."""
+    for dx, th, lever, crab in ((1.0, 0.0, 0.85, 0.0), (1.0, 0.0, 0.85, 0.002), (0.8, 0.05, 0.0, 0.0),
+                                (0.8, 0.05, 0.85, 0.0), (0.3, -0.2, 1.7, -0.001), (0.0, 0.1, 1.0, 0.0)):
+        # the axle's arc: its chord c points at th / 2; the origin is the axle plus R(th) (L, 0)
+        c = (dx + lever * (1.0 - math.cos(th))) / math.cos(th / 2)
+        ox = c * math.cos(th / 2) - lever + lever * math.cos(th)
+        oy = c * math.sin(th / 2) + lever * math.sin(th)
+        assert ox == pytest.approx(dx, abs=1e-12)
+        assert _core.kinematic_dy(dx, th, lever, crab) == pytest.approx(oy + crab * dx, abs=1e-12)
+    assert _core.kinematic_dy(1.0, 0.0, 0.85) == 0.0  # straight ahead: no lateral motion
+
+
+def test_nonholonomic_output_takes_the_lateral_motion_from_the_kinematics():
+    """OdometryConfig.nonholonomic: each output dy is kinematic_dy of the pair's dx and turn, the
+    searches are those of a run without it (output only), and on the synthetic road, whose car drives
+    arcs about the vehicle origin (lever arm 0), the lateral error drops to the yaw's share: measured
+    mean |error| 0.21 mm against 2.8 mm searched over these 9 pairs (the GA's own turn, 0.016 deg)."""
+    from egoga.datasets.synthetic import SyntheticDataset
+
+    ds = SyntheticDataset(frames=10, seed=2)
+    cfg = config_mod.load_config(None, {"device": "cpu", "odometry": {"lateral": "search"}})
+    oc = config_mod.core_config(cfg, ds.camera)
+    assert not oc.nonholonomic
+    lut = np.array([(dx, 0.0, th) for dx in np.linspace(0.4, 1.2, 8) for th in np.radians([-2, -1, 0, 1, 2])],
+                   np.float32)
+
+    def run(on):
+        oc.nonholonomic, oc.lever_arm, oc.crab_angle = on, 0.0, 0.0
+        odo = _core.Odometry(oc, lut)
+        return [odo.register_frame(ds[i].image, float(ds.timestamps[i])) for i in range(len(ds))][1:]
+
+    searched, kin = run(False), run(True)
+    for a, b in zip(searched, kin):
+        assert a.genes[0] == b.genes[0] and a.genes[2:] == b.genes[2:] and a.cost == b.cost  # same search
+        assert b.motion[1] == pytest.approx(_core.kinematic_dy(b.motion[0], b.motion[2], 0.0, 0.0), abs=1e-7)
+    true_dy = ds.motions[:, 1]
+    err_s = np.abs(np.array([r.motion[1] for r in searched]) - true_dy)
+    err_k = np.abs(np.array([r.motion[1] for r in kin]) - true_dy)
+    assert err_k.mean() < 0.5e-3 and err_k.mean() < err_s.mean() / 5, (err_k.mean(), err_s.mean())
+    for field, bad in (("lever_arm", 11.0), ("lever_arm", math.nan), ("crab_angle", 0.2)):
+        oc.lever_arm, oc.crab_angle = 0.0, 0.0
+        setattr(oc, field, bad)
+        with pytest.raises(ValueError, match=field):
+            oc.check()

@@ -175,13 +175,15 @@ def test_kitti_without_poses(tmp_path):
     """An unannotated tree (no poses/): no ground truth, 10 Hz times, KITTI's mounting pitch (warned: no
     other sequence to estimate it from; a level camera would scale every forward motion), and no LUT
     (warned)."""
-    from egoga.datasets.kitti import KITTI_MOUNTING_PITCH
+    from egoga.datasets.kitti import KITTI_CRAB_ANGLE, KITTI_LEVER_ARM, KITTI_MOUNTING_PITCH
 
     _kitti_tree(tmp_path)
     with pytest.warns(UserWarning, match="mounting pitch 0.0187 rad"):
         ds = KittiDataset(root=tmp_path, sequence="00")
     assert len(ds) == 3 and ds.gt_T_world_cam is None
     assert ds.camera.pitch == KITTI_MOUNTING_PITCH and ds.pitch_source == "KITTI mounting default"
+    assert (ds.camera.lever_arm, ds.camera.crab_angle) == (KITTI_LEVER_ARM, KITTI_CRAB_ANGLE)
+    assert ds.lateral_source == "KITTI fit of 00-10"
     assert (ds.camera.fx, ds.camera.cx) == (150, 80)
     # the height does not need the tree: it comes from the package's records of the other sequences
     assert (ds.camera.height, ds.height_source) == kitti_height("00")
@@ -223,13 +225,72 @@ def test_estimate_pitch_is_the_other_sequences_direction_of_travel(tmp_path):
     assert estimate_pitch(only, "01") is None
 
 
+def _car_pose_file(path: Path, lever: float, crab: float, n: int = 60, seed: int = 0) -> None:
+    """KITTI camera poses of a car whose rear axle, `lever` metres behind the vehicle origin, drives
+    along its axis turned by `crab` (the core's kinematic_dy), weaving through turns of +-3 deg a frame."""
+    from egoga import _core, trajectory
+
+    rng = np.random.default_rng(seed)
+    dx = rng.uniform(0.3, 1.5, n - 1)
+    th = np.radians(3.0) * np.sin(np.arange(n - 1) / 5.0)
+    dy = np.array([_core.kinematic_dy(a, b, lever, crab) for a, b in zip(dx, th)])
+    poses = trajectory.compose_motions(np.column_stack([dx, dy, th]))
+    T_vc = trajectory.T_vehicle_camera(trajectory.level_mounting_rotation(0.019), 1.65)
+    T = trajectory.vehicle_to_kitti(poses, T_vc)
+    path.write_text("\n".join(" ".join(f"{v:.12f}" for v in M.ravel()) for M in T) + "\n")
+
+
+def test_lateral_kinematics_are_fitted_on_the_other_sequences_poses(tmp_path):
+    """fit_lateral recovers a car's lever arm and crab angle from its poses; estimate_lateral fits the
+    other sequences' files only (leave-one-out, as the pitch), and falls back on KITTI's own fit when
+    none is left or none holds a turn."""
+    from egoga import trajectory
+    from egoga.datasets.kitti import KITTI_CRAB_ANGLE, KITTI_LEVER_ARM, estimate_lateral, fit_lateral
+
+    poses = tmp_path / "poses"
+    poses.mkdir()
+    _car_pose_file(poses / "01.txt", 1.2, 0.003)
+    _car_pose_file(poses / "02.txt", 1.2, 0.003, seed=1)
+    _car_pose_file(poses / "05.txt", -0.5, -0.01)  # the sequence's own, excluded below
+    T_vc = trajectory.T_vehicle_camera(trajectory.level_mounting_rotation(0.019), 1.65)
+    lever, crab, src = estimate_lateral(poses, "05", T_vc)
+    assert (lever, crab) == (pytest.approx(1.2, abs=1e-6), pytest.approx(0.003, abs=1e-7))
+    assert src == "other sequences' poses"
+    both = estimate_lateral(poses, None, T_vc)  # all three files: between the two cars
+    assert 0.0 < both[0] < 1.2 and -0.01 < both[1] < 0.003
+    only = tmp_path / "only"
+    only.mkdir()
+    _car_pose_file(only / "01.txt", 1.2, 0.003)
+    assert estimate_lateral(only, "01", T_vc) == (KITTI_LEVER_ARM, KITTI_CRAB_ANGLE, "KITTI fit of 00-10")
+    _pose_file(only / "03.txt", 0.019)  # straight ahead only: nothing pins the lever arm
+    assert estimate_lateral(only, "01", T_vc)[2] == "KITTI fit of 00-10"
+    assert fit_lateral(np.zeros((5, 3))) is None  # too few pairs that move
+    m = np.column_stack([np.ones(30), np.zeros(30), np.zeros(30)])
+    assert fit_lateral(m) is None
+
+
+@pytest.mark.kitti
+def test_kitti_lateral_kinematics_from_the_other_sequences(kitti_root):
+    """On KITTI's ground truth the car's lateral motion follows its turn: leave-one-out lever arms of
+    0.85-0.87 m and crab angles of 0.6-1.6 mrad, and KITTI_LEVER_ARM / KITTI_CRAB_ANGLE are the fit of
+    all eleven files."""
+    from egoga.datasets.kitti import KITTI_CRAB_ANGLE, KITTI_LEVER_ARM, estimate_lateral
+
+    if len(list((kitti_root / "poses").glob("*.txt"))) < 11:
+        pytest.skip("needs the poses of 00-10")
+    ds = KittiDataset(root=kitti_root, sequence="07", max_frames=3)
+    assert ds.lateral_source == "other sequences' poses"
+    assert 0.8 < ds.camera.lever_arm < 0.9 and 0.0 < ds.camera.crab_angle < 0.002
+    lever, crab, _ = estimate_lateral(kitti_root / "poses", None, config_mod.T_vehicle_camera(ds.camera))
+    assert lever == pytest.approx(KITTI_LEVER_ARM, abs=0.002) and crab == pytest.approx(KITTI_CRAB_ANGLE, abs=1e-4)
+
+
 def test_kitti_bad_other_pose_file_is_still_an_error(tmp_path):
     _kitti_tree(tmp_path)
     (tmp_path / "poses").mkdir()
     (tmp_path / "poses" / "01.txt").write_text("1 0 0 0 0 1 0 0 0 0 1\n")  # 11 numbers
-    ds = KittiDataset(root=tmp_path, sequence="00", pitch=0.0)
-    with pytest.raises(PosesError, match="expected 12 numbers") as ei:
-        ds.lut_source(config_mod.T_vehicle_camera(ds.camera))
+    with pytest.raises(PosesError, match="expected 12 numbers") as ei:  # read for the lateral model first
+        KittiDataset(root=tmp_path, sequence="00", pitch=0.0)
     assert ei.value.path == str(tmp_path / "poses" / "01.txt")
 
 

@@ -13,7 +13,7 @@ from PIL import Image
 from egoga import config as config_mod
 from egoga import formats, trajectory
 from egoga.datasets import SyntheticDataset
-from egoga.errors import DataError
+from egoga.errors import ConfigError, DataError
 from egoga.pipeline import OdometryPipeline
 
 FRAMES = 8
@@ -176,6 +176,39 @@ def test_rotation_gate_leaves_the_synthetic_road_to_the_search():
     r = OdometryPipeline(ds, loose).run()
     assert r.summary["rotation_prior_pairs"] == FRAMES - 1
     assert all("rotation_prior" in f["flags"] and f["rotation"] == "essential" for f in r.per_frame[1:])
+
+
+def test_lateral_model_follows_the_camera():
+    """null: the kinematic lateral motion where the dataset knows its car (KITTI's fit, the synthetic
+    road's arcs) and the camera projects, the searched one otherwise; "search" and "kinematic" force
+    it, and "kinematic" without a lever arm is a typed error; summary.json reports the model."""
+    from dataclasses import replace
+
+    from egoga.datasets import IndoorDataset
+
+    synth, floor = SyntheticDataset(frames=3).camera, IndoorDataset(frames=16).camera
+    folder_road = replace(synth, lever_arm=None, crab_angle=0.0)
+    cfg = config_mod.load_config(None, {})
+    assert config_mod.lateral_model(cfg, synth) == (True, 0.0, 0.0)
+    assert config_mod.lateral_model(cfg, folder_road) == (False, 0.0, 0.0)
+    assert config_mod.lateral_model(cfg, replace(floor, lever_arm=0.3)) == (False, 0.0, 0.0)  # a floor: off
+    kitti_like = replace(synth, lever_arm=0.85, crab_angle=0.0007)
+    oc = config_mod.core_config(cfg, kitti_like)
+    assert oc.nonholonomic and oc.lever_arm == pytest.approx(0.85) and oc.crab_angle == pytest.approx(0.0007)
+    search = config_mod.load_config(None, {"odometry": {"lateral": "search"}})
+    assert not config_mod.core_config(search, kitti_like).nonholonomic
+    given = config_mod.load_config(None, {"odometry": {"lateral": "kinematic", "lever_arm": 1.5, "crab_angle": -0.001}})
+    assert config_mod.lateral_model(given, folder_road) == (True, 1.5, -0.001)
+    assert config_mod.lateral_model(given, floor) == (True, 1.5, -0.001)  # asked for: on even for a floor
+    with pytest.raises(ConfigError, match="needs the vehicle's lever arm"):
+        config_mod.lateral_model(config_mod.load_config(None, {"odometry": {"lateral": "kinematic"}}), folder_road)
+    r = OdometryPipeline(SyntheticDataset(frames=4), cfg).run()
+    assert r.summary["lateral"] == {"model": "kinematic", "lever_arm_m": 0.0, "crab_angle_rad": 0.0,
+                                    "from": "the renderer's car (arcs about the vehicle origin)"}
+    r = OdometryPipeline(SyntheticDataset(frames=4), given).run()
+    assert r.summary["lateral"]["from"] == "config" and r.summary["lateral"]["lever_arm_m"] == 1.5
+    r = OdometryPipeline(SyntheticDataset(frames=4), search).run()
+    assert r.summary["lateral"] == {"model": "search"}
 
 
 def test_accel_scale_default_follows_the_camera():

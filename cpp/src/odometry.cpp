@@ -82,6 +82,13 @@ void OdometryConfig::check() const {
   if (!std::isfinite(lut_dt) || lut_dt < 0.0) fail("lut_dt must be finite and >= 0 (s; 0: none)");
   if (!(std::abs(accel_scale) <= 0.1)) fail("accel_scale must be a number in [-0.1, 0.1] (s^2/m; 0: none)");
   if (!(accel_window >= 0.05 && accel_window <= 10.0)) fail("accel_window must be in [0.05, 10] (s)");
+  if (!(std::abs(lever_arm) <= 10.0)) fail("lever_arm must be a number in [-10, 10] (m)");
+  if (!(std::abs(crab_angle) <= 0.1)) fail("crab_angle must be a number in [-0.1, 0.1] (rad)");
+}
+
+double kinematic_dy(double dx, double dtheta, double lever_arm, double crab_angle) {
+  return (dx + lever_arm * (1.0 - std::cos(dtheta))) * std::tan(0.5 * dtheta) + lever_arm * std::sin(dtheta) +
+         crab_angle * dx;
 }
 
 Odometry::Odometry(const OdometryConfig& config, const std::vector<Motion>& lut) : config_(config) {
@@ -419,6 +426,10 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
       prior_.dpitch = 0.0f;
       prior_.roll = roll;
       prior_.droll = 0.0f;
+    }
+    if (config_.nonholonomic) {
+      // The car's kinematics give the lateral motion of the output, a fallback's included.
+      r.motion.dy = static_cast<float>(kinematic_dy(r.motion.dx, r.motion.dtheta, config_.lever_arm, config_.crab_angle));
     }
     r.pitch = static_cast<double>(r.motion.pitch) + static_cast<double>(r.motion.dpitch);
     r.roll = static_cast<double>(r.motion.roll) + static_cast<double>(r.motion.droll);

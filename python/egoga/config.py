@@ -80,7 +80,8 @@ def default_config() -> dict[str, Any]:
         "bev": bev,
         "ga": ga,
         "odometry": {"min_texture_std": core.min_texture_std, "min_confidence": _short(core.min_confidence),
-                     "normalize_intensity": None, "accel_scale": None, "accel_window": _short(core.accel_window)},
+                     "normalize_intensity": None, "accel_scale": None, "accel_window": _short(core.accel_window),
+                     "lateral": None, "lever_arm": None, "crab_angle": None},
         "lut": {"alpha": None, "seed": 0, "path": None},
         "rotation": {"source": None, "lock": ["dtheta", "dpitch", "droll"], "max_sigma_deg": 0.01,
                      "features": 1000, "min_inliers": 30, "ransac_px": 0.5, "window_px": 11, "levels": 3,
@@ -191,6 +192,15 @@ def validate(cfg: dict[str, Any]) -> None:
     v = cfg["odometry"]["accel_window"]
     if isinstance(v, bool) or not (isinstance(v, (int, float)) and 0.05 <= v <= 10):
         raise ConfigError(f"odometry.accel_window must be a number in [0.05, 10] [s], got {v!r}")
+    v = cfg["odometry"]["lateral"]
+    if v not in LATERAL_MODELS:
+        raise ConfigError(f"odometry.lateral must be 'kinematic', 'search' or null, got {v!r}")
+    v = cfg["odometry"]["lever_arm"]
+    if v is not None and (isinstance(v, bool) or not (isinstance(v, (int, float)) and abs(v) <= 10)):
+        raise ConfigError(f"odometry.lever_arm must be a number in [-10, 10] [m] or null, got {v!r}")
+    v = cfg["odometry"]["crab_angle"]
+    if v is not None and (isinstance(v, bool) or not (isinstance(v, (int, float)) and abs(v) <= 0.1)):
+        raise ConfigError(f"odometry.crab_angle must be a number in [-0.1, 0.1] [rad] or null, got {v!r}")
     rot = cfg["rotation"]
     if rot["source"] not in ROTATION_SOURCES:
         raise ConfigError(f"rotation.source must be 'image', 'none' or null, got {rot['source']!r}")
@@ -261,6 +271,37 @@ def accel_scale(cfg: dict[str, Any], spec: CameraSpec) -> float:
     return ACCEL_SCALE_ROAD if resolve_camera(cfg, spec).bev_mode != "image" else 0.0
 
 
+#: Values of odometry.lateral (None: by the camera, see lateral_model).
+LATERAL_MODELS = (None, "kinematic", "search")
+
+
+def lateral_model(cfg: dict[str, Any], spec: CameraSpec) -> tuple[bool, float, float]:
+    """(kinematic, lever_arm [m], crab_angle [rad]) of this camera's vehicle (OdometryConfig::nonholonomic).
+
+    The lever arm and crab angle are the config's (``odometry.lever_arm``, ``crab_angle``), else the
+    dataset's (``CameraSpec.lever_arm``, ``crab_angle``). ``odometry.lateral`` "search" searches the
+    lateral motion, "kinematic" derives it and needs a lever arm; null derives it where a lever arm is
+    known and the camera projects (a floor camera's platform may move sideways).
+    """
+    mode = cfg["odometry"]["lateral"]
+    lever = cfg["odometry"]["lever_arm"]
+    if lever is None:
+        lever = spec.lever_arm
+    crab = cfg["odometry"]["crab_angle"]
+    if crab is None:
+        crab = spec.crab_angle
+    if mode == "search":
+        return False, 0.0, 0.0
+    if lever is None:
+        if mode == "kinematic":
+            raise ConfigError("odometry.lateral = 'kinematic' needs the vehicle's lever arm: set odometry.lever_arm "
+                              "(the rear axle's distance behind the point below the camera, in metres)")
+        return False, 0.0, 0.0
+    if mode is None and resolve_camera(cfg, spec).bev_mode == "image":
+        return False, 0.0, 0.0
+    return True, float(lever), float(crab)
+
+
 def lut_size(cfg: dict[str, Any]) -> int:
     """K = 2^alpha entries (alpha defaults to log2 of the population: one seed per LUT entry)."""
     alpha = cfg["lut"]["alpha"]
@@ -301,6 +342,7 @@ def core_config(cfg: dict[str, Any], spec: CameraSpec) -> _core.OdometryConfig:
     oc.normalize_intensity = normalize_intensity(cfg, spec)
     oc.accel_scale = accel_scale(cfg, spec)
     oc.accel_window = float(cfg["odometry"]["accel_window"])
+    oc.nonholonomic, oc.lever_arm, oc.crab_angle = lateral_model(cfg, spec)
     oc.device = getattr(_core.Device, cfg["device"])
     oc.check()
     return oc

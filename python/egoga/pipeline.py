@@ -282,6 +282,18 @@ class OdometryPipeline:
         cfg["egoga_version"] = __version__
         return cfg
 
+    def lateral_summary(self) -> dict[str, Any]:
+        """summary.json's ``lateral``: "kinematic" (the lateral motion derived from the forward motion and
+        turn, OdometryConfig::nonholonomic) with its lever arm, crab angle and where they came from
+        ("config", or the dataset's ``lateral_source``), or "search"."""
+        on, lever, crab = config_mod.lateral_model(self.config, self.dataset.camera)
+        if not on:
+            return {"model": "search"}
+        od = self.config["odometry"]
+        given = od["lever_arm"] is not None or od["crab_angle"] is not None
+        return {"model": "kinematic", "lever_arm_m": lever, "crab_angle_rad": crab,
+                "from": "config" if given else self.dataset.lateral_source}
+
     # -- evaluation --------------------------------------------------------------------------
     def summarize(self, r: RunResult) -> dict[str, Any]:
         """summary.json: timing, device, flags and, with ground truth, the error statistics."""
@@ -302,6 +314,7 @@ class OdometryPipeline:
             "rotation_source": config_mod.rotation_source(self.config, self.dataset.camera),
             "normalize_intensity": config_mod.normalize_intensity(self.config, self.dataset.camera),
             "accel_scale": config_mod.accel_scale(self.config, self.dataset.camera),
+            "lateral": self.lateral_summary(),
             "rotation_seconds": r.rotation_seconds,
             "rotation_prior_pairs": sum(1 for f in r.per_frame[1:] if "rotation_prior" in f["flags"]),
             "device": r.device,

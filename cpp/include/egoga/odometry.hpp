@@ -65,6 +65,15 @@ ImageView map_grey_levels(const ImageView& in, const GreyMoments& from, const Gr
 /// neighbourhood, clamped as sample_u8 clamps); the whole image if such a tap lies outside it.
 PixelBox bev_footprint(const BevMap& map);
 
+/// The lateral motion [m] of the vehicle origin of a car that does not slide sideways
+/// (OdometryConfig::nonholonomic). The point `lever_arm` metres behind the origin on the vehicle's
+/// x axis (a car's rear axle) moves along its heading, turned `crab_angle` from the x axis, on a
+/// circular arc whose chord points half-way through the turn. For a turn `dtheta` and a forward
+/// motion `dx` of the origin:
+///     dy = (dx + lever_arm (1 - cos dtheta)) tan(dtheta / 2) + lever_arm sin dtheta + crab_angle dx,
+/// the crab angle to first order (it is a few mrad).
+double kinematic_dy(double dx, double dtheta, double lever_arm, double crab_angle);
+
 /// Largest change of a pair's translation by OdometryConfig::accel_scale (a fraction).
 constexpr double kAccelScaleMax = 0.1;
 /// Most speeds in OdometryConfig::accel_scale's fit (the newest; a fast camera's 0.65 s holds more).
@@ -120,6 +129,18 @@ struct OdometryConfig {
   /// (egoga.config.accel_scale; measured in docs/PERFORMANCE.md).
   double accel_scale = 0.0;
   double accel_window = 0.65;  ///< span of accel_scale's acceleration fit [s] (0.05-10): 7 pairs at 10 Hz
+  /// The car does not slide sideways (off, the default: the output's lateral motion is the
+  /// search's). When set, each pair's output lateral motion is kinematic_dy of its forward motion and
+  /// turn: the point lever_arm metres behind the vehicle origin (the rear axle) moves along the car's
+  /// axis, turned crab_angle from the vehicle frame's x axis. The search itself still moves dy (it
+  /// takes up what the BEV model misses, such as the mounting's roll; locking it in the search cost
+  /// KITTI's pooled t_err 3.25 % against 2.22 %), and the next pair's prior stays the search's own
+  /// motion. With the turn measured by a RotationPrior this pins the lateral motion to a fraction of
+  /// a millimetre where the search's scatters by a centimetre. The Python pipeline sets it for KITTI
+  /// from the other sequences' poses (egoga.config.lateral_model; measured in docs/PERFORMANCE.md).
+  bool nonholonomic = false;
+  double lever_arm = 0.0;   ///< [m] (-10..10): the rear axle's distance behind the vehicle origin
+  double crab_angle = 0.0;  ///< [rad] (-0.1..0.1): the car's axis, turned from the vehicle frame's x axis
   Device device = Device::kAuto;
   /// Throws ConfigError if any option is out of range.
   void check() const;

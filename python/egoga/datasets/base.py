@@ -17,7 +17,11 @@ class CameraSpec:
     ``accel_scale`` is the forward scale per m/s² of longitudinal acceleration that the mounting
     needs (a sprung car body pitches as it accelerates and brakes: ``odometry.accel_scale``); None
     leaves it to egoga's default for the camera, 0 says the camera does not pitch with the vehicle's
-    acceleration (the synthetic road).
+    acceleration (the synthetic road). ``lever_arm`` and ``crab_angle`` are the vehicle's lateral
+    kinematics (``odometry.lateral``): the point ``lever_arm`` metres behind the vehicle origin (a car's
+    rear axle) moves along the car's axis, turned ``crab_angle`` from the vehicle frame's x axis, so
+    each pair's lateral motion follows from its forward motion and turn. None: not known, the lateral
+    motion is searched.
     """
 
     width: int
@@ -32,6 +36,8 @@ class CameraSpec:
     bev_mode: str = "project"
     floor_res: float = 0.0
     accel_scale: float | None = None
+    lever_arm: float | None = None
+    crab_angle: float = 0.0
 
 
 @dataclass
@@ -67,6 +73,8 @@ class Dataset:
             sequences' poses", "KITTI mounting default" or "given"); "dataset" when the data fixes it.
         height_source: where ``camera.height`` came from, the same way (KITTI: "egoga's runs on other
             sequences (...)", "KITTI documentation" or "given").
+        lateral_source: where ``camera.lever_arm`` and ``crab_angle`` came from, the same way (KITTI:
+            "other sequences' poses" or "KITTI fit of 00-10").
         config_defaults: config sections this kind of data needs instead of the defaults (e.g. the
             indoor camera's millimetre search spreads), or None; ``egoga run`` layers them under the
             config file and the command line (``config.load_config(..., base=...)``).
@@ -80,6 +88,7 @@ class Dataset:
     gt_vehicle_poses: np.ndarray | None = None
     pitch_source: str = "dataset"
     height_source: str = "dataset"
+    lateral_source: str = "dataset"
     config_defaults: dict | None = None
 
     def __len__(self) -> int:

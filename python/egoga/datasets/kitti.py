@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +33,11 @@ KITTI_IMAGE_PITCH_OFFSET = -0.0068
 #: subsets (0.0064), and half of sequence 03's mounting (its own direction of travel, -0.0069, is
 #: 0.026 rad from the other sequences' median), whose run would otherwise start 1.5 deg off.
 KITTI_PITCH_CHECK_TOL = 0.012
+#: KITTI's car when ROOT/poses holds no other sequence to fit it from (:func:`estimate_lateral`): the
+#: lever arm [m] and crab angle [rad] of the lateral kinematics, fitted on the ground truth of 00-10
+#: together (leave-one-out fits: 0.85-0.87 m, 0.0006-0.0016 rad).
+KITTI_LEVER_ARM = 0.855
+KITTI_CRAB_ANGLE = 0.0007
 
 
 def _full_times(root: Path, poses_file: Path) -> Path | None:
@@ -74,6 +80,56 @@ def estimate_pitch(poses_dir: Path, sequence: str | None, min_step: float = 0.5)
         angles.append(np.arctan2(-t[keep, 1], t[keep, 2]))
     angles = np.concatenate(angles) if angles else np.zeros(0)
     return float(np.median(angles)) if len(angles) else None
+
+
+def fit_lateral(motions: np.ndarray, min_step: float = 0.05) -> tuple[float, float] | None:
+    """Least-squares lever arm [m] and crab angle [rad] of planar vehicle motions (N, 3).
+
+    The model is the core's ``kinematic_dy``: ``dy = (dx + L (1 - cos t)) tan(t / 2) + L sin t + c dx``
+    for a turn ``t``, linear in the lever arm ``L`` and the crab angle ``c``. Pairs of under
+    ``min_step`` metres forward (stops) are left out. None when fewer than 10 pairs remain or they
+    hold no turn to pin the lever arm.
+    """
+    m = np.asarray(motions, dtype=float).reshape(-1, 3)
+    dx, dy, t = m[m[:, 0] > min_step].T
+    if len(dx) < 10:
+        return None
+    A = np.column_stack([(1.0 - np.cos(t)) * np.tan(t / 2) + np.sin(t), dx])
+    b = dy - dx * np.tan(t / 2)
+    if np.linalg.matrix_rank(A) < 2 or np.ptp(t) < 1e-3:
+        return None
+    (lever, crab), *_ = np.linalg.lstsq(A, b, rcond=None)
+    return float(lever), float(crab)
+
+
+@functools.lru_cache(maxsize=16)
+def _lateral_of_others(poses_dir: Path, sequence: str | None, T_vc: tuple) -> tuple[float, float] | None:
+    from egoga import lut
+    from egoga.formats import read_kitti_poses
+    from egoga.trajectory import kitti_to_vehicle_motions
+
+    try:
+        files = lut.leave_one_out_sources(poses_dir, sequence)
+    except PosesError:
+        return None
+    T = np.asarray(T_vc, dtype=float).reshape(4, 4)
+    motions = [kitti_to_vehicle_motions(read_kitti_poses(f), T) for f in files]
+    return fit_lateral(np.concatenate(motions)) if motions else None
+
+
+def estimate_lateral(poses_dir: Path, sequence: str | None, T_vehicle_camera: np.ndarray) -> tuple[float, float, str]:
+    """Lever arm [m], crab angle [rad] and their source for a run of ``sequence``.
+
+    A car does not slide sideways: the lateral motion of the point below KITTI's camera follows from
+    its forward motion and turn (:func:`fit_lateral`; residual 2-3 mm a pair on the ground truth of the
+    shared subsets 01, 06 and 07, against 6-16 mm for the searched lateral motion). Fitted on the
+    *other* sequences' poses through the mounting ``T_vehicle_camera`` (the same leave-one-out as
+    the LUT and the pitch), else :data:`KITTI_LEVER_ARM` and :data:`KITTI_CRAB_ANGLE`.
+    """
+    fit = _lateral_of_others(Path(poses_dir), sequence, tuple(np.asarray(T_vehicle_camera, dtype=float).ravel()))
+    if fit is None:
+        return KITTI_LEVER_ARM, KITTI_CRAB_ANGLE, "KITTI fit of 00-10"
+    return fit[0], fit[1], "other sequences' poses"
 
 
 def mounting_pitch(poses_dir: Path, sequence: str | None) -> tuple[float, str]:
@@ -171,6 +227,11 @@ class KittiDataset(Dataset):
             height, self.height_source = kitti_height(self.sequence)
         self.camera = CameraSpec(width=width, height_px=height_px, fx=fx, fy=fy, cx=cx, cy=cy,
                                  height=float(height), pitch=float(pitch))
+        from egoga.config import T_vehicle_camera
+
+        lever, crab, self.lateral_source = estimate_lateral(self.root / "poses", self.sequence,
+                                                            T_vehicle_camera(self.camera))
+        self.camera = replace(self.camera, lever_arm=lever, crab_angle=crab)
         n = len(self.files)
         times_path = seq_dir / "times.txt"
         if times_path.is_file():

@@ -15,9 +15,10 @@ from egoga.errors import ConfigError
 from egoga.trajectory import T_vehicle_camera, compose_motions, invert_se3, level_mounting_rotation, se3_from_se2
 
 #: Half-resolution KITTI-like camera (fx, fy, cx, cy at 620x188), 1.65 m high, pitched 0.02 rad down,
-#: rigidly on a body that does not pitch as it accelerates (accel_scale 0).
+#: rigidly on a body that does not pitch as it accelerates (accel_scale 0), on a car that drives
+#: circular arcs about the vehicle origin (:func:`car_motions`: lever arm 0, no crab angle).
 DEFAULT_CAMERA = CameraSpec(width=620, height_px=188, fx=359.4, fy=359.4, cx=303.6, cy=92.6,
-                            height=1.65, pitch=0.02, roll=0.0, accel_scale=0.0)
+                            height=1.65, pitch=0.02, roll=0.0, accel_scale=0.0, lever_arm=0.0, crab_angle=0.0)
 #: Road beyond this distance is rendered as flat haze (it would only alias) [m].
 MAX_RENDER_DISTANCE = 60.0
 DT = 0.1
@@ -89,6 +90,7 @@ class SyntheticDataset(Dataset):
     """
 
     name = "synthetic"
+    lateral_source = "the renderer's car (arcs about the vehicle origin)"
 
     def __init__(self, root=None, sequence: str | None = None, frames: int = 100, seed: int | None = None,
                  noise: float = 1.0, black_frames=(), supersample: int = 2, camera: CameraSpec | None = None,
