@@ -112,6 +112,26 @@ int main() {
   expect(std::fabs(mb.mean - m0.mean) < 0.5 && std::fabs(mb.stddev - m0.stddev) < 0.5,
          "map_grey_levels reaches the target moments");
 
+  // The car's kinematics: a straight drive has no lateral motion but the crab angle's; a turn moves
+  // the origin sideways by the lever arm's swing plus the arc's chord; on, the output follows it.
+  expect(egoga::kinematic_dy(1.0, 0.0, 0.85, 0.0) == 0.0, "kinematic_dy: straight ahead");
+  expect(std::fabs(egoga::kinematic_dy(1.0, 0.0, 0.85, 0.002) - 0.002) < 1e-12, "kinematic_dy: crab angle");
+  expect(std::fabs(egoga::kinematic_dy(0.0, 0.1, 1.0, 0.0) -
+                   ((1.0 - std::cos(0.1)) * std::tan(0.05) + std::sin(0.1))) < 1e-12,
+         "kinematic_dy: a turn on the spot swings the origin about the axle");
+  {
+    egoga::OdometryConfig kcfg = cfg;
+    kcfg.nonholonomic = true;
+    kcfg.lever_arm = 0.5;
+    egoga::Odometry k(kcfg, lut);
+    k.register_frame(v0, 0.0);
+    const egoga::FrameResult rk = k.register_frame(v1, 0.1);
+    expect(rk.motion.dx == r1.motion.dx && rk.motion.dtheta == r1.motion.dtheta,
+           "nonholonomic: the search is the same");
+    expect(rk.motion.dy == static_cast<float>(egoga::kinematic_dy(rk.motion.dx, rk.motion.dtheta, 0.5, 0.0)),
+           "nonholonomic: the output's dy is the kinematics'");
+  }
+
   // A frame of another size is a typed error.
   bool threw = false;
   try {
