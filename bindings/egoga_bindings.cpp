@@ -212,6 +212,7 @@ NB_MODULE(_core, m) {
       .def_prop_rw("plane_seed_sigma", plane_seed_sigma.first, plane_seed_sigma.second)
       .def_prop_rw("plane_mutation_sigma", plane_mutation_sigma.first, plane_mutation_sigma.second)
       .def_rw("plane_smoothing", &egoga::GaConfig::plane_smoothing)
+      .def_rw("plane_motion_ref", &egoga::GaConfig::plane_motion_ref)
       .def_rw("corridor_half_width", &egoga::GaConfig::corridor_half_width)
       .def_rw("mutation_decay", &egoga::GaConfig::mutation_decay)
       .def_rw("mutation_min_scale", &egoga::GaConfig::mutation_min_scale)
@@ -295,6 +296,9 @@ NB_MODULE(_core, m) {
       .def_prop_ro("device", &egoga::Odometry::device)
       .def_prop_ro("device_note", &egoga::Odometry::device_note)
       .def_prop_ro("frames", &egoga::Odometry::frames)
+      .def_prop_ro("prior", [](const egoga::Odometry& o) { return genes_tuple(o.prior()); },
+                   "The next search's prior (dx, dy, dtheta, pitch, dpitch, roll, droll): the last searched "
+                   "motion with the attitude's running mean.")
       .def_prop_ro("pose", [](const egoga::Odometry& o) {
         const egoga::Pose2 p = o.pose();
         return nb::make_tuple(p.x, p.y, p.yaw);
@@ -432,6 +436,8 @@ NB_MODULE(_core, m) {
       },
       "config"_a, "elite"_a, "generation"_a, "frame"_a, "locked"_a = 0,
       "Eq. 12-13 children of a sorted elite half, (population / 2, 7) with the plane genes.");
+  m.def("attitude_weight", &egoga::attitude_weight, "plane_smoothing"_a, "plane_motion_ref"_a, "distance"_a,
+        "Weight of a pair of searched translation `distance` [m] in the attitude's running mean.");
   m.def(
       "kinematic_dy",
       [](double dx, double dtheta, double lever_arm, double crab_angle) {

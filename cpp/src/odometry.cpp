@@ -57,6 +57,8 @@ void GaConfig::check() const {
     if (!finite_nonneg(m->pitch) || !finite_nonneg(m->dpitch) || !finite_nonneg(m->roll) || !finite_nonneg(m->droll))
       fail("ga.plane_seed_sigma and ga.plane_mutation_sigma must be finite and >= 0");
   if (!(plane_smoothing >= 0.0 && plane_smoothing <= 1.0)) fail("ga.plane_smoothing must be in [0, 1]");
+  if (!(plane_motion_ref >= 0.0 && plane_motion_ref <= 100.0))
+    fail("ga.plane_motion_ref must be in [0, 100] m (0: every pair weighs plane_smoothing)");
   if (!(corridor_half_width >= 0.0 && corridor_half_width <= 1000.0))
     fail("ga.corridor_half_width must be in [0, 1000] m (0: the whole BEV)");
   if (!(mutation_decay > 0.0f && mutation_decay <= 1.0f)) fail("ga.mutation_decay must be in (0, 1]");
@@ -84,6 +86,12 @@ void OdometryConfig::check() const {
   if (!(accel_window >= 0.05 && accel_window <= 10.0)) fail("accel_window must be in [0.05, 10] (s)");
   if (!(std::abs(lever_arm) <= 10.0)) fail("lever_arm must be a number in [-10, 10] (m)");
   if (!(std::abs(crab_angle) <= 0.1)) fail("crab_angle must be a number in [-0.1, 0.1] (rad)");
+}
+
+double attitude_weight(double plane_smoothing, double plane_motion_ref, double distance) {
+  if (!(plane_motion_ref > 0.0) || distance >= plane_motion_ref) return plane_smoothing;
+  const double f = distance / plane_motion_ref;
+  return plane_smoothing * f * f;
 }
 
 double kinematic_dy(double dx, double dtheta, double lever_arm, double crab_angle) {
@@ -418,7 +426,9 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
         r.motion.dy = static_cast<float>(static_cast<double>(r.motion.dy) * f);
       }
       // Constant velocity for the motion; the running mean of the attitude seeds the next search.
-      const float w = static_cast<float>(config_.ga.plane_smoothing);
+      const float w = static_cast<float>(attitude_weight(
+          config_.ga.plane_smoothing, config_.ga.plane_motion_ref,
+          std::hypot(static_cast<double>(s.motion.dx), static_cast<double>(s.motion.dy))));
       const float pitch = (1.0f - w) * prior_.pitch + w * (s.motion.pitch + s.motion.dpitch);
       const float roll = (1.0f - w) * prior_.roll + w * (s.motion.roll + s.motion.droll);
       prior_ = s.motion;  // the search's own motion: a corrected prior would lean the next search its way

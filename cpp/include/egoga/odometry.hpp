@@ -28,6 +28,14 @@ struct GaConfig : GaParams {
   /// pair pins the attitude poorly (forward motion and pitch trade off along a shallow valley of
   /// the cost), so the mean is slow; 1 carries the last attitude over unchanged.
   double plane_smoothing = 0.1;
+  /// A pair whose searched translation d is shorter than this [m] weighs plane_smoothing *
+  /// (d / plane_motion_ref)^2 in that running mean (attitude_weight). A pair pins the absolute pitch
+  /// by the stretch its motion makes between near and far cells, in proportion to d, so its pitch's
+  /// variance grows as 1 / d^2: a car pulling away at 0.1-0.3 m a pair would otherwise walk the mean
+  /// along the (forward, pitch) valley. 0: every pair weighs plane_smoothing. 0.5 m, 5 m/s at 10 Hz:
+  /// KITTI 07's pooled t_err over 8 GA seeds 1.89 % (1.68-2.20) against 2.06 % (1.48-2.66); the
+  /// other subsets drive faster and do not change (docs/PERFORMANCE.md).
+  double plane_motion_ref = 0.5;
   /// Half width [m] of the corridor the cost runs over: the BEV cells along the path the vehicle is
   /// about to drive (the arc of its prior's curvature, dtheta / dx), see cost.hpp Corridor. 0: the
   /// whole BEV (the paper's setting). Ignored in image mode (a floor seen from above is all floor).
@@ -73,6 +81,10 @@ PixelBox bev_footprint(const BevMap& map);
 ///     dy = (dx + lever_arm (1 - cos dtheta)) tan(dtheta / 2) + lever_arm sin dtheta + crab_angle dx,
 /// the crab angle to first order (it is a few mrad).
 double kinematic_dy(double dx, double dtheta, double lever_arm, double crab_angle);
+
+/// Weight of a pair in the attitude's running mean (GaConfig::plane_smoothing, plane_motion_ref) for
+/// a searched translation of `distance` metres.
+double attitude_weight(double plane_smoothing, double plane_motion_ref, double distance);
 
 /// Largest change of a pair's translation by OdometryConfig::accel_scale (a fraction).
 constexpr double kAccelScaleMax = 0.1;
@@ -211,6 +223,9 @@ class Odometry {
   Pose2 pose() const { return pose_; }
   /// Number of frames registered since construction or reset.
   int frames() const { return frames_; }
+  /// The constant-velocity prior of the next search: the last searched motion, with the running
+  /// mean of the attitude as its pitch and roll (GaConfig::plane_smoothing).
+  Motion prior() const { return prior_; }
 
  private:
   FrameResult step(const ImageView& image, double timestamp, const ImageView* next,
