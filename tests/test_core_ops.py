@@ -750,9 +750,9 @@ def test_a_short_pair_moves_the_attitude_mean_less():
             before = odo.prior
             r = odo.register_frame(ds[i].image, float(ds.timestamps[i]))
             g = r.genes
-            d = math.hypot(g[0], g[1])
-            w = 0.1 if ref == 0.0 else 0.1 * (d / ref) ** 2
             after = odo.prior
+            d = math.hypot(after[0], after[1])  # the searched translation (the prior's motion)
+            w = 0.1 if ref == 0.0 else 0.1 * (d / ref) ** 2
             assert after[3] == pytest.approx((1 - w) * before[3] + w * (g[3] + g[4]), abs=1e-7)
             assert after[5] == pytest.approx((1 - w) * before[5] + w * (g[5] + g[6]), abs=1e-7)
             # the motion is the search's own (the output's dy is the synthetic car's kinematics')
