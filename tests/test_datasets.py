@@ -66,6 +66,20 @@ def test_folder_with_k_and_options(tmp_path):
     assert np.array_equal(f.image, _texture(2))  # lossless PNG, frames in name order
     assert f.path.endswith("img_002.png") and f.timestamp == pytest.approx(0.2)
     assert ds.gt_T_world_cam is None
+    assert c.lever_arm is None and c.crab_angle == 0.0  # the vehicle unknown: dy is searched
+
+
+def test_folder_calib_gives_the_vehicles_lateral_kinematics(tmp_path):
+    root = _folder(tmp_path, calib="K: 150 0 80 0 150 20 0 0 1\nlever_arm: 1.3\ncrab_angle: -0.002\n")
+    ds = open_dataset("folder", root=root)
+    assert (ds.camera.lever_arm, ds.camera.crab_angle) == (1.3, -0.002)
+    assert ds.lateral_source == str(root / "calib.txt")
+    cfg = config_mod.load_config(None, {})
+    assert config_mod.lateral_model(cfg, ds.camera) == (True, 1.3, -0.002)
+    for bad in ("lever_arm: 11\n", "crab_angle: 0.3\n", "lever_arm: 1 2\n"):
+        (root / "calib.txt").write_text("K: 150 0 80 0 150 20 0 0 1\n" + bad)
+        with pytest.raises(CalibrationError, match="lever_arm|crab_angle"):
+            open_dataset("folder", root=root)
 
 
 def test_folder_defaults_fps_and_max_frames(tmp_path):

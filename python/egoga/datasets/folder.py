@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +17,10 @@ class FolderDataset(Dataset):
 
     The calibration file holds ``key: numbers`` lines: ``P0:`` (3x4 projection, KITTI style) or
     ``K:`` (3x3 intrinsics, row-major), and optionally ``camera_height:`` [m], ``pitch:`` [rad,
-    positive down], ``roll:`` [rad], ``bev_mode: project|image`` and ``floor_res:`` [m/px, image mode].
+    positive down], ``roll:`` [rad], ``bev_mode: project|image``, ``floor_res:`` [m/px, image mode], and
+    the vehicle's ``lever_arm:`` [m, the rear axle's distance behind the point below the camera] and
+    ``crab_angle:`` [rad], with which each pair's lateral motion follows from its forward motion and
+    turn (``odometry.lateral``; without them it is searched).
     Timestamps come from ``times.txt`` (one per frame, seconds) when present, else ``index / fps``.
     Ground truth: an optional KITTI pose file ``poses.txt`` beside the images (``poses=PATH``).
     """
@@ -47,6 +51,13 @@ class FolderDataset(Dataset):
             bev_mode=mode[0],
             floor_res=_io.scalar(calib_path, c, "floor_res", 0.0),
         )
+        if "lever_arm" in c or "crab_angle" in c:
+            lever = _io.scalar(calib_path, c, "lever_arm", 0.0)
+            crab = _io.scalar(calib_path, c, "crab_angle", 0.0)
+            if not (abs(lever) <= 10.0 and abs(crab) <= 0.1):
+                raise CalibrationError(calib_path, "lever_arm must be within +-10 m and crab_angle within +-0.1 rad")
+            self.camera = replace(self.camera, lever_arm=lever, crab_angle=crab)
+            self.lateral_source = str(calib_path)
         n = len(self.files)
         times_path = self.root / "times.txt"
         if times_path.is_file():
