@@ -283,6 +283,30 @@ def test_lateral_kinematics_are_fitted_on_the_other_sequences_poses(tmp_path):
     assert fit_lateral(m) is None
 
 
+def test_calibrate_lateral_command(tmp_path):
+    """`egoga calibrate lateral POSES...` fits a vehicle's own drives (mounting pitch from their
+    direction of travel unless given) and prints the calib.txt and config lines; bad input exits 2."""
+    from typer.testing import CliRunner
+
+    from egoga.cli import app
+
+    a, b = tmp_path / "a.txt", tmp_path / "b.txt"
+    _car_pose_file(a, 1.2, 0.003)
+    _car_pose_file(b, 1.2, 0.003, seed=1)
+    runner = CliRunner()
+    res = runner.invoke(app, ["calibrate", "lateral", str(a), str(b), "--pitch", "0.019"])
+    assert res.exit_code == 0, res.output
+    assert "lever_arm: 1.200, crab_angle: 0.00300" in res.stdout and "lever_arm = 1.200" in res.stdout
+    res = runner.invoke(app, ["calibrate", "lateral", str(a)])  # the pitch from the poses themselves
+    assert res.exit_code == 0 and "mounting pitch" in res.stdout and "lever_arm: 1.200" in res.stdout
+    straight = tmp_path / "straight.txt"
+    _pose_file(straight, 0.019)
+    res = runner.invoke(app, ["calibrate", "lateral", str(straight)])
+    assert res.exit_code == 2 and "no turn" in res.output
+    res = runner.invoke(app, ["calibrate", "lateral", str(tmp_path / "missing.txt")])
+    assert res.exit_code == 2 and "not found" in res.output
+
+
 @pytest.mark.kitti
 def test_kitti_lateral_kinematics_from_the_other_sequences(kitti_root):
     """On KITTI's ground truth the car's lateral motion follows its turn: leave-one-out lever arms of

@@ -1,4 +1,4 @@
-"""The ``egoga`` command line: ``egoga run``, ``lut build``, ``calibrate height``, ``eval``, ``experiment``,
+"""The ``egoga`` command line: ``egoga run``, ``lut build``, ``calibrate height | lateral``, ``eval``, ``experiment``,
 ``synth``, ``info``.
 
 Library errors (:class:`egoga.errors.EgogaError`) become one line on stderr and exit code 2; this
@@ -31,7 +31,8 @@ app.add_typer(experiment_app, name="experiment")
 synth_app = typer.Typer(add_completion=False, help="Generate synthetic datasets with exact ground truth.")
 app.add_typer(synth_app, name="synth")
 calibrate_app = typer.Typer(add_completion=False,
-                            help="Calibrate the camera from runs that have ground truth (the effective height).")
+                            help="Calibrate the camera and the vehicle from ground truth (the effective height, "
+                                 "the lateral kinematics).")
 app.add_typer(calibrate_app, name="calibrate")
 console = Console(stderr=True)
 out_console = Console(width=None if sys.stdout.isatty() else 110)
@@ -195,6 +196,43 @@ def calibrate_height(
     if out is not None:
         calibration.write_scale_table(records, out, comment="egoga scale records: egoga calibrate height")
         out_console.print(f"wrote {len(records)} records to {out}")
+
+
+@calibrate_app.command("lateral")
+@_fail_cleanly
+def calibrate_lateral(
+    poses: list[Path] = typer.Argument(..., help="KITTI pose files (camera poses) of drives of the vehicle"),
+    pitch: Optional[float] = typer.Option(
+        None, "--pitch", help="the camera's mounting pitch, positive down [rad] [default: the poses' median "
+        "direction of travel]"),
+    roll: float = typer.Option(0.0, "--roll", help="the camera's mounting roll [rad]"),
+) -> None:
+    """The vehicle's lever arm and crab angle (odometry.lateral) by least squares on its ground truth."""
+    import numpy as np
+
+    from egoga import formats, trajectory
+    from egoga.datasets.kitti import fit_lateral, travel_pitch
+
+    T = [trajectory.to_homogeneous(formats.read_kitti_poses(p)) for p in poses]
+    if pitch is None:
+        pitch = travel_pitch(T)
+        if pitch is None:
+            raise EgogaError("the poses hold no motion over 0.5 m to take the mounting pitch from: give --pitch")
+    T_vc = trajectory.T_vehicle_camera(trajectory.level_mounting_rotation(pitch, roll), 1.65)  # height: no effect
+    motions = [trajectory.kitti_to_vehicle_motions(t, T_vc) for t in T]
+    t = Table(title=escape(f"lateral kinematics (mounting pitch {pitch:.4f} rad)"))
+    for c in ("poses", "pairs", "lever arm [m]", "crab angle [rad]"):
+        t.add_column(c, justify="left" if c == "poses" else "right")
+    for p, m in zip(poses, motions):
+        fit = fit_lateral(m)
+        t.add_row(escape(str(p)), str(len(m)), *(("-", "-") if fit is None else (f"{fit[0]:.3f}", f"{fit[1]:.5f}")))
+    out_console.print(t)
+    fit = fit_lateral(np.concatenate(motions))
+    if fit is None:
+        raise EgogaError("the poses hold too few moving pairs, or no turn, to fit the lever arm")
+    out_console.print(f"all: lever arm {fit[0]:.3f} m, crab angle {fit[1]:.5f} rad  (calib.txt: lever_arm: "
+                      f"{fit[0]:.3f}, crab_angle: {fit[1]:.5f}; config: {escape('[odometry]')} lever_arm = "
+                      f"{fit[0]:.3f}, crab_angle = {fit[1]:.5f})", highlight=False)
 
 
 # -- evaluation and KITTI experiment (egoga eval, egoga experiment kitti) ---------------------------

@@ -65,17 +65,23 @@ def estimate_pitch(poses_dir: Path, sequence: str | None, min_step: float = 0.5)
     """
     from egoga import lut
     from egoga.formats import read_kitti_poses
-    from egoga.trajectory import invert_se3, to_homogeneous
+    from egoga.trajectory import to_homogeneous
 
     try:
         files = lut.leave_one_out_sources(poses_dir, sequence)
     except PosesError:
         return None
+    return travel_pitch([to_homogeneous(read_kitti_poses(f)) for f in files], min_step)
+
+
+def travel_pitch(poses: list, min_step: float = 0.5) -> float | None:
+    """The median direction of travel in the camera frame, atan2(-t_y, t_z), over the relative motions
+    longer than ``min_step`` metres of KITTI camera pose arrays (each (N, 4, 4)); None when none is."""
+    from egoga.trajectory import invert_se3
+
     angles = []
-    for f in files:
-        T = to_homogeneous(read_kitti_poses(f))
-        rel = invert_se3(T[:-1]) @ T[1:]
-        t = rel[:, :3, 3]
+    for T in poses:
+        t = (invert_se3(T[:-1]) @ T[1:])[:, :3, 3]
         keep = t[:, 2] > min_step
         angles.append(np.arctan2(-t[keep, 1], t[keep, 2]))
     angles = np.concatenate(angles) if angles else np.zeros(0)
