@@ -147,7 +147,11 @@ def test_summary(run06):
     # 06 moves ~1.2 m/frame; today the forward error is ~0.10 m mean. 0.25 m is 2.5x that and still
     # far below a gross failure (e.g. 0.6 m error for a 1.8 m/frame estimate).
     assert e["dx_mean_abs_m"] < 0.25
-    assert e["dy_mean_abs_m"] < 0.1  # today 0.01 m
+    # the lateral motion from the car's kinematics, fitted on the other sequences' poses: 3 mm a pair on
+    # all 51 frames (the searched dy: 10 mm); 0.008 m bounds it well under the searched one
+    assert s["lateral"]["model"] == "kinematic" and s["lateral"]["from"] == "other sequences' poses"
+    assert 0.8 < s["lateral"]["lever_arm_m"] < 0.9
+    assert e["dy_mean_abs_m"] < 0.008, e
     assert e["dtheta_mean_abs_deg"] < 0.5  # today 0.09 deg
     k = s["kitti"]
     assert s["path_length_m"] == pytest.approx(60, abs=5)
@@ -334,6 +338,7 @@ def test_a_sequence_alone_runs_on_kittis_mounting_pitch_and_the_built_in_motions
     assert s["attitude"]["nominal_pitch_rad"] == KITTI_MOUNTING_PITCH
     assert s["flagged_pairs"]["fallback"] == 0
     assert s["attitude"]["height_from"] == ds.height_source
+    assert s["lateral"]["from"] == "KITTI fit of 00-10"  # no other poses to fit the car's kinematics on
     assert s["per_frame_error"]["dx_mean_abs_m"] < 0.04, s["per_frame_error"]
 
 
