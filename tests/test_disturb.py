@@ -232,6 +232,8 @@ def test_pipeline_applies_the_config_switch_and_records_it(clean, lut_file, tmp_
     assert r.frames == n and np.all(np.isfinite(r.poses))
     np.testing.assert_array_equal(r.timestamps, pipe.dataset.timestamps)
     assert r.summary["per_frame_error"]["frames"] == n - 1  # evaluated against the kept frames' truth
+    assert pipe.dataset.lateral_source == clean.lateral_source  # the wrapped dataset's car
+    assert r.summary["lateral"]["from"] == clean.lateral_source
     written = json.loads((tmp_path / "out" / "config.json").read_text())
     assert written["disturb"] == dict(disturb.DEFAULTS, **section)
     # the resolved config feeds back and disturbs the same way
