@@ -11,7 +11,11 @@ Sections:
     odometry: min_texture_std [grey levels], min_confidence (below it a pair falls back, flagged low_confidence),
               normalize_intensity (each frame's grey levels mapped onto a running mean and standard deviation
               before the cost: invariant to per-frame gain and offset; false = the paper's raw grey levels;
-              null = true for a projecting camera, false for a camera looking down at a floor)
+              null = true for a projecting camera, false for a camera looking down at a floor),
+              accel_scale and accel_window (the body's pitch under acceleration), lateral ("kinematic": each
+              pair's lateral motion from its forward motion and turn by the car's lever_arm [m] and
+              crab_angle [rad], null = the dataset's; "search": the search's own; null = kinematic where the
+              dataset knows its car and the camera projects, see lateral_model)
     lut:      alpha (K = 2^alpha, null = log2(ga.population)), seed, path (a LUT file, null = build)
     rotation: source ("image": measured from tracked corners and kept by the search, see
               egoga.rotation; "none": searched by the GA; null = "image" for a projecting camera,
@@ -21,6 +25,7 @@ Sections:
               min_inliers, ransac_px, window_px and levels (the Lucas-Kanade window, odd, and pyramid levels),
               workers (threads over the pairs of a chunk; 0: one per core)
     disturb:  seeded frame disturbances for robustness runs, all off by default (see egoga.disturb)
+    output:   roll_leak_per_m (the written 3-D trajectory's summed roll decays to level by this per metre)
     device:   "auto" | "cpu" | "cuda"
 """
 
