@@ -76,7 +76,8 @@ def test_folder_calib_gives_the_vehicles_lateral_kinematics(tmp_path):
     assert ds.lateral_source == str(root / "calib.txt")
     cfg = config_mod.load_config(None, {})
     assert config_mod.lateral_model(cfg, ds.camera) == (True, 1.3, -0.002)
-    for bad in ("lever_arm: 11\n", "crab_angle: 0.3\n", "lever_arm: 1 2\n"):
+    for bad in ("lever_arm: 11\n", "lever_arm: 1\ncrab_angle: 0.3\n", "lever_arm: 1 2\n",
+                "crab_angle: 0.001\n"):  # a crab angle alone would run the model with a lever arm of 0
         (root / "calib.txt").write_text("K: 150 0 80 0 150 20 0 0 1\n" + bad)
         with pytest.raises(CalibrationError, match="lever_arm|crab_angle"):
             open_dataset("folder", root=root)
@@ -270,6 +271,9 @@ def test_lateral_kinematics_are_fitted_on_the_other_sequences_poses(tmp_path):
     lever, crab, src = estimate_lateral(poses, "05", T_vc)
     assert (lever, crab) == (pytest.approx(1.2, abs=1e-6), pytest.approx(0.003, abs=1e-7))
     assert src == "other sequences' poses"
+    _car_pose_file(poses / "02.txt", 0.6, 0.003, n=400, seed=1)  # a file rewritten is read again
+    assert 0.6 < estimate_lateral(poses, "05", T_vc)[0] < 1.2
+    _car_pose_file(poses / "02.txt", 1.2, 0.003, seed=1)
     both = estimate_lateral(poses, None, T_vc)  # all three files: between the two cars
     assert 0.0 < both[0] < 1.2 and -0.01 < both[1] < 0.003
     only = tmp_path / "only"

@@ -51,7 +51,9 @@ class FolderDataset(Dataset):
             bev_mode=mode[0],
             floor_res=_io.scalar(calib_path, c, "floor_res", 0.0),
         )
-        if "lever_arm" in c or "crab_angle" in c:
+        if "crab_angle" in c and "lever_arm" not in c:
+            raise CalibrationError(calib_path, "crab_angle needs lever_arm (the vehicle's lateral kinematics)")
+        if "lever_arm" in c:
             lever = _io.scalar(calib_path, c, "lever_arm", 0.0)
             crab = _io.scalar(calib_path, c, "crab_angle", 0.0)
             if not (abs(lever) <= 10.0 and abs(crab) <= 0.1):

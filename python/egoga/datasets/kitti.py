@@ -63,15 +63,31 @@ def estimate_pitch(poses_dir: Path, sequence: str | None, min_step: float = 0.5)
     over every other pose file (the same leave-one-out as the LUT) is the pitch (about 0.019 rad,
     1.1 deg, on KITTI). Returns None when no other pose file exists (or none holds such a step).
     """
+    poses = _other_poses(Path(poses_dir), sequence)
+    return None if poses is None else travel_pitch(list(poses), min_step)
+
+
+def _other_poses(poses_dir: Path, sequence: str | None) -> tuple | None:
+    """The camera poses (each (N, 4, 4)) of every pose file under ``poses_dir`` but ``sequence``'s, for
+    the pitch and the lateral kinematics; None when there is none. Each file is read once per process
+    while it stays unchanged (size and modification time)."""
     from egoga import lut
-    from egoga.formats import read_kitti_poses
-    from egoga.trajectory import to_homogeneous
 
     try:
         files = lut.leave_one_out_sources(poses_dir, sequence)
     except PosesError:
         return None
-    return travel_pitch([to_homogeneous(read_kitti_poses(f)) for f in files], min_step)
+    return tuple(_read_poses(str(f), f.stat().st_mtime_ns, f.stat().st_size) for f in files)
+
+
+@functools.lru_cache(maxsize=32)
+def _read_poses(path: str, mtime_ns: int, size: int) -> np.ndarray:
+    from egoga.formats import read_kitti_poses
+    from egoga.trajectory import to_homogeneous
+
+    T = to_homogeneous(read_kitti_poses(path))
+    T.setflags(write=False)  # shared by every caller of the cache
+    return T
 
 
 def travel_pitch(poses: list, min_step: float = 0.5) -> float | None:
@@ -108,21 +124,6 @@ def fit_lateral(motions: np.ndarray, min_step: float = 0.05) -> tuple[float, flo
     return float(lever), float(crab)
 
 
-@functools.lru_cache(maxsize=16)
-def _lateral_of_others(poses_dir: Path, sequence: str | None, T_vc: tuple) -> tuple[float, float] | None:
-    from egoga import lut
-    from egoga.formats import read_kitti_poses
-    from egoga.trajectory import kitti_to_vehicle_motions
-
-    try:
-        files = lut.leave_one_out_sources(poses_dir, sequence)
-    except PosesError:
-        return None
-    T = np.asarray(T_vc, dtype=float).reshape(4, 4)
-    motions = [kitti_to_vehicle_motions(read_kitti_poses(f), T) for f in files]
-    return fit_lateral(np.concatenate(motions)) if motions else None
-
-
 def estimate_lateral(poses_dir: Path, sequence: str | None, T_vehicle_camera: np.ndarray) -> tuple[float, float, str]:
     """Lever arm [m], crab angle [rad] and their source for a run of ``sequence``.
 
@@ -132,7 +133,12 @@ def estimate_lateral(poses_dir: Path, sequence: str | None, T_vehicle_camera: np
     *other* sequences' poses through the mounting ``T_vehicle_camera`` (the same leave-one-out as
     the LUT and the pitch), else :data:`KITTI_LEVER_ARM` and :data:`KITTI_CRAB_ANGLE`.
     """
-    fit = _lateral_of_others(Path(poses_dir), sequence, tuple(np.asarray(T_vehicle_camera, dtype=float).ravel()))
+    from egoga.trajectory import kitti_to_vehicle_motions
+
+    poses = _other_poses(Path(poses_dir), sequence)
+    fit = None
+    if poses:
+        fit = fit_lateral(np.concatenate([kitti_to_vehicle_motions(T, T_vehicle_camera) for T in poses]))
     if fit is None:
         return KITTI_LEVER_ARM, KITTI_CRAB_ANGLE, "KITTI fit of 00-10"
     return fit[0], fit[1], "other sequences' poses"
