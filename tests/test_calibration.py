@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -147,3 +148,147 @@ def test_calibrate_height_command(wrong_height_runs, tmp_path):
     (tmp_path / "summary.json").write_text(json.dumps({"sequence": "x", "pairs": 3}))  # a run without GT
     res = runner.invoke(app, ["calibrate", "height", str(tmp_path)])
     assert res.exit_code == 2 and "no scale block" in res.output
+
+
+# -- the axes of the written poses ------------------------------------------------------------
+
+A = cal.AxesRecord
+
+
+def test_axes_pitch_is_the_least_squares_ratio_and_leaves_the_sequence_out():
+    """droll_gt - droll = a * dtheta by least squares over all records' pairs: sum(yaw_roll) / sum(yaw_sq),
+    so a run that turns more weighs more; too little turning pins nothing."""
+    th = np.array([0.02, -0.03, 0.05, 0.0])
+    yy, yr = cal.axes_sums(th, np.zeros(4), -0.0075 * th)
+    assert yy == pytest.approx(float(th @ th)) and yr == pytest.approx(-0.0075 * float(th @ th))
+    assert cal.axes_sums([0.1, np.nan], [0.0, 0.0], [0.001, 0.0]) == pytest.approx((0.01, 1e-4))  # NaN skipped
+    a, b, c = A("00", 100, 0.08, -0.0006), A("07", 150, 0.14, -0.00105), A("06", 50, 5e-5, 1e-5)
+    assert cal.axes_pitch([a, b, c]) == pytest.approx(-0.00164 / 0.22005, rel=1e-12)
+    assert cal.axes_pitch([a, b, c], exclude="07") == pytest.approx(-0.00059 / 0.08005, rel=1e-12)
+    assert cal.axes_pitch([c]) is None and cal.axes_pitch([a], exclude="00") is None  # 06 barely turns
+    assert cal.axes_pitch([c], min_yaw_sq=1e-5) == pytest.approx(0.2)
+
+
+@pytest.mark.parametrize("kw", [dict(pairs=0), dict(yaw_sq=-1e-3), dict(yaw_sq=float("inf")),
+                                dict(yaw_roll=float("nan")), dict(sequence="a,b"), dict(yaw_roll=True)])
+def test_a_bad_axes_record_is_a_config_error(kw):
+    with pytest.raises(ConfigError):
+        A(**(dict(sequence="00", pairs=10, yaw_sq=0.01, yaw_roll=-1e-5) | kw))
+
+
+def test_axes_table_round_trip_malformed_and_kitti_leave_one_out(tmp_path):
+    recs = [A("00", 159, 0.075971746, -0.00053354225), A("07", 159, 0.14133396, -0.0010508969)]
+    path = tmp_path / "axes.csv"
+    cal.write_axes_table(recs, path, comment="axes")
+    assert path.read_text().startswith("# axes\nsequence,pairs,yaw_sq,yaw_roll\n")
+    assert cal.read_axes_table(path) == recs
+    a, src = cal.kitti_axes_pitch("00", path)
+    assert a == pytest.approx(-0.0010508969 / 0.14133396) and src == "egoga's runs on other sequences (07)"
+    a, src = cal.kitti_axes_pitch("11", path)
+    assert a == pytest.approx(cal.axes_pitch(recs)) and src.endswith("(00, 07)")
+    cal.write_axes_table([recs[0]], path)
+    assert cal.kitti_axes_pitch("00", path)[0] == 0.0  # nothing but its own run: the image's axes
+    head = ",".join(cal.AXES_COLUMNS) + "\n"
+    for body, what in [("", "header"), (head + "00,1,2\n", "3 fields"), (head + "00,1,-2,0\n", "yaw_sq"),
+                       (head + "00,1,2,0\n00,1,2,0\n", "twice")]:
+        (tmp_path / "bad.csv").write_text(body)
+        with pytest.raises(DataError, match=what):
+            cal.read_axes_table(tmp_path / "bad.csv")
+    with pytest.raises(ConfigError):
+        cal.write_axes_table([], tmp_path / "none.csv")
+    assert not (tmp_path / "none.csv").exists()
+
+
+def test_the_shipped_axes_table():
+    """The package's records, of the same default runs as the scale table: the three subsets that turn
+    (00, 01, 07) each put KITTI's ground-truth axes 0.0070-0.0080 rad up against the image's, 06 barely
+    turns (docs/PERFORMANCE.md, "The axes of the written poses"); every leave-one-out pitch within
+    -0.0065 .. -0.0085 rad and leaving its own sequence out."""
+    recs = cal.read_axes_table()
+    assert [r.sequence for r in recs] == ["00", "01", "06", "07"]
+    for r in recs:
+        own = cal.axes_pitch([r])
+        assert (own is None) == (r.sequence == "06")
+        assert own is None or -0.0082 < own < -0.0068
+        a, src = cal.kitti_axes_pitch(r.sequence)
+        assert -0.0085 < a < -0.0065 and r.sequence not in src.split("(")[1]
+
+
+class _TiltedTruth(SyntheticDataset):
+    """The synthetic road with 3-D ground truth whose camera axes are pitched by ``tilt`` about the
+    camera's x axis against the rendered camera's (a ground truth from another sensor, mis-calibrated)."""
+
+    def __init__(self, tilt: float, **kw):
+        super().__init__(**kw)
+        from egoga import trajectory as tr
+
+        p = self.gt_vehicle_poses
+        C = tr.se3_from_se2(p[:, 0], p[:, 1], p[:, 2]) @ config_mod.T_vehicle_camera(self.camera)
+        G = tr.invert_se3(C[0]) @ C
+        c, s = np.cos(tilt), np.sin(tilt)
+        Ax = np.eye(4)
+        Ax[1:3, 1:3] = [[c, -s], [s, c]]
+        self.gt_T_world_cam = (Ax @ G @ Ax.T)[:, :3, :]
+
+
+def test_the_axes_calibration_finds_a_tilted_ground_truth():
+    """Ground truth pitched 0.02 rad about the camera's x axis (the vehicle's -y) against the image: its
+    rotations in the mounting's axes are Ry(-0.02) R Ry(-0.02)^T. Given the image's rotations (here the
+    rendered car's own, flat: no roll), the run's axes record must give -0.02 rad, left to second order
+    in the turn (0.02 rad a pair at most), and writing the poses with that pitch must give the ground
+    truth's camera rotations. Pairs the image did not measure, and fallbacks, are left out. (The
+    synthetic road is one plane, where the image's rotation is degenerate, so the records here are
+    built from the rendered motions; tests/test_kitti_e2e.py checks a real run's.)"""
+    from egoga import trajectory as tr
+
+    ds = _TiltedTruth(0.02, frames=31, seed=0)
+    pipe = OdometryPipeline(ds, config_mod.load_config(None, {"device": "cpu"}))
+    per_frame = [{"dtheta": 0.0, "droll": 0.0, "rotation": "", "flags": ["first"]}]
+    per_frame += [{"dtheta": float(m[2]), "droll": 0.0, "rotation": "essential", "flags": []} for m in ds.motions]
+    per_frame[3]["rotation"] = ""  # searched: not the image's
+    per_frame[5]["flags"] = ["fallback"]
+    s = pipe.axes_summary(per_frame)
+    assert s["pitch_rad"] == 0.0 and s["from"] == "none: the image's axes"
+    c = s["calibration"]
+    assert c["pairs"] == 28 and c["pitch_rad"] == pytest.approx(-0.02, abs=2e-5)
+    T = tr.to_homogeneous(tr.lift_to_kitti(ds.motions, np.zeros(30), np.zeros(30), pipe.T_vehicle_camera,
+                                           axes_pitch=c["pitch_rad"]))
+    G = tr.to_homogeneous(ds.gt_T_world_cam)
+    np.testing.assert_allclose(T[:, :3, :3], G[:, :3, :3], atol=1e-5)
+    flat = tr.to_homogeneous(tr.lift_to_kitti(ds.motions, np.zeros(30), np.zeros(30), pipe.T_vehicle_camera))
+    assert np.abs(flat[:, :3, :3] - G[:, :3, :3]).max() > 10 * np.abs(T[:, :3, :3] - G[:, :3, :3]).max()
+    cfg = config_mod.load_config(None, {"device": "cpu", "output": {"axes_pitch": -0.02}})
+    s = OdometryPipeline(ds, cfg).axes_summary(per_frame)
+    assert s["pitch_rad"] == -0.02 and s["from"] == "config"
+    ds.gt_T_world_cam = None  # planar ground truth only: no roll to calibrate against
+    assert "calibration" not in pipe.axes_summary(per_frame)
+
+
+def _axes_run(folder, rec: cal.AxesRecord):
+    folder.mkdir()
+    calib = {"pairs": rec.pairs, "yaw_sq": rec.yaw_sq, "yaw_roll": rec.yaw_roll}
+    (folder / "summary.json").write_text(json.dumps({"sequence": rec.sequence, "pairs": rec.pairs + 3,
+                                                     "axes": {"pitch_rad": 0.0, "calibration": calib}}))
+    return folder
+
+
+def test_calibrate_axes_command(tmp_path):
+    runner = CliRunner()
+    recs = [A("00", 159, 0.075971746, -0.00053354225), A("06", 50, 5.2e-05, -1.3e-06), A("07", 159, 0.14133396,
+                                                                                            -0.0010508969)]
+    runs = [_axes_run(tmp_path / r.sequence, r) for r in recs]
+    assert [cal.axes_record(r) for r in runs] == recs
+    table = tmp_path / "axes.csv"
+    res = runner.invoke(app, ["calibrate", "axes", *map(str, runs), "--out", str(table)])
+    assert res.exit_code == 0, res.output
+    assert cal.read_axes_table(table) == recs
+    a = cal.axes_pitch(recs)
+    assert f"axes pitch from 00, 06, 07: {a:.5f} rad" in res.stdout and f"axes_pitch = {a:.5f}" in res.stdout
+    assert "too little turning" in res.stdout  # 06's own row
+    res = runner.invoke(app, ["calibrate", "axes", str(runs[0]), str(runs[1]), "-x", "00"])
+    assert res.exit_code == 2 and "turn too little" in res.output
+    res = runner.invoke(app, ["calibrate", "axes", str(tmp_path)])  # not a run folder
+    assert res.exit_code == 2 and "summary.json: not found" in res.output
+    (tmp_path / "summary.json").write_text(json.dumps({"sequence": "x", "pairs": 3, "axes": {"pitch_rad": 0.0}}))
+    res = runner.invoke(app, ["calibrate", "axes", str(tmp_path)])
+    assert res.exit_code == 2 and "no axes calibration" in res.output

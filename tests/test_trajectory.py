@@ -254,3 +254,64 @@ def test_lift_to_kitti_flat_equals_planar_and_climbs_with_pitch():
     np.testing.assert_allclose(np.arctan2(-V[:, 2, 0], V[:, 0, 0]), -0.01 * np.arange(11), atol=1e-12)  # Ry angle
     with pytest.raises(ConfigError):
         tr.lift_to_kitti(straight, np.zeros(9), np.zeros(10), T_vc)
+
+
+def _split(R: np.ndarray) -> np.ndarray:
+    return np.array([np.arctan2(R[1, 0], R[0, 0]), np.arcsin(-R[2, 0]), np.arctan2(R[2, 1], R[2, 2])])
+
+
+def _Rv(th, p, r) -> np.ndarray:
+    cz, sz, cx, sx = np.cos(th), np.sin(th), np.cos(r), np.sin(r)
+    Rz = np.array([[cz, -sz, 0.0], [sz, cz, 0.0], [0.0, 0.0, 1.0]])
+    Rx = np.array([[1.0, 0.0, 0.0], [0.0, cx, -sx], [0.0, sx, cx]])
+    return Rz @ _Ry(p) @ Rx
+
+
+def test_align_axes_is_the_rotations_conjugate_by_the_pitch():
+    """Ry(a) R Ry(a)^T split again, against an independent matrix build; to first order the roll gains
+    a * dtheta; -a undoes a; 0 copies."""
+    rng = np.random.default_rng(5)
+    th, p, r = rng.normal(0, 0.05, 40), rng.normal(0, 0.003, 40), rng.normal(0, 0.003, 40)
+    a = -0.0075
+    t2, p2, r2 = tr.align_axes(th, p, r, a)
+    for k in range(40):
+        np.testing.assert_allclose([t2[k], p2[k], r2[k]], _split(_Ry(a) @ _Rv(th[k], p[k], r[k]) @ _Ry(a).T),
+                                   atol=1e-14)
+    np.testing.assert_allclose(r2 - r, a * th, atol=abs(a) * 0.003 * 3 + 5e-5)  # second order: a*|p| and th^2
+    np.testing.assert_allclose(p2, p, atol=5e-5)
+    back = tr.align_axes(t2, p2, r2, -a)
+    np.testing.assert_allclose(np.stack(back), np.stack([th, p, r]), atol=1e-14)
+    same = tr.align_axes(th, p, r, 0.0)
+    np.testing.assert_array_equal(np.stack(same), np.stack([th, p, r]))
+    assert same[0] is not th
+    for bad in (float("nan"), 0.2, -1.0):
+        with pytest.raises(ConfigError, match="axes_pitch"):
+            tr.align_axes(th, p, r, bad)
+    with pytest.raises(ConfigError, match="as many pitch and roll"):
+        tr.align_axes(th, p[:3], r, a)
+
+
+def test_lift_in_the_ground_truths_axes_takes_the_tilt_out_of_the_turns():
+    """A flat 50 m circle (1 m steps, 0.02 rad each) seen by a camera whose axes are pitched 0.0075 rad
+    against the mounting: the image's rotations, split in the mounting's axes, roll by 0.0075 * dtheta
+    every step, so the lifted circle banks by 0.14 rad over 3 laps and climbs by metres. Written with
+    axes_pitch = -0.0075 (the ground truth's axes against the image's) the lift is the flat circle
+    again, to 1e-9 m; translations are untouched."""
+    n = 940
+    m = np.tile([1.0, 0.0, 0.02], (n, 1))
+    T_vc = tr.T_vehicle_camera(tr.level_mounting_rotation(0.02), 1.65)
+    tilt = 0.0075
+    img = np.array([_split(_Ry(tilt) @ _Rv(0.02, 0.0, 0.0) @ _Ry(tilt).T)] * n)
+    mi = m.copy()
+    mi[:, 2] = img[:, 0]
+    flat = tr.to_homogeneous(tr.lift_to_kitti(m, np.zeros(n), np.zeros(n), T_vc))
+    raw = tr.to_homogeneous(tr.lift_to_kitti(mi, img[:, 1], img[:, 2], T_vc))
+    fixed = tr.to_homogeneous(tr.lift_to_kitti(mi, img[:, 1], img[:, 2], T_vc, axes_pitch=-tilt))
+
+    def z(T):
+        return (T_vc @ T @ tr.invert_se3(T_vc))[:, 2, 3]
+
+    assert np.ptp(z(raw)) > 5.0
+    np.testing.assert_allclose(fixed, flat, atol=1e-9)
+    np.testing.assert_array_equal(tr.lift_to_kitti(mi, img[:, 1], img[:, 2], T_vc, axes_pitch=0.0),
+                                  tr.lift_to_kitti(mi, img[:, 1], img[:, 2], T_vc))

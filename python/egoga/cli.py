@@ -1,5 +1,5 @@
-"""The ``egoga`` command line: ``egoga run``, ``lut build``, ``calibrate height | lateral``, ``eval``, ``experiment``,
-``synth``, ``info``.
+"""The ``egoga`` command line: ``egoga run``, ``lut build``, ``calibrate height | axes | lateral``, ``eval``,
+``experiment``, ``synth``, ``info``.
 
 Library errors (:class:`egoga.errors.EgogaError`) become one line on stderr and exit code 2; this
 is the only place that turns exceptions into exit codes.
@@ -195,6 +195,39 @@ def calibrate_height(
                       f"(config: {escape('[camera]')} height = {h:.4f})", highlight=False)
     if out is not None:
         calibration.write_scale_table(records, out, comment="egoga scale records: egoga calibrate height")
+        out_console.print(f"wrote {len(records)} records to {out}")
+
+
+@calibrate_app.command("axes")
+@_fail_cleanly
+def calibrate_axes(
+    runs: list[Path] = typer.Argument(..., help="output folders of `egoga run` on sequences with 3-D ground truth"),
+    exclude: Optional[str] = typer.Option(None, "--exclude", "-x", help="sequence left out (the one evaluated)"),
+    out: Optional[Path] = typer.Option(None, "--out", "-o", help="also write the runs' axes table (CSV), the "
+                                       "format of egoga/data/kitti_axes.csv"),
+) -> None:
+    """The pitch of the ground truth's camera axes against the image's (output.axes_pitch), by least squares."""
+    import math
+
+    from egoga import calibration
+
+    records = [calibration.axes_record(r) for r in runs]
+    t = Table(title="axes per run")
+    for c in ("sequence", "pairs", "sum dtheta² [rad²]", "axes pitch [rad]"):
+        t.add_column(c, justify="left" if c == "sequence" else "right")
+    for r in records:
+        a = calibration.axes_pitch([r])
+        t.add_row(r.sequence, str(r.pairs), f"{r.yaw_sq:.4f}", "- (too little turning)" if a is None else f"{a:.5f}")
+    out_console.print(t)
+    a = calibration.axes_pitch(records, exclude=exclude)
+    if a is None:
+        raise EgogaError(f"the runs{'' if exclude is None else f' but {exclude}'} turn too little to pin the axes "
+                         f"(sum of dtheta² under {calibration.MIN_YAW_SQ} rad²)")
+    used = [r.sequence for r in records if exclude is None or r.sequence != exclude]
+    out_console.print(f"axes pitch from {', '.join(used)}: {a:.5f} rad ({math.degrees(a):.3f} deg)  "
+                      f"(config: {escape('[output]')} axes_pitch = {a:.5f})", highlight=False)
+    if out is not None:
+        calibration.write_axes_table(records, out, comment="egoga axes records: egoga calibrate axes")
         out_console.print(f"wrote {len(records)} records to {out}")
 
 

@@ -25,7 +25,10 @@ Sections:
               min_inliers, ransac_px, window_px and levels (the Lucas-Kanade window, odd, and pyramid levels),
               workers (threads over the pairs of a chunk; 0: one per core)
     disturb:  seeded frame disturbances for robustness runs, all off by default (see egoga.disturb)
-    output:   roll_leak_per_m (the written 3-D trajectory's summed roll decays to level by this per metre)
+    output:   roll_leak_per_m (the written 3-D trajectory's summed roll decays to level by this per metre),
+              axes_pitch (the written poses' camera axes pitched against the image's [rad], each pair's
+              rotation re-expressed in them; null = the dataset's, KITTI: its ground truth's, see
+              egoga.calibration)
     device:   "auto" | "cpu" | "cuda"
 """
 
@@ -92,7 +95,7 @@ def default_config() -> dict[str, Any]:
                      "features": 1000, "min_inliers": 30, "ransac_px": 0.5, "window_px": 11, "levels": 3,
                      "workers": 0},
         "disturb": dict(disturb_mod.DEFAULTS),
-        "output": {"roll_leak_per_m": ROLL_LEAK_PER_M},
+        "output": {"roll_leak_per_m": ROLL_LEAK_PER_M, "axes_pitch": None},
         "device": "auto",
     }
 
@@ -235,6 +238,16 @@ def validate(cfg: dict[str, Any]) -> None:
     v = cfg["output"]["roll_leak_per_m"]
     if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and 0 <= v <= 1):
         raise ConfigError(f"output.roll_leak_per_m must be a number in [0, 1] [1/m], got {v!r}")
+    v = cfg["output"]["axes_pitch"]
+    if v is not None and (isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v)
+                                                      and abs(v) <= 0.1)):
+        raise ConfigError(f"output.axes_pitch must be null or a number in [-0.1, 0.1] [rad], got {v!r}")
+
+
+def axes_pitch(cfg: dict[str, Any], spec: CameraSpec) -> float:
+    """output.axes_pitch for this camera: the config's, else the dataset's (``CameraSpec.axes_pitch``)."""
+    v = cfg["output"]["axes_pitch"]
+    return float(spec.axes_pitch if v is None else v)
 
 
 def rotation_source(cfg: dict[str, Any], spec: CameraSpec) -> str:

@@ -133,6 +133,7 @@ class DisturbedDataset(Dataset):
         self.pitch_source = dataset.pitch_source
         self.height_source = dataset.height_source
         self.lateral_source = dataset.lateral_source
+        self.axes_source = dataset.axes_source
         if hasattr(dataset, "root"):
             self.root = dataset.root
         self.source_index = kept_indices(len(dataset), self.spec["drop_every"])

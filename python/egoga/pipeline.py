@@ -249,7 +249,8 @@ class OdometryPipeline:
         # The camera poses climb and bank with the attitude changes the search measured (3-D lift).
         T_cam0_cam = trajectory.lift_to_kitti(motions, [f["dpitch"] for f in per_frame[1:]],
                                               [f["droll"] for f in per_frame[1:]], self.T_vehicle_camera,
-                                              roll_leak_per_m=float(self.config["output"]["roll_leak_per_m"]))
+                                              roll_leak_per_m=float(self.config["output"]["roll_leak_per_m"]),
+                                              axes_pitch=config_mod.axes_pitch(self.config, self.dataset.camera))
         result = RunResult(
             sequence=self.dataset.sequence, device=odo.device, device_note=odo.device_note, frames=n,
             seconds=est_seconds, wall_seconds=wall, rotation_seconds=rot_seconds[0], poses=poses, motions=motions,
@@ -294,6 +295,33 @@ class OdometryPipeline:
         return {"model": "kinematic", "lever_arm_m": lever, "crab_angle_rad": crab,
                 "from": "config" if given else self.dataset.lateral_source}
 
+    def axes_summary(self, per_frame: list[dict[str, Any]]) -> dict[str, Any]:
+        """summary.json's ``axes``: the pitch the written poses' axes have against the image's
+        (``output.axes_pitch``) and where it came from ("config", or the dataset's ``axes_source``).
+        With 3-D ground truth (camera poses) it adds ``calibration``, the run's axes record as ``egoga
+        calibrate axes`` reads it (egoga.calibration.axes_record): over the pairs whose rotation the
+        image measured, in the mounting's vehicle axes, sum dtheta² and sum dtheta * (droll_gt - droll)."""
+        from egoga import calibration, trajectory
+        from egoga.rotation import vehicle_rotation_angles
+
+        out: dict[str, Any] = {"pitch_rad": config_mod.axes_pitch(self.config, self.dataset.camera),
+                               "from": "config" if self.config["output"]["axes_pitch"] is not None
+                               else self.dataset.axes_source}
+        G = self.dataset.gt_T_world_cam
+        measured = [k for k, f in enumerate(per_frame) if k > 0 and f["rotation"] and "fallback" not in f["flags"]]
+        if G is None or not measured:
+            return out
+        G = trajectory.to_homogeneous(G)
+        T_vc = np.asarray(self.T_vehicle_camera)
+        T_cv = np.linalg.inv(T_vc)
+        gt_roll = [vehicle_rotation_angles((T_vc @ np.linalg.inv(G[k - 1]) @ G[k] @ T_cv)[:3, :3])[2]
+                   for k in measured]
+        yy, yr = calibration.axes_sums([per_frame[k]["dtheta"] for k in measured],
+                                       [per_frame[k]["droll"] for k in measured], gt_roll)
+        out["calibration"] = {"pairs": len(measured), "yaw_sq": yy, "yaw_roll": yr,
+                              "pitch_rad": yr / yy if yy > 0 else None}
+        return out
+
     # -- evaluation --------------------------------------------------------------------------
     def summarize(self, r: RunResult) -> dict[str, Any]:
         """summary.json: timing, device, flags and, with ground truth, the error statistics."""
@@ -315,6 +343,7 @@ class OdometryPipeline:
             "normalize_intensity": config_mod.normalize_intensity(self.config, self.dataset.camera),
             "accel_scale": config_mod.accel_scale(self.config, self.dataset.camera),
             "lateral": self.lateral_summary(),
+            "axes": self.axes_summary(r.per_frame),
             "rotation_seconds": r.rotation_seconds,
             "rotation_prior_pairs": sum(1 for f in r.per_frame[1:] if "rotation_prior" in f["flags"]),
             "device": r.device,

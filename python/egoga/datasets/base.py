@@ -21,7 +21,9 @@ class CameraSpec:
     kinematics (``odometry.lateral``): the point ``lever_arm`` metres behind the vehicle origin (a car's
     rear axle) moves along the car's axis, turned ``crab_angle`` from the vehicle frame's x axis, so
     each pair's lateral motion follows from its forward motion and turn. None: not known, the lateral
-    motion is searched.
+    motion is searched. ``axes_pitch`` is the pitch of the ground truth's camera axes (and so of the
+    written poses', ``output.axes_pitch``) against the image's [rad, down positive]: 0 when the
+    mounting and the image agree (egoga.calibration, "the axes of the written poses").
     """
 
     width: int
@@ -38,6 +40,7 @@ class CameraSpec:
     accel_scale: float | None = None
     lever_arm: float | None = None
     crab_angle: float = 0.0
+    axes_pitch: float = 0.0
 
 
 @dataclass
@@ -75,6 +78,8 @@ class Dataset:
             sequences (...)", "KITTI documentation" or "given").
         lateral_source: where ``camera.lever_arm`` and ``crab_angle`` came from, the same way (KITTI:
             "other sequences' poses" or "KITTI fit of 00-10").
+        axes_source: where ``camera.axes_pitch`` came from, the same way (KITTI: "egoga's runs on other
+            sequences (...)").
         config_defaults: config sections this kind of data needs instead of the defaults (e.g. the
             indoor camera's millimetre search spreads), or None; ``egoga run`` layers them under the
             config file and the command line (``config.load_config(..., base=...)``).
@@ -89,6 +94,7 @@ class Dataset:
     pitch_source: str = "dataset"
     height_source: str = "dataset"
     lateral_source: str = "dataset"
+    axes_source: str = "none: the image's axes"
     config_defaults: dict | None = None
 
     def __len__(self) -> int:

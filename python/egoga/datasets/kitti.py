@@ -243,7 +243,10 @@ class KittiDataset(Dataset):
 
         lever, crab, self.lateral_source = estimate_lateral(self.root / "poses", self.sequence,
                                                             T_vehicle_camera(self.camera))
-        self.camera = replace(self.camera, lever_arm=lever, crab_angle=crab)
+        from egoga.calibration import kitti_axes_pitch
+
+        axes, self.axes_source = kitti_axes_pitch(self.sequence)
+        self.camera = replace(self.camera, lever_arm=lever, crab_angle=crab, axes_pitch=axes)
         n = len(self.files)
         times_path = seq_dir / "times.txt"
         if times_path.is_file():
