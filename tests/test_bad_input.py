@@ -268,6 +268,9 @@ def test_intact_tree_through_cli(tmp_path):
     ({"output": {"roll_leak_per_m": -0.001}}, r"output\.roll_leak_per_m must be a number in \[0, 1\]"),
     ({"output": {"roll_leak_per_m": float("nan")}}, r"output\.roll_leak_per_m must be a number in \[0, 1\]"),
     ({"output": {"roll_leak_per_m": True}}, r"output\.roll_leak_per_m must be a number in \[0, 1\]"),
+    ({"output": {"axes_pitch": 0.2}}, r"output\.axes_pitch must be null or a number in \[-0\.1, 0\.1\]"),
+    ({"output": {"axes_pitch": "up"}}, r"output\.axes_pitch must be null or a number"),
+    ({"output": {"axes_pitch": float("inf")}}, r"output\.axes_pitch must be null or a number"),
 ])
 def test_bad_config_value(overrides, message):
     with pytest.raises(ConfigError, match=message) as ei:

@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 
 from egoga import config as config_mod
 from egoga import formats, trajectory
-from egoga.calibration import kitti_height
+from egoga.calibration import kitti_axes_pitch, kitti_height, read_axes_table
 from egoga.cli import app
 from egoga.datasets.base import CameraSpec
 
@@ -75,10 +75,17 @@ def test_tum_and_csv_match_kitti(run06):
     T_vc = config_mod.T_vehicle_camera(cam)
     rows = _frames_table(out)
     motions = trajectory.relative_motions(poses)
+    # The measured rotations are re-expressed in the ground truth's axes (output.axes_pitch, KITTI's
+    # from the other sequences' axes records).
+    a = config_mod.axes_pitch(cfg, cam)
+    assert a == pytest.approx(kitti_axes_pitch("06")[0]) and a < -0.006
     lifted = trajectory.lift_to_kitti(motions, rows["dpitch"][1:], rows["droll"][1:], T_vc,
-                                      roll_leak_per_m=cfg["output"]["roll_leak_per_m"])
+                                      roll_leak_per_m=cfg["output"]["roll_leak_per_m"], axes_pitch=a)
     assert cfg["output"]["roll_leak_per_m"] == config_mod.ROLL_LEAK_PER_M > 0
     np.testing.assert_allclose(lifted, T, atol=1e-9)
+    in_image_axes = trajectory.lift_to_kitti(motions, rows["dpitch"][1:], rows["droll"][1:], T_vc,
+                                             roll_leak_per_m=cfg["output"]["roll_leak_per_m"])
+    assert np.abs(in_image_axes - T).max() > 1e-5
     # The lift climbs and banks: the written camera poses are not those of a flat trajectory.
     assert np.abs(trajectory.vehicle_to_kitti(poses, T_vc) - T).max() > 1e-4
 
@@ -153,6 +160,14 @@ def test_summary(run06):
     assert 0.8 < s["lateral"]["lever_arm_m"] < 0.9
     assert e["dy_mean_abs_m"] < 0.008, e
     assert e["dtheta_mean_abs_deg"] < 0.5  # today 0.09 deg
+    # the written poses are in the ground truth's axes, pitched as the other subsets' records say, and
+    # the run's own record is the shipped table's 06 row (the same default run)
+    ax = s["axes"]
+    assert ax["pitch_rad"] == pytest.approx(kitti_axes_pitch("06")[0], abs=1e-12)
+    assert ax["from"] == "egoga's runs on other sequences (00, 01, 07)"
+    row = {r.sequence: r for r in read_axes_table()}["06"]
+    assert ax["calibration"]["pairs"] == row.pairs
+    assert ax["calibration"]["yaw_sq"] == pytest.approx(row.yaw_sq, rel=0.05, abs=1e-6)
     k = s["kitti"]
     assert s["path_length_m"] == pytest.approx(60, abs=5)
     assert k["lengths"] == [10, 20, 30, 40, 50]  # short segments: the subset is ~60 m long
