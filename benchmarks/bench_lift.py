@@ -13,6 +13,10 @@ over the sequences. The planar motion is exact throughout, so every figure is th
 of t_err and r_err. Rows: the flat output (no lift), the true changes, and each (pitch bias, roll
 bias) of ``--biases``; columns: the roll leaks of ``--leaks``.
 
+``--tilt`` then scores the axes of the written poses (``output.axes_pitch``): the image's rotations
+simulated as the ground truth's seen in axes pitched by ``--tilt`` (KITTI's -0.0075 rad), with the
+same white noise, written in the image's axes (0) and in the ground truth's (``axes_pitch = tilt``).
+
 ``--runs`` first prints what egoga's runs measured: each run's pitch, roll and yaw change errors per
 pair against its sequence's ground truth (mean = bias, std, lag-1 autocorrelation), the source of
 the biases and noise to try.
@@ -73,6 +77,8 @@ def main(argv=None) -> int:
     ap.add_argument("--noise-deg", type=float, default=0.03, help="white noise per pair on both [deg]")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--runs", type=Path, nargs="*", default=[], help="egoga run folders to measure first")
+    ap.add_argument("--tilt", type=float, default=-0.0075,
+                    help="pitch of the ground truth's axes against the image's [rad] for the axes table")
     ap.add_argument("--json", type=Path, default=None, help="write every figure here")
     a = ap.parse_args(argv)
 
@@ -94,8 +100,11 @@ def main(argv=None) -> int:
     def score(dp_dr) -> dict:
         pairs = []
         for s, (P, m, ang) in data.items():
-            dp, dr, leak = dp_dr(s, m, ang)
-            pairs.append((P, trajectory.lift_to_kitti(m, dp, dr, T_vc, roll_leak_per_m=leak)))
+            dp, dr, leak, *rest = dp_dr(s, m, ang)
+            axes, yaw = (rest + [0.0, None])[:2]
+            if yaw is not None:
+                m = np.column_stack([m[:, :2], yaw])
+            pairs.append((P, trajectory.lift_to_kitti(m, dp, dr, T_vc, roll_leak_per_m=leak, axes_pitch=axes)))
         r = metrics.kitti_segment_errors_pooled(pairs)
         return {"t_err": r["t_err_pct"], "r_err": r["r_err_deg_per_100m"],
                 "per_sequence": {s: [x["t_err_pct"], x["r_err_deg_per_100m"]] for s, x in zip(data, r["per_sequence"])}}
@@ -124,6 +133,26 @@ def main(argv=None) -> int:
             cells.append(r)
             report["grid"].append({"pitch_bias_deg": bp, "roll_bias_deg": br, "leak_per_m": leak, **r})
         print(f"| {bp:+g} / {br:+g} | " + " | ".join(fmt(r) for r in cells) + " |")
+    # The axes: the image's rotations are the ground truth's in axes pitched by -tilt (writing them with
+    # axes_pitch = tilt gives the ground truth's back), plus the same white noise on pitch and roll.
+    print(f"\n| image's rotations, axes pitch {a.tilt:g} rad | " + " | ".join(f"leak {x:g} /m" for x in leaks) + " |")
+    print("|---" * (len(leaks) + 1) + "|")
+    noise = {s: (np.random.default_rng([a.seed, i, 0]).normal(size=len(m)),
+                 np.random.default_rng([a.seed, i, 1]).normal(size=len(m)))
+             for i, (s, (P, m, ang)) in enumerate(data.items())}
+    report["axes"] = []
+    for label, written in (("written in the image's axes (0)", 0.0),
+                           (f"written in the ground truth's ({a.tilt:g})", a.tilt)):
+        cells = []
+        for leak in leaks:
+            def dp_dr(s, m, ang, leak=leak, written=written):
+                th, dp, dr = trajectory.align_axes(m[:, 2], ang[:, 1], ang[:, 2], -a.tilt)
+                n_p, n_r = noise[s]
+                return (dp + np.radians(a.noise_deg * n_p), dr + np.radians(a.noise_deg * n_r), leak, written, th)
+            r = score(dp_dr)
+            cells.append(r)
+            report["axes"].append({"tilt": a.tilt, "axes_pitch": written, "leak_per_m": leak, **r})
+        print(f"| {label} | " + " | ".join(fmt(r) for r in cells) + " |")
     if a.json:
         a.json.write_text(json.dumps(report, indent=1))
     return 0

@@ -424,8 +424,9 @@ def test_a_camera_pitched_otherwise_is_caught_by_its_own_frames(kitti_root, tmp_
 def test_the_roll_leak_bounds_a_roll_bias_over_a_whole_sequence(kitti_root, tmp_path):
     """benchmarks/bench_lift.py on the ground truth of 00 and 05 (full length, 100-800 m segments): the
     true changes lift the planar motions almost exactly, the flat output does not, and a roll bias of
-    0.015 deg per pair costs less with the default leak than summed as measured (measured 0.83 / 0.46
-    against 1.91 / 1.09; no bias: 0.42 against 0.46 % t_err)."""
+    0.015 deg per pair costs less with the default leak than summed as measured. The image's rotations
+    seen in axes pitched against the ground truth's cost t_err and r_err unless written in its axes,
+    which gives back the untilted figures (the same noise draws) to rounding."""
     import importlib.util
 
     path = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_lift.py"
@@ -439,5 +440,11 @@ def test_the_roll_leak_bounds_a_roll_bias_over_a_whole_sequence(kitti_root, tmp_
     assert r["true"]["t_err"] < 0.4 and r["true"]["r_err"] < 0.01 and r["flat"]["r_err"] > 0.5
     cell = {(g["roll_bias_deg"], g["leak_per_m"]): g for g in r["grid"]}
     biased_sum, biased_leak = cell[(0.015, 0.0)], cell[(0.015, config_mod.ROLL_LEAK_PER_M)]
-    assert biased_leak["t_err"] < 0.6 * biased_sum["t_err"] and biased_leak["r_err"] < 0.7 * biased_sum["r_err"]
+    assert biased_leak["t_err"] < 0.75 * biased_sum["t_err"] and biased_leak["r_err"] < 0.75 * biased_sum["r_err"]
     assert cell[(0.0, config_mod.ROLL_LEAK_PER_M)]["t_err"] < cell[(0.0, 0.0)]["t_err"] + 0.3
+    axes = {(g["axes_pitch"], g["leak_per_m"]): g for g in r["axes"]}
+    for leak in (0.0, config_mod.ROLL_LEAK_PER_M):
+        written, raw, untilted = axes[(-0.0075, leak)], axes[(0.0, leak)], cell[(0.0, leak)]
+        assert written["t_err"] == pytest.approx(untilted["t_err"], abs=1e-3)  # rounding of the round trip
+        assert written["r_err"] == pytest.approx(untilted["r_err"], abs=1e-3)
+        assert raw["t_err"] > written["t_err"] + 0.05 and raw["r_err"] > written["r_err"] + 0.02

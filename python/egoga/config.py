@@ -72,9 +72,10 @@ def _short(value):
 
 #: Decay of the written trajectory's accumulated roll towards level, per metre driven
 #: (:func:`egoga.trajectory.lift_to_kitti`): chosen on the ground truth of KITTI 00-10 with the front
-#: end's per-pair roll noise and the range of biases measured on the shared subsets
-#: (benchmarks/bench_lift.py; docs/PERFORMANCE.md, "The 3-D lift over whole sequences").
-ROLL_LEAK_PER_M = 0.001
+#: end's per-pair roll noise and the range of biases measured on the shared subsets once the rotations
+#: are written in the ground truth's axes (benchmarks/bench_lift.py; docs/PERFORMANCE.md, "The 3-D lift
+#: over whole sequences" and "The axes of the written poses").
+ROLL_LEAK_PER_M = 0.0005
 
 
 def default_config() -> dict[str, Any]:
