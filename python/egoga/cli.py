@@ -168,6 +168,20 @@ def lut_build(
     out_console.print(f"wrote {len(table.motions)} representatives from {len(table.source)} pose files to {out}")
 
 
+def _print_records(title: str, columns: tuple, rows) -> None:
+    """A calibration command's table: one row per run, the sequence left-aligned."""
+    t = Table(title=title)
+    for c in columns:
+        t.add_column(c, justify="left" if c == "sequence" else "right")
+    for row in rows:
+        t.add_row(*row)
+    out_console.print(t)
+
+
+def _used(records, exclude: Optional[str]) -> str:
+    return ", ".join(r.sequence for r in records if exclude is None or r.sequence != exclude)
+
+
 @calibrate_app.command("height")
 @_fail_cleanly
 def calibrate_height(
@@ -180,18 +194,13 @@ def calibrate_height(
     from egoga import calibration
 
     records = [calibration.scale_record(r) for r in runs]
-    t = Table(title="scale per run")
-    for c in ("sequence", "pairs", "estimated [m]", "ground truth [m]", "ratio", "height [m]"):
-        t.add_column(c, justify="left" if c == "sequence" else "right")
-    for r in records:
-        t.add_row(r.sequence, str(r.pairs), f"{r.estimated_path_m:.2f}", f"{r.gt_path_m:.2f}", f"{r.ratio:.4f}",
-                  f"{r.height_m:.4f}")
-    out_console.print(t)
+    _print_records("scale per run", ("sequence", "pairs", "estimated [m]", "ground truth [m]", "ratio", "height [m]"),
+                   ((r.sequence, str(r.pairs), f"{r.estimated_path_m:.2f}", f"{r.gt_path_m:.2f}", f"{r.ratio:.4f}",
+                     f"{r.height_m:.4f}") for r in records))
     h = calibration.effective_height(records, exclude=exclude)
     if h is None:
         raise EgogaError(f"no run is left once sequence {exclude} is excluded")
-    used = [r.sequence for r in records if exclude is None or r.sequence != exclude]
-    out_console.print(f"effective camera height from {', '.join(used)}: {h:.4f} m  "
+    out_console.print(f"effective camera height from {_used(records, exclude)}: {h:.4f} m  "
                       f"(config: {escape('[camera]')} height = {h:.4f})", highlight=False)
     if out is not None:
         calibration.write_scale_table(records, out, comment="egoga scale records: egoga calibrate height")
@@ -212,19 +221,15 @@ def calibrate_axes(
     from egoga import calibration
 
     records = [calibration.axes_record(r) for r in runs]
-    t = Table(title="axes per run")
-    for c in ("sequence", "pairs", "sum dtheta² [rad²]", "axes pitch [rad]"):
-        t.add_column(c, justify="left" if c == "sequence" else "right")
-    for r in records:
-        a = calibration.axes_pitch([r])
-        t.add_row(r.sequence, str(r.pairs), f"{r.yaw_sq:.4f}", "- (too little turning)" if a is None else f"{a:.5f}")
-    out_console.print(t)
+    own = [calibration.axes_pitch([r]) for r in records]
+    _print_records("axes per run", ("sequence", "pairs", "sum dtheta² [rad²]", "axes pitch [rad]"),
+                   ((r.sequence, str(r.pairs), f"{r.yaw_sq:.4f}", "- (too little turning)" if a is None else f"{a:.5f}")
+                    for r, a in zip(records, own)))
     a = calibration.axes_pitch(records, exclude=exclude)
     if a is None:
         raise EgogaError(f"the runs{'' if exclude is None else f' but {exclude}'} turn too little to pin the axes "
                          f"(sum of dtheta² under {calibration.MIN_YAW_SQ} rad²)")
-    used = [r.sequence for r in records if exclude is None or r.sequence != exclude]
-    out_console.print(f"axes pitch from {', '.join(used)}: {a:.5f} rad ({math.degrees(a):.3f} deg)  "
+    out_console.print(f"axes pitch from {_used(records, exclude)}: {a:.5f} rad ({math.degrees(a):.3f} deg)  "
                       f"(config: {escape('[output]')} axes_pitch = {a:.5f})", highlight=False)
     if out is not None:
         calibration.write_axes_table(records, out, comment="egoga axes records: egoga calibrate axes")
