@@ -11,6 +11,15 @@ is checked to be the same rotations in every variant.
 The tracking window's trade-off instead: per window size, the per-pair rotation errors against the
 ground truth (mean |.| of yaw, pitch and roll changes in the vehicle frame, pairs that pass the
 sigma gate) and the time per pair on one OpenCV thread, over every pair of each sequence.
+
+    python benchmarks/bench_rotation.py --root ../shared/data/kitti --gt-fit 01,07
+
+Whether the images agree with the ground truth's rotations: every other pair's essential-matrix
+inliers fitted twice by least squares on the Sampson distance, with the rotation free (5 parameters)
+and with the rotation held at the ground truth's (the translation's direction free, 2 parameters).
+Printed: the RMS residual of both [px], the median rise of the sum of squares in units of the free
+fit's mean square (a rise of a few is noise; hundreds mean the tracks reject the held rotation), and
+the mean angle between the two rotations.
 """
 
 from __future__ import annotations
@@ -82,6 +91,66 @@ def accuracy(root: str, sequences: list[str], windows: list[int]) -> list[dict]:
     return rows
 
 
+def _sampson_fit(R0, t0, free: bool, x1, x2, f: float):
+    """Least squares of the Sampson distances [px] about (R0, t0): the rotation (a rotation vector, if
+    ``free``) and the translation's direction (two offsets orthogonal to t0). (solution, rotation)."""
+    from scipy.optimize import least_squares
+
+    from egoga.rotation import _exp_so3, _sampson
+
+    basis = np.linalg.svd(t0[None, :])[2][1:]
+
+    def res(p):
+        tp = t0 + p[-2] * basis[0] + p[-1] * basis[1]
+        return f * _sampson(_exp_so3(p[:3]) @ R0 if free else R0, tp / np.linalg.norm(tp), x1, x2)
+
+    sol = least_squares(res, np.zeros(5 if free else 2))
+    return sol, (_exp_so3(sol.x[:3]) @ R0 if free else R0)
+
+
+def gt_fit(root: str, sequences: list[str]) -> list[dict]:
+    """The free and the ground-truth-rotation fits of each sequence (see the module doc)."""
+    import math
+
+    from egoga.rotation import _angle
+    from egoga.trajectory import to_homogeneous
+
+    cv2.setNumThreads(1)
+    rows = []
+    for seq in sequences:
+        ds = open_dataset("kitti", root=root, sequence=seq)
+        cam = config_mod.resolve_camera(config_mod.load_config(None, {"device": "cpu"}), ds.camera)
+        fe = ImageRotation.for_camera(cam, config_mod.T_vehicle_camera(cam))
+        G = to_homogeneous(ds.gt_T_world_cam)
+        f = float(fe.K[0, 0])
+        out = []
+        for k in range(0, len(ds) - 1, 2):
+            q0, q1 = fe.tracks(ds[k].image, ds[k + 1].image)
+            found = fe.essential(q0, q1)
+            if found is None:
+                continue
+            R1, R2, t = cv2.decomposeEssentialMat(found[0])
+            R, t = (R1 if _angle(R1) <= _angle(R2) else R2), t.ravel()
+            keep = found[1].ravel() > 0
+            x1, x2 = fe._normalised(q0[keep]), fe._normalised(q1[keep])
+            Tg = np.linalg.inv(G[k + 1]) @ G[k]  # x_k+1 = R x_k + t, as the essential matrix's
+            Rg, tg = Tg[:3, :3], Tg[:3, 3] / np.linalg.norm(Tg[:3, 3])
+            a, Ra = _sampson_fit(R, t if t @ tg > 0 else -t, True, x1, x2, f)
+            b, _ = _sampson_fit(Rg, tg, False, x1, x2, f)
+            ms = float(np.mean(a.fun ** 2))
+            out.append((math.sqrt(ms), math.sqrt(float(np.mean(b.fun ** 2))),
+                        (float(b.fun @ b.fun) - float(a.fun @ a.fun)) / ms, math.degrees(_angle(Rg @ Ra.T))))
+        o = np.array(out)
+        row = {"sequence": seq, "pairs": len(o), "rms_free_px": float(o[:, 0].mean()),
+               "rms_gt_rotation_px": float(o[:, 1].mean()), "median_rise": float(np.median(o[:, 2])),
+               "mean_angle_deg": float(o[:, 3].mean())}
+        rows.append(row)
+        print(f"{seq}: {row['pairs']} pairs, RMS {row['rms_free_px']:.3f} px free, {row['rms_gt_rotation_px']:.3f} px "
+              f"at the ground truth's rotation; sum of squares up {row['median_rise']:.0f} x the free fit's mean "
+              f"square (median); rotations {row['mean_angle_deg']:.4f} deg apart", flush=True)
+    return rows
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--root", required=True)
@@ -90,7 +159,13 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=None)
     ap.add_argument("--accuracy", default=None, help="comma-separated sequences: the window trade-off instead")
     ap.add_argument("--windows", default="21,15,11,9", help="window sizes for --accuracy (odd pixels)")
+    ap.add_argument("--gt-fit", default=None, help="comma-separated sequences: the ground-truth rotation fit instead")
     args = ap.parse_args(argv)
+    if args.gt_fit:
+        rows = gt_fit(args.root, [s.strip() for s in args.gt_fit.split(",")])
+        if args.out:
+            Path(args.out).write_text(json.dumps({"date": time.strftime("%Y-%m-%d"), "gt_fit": rows}, indent=2) + "\n")
+        return 0
     if args.accuracy:
         rows = accuracy(args.root, [s.strip() for s in args.accuracy.split(",")],
                         [int(w) for w in args.windows.split(",")])
