@@ -15,11 +15,11 @@ sigma gate) and the time per pair on one OpenCV thread, over every pair of each 
     python benchmarks/bench_rotation.py --root ../shared/data/kitti --gt-fit 01,07
 
 Whether the images agree with the ground truth's rotations: every other pair's essential-matrix
-inliers fitted twice by least squares on the Sampson distance, with the rotation free (5 parameters)
-and with the rotation held at the ground truth's (the translation's direction free, 2 parameters).
-Printed: the RMS residual of both [px], the median rise of the sum of squares in units of the free
-fit's mean square (a rise of a few is noise; hundreds mean the tracks reject the held rotation), and
-the mean angle between the two rotations.
+inliers fitted by least squares on the Sampson distance with the rotation free (5 parameters), held
+at the ground truth's (the translation's direction free, 2 parameters), and with only its yaw held.
+Printed: the RMS residual [px], the median rise of the sum of squares in units of the free fit's mean
+square (a rise of a few is noise; hundreds mean the tracks reject the held rotation), and the mean
+angle between the free and the ground truth's rotation, in all and about the camera's y axis.
 """
 
 from __future__ import annotations
@@ -91,28 +91,32 @@ def accuracy(root: str, sequences: list[str], windows: list[int]) -> list[dict]:
     return rows
 
 
-def _sampson_fit(R0, t0, free: bool, x1, x2, f: float):
-    """Least squares of the Sampson distances [px] about (R0, t0): the rotation (a rotation vector, if
-    ``free``) and the translation's direction (two offsets orthogonal to t0). (solution, rotation)."""
+def _sampson_fit(Rg, tg, free: list, x1, x2, f: float):
+    """Least squares of the Sampson distances [px] about the rotation Rg and translation direction tg:
+    a rotation vector over the camera axes ``free`` (0 x, 1 y: the yaw's, 2 z) applied to Rg, and two
+    offsets of the direction orthogonal to tg. Returns (sum of squares, rotation vector)."""
     from scipy.optimize import least_squares
 
     from egoga.rotation import _exp_so3, _sampson
 
-    basis = np.linalg.svd(t0[None, :])[2][1:]
+    basis = np.linalg.svd(tg[None, :])[2][1:]
 
     def res(p):
-        tp = t0 + p[-2] * basis[0] + p[-1] * basis[1]
-        return f * _sampson(_exp_so3(p[:3]) @ R0 if free else R0, tp / np.linalg.norm(tp), x1, x2)
+        w = np.zeros(3)
+        w[free] = p[:len(free)]
+        tp = tg + p[-2] * basis[0] + p[-1] * basis[1]
+        return f * _sampson(_exp_so3(w) @ Rg, tp / np.linalg.norm(tp), x1, x2)
 
-    sol = least_squares(res, np.zeros(5 if free else 2))
-    return sol, (_exp_so3(sol.x[:3]) @ R0 if free else R0)
+    sol = least_squares(res, np.zeros(len(free) + 2))
+    w = np.zeros(3)
+    w[free] = sol.x[:len(free)]
+    return float(sol.fun @ sol.fun), w
 
 
 def gt_fit(root: str, sequences: list[str]) -> list[dict]:
-    """The free and the ground-truth-rotation fits of each sequence (see the module doc)."""
+    """The free and the held fits of each sequence (see the module doc)."""
     import math
 
-    from egoga.rotation import _angle
     from egoga.trajectory import to_homogeneous
 
     cv2.setNumThreads(1)
@@ -129,25 +133,27 @@ def gt_fit(root: str, sequences: list[str]) -> list[dict]:
             found = fe.essential(q0, q1)
             if found is None:
                 continue
-            R1, R2, t = cv2.decomposeEssentialMat(found[0])
-            R, t = (R1 if _angle(R1) <= _angle(R2) else R2), t.ravel()
             keep = found[1].ravel() > 0
             x1, x2 = fe._normalised(q0[keep]), fe._normalised(q1[keep])
             Tg = np.linalg.inv(G[k + 1]) @ G[k]  # x_k+1 = R x_k + t, as the essential matrix's
             Rg, tg = Tg[:3, :3], Tg[:3, 3] / np.linalg.norm(Tg[:3, 3])
-            a, Ra = _sampson_fit(R, t if t @ tg > 0 else -t, True, x1, x2, f)
-            b, _ = _sampson_fit(Rg, tg, False, x1, x2, f)
-            ms = float(np.mean(a.fun ** 2))
-            out.append((math.sqrt(ms), math.sqrt(float(np.mean(b.fun ** 2))),
-                        (float(b.fun @ b.fun) - float(a.fun @ a.fun)) / ms, math.degrees(_angle(Rg @ Ra.T))))
+            ss, w = _sampson_fit(Rg, tg, [0, 1, 2], x1, x2, f)
+            ms = ss / len(x1)
+            held = _sampson_fit(Rg, tg, [], x1, x2, f)[0]
+            yaw_held = _sampson_fit(Rg, tg, [0, 2], x1, x2, f)[0]
+            out.append((math.sqrt(ms), math.sqrt(held / len(x1)), (held - ss) / ms, (yaw_held - ss) / ms,
+                        math.degrees(float(np.linalg.norm(w))), math.degrees(float(w[1]))))
         o = np.array(out)
         row = {"sequence": seq, "pairs": len(o), "rms_free_px": float(o[:, 0].mean()),
                "rms_gt_rotation_px": float(o[:, 1].mean()), "median_rise": float(np.median(o[:, 2])),
-               "mean_angle_deg": float(o[:, 3].mean())}
+               "median_rise_yaw_held": float(np.median(o[:, 3])), "mean_angle_deg": float(o[:, 4].mean()),
+               "mean_yaw_offset_deg": float(o[:, 5].mean())}
         rows.append(row)
         print(f"{seq}: {row['pairs']} pairs, RMS {row['rms_free_px']:.3f} px free, {row['rms_gt_rotation_px']:.3f} px "
               f"at the ground truth's rotation; sum of squares up {row['median_rise']:.0f} x the free fit's mean "
-              f"square (median); rotations {row['mean_angle_deg']:.4f} deg apart", flush=True)
+              f"square (median; {row['median_rise_yaw_held']:.0f} x with only the yaw held); rotations "
+              f"{row['mean_angle_deg']:.4f} deg apart, about the camera's y axis {row['mean_yaw_offset_deg']:+.4f} deg",
+              flush=True)
     return rows
 
 
