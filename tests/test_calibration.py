@@ -258,8 +258,11 @@ def test_the_axes_calibration_finds_a_tilted_ground_truth():
     flat = tr.to_homogeneous(tr.lift_to_kitti(ds.motions, np.zeros(30), np.zeros(30), pipe.T_vehicle_camera))
     assert np.abs(flat[:, :3, :3] - G[:, :3, :3]).max() > 10 * np.abs(T[:, :3, :3] - G[:, :3, :3]).max()
     cfg = config_mod.load_config(None, {"device": "cpu", "output": {"axes_pitch": -0.02}})
-    s = OdometryPipeline(ds, cfg).axes_summary(per_frame)
-    assert s["pitch_rad"] == -0.02 and s["from"] == "config"
+    pipe2 = OdometryPipeline(ds, cfg)
+    s = pipe2.axes_summary(per_frame)
+    assert s["pitch_rad"] == -0.02 and s["from"] == "config" and s["pairs"] == 29
+    a = pipe2.axes_per_pair(per_frame)  # the pairs the image measured; a searched rotation keeps 0
+    assert a.shape == (30,) and a[2] == 0.0 and np.count_nonzero(a == -0.02) == 29
     ds.gt_T_world_cam = None  # planar ground truth only: no roll to calibrate against
     assert "calibration" not in pipe.axes_summary(per_frame)
 
@@ -292,3 +295,19 @@ def test_calibrate_axes_command(tmp_path):
     (tmp_path / "summary.json").write_text(json.dumps({"sequence": "x", "pairs": 3, "axes": {"pitch_rad": 0.0}}))
     res = runner.invoke(app, ["calibrate", "axes", str(tmp_path)])
     assert res.exit_code == 2 and "no axes calibration" in res.output
+
+
+def test_searched_rotations_are_written_in_the_mountings_axes(tmp_path):
+    """On the synthetic road the image measures no rotation (one plane), so every pair's rotation is the
+    search's, in the mounting's axes: an axes pitch in the config changes nothing in the written poses."""
+    from egoga import formats
+
+    outs = []
+    for a in (0.0, -0.02):
+        cfg = config_mod.load_config(None, {"device": "cpu", "output": {"axes_pitch": a}})
+        out = tmp_path / f"a{a}"
+        OdometryPipeline(SyntheticDataset(frames=8, seed=2), cfg, out_dir=out).run()
+        s = json.loads((out / "summary.json").read_text())
+        assert s["axes"]["pitch_rad"] == a and s["axes"]["pairs"] == 0
+        outs.append(formats.read_kitti_poses(out / "synthetic02_poses_kitti.txt"))
+    np.testing.assert_array_equal(outs[0], outs[1])

@@ -79,8 +79,11 @@ def test_tum_and_csv_match_kitti(run06):
     # from the other sequences' axes records).
     a = config_mod.axes_pitch(cfg, cam)
     assert a == pytest.approx(kitti_axes_pitch("06")[0]) and a < -0.006
+    measured = np.array([m != "" for m in _frames_column(out, "rotation")[1:]])
+    assert measured.sum() >= 0.9 * (N - 1)
     lifted = trajectory.lift_to_kitti(motions, rows["dpitch"][1:], rows["droll"][1:], T_vc,
-                                      roll_leak_per_m=cfg["output"]["roll_leak_per_m"], axes_pitch=a)
+                                      roll_leak_per_m=cfg["output"]["roll_leak_per_m"],
+                                      axes_pitch=np.where(measured, a, 0.0))
     assert cfg["output"]["roll_leak_per_m"] == config_mod.ROLL_LEAK_PER_M > 0
     np.testing.assert_allclose(lifted, T, atol=1e-9)
     in_image_axes = trajectory.lift_to_kitti(motions, rows["dpitch"][1:], rows["droll"][1:], T_vc,
@@ -88,6 +91,12 @@ def test_tum_and_csv_match_kitti(run06):
     assert np.abs(in_image_axes - T).max() > 1e-5
     # The lift climbs and banks: the written camera poses are not those of a flat trajectory.
     assert np.abs(trajectory.vehicle_to_kitti(poses, T_vc) - T).max() > 1e-4
+
+
+def _frames_column(out, name: str) -> list[str]:
+    lines = (out / "06_frames.csv").read_text().splitlines()
+    i = lines[0].split(",").index(name)
+    return [line.split(",")[i] for line in lines[1:]]
 
 
 def _frames_table(out) -> dict:

@@ -315,3 +315,17 @@ def test_lift_in_the_ground_truths_axes_takes_the_tilt_out_of_the_turns():
     np.testing.assert_allclose(fixed, flat, atol=1e-9)
     np.testing.assert_array_equal(tr.lift_to_kitti(mi, img[:, 1], img[:, 2], T_vc, axes_pitch=0.0),
                                   tr.lift_to_kitti(mi, img[:, 1], img[:, 2], T_vc))
+
+
+def test_align_axes_per_step_leaves_the_zero_steps_exact():
+    rng = np.random.default_rng(6)
+    th, p, r = rng.normal(0, 0.05, 10), rng.normal(0, 0.003, 10), rng.normal(0, 0.003, 10)
+    a = np.where(np.arange(10) % 3 == 0, 0.0, -0.0075)
+    t2, p2, r2 = tr.align_axes(th, p, r, a)
+    t1, p1, r1 = tr.align_axes(th, p, r, -0.0075)
+    on = a != 0
+    np.testing.assert_array_equal(np.stack([t2, p2, r2])[:, ~on], np.stack([th, p, r])[:, ~on])
+    np.testing.assert_allclose(np.stack([t2, p2, r2])[:, on], np.stack([t1, p1, r1])[:, on], atol=1e-15)
+    for bad in (np.zeros(3), np.full(10, 0.2), "x"):
+        with pytest.raises(ConfigError, match="axes_pitch"):
+            tr.align_axes(th, p, r, bad)

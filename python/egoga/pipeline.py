@@ -250,7 +250,7 @@ class OdometryPipeline:
         T_cam0_cam = trajectory.lift_to_kitti(motions, [f["dpitch"] for f in per_frame[1:]],
                                               [f["droll"] for f in per_frame[1:]], self.T_vehicle_camera,
                                               roll_leak_per_m=float(self.config["output"]["roll_leak_per_m"]),
-                                              axes_pitch=config_mod.axes_pitch(self.config, self.dataset.camera))
+                                              axes_pitch=self.axes_per_pair(per_frame))
         result = RunResult(
             sequence=self.dataset.sequence, device=odo.device, device_note=odo.device_note, frames=n,
             seconds=est_seconds, wall_seconds=wall, rotation_seconds=rot_seconds[0], poses=poses, motions=motions,
@@ -295,9 +295,17 @@ class OdometryPipeline:
         return {"model": "kinematic", "lever_arm_m": lever, "crab_angle_rad": crab,
                 "from": "config" if given else self.dataset.lateral_source}
 
+    def axes_per_pair(self, per_frame: list[dict[str, Any]]) -> np.ndarray:
+        """Each pair's axes pitch for the lift (``output.axes_pitch``): the image's rotations are
+        re-expressed in the written poses' axes; a rotation the search found on the BEV is in the
+        mounting's axes already (0)."""
+        a = config_mod.axes_pitch(self.config, self.dataset.camera)
+        return np.array([a if f["rotation"] else 0.0 for f in per_frame[1:]], dtype=float)
+
     def axes_summary(self, per_frame: list[dict[str, Any]]) -> dict[str, Any]:
         """summary.json's ``axes``: the pitch the written poses' axes have against the image's
-        (``output.axes_pitch``) and where it came from ("config", or the dataset's ``axes_source``).
+        (``output.axes_pitch``), where it came from ("config", or the dataset's ``axes_source``) and
+        the pairs it re-expressed (``pairs``: those whose rotation the image measured).
         With 3-D ground truth (camera poses) it adds ``calibration``, the run's axes record as ``egoga
         calibrate axes`` reads it (egoga.calibration.axes_record): over the pairs whose rotation the
         image measured, in the mounting's vehicle axes, sum dtheta² and sum dtheta * (droll_gt - droll)."""
@@ -306,7 +314,8 @@ class OdometryPipeline:
 
         out: dict[str, Any] = {"pitch_rad": config_mod.axes_pitch(self.config, self.dataset.camera),
                                "from": "config" if self.config["output"]["axes_pitch"] is not None
-                               else self.dataset.axes_source}
+                               else self.dataset.axes_source,
+                               "pairs": sum(1 for f in per_frame[1:] if f["rotation"])}
         G = self.dataset.gt_T_world_cam
         measured = [k for k, f in enumerate(per_frame) if k > 0 and f["rotation"] and "fallback" not in f["flags"]]
         if G is None or not measured:

@@ -280,34 +280,41 @@ def leaky_sum(changes: ArrayLike, distances: ArrayLike, leak_per_m: float) -> np
     return out
 
 
-def align_axes(dtheta: ArrayLike, dpitch: ArrayLike, droll: ArrayLike, axes_pitch: float) -> tuple:
+def align_axes(dtheta: ArrayLike, dpitch: ArrayLike, droll: ArrayLike, axes_pitch) -> tuple:
     """Per-step rotations ``Rz(dtheta) Ry(dpitch) Rx(droll)`` re-expressed in axes pitched by ``axes_pitch``.
 
     Each rotation R becomes ``Ry(a) R Ry(a)^T`` (a = ``axes_pitch`` [rad], down positive as the
-    mounting's pitch), split again into (dtheta, dpitch, droll). To first order the roll change gains
-    ``a * dtheta``, the yaw change loses ``a * droll`` and the pitch change is kept: a turn about an
-    axis that is not the frame's z shows as a turn and a roll. Returns three arrays; ``a = 0`` returns
-    copies of the input.
+    mounting's pitch; one number, or one per step), split again into (dtheta, dpitch, droll). To
+    first order the roll change gains ``a * dtheta``, the yaw change loses ``a * droll`` and the pitch
+    change is kept: a turn about an axis that is not the frame's z shows as a turn and a roll. Returns
+    three arrays; a step with ``a = 0`` keeps its values exactly.
     """
     th = np.asarray(dtheta, dtype=float).reshape(-1)
     dp = np.asarray(dpitch, dtype=float).reshape(-1)
     dr = np.asarray(droll, dtype=float).reshape(-1)
-    a = float(axes_pitch)
-    if not math.isfinite(a) or abs(a) > 0.1:
-        raise ConfigError(f"axes_pitch must be a number in [-0.1, 0.1] [rad], got {axes_pitch!r}")
+    try:
+        a = np.broadcast_to(np.asarray(axes_pitch, dtype=float), th.shape)
+    except (TypeError, ValueError):
+        raise ConfigError(f"axes_pitch must be a number in [-0.1, 0.1] [rad] or one per step ({th.shape}), "
+                          f"got {axes_pitch!r}") from None
+    if isinstance(axes_pitch, bool) or not np.all(np.isfinite(a) & (np.abs(a) <= 0.1)):
+        raise ConfigError(f"axes_pitch must be a number in [-0.1, 0.1] [rad] or one per step, got {axes_pitch!r}")
     if dp.shape != th.shape or dr.shape != th.shape:
         raise ConfigError(f"align_axes: need as many pitch and roll changes as yaw changes ({th.shape}), "
                           f"got {dp.shape} and {dr.shape}")
-    if a == 0.0:
-        return th.copy(), dp.copy(), dr.copy()
-    A = _rot(1, np.array(a))
-    R = A @ (_rot(2, th) @ _rot(1, dp) @ _rot(0, dr)) @ A.T
-    return (np.arctan2(R[:, 1, 0], R[:, 0, 0]), np.arcsin(np.clip(-R[:, 2, 0], -1.0, 1.0)),
-            np.arctan2(R[:, 2, 1], R[:, 2, 2]))
+    th, dp, dr = th.copy(), dp.copy(), dr.copy()
+    on = a != 0.0
+    if np.any(on):
+        A = _rot(1, a[on])
+        R = A @ (_rot(2, th[on]) @ _rot(1, dp[on]) @ _rot(0, dr[on])) @ np.swapaxes(A, -1, -2)
+        th[on] = np.arctan2(R[:, 1, 0], R[:, 0, 0])
+        dp[on] = np.arcsin(np.clip(-R[:, 2, 0], -1.0, 1.0))
+        dr[on] = np.arctan2(R[:, 2, 1], R[:, 2, 2])
+    return th, dp, dr
 
 
 def lift_to_kitti(motions: ArrayLike, dpitch: ArrayLike, droll: ArrayLike, T_vehicle_camera: ArrayLike,
-                  roll_leak_per_m: float = 0.0, axes_pitch: float = 0.0) -> np.ndarray:
+                  roll_leak_per_m: float = 0.0, axes_pitch=0.0) -> np.ndarray:
     """KITTI camera poses (N, 3, 4) of planar motions (N-1, 3) lifted to 3-D by the camera's attitude changes.
 
     Each step is ``D_k = [Rz(dtheta) Ry(dpitch) Rx(droll) | (dx, dy, 0)]`` in the vehicle frame of
@@ -321,11 +328,12 @@ def lift_to_kitti(motions: ArrayLike, dpitch: ArrayLike, droll: ArrayLike, T_veh
     summed over kilometres would bank the trajectory without limit and turn every later turn into a
     climb (docs/PERFORMANCE.md, "The 3-D lift over whole sequences").
 
-    ``axes_pitch`` re-expresses each step's rotation first (:func:`align_axes`): the rotations come
-    from the image's camera axes, and the written poses' axes (a ground truth's, through the mounting
-    pitch estimated from it) may be pitched against them. KITTI's are, by about -0.0075 rad
-    (``egoga.calibration.kitti_axes_pitch``). The translations are kept: they are in the mounting's
-    vehicle frame already.
+    ``axes_pitch`` (one number, or one per step) re-expresses each step's rotation first
+    (:func:`align_axes`): the rotations the image measured are in its camera axes, and the written
+    poses' axes (a ground truth's, through the mounting pitch estimated from it) may be pitched
+    against them. KITTI's are, by about -0.0075 rad (``egoga.calibration.kitti_axes_pitch``). A step
+    whose rotation the search found on the BEV, which the mounting defines, takes 0. The translations
+    are kept: they are in the mounting's vehicle frame already.
     """
     m = _as_poses2(motions, "motions")
     dp = np.asarray(dpitch, dtype=float).reshape(-1)
