@@ -34,7 +34,6 @@ from egoga import config as config_mod
 from egoga import formats, metrics, trajectory
 from egoga.datasets.base import CameraSpec
 from egoga.datasets.kitti import KITTI_CAMERA_HEIGHT, KITTI_MOUNTING_PITCH
-from egoga.rotation import vehicle_rotation_angles
 
 #: (pitch, roll) bias per pair [deg]: none, the subsets' pooled, and the range of single subsets.
 DEFAULT_BIASES = "0:0,0.002:-0.001,0.005:0,0:0.015,0.005:-0.015,-0.003:0.008"
@@ -42,10 +41,8 @@ DEFAULT_BIASES = "0:0,0.002:-0.001,0.005:0,0:0.015,0.005:-0.015,-0.003:0.008"
 
 def true_motions(T_world_cam: np.ndarray, T_vc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Planar motions (N-1, 3) and (yaw, pitch, roll) changes (N-1, 3) of the vehicle between frames."""
-    G = trajectory.to_homogeneous(T_world_cam)
-    rel = T_vc @ trajectory.invert_se3(G[:-1]) @ G[1:] @ trajectory.invert_se3(T_vc)
-    angles = np.array([vehicle_rotation_angles(r[:3, :3]) for r in rel])
-    return trajectory.project_se3_to_se2(rel).reshape(-1, 3), angles
+    return (trajectory.kitti_to_vehicle_motions(T_world_cam, T_vc),
+            trajectory.kitti_to_vehicle_rotations(T_world_cam, T_vc))
 
 
 def measured_errors(run_dir: Path, root: Path) -> dict:

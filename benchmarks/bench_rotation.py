@@ -54,8 +54,7 @@ def _estimate(ab):
 
 def accuracy(root: str, sequences: list[str], windows: list[int]) -> list[dict]:
     """Per-pair rotation errors and time per pair for each Lucas-Kanade window size (see the module doc)."""
-    from egoga.rotation import vehicle_rotation_angles
-    from egoga.trajectory import to_homogeneous
+    from egoga.trajectory import kitti_to_vehicle_rotations, to_homogeneous
 
     cv2.setNumThreads(1)
     data = []
@@ -70,6 +69,7 @@ def accuracy(root: str, sequences: list[str], windows: list[int]) -> list[dict]:
         for seq, cam, T_vc, G, imgs in data:
             fe = ImageRotation.for_camera(cam, T_vc, window_px=w)
             errs, gated = [], 0
+            gt = kitti_to_vehicle_rotations(G, T_vc)
             for k in range(len(imgs) - 1):
                 t0 = time.perf_counter()
                 e = fe.estimate(imgs[k], imgs[k + 1])
@@ -78,8 +78,7 @@ def accuracy(root: str, sequences: list[str], windows: list[int]) -> list[dict]:
                 if e is None or not e.precise(fe.max_sigma):
                     continue
                 gated += 1
-                T = T_vc @ np.linalg.inv(G[k]) @ G[k + 1] @ np.linalg.inv(T_vc)
-                errs.append(np.array(e.as_prior()) - vehicle_rotation_angles(T[:3, :3]))
+                errs.append(np.array(e.as_prior()) - gt[k])
             mean = np.degrees(np.abs(np.array(errs))).mean(axis=0) if errs else np.full(3, np.nan)
             row["sequences"][seq] = {"pairs": len(imgs) - 1, "gated": gated,
                                      "mean_abs_err_deg": dict(zip(("dtheta", "dpitch", "droll"), map(float, mean)))}

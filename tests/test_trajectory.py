@@ -329,3 +329,19 @@ def test_align_axes_per_step_leaves_the_zero_steps_exact():
     for bad in (np.zeros(3), np.full(10, 0.2), "x"):
         with pytest.raises(ConfigError, match="axes_pitch"):
             tr.align_axes(th, p, r, bad)
+
+
+def test_kitti_to_vehicle_rotations_give_back_the_lifted_changes():
+    """Camera poses lifted from yaw, pitch and roll changes (no leak) split back into the same changes,
+    through a pitched mounting; rotation_angles inverts Rz Ry Rx."""
+    rng = np.random.default_rng(8)
+    n = 30
+    m = np.column_stack([rng.uniform(0.5, 1.5, n), rng.normal(0, 0.02, n), rng.normal(0, 0.03, n)])
+    dp, dr = rng.normal(0, 0.004, n), rng.normal(0, 0.004, n)
+    T_vc = tr.T_vehicle_camera(tr.level_mounting_rotation(0.0187), 1.68)
+    T = tr.lift_to_kitti(m, dp, dr, T_vc)
+    np.testing.assert_allclose(tr.kitti_to_vehicle_rotations(T, T_vc), np.column_stack([m[:, 2], dp, dr]),
+                               atol=1e-12)
+    np.testing.assert_allclose(tr.rotation_angles(_Rv(0.3, -0.02, 0.01)), [0.3, -0.02, 0.01], atol=1e-15)
+    with pytest.raises(ConfigError):
+        tr.kitti_to_vehicle_rotations(np.zeros((3, 4)), T_vc)

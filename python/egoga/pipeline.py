@@ -310,7 +310,6 @@ class OdometryPipeline:
         calibrate axes`` reads it (egoga.calibration.axes_record): over the pairs whose rotation the
         image measured, in the mounting's vehicle axes, sum dtheta² and sum dtheta * (droll_gt - droll)."""
         from egoga import calibration, trajectory
-        from egoga.rotation import vehicle_rotation_angles
 
         out: dict[str, Any] = {"pitch_rad": config_mod.axes_pitch(self.config, self.dataset.camera),
                                "from": "config" if self.config["output"]["axes_pitch"] is not None
@@ -320,11 +319,7 @@ class OdometryPipeline:
         measured = [k for k, f in enumerate(per_frame) if k > 0 and f["rotation"] and "fallback" not in f["flags"]]
         if G is None or not measured:
             return out
-        G = trajectory.to_homogeneous(G)
-        T_vc = np.asarray(self.T_vehicle_camera)
-        T_cv = np.linalg.inv(T_vc)
-        gt_roll = [vehicle_rotation_angles((T_vc @ np.linalg.inv(G[k - 1]) @ G[k] @ T_cv)[:3, :3])[2]
-                   for k in measured]
+        gt_roll = trajectory.kitti_to_vehicle_rotations(G, self.T_vehicle_camera)[np.array(measured) - 1, 2]
         yy, yr = calibration.axes_sums([per_frame[k]["dtheta"] for k in measured],
                                        [per_frame[k]["droll"] for k in measured], gt_roll)
         out["calibration"] = {"pairs": len(measured), "yaw_sq": yy, "yaw_roll": yr,

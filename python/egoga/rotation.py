@@ -70,12 +70,12 @@ class RotationEstimate:
 
 
 def vehicle_rotation_angles(R_v: np.ndarray) -> tuple[float, float, float]:
-    """(yaw, pitch, roll) of a vehicle-frame rotation R_v = Rz(yaw) Ry(pitch) Rx(roll)."""
-    R_v = np.asarray(R_v, dtype=float)
-    yaw = float(np.arctan2(R_v[1, 0], R_v[0, 0]))
-    pitch = float(np.arcsin(np.clip(-R_v[2, 0], -1.0, 1.0)))
-    roll = float(np.arctan2(R_v[2, 1], R_v[2, 2]))
-    return yaw, pitch, roll
+    """(yaw, pitch, roll) of a vehicle-frame rotation R_v = Rz(yaw) Ry(pitch) Rx(roll)
+    (:func:`egoga.trajectory.rotation_angles` of one rotation)."""
+    from egoga.trajectory import rotation_angles
+
+    yaw, pitch, roll = rotation_angles(R_v)
+    return float(yaw), float(pitch), float(roll)
 
 
 def _angle(R: np.ndarray) -> float:

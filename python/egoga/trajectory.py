@@ -28,12 +28,14 @@ __all__ = [
     "compose_motions",
     "invert_se3",
     "kitti_to_vehicle_motions",
+    "kitti_to_vehicle_rotations",
     "kitti_to_vehicle_poses",
     "level_mounting_rotation",
     "leaky_sum",
     "lift_to_kitti",
     "project_se3_to_se2",
     "relative_motions",
+    "rotation_angles",
     "se2_from_matrix",
     "se2_matrix",
     "se3_from_se2",
@@ -210,6 +212,26 @@ def kitti_to_vehicle_motions(T_world_cam: ArrayLike, T_vehicle_camera: ArrayLike
     return project_se3_to_se2(T_v_c @ T_ck_ck1 @ T_c_v).reshape(-1, 3)
 
 
+def rotation_angles(R: ArrayLike) -> np.ndarray:
+    """(yaw, pitch, roll) of vehicle-frame rotations ``R = Rz(yaw) Ry(pitch) Rx(roll)``, shape (..., 3)
+    for rotations (..., 3, 3): the split of the core's Motion (pitch down positive, roll left side up)."""
+    R = np.asarray(R, dtype=float)
+    return np.stack([np.arctan2(R[..., 1, 0], R[..., 0, 0]), np.arcsin(np.clip(-R[..., 2, 0], -1.0, 1.0)),
+                     np.arctan2(R[..., 2, 1], R[..., 2, 2])], axis=-1)
+
+
+def kitti_to_vehicle_rotations(T_world_cam: ArrayLike, T_vehicle_camera: ArrayLike) -> np.ndarray:
+    """(yaw, pitch, roll) changes (N-1, 3) of the vehicle between consecutive KITTI camera poses: the
+    rotation of ``T_v_c * inv(T_w_ck) * T_w_ck1 * T_c_v`` split by :func:`rotation_angles`, as the image
+    front end splits its own (egoga.rotation)."""
+    T_w_c = to_homogeneous(T_world_cam)
+    if T_w_c.ndim != 3:
+        raise ConfigError(f"T_world_cam: expected (N, 3, 4) or (N, 4, 4), got {np.shape(T_world_cam)}")
+    T_v_c = _check_T_vc(T_vehicle_camera)
+    rel = T_v_c @ invert_se3(T_w_c[:-1]) @ T_w_c[1:] @ invert_se3(T_v_c)
+    return rotation_angles(rel[:, :3, :3]).reshape(-1, 3)
+
+
 def kitti_to_vehicle_poses(T_world_cam: ArrayLike, T_vehicle_camera: ArrayLike) -> np.ndarray:
     """Planar poses (N, 3) of vehicle k in the frame of vehicle 0.
 
@@ -307,9 +329,7 @@ def align_axes(dtheta: ArrayLike, dpitch: ArrayLike, droll: ArrayLike, axes_pitc
     if np.any(on):
         A = _rot(1, a[on])
         R = A @ (_rot(2, th[on]) @ _rot(1, dp[on]) @ _rot(0, dr[on])) @ np.swapaxes(A, -1, -2)
-        th[on] = np.arctan2(R[:, 1, 0], R[:, 0, 0])
-        dp[on] = np.arcsin(np.clip(-R[:, 2, 0], -1.0, 1.0))
-        dr[on] = np.arctan2(R[:, 2, 1], R[:, 2, 2])
+        th[on], dp[on], dr[on] = rotation_angles(R).T
     return th, dp, dr
 
 
