@@ -148,6 +148,9 @@ NB_MODULE(_core, m) {
   m.attr("FLAG_FALLBACK") = static_cast<int>(egoga::kFlagFallback);
   m.attr("FLAG_LOW_CONFIDENCE") = static_cast<int>(egoga::kFlagLowConfidence);
   m.attr("FLAG_ROTATION_PRIOR") = static_cast<int>(egoga::kFlagRotationPrior);
+  m.attr("FLAG_IMPLAUSIBLE") = static_cast<int>(egoga::kFlagImplausible);
+  m.attr("SPEED_GATE_HISTORY") = static_cast<int>(egoga::kSpeedGateHistory);
+  m.attr("SPEED_GATE_MAX_RUN") = egoga::kSpeedGateMaxRun;
   m.attr("LOCK_DTHETA") = static_cast<int>(egoga::kLockDtheta);
   m.attr("LOCK_DPITCH") = static_cast<int>(egoga::kLockDpitch);
   m.attr("LOCK_DROLL") = static_cast<int>(egoga::kLockDroll);
@@ -236,6 +239,7 @@ NB_MODULE(_core, m) {
       .def_rw("nonholonomic", &egoga::OdometryConfig::nonholonomic)
       .def_rw("lever_arm", &egoga::OdometryConfig::lever_arm)
       .def_rw("crab_angle", &egoga::OdometryConfig::crab_angle)
+      .def_rw("max_accel", &egoga::OdometryConfig::max_accel)
       .def_rw("device", &egoga::OdometryConfig::device)
       .def("check", &egoga::OdometryConfig::check);
 

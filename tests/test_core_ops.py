@@ -681,6 +681,41 @@ def test_accel_scale_scales_each_pair_by_the_recent_slope_of_the_searched_speeds
         oc.check()
 
 
+def test_speed_gate_waits_for_its_history_and_keeps_the_prior():
+    """OdometryConfig.max_accel on the core alone: a frame repeated within the first
+    kSpeedGateHistory searched pairs is taken as the search found it (no reference yet); repeated
+    later, its pair is flagged implausible + fallback, its forward motion and turn are the
+    constant-velocity prior's bit for bit, and the prior stays that of the last accepted search.
+    Out-of-range bounds are refused."""
+    from egoga import config as config_mod
+    from egoga.datasets.synthetic import SyntheticDataset
+
+    ds = SyntheticDataset(frames=9)
+    oc = config_mod.core_config(config_mod.load_config(None, {"device": "cpu"}), ds.camera)
+    assert oc.max_accel == config_mod.MAX_ACCEL_ROAD  # a projecting camera's default
+    lut = np.array([(dx, 0.0, 0.0) for dx in np.linspace(0.0, 1.2, 13)], np.float32)
+    imgs = [ds[i].image for i in range(len(ds))]
+    for rep, gated in ((2, False), (6, True)):  # frame rep+1 repeats frame rep; pairs before it: rep
+        frames = imgs[:rep + 1] + [imgs[rep]] + imgs[rep + 1:]
+        odo = _core.Odometry(oc, lut)
+        rs, priors = [], []
+        for i, im in enumerate(frames):
+            priors.append(odo.prior)
+            rs.append(odo.register_frame(im, 0.1 * i))
+        r = rs[rep + 1]
+        assert bool(r.flags & _core.FLAG_IMPLAUSIBLE) == gated and bool(r.flags & _core.FLAG_FALLBACK) == gated
+        if gated:  # dx and the turn are the prior's (dy is the kinematic model's of them, as on every pair)
+            assert (r.motion[0], r.motion[2]) == (priors[rep + 1][0], priors[rep + 1][2])
+            assert priors[rep + 2] == priors[rep + 1]  # a gated pair leaves the prior alone
+        else:
+            assert abs(r.motion[0]) < 0.05  # the repeat's own zero motion
+        assert not any(x.flags & _core.FLAG_IMPLAUSIBLE for x in rs[:rep + 1])
+    for bad in (-1.0, math.nan, 2000.0):
+        oc.max_accel = bad
+        with pytest.raises(ValueError, match="max_accel"):
+            oc.check()
+
+
 def test_kinematic_dy_is_the_arc_of_the_rear_axle():
     """odometry.hpp kinematic_dy against the geometry: the rear axle L behind the origin drives a
     circular arc along its heading (turned by the crab angle), and the origin rides on the body."""

@@ -5,7 +5,10 @@
   line, exit code 2 and no output file (test_bad_input.py covers the same defects at frame 2 of 4);
 * a black, saturated or uniform frame: its two pairs flagged ``textureless`` + ``fallback``, the motion
   the constant-velocity prior, the trajectory finite, the next pairs registered again;
-* a duplicated frame: zero motion for that pair (the zero-motion seed), with either LUT;
+* a duplicated frame: without the speed gate, zero motion for that pair (the zero-motion seed), with either
+  LUT; with it (a road camera's default), a repeated frame and the pair after it flagged ``implausible`` +
+  ``fallback`` with the constant-velocity motion, and a lasting change of speed let through after
+  kSpeedGateMaxRun pairs;
 * a motion faster than every LUT entry: found by following the prior, or flagged ``low_confidence`` +
   ``fallback`` (a best cost no better than that of unrelated frames);
 * a long run: resident memory grows only by the per-frame records.
@@ -29,6 +32,7 @@ import pytest
 from PIL import Image
 from typer.testing import CliRunner
 
+from egoga import _core
 from egoga import config as config_mod
 from egoga import formats, trajectory
 from egoga.cli import app
@@ -208,7 +212,7 @@ def test_textureless_frame_mid_sequence_falls_back_to_the_prior(tmp_path, lut_fi
     # registered pairs (before and after) within one BEV cell; the prior within one cell too
     err = np.abs(r.motions - ds.motions)
     assert err[:, :2].max() < RES, err
-    assert r.summary["flagged_pairs"] == {"textureless": 2, "no_overlap": 0, "low_confidence": 0, "fallback": 2}
+    assert r.summary["flagged_pairs"] == {"textureless": 2, "no_overlap": 0, "low_confidence": 0, "implausible": 0, "fallback": 2}
 
 
 def test_black_first_frame_falls_back_with_no_motion(tmp_path, lut_file):
@@ -225,12 +229,19 @@ def test_black_first_frame_falls_back_with_no_motion(tmp_path, lut_file):
 
 # -- duplicated frames ----------------------------------------------------------------------------
 
-DUP = 3  # frame 4 is a byte copy of frame 3: the car stood still for that pair (ground truth too)
+DUP = 3  # frame 4 is a byte copy of frame 3
+#: The speed gate off: the image's own answer for a duplicated frame (odometry.max_accel 0).
+NO_GATE = {"max_accel": 0.0}
 
 
-def _duplicated(root: Path) -> np.ndarray:
-    m = SyntheticDataset(frames=7, camera=SMALL).motions.copy()
-    m[DUP] = 0.0
+def _duplicated(root: Path, stop: bool = True, scale: float = 1.0) -> np.ndarray:
+    """Synthetic road frames (1.08 m per pair at 10 Hz, times `scale`) with frame DUP + 1 a byte copy of
+    frame DUP; the ground-truth motions. stop: the car stood still for that one pair (the ground truth
+    too: a stop no car at 10 m/s makes in 0.1 s); otherwise the camera repeated a frame while the car
+    drove on, so the pair after it sees two pairs' motion."""
+    m = SyntheticDataset(frames=7, camera=SMALL).motions * scale
+    if stop:
+        m[DUP] = 0.0
     make_folder(root, m)
     shutil.copyfile(_frame(root, DUP), _frame(root, DUP + 1))
     return m
@@ -244,15 +255,15 @@ def _check_zero_motion(r, m):
 
 
 def test_duplicated_frame_is_zero_motion_when_the_lut_holds_a_stop(tmp_path, lut_file):
-    """A LUT with a stationary entry seeded (KITTI's leave-one-out LUT has one; measured on 06 with frame 5
-    duplicated: 0.006 m) finds the exact match of a duplicated frame."""
+    """Without the speed gate, a LUT with a stationary entry seeded (KITTI's leave-one-out LUT has one;
+    measured on 06 with frame 5 duplicated: 0.006 m) finds the exact match of a duplicated frame."""
     root = tmp_path / "seq"
     m = _duplicated(root)
     lut = load_lut(lut_file)
     # slot 8 (the first LUT seed) gets the stop; only the first population - prior_seeds = 56 entries seed
     stop = dataclasses.replace(lut, motions=np.vstack([[0.0, 0.0, 0.0], lut.motions[:-1]]))
     stop.save(tmp_path / "lut_stop.csv")
-    r = _run(root, tmp_path / "lut_stop.csv")
+    r = _run(root, tmp_path / "lut_stop.csv", odometry=NO_GATE)
     assert r.per_frame[DUP + 1]["cost"] < 2.0  # the image matched itself (noise-free copy: only BEV interpolation)
     _check_zero_motion(r, m)
 
@@ -260,7 +271,7 @@ def test_duplicated_frame_is_zero_motion_when_the_lut_holds_a_stop(tmp_path, lut
 def test_duplicated_frame_is_zero_motion_with_the_default_lut(tmp_path, lut_file):
     root = tmp_path / "seq"
     m = _duplicated(root)
-    r = _run(root, lut_file)
+    r = _run(root, lut_file, odometry=NO_GATE)
     _check_zero_motion(r, m)
 
 
@@ -268,13 +279,64 @@ def test_duplicated_frame_does_not_tilt_the_acceleration_correction(tmp_path, lu
     """With odometry.accel_scale on (a road camera's default), the stop of a duplicated frame is one speed
     far off among the window's 5-7: the Theil-Sen slope ignores it, so the pairs after it keep their
     one-cell accuracy (a least-squares slope read 3-9 m/s^2 there, 3-9 % of the motion). The stop
-    itself stays zero whatever the factor."""
+    itself stays zero whatever the factor. (The speed gate, which would keep the stop out of the
+    window, is off here.)"""
     root = tmp_path / "seq"
     m = _duplicated(root)
-    r = _run(root, lut_file, odometry={"accel_scale": 0.01})
+    r = _run(root, lut_file, odometry={"accel_scale": 0.01, **NO_GATE})
     assert r.summary["accel_scale"] == 0.01
     _check_zero_motion(r, m)
     assert max(abs(f["accel"]) for f in r.per_frame) < 2.0, [f["accel"] for f in r.per_frame]
+
+
+def test_repeated_frame_falls_back_through_the_speed_gate(tmp_path, lut_file):
+    """The camera repeated frame DUP while the car drove on at 0.49 m per pair (the pair after the repeat
+    then sees 0.97 m, inside the LUT's reach). With the speed gate (the default for a road camera,
+    40 m/s^2), the repeat's zero motion and the double motion after it (each 49 m/s^2 off the last
+    three speeds) are flagged implausible and fall back on the constant-velocity motion, exactly the last
+    searched pair's: that is what the car did, so every pair stays within a cell of the ground truth."""
+    root = tmp_path / "seq"
+    m = _duplicated(root, stop=False, scale=0.45)
+    r = _run(root, lut_file)
+    assert r.summary["max_accel"] == config_mod.MAX_ACCEL_ROAD
+    flags = [f["flags"] for f in r.per_frame]
+    for k in (DUP + 1, DUP + 2):
+        assert set(flags[k]) == {"implausible", "fallback"}, flags
+        np.testing.assert_array_equal(r.motions[k - 1], r.motions[DUP - 1])
+    assert all(flags[k] == [] for k in range(1, len(flags)) if k not in (DUP + 1, DUP + 2)), flags
+    assert r.summary["flagged_pairs"]["implausible"] == 2 and r.summary["flagged_pairs"]["fallback"] == 2
+    assert np.abs(r.motions - m)[:, :2].max() < RES, r.motions - m
+    # Without the gate the repeat reads as a stop and the next pair as two: each a whole pair off.
+    r0 = _run(root, lut_file, odometry=NO_GATE)
+    assert abs(r0.motions[DUP, 0]) < RES and abs(r0.motions[DUP + 1, 0] - 2 * m[DUP + 1, 0]) < RES, r0.motions
+
+
+def test_stop_of_one_interval_is_gated_when_it_is_too_abrupt(tmp_path, lut_file):
+    """The gate's other side: a real stop of one interval from 4.9 m/s (which no car brakes to in 0.1 s)
+    is gated too, so that pair keeps the previous motion, one pair long; the pairs after it are found again."""
+    root = tmp_path / "seq"
+    m = _duplicated(root, stop=True, scale=0.45)
+    r = _run(root, lut_file)
+    assert set(r.per_frame[DUP + 1]["flags"]) == {"implausible", "fallback"}
+    np.testing.assert_array_equal(r.motions[DUP], r.motions[DUP - 1])
+    after = [k for k in range(len(m)) if k != DUP]
+    assert np.abs(r.motions[after] - m[after])[:, :2].max() < RES
+
+
+def test_speed_gate_lets_a_lasting_change_through(tmp_path, lut_file):
+    """A speed that jumps and stays (frames dropped without a gap in the timestamps: here 0.45 -> 0.95 m per
+    pair, 50 m/s^2, both inside the LUT's reach) is gated for at most kSpeedGateMaxRun pairs; then the
+    search is taken again and the gate starts over from the new speed."""
+    jump = np.array([[0.45 if k < 4 else 0.95, 0.0, 0.0] for k in range(14)])
+    root = tmp_path / "seq"
+    make_folder(root, jump)
+    r = _run(root, lut_file)
+    flags = [f["flags"] for f in r.per_frame[1:]]
+    gated = [k for k, f in enumerate(flags) if "implausible" in f]
+    assert gated == list(range(4, 4 + _core.SPEED_GATE_MAX_RUN)), flags
+    tail = 4 + _core.SPEED_GATE_MAX_RUN
+    assert np.abs(r.motions[tail:] - jump[tail:])[:, :2].max() < RES, r.motions[tail:]
+    assert all(f == [] for f in flags[tail:]), flags
 
 
 # -- motion faster than every LUT entry -----------------------------------------------------------

@@ -44,7 +44,7 @@ def test_textureless_frame_falls_back_to_the_prior(black_run):
     np.testing.assert_array_equal(r.motions[BLACK], good)
     assert np.isnan(r.per_frame[BLACK]["cost"]) and r.per_frame[BLACK]["evaluations"] == 0
     s = r.summary["flagged_pairs"]
-    assert s == {"textureless": 2, "no_overlap": 0, "low_confidence": 0, "fallback": 2}
+    assert s == {"textureless": 2, "no_overlap": 0, "low_confidence": 0, "implausible": 0, "fallback": 2}
     # the prior is close to the truth (speed changes slowly), and the search recovers after the black
     # frame: every registered pair within one 0.1 m BEV cell and 0.22 deg (see test_synthetic.py)
     err = np.abs(r.motions - ds.motions)

@@ -86,6 +86,7 @@ void OdometryConfig::check() const {
   if (!(accel_window >= 0.05 && accel_window <= 10.0)) fail("accel_window must be in [0.05, 10] (s)");
   if (!(std::abs(lever_arm) <= 10.0)) fail("lever_arm must be a number in [-10, 10] (m)");
   if (!(std::abs(crab_angle) <= 0.1)) fail("crab_angle must be a number in [-0.1, 0.1] (rad)");
+  if (!(max_accel >= 0.0 && max_accel <= 1000.0)) fail("max_accel must be in [0, 1000] (m/s^2; 0: no speed gate)");
 }
 
 double attitude_weight(double plane_smoothing, double plane_motion_ref, double distance) {
@@ -135,6 +136,23 @@ void Odometry::reset() {
   last_std_ = 0.0;
   grey_ref_ = GreyMoments{};
   speeds_.clear();
+  gate_speeds_.clear();
+  gated_run_ = 0;
+}
+
+bool Odometry::implausible(double dx, double dt) {
+  if (!(config_.max_accel > 0.0) || !(dt > 0.0) || gate_speeds_.size() < kSpeedGateHistory) return false;
+  if (gated_run_ >= kSpeedGateMaxRun) {  // the reference no longer holds: start it again from here
+    gate_speeds_.clear();
+    gated_run_ = 0;
+    return false;
+  }
+  std::vector<double> v(gate_speeds_.begin(), gate_speeds_.end());
+  const std::size_t mid = v.size() / 2;
+  std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(mid), v.end());
+  double ref = v[mid];
+  if (v.size() % 2 == 0) ref = 0.5 * (ref + *std::max_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(mid)));
+  return std::abs(dx / dt - ref) > config_.max_accel * dt;
 }
 
 namespace {
@@ -413,7 +431,16 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
     if (r.cost < kInvalidCost && r.confidence < config_.min_confidence) {
       r.flags |= kFlagLowConfidence | kFlagFallback;  // nothing like the previous frame was found
       r.motion = prior;
+    } else if (r.cost < kInvalidCost && implausible(static_cast<double>(s.motion.dx), dt)) {
+      r.flags |= kFlagImplausible | kFlagFallback;  // faster than a car changes its speed
+      r.motion = prior;
+      gated_run_ += 1;
     } else if (r.cost < kInvalidCost) {
+      if (config_.max_accel > 0.0 && dt > 0.0) {
+        gate_speeds_.push_back(static_cast<double>(s.motion.dx) / dt);
+        if (gate_speeds_.size() > kSpeedGateHistory) gate_speeds_.pop_front();
+        gated_run_ = 0;
+      }
       if (config_.accel_scale != 0.0 && dt > 0.0) {
         // The body pitches with the acceleration: the searched speeds' recent slope scales this
         // pair's translation (OdometryConfig::accel_scale).

@@ -34,6 +34,7 @@ FLAG_NAMES = {
     _core.FLAG_FALLBACK: "fallback",
     _core.FLAG_LOW_CONFIDENCE: "low_confidence",
     _core.FLAG_ROTATION_PRIOR: "rotation_prior",
+    _core.FLAG_IMPLAUSIBLE: "implausible",
 }
 
 
@@ -333,7 +334,7 @@ class OdometryPipeline:
 
         pairs = max(r.frames - 1, 0)
         flagged = {name: sum(1 for f in r.per_frame[1:] if name in f["flags"]) for name in
-                   ("textureless", "no_overlap", "low_confidence", "fallback")}
+                   ("textureless", "no_overlap", "low_confidence", "implausible", "fallback")}
         s: dict[str, Any] = {
             "egoga_version": __version__,
             "dataset": self.dataset.name,
@@ -346,6 +347,7 @@ class OdometryPipeline:
             "rotation_source": config_mod.rotation_source(self.config, self.dataset.camera),
             "normalize_intensity": config_mod.normalize_intensity(self.config, self.dataset.camera),
             "accel_scale": config_mod.accel_scale(self.config, self.dataset.camera),
+            "max_accel": config_mod.max_accel(self.config, self.dataset.camera),
             "lateral": self.lateral_summary(),
             "axes": self.axes_summary(r.per_frame),
             "rotation_seconds": r.rotation_seconds,

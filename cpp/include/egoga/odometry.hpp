@@ -91,6 +91,14 @@ constexpr double kAccelScaleMax = 0.1;
 /// Most speeds in OdometryConfig::accel_scale's fit (the newest; a fast camera's 0.65 s holds more).
 constexpr std::size_t kAccelMaxPoints = 32;
 
+/// OdometryConfig::max_accel compares a pair's searched speed with the median of this many of the
+/// latest accepted searched speeds, and gates only once it has them.
+constexpr std::size_t kSpeedGateHistory = 3;
+/// At most this many consecutive pairs fall back on OdometryConfig::max_accel; the next one is
+/// accepted and the speed history starts again (the reference itself was wrong, or the frames'
+/// timestamps do not hold the motion, e.g. frames dropped without a gap in the times).
+constexpr int kSpeedGateMaxRun = 5;
+
 /// Weight of each frame in the running grey-level reference of OdometryConfig::normalize_intensity.
 inline constexpr double kGreyReferenceRate = 0.1;
 
@@ -151,6 +159,15 @@ struct OdometryConfig {
   /// a millimetre where the search's scatters by a centimetre. The Python pipeline sets it for KITTI
   /// from the other sequences' poses (egoga.config.lateral_model; measured in docs/PERFORMANCE.md).
   bool nonholonomic = false;
+  /// The speed gate (0, the default: off). A pair whose searched forward speed dx / dt differs
+  /// from the median of the last kSpeedGateHistory accepted searched speeds by more than
+  /// max_accel * dt is flagged kFlagImplausible and falls back on the constant-velocity motion,
+  /// at most kSpeedGateMaxRun pairs in a row. A car brakes at under 10 m/s^2; the bound must also
+  /// hold the estimate's own noise (KITTI's shared subsets: at most 16 m/s^2 at 10 Hz), while a
+  /// search that collapses onto structures moving with the camera (a shadow, an occluder, the
+  /// bonnet) jumps by 95-130 m/s^2 there. The Python pipeline sets 40 m/s^2 for a projecting camera
+  /// (egoga.config.max_accel; measured in docs/PERFORMANCE.md).
+  double max_accel = 0.0;
   double lever_arm = 0.0;   ///< [m] (-10..10): the rear axle's distance behind the vehicle origin
   double crab_angle = 0.0;  ///< [rad] (-0.1..0.1): the car's axis, turned from the vehicle frame's x axis
   Device device = Device::kAuto;
@@ -248,6 +265,12 @@ class Odometry {
   std::vector<std::uint8_t> norm_buf_;  // register_frame's normalised copy, reused frame after frame
   /// accel_scale: (end time, searched speed) of the pairs within accel_window seconds, oldest first.
   std::deque<std::pair<double, double>> speeds_;
+  /// max_accel: the latest accepted searched speeds (oldest first) and the current run of gated pairs.
+  std::deque<double> gate_speeds_;
+  int gated_run_ = 0;
+
+  /// max_accel's test of a searched forward motion `dx` over `dt` seconds (see OdometryConfig::max_accel).
+  bool implausible(double dx, double dt);
 
   /// normalize_intensity: `image` mapped onto the running reference (into `buf`), which then moves
   /// towards the frame's own moments; `image` itself when there is nothing to map.

@@ -65,6 +65,7 @@ enum FrameFlags : std::uint32_t {
   kFlagFallback = 1u << 3,     ///< the motion is the constant-velocity prediction, not a search
   kFlagLowConfidence = 1u << 4,  ///< the best cost is close to that of unrelated frames (see FrameResult::confidence)
   kFlagRotationPrior = 1u << 5,  ///< the caller's RotationPrior fixed some of dtheta, dpitch, droll (not searched)
+  kFlagImplausible = 1u << 6,    ///< the searched speed left the recent speeds faster than a car can (OdometryConfig::max_accel)
 };
 
 }  // namespace egoga
