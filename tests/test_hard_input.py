@@ -32,9 +32,8 @@ import pytest
 from PIL import Image
 from typer.testing import CliRunner
 
-from egoga import _core
+from egoga import _core, formats, trajectory
 from egoga import config as config_mod
-from egoga import formats, trajectory
 from egoga.cli import app
 from egoga.datasets import FolderDataset, SyntheticDataset
 from egoga.datasets.base import Dataset, Frame
@@ -212,7 +211,8 @@ def test_textureless_frame_mid_sequence_falls_back_to_the_prior(tmp_path, lut_fi
     # registered pairs (before and after) within one BEV cell; the prior within one cell too
     err = np.abs(r.motions - ds.motions)
     assert err[:, :2].max() < RES, err
-    assert r.summary["flagged_pairs"] == {"textureless": 2, "no_overlap": 0, "low_confidence": 0, "implausible": 0, "fallback": 2}
+    assert r.summary["flagged_pairs"] == {"textureless": 2, "no_overlap": 0, "low_confidence": 0, "implausible": 0,
+                                         "fallback": 2}
 
 
 def test_black_first_frame_falls_back_with_no_motion(tmp_path, lut_file):

@@ -77,7 +77,8 @@ def _check_accuracy(ds, r):
     assert e["dtheta_mean_abs_deg"] == pytest.approx(a[:, 2].mean(), rel=1e-9, abs=1e-12)
     assert e["dtheta_max_abs_deg"] == pytest.approx(a[:, 2].max(), rel=1e-9, abs=1e-12)
     # no pair needed the fallback: every frame is textured and overlaps the next
-    assert r.summary["flagged_pairs"] == {"textureless": 0, "no_overlap": 0, "low_confidence": 0, "implausible": 0, "fallback": 0}
+    assert r.summary["flagged_pairs"] == {"textureless": 0, "no_overlap": 0, "low_confidence": 0, "implausible": 0,
+                                         "fallback": 0}
 
 
 def test_known_motion_recovered(base):

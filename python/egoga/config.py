@@ -14,10 +14,10 @@ Sections:
               null = true for a projecting camera, false for a camera looking down at a floor),
               accel_scale and accel_window (the body's pitch under acceleration), max_accel [m/s^2] (the
               speed gate: a pair whose searched speed leaves the recent ones faster than this falls back,
-              flagged implausible; 0 = off; null = MAX_ACCEL_ROAD for a projecting camera, 0 otherwise), lateral ("kinematic": each
-              pair's lateral motion from its forward motion and turn by the car's lever_arm [m] and
-              crab_angle [rad], null = the dataset's; "search": the search's own; null = kinematic where the
-              dataset knows its car and the camera projects, see lateral_model)
+              flagged implausible; 0 = off; null = MAX_ACCEL_ROAD for a projecting camera, 0 otherwise),
+              lateral ("kinematic": each pair's lateral motion from its forward motion and turn by the car's
+              lever_arm [m] and crab_angle [rad], null = the dataset's; "search": the search's own; null =
+              kinematic where the dataset knows its car and the camera projects, see lateral_model)
     lut:      alpha (K = 2^alpha, null = log2(ga.population)), seed, path (a LUT file, null = build)
     rotation: source ("image": measured from tracked corners and kept by the search, see
               egoga.rotation; "none": searched by the GA; null = "image" for a projecting camera,
