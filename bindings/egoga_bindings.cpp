@@ -240,6 +240,7 @@ NB_MODULE(_core, m) {
       .def_rw("lever_arm", &egoga::OdometryConfig::lever_arm)
       .def_rw("crab_angle", &egoga::OdometryConfig::crab_angle)
       .def_rw("max_accel", &egoga::OdometryConfig::max_accel)
+      .def_rw("speed_slack", &egoga::OdometryConfig::speed_slack)
       .def_rw("device", &egoga::OdometryConfig::device)
       .def("check", &egoga::OdometryConfig::check);
 

@@ -264,6 +264,8 @@ def test_intact_tree_through_cli(tmp_path):
     ({"odometry": {"max_accel": -1.0}}, r"odometry\.max_accel must be a number in \[0, 1000\]"),
     ({"odometry": {"max_accel": True}}, r"odometry\.max_accel must be a number in \[0, 1000\]"),
     ({"odometry": {"max_accel": float("nan")}}, r"odometry\.max_accel must be a number in \[0, 1000\]"),
+    ({"odometry": {"speed_slack": -0.1}}, r"odometry\.speed_slack must be a number in \[0, 100\]"),
+    ({"odometry": {"speed_slack": "a"}}, r"odometry\.speed_slack must be a number in \[0, 100\]"),
     ({"odometry": {"lateral": "holonomic"}}, r"odometry\.lateral must be 'kinematic', 'search' or null"),
     ({"odometry": {"lever_arm": 12.0}}, r"odometry\.lever_arm must be a number in \[-10, 10\]"),
     ({"odometry": {"lever_arm": True}}, r"odometry\.lever_arm must be a number in \[-10, 10\]"),

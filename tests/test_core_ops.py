@@ -710,9 +710,15 @@ def test_speed_gate_waits_for_its_history_and_keeps_the_prior():
         else:
             assert abs(r.motion[0]) < 0.05  # the repeat's own zero motion
         assert not any(x.flags & _core.FLAG_IMPLAUSIBLE for x in rs[:rep + 1])
+    assert oc.speed_slack == pytest.approx(config_mod.SPEED_SLACK_CELLS * 0.1)  # 2.5 cells of 0.1 m
     for bad in (-1.0, math.nan, 2000.0):
         oc.max_accel = bad
         with pytest.raises(ValueError, match="max_accel"):
+            oc.check()
+    oc.max_accel = 10.0
+    for bad in (-0.1, math.nan, 200.0):
+        oc.speed_slack = bad
+        with pytest.raises(ValueError, match="speed_slack"):
             oc.check()
 
 

@@ -291,14 +291,15 @@ def test_duplicated_frame_does_not_tilt_the_acceleration_correction(tmp_path, lu
 
 def test_repeated_frame_falls_back_through_the_speed_gate(tmp_path, lut_file):
     """The camera repeated frame DUP while the car drove on at 0.49 m per pair (the pair after the repeat
-    then sees 0.97 m, inside the LUT's reach). With the speed gate (the default for a road camera,
-    40 m/s^2), the repeat's zero motion and the double motion after it (each 49 m/s^2 off the last
-    three speeds) are flagged implausible and fall back on the constant-velocity motion, exactly the last
-    searched pair's: that is what the car did, so every pair stays within a cell of the ground truth."""
+    then sees 0.97 m, inside the LUT's reach). With the speed gate (the default for a road camera:
+    10 m/s^2 and 2.5 cells, a bound of 0.35 m at 10 Hz), the repeat's zero motion and the double motion
+    after it (each 0.49 m off the last three speeds) are flagged implausible and fall back on the
+    constant-velocity motion, exactly the last searched pair's: that is what the car did, so every pair
+    stays within a cell of the ground truth."""
     root = tmp_path / "seq"
     m = _duplicated(root, stop=False, scale=0.45)
     r = _run(root, lut_file)
-    assert r.summary["max_accel"] == config_mod.MAX_ACCEL_ROAD
+    assert r.summary["max_accel"] == config_mod.MAX_ACCEL_ROAD and r.summary["speed_slack"] == pytest.approx(0.25)
     flags = [f["flags"] for f in r.per_frame]
     for k in (DUP + 1, DUP + 2):
         assert set(flags[k]) == {"implausible", "fallback"}, flags
@@ -325,8 +326,8 @@ def test_stop_of_one_interval_is_gated_when_it_is_too_abrupt(tmp_path, lut_file)
 
 def test_speed_gate_lets_a_lasting_change_through(tmp_path, lut_file):
     """A speed that jumps and stays (frames dropped without a gap in the timestamps: here 0.45 -> 0.95 m per
-    pair, 50 m/s^2, both inside the LUT's reach) is gated for at most kSpeedGateMaxRun pairs; then the
-    search is taken again and the gate starts over from the new speed."""
+    pair, 0.5 m off a bound of 0.35 m, both inside the LUT's reach) is gated for at most kSpeedGateMaxRun
+    pairs; then the search is taken again and the gate starts over from the new speed."""
     jump = np.array([[0.45 if k < 4 else 0.95, 0.0, 0.0] for k in range(14)])
     root = tmp_path / "seq"
     make_folder(root, jump)

@@ -87,6 +87,7 @@ void OdometryConfig::check() const {
   if (!(std::abs(lever_arm) <= 10.0)) fail("lever_arm must be a number in [-10, 10] (m)");
   if (!(std::abs(crab_angle) <= 0.1)) fail("crab_angle must be a number in [-0.1, 0.1] (rad)");
   if (!(max_accel >= 0.0 && max_accel <= 1000.0)) fail("max_accel must be in [0, 1000] (m/s^2; 0: no speed gate)");
+  if (!(speed_slack >= 0.0 && speed_slack <= 100.0)) fail("speed_slack must be in [0, 100] (m)");
 }
 
 double attitude_weight(double plane_smoothing, double plane_motion_ref, double distance) {
@@ -152,7 +153,7 @@ bool Odometry::implausible(double dx, double dt) {
   std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(mid), v.end());
   double ref = v[mid];
   if (v.size() % 2 == 0) ref = 0.5 * (ref + *std::max_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(mid)));
-  return std::abs(dx / dt - ref) > config_.max_accel * dt;
+  return std::abs(dx - ref * dt) > config_.max_accel * dt * dt + config_.speed_slack;
 }
 
 namespace {

@@ -12,9 +12,11 @@ Sections:
               normalize_intensity (each frame's grey levels mapped onto a running mean and standard deviation
               before the cost: invariant to per-frame gain and offset; false = the paper's raw grey levels;
               null = true for a projecting camera, false for a camera looking down at a floor),
-              accel_scale and accel_window (the body's pitch under acceleration), max_accel [m/s^2] (the
-              speed gate: a pair whose searched speed leaves the recent ones faster than this falls back,
-              flagged implausible; 0 = off; null = MAX_ACCEL_ROAD for a projecting camera, 0 otherwise),
+              accel_scale and accel_window (the body's pitch under acceleration), max_accel [m/s^2] and
+              speed_slack [m] (the speed gate: a pair whose searched forward motion is more than
+              max_accel dt^2 + speed_slack off the recent speeds falls back, flagged implausible; max_accel
+              0 = off, null = MAX_ACCEL_ROAD for a projecting camera, 0 otherwise; speed_slack null = 2.5
+              BEV cells),
               lateral ("kinematic": each pair's lateral motion from its forward motion and turn by the car's
               lever_arm [m] and crab_angle [rad], null = the dataset's; "search": the search's own; null =
               kinematic where the dataset knows its car and the camera projects, see lateral_model)
@@ -92,7 +94,7 @@ def default_config() -> dict[str, Any]:
         "ga": ga,
         "odometry": {"min_texture_std": core.min_texture_std, "min_confidence": _short(core.min_confidence),
                      "normalize_intensity": None, "accel_scale": None, "accel_window": _short(core.accel_window),
-                     "max_accel": None, "lateral": None, "lever_arm": None, "crab_angle": None},
+                     "max_accel": None, "speed_slack": None, "lateral": None, "lever_arm": None, "crab_angle": None},
         "lut": {"alpha": None, "seed": 0, "path": None},
         "rotation": {"source": None, "lock": ["dtheta", "dpitch", "droll"], "max_sigma_deg": 0.01,
                      "features": 1000, "min_inliers": 30, "ransac_px": 0.5, "window_px": 11, "levels": 3,
@@ -206,6 +208,9 @@ def validate(cfg: dict[str, Any]) -> None:
     v = cfg["odometry"]["max_accel"]
     if v is not None and (isinstance(v, bool) or not (isinstance(v, (int, float)) and 0 <= v <= 1000)):
         raise ConfigError(f"odometry.max_accel must be a number in [0, 1000] [m/s^2] or null, got {v!r}")
+    v = cfg["odometry"]["speed_slack"]
+    if v is not None and (isinstance(v, bool) or not (isinstance(v, (int, float)) and 0 <= v <= 100)):
+        raise ConfigError(f"odometry.speed_slack must be a number in [0, 100] [m] or null, got {v!r}")
     v = cfg["odometry"]["lateral"]
     if v not in LATERAL_MODELS:
         raise ConfigError(f"odometry.lateral must be 'kinematic', 'search' or null, got {v!r}")
@@ -295,21 +300,30 @@ def accel_scale(cfg: dict[str, Any], spec: CameraSpec) -> float:
     return ACCEL_SCALE_ROAD if resolve_camera(cfg, spec).bev_mode != "image" else 0.0
 
 
-#: odometry.max_accel of a projecting camera on a car [m/s^2]: four times what a car brakes at, so the
-#: gate holds the searched speed's own noise (at most 16 m/s^2 on the shared KITTI subsets at 10 Hz)
-#: and catches a search that collapses onto what moves with the camera (95-130 m/s^2 there under
-#: occluders; docs/PERFORMANCE.md, "The speed gate").
-MAX_ACCEL_ROAD = 40.0
+#: odometry.max_accel of a projecting camera on a car [m/s^2]: what a car brakes or accelerates at, at most.
+MAX_ACCEL_ROAD = 10.0
+#: odometry.speed_slack of a projecting camera, in BEV cells (bev.res): the searched forward motion's own
+#: noise, which the gate must hold at any frame rate (|dx - v dt| up to 0.16 m on the shared KITTI subsets
+#: at 10 Hz and 0.1 m cells, where nothing is gated; a collapse under occluders is 1 m off;
+#: docs/PERFORMANCE.md, "The speed gate").
+SPEED_SLACK_CELLS = 2.5
 
 
 def max_accel(cfg: dict[str, Any], spec: CameraSpec) -> float:
     """odometry.max_accel for this camera (OdometryConfig::max_accel): the config's choice, else
     MAX_ACCEL_ROAD for a projecting camera and 0 (off) for one looking down at a floor, whose robot
-    and pixel size the bound was not measured for."""
+    and pixel size the gate was not measured for."""
     v = cfg["odometry"]["max_accel"]
     if v is not None:
         return float(v)
     return MAX_ACCEL_ROAD if resolve_camera(cfg, spec).bev_mode != "image" else 0.0
+
+
+def speed_slack(cfg: dict[str, Any]) -> float:
+    """odometry.speed_slack [m] (OdometryConfig::speed_slack): the config's choice, else
+    SPEED_SLACK_CELLS BEV cells."""
+    v = cfg["odometry"]["speed_slack"]
+    return float(v) if v is not None else SPEED_SLACK_CELLS * float(cfg["bev"]["res"])
 
 
 #: Values of odometry.lateral (None: by the camera, see lateral_model).
@@ -384,6 +398,7 @@ def core_config(cfg: dict[str, Any], spec: CameraSpec) -> _core.OdometryConfig:
     oc.accel_scale = accel_scale(cfg, spec)
     oc.accel_window = float(cfg["odometry"]["accel_window"])
     oc.max_accel = max_accel(cfg, spec)
+    oc.speed_slack = speed_slack(cfg)
     oc.nonholonomic, oc.lever_arm, oc.crab_angle = lateral_model(cfg, spec)
     oc.device = getattr(_core.Device, cfg["device"])
     oc.check()

@@ -348,6 +348,7 @@ class OdometryPipeline:
             "normalize_intensity": config_mod.normalize_intensity(self.config, self.dataset.camera),
             "accel_scale": config_mod.accel_scale(self.config, self.dataset.camera),
             "max_accel": config_mod.max_accel(self.config, self.dataset.camera),
+            "speed_slack": config_mod.speed_slack(self.config),
             "lateral": self.lateral_summary(),
             "axes": self.axes_summary(r.per_frame),
             "rotation_seconds": r.rotation_seconds,

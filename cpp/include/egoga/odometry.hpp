@@ -159,15 +159,18 @@ struct OdometryConfig {
   /// a millimetre where the search's scatters by a centimetre. The Python pipeline sets it for KITTI
   /// from the other sequences' poses (egoga.config.lateral_model; measured in docs/PERFORMANCE.md).
   bool nonholonomic = false;
-  /// The speed gate (0, the default: off). A pair whose searched forward speed dx / dt differs
-  /// from the median of the last kSpeedGateHistory accepted searched speeds by more than
-  /// max_accel * dt is flagged kFlagImplausible and falls back on the constant-velocity motion,
-  /// at most kSpeedGateMaxRun pairs in a row. A car brakes at under 10 m/s^2; the bound must also
-  /// hold the estimate's own noise (KITTI's shared subsets: at most 16 m/s^2 at 10 Hz), while a
-  /// search that collapses onto structures moving with the camera (a shadow, an occluder, the
-  /// bonnet) jumps by 95-130 m/s^2 there. The Python pipeline sets 40 m/s^2 for a projecting camera
-  /// (egoga.config.max_accel; measured in docs/PERFORMANCE.md).
+  /// The speed gate (max_accel 0, the default: off). A pair whose searched forward motion dx differs
+  /// from v dt, v the median of the last kSpeedGateHistory accepted searched speeds (dx / dt), by more
+  /// than max_accel dt^2 + speed_slack is flagged kFlagImplausible and falls back on the
+  /// constant-velocity motion, at most kSpeedGateMaxRun pairs in a row. max_accel is what the vehicle
+  /// can do (a car brakes and accelerates at under 10 m/s^2); speed_slack [m] holds the estimate's own
+  /// noise, which does not shrink with dt (KITTI's shared subsets: |dx - v dt| up to 0.16 m at 10 Hz,
+  /// 0.1 m cells). A search that collapses onto what moves with the camera (an occluder, a shadow, the
+  /// bonnet, a repeated frame) or onto a false minimum jumps by a metre. The Python pipeline sets
+  /// 10 m/s^2 and 2.5 BEV cells for a projecting camera (egoga.config.max_accel, speed_slack;
+  /// measured in docs/PERFORMANCE.md).
   double max_accel = 0.0;
+  double speed_slack = 0.0;
   double lever_arm = 0.0;   ///< [m] (-10..10): the rear axle's distance behind the vehicle origin
   double crab_angle = 0.0;  ///< [rad] (-0.1..0.1): the car's axis, turned from the vehicle frame's x axis
   Device device = Device::kAuto;

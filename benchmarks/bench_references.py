@@ -1,0 +1,197 @@
+"""Where the images and the ground truth disagree, measured without egoga's search: the two limits of the
+shared KITTI subsets (docs/PERFORMANCE.md, "The speed gate, and the two limits measured again").
+
+    python benchmarks/bench_references.py --root ../shared/data/kitti --run RUN_DIR --sequences 00,01,06,07
+
+RUN_DIR holds default `egoga run` folders RUN_DIR/<seq> (frames.csv). Per subset:
+
+* **yaw scale**: the least-squares slope of (yaw - ground truth's yaw) on the ground truth's yaw per pair,
+  in the mounting's vehicle axes, and the summed yaw over the turning pairs (over 0.3 deg a pair), for
+  egoga's run and for every reference trajectory ROOT/results/KITTI_<seq>_<NAME>.txt (e.g. ORB-SLAM2
+  stereo). A yaw read too large in a turn has a positive slope.
+* **focal length** (``--focal``): the essential matrix of each turning pair refitted (Sampson distance,
+  soft-L1, on the five-point inliers) with the focal length scaled by 0.98-1.02: the summed rotation
+  angle against the ground truth's, so the focal length that would make the images agree with it.
+* **road scale** (``--road``): the monocular cue libviso2's VISO2-M uses, independent of the BEV: corners
+  on the road ahead (5-25 m, |y| < 3 m) tracked, triangulated with the pair's essential matrix, a
+  plane fitted (median height, then iterated least squares), the camera height 1.65 m over the plane's
+  distance giving the pair's translation. Printed: its path over the ground truth's and egoga's run's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+from pathlib import Path
+
+import cv2
+import numpy as np
+from scipy.optimize import least_squares
+
+from egoga import config as config_mod
+from egoga import formats, trajectory
+from egoga.datasets import open_dataset
+from egoga.rotation import ImageRotation, _angle, _exp_so3, _sampson
+
+TURN = np.radians(0.3)  # a pair turning more than this counts as turning
+HEIGHT = 1.65  # KITTI's documented camera height [m]
+
+
+def _vehicle_angles(T: np.ndarray, T_vc: np.ndarray, n: int) -> np.ndarray:
+    """(n, 3) yaw, pitch, roll changes of the first n pairs of KITTI poses T, in the mounting's vehicle axes."""
+    return trajectory.kitti_to_vehicle_rotations(T[: n + 1], T_vc)
+
+
+def _slope(gt_yaw: np.ndarray, yaw: np.ndarray) -> float:
+    return float(np.linalg.lstsq(np.column_stack([gt_yaw, np.ones_like(gt_yaw)]), yaw - gt_yaw, rcond=None)[0][0])
+
+
+def _essential(fe: ImageRotation, q0, q1):
+    """The pair's rotation (the essential matrix's nearer the identity, as the front end takes it), the
+    translation's direction (the sign that puts more inliers in front of both cameras) and the inliers."""
+    found = fe.essential(q0, q1)
+    if found is None:
+        return None
+    E, mask = found
+    keep = mask.ravel() > 0
+    R1, R2, t = cv2.decomposeEssentialMat(E)
+    R = R1 if _angle(R1) <= _angle(R2) else R2
+    P0 = fe.K @ np.hstack([np.eye(3), np.zeros((3, 1))])
+
+    def in_front(tt):
+        X = cv2.triangulatePoints(P0, fe.K @ np.hstack([R, tt[:, None]]), q0[keep].T, q1[keep].T)
+        X = X[:3] / X[3]
+        return int(((X[2] > 0) & ((R @ X + tt[:, None])[2] > 0)).sum())
+
+    t = t.ravel()
+    return R, (t if in_front(t) >= in_front(-t) else -t), keep
+
+
+def _focal_angles(fe: ImageRotation, q0, q1, R, t, scales) -> list[float]:
+    """The pair's rotation angle refitted with the focal length times each of `scales`."""
+    out = []
+    for s in scales:
+        K = fe.K.copy()
+        K[0, 0] *= s
+        K[1, 1] *= s
+        Ki = np.linalg.inv(K)
+        x1 = np.hstack([q0, np.ones((len(q0), 1))]) @ Ki.T
+        x2 = np.hstack([q1, np.ones((len(q1), 1))]) @ Ki.T
+        basis = np.linalg.svd(t[None, :])[2][1:]
+
+        def res(p, x1=x1, x2=x2, basis=basis, f=K[0, 0]):
+            tp = t + p[3] * basis[0] + p[4] * basis[1]
+            return f * _sampson(_exp_so3(p[:3]) @ R, tp / np.linalg.norm(tp), x1, x2)
+
+        sol = least_squares(res, np.zeros(5), loss="soft_l1", f_scale=0.5, x_scale=1e-3)
+        out.append(_angle(_exp_so3(sol.x[:3]) @ R))
+    return out
+
+
+def _road_translation(fe: ImageRotation, a, b, mask, R, t, up) -> float:
+    """|t| [m] of one pair from its triangulated road corners (NaN when too few)."""
+    p0 = cv2.goodFeaturesToTrack(a, 400, 0.001, 5, mask=mask, blockSize=5)
+    if p0 is None:
+        return float("nan")
+    p1, st, _ = cv2.calcOpticalFlowPyrLK(a, b, p0, None, winSize=(15, 15), maxLevel=3)
+    pb, st2, _ = cv2.calcOpticalFlowPyrLK(b, a, p1, None, winSize=(15, 15), maxLevel=3)
+    ok = (st[:, 0] == 1) & (st2[:, 0] == 1) & (np.linalg.norm(pb - p0, axis=2)[:, 0] < 0.3)
+    r0, r1 = p0[ok, 0].astype(float), p1[ok, 0].astype(float)
+    if len(r0) < 10:
+        return float("nan")
+    P0 = fe.K @ np.hstack([np.eye(3), np.zeros((3, 1))])
+    P1 = fe.K @ np.hstack([R, t[:, None]])
+    X = cv2.triangulatePoints(P0, P1, r0.T, r1.T)
+    X = (X[:3] / X[3]).T
+    back = P1 @ np.hstack([X, np.ones((len(X), 1))]).T
+    X = X[(np.linalg.norm((back[:2] / back[2]).T - r1, axis=1) < 0.5) & (X[:, 2] > 0)]
+    h = -(X @ up)
+    X = X[np.abs(h - np.median(h)) < 0.1 * np.median(h)] if len(X) else X
+    if len(X) < 8:
+        return float("nan")
+    A = np.hstack([X, np.ones((len(X), 1))])
+    for _ in range(3):
+        plane = np.linalg.svd(A)[2][-1]
+        plane = plane / np.linalg.norm(plane[:3])
+        r = A @ plane
+        inl = np.abs(r) < 2.5 * (1.4826 * np.median(np.abs(r)) + 1e-12)
+        if inl.sum() > 8:
+            A = A[inl]
+    return HEIGHT / abs(plane[3])
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--root", required=True)
+    ap.add_argument("--run", required=True, help="folder of default egoga runs, one per sequence")
+    ap.add_argument("--sequences", default="00,01,06,07")
+    ap.add_argument("--focal", action="store_true", help="refit the turning pairs at scaled focal lengths")
+    ap.add_argument("--road", action="store_true", help="the road-point triangulation scale")
+    args = ap.parse_args(argv)
+    root, scales = Path(args.root), (0.98, 0.99, 1.0, 1.01, 1.02)
+    cv2.setNumThreads(1)
+    for seq in args.sequences.split(","):
+        ds = open_dataset("kitti", root=root, sequence=seq)
+        cam = config_mod.resolve_camera(config_mod.load_config(None, {"device": "cpu"}), ds.camera)
+        T_vc = config_mod.T_vehicle_camera(cam)
+        rows = list(csv.DictReader(open(Path(args.run) / seq / f"{seq}_frames.csv")))[1:]
+        n = len(rows)
+        G = trajectory.to_homogeneous(ds.gt_T_world_cam)
+        gt = _vehicle_angles(G, T_vc, n)
+        th, dp, dr = (np.array([float(r[k]) for r in rows]) for k in ("dtheta", "dpitch", "droll"))
+        yaw = trajectory.align_axes(th, dp, dr, cam.axes_pitch)[0]
+        turn = np.abs(gt[:, 0]) > TURN
+        print(f"{seq}: {n} pairs, {turn.sum()} turning, ground truth's turn {np.degrees(gt[turn, 0].sum()):+.2f} deg")
+        print(f"  egoga: yaw-error slope on the yaw {_slope(gt[:, 0], yaw):+.4f}, "
+              f"turn {np.degrees(yaw[turn].sum()):+.2f}")
+        for ref in sorted((root / "results").glob(f"KITTI_{seq}_*.txt")):
+            T = trajectory.to_homogeneous(formats.read_kitti_poses(ref))
+            if len(T) > n:
+                ry = _vehicle_angles(T, T_vc, n)[:, 0]
+                print(f"  {ref.stem.split('_', 2)[2]}: yaw-error slope {_slope(gt[:, 0], ry):+.4f}, "
+                      f"turn {np.degrees(ry[turn].sum()):+.2f}")
+        if not (args.focal or args.road):
+            continue
+        fe = ImageRotation.for_camera(cam, T_vc)
+        up = T_vc[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+        corners = [(5, 3), (5, -3), (25, -3), (25, 3)]
+        poly = []
+        for x, y in corners:
+            p = fe.K @ (T_vc[:3, :3].T @ (np.array([x, y, 0.0]) - T_vc[:3, 3]))
+            poly.append(p[:2] / p[2])
+        img0 = ds[0].image
+        mask = np.zeros(img0.shape, np.uint8)
+        cv2.fillConvexPoly(mask, np.array(poly, np.int32), 255)
+        focal = np.zeros(len(scales))
+        gt_angle, road, gt_t = 0.0, [], []
+        for k in range(n):
+            if not (args.road or turn[k]):
+                continue
+            a, b = ds[k].image, ds[k + 1].image
+            q0, q1 = fe.tracks(a, b)
+            found = _essential(fe, q0, q1) if len(q0) >= fe.min_inliers else None
+            if found is None:
+                continue
+            R, t, keep = found
+            rel = np.linalg.inv(G[k]) @ G[k + 1]
+            if args.focal and turn[k]:
+                focal += _focal_angles(fe, q0[keep], q1[keep], R, t, scales)
+                gt_angle += _angle(rel[:3, :3])
+            if args.road:
+                road.append(_road_translation(fe, a, b, mask, R, t, up))
+                gt_t.append(np.linalg.norm(rel[:3, 3]))
+        if args.focal and gt_angle > 0:
+            k_fit = np.interp(0.0, (focal / gt_angle - 1.0)[::-1], np.array(scales)[::-1])
+            print("  focal x " + " / ".join(f"{s:.2f}" for s in scales) + ": turn over the ground truth's " +
+                  " / ".join(f"{v / gt_angle:.4f}" for v in focal) + f"; it agrees at focal x {k_fit:.4f}")
+        if args.road:
+            road, gt_t = np.array(road), np.array(gt_t)
+            ok = np.isfinite(road) & (gt_t > 0.3)
+            est = sum(np.hypot(float(r["dx"]), float(r["dy"])) for r in rows)
+            print(f"  road triangulation at {HEIGHT} m: path over the ground truth's "
+                  f"{road[ok].sum() / gt_t[ok].sum():.4f} ({ok.sum()} pairs); egoga's run {est / gt_t.sum():.4f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
