@@ -132,6 +132,42 @@ int main() {
            "nonholonomic: the output's dy is the kinematics'");
   }
 
+  // The speed gate: four pairs at 0.07 m, then the camera repeats a frame. Bound max_accel dt^2 +
+  // speed_slack = 0.01 + 0.02 m at 10 Hz: the repeat's zero motion is flagged and takes the prior.
+  {
+    egoga::OdometryConfig gcfg = cfg;
+    gcfg.max_accel = 1.0;
+    gcfg.speed_slack = 0.02;
+    egoga::Odometry g(gcfg, lut);
+    std::vector<std::vector<std::uint8_t>> frames;
+    for (int k = 0; k < 5; ++k) frames.push_back(floor_image(0.07 * k, 0, 0, 240, 180, res, 120, 90));
+    frames.push_back(frames.back());
+    egoga::FrameResult last{};
+    bool clean = true;
+    for (std::size_t k = 0; k < frames.size(); ++k) {
+      const egoga::Motion prior = g.prior();
+      last = g.register_frame(egoga::ImageView{frames[k].data(), 240, 180, 240}, 0.1 * static_cast<double>(k));
+      if (k + 1 < frames.size()) {
+        clean = clean && (last.flags & egoga::kFlagImplausible) == 0;
+      } else {
+        expect((last.flags & egoga::kFlagImplausible) != 0 && (last.flags & egoga::kFlagFallback) != 0,
+               "speed gate: a repeated frame at speed is flagged implausible + fallback");
+        expect(last.motion.dx == prior.dx && last.motion.dtheta == prior.dtheta,
+               "speed gate: the flagged pair takes the constant-velocity motion");
+      }
+    }
+    expect(clean, "speed gate: the moving pairs are not flagged");
+    bool refused = false;
+    try {
+      egoga::OdometryConfig bad = gcfg;
+      bad.max_accel = -1.0;
+      bad.check();
+    } catch (const egoga::ConfigError&) {
+      refused = true;
+    }
+    expect(refused, "speed gate: a negative max_accel throws ConfigError");
+  }
+
   // A frame of another size is a typed error.
   bool threw = false;
   try {
