@@ -161,7 +161,7 @@ def test_plot_written(tmp_path):
 
 def test_rotation_gate_leaves_the_synthetic_road_to_the_search():
     """The built-in road is one smooth plane at 620 x 188 px: its tracked corners pin the yaw to about
-    0.02-0.035 deg (first-order sigma), above rotation.max_sigma_deg = 0.01, so no pair keeps the
+    0.02-0.035 deg (first-order sigma), above its camera's rotation gate of 0.01 deg, so no pair keeps the
     image's rotation and the run is the search's alone, bit for bit."""
     ds = SyntheticDataset(frames=FRAMES)
     cfgs = {src: config_mod.load_config(None, {"device": "cpu", "rotation": {"source": src}})
@@ -176,6 +176,20 @@ def test_rotation_gate_leaves_the_synthetic_road_to_the_search():
     r = OdometryPipeline(ds, loose).run()
     assert r.summary["rotation_prior_pairs"] == FRAMES - 1
     assert all("rotation_prior" in f["flags"] and f["rotation"] == "essential" for f in r.per_frame[1:])
+
+
+def test_rotation_gate_follows_the_camera():
+    """rotation.max_sigma_deg null: the camera's own (the synthetic road's 0.01), else the real road's
+    MAX_SIGMA_DEG_ROAD (KITTI, a folder of road frames); a number in the config wins."""
+    from dataclasses import replace
+
+    synth = SyntheticDataset(frames=3).camera
+    road = replace(synth, max_sigma_deg=None)
+    cfg = config_mod.load_config(None, {})
+    assert config_mod.max_sigma_deg(cfg, synth) == 0.01
+    assert config_mod.max_sigma_deg(cfg, road) == config_mod.MAX_SIGMA_DEG_ROAD == 0.03
+    given = config_mod.load_config(None, {"rotation": {"max_sigma_deg": 0.005}})
+    assert config_mod.max_sigma_deg(given, synth) == config_mod.max_sigma_deg(given, road) == 0.005
 
 
 def test_lateral_model_follows_the_camera():

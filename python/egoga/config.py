@@ -25,7 +25,8 @@ Sections:
               egoga.rotation; "none": searched by the GA; null = "image" for a projecting camera,
               "none" for a camera looking down at a floor), lock (the measured genes the search keeps,
               out of dtheta, dpitch, droll; the others it searches), max_sigma_deg (a pair whose measured
-              yaw has a first-order standard deviation above this is searched instead), features,
+              yaw has a first-order standard deviation above this is searched instead; null = the camera's,
+              else MAX_SIGMA_DEG_ROAD), features,
               min_inliers, ransac_px, window_px and levels (the Lucas-Kanade window, odd, and pyramid levels),
               workers (threads over the pairs of a chunk; 0: one per core)
     disturb:  seeded frame disturbances for robustness runs, all off by default (see egoga.disturb)
@@ -96,7 +97,7 @@ def default_config() -> dict[str, Any]:
                      "normalize_intensity": None, "accel_scale": None, "accel_window": _short(core.accel_window),
                      "max_accel": None, "speed_slack": None, "lateral": None, "lever_arm": None, "crab_angle": None},
         "lut": {"alpha": None, "seed": 0, "path": None},
-        "rotation": {"source": None, "lock": ["dtheta", "dpitch", "droll"], "max_sigma_deg": 0.01,
+        "rotation": {"source": None, "lock": ["dtheta", "dpitch", "droll"], "max_sigma_deg": None,
                      "features": 1000, "min_inliers": 30, "ransac_px": 0.5, "window_px": 11, "levels": 3,
                      "workers": 0},
         "disturb": dict(disturb_mod.DEFAULTS),
@@ -242,8 +243,11 @@ def validate(cfg: dict[str, Any]) -> None:
         raise ConfigError(f"rotation.levels must be an integer in [0, 6], got {v!r}")
     for key, unit in (("ransac_px", "pixels"), ("max_sigma_deg", "degrees")):
         v = rot[key]
+        if key == "max_sigma_deg" and v is None:
+            continue
         if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-            raise ConfigError(f"rotation.{key} must be a positive number [{unit}], got {v!r}")
+            raise ConfigError(f"rotation.{key} must be a positive number [{unit}]"
+                              f"{' or null' if key == 'max_sigma_deg' else ''}, got {v!r}")
     if "disturb" in cfg:
         disturb_mod.check_spec(cfg["disturb"])
     v = cfg["output"]["roll_leak_per_m"]
@@ -259,6 +263,24 @@ def axes_pitch(cfg: dict[str, Any], spec: CameraSpec) -> float:
     """output.axes_pitch for this camera: the config's, else the dataset's (``CameraSpec.axes_pitch``)."""
     v = cfg["output"]["axes_pitch"]
     return float(spec.axes_pitch if v is None else v)
+
+
+#: rotation.max_sigma_deg on a real road [deg]: a pair's measured yaw is kept up to this first-order
+#: standard deviation. KITTI's pairs give 0.001-0.011 deg at 10 Hz, and up to 0.03 deg a pair when
+#: frames are dropped (2.4 m a pair), where the BEV's searched yaw is off by 0.05-0.2 deg (and by 3.6 deg
+#: once): with every second frame dropped the shared subsets' pooled t_err / r_err are 3.20 / 4.08 at
+#: 0.01, 2.74 / 2.20 at 0.02, 2.68 / 2.06 at 0.03 and 2.58 / 2.37 at 0.05, and the clean subsets the same
+#: at each (docs/PERFORMANCE.md, "The speed gate").
+MAX_SIGMA_DEG_ROAD = 0.03
+
+
+def max_sigma_deg(cfg: dict[str, Any], spec: CameraSpec) -> float:
+    """rotation.max_sigma_deg for this camera: the config's choice, else the camera's own
+    (``CameraSpec.max_sigma_deg``, the synthetic road's 0.01), else MAX_SIGMA_DEG_ROAD."""
+    v = cfg["rotation"]["max_sigma_deg"]
+    if v is not None:
+        return float(v)
+    return float(spec.max_sigma_deg) if spec.max_sigma_deg is not None else MAX_SIGMA_DEG_ROAD
 
 
 def rotation_source(cfg: dict[str, Any], spec: CameraSpec) -> str:

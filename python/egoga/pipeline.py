@@ -163,7 +163,7 @@ class OdometryPipeline:
         return ImageRotation.for_camera(self.camera, self.T_vehicle_camera, features=r["features"],
                                         min_inliers=r["min_inliers"], ransac_px=r["ransac_px"],
                                         window_px=r["window_px"], levels=r["levels"],
-                                        max_sigma=math.radians(float(r["max_sigma_deg"])))
+                                        max_sigma=math.radians(config_mod.max_sigma_deg(self.config, self.camera)))
 
     def rotation_pairs(self, images: list, last=(None, None)) -> tuple[list, tuple]:
         """The (previous, current) image pairs of consecutive frames as the rotation front end takes them:
@@ -345,6 +345,7 @@ class OdometryPipeline:
             "wall_seconds": r.wall_seconds,
             "pairs_per_s": pairs / r.seconds if r.seconds > 0 else None,
             "rotation_source": config_mod.rotation_source(self.config, self.dataset.camera),
+            "rotation_max_sigma_deg": config_mod.max_sigma_deg(self.config, self.dataset.camera),
             "normalize_intensity": config_mod.normalize_intensity(self.config, self.dataset.camera),
             "accel_scale": config_mod.accel_scale(self.config, self.dataset.camera),
             "max_accel": config_mod.max_accel(self.config, self.dataset.camera),

@@ -24,6 +24,11 @@ class CameraSpec:
     motion is searched. ``axes_pitch`` is the pitch of the ground truth's camera axes (and so of the
     written poses', ``output.axes_pitch``) against the image's [rad, down positive]: 0 when the
     mounting and the image agree (egoga.calibration, "the axes of the written poses").
+    ``max_sigma_deg`` is the image rotation's gate for this camera (``rotation.max_sigma_deg``: a pair
+    whose measured yaw has a larger first-order standard deviation is searched instead); None leaves it
+    to egoga's default for a real road (``config.MAX_SIGMA_DEG_ROAD``), where the BEV's own yaw is the
+    weak part. The synthetic road sets 0.01: its BEV is an exact plane, whose searched yaw beats its
+    tracks.
     """
 
     width: int
@@ -41,6 +46,7 @@ class CameraSpec:
     lever_arm: float | None = None
     crab_angle: float = 0.0
     axes_pitch: float = 0.0
+    max_sigma_deg: float | None = None
 
 
 @dataclass

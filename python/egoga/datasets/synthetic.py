@@ -16,9 +16,12 @@ from egoga.trajectory import T_vehicle_camera, compose_motions, invert_se3, leve
 
 #: Half-resolution KITTI-like camera (fx, fy, cx, cy at 620x188), 1.65 m high, pitched 0.02 rad down,
 #: rigidly on a body that does not pitch as it accelerates (accel_scale 0), on a car that drives
-#: circular arcs about the vehicle origin (:func:`car_motions`: lever arm 0, no crab angle).
+#: circular arcs about the vehicle origin (:func:`car_motions`: lever arm 0, no crab angle). Its rendered
+#: road is one exact plane, whose searched yaw (0.016 deg a pair) beats what its smooth texture gives the
+#: tracked corners (first-order sigma 0.017-0.035 deg), so the image rotation's gate stays at 0.01 deg.
 DEFAULT_CAMERA = CameraSpec(width=620, height_px=188, fx=359.4, fy=359.4, cx=303.6, cy=92.6,
-                            height=1.65, pitch=0.02, roll=0.0, accel_scale=0.0, lever_arm=0.0, crab_angle=0.0)
+                            height=1.65, pitch=0.02, roll=0.0, accel_scale=0.0, lever_arm=0.0, crab_angle=0.0,
+                            max_sigma_deg=0.01)
 #: Road beyond this distance is rendered as flat haze (it would only alias) [m].
 MAX_RENDER_DISTANCE = 60.0
 DT = 0.1
