@@ -96,8 +96,11 @@ constexpr std::size_t kAccelMaxPoints = 32;
 constexpr std::size_t kSpeedGateHistory = 3;
 /// At most this many consecutive pairs fall back on OdometryConfig::max_accel; the next one is
 /// accepted and the speed history starts again (the reference itself was wrong, or the frames'
-/// timestamps do not hold the motion, e.g. frames dropped without a gap in the times).
-constexpr int kSpeedGateMaxRun = 5;
+/// timestamps do not hold the motion, e.g. frames dropped without a gap in the times). The search's
+/// collapses measured on KITTI lasted 1-3 pairs; every pair more is a pair of constant velocity
+/// where a change the gate cannot tell from a collapse (a stop or start far too abrupt for a car,
+/// as a frozen and resumed camera gives) is real.
+constexpr int kSpeedGateMaxRun = 3;
 
 /// Weight of each frame in the running grey-level reference of OdometryConfig::normalize_intensity.
 inline constexpr double kGreyReferenceRate = 0.1;
