@@ -10,8 +10,9 @@ RUN_DIR holds default `egoga run` folders RUN_DIR/<seq> (frames.csv). Per subset
   egoga's run and for every reference trajectory ROOT/results/KITTI_<seq>_<NAME>.txt (e.g. ORB-SLAM2
   stereo). A yaw read too large in a turn has a positive slope.
 * **focal length** (``--focal``): the essential matrix of each turning pair refitted (Sampson distance,
-  soft-L1, on the five-point inliers) with the focal length scaled by 0.98-1.02: the summed rotation
-  angle against the ground truth's, so the focal length that would make the images agree with it.
+  soft-L1, on the five-point inliers; egoga.rotation.essential_residuals) with the focal length scaled
+  by 0.98-1.02: the summed rotation angle against the ground truth's, so the focal length that would
+  make the images agree with it.
 * **road scale** (``--road``): the monocular cue libviso2's VISO2-M uses, independent of the BEV: corners
   on the road ahead (5-25 m, |y| < 3 m) tracked, triangulated with the pair's essential matrix, a
   plane fitted (median height, then iterated least squares), the camera height 1.65 m over the plane's
@@ -31,7 +32,7 @@ from scipy.optimize import least_squares
 from egoga import config as config_mod
 from egoga import formats, trajectory
 from egoga.datasets import open_dataset
-from egoga.rotation import ImageRotation, _angle, _exp_so3, _sampson
+from egoga.rotation import ImageRotation, _angle, _exp_so3, essential_residuals
 
 TURN = np.radians(0.3)  # a pair turning more than this counts as turning
 HEIGHT = 1.65  # KITTI's documented camera height [m]
@@ -77,26 +78,15 @@ def _focal_angles(fe: ImageRotation, q0, q1, R, t, scales) -> list[float]:
         Ki = np.linalg.inv(K)
         x1 = np.hstack([q0, np.ones((len(q0), 1))]) @ Ki.T
         x2 = np.hstack([q1, np.ones((len(q1), 1))]) @ Ki.T
-        basis = np.linalg.svd(t[None, :])[2][1:]
-
-        def res(p, x1=x1, x2=x2, basis=basis, f=K[0, 0]):
-            tp = t + p[3] * basis[0] + p[4] * basis[1]
-            return f * _sampson(_exp_so3(p[:3]) @ R, tp / np.linalg.norm(tp), x1, x2)
-
-        sol = least_squares(res, np.zeros(5), loss="soft_l1", f_scale=0.5, x_scale=1e-3)
+        sol = least_squares(essential_residuals(R, t, x1, x2, K[0, 0]), np.zeros(5), loss="soft_l1",
+                            f_scale=0.5, x_scale=1e-3)
         out.append(_angle(_exp_so3(sol.x[:3]) @ R))
     return out
 
 
-def _road_translation(fe: ImageRotation, a, b, mask, R, t, up) -> float:
-    """|t| [m] of one pair from its triangulated road corners (NaN when too few)."""
-    p0 = cv2.goodFeaturesToTrack(a, 400, 0.001, 5, mask=mask, blockSize=5)
-    if p0 is None:
-        return float("nan")
-    p1, st, _ = cv2.calcOpticalFlowPyrLK(a, b, p0, None, winSize=(15, 15), maxLevel=3)
-    pb, st2, _ = cv2.calcOpticalFlowPyrLK(b, a, p1, None, winSize=(15, 15), maxLevel=3)
-    ok = (st[:, 0] == 1) & (st2[:, 0] == 1) & (np.linalg.norm(pb - p0, axis=2)[:, 0] < 0.3)
-    r0, r1 = p0[ok, 0].astype(float), p1[ok, 0].astype(float)
+def _road_translation(fe: ImageRotation, road: ImageRotation, a, b, mask, R, t, up) -> float:
+    """|t| [m] of one pair from its triangulated road corners, tracked by `road` (NaN when too few)."""
+    r0, r1 = road.tracks(a, b, mask=mask, quality=0.001, min_distance=5)
     if len(r0) < 10:
         return float("nan")
     P0 = fe.K @ np.hstack([np.eye(3), np.zeros((3, 1))])
@@ -153,6 +143,7 @@ def main(argv=None) -> int:
         if not (args.focal or args.road):
             continue
         fe = ImageRotation.for_camera(cam, T_vc)
+        road_fe = ImageRotation.for_camera(cam, T_vc, features=400, window_px=15, fb_px=0.3)  # asphalt corners
         up = T_vc[:3, :3].T @ np.array([0.0, 0.0, 1.0])
         corners = [(5, 3), (5, -3), (25, -3), (25, 3)]
         poly = []
@@ -178,7 +169,7 @@ def main(argv=None) -> int:
                 focal += _focal_angles(fe, q0[keep], q1[keep], R, t, scales)
                 gt_angle += _angle(rel[:3, :3])
             if args.road:
-                road.append(_road_translation(fe, a, b, mask, R, t, up))
+                road.append(_road_translation(fe, road_fe, a, b, mask, R, t, up))
                 gt_t.append(np.linalg.norm(rel[:3, 3]))
         if args.focal and gt_angle > 0:
             k_fit = np.interp(0.0, (focal / gt_angle - 1.0)[::-1], np.array(scales)[::-1])

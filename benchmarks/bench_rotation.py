@@ -96,17 +96,9 @@ def _sampson_fit(Rg, tg, free: list, x1, x2, f: float):
     offsets of the direction orthogonal to tg. Returns (sum of squares, rotation vector)."""
     from scipy.optimize import least_squares
 
-    from egoga.rotation import _exp_so3, _sampson
+    from egoga.rotation import essential_residuals
 
-    basis = np.linalg.svd(tg[None, :])[2][1:]
-
-    def res(p):
-        w = np.zeros(3)
-        w[free] = p[:len(free)]
-        tp = tg + p[-2] * basis[0] + p[-1] * basis[1]
-        return f * _sampson(_exp_so3(w) @ Rg, tp / np.linalg.norm(tp), x1, x2)
-
-    sol = least_squares(res, np.zeros(len(free) + 2))
+    sol = least_squares(essential_residuals(Rg, tg, x1, x2, f, free), np.zeros(len(free) + 2))
     w = np.zeros(3)
     w[free] = sol.x[:len(free)]
     return float(sol.fun @ sol.fun), w

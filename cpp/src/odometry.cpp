@@ -141,6 +141,22 @@ void Odometry::reset() {
   gated_run_ = 0;
 }
 
+namespace {
+
+/// The median of `v` (non-empty; reordered): the mean of the two middle values for an even count.
+double median(std::vector<double>& v) {
+  const std::size_t mid = v.size() / 2;
+  std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(mid), v.end());
+  double m = v[mid];
+  if (v.size() % 2 == 0) {  // the mean of the two middle values: the lower is the max of the lower half
+    const double lo = *std::max_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(mid));
+    m = 0.5 * (m + lo);
+  }
+  return m;
+}
+
+}  // namespace
+
 bool Odometry::implausible(double dx, double dt) {
   if (!(config_.max_accel > 0.0) || !(dt > 0.0) || gate_speeds_.size() < kSpeedGateHistory) return false;
   if (gated_run_ >= kSpeedGateMaxRun) {  // the reference no longer holds: start it again from here
@@ -149,11 +165,7 @@ bool Odometry::implausible(double dx, double dt) {
     return false;
   }
   std::vector<double> v(gate_speeds_.begin(), gate_speeds_.end());
-  const std::size_t mid = v.size() / 2;
-  std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(mid), v.end());
-  double ref = v[mid];
-  if (v.size() % 2 == 0) ref = 0.5 * (ref + *std::max_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(mid)));
-  return std::abs(dx - ref * dt) > config_.max_accel * dt * dt + config_.speed_slack;
+  return std::abs(dx - median(v) * dt) > config_.max_accel * dt * dt + config_.speed_slack;
 }
 
 namespace {
@@ -172,14 +184,7 @@ double speed_slope(const std::deque<std::pair<double, double>>& pts) {
       if (dt > 0.0) slopes.push_back((pts[j].second - pts[i].second) / dt);
     }
   if (slopes.empty()) return 0.0;
-  const std::size_t mid = slopes.size() / 2;
-  std::nth_element(slopes.begin(), slopes.begin() + static_cast<std::ptrdiff_t>(mid), slopes.end());
-  double m = slopes[mid];
-  if (slopes.size() % 2 == 0) {  // the mean of the two middle slopes: the lower is the max of the lower half
-    const double lo = *std::max_element(slopes.begin(), slopes.begin() + static_cast<std::ptrdiff_t>(mid));
-    m = 0.5 * (m + lo);
-  }
-  return m;
+  return median(slopes);
 }
 
 PixelBox resolved(const PixelBox& b, const ImageView& in) {

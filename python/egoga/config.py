@@ -241,13 +241,12 @@ def validate(cfg: dict[str, Any]) -> None:
     v = rot["levels"]
     if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= 6:
         raise ConfigError(f"rotation.levels must be an integer in [0, 6], got {v!r}")
-    for key, unit in (("ransac_px", "pixels"), ("max_sigma_deg", "degrees")):
+    for key, unit, nullable in (("ransac_px", "pixels", False), ("max_sigma_deg", "degrees", True)):
         v = rot[key]
-        if key == "max_sigma_deg" and v is None:
-            continue
-        if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-            raise ConfigError(f"rotation.{key} must be a positive number [{unit}]"
-                              f"{' or null' if key == 'max_sigma_deg' else ''}, got {v!r}")
+        if (v is not None or not nullable) and (
+                isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0)):
+            raise ConfigError(f"rotation.{key} must be a positive number [{unit}]{' or null' if nullable else ''}, "
+                              f"got {v!r}")
     if "disturb" in cfg:
         disturb_mod.check_spec(cfg["disturb"])
     v = cfg["output"]["roll_leak_per_m"]

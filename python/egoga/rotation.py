@@ -103,6 +103,23 @@ def _sampson(R: np.ndarray, t: np.ndarray, x1: np.ndarray, x2: np.ndarray) -> np
     return np.sum(x2 * Ex1, axis=1) / den
 
 
+def essential_residuals(R: np.ndarray, t: np.ndarray, x1: np.ndarray, x2: np.ndarray, f: float,
+                        free=(0, 1, 2)):
+    """The Sampson distances [px] of normalised tracks x1 -> x2 about the epipolar geometry (R, direction
+    t), as a function of p: a rotation vector over the camera axes ``free`` applied to R, then two offsets
+    of t's direction orthogonal to it. All three axes free: the five-parameter fit of an essential matrix."""
+    basis = np.linalg.svd(t[None, :])[2][1:]  # two directions orthogonal to t
+    free = list(free)
+
+    def residuals(p):
+        w = np.zeros(3)
+        w[free] = p[:len(free)]
+        tp = t + p[-2] * basis[0] + p[-1] * basis[1]
+        return f * _sampson(_exp_so3(w) @ R, tp / np.linalg.norm(tp), x1, x2)
+
+    return residuals
+
+
 def _nearest_rotation(M: np.ndarray) -> np.ndarray:
     U, _, Vt = np.linalg.svd(M)
     R = U @ Vt
@@ -159,11 +176,14 @@ class ImageRotation:
         K = np.array([[camera.fx, 0.0, camera.cx], [0.0, camera.fy, camera.cy], [0.0, 0.0, 1.0]])
         return cls(K, np.asarray(T_vehicle_camera)[:3, :3], **options)
 
-    def tracks(self, prev: np.ndarray, cur: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Corners of `prev` and where they are in `cur`, forward-backward checked: (N, 2) each."""
+    def tracks(self, prev: np.ndarray, cur: np.ndarray, mask: np.ndarray | None = None, quality: float = 0.01,
+               min_distance: float = 10.0) -> tuple[np.ndarray, np.ndarray]:
+        """Corners of `prev` and where they are in `cur`, forward-backward checked: (N, 2) each. `mask`
+        (uint8, nonzero where corners may be taken), `quality` (of the best corner) and `min_distance` [px]
+        are Shi-Tomasi's."""
         none = np.zeros((0, 2)), np.zeros((0, 2))
         try:
-            p0 = cv2.goodFeaturesToTrack(prev, self.features, 0.01, 10, blockSize=7)
+            p0 = cv2.goodFeaturesToTrack(prev, self.features, quality, min_distance, mask=mask, blockSize=7)
             if p0 is None or len(p0) < self.min_inliers:
                 return none
             lk = dict(winSize=(self.window_px, self.window_px), maxLevel=self.levels)
@@ -204,14 +224,7 @@ class ImageRotation:
 
     def _essential_sigma(self, R: np.ndarray, t: np.ndarray, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
         """Sigmas of the five-parameter (R, direction of t) fit, from its Sampson residuals."""
-        f = float(self.K[0, 0])
-        basis = np.linalg.svd(t[None, :])[2][1:]  # two directions orthogonal to t
-
-        def residuals(p):
-            tp = t + p[3] * basis[0] + p[4] * basis[1]
-            return f * _sampson(_exp_so3(p[:3]) @ R, tp / np.linalg.norm(tp), x1, x2)
-
-        return self._angle_sigmas(R, residuals, 5)
+        return self._angle_sigmas(R, essential_residuals(R, t, x1, x2, float(self.K[0, 0])), 5)
 
     def _pure_sigma(self, R: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
         """Sigmas of a pure rotation fitted to the tracks, from its reprojection residuals."""
