@@ -59,12 +59,18 @@ std::vector<egoga::Motion> motions_from(const MotionArray& a) {
   return out;
 }
 
-/// None, or a (dtheta, dpitch, droll) sequence [rad]: a RotationPrior.
+/// None, or a (dtheta, dpitch, droll[, stationary]) sequence [rad]: a RotationPrior.
 std::optional<egoga::RotationPrior> rotation_from(nb::handle h) {
   if (h.is_none()) return std::nullopt;
   const std::vector<float> v = nb::cast<std::vector<float>>(h);
-  if (v.size() != 3) throw egoga::ConfigError("a rotation prior is (dtheta, dpitch, droll) or None");
-  return egoga::RotationPrior{v[0], v[1], v[2]};
+  if (v.size() != 3 && v.size() != 4)
+    throw egoga::ConfigError("a rotation prior is (dtheta, dpitch, droll), (dtheta, dpitch, droll, stationary) or None");
+  egoga::RotationPrior r{v[0], v[1], v[2]};
+  if (v.size() == 4) {
+    if (v[3] != 0.0f && v[3] != 1.0f) throw egoga::ConfigError("a rotation prior's stationary entry is 0 or 1 (False or True)");
+    r.stationary = v[3] == 1.0f;
+  }
+  return r;
 }
 
 /// None (every cell), or (kappa, half_width): a Corridor.
@@ -149,6 +155,7 @@ NB_MODULE(_core, m) {
   m.attr("FLAG_LOW_CONFIDENCE") = static_cast<int>(egoga::kFlagLowConfidence);
   m.attr("FLAG_ROTATION_PRIOR") = static_cast<int>(egoga::kFlagRotationPrior);
   m.attr("FLAG_IMPLAUSIBLE") = static_cast<int>(egoga::kFlagImplausible);
+  m.attr("FLAG_STATIONARY") = static_cast<int>(egoga::kFlagStationary);
   m.attr("SPEED_GATE_HISTORY") = static_cast<int>(egoga::kSpeedGateHistory);
   m.attr("SPEED_GATE_MAX_RUN") = egoga::kSpeedGateMaxRun;
   m.attr("LOCK_DTHETA") = static_cast<int>(egoga::kLockDtheta);
@@ -281,7 +288,8 @@ NB_MODULE(_core, m) {
           },
           "image"_a, "timestamp"_a, "rotation"_a = nb::none(),
           "Estimate the motion from the previous frame to this one. rotation: None, or the measured "
-          "(dtheta, dpitch, droll) from the previous frame [rad], which the search then keeps.")
+          "(dtheta, dpitch, droll) from the previous frame [rad], which the search then keeps; a fourth "
+          "entry True says the camera did not translate (the pair is taken as at rest, flag stationary).")
       .def(
           "register_frames",
           [](egoga::Odometry& o, const std::vector<U8Image>& images, const std::vector<double>& timestamps,

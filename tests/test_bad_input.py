@@ -256,6 +256,8 @@ def test_intact_tree_through_cli(tmp_path):
     ({"rotation": {"lock": ["dtheta", "dtheta"]}}, r"rotation\.lock must be a list of distinct genes"),
     ({"rotation": {"features": 4}}, r"rotation\.features must be an integer in \[8, 100000\]"),
     ({"rotation": {"max_sigma_deg": 0}}, r"rotation\.max_sigma_deg must be a positive number"),
+    ({"rotation": {"standstill": 1}}, r"rotation\.standstill must be true or false, got 1"),
+    ({"rotation": {"standstill": "no"}}, r"rotation\.standstill must be true or false"),
     ({"rotation": {"window_px": 10}}, r"rotation\.window_px must be an odd integer in \[5, 101\]"),
     ({"rotation": {"levels": 9}}, r"rotation\.levels must be an integer in \[0, 6\]"),
     ({"odometry": {"accel_scale": 0.5}}, r"odometry\.accel_scale must be a number in \[-0.1, 0.1\]"),

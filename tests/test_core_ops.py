@@ -722,6 +722,55 @@ def test_speed_gate_waits_for_its_history_and_keeps_the_prior():
             oc.check()
 
 
+def test_stationary_rotation_prior_takes_the_pair_as_at_rest():
+    """A RotationPrior with stationary set (the image showed the camera did not translate) gives the pair
+    no translation and the measured rotation whatever the two frames show, flagged stationary and not a
+    fallback, also where the search has nothing to go on (a textureless frame); the next prior is at
+    rest with the attitude's running mean. At speed the speed gate refuses it (a camera that froze), as
+    it refuses a searched stop. A fourth entry other than 0 / 1 is refused."""
+    from egoga.datasets.synthetic import SyntheticDataset
+
+    ds = SyntheticDataset(frames=8)
+    oc = config_mod.core_config(config_mod.load_config(None, {"device": "cpu"}), ds.camera)
+    lut = np.array([(dx, 0.0, 0.0) for dx in np.linspace(0.0, 1.2, 13)], np.float32)
+    imgs = [ds[i].image for i in range(len(ds))]
+    still = (0.001, 0.0002, -0.0003, True)
+    odo = _core.Odometry(oc, lut)
+    odo.register_frame(imgs[0], 0.0)
+    r = odo.register_frame(imgs[1], 0.1, still)  # the frames are 1 m apart: only the prior says "at rest"
+    assert r.motion[0] == 0.0 and abs(r.motion[1]) < 1e-5  # dy: the kinematic model's of dx = 0 and the yaw
+    assert r.motion[2] == pytest.approx(0.001) and r.dpitch == pytest.approx(0.0002) and r.droll == pytest.approx(-0.0003)
+    assert r.flags & _core.FLAG_STATIONARY and not r.flags & _core.FLAG_FALLBACK and r.flags & _core.FLAG_ROTATION_PRIOR
+    assert odo.prior[0] == 0.0 and odo.prior[2] == pytest.approx(0.001)
+    # without the flag the same pair is searched
+    plain = _core.Odometry(oc, lut)
+    plain.register_frame(imgs[0], 0.0)
+    m = plain.register_frame(imgs[1], 0.1, still[:3])
+    assert m.motion[0] == pytest.approx(ds.motions[0, 0], abs=0.1) and not m.flags & _core.FLAG_STATIONARY
+    # a textureless frame at rest: stationary, textureless, no fallback
+    dark = _core.Odometry(oc, lut)
+    dark.register_frame(imgs[0], 0.0)
+    r = dark.register_frame(np.zeros_like(imgs[0]), 0.1, still)
+    assert r.flags & _core.FLAG_TEXTURELESS and r.flags & _core.FLAG_STATIONARY and not r.flags & _core.FLAG_FALLBACK
+    assert r.motion[0] == 0.0
+    # at speed: three searched pairs give the gate its speeds, then a stationary pair is a frozen camera
+    gated = _core.Odometry(oc, lut)
+    for i in range(5):
+        prior = gated.prior
+        r = gated.register_frame(imgs[i], 0.1 * i, still if i == 4 else None)
+    assert r.flags & _core.FLAG_IMPLAUSIBLE and r.flags & _core.FLAG_FALLBACK and r.flags & _core.FLAG_STATIONARY
+    assert (r.motion[0], r.motion[2]) == (prior[0], pytest.approx(0.001))  # the constant velocity, the measured yaw
+    # with the gate off the same pair is taken at rest
+    oc.max_accel = 0.0
+    free = _core.Odometry(oc, lut)
+    for i in range(5):
+        r = free.register_frame(imgs[i], 0.1 * i, still if i == 4 else None)
+    assert r.motion[0] == 0.0 and r.flags & _core.FLAG_STATIONARY and not r.flags & _core.FLAG_FALLBACK
+    for bad in ((0.0, 0.0, 0.0, 2), (0.0, 0.0, 0.0, 0.5), (0.0, 0.0)):
+        with pytest.raises(ValueError, match="rotation prior"):
+            free.register_frame(imgs[5], 0.5, bad)
+
+
 def test_kinematic_dy_is_the_arc_of_the_rear_axle():
     """odometry.hpp kinematic_dy against the geometry: the rear axle L behind the origin drives a
     circular arc along its heading (turned by the crab angle), and the origin rides on the body."""

@@ -340,6 +340,65 @@ def test_speed_gate_lets_a_lasting_change_through(tmp_path, lut_file):
     assert all(f == [] for f in flags[tail:]), flags
 
 
+def _stop_with_traffic(patch_px: int):
+    """The synthetic road (full size) braking gradually to rest, 8 pairs at rest, then pulling away
+    (0.1 m per pair less or more each pair: 10 m/s^2, inside the speed gate). While it stands, a textured
+    block (the road's own texture from a later frame, a quarter of the frame wide and high) rises in the
+    road ahead by `patch_px` rows a frame: a car in front pulling away, which on the BEV moves as the
+    road would if the camera reversed. Returns the dataset, the stop's first pair and its length."""
+    from egoga.datasets.base import Dataset, Frame
+
+    mot = [0.6, 0.5, 0.4, 0.3, 0.2, 0.1] + [0.0] * 8 + [0.1, 0.2, 0.3, 0.4, 0.5]
+    src = SyntheticDataset(frames=len(mot) + 1)
+    src.motions = np.array([[d, 0.0, 0.0] for d in mot])
+    src.gt_vehicle_poses = trajectory.compose_motions(src.motions)
+    s, n = 6, 8
+    h, w = src.camera.height_px, src.camera.width
+    ph, pw = h // 4, w // 4
+    cols = slice(w // 2 - pw // 2, w // 2 + pw // 2)
+    block = src[12].image[h - ph:, cols]
+
+    class Stopped(Dataset):
+        name, sequence, camera = "synthetic", "stop", src.camera
+        gt_vehicle_poses = src.gt_vehicle_poses
+        timestamps = src.timestamps
+
+        def __len__(self):
+            return len(src)
+
+        def __getitem__(self, i):
+            img = src[i].image.copy()
+            if 1 <= i - s <= n - 1:  # it comes and goes within the stop
+                top = h - ph - 4 - patch_px * (i - s)
+                img[top:top + ph, cols] = block
+            return Frame(image=img, timestamp=float(src.timestamps[i]))
+
+        def lut_source(self, T_vehicle_camera):
+            return src.lut_source(T_vehicle_camera)
+
+    return Stopped(), s, n
+
+
+def test_a_stop_with_traffic_pulling_away_stays_at_rest():
+    """At rest, the image's tracks fit one pure-rotation homography (the front end's model "rotation"), so
+    the pair is taken as no translation (rotation.standstill, flag stationary) whatever moves on the BEV.
+    Measured: without it the block pulling away at 2 px a frame is read as the car reversing, -0.69 m over
+    the 8 pairs of the stop (+0.33 m with the block standing still: it appears and leaves); with it,
+    exactly 0. The braking and pulling-away pairs (0.1-0.6 m) are not taken as at rest and stay within
+    0.06 m of the truth."""
+    ds, s, n = _stop_with_traffic(2)
+    r = OdometryPipeline(ds, config_mod.load_config(None, {"device": "cpu"})).run()
+    assert r.summary["stationary_pairs"] == n and r.summary["flagged_pairs"]["fallback"] == 0, r.summary["flagged_pairs"]
+    assert [k for k in range(1, len(ds)) if "stationary" in r.per_frame[k]["flags"]] == list(range(s + 1, s + n + 1))
+    np.testing.assert_array_equal(r.motions[s:s + n, :2], 0.0)
+    gt = ds.gt_vehicle_poses
+    moving = [k for k in range(len(ds) - 1) if not s <= k < s + n]
+    assert np.abs(r.motions[moving, 0] - trajectory.relative_motions(gt)[moving, 0]).max() < 0.1
+    off = OdometryPipeline(ds, config_mod.load_config(None, {"device": "cpu", "rotation": {"standstill": False}})).run()
+    assert off.summary["stationary_pairs"] == 0
+    assert off.motions[s:s + n, 0].sum() < -0.3, off.motions[s:s + n, 0]  # the lure is real
+
+
 # -- motion faster than every LUT entry -----------------------------------------------------------
 
 def test_fast_motion_reached_through_the_prior(tmp_path, lut_file):

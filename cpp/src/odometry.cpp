@@ -196,6 +196,21 @@ PixelBox resolved(const PixelBox& b, const ImageView& in) {
 
 }  // namespace
 
+double Odometry::accept_speed(double dx, double dt, double timestamp, FrameResult* r) {
+  if (!(dt > 0.0)) return 1.0;
+  if (config_.max_accel > 0.0) {
+    gate_speeds_.push_back(dx / dt);
+    if (gate_speeds_.size() > kSpeedGateHistory) gate_speeds_.pop_front();
+    gated_run_ = 0;
+  }
+  if (config_.accel_scale == 0.0) return 1.0;
+  speeds_.emplace_back(timestamp, dx / dt);
+  while (speeds_.front().first < timestamp - config_.accel_window - 1e-9 || speeds_.size() > kAccelMaxPoints)
+    speeds_.pop_front();
+  r->accel = speed_slope(speeds_);
+  return std::min(1.0 + kAccelScaleMax, std::max(1.0 - kAccelScaleMax, 1.0 + config_.accel_scale * r->accel));
+}
+
 PixelBox bev_footprint(const BevMap& map) {
   const int w = map.image_width, h = map.image_height;
   const PixelBox whole{0, 0, w, h};
@@ -434,7 +449,27 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
       r.confidence = unrelated > 0.0 ? 1.0 - s.cost / unrelated : 0.0;
       if (r.confidence < 0.0) r.confidence = 0.0;
     }
-    if (r.cost < kInvalidCost && r.confidence < config_.min_confidence) {
+    const bool still = rotation.has_value() && rotation->stationary;
+    if (still) {
+      // The image showed the camera at rest: no translation, the measured rotation, the attitude's
+      // running mean; whatever the search found (or failed to) is what moved in the scene.
+      r.flags = (r.flags & ~kFlagFallback) | kFlagStationary;
+      Motion m = prior;
+      m.dx = 0.0f;
+      m.dy = 0.0f;
+      if (std::isnan(rotation->dtheta)) m.dtheta = 0.0f;
+      if (implausible(0.0, dt)) {
+        r.flags |= kFlagImplausible | kFlagFallback;  // a camera that froze at speed
+        r.motion = prior;
+        gated_run_ += 1;
+      } else {
+        accept_speed(0.0, dt, timestamp, &r);
+        r.motion = m;
+        prior_ = m;
+        prior_.dpitch = 0.0f;
+        prior_.droll = 0.0f;
+      }
+    } else if (r.cost < kInvalidCost && r.confidence < config_.min_confidence) {
       r.flags |= kFlagLowConfidence | kFlagFallback;  // nothing like the previous frame was found
       r.motion = prior;
     } else if (r.cost < kInvalidCost && implausible(static_cast<double>(s.motion.dx), dt)) {
@@ -442,19 +477,10 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
       r.motion = prior;
       gated_run_ += 1;
     } else if (r.cost < kInvalidCost) {
-      if (config_.max_accel > 0.0 && dt > 0.0) {
-        gate_speeds_.push_back(static_cast<double>(s.motion.dx) / dt);
-        if (gate_speeds_.size() > kSpeedGateHistory) gate_speeds_.pop_front();
-        gated_run_ = 0;
-      }
-      if (config_.accel_scale != 0.0 && dt > 0.0) {
-        // The body pitches with the acceleration: the searched speeds' recent slope scales this
-        // pair's translation (OdometryConfig::accel_scale).
-        speeds_.emplace_back(timestamp, static_cast<double>(s.motion.dx) / dt);
-        while (speeds_.front().first < timestamp - config_.accel_window - 1e-9 || speeds_.size() > kAccelMaxPoints)
-          speeds_.pop_front();
-        r.accel = speed_slope(speeds_);
-        const double f = std::min(1.0 + kAccelScaleMax, std::max(1.0 - kAccelScaleMax, 1.0 + config_.accel_scale * r.accel));
+      // The body pitches with the acceleration: the searched speeds' recent slope scales this
+      // pair's translation (OdometryConfig::accel_scale).
+      const double f = accept_speed(static_cast<double>(s.motion.dx), dt, timestamp, &r);
+      if (f != 1.0) {
         r.motion.dx = static_cast<float>(static_cast<double>(r.motion.dx) * f);
         r.motion.dy = static_cast<float>(static_cast<double>(r.motion.dy) * f);
       }

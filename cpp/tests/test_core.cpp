@@ -4,6 +4,7 @@
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
+#include <optional>
 #include <vector>
 
 #include "egoga/backend.hpp"
@@ -166,6 +167,38 @@ int main() {
       refused = true;
     }
     expect(refused, "speed gate: a negative max_accel throws ConfigError");
+  }
+
+  // A stationary rotation prior: the pair is at rest whatever the frames show (what moved was the
+  // scene), with the measured yaw; at speed the speed gate refuses it as a frozen camera.
+  {
+    egoga::OdometryConfig scfg = cfg;
+    egoga::Odometry st(scfg, lut);
+    st.register_frame(v0, 0.0);
+    egoga::RotationPrior still{0.001f, 0.0f, 0.0f, true};
+    const egoga::FrameResult rs = st.register_frame(v1, 0.1, still);
+    expect(rs.motion.dx == 0.0f && rs.motion.dy == 0.0f && rs.motion.dtheta == 0.001f,
+           "stationary: no translation, the measured yaw");
+    expect((rs.flags & egoga::kFlagStationary) != 0 && (rs.flags & egoga::kFlagFallback) == 0,
+           "stationary: flagged stationary, not a fallback");
+    expect(st.prior().dx == 0.0f, "stationary: the next prior is at rest");
+    egoga::OdometryConfig gcfg = cfg;
+    gcfg.max_accel = 1.0;
+    gcfg.speed_slack = 0.02;
+    egoga::Odometry g(gcfg, lut);
+    std::vector<std::vector<std::uint8_t>> frames;
+    for (int k = 0; k < 6; ++k) frames.push_back(floor_image(0.07 * k, 0, 0, 240, 180, res, 120, 90));
+    egoga::FrameResult last{};
+    egoga::Motion prior{};
+    for (std::size_t k = 0; k < frames.size(); ++k) {
+      prior = g.prior();
+      std::optional<egoga::RotationPrior> rp;
+      if (k + 1 == frames.size()) rp = still;
+      last = g.register_frame(egoga::ImageView{frames[k].data(), 240, 180, 240}, 0.1 * static_cast<double>(k), rp);
+    }
+    expect((last.flags & egoga::kFlagImplausible) != 0 && (last.flags & egoga::kFlagStationary) != 0 &&
+               last.motion.dx == prior.dx,
+           "stationary at speed: refused by the speed gate, the constant-velocity motion kept");
   }
 
   // A frame of another size is a typed error.

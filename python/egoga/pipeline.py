@@ -35,6 +35,7 @@ FLAG_NAMES = {
     _core.FLAG_LOW_CONFIDENCE: "low_confidence",
     _core.FLAG_ROTATION_PRIOR: "rotation_prior",
     _core.FLAG_IMPLAUSIBLE: "implausible",
+    _core.FLAG_STATIONARY: "stationary",
 }
 
 
@@ -198,6 +199,7 @@ class OdometryPipeline:
         chunk = self.chunk
         rotation = self.make_rotation()
         lock = tuple(self.config["rotation"]["lock"])
+        standstill = bool(self.config["rotation"]["standstill"])
         rot_seconds = [0.0]
         prev_frame = [(None, None)]  # the previous chunk's last frame and its grey-level moments
 
@@ -231,7 +233,7 @@ class OdometryPipeline:
                 t0 = time.perf_counter()
                 # One call per chunk: the backend overlaps each frame's upload with the previous search.
                 results = odo.register_frames([f.image for f in frames], [f.timestamp for f in frames],
-                                              [e.as_prior(lock) if e is not None else None for e in rots])
+                                              [e.as_prior(lock, standstill) if e is not None else None for e in rots])
                 est_seconds += time.perf_counter() - t0
                 for f, r, e in zip(frames, results, rots):
                     poses[r.index] = r.pose
@@ -354,6 +356,7 @@ class OdometryPipeline:
             "axes": self.axes_summary(r.per_frame),
             "rotation_seconds": r.rotation_seconds,
             "rotation_prior_pairs": sum(1 for f in r.per_frame[1:] if "rotation_prior" in f["flags"]),
+            "stationary_pairs": sum(1 for f in r.per_frame[1:] if "stationary" in f["flags"]),
             "device": r.device,
             "device_note": r.device_note or None,
             "lut_size": 0 if self.lut is None else int(len(self.lut.motions)),

@@ -57,10 +57,13 @@ class RotationEstimate:
     #: first-order standard deviations of (dtheta, dpitch, droll) [rad] from the fit's residuals
     sigma: tuple[float, float, float] = (math.inf, math.inf, math.inf)
 
-    def as_prior(self, genes=GENES) -> tuple[float, float, float]:
+    def as_prior(self, genes=GENES, standstill: bool = False) -> tuple:
         """(dtheta, dpitch, droll) as ``Odometry.register_frame(rotation=...)`` takes it: NaN (the
-        search finds it) for a gene not in ``genes``."""
-        return tuple(float(getattr(self, g)) if g in genes else math.nan for g in GENES)
+        search finds it) for a gene not in ``genes``. With ``standstill``, a pure rotation (model
+        "rotation": the camera did not translate) adds a fourth entry, True, and the core takes the
+        pair as at rest (flag stationary)."""
+        angles = tuple(float(getattr(self, g)) if g in genes else math.nan for g in GENES)
+        return angles + (True,) if standstill and self.model == "rotation" else angles
 
     def precise(self, max_sigma: float) -> bool:
         """True when the yaw's standard deviation is at most ``max_sigma`` [rad]. Yaw is the gene the

@@ -277,6 +277,9 @@ class Odometry {
 
   /// max_accel's test of a searched forward motion `dx` over `dt` seconds (see OdometryConfig::max_accel).
   bool implausible(double dx, double dt);
+  /// Takes a pair's forward motion `dx` as the speed gate's and accel_scale's newest speed; returns
+  /// the factor accel_scale gives its translation (1 when off) and writes the acceleration to `r`.
+  double accept_speed(double dx, double dt, double timestamp, FrameResult* r);
 
   /// normalize_intensity: `image` mapped onto the running reference (into `buf`), which then moves
   /// towards the frame's own moments; `image` itself when there is nothing to map.

@@ -31,10 +31,18 @@ struct Motion {
 /// Odometry::register_frame, it fixes those genes for the pair's search, which then finds the
 /// translation and the camera's absolute attitude only. A NaN component is not measured: the
 /// search finds it as without a prior.
+///
+/// `stationary`: the measurement also showed that the camera did not translate (one homography
+/// that is a pure rotation maps the frame onto the next: no parallax anywhere). The pair's motion is
+/// then no translation and the measured rotation, whatever the BEV search finds: at rest, the only
+/// thing that moves on the BEV is what is not the road (a car ahead pulling away, crossing traffic),
+/// and it would be read as the vehicle's own motion. The speed gate still applies (a camera that
+/// freezes at speed shows the same).
 struct RotationPrior {
   float dtheta = 0.0f;  ///< yaw change, counter-clockwise positive [rad] (Motion::dtheta)
   float dpitch = 0.0f;  ///< camera pitch change, down positive [rad] (Motion::dpitch)
   float droll = 0.0f;   ///< camera roll change, left side up [rad] (Motion::droll)
+  bool stationary = false;  ///< the camera did not translate between the two frames
 };
 
 /// A planar pose (x, y, yaw) of the vehicle in the frame of the first vehicle pose; double
@@ -66,6 +74,7 @@ enum FrameFlags : std::uint32_t {
   kFlagLowConfidence = 1u << 4,  ///< the best cost is close to that of unrelated frames (see FrameResult::confidence)
   kFlagRotationPrior = 1u << 5,  ///< the caller's RotationPrior fixed some of dtheta, dpitch, droll (not searched)
   kFlagImplausible = 1u << 6,    ///< the searched speed left the recent speeds faster than a car can (OdometryConfig::max_accel)
+  kFlagStationary = 1u << 7,     ///< the caller's RotationPrior showed the camera at rest: no translation (not searched)
 };
 
 }  // namespace egoga
