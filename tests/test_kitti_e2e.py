@@ -290,21 +290,17 @@ def test_normalized_run_survives_exposure_jitter(kitti_root):
     assert raw_jitter > 1.8 * raw_clean, (raw_jitter, raw_clean)
 
 
-def test_a_stop_reads_as_no_motion_and_the_drive_resumes(kitti_root):
-    """The car stops: 07's frame 15 seen 6 times (fresh sensor noise of 2 grey levels on every frame,
-    as a standing camera gives), between frames 0-15 and 16-25 of the drive. Every pair of the stop
-    comes out at rest, no pair is flagged, and the first pair after it (frame 15 -> 16, 0.2 m) is
-    found again rather than taken from the constant-velocity prior of the stop (zero).
-
-    Measured here: at most 3.4 mm forward during the stop; the first pair after it 0.188 m against the
-    truth's 0.214 m (the prior of the stop would give 0); the moving pairs within 0.055 m. The same
-    at speed (07 frames 0-60, frame 60 x 15, frames 61-99): at most 7 mm forward during the stop."""
+def _stopped_07(kitti_root, order, patch_px: int = 0, patch_frames=()):
+    """KITTI 07's frames in `order` (a frame seen again and again: the car at rest), each with fresh
+    sensor noise of 2 grey levels, as a standing camera gives, and the ground truth to match. In the
+    run's frames `patch_frames` a textured block (frame 40's road ahead, 250 x 80 px) rises in the road
+    ahead by `patch_px` rows a frame: a car in front pulling away."""
     from egoga.datasets import open_dataset
     from egoga.datasets.base import Dataset, Frame
-    from egoga.pipeline import OdometryPipeline
 
-    src = open_dataset("kitti", root=kitti_root, sequence="07", max_frames=26)
-    order = list(range(16)) + [15] * 5 + list(range(16, 26))
+    src = open_dataset("kitti", root=kitti_root, sequence="07", max_frames=max(max(order) + 1, 41))
+    block = src[40].image[250:330, 490:740]
+    first = min(patch_frames, default=0)
 
     class Stopped(Dataset):
         name, sequence, camera = "kitti", "07", src.camera
@@ -313,23 +309,66 @@ def test_a_stop_reads_as_no_motion_and_the_drive_resumes(kitti_root):
             self.timestamps = np.arange(len(order)) * 0.1
             self.gt_T_world_cam = src.gt_T_world_cam[order]
 
+        def __len__(self):
+            return len(order)
+
         def __getitem__(self, i):
             shape = (src.camera.height_px, src.camera.width)
-            img = src[order[i]].image.astype(float) + np.random.default_rng(i).normal(0.0, 2.0, shape)
+            img = src[order[i]].image.astype(float)
+            if i in patch_frames:
+                top = 290 - patch_px * (i - first)
+                img[top:top + 80, 490:740] = block
+            img += np.random.default_rng(i).normal(0.0, 2.0, shape)
             return Frame(image=np.clip(np.rint(img), 0, 255).astype(np.uint8), timestamp=float(self.timestamps[i]))
 
         def lut_source(self, T_vehicle_camera):
             return src.lut_source(T_vehicle_camera)
 
-    r = OdometryPipeline(Stopped(), config_mod.load_config(None, {"device": "cpu"})).run()
+    return Stopped()
+
+
+def test_a_stop_reads_as_no_motion_and_the_drive_resumes(kitti_root):
+    """The car stops: 07's frame 15 seen 6 times, between frames 0-15 and 16-25 of the drive. Every pair of
+    the stop comes out at rest (the image shows a pure rotation: flag stationary), no pair falls back,
+    and the first pair after it (frame 15 -> 16, 0.2 m) is found again rather than taken from the
+    constant-velocity prior of the stop (zero).
+
+    Measured here: the first pair after it 0.188 m against the truth's 0.214 m (the prior of the stop
+    would give 0); the moving pairs within 0.055 m. Before the stationary rule, the search alone gave at
+    most 3.4 mm forward during the stop."""
+    from egoga.pipeline import OdometryPipeline
+
+    order = list(range(16)) + [15] * 5 + list(range(16, 26))
+    r = OdometryPipeline(_stopped_07(kitti_root, order), config_mod.load_config(None, {"device": "cpu"})).run()
     assert r.summary["flagged_pairs"]["fallback"] == 0, r.summary["flagged_pairs"]
     stop = r.motions[15:20]  # motions into frames 16..20 of the run: frame 15 against itself
-    assert np.abs(stop[:, :2]).max() < 0.02 and np.degrees(np.abs(stop[:, 2])).max() < 0.01, stop
+    np.testing.assert_array_equal(stop[:, :2], 0.0)
+    assert np.degrees(np.abs(stop[:, 2])).max() < 0.01, stop
+    assert all("stationary" in r.per_frame[k]["flags"] for k in range(16, 21)) and r.summary["stationary_pairs"] == 5
     gt = trajectory.relative_motions(r.gt_poses)
     assert gt[20, 0] > 0.15  # the drive resumes: frame 15 -> 16 of the sequence
     assert abs(r.motions[20, 0] - gt[20, 0]) < 0.05, (r.motions[20], gt[20])
     moving = [k for k in range(len(order) - 1) if not 15 <= k < 20]
     assert np.abs(r.motions[moving, 0] - gt[moving, 0]).max() < 0.08
+
+
+def test_a_stop_behind_a_car_pulling_away_stays_at_rest(kitti_root):
+    """07 stopped for 20 pairs at frame 15 while a textured block rises in the road ahead by 3 px a frame
+    (a car in front pulling away). On the BEV it moves as the road would if the car reversed, and the
+    search follows it: with rotation.standstill off the stop drifts back by 0.18 m (0.22 m at 5 px a
+    frame; 0.76 m when the block already stands in the stop's first frame and rises over 30 pairs).
+    The image's tracks still fit one pure rotation (the block is a minority of them), so every pair of
+    the stop is taken at rest: exactly no translation."""
+    from egoga.pipeline import OdometryPipeline
+
+    order = list(range(16)) + [15] * 20 + list(range(16, 26))
+    ds = _stopped_07(kitti_root, order, patch_px=3, patch_frames=range(17, 35))
+    r = OdometryPipeline(ds, config_mod.load_config(None, {"device": "cpu"})).run()
+    np.testing.assert_array_equal(r.motions[15:35, :2], 0.0)
+    assert r.summary["stationary_pairs"] == 20 and r.summary["flagged_pairs"]["fallback"] == 0
+    off = OdometryPipeline(ds, config_mod.load_config(None, {"device": "cpu", "rotation": {"standstill": False}})).run()
+    assert off.summary["stationary_pairs"] == 0
+    assert off.motions[15:35, 0].sum() < -0.1, off.motions[15:35, 0]  # the lure is real
 
 
 def test_a_sequence_alone_runs_on_kittis_mounting_pitch_and_the_built_in_motions(kitti_root, tmp_path):

@@ -450,6 +450,7 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
       if (r.confidence < 0.0) r.confidence = 0.0;
     }
     const bool still = rotation.has_value() && rotation->stationary;
+    bool at_rest = false;
     if (still) {
       // The image showed the camera at rest: no translation, the measured rotation, the attitude's
       // running mean; whatever the search found (or failed to) is what moved in the scene.
@@ -464,6 +465,7 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
         gated_run_ += 1;
       } else {
         accept_speed(0.0, dt, timestamp, &r);
+        at_rest = true;
         r.motion = m;
         prior_ = m;
         prior_.dpitch = 0.0f;
@@ -496,8 +498,9 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
       prior_.roll = roll;
       prior_.droll = 0.0f;
     }
-    if (config_.nonholonomic) {
-      // The car's kinematics give the lateral motion of the output, a fallback's included.
+    if (config_.nonholonomic && !at_rest) {
+      // The car's kinematics give the lateral motion of the output, a fallback's included (a car at
+      // rest does not move sideways either).
       r.motion.dy = static_cast<float>(kinematic_dy(r.motion.dx, r.motion.dtheta, config_.lever_arm, config_.crab_angle));
     }
     r.pitch = static_cast<double>(r.motion.pitch) + static_cast<double>(r.motion.dpitch);
