@@ -739,7 +739,8 @@ def test_stationary_rotation_prior_takes_the_pair_as_at_rest():
     odo.register_frame(imgs[0], 0.0)
     r = odo.register_frame(imgs[1], 0.1, still)  # the frames are 1 m apart: only the prior says "at rest"
     assert r.motion[0] == 0.0 and r.motion[1] == 0.0  # no kinematic swing either: a car at rest
-    assert r.motion[2] == pytest.approx(0.001) and r.dpitch == pytest.approx(0.0002) and r.droll == pytest.approx(-0.0003)
+    assert r.motion[2] == pytest.approx(0.001)
+    assert r.dpitch == pytest.approx(0.0002) and r.droll == pytest.approx(-0.0003)
     assert r.flags & _core.FLAG_STATIONARY and not r.flags & _core.FLAG_FALLBACK and r.flags & _core.FLAG_ROTATION_PRIOR
     assert odo.prior[0] == 0.0 and odo.prior[2] == pytest.approx(0.001)
     # without the flag the same pair is searched

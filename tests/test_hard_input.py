@@ -388,7 +388,8 @@ def test_a_stop_with_traffic_pulling_away_stays_at_rest():
     0.06 m of the truth."""
     ds, s, n = _stop_with_traffic(2)
     r = OdometryPipeline(ds, config_mod.load_config(None, {"device": "cpu"})).run()
-    assert r.summary["stationary_pairs"] == n and r.summary["flagged_pairs"]["fallback"] == 0, r.summary["flagged_pairs"]
+    assert r.summary["stationary_pairs"] == n, r.summary
+    assert r.summary["flagged_pairs"]["fallback"] == 0, r.summary["flagged_pairs"]
     assert [k for k in range(1, len(ds)) if "stationary" in r.per_frame[k]["flags"]] == list(range(s + 1, s + n + 1))
     np.testing.assert_array_equal(r.motions[s:s + n, :2], 0.0)
     gt = ds.gt_vehicle_poses
