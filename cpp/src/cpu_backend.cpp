@@ -111,6 +111,7 @@ class CpuBackend final : public Backend {
     check_slot(cur_slot);
     Corridor corridor;
     const GaParams params = search_params(params_, map_, control, &corridor);
+    corridor_cells(corridor, &cells_);  // once per search, not once per candidate
     const int P = params.population;
     const int half = P / 2;
     std::vector<Motion> pop(P);
@@ -119,7 +120,7 @@ class CpuBackend final : public Backend {
     // Eq. 7: seed population from the LUT and the constant-velocity prior.
     for (int i = 0; i < P; ++i)
       pop[i] = seed_candidate(i, params, lut_.data(), static_cast<int>(lut_.size()), prior, frame);
-    evaluate_range(ref_slot, cur_slot, pop, &cost, &count, 0, P, params, corridor);
+    evaluate_range(ref_slot, cur_slot, pop, &cost, &count, 0, P, params, cells_);
     sort_population(&pop, &cost, &count);
     GaProgress prog;
     bool stop = ga_update(&prog, cost[0], params);
@@ -127,7 +128,7 @@ class CpuBackend final : public Backend {
       prog.generation += 1;
       // Eq. 11-13: the best half survives; the other half is refilled by mutation and crossover.
       for (int s = half; s < P; ++s) pop[s] = make_child(s, prog.generation, params, pop.data(), half, frame);
-      evaluate_range(ref_slot, cur_slot, pop, &cost, &count, half, P, params, corridor);
+      evaluate_range(ref_slot, cur_slot, pop, &cost, &count, half, P, params, cells_);
       sort_population(&pop, &cost, &count);
       stop = ga_update(&prog, cost[0], params);  // eq. 14
     }
@@ -150,7 +151,9 @@ class CpuBackend final : public Backend {
     control.corridor = corridor;
     Corridor used;
     const GaParams params = search_params(params_, map_, control, &used);
-    evaluate_range(ref_slot, cur_slot, candidates, &cost, &count, 0, static_cast<int>(candidates.size()), params, used);
+    std::vector<std::int32_t> cells;
+    corridor_cells(used, &cells);
+    evaluate_range(ref_slot, cur_slot, candidates, &cost, &count, 0, static_cast<int>(candidates.size()), params, cells);
     if (overlap) *overlap = count;
     return cost;
   }
@@ -165,20 +168,31 @@ class CpuBackend final : public Backend {
     if (slot < 0 || slot >= kSlots) throw BackendError("BEV slot must be 0, 1 or 2");
   }
 
-  // Eq. 8-10 for candidates [begin, end): one call of the shared cost function per candidate.
+  // The reference cells in `corridor` (in_corridor: the CUDA kernel marks its slices alike), in map order.
+  void corridor_cells(const Corridor& corridor, std::vector<std::int32_t>* out) const {
+    out->clear();
+    const int cols = map_.grid.cols;
+    for (const std::int32_t c : map_.cells) {
+      const int r = c / cols;
+      if (in_corridor(map_.grid, corridor, static_cast<float>(r), static_cast<float>(c - r * cols))) out->push_back(c);
+    }
+  }
+
+  // Eq. 8-10 for candidates [begin, end) over the reference cells `cells`: one call of the shared cost
+  // function per candidate.
   void evaluate_range(int ref_slot, int cur_slot, const std::vector<Motion>& pop, std::vector<double>* cost,
                       std::vector<std::uint32_t>* count, int begin, int end, const GaParams& params,
-                      const Corridor& corridor) const {
+                      const std::vector<std::int32_t>& cells) const {
     const float* ref = bev_[ref_slot].data();
     const float* cur = bev_[cur_slot].data();
-    const int n_cells = static_cast<int>(map_.cells.size());
+    const int n_cells = static_cast<int>(cells.size());
 #if defined(EGOGA_HAVE_OPENMP)
 #pragma omp parallel for schedule(dynamic, 1)
 #endif
     for (int i = begin; i < end; ++i) {
       const WarpCoeffs w = warp_coeffs(map_.grid, pop[i]);
-      const CostAccum acc = cost_range(ref, cur, map_.valid4.data(), map_.grid, w, params.clamp_sq, map_.cells.data(),
-                                       0, n_cells, 1, corridor);
+      const CostAccum acc = cost_range(ref, cur, map_.valid4.data(), map_.grid, w, params.clamp_sq, cells.data(), 0,
+                                       n_cells, 1);
       (*cost)[i] = finish_cost(acc, params.min_count);
       (*count)[i] = acc.count;
     }
@@ -188,6 +202,7 @@ class CpuBackend final : public Backend {
   GaParams params_;
   std::vector<Motion> lut_;
   std::vector<float> bev_[kSlots];
+  std::vector<std::int32_t> cells_;  // the current search's reference cells (corridor_cells)
 };
 
 }  // namespace
