@@ -772,6 +772,38 @@ def test_stationary_rotation_prior_takes_the_pair_as_at_rest():
             free.register_frame(imgs[5], 0.5, bad)
 
 
+def test_speed_gate_takes_the_cost_minimum_near_the_expected_motion():
+    """A textured block stands at the same place in frames 6 and 7 of the synthetic road driven at 1.1 m a
+    pair (something that moves with the camera, as a car ahead at the same speed does): the search's
+    global minimum is the block's, near zero motion. The speed gate refuses it, and the scan of the cost
+    along dx within the gate's bound finds the road's own minimum near the expected motion, which the pair
+    takes (flag implausible, no fallback). Measured: 1.082 m against the truth's 1.089; without the gate
+    -0.042 m."""
+    from egoga.datasets.synthetic import SyntheticDataset
+
+    ds = SyntheticDataset(frames=9, seed=3)
+    ds.motions = ds.motions * 2.0
+    ds.gt_vehicle_poses = trajectory.compose_motions(ds.motions)
+    imgs = [ds[i].image.copy() for i in range(len(ds))]
+    h, w = imgs[0].shape
+    block = (slice(2 * h // 3, h), slice(w // 3, 2 * w // 3))
+    for i in (6, 7):
+        imgs[i][block] = ds[2].image[block]
+    lut = np.array([(dx, 0.0, 0.0) for dx in np.linspace(0.0, 2.4, 25)], np.float32)
+    found = {}
+    for gate in (config_mod.MAX_ACCEL_ROAD, 0.0):
+        oc = config_mod.core_config(config_mod.load_config(None, {"device": "cpu"}), ds.camera)
+        oc.max_accel = gate
+        odo = _core.Odometry(oc, lut)
+        rs = [odo.register_frame(imgs[i], 0.1 * i) for i in range(8)]
+        found[gate] = rs[7]
+    r = found[config_mod.MAX_ACCEL_ROAD]
+    assert r.flags & _core.FLAG_IMPLAUSIBLE and not r.flags & _core.FLAG_FALLBACK, r.flags
+    assert abs(r.motion[0] - ds.motions[6][0]) < 0.03, (r.motion, ds.motions[6])
+    assert r.evaluations > found[0.0].evaluations  # the scan's evaluations are counted
+    assert abs(found[0.0].motion[0]) < 0.2  # the lure the gate kept out
+
+
 def test_kinematic_dy_is_the_arc_of_the_rear_axle():
     """odometry.hpp kinematic_dy against the geometry: the rear axle L behind the origin drives a
     circular arc along its heading (turned by the crab angle), and the origin rides on the body."""

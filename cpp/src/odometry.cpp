@@ -196,6 +196,51 @@ PixelBox resolved(const PixelBox& b, const ImageView& in) {
 
 }  // namespace
 
+bool Odometry::near_expected(int ref_slot, int cur_slot, const Corridor& corridor, const Motion& prior, double dt,
+                             double cur_std, SearchResult* s, FrameResult* r) {
+  // The forward motions the gate allows, the other genes the prior's (the measured rotation, the
+  // attitude's running mean): one scan of the cost along dx.
+  std::vector<double> v(gate_speeds_.begin(), gate_speeds_.end());
+  const double centre = median(v) * dt;
+  const double bound = config_.max_accel * dt * dt + config_.speed_slack;
+  // What moves with the camera holds still on the BEV: a scan that reached zero motion could take it.
+  if (!(std::abs(centre) > bound)) return false;
+  const int n = kNearExpectedSamples;
+  const double step = 2.0 * bound / static_cast<double>(n - 1);
+  std::vector<Motion> scan(n, prior);
+  for (int i = 0; i < n; ++i) scan[i].dx = static_cast<float>(centre - bound + step * static_cast<double>(i));
+  const std::vector<double> cost = backend_->evaluate(ref_slot, cur_slot, scan, nullptr, corridor);
+  int best = 0;
+  for (int i = 1; i < n; ++i)
+    if (cost[i] < cost[best]) best = i;
+  if (best == 0 || best == n - 1 || !(cost[best] < kInvalidCost)) return false;  // no minimum inside the bound
+  Motion m = scan[best];
+  double c = cost[best];
+  // A parabola through the minimum and its neighbours puts it between the samples.
+  const double y0 = cost[best - 1], y1 = cost[best], y2 = cost[best + 1];
+  const double curv = y0 - 2.0 * y1 + y2;
+  if (y0 < kInvalidCost && y2 < kInvalidCost && curv > 0.0) {
+    Motion fine = m;
+    fine.dx = static_cast<float>(static_cast<double>(m.dx) + 0.5 * (y0 - y2) / curv * step);
+    const double cf = backend_->evaluate(ref_slot, cur_slot, {fine}, nullptr, corridor)[0];
+    if (cf < c) {
+      m = fine;
+      c = cf;
+    }
+  }
+  const double unrelated = unrelated_cost(last_std_, cur_std, config_.ga.residual_clamp);
+  const double confidence = unrelated > 0.0 ? std::max(0.0, 1.0 - c / unrelated) : 0.0;
+  if (confidence < config_.min_confidence) return false;
+  r->flags |= kFlagImplausible;  // the search's minimum was not plausible; this one, near the expected motion, is
+  s->motion = m;
+  s->cost = c;
+  r->motion = m;
+  r->cost = c;
+  r->confidence = confidence;
+  r->evaluations += static_cast<std::uint64_t>(n) + 1u;
+  return true;
+}
+
 double Odometry::accept_speed(double dx, double dt, double timestamp, FrameResult* r) {
   if (!(dt > 0.0)) return 1.0;
   if (config_.max_accel > 0.0) {
@@ -428,7 +473,7 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
     if (step.stats.stddev < config_.min_texture_std) r.flags |= kFlagTextureless;
     r.pose = pose_;
   } else {
-    const SearchResult& s = step.search;
+    SearchResult s = step.search;
     if (locked != 0u) r.flags |= kFlagRotationPrior;
     r.generations = s.generations;
     r.evaluations = s.evaluations;
@@ -474,8 +519,9 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
     } else if (r.cost < kInvalidCost && r.confidence < config_.min_confidence) {
       r.flags |= kFlagLowConfidence | kFlagFallback;  // nothing like the previous frame was found
       r.motion = prior;
-    } else if (r.cost < kInvalidCost && implausible(static_cast<double>(s.motion.dx), dt)) {
-      r.flags |= kFlagImplausible | kFlagFallback;  // faster than a car changes its speed
+    } else if (r.cost < kInvalidCost && implausible(static_cast<double>(s.motion.dx), dt) &&
+               !near_expected(q.ref_slot, slot, q.control.corridor, prior, dt, step.stats.stddev, &s, &r)) {
+      r.flags |= kFlagImplausible | kFlagFallback;  // faster than a car changes its speed, and no minimum near
       r.motion = prior;
       gated_run_ += 1;
     } else if (r.cost < kInvalidCost) {

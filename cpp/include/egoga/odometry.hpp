@@ -101,6 +101,9 @@ constexpr std::size_t kSpeedGateHistory = 3;
 /// where a change the gate cannot tell from a collapse (a stop or start far too abrupt for a car,
 /// as a frozen and resumed camera gives) is real.
 constexpr int kSpeedGateMaxRun = 3;
+/// A pair the speed gate refuses is scanned along dx at this many motions within the gate's bound
+/// (Odometry::near_expected): 0.0175 m apart for KITTI's 0.35 m at 10 Hz.
+constexpr int kNearExpectedSamples = 41;
 
 /// Weight of each frame in the running grey-level reference of OdometryConfig::normalize_intensity.
 inline constexpr double kGreyReferenceRate = 0.1;
@@ -280,6 +283,15 @@ class Odometry {
   /// Takes a pair's forward motion `dx` as the speed gate's and accel_scale's newest speed; returns
   /// the factor accel_scale gives its translation (1 when off) and writes the acceleration to `r`.
   double accept_speed(double dx, double dt, double timestamp, FrameResult* r);
+  /// For a pair the speed gate refuses: the cost's minimum along dx within the gate's bound of the
+  /// expected motion (kNearExpectedSamples evaluations, the other genes the prior's, refined by a
+  /// parabola). The search's global minimum can be something that moves with the camera (a car ahead at
+  /// the vehicle's speed, an occluder) while the road still holds its own, lower, minimum near the
+  /// expected motion. True, with `s` and `r` set to it (flag kFlagImplausible, no fallback), when that
+  /// minimum lies inside the bound and its confidence passes min_confidence; never when the bound
+  /// reaches zero motion (the expected motion is within the bound of a stop), where the lure itself sits.
+  bool near_expected(int ref_slot, int cur_slot, const Corridor& corridor, const Motion& prior, double dt,
+                     double cur_std, SearchResult* s, FrameResult* r);
 
   /// normalize_intensity: `image` mapped onto the running reference (into `buf`), which then moves
   /// towards the frame's own moments; `image` itself when there is nothing to map.

@@ -73,7 +73,10 @@ enum FrameFlags : std::uint32_t {
   kFlagFallback = 1u << 3,     ///< the motion is the constant-velocity prediction, not a search
   kFlagLowConfidence = 1u << 4,  ///< the best cost is close to that of unrelated frames (see FrameResult::confidence)
   kFlagRotationPrior = 1u << 5,  ///< the caller's RotationPrior fixed some of dtheta, dpitch, droll (not searched)
-  kFlagImplausible = 1u << 6,    ///< the searched speed left the recent speeds faster than a car can (OdometryConfig::max_accel)
+  /// The searched speed left the recent speeds faster than a car can (OdometryConfig::max_accel): with
+  /// kFlagFallback the pair took the constant-velocity motion, without it the cost's minimum near the
+  /// expected motion (Odometry::near_expected).
+  kFlagImplausible = 1u << 6,
   kFlagStationary = 1u << 7,     ///< the caller's RotationPrior showed the camera at rest: no translation (not searched)
 };
 
