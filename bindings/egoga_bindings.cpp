@@ -59,16 +59,21 @@ std::vector<egoga::Motion> motions_from(const MotionArray& a) {
   return out;
 }
 
-/// None, or a (dtheta, dpitch, droll[, stationary]) sequence [rad]: a RotationPrior.
+/// None, or a (dtheta, dpitch, droll[, stationary[, distance]]) sequence [rad, m]: a RotationPrior.
 std::optional<egoga::RotationPrior> rotation_from(nb::handle h) {
   if (h.is_none()) return std::nullopt;
   const std::vector<float> v = nb::cast<std::vector<float>>(h);
-  if (v.size() != 3 && v.size() != 4)
-    throw egoga::ConfigError("a rotation prior is (dtheta, dpitch, droll), (dtheta, dpitch, droll, stationary) or None");
+  if (v.size() < 3 || v.size() > 5)
+    throw egoga::ConfigError("a rotation prior is (dtheta, dpitch, droll[, stationary[, distance]]) or None");
   egoga::RotationPrior r{v[0], v[1], v[2]};
-  if (v.size() == 4) {
+  if (v.size() >= 4) {
     if (v[3] != 0.0f && v[3] != 1.0f) throw egoga::ConfigError("a rotation prior's stationary entry is 0 or 1 (False or True)");
     r.stationary = v[3] == 1.0f;
+  }
+  if (v.size() == 5) {
+    if (!std::isnan(v[4]) && !(v[4] >= 0.0f && v[4] < 1000.0f))
+      throw egoga::ConfigError("a rotation prior's distance is NaN (not measured) or in [0, 1000) m");
+    r.distance = v[4];
   }
   return r;
 }
@@ -289,7 +294,8 @@ NB_MODULE(_core, m) {
           "image"_a, "timestamp"_a, "rotation"_a = nb::none(),
           "Estimate the motion from the previous frame to this one. rotation: None, or the measured "
           "(dtheta, dpitch, droll) from the previous frame [rad], which the search then keeps; a fourth "
-          "entry True says the camera did not translate (the pair is taken as at rest, flag stationary).")
+          "entry True says the camera did not translate (the pair is taken as at rest, flag stationary), a fifth is the "
+          "translation's measured length [m] (NaN: none), which the speed gate then measures the search against.")
       .def(
           "register_frames",
           [](egoga::Odometry& o, const std::vector<U8Image>& images, const std::vector<double>& timestamps,

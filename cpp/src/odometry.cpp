@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <sstream>
 
 #include "egoga/errors.hpp"
@@ -157,15 +158,44 @@ double median(std::vector<double>& v) {
 
 }  // namespace
 
-bool Odometry::implausible(double dx, double dt) {
-  if (!(config_.max_accel > 0.0) || !(dt > 0.0) || gate_speeds_.size() < kSpeedGateHistory) return false;
+bool Odometry::expected_motion(double dt, double distance, double* centre, double* bound, bool* measured) const {
+  const bool history = dt > 0.0 && gate_speeds_.size() >= kSpeedGateHistory;
+  double ch = 0.0, bh = 0.0;
+  if (history) {
+    std::vector<double> v(gate_speeds_.begin(), gate_speeds_.end());
+    ch = median(v) * dt;
+    bh = config_.max_accel * dt * dt + config_.speed_slack;
+  }
+  if (std::isfinite(distance) && (!history || std::abs(distance - ch) <= bh)) {
+    *centre = distance;
+    *bound = kDistanceTolerance * distance + config_.speed_slack;
+    *measured = true;
+    return true;
+  }
+  *centre = ch;
+  *bound = bh;
+  *measured = false;
+  return history;
+}
+
+bool Odometry::implausible(double dx, double dt, double distance) {
+  if (!(config_.max_accel > 0.0)) return false;
   if (gated_run_ >= kSpeedGateMaxRun) {  // the reference no longer holds: start it again from here
     gate_speeds_.clear();
     gated_run_ = 0;
     return false;
   }
-  std::vector<double> v(gate_speeds_.begin(), gate_speeds_.end());
-  return std::abs(dx - median(v) * dt) > config_.max_accel * dt * dt + config_.speed_slack;
+  const bool history = dt > 0.0 && gate_speeds_.size() >= kSpeedGateHistory;
+  bool off_history = false;
+  if (history) {
+    std::vector<double> v(gate_speeds_.begin(), gate_speeds_.end());
+    off_history = std::abs(dx - median(v) * dt) > config_.max_accel * dt * dt + config_.speed_slack;
+  }
+  if (!std::isfinite(distance)) return off_history;
+  const bool off_distance = std::abs(dx - distance) > kDistanceTolerance * distance + config_.speed_slack;
+  // With both references a pair is refused only when it leaves both: the road points have outliers
+  // too (0.80-1.16 of the truth, 5-95 %), and a search that agrees with the recent speeds is not a collapse.
+  return history ? (off_history && off_distance) : off_distance;
 }
 
 namespace {
@@ -197,12 +227,12 @@ PixelBox resolved(const PixelBox& b, const ImageView& in) {
 }  // namespace
 
 bool Odometry::near_expected(int ref_slot, int cur_slot, const Corridor& corridor, const Motion& prior, double dt,
-                             double cur_std, SearchResult* s, FrameResult* r) {
+                             double distance, double cur_std, SearchResult* s, FrameResult* r) {
   // The forward motions the gate allows, the other genes the prior's (the measured rotation, the
   // attitude's running mean): one scan of the cost along dx.
-  std::vector<double> v(gate_speeds_.begin(), gate_speeds_.end());
-  const double centre = median(v) * dt;
-  const double bound = config_.max_accel * dt * dt + config_.speed_slack;
+  double centre = 0.0, bound = 0.0;
+  bool measured = false;
+  if (!expected_motion(dt, distance, &centre, &bound, &measured)) return false;
   // What moves with the camera holds still on the BEV: a scan that reached zero motion could take it.
   if (!(std::abs(centre) > bound)) return false;
   const int n = kNearExpectedSamples;
@@ -495,6 +525,10 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
       if (r.confidence < 0.0) r.confidence = 0.0;
     }
     const bool still = rotation.has_value() && rotation->stationary;
+    // A measured translation length (the image's road points): the speed gate's reference when given.
+    const double distance = (rotation.has_value() && std::isfinite(rotation->distance) && rotation->distance >= 0.0f)
+                                ? static_cast<double>(rotation->distance)
+                                : std::numeric_limits<double>::quiet_NaN();
     bool at_rest = false;
     if (still) {
       // The image showed the camera at rest: no translation, the measured rotation, the attitude's
@@ -504,7 +538,7 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
       m.dx = 0.0f;
       m.dy = 0.0f;
       if (std::isnan(rotation->dtheta)) m.dtheta = 0.0f;
-      if (implausible(0.0, dt)) {
+      if (implausible(0.0, dt, std::numeric_limits<double>::quiet_NaN())) {
         r.flags |= kFlagImplausible | kFlagFallback;  // a camera that froze at speed
         r.motion = prior;
         gated_run_ += 1;
@@ -519,11 +553,17 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
     } else if (r.cost < kInvalidCost && r.confidence < config_.min_confidence) {
       r.flags |= kFlagLowConfidence | kFlagFallback;  // nothing like the previous frame was found
       r.motion = prior;
-    } else if (r.cost < kInvalidCost && implausible(static_cast<double>(s.motion.dx), dt) &&
-               !near_expected(q.ref_slot, slot, q.control.corridor, prior, dt, step.stats.stddev, &s, &r)) {
+    } else if (r.cost < kInvalidCost && implausible(static_cast<double>(s.motion.dx), dt, distance) &&
+               !near_expected(q.ref_slot, slot, q.control.corridor, prior, dt, distance, step.stats.stddev, &s, &r)) {
       r.flags |= kFlagImplausible | kFlagFallback;  // faster than a car changes its speed, and no minimum near
       r.motion = prior;
-      gated_run_ += 1;
+      double centre = 0.0, bound = 0.0;
+      bool measured = false;
+      if (expected_motion(dt, distance, &centre, &bound, &measured) && measured) {
+        r.motion.dx = static_cast<float>(distance);  // measured: better than carrying the last speed on
+      } else {
+        gated_run_ += 1;
+      }
     } else if (r.cost < kInvalidCost) {
       // The body pitches with the acceleration: the searched speeds' recent slope scales this
       // pair's translation (OdometryConfig::accel_scale).

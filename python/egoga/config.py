@@ -28,7 +28,9 @@ Sections:
               yaw has a first-order standard deviation above this is searched instead; null = the camera's,
               else MAX_SIGMA_DEG_ROAD), standstill (true: a pair the image shows as a pure rotation, the
               camera at rest, is taken as no translation whatever the BEV search finds; flag
-              "stationary"), features,
+              "stationary"), road_distance (true: each pair's translation length from the tracks on the
+              road ahead at the camera height, the speed gate's reference where it is found; frames.csv
+              road_distance), features,
               min_inliers, ransac_px, window_px and levels (the Lucas-Kanade window, odd, and pyramid levels),
               workers (threads over the pairs of a chunk; 0: one per core)
     disturb:  seeded frame disturbances for robustness runs, all off by default (see egoga.disturb)
@@ -100,7 +102,7 @@ def default_config() -> dict[str, Any]:
                      "max_accel": None, "speed_slack": None, "lateral": None, "lever_arm": None, "crab_angle": None},
         "lut": {"alpha": None, "seed": 0, "path": None},
         "rotation": {"source": None, "lock": ["dtheta", "dpitch", "droll"], "max_sigma_deg": None,
-                     "standstill": True, "features": 1000, "min_inliers": 30, "ransac_px": 0.5, "window_px": 11,
+                     "standstill": True, "road_distance": True, "features": 1000, "min_inliers": 30, "ransac_px": 0.5, "window_px": 11,
                      "levels": 3, "workers": 0},
         "disturb": dict(disturb_mod.DEFAULTS),
         "output": {"roll_leak_per_m": ROLL_LEAK_PER_M, "axes_pitch": None},
@@ -230,8 +232,9 @@ def validate(cfg: dict[str, Any]) -> None:
     if not isinstance(lock, list) or any(g not in ROTATION_GENES for g in lock) or len(set(lock)) != len(lock):
         raise ConfigError(f"rotation.lock must be a list of distinct genes out of {', '.join(ROTATION_GENES)}, "
                           f"got {lock!r}")
-    if not isinstance(rot["standstill"], bool):
-        raise ConfigError(f"rotation.standstill must be true or false, got {rot['standstill']!r}")
+    for key in ("standstill", "road_distance"):
+        if not isinstance(rot[key], bool):
+            raise ConfigError(f"rotation.{key} must be true or false, got {rot[key]!r}")
     v = rot["workers"]
     if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= 1024:
         raise ConfigError(f"rotation.workers must be an integer in [0, 1024] (0: one per core), got {v!r}")

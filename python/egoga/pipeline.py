@@ -164,6 +164,7 @@ class OdometryPipeline:
         return ImageRotation.for_camera(self.camera, self.T_vehicle_camera, features=r["features"],
                                         min_inliers=r["min_inliers"], ransac_px=r["ransac_px"],
                                         window_px=r["window_px"], levels=r["levels"],
+                                        road_distance=bool(r["road_distance"]) and self.camera.bev_mode == "project",
                                         max_sigma=math.radians(config_mod.max_sigma_deg(self.config, self.camera)))
 
     def rotation_pairs(self, images: list, last=(None, None)) -> tuple[list, tuple]:
@@ -200,6 +201,7 @@ class OdometryPipeline:
         rotation = self.make_rotation()
         lock = tuple(self.config["rotation"]["lock"])
         standstill = bool(self.config["rotation"]["standstill"])
+        distance = rotation is not None and rotation.road_height is not None
         rot_seconds = [0.0]
         prev_frame = [(None, None)]  # the previous chunk's last frame and its grey-level moments
 
@@ -233,13 +235,14 @@ class OdometryPipeline:
                 t0 = time.perf_counter()
                 # One call per chunk: the backend overlaps each frame's upload with the previous search.
                 results = odo.register_frames([f.image for f in frames], [f.timestamp for f in frames],
-                                              [e.as_prior(lock, standstill) if e is not None else None for e in rots])
+                                              [e.as_prior(lock, standstill, distance) if e is not None else None for e in rots])
                 est_seconds += time.perf_counter() - t0
                 for f, r, e in zip(frames, results, rots):
                     poses[r.index] = r.pose
                     times[r.index] = f.timestamp
                     rec = _frame_record(r)
                     rec["rotation"] = "" if e is None or r.index == 0 else e.model
+                    rec["road_distance"] = e.distance if e is not None and r.index > 0 else math.nan
                     if e is not None and r.index > 0:  # the output's attitude changes: the measured ones
                         rec["dpitch"], rec["droll"] = e.dpitch, e.droll
                     per_frame.append(rec)
@@ -455,7 +458,7 @@ def _frame_record(r) -> dict[str, Any]:
 
 FRAME_COLUMNS = ("frame", "timestamp", "dx", "dy", "dtheta", "x", "y", "yaw", "cost", "overlap", "generations",
                  "evaluations", "texture_std", "confidence", "pitch", "roll", "dpitch", "droll", "accel", "rotation",
-                 "flags",
+                 "road_distance", "flags",
                  "gt_dx", "gt_dy", "gt_dtheta")
 
 

@@ -101,6 +101,10 @@ constexpr std::size_t kSpeedGateHistory = 3;
 /// where a change the gate cannot tell from a collapse (a stop or start far too abrupt for a car,
 /// as a frozen and resumed camera gives) is real.
 constexpr int kSpeedGateMaxRun = 3;
+/// With a measured distance d (RotationPrior::distance), the speed gate refuses a searched forward motion
+/// more than kDistanceTolerance d + speed_slack off d. The image's road points give d within 0.80-1.16 of
+/// the ground truth's translation (5-95 %) on the shared KITTI subsets.
+constexpr double kDistanceTolerance = 0.2;
 /// A pair the speed gate refuses is scanned along dx at this many motions within the gate's bound
 /// (Odometry::near_expected): 0.0175 m apart for KITTI's 0.35 m at 10 Hz.
 constexpr int kNearExpectedSamples = 41;
@@ -278,8 +282,14 @@ class Odometry {
   std::deque<double> gate_speeds_;
   int gated_run_ = 0;
 
-  /// max_accel's test of a searched forward motion `dx` over `dt` seconds (see OdometryConfig::max_accel).
-  bool implausible(double dx, double dt);
+  /// max_accel's test of a searched forward motion `dx` over `dt` seconds (see OdometryConfig::max_accel):
+  /// off the recent speeds, or, with a measured `distance` (finite: RotationPrior::distance), off it
+  /// (by kDistanceTolerance) and off the recent speeds where there are three.
+  bool implausible(double dx, double dt, double distance);
+  /// The speed gate's expected forward motion and its bound for a pair of `dt` seconds: the measured
+  /// `distance` when finite and the recent speeds (if any) agree with it (`measured` true), else the
+  /// recent speeds'. False when there is neither.
+  bool expected_motion(double dt, double distance, double* centre, double* bound, bool* measured) const;
   /// Takes a pair's forward motion `dx` as the speed gate's and accel_scale's newest speed; returns
   /// the factor accel_scale gives its translation (1 when off) and writes the acceleration to `r`.
   double accept_speed(double dx, double dt, double timestamp, FrameResult* r);
@@ -291,7 +301,7 @@ class Odometry {
   /// minimum lies inside the bound and its confidence passes min_confidence; never when the bound
   /// reaches zero motion (the expected motion is within the bound of a stop), where the lure itself sits.
   bool near_expected(int ref_slot, int cur_slot, const Corridor& corridor, const Motion& prior, double dt,
-                     double cur_std, SearchResult* s, FrameResult* r);
+                     double distance, double cur_std, SearchResult* s, FrameResult* r);
 
   /// normalize_intensity: `image` mapped onto the running reference (into `buf`), which then moves
   /// towards the frame's own moments; `image` itself when there is nothing to map.

@@ -2,6 +2,7 @@
 /// Plain data types of the egoga core (no CUDA types, no Python).
 
 #include <cstdint>
+#include <limits>
 
 #include "egoga/hd.hpp"
 
@@ -43,6 +44,10 @@ struct RotationPrior {
   float dpitch = 0.0f;  ///< camera pitch change, down positive [rad] (Motion::dpitch)
   float droll = 0.0f;   ///< camera roll change, left side up [rad] (Motion::droll)
   bool stationary = false;  ///< the camera did not translate between the two frames
+  /// The translation's length measured outside the search [m] (the image's road points, wheel
+  /// odometry), NaN: not measured. The speed gate then measures the searched forward motion against it
+  /// instead of against the recent speeds (OdometryConfig::max_accel, kDistanceTolerance).
+  float distance = std::numeric_limits<float>::quiet_NaN();
 };
 
 /// A planar pose (x, y, yaw) of the vehicle in the frame of the first vehicle pose; double
