@@ -258,6 +258,7 @@ def test_intact_tree_through_cli(tmp_path):
     ({"rotation": {"max_sigma_deg": 0}}, r"rotation\.max_sigma_deg must be a positive number"),
     ({"rotation": {"standstill": 1}}, r"rotation\.standstill must be true or false, got 1"),
     ({"rotation": {"standstill": "no"}}, r"rotation\.standstill must be true or false"),
+    ({"rotation": {"road_distance": 0}}, r"rotation\.road_distance must be true or false, got 0"),
     ({"rotation": {"window_px": 10}}, r"rotation\.window_px must be an odd integer in \[5, 101\]"),
     ({"rotation": {"levels": 9}}, r"rotation\.levels must be an integer in \[0, 6\]"),
     ({"odometry": {"accel_scale": 0.5}}, r"odometry\.accel_scale must be a number in \[-0.1, 0.1\]"),

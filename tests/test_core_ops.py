@@ -804,6 +804,55 @@ def test_speed_gate_takes_the_cost_minimum_near_the_expected_motion():
     assert abs(found[0.0].motion[0]) < 0.2  # the lure the gate kept out
 
 
+def test_speed_gate_measures_against_a_measured_distance():
+    """RotationPrior's fifth entry, the translation's measured length (the image's road points): a search
+    that leaves it is refused even before the gate has three speeds of its own, and takes the cost's
+    minimum near it or, failing one, the distance itself (as any fallback does); a search that agrees with
+    the recent speeds is kept whatever the distance says (the road points have outliers too)."""
+    from egoga.datasets.synthetic import SyntheticDataset
+
+    ds = SyntheticDataset(frames=9, seed=3)
+    ds.motions = ds.motions * 2.0
+    ds.gt_vehicle_poses = trajectory.compose_motions(ds.motions)
+    imgs = [ds[i].image.copy() for i in range(len(ds))]
+    h, w = imgs[0].shape
+    block = (slice(2 * h // 3, h), slice(w // 3, 2 * w // 3))
+    for i in (1, 2):  # the block moves with the camera from the first pair on: no history to gate with
+        imgs[i][block] = ds[5].image[block]
+    oc = config_mod.core_config(config_mod.load_config(None, {"device": "cpu"}), ds.camera)
+    lut = np.array([(dx, 0.0, 0.0) for dx in np.linspace(0.0, 2.4, 25)], np.float32)
+    truth = [float(np.hypot(*ds.motions[k][:2])) for k in range(len(ds) - 1)]
+
+    def run(dist):
+        odo = _core.Odometry(oc, lut)
+        out = [odo.register_frame(imgs[0], 0.0)]
+        for i in range(1, 8):
+            prior = (0.0, 0.0, 0.0, False, dist[i - 1]) if dist is not None else None
+            out.append(odo.register_frame(imgs[i], 0.1 * i, prior))
+        return out
+
+    plain = run(None)
+    assert abs(plain[2].motion[0]) < 0.3  # the lure, taken: no history yet
+    measured = run(truth)
+    r = measured[2]
+    assert r.flags & _core.FLAG_IMPLAUSIBLE, r.flags
+    assert abs(r.motion[0] - ds.motions[1][0]) < 0.05, (r.motion, ds.motions[1])
+    # every pair within a BEV cell, the block's coming and going (low confidence) on the distance too
+    assert all(abs(x.motion[0] - m[0]) < 0.1 for x, m in zip(measured[1:], ds.motions)), [x.motion for x in measured]
+    assert measured[1].flags & _core.FLAG_LOW_CONFIDENCE and measured[1].motion[0] == pytest.approx(truth[0])
+    # an outlier of the distance where the search agrees with the recent speeds: kept
+    # (pair 7: pairs 4-6 gave the gate its three speeds)
+    wrong = list(truth)
+    wrong[6] = 0.4 * truth[6]
+    r = run(wrong)[7]
+    assert not r.flags & _core.FLAG_IMPLAUSIBLE and abs(r.motion[0] - ds.motions[6][0]) < 0.1, (r.flags, r.motion)
+    odo = _core.Odometry(oc, lut)
+    odo.register_frame(imgs[0], 0.0)
+    for bad in ((0.0, 0.0, 0.0, False, -1.0), (0.0, 0.0, 0.0, False, math.inf)):
+        with pytest.raises(ValueError, match="distance"):
+            odo.register_frame(imgs[1], 0.1, bad)
+
+
 def test_kinematic_dy_is_the_arc_of_the_rear_axle():
     """odometry.hpp kinematic_dy against the geometry: the rear axle L behind the origin drives a
     circular arc along its heading (turned by the crab angle), and the origin rides on the body."""

@@ -559,11 +559,7 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
       r.motion = prior;
       double centre = 0.0, bound = 0.0;
       bool measured = false;
-      if (expected_motion(dt, distance, &centre, &bound, &measured) && measured) {
-        r.motion.dx = static_cast<float>(distance);  // measured: better than carrying the last speed on
-      } else {
-        gated_run_ += 1;
-      }
+      if (!(expected_motion(dt, distance, &centre, &bound, &measured) && measured)) gated_run_ += 1;
     } else if (r.cost < kInvalidCost) {
       // The body pitches with the acceleration: the searched speeds' recent slope scales this
       // pair's translation (OdometryConfig::accel_scale).
@@ -583,6 +579,13 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
       prior_.dpitch = 0.0f;
       prior_.roll = roll;
       prior_.droll = 0.0f;
+    }
+    if ((r.flags & kFlagFallback) != 0u && (r.flags & kFlagStationary) == 0u) {
+      // A fallback with a measured distance (that the recent speeds do not contradict) takes it: a
+      // measurement of this pair beats carrying the last speed on.
+      double centre = 0.0, bound = 0.0;
+      bool measured = false;
+      if (expected_motion(dt, distance, &centre, &bound, &measured) && measured) r.motion.dx = static_cast<float>(distance);
     }
     if (config_.nonholonomic && !at_rest) {
       // The car's kinematics give the lateral motion of the output, a fallback's included (a car at
