@@ -371,6 +371,69 @@ def test_a_stop_behind_a_car_pulling_away_stays_at_rest(kitti_root):
     assert off.motions[15:35, 0].sum() < -0.1, off.motions[15:35, 0]  # the lure is real
 
 
+def test_a_car_ahead_at_the_vehicles_speed_does_not_pull_the_motion_to_zero(kitti_root):
+    """06 with a block of its own road texture standing at the same image place in every frame, the size a
+    car's rear covers below the horizon 10 m ahead (rows 190-291, 130 px wide): something that moves with
+    the camera, in the corridor. On the BEV it holds still, and the search reads zero motion (t_err 100 %
+    with rotation.road_distance off). The tracks that start on the road around it still give each pair
+    its length (ImageRotation.road_distance), which the speed gate measures the search against from the
+    first pair on. Measured: 9.7 %; clean 06 2.4 %."""
+    from egoga.datasets import open_dataset
+    from egoga.datasets.base import Dataset, Frame
+    from egoga.pipeline import OdometryPipeline
+
+    src = open_dataset("kitti", root=kitti_root, sequence="06")
+    rows, cols = slice(190, 291), slice(548, 678)
+    block = src[len(src) // 2].image[rows, cols].copy()
+
+    class Ahead(Dataset):
+        name, sequence, camera = "kitti", "06", src.camera
+        timestamps, gt_T_world_cam = src.timestamps, src.gt_T_world_cam
+
+        def __len__(self):
+            return len(src)
+
+        def __getitem__(self, i):
+            img = src[i].image.copy()
+            img[rows, cols] = block
+            return Frame(image=img, timestamp=float(src.timestamps[i]))
+
+        def lut_source(self, T_vehicle_camera):
+            return src.lut_source(T_vehicle_camera)
+
+    r = OdometryPipeline(Ahead(), config_mod.load_config(None, {"device": "cpu"})).run()
+    assert r.summary["kitti"]["t_err_pct"] < 15.0, r.summary["kitti"]
+    d = np.array([f["road_distance"] for f in r.per_frame[1:]])
+    assert np.isfinite(d).mean() > 0.8
+    off = OdometryPipeline(Ahead(), config_mod.load_config(None, {"device": "cpu", "rotation": {"road_distance": False}})).run()
+    assert off.summary["kitti"]["t_err_pct"] > 50.0, off.summary["kitti"]
+    assert all(math.isnan(f["road_distance"]) for f in off.per_frame[1:])
+
+
+def test_road_distance_follows_the_ground_truth(kitti_root):
+    """ImageRotation.road_distance on 06 and 01 (the camera heights of the default run): per pair, the
+    translation's length over the ground truth's. Measured: median 1.07 / 0.99 (06's road lies farther
+    below the camera than the other subsets', "The speed gate, and the two limits measured again"), 5-95 %
+    within 0.85-1.13, finite on 50 / 34 of 50 pairs."""
+    from egoga.datasets import open_dataset
+    from egoga.rotation import ImageRotation
+
+    for seq, lo, hi in (("06", 1.0, 1.12), ("01", 0.93, 1.05)):
+        ds = open_dataset("kitti", root=kitti_root, sequence=seq)
+        cam = config_mod.resolve_camera(config_mod.load_config(None, {"device": "cpu"}), ds.camera)
+        fe = ImageRotation.for_camera(cam, config_mod.T_vehicle_camera(cam), road_distance=True)
+        G = trajectory.to_homogeneous(ds.gt_T_world_cam)
+        ratio = []
+        for k in range(len(ds) - 1):
+            e = fe.estimate(ds[k].image, ds[k + 1].image)
+            if e is not None:
+                ratio.append(e.distance / np.linalg.norm((np.linalg.inv(G[k]) @ G[k + 1])[:3, 3]))
+        ratio = np.array(ratio)
+        ok = np.isfinite(ratio)
+        assert ok.sum() >= 30, (seq, ok.sum())
+        assert lo < np.median(ratio[ok]) < hi, (seq, np.median(ratio[ok]))
+
+
 def test_a_sequence_alone_runs_on_kittis_mounting_pitch_and_the_built_in_motions(kitti_root, tmp_path):
     """ROOT holding one sequence and its own poses only (no other sequence for the leave-one-out pitch
     and LUT): the run warns twice, takes KITTI's mounting pitch rather than a level camera and seeds

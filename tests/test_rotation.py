@@ -146,6 +146,32 @@ def test_no_estimate_without_texture_or_from_unrelated_frames():
     assert fe.estimate(tiny, tiny) is None
 
 
+def test_road_distance_on_the_synthetic_road():
+    """The rendered road is exactly the plane at the camera's height: each pair's road distance (the tracks
+    that start 5-25 m ahead, triangulated and fitted to a plane) is its translation's length within 6 %
+    (measured: 1.027-1.111 m for 1.072-1.081 m), and the estimate carries it into the core's prior as the
+    fifth entry; a pure rotation (a standing camera) has none, and without a camera height none is
+    computed."""
+    from egoga import config as config_mod
+    from egoga.datasets.synthetic import SyntheticDataset
+
+    ds = SyntheticDataset(frames=8)
+    cam = config_mod.resolve_camera(config_mod.load_config(None, {"device": "cpu"}), ds.camera)
+    T_vc = config_mod.T_vehicle_camera(cam)
+    fe = ImageRotation.for_camera(cam, T_vc, road_distance=True)
+    for k in range(7):
+        e = fe.estimate(ds[k].image, ds[k + 1].image)
+        truth = float(np.hypot(*ds.motions[k][:2]))
+        assert e is not None and e.model == "essential"
+        assert abs(e.distance / truth - 1.0) < 0.06, (k, e.distance, truth)
+        prior = e.as_prior(GENES, standstill=True, distance=True)
+        assert len(prior) == 5 and prior[3] is False and prior[4] == e.distance
+    still = fe.estimate(ds[3].image, ds[3].image)
+    assert still.model == "rotation" and math.isnan(still.distance)
+    assert still.as_prior(GENES, standstill=True, distance=True)[3:4] == (True,)
+    assert math.isnan(ImageRotation.for_camera(cam, T_vc).estimate(ds[0].image, ds[1].image).distance)
+
+
 def test_bad_options_are_config_errors():
     from egoga.errors import ConfigError
 
