@@ -49,7 +49,8 @@ def _slope(gt_yaw: np.ndarray, yaw: np.ndarray) -> float:
 
 def _essential(fe: ImageRotation, q0, q1):
     """The pair's rotation (the essential matrix's nearer the identity, as the front end takes it), the
-    translation's direction (the sign that puts more inliers in front of both cameras) and the inliers."""
+    translation's direction (ImageRotation.forward_sign: more inliers in front of both cameras) and the
+    inliers."""
     found = fe.essential(q0, q1)
     if found is None:
         return None
@@ -57,15 +58,9 @@ def _essential(fe: ImageRotation, q0, q1):
     keep = mask.ravel() > 0
     R1, R2, t = cv2.decomposeEssentialMat(E)
     R = R1 if _angle(R1) <= _angle(R2) else R2
-    P0 = fe.K @ np.hstack([np.eye(3), np.zeros((3, 1))])
-
-    def in_front(tt):
-        X = cv2.triangulatePoints(P0, fe.K @ np.hstack([R, tt[:, None]]), q0[keep].T, q1[keep].T)
-        X = X[:3] / X[3]
-        return int(((X[2] > 0) & ((R @ X + tt[:, None])[2] > 0)).sum())
-
-    t = t.ravel()
-    return R, (t if in_front(t) >= in_front(-t) else -t), keep
+    x1 = np.hstack([q0[keep], np.ones((keep.sum(), 1))]) @ fe.K_inv.T
+    x2 = np.hstack([q1[keep], np.ones((keep.sum(), 1))]) @ fe.K_inv.T
+    return R, ImageRotation.forward_sign(R, t.ravel(), x1, x2), keep
 
 
 def _focal_angles(fe: ImageRotation, q0, q1, R, t, scales) -> list[float]:
@@ -84,30 +79,12 @@ def _focal_angles(fe: ImageRotation, q0, q1, R, t, scales) -> list[float]:
     return out
 
 
-def _road_translation(fe: ImageRotation, road: ImageRotation, a, b, mask, R, t, up) -> float:
-    """|t| [m] of one pair from its triangulated road corners, tracked by `road` (NaN when too few)."""
+def _road_translation(road: ImageRotation, a, b, mask, R, t) -> float:
+    """|t| [m] of one pair: `road` tracks more, weaker corners on the road ahead than the front end does
+    (400 at quality 0.001, window 15 px), and ImageRotation.road_distance triangulates them and fits the
+    plane at `road`'s height (NaN when too few)."""
     r0, r1 = road.tracks(a, b, mask=mask, quality=0.001, min_distance=5)
-    if len(r0) < 10:
-        return float("nan")
-    P0 = fe.K @ np.hstack([np.eye(3), np.zeros((3, 1))])
-    P1 = fe.K @ np.hstack([R, t[:, None]])
-    X = cv2.triangulatePoints(P0, P1, r0.T, r1.T)
-    X = (X[:3] / X[3]).T
-    back = P1 @ np.hstack([X, np.ones((len(X), 1))]).T
-    X = X[(np.linalg.norm((back[:2] / back[2]).T - r1, axis=1) < 0.5) & (X[:, 2] > 0)]
-    h = -(X @ up)
-    X = X[np.abs(h - np.median(h)) < 0.1 * np.median(h)] if len(X) else X
-    if len(X) < 8:
-        return float("nan")
-    A = np.hstack([X, np.ones((len(X), 1))])
-    for _ in range(3):
-        plane = np.linalg.svd(A)[2][-1]
-        plane = plane / np.linalg.norm(plane[:3])
-        r = A @ plane
-        inl = np.abs(r) < 2.5 * (1.4826 * np.median(np.abs(r)) + 1e-12)
-        if inl.sum() > 8:
-            A = A[inl]
-    return HEIGHT / abs(plane[3])
+    return road.road_distance(r0, r1, R, t, a.shape)
 
 
 def main(argv=None) -> int:
@@ -143,16 +120,9 @@ def main(argv=None) -> int:
         if not (args.focal or args.road):
             continue
         fe = ImageRotation.for_camera(cam, T_vc)
-        road_fe = ImageRotation.for_camera(cam, T_vc, features=400, window_px=15, fb_px=0.3)  # asphalt corners
-        up = T_vc[:3, :3].T @ np.array([0.0, 0.0, 1.0])
-        corners = [(5, 3), (5, -3), (25, -3), (25, 3)]
-        poly = []
-        for x, y in corners:
-            p = fe.K @ (T_vc[:3, :3].T @ (np.array([x, y, 0.0]) - T_vc[:3, 3]))
-            poly.append(p[:2] / p[2])
-        img0 = ds[0].image
-        mask = np.zeros(img0.shape, np.uint8)
-        cv2.fillConvexPoly(mask, np.array(poly, np.int32), 255)
+        # asphalt corners, the plane at KITTI's documented height
+        road_fe = ImageRotation(fe.K, fe.R_vc, features=400, window_px=15, fb_px=0.3, road_height=HEIGHT)
+        mask = road_fe.road_mask(ds[0].image.shape)
         focal = np.zeros(len(scales))
         gt_angle, road, gt_t = 0.0, [], []
         for k in range(n):
@@ -169,7 +139,7 @@ def main(argv=None) -> int:
                 focal += _focal_angles(fe, q0[keep], q1[keep], R, t, scales)
                 gt_angle += _angle(rel[:3, :3])
             if args.road:
-                road.append(_road_translation(fe, road_fe, a, b, mask, R, t, up))
+                road.append(_road_translation(road_fe, a, b, mask, R, t))
                 gt_t.append(np.linalg.norm(rel[:3, 3]))
         if args.focal and gt_angle > 0:
             k_fit = np.interp(0.0, (focal / gt_angle - 1.0)[::-1], np.array(scales)[::-1])

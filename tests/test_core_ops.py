@@ -772,13 +772,10 @@ def test_stationary_rotation_prior_takes_the_pair_as_at_rest():
             free.register_frame(imgs[5], 0.5, bad)
 
 
-def test_speed_gate_takes_the_cost_minimum_near_the_expected_motion():
-    """A textured block stands at the same place in frames 6 and 7 of the synthetic road driven at 1.1 m a
-    pair (something that moves with the camera, as a car ahead at the same speed does): the search's
-    global minimum is the block's, near zero motion. The speed gate refuses it, and the scan of the cost
-    along dx within the gate's bound finds the road's own minimum near the expected motion, which the pair
-    takes (flag implausible, no fallback). Measured: 1.082 m against the truth's 1.089; without the gate
-    -0.042 m."""
+def _road_with_a_block(held, source):
+    """The synthetic road at 1.1 m a pair (seed 3, its motions doubled), a block of frame `source`'s road
+    texture pasted at the same place (the lower third, middle third of the width) in the frames `held`:
+    something that moves with the camera. Returns the dataset, its frames and a LUT reaching 2.4 m."""
     from egoga.datasets.synthetic import SyntheticDataset
 
     ds = SyntheticDataset(frames=9, seed=3)
@@ -787,9 +784,19 @@ def test_speed_gate_takes_the_cost_minimum_near_the_expected_motion():
     imgs = [ds[i].image.copy() for i in range(len(ds))]
     h, w = imgs[0].shape
     block = (slice(2 * h // 3, h), slice(w // 3, 2 * w // 3))
-    for i in (6, 7):
-        imgs[i][block] = ds[2].image[block]
-    lut = np.array([(dx, 0.0, 0.0) for dx in np.linspace(0.0, 2.4, 25)], np.float32)
+    for i in held:
+        imgs[i][block] = ds[source].image[block]
+    return ds, imgs, np.array([(dx, 0.0, 0.0) for dx in np.linspace(0.0, 2.4, 25)], np.float32)
+
+
+def test_speed_gate_takes_the_cost_minimum_near_the_expected_motion():
+    """A textured block stands at the same place in frames 6 and 7 of the synthetic road driven at 1.1 m a
+    pair (something that moves with the camera, as a car ahead at the same speed does): the search's
+    global minimum is the block's, near zero motion. The speed gate refuses it, and the scan of the cost
+    along dx within the gate's bound finds the road's own minimum near the expected motion, which the pair
+    takes (flag implausible, no fallback). Measured: 1.082 m against the truth's 1.089; without the gate
+    -0.042 m."""
+    ds, imgs, lut = _road_with_a_block((6, 7), 2)
     found = {}
     for gate in (config_mod.MAX_ACCEL_ROAD, 0.0):
         oc = config_mod.core_config(config_mod.load_config(None, {"device": "cpu"}), ds.camera)
@@ -809,18 +816,8 @@ def test_speed_gate_measures_against_a_measured_distance():
     that leaves it is refused even before the gate has three speeds of its own, and takes the cost's
     minimum near it or, failing one, the distance itself (as any fallback does); a search that agrees with
     the recent speeds is kept whatever the distance says (the road points have outliers too)."""
-    from egoga.datasets.synthetic import SyntheticDataset
-
-    ds = SyntheticDataset(frames=9, seed=3)
-    ds.motions = ds.motions * 2.0
-    ds.gt_vehicle_poses = trajectory.compose_motions(ds.motions)
-    imgs = [ds[i].image.copy() for i in range(len(ds))]
-    h, w = imgs[0].shape
-    block = (slice(2 * h // 3, h), slice(w // 3, 2 * w // 3))
-    for i in (1, 2):  # the block moves with the camera from the first pair on: no history to gate with
-        imgs[i][block] = ds[5].image[block]
+    ds, imgs, lut = _road_with_a_block((1, 2), 5)  # from the first pair on: no history to gate with
     oc = config_mod.core_config(config_mod.load_config(None, {"device": "cpu"}), ds.camera)
-    lut = np.array([(dx, 0.0, 0.0) for dx in np.linspace(0.0, 2.4, 25)], np.float32)
     truth = [float(np.hypot(*ds.motions[k][:2])) for k in range(len(ds) - 1)]
 
     def run(dist):

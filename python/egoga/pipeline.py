@@ -234,8 +234,8 @@ class OdometryPipeline:
                     future = pool.submit(decode, last, min(last + chunk, n))  # decode ahead
                 t0 = time.perf_counter()
                 # One call per chunk: the backend overlaps each frame's upload with the previous search.
-                results = odo.register_frames([f.image for f in frames], [f.timestamp for f in frames],
-                                              [e.as_prior(lock, standstill, distance) if e is not None else None for e in rots])
+                priors = [e.as_prior(lock, standstill, distance) if e is not None else None for e in rots]
+                results = odo.register_frames([f.image for f in frames], [f.timestamp for f in frames], priors)
                 est_seconds += time.perf_counter() - t0
                 for f, r, e in zip(frames, results, rots):
                     poses[r.index] = r.pose
