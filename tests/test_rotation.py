@@ -170,6 +170,17 @@ def test_road_distance_on_the_synthetic_road():
     assert still.model == "rotation" and math.isnan(still.distance)
     assert still.as_prior(GENES, standstill=True, distance=True)[3:4] == (True,)
     assert math.isnan(ImageRotation.for_camera(cam, T_vc).estimate(ds[0].image, ds[1].image).distance)
+    # a camera that looks up: the road ahead is behind it, so no mask and no distance, never a bad one
+    up = ImageRotation(fe.K, vehicle_rotation_matrix_pitch(-1.2) @ fe.R_vc, road_height=1.5)
+    assert up.road_mask(ds[0].image.shape).sum() == 0
+    q = np.random.default_rng(0).uniform(0, 100, (50, 2))
+    assert math.isnan(up.road_distance(q, q + 1.0, np.eye(3), np.array([0.0, 0.0, -1.0]), ds[0].image.shape))
+
+
+def vehicle_rotation_matrix_pitch(a: float) -> np.ndarray:
+    """Ry(a) in the vehicle frame (positive tilts x down)."""
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
 def test_bad_options_are_config_errors():

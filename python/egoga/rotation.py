@@ -307,12 +307,12 @@ class ImageRotation:
         """uint8 mask of the road ahead, 5-25 m forward and 3 m either side on the nominal plane (cached)."""
         key = (int(shape[0]), int(shape[1]))
         if key not in self._road_masks:
-            poly = []
-            for x, y in ROAD_CORNERS:
-                p = self.K @ (self.R_vc.T @ (np.array([x, y, 0.0]) - np.array([0.0, 0.0, self.road_height])))
-                poly.append(p[:2] / p[2])
             mask = np.zeros(key, np.uint8)
-            cv2.fillConvexPoly(mask, np.rint(np.array(poly)).astype(np.int32), 255)
+            p = np.array([self.K @ (self.R_vc.T @ (np.array([x, y, 0.0]) - np.array([0.0, 0.0, self.road_height])))
+                          for x, y in ROAD_CORNERS])
+            if np.all(p[:, 2] > 0):  # else part of that road lies behind the camera: no mask (no distance)
+                poly = np.clip(p[:, :2] / p[:, 2:3], -4.0 * max(key), 4.0 * max(key))
+                cv2.fillConvexPoly(mask, np.rint(poly).astype(np.int32), 255)
             self._road_masks[key] = mask
         return self._road_masks[key]
 
