@@ -180,10 +180,10 @@ bool Odometry::expected_motion(double dt, double distance, double* centre, doubl
 
 bool Odometry::implausible(double dx, double dt, double distance) {
   if (!(config_.max_accel > 0.0)) return false;
-  if (gated_run_ >= kSpeedGateMaxRun) {  // the reference no longer holds: start it again from here
+  if (gated_run_ >= kSpeedGateMaxRun) {  // the recent speeds no longer hold: start them again from here
     gate_speeds_.clear();
     gated_run_ = 0;
-    return false;
+    if (!std::isfinite(distance)) return false;  // a measured distance still holds: it decides alone
   }
   const bool history = dt > 0.0 && gate_speeds_.size() >= kSpeedGateHistory;
   bool off_history = false;
@@ -243,7 +243,8 @@ bool Odometry::near_expected(int ref_slot, int cur_slot, const Corridor& corrido
   int best = 0;
   for (int i = 1; i < n; ++i)
     if (cost[i] < cost[best]) best = i;
-  if (best == 0 || best == n - 1 || !(cost[best] < kInvalidCost)) return false;  // no minimum inside the bound
+  // A minimum inside the bound, not on the slope down to one of its ends (a lure just outside it).
+  if (best < 2 || best > n - 3 || !(cost[best] < kInvalidCost)) return false;
   Motion m = scan[best];
   double c = cost[best];
   // A parabola through the minimum and its neighbours puts it between the samples.
@@ -271,11 +272,13 @@ bool Odometry::near_expected(int ref_slot, int cur_slot, const Corridor& corrido
   return true;
 }
 
-double Odometry::accept_speed(double dx, double dt, double timestamp, FrameResult* r) {
+double Odometry::accept_speed(double dx, double dt, double timestamp, FrameResult* r, bool history) {
   if (!(dt > 0.0)) return 1.0;
   if (config_.max_accel > 0.0) {
-    gate_speeds_.push_back(dx / dt);
-    if (gate_speeds_.size() > kSpeedGateHistory) gate_speeds_.pop_front();
+    if (history) {
+      gate_speeds_.push_back(dx / dt);
+      if (gate_speeds_.size() > kSpeedGateHistory) gate_speeds_.pop_front();
+    }
     gated_run_ = 0;
   }
   if (config_.accel_scale == 0.0) return 1.0;
@@ -563,7 +566,10 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
     } else if (r.cost < kInvalidCost) {
       // The body pitches with the acceleration: the searched speeds' recent slope scales this
       // pair's translation (OdometryConfig::accel_scale).
-      const double f = accept_speed(static_cast<double>(s.motion.dx), dt, timestamp, &r);
+      // A pair the scan found (refused, then taken near the expected motion) is not a speed of its own
+      // for the gate: it leans on the expected motion, and near a lure it leans towards it.
+      const bool scanned = (r.flags & kFlagImplausible) != 0u;
+      const double f = accept_speed(static_cast<double>(s.motion.dx), dt, timestamp, &r, !scanned);
       if (f != 1.0) {
         r.motion.dx = static_cast<float>(static_cast<double>(r.motion.dx) * f);
         r.motion.dy = static_cast<float>(static_cast<double>(r.motion.dy) * f);

@@ -290,9 +290,10 @@ class Odometry {
   /// `distance` when finite and the recent speeds (if any) agree with it (`measured` true), else the
   /// recent speeds'. False when there is neither.
   bool expected_motion(double dt, double distance, double* centre, double* bound, bool* measured) const;
-  /// Takes a pair's forward motion `dx` as the speed gate's and accel_scale's newest speed; returns
-  /// the factor accel_scale gives its translation (1 when off) and writes the acceleration to `r`.
-  double accept_speed(double dx, double dt, double timestamp, FrameResult* r);
+  /// Takes a pair's forward motion `dx` as accel_scale's and (with `history`) the speed gate's newest
+  /// speed; returns the factor accel_scale gives its translation (1 when off) and writes the
+  /// acceleration to `r`.
+  double accept_speed(double dx, double dt, double timestamp, FrameResult* r, bool history = true);
   /// For a pair the speed gate refuses: the cost's minimum along dx within the gate's bound of the
   /// expected motion (kNearExpectedSamples evaluations, the other genes the prior's, refined by a
   /// parabola). The search's global minimum can be something that moves with the camera (a car ahead at
