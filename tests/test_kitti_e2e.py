@@ -377,7 +377,7 @@ def test_a_car_ahead_at_the_vehicles_speed_does_not_pull_the_motion_to_zero(kitt
     the camera, in the corridor. On the BEV it holds still, and the search reads zero motion (t_err 100 %
     with rotation.road_distance off). The tracks that start on the road around it still give each pair
     its length (ImageRotation.road_distance), which the speed gate measures the search against from the
-    first pair on. Measured: 9.7 %; clean 06 2.4 %."""
+    first pair on. Measured: 5.2 %; clean 06 2.4 %."""
     from egoga.datasets import open_dataset
     from egoga.datasets.base import Dataset, Frame
     from egoga.pipeline import OdometryPipeline
