@@ -201,6 +201,27 @@ int main() {
            "stationary at speed: refused by the speed gate, the constant-velocity motion kept");
   }
 
+  // A measured distance (RotationPrior::distance): the camera repeats a frame while the distance says
+  // 0.07 m; the zero-motion search leaves it and the recent speeds, so the pair falls back on it.
+  {
+    egoga::OdometryConfig dcfg = cfg;
+    dcfg.max_accel = 1.0;
+    dcfg.speed_slack = 0.02;
+    egoga::Odometry g(dcfg, lut);
+    std::vector<std::vector<std::uint8_t>> frames;
+    for (int k = 0; k < 5; ++k) frames.push_back(floor_image(0.07 * k, 0, 0, 240, 180, res, 120, 90));
+    frames.push_back(frames.back());
+    egoga::FrameResult last{};
+    for (std::size_t k = 0; k < frames.size(); ++k) {
+      egoga::RotationPrior measured{0.0f, 0.0f, 0.0f, false, 0.07f};
+      last = g.register_frame(egoga::ImageView{frames[k].data(), 240, 180, 240}, 0.1 * static_cast<double>(k),
+                              k + 1 == frames.size() ? std::optional<egoga::RotationPrior>(measured) : std::nullopt);
+    }
+    expect((last.flags & egoga::kFlagImplausible) != 0 && (last.flags & egoga::kFlagFallback) != 0 &&
+               last.motion.dx == 0.07f,
+           "distance: a search that leaves the measured distance and the recent speeds falls back on the distance");
+  }
+
   // A frame of another size is a typed error.
   bool threw = false;
   try {
