@@ -564,11 +564,11 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
       bool measured = false;
       if (!(expected_motion(dt, distance, &centre, &bound, &measured) && measured)) gated_run_ += 1;
     } else if (r.cost < kInvalidCost) {
-      // The body pitches with the acceleration: the searched speeds' recent slope scales this
-      // pair's translation (OdometryConfig::accel_scale).
       // A pair the scan found (refused, then taken near the expected motion) is not a speed of its own
       // for the gate: it leans on the expected motion, and near a lure it leans towards it.
       const bool scanned = (r.flags & kFlagImplausible) != 0u;
+      // The body pitches with the acceleration: the searched speeds' recent slope scales this
+      // pair's translation (OdometryConfig::accel_scale).
       const double f = accept_speed(static_cast<double>(s.motion.dx), dt, timestamp, &r, !scanned);
       if (f != 1.0) {
         r.motion.dx = static_cast<float>(static_cast<double>(r.motion.dx) * f);
