@@ -403,11 +403,13 @@ def test_a_car_ahead_at_the_vehicles_speed_does_not_pull_the_motion_to_zero(kitt
 
     r = OdometryPipeline(Ahead(), config_mod.load_config(None, {"device": "cpu"})).run()
     assert r.summary["kitti"]["t_err_pct"] < 15.0, r.summary["kitti"]
+    assert r.summary["road_distance"] is True
     d = np.array([f["road_distance"] for f in r.per_frame[1:]])
     assert np.isfinite(d).mean() > 0.8
     no_road = config_mod.load_config(None, {"device": "cpu", "rotation": {"road_distance": False}})
     off = OdometryPipeline(Ahead(), no_road).run()
     assert off.summary["kitti"]["t_err_pct"] > 50.0, off.summary["kitti"]
+    assert off.summary["road_distance"] is False
     assert all(math.isnan(f["road_distance"]) for f in off.per_frame[1:])
 
 

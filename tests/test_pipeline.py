@@ -293,12 +293,15 @@ def test_summary_attitude_of_a_config_pitch_and_of_a_floor_camera():
 
     ds = SyntheticDataset(frames=3)
     cfg = config_mod.load_config(None, {"device": "cpu", "camera": {"pitch": ds.camera.pitch + 0.004}})
-    a = OdometryPipeline(ds, cfg).run().summary["attitude"]
+    road = OdometryPipeline(ds, cfg).run().summary
+    assert road["road_distance"] is True
+    a = road["attitude"]
     assert a["pitch_from"] == "config" and a["nominal_pitch_rad"] == pytest.approx(ds.camera.pitch + 0.004)
     assert a["height_from"] == "dataset" and a["height_m"] == ds.camera.height
     floor = IndoorDataset(motion="straight", frames=4)
-    a = OdometryPipeline(floor, config_mod.load_config(None, {"device": "cpu"}, base=floor.config_defaults)).run()
-    a = a.summary["attitude"]
+    run = OdometryPipeline(floor, config_mod.load_config(None, {"device": "cpu"}, base=floor.config_defaults)).run()
+    assert run.summary["road_distance"] is False  # a floor camera has no road ahead
+    a = run.summary["attitude"]
     assert a["pairs"] == 3
     assert a["pitch_rad"] == {"median": floor.camera.pitch, "p05": floor.camera.pitch, "p95": floor.camera.pitch}
     assert a["roll_rad"]["median"] == floor.camera.roll

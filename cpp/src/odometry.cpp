@@ -158,23 +158,25 @@ double median(std::vector<double>& v) {
 
 }  // namespace
 
+bool Odometry::recent_motion(double dt, double* centre, double* bound) const {
+  if (!(dt > 0.0) || gate_speeds_.size() < kSpeedGateHistory) return false;
+  std::vector<double> v(gate_speeds_.begin(), gate_speeds_.end());
+  *centre = median(v) * dt;
+  *bound = config_.max_accel * dt * dt + config_.speed_slack;
+  return true;
+}
+
 bool Odometry::expected_motion(double dt, double distance, double* centre, double* bound, bool* measured) const {
-  const bool history = dt > 0.0 && gate_speeds_.size() >= kSpeedGateHistory;
   double ch = 0.0, bh = 0.0;
-  if (history) {
-    std::vector<double> v(gate_speeds_.begin(), gate_speeds_.end());
-    ch = median(v) * dt;
-    bh = config_.max_accel * dt * dt + config_.speed_slack;
-  }
-  if (std::isfinite(distance) && (!history || std::abs(distance - ch) <= bh)) {
+  const bool history = recent_motion(dt, &ch, &bh);
+  *measured = std::isfinite(distance) && (!history || std::abs(distance - ch) <= bh);
+  if (*measured) {
     *centre = distance;
     *bound = kDistanceTolerance * distance + config_.speed_slack;
-    *measured = true;
     return true;
   }
   *centre = ch;
   *bound = bh;
-  *measured = false;
   return history;
 }
 
@@ -185,12 +187,9 @@ bool Odometry::implausible(double dx, double dt, double distance) {
     gated_run_ = 0;
     if (!std::isfinite(distance)) return false;  // a measured distance still holds: it decides alone
   }
-  const bool history = dt > 0.0 && gate_speeds_.size() >= kSpeedGateHistory;
-  bool off_history = false;
-  if (history) {
-    std::vector<double> v(gate_speeds_.begin(), gate_speeds_.end());
-    off_history = std::abs(dx - median(v) * dt) > config_.max_accel * dt * dt + config_.speed_slack;
-  }
+  double ch = 0.0, bh = 0.0;
+  const bool history = recent_motion(dt, &ch, &bh);
+  const bool off_history = history && std::abs(dx - ch) > bh;
   if (!std::isfinite(distance)) return off_history;
   const bool off_distance = std::abs(dx - distance) > kDistanceTolerance * distance + config_.speed_slack;
   // With both references a pair is refused only when it leaves both: the road points have outliers
@@ -560,9 +559,6 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
                !near_expected(q.ref_slot, slot, q.control.corridor, prior, dt, distance, step.stats.stddev, &s, &r)) {
       r.flags |= kFlagImplausible | kFlagFallback;  // faster than a car changes its speed, and no minimum near
       r.motion = prior;
-      double centre = 0.0, bound = 0.0;
-      bool measured = false;
-      if (!(expected_motion(dt, distance, &centre, &bound, &measured) && measured)) gated_run_ += 1;
     } else if (r.cost < kInvalidCost) {
       // A pair the scan found (refused, then taken near the expected motion) is not a speed of its own
       // for the gate: it leans on the expected motion, and near a lure it leans towards it.
@@ -588,10 +584,16 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
     }
     if ((r.flags & kFlagFallback) != 0u && (r.flags & kFlagStationary) == 0u) {
       // A fallback with a measured distance (that the recent speeds do not contradict) takes it: a
-      // measurement of this pair beats carrying the last speed on.
+      // measurement of this pair beats carrying the last speed on. Without one, a pair the gate refused
+      // counts towards kSpeedGateMaxRun.
       double centre = 0.0, bound = 0.0;
       bool measured = false;
-      if (expected_motion(dt, distance, &centre, &bound, &measured) && measured) r.motion.dx = static_cast<float>(distance);
+      expected_motion(dt, distance, &centre, &bound, &measured);
+      if (measured) {
+        r.motion.dx = static_cast<float>(distance);
+      } else if ((r.flags & kFlagImplausible) != 0u) {
+        gated_run_ += 1;
+      }
     }
     if (config_.nonholonomic && !at_rest) {
       // The car's kinematics give the lateral motion of the output, a fallback's included (a car at

@@ -133,31 +133,39 @@ int main() {
            "nonholonomic: the output's dy is the kinematics'");
   }
 
-  // The speed gate: four pairs at 0.07 m, then the camera repeats a frame. Bound max_accel dt^2 +
-  // speed_slack = 0.01 + 0.02 m at 10 Hz: the repeat's zero motion is flagged and takes the prior.
-  {
-    egoga::OdometryConfig gcfg = cfg;
-    gcfg.max_accel = 1.0;
-    gcfg.speed_slack = 0.02;
+  // The speed gate's drives: five frames 0.07 m apart, then a sixth (frame 4 again when `repeat`, else
+  // 0.07 m on), registered with `last_prior`. Bound max_accel dt^2 + speed_slack = 0.01 + 0.02 m at 10 Hz.
+  // Returns every result and the prior the sixth frame met.
+  egoga::OdometryConfig gcfg = cfg;
+  gcfg.max_accel = 1.0;
+  gcfg.speed_slack = 0.02;
+  auto gated_drive = [&](bool repeat, const std::optional<egoga::RotationPrior>& last_prior, egoga::Motion* prior) {
     egoga::Odometry g(gcfg, lut);
     std::vector<std::vector<std::uint8_t>> frames;
-    for (int k = 0; k < 5; ++k) frames.push_back(floor_image(0.07 * k, 0, 0, 240, 180, res, 120, 90));
-    frames.push_back(frames.back());
-    egoga::FrameResult last{};
-    bool clean = true;
+    for (int k = 0; k < 6; ++k) frames.push_back(floor_image(0.07 * k, 0, 0, 240, 180, res, 120, 90));
+    if (repeat) frames.back() = frames[4];
+    std::vector<egoga::FrameResult> out;
     for (std::size_t k = 0; k < frames.size(); ++k) {
-      const egoga::Motion prior = g.prior();
-      last = g.register_frame(egoga::ImageView{frames[k].data(), 240, 180, 240}, 0.1 * static_cast<double>(k));
-      if (k + 1 < frames.size()) {
-        clean = clean && (last.flags & egoga::kFlagImplausible) == 0;
-      } else {
-        expect((last.flags & egoga::kFlagImplausible) != 0 && (last.flags & egoga::kFlagFallback) != 0,
-               "speed gate: a repeated frame at speed is flagged implausible + fallback");
-        expect(last.motion.dx == prior.dx && last.motion.dtheta == prior.dtheta,
-               "speed gate: the flagged pair takes the constant-velocity motion");
-      }
+      const bool last = k + 1 == frames.size();
+      if (last) *prior = g.prior();
+      out.push_back(g.register_frame(egoga::ImageView{frames[k].data(), 240, 180, 240}, 0.1 * static_cast<double>(k),
+                                     last ? last_prior : std::nullopt));
     }
+    return out;
+  };
+
+  // The speed gate: the camera repeats a frame; the repeat's zero motion is flagged and takes the prior.
+  {
+    egoga::Motion prior{};
+    const std::vector<egoga::FrameResult> rs = gated_drive(true, std::nullopt, &prior);
+    bool clean = true;
+    for (std::size_t k = 0; k + 1 < rs.size(); ++k) clean = clean && (rs[k].flags & egoga::kFlagImplausible) == 0;
     expect(clean, "speed gate: the moving pairs are not flagged");
+    const egoga::FrameResult& last = rs.back();
+    expect((last.flags & egoga::kFlagImplausible) != 0 && (last.flags & egoga::kFlagFallback) != 0,
+           "speed gate: a repeated frame at speed is flagged implausible + fallback");
+    expect(last.motion.dx == prior.dx && last.motion.dtheta == prior.dtheta,
+           "speed gate: the flagged pair takes the constant-velocity motion");
     bool refused = false;
     try {
       egoga::OdometryConfig bad = gcfg;
@@ -172,8 +180,7 @@ int main() {
   // A stationary rotation prior: the pair is at rest whatever the frames show (what moved was the
   // scene), with the measured yaw; at speed the speed gate refuses it as a frozen camera.
   {
-    egoga::OdometryConfig scfg = cfg;
-    egoga::Odometry st(scfg, lut);
+    egoga::Odometry st(cfg, lut);
     st.register_frame(v0, 0.0);
     egoga::RotationPrior still{0.001f, 0.0f, 0.0f, true};
     const egoga::FrameResult rs = st.register_frame(v1, 0.1, still);
@@ -182,20 +189,8 @@ int main() {
     expect((rs.flags & egoga::kFlagStationary) != 0 && (rs.flags & egoga::kFlagFallback) == 0,
            "stationary: flagged stationary, not a fallback");
     expect(st.prior().dx == 0.0f, "stationary: the next prior is at rest");
-    egoga::OdometryConfig gcfg = cfg;
-    gcfg.max_accel = 1.0;
-    gcfg.speed_slack = 0.02;
-    egoga::Odometry g(gcfg, lut);
-    std::vector<std::vector<std::uint8_t>> frames;
-    for (int k = 0; k < 6; ++k) frames.push_back(floor_image(0.07 * k, 0, 0, 240, 180, res, 120, 90));
-    egoga::FrameResult last{};
     egoga::Motion prior{};
-    for (std::size_t k = 0; k < frames.size(); ++k) {
-      prior = g.prior();
-      std::optional<egoga::RotationPrior> rp;
-      if (k + 1 == frames.size()) rp = still;
-      last = g.register_frame(egoga::ImageView{frames[k].data(), 240, 180, 240}, 0.1 * static_cast<double>(k), rp);
-    }
+    const egoga::FrameResult last = gated_drive(false, still, &prior).back();
     expect((last.flags & egoga::kFlagImplausible) != 0 && (last.flags & egoga::kFlagStationary) != 0 &&
                last.motion.dx == prior.dx,
            "stationary at speed: refused by the speed gate, the constant-velocity motion kept");
@@ -204,19 +199,8 @@ int main() {
   // A measured distance (RotationPrior::distance): the camera repeats a frame while the distance says
   // 0.07 m; the zero-motion search leaves it and the recent speeds, so the pair falls back on it.
   {
-    egoga::OdometryConfig dcfg = cfg;
-    dcfg.max_accel = 1.0;
-    dcfg.speed_slack = 0.02;
-    egoga::Odometry g(dcfg, lut);
-    std::vector<std::vector<std::uint8_t>> frames;
-    for (int k = 0; k < 5; ++k) frames.push_back(floor_image(0.07 * k, 0, 0, 240, 180, res, 120, 90));
-    frames.push_back(frames.back());
-    egoga::FrameResult last{};
-    for (std::size_t k = 0; k < frames.size(); ++k) {
-      egoga::RotationPrior measured{0.0f, 0.0f, 0.0f, false, 0.07f};
-      last = g.register_frame(egoga::ImageView{frames[k].data(), 240, 180, 240}, 0.1 * static_cast<double>(k),
-                              k + 1 == frames.size() ? std::optional<egoga::RotationPrior>(measured) : std::nullopt);
-    }
+    egoga::Motion prior{};
+    const egoga::FrameResult last = gated_drive(true, egoga::RotationPrior{0.0f, 0.0f, 0.0f, false, 0.07f}, &prior).back();
     expect((last.flags & egoga::kFlagImplausible) != 0 && (last.flags & egoga::kFlagFallback) != 0 &&
                last.motion.dx == 0.07f,
            "distance: a search that leaves the measured distance and the recent speeds falls back on the distance");

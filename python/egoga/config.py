@@ -289,6 +289,12 @@ def max_sigma_deg(cfg: dict[str, Any], spec: CameraSpec) -> float:
     return float(spec.max_sigma_deg) if spec.max_sigma_deg is not None else MAX_SIGMA_DEG_ROAD
 
 
+def road_distance(cfg: dict[str, Any], spec: CameraSpec) -> bool:
+    """rotation.road_distance for this camera: the config's switch, for a projecting camera only (one
+    looking down at a floor has no road ahead; its rotation is searched anyway, see rotation_source)."""
+    return bool(cfg["rotation"]["road_distance"]) and resolve_camera(cfg, spec).bev_mode == "project"
+
+
 def rotation_source(cfg: dict[str, Any], spec: CameraSpec) -> str:
     """"image" or "none" for this camera: the config's choice, else by the BEV mode (a camera looking
     down at a floor sees one plane head-on, where the essential matrix is degenerate)."""

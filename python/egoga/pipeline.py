@@ -164,7 +164,7 @@ class OdometryPipeline:
         return ImageRotation.for_camera(self.camera, self.T_vehicle_camera, features=r["features"],
                                         min_inliers=r["min_inliers"], ransac_px=r["ransac_px"],
                                         window_px=r["window_px"], levels=r["levels"],
-                                        road_distance=bool(r["road_distance"]) and self.camera.bev_mode == "project",
+                                        road_distance=config_mod.road_distance(self.config, self.camera),
                                         max_sigma=math.radians(config_mod.max_sigma_deg(self.config, self.camera)))
 
     def rotation_pairs(self, images: list, last=(None, None)) -> tuple[list, tuple]:
@@ -351,6 +351,7 @@ class OdometryPipeline:
             "pairs_per_s": pairs / r.seconds if r.seconds > 0 else None,
             "rotation_source": config_mod.rotation_source(self.config, self.dataset.camera),
             "rotation_max_sigma_deg": config_mod.max_sigma_deg(self.config, self.dataset.camera),
+            "road_distance": config_mod.road_distance(self.config, self.dataset.camera),
             "normalize_intensity": config_mod.normalize_intensity(self.config, self.dataset.camera),
             "accel_scale": config_mod.accel_scale(self.config, self.dataset.camera),
             "max_accel": config_mod.max_accel(self.config, self.dataset.camera),

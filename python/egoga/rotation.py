@@ -131,6 +131,14 @@ def essential_residuals(R: np.ndarray, t: np.ndarray, x1: np.ndarray, x2: np.nda
     return residuals
 
 
+def _depths(R: np.ndarray, t: np.ndarray, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
+    """Depth z1 along each normalised ray x1 of camera k of the point seen at x2 in camera k+1
+    (x_k+1 = R x_k + t): least squares of x2 x (R z1 x1 + t) = 0, in units of |t|."""
+    a = np.cross(x2, x1 @ R.T)
+    b = -np.cross(x2, np.broadcast_to(t, x2.shape))
+    return np.einsum("ij,ij->i", a, b) / np.maximum(np.einsum("ij,ij->i", a, a), 1e-18)
+
+
 def _nearest_rotation(M: np.ndarray) -> np.ndarray:
     U, _, Vt = np.linalg.svd(M)
     R = U @ Vt
@@ -258,7 +266,8 @@ class ImageRotation:
 
     def camera_rotation(self, q0: np.ndarray, q1: np.ndarray) -> tuple | None:
         """R (x_k+1 = R x_k + t, camera axes), its inlier count, model, the (dtheta, dpitch, droll)
-        standard deviations and the unit translation t (None for a pure rotation), or None."""
+        standard deviations and the unit translation t (None for a pure rotation; its sign resolved by
+        ``forward_sign`` only where the road distance is on), or None."""
         if len(q0) < self.min_inliers:
             return None
         try:
@@ -286,17 +295,17 @@ class ImageRotation:
         R = R1 if _angle(R1) <= _angle(R2) else R2
         keep = mask.ravel() > 0
         x1, x2 = self._normalised(q0[keep]), self._normalised(q1[keep])
-        return R, n, "essential", self._essential_sigma(R, t.ravel(), x1, x2), self.forward_sign(R, t.ravel(), x1, x2)
+        t = t.ravel()
+        if self.road_height is not None:  # only the road distance needs the translation's sign
+            t = self.forward_sign(R, t, x1, x2)
+        return R, n, "essential", self._essential_sigma(R, t, x1, x2), t
 
     @staticmethod
     def forward_sign(R: np.ndarray, t: np.ndarray, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
         """The unit translation +-t (x_k+1 = R x_k + t) that puts more of the normalised inliers x1 -> x2
         in front of both cameras (the essential matrix leaves its sign open)."""
         def in_front(tt):
-            # depth z1 of each point along x1 from x2 ~ R (z1 x1) + tt: least squares on the cross product
-            a = np.cross(x2, x1 @ R.T)
-            b = -np.cross(x2, np.broadcast_to(tt, x2.shape))
-            z1 = np.einsum("ij,ij->i", a, b) / np.maximum(np.einsum("ij,ij->i", a, a), 1e-18)
+            z1 = _depths(R, tt, x1, x2)
             z2 = (z1[:, None] * (x1 @ R.T) + tt)[:, 2]
             return int(((z1 > 0) & (z2 > 0)).sum())
 
@@ -335,9 +344,7 @@ class ImageRotation:
         if len(r0) < 10:
             return math.nan
         x1, x2 = self._normalised(r0), self._normalised(r1)
-        a = np.cross(x2, x1 @ R.T)
-        b = -np.cross(x2, np.broadcast_to(t, x2.shape))
-        z1 = np.einsum("ij,ij->i", a, b) / np.maximum(np.einsum("ij,ij->i", a, a), 1e-18)
+        z1 = _depths(R, t, x1, x2)
         X = z1[:, None] * x1  # points in camera k (unit baseline)
         P = X @ R.T + t
         with np.errstate(divide="ignore", invalid="ignore"):

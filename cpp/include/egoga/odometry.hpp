@@ -286,6 +286,9 @@ class Odometry {
   /// off the recent speeds, or, with a measured `distance` (finite: RotationPrior::distance), off it
   /// (by kDistanceTolerance) and off the recent speeds where there are three.
   bool implausible(double dx, double dt, double distance);
+  /// The recent speeds' expected forward motion and the gate's bound for a pair of `dt` seconds
+  /// (max_accel dt^2 + speed_slack); false before there are kSpeedGateHistory speeds.
+  bool recent_motion(double dt, double* centre, double* bound) const;
   /// The speed gate's expected forward motion and its bound for a pair of `dt` seconds: the measured
   /// `distance` when finite and the recent speeds (if any) agree with it (`measured` true), else the
   /// recent speeds'. False when there is neither.
