@@ -17,6 +17,14 @@ RUN_DIR holds default `egoga run` folders RUN_DIR/<seq> (frames.csv). Per subset
   on the road ahead (5-25 m, |y| < 3 m) tracked, triangulated with the pair's essential matrix, a
   plane fitted (median height, then iterated least squares), the camera height 1.65 m over the plane's
   distance giving the pair's translation. Printed: its path over the ground truth's and egoga's run's.
+* **ground truth's timing** (``--timing``): the pairs at the start over which the ground truth's relative
+  rotation does not change (to ``STILL_DEG``: a pose filter not yet settled, its motion extrapolated),
+  and, over the pairs after them, the least-squares fit of (yaw - ground truth's yaw) on (1, the ground
+  truth's yaw, its central difference): a bias, a slope and the time, in frames, by which the images
+  lead the ground truth's poses, for egoga's run and for every reference trajectory. Then the devkit
+  r_err (10-50 m segments) of egoga's yaw alone (the ground truth's translation, pitch and roll
+  changes, unlifted): over all segments, over those starting after the settled start, and with the yaw
+  moved back by that lead (each yaw less lead times the ground truth's central difference).
 """
 
 from __future__ import annotations
@@ -30,12 +38,14 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from egoga import config as config_mod
-from egoga import formats, trajectory
+from egoga import formats, metrics, trajectory
 from egoga.datasets import open_dataset
 from egoga.rotation import ImageRotation, _angle, _exp_so3, essential_residuals
 
 TURN = np.radians(0.3)  # a pair turning more than this counts as turning
 HEIGHT = 1.65  # KITTI's documented camera height [m]
+STILL_DEG = 0.002  # consecutive ground-truth rotations closer than this [deg] count as not changing
+LENGTHS = (10, 20, 30, 40, 50)  # the segment lengths of the shared subsets [m]
 
 
 def _vehicle_angles(T: np.ndarray, T_vc: np.ndarray, n: int) -> np.ndarray:
@@ -45,6 +55,49 @@ def _vehicle_angles(T: np.ndarray, T_vc: np.ndarray, n: int) -> np.ndarray:
 
 def _slope(gt_yaw: np.ndarray, yaw: np.ndarray) -> float:
     return float(np.linalg.lstsq(np.column_stack([gt_yaw, np.ones_like(gt_yaw)]), yaw - gt_yaw, rcond=None)[0][0])
+
+
+def settled(gt: np.ndarray) -> int:
+    """The number of pairs at the start over which the rotation changes (n, 3) [rad] stay the same (to
+    STILL_DEG per component between consecutive pairs): 1 when the second pair already differs."""
+    step = np.degrees(np.abs(np.diff(gt, axis=0))).max(axis=1)
+    moved = np.nonzero(step > STILL_DEG)[0]
+    return int(moved[0]) + 1 if len(moved) else len(gt)
+
+
+def timing_fit(gt_yaw: np.ndarray, yaw: np.ndarray) -> tuple[float, float, float]:
+    """(bias [rad], slope, lead [frames]) of yaw - gt_yaw on (1, gt_yaw, central difference of gt_yaw)."""
+    A = np.column_stack([np.ones_like(gt_yaw), gt_yaw, np.gradient(gt_yaw)])
+    c = np.linalg.lstsq(A, yaw - gt_yaw, rcond=None)[0]
+    return float(c[0]), float(c[1]), float(c[2])
+
+
+def _yaw_only_r_err(G: np.ndarray, T_vc: np.ndarray, yaw: np.ndarray, first: int = 0) -> float:
+    """Devkit r_err [deg/100 m] of the ground truth's motion with its yaw changes replaced by `yaw`, over
+    the segments starting at frame `first` or later."""
+    n = len(yaw)
+    m = trajectory.kitti_to_vehicle_motions(G[: n + 1], T_vc)
+    ang = trajectory.kitti_to_vehicle_rotations(G[: n + 1], T_vc)
+    T = trajectory.lift_to_kitti(np.column_stack([m[:, :2], yaw]), ang[:, 1], ang[:, 2], T_vc)
+    seg = metrics.kitti_segments(G[: n + 1, :3, :], T, LENGTHS)
+    keep = seg["first"] >= first
+    return float(np.degrees(seg["r_err"][keep]).mean() * 100) if keep.any() else float("nan")
+
+
+def _timing(G: np.ndarray, T_vc: np.ndarray, gt: np.ndarray, yaw: np.ndarray, refs: dict) -> None:
+    k0 = settled(gt)
+    print(f"  ground truth's rotation the same over the first {k0} pairs")
+    k0 = k0 if k0 > 1 else 0  # one pair: nothing to leave out
+    lead = 0.0
+    for name, y in {"egoga": yaw, **refs}.items():
+        b, sl, ld = timing_fit(gt[k0:, 0], y[k0:])
+        lead = ld if name == "egoga" else lead
+        print(f"  {name}: after them, yaw error bias {np.degrees(b):+.4f} deg/pair, slope {sl:+.4f}, "
+              f"images lead the poses by {ld:+.3f} frames")
+    back = yaw - lead * np.gradient(gt[:, 0])
+    print(f"  egoga's yaw alone, r_err [deg/100 m]: all segments {_yaw_only_r_err(G, T_vc, yaw):.2f}; "
+          f"from frame {k0} on {_yaw_only_r_err(G, T_vc, yaw, k0):.2f}; moved back by the lead "
+          f"{_yaw_only_r_err(G, T_vc, back):.2f}; both {_yaw_only_r_err(G, T_vc, back, k0):.2f}")
 
 
 def _essential(fe: ImageRotation, q0, q1):
@@ -94,6 +147,7 @@ def main(argv=None) -> int:
     ap.add_argument("--sequences", default="00,01,06,07")
     ap.add_argument("--focal", action="store_true", help="refit the turning pairs at scaled focal lengths")
     ap.add_argument("--road", action="store_true", help="the road-point triangulation scale")
+    ap.add_argument("--timing", action="store_true", help="the ground truth's settled start and time lead")
     args = ap.parse_args(argv)
     root, scales = Path(args.root), (0.98, 0.99, 1.0, 1.01, 1.02)
     cv2.setNumThreads(1)
@@ -111,12 +165,16 @@ def main(argv=None) -> int:
         print(f"{seq}: {n} pairs, {turn.sum()} turning, ground truth's turn {np.degrees(gt[turn, 0].sum()):+.2f} deg")
         print(f"  egoga: yaw-error slope on the yaw {_slope(gt[:, 0], yaw):+.4f}, "
               f"turn {np.degrees(yaw[turn].sum()):+.2f}")
+        refs = {}
         for ref in sorted((root / "results").glob(f"KITTI_{seq}_*.txt")):
             T = trajectory.to_homogeneous(formats.read_kitti_poses(ref))
             if len(T) > n:
                 ry = _vehicle_angles(T, T_vc, n)[:, 0]
+                refs[ref.stem.split("_", 2)[2]] = ry
                 print(f"  {ref.stem.split('_', 2)[2]}: yaw-error slope {_slope(gt[:, 0], ry):+.4f}, "
                       f"turn {np.degrees(ry[turn].sum()):+.2f}")
+        if args.timing:
+            _timing(G, T_vc, gt, yaw, refs)
         if not (args.focal or args.road):
             continue
         fe = ImageRotation.for_camera(cam, T_vc)
