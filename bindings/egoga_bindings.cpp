@@ -78,12 +78,18 @@ std::optional<egoga::RotationPrior> rotation_from(nb::handle h) {
   return r;
 }
 
-/// None (every cell), or (kappa, half_width): a Corridor.
+/// None (every cell), (kappa, half_width) or (kappa, half_width, tight_kappa): a Corridor.
 egoga::Corridor corridor_from(nb::handle h) {
   if (h.is_none()) return egoga::Corridor{};
   const std::vector<float> v = nb::cast<std::vector<float>>(h);
-  if (v.size() != 2) throw egoga::ConfigError("a corridor is (kappa, half_width) or None");
-  return egoga::Corridor{v[0], v[1]};
+  if (v.size() != 2 && v.size() != 3)
+    throw egoga::ConfigError("a corridor is (kappa, half_width), (kappa, half_width, tight_kappa) or None");
+  egoga::Corridor c{v[0], v[1]};
+  if (v.size() == 3) {
+    if (!(std::isfinite(v[2]) && v[2] >= 0.0f)) throw egoga::ConfigError("a corridor's tight_kappa must be >= 0");
+    c.tight_kappa = v[2];
+  }
+  return c;
 }
 
 /// (N, 7) array of motions with their plane genes.
@@ -229,6 +235,7 @@ NB_MODULE(_core, m) {
       .def_rw("plane_smoothing", &egoga::GaConfig::plane_smoothing)
       .def_rw("plane_motion_ref", &egoga::GaConfig::plane_motion_ref)
       .def_rw("corridor_half_width", &egoga::GaConfig::corridor_half_width)
+      .def_rw("corridor_tight_radius", &egoga::GaConfig::corridor_tight_radius)
       .def_rw("mutation_decay", &egoga::GaConfig::mutation_decay)
       .def_rw("mutation_min_scale", &egoga::GaConfig::mutation_min_scale)
       .def_rw("crossover_rate", &egoga::GaConfig::crossover_rate)
@@ -340,8 +347,9 @@ NB_MODULE(_core, m) {
             return nb::make_tuple(to_numpy(std::move(cost), {n}), to_numpy(std::move(overlap), {n}));
           },
           "ref_slot"_a, "cur_slot"_a, "candidates"_a, "corridor"_a = nb::none(),
-          "Eq. 10 cost of explicit candidates between two BEV slots; corridor: None (every cell) or "
-          "(kappa [1/m], half_width [m]), the cells a search with that corridor would use.")
+          "Eq. 10 cost of explicit candidates between two BEV slots; corridor: None (every cell), "
+          "(kappa [1/m], half_width [m]) or (kappa, half_width, tight_kappa [1/m]), the cells a search with "
+          "that corridor would use.")
       .def(
           "search",
           [](egoga::Odometry& o, int ref_slot, int cur_slot, nb::handle prior, std::uint32_t frame, std::uint32_t locked,

@@ -251,6 +251,7 @@ def test_intact_tree_through_cli(tmp_path):
     ({"gaa": {}}, r"unknown key 'gaa' \(known: bev, camera, device, disturb, ga, lut, odometry, output, rotation\)"),
     ({"ga": {"pop": 64}}, r"override\.ga: unknown key 'pop'"),
     ({"ga": {"corridor_half_width": -1.0}}, r"ga\.corridor_half_width must be in \[0, 1000\] m"),
+    ({"ga": {"corridor_tight_radius": -1.0}}, r"ga\.corridor_tight_radius must be in \[0, 1000\] m"),
     ({"rotation": {"source": "imu"}}, r"rotation\.source must be 'image', 'none' or null"),
     ({"rotation": {"lock": ["yaw"]}}, r"rotation\.lock must be a list of distinct genes"),
     ({"rotation": {"lock": ["dtheta", "dtheta"]}}, r"rotation\.lock must be a list of distinct genes"),

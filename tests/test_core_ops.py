@@ -506,6 +506,41 @@ def test_a_corridor_that_leaves_the_grid_is_switched_off():
     np.testing.assert_array_equal(full[0], off[0])
 
 
+def test_a_tight_turn_keeps_its_corridor():
+    """Corridor.tight_kappa: a turn at least that sharp keeps the corridor that leaves the grid (the cost
+    over the sliver's cells, as numpy has it), down to 3 % of the cells; a wider bend, a turn below its
+    tight_kappa, or a sliver under 3 % takes the whole grid."""
+    rng = np.random.default_rng(24)
+    odo, cam, bev = _two_frame_odometry(rng, clamp=30.0)
+    cfg = _core.OdometryConfig()
+    cfg.camera, cfg.bev = cam, bev
+    grid = _core.build_bev_map(cam, bev)
+    share = {k: _core.in_corridor(cfg, k, 1.5).astype(bool).mean() for k in np.linspace(0.02, 2.0, 200)}
+    kappa = min((k for k, v in share.items() if 0.05 < v < 0.2), default=None)
+    thin = min((k for k, v in share.items() if 0.0 < v < 0.03), default=None)
+    assert kappa is not None and thin is not None, share
+    inside = _reference_in_corridor(grid, kappa, 1.5)
+    cands = _plane_candidates(rng, 8)
+    full = odo.evaluate(0, 1, cands)
+    kept = odo.evaluate(0, 1, cands, corridor=(kappa, 1.5, 0.5 * kappa))
+    sub = dict(grid, cells=grid["cells"][inside])
+    b1, b2 = odo.bev(0), odo.bev(1)
+    for m, c, n in zip(cands, *kept):
+        ref, n_ref = _reference_cost(b1, b2, sub, m, clamp=900.0, camera_height=cam.height)
+        assert abs(int(n) - n_ref) <= 3
+        assert c == pytest.approx(ref, rel=2e-3, abs=0.05)
+    assert np.all(kept[1] < 0.25 * full[1])  # the sliver, not the grid
+    for corridor in ((kappa, 1.5), (kappa, 1.5, 0.0), (kappa, 1.5, 1.5 * kappa), (-kappa, 1.5, 1.5 * kappa),
+                     (thin, 1.5, 0.5 * thin)):
+        other = odo.evaluate(0, 1, cands, corridor=corridor)
+        np.testing.assert_array_equal(full[0], other[0])
+        np.testing.assert_array_equal(full[1], other[1])
+    mirrored = odo.evaluate(0, 1, cands, corridor=(-kappa, 1.5, 0.5 * kappa))  # a turn the other way
+    assert np.all(mirrored[1] < 0.25 * full[1])
+    with pytest.raises(ValueError, match="tight_kappa"):
+        odo.evaluate(0, 1, cands, corridor=(kappa, 1.5, -1.0))
+
+
 # -- photometric normalisation (OdometryConfig.normalize_intensity) --------------------------------
 
 def test_grey_moments_and_map_match_numpy():

@@ -49,7 +49,14 @@ GaParams search_params(const GaParams& base, const BevMap& map, const SearchCont
     const double v = straight ? y : dy * dy;
     inside += (v >= lo && v <= hi) ? 1u : 0u;
   }
-  if (4 * inside < n) {  // the path leaves the grid: the whole grid rather than a sliver of it
+  // The path leaves the grid (a corridor under a quarter of its cells): the whole grid rather than a
+  // sliver of it, where the bend is wide (a ramp at speed, whose sliver is smooth asphalt while the grid
+  // ahead is still road). A turn as sharp as tight_kappa keeps its sliver: there the grid ahead lies
+  // across the junction (the far kerb, parked cars, house fronts), which stands above the road and
+  // moves faster than it on the BEV (docs/ARCHITECTURE.md, the corridor).
+  const bool tight = corridor->tight_kappa > 0.0f && (kappa >= corridor->tight_kappa || -kappa >= corridor->tight_kappa);
+  const bool keep = tight && static_cast<double>(inside) >= kTightCorridorMinShare * static_cast<double>(n);
+  if (4 * inside < n && !keep) {
     *corridor = Corridor{};
     return p;
   }

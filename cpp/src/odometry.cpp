@@ -62,6 +62,8 @@ void GaConfig::check() const {
     fail("ga.plane_motion_ref must be in [0, 100] m (0: every pair weighs plane_smoothing)");
   if (!(corridor_half_width >= 0.0 && corridor_half_width <= 1000.0))
     fail("ga.corridor_half_width must be in [0, 1000] m (0: the whole BEV)");
+  if (!(corridor_tight_radius >= 0.0 && corridor_tight_radius <= 1000.0))
+    fail("ga.corridor_tight_radius must be in [0, 1000] m (0: no turn keeps a corridor that leaves the BEV)");
   if (!(mutation_decay > 0.0f && mutation_decay <= 1.0f)) fail("ga.mutation_decay must be in (0, 1]");
   if (!(mutation_min_scale >= 0.0f && mutation_min_scale <= 1.0f)) fail("ga.mutation_min_scale must be in [0, 1]");
   if (!(crossover_rate >= 0.0f && crossover_rate <= 1.0f)) fail("ga.crossover_rate must be in [0, 1]");
@@ -486,6 +488,8 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
     // The path ahead bends as the vehicle turns now: curvature dtheta / dx of this pair's prior.
     q.control.corridor.half_width = static_cast<float>(config_.ga.corridor_half_width);
     q.control.corridor.kappa = (prior.dx > 0.2f) ? prior.dtheta / prior.dx : 0.0f;
+    if (config_.ga.corridor_tight_radius > 0.0)
+      q.control.corridor.tight_kappa = static_cast<float>(1.0 / config_.ga.corridor_tight_radius);
   }
   q.image = image;
   q.slot = slot;

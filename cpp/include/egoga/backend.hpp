@@ -73,9 +73,15 @@ struct SearchControl {
   float lut_scale = 1.0f;     ///< the LUT's motions seed this search times this (GaParams::lut_scale)
 };
 
+/// The least share of the grid's cells a tight turn's corridor (Corridor::tight_kappa) keeps; below it
+/// the whole grid is used. 3 %, 480 of KITTI's 16 000 cells: a turn of about 6 m radius, the arc 5-8 m
+/// ahead.
+constexpr double kTightCorridorMinShare = 0.03;
+
 /// The parameters of one search: `base` with `c.locked`, and the minimum overlap scaled to the
-/// cells of the corridor. A corridor holding under a quarter of the grid's cells (a sharp turn
-/// leaves the grid) is switched off in `*corridor`.
+/// cells of the corridor. A corridor holding under a quarter of the grid's cells (the path leaves
+/// the grid) is switched off in `*corridor`, unless its turn is as sharp as its tight_kappa and it
+/// holds kTightCorridorMinShare of them.
 GaParams search_params(const GaParams& base, const BevMap& map, const SearchControl& c, Corridor* corridor);
 
 /// Number of BEV slots of a backend: the reference, the current and the next (prefetched) frame.

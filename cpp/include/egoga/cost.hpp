@@ -230,6 +230,10 @@ EGOGA_HD void accumulate_sample(float ref_value, float fr, float fc, const float
 struct Corridor {
   float kappa = 0.0f;       ///< path curvature [1/m]
   float half_width = 0.0f;  ///< half width [m]; <= 0 switches the corridor off
+  /// A turn at least this sharp (|kappa| >= tight_kappa > 0) keeps its corridor where it leaves the
+  /// grid, down to kTightCorridorMinShare of the cells (search_params); 0: such a corridor gives way
+  /// to the whole grid like any other. Host-side: in_corridor does not read it.
+  float tight_kappa = 0.0f;
 };
 
 /// True when reference cell (fr, fc) lies in the corridor (double arithmetic: the same decision on

@@ -42,6 +42,13 @@ struct GaConfig : GaParams {
   /// 1.5 m, half a lane: pooled KITTI t_err 2.65 % against 4.67 % over the whole +-4 m BEV, and
   /// flat within 1.0-2.5 m (docs/PERFORMANCE.md).
   double corridor_half_width = 1.5;
+  /// A turn tighter than this radius [m] keeps its corridor where the arc leaves the BEV (down to
+  /// kTightCorridorMinShare of the cells); a wider bend whose corridor leaves it takes the whole BEV.
+  /// In a turn at a junction the BEV ahead lies across it, over kerbs, parked cars and house fronts
+  /// that read the forward motion long: KITTI 07's 38 such pairs +6.8 % over the whole BEV. 12 m: a
+  /// junction's turn, not a bend of the road (01's ramp, 23 m). 0: every corridor that leaves the
+  /// BEV gives way to the whole of it (the previous rule).
+  double corridor_tight_radius = 12.0;
   /// Throws ConfigError if a value is out of range.
   void check() const;
   /// The POD parameters the operators use, for a reference of `n_cells` valid cells.
