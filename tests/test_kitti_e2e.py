@@ -413,6 +413,30 @@ def test_a_car_ahead_at_the_vehicles_speed_does_not_pull_the_motion_to_zero(kitt
     assert all(math.isnan(f["road_distance"]) for f in off.per_frame[1:])
 
 
+def test_junction_turns_keep_their_corridor(kitti_root):
+    """07 turns at two junctions at 4-5 m/s (radius 6-10 m). There the path leaves the BEV within a few
+    metres, and the BEV ahead lies across the junction: the far kerb, parked cars, a truck. They stand
+    above the road and move faster than it on the BEV, so over the whole BEV (the rule for a wide bend,
+    ga.corridor_tight_radius 0) the forward motion of the 47 pairs turning tighter than 12 m reads
+    +7.0 % long. Kept to the path's own sliver (the default) it reads -2.3 %."""
+    from egoga.datasets import open_dataset
+    from egoga.pipeline import OdometryPipeline
+
+    src = open_dataset("kitti", root=kitti_root, sequence="07")
+    ratios = {}
+    for radius in (None, 0.0):
+        over = {"device": "cpu"} if radius is None else {"device": "cpu", "ga": {"corridor_tight_radius": radius}}
+        run = OdometryPipeline(src, config_mod.load_config(None, over)).run()
+        assert run.config["ga"]["corridor_tight_radius"] == (12.0 if radius is None else radius)
+        f = run.per_frame[1:]
+        dx, gt, turn = (np.array([x[k] for x in f]) for k in ("dx", "gt_dx", "gt_dtheta"))
+        tight = (gt > 0.2) & (12.0 * np.abs(turn) > gt)
+        assert tight.sum() >= 40
+        ratios[radius] = dx[tight].sum() / gt[tight].sum()
+    assert abs(ratios[None] - 1.0) < 0.04, ratios
+    assert ratios[0.0] > 1.05, ratios
+
+
 def test_road_distance_follows_the_ground_truth(kitti_root):
     """ImageRotation.road_distance on 06 and 01 (the camera heights of the default run): per pair, the
     translation's length over the ground truth's. Measured: median 1.07 / 0.99 (06's road lies farther
