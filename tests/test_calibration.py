@@ -31,6 +31,12 @@ def test_effective_height_weighs_runs_by_length_and_undoes_each_runs_height():
     assert cal.effective_height([a, b], exclude="01") == pytest.approx(1.65 * 100.0 / 98.0, rel=1e-12)
     assert cal.effective_height([a], exclude="00") is None and cal.effective_height([]) is None
     assert a.ratio == pytest.approx(0.98)
+    # the table's row order does not move the height, not even in its last bit
+    # (paths whose plain sums in the reverse order differ in the last bit)
+    paths = ((114.8058, 83.49), (40.2191, 105.2683), (42.6868, 108.5923), (54.0524, 98.3724))
+    recs = [R(f"{i:02d}", 50, est, gt, 1.65) for i, (est, gt) in enumerate(paths)]
+    assert cal.effective_height(recs) == cal.effective_height(recs[::-1])
+    assert cal.effective_height(recs + [a], exclude="00") == cal.effective_height([a] + recs[::-1], exclude="00")
 
 
 @pytest.mark.parametrize("kw", [dict(pairs=0), dict(pairs=1.5), dict(estimated_path_m=0.0),

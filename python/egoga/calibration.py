@@ -121,7 +121,8 @@ class ScaleRecord:
 def effective_height(records: Iterable[ScaleRecord], exclude: str | None = None) -> float | None:
     """``sum(gt_path) / sum(estimated_path / height)`` over ``records``, leaving out the records of
     sequence ``exclude``; None when no record is left."""
-    kept = [r for r in records if exclude is None or r.sequence != str(exclude)]
+    # by sequence, so that the sums (and the height to the last bit) do not depend on the table's order
+    kept = sorted((r for r in records if exclude is None or r.sequence != str(exclude)), key=lambda r: r.sequence)
     if not kept:
         return None
     return sum(r.gt_path_m for r in kept) / sum(r.estimated_path_m / r.height_m for r in kept)
@@ -254,7 +255,8 @@ def axes_pitch(records: Iterable[AxesRecord], exclude: str | None = None,
     """``sum(yaw_roll) / sum(yaw_sq)`` over ``records`` but those of ``exclude`` [rad]: the least-squares
     pitch of the ground truth's axes against the image's. None when the records left hold less turning
     than ``min_yaw_sq``."""
-    kept = [r for r in records if exclude is None or r.sequence != str(exclude)]
+    # by sequence, so that the sums (and the height to the last bit) do not depend on the table's order
+    kept = sorted((r for r in records if exclude is None or r.sequence != str(exclude)), key=lambda r: r.sequence)
     yy = sum(r.yaw_sq for r in kept)
     if not kept or yy < min_yaw_sq:
         return None
