@@ -77,7 +77,7 @@ def _yaw_only_r_err(G: np.ndarray, T_vc: np.ndarray, yaw: np.ndarray, first: int
     the segments starting at frame `first` or later."""
     n = len(yaw)
     m = trajectory.kitti_to_vehicle_motions(G[: n + 1], T_vc)
-    ang = trajectory.kitti_to_vehicle_rotations(G[: n + 1], T_vc)
+    ang = _vehicle_angles(G, T_vc, n)
     T = trajectory.lift_to_kitti(np.column_stack([m[:, :2], yaw]), ang[:, 1], ang[:, 2], T_vc)
     seg = metrics.kitti_segments(G[: n + 1, :3, :], T, LENGTHS)
     keep = seg["first"] >= first
@@ -88,10 +88,9 @@ def _timing(G: np.ndarray, T_vc: np.ndarray, gt: np.ndarray, yaw: np.ndarray, re
     k0 = settled(gt)
     print(f"  ground truth's rotation the same over the first {k0} pairs")
     k0 = k0 if k0 > 1 else 0  # one pair: nothing to leave out
-    lead = 0.0
+    lead = timing_fit(gt[k0:, 0], yaw[k0:])[2]
     for name, y in {"egoga": yaw, **refs}.items():
         b, sl, ld = timing_fit(gt[k0:, 0], y[k0:])
-        lead = ld if name == "egoga" else lead
         print(f"  {name}: after them, yaw error bias {np.degrees(b):+.4f} deg/pair, slope {sl:+.4f}, "
               f"images lead the poses by {ld:+.3f} frames")
     back = yaw - lead * np.gradient(gt[:, 0])

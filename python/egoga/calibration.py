@@ -118,11 +118,16 @@ class ScaleRecord:
         return self.estimated_path_m / self.gt_path_m
 
 
+def _other_records(records: Iterable, exclude: str | None) -> list:
+    """The records of every sequence but ``exclude``, by sequence: a table's sums (a height, an axes
+    pitch) then do not depend on its row order, not even in the last bit."""
+    return sorted((r for r in records if exclude is None or r.sequence != str(exclude)), key=lambda r: r.sequence)
+
+
 def effective_height(records: Iterable[ScaleRecord], exclude: str | None = None) -> float | None:
     """``sum(gt_path) / sum(estimated_path / height)`` over ``records``, leaving out the records of
     sequence ``exclude``; None when no record is left."""
-    # by sequence, so that the sums (and the height to the last bit) do not depend on the table's order
-    kept = sorted((r for r in records if exclude is None or r.sequence != str(exclude)), key=lambda r: r.sequence)
+    kept = _other_records(records, exclude)
     if not kept:
         return None
     return sum(r.gt_path_m for r in kept) / sum(r.estimated_path_m / r.height_m for r in kept)
@@ -255,8 +260,7 @@ def axes_pitch(records: Iterable[AxesRecord], exclude: str | None = None,
     """``sum(yaw_roll) / sum(yaw_sq)`` over ``records`` but those of ``exclude`` [rad]: the least-squares
     pitch of the ground truth's axes against the image's. None when the records left hold less turning
     than ``min_yaw_sq``."""
-    # by sequence, so that the sums (and the height to the last bit) do not depend on the table's order
-    kept = sorted((r for r in records if exclude is None or r.sequence != str(exclude)), key=lambda r: r.sequence)
+    kept = _other_records(records, exclude)
     yy = sum(r.yaw_sq for r in kept)
     if not kept or yy < min_yaw_sq:
         return None
