@@ -281,6 +281,7 @@ NB_MODULE(_core, m) {
       .def_ro("dpitch", &egoga::FrameResult::dpitch)
       .def_ro("droll", &egoga::FrameResult::droll)
       .def_ro("accel", &egoga::FrameResult::accel)
+      .def_ro("corridor_kappa", &egoga::FrameResult::corridor_kappa)
       .def_ro("flags", &egoga::FrameResult::flags);
 
   nb::class_<egoga::Odometry>(m, "Odometry")

@@ -541,6 +541,35 @@ def test_a_tight_turn_keeps_its_corridor():
         odo.evaluate(0, 1, cands, corridor=(kappa, 1.5, -1.0))
 
 
+def test_frame_results_report_the_corridor_they_followed():
+    """FrameResult.corridor_kappa (frames.csv): the curvature of the corridor the pair's cost was asked to
+    follow, the prior's turn over its forward motion (constant velocity here: the previous search's
+    dtheta / dx); 0 on the first frame and without a corridor. The prior's dx is one search's: a junction
+    turn's curvature, and with it whether its sliver or the whole grid is scored, follows that search's
+    noise (docs/PERFORMANCE.md, "The corridor's curvature")."""
+    from egoga.datasets.synthetic import SyntheticDataset
+
+    ds = SyntheticDataset(frames=10, seed=5)
+    ds.motions[:, 0] *= 2.0 * (1.0 + 0.2 * (-1.0) ** np.arange(len(ds.motions)))  # 0.5 / 1.0 m a pair in turn
+    ds.gt_vehicle_poses = trajectory.compose_motions(ds.motions)
+    oc = config_mod.core_config(config_mod.load_config(None, {"device": "cpu"}), ds.camera)
+    oc.accel_scale = 0.0  # the output's dx is the search's
+    assert oc.ga.corridor_half_width > 0.0
+    lut = np.array([(d, 0.0, 0.0) for d in np.linspace(0.0, 2.4, 25)], np.float32)
+    odo = _core.Odometry(oc, lut)
+    rs = [odo.register_frame(ds[i].image, float(ds.timestamps[i])) for i in range(len(ds))]
+    assert all(not r.flags & (_core.FLAG_FALLBACK | _core.FLAG_IMPLAUSIBLE) for r in rs[1:]), [r.flags for r in rs]
+    assert rs[0].corridor_kappa == 0.0 and rs[1].corridor_kappa == 0.0  # no prior motion yet
+    for k in range(2, len(rs)):
+        dx, dth = np.float32(rs[k - 1].motion[0]), np.float32(rs[k - 1].motion[2])
+        assert dx > 0.2
+        assert rs[k].corridor_kappa == float(dth / dx), k
+    assert max(abs(r.corridor_kappa) for r in rs) > 1e-3  # the synthetic road turns
+    oc.ga.corridor_half_width = 0.0
+    off = _core.Odometry(oc, lut)
+    assert all(off.register_frame(ds[i].image, float(ds.timestamps[i])).corridor_kappa == 0.0 for i in range(4))
+
+
 # -- photometric normalisation (OdometryConfig.normalize_intensity) --------------------------------
 
 def test_grey_moments_and_map_match_numpy():

@@ -275,11 +275,13 @@ bool Odometry::near_expected(int ref_slot, int cur_slot, const Corridor& corrido
 
 double Odometry::accept_speed(double dx, double dt, double timestamp, FrameResult* r, bool history) {
   if (!(dt > 0.0)) return 1.0;
-  if (history) {  // the speed gate's reference, and the corridor's distance along its arc (step)
-    gate_speeds_.push_back(dx / dt);
-    if (gate_speeds_.size() > kSpeedGateHistory) gate_speeds_.pop_front();
+  if (config_.max_accel > 0.0) {
+    if (history) {
+      gate_speeds_.push_back(dx / dt);
+      if (gate_speeds_.size() > kSpeedGateHistory) gate_speeds_.pop_front();
+    }
+    gated_run_ = 0;
   }
-  if (config_.max_accel > 0.0) gated_run_ = 0;
   if (config_.accel_scale == 0.0) return 1.0;
   speeds_.emplace_back(timestamp, dx / dt);
   while (speeds_.front().first < timestamp - config_.accel_window - 1e-9 || speeds_.size() > kAccelMaxPoints)
@@ -483,18 +485,12 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
     if (std::abs(k - 1.0) > kLutRescaleTolerance) q.control.lut_scale = static_cast<float>(k);
   }
   if (config_.ga.corridor_half_width > 0.0 && map_.grid.plane_h > 0.0f) {
-    // The path ahead bends as the vehicle turns now: curvature dtheta / (the distance along it), that
-    // distance the recent accepted speeds' (their median times dt) once there are kSpeedGateHistory,
-    // else the prior's dx. The prior's dx is the last search's alone, and in a junction turn, where the
-    // arc's sliver holds about kTightCorridorMinShare of the grid, its noise flipped the cost between
-    // the sliver and the whole grid from pair to pair (docs/PERFORMANCE.md, "The corridor's curvature").
-    double along = static_cast<double>(prior.dx);
-    double recent = 0.0, recent_bound = 0.0;
-    if (recent_motion(dt, &recent, &recent_bound)) along = recent;
+    // The path ahead bends as the vehicle turns now: curvature dtheta / dx of this pair's prior.
     q.control.corridor.half_width = static_cast<float>(config_.ga.corridor_half_width);
-    q.control.corridor.kappa = (along > 0.2) ? static_cast<float>(static_cast<double>(prior.dtheta) / along) : 0.0f;
+    q.control.corridor.kappa = (prior.dx > 0.2f) ? prior.dtheta / prior.dx : 0.0f;
     if (config_.ga.corridor_tight_radius > 0.0)
       q.control.corridor.tight_kappa = static_cast<float>(1.0 / config_.ga.corridor_tight_radius);
+    if (frames_ > 0) r.corridor_kappa = static_cast<double>(q.control.corridor.kappa);
   }
   q.image = image;
   q.slot = slot;

@@ -454,12 +454,13 @@ def _frame_record(r) -> dict[str, Any]:
             "yaw": yaw, "cost": cost, "overlap": r.overlap, "generations": r.generations,
             "evaluations": r.evaluations, "texture_std": r.texture_std, "confidence": r.confidence,
             "pitch": r.pitch, "roll": r.roll, "dpitch": r.dpitch, "droll": r.droll, "accel": r.accel,
+            "corridor_kappa": r.corridor_kappa,
             "flags": flag_names(r.flags)}
 
 
 FRAME_COLUMNS = ("frame", "timestamp", "dx", "dy", "dtheta", "x", "y", "yaw", "cost", "overlap", "generations",
-                 "evaluations", "texture_std", "confidence", "pitch", "roll", "dpitch", "droll", "accel", "rotation",
-                 "road_distance", "flags",
+                 "evaluations", "texture_std", "confidence", "pitch", "roll", "dpitch", "droll", "accel",
+                 "corridor_kappa", "rotation", "road_distance", "flags",
                  "gt_dx", "gt_dy", "gt_dtheta")
 
 

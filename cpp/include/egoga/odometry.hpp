@@ -37,8 +37,7 @@ struct GaConfig : GaParams {
   /// other subsets drive faster and do not change (docs/PERFORMANCE.md).
   double plane_motion_ref = 0.5;
   /// Half width [m] of the corridor the cost runs over: the BEV cells along the path the vehicle is
-  /// about to drive (the arc of curvature dtheta / dx: the prior's turn, and dx the median of the recent
-  /// accepted searched motions, the prior's before there are three), see cost.hpp Corridor. 0: the
+  /// about to drive (the arc of its prior's curvature, dtheta / dx), see cost.hpp Corridor. 0: the
   /// whole BEV (the paper's setting). Ignored in image mode (a floor seen from above is all floor).
   /// 1.5 m, half a lane: pooled KITTI t_err 2.65 % against 4.67 % over the whole +-4 m BEV, and
   /// flat within 1.0-2.5 m (docs/PERFORMANCE.md).
@@ -218,6 +217,12 @@ struct FrameResult {
   /// Longitudinal acceleration OdometryConfig::accel_scale corrected this pair for [m/s^2]; 0 when
   /// off, on a fallback and with fewer than 5 searched pairs in the window.
   double accel = 0.0;
+  /// Curvature [1/m, left positive] of the corridor the search's cost was asked to follow (OdometryConfig
+  /// corridor_half_width): the prior's turn over its forward motion, dtheta / dx; 0 straight ahead (dx
+  /// under 0.2 m included), without a corridor and on the first frame. Where that arc leaves the BEV the
+  /// cost takes the whole BEV, unless the turn is as tight as corridor_tight_radius (then `overlap`
+  /// reads a few per cent).
+  double corridor_kappa = 0.0;
   std::uint32_t flags = 0;   ///< FrameFlags bit mask
 };
 
@@ -287,8 +292,7 @@ class Odometry {
   std::vector<std::uint8_t> norm_buf_;  // register_frame's normalised copy, reused frame after frame
   /// accel_scale: (end time, searched speed) of the pairs within accel_window seconds, oldest first.
   std::deque<std::pair<double, double>> speeds_;
-  /// The latest accepted searched speeds (oldest first: max_accel's reference and the corridor's
-  /// distance along its arc, with the gate on or off) and max_accel's current run of gated pairs.
+  /// max_accel: the latest accepted searched speeds (oldest first) and the current run of gated pairs.
   std::deque<double> gate_speeds_;
   int gated_run_ = 0;
 
