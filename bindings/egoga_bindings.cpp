@@ -1,6 +1,7 @@
 // Python bindings of the egoga core: the one file that knows both C++ and Python.
 
 #include <algorithm>
+#include <cmath>
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
 #include <nanobind/stl/pair.h>
@@ -82,12 +83,19 @@ std::optional<egoga::RotationPrior> rotation_from(nb::handle h) {
 egoga::Corridor corridor_from(nb::handle h) {
   if (h.is_none()) return egoga::Corridor{};
   const std::vector<float> v = nb::cast<std::vector<float>>(h);
-  if (v.size() != 2 && v.size() != 3)
-    throw egoga::ConfigError("a corridor is (kappa, half_width), (kappa, half_width, tight_kappa) or None");
+  if (v.size() < 2 || v.size() > 4)
+    throw egoga::ConfigError(
+        "a corridor is (kappa, half_width), (kappa, half_width, tight_kappa), (kappa, half_width, tight_kappa, "
+        "lever) or None");
   egoga::Corridor c{v[0], v[1]};
-  if (v.size() == 3) {
+  if (v.size() >= 3) {
     if (!(std::isfinite(v[2]) && v[2] >= 0.0f)) throw egoga::ConfigError("a corridor's tight_kappa must be >= 0");
     c.tight_kappa = v[2];
+  }
+  if (v.size() == 4) {
+    if (!(std::isfinite(v[3]) && std::abs(v[3]) <= 10.0f))
+      throw egoga::ConfigError("a corridor's lever must be a number in [-10, 10] (m)");
+    c.lever = v[3];
   }
   return c;
 }
@@ -349,8 +357,8 @@ NB_MODULE(_core, m) {
           },
           "ref_slot"_a, "cur_slot"_a, "candidates"_a, "corridor"_a = nb::none(),
           "Eq. 10 cost of explicit candidates between two BEV slots; corridor: None (every cell), "
-          "(kappa [1/m], half_width [m]) or (kappa, half_width, tight_kappa [1/m]), the cells a search with "
-          "that corridor would use.")
+          "(kappa [1/m], half_width [m]), (kappa, half_width, tight_kappa [1/m]) or (kappa, half_width, tight_kappa, "
+          "lever [m]), the cells a search with that corridor would use.")
       .def(
           "search",
           [](egoga::Odometry& o, int ref_slot, int cur_slot, nb::handle prior, std::uint32_t frame, std::uint32_t locked,
@@ -483,18 +491,24 @@ NB_MODULE(_core, m) {
       "config"_a, "motion"_a, "Eq. 9 homography (h0..h7) of a motion (3 or 7 genes) on the config's BEV grid.");
   m.def(
       "in_corridor",
-      [](const egoga::OdometryConfig& cfg, float kappa, float half_width) {
+      [](const egoga::OdometryConfig& cfg, float kappa, float half_width, float lever) {
+        if (!(std::isfinite(lever) && std::abs(lever) <= 10.0f))
+          throw egoga::ConfigError("a corridor's lever must be a number in [-10, 10] (m)");
         const egoga::BevMap map = egoga::build_bev_map(cfg.camera, cfg.bev);
         std::vector<std::uint8_t> out(map.cells.size());
+        egoga::Corridor corridor{kappa, half_width};
+        corridor.lever = lever;
         for (std::size_t i = 0; i < map.cells.size(); ++i) {
           const int r = map.cells[i] / map.grid.cols;
-          out[i] = egoga::in_corridor(map.grid, egoga::Corridor{kappa, half_width}, static_cast<float>(r),
+          out[i] = egoga::in_corridor(map.grid, corridor, static_cast<float>(r),
                                       static_cast<float>(map.cells[i] - r * map.grid.cols)) ? 1 : 0;
         }
         const size_t n = out.size();
         return to_numpy(std::move(out), {n});
       },
-      "config"_a, "kappa"_a, "half_width"_a, "Per valid BEV cell (build_bev_map's cells): 1 inside the corridor.");
+      "config"_a, "kappa"_a, "half_width"_a, "lever"_a = 0.0f,
+      "Per valid BEV cell (build_bev_map's cells): 1 inside the corridor (lever: its turn's centre that far behind "
+      "the origin, Corridor::lever).");
   m.def(
       "lut_seed_count", [](const egoga::GaConfig& cfg, int lut_size) { return egoga::lut_seed_count(cfg.params(1), lut_size); },
       "config"_a, "lut_size"_a, "Number of LUT entries that seed a search (eq. 7).");

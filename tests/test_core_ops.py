@@ -462,7 +462,9 @@ def test_bad_rotation_prior_is_a_config_error(rot):
     assert odo.frames == 1  # nothing registered by the refused calls
 
 
-def _reference_in_corridor(grid, kappa, half_width):
+def _reference_in_corridor(grid, kappa, half_width, lever=0.0):
+    """The circle of radius 1/|kappa| through the origin whose centre lies `lever` behind it (beside a
+    rear axle that does not slide sideways): centre (-lever, sign(kappa) sqrt(1/kappa^2 - lever^2))."""
     r, c = np.divmod(grid["cells"].astype(np.int64), grid["cols"])
     x = float(grid["x_max"]) - (r + 0.5) * float(grid["res"])
     y = float(grid["y_max"]) - (c + 0.5) * float(grid["res"])
@@ -470,28 +472,56 @@ def _reference_in_corridor(grid, kappa, half_width):
         d = y
     else:
         rc = 1.0 / kappa
-        d = np.hypot(x, y - rc) - abs(rc)
+        yc = math.copysign(math.sqrt(max(rc * rc - lever * lever, 0.0)), rc)
+        d = np.hypot(x + lever, y - yc) - abs(rc)
     return np.abs(d) <= half_width
 
 
-@pytest.mark.parametrize("kappa", [0.0, 0.03, -0.05])
-def test_corridor_cells_and_cost_match_numpy(kappa):
+@pytest.mark.parametrize("kappa,lever", [(0.0, 0.0), (0.03, 0.0), (-0.05, 0.0), (0.0, 0.85), (0.03, 0.85),
+                                         (-0.05, 0.85), (0.04, -0.6)])
+def test_corridor_cells_and_cost_match_numpy(kappa, lever):
     rng = np.random.default_rng(22)
     odo, cam, bev = _two_frame_odometry(rng, clamp=30.0)
     cfg = _core.OdometryConfig()
     cfg.camera, cfg.bev = cam, bev
     grid = _core.build_bev_map(cam, bev)
-    inside = _core.in_corridor(cfg, kappa, 1.5).astype(bool)
-    ref_inside = _reference_in_corridor(grid, kappa, 1.5)
+    inside = _core.in_corridor(cfg, kappa, 1.5, lever).astype(bool)
+    ref_inside = _reference_in_corridor(grid, kappa, 1.5, lever)
     assert (inside != ref_inside).sum() <= 2  # cells exactly on the edge (float32 inputs)
     assert 0.25 * inside.size < inside.sum() < 0.6 * inside.size
     b1, b2 = odo.bev(0), odo.bev(1)
     sub = dict(grid, cells=grid["cells"][inside])
     for m in _plane_candidates(rng, 12):
-        (c,), (n,) = odo.evaluate(0, 1, m[None], corridor=(kappa, 1.5))
+        (c,), (n,) = odo.evaluate(0, 1, m[None], corridor=(kappa, 1.5, 0.0, lever))
         ref, n_ref = _reference_cost(b1, b2, sub, m, clamp=900.0, camera_height=cam.height)
         assert abs(int(n) - n_ref) <= 3
         assert c == pytest.approx(ref, rel=2e-3, abs=0.05)
+
+
+def test_the_lever_turns_the_corridor_into_the_bend():
+    """Corridor::lever: with the turn's centre beside a rear axle 0.85 m behind the origin, the arc
+    through the origin bends into the turn (its heading turned by about lever * kappa), so its cells
+    lie further towards the turn's side, and the same for a right turn; straight ahead nothing moves.
+    A lever outside [-10, 10] m is refused."""
+    rng = np.random.default_rng(25)
+    _, cam, bev = _two_frame_odometry(rng)
+    cfg = _core.OdometryConfig()
+    cfg.camera, cfg.bev = cam, bev
+    grid = _core.build_bev_map(cam, bev)
+    r, c = np.divmod(grid["cells"].astype(np.int64), grid["cols"])
+    y = float(grid["y_max"]) - (c + 0.5) * float(grid["res"])
+    for kappa in (0.05, -0.05):
+        plain = _core.in_corridor(cfg, kappa, 1.5).astype(bool)
+        lever = _core.in_corridor(cfg, kappa, 1.5, 0.85).astype(bool)
+        shift = np.sign(kappa) * (y[lever].mean() - y[plain].mean())
+        # the heading turned by lever * kappa = 0.04 rad moves the arc 0.2-0.4 m over the 5-9 m where it
+        # crosses the grid (0.20 m on the mean of its cells, which the grid's edge clips); 0 without it
+        assert shift > 0.12, (kappa, shift)
+    np.testing.assert_array_equal(_core.in_corridor(cfg, 0.0, 1.5), _core.in_corridor(cfg, 0.0, 1.5, 0.85))
+    with pytest.raises(ValueError, match="lever"):
+        _core.in_corridor(cfg, 0.05, 1.5, 11.0)
+    with pytest.raises(ValueError, match="lever"):
+        _two_frame_odometry(rng)[0].evaluate(0, 1, _plane_candidates(rng, 2), corridor=(0.05, 1.5, 0.0, math.nan))
 
 
 def test_a_corridor_that_leaves_the_grid_is_switched_off():

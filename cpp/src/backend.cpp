@@ -29,6 +29,8 @@ GaParams search_params(const GaParams& base, const BevMap& map, const SearchCont
   const double w = static_cast<double>(corridor->half_width);
   const bool straight = !(kappa > 1e-4 || kappa < -1e-4);
   const double rc = straight ? 0.0 : 1.0 / kappa;
+  const double b = straight ? 0.0 : static_cast<double>(corridor->lever);
+  const double yc = straight ? 0.0 : corridor_centre_y(rc, b);
   const double arc = rc > 0.0 ? rc : -rc;
   const double inner = arc - w > 0.0 ? arc - w : 0.0;
   std::size_t inside = 0;
@@ -41,11 +43,12 @@ GaParams search_params(const GaParams& base, const BevMap& map, const SearchCont
       row_begin = r * g.cols;
       row_end = row_begin + g.cols;
       const double x = static_cast<double>(g.x_max) - (static_cast<double>(r) + 0.5) * res;
-      lo = straight ? -w : inner * inner - x * x;
-      hi = straight ? w : (arc + w) * (arc + w) - x * x;
+      const double xb = x + b;
+      lo = straight ? -w : inner * inner - xb * xb;
+      hi = straight ? w : (arc + w) * (arc + w) - xb * xb;
     }
     const double y = static_cast<double>(g.y_max) - (static_cast<double>(cell - row_begin) + 0.5) * res;
-    const double dy = y - rc;
+    const double dy = y - yc;
     const double v = straight ? y : dy * dy;
     inside += (v >= lo && v <= hi) ? 1u : 0u;
   }

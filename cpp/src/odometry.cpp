@@ -490,6 +490,10 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
     q.control.corridor.kappa = (prior.dx > 0.2f) ? prior.dtheta / prior.dx : 0.0f;
     if (config_.ga.corridor_tight_radius > 0.0)
       q.control.corridor.tight_kappa = static_cast<float>(1.0 / config_.ga.corridor_tight_radius);
+    // With the car's kinematics on, the corridor is the car's path: the rear axle lever_arm behind the
+    // origin does not slide sideways, so the turn's centre lies beside it, not beside the origin, and
+    // the arc bends into the turn by about lever_arm * kappa (07: 0.85 m, 5-8 degrees in a junction).
+    if (config_.nonholonomic) q.control.corridor.lever = static_cast<float>(config_.lever_arm);
     if (frames_ > 0) r.corridor_kappa = static_cast<double>(q.control.corridor.kappa);
   }
   q.image = image;

@@ -234,7 +234,21 @@ struct Corridor {
   /// grid, down to kTightCorridorMinShare of the cells (search_params); 0: such a corridor gives way
   /// to the whole grid like any other. Host-side: in_corridor does not read it.
   float tight_kappa = 0.0f;
+  /// The turn's centre lies this far behind the origin [m] (a rear axle that does not slide sideways,
+  /// OdometryConfig::lever_arm): the arc through the origin of curvature kappa is centred at
+  /// (-lever, +-sqrt(1/kappa^2 - lever^2)) rather than (0, 1/kappa), i.e. turned into the bend.
+  float lever = 0.0f;
 };
+
+/// The lateral position of the centre of a corridor's circle of signed radius `rc` through the origin
+/// whose centre lies `b` behind it: rc itself for b = 0, else sign(rc) sqrt(rc^2 - b^2) (0 for a
+/// radius under b).
+EGOGA_HD double corridor_centre_y(double rc, double b) {
+  if (b == 0.0) return rc;
+  const double q = rc * rc - b * b;
+  const double s = q > 0.0 ? sqrt(q) : 0.0;
+  return rc > 0.0 ? s : -s;
+}
 
 /// True when reference cell (fr, fc) lies in the corridor (double arithmetic: the same decision on
 /// host and device).
@@ -244,10 +258,13 @@ EGOGA_HD bool in_corridor(const BevGrid& g, const Corridor& k, float fr, float f
   const double y = static_cast<double>(g.y_max) - (static_cast<double>(fc) + 0.5) * static_cast<double>(g.res);
   double d = y;  // straight ahead: the lateral offset
   const double kappa = static_cast<double>(k.kappa);
-  if (kappa > 1e-4 || kappa < -1e-4) {  // distance to the arc: circle of radius 1/kappa centred at (0, 1/kappa)
+  if (kappa > 1e-4 || kappa < -1e-4) {  // distance to the arc: circle of radius 1/kappa centred at (-b, yc)
     const double rc = 1.0 / kappa;
-    const double dy = y - rc;
-    d = sqrt(x * x + dy * dy) - (rc > 0.0 ? rc : -rc);
+    const double b = static_cast<double>(k.lever);
+    const double yc = corridor_centre_y(rc, b);
+    const double xb = x + b;
+    const double dy = y - yc;
+    d = sqrt(xb * xb + dy * dy) - (rc > 0.0 ? rc : -rc);
   }
   return (d < 0.0 ? -d : d) <= static_cast<double>(k.half_width);
 }
