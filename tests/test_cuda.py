@@ -184,7 +184,8 @@ def test_corridor_costs_bit_identical():
         odo.load_frame(ds[2].image, 0)
         odo.load_frame(ds[3].image, 1)
     # the last two: an 11 m turn's sliver kept (Corridor.tight_kappa) and the same turn over the whole grid
-    for corridor in ((0.0, 1.5), (0.04, 1.5), (-0.03, 1.0), (0.5, 0.3), (0.09, 1.5, 0.05), (0.09, 1.5)):
+    for corridor in ((0.0, 1.5), (0.04, 1.5), (-0.03, 1.0), (0.5, 0.3), (0.09, 1.5, 0.05), (0.09, 1.5),
+                     (0.04, 1.5, 0.0, 0.85), (-0.09, 1.5, 0.05, 0.85)):
         c_cpu, n_cpu = cpu.evaluate(0, 1, cands, corridor=corridor)
         c_gpu, n_gpu = gpu_.evaluate(0, 1, cands, corridor=corridor)
         np.testing.assert_array_equal(n_cpu, n_gpu)
@@ -202,7 +203,8 @@ def test_search_parity_with_locked_rotation_and_corridor():
         odo.load_frame(ds[5].image, 1)
     prior = (1.0, 0.0, float(ds.motions[4][2]), 0.001, 0.0005, -0.001, 0.0002)
     for locked, corridor in ((locks, (0.02, 1.5)), (_core.LOCK_DTHETA, None), (0, (0.0, 1.5)),
-                            (locks, (-0.09, 1.5, 0.05))):  # the last: an 11 m turn's sliver kept
+                            (locks, (-0.09, 1.5, 0.05)), (locks, (-0.09, 1.5, 0.05, 0.85))):
+        # the last two: an 11 m turn's sliver kept, on the arc through the origin and on the rear axle's
         a = cpu.search(0, 1, prior, 5, locked=locked, corridor=corridor)
         b = gpu_.search(0, 1, prior, 5, locked=locked, corridor=corridor)
         assert a == b

@@ -223,7 +223,8 @@ EGOGA_HD void accumulate_sample(float ref_value, float fr, float fc, const float
 }
 
 /// The vehicle's path ahead on the BEV: the reference cells within `half_width` metres of the arc
-/// of curvature `kappa` [1/m, left positive] that leaves the origin along +x. The cost runs over
+/// of curvature `kappa` [1/m, left positive] through the origin, about a centre beside a point `lever`
+/// metres behind it (0: the arc that leaves the origin along +x). The cost runs over
 /// these cells only: the road the vehicle is about to drive over is road, while the BEV's sides
 /// hold kerbs, pavements and parked cars, which stand above the road and so move faster than it
 /// on the BEV (they pull the forward estimate up). half_width <= 0: every cell.

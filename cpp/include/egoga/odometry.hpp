@@ -37,7 +37,8 @@ struct GaConfig : GaParams {
   /// other subsets drive faster and do not change (docs/PERFORMANCE.md).
   double plane_motion_ref = 0.5;
   /// Half width [m] of the corridor the cost runs over: the BEV cells along the path the vehicle is
-  /// about to drive (the arc of its prior's curvature, dtheta / dx), see cost.hpp Corridor. 0: the
+  /// about to drive (the arc of its prior's curvature, dtheta / dx, about a centre beside the rear axle
+  /// lever_arm behind the origin when nonholonomic is on), see cost.hpp Corridor. 0: the
   /// whole BEV (the paper's setting). Ignored in image mode (a floor seen from above is all floor).
   /// 1.5 m, half a lane: pooled KITTI t_err 2.65 % against 4.67 % over the whole +-4 m BEV, and
   /// flat within 1.0-2.5 m (docs/PERFORMANCE.md).
