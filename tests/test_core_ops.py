@@ -462,6 +462,13 @@ def test_bad_rotation_prior_is_a_config_error(rot):
     assert odo.frames == 1  # nothing registered by the refused calls
 
 
+def _grid_config(cam, bev):
+    """An OdometryConfig of that camera and BEV, and its BEV map (build_bev_map)."""
+    cfg = _core.OdometryConfig()
+    cfg.camera, cfg.bev = cam, bev
+    return cfg, _core.build_bev_map(cam, bev)
+
+
 def _reference_in_corridor(grid, kappa, half_width, lever=0.0):
     """The circle of radius 1/|kappa| through the origin whose centre lies `lever` behind it (beside a
     rear axle that does not slide sideways): centre (-lever, sign(kappa) sqrt(1/kappa^2 - lever^2))."""
@@ -504,12 +511,8 @@ def test_the_lever_turns_the_corridor_into_the_bend():
     lie further towards the turn's side, and the same for a right turn; straight ahead nothing moves.
     A lever outside [-10, 10] m is refused."""
     rng = np.random.default_rng(25)
-    _, cam, bev = _two_frame_odometry(rng)
-    cfg = _core.OdometryConfig()
-    cfg.camera, cfg.bev = cam, bev
-    grid = _core.build_bev_map(cam, bev)
-    r, c = np.divmod(grid["cells"].astype(np.int64), grid["cols"])
-    y = float(grid["y_max"]) - (c + 0.5) * float(grid["res"])
+    cfg, grid = _grid_config(*_two_frame_odometry(rng)[1:])
+    y = float(grid["y_max"]) - (grid["cells"].astype(np.int64) % grid["cols"] + 0.5) * float(grid["res"])
     for kappa in (0.05, -0.05):
         plain = _core.in_corridor(cfg, kappa, 1.5).astype(bool)
         lever = _core.in_corridor(cfg, kappa, 1.5, 0.85).astype(bool)
