@@ -46,8 +46,8 @@ struct GaConfig : GaParams {
   /// A turn tighter than this radius [m] keeps its corridor where the arc leaves the BEV (down to
   /// kTightCorridorMinShare of the cells); a wider bend whose corridor leaves it takes the whole BEV.
   /// In a turn at a junction the BEV ahead lies across it, over kerbs, parked cars and house fronts
-  /// that read the forward motion long: KITTI 07's 47 pairs turning tighter than 12 m, +3.5 to +7.5 %
-  /// over the whole BEV and -0.5 to -5.7 % on their corridor (GA seeds 0-3; tests/test_kitti_e2e.py). 12 m: a
+  /// that read the forward motion long: KITTI 07's 47 pairs turning tighter than 12 m, +4.1 to +6.1 %
+  /// over the whole BEV and -3.1 to 0.0 % on their corridor (GA seeds 0-3; tests/test_kitti_e2e.py). 12 m: a
   /// junction's turn, not a bend of the road (01's ramp, 23 m). 0: every corridor that leaves the
   /// BEV gives way to the whole of it (the previous rule).
   double corridor_tight_radius = 12.0;
