@@ -80,6 +80,13 @@ std::optional<egoga::RotationPrior> rotation_from(nb::handle h) {
 }
 
 /// None (every cell), (kappa, half_width) or (kappa, half_width, tight_kappa): a Corridor.
+/// A corridor's lever [m] (Corridor::lever), checked.
+float checked_lever(float lever) {
+  if (!(std::isfinite(lever) && std::abs(lever) <= 10.0f))
+    throw egoga::ConfigError("a corridor's lever must be a number in [-10, 10] (m)");
+  return lever;
+}
+
 egoga::Corridor corridor_from(nb::handle h) {
   if (h.is_none()) return egoga::Corridor{};
   const std::vector<float> v = nb::cast<std::vector<float>>(h);
@@ -92,11 +99,7 @@ egoga::Corridor corridor_from(nb::handle h) {
     if (!(std::isfinite(v[2]) && v[2] >= 0.0f)) throw egoga::ConfigError("a corridor's tight_kappa must be >= 0");
     c.tight_kappa = v[2];
   }
-  if (v.size() == 4) {
-    if (!(std::isfinite(v[3]) && std::abs(v[3]) <= 10.0f))
-      throw egoga::ConfigError("a corridor's lever must be a number in [-10, 10] (m)");
-    c.lever = v[3];
-  }
+  if (v.size() == 4) c.lever = checked_lever(v[3]);
   return c;
 }
 
@@ -492,12 +495,10 @@ NB_MODULE(_core, m) {
   m.def(
       "in_corridor",
       [](const egoga::OdometryConfig& cfg, float kappa, float half_width, float lever) {
-        if (!(std::isfinite(lever) && std::abs(lever) <= 10.0f))
-          throw egoga::ConfigError("a corridor's lever must be a number in [-10, 10] (m)");
+        egoga::Corridor corridor{kappa, half_width};
+        corridor.lever = checked_lever(lever);
         const egoga::BevMap map = egoga::build_bev_map(cfg.camera, cfg.bev);
         std::vector<std::uint8_t> out(map.cells.size());
-        egoga::Corridor corridor{kappa, half_width};
-        corridor.lever = lever;
         for (std::size_t i = 0; i < map.cells.size(); ++i) {
           const int r = map.cells[i] / map.grid.cols;
           out[i] = egoga::in_corridor(map.grid, corridor, static_cast<float>(r),

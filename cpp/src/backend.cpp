@@ -21,8 +21,10 @@ GaParams search_params(const GaParams& base, const BevMap& map, const SearchCont
   *corridor = c.corridor;
   if (!(corridor->half_width > 0.0f)) return p;
   // Count the corridor's cells row by row: x is fixed along a row, so the test is an interval of
-  // (y - centre)^2. Only the minimum overlap and the off switch below depend on the count, so the
-  // cells within rounding of the edge may fall either way here (in_corridor decides the cost).
+  // (y - centre)^2, with no square root per cell (this runs on the host for every search, also where
+  // the GPU's search takes half a millisecond). The circle is in_corridor's (corridor_centre_y). Only
+  // the minimum overlap and the off switch below depend on the count, so the cells within rounding of
+  // the edge may fall either way here (in_corridor decides the cost).
   const std::size_t n = map.cells.size();
   const BevGrid& g = map.grid;
   const double kappa = static_cast<double>(corridor->kappa);
