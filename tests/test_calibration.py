@@ -39,6 +39,49 @@ def test_effective_height_weighs_runs_by_length_and_undoes_each_runs_height():
     assert cal.effective_height(recs + [a], exclude="00") == cal.effective_height([a] + recs[::-1], exclude="00")
 
 
+def test_runs_of_one_sequence_merge_into_their_mean():
+    """Several runs of a sequence (GA seeds) give one record: the mean of estimated_path / height at the
+    first run's height, so a run at another height counts as the same measurement; runs of different
+    frames do not merge."""
+    a0 = R("00", 159, 115.0, 117.0, 1.65)
+    a1 = R("00", 159, 116.0 * 1.70 / 1.65, 117.0, 1.70)  # 116 m at 1.65 m
+    b = R("07", 159, 88.0, 90.0, 1.65)
+    merged = cal.merge_scale_records([a0, b, a1])
+    assert [r.sequence for r in merged] == ["00", "07"] and merged[1] == b
+    m = merged[0]
+    assert (m.pairs, m.gt_path_m, m.height_m) == (159, 117.0, 1.65)
+    assert m.estimated_path_m == pytest.approx(115.5, rel=1e-12)
+    # the merged table's height is the one the runs' pooled scale gives, each sequence weighed once
+    assert cal.effective_height(merged) == pytest.approx(1.65 * 207.0 / (115.5 + 88.0), rel=1e-12)
+    assert cal.merge_scale_records([b]) == [b] and cal.merge_scale_records([]) == []
+    with pytest.raises(ConfigError, match="runs of sequence 00 cover different frames"):
+        cal.merge_scale_records([a0, R("00", 100, 70.0, 72.0, 1.65)])
+
+
+def _fake_run(folder, sequence, estimated, gt, height=1.65, pairs=10):
+    """An `egoga run` folder as `calibrate height` reads it: the summary's scale and attitude blocks."""
+    folder.mkdir(parents=True)
+    (folder / "summary.json").write_text(json.dumps({
+        "sequence": sequence, "pairs": pairs, "scale": {"estimated_path_m": estimated, "gt_path_m": gt},
+        "attitude": {"height_m": height}}))
+    return str(folder)
+
+
+def test_calibrate_height_merges_the_runs_of_a_sequence(tmp_path):
+    runs = [_fake_run(tmp_path / "a0", "00", 98.0, 100.0), _fake_run(tmp_path / "a1", "00", 99.0, 100.0),
+            _fake_run(tmp_path / "b", "07", 51.0, 50.0)]
+    table = tmp_path / "scale.csv"
+    res = CliRunner().invoke(app, ["calibrate", "height", *runs, "--out", str(table)])
+    assert res.exit_code == 0, res.output
+    assert "the mean of its runs" in res.stdout
+    recs = cal.read_scale_table(table)
+    assert [(r.sequence, r.estimated_path_m) for r in recs] == [("00", 98.5), ("07", 51.0)]
+    h = 1.65 * 150.0 / 149.5
+    assert f"effective camera height from 00, 07: {h:.4f} m" in res.stdout
+    res = CliRunner().invoke(app, ["calibrate", "height", *runs, _fake_run(tmp_path / "c", "00", 70.0, 72.0, pairs=7)])
+    assert res.exit_code == 2 and "cover different frames" in res.output
+
+
 @pytest.mark.parametrize("kw", [dict(pairs=0), dict(pairs=1.5), dict(estimated_path_m=0.0),
                                 dict(gt_path_m=float("nan")), dict(height_m=-1.65), dict(sequence=""),
                                 dict(sequence="0,1"), dict(height_m=True)])

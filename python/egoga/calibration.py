@@ -17,7 +17,8 @@ a set of runs' path lengths match their ground truth is
 sequences only, the same leave-one-out as the LUT and the pitch (:func:`kitti_height`); the records
 shipped with the package (``egoga/data/kitti_scale.csv``) were measured on the first frames of
 sequences 00, 01, 06 and 07 (docs/PERFORMANCE.md, "Effective camera height"). ``egoga calibrate
-height RUN_DIR ...`` measures records from a user's own runs and writes such a table.
+height RUN_DIR ...`` measures records from a user's own runs and writes such a table; several runs of
+one sequence (GA seeds) merge into one record, their mean (:func:`merge_scale_records`).
 
 The same runs calibrate the *axes* of the written poses. The image measures each pair's rotation in
 its own camera axes; the mounting, and so the written poses, are in the axes of the ground truth it
@@ -58,6 +59,7 @@ __all__ = [
     "ScaleRecord",
     "effective_height",
     "kitti_height",
+    "merge_scale_records",
     "read_scale_table",
     "scale_record",
     "write_axes_table",
@@ -131,6 +133,33 @@ def effective_height(records: Iterable[ScaleRecord], exclude: str | None = None)
     if not kept:
         return None
     return sum(r.gt_path_m for r in kept) / sum(r.estimated_path_m / r.height_m for r in kept)
+
+
+def merge_scale_records(records: Iterable[ScaleRecord]) -> list[ScaleRecord]:
+    """One record per sequence: several runs of one sequence (GA seeds, say) become their mean.
+
+    A GA run's path length moves with its seed by a few tenths of a percent, so a table measured on
+    one run per sequence carries that noise into every height it gives. The merged record keeps the
+    first run's height and the mean of the runs' ``estimated_path / height`` times it (each path is
+    proportional to its run's height), so runs at different heights merge too. Runs of one sequence
+    must cover the same frames: the same pairs and ground-truth path, else a ConfigError. Sequences
+    keep the order of their first run.
+    """
+    groups: dict[str, list[ScaleRecord]] = {}
+    for r in records:
+        groups.setdefault(r.sequence, []).append(r)
+    merged = []
+    for seq, runs in groups.items():
+        first = runs[0]
+        for r in runs[1:]:
+            if r.pairs != first.pairs or not math.isclose(r.gt_path_m, first.gt_path_m, rel_tol=1e-6):
+                raise ConfigError(f"runs of sequence {seq} cover different frames ({first.pairs} pairs, "
+                                  f"{first.gt_path_m:.4f} m against {r.pairs} pairs, {r.gt_path_m:.4f} m): "
+                                  "merge runs of the same frames only")
+        per_height = math.fsum(r.estimated_path_m / r.height_m for r in runs) / len(runs)
+        merged.append(ScaleRecord(sequence=seq, pairs=first.pairs, estimated_path_m=per_height * first.height_m,
+                                  gt_path_m=first.gt_path_m, height_m=first.height_m))
+    return merged
 
 
 def scale_record(run_dir: PathLike) -> ScaleRecord:

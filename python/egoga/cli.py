@@ -185,7 +185,8 @@ def _used(records, exclude: Optional[str]) -> str:
 @calibrate_app.command("height")
 @_fail_cleanly
 def calibrate_height(
-    runs: list[Path] = typer.Argument(..., help="output folders of `egoga run` on sequences with ground truth"),
+    runs: list[Path] = typer.Argument(..., help="output folders of `egoga run` on sequences with ground truth; "
+                                      "several runs of one sequence (GA seeds) count as their mean"),
     exclude: Optional[str] = typer.Option(None, "--exclude", "-x", help="sequence left out (the one evaluated)"),
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="also write the runs' scale table (CSV), the "
                                        "format of egoga/data/kitti_scale.csv"),
@@ -193,10 +194,17 @@ def calibrate_height(
     """The camera height at which the runs' path lengths match their ground truth (monocular scale)."""
     from egoga import calibration
 
-    records = [calibration.scale_record(r) for r in runs]
-    _print_records("scale per run", ("sequence", "pairs", "estimated [m]", "ground truth [m]", "ratio", "height [m]"),
-                   ((r.sequence, str(r.pairs), f"{r.estimated_path_m:.2f}", f"{r.gt_path_m:.2f}", f"{r.ratio:.4f}",
-                     f"{r.height_m:.4f}") for r in records))
+    per_run = [calibration.scale_record(r) for r in runs]
+    columns = ("sequence", "pairs", "estimated [m]", "ground truth [m]", "ratio", "height [m]")
+
+    def rows(recs):
+        return ((r.sequence, str(r.pairs), f"{r.estimated_path_m:.2f}", f"{r.gt_path_m:.2f}", f"{r.ratio:.4f}",
+                 f"{r.height_m:.4f}") for r in recs)
+
+    _print_records("scale per run", columns, rows(per_run))
+    records = calibration.merge_scale_records(per_run)  # several runs of a sequence (GA seeds): their mean
+    if len(records) < len(per_run):
+        _print_records("scale per sequence (the mean of its runs)", columns, rows(records))
     h = calibration.effective_height(records, exclude=exclude)
     if h is None:
         raise EgogaError(f"no run is left once sequence {exclude} is excluded")
