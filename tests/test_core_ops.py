@@ -1028,3 +1028,41 @@ def test_a_short_pair_moves_the_attitude_mean_less():
         g.plane_motion_ref = bad
         with pytest.raises(ValueError, match="plane_motion_ref"):
             g.check()
+
+
+def test_a_pair_with_no_speed_to_start_from_is_scanned_along_dx():
+    """The first pair's seeds are a stop (the prior) and the LUT. A LUT of slow motions only (a log
+    that starts faster than its LUT's drives went) leaves the synthetic road's ~1 m pairs out of the
+    seeds' reach (without the scan, and without the yaw, its pairs read 0.28-0.62 m); the scan along dx
+    finds the basin and a second search from it takes the pair (flag speed_scan). Once a speed is
+    accepted the prior carries it, and the next pairs are not scanned; a LUT that reaches the speed
+    gives no scan at all."""
+    from egoga.datasets.synthetic import SyntheticDataset
+
+    ds = SyntheticDataset(frames=5)
+    oc = config_mod.core_config(config_mod.load_config(None, {"device": "cpu"}), ds.camera)
+    imgs = [ds[i].image for i in range(len(ds))]
+    truth = ds.motions[:, 0]
+    assert truth.min() > 0.8  # the synthetic road's pairs, against the slow LUT's 0.3 m
+
+    def run(lut):  # with the measured yaw, as the pipeline's front end gives it
+        odo = _core.Odometry(oc, np.array([(dx, 0.0, 0.0) for dx in lut], np.float32))
+        odo.register_frame(imgs[0], 0.0)
+        return [odo.register_frame(imgs[i], 0.1 * i, (float(ds.motions[i - 1, 2]), 0.0, 0.0))
+                for i in range(1, len(imgs))]
+
+    slow = run(np.linspace(0.0, 0.3, 7))
+    assert slow[0].flags & _core.FLAG_SPEED_SCAN and not slow[0].flags & _core.FLAG_FALLBACK
+    # the batched call (the next frame resampled ahead of the second search) gives the same pairs
+    batched = _core.Odometry(oc, np.array([(dx, 0.0, 0.0) for dx in np.linspace(0.0, 0.3, 7)], np.float32))
+    rot = [None] + [(float(ds.motions[i - 1, 2]), 0.0, 0.0) for i in range(1, len(imgs))]
+    b = batched.register_frames(imgs, [0.1 * i for i in range(len(imgs))], rot)[1:]
+    assert [(x.motion, x.flags, x.cost) for x in b] == [(x.motion, x.flags, x.cost) for x in slow]
+    for r, t in zip(slow, truth):  # measured: within 0.015 m, as with the full LUT
+        assert r.motion[0] == pytest.approx(t, abs=0.03)
+    assert not any(r.flags & _core.FLAG_SPEED_SCAN for r in slow[1:])
+    full = run(np.linspace(0.0, 1.5, 16))
+    assert not any(r.flags & _core.FLAG_SPEED_SCAN for r in full)
+    assert slow[0].evaluations > full[0].evaluations  # a second search
+    for r, t in zip(full, truth):
+        assert r.motion[0] == pytest.approx(t, abs=0.03)

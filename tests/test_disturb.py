@@ -70,6 +70,9 @@ def test_defaults_are_off_and_the_pipeline_leaves_the_dataset_alone(clean):
     ({"offset_jitter": True}, r"disturb\.offset_jitter must be a number"),
     ({"drop_every": 1}, r"disturb\.drop_every must be 0 \(off\) or >= 2"),
     ({"drop_every": 2.5}, r"disturb\.drop_every must be an integer"),
+    ({"speedup": 1}, r"disturb\.speedup must be 0 \(off\) or >= 2"),
+    ({"speedup": -2}, r"disturb\.speedup must be 0 \(off\) or >= 2"),
+    ({"speedup": True}, r"disturb\.speedup must be an integer"),
     ({"seed": -3}, r"disturb\.seed must be >= 0"),
     ({"noise": 3}, r"override\.disturb: unknown key 'noise'"),
 ])
@@ -174,6 +177,25 @@ def test_gain_and_offset_are_applied_per_frame(clean):
     _, o = d.photometric(5)
     diff = d[5].image.astype(int) - clean[5].image.astype(int)
     assert np.all(diff[(clean[5].image > 20) & (clean[5].image < 235)] == round(o))
+
+
+def test_a_speedup_keeps_every_nth_frame_at_the_sources_interval(clean):
+    """speedup = 3: source frames 0, 3, 6, 9 at the source's own frame interval, with their ground truth;
+    with drop_every the dropped frames are counted among the kept ones and keep their retimed stamps."""
+    d = DisturbedDataset(clean, {"speedup": 3})
+    kept = [0, 3, 6, 9]
+    assert list(d.source_index) == kept and len(d) == len(kept)
+    t = clean.timestamps
+    np.testing.assert_allclose(d.timestamps, t[0] + (t[kept] - t[0]) / 3.0, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.diff(d.timestamps), np.diff(t[[0, 1, 2, 3]]), rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(d.gt_vehicle_poses, clean.gt_vehicle_poses[kept])
+    for i, k in enumerate(kept):
+        np.testing.assert_array_equal(d[i].image, clean[k].image)
+        assert d[i].timestamp == d.timestamps[i]
+    both = DisturbedDataset(clean, {"speedup": 2, "drop_every": 3})  # sped up: 0 2 4 6 8 10, drop every 3rd
+    assert list(both.source_index) == [0, 2, 6, 8]
+    np.testing.assert_allclose(both.timestamps, t[0] + (t[[0, 2, 6, 8]] - t[0]) / 2.0, rtol=0, atol=1e-12)
+    assert disturb.is_active({"speedup": 2})
 
 
 def test_dropped_frames_are_reindexed_with_their_own_timestamps_and_ground_truth(clean):

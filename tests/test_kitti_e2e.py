@@ -612,3 +612,24 @@ def test_dropped_frames_keep_the_image_rotation(kitti_root):
     assert road["rotation_prior_pairs"] >= 27 and road["rotation_prior_pairs"] >= strict["rotation_prior_pairs"] + 4
     yaw, yaw_strict = (r["per_frame_error"]["dtheta_mean_abs_deg"] for r in (road, strict))
     assert yaw < 0.05 and yaw < 0.5 * yaw_strict, (yaw, yaw_strict)
+
+
+def test_a_log_that_starts_at_motorway_speed(kitti_root):
+    """06 at three times its speed (every third frame at 10 Hz: 36 m/s, 3.6 m a pair from the first
+    pair on). The LUT's drives top out at 27 m/s, and its seeds and the prior (a stop) leave the truth
+    out of the first search's reach: without the scan along dx the run read 0.84 of the path (t_err
+    19.4 %), each later pair's search starting from the last one's short motion. With it the first pair
+    is found (flag speed_scan) and the run reads 0.986 (t_err 3.5 %); no later pair is scanned."""
+    from egoga.datasets import open_dataset
+    from egoga.pipeline import OdometryPipeline
+
+    src = open_dataset("kitti", root=kitti_root, sequence="06")
+    cfg = config_mod.load_config(None, {"device": "cpu", "disturb": {"speedup": 3}})
+    r = OdometryPipeline(src, cfg, segment_lengths=(10, 20, 30, 40, 50)).run()
+    s = r.summary
+    assert s["pairs"] == 16 and s["speed_scan_pairs"] == 1
+    assert "speed_scan" in r.per_frame[1]["flags"]
+    gt_dx = np.linalg.norm(np.diff(np.asarray(src.gt_T_world_cam)[[0, 3], :3, 3], axis=0))
+    assert r.per_frame[1]["dx"] == pytest.approx(gt_dx, rel=0.05)
+    assert abs(s["scale"]["estimated_path_m"] / s["scale"]["gt_path_m"] - 1.0) < 0.04
+    assert s["kitti"]["t_err_pct"] < 6.0

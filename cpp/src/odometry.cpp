@@ -142,6 +142,7 @@ void Odometry::reset() {
   speeds_.clear();
   gate_speeds_.clear();
   gated_run_ = 0;
+  speed_known_ = false;
 }
 
 namespace {
@@ -270,6 +271,34 @@ bool Odometry::near_expected(int ref_slot, int cur_slot, const Corridor& corrido
   r->cost = c;
   r->confidence = confidence;
   r->evaluations += static_cast<std::uint64_t>(n) + 1u;
+  return true;
+}
+
+bool Odometry::acquire_speed(int ref_slot, int cur_slot, const SearchControl& control, const Motion& prior,
+                             double dt, std::uint32_t frame, SearchResult* s, FrameResult* r) {
+  if (!(dt > 0.0) || !(s->cost < kInvalidCost)) return false;
+  const BevGrid& g = map_.grid;
+  const double reach = static_cast<double>(g.rows) * static_cast<double>(g.res) * (1.0 - config_.ga.min_overlap);
+  const double top = std::min(kAcquireMaxSpeed * dt, reach);
+  if (!(top > 2.0 * kAcquireMinShift)) return false;
+  const int n = kAcquireSamples;
+  std::vector<Motion> scan(n, prior);
+  for (int i = 0; i < n; ++i) scan[i].dx = static_cast<float>(top * static_cast<double>(i + 1) / static_cast<double>(n));
+  const std::vector<double> cost = backend_->evaluate(ref_slot, cur_slot, scan, nullptr, control.corridor);
+  r->evaluations += static_cast<std::uint64_t>(n);
+  int best = 0;
+  for (int i = 1; i < n; ++i)
+    if (cost[i] < cost[best]) best = i;
+  // A minimum inside the scan (not the slope into a stop or out of the grid), in another basin than
+  // the search's: search again from it, and keep whichever costs less.
+  if (best == 0 || best == n - 1 || !(cost[best] < kInvalidCost) ||
+      !(std::abs(static_cast<double>(scan[best].dx) - static_cast<double>(s->motion.dx)) >= kAcquireMinShift))
+    return false;
+  const SearchResult t = backend_->search(ref_slot, cur_slot, scan[best], frame, control);
+  r->evaluations += t.evaluations;
+  if (!(t.cost < s->cost)) return false;
+  *s = t;
+  r->flags |= kFlagSpeedScan;
   return true;
 }
 
@@ -518,6 +547,10 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
     if (locked != 0u) r.flags |= kFlagRotationPrior;
     r.generations = s.generations;
     r.evaluations = s.evaluations;
+    const bool still = rotation.has_value() && rotation->stationary;
+    if (!speed_known_ && step.searched && !step.textureless && !still &&
+        acquire_speed(q.ref_slot, slot, q.control, prior, dt, q.frame, &s, &r))
+      r.generations = s.generations;
     if (step.textureless) {
       r.flags |= kFlagTextureless | kFlagFallback;  // fall back on the constant-velocity motion
       r.motion = prior;
@@ -535,7 +568,6 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
       r.confidence = unrelated > 0.0 ? 1.0 - s.cost / unrelated : 0.0;
       if (r.confidence < 0.0) r.confidence = 0.0;
     }
-    const bool still = rotation.has_value() && rotation->stationary;
     // A measured translation length (the image's road points): the speed gate's reference when given.
     const double distance = (rotation.has_value() && std::isfinite(rotation->distance) && rotation->distance >= 0.0f)
                                 ? static_cast<double>(rotation->distance)
@@ -555,6 +587,7 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
         gated_run_ += 1;
       } else {
         accept_speed(0.0, dt, timestamp, &r);
+        speed_known_ = true;
         at_rest = true;
         r.motion = m;
         prior_ = m;
@@ -575,6 +608,7 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
       // The body pitches with the acceleration: the searched speeds' recent slope scales this
       // pair's translation (OdometryConfig::accel_scale).
       const double f = accept_speed(static_cast<double>(s.motion.dx), dt, timestamp, &r, !scanned);
+      speed_known_ = true;
       if (f != 1.0) {
         r.motion.dx = static_cast<float>(static_cast<double>(r.motion.dx) * f);
         r.motion.dy = static_cast<float>(static_cast<double>(r.motion.dy) * f);

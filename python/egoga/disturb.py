@@ -12,6 +12,11 @@ Disturbances, applied in this order (the scene, then the optics, then the sensor
     The kept frames keep their own timestamps and ground truth, so the estimator sees a motion of
     twice the length across each gap (its constant-velocity prior is rescaled by the frame
     interval), and evaluation compares against the ground truth of the kept frames.
+``speedup`` (int, 0 = off, else >= 2)
+    A faster vehicle: only every ``speedup``-th frame is kept (source indices ``0, n, 2n, ...``) and
+    the kept frames are retimed at the source's own frame interval (``t_0 + (t_src - t_0) / n``), so
+    the same road passes ``speedup`` times as fast (KITTI 06's 12 m/s at ``speedup = 3``: 36 m/s,
+    3.6 m a pair at 10 Hz). The ground truth is the kept frames'. Applied before ``drop_every``.
 ``blur_px`` (float, pixels)
     Motion blur along the flow of a forward-moving camera: each pixel is averaged over a segment of
     the ray from the focus of expansion (FOE, the image of the vehicle's forward axis) through it, of
@@ -55,6 +60,7 @@ DEFAULTS: dict[str, Any] = {
     "gain_jitter": 0.0,
     "offset_jitter": 0.0,
     "drop_every": 0,
+    "speedup": 0,
     "seed": 0,
 }
 
@@ -87,16 +93,20 @@ def check_spec(spec: dict[str, Any]) -> dict[str, Any]:
         "gain_jitter": _number(s, "gain_jitter", 0.0, 0.9, "(relative gain)"),
         "offset_jitter": _number(s, "offset_jitter", 0.0, 255.0, "[grey levels]"),
     }
-    for key in ("drop_every", "seed"):
+    for key in ("drop_every", "speedup", "seed"):
         v = s[key]
         if isinstance(v, bool) or not isinstance(v, int):
             raise ConfigError(f"disturb.{key} must be an integer, got {v!r}")
     if s["drop_every"] == 1 or s["drop_every"] < 0:
         raise ConfigError(f"disturb.drop_every must be 0 (off) or >= 2 (drop every n-th frame), "
                           f"got {s['drop_every']!r}")
+    if s["speedup"] == 1 or s["speedup"] < 0:
+        raise ConfigError(f"disturb.speedup must be 0 (off) or >= 2 (keep every n-th frame at the source's "
+                          f"frame interval), got {s['speedup']!r}")
     if s["seed"] < 0:
         raise ConfigError(f"disturb.seed must be >= 0, got {s['seed']!r}")
     out["drop_every"] = int(s["drop_every"])
+    out["speedup"] = int(s["speedup"])
     out["seed"] = int(s["seed"])
     return out
 
@@ -108,12 +118,22 @@ def is_active(spec: dict[str, Any] | None) -> bool:
     return any(spec.get(k, 0) for k in DEFAULTS if k != "seed")
 
 
-def kept_indices(n: int, drop_every: int) -> np.ndarray:
-    """Source indices kept when every ``drop_every``-th of ``n`` frames is dropped (0: all kept)."""
+def kept_indices(n: int, drop_every: int, speedup: int = 0) -> np.ndarray:
+    """Source indices kept of ``n`` frames: every ``speedup``-th (0: all), and of those every
+    ``drop_every``-th dropped (0: none)."""
     idx = np.arange(n)
+    if speedup >= 2:
+        idx = idx[::speedup]
     if drop_every >= 2:
-        idx = idx[idx % drop_every != drop_every - 1]
+        pos = np.arange(len(idx))
+        idx = idx[pos % drop_every != drop_every - 1]
     return idx
+
+
+def retimed(timestamps: np.ndarray, speedup: int) -> np.ndarray:
+    """Timestamps of every ``speedup``-th frame at the source's own interval: ``t_0 + (t - t_0) / speedup``."""
+    t = np.asarray(timestamps, float)[::speedup]
+    return t[0] + (t - t[0]) / speedup if len(t) else t
 
 
 class DisturbedDataset(Dataset):
@@ -136,8 +156,12 @@ class DisturbedDataset(Dataset):
         self.axes_source = dataset.axes_source
         if hasattr(dataset, "root"):
             self.root = dataset.root
-        self.source_index = kept_indices(len(dataset), self.spec["drop_every"])
-        self.timestamps = np.asarray(dataset.timestamps, float)[self.source_index]
+        n, up, drop = len(dataset), self.spec["speedup"], self.spec["drop_every"]
+        self.source_index = kept_indices(n, drop, up)
+        if up >= 2:  # the sped-up frames' own timestamps, then those dropped of them
+            self.timestamps = retimed(dataset.timestamps, up)[kept_indices(len(range(0, n, up)), drop)]
+        else:
+            self.timestamps = np.asarray(dataset.timestamps, float)[self.source_index]
         if dataset.gt_T_world_cam is not None:
             self.gt_T_world_cam = np.asarray(dataset.gt_T_world_cam)[self.source_index]
         if dataset.gt_vehicle_poses is not None:

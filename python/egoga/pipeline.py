@@ -36,6 +36,7 @@ FLAG_NAMES = {
     _core.FLAG_ROTATION_PRIOR: "rotation_prior",
     _core.FLAG_IMPLAUSIBLE: "implausible",
     _core.FLAG_STATIONARY: "stationary",
+    _core.FLAG_SPEED_SCAN: "speed_scan",
 }
 
 
@@ -361,6 +362,7 @@ class OdometryPipeline:
             "rotation_seconds": r.rotation_seconds,
             "rotation_prior_pairs": sum(1 for f in r.per_frame[1:] if "rotation_prior" in f["flags"]),
             "stationary_pairs": sum(1 for f in r.per_frame[1:] if "stationary" in f["flags"]),
+            "speed_scan_pairs": sum(1 for f in r.per_frame[1:] if "speed_scan" in f["flags"]),
             "device": r.device,
             "device_note": r.device_note or None,
             "lut_size": 0 if self.lut is None else int(len(self.lut.motions)),

@@ -118,6 +118,15 @@ constexpr double kDistanceTolerance = 0.2;
 /// (Odometry::near_expected): 0.0175 m apart for KITTI's 0.35 m at 10 Hz.
 constexpr int kNearExpectedSamples = 41;
 
+/// A pair with no speed to start from (Odometry::acquire_speed) is scanned along dx at this many motions
+/// from 0 to the least of kAcquireMaxSpeed dt and the grid's reach: 0.07 m apart at 10 Hz.
+constexpr int kAcquireSamples = 64;
+/// The fastest road vehicle speed the scan looks for [m/s] (162 km/h).
+constexpr double kAcquireMaxSpeed = 45.0;
+/// A scan's minimum this far or farther from the search's forward motion [m] is a basin the seeds did not
+/// reach, not the same one sampled again: a second search starts from it.
+constexpr double kAcquireMinShift = 0.5;
+
 /// Weight of each frame in the running grey-level reference of OdometryConfig::normalize_intensity.
 inline constexpr double kGreyReferenceRate = 0.1;
 
@@ -296,6 +305,8 @@ class Odometry {
   /// max_accel: the latest accepted searched speeds (oldest first) and the current run of gated pairs.
   std::deque<double> gate_speeds_;
   int gated_run_ = 0;
+  /// A searched (or at-rest) speed has been accepted since the start: the prior carries a speed.
+  bool speed_known_ = false;
 
   /// max_accel's test of a searched forward motion `dx` over `dt` seconds (see OdometryConfig::max_accel):
   /// off the recent speeds, or, with a measured `distance` (finite: RotationPrior::distance), off it
@@ -321,6 +332,16 @@ class Odometry {
   /// reaches zero motion (the expected motion is within the bound of a stop), where the lure itself sits.
   bool near_expected(int ref_slot, int cur_slot, const Corridor& corridor, const Motion& prior, double dt,
                      double distance, double cur_std, SearchResult* s, FrameResult* r);
+
+  /// For a pair with no speed to start from (the first one, or every one until a speed is accepted):
+  /// the search's seeds are the prior (a stop) and the LUT, whose speeds are those of its source
+  /// drives, so a log that starts faster than they went leaves the truth out of their reach. One scan of
+  /// the cost along dx (kAcquireSamples motions up to kAcquireMaxSpeed dt or the grid's reach, the
+  /// other genes the `prior`'s: the measured rotation, the attitude); when its minimum lies inside the
+  /// scan and kAcquireMinShift or more from the search's, a second search starts from it and is taken
+  /// if it costs less (flag kFlagSpeedScan). True when `s` was replaced.
+  bool acquire_speed(int ref_slot, int cur_slot, const SearchControl& control, const Motion& prior, double dt,
+                     std::uint32_t frame, SearchResult* s, FrameResult* r);
 
   /// normalize_intensity: `image` mapped onto the running reference (into `buf`), which then moves
   /// towards the frame's own moments; `image` itself when there is nothing to map.

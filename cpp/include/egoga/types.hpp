@@ -83,6 +83,10 @@ enum FrameFlags : std::uint32_t {
   /// expected motion (Odometry::near_expected).
   kFlagImplausible = 1u << 6,
   kFlagStationary = 1u << 7,     ///< the caller's RotationPrior showed the camera at rest: no translation (not searched)
+  /// The pair had no speed to start from (the first pair, or none measured since) and a scan along dx
+  /// found a minimum the search's seeds did not reach: the motion is a second search from it
+  /// (Odometry::acquire_speed).
+  kFlagSpeedScan = 1u << 8,
 };
 
 }  // namespace egoga

@@ -33,6 +33,7 @@ DISTURBANCES: dict[str, tuple[str, str, tuple[float, ...]]] = {
     "gain": ("gain_jitter", "+- relative gain", (0.05, 0.1, 0.2)),
     "offset": ("offset_jitter", "+- grey levels", (5.0, 10.0, 20.0)),
     "drop": ("drop_every", "every n-th frame dropped", (4, 3, 2)),
+    "speedup": ("speedup", "times the speed (every n-th frame, retimed)", (2, 3)),
 }
 
 #: Columns of robustness.csv, in order.
@@ -78,9 +79,9 @@ def parse_levels(text: str) -> dict[str, tuple[float, ...]]:
 
 
 def _level_value(name: str, level: float):
-    if DISTURBANCES[name][0] == "drop_every":
+    if DISTURBANCES[name][0] in ("drop_every", "speedup"):
         if float(level) != int(level):
-            raise ConfigError(f"levels: drop takes integers (drop every n-th frame), got {level!r}")
+            raise ConfigError(f"levels: {name} takes integers ({DISTURBANCES[name][1]}), got {level!r}")
         return int(level)
     return float(level)
 
