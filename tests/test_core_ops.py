@@ -320,22 +320,27 @@ def test_seed_population_scales_the_lut_seeds_only():
 def test_a_dropped_frame_is_seeded_at_its_own_interval():
     """OdometryConfig.lut_dt: the first pair spans two frame intervals (frame 1 lost), starting from a
     zero prior, and the LUT holds one entry, one interval's true motion. Seeded at twice it, the search
-    finds the pair's motion; with lut_dt = 0 (the entry as it is) it stays near the single interval's."""
+    finds the pair's motion; with lut_dt = 0 (the entry as it is) the seeds leave it out of reach, and
+    only the scan of a pair with no speed to start from (flag speed_scan) finds it, less exactly."""
     from egoga.datasets import SyntheticDataset
 
     ds = SyntheticDataset(frames=3, seed=2)
     truth = trajectory.compose_motions(ds.motions)[2]  # frame 0 -> frame 2
     dt = float(ds.timestamps[1] - ds.timestamps[0])
-    found = {}
+    found, flags = {}, {}
     for lut_dt in (0.0, dt):
         cfg = config_mod.core_config(config_mod.load_config(None, {"device": "cpu", "ga": {"prior_seeds": 1}}),
                                      ds.camera)
         cfg.lut_dt = lut_dt
         odo = _core.Odometry(cfg, np.float32(ds.motions[:1]))
         odo.register_frame(ds[0].image, float(ds.timestamps[0]))
-        found[lut_dt] = odo.register_frame(ds[2].image, float(ds.timestamps[2])).motion
+        r = odo.register_frame(ds[2].image, float(ds.timestamps[2]))
+        found[lut_dt] = r.motion
+        flags[lut_dt] = r.flags
     assert abs(found[dt][0] - truth[0]) < 0.05, (found, truth)
-    assert abs(found[0.0][0] - truth[0]) > 0.3, (found, truth)
+    assert not flags[dt] & _core.FLAG_SPEED_SCAN
+    assert flags[0.0] & _core.FLAG_SPEED_SCAN
+    assert abs(found[0.0][0] - truth[0]) < 0.15, (found, truth)  # measured 0.075 m (no yaw measured here)
     for bad in (-0.1, float("nan"), float("inf")):
         cfg.lut_dt = bad
         with pytest.raises(ConfigError, match="lut_dt"):
