@@ -418,9 +418,9 @@ def test_junction_turns_keep_their_corridor(kitti_root):
     metres, and the BEV ahead lies across the junction: the far kerb, parked cars, a truck. They stand
     above the road and move faster than it on the BEV, so over the whole BEV (the rule for a wide bend,
     ga.corridor_tight_radius 0) the forward motion of the 47 pairs turning tighter than 12 m reads long:
-    +4.8 % at GA seed 0 (+4.1 to +6.1 % over seeds 0-3). Kept to the path's own sliver (the default, on
-    the car's kinematic arc) it reads -1.5 % (-3.1 to 0.0 %), and the run's t_err is lower: 1.43 against
-    1.55 % (1.14-1.43 against 1.55-1.81)."""
+    +6.3 % at GA seed 0 (+3.7 to +7.0 % over seeds 0-3). Kept to the path's own sliver (the default, on
+    the car's kinematic arc) it reads -1.8 % (-4.0 to +1.1 %), and the run's t_err is lower: 1.37 against
+    1.67 % (1.03-1.60 against 1.58-2.32)."""
     from egoga.datasets import open_dataset
     from egoga.pipeline import OdometryPipeline
 
@@ -437,7 +437,7 @@ def test_junction_turns_keep_their_corridor(kitti_root):
         ratios[radius] = dx[tight].sum() / gt[tight].sum()
         t_err[radius] = run.summary["kitti"]["t_err_pct"]
     assert ratios[0.0] > 1.03 and abs(ratios[None] - 1.0) < 0.05, ratios
-    assert ratios[0.0] - ratios[None] > 0.05, ratios  # 0.061-0.081 over seeds 0-3
+    assert ratios[0.0] - ratios[None] > 0.05, ratios  # 0.059-0.098 over seeds 0-3
     assert t_err[None] < t_err[0.0] - 0.1, t_err
 
 
