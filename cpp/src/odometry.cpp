@@ -283,16 +283,19 @@ bool Odometry::acquire_speed(int ref_slot, int cur_slot, const SearchControl& co
   if (!(top > 2.0 * kAcquireMinShift)) return false;
   const int n = kAcquireSamples;
   std::vector<Motion> scan(n, prior);
-  for (int i = 0; i < n; ++i) scan[i].dx = static_cast<float>(top * static_cast<double>(i + 1) / static_cast<double>(n));
+  for (int i = 0; i < n; ++i)
+    scan[i].dx = static_cast<float>(top * static_cast<double>(i + 1) / static_cast<double>(n));
   const std::vector<double> cost = backend_->evaluate(ref_slot, cur_slot, scan, nullptr, control.corridor);
   r->evaluations += static_cast<std::uint64_t>(n);
   int best = 0;
   for (int i = 1; i < n; ++i)
     if (cost[i] < cost[best]) best = i;
   // A minimum inside the scan (not the slope into a stop or out of the grid), in another basin than
-  // the search's: search again from it, and keep whichever costs less.
-  if (best == 0 || best == n - 1 || !(cost[best] < kInvalidCost) ||
-      !(std::abs(static_cast<double>(scan[best].dx) - static_cast<double>(s->motion.dx)) >= kAcquireMinShift))
+  // the search's and away from a stop (the zero-motion seed holds that one, and what moves with the
+  // camera sits there): search again from it, and keep whichever costs less.
+  const double found = static_cast<double>(scan[best].dx);
+  if (best == n - 1 || !(cost[best] < kInvalidCost) || !(found >= kAcquireMinShift) ||
+      !(std::abs(found - static_cast<double>(s->motion.dx)) >= kAcquireMinShift))
     return false;
   const SearchResult t = backend_->search(ref_slot, cur_slot, scan[best], frame, control);
   r->evaluations += t.evaluations;

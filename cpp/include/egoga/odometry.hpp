@@ -338,8 +338,8 @@ class Odometry {
   /// drives, so a log that starts faster than they went leaves the truth out of their reach. One scan of
   /// the cost along dx (kAcquireSamples motions up to kAcquireMaxSpeed dt or the grid's reach, the
   /// other genes the `prior`'s: the measured rotation, the attitude); when its minimum lies inside the
-  /// scan and kAcquireMinShift or more from the search's, a second search starts from it and is taken
-  /// if it costs less (flag kFlagSpeedScan). True when `s` was replaced.
+  /// scan, kAcquireMinShift or more from a stop and from the search's, a second search starts from it
+  /// and is taken if it costs less (flag kFlagSpeedScan). True when `s` was replaced.
   bool acquire_speed(int ref_slot, int cur_slot, const SearchControl& control, const Motion& prior, double dt,
                      std::uint32_t frame, SearchResult* s, FrameResult* r);
 
