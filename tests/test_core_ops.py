@@ -931,7 +931,9 @@ def test_speed_gate_measures_against_a_measured_distance():
         return out
 
     plain = run(None)
-    assert abs(plain[2].motion[0]) < 0.3  # the lure, taken: no history yet
+    # Without the distance: pair 1 (no speed yet) is found by the speed scan, not as a stop, and pair 2
+    # starts from it and finds the road, not the lure (with a stop as its prior it took the lure)
+    assert plain[1].flags & _core.FLAG_SPEED_SCAN and abs(plain[2].motion[0] - ds.motions[1][0]) < 0.1
     measured = run(truth)
     r = measured[2]
     assert r.flags & _core.FLAG_IMPLAUSIBLE, r.flags
@@ -1041,7 +1043,7 @@ def test_a_pair_with_no_speed_to_start_from_is_scanned_along_dx():
     seeds' reach (without the scan, and without the yaw, its pairs read 0.28-0.62 m); the scan along dx
     finds the basin and a second search from it takes the pair (flag speed_scan). Once a speed is
     accepted the prior carries it, and the next pairs are not scanned; a LUT that reaches the speed
-    gives no scan at all."""
+    gives no scan at all. Without a measured yaw the scan spans the yaw as well."""
     from egoga.datasets.synthetic import SyntheticDataset
 
     ds = SyntheticDataset(frames=5)
@@ -1066,6 +1068,12 @@ def test_a_pair_with_no_speed_to_start_from_is_scanned_along_dx():
     for r, t in zip(slow, truth):  # measured: within 0.015 m, as with the full LUT
         assert r.motion[0] == pytest.approx(t, abs=0.03)
     assert not any(r.flags & _core.FLAG_SPEED_SCAN for r in slow[1:])
+    # without the measured yaw the scan spans the yaw too (the pair turns 1.1 deg): measured 1.055 m
+    blind = _core.Odometry(oc, np.array([(dx, 0.0, 0.0) for dx in np.linspace(0.0, 0.3, 7)], np.float32))
+    blind.register_frame(imgs[0], 0.0)
+    r = blind.register_frame(imgs[1], 0.1)
+    assert r.flags & _core.FLAG_SPEED_SCAN and r.motion[0] == pytest.approx(truth[0], abs=0.03)
+    assert r.motion[2] == pytest.approx(ds.motions[0, 2], abs=0.003)
     full = run(np.linspace(0.0, 1.5, 16))
     assert not any(r.flags & _core.FLAG_SPEED_SCAN for r in full)
     assert slow[0].evaluations > full[0].evaluations  # a second search

@@ -272,21 +272,23 @@ def test_robustness_experiment_through_the_cli(tmp_path, lut_file):
     cfg = tmp_path / "c.json"
     cfg.write_text(json.dumps(dict(LIGHT, lut={"path": lut_file})))
     out = tmp_path / "rob"
-    res = CliRunner().invoke(app, ["experiment", "robustness", "-n", "8", "--levels", "noise=10;drop=2",
+    res = CliRunner().invoke(app, ["experiment", "robustness", "-n", "8", "--levels", "noise=10;drop=2;speedup=2",
                                    "--device", "cpu", "--config", str(cfg), "--out", str(out), "--no-progress"])
     assert res.exit_code == 0, res.output
     assert sorted(p.name for p in out.iterdir()) == ["robustness.csv", "robustness.md", "summary.json"]
     s = json.loads((out / "summary.json").read_text())
-    assert [(r["disturbance"], r["level"]) for r in s["table"]] == [("clean", None), ("noise", 10.0), ("drop", 2)]
-    clean_row, noise_row, drop_row = s["table"]
+    assert [(r["disturbance"], r["level"]) for r in s["table"]] == [("clean", None), ("noise", 10.0), ("drop", 2),
+                                                                    ("speedup", 2)]
+    clean_row, noise_row, drop_row, fast_row = s["table"]
     assert clean_row["ratio_dx"] == 1.0 and clean_row["pairs"] == 7 and drop_row["pairs"] == 3
+    assert fast_row["pairs"] == 3 and s["runs"][3]["disturb"]["speedup"] == 2
     assert noise_row["ratio_dx"] == pytest.approx(noise_row["dx_mean_abs_m"] / clean_row["dx_mean_abs_m"])
     assert s["runs"][1]["disturb"]["noise_sigma"] == 10.0 and s["runs"][2]["disturb"]["drop_every"] == 2
     assert s["runs"][0]["summary"]["device"] == "cpu"
     md = (out / "robustness.md").read_text().splitlines()
-    assert len(md) == 2 + 3 and md[2].startswith("| clean | - | 7 |") and md[4].startswith("| drop | 2 | 3 |")
+    assert len(md) == 2 + 4 and md[2].startswith("| clean | - | 7 |") and md[4].startswith("| drop | 2 | 3 |")
     csv = (out / "robustness.csv").read_text().splitlines()
-    assert csv[0].split(",")[:2] == ["disturbance", "level"] and len(csv) == 4
+    assert csv[0].split(",")[:2] == ["disturbance", "level"] and len(csv) == 5
 
 
 def test_robustness_experiment_writes_nothing_on_failure(tmp_path, lut_file, monkeypatch):

@@ -282,19 +282,29 @@ bool Odometry::acquire_speed(int ref_slot, int cur_slot, const SearchControl& co
   const double top = std::min(kAcquireMaxSpeed * dt, reach);
   if (!(top > 2.0 * kAcquireMinShift)) return false;
   const int n = kAcquireSamples;
-  std::vector<Motion> scan(n, prior);
-  for (int i = 0; i < n; ++i)
-    scan[i].dx = static_cast<float>(top * static_cast<double>(i + 1) / static_cast<double>(n));
+  // Without a measured yaw the scan also spans the yaw: at 2 m a pair a turn of 2 degrees leaves the
+  // road ahead too far off for the dx alone to find its basin.
+  const int turns = (control.locked & kLockDtheta) ? 0 : kAcquireYawSteps;
+  std::vector<Motion> scan;
+  scan.reserve(static_cast<std::size_t>(n * (2 * turns + 1)));
+  for (int k = -turns; k <= turns; ++k)
+    for (int i = 0; i < n; ++i) {
+      Motion m = prior;
+      m.dx = static_cast<float>(top * static_cast<double>(i + 1) / static_cast<double>(n));
+      m.dtheta = static_cast<float>(static_cast<double>(prior.dtheta) + kAcquireYawStep * static_cast<double>(k));
+      scan.push_back(m);
+    }
   const std::vector<double> cost = backend_->evaluate(ref_slot, cur_slot, scan, nullptr, control.corridor);
-  r->evaluations += static_cast<std::uint64_t>(n);
-  int best = 0;
-  for (int i = 1; i < n; ++i)
+  r->evaluations += static_cast<std::uint64_t>(scan.size());
+  std::size_t best = 0;
+  for (std::size_t i = 1; i < scan.size(); ++i)
     if (cost[i] < cost[best]) best = i;
   // A minimum inside the scan (not the slope into a stop or out of the grid), in another basin than
   // the search's and away from a stop (the zero-motion seed holds that one, and what moves with the
   // camera sits there): search again from it, and keep whichever costs less.
   const double found = static_cast<double>(scan[best].dx);
-  if (best == n - 1 || !(cost[best] < kInvalidCost) || !(found >= kAcquireMinShift) ||
+  if (static_cast<int>(best % static_cast<std::size_t>(n)) == n - 1 || !(cost[best] < kInvalidCost) ||
+      !(found >= kAcquireMinShift) ||
       !(std::abs(found - static_cast<double>(s->motion.dx)) >= kAcquireMinShift))
     return false;
   const SearchResult t = backend_->search(ref_slot, cur_slot, scan[best], frame, control);

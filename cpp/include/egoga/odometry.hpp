@@ -123,6 +123,10 @@ constexpr int kNearExpectedSamples = 41;
 constexpr int kAcquireSamples = 64;
 /// The fastest road vehicle speed the scan looks for [m/s] (162 km/h).
 constexpr double kAcquireMaxSpeed = 45.0;
+/// Without a measured yaw the scan also spans the prior's yaw +- kAcquireYawSteps steps of
+/// kAcquireYawStep [rad] (+-2.3 deg: 9 x 64 evaluations, once).
+constexpr int kAcquireYawSteps = 4;
+constexpr double kAcquireYawStep = 0.01;
 /// A scan's minimum this far or farther from the search's forward motion [m] is a basin the seeds did not
 /// reach, not the same one sampled again: a second search starts from it.
 constexpr double kAcquireMinShift = 0.5;
@@ -337,7 +341,8 @@ class Odometry {
   /// the search's seeds are the prior (a stop) and the LUT, whose speeds are those of its source
   /// drives, so a log that starts faster than they went leaves the truth out of their reach. One scan of
   /// the cost along dx (kAcquireSamples motions up to kAcquireMaxSpeed dt or the grid's reach, the
-  /// other genes the `prior`'s: the measured rotation, the attitude); when its minimum lies inside the
+  /// other genes the `prior`'s: the measured rotation, the attitude; without a measured yaw, the yaw
+  /// over kAcquireYawSteps steps either side as well); when its minimum lies inside the
   /// scan, kAcquireMinShift or more from a stop and from the search's, a second search starts from it
   /// and is taken if it costs less (flag kFlagSpeedScan). True when `s` was replaced.
   bool acquire_speed(int ref_slot, int cur_slot, const SearchControl& control, const Motion& prior, double dt,
