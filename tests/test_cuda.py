@@ -258,18 +258,19 @@ def test_speed_scan_parity():
     ts = [0.1 * i for i in range(len(ds))]
     rot = [None] + [(float(ds.motions[i - 1, 2]), 0.0, 0.0) for i in range(1, len(ds))]
     lut = np.array([(dx, 0.0, 0.0) for dx in np.linspace(0.0, 0.3, 7)], np.float32)
-    runs = []
-    for device in ("cpu", "cuda"):
-        oc = config_mod.core_config(config_mod.load_config(None, {"device": device}), ds.camera)
-        odo = _core.Odometry(oc, lut)
-        single = [odo.register_frame(im, t, r) for im, t, r in zip(images, ts, rot)]
-        batched = _core.Odometry(oc, lut).register_frames(images, ts, rot)
-        runs.append((single, batched))
-    (cs, cb), (gs, gb) = runs
-    assert cs[1].flags & _core.FLAG_SPEED_SCAN
-    for x, y in zip(cs, gs):
-        assert x.motion == y.motion and x.pose == y.pose and x.flags == y.flags and x.cost == y.cost
-    for x, y in zip(cb, gb):
-        assert x.motion == y.motion and x.pose == y.pose and x.flags == y.flags and x.cost == y.cost
-    for x, y in zip(cs, cb):
-        assert x.motion == y.motion and x.flags == y.flags
+    for rotations in (rot, [None] * len(ds)):  # the measured yaw (a scan along dx), none (dx and yaw)
+        runs = []
+        for device in ("cpu", "cuda"):
+            oc = config_mod.core_config(config_mod.load_config(None, {"device": device}), ds.camera)
+            odo = _core.Odometry(oc, lut)
+            single = [odo.register_frame(im, t, r) for im, t, r in zip(images, ts, rotations)]
+            batched = _core.Odometry(oc, lut).register_frames(images, ts, rotations)
+            runs.append((single, batched))
+        (cs, cb), (gs, gb) = runs
+        assert cs[1].flags & _core.FLAG_SPEED_SCAN
+        for x, y in zip(cs, gs):
+            assert x.motion == y.motion and x.pose == y.pose and x.flags == y.flags and x.cost == y.cost
+        for x, y in zip(cb, gb):
+            assert x.motion == y.motion and x.pose == y.pose and x.flags == y.flags and x.cost == y.cost
+        for x, y in zip(cs, cb):
+            assert x.motion == y.motion and x.flags == y.flags
