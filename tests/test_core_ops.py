@@ -931,9 +931,9 @@ def test_speed_gate_measures_against_a_measured_distance():
         return out
 
     plain = run(None)
-    # Without the distance: pair 1 (no speed yet) is found by the speed scan, not as a stop, and pair 2
-    # starts from it and finds the road, not the lure (with a stop as its prior it took the lure)
-    assert plain[1].flags & _core.FLAG_SPEED_SCAN and abs(plain[2].motion[0] - ds.motions[1][0]) < 0.1
+    assert abs(plain[2].motion[0]) < 0.3  # the lure, taken: no history yet
+    # pair 1 holds the block in its second frame: the speed scan's find (confidence 0.45) is not taken
+    assert not plain[1].flags & _core.FLAG_SPEED_SCAN
     measured = run(truth)
     r = measured[2]
     assert r.flags & _core.FLAG_IMPLAUSIBLE, r.flags

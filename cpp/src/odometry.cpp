@@ -275,7 +275,7 @@ bool Odometry::near_expected(int ref_slot, int cur_slot, const Corridor& corrido
 }
 
 bool Odometry::acquire_speed(int ref_slot, int cur_slot, const SearchControl& control, const Motion& prior,
-                             double dt, std::uint32_t frame, SearchResult* s, FrameResult* r) {
+                             double dt, double cur_std, std::uint32_t frame, SearchResult* s, FrameResult* r) {
   if (!(dt > 0.0) || !(s->cost < kInvalidCost)) return false;
   const BevGrid& g = map_.grid;
   const double reach = static_cast<double>(g.rows) * static_cast<double>(g.res) * (1.0 - config_.ga.min_overlap);
@@ -309,7 +309,12 @@ bool Odometry::acquire_speed(int ref_slot, int cur_slot, const SearchControl& co
     return false;
   const SearchResult t = backend_->search(ref_slot, cur_slot, scan[best], frame, control);
   r->evaluations += t.evaluations;
-  if (!(t.cost < s->cost)) return false;
+  // The scan searches wider than the seeds, so it finds more of the shallow minima two unrelated frames
+  // have: what it finds must be clearly better than those (kAcquireMinConfidence), not just better
+  // than the search's.
+  const double unrelated = unrelated_cost(last_std_, cur_std, config_.ga.residual_clamp);
+  const double confidence = unrelated > 0.0 ? 1.0 - t.cost / unrelated : 0.0;
+  if (!(t.cost < s->cost) || !(confidence >= kAcquireMinConfidence)) return false;
   *s = t;
   r->flags |= kFlagSpeedScan;
   return true;
@@ -562,7 +567,7 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
     r.evaluations = s.evaluations;
     const bool still = rotation.has_value() && rotation->stationary;
     if (!speed_known_ && step.searched && !step.textureless && !still &&
-        acquire_speed(q.ref_slot, slot, q.control, prior, dt, q.frame, &s, &r))
+        acquire_speed(q.ref_slot, slot, q.control, prior, dt, step.stats.stddev, q.frame, &s, &r))
       r.generations = s.generations;
     if (step.textureless) {
       r.flags |= kFlagTextureless | kFlagFallback;  // fall back on the constant-velocity motion

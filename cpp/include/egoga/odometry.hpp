@@ -130,6 +130,10 @@ constexpr double kAcquireYawStep = 0.01;
 /// A scan's minimum this far or farther from the search's forward motion [m] is a basin the seeds did not
 /// reach, not the same one sampled again: a second search starts from it.
 constexpr double kAcquireMinShift = 0.5;
+/// The second search is kept only at this confidence or more (FrameResult::confidence: against the cost
+/// of unrelated frames). Found pairs measured 0.75-0.99 (KITTI 06 at 2x and 3x, the synthetic road);
+/// frames 30 m apart, which share nothing, gave 0.27.
+constexpr double kAcquireMinConfidence = 0.5;
 
 /// Weight of each frame in the running grey-level reference of OdometryConfig::normalize_intensity.
 inline constexpr double kGreyReferenceRate = 0.1;
@@ -344,9 +348,10 @@ class Odometry {
   /// other genes the `prior`'s: the measured rotation, the attitude; without a measured yaw, the yaw
   /// over kAcquireYawSteps steps either side as well); when its minimum lies inside the
   /// scan, kAcquireMinShift or more from a stop and from the search's, a second search starts from it
-  /// and is taken if it costs less (flag kFlagSpeedScan). True when `s` was replaced.
+  /// and is taken if it costs less and its confidence reaches kAcquireMinConfidence (flag kFlagSpeedScan;
+  /// `cur_std` is this frame's texture std). True when `s` was replaced.
   bool acquire_speed(int ref_slot, int cur_slot, const SearchControl& control, const Motion& prior, double dt,
-                     std::uint32_t frame, SearchResult* s, FrameResult* r);
+                     double cur_std, std::uint32_t frame, SearchResult* s, FrameResult* r);
 
   /// normalize_intensity: `image` mapped onto the running reference (into `buf`), which then moves
   /// towards the frame's own moments; `image` itself when there is nothing to map.
