@@ -261,8 +261,7 @@ bool Odometry::near_expected(int ref_slot, int cur_slot, const Corridor& corrido
       c = cf;
     }
   }
-  const double unrelated = unrelated_cost(last_std_, cur_std, config_.ga.residual_clamp);
-  const double confidence = unrelated > 0.0 ? std::max(0.0, 1.0 - c / unrelated) : 0.0;
+  const double confidence = pair_confidence(c, cur_std);
   if (confidence < config_.min_confidence) return false;
   r->flags |= kFlagImplausible;  // the search's minimum was not plausible; this one, near the expected motion, is
   s->motion = m;
@@ -272,6 +271,11 @@ bool Odometry::near_expected(int ref_slot, int cur_slot, const Corridor& corrido
   r->confidence = confidence;
   r->evaluations += static_cast<std::uint64_t>(n) + 1u;
   return true;
+}
+
+double Odometry::pair_confidence(double cost, double cur_std) const {
+  const double unrelated = unrelated_cost(last_std_, cur_std, config_.ga.residual_clamp);
+  return unrelated > 0.0 ? std::max(0.0, 1.0 - cost / unrelated) : 0.0;
 }
 
 bool Odometry::acquire_speed(int ref_slot, int cur_slot, const SearchControl& control, const Motion& prior,
@@ -312,9 +316,7 @@ bool Odometry::acquire_speed(int ref_slot, int cur_slot, const SearchControl& co
   // The scan searches wider than the seeds, so it finds more of the shallow minima two unrelated frames
   // have: what it finds must be clearly better than those (kAcquireMinConfidence), not just better
   // than the search's.
-  const double unrelated = unrelated_cost(last_std_, cur_std, config_.ga.residual_clamp);
-  const double confidence = unrelated > 0.0 ? 1.0 - t.cost / unrelated : 0.0;
-  if (!(t.cost < s->cost) || !(confidence >= kAcquireMinConfidence)) return false;
+  if (!(t.cost < s->cost) || !(pair_confidence(t.cost, cur_std) >= kAcquireMinConfidence)) return false;
   *s = t;
   r->flags |= kFlagSpeedScan;
   return true;
@@ -581,10 +583,7 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
       r.motion = s.motion;
       r.cost = s.cost;
       r.overlap = static_cast<double>(s.overlap) / static_cast<double>(map_.cells.size());
-      // Confidence: the cost against what two unrelated frames of these textures would cost.
-      const double unrelated = unrelated_cost(last_std_, step.stats.stddev, config_.ga.residual_clamp);
-      r.confidence = unrelated > 0.0 ? 1.0 - s.cost / unrelated : 0.0;
-      if (r.confidence < 0.0) r.confidence = 0.0;
+      r.confidence = pair_confidence(s.cost, step.stats.stddev);
     }
     // A measured translation length (the image's road points): the speed gate's reference when given.
     const double distance = (rotation.has_value() && std::isfinite(rotation->distance) && rotation->distance >= 0.0f)

@@ -118,15 +118,11 @@ def is_active(spec: dict[str, Any] | None) -> bool:
     return any(spec.get(k, 0) for k in DEFAULTS if k != "seed")
 
 
-def kept_indices(n: int, drop_every: int, speedup: int = 0) -> np.ndarray:
-    """Source indices kept of ``n`` frames: every ``speedup``-th (0: all), and of those every
-    ``drop_every``-th dropped (0: none)."""
+def kept_indices(n: int, drop_every: int) -> np.ndarray:
+    """Source indices kept when every ``drop_every``-th of ``n`` frames is dropped (0: all kept)."""
     idx = np.arange(n)
-    if speedup >= 2:
-        idx = idx[::speedup]
     if drop_every >= 2:
-        pos = np.arange(len(idx))
-        idx = idx[pos % drop_every != drop_every - 1]
+        idx = idx[idx % drop_every != drop_every - 1]
     return idx
 
 
@@ -156,12 +152,13 @@ class DisturbedDataset(Dataset):
         self.axes_source = dataset.axes_source
         if hasattr(dataset, "root"):
             self.root = dataset.root
-        n, up, drop = len(dataset), self.spec["speedup"], self.spec["drop_every"]
-        self.source_index = kept_indices(n, drop, up)
-        if up >= 2:  # the sped-up frames' own timestamps, then those dropped of them
-            self.timestamps = retimed(dataset.timestamps, up)[kept_indices(len(range(0, n, up)), drop)]
-        else:
-            self.timestamps = np.asarray(dataset.timestamps, float)[self.source_index]
+        up = self.spec["speedup"]
+        # the sped-up frames (every up-th, retimed), then every drop_every-th of those dropped
+        frames = np.arange(len(dataset))[::up] if up >= 2 else np.arange(len(dataset))
+        times = retimed(dataset.timestamps, up) if up >= 2 else np.asarray(dataset.timestamps, float)
+        keep = kept_indices(len(frames), self.spec["drop_every"])
+        self.source_index = frames[keep]
+        self.timestamps = times[keep]
         if dataset.gt_T_world_cam is not None:
             self.gt_T_world_cam = np.asarray(dataset.gt_T_world_cam)[self.source_index]
         if dataset.gt_vehicle_poses is not None:

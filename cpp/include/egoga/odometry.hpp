@@ -341,6 +341,10 @@ class Odometry {
   bool near_expected(int ref_slot, int cur_slot, const Corridor& corridor, const Motion& prior, double dt,
                      double distance, double cur_std, SearchResult* s, FrameResult* r);
 
+  /// FrameResult::confidence of a pair's `cost`: 1 - cost over what two unrelated frames of the previous
+  /// frame's and this one's (`cur_std`) textures would cost, floored at 0 (0 without texture).
+  double pair_confidence(double cost, double cur_std) const;
+
   /// For a pair with no speed to start from (the first one, or every one until a speed is accepted):
   /// the search's seeds are the prior (a stop) and the LUT, whose speeds are those of its source
   /// drives, so a log that starts faster than they went leaves the truth out of their reach. One scan of
