@@ -36,14 +36,14 @@ def _folder(tmp_path: Path, n: int = 4, calib: str | None = "K: 150 0 80 0 150 2
 # -- registry ------------------------------------------------------------------------------------
 
 def test_registry():
-    assert set(DATASETS) == {"kitti", "folder", "synthetic", "indoor"}
+    assert set(DATASETS) == {"kitti", "folder", "synthetic", "indoor", "replay"}
     assert DATASETS["kitti"] is KittiDataset and DATASETS["folder"] is FolderDataset
     ds = open_dataset("synthetic", frames=3)
     assert isinstance(ds, SyntheticDataset) and len(ds) == 3
 
 
 def test_unknown_dataset_is_a_config_error():
-    with pytest.raises(ConfigError, match="unknown dataset 'euroc'.*folder, indoor, kitti, synthetic"):
+    with pytest.raises(ConfigError, match="unknown dataset 'euroc'.*folder, indoor, kitti, replay, synthetic"):
         open_dataset("euroc")
 
 
@@ -240,19 +240,23 @@ def test_estimate_pitch_is_the_other_sequences_direction_of_travel(tmp_path):
     assert estimate_pitch(only, "01") is None
 
 
-def _car_pose_file(path: Path, lever: float, crab: float, n: int = 60, seed: int = 0) -> None:
+def _car_pose_file(path: Path, lever: float, crab: float, n: int = 60, seed: int = 0,
+                   pitch: float = 0.019, dx: np.ndarray | None = None) -> np.ndarray:
     """KITTI camera poses of a car whose rear axle, `lever` metres behind the vehicle origin, drives
-    along its axis turned by `crab` (the core's kinematic_dy), weaving through turns of +-3 deg a frame."""
+    along its axis turned by `crab` (the core's kinematic_dy), weaving through turns of +-3 deg a frame.
+    Returns its (n - 1, 3) planar motions; `pitch` is the camera's mounting [rad]; `dx` its forward
+    motions (default: drawn from 0.3-1.5 m a frame)."""
     from egoga import _core, trajectory
 
     rng = np.random.default_rng(seed)
-    dx = rng.uniform(0.3, 1.5, n - 1)
+    dx = rng.uniform(0.3, 1.5, n - 1) if dx is None else np.asarray(dx, dtype=float)
     th = np.radians(3.0) * np.sin(np.arange(n - 1) / 5.0)
     dy = np.array([_core.kinematic_dy(a, b, lever, crab) for a, b in zip(dx, th)])
-    poses = trajectory.compose_motions(np.column_stack([dx, dy, th]))
-    T_vc = trajectory.T_vehicle_camera(trajectory.level_mounting_rotation(0.019), 1.65)
-    T = trajectory.vehicle_to_kitti(poses, T_vc)
+    motions = np.column_stack([dx, dy, th])
+    T_vc = trajectory.T_vehicle_camera(trajectory.level_mounting_rotation(pitch), 1.65)
+    T = trajectory.vehicle_to_kitti(trajectory.compose_motions(motions), T_vc)
     path.write_text("\n".join(" ".join(f"{v:.12f}" for v in M.ravel()) for M in T) + "\n")
+    return motions
 
 
 def test_lateral_kinematics_are_fitted_on_the_other_sequences_poses(tmp_path):
@@ -360,3 +364,76 @@ def test_synthetic_options():
         SyntheticDataset(frames=1)
     src = ds.lut_source(np.eye(4))
     assert f"synthetic seed {ds.seed}" not in src.sources and len(src.sources) == 8
+
+
+# -- replay --------------------------------------------------------------------------------------
+
+def test_replay_drives_the_synthetic_road_along_a_pose_file(tmp_path):
+    """The replay's car drives the pose file's planar motions at its timestamps (10 Hz without any);
+    the lateral kinematics and the LUT come from the other pose files only; the frames are the
+    synthetic road's, deterministic and moving."""
+    from egoga.datasets import ReplayDataset
+
+    poses = tmp_path / "poses"
+    poses.mkdir()
+    _car_pose_file(poses / "01.txt", 1.2, 0.003, pitch=0.02)  # the replay camera's mounting
+    own = _car_pose_file(poses / "05.txt", 0.4, -0.002, n=40, seed=1, pitch=0.02)
+    ds = open_dataset("replay", tmp_path, "05")
+    assert isinstance(ds, ReplayDataset) and len(ds) == 40 and ds.sequence == "05"
+    np.testing.assert_allclose(ds.motions, own, atol=1e-9)  # the file holds 12 decimals
+    np.testing.assert_allclose(ds.timestamps, np.arange(40) * 0.1)
+    assert ds.camera.lever_arm == pytest.approx(1.2, abs=1e-6)  # 01's car, not its own 0.4
+    assert ds.camera.crab_angle == pytest.approx(0.003, abs=1e-7)
+    assert ds.lateral_source == "other sequences' poses"
+    src = ds.lut_source(config_mod.T_vehicle_camera(ds.camera))
+    assert [Path(f).name for f in src.sources] == ["01.txt"] and len(src.motions) == 59
+    assert np.array_equal(ds[3].image, open_dataset("replay", tmp_path, "05")[3].image)
+    assert not np.array_equal(ds[3].image, ds[4].image) and ds[3].image.std() > 10
+    assert len(open_dataset("replay", tmp_path, "05", max_frames=7)) == 7
+    times = tmp_path / "times"
+    times.mkdir()
+    stamps = np.cumsum(np.r_[0.0, np.full(39, 0.1)]) + np.r_[np.zeros(20), np.full(20, 0.1)]  # one frame lost
+    (times / "05.txt").write_text("".join(f"{t:.6f}\n" for t in stamps))
+    np.testing.assert_allclose(open_dataset("replay", tmp_path, "05").timestamps, stamps - stamps[0], atol=1e-9)
+
+
+def test_replay_alone_and_bad_input(tmp_path):
+    """A pose file with no other beside it: KITTI's lateral fit and the synthetic LUT. A missing root,
+    sequence or pose file, or timestamps that do not increase, are typed errors."""
+    from egoga.datasets.kitti import KITTI_LEVER_ARM
+
+    poses = tmp_path / "poses"
+    poses.mkdir()
+    _car_pose_file(poses / "05.txt", 0.4, -0.002, n=12)
+    ds = open_dataset("replay", tmp_path, "05")
+    assert ds.camera.lever_arm == KITTI_LEVER_ARM
+    assert all(s.startswith("synthetic seed") for s in ds.lut_source(np.eye(4)).sources)
+    with pytest.raises(ConfigError, match="needs --root"):
+        open_dataset("replay", None, "05")
+    with pytest.raises(ConfigError, match="needs --sequence"):
+        open_dataset("replay", tmp_path, None)
+    with pytest.raises(DataError, match="pose file not found"):
+        open_dataset("replay", tmp_path, "07")
+    times = tmp_path / "times"
+    times.mkdir()
+    (times / "05.txt").write_text("".join(f"{t:.6f}\n" for t in [0.0, 0.1, 0.1] + [0.2 + 0.1 * k for k in range(9)]))
+    with pytest.raises(DataError, match="not after the previous one"):  # read_times' check
+        open_dataset("replay", tmp_path, "05")
+
+
+def test_a_replay_runs_through_the_pipeline(tmp_path):
+    """30 frames of a replayed drive (8-12 m/s, weaving by +-3 deg a frame): the default estimates
+    each pair's forward motion to a few centimetres (the synthetic road's own runs: 2-3 cm), and the
+    lateral motion from the other pose file's kinematics."""
+    from egoga.pipeline import OdometryPipeline
+
+    poses = tmp_path / "poses"
+    poses.mkdir()
+    _car_pose_file(poses / "01.txt", 0.9, 0.001, n=120, seed=2)
+    _car_pose_file(poses / "05.txt", 0.9, 0.001, n=30, dx=1.0 + 0.2 * np.sin(np.arange(29) / 6.0))
+    ds = open_dataset("replay", tmp_path, "05")
+    cfg = config_mod.load_config(None, {"device": "cpu"}, base=ds.config_defaults)
+    result = OdometryPipeline(ds, cfg, out_dir=tmp_path / "out").run()
+    e = result.summary["per_frame_error"]
+    assert e["dx_mean_abs_m"] < 0.04 and e["dy_mean_abs_m"] < 0.005, e  # measured 0.017 and 0.0009
+    assert (tmp_path / "out" / "05_poses_kitti.txt").is_file()

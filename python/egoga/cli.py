@@ -59,7 +59,7 @@ def _fail_cleanly(fn):
 @app.command()
 @_fail_cleanly
 def run(
-    dataset: str = typer.Option("synthetic", "--dataset", "-d", help="kitti | folder | synthetic | indoor"),
+    dataset: str = typer.Option("synthetic", "--dataset", "-d", help="kitti | folder | synthetic | indoor | replay"),
     root: Optional[Path] = typer.Option(None, "--root", "-r", help="dataset root (kitti: holds sequences/, poses/)"),
     sequence: Optional[str] = typer.Option(None, "--sequence", "-s", help="sequence id, e.g. 06"),
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="result folder [default: results/<seq>_<time>]"),
@@ -515,7 +515,7 @@ def experiment_indoor(
 @experiment_app.command("robustness")
 @_fail_cleanly
 def experiment_robustness(
-    dataset: str = typer.Option("synthetic", "--dataset", "-d", help="kitti | folder | synthetic | indoor"),
+    dataset: str = typer.Option("synthetic", "--dataset", "-d", help="kitti | folder | synthetic | indoor | replay"),
     root: Optional[Path] = typer.Option(None, "--root", "-r", help="dataset root"),
     sequence: Optional[str] = typer.Option(None, "--sequence", "-s", help="sequence id, e.g. 06"),
     out: Optional[Path] = typer.Option(None, "--out", "-o",

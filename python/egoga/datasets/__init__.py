@@ -8,6 +8,7 @@ from egoga.datasets.base import CameraSpec, Dataset, Frame, LutSource
 from egoga.datasets.folder import FolderDataset
 from egoga.datasets.indoor import IndoorDataset
 from egoga.datasets.kitti import KittiDataset
+from egoga.datasets.replay import ReplayDataset
 from egoga.datasets.synthetic import SyntheticDataset
 from egoga.errors import ConfigError
 
@@ -17,6 +18,7 @@ DATASETS: dict[str, Callable[..., Dataset]] = {
     "folder": FolderDataset,
     "synthetic": SyntheticDataset,
     "indoor": IndoorDataset,
+    "replay": ReplayDataset,
 }
 
 
@@ -38,6 +40,7 @@ __all__ = [
     "IndoorDataset",
     "KittiDataset",
     "LutSource",
+    "ReplayDataset",
     "SyntheticDataset",
     "open_dataset",
 ]

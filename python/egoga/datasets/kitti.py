@@ -264,22 +264,30 @@ class KittiDataset(Dataset):
         return Frame(image=img, timestamp=float(self.timestamps[index]), path=str(path))
 
     def lut_source(self, T_vehicle_camera: np.ndarray) -> LutSource | None:
-        """Leave-one-sequence-out: motions of every other pose file under ROOT/poses.
+        """Leave-one-sequence-out: motions of every other pose file under ROOT/poses
+        (:func:`leave_one_out_lut_source`)."""
+        return leave_one_out_lut_source(self.root, self.sequence, T_vehicle_camera)
 
-        None when ROOT/poses holds no other sequence's poses, as for a tree of one sequence (the
-        pipeline then takes the built-in road motions, with a warning: ``lut.road_motions``); a
-        malformed pose file is still an error.
-        """
-        from egoga import lut
 
-        try:
-            files = lut.leave_one_out_sources(self.root / "poses", self.sequence)
-        except PosesError:
-            return None
-        motions, dts, names = [], [], []
-        for f in files:
-            m, dt = lut.motions_from_kitti(f, _full_times(self.root, f), T_vehicle_camera)
-            motions.append(m)
-            dts.append(dt)
-            names.append(str(f))
-        return LutSource(motions=np.concatenate(motions), dt=np.concatenate(dts), sources=names)
+def leave_one_out_lut_source(root: Path, sequence: str, T_vehicle_camera: np.ndarray) -> LutSource | None:
+    """The motions of every pose file under ROOT/poses but ``sequence``'s, through the mounting
+    ``T_vehicle_camera``, each with its own frame intervals.
+
+    None when ROOT/poses holds no other sequence's poses, as for a tree of one sequence (the
+    pipeline then takes the built-in road motions, with a warning: ``lut.road_motions``); a
+    malformed pose file is still an error.
+    """
+    from egoga import lut
+
+    root = Path(root)
+    try:
+        files = lut.leave_one_out_sources(root / "poses", sequence)
+    except PosesError:
+        return None
+    motions, dts, names = [], [], []
+    for f in files:
+        m, dt = lut.motions_from_kitti(f, _full_times(root, f), T_vehicle_camera)
+        motions.append(m)
+        dts.append(dt)
+        names.append(str(f))
+    return LutSource(motions=np.concatenate(motions), dt=np.concatenate(dts), sources=names)

@@ -90,6 +90,8 @@ class SyntheticDataset(Dataset):
             with the mounting pitch plus ``body_pitch * sin(2 pi k / 23) + body_pitch / 3 * sin(2 pi k / 7)``
             (``pitch_offsets``; KITTI's consecutive frames differ by 0.15 deg std, about what 0.003 gives).
             0 (the default): a fixed mounting, the world of the paper's eq. 9.
+        motions, timestamps: the car's (frames - 1, 3) planar motions and (frames,) timestamps instead of
+            :func:`car_motions` at 10 Hz (:class:`ReplayDataset` drives a recorded trajectory).
     """
 
     name = "synthetic"
@@ -97,7 +99,7 @@ class SyntheticDataset(Dataset):
 
     def __init__(self, root=None, sequence: str | None = None, frames: int = 100, seed: int | None = None,
                  noise: float = 1.0, black_frames=(), supersample: int = 2, camera: CameraSpec | None = None,
-                 max_frames=None, body_pitch: float = 0.0):
+                 max_frames=None, body_pitch: float = 0.0, motions=None, timestamps=None):
         if root is not None:
             raise ConfigError("the synthetic dataset takes no --root")
         if seed is None:
@@ -112,9 +114,11 @@ class SyntheticDataset(Dataset):
         self.noise = float(noise)
         self.black_frames = {int(i) for i in black_frames}
         self.supersample = int(supersample)
-        self.motions = car_motions(frames - 1, self.seed + 1000)
+        self.motions = car_motions(frames - 1, self.seed + 1000) if motions is None else \
+            np.asarray(motions, dtype=float)[: frames - 1]
         self.gt_vehicle_poses = compose_motions(self.motions)
-        self.timestamps = np.arange(frames, dtype=float) * DT
+        self.timestamps = np.arange(frames, dtype=float) * DT if timestamps is None else \
+            np.asarray(timestamps, dtype=float)[:frames]
         if not (np.isfinite(body_pitch) and abs(body_pitch) < 0.1):
             raise ConfigError(f"body_pitch must be finite and below 0.1 rad, got {body_pitch}")
         k = np.arange(frames, dtype=float)
