@@ -2,6 +2,9 @@
 
     python benchmarks/bench_accuracy.py --root ../shared/data/kitti --sequences 00,07,06,01 --device cpu
     python benchmarks/bench_accuracy.py --root ../shared/data/kitti --seeds 0,1,2,3     # the GA's seed spread
+    python benchmarks/bench_accuracy.py --root ../shared/data/kitti --dataset replay \
+        --sequences 00,01,02,03,04,05,06,07,08,09,10 --segments 100,200,300,400,500,600,700,800
+        # every KITTI drive, whole, on the synthetic road (egoga.datasets.replay: no images needed)
 
 For each sequence: per-frame errors (forward, lateral, yaw; mean |.| and RMSE), KITTI segment errors
 (lengths as the pipeline picks them: 10-50 m for the short shared subsets), planar ATE, pairs/s, the
@@ -82,6 +85,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--root", required=True)
     ap.add_argument("--sequences", default="00,07,06,01")
+    ap.add_argument("--dataset", default="kitti", help="kitti | replay (the synthetic road along ROOT/poses)")
+    ap.add_argument("--segments", default=None,
+                    help="KITTI segment lengths [m], comma-separated [default: as the pipeline picks them]")
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--config", default=None)
     ap.add_argument("--seeds", default=None, help="GA seeds, comma-separated [default: the config's ga.seed]")
@@ -89,16 +95,19 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     cfg = config_mod.load_config(args.config, {"device": args.device})
     seeds = [int(v) for v in args.seeds.split(",")] if args.seeds else [int(cfg["ga"]["seed"])]
+    segments = [float(v) for v in args.segments.split(",")] if args.segments else None
     rows, pooled = [], []
     for seed in seeds:
         cfg_s = config_mod.load_config(args.config, {"device": args.device, "ga": {"seed": seed}})
         pairs = []
         for seq in (v.strip() for v in args.sequences.split(",")):
-            ds = open_dataset("kitti", root=args.root, sequence=seq)
-            r = OdometryPipeline(ds, cfg_s).run()
+            ds = open_dataset(args.dataset, root=args.root, sequence=seq)
+            pipe = OdometryPipeline(ds, cfg_s, segment_lengths=segments)
+            r = pipe.run()
             s = r.summary
             e, k, a, att = s["per_frame_error"], s["kitti"], s["ate"], s["attitude"]
-            rows.append({"seed": seed, "sequence": seq, "frames": s["frames"], "path_m": s["path_length_m"],
+            rows.append({"seed": seed, "dataset": args.dataset, "sequence": seq, "frames": s["frames"],
+                         "path_m": s["path_length_m"], "speed_scan_pairs": s.get("speed_scan_pairs"),
                          "device": s["device"], "pairs_per_s": s["pairs_per_s"], "per_frame_error": e, "kitti": k,
                          "ate": a, "flagged": s["flagged_pairs"], "height_m": att["height_m"],
                          "height_from": att["height_from"], "scale": s["scale"]})
@@ -108,11 +117,14 @@ def main(argv=None) -> int:
                   f"r_err {k['r_err_deg_per_100m']:.2f} deg/100m ({k['lengths'][0]:g}-{k['lengths'][-1]:g} m) | "
                   f"ATE {a['rmse_m']:.2f} m | height {att['height_m']:.4f} m, scale {s['scale']['ratio']:.4f} | "
                   f"{s['pairs_per_s']:.1f} pairs/s on {s['device']}", flush=True)
-            T_gt = trajectory.to_homogeneous(ds.gt_T_world_cam)
+            T_gt = trajectory.to_homogeneous(ds.gt_T_world_cam) if ds.gt_T_world_cam is not None else \
+                trajectory.to_homogeneous(trajectory.vehicle_to_kitti(pipe.gt_vehicle_poses(), pipe.T_vehicle_camera))
             T_est = trajectory.to_homogeneous(r.T_cam0_cam)
             pairs.append((T_gt, T_est))
-            rows[-1]["references"] = reference_rows(Path(args.root), seq, T_gt, T_est, k["lengths"])
-        lengths = rows[-1]["kitti"]["lengths"]
+            # Other systems' trajectories are of the real images, so only a KITTI run is scored against them.
+            rows[-1]["references"] = reference_rows(Path(args.root), seq, T_gt, T_est, k["lengths"]) \
+                if args.dataset == "kitti" else []
+        lengths = segments or rows[-1]["kitti"]["lengths"]
         p = metrics.kitti_segment_errors_pooled(pairs, lengths=lengths)
         pooled.append({"seed": seed, "t_err_pct": p["t_err_pct"], "r_err_deg_per_100m": p["r_err_deg_per_100m"],
                        "segments": p["segments"]})

@@ -1079,3 +1079,39 @@ def test_a_pair_with_no_speed_to_start_from_is_scanned_along_dx():
     assert slow[0].evaluations > full[0].evaluations  # a second search
     for r, t in zip(full, truth):
         assert r.motion[0] == pytest.approx(t, abs=0.03)
+
+
+def test_a_measured_attitude_change_the_road_refuses_is_searched_instead():
+    """A car pulling away at 1.5-4 cm a pair: the image's essential matrix has almost no baseline to go
+    on, and on the replayed KITTI 07 it gave pitch and roll changes of 0.6 and 1.1 deg that were not
+    there. Locked, they leave the pair at confidence 0.20-0.28 (one read 17 cm backwards). The pair is
+    searched again with them free (flag attitude_free), from the measured yaw: the forward motion lands
+    within 0.015 m (a sixth of a BEV cell; with the true attitude measured, within 0.002 m). A measured
+    attitude that fits is kept, and nothing is searched twice."""
+    from egoga.datasets.synthetic import SyntheticDataset
+
+    pull = np.array([[0.015, 0.0, 0.0], [0.02, 0.0, 0.0], [0.03, 0.0, 0.0], [0.04, 0.0, 0.0]])
+    ds = SyntheticDataset(frames=5, motions=pull, timestamps=0.1 * np.arange(5))
+    oc = config_mod.core_config(config_mod.load_config(None, {"device": "cpu"}), ds.camera)
+    imgs = [ds[i].image for i in range(len(ds))]
+    lut = np.array([(dx, 0.0, 0.0) for dx in np.linspace(0.0, 1.5, 16)], np.float32)
+
+    def run(dpitch, droll, batched=False):
+        odo = _core.Odometry(oc, lut)
+        rot = [None] + [(0.0, dpitch, droll)] * (len(imgs) - 1)
+        if batched:
+            return odo.register_frames(imgs, [0.1 * i for i in range(len(imgs))], rot)[1:]
+        odo.register_frame(imgs[0], 0.0)
+        return [odo.register_frame(imgs[i], 0.1 * i, rot[i]) for i in range(1, len(imgs))]
+
+    wrong = run(-0.010, -0.020)
+    assert all(r.flags & _core.FLAG_ATTITUDE_FREE for r in wrong)
+    for r, t in zip(wrong, pull[:, 0]):
+        assert r.motion[0] == pytest.approx(t, abs=0.02) and r.confidence > 0.5
+    assert [(x.motion, x.flags, x.cost) for x in run(-0.010, -0.020, batched=True)] == \
+        [(x.motion, x.flags, x.cost) for x in wrong]
+    right = run(0.0, 0.0)
+    assert not any(r.flags & _core.FLAG_ATTITUDE_FREE for r in right)
+    for r, t in zip(right, pull[:, 0]):
+        assert r.motion[0] == pytest.approx(t, abs=0.005)
+    assert wrong[0].evaluations > right[0].evaluations  # the second search

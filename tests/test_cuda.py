@@ -274,3 +274,25 @@ def test_speed_scan_parity():
             assert x.motion == y.motion and x.pose == y.pose and x.flags == y.flags and x.cost == y.cost
         for x, y in zip(cs, cb):
             assert x.motion == y.motion and x.flags == y.flags
+
+
+def test_attitude_recheck_parity():
+    """A car pulling away under a wrongly measured pitch and roll change: the second search with them
+    free runs on the CUDA backend as on the CPU, single frames and batched, bit for bit."""
+    pull = np.array([[0.015, 0.0, 0.0], [0.02, 0.0, 0.0], [0.03, 0.0, 0.0], [0.04, 0.0, 0.0]])
+    ds = SyntheticDataset(frames=5, motions=pull, timestamps=0.1 * np.arange(5))
+    images = [ds[i].image for i in range(len(ds))]
+    ts = [0.1 * i for i in range(len(ds))]
+    rot = [None] + [(0.0, -0.010, -0.020)] * (len(ds) - 1)
+    lut = np.array([(dx, 0.0, 0.0) for dx in np.linspace(0.0, 1.5, 16)], np.float32)
+    runs = []
+    for device in ("cpu", "cuda"):
+        oc = config_mod.core_config(config_mod.load_config(None, {"device": device}), ds.camera)
+        odo = _core.Odometry(oc, lut)
+        single = [odo.register_frame(im, t, r) for im, t, r in zip(images, ts, rot)]
+        batched = _core.Odometry(oc, lut).register_frames(images, ts, rot)
+        runs.append((single, batched))
+    (cs, cb), (gs, gb) = runs
+    assert all(x.flags & _core.FLAG_ATTITUDE_FREE for x in cs[1:])
+    for x, y in zip(cs + cb, gs + gb):
+        assert x.motion == y.motion and x.pose == y.pose and x.flags == y.flags and x.cost == y.cost

@@ -322,6 +322,21 @@ bool Odometry::acquire_speed(int ref_slot, int cur_slot, const SearchControl& co
   return true;
 }
 
+bool Odometry::recheck_attitude(int ref_slot, int cur_slot, const SearchControl& control, const Motion& prior,
+                                std::uint32_t frame, SearchResult* s, FrameResult* r) {
+  SearchControl free = control;
+  free.locked = control.locked & ~(kLockDpitch | kLockDroll);
+  Motion start = prior;
+  start.dpitch = 0.0f;
+  start.droll = 0.0f;
+  const SearchResult t = backend_->search(ref_slot, cur_slot, start, frame, free);
+  r->evaluations += t.evaluations;
+  if (!(t.cost < s->cost)) return false;
+  *s = t;
+  r->flags |= kFlagAttitudeFree;
+  return true;
+}
+
 double Odometry::accept_speed(double dx, double dt, double timestamp, FrameResult* r, bool history) {
   if (!(dt > 0.0)) return 1.0;
   if (config_.max_accel > 0.0) {
@@ -580,10 +595,15 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
       r.motion = prior;
       r.cost = kInvalidCost;
     } else {
+      r.confidence = pair_confidence(s.cost, step.stats.stddev);
+      if (!still && (locked & (kLockDpitch | kLockDroll)) != 0u && r.confidence < kAttitudeRecheckConfidence &&
+          recheck_attitude(q.ref_slot, slot, q.control, prior, q.frame, &s, &r)) {
+        r.generations += s.generations;
+        r.confidence = pair_confidence(s.cost, step.stats.stddev);
+      }
       r.motion = s.motion;
       r.cost = s.cost;
       r.overlap = static_cast<double>(s.overlap) / static_cast<double>(map_.cells.size());
-      r.confidence = pair_confidence(s.cost, step.stats.stddev);
     }
     // A measured translation length (the image's road points): the speed gate's reference when given.
     const double distance = (rotation.has_value() && std::isfinite(rotation->distance) && rotation->distance >= 0.0f)

@@ -37,6 +37,7 @@ FLAG_NAMES = {
     _core.FLAG_IMPLAUSIBLE: "implausible",
     _core.FLAG_STATIONARY: "stationary",
     _core.FLAG_SPEED_SCAN: "speed_scan",
+    _core.FLAG_ATTITUDE_FREE: "attitude_free",
 }
 
 
@@ -244,8 +245,9 @@ class OdometryPipeline:
                     rec = _frame_record(r)
                     rec["rotation"] = "" if e is None or r.index == 0 else e.model
                     rec["road_distance"] = e.distance if e is not None and r.index > 0 else math.nan
-                    if e is not None and r.index > 0:  # the output's attitude changes: the measured ones
-                        rec["dpitch"], rec["droll"] = e.dpitch, e.droll
+                    if e is not None and r.index > 0 and not r.flags & _core.FLAG_ATTITUDE_FREE:
+                        rec["dpitch"], rec["droll"] = e.dpitch, e.droll  # the output's: the measured ones
+                        # (unless the core refused them: then its search's)
                     per_frame.append(rec)
                 el = time.perf_counter() - t_wall
                 bar.update(completed=last, note=f"{last / el:.1f} fr/s" if el > 0 else "")
@@ -363,6 +365,7 @@ class OdometryPipeline:
             "rotation_prior_pairs": sum(1 for f in r.per_frame[1:] if "rotation_prior" in f["flags"]),
             "stationary_pairs": sum(1 for f in r.per_frame[1:] if "stationary" in f["flags"]),
             "speed_scan_pairs": sum(1 for f in r.per_frame[1:] if "speed_scan" in f["flags"]),
+            "attitude_free_pairs": sum(1 for f in r.per_frame[1:] if "attitude_free" in f["flags"]),
             "device": r.device,
             "device_note": r.device_note or None,
             "lut_size": 0 if self.lut is None else int(len(self.lut.motions)),

@@ -134,6 +134,11 @@ constexpr double kAcquireMinShift = 0.5;
 /// of unrelated frames). Found pairs measured 0.75-0.99 (KITTI 06 at 2x and 3x, the synthetic road);
 /// frames 30 m apart, which share nothing, gave 0.27.
 constexpr double kAcquireMinConfidence = 0.5;
+/// A pair searched with the caller's measured pitch and roll changes whose confidence stays under this
+/// is searched again with them free (Odometry::recheck_attitude). The clean shared KITTI subsets' pairs
+/// measure 0.62-0.99, so none is searched twice; a car pulling away at 1-2 cm a pair after a stop gave
+/// the image's essential matrix 0.6 and 1.1 deg of pitch and roll that were not there, and 0.20-0.28.
+constexpr double kAttitudeRecheckConfidence = 0.5;
 
 /// Weight of each frame in the running grey-level reference of OdometryConfig::normalize_intensity.
 inline constexpr double kGreyReferenceRate = 0.1;
@@ -356,6 +361,15 @@ class Odometry {
   /// `cur_std` is this frame's texture std). True when `s` was replaced.
   bool acquire_speed(int ref_slot, int cur_slot, const SearchControl& control, const Motion& prior, double dt,
                      double cur_std, std::uint32_t frame, SearchResult* s, FrameResult* r);
+
+  /// For a pair searched with the caller's measured pitch and/or roll change locked whose confidence is
+  /// under kAttitudeRecheckConfidence: a measured attitude change is only as good as the translation the
+  /// image's epipolar geometry had to go on, and a near-zero baseline (a car pulling away) leaves it to
+  /// the tracks' noise. One more search, from the `prior` with dpitch and droll at zero and free (a
+  /// measured yaw stays locked); taken when it costs less than `s` (flag kFlagAttitudeFree). True when
+  /// `s` was replaced.
+  bool recheck_attitude(int ref_slot, int cur_slot, const SearchControl& control, const Motion& prior,
+                        std::uint32_t frame, SearchResult* s, FrameResult* r);
 
   /// normalize_intensity: `image` mapped onto the running reference (into `buf`), which then moves
   /// towards the frame's own moments; `image` itself when there is nothing to map.

@@ -87,6 +87,10 @@ enum FrameFlags : std::uint32_t {
   /// found a minimum the search's seeds did not reach: the motion is a second search from it
   /// (Odometry::acquire_speed).
   kFlagSpeedScan = 1u << 8,
+  /// The caller's measured pitch and roll changes (RotationPrior::dpitch, droll) left the pair without a
+  /// good match, and a search with them free matched better: the motion is that search's, the measured
+  /// yaw kept (Odometry::recheck_attitude).
+  kFlagAttitudeFree = 1u << 9,
 };
 
 }  // namespace egoga
