@@ -246,6 +246,7 @@ NB_MODULE(_core, m) {
       .def_prop_rw("plane_seed_sigma", plane_seed_sigma.first, plane_seed_sigma.second)
       .def_prop_rw("plane_mutation_sigma", plane_mutation_sigma.first, plane_mutation_sigma.second)
       .def_rw("plane_smoothing", &egoga::GaConfig::plane_smoothing)
+      .def_rw("plane_leak", &egoga::GaConfig::plane_leak)
       .def_rw("plane_motion_ref", &egoga::GaConfig::plane_motion_ref)
       .def_rw("corridor_half_width", &egoga::GaConfig::corridor_half_width)
       .def_rw("corridor_tight_radius", &egoga::GaConfig::corridor_tight_radius)

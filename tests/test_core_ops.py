@@ -1005,7 +1005,8 @@ def test_nonholonomic_output_takes_the_lateral_motion_from_the_kinematics():
 def test_a_short_pair_moves_the_attitude_mean_less():
     """GaConfig.plane_motion_ref: a pair of searched translation d < ref weighs plane_smoothing (d/ref)^2
     in the running mean of the attitude that seeds the next search (Odometry.prior); 0 weighs every
-    pair alike; out of range is a typed error."""
+    pair alike. The mean then leaks plane_leak of the way back to the mounting (the default 0.03; 0
+    leaves it). Out of range is a typed error."""
     from egoga.datasets.synthetic import SyntheticDataset
 
     assert _core.attitude_weight(0.1, 0.5, 0.25) == pytest.approx(0.025)
@@ -1014,8 +1015,11 @@ def test_a_short_pair_moves_the_attitude_mean_less():
     ds = SyntheticDataset(frames=4, seed=3, body_pitch=0.003)
     lut = np.array([(dx, 0.0, th) for dx in np.linspace(0.4, 1.2, 8) for th in np.radians([-2, -1, 0, 1, 2])],
                    np.float32)
-    for ref in (0.0, 5.0):  # the synthetic car's 0.4-1.4 m pairs: full weight at 0, a share at 5 m
-        cfg = config_mod.load_config(None, {"device": "cpu", "ga": {"plane_motion_ref": ref}})
+    for ref, leak in ((0.0, 0.0), (5.0, 0.0), (0.0, None)):  # the synthetic car's 0.4-1.4 m pairs: full
+        # weight at 0, a share at 5 m; None: the default leak
+        ga = {"plane_motion_ref": ref} if leak is None else {"plane_motion_ref": ref, "plane_leak": leak}
+        cfg = config_mod.load_config(None, {"device": "cpu", "ga": ga})
+        keep = 1.0 - (0.03 if leak is None else leak)
         oc = config_mod.core_config(cfg, ds.camera)
         odo = _core.Odometry(oc, lut)
         odo.register_frame(ds[0].image, 0.0)
@@ -1026,14 +1030,19 @@ def test_a_short_pair_moves_the_attitude_mean_less():
             after = odo.prior
             d = math.hypot(after[0], after[1])  # the searched translation (the prior's motion)
             w = 0.1 if ref == 0.0 else 0.1 * (d / ref) ** 2
-            assert after[3] == pytest.approx((1 - w) * before[3] + w * (g[3] + g[4]), abs=1e-7)
-            assert after[5] == pytest.approx((1 - w) * before[5] + w * (g[5] + g[6]), abs=1e-7)
+            assert after[3] == pytest.approx(keep * ((1 - w) * before[3] + w * (g[3] + g[4])), abs=1e-7)
+            assert after[5] == pytest.approx(keep * ((1 - w) * before[5] + w * (g[5] + g[6])), abs=1e-7)
             # the motion is the search's own (the output's dy is the synthetic car's kinematics')
             assert (after[0], after[2]) == (g[0], g[2])
     g = _core.GaConfig()
     for bad in (-0.1, 101.0, math.nan):
         g.plane_motion_ref = bad
         with pytest.raises(ValueError, match="plane_motion_ref"):
+            g.check()
+    g = _core.GaConfig()
+    for bad in (-0.01, 1.0, math.nan):
+        g.plane_leak = bad
+        with pytest.raises(ValueError, match="plane_leak"):
             g.check()
 
 

@@ -58,6 +58,7 @@ void GaConfig::check() const {
     if (!finite_nonneg(m->pitch) || !finite_nonneg(m->dpitch) || !finite_nonneg(m->roll) || !finite_nonneg(m->droll))
       fail("ga.plane_seed_sigma and ga.plane_mutation_sigma must be finite and >= 0");
   if (!(plane_smoothing >= 0.0 && plane_smoothing <= 1.0)) fail("ga.plane_smoothing must be in [0, 1]");
+  if (!(plane_leak >= 0.0 && plane_leak < 1.0)) fail("ga.plane_leak must be in [0, 1)");
   if (!(plane_motion_ref >= 0.0 && plane_motion_ref <= 100.0))
     fail("ga.plane_motion_ref must be in [0, 100] m (0: every pair weighs plane_smoothing)");
   if (!(corridor_half_width >= 0.0 && corridor_half_width <= 1000.0))
@@ -656,10 +657,11 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
           std::hypot(static_cast<double>(s.motion.dx), static_cast<double>(s.motion.dy))));
       const float pitch = (1.0f - w) * prior_.pitch + w * (s.motion.pitch + s.motion.dpitch);
       const float roll = (1.0f - w) * prior_.roll + w * (s.motion.roll + s.motion.droll);
+      const float keep = 1.0f - static_cast<float>(config_.ga.plane_leak);  // back towards the mounting
       prior_ = s.motion;  // the search's own motion: a corrected prior would lean the next search its way
-      prior_.pitch = pitch;
+      prior_.pitch = pitch * keep;
       prior_.dpitch = 0.0f;
-      prior_.roll = roll;
+      prior_.roll = roll * keep;
       prior_.droll = 0.0f;
     }
     if ((r.flags & kFlagFallback) != 0u && (r.flags & kFlagStationary) == 0u) {

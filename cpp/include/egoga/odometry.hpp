@@ -36,6 +36,15 @@ struct GaConfig : GaParams {
   /// KITTI 07's pooled t_err over 8 GA seeds 1.89 % (1.68-2.20) against 2.06 % (1.48-2.66); the
   /// other subsets drive faster and do not change (docs/PERFORMANCE.md).
   double plane_motion_ref = 0.5;
+  /// After each searched pair the attitude's running mean moves this fraction of the way back to the
+  /// nominal mounting (pitch and roll 0), which is what the camera sits at on the road in the long run (the
+  /// mounting is the drive's mean direction of travel). Where the road pins the absolute pitch (real
+  /// texture) each search puts it back where the road says, and this changes little: the shared KITTI
+  /// subsets' scales move by 0.0005-0.005. Where it does not (a smooth road whose searched pitch change
+  /// wanders), the mean otherwise random-walks away: the synthetic road along KITTI 09's drive reached
+  /// 0.028 rad (1.6 deg) after 1 500 pairs and read 0.92 of the path. 0.03 (a time constant of 33 pairs,
+  /// 3 s at 10 Hz) held its first 600 pairs to 0.989, against 0.960; 0 leaves the mean free.
+  double plane_leak = 0.03;
   /// Half width [m] of the corridor the cost runs over: the BEV cells along the path the vehicle is
   /// about to drive (the arc of its prior's curvature, dtheta / dx, about a centre beside the rear axle
   /// lever_arm behind the origin when nonholonomic is on), see cost.hpp Corridor. 0: the
