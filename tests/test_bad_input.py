@@ -322,4 +322,4 @@ def test_unknown_dataset_through_cli(tmp_path):
     res = CliRunner().invoke(app, ["run", "--dataset", "euroc", "--out", str(tmp_path / "o")])
     assert res.exit_code == 2
     assert res.stderr.strip().splitlines() == [
-        "error: unknown dataset 'euroc'; choose one of folder, indoor, kitti, synthetic"]
+        "error: unknown dataset 'euroc'; choose one of folder, indoor, kitti, replay, synthetic"]
