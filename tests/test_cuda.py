@@ -249,6 +249,18 @@ def test_lut_scale_parity():
         assert x.motion == y.motion and x.pose == y.pose and x.flags == y.flags and x.cost == y.cost
 
 
+def _single_and_batched_runs(camera, lut, images, ts, rotations):
+    """[(single-frame results, batched results)] of the default on the CPU, then on CUDA."""
+    runs = []
+    for device in ("cpu", "cuda"):
+        oc = config_mod.core_config(config_mod.load_config(None, {"device": device}), camera)
+        odo = _core.Odometry(oc, lut)
+        single = [odo.register_frame(im, t, r) for im, t, r in zip(images, ts, rotations)]
+        batched = _core.Odometry(oc, lut).register_frames(images, ts, rotations)
+        runs.append((single, batched))
+    return runs
+
+
 @gpu
 def test_speed_scan_parity():
     """A first pair out of the LUT's reach (a LUT of slow motions only): the scan along dx and the second
@@ -259,14 +271,7 @@ def test_speed_scan_parity():
     rot = [None] + [(float(ds.motions[i - 1, 2]), 0.0, 0.0) for i in range(1, len(ds))]
     lut = np.array([(dx, 0.0, 0.0) for dx in np.linspace(0.0, 0.3, 7)], np.float32)
     for rotations in (rot, [None] * len(ds)):  # the measured yaw (a scan along dx), none (dx and yaw)
-        runs = []
-        for device in ("cpu", "cuda"):
-            oc = config_mod.core_config(config_mod.load_config(None, {"device": device}), ds.camera)
-            odo = _core.Odometry(oc, lut)
-            single = [odo.register_frame(im, t, r) for im, t, r in zip(images, ts, rotations)]
-            batched = _core.Odometry(oc, lut).register_frames(images, ts, rotations)
-            runs.append((single, batched))
-        (cs, cb), (gs, gb) = runs
+        (cs, cb), (gs, gb) = _single_and_batched_runs(ds.camera, lut, images, ts, rotations)
         assert cs[1].flags & _core.FLAG_SPEED_SCAN
         for x, y in zip(cs, gs):
             assert x.motion == y.motion and x.pose == y.pose and x.flags == y.flags and x.cost == y.cost
@@ -276,6 +281,7 @@ def test_speed_scan_parity():
             assert x.motion == y.motion and x.flags == y.flags
 
 
+@gpu
 def test_attitude_recheck_parity():
     """A car pulling away under a wrongly measured pitch and roll change: the second search with them
     free runs on the CUDA backend as on the CPU, single frames and batched, bit for bit."""
@@ -285,14 +291,7 @@ def test_attitude_recheck_parity():
     ts = [0.1 * i for i in range(len(ds))]
     rot = [None] + [(0.0, -0.010, -0.020)] * (len(ds) - 1)
     lut = np.array([(dx, 0.0, 0.0) for dx in np.linspace(0.0, 1.5, 16)], np.float32)
-    runs = []
-    for device in ("cpu", "cuda"):
-        oc = config_mod.core_config(config_mod.load_config(None, {"device": device}), ds.camera)
-        odo = _core.Odometry(oc, lut)
-        single = [odo.register_frame(im, t, r) for im, t, r in zip(images, ts, rot)]
-        batched = _core.Odometry(oc, lut).register_frames(images, ts, rot)
-        runs.append((single, batched))
-    (cs, cb), (gs, gb) = runs
+    (cs, cb), (gs, gb) = _single_and_batched_runs(ds.camera, lut, images, ts, rot)
     assert all(x.flags & _core.FLAG_ATTITUDE_FREE for x in cs[1:])
     for x, y in zip(cs + cb, gs + gb):
         assert x.motion == y.motion and x.pose == y.pose and x.flags == y.flags and x.cost == y.cost

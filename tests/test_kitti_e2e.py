@@ -633,3 +633,18 @@ def test_a_log_that_starts_at_motorway_speed(kitti_root):
     assert r.per_frame[1]["dx"] == pytest.approx(gt_dx, rel=0.05)
     assert abs(s["scale"]["estimated_path_m"] / s["scale"]["gt_path_m"] - 1.0) < 0.04
     assert s["kitti"]["t_err_pct"] < 6.0
+
+
+def test_a_replayed_drive_keeps_its_attitude_on_the_mounting(kitti_root):
+    """The synthetic road along KITTI 09's first 500 poses (egoga.datasets.replay: the drive's motion, no
+    images; the truth's pitch is 0 throughout). Where the image measures few of the pitch changes, the
+    attitude's running mean random-walked along the (pitch change, forward) valley: +0.008 rad by pair 400
+    and 0.95 of the path; ga.plane_leak holds it to the mounting (measured: 0.99 and under 0.002 rad)."""
+    from egoga.datasets import open_dataset
+    from egoga.pipeline import OdometryPipeline
+
+    ds = open_dataset("replay", kitti_root, "09", max_frames=500)
+    r = OdometryPipeline(ds, config_mod.load_config(None, {"device": "cpu"})).run()
+    assert r.summary["scale"]["ratio"] == pytest.approx(1.0, abs=0.025)
+    pitch = np.array([f["pitch"] for f in r.per_frame[1:]])
+    assert np.abs(pitch[-100:]).mean() < 0.004
