@@ -638,8 +638,8 @@ def test_a_log_that_starts_at_motorway_speed(kitti_root):
 def test_a_replayed_drive_keeps_its_attitude_on_the_mounting(kitti_root):
     """The synthetic road along KITTI 09's first 500 poses (egoga.datasets.replay: the drive's motion, no
     images; the truth's pitch is 0 throughout). Where the image measures few of the pitch changes, the
-    attitude's running mean random-walked along the (pitch change, forward) valley: +0.008 rad by pair 400
-    and 0.95 of the path; ga.plane_leak holds it to the mounting (measured: 0.99 and under 0.002 rad)."""
+    attitude's running mean random-walked along the (pitch change, forward) valley: without ga.plane_leak
+    the last 100 pairs sat 0.0084 rad off on average and the path read 0.969; with it 0.0018 and 0.986."""
     from egoga.datasets import open_dataset
     from egoga.pipeline import OdometryPipeline
 
