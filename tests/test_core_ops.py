@@ -897,8 +897,9 @@ def test_speed_gate_takes_the_cost_minimum_near_the_expected_motion():
     global minimum is the block's, near zero motion. The speed gate refuses it, and the scan of the cost
     along dx within the gate's bound finds the road's own minimum near the expected motion, which the pair
     takes (flag implausible, no fallback). Measured: 1.032 m against the truth's 1.089; without the gate
-    -0.042 m. The road's minimum beside the block is shallow: over GA seeds 0-5 the pair read 0.003 to
-    0.066 m short, with ga.plane_leak 0 or 0.03 alike, so the bound is 0.08 m (the lure is 1.1 m away)."""
+    -0.042 m. The road's minimum beside the block is shallow: over GA seeds 0-5 the pair read from 0.066 m
+    short to 0.003 m long, with ga.plane_leak 0 or 0.03 alike, so the bound is 0.08 m (the lure is 1.1 m
+    away)."""
     ds, imgs, lut = _road_with_a_block((6, 7), 2)
     found = {}
     for gate in (config_mod.MAX_ACCEL_ROAD, 0.0):
