@@ -117,8 +117,7 @@ def main(argv=None) -> int:
                   f"r_err {k['r_err_deg_per_100m']:.2f} deg/100m ({k['lengths'][0]:g}-{k['lengths'][-1]:g} m) | "
                   f"ATE {a['rmse_m']:.2f} m | height {att['height_m']:.4f} m, scale {s['scale']['ratio']:.4f} | "
                   f"{s['pairs_per_s']:.1f} pairs/s on {s['device']}", flush=True)
-            T_gt = trajectory.to_homogeneous(ds.gt_T_world_cam) if ds.gt_T_world_cam is not None else \
-                trajectory.to_homogeneous(trajectory.vehicle_to_kitti(pipe.gt_vehicle_poses(), pipe.T_vehicle_camera))
+            T_gt = trajectory.to_homogeneous(pipe.gt_kitti_poses())
             T_est = trajectory.to_homogeneous(r.T_cam0_cam)
             pairs.append((T_gt, T_est))
             # Other systems' trajectories are of the real images, so only a KITTI run is scored against them.

@@ -362,6 +362,12 @@ def test_synthetic_options():
         SyntheticDataset(root="/data")
     with pytest.raises(ConfigError, match="at least 2 frames"):
         SyntheticDataset(frames=1)
+    with pytest.raises(ConfigError, match=r"motions must be \(3, 3\)"):  # too few for 4 frames
+        SyntheticDataset(frames=4, motions=np.zeros((2, 3)))
+    with pytest.raises(ConfigError, match="motions must be"):
+        SyntheticDataset(frames=4, motions=np.zeros((3, 2)))
+    with pytest.raises(ConfigError, match="timestamps must hold 4"):
+        SyntheticDataset(frames=4, timestamps=[0.0, 0.1])
     src = ds.lut_source(np.eye(4))
     assert f"synthetic seed {ds.seed}" not in src.sources and len(src.sources) == 8
 

@@ -282,6 +282,19 @@ class OdometryPipeline:
             return trajectory.kitti_to_vehicle_poses(self.dataset.gt_T_world_cam, self.T_vehicle_camera)
         return None
 
+    def gt_kitti_poses(self) -> np.ndarray | None:
+        """Ground-truth camera poses in KITTI form ((N, 3, 4) or (N, 4, 4)): the dataset's own, else its
+        planar poses through the mounting. Segment errors compare relative poses, so either world frame
+        will do."""
+        if self.dataset.gt_T_world_cam is not None:
+            return np.asarray(self.dataset.gt_T_world_cam)
+        gt = self.gt_vehicle_poses()
+        if gt is None:
+            return None
+        from egoga import trajectory
+
+        return trajectory.vehicle_to_kitti(gt, self.T_vehicle_camera)
+
     def resolved_config(self) -> dict[str, Any]:
         """The config as run, with the dataset's resolved calibration for reference."""
         cfg = json.loads(json.dumps(self.config))
@@ -385,11 +398,7 @@ class OdometryPipeline:
             s["scale"] = {"estimated_path_m": est_path, "gt_path_m": s["path_length_m"],
                           "ratio": est_path / s["path_length_m"] if s["path_length_m"] > 0 else None}
             lengths = self.segment_lengths or (STANDARD_LENGTHS if s["path_length_m"] >= 800 else SHORT_LENGTHS)
-            # Segment errors compare relative poses, so either ground truth's world frame will do.
-            T_gt = self.dataset.gt_T_world_cam
-            if T_gt is None:
-                T_gt = trajectory.vehicle_to_kitti(gt, self.T_vehicle_camera)
-            s["kitti"] = metrics.kitti_segment_errors(T_gt, r.T_cam0_cam, lengths=lengths)
+            s["kitti"] = metrics.kitti_segment_errors(self.gt_kitti_poses(), r.T_cam0_cam, lengths=lengths)
             s["ate"] = metrics.ate_se2(r.poses, gt)
             for k, rec in enumerate(r.per_frame[1:]):
                 rec["gt_dx"], rec["gt_dy"], rec["gt_dtheta"] = (float(v) for v in gt_m[k])

@@ -40,7 +40,7 @@ KITTI_LEVER_ARM = 0.855
 KITTI_CRAB_ANGLE = 0.0007
 
 
-def _full_times(root: Path, poses_file: Path) -> Path | None:
+def full_times(root: Path, poses_file: Path) -> Path | None:
     """The timestamps of a whole pose file: ROOT/times/NN.txt, else ROOT/sequences/NN/times.txt when it
     covers every pose (a sequence folder holding only the first frames has a shorter one)."""
     from egoga.formats import read_times
@@ -286,7 +286,7 @@ def leave_one_out_lut_source(root: Path, sequence: str, T_vehicle_camera: np.nda
         return None
     motions, dts, names = [], [], []
     for f in files:
-        m, dt = lut.motions_from_kitti(f, _full_times(root, f), T_vehicle_camera)
+        m, dt = lut.motions_from_kitti(f, full_times(root, f), T_vehicle_camera)
         motions.append(m)
         dts.append(dt)
         names.append(str(f))

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from egoga.datasets.base import LutSource
-from egoga.datasets.kitti import _full_times, estimate_lateral, leave_one_out_lut_source
+from egoga.datasets.kitti import estimate_lateral, full_times, leave_one_out_lut_source
 from egoga.datasets.synthetic import DEFAULT_CAMERA, SyntheticDataset
 from egoga.errors import ConfigError, DataError
 
@@ -51,7 +51,7 @@ class ReplayDataset(SyntheticDataset):
             raise DataError(self.poses_path, "pose file not found")
         camera = DEFAULT_CAMERA
         T_vc = T_vehicle_camera(camera)
-        motions, dt = lut.motions_from_kitti(self.poses_path, _full_times(self.root, self.poses_path), T_vc)
+        motions, dt = lut.motions_from_kitti(self.poses_path, full_times(self.root, self.poses_path), T_vc)
         lever, crab, lateral_source = estimate_lateral(self.root / "poses", str(sequence), T_vc)
         if seed is None:
             seed = int(sequence) if str(sequence).isdigit() else 0

@@ -114,6 +114,10 @@ class SyntheticDataset(Dataset):
         self.noise = float(noise)
         self.black_frames = {int(i) for i in black_frames}
         self.supersample = int(supersample)
+        if motions is not None and (np.shape(motions)[1:] != (3,) or len(motions) < frames - 1):
+            raise ConfigError(f"motions must be ({frames - 1}, 3) or longer, got shape {np.shape(motions)}")
+        if timestamps is not None and (np.ndim(timestamps) != 1 or len(timestamps) < frames):
+            raise ConfigError(f"timestamps must hold {frames} values or more, got shape {np.shape(timestamps)}")
         self.motions = car_motions(frames - 1, self.seed + 1000) if motions is None else \
             np.asarray(motions, dtype=float)[: frames - 1]
         self.gt_vehicle_poses = compose_motions(self.motions)
