@@ -1088,6 +1088,13 @@ def test_a_pair_with_no_speed_to_start_from_is_scanned_along_dx():
     full = run(np.linspace(0.0, 1.5, 16))
     assert not any(r.flags & _core.FLAG_SPEED_SCAN for r in full)
     assert slow[0].evaluations > full[0].evaluations  # a second search
+    # generations and evaluations count the same searches: P seeds and P/2 children a generation for
+    # each search, plus the scan's 64 samples along dx (the yaw is measured) on a first pair, whose scan
+    # runs whether or not it finds another basin
+    pop = oc.ga.population
+    assert full[1].evaluations == pop + full[1].generations * (pop - pop // 2)
+    assert full[0].evaluations == pop + full[0].generations * (pop - pop // 2) + 64
+    assert slow[0].evaluations == 2 * pop + slow[0].generations * (pop - pop // 2) + 64
     for r, t in zip(full, truth):
         assert r.motion[0] == pytest.approx(t, abs=0.03)
 
@@ -1126,3 +1133,6 @@ def test_a_measured_attitude_change_the_road_refuses_is_searched_instead():
     for r, t in zip(right, pull[:, 0]):
         assert r.motion[0] == pytest.approx(t, abs=0.005)
     assert wrong[0].evaluations > right[0].evaluations  # the second search
+    pop = oc.ga.population  # generations summed over both searches, as the evaluations are (pair 1: no scan)
+    assert right[1].evaluations == pop + right[1].generations * (pop - pop // 2)
+    assert wrong[1].evaluations == 2 * pop + wrong[1].generations * (pop - pop // 2)

@@ -586,7 +586,7 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
     const bool still = rotation.has_value() && rotation->stationary;
     if (!speed_known_ && step.searched && !step.textureless && !still &&
         acquire_speed(q.ref_slot, slot, q.control, prior, dt, step.stats.stddev, q.frame, &s, &r))
-      r.generations = s.generations;
+      r.generations += s.generations;  // both searches of the pair, as its evaluations
     if (step.textureless) {
       r.flags |= kFlagTextureless | kFlagFallback;  // fall back on the constant-velocity motion
       r.motion = prior;

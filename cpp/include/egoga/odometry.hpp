@@ -236,7 +236,7 @@ struct FrameResult {
   Pose2 pose;                ///< pose of this frame in the first frame's vehicle frame
   double cost = 0.0;         ///< best MSE of the search (grey levels^2); 0 for the first frame
   double overlap = 0.0;      ///< valid overlap of the best candidate, fraction of reference cells
-  int generations = 0;       ///< generations run after the seed
+  int generations = 0;       ///< generations run after the seed, summed over every search of the pair
   std::uint64_t evaluations = 0;  ///< candidate evaluations performed
   double texture_std = 0.0;  ///< BEV standard deviation of this frame (grey levels)
   /// 1 - cost / (the clamped MSE of two unrelated frames of these textures, taken as independent
