@@ -10,7 +10,8 @@ is checked to be the same rotations in every variant.
 
 The tracking window's trade-off instead: per window size, the per-pair rotation errors against the
 ground truth (mean |.| of yaw, pitch and roll changes in the vehicle frame, pairs that pass the
-sigma gate) and the time per pair on one OpenCV thread, over every pair of each sequence.
+sigma gate, with their bias and std) and the time per pair on one OpenCV thread, over every pair of
+each sequence; ``--skip 13`` leaves each sequence's first 13 pairs unscored.
 
     python benchmarks/bench_rotation.py --root ../shared/data/kitti --gt-fit 01,07
 
@@ -52,8 +53,9 @@ def _estimate(ab):
     return None if e is None else e.as_prior()
 
 
-def accuracy(root: str, sequences: list[str], windows: list[int]) -> list[dict]:
-    """Per-pair rotation errors and time per pair for each Lucas-Kanade window size (see the module doc)."""
+def accuracy(root: str, sequences: list[str], windows: list[int], skip: int = 0) -> list[dict]:
+    """Per-pair rotation errors and time per pair for each Lucas-Kanade window size (see the module doc);
+    the first ``skip`` pairs of each sequence are estimated (and timed) but not scored."""
     from egoga.trajectory import kitti_to_vehicle_rotations, to_homogeneous
 
     cv2.setNumThreads(1)
@@ -75,18 +77,24 @@ def accuracy(root: str, sequences: list[str], windows: list[int]) -> list[dict]:
                 e = fe.estimate(imgs[k], imgs[k + 1])
                 seconds += time.perf_counter() - t0
                 pairs += 1
-                if e is None or not e.precise(fe.max_sigma):
+                if e is None or not e.precise(fe.max_sigma) or k < skip:
                     continue
                 gated += 1
                 errs.append(np.array(e.as_prior()) - gt[k])
-            mean = np.degrees(np.abs(np.array(errs))).mean(axis=0) if errs else np.full(3, np.nan)
-            row["sequences"][seq] = {"pairs": len(imgs) - 1, "gated": gated,
-                                     "mean_abs_err_deg": dict(zip(("dtheta", "dpitch", "droll"), map(float, mean)))}
+            err = np.degrees(np.array(errs)) if errs else np.full((1, 3), np.nan)
+            names = ("dtheta", "dpitch", "droll")
+            row["sequences"][seq] = {"pairs": len(imgs) - 1, "skipped": min(skip, len(imgs) - 1), "gated": gated,
+                                     "mean_abs_err_deg": dict(zip(names, map(float, np.abs(err).mean(axis=0)))),
+                                     "bias_deg": dict(zip(names, map(float, err.mean(axis=0)))),
+                                     "std_deg": dict(zip(names, map(float, err.std(axis=0))))}
         row["ms_per_pair"] = 1e3 * seconds / max(pairs, 1)
         rows.append(row)
         print(f"window {w:3d} px: {row['ms_per_pair']:6.1f} ms/pair | " + " | ".join(
             f"{seq} " + " / ".join(f"{v:.4f}" for v in r["mean_abs_err_deg"].values()) + f" ({r['gated']}/{r['pairs']})"
             for seq, r in row["sequences"].items()), flush=True)
+        for seq, r in row["sequences"].items():
+            print(f"    {seq} bias / std [deg a pair], yaw pitch roll: " + "  ".join(
+                f"{r['bias_deg'][g]:+.4f} / {r['std_deg'][g]:.4f}" for g in ("dtheta", "dpitch", "droll")), flush=True)
     return rows
 
 
@@ -156,6 +164,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=None)
     ap.add_argument("--accuracy", default=None, help="comma-separated sequences: the window trade-off instead")
     ap.add_argument("--windows", default="21,15,11,9", help="window sizes for --accuracy (odd pixels)")
+    ap.add_argument("--skip", type=int, default=0,
+                    help="--accuracy: leave each sequence's first N pairs unscored (KITTI 00 / 06's ground truth "
+                         "carries one extrapolated motion over its first 13 / 11)")
     ap.add_argument("--gt-fit", default=None, help="comma-separated sequences: the ground-truth rotation fit instead")
     args = ap.parse_args(argv)
     if args.gt_fit:
@@ -165,7 +176,7 @@ def main(argv=None) -> int:
         return 0
     if args.accuracy:
         rows = accuracy(args.root, [s.strip() for s in args.accuracy.split(",")],
-                        [int(w) for w in args.windows.split(",")])
+                        [int(w) for w in args.windows.split(",")], skip=max(int(args.skip), 0))
         if args.out:
             Path(args.out).write_text(json.dumps({"date": time.strftime("%Y-%m-%d"), "runs": rows}, indent=2) + "\n")
         return 0
