@@ -182,6 +182,7 @@ NB_MODULE(_core, m) {
   m.attr("FLAG_ATTITUDE_FREE") = static_cast<int>(egoga::kFlagAttitudeFree);
   m.attr("SPEED_GATE_HISTORY") = static_cast<int>(egoga::kSpeedGateHistory);
   m.attr("SPEED_GATE_MAX_RUN") = egoga::kSpeedGateMaxRun;
+  m.attr("ACQUIRE_SAMPLES") = egoga::kAcquireSamples;
   m.attr("LOCK_DTHETA") = static_cast<int>(egoga::kLockDtheta);
   m.attr("LOCK_DPITCH") = static_cast<int>(egoga::kLockDpitch);
   m.attr("LOCK_DROLL") = static_cast<int>(egoga::kLockDroll);

@@ -1089,12 +1089,13 @@ def test_a_pair_with_no_speed_to_start_from_is_scanned_along_dx():
     assert not any(r.flags & _core.FLAG_SPEED_SCAN for r in full)
     assert slow[0].evaluations > full[0].evaluations  # a second search
     # generations and evaluations count the same searches: P seeds and P/2 children a generation for
-    # each search, plus the scan's 64 samples along dx (the yaw is measured) on a first pair, whose scan
-    # runs whether or not it finds another basin
-    pop = oc.ga.population
+    # each search, plus the scan's samples along dx (the yaw is measured: one row of ACQUIRE_SAMPLES) on a
+    # first pair, whose scan runs whether or not it finds another basin
+    pop, scan = oc.ga.population, _core.ACQUIRE_SAMPLES
+    assert scan == 64
     assert full[1].evaluations == pop + full[1].generations * (pop - pop // 2)
-    assert full[0].evaluations == pop + full[0].generations * (pop - pop // 2) + 64
-    assert slow[0].evaluations == 2 * pop + slow[0].generations * (pop - pop // 2) + 64
+    assert full[0].evaluations == pop + full[0].generations * (pop - pop // 2) + scan
+    assert slow[0].evaluations == 2 * pop + slow[0].generations * (pop - pop // 2) + scan
     for r, t in zip(full, truth):
         assert r.motion[0] == pytest.approx(t, abs=0.03)
 
