@@ -186,6 +186,54 @@ def test_minimum_overlap_rule_rejects_far_candidates():
     assert cost[1] < _core.INVALID_COST
 
 
+@pytest.mark.parametrize("dx", [1e9, 3e9, 1e12, -1e12, np.inf, -np.inf, np.nan])
+def test_a_candidate_beyond_int_range_is_outside_the_grid(dx):
+    """A warped cell beyond int's range is a miss, not an index: the bounds are tested on the floats
+    (converting such a float has no defined value; the host's INT_MIN once read outside the map and
+    scored a candidate 1e9 m away at cost 0 over the whole grid)."""
+    rng = np.random.default_rng(3)
+    odo, *_ = _two_frame_odometry(rng)
+    cands = np.array([[dx, 0, 0], [0, dx, 0], [dx, dx, 0], [0.1, 0, 0]], np.float32)
+    cost, overlap = odo.evaluate(0, 1, cands)
+    assert overlap[:3].tolist() == [0, 0, 0]
+    assert (cost[:3] == _core.INVALID_COST).all()
+    assert cost[3] < _core.INVALID_COST  # a near candidate in the same call is scored
+
+
+def test_cells_beyond_the_warps_horizon_are_not_sampled():
+    """A reference cell whose warp denominator is <= 0 maps through frame k+1's horizon (a ray that
+    meets no road): its projective image may land inside the grid, but it is never a sample. Absurd
+    attitudes put such cells in the grid; the overlap is that of the cells in front of it."""
+    rng = np.random.default_rng(3)
+    odo, cam, bev = _two_frame_odometry(rng)
+    cfg = _core.OdometryConfig()
+    cfg.camera, cfg.bev = cam, bev
+    grid = _core.build_bev_map(cam, bev)
+    rows, cols = grid["rows"], grid["cols"]
+    r, c = np.divmod(grid["cells"].astype(np.int64), cols)
+    valid4 = grid["valid4"]
+    checked = 0
+    for _ in range(4000):
+        m = np.array(list(rng.uniform(-3, 3, 3)) + list(rng.uniform(-1.5, 1.5, 4)), np.float32)
+        h = np.array(_core.warp_coeffs(cfg, tuple(m.tolist())), np.float64)
+        d = h[6] * r + h[7] * c + 1.0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            rs, cs = (h[0] * r + h[1] * c + h[2]) / d, (h[3] * r + h[4] * c + h[5]) / d
+        inside = (rs >= 0) & (cs >= 0) & (rs < rows - 1) & (cs < cols - 1)
+        behind = inside & (d <= 0)
+        if behind.sum() < 20:
+            continue
+        ok = inside & (d > 0)
+        ok[ok] &= valid4[rs[ok].astype(np.int64), cs[ok].astype(np.int64)] > 0
+        _, overlap = odo.evaluate(0, 1, m[None, :])
+        # Float32 against float64 warps: a few cells on a boundary may fall either side.
+        assert abs(int(overlap[0]) - int(ok.sum())) <= 3, (m, int(behind.sum()))
+        checked += 1
+        if checked == 5:
+            break
+    assert checked == 5
+
+
 def test_bev_value_is_tap_mean():
     rng = np.random.default_rng(4)
     odo, cam, bev = _two_frame_odometry(rng, supersample=3)

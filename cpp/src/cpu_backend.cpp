@@ -112,6 +112,7 @@ class CpuBackend final : public Backend {
     Corridor corridor;
     const GaParams params = search_params(params_, map_, control, &corridor);
     corridor_cells(corridor, &cells_);  // once per search, not once per candidate
+    reference_samples(ref_slot, cells_, &ref_);
     const int P = params.population;
     const int half = P / 2;
     std::vector<Motion> pop(P);
@@ -120,7 +121,7 @@ class CpuBackend final : public Backend {
     // Eq. 7: seed population from the LUT and the constant-velocity prior.
     for (int i = 0; i < P; ++i)
       pop[i] = seed_candidate(i, params, lut_.data(), static_cast<int>(lut_.size()), prior, frame);
-    evaluate_range(ref_slot, cur_slot, pop, &cost, &count, 0, P, params, cells_);
+    evaluate_range(cur_slot, pop, &cost, &count, 0, P, params, ref_);
     sort_population(&pop, &cost, &count);
     GaProgress prog;
     bool stop = ga_update(&prog, cost[0], params);
@@ -128,7 +129,7 @@ class CpuBackend final : public Backend {
       prog.generation += 1;
       // Eq. 11-13: the best half survives; the other half is refilled by mutation and crossover.
       for (int s = half; s < P; ++s) pop[s] = make_child(s, prog.generation, params, pop.data(), half, frame);
-      evaluate_range(ref_slot, cur_slot, pop, &cost, &count, half, P, params, cells_);
+      evaluate_range(cur_slot, pop, &cost, &count, half, P, params, ref_);
       sort_population(&pop, &cost, &count);
       stop = ga_update(&prog, cost[0], params);  // eq. 14
     }
@@ -153,7 +154,9 @@ class CpuBackend final : public Backend {
     const GaParams params = search_params(params_, map_, control, &used);
     std::vector<std::int32_t> cells;
     corridor_cells(used, &cells);
-    evaluate_range(ref_slot, cur_slot, candidates, &cost, &count, 0, static_cast<int>(candidates.size()), params, cells);
+    RefSamples ref;
+    reference_samples(ref_slot, cells, &ref);
+    evaluate_range(cur_slot, candidates, &cost, &count, 0, static_cast<int>(candidates.size()), params, ref);
     if (overlap) *overlap = count;
     return cost;
   }
@@ -178,23 +181,65 @@ class CpuBackend final : public Backend {
     }
   }
 
-  // Eq. 8-10 for candidates [begin, end) over the reference cells `cells`: one call of the shared cost
-  // function per candidate.
-  void evaluate_range(int ref_slot, int cur_slot, const std::vector<Motion>& pop, std::vector<double>* cost,
-                      std::vector<std::uint32_t>* count, int begin, int end, const GaParams& params,
-                      const std::vector<std::int32_t>& cells) const {
+  // A search's reference samples, gathered once per search as the CUDA kernel gathers its slices: the
+  // value of BEV k and the row and column (as floats) of each reference cell.
+  struct RefSamples {
+    std::vector<float> value, r, c;
+  };
+
+  void reference_samples(int ref_slot, const std::vector<std::int32_t>& cells, RefSamples* out) const {
     const float* ref = bev_[ref_slot].data();
+    const int cols = map_.grid.cols;
+    const std::size_t n = cells.size();
+    out->value.resize(n);
+    out->r.resize(n);
+    out->c.resize(n);
+    for (std::size_t k = 0; k < n; ++k) {
+      const int cell = cells[k];
+      const int r = cell / cols;
+      out->value[k] = ref[cell];
+      out->r[k] = static_cast<float>(r);
+      out->c[k] = static_cast<float>(cell - r * cols);
+    }
+  }
+
+  // Eq. 8-10 for candidates [begin, end) over the reference samples `ref`: the shared per-sample cost
+  // (accumulate_sample, the CUDA kernel's innermost step), kInterleave candidates per pass over the
+  // samples, so each sample is read once for all of them and their independent chains overlap. The
+  // sums are integers, so the costs do not depend on the grouping.
+  void evaluate_range(int cur_slot, const std::vector<Motion>& pop, std::vector<double>* cost,
+                      std::vector<std::uint32_t>* count, int begin, int end, const GaParams& params,
+                      const RefSamples& ref) const {
+    constexpr int kInterleave = 4;
     const float* cur = bev_[cur_slot].data();
-    const int n_cells = static_cast<int>(cells.size());
+    const std::uint8_t* valid4 = map_.valid4.data();
+    const int n = static_cast<int>(ref.value.size());
+    const float* rv = ref.value.data();
+    const float* rr = ref.r.data();
+    const float* rc = ref.c.data();
+    const int groups = (end - begin + kInterleave - 1) / kInterleave;
 #if defined(EGOGA_HAVE_OPENMP)
 #pragma omp parallel for schedule(dynamic, 1)
 #endif
-    for (int i = begin; i < end; ++i) {
-      const WarpCoeffs w = warp_coeffs(map_.grid, pop[i]);
-      const CostAccum acc = cost_range(ref, cur, map_.valid4.data(), map_.grid, w, params.clamp_sq, cells.data(), 0,
-                                       n_cells, 1);
-      (*cost)[i] = finish_cost(acc, params.min_count);
-      (*count)[i] = acc.count;
+    for (int g = 0; g < groups; ++g) {
+      const int first = begin + g * kInterleave;
+      const int m = std::min(kInterleave, end - first);
+      WarpCoeffs w[kInterleave];
+      CostAccum acc[kInterleave];
+      for (int j = 0; j < m; ++j) w[j] = warp_coeffs(map_.grid, pop[first + j]);
+      if (m == kInterleave) {
+        for (int k = 0; k < n; ++k)
+          for (int j = 0; j < kInterleave; ++j)
+            accumulate_sample(rv[k], rr[k], rc[k], cur, valid4, map_.grid, w[j], params.clamp_sq, &acc[j]);
+      } else {
+        for (int k = 0; k < n; ++k)
+          for (int j = 0; j < m; ++j)
+            accumulate_sample(rv[k], rr[k], rc[k], cur, valid4, map_.grid, w[j], params.clamp_sq, &acc[j]);
+      }
+      for (int j = 0; j < m; ++j) {
+        (*cost)[first + j] = finish_cost(acc[j], params.min_count);
+        (*count)[first + j] = acc[j].count;
+      }
     }
   }
 
@@ -203,6 +248,7 @@ class CpuBackend final : public Backend {
   std::vector<Motion> lut_;
   std::vector<float> bev_[kSlots];
   std::vector<std::int32_t> cells_;  // the current search's reference cells (corridor_cells)
+  RefSamples ref_;                   // and their samples (reference_samples)
 };
 
 }  // namespace

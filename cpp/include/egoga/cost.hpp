@@ -158,12 +158,18 @@ EGOGA_HD WarpCoeffs warp_coeffs(const BevGrid& g, const Motion& m) {
 
 /// Bilinear sample of a float BEV at fractional cell (r, c). `valid4[i]` is non-zero when cell i
 /// and its right, lower and lower-right neighbours are all valid. Returns false outside.
+///
+/// The bounds are tested on the floats, before the conversion to int: a float beyond int's range
+/// (a candidate kilometres away, or an infinity from a warp's horizon) has no defined int value
+/// (the host gives INT_MIN, which indexed memory outside the map; the device saturates), so it
+/// must never reach the conversion. For 0 <= r < 2^31, r < rows - 1 holds exactly when
+/// int(r) < rows - 1, so every in-range sample is decided as before.
 EGOGA_HD bool sample_bev(const float* bev, const std::uint8_t* valid4, int rows, int cols, float r,
                          float c, float* out) {
   if (!(r >= 0.0f) || !(c >= 0.0f)) return false;  // also rejects NaN
+  if (!(r < static_cast<float>(rows - 1)) || !(c < static_cast<float>(cols - 1))) return false;
   const int r0 = static_cast<int>(r);
   const int c0 = static_cast<int>(c);
-  if (r0 >= rows - 1 || c0 >= cols - 1) return false;
   const int i = r0 * cols + c0;
   if (valid4[i] == 0) return false;
   const float fr = r - static_cast<float>(r0);
@@ -209,7 +215,12 @@ EGOGA_HD float bev_cell_value(const std::uint8_t* img, int stride, int width, in
 /// sample falls in the valid part of BEV k+1. The innermost step of both backends.
 EGOGA_HD void accumulate_sample(float ref_value, float fr, float fc, const float* cur, const std::uint8_t* valid4,
                                 const BevGrid& g, const WarpCoeffs& w, float clamp_sq, CostAccum* acc) {
-  const float inv_d = 1.0f / ((w.h[6] * fr + w.h[7] * fc) + 1.0f);
+  const float den = (w.h[6] * fr + w.h[7] * fc) + 1.0f;
+  // den is 1 at cell (0, 0) and changes sign on the horizon of frame k+1's tilted camera: a cell at
+  // den <= 0 is a ray that meets no road ahead, not a sample (its projective image can land back
+  // inside the grid with the sign flipped).
+  if (!(den > 0.0f)) return;
+  const float inv_d = 1.0f / den;
   const float rs = ((w.h[0] * fr + w.h[1] * fc) + w.h[2]) * inv_d;
   const float cs = ((w.h[3] * fr + w.h[4] * fc) + w.h[5]) * inv_d;
   float v;
