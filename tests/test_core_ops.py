@@ -200,6 +200,32 @@ def test_a_candidate_beyond_int_range_is_outside_the_grid(dx):
     assert cost[3] < _core.INVALID_COST  # a near candidate in the same call is scored
 
 
+@pytest.mark.parametrize("gene", [2, 3, 4, 5, 6])  # dtheta, pitch, dpitch, roll, droll
+@pytest.mark.parametrize("angle", [1e7, -1e20, 3e38, np.inf, np.nan])
+def test_a_candidate_with_an_angle_out_of_range_is_a_miss(gene, angle):
+    """No arbitrary angle from an angle gene that cannot be reduced to [-pi, pi] (and, past ~6e19 rad,
+    no undefined integer step in portable_sincos): the candidate samples nothing."""
+    rng = np.random.default_rng(3)
+    odo, *_ = _two_frame_odometry(rng)
+    cand = np.zeros((2, 7), np.float32)
+    cand[:, 0] = 0.1
+    cand[0, gene] = angle
+    cost, overlap = odo.evaluate(0, 1, cand)
+    assert overlap[0] == 0 and cost[0] == _core.INVALID_COST
+    assert cost[1] < _core.INVALID_COST
+
+
+@pytest.mark.parametrize("prior", [(1e9, 0.0, 0.0), (0.0, 3e38, 0.0), (0.3, 0.0, 1e20), (np.nan, 0.0, 0.0)])
+def test_a_search_from_an_absurd_prior_returns_a_scored_motion(prior):
+    """A prior kilometres off, or with an angle beyond reduction, seeds candidates that miss the grid;
+    the LUT's seeds still find a scored motion on the grid (the old host build crashed here)."""
+    rng = np.random.default_rng(3)
+    odo, *_ = _two_frame_odometry(rng)
+    r = odo.search(0, 1, prior, 5)
+    assert r["overlap"] > 0 and r["cost"] < _core.INVALID_COST
+    assert all(math.isfinite(v) and abs(v) < 10.0 for v in r["genes"])
+
+
 def test_cells_beyond_the_warps_horizon_are_not_sampled():
     """A reference cell whose warp denominator is <= 0 maps through frame k+1's horizon (a ray that
     meets no road): its projective image may land inside the grid, but it is never a sample. Absurd

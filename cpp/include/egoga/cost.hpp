@@ -73,6 +73,12 @@ EGOGA_HD void portable_sincos(double a, double* s, double* c) {
   *c = cs;
 }
 
+/// Largest |angle| [rad] a candidate's angle genes may hold (see warp_coeffs).
+constexpr float kMaxAngle = 1.0e6f;
+
+/// True for a finite angle with |a| < kMaxAngle (false for NaN).
+EGOGA_HD bool angle_in_range(float a) { return a > -kMaxAngle && a < kMaxAngle; }
+
 /// Per-candidate warp: the fractional source cell (r', c') in BEV k+1 of reference cell (r, c) is
 /// the plane homography r' = (h0 r + h1 c + h2) / d, c' = (h3 r + h4 c + h5) / d with
 /// d = h6 r + h7 c + 1 (eq. 9 in BEV cells; h6 = h7 = 0 and a rotation block for a pure planar motion).
@@ -113,6 +119,16 @@ EGOGA_HD void attitude_matrix(double roll, double pitch, double* R) {
 ///   (road point -> ray), M the planar motion, Cinv metres -> cells. Without plane genes
 ///   D E = I and D B = the cell -> metre map, so H is the rigid motion of the paper's eq. 9.
 EGOGA_HD WarpCoeffs warp_coeffs(const BevGrid& g, const Motion& m) {
+  // An angle gene this large (or not a number) has no accurate reduction to [-pi, pi], and beyond
+  // ~6e19 rad portable_sincos's integer step is undefined: such a candidate maps every cell to row -1,
+  // a miss everywhere (cost_range counts no sample), rather than to an arbitrary angle.
+  if (!(angle_in_range(m.dtheta) && angle_in_range(m.pitch) && angle_in_range(m.roll) &&
+        angle_in_range(m.pitch + m.dpitch) && angle_in_range(m.roll + m.droll))) {
+    WarpCoeffs off;
+    for (float& v : off.h) v = 0.0f;
+    off.h[2] = -1.0f;  // r' = -1 for every cell
+    return off;
+  }
   double s, c;
   portable_sincos(static_cast<double>(m.dtheta), &s, &c);
   const double res = static_cast<double>(g.res);
