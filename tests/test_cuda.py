@@ -68,6 +68,28 @@ def test_bev_and_costs_bit_identical():
 
 
 @gpu
+def test_candidates_off_the_grid_cost_alike():
+    """Candidates beyond int's range, with an angle beyond reduction, or whose warp crosses frame
+    k+1's horizon: the host and the device decide every such sample on the floats, alike."""
+    ds, _, cpu = _odometry("cpu")
+    _, _, gpu_ = _odometry("cuda")
+    rng = np.random.default_rng(5)
+    wild = np.column_stack([rng.uniform(-3, 3, 48) for _ in range(3)] + [rng.uniform(-1.5, 1.5, 48) for _ in range(4)])
+    far = np.zeros((12, 7))
+    far[:, 0] = 0.5
+    far[np.arange(12), np.arange(12) % 7] = [1e9, 3e9, 1e20, -1e12, np.inf, np.nan, 3e38, 1e7, -1e9, np.inf, 1e12, 2e9]
+    cands = np.vstack([wild, far]).astype(np.float32)
+    for odo in (cpu, gpu_):
+        odo.load_frame(ds[2].image, 0)
+        odo.load_frame(ds[3].image, 1)
+    c_cpu, n_cpu = cpu.evaluate(0, 1, cands)
+    c_gpu, n_gpu = gpu_.evaluate(0, 1, cands)
+    np.testing.assert_array_equal(n_cpu, n_gpu)
+    np.testing.assert_array_equal(c_cpu, c_gpu)
+    assert (n_cpu[48:] == 0).all()
+
+
+@gpu
 @pytest.mark.parametrize("population", [16, 64, 256])
 def test_search_parity(population):
     """Same frames, seed and settings: the same motions, generations and costs (bit for bit: the shared
