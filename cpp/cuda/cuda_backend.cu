@@ -291,9 +291,8 @@ __global__ void __launch_bounds__(kThreads) ga_kernel(DeviceMap m, SearchArgs a,
   // This block's slice of the reference: values and cell coordinates, once per search.
   for (int k = threadIdx.x; k < slice; k += blockDim.x) {
     const int cell = m.cells[cell_begin + k];
-    const int r = cell / m.grid.cols;
-    const float fr = static_cast<float>(r);
-    const float fc = static_cast<float>(cell - r * m.grid.cols);
+    float fr, fc;
+    cell_coords(m.grid, cell, &fr, &fc);
     s.ref_value[k] = a.ref[cell];
     s.ref_r[k] = in_corridor(m.grid, a.corridor, fr, fc) ? fr : -1.0f;  // -1: outside, skipped
     s.ref_c[k] = fc;

@@ -174,10 +174,10 @@ class CpuBackend final : public Backend {
   // The reference cells in `corridor` (in_corridor: the CUDA kernel marks its slices alike), in map order.
   void corridor_cells(const Corridor& corridor, std::vector<std::int32_t>* out) const {
     out->clear();
-    const int cols = map_.grid.cols;
     for (const std::int32_t c : map_.cells) {
-      const int r = c / cols;
-      if (in_corridor(map_.grid, corridor, static_cast<float>(r), static_cast<float>(c - r * cols))) out->push_back(c);
+      float fr, fc;
+      cell_coords(map_.grid, c, &fr, &fc);
+      if (in_corridor(map_.grid, corridor, fr, fc)) out->push_back(c);
     }
   }
 
@@ -189,17 +189,13 @@ class CpuBackend final : public Backend {
 
   void reference_samples(int ref_slot, const std::vector<std::int32_t>& cells, RefSamples* out) const {
     const float* ref = bev_[ref_slot].data();
-    const int cols = map_.grid.cols;
     const std::size_t n = cells.size();
     out->value.resize(n);
     out->r.resize(n);
     out->c.resize(n);
     for (std::size_t k = 0; k < n; ++k) {
-      const int cell = cells[k];
-      const int r = cell / cols;
-      out->value[k] = ref[cell];
-      out->r[k] = static_cast<float>(r);
-      out->c[k] = static_cast<float>(cell - r * cols);
+      out->value[k] = ref[cells[k]];
+      cell_coords(map_.grid, cells[k], &out->r[k], &out->c[k]);
     }
   }
 

@@ -297,12 +297,20 @@ EGOGA_HD bool in_corridor(const BevGrid& g, const Corridor& k, float fr, float f
   return (d < 0.0 ? -d : d) <= static_cast<double>(k.half_width);
 }
 
+/// Row and column, as floats, of cell index `cell` of a row-major grid (every backend's reference
+/// samples and corridor tests take them from here).
+EGOGA_HD void cell_coords(const BevGrid& g, int cell, float* fr, float* fc) {
+  const int r = cell / g.cols;
+  *fr = static_cast<float>(r);
+  *fc = static_cast<float>(cell - r * g.cols);
+}
+
 /// Eq. 10 for reference cell index `cell` of BEV k (row-major).
 EGOGA_HD void accumulate_cell(const float* ref, const float* cur, const std::uint8_t* valid4,
                               const BevGrid& g, const WarpCoeffs& w, float clamp_sq, int cell, CostAccum* acc) {
-  const int r = cell / g.cols;
-  const int c = cell - r * g.cols;
-  accumulate_sample(ref[cell], static_cast<float>(r), static_cast<float>(c), cur, valid4, g, w, clamp_sq, acc);
+  float fr, fc;
+  cell_coords(g, cell, &fr, &fc);
+  accumulate_sample(ref[cell], fr, fc, cur, valid4, g, w, clamp_sq, acc);
 }
 
 /// Eq. 10 over a strided slice of the reference cell list: cells[begin], cells[begin+step], ...,
@@ -315,8 +323,9 @@ EGOGA_HD CostAccum cost_range(const float* ref, const float* cur, const std::uin
   for (int k = begin; k < end; k += step) {
     const int cell = cells[k];
     if (corridor.half_width > 0.0f) {
-      const int r = cell / g.cols;
-      if (!in_corridor(g, corridor, static_cast<float>(r), static_cast<float>(cell - r * g.cols))) continue;
+      float fr, fc;
+      cell_coords(g, cell, &fr, &fc);
+      if (!in_corridor(g, corridor, fr, fc)) continue;
     }
     accumulate_cell(ref, cur, valid4, g, w, clamp_sq, cell, &acc);
   }
