@@ -92,6 +92,21 @@ def _p0_zero_fx(seq):
     (seq / "calib.txt").write_text("P0: 0 0 80 0 0 150 20 0 0 0 1 0\n")
 
 
+def _p0_skew(seq):
+    (seq / "calib.txt").write_text("P0: 150 3 80 0 0 150 20 0 0 0 1 0\n")
+
+
+def _p0_bottom_row(seq):
+    (seq / "calib.txt").write_text("P0: 150 0 80 0 0 150 20 0 0 0 0 0\n")
+
+
+def _pose_not_rotation(seq):
+    p = _write_poses(seq.parents[1], N)
+    lines = p.read_text().splitlines()
+    lines[1] = "1 0 0 0 0 2 0 1 0 0 1 1"  # a scaled axis on line 2
+    p.write_text("\n".join(lines) + "\n")
+
+
 def _no_p0(seq):
     (seq / "calib.txt").write_text("P1: 150 0 80 0 0 150 20 0 0 0 1 0\n")
 
@@ -135,6 +150,9 @@ DEFECTS = {
     "p0_nan": (_p0_nan, CalibrationError, CALIB, r"fx is not finite", False),
     "p0_zero_fx": (_p0_zero_fx, CalibrationError, CALIB, r"focal lengths must be positive.*fx=0", False),
     "no_p0": (_no_p0, CalibrationError, CALIB, r"no P0 .* or K .* entry", False),
+    "p0_skew": (_p0_skew, CalibrationError, CALIB, r"P0\[0\]\[1\] \(skew\) is 3\.0", False),
+    "p0_bottom_row": (_p0_bottom_row, CalibrationError, CALIB, r"bottom row of P0's 3x3 part must be \(0, 0, 1\)", False),
+    "pose_not_rotation": (_pose_not_rotation, PosesError, "poses/00.txt", r"line 2: the 3x3 part is not a rotation", False),
     "short_poses": (_short_poses, PosesError, "poses/00.txt", r"holds 2 poses but the sequence has 4 frames",
                     False),
     "bad_pose_line": (_bad_pose_line, PosesError, "poses/00.txt", r"line 3: expected 12 numbers, got 11",

@@ -109,6 +109,8 @@ def _kitti_lines(n: int) -> list[str]:
         ),
         (lambda lines: lines.__setitem__(8, lines[8].replace("0", "x0", 1)), "line 9: 'x0' is not a number"),
         (lambda lines: lines.__setitem__(10, ""), "line 11: expected 12 numbers, got 0"),
+        (lambda lines: lines.__setitem__(7, lines[7].replace("1", "2", 1)), "line 8: the 3x3 part is not a rotation"),
+        (lambda lines: lines.__setitem__(12, "-" + lines[12]), "line 13: the 3x3 part is not a rotation"),  # det -1
     ],
 )
 def test_read_kitti_poses_reports_the_bad_line(tmp_path, edit, message):

@@ -282,12 +282,31 @@ def _as_pose_stack(path: PathLike, T: ArrayLike, name: str) -> np.ndarray:
 def read_kitti_poses(path: PathLike) -> np.ndarray:
     """Read a KITTI pose file: (N, 3, 4) float64, row k the 3x4 ``T_world_cam`` of frame k.
 
-    Raises :class:`~egoga.errors.PosesError` for a missing or empty file, or a line that does not hold
-    exactly 12 finite numbers (the message names the line). Trailing blank lines are allowed.
+    Raises :class:`~egoga.errors.PosesError` for a missing or empty file, a line that does not hold
+    exactly 12 finite numbers, or one whose 3x3 part is not a rotation (orthonormal to
+    ``ROTATION_TOL``, determinant +1; the message names the line). Trailing blank lines are allowed.
     """
     lines = _read_lines(path, "pose file")
     rows = [_parse_numbers(path, i, line, 12) for i, line in enumerate(lines, start=1)]
-    return np.asarray(rows, dtype=float).reshape(-1, 3, 4)
+    T = np.asarray(rows, dtype=float).reshape(-1, 3, 4)
+    _check_rotations(path, T[:, :, :3])
+    return T
+
+
+#: Largest |R^T R - I| entry a pose file's rotation may show. KITTI's own poses are orthonormal to 3e-7
+#: (00-10); a file printed with 6 significant digits is to ~1e-6. 1e-3 refuses only what is not a
+#: rotation at all (a scaled, sheared or mistyped matrix), which no trajectory metric can use.
+ROTATION_TOL = 1e-3
+
+
+def _check_rotations(path: PathLike, R: np.ndarray) -> None:
+    err = np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3)).max(axis=(1, 2))
+    det = np.linalg.det(R)
+    bad = np.flatnonzero((err > ROTATION_TOL) | (det <= 0))
+    if bad.size:
+        k = int(bad[0])
+        raise PosesError(path, f"line {k + 1}: the 3x3 part is not a rotation "
+                               f"(max |R^T R - I| = {err[k]:.3g}, det = {det[k]:.3g})")
 
 
 def write_kitti_poses(path: PathLike, T_world_cam: ArrayLike) -> None:

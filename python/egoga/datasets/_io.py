@@ -98,19 +98,35 @@ def intrinsics_from_calib(path: Path, calib: dict[str, list[float]], key: str = 
         if len(vals) != 12:
             raise CalibrationError(path, f"{key} must hold 12 numbers (3x4 projection), got {len(vals)}")
         fx, cx, fy, cy = vals[0], vals[2], vals[5], vals[6]
+        name, K = key, [vals[0:3], vals[4:7], vals[8:11]]
     elif "K" in calib:
         vals = calib["K"]
         if len(vals) != 9:
             raise CalibrationError(path, f"K must hold 9 numbers (3x3 intrinsics), got {len(vals)}")
         fx, cx, fy, cy = vals[0], vals[2], vals[4], vals[5]
+        name, K = "K", [vals[0:3], vals[3:6], vals[6:9]]
     else:
         raise CalibrationError(path, f"no {key} (3x4 projection) or K (3x3 intrinsics) entry")
-    for name, v in (("fx", fx), ("fy", fy), ("cx", cx), ("cy", cy)):
+    for what, v in (("fx", fx), ("fy", fy), ("cx", cx), ("cy", cy)):
         if not math.isfinite(v):
-            raise CalibrationError(path, f"intrinsic {name} is not finite ({v})")
+            raise CalibrationError(path, f"intrinsic {what} is not finite ({v})")
     if fx <= 0 or fy <= 0:
         raise CalibrationError(path, f"focal lengths must be positive, got fx={fx} fy={fy}")
+    _check_pinhole(path, name, K, fx)
     return fx, fy, cx, cy
+
+
+def _check_pinhole(path: Path, name: str, K: list, fx: float) -> None:
+    """The camera model is a pinhole without skew: the 3x3 part must read [[fx 0 cx] [0 fy cy] [0 0 1]].
+    A skew or a bottom row other than (0, 0, 1) would be dropped silently by (fx, fy, cx, cy)."""
+    off = {f"{name}[0][1] (skew)": K[0][1], f"{name}[1][0]": K[1][0]}
+    for what, v in off.items():
+        if not (math.isfinite(v) and abs(v) <= 1e-6 * fx):
+            raise CalibrationError(path, f"{what} is {v}: egoga's camera is a pinhole without skew, it must be 0")
+    bottom = K[2]
+    if not all(math.isfinite(v) for v in bottom) or max(abs(bottom[0]), abs(bottom[1]), abs(bottom[2] - 1.0)) > 1e-6:
+        raise CalibrationError(path, f"the bottom row of {name}'s 3x3 part must be (0, 0, 1), got "
+                                     f"({bottom[0]}, {bottom[1]}, {bottom[2]})")
 
 
 def scalar(path: Path, calib: dict, key: str, default: float) -> float:
