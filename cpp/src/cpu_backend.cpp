@@ -223,7 +223,7 @@ class CpuBackend final : public Backend {
       WarpCoeffs w[kInterleave];
       CostAccum acc[kInterleave];
       for (int j = 0; j < m; ++j) w[j] = warp_coeffs(map_.grid, pop[first + j]);
-      if (m == kInterleave) {
+      if (m == kInterleave) {  // a constant trip count (one loop for both: 0.99-1.26x the time, PERFORMANCE)
         for (int k = 0; k < n; ++k)
           for (int j = 0; j < kInterleave; ++j)
             accumulate_sample(rv[k], rr[k], rc[k], cur, valid4, map_.grid, w[j], params.clamp_sq, &acc[j]);
