@@ -112,6 +112,70 @@ def test_folder_colour_frames_become_grey(tmp_path):
     assert abs(int(img[0, 0]) - 117) <= 1  # PIL's integer luma rounds
 
 
+def test_folder_frames_sort_by_their_numbers(tmp_path):
+    """Unpadded names (frame_2, frame_10) keep their frame order: sorted as text, frame_10 would come
+    before frame_2 and be paired with frame_2's line of times.txt and poses.txt."""
+    root = tmp_path / "log"
+    root.mkdir()
+    for i in (1, 2, 9, 10, 11):
+        Image.fromarray(_texture(i)).save(root / f"frame_{i}.png")
+    (root / "calib.txt").write_text("K: 150 0 80 0 150 20 0 0 1\n")
+    ds = FolderDataset(root=root)
+    assert [p.name for p in ds.files] == ["frame_1.png", "frame_2.png", "frame_9.png", "frame_10.png", "frame_11.png"]
+    np.testing.assert_array_equal(ds[3].image, _texture(10))
+
+
+def _gray16(seed: int, top: int) -> np.ndarray:
+    """A 16-bit frame: the texture scaled to 0..top."""
+    return (_texture(seed).astype(np.uint32) * top // 255).astype(np.uint16)
+
+
+def test_16_bit_frames_share_one_scale(tmp_path):
+    """16-bit frames are scaled to 8 bits by one depth for the whole sequence, the first frame's
+    rounded up to an even depth, or the calibration's bit_depth: a 12-bit sensor's frames keep their
+    texture, and a darker frame stays darker (a scale decided per frame made a frame whose maximum was
+    under 256 keep its raw values, 256 times brighter than the next)."""
+    root = _folder(tmp_path, n=0)
+    Image.fromarray(_gray16(0, 4095)).save(root / "img_000.png")   # 12-bit data in a 16-bit PNG
+    Image.fromarray(_gray16(1, 200)).save(root / "img_001.png")    # a dark frame: maximum under 256
+    Image.fromarray(_gray16(2, 4095)).save(root / "img_002.png")
+    ds = FolderDataset(root=root)
+    assert ds.bits == 12
+    a, dark, b = (ds[i].image for i in range(3))
+    np.testing.assert_array_equal(a, (_gray16(0, 4095) >> 4).astype(np.uint8))  # full 8-bit texture
+    assert np.abs(a.astype(int) - _texture(0)).max() <= 1  # the 8-bit texture it was made from
+    np.testing.assert_array_equal(dark, (_gray16(1, 200) >> 4).astype(np.uint8))  # dark, as it was shot
+    assert dark.max() <= 13
+    # the calibration's bit_depth overrides, and a frame beyond it is clipped, warned
+    (root / "calib.txt").write_text("K: 150 0 80 0 150 20 0 0 1\nbit_depth: 10\n")
+    ds10 = FolderDataset(root=root)
+    assert ds10.bits == 10
+    with pytest.warns(UserWarning, match="exceed 10 bits"):
+        img = ds10[0].image
+    np.testing.assert_array_equal(img, np.minimum(_gray16(0, 4095) >> 2, 255).astype(np.uint8))
+    (root / "calib.txt").write_text("K: 150 0 80 0 150 20 0 0 1\nbit_depth: 7\n")
+    with pytest.raises(CalibrationError, match="bit_depth must be one whole number of bits from 8 to 16"):
+        FolderDataset(root=root)
+
+
+def test_16_bit_frames_of_either_byte_order_and_full_range(tmp_path):
+    """A big-endian 16-bit TIFF reads like a little-endian PNG (Pillow's convert("L") clipped it to 255),
+    and frames that use the whole 16 bits are read as 16-bit. A floating-point image is refused."""
+    from egoga.errors import FrameError
+
+    root = _folder(tmp_path, n=0)
+    raw = _gray16(0, 65535)
+    Image.frombytes("I;16B", (W, H), raw.astype(">u2").tobytes()).save(root / "img_000.tif")
+    Image.fromarray(raw).save(root / "img_001.png")
+    ds = FolderDataset(root=root)
+    assert ds.bits == 16
+    np.testing.assert_array_equal(ds[0].image, (raw >> 8).astype(np.uint8))
+    np.testing.assert_array_equal(ds[1].image, ds[0].image)
+    Image.fromarray(raw.astype(np.float32)).save(root / "img_002.tif")
+    with pytest.raises(FrameError, match="floating-point image"):
+        FolderDataset(root=root)[2]
+
+
 def test_folder_bad_bev_mode(tmp_path):
     root = _folder(tmp_path, calib="K: 150 0 80 0 150 20 0 0 1\nbev_mode: topdown\n")
     with pytest.raises(CalibrationError, match="bev_mode") as ei:
@@ -184,6 +248,34 @@ def _kitti_tree(tmp_path: Path, n: int = 3) -> Path:
         Image.fromarray(_texture(i)).save(seq / "image_0" / f"{i:06d}.png")
     (seq / "calib.txt").write_text("P0: 150 0 80 0 0 150 20 0 0 0 1 0\nP1: 150 0 80 -50 0 150 20 0 0 0 1 0\n")
     return seq
+
+
+def test_kitti_frames_take_their_times_and_poses_by_number(tmp_path):
+    """In KITTI the file name is the frame number: with frame 2 missing from the folder, frame 3 keeps
+    line 3 of times.txt and of the pose file (by position it took frame 2's), with a warning."""
+    seq = _kitti_tree(tmp_path, n=5)
+    (seq / "image_0" / "000002.png").unlink()
+    (seq / "times.txt").write_text("".join(f"{0.1 * i:.6e}\n" for i in range(6)))
+    (tmp_path / "poses").mkdir()
+    (tmp_path / "poses" / "00.txt").write_text("".join(f"1 0 0 0 0 1 0 0 0 0 1 {0.7 * i}\n" for i in range(6)))
+    with pytest.warns(UserWarning, match=r"1 frame\(s\) missing from the numbering \(the first: 2\)"):
+        ds = KittiDataset(root=tmp_path, sequence="00", pitch=0.01, height=1.65)
+    assert [p.name for p in ds.files] == ["000000.png", "000001.png", "000003.png", "000004.png"]
+    np.testing.assert_array_equal(ds.frame_numbers, [0, 1, 3, 4])
+    np.testing.assert_allclose(ds.timestamps, [0.0, 0.1, 0.3, 0.4])
+    np.testing.assert_allclose(ds.gt_T_world_cam[:, 2, 3], [0.0, 0.7, 2.1, 2.8])
+    assert ds[2].timestamp == pytest.approx(0.3)
+    # a times.txt too short for the last frame's number names it
+    (seq / "times.txt").write_text("0\n0.1\n0.2\n0.3\n")
+    with pytest.warns(UserWarning, match="missing"), pytest.raises(PosesError, match="frames up to number 4"):
+        KittiDataset(root=tmp_path, sequence="00", pitch=0.01, height=1.65)
+    # two images of one frame number
+    (seq / "times.txt").write_text("".join(f"{0.1 * i:.6e}\n" for i in range(6)))
+    Image.fromarray(_texture(9)).save(seq / "image_0" / "1.png")
+    from egoga.errors import FrameError
+
+    with pytest.raises(FrameError, match="a second image of frame 1"):
+        KittiDataset(root=tmp_path, sequence="00", pitch=0.01, height=1.65)
 
 
 def test_kitti_without_poses(tmp_path):

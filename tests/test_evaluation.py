@@ -222,6 +222,27 @@ def test_eval_cli_files_folders_json(tmp_path):
     assert res2.exit_code == 0 and f"{expected['t_err_pct']:.3f}" in res2.stdout
 
 
+def test_eval_of_a_run_folder_scores_each_sequence_once(tmp_path):
+    """``egoga run`` writes each sequence's poses twice (NN_poses_kitti.txt, NN_poses_tum.txt): a folder
+    of runs is scored on the KITTI file alone, so the pooled row counts each sequence once. Two other
+    files of one sequence are refused: the pooled row would count it twice."""
+    gt, est = _straight(150), _straight(150) * [1.03, 1, 1]
+    (tmp_path / "gt").mkdir()
+    (tmp_path / "run").mkdir()
+    formats.write_kitti_poses(tmp_path / "gt" / "07.txt", _cam(gt))
+    formats.write_kitti_poses(tmp_path / "run" / "07_poses_kitti.txt", _cam(est))
+    formats.write_tum(tmp_path / "run" / "07_poses_tum.txt", np.arange(150) * 0.1, _cam(est))
+    pairs = ev.load_pairs([tmp_path / "gt", tmp_path / "run"])
+    assert [(p.name, p.source) for p in pairs] == [("07", str(tmp_path / "run" / "07_poses_kitti.txt"))]
+    rep = ev.evaluate(pairs, lengths=(10, 20))
+    direct = mt.kitti_segment_errors(_cam(gt), _cam(est), (10, 20))
+    assert rep.pooled["kitti"]["segments"] == direct["segments"] > 0
+    assert rep.pooled["kitti"]["t_err_pct"] == pytest.approx(direct["t_err_pct"], rel=1e-12)
+    formats.write_kitti_poses(tmp_path / "run" / "07.txt", _cam(est))
+    with pytest.raises(ConfigError, match="holds 3 estimates of sequence 07"):
+        ev.load_pairs([tmp_path / "gt", tmp_path / "run"])
+
+
 def test_eval_tum_matches_kitti(tmp_path):
     gt, est = _straight(120), _yaw_drift(120, 0.003)
     t = np.arange(120) * 0.1

@@ -178,6 +178,27 @@ def test_rotation_gate_leaves_the_synthetic_road_to_the_search():
     assert all("rotation_prior" in f["flags"] and f["rotation"] == "essential" for f in r.per_frame[1:])
 
 
+def test_the_written_attitude_changes_are_those_the_search_kept():
+    """frames.csv's dpitch / droll (and the 3-D lift of the written poses) take the image's measurement only
+    for the genes the search kept (rotation.lock); a gene left out of the lock is searched, and its searched
+    value is the one written (it was the image's regardless)."""
+    ds = SyntheticDataset(frames=FRAMES)
+    runs = {}
+    for name, lock in (("all", ["dtheta", "dpitch", "droll"]), ("yaw", ["dtheta"])):
+        cfg = config_mod.load_config(None, {"device": "cpu", "rotation": {"max_sigma_deg": 1.0, "lock": lock}})
+        runs[name] = OdometryPipeline(ds, cfg).run()
+    full, yaw = runs["all"].per_frame[1:], runs["yaw"].per_frame[1:]
+    assert all(f["rotation"] == "essential" for f in full + yaw)  # every pair measured, in both runs
+    for gene in ("dpitch", "droll"):
+        measured = np.array([f[gene] for f in full])
+        searched = np.array([f[gene] for f in yaw])
+        assert np.all(measured != np.float32(measured))  # the front end's float64 measurement
+        assert np.all(searched == np.float32(searched))  # the core's float32 gene
+        assert np.all(searched != measured)
+    # the yaw was kept in both: the same measurement, the same written yaw changes
+    np.testing.assert_array_equal([f["dtheta"] for f in full], [f["dtheta"] for f in yaw])
+
+
 def test_rotation_gate_follows_the_camera():
     """rotation.max_sigma_deg null: the camera's own (the synthetic road's 0.01), else the real road's
     MAX_SIGMA_DEG_ROAD (KITTI, a folder of road frames); a number in the config wins."""

@@ -279,13 +279,35 @@ def _sequence_name(p: Path) -> str:
     return stem
 
 
+def _folder_estimates(folder: Path) -> list[tuple[str, Path]]:
+    """(sequence name, file) of each estimate in a folder: one file per sequence. ``egoga run`` writes
+    the same poses twice (``NN_poses_kitti.txt`` and ``NN_poses_tum.txt``): the KITTI file is scored, the
+    TUM one left out. Two other files of one sequence are a ConfigError (pair them as files instead):
+    scoring both would count that sequence twice in the pooled row."""
+    files = sorted(folder.glob("*.txt"))
+    if not files:
+        raise PosesError(folder, "folder holds no *.txt pose files")
+    by_name: dict[str, list[Path]] = {}
+    for f in files:
+        by_name.setdefault(_sequence_name(f), []).append(f)
+    out = []
+    for name, fs in by_name.items():
+        if len(fs) == 2 and {f.stem for f in fs} == {name + "_poses_kitti", name + "_poses_tum"}:
+            fs = [f for f in fs if f.stem.endswith("_poses_kitti")]
+        if len(fs) > 1:
+            raise ConfigError(f"{folder} holds {len(fs)} estimates of sequence {name} "
+                              f"({', '.join(f.name for f in fs)}): pair them with the ground truth as files")
+        out.append((name, fs[0]))
+    return out
+
+
 def load_pairs(paths: Sequence[str | Path], truncate_gt: bool = False, fmt: str = "auto",
                t_max_diff: float = 0.01) -> list[TrajectoryPair]:
     """Read ``GT EST [GT EST ...]``: pose files (KITTI, or TUM: auto-detected), or folders.
 
     For two folders, every ``*.txt`` in the estimate folder is one sequence, named by its stem (minus
-    ``_poses_kitti`` / ``_poses_tum``, as ``egoga run`` writes), paired with ``<name>.txt`` in the
-    ground-truth folder. KITTI files pair pose k with pose k; two TUM files are associated by timestamp
+    ``_poses_kitti`` / ``_poses_tum``, as ``egoga run`` writes: of its two files of one run the KITTI one),
+    paired with ``<name>.txt`` in the ground-truth folder. KITTI files pair pose k with pose k; two TUM files are associated by timestamp
     (nearest within ``t_max_diff`` seconds). A ground truth longer than the estimate is an error unless
     ``truncate_gt`` (then its first poses are used: an estimate of a sequence's first frames).
     """
@@ -297,11 +319,8 @@ def load_pairs(paths: Sequence[str | Path], truncate_gt: bool = False, fmt: str 
         if gt.is_dir() != est.is_dir():
             raise ConfigError(f"{gt} and {est}: pair two files or two folders")
         if gt.is_dir():
-            ests = sorted(est.glob("*.txt"))
-            if not ests:
-                raise PosesError(est, "folder holds no *.txt pose files")
-            for e in ests:
-                name = _sequence_name(e)
+            ests = _folder_estimates(est)
+            for name, e in ests:
                 g = gt / f"{name}.txt"
                 if not g.is_file():
                     raise PosesError(g, f"no ground truth for the estimate {e}")

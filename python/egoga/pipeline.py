@@ -246,8 +246,10 @@ class OdometryPipeline:
                     rec["rotation"] = "" if e is None or r.index == 0 else e.model
                     rec["road_distance"] = e.distance if e is not None and r.index > 0 else math.nan
                     if e is not None and r.index > 0 and not r.flags & _core.FLAG_ATTITUDE_FREE:
-                        rec["dpitch"], rec["droll"] = e.dpitch, e.droll  # the output's: the measured ones
-                        # (unless the core refused them: then its search's)
+                        # the output's: the measured ones the search kept (rotation.lock), unless the core
+                        # refused them: then its search's
+                        rec["dpitch"] = e.dpitch if "dpitch" in lock else rec["dpitch"]
+                        rec["droll"] = e.droll if "droll" in lock else rec["droll"]
                     per_frame.append(rec)
                 el = time.perf_counter() - t_wall
                 bar.update(completed=last, note=f"{last / el:.1f} fr/s" if el > 0 else "")

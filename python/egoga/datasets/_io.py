@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import re
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -12,11 +14,19 @@ from egoga.errors import CalibrationError, FrameError
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".pgm", ".bmp", ".tif", ".tiff")
 
 
+def _natural_key(p: Path) -> tuple:
+    """Sort key of a file name with its digit runs compared as numbers (frame_2 before frame_10)."""
+    parts = re.split(r"(\d+)", p.name)
+    return tuple((0, int(w), w) if w.isdigit() else (1, 0, w) for w in parts if w), p.name
+
+
 def list_images(folder: Path) -> list[Path]:
-    """Image files of a folder, sorted by name."""
+    """Image files of a folder, in frame order: sorted by name with the numbers in the names compared as
+    numbers, so that unpadded names (``frame_2``, ``frame_10``) keep their order, as zero-padded ones do."""
     if not folder.is_dir():
         raise FrameError(folder, "image folder not found")
-    files = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
+    files = sorted((p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file()),
+                   key=_natural_key)
     if not files:
         raise FrameError(folder, "image folder holds no images (" + ", ".join(IMAGE_SUFFIXES) + ")")
     return files
@@ -35,27 +45,74 @@ def image_size(path: Path) -> tuple[int, int]:
         raise FrameError(path, f"cannot read image: {e}") from None
 
 
-def load_gray(path: Path, size: tuple[int, int] | None = None) -> np.ndarray:
+#: Pillow modes of one channel wider than 8 bits, scaled to 8 bits by the sequence's bit depth.
+WIDE_MODES = ("I;16", "I;16B", "I;16L", "I;16N", "I")
+
+
+def frame_bits(path: Path, calib_path: Path, calib: dict) -> int:
+    """The bit depth of a sequence's frames, decided once for the whole sequence, from which
+    :func:`load_gray` scales every frame to 8 bits alike (a scale decided per frame would change the
+    brightness from one frame to the next).
+
+    The calibration's ``bit_depth:`` entry (8-16) when it has one; else 8 for 8-bit images; else, for
+    16-bit ones, the bits the first frame ``path`` uses, rounded up to an even depth (10, 12, 14 or 16):
+    a 12-bit sensor's frames in 16-bit PNGs are read as 12-bit, and a frame that uses the full 16 bits
+    as 16-bit. A later frame brighter than that range is clipped, with a warning."""
+    if "bit_depth" in calib:
+        v = calib["bit_depth"]
+        if len(v) != 1 or not (math.isfinite(v[0]) and v[0] == int(v[0]) and 8 <= v[0] <= 16):
+            raise CalibrationError(calib_path, f"bit_depth must be one whole number of bits from 8 to 16, got {v}")
+        return int(v[0])
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(path) as im:
+            if im.mode not in WIDE_MODES:
+                return 8
+            im.load()
+            top = int(np.asarray(im).max())
+    except FileNotFoundError:
+        raise FrameError(path, "frame file not found") from None
+    except (UnidentifiedImageError, OSError, ValueError) as e:
+        raise FrameError(path, f"cannot decode image: {e}") from None
+    bits = max(8, int(top).bit_length())
+    return min(16, bits + (bits % 2 if bits > 8 else 0))
+
+
+def load_gray(path: Path, size: tuple[int, int] | None = None, bits: int = 8) -> np.ndarray:
     """Decode an image as 8-bit grayscale (H, W); colour images are converted (ITU-R 601 luma).
 
     ``size`` = (width, height) the frame must have; a frame of another size raises FrameError.
+    ``bits``: the sequence's bit depth (:func:`frame_bits`) for images wider than 8 bits (16-bit PNG or
+    TIFF, either byte order): their values are shifted down by ``bits - 8``, the same for every frame,
+    and what lies above ``2**bits - 1`` is clipped. 8-bit images ignore it. Floating-point images are
+    refused: their range is not known.
     """
     from PIL import Image, UnidentifiedImageError
 
     try:
         with Image.open(path) as im:
             im.load()
-            if im.mode not in ("L", "I;16", "I"):
+            if im.mode == "F":
+                raise FrameError(path, "floating-point image: its range is not known; save the frames as "
+                                       "8- or 16-bit images")
+            if im.mode not in ("L",) + WIDE_MODES:
                 im = im.convert("L")
             arr = np.asarray(im)
     except FileNotFoundError:
         raise FrameError(path, "frame file not found") from None
     except (UnidentifiedImageError, OSError, ValueError) as e:
         raise FrameError(path, f"cannot decode image: {e}") from None
-    if arr.dtype != np.uint8:  # 16-bit grayscale: keep the top 8 bits
-        arr = (arr.astype(np.uint32) >> 8).astype(np.uint8) if arr.max() > 255 else arr.astype(np.uint8)
     if arr.ndim != 2:
         raise FrameError(path, f"expected a grayscale image, got an array of shape {arr.shape}")
+    if arr.dtype != np.uint8:  # wider than 8 bits: the sequence's scale
+        wide = np.clip(arr.astype(np.int64), 0, None)
+        if int(wide.max()) >> bits:
+            # one message per folder (the warnings filter shows each text once)
+            warnings.warn(f"{path.parent}: frames exceed {bits} bits, the depth the sequence is read at (its "
+                          f"first frame's, unless bit_depth: in the calibration file sets it); their brightest "
+                          f"pixels are clipped", stacklevel=2)
+        arr = np.minimum(wide >> (bits - 8), 255).astype(np.uint8)
     if size is not None and (arr.shape[1], arr.shape[0]) != tuple(size):
         raise FrameError(
             path, f"frame is {arr.shape[1]}x{arr.shape[0]} pixels, the sequence's frames are {size[0]}x{size[1]}"
@@ -139,23 +196,50 @@ def scalar(path: Path, calib: dict, key: str, default: float) -> float:
     return float(vals[0])
 
 
-def first_timestamps(path: Path, n: int, what: str) -> np.ndarray:
-    """The first ``n`` timestamps of a times.txt; PosesError if it holds fewer (``what``: "sequence")."""
+def frame_numbers(files: list[Path]) -> np.ndarray:
+    """Each file's frame number, for frames named by their number (KITTI's ``000123.png``): line k of
+    times.txt and of the pose file belongs to frame k, so a frame missing from the folder must not
+    shift the later frames onto earlier lines. Names that are not all numbers count by position.
+    A gap in the numbers warns (each pair across it takes its own interval from times.txt); two files
+    of one number are a FrameError."""
+    if not all(p.stem.isdigit() for p in files):
+        return np.arange(len(files))
+    idx = np.array([int(p.stem) for p in files], dtype=np.int64)
+    dup = np.flatnonzero(np.diff(idx) == 0)
+    if dup.size:
+        raise FrameError(files[int(dup[0]) + 1], f"a second image of frame {idx[dup[0]]} ({files[int(dup[0])].name})")
+    missing = int(idx[-1] - idx[0] + 1 - len(idx))
+    if missing:
+        first = int(idx[np.flatnonzero(np.diff(idx) > 1)[0]] + 1)
+        warnings.warn(f"{files[0].parent}: {missing} frame(s) missing from the numbering (the first: {first}); "
+                      f"times and poses are read by frame number, each pair across a gap takes its own "
+                      f"interval, and the written pose files hold one line per image read", stacklevel=2)
+    return idx
+
+
+def _rows(values, index: np.ndarray, path: Path, noun: str, what: str):
     from egoga.errors import PosesError
+
+    need = int(index[-1]) + 1 if len(index) else 0
+    if len(values) < need:
+        tail = f"{len(index)} frames" if need == len(index) else f"frames up to number {need - 1}"
+        raise PosesError(path, f"holds {len(values)} {noun} but the {what} has {tail}")
+    return values[index]
+
+
+def first_timestamps(path: Path, n: int, what: str, index: np.ndarray | None = None) -> np.ndarray:
+    """The timestamps of a times.txt for the first ``n`` frames, or for the frame numbers ``index``
+    (:func:`frame_numbers`); PosesError if it holds too few (``what``: "sequence")."""
     from egoga.formats import read_times
 
-    t = read_times(path)
-    if len(t) < n:
-        raise PosesError(path, f"holds {len(t)} timestamps but the {what} has {n} frames")
-    return np.asarray(t[:n], dtype=float)
+    t = np.asarray(read_times(path), dtype=float)
+    return _rows(t, np.arange(n) if index is None else np.asarray(index), path, "timestamps", what)
 
 
-def first_poses(path: Path, n: int, what: str) -> np.ndarray:
-    """The first ``n`` poses of a KITTI pose file; PosesError if it holds fewer."""
-    from egoga.errors import PosesError
+def first_poses(path: Path, n: int, what: str, index: np.ndarray | None = None) -> np.ndarray:
+    """The poses of a KITTI pose file for the first ``n`` frames, or for the frame numbers ``index``;
+    PosesError if it holds too few."""
     from egoga.formats import read_kitti_poses
 
     T = read_kitti_poses(path)
-    if len(T) < n:
-        raise PosesError(path, f"holds {len(T)} poses but the {what} has {n} frames")
-    return T[:n]
+    return _rows(T, np.arange(n) if index is None else np.asarray(index), path, "poses", what)

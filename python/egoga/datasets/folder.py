@@ -20,7 +20,8 @@ class FolderDataset(Dataset):
     positive down], ``roll:`` [rad], ``bev_mode: project|image``, ``floor_res:`` [m/px, image mode], and
     the vehicle's ``lever_arm:`` [m, the rear axle's distance behind the point below the camera] and
     ``crab_angle:`` [rad], with which each pair's lateral motion follows from its forward motion and
-    turn (``odometry.lateral``; without them it is searched).
+    turn (``odometry.lateral``; without them it is searched), and ``bit_depth:`` for 16-bit images (else
+    the first frame's, :func:`egoga.datasets._io.frame_bits`). Names sort with their numbers as numbers.
     Timestamps come from ``times.txt`` (one per frame, seconds) when present, else ``index / fps``.
     Ground truth: an optional KITTI pose file ``poses.txt`` beside the images (``poses=PATH``).
     """
@@ -43,6 +44,7 @@ class FolderDataset(Dataset):
         if len(mode) != 1 or mode[0] not in ("project", "image"):
             raise CalibrationError(calib_path, "bev_mode must be 'project' or 'image'")
         width, height = _io.image_size(self.files[0])
+        self.bits = _io.frame_bits(self.files[0], calib_path, c)
         self.camera = CameraSpec(
             width=width, height_px=height, fx=fx, fy=fy, cx=cx, cy=cy,
             height=_io.scalar(calib_path, c, "camera_height", 1.65),
@@ -76,5 +78,5 @@ class FolderDataset(Dataset):
 
     def __getitem__(self, index: int) -> Frame:
         path = self.files[index]
-        img = _io.load_gray(path, (self.camera.width, self.camera.height_px))
+        img = _io.load_gray(path, (self.camera.width, self.camera.height_px), self.bits)
         return Frame(image=img, timestamp=float(self.timestamps[index]), path=str(path))

@@ -159,26 +159,27 @@ def mounting_pitch(poses_dir: Path, sequence: str | None) -> tuple[float, str]:
 
 
 @functools.lru_cache(maxsize=32)
-def _image_pitch(files: tuple[str, ...], K: tuple[float, ...]) -> tuple[float, int] | None:
+def _image_pitch(files: tuple[str, ...], K: tuple[float, ...], bits: int) -> tuple[float, int] | None:
     from egoga.rotation import direction_of_travel_pitch
 
     try:
         size = _io.image_size(files[0])
-        return direction_of_travel_pitch((_io.load_gray(f, size) for f in files), np.asarray(K).reshape(3, 3))
+        return direction_of_travel_pitch((_io.load_gray(f, size, bits) for f in files), np.asarray(K).reshape(3, 3))
     except DataError:  # a bad frame: no check here; the run reports the frame when it reaches it
         return None
 
 
 def checked_pitch(pitch: float, source: str, files: list, fx: float, fy: float, cx: float, cy: float,
-                  max_pairs: int = 60) -> tuple[float, str]:
+                  max_pairs: int = 60, bits: int = 8) -> tuple[float, str]:
     """``(pitch, source)``, unless the sequence's own frames say the camera is mounted otherwise.
 
     The frames' direction of travel (:func:`egoga.rotation.direction_of_travel_pitch` over the first
     ``max_pairs`` pairs), less :data:`KITTI_IMAGE_PITCH_OFFSET`, replaces ``pitch`` with a warning when
     the two differ by more than :data:`KITTI_PITCH_CHECK_TOL`: a camera on another rig (sequence 03) or
-    a mounting changed. Within the tolerance, and when too few pairs move, ``pitch`` stands."""
+    a mounting changed. Within the tolerance, and when too few pairs move, ``pitch`` stands. ``bits``:
+    the frames' bit depth (:func:`egoga.datasets._io.frame_bits`)."""
     K = (fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0)
-    est = _image_pitch(tuple(str(f) for f in files[: max_pairs + 1]), K)
+    est = _image_pitch(tuple(str(f) for f in files[: max_pairs + 1]), K, bits)
     if est is None:
         return pitch, source
     seen = est[0] - KITTI_IMAGE_PITCH_OFFSET
@@ -227,11 +228,14 @@ class KittiDataset(Dataset):
         calib = _io.parse_calib(calib_path)
         fx, fy, cx, cy = _io.intrinsics_from_calib(calib_path, calib, "P" + camera.split("_")[-1])
         width, height_px = _io.image_size(self.files[0])
+        self.bits = _io.frame_bits(self.files[0], calib_path, calib)
+        self.frame_numbers = _io.frame_numbers(self.files)
         self.pitch_source = "given"
         if pitch == "auto":
             pitch, self.pitch_source = mounting_pitch(self.root / "poses", self.sequence)
             if check_pitch:
-                pitch, self.pitch_source = checked_pitch(pitch, self.pitch_source, self.files, fx, fy, cx, cy)
+                pitch, self.pitch_source = checked_pitch(pitch, self.pitch_source, self.files, fx, fy, cx, cy,
+                                                         bits=self.bits)
         self.height_source = "given"
         if height == "auto":
             from egoga.calibration import kitti_height
@@ -250,17 +254,17 @@ class KittiDataset(Dataset):
         n = len(self.files)
         times_path = seq_dir / "times.txt"
         if times_path.is_file():
-            self.timestamps = _io.first_timestamps(times_path, n, "sequence")
+            self.timestamps = _io.first_timestamps(times_path, n, "sequence", self.frame_numbers)
         else:
-            self.timestamps = np.arange(n, dtype=float) * KITTI_DT
+            self.timestamps = self.frame_numbers.astype(float) * KITTI_DT
         poses_path = self.root / "poses" / f"{self.sequence}.txt"
         self.poses_path = poses_path if poses_path.is_file() else None
         if self.poses_path is not None:
-            self.gt_T_world_cam = _io.first_poses(poses_path, n, "sequence")
+            self.gt_T_world_cam = _io.first_poses(poses_path, n, "sequence", self.frame_numbers)
 
     def __getitem__(self, index: int) -> Frame:
         path = self.files[index]
-        img = _io.load_gray(path, (self.camera.width, self.camera.height_px))
+        img = _io.load_gray(path, (self.camera.width, self.camera.height_px), self.bits)
         return Frame(image=img, timestamp=float(self.timestamps[index]), path=str(path))
 
     def lut_source(self, T_vehicle_camera: np.ndarray) -> LutSource | None:
