@@ -147,6 +147,7 @@ NB_MODULE(_core, m) {
   static nb::object py_config_error = errors.attr("ConfigError");
   static nb::object py_frame_error = errors.attr("FrameError");
   static nb::object py_backend_error = errors.attr("BackendError");
+  static nb::object py_usage_error = errors.attr("UsageError");
   static nb::object py_core_error = errors.attr("EgogaError");
   nb::register_exception_translator([](const std::exception_ptr& p, void*) {
     try {
@@ -157,6 +158,8 @@ NB_MODULE(_core, m) {
       PyErr_SetString(py_frame_error.ptr(), e.what());
     } catch (const egoga::BackendError& e) {
       PyErr_SetString(py_backend_error.ptr(), e.what());
+    } catch (const egoga::UsageError& e) {
+      PyErr_SetString(py_usage_error.ptr(), e.what());
     } catch (const egoga::Error& e) {
       PyErr_SetString(py_core_error.ptr(), e.what());
     }
@@ -349,6 +352,7 @@ NB_MODULE(_core, m) {
       .def(
           "load_frame",
           [](egoga::Odometry& o, const U8Image& img, int slot) {
+            const egoga::Odometry::Exclusive hold(o);
             const egoga::FrameStats s = o.backend().load_frame(view_of(img), slot);
             return nb::make_tuple(s.mean, s.stddev);
           },
@@ -356,6 +360,7 @@ NB_MODULE(_core, m) {
       .def(
           "evaluate",
           [](egoga::Odometry& o, int ref_slot, int cur_slot, const MotionArray& cands, nb::handle corridor) {
+            const egoga::Odometry::Exclusive hold(o);
             std::vector<std::uint32_t> overlap;
             std::vector<double> cost =
                 o.backend().evaluate(ref_slot, cur_slot, motions_from(cands), &overlap, corridor_from(corridor));
@@ -375,6 +380,7 @@ NB_MODULE(_core, m) {
             control.locked = locked;
             control.lut_scale = lut_scale;
             control.corridor = corridor_from(corridor);
+            const egoga::Odometry::Exclusive hold(o);
             const egoga::SearchResult r = o.backend().search(ref_slot, cur_slot, motion_from(prior), frame, control);
             nb::dict d;
             d["motion"] = motion_tuple(r.motion);
@@ -392,6 +398,7 @@ NB_MODULE(_core, m) {
           "bev",
           [](egoga::Odometry& o, int slot) {
             const egoga::BevGrid& g = o.bev_map().grid;
+            const egoga::Odometry::Exclusive hold(o);
             return to_numpy(o.backend().bev(slot), {size_t(g.rows), size_t(g.cols)});
           },
           "slot"_a);

@@ -1,9 +1,17 @@
-# The egoga C++17 core: no Python in here. Usable on its own (add_subdirectory or install).
+# The egoga C++17 core: no Python in here. Usable on its own: add_subdirectory(cpp) or, installed,
+# find_package(egoga); either way the target is egoga::core.
 cmake_minimum_required(VERSION 3.18)
-project(egoga_core_standalone LANGUAGES CXX)
+project(egoga_core_standalone VERSION 0.1.0 LANGUAGES CXX)
 option(EGOGA_WITH_CUDA "Build the CUDA backend when a CUDA toolkit is found" ON)
+if(CMAKE_CURRENT_SOURCE_DIR STREQUAL CMAKE_SOURCE_DIR)
+  set(EGOGA_TOP_LEVEL ON)
+else()
+  set(EGOGA_TOP_LEVEL OFF)
+endif()
+option(EGOGA_INSTALL "Install the core (headers, library, CMake package egoga)" ${EGOGA_TOP_LEVEL})
 
-if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+# A build type of our own only where we are the top-level project (not in a parent's cache).
+if(EGOGA_TOP_LEVEL AND NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
   set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
 endif()
 
@@ -16,7 +24,8 @@ target_include_directories(egoga_core PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
   $<INSTALL_INTERFACE:include>)
 target_compile_features(egoga_core PUBLIC cxx_std_17)
-set_target_properties(egoga_core PROPERTIES POSITION_INDEPENDENT_CODE ON)
+set_target_properties(egoga_core PROPERTIES POSITION_INDEPENDENT_CODE ON EXPORT_NAME core)
+add_library(egoga::core ALIAS egoga_core)
 
 # Host and device must round alike: no contraction of a*b+c into FMA on the host either.
 if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
@@ -52,6 +61,8 @@ if(EGOGA_WITH_CUDA)
     # --fmad=false: the device rounds a*b+c like the host (see egoga/hd.hpp).
     target_compile_options(egoga_cuda PRIVATE $<$<COMPILE_LANGUAGE:CUDA>:--fmad=false -Xcompiler=-ffp-contract=off -lineinfo>)
     target_link_libraries(egoga_cuda PRIVATE CUDA::cudart_static)
+    set_target_properties(egoga_cuda PROPERTIES EXPORT_NAME cuda_backend)
+    set(EGOGA_HAVE_CUDA_BACKEND ON)
     target_compile_definitions(egoga_core PRIVATE EGOGA_WITH_CUDA=1)
     target_link_libraries(egoga_core PRIVATE egoga_cuda)
   else()
@@ -70,9 +81,26 @@ if(EGOGA_BUILD_TESTS)
   add_test(NAME egoga_core_test COMMAND egoga_core_test)
 endif()
 
-# Install the core for use from other CMake projects (find the headers in include/egoga).
-if(NOT SKBUILD)
+# Install the core for other CMake projects: headers in include/egoga, the static library (and, built
+# with CUDA, its CUDA backend, which the core links), and the package egoga (find_package(egoga)
+# gives egoga::core, finding OpenMP and the CUDA toolkit where the build used them).
+if(EGOGA_INSTALL AND NOT SKBUILD)
   include(GNUInstallDirs)
-  install(TARGETS egoga_core EXPORT egogaTargets ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR})
+  include(CMakePackageConfigHelpers)
+  set(egoga_targets egoga_core)
+  if(EGOGA_HAVE_CUDA_BACKEND)
+    list(APPEND egoga_targets egoga_cuda)
+  endif()
+  install(TARGETS ${egoga_targets} EXPORT egogaTargets ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR})
   install(DIRECTORY include/egoga DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
+  set(EGOGA_CONFIG_DIR ${CMAKE_INSTALL_LIBDIR}/cmake/egoga)
+  install(EXPORT egogaTargets NAMESPACE egoga:: DESTINATION ${EGOGA_CONFIG_DIR})
+  set(EGOGA_NEEDS_OPENMP ${OpenMP_CXX_FOUND})
+  set(EGOGA_NEEDS_CUDA ${EGOGA_HAVE_CUDA_BACKEND})
+  configure_package_config_file(egogaConfig.cmake.in ${CMAKE_CURRENT_BINARY_DIR}/egogaConfig.cmake
+                                INSTALL_DESTINATION ${EGOGA_CONFIG_DIR})
+  write_basic_package_version_file(${CMAKE_CURRENT_BINARY_DIR}/egogaConfigVersion.cmake
+                                   VERSION ${PROJECT_VERSION} COMPATIBILITY SameMinorVersion)
+  install(FILES ${CMAKE_CURRENT_BINARY_DIR}/egogaConfig.cmake ${CMAKE_CURRENT_BINARY_DIR}/egogaConfigVersion.cmake
+          DESTINATION ${EGOGA_CONFIG_DIR})
 endif()

@@ -261,6 +261,15 @@ def test_intact_tree_through_cli(tmp_path):
     ({"ga": 64}, r"ga must be a table of options"),
     ({"lut": {"alpha": 13}}, r"lut\.alpha must be an integer in \[0, 12\]"),
     ({"lut": {"seed": "zero"}}, r"lut\.seed must be an integer"),
+    ({"lut": {"seed": -5}}, r"lut\.seed must be an integer in \[0, 2\^32\)"),  # sklearn's k-means crashed on it
+    ({"lut": {"alpha": True}}, r"lut\.alpha must be an integer in \[0, 12\]"),
+    ({"ga": {"residual_clamp": float("nan")}}, r"ga\.residual_clamp must be finite and >= 0"),  # every pair fell back
+    ({"ga": {"residual_clamp": -1.0}}, r"ga\.residual_clamp must be finite and >= 0"),
+    ({"ga": {"residual_clamp": True}}, r"ga\.residual_clamp: invalid value True \(expected float, not a boolean\)"),
+    ({"ga": {"seed": True}}, r"ga\.seed: invalid value True \(expected int, not a boolean\)"),
+    ({"ga": {"mutation_sigma": [True, 0.0, 0.0]}}, r"ga\.mutation_sigma: invalid value \[True, 0\.0, 0\.0\]"),
+    ({"bev": {"floor_res": True}}, r"bev\.floor_res: invalid value True"),
+    ({"camera": {"height": True}}, r"camera\.height must be a finite number or null, got True"),
     ({"lut": {"path": 3}}, r"lut\.path must be a file name or null"),
     ({"camera": {"pitch": float("nan")}}, r"camera\.pitch must be a finite number or null"),
     ({"odometry": {"min_texture_std": "low"}}, r"odometry\.min_texture_std must be a finite number"),

@@ -139,6 +139,34 @@ def test_missing_config_file(tmp_path):
     assert res.stderr.strip().splitlines() == [f"error: {tmp_path / 'nope.toml'}: config file not found"]
 
 
+def test_a_runs_config_names_its_lut_by_absolute_path(tmp_path, monkeypatch):
+    """`--lut` relative to where the run was started: config.json holds the absolute path, so feeding it
+    back from another folder finds the same file (it read "run/lut.csv" before, not found from there)."""
+    from egoga import lut as lut_mod
+
+    rng = np.random.default_rng(4)
+    motions = np.column_stack([rng.uniform(0.3, 1.2, 200), rng.normal(0, 0.01, 200), rng.normal(0, 0.01, 200)])
+    (tmp_path / "run").mkdir()
+    lut_mod.build_lut(motions, np.full(200, 0.1), k=8, seed=0).save(tmp_path / "run" / "lut.csv")
+    monkeypatch.chdir(tmp_path)
+    res = _invoke("run", "-n", 3, "--device", "cpu", "--no-plot", "--lut", "run/lut.csv", "--out", "run/a")
+    assert res.exit_code == 0, res.output
+    cfg = json.loads((tmp_path / "run" / "a" / "config.json").read_text())
+    assert cfg["lut"]["path"] == str(tmp_path / "run" / "lut.csv")
+    monkeypatch.chdir(tmp_path / "run")
+    res = _invoke("run", "-n", 3, "--no-plot", "--config", "a/config.json", "--out", "b")
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "run" / "b" / "synthetic00_poses_kitti.txt").read_text() == \
+        (tmp_path / "run" / "a" / "synthetic00_poses_kitti.txt").read_text()
+
+
+@pytest.mark.parametrize("args", [("-a", "-1"), ("-a", "13"), ("--seed", "-5")])
+def test_lut_build_options_out_of_range_exit_2(tmp_path, args):
+    res = _invoke("lut", "build", "--root", tmp_path, "--out", tmp_path / "l.csv", *args)
+    assert res.exit_code == 2 and "Invalid value" in res.output  # not a traceback from 1 << -1 or k-means
+    assert not (tmp_path / "l.csv").exists()
+
+
 def test_lut_file_errors_through_cli(tmp_path):
     bad = tmp_path / "x.csv"
     bad.write_text("dx,dy,dtheta\n1,0,0\n")

@@ -541,6 +541,71 @@ def test_bad_rotation_prior_is_a_config_error(rot):
     assert odo.frames == 1  # nothing registered by the refused calls
 
 
+@pytest.mark.parametrize("bad", ["nan", "same", "earlier"])
+def test_a_timestamp_not_after_the_last_is_a_frame_error(bad):
+    """A frame's timestamp must be finite and later than the previous frame's: a repeated or earlier
+    one gave the pair dt <= 0, which skipped the speed gate and the acceleration fit, and a NaN one
+    disabled the gate for the next pair, with no flag. The refused call registers nothing."""
+    from egoga.errors import FrameError
+
+    ds, odo = _synthetic_odometry()
+    odo.register_frame(ds[0].image, 0.0)
+    odo.register_frame(ds[1].image, 0.1)
+    t = {"nan": math.nan, "same": 0.1, "earlier": 0.05}[bad]
+    with pytest.raises(FrameError, match="not finite" if bad == "nan" else "not later than the previous frame's"):
+        odo.register_frame(ds[2].image, t)
+    with pytest.raises(FrameError, match="frame 1 of the batch: timestamp"):
+        odo.register_frames([ds[2].image, ds[3].image], [0.2, 0.2 if bad != "nan" else math.nan])
+    with pytest.raises(FrameError, match="frame 0 of the batch: timestamp"):
+        odo.register_frames([ds[2].image], [t])
+    assert odo.frames == 2
+    assert odo.register_frame(ds[2].image, 0.2).index == 2  # a good one still goes on
+
+
+def test_one_estimator_is_used_from_one_thread_at_a_time():
+    """register_frame releases the GIL: a second thread entering the same estimator meanwhile gets a
+    UsageError, rather than interleaving its frames into the first thread's trajectory, and the first
+    thread's run is unchanged (the same as alone)."""
+    import threading
+
+    from egoga.datasets import SyntheticDataset
+    from egoga.errors import FrameError, UsageError
+
+    ds = SyntheticDataset(frames=40)
+    cfg = config_mod.core_config(config_mod.load_config(None, {"device": "cpu"}), ds.camera)
+    images, times = [ds[i].image for i in range(len(ds))], list(ds.timestamps)
+    alone = _core.Odometry(cfg, np.zeros((0, 3), np.float32)).register_frames(images, times)
+    odo = _core.Odometry(cfg, np.zeros((0, 3), np.float32))
+    started, out = threading.Event(), {}
+
+    def run():
+        started.set()
+        while "rs" not in out:
+            try:
+                out["rs"] = odo.register_frames(images, times)
+            except UsageError:  # the main thread's probe held it just then (it registers nothing): again
+                pass
+
+    th = threading.Thread(target=run)
+    th.start()
+    started.wait()
+    refused, alive = 0, False
+    wrong_size = np.zeros((4, 4), np.uint8)  # refused (FrameError) after the estimator is taken: registers nothing
+    while th.is_alive():
+        try:
+            odo.register_frame(wrong_size, 100.0)
+        except UsageError:
+            refused += 1
+            alive = th.is_alive()
+            break
+        except FrameError:
+            pass  # the first thread is not inside yet
+    th.join()
+    assert refused == 1 and alive  # refused while the first thread was inside (40 searches: seconds)
+    assert [r.motion for r in out["rs"]] == [r.motion for r in alone]
+    assert odo.frames == len(ds)
+
+
 def _grid_config(cam, bev):
     """An OdometryConfig of that camera and BEV, and its BEV map (build_bev_map)."""
     cfg = _core.OdometryConfig()

@@ -69,6 +69,8 @@ void GaConfig::check() const {
   if (!(mutation_min_scale >= 0.0f && mutation_min_scale <= 1.0f)) fail("ga.mutation_min_scale must be in [0, 1]");
   if (!(crossover_rate >= 0.0f && crossover_rate <= 1.0f)) fail("ga.crossover_rate must be in [0, 1]");
   if (!(min_overlap > 0.0 && min_overlap <= 1.0)) fail("ga.min_overlap must be in (0, 1]");
+  if (!(std::isfinite(residual_clamp) && residual_clamp >= 0.0))
+    fail("ga.residual_clamp must be finite and >= 0 (grey levels; 0: the paper's plain MSE)");
 }
 
 GaParams GaConfig::params(std::size_t n_cells) const {
@@ -131,6 +133,7 @@ Odometry::Odometry(const OdometryConfig& config, const std::vector<Motion>& lut)
 Odometry::~Odometry() = default;
 
 void Odometry::reset() {
+  const Exclusive hold(*this);
   frames_ = 0;
   cur_slot_ = 0;
   next_uploaded_ = false;
@@ -463,10 +466,34 @@ void check_rotation(const std::optional<RotationPrior>& r, const std::string& wh
 
 }  // namespace
 
+Odometry::Exclusive::Exclusive(const Odometry& o) : o_(o) {
+  if (o_.busy_.exchange(true, std::memory_order_acquire))
+    throw UsageError("this Odometry is in use by another thread: use one estimator per thread (per camera stream)");
+}
+
+Odometry::Exclusive::~Exclusive() { o_.busy_.store(false, std::memory_order_release); }
+
+namespace {
+
+// A frame's timestamp: finite, and later than the previous frame's (`last`, when there is one).
+void check_timestamp(double t, const double* last, const std::string& where) {
+  if (!std::isfinite(t)) throw FrameError(where + "timestamp is not finite (" + std::to_string(t) + ")");
+  if (last && !(t > *last)) {
+    std::ostringstream s;
+    s.precision(17);
+    s << where << "timestamp " << t << " s is not later than the previous frame's (" << *last << " s)";
+    throw FrameError(s.str());
+  }
+}
+
+}  // namespace
+
 FrameResult Odometry::register_frame(const ImageView& image, double timestamp,
                                      const std::optional<RotationPrior>& rotation) {
+  const Exclusive hold(*this);
   check_frame(image, map_);
   check_rotation(rotation, "");
+  check_timestamp(timestamp, frames_ > 0 ? &last_timestamp_ : nullptr, "");
   next_uploaded_ = false;
   // One buffer across calls: each step uploads its frame before it returns (no prefetch here).
   const ImageView view = config_.normalize_intensity ? normalized(image, &norm_buf_) : image;
@@ -476,6 +503,7 @@ FrameResult Odometry::register_frame(const ImageView& image, double timestamp,
 std::vector<FrameResult> Odometry::register_frames(const std::vector<ImageView>& images,
                                                    const std::vector<double>& timestamps,
                                                    const std::vector<std::optional<RotationPrior>>& rotations) {
+  const Exclusive hold(*this);
   if (images.size() != timestamps.size()) throw FrameError("register_frames: one timestamp per frame");
   if (!rotations.empty() && rotations.size() != images.size())
     throw ConfigError("register_frames: rotations must be empty or hold one entry per frame");
@@ -486,6 +514,8 @@ std::vector<FrameResult> Odometry::register_frames(const std::vector<ImageView>&
       throw FrameError("frame " + std::to_string(i) + " of the batch: " + e.what());
     }
     if (!rotations.empty()) check_rotation(rotations[i], "frame " + std::to_string(i) + " of the batch: ");
+    const double* last = i > 0 ? &timestamps[i - 1] : (frames_ > 0 ? &last_timestamp_ : nullptr);
+    check_timestamp(timestamps[i], last, "frame " + std::to_string(i) + " of the batch: ");
   }
   // Normalised just in time, in frame order (the running reference's order): frame i + 1 before
   // frame i's step, which uploads it during its search. Three buffers: frame i + 1's overwrites

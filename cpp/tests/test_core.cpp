@@ -216,6 +216,32 @@ int main() {
   }
   expect(threw, "wrong-sized frame throws FrameError");
 
+  // A timestamp not after the previous frame's is a typed error, and registers nothing.
+  const int before = odo.frames();
+  for (const double t : {0.1, 0.05, std::nan("")}) {
+    threw = false;
+    try {
+      odo.register_frame(v1, t);  // odo's last frame was at 0.1 s
+    } catch (const egoga::FrameError&) {
+      threw = true;
+    }
+    expect(threw, "a timestamp not after the last (or NaN) throws FrameError");
+  }
+  expect(odo.frames() == before, "a refused timestamp registers nothing");
+
+  // One estimator, one thread at a time: entered while held, it throws UsageError.
+  threw = false;
+  {
+    const egoga::Odometry::Exclusive held(odo);
+    try {
+      odo.register_frame(v1, 0.3);
+    } catch (const egoga::UsageError&) {
+      threw = true;
+    }
+  }
+  expect(threw, "an estimator in use throws UsageError");
+  expect(odo.register_frame(v1, 0.3).index == before, "released, the estimator takes the next frame");
+
   // A bad option is a typed error.
   threw = false;
   try {

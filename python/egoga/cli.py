@@ -23,7 +23,7 @@ from egoga.errors import EgogaError
 
 app = typer.Typer(add_completion=False, no_args_is_help=False, rich_markup_mode="rich",
                   help="egoga: planar ego-motion from camera frames by genetic search on a bird's-eye view.")
-lut_app = typer.Typer(add_completion=False, help="Build and inspect motion lookup tables (Algorithm 1).")
+lut_app = typer.Typer(add_completion=False, help="Build motion lookup tables (Algorithm 1).")
 app.add_typer(lut_app, name="lut")
 experiment_app = typer.Typer(
     add_completion=False, help="Reproduce the paper's experiments: KITTI tables and plots, indoor suite, robustness.")
@@ -83,7 +83,7 @@ def run(
     if device is not None:
         overrides["device"] = device
     if lut is not None:
-        overrides["lut"] = {"path": str(lut)}
+        overrides["lut"] = {"path": str(lut.resolve())}  # config.json feeds back from any folder
     lengths = None
     if segments:
         try:
@@ -140,13 +140,13 @@ def lut_build(
     root: Path = typer.Option(..., "--root", "-r", help="KITTI root holding poses/ (and times/ or sequences/)"),
     out: Path = typer.Option(..., "--out", "-o", help="LUT file to write (CSV)"),
     exclude: Optional[str] = typer.Option(None, "--exclude", "-x", help="sequence left out (the one evaluated)"),
-    alpha: int = typer.Option(6, "--alpha", "-a", help="K = 2^alpha representatives"),
+    alpha: int = typer.Option(6, "--alpha", "-a", min=0, max=12, help="K = 2^alpha representatives"),
     height: Optional[float] = typer.Option(
         None, "--camera-height", help="camera height above the road [m] [default: the effective height for the "
         "excluded sequence, as egoga run]"),
     pitch: Optional[float] = typer.Option(
         None, "--pitch", help="camera pitch, positive down [rad] [default: estimated from the poses, as egoga run]"),
-    seed: int = typer.Option(0, "--seed", help="k-means seed"),
+    seed: int = typer.Option(0, "--seed", min=0, max=2**32 - 1, help="k-means seed"),
 ) -> None:
     """Cluster the ground-truth motions of ROOT/poses into a LUT (leave-one-out with --exclude)."""
     from egoga import config as config_mod

@@ -160,6 +160,11 @@ def load_config(path: str | Path | None, overrides: dict[str, Any] | None = None
 
 def _set_fields(obj, values: dict[str, Any], where: str) -> None:
     for key, value in values.items():
+        items = value if isinstance(value, (list, tuple)) else [value]
+        if any(isinstance(v, bool) for v in items) and not isinstance(getattr(obj, key, None), bool):
+            # true / false would pass as 1 / 0 (bool is an int in Python and to nanobind)
+            expected = type(getattr(obj, key, None)).__name__
+            raise ConfigError(f"{where}.{key}: invalid value {value!r} (expected {expected}, not a boolean)")
         try:
             setattr(obj, key, value)
         except (TypeError, RuntimeError):  # nanobind: a multi-line overload list, or std::bad_cast
@@ -183,15 +188,15 @@ def validate(cfg: dict[str, Any]) -> None:
     _set_fields(bev, {k: v for k, v in cfg["bev"].items() if k != "mode"}, "bev")
     bev.check()
     alpha = cfg["lut"]["alpha"]
-    if alpha is not None and (not isinstance(alpha, int) or not 0 <= alpha <= 12):
+    if alpha is not None and (not isinstance(alpha, int) or isinstance(alpha, bool) or not 0 <= alpha <= 12):
         raise ConfigError(f"lut.alpha must be an integer in [0, 12] (K = 2^alpha), got {alpha!r}")
     for key in ("height", "pitch", "roll"):
         v = cfg["camera"][key]
-        if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v)):
+        if v is not None and (isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v))):
             raise ConfigError(f"camera.{key} must be a finite number or null, got {v!r}")
     seed = cfg["lut"]["seed"]
-    if not isinstance(seed, int) or isinstance(seed, bool):
-        raise ConfigError(f"lut.seed must be an integer, got {seed!r}")
+    if not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed < 2**32:
+        raise ConfigError(f"lut.seed must be an integer in [0, 2^32), got {seed!r}")
     path = cfg["lut"]["path"]
     if path is not None and not isinstance(path, str):
         raise ConfigError(f"lut.path must be a file name or null, got {path!r}")

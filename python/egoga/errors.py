@@ -46,3 +46,8 @@ class PosesError(DataError):
 
 class BackendError(EgogaError, RuntimeError):
     """A compute backend failed or is unavailable (CUDA errors carry the CUDA message)."""
+
+
+class UsageError(EgogaError, RuntimeError):
+    """An object used against its contract: one estimator (``_core.Odometry``) entered from two threads
+    at once. Use one estimator per thread, per camera stream."""

@@ -30,4 +30,10 @@ class BackendError : public Error {
   using Error::Error;
 };
 
+/// An object used against its contract: one Odometry entered from two threads at once.
+class UsageError : public Error {
+ public:
+  using Error::Error;
+};
+
 }  // namespace egoga

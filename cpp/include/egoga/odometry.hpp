@@ -1,6 +1,7 @@
 #pragma once
 /// The per-frame odometry step: one estimator object, one call per frame.
 
+#include <atomic>
 #include <cstddef>
 #include <cstdint>
 #include <deque>
@@ -260,6 +261,10 @@ struct FrameResult {
 
 /// Planar visual odometry by GA search on the BEV. Owns the backend, the previous frame and the
 /// trajectory state; `register_frame` is the one per-frame call.
+/// One estimator follows one camera stream, and is used from one thread at a time: a call that
+/// enters while another thread is inside one of its calls throws UsageError (two streams interleaved
+/// into one trajectory would be wrong without an error). Separate Odometry objects are independent and
+/// may run on separate threads.
 class Odometry {
  public:
   /// `lut`: the representative motions (eq. 6); may be empty (then all seeds sit on the prior).
@@ -269,7 +274,8 @@ class Odometry {
   Odometry& operator=(const Odometry&) = delete;
 
   /// Estimate the motion from the previous frame to `image`, compose it into the trajectory and
-  /// return it. The first frame gets the identity pose. Throws FrameError on a wrong-sized frame.
+  /// return it. The first frame gets the identity pose. Throws FrameError on a wrong-sized frame, and
+  /// on a timestamp that is not finite or not later than the previous frame's [s].
   /// `rotation` (optional): the rotation from the previous frame measured outside the search
   /// (image features, a gyro); the search then keeps it and finds the translation and the attitude
   /// (flag kFlagRotationPrior), and a fallback motion keeps it too. Ignored on the first frame.
@@ -279,7 +285,7 @@ class Odometry {
   /// register_frame for a batch of consecutive frames, with the same results; a backend may
   /// overlap work on frame k+1 with the search of frame k (the CUDA backend uploads and resamples
   /// the next frame while the current search runs). Throws FrameError (naming the frame's index in
-  /// the batch) before any frame is registered if one has the wrong size.
+  /// the batch) before any frame is registered if one has the wrong size or timestamp.
   /// `rotations`: empty, or one optional RotationPrior per frame (as register_frame's).
   std::vector<FrameResult> register_frames(const std::vector<ImageView>& images,
                                            const std::vector<double>& timestamps,
@@ -303,10 +309,24 @@ class Odometry {
   /// mean of the attitude as its pitch and roll (GaConfig::plane_smoothing).
   Motion prior() const { return prior_; }
 
+  /// Holds the estimator for one call (register_frame, register_frames, reset; the bindings' diagnostics
+  /// take it too): constructed while another holds it, it throws UsageError.
+  class Exclusive {
+   public:
+    explicit Exclusive(const Odometry& o);
+    ~Exclusive();
+    Exclusive(const Exclusive&) = delete;
+    Exclusive& operator=(const Exclusive&) = delete;
+
+   private:
+    const Odometry& o_;
+  };
+
  private:
   FrameResult step(const ImageView& image, double timestamp, const ImageView* next,
                    const std::optional<RotationPrior>& rotation);
 
+  mutable std::atomic<bool> busy_{false};  // Exclusive
   OdometryConfig config_;
   BevMap map_;
   std::unique_ptr<Backend> backend_;
