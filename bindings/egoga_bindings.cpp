@@ -72,8 +72,8 @@ std::optional<egoga::RotationPrior> rotation_from(nb::handle h) {
     r.stationary = v[3] == 1.0f;
   }
   if (v.size() == 5) {
-    if (!std::isnan(v[4]) && !(v[4] >= 0.0f && v[4] < 1000.0f))
-      throw egoga::ConfigError("a rotation prior's distance is NaN (not measured) or in [0, 1000) m");
+    if (!std::isnan(v[4]) && !(std::fabs(v[4]) < 1000.0f))
+      throw egoga::ConfigError("a rotation prior's distance is NaN (not measured) or in (-1000, 1000) m (negative: backwards)");
     r.distance = v[4];
   }
   return r;

@@ -199,6 +199,44 @@ def test_the_written_attitude_changes_are_those_the_search_kept():
     np.testing.assert_array_equal([f["dtheta"] for f in full], [f["dtheta"] for f in yaw])
 
 
+def test_a_car_reversing_is_written_reversing():
+    """The road distance carries the translation's sign: a car reversing at 2 m/s is written going
+    backwards. (It was a length: the speed gate refused every searched motion as off it, and each
+    fallback took the length forwards, so the car was written driving forwards at 2 m/s.)"""
+    n = 10
+    ds = SyntheticDataset(frames=n, motions=np.tile([-0.2, 0.0, 0.0], (n - 1, 1)))
+    cfg = config_mod.load_config(None, {"device": "cpu", "rotation": {"max_sigma_deg": 1.0}})
+    r = OdometryPipeline(ds, cfg).run()
+    assert r.summary["road_distance"]
+    pairs = r.per_frame[1:]
+    assert all(-0.22 < f["road_distance"] < -0.18 for f in pairs)  # measured, and backwards
+    assert not any("fallback" in f["flags"] for f in pairs)
+    assert all(f["dx"] < -0.15 for f in pairs)
+    # 1.68 m of 1.8 backwards; driven forwards at the same speed the road reads 1.73 m (slow pairs read short)
+    assert r.poses[-1][0] == pytest.approx(-0.2 * (n - 1), rel=0.08)
+
+
+@pytest.mark.parametrize("gap,black", [(0.1, 6), (0.9, 7), (2.9, 6)])
+def test_a_fallback_after_a_gap_keeps_the_constant_velocity(gap, black):
+    """1 m every 0.1 s, with a gap in the times before frame 6 (a dropped frame, a 1 s or a 3 s pause)
+    and a black frame at or after it: the fallbacks take the last accepted motion at their own pair's
+    interval. The prior kept the interval of the pair before instead (a fallback's): the pair after a
+    dropped frame fell back with half the motion, the pairs after a 1 s pause with the whole pause's
+    9 m, and a 3 s pause was crossed with one frame's 1 m; each wrote a wrong trajectory."""
+    n = 10
+    t = np.arange(n) * 0.1
+    t[6:] += gap
+    m = np.tile([1.0, 0.0, 0.0], (n - 1, 1))
+    m[5, 0] = 1.0 + gap / 0.1
+    ds = SyntheticDataset(frames=n, motions=m, timestamps=t, black_frames=[black])
+    cfg = config_mod.load_config(None, {"device": "cpu", "rotation": {"source": "none"}})
+    r = OdometryPipeline(ds, cfg).run()
+    for k in (black, black + 1):  # the pairs into and out of the black frame
+        f = r.per_frame[k]
+        assert "textureless" in f["flags"] and "fallback" in f["flags"], (k, f["flags"])
+        assert f["dx"] == pytest.approx(m[k - 1, 0], rel=0.05), (k, f["dx"], m[k - 1, 0])
+
+
 def test_rotation_gate_follows_the_camera():
     """rotation.max_sigma_deg null: the camera's own (the synthetic road's 0.01), else the real road's
     MAX_SIGMA_DEG_ROAD (KITTI, a folder of road frames); a number in the config wins."""

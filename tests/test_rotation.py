@@ -166,6 +166,11 @@ def test_road_distance_on_the_synthetic_road():
         assert abs(e.distance / truth - 1.0) < 0.06, (k, e.distance, truth)
         prior = e.as_prior(GENES, standstill=True, distance=True)
         assert len(prior) == 5 and prior[3] is False and prior[4] == e.distance
+    # the same pairs played backwards (a car reversing): the distance is negative, as the motion
+    for k in range(7):
+        e = fe.estimate(ds[k + 1].image, ds[k].image)
+        truth = float(np.hypot(*ds.motions[k][:2]))
+        assert e is not None and abs(-e.distance / truth - 1.0) < 0.06, (k, e.distance, truth)
     still = fe.estimate(ds[3].image, ds[3].image)
     assert still.model == "rotation" and math.isnan(still.distance)
     assert still.as_prior(GENES, standstill=True, distance=True)[3:4] == (True,)

@@ -139,7 +139,7 @@ void Odometry::reset() {
   next_uploaded_ = false;
   pose_ = Pose2{};
   prior_ = Motion{};
-  last_dt_ = 0.0;
+  prior_dt_ = 0.0;
   last_timestamp_ = 0.0;
   last_std_ = 0.0;
   grey_ref_ = GreyMoments{};
@@ -179,7 +179,7 @@ bool Odometry::expected_motion(double dt, double distance, double* centre, doubl
   *measured = std::isfinite(distance) && (!history || std::abs(distance - ch) <= bh);
   if (*measured) {
     *centre = distance;
-    *bound = kDistanceTolerance * distance + config_.speed_slack;
+    *bound = kDistanceTolerance * std::abs(distance) + config_.speed_slack;
     return true;
   }
   *centre = ch;
@@ -198,7 +198,7 @@ bool Odometry::implausible(double dx, double dt, double distance) {
   const bool history = recent_motion(dt, &ch, &bh);
   const bool off_history = history && std::abs(dx - ch) > bh;
   if (!std::isfinite(distance)) return off_history;
-  const bool off_distance = std::abs(dx - distance) > kDistanceTolerance * distance + config_.speed_slack;
+  const bool off_distance = std::abs(dx - distance) > kDistanceTolerance * std::abs(distance) + config_.speed_slack;
   // With both references a pair is refused only when it leaves both: the road points have outliers
   // too (0.80-1.16 of the truth, 5-95 %), and a search that agrees with the recent speeds is not a collapse.
   return history ? (off_history && off_distance) : off_distance;
@@ -544,16 +544,15 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
   r.timestamp = timestamp;
   // Slots rotate over three: previous frame (reference), this frame, the next one (prefetch).
   const int slot = (frames_ == 0) ? 0 : (cur_slot_ + 1) % kSlots;
-  // Constant-velocity prior, rescaled when the frame interval changes (dropped frames).
+  // Constant-velocity prior: the last accepted motion at this pair's own interval (a dropped frame, a
+  // pause, a fallback in between: prior_ keeps the interval it was measured over, prior_dt_).
   Motion prior = prior_;
   const double dt = timestamp - last_timestamp_;
-  if (frames_ > 0 && last_dt_ > 0.0 && dt > 0.0) {
-    const double k = dt / last_dt_;
-    if (k > 0.2 && k < 5.0) {
-      prior.dx = static_cast<float>(prior.dx * k);
-      prior.dy = static_cast<float>(prior.dy * k);
-      prior.dtheta = static_cast<float>(prior.dtheta * k);
-    }
+  if (frames_ > 0 && prior_dt_ > 0.0 && dt > 0.0) {
+    const double k = dt / prior_dt_;
+    prior.dx = static_cast<float>(prior.dx * k);
+    prior.dy = static_cast<float>(prior.dy * k);
+    prior.dtheta = static_cast<float>(prior.dtheta * k);
   }
   // Measured outside the search (NaN: not measured): the seeds, the search and any fallback keep it.
   std::uint32_t locked = 0u;
@@ -637,7 +636,7 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
       r.overlap = static_cast<double>(s.overlap) / static_cast<double>(map_.cells.size());
     }
     // A measured translation length (the image's road points): the speed gate's reference when given.
-    const double distance = (rotation.has_value() && std::isfinite(rotation->distance) && rotation->distance >= 0.0f)
+    const double distance = (rotation.has_value() && std::isfinite(rotation->distance))
                                 ? static_cast<double>(rotation->distance)
                                 : std::numeric_limits<double>::quiet_NaN();
     bool at_rest = false;
@@ -661,6 +660,7 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
         prior_ = m;
         prior_.dpitch = 0.0f;
         prior_.droll = 0.0f;
+        prior_dt_ = dt;
       }
     } else if (r.cost < kInvalidCost && r.confidence < config_.min_confidence) {
       r.flags |= kFlagLowConfidence | kFlagFallback;  // nothing like the previous frame was found
@@ -693,6 +693,7 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
       prior_.dpitch = 0.0f;
       prior_.roll = roll * keep;
       prior_.droll = 0.0f;
+      prior_dt_ = dt;
     }
     if ((r.flags & kFlagFallback) != 0u && (r.flags & kFlagStationary) == 0u) {
       // A fallback with a measured distance (that the recent speeds do not contradict) takes it: a
@@ -718,7 +719,6 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
     r.droll = static_cast<double>(r.motion.droll);
     pose_ = compose(pose_, Pose2{r.motion.dx, r.motion.dy, r.motion.dtheta});
     r.pose = pose_;
-    last_dt_ = dt;
   }
   last_timestamp_ = timestamp;
   last_std_ = step.stats.stddev;

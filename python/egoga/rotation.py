@@ -58,7 +58,7 @@ class RotationEstimate:
     model: str  # "essential" or "rotation" (a pure rotation: the camera did not move)
     #: first-order standard deviations of (dtheta, dpitch, droll) [rad] from the fit's residuals
     sigma: tuple[float, float, float] = (math.inf, math.inf, math.inf)
-    #: the translation's length [m] from the road points ahead (ImageRotation.road_distance), NaN if none
+    #: the translation [m] from the road points ahead, negative backwards (ImageRotation.road_distance), NaN if none
     distance: float = math.nan
 
     def as_prior(self, genes=GENES, standstill: bool = False, distance: bool = False) -> tuple:
@@ -327,10 +327,11 @@ class ImageRotation:
 
     def road_distance(self, q0: np.ndarray, q1: np.ndarray, R: np.ndarray, t: np.ndarray,
                       shape: tuple[int, int]) -> float:
-        """The translation's length [m] of a pair with rotation R and unit translation t (camera axes),
-        from its tracks q0 -> q1 (images of `shape`) that start on the road ahead (``road_mask``):
-        triangulated with (R, t), those near their median height kept, a plane fitted (iterated least
-        squares), and the camera height over the plane's distance. This is the monocular cue of
+        """The translation [m] of a pair with rotation R and unit translation t (camera axes, the sign
+        that puts the tracks in front: ``forward_sign``), from its tracks q0 -> q1 (images of `shape`)
+        that start on the road ahead (``road_mask``): triangulated with (R, t), those near their median
+        height kept, a plane fitted (iterated least squares), and the camera height over the plane's
+        distance; negative when the camera moved backwards along the vehicle's forward axis (reversing). This is the monocular cue of
         libviso2's VISO2-M, with no BEV. NaN when fewer than 8 such tracks remain. A car ahead hides
         part of the road but does not lie on the plane, so it does not scale the result as it does the
         BEV search (KITTI 06 with a car 10-15 m ahead: 1.07 of the ground truth's path, as without it)."""
@@ -365,7 +366,11 @@ class ImageRotation:
             if inl.sum() > 8:
                 A = A[inl]
         d = abs(float(plane[3]))
-        return self.road_height / d if d > 0 else math.nan
+        if not d > 0:
+            return math.nan
+        # camera k+1's centre in camera k is -R^T t: its side of the vehicle's forward axis is the sign
+        ahead = float(np.dot(self.R_vc.T @ np.array([1.0, 0.0, 0.0]), -R.T @ t))
+        return math.copysign(self.road_height / d, ahead)
 
     def essential(self, q0: np.ndarray, q1: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         """The essential matrix of tracks q0 -> q1 (RANSAC at ransac_px) and its inlier mask, or None

@@ -121,7 +121,7 @@ constexpr std::size_t kSpeedGateHistory = 3;
 /// as a frozen and resumed camera gives) is real.
 constexpr int kSpeedGateMaxRun = 3;
 /// With a measured distance d (RotationPrior::distance), the speed gate refuses a searched forward motion
-/// more than kDistanceTolerance d + speed_slack off d. The image's road points give d within 0.80-1.16 of
+/// more than kDistanceTolerance |d| + speed_slack off d. The image's road points give d within 0.80-1.16 of
 /// the ground truth's translation (5-95 %) on the shared KITTI subsets.
 constexpr double kDistanceTolerance = 0.2;
 /// A pair the speed gate refuses is scanned along dx at this many motions within the gate's bound
@@ -336,7 +336,9 @@ class Odometry {
   bool next_uploaded_ = false;  // the previous step resampled this frame already (inside a batch)
   Pose2 pose_;
   Motion prior_;
-  double last_dt_ = 0.0;
+  /// The interval prior_ was measured over (the last accepted or at-rest pair's; 0: none yet): the next
+  /// pair's constant-velocity prior is prior_ scaled by its own interval over this one.
+  double prior_dt_ = 0.0;
   double last_timestamp_ = 0.0;
   double last_std_ = 0.0;
   GreyMoments grey_ref_;  // normalize_intensity's running reference (stddev 0: none yet)

@@ -44,9 +44,10 @@ struct RotationPrior {
   float dpitch = 0.0f;  ///< camera pitch change, down positive [rad] (Motion::dpitch)
   float droll = 0.0f;   ///< camera roll change, left side up [rad] (Motion::droll)
   bool stationary = false;  ///< the camera did not translate between the two frames
-  /// The translation's length measured outside the search [m] (the image's road points, wheel
-  /// odometry), NaN: not measured. The speed gate then measures the searched forward motion against it
-  /// instead of against the recent speeds (OdometryConfig::max_accel, kDistanceTolerance).
+  /// The translation measured outside the search [m] (the image's road points, wheel odometry): its
+  /// length, negative when the vehicle moved backwards (reversing); NaN: not measured. The speed gate
+  /// then measures the searched forward motion against it instead of against the recent speeds
+  /// (OdometryConfig::max_accel, kDistanceTolerance), and a fallback takes it.
   float distance = std::numeric_limits<float>::quiet_NaN();
 };
 
