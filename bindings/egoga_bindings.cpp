@@ -426,6 +426,14 @@ NB_MODULE(_core, m) {
       },
       "camera"_a, "bev"_a, "The inverse-perspective map of a camera onto the BEV grid.");
   m.def(
+      "bev_cells_per_pixel",
+      [](const egoga::CameraConfig& cam, const egoga::BevConfig& bev) {
+        return egoga::bev_cells_per_pixel(egoga::build_bev_map(cam, bev));
+      },
+      "camera"_a, "bev"_a, "BEV cells over the image pixels they read (the estimator refuses more than 64).");
+  m.attr("MAX_BEV_CELLS_PER_PIXEL") = egoga::kMaxBevCellsPerPixel;
+  m.attr("WARN_BEV_CELLS_PER_PIXEL") = egoga::kWarnBevCellsPerPixel;
+  m.def(
       "project_road_point",
       [](const egoga::CameraConfig& cam, double x, double y) -> nb::object {
         double u, v;

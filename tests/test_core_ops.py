@@ -606,6 +606,37 @@ def test_one_estimator_is_used_from_one_thread_at_a_time():
     assert odo.frames == len(ds)
 
 
+def test_an_image_too_coarse_for_the_bev_is_refused_or_warned():
+    """BEV cells a pixel: the built-in road camera 0.66. At 18 x 5 px it is 635, nearly every cell
+    interpolated between the same pixels (pairs read 4.35 m for 0.56 m at confidence 0.9): the estimator
+    refuses it, naming a cell size that would do. At 124 x 37 px, 15 (pairs 9-33 % long): the pipeline
+    warns, naming one (0.20 m); at 0.25 m it neither warns nor refuses."""
+    import warnings
+    from dataclasses import replace
+
+    from egoga.datasets import SyntheticDataset
+    from egoga.pipeline import OdometryPipeline
+
+    def scaled(k, w, h):
+        return replace(base, width=w, height_px=h, fx=base.fx * k, fy=base.fy * k, cx=base.cx * k, cy=base.cy * k)
+
+    base = SyntheticDataset(frames=2).camera
+    cfg = config_mod.load_config(None, {"device": "cpu"})
+    full = config_mod.core_config(cfg, base)
+    assert _core.bev_cells_per_pixel(full.camera, full.bev) == pytest.approx(0.66, abs=0.02)
+    tiny = config_mod.core_config(cfg, scaled(0.03, 18, 5))
+    with pytest.raises(ConfigError, match=r"too coarse for the BEV grid: .* cells a pixel, more than 64\): set "
+                                          r"bev.res to at least 1\.\d* m"):
+        _core.Odometry(tiny, np.zeros((0, 3), np.float32))
+    small = scaled(0.2, 124, 37)
+    with pytest.warns(RuntimeWarning, match=r"coarse for the BEV grid: 15\.\d cells a pixel .* bev.res = 0\.20 m"):
+        OdometryPipeline(SyntheticDataset(frames=2, camera=small), cfg).make_odometry()
+    coarse = config_mod.load_config(None, {"device": "cpu", "bev": {"res": 0.25}})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        assert OdometryPipeline(SyntheticDataset(frames=2, camera=small), coarse).make_odometry().n_cells > 0
+
+
 def _grid_config(cam, bev):
     """An OdometryConfig of that camera and BEV, and its BEV map (build_bev_map)."""
     cfg = _core.OdometryConfig()
@@ -1090,7 +1121,7 @@ def test_speed_gate_measures_against_a_measured_distance():
     assert not r.flags & _core.FLAG_IMPLAUSIBLE and abs(r.motion[0] - ds.motions[6][0]) < 0.1, (r.flags, r.motion)
     odo = _core.Odometry(oc, lut)
     odo.register_frame(imgs[0], 0.0)
-    for bad in ((0.0, 0.0, 0.0, False, -1.0), (0.0, 0.0, 0.0, False, math.inf)):
+    for bad in ((0.0, 0.0, 0.0, False, -1000.0), (0.0, 0.0, 0.0, False, math.inf)):  # -1 m: reversing, allowed
         with pytest.raises(ValueError, match="distance"):
             odo.register_frame(imgs[1], 0.1, bad)
 

@@ -1,7 +1,9 @@
 #include "egoga/camera.hpp"
 
+#include <algorithm>
 #include <cmath>
 #include <sstream>
+#include <vector>
 
 #include "egoga/errors.hpp"
 #include "egoga/types.hpp"
@@ -173,6 +175,23 @@ BevMap build_bev_map(const CameraConfig& cam, const BevConfig& bev) {
   if (m.cells.empty())
     throw ConfigError("the BEV grid sees no road inside the image: check camera height, pitch and bev extent");
   return m;
+}
+
+double bev_cells_per_pixel(const BevMap& m) {
+  if (m.cells.empty() || m.image_width <= 0 || m.image_height <= 0) return 0.0;
+  std::vector<std::uint8_t> seen(static_cast<std::size_t>(m.image_width) * static_cast<std::size_t>(m.image_height), 0);
+  const std::size_t n = m.valid.size();
+  std::size_t pixels = 0;
+  for (int t = 0; t < m.taps; ++t)
+    for (const std::int32_t c : m.cells) {
+      const std::size_t k = static_cast<std::size_t>(t) * n + static_cast<std::size_t>(c);
+      const int u = std::min(m.image_width - 1, std::max(0, static_cast<int>(m.map_u[k])));
+      const int v = std::min(m.image_height - 1, std::max(0, static_cast<int>(m.map_v[k])));
+      std::uint8_t& s = seen[static_cast<std::size_t>(v) * static_cast<std::size_t>(m.image_width) + static_cast<std::size_t>(u)];
+      pixels += s == 0;
+      s = 1;
+    }
+  return static_cast<double>(m.cells.size()) / static_cast<double>(pixels);
 }
 
 }  // namespace egoga

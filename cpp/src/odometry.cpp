@@ -113,6 +113,16 @@ Odometry::Odometry(const OdometryConfig& config, const std::vector<Motion>& lut)
     if (!std::isfinite(m.dx) || !std::isfinite(m.dy) || !std::isfinite(m.dtheta))
       throw ConfigError("the LUT holds a non-finite motion");
   map_ = build_bev_map(config_.camera, config_.bev);
+  const double per_px = bev_cells_per_pixel(map_);
+  if (per_px > kMaxBevCellsPerPixel) {
+    std::ostringstream s;
+    s.precision(3);
+    s << "the image is too coarse for the BEV grid: its " << map_.cells.size() << " cells read "
+      << static_cast<double>(map_.cells.size()) / per_px << " pixels (" << per_px << " cells a pixel, more than "
+      << kMaxBevCellsPerPixel << "): set bev.res to at least " << config_.bev.res * std::sqrt(per_px / kWarnBevCellsPerPixel)
+      << " m, or a smaller grid";
+    throw ConfigError(s.str());
+  }
   footprint_ = bev_footprint(map_);
   if (map_.grid.plane_h <= 0.0f) {  // the image is the BEV: no road plane to re-project
     config_.ga.plane_seed_sigma = PlaneSigma{};

@@ -85,6 +85,10 @@ bool project_road_point(const CameraConfig& cam, double x, double y, double* u, 
 /// Build the BEV map of a camera (kProject: inverse perspective mapping; kImage: identity).
 BevMap build_bev_map(const CameraConfig& cam, const BevConfig& bev);
 
+/// The map's valid cells over the image pixels their samples fall in: how many cells share one
+/// pixel's information (KITTI's 1226 x 370 camera 0.23, the built-in road's 620 x 188 0.66).
+double bev_cells_per_pixel(const BevMap& m);
+
 /// Rotation R_vehicle_camera (row-major 3x3) of the mounting: columns are the camera axes in
 /// the vehicle frame.
 void mounting_rotation(const CameraConfig& cam, double R[9]);

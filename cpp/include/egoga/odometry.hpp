@@ -124,6 +124,13 @@ constexpr int kSpeedGateMaxRun = 3;
 /// more than kDistanceTolerance |d| + speed_slack off d. The image's road points give d within 0.80-1.16 of
 /// the ground truth's translation (5-95 %) on the shared KITTI subsets.
 constexpr double kDistanceTolerance = 0.2;
+/// The estimator refuses a BEV whose cells outnumber the image pixels they read by more than this
+/// (bev_cells_per_pixel): nearly every cell is then interpolated between the same few pixels (an
+/// 18 x 5 px image of the built-in road: 635 cells a pixel, and pairs read 4.35 m for 0.56 m at
+/// confidence 0.9). Between kWarnBevCellsPerPixel and this the search degrades (124 x 37 px, 15
+/// cells a pixel: pairs 9-33 % long with the attitude genes on); the Python pipeline warns there.
+constexpr double kMaxBevCellsPerPixel = 64.0;
+constexpr double kWarnBevCellsPerPixel = 4.0;
 /// A pair the speed gate refuses is scanned along dx at this many motions within the gate's bound
 /// (Odometry::near_expected): 0.0175 m apart for KITTI's 0.35 m at 10 Hz.
 constexpr int kNearExpectedSamples = 41;
