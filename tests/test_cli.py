@@ -153,6 +153,10 @@ def test_a_runs_config_names_its_lut_by_absolute_path(tmp_path, monkeypatch):
     assert res.exit_code == 0, res.output
     cfg = json.loads((tmp_path / "run" / "a" / "config.json").read_text())
     assert cfg["lut"]["path"] == str(tmp_path / "run" / "lut.csv")
+    import hashlib  # and the summary records what the file held
+
+    summary = json.loads((tmp_path / "run" / "a" / "summary.json").read_text())
+    assert summary["lut_file_sha256"] == hashlib.sha256((tmp_path / "run" / "lut.csv").read_bytes()).hexdigest()
     monkeypatch.chdir(tmp_path / "run")
     res = _invoke("run", "-n", 3, "--no-plot", "--config", "a/config.json", "--out", "b")
     assert res.exit_code == 0, res.output

@@ -55,6 +55,12 @@ def _grey_matched(image: np.ndarray, src: tuple[float, float], ref: tuple[float,
     return _core.map_grey_levels(image, src, ref)
 
 
+def _sha256(path) -> str:
+    import hashlib
+
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
 @dataclass
 class RunResult:
     """Everything a run produced (also what was written to disk, when an output folder was given)."""
@@ -392,6 +398,8 @@ class OdometryPipeline:
             "device_note": r.device_note or None,
             "lut_size": 0 if self.lut is None else int(len(self.lut.motions)),
             "lut_sources": [] if self.lut is None else list(self.lut.sources),
+            # the LUT file's content, when the run read one: a changed file under the same config.json shows
+            "lut_file_sha256": _sha256(self.config["lut"]["path"]) if self.config["lut"]["path"] else None,
             "flagged_pairs": flagged,
             "evaluations_per_pair": float(np.mean([f["evaluations"] for f in r.per_frame[1:]])) if pairs else 0.0,
             "generations_per_pair": float(np.mean([f["generations"] for f in r.per_frame[1:]])) if pairs else 0.0,
