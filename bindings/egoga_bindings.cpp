@@ -349,6 +349,8 @@ NB_MODULE(_core, m) {
         return nb::make_tuple(p.x, p.y, p.yaw);
       })
       .def_prop_ro("n_cells", [](const egoga::Odometry& o) { return o.bev_map().cells.size(); })
+      .def_prop_ro("cells_per_pixel", &egoga::Odometry::cells_per_pixel,
+                   "BEV cells over the image pixels they read (the constructor refuses more than MAX_BEV_CELLS_PER_PIXEL).")
       .def(
           "load_frame",
           [](egoga::Odometry& o, const U8Image& img, int slot) {
@@ -425,12 +427,8 @@ NB_MODULE(_core, m) {
         return d;
       },
       "camera"_a, "bev"_a, "The inverse-perspective map of a camera onto the BEV grid.");
-  m.def(
-      "bev_cells_per_pixel",
-      [](const egoga::CameraConfig& cam, const egoga::BevConfig& bev) {
-        return egoga::bev_cells_per_pixel(egoga::build_bev_map(cam, bev));
-      },
-      "camera"_a, "bev"_a, "BEV cells over the image pixels they read (the estimator refuses more than 64).");
+  m.def("bev_res_for_image", &egoga::bev_res_for_image, "res"_a, "cells_per_pixel"_a,
+        "The cell size [m] at which the grid would read about WARN_BEV_CELLS_PER_PIXEL cells a pixel.");
   m.attr("MAX_BEV_CELLS_PER_PIXEL") = egoga::kMaxBevCellsPerPixel;
   m.attr("WARN_BEV_CELLS_PER_PIXEL") = egoga::kWarnBevCellsPerPixel;
   m.def(

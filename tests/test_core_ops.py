@@ -622,8 +622,8 @@ def test_an_image_too_coarse_for_the_bev_is_refused_or_warned():
 
     base = SyntheticDataset(frames=2).camera
     cfg = config_mod.load_config(None, {"device": "cpu"})
-    full = config_mod.core_config(cfg, base)
-    assert _core.bev_cells_per_pixel(full.camera, full.bev) == pytest.approx(0.66, abs=0.02)
+    full = _core.Odometry(config_mod.core_config(cfg, base), np.zeros((0, 3), np.float32))
+    assert full.cells_per_pixel == pytest.approx(0.66, abs=0.02)
     tiny = config_mod.core_config(cfg, scaled(0.03, 18, 5))
     with pytest.raises(ConfigError, match=r"too coarse for the BEV grid: .* cells a pixel, more than 64\): set "
                                           r"bev.res to at least 1\.\d* m"):

@@ -113,13 +113,14 @@ Odometry::Odometry(const OdometryConfig& config, const std::vector<Motion>& lut)
     if (!std::isfinite(m.dx) || !std::isfinite(m.dy) || !std::isfinite(m.dtheta))
       throw ConfigError("the LUT holds a non-finite motion");
   map_ = build_bev_map(config_.camera, config_.bev);
-  const double per_px = bev_cells_per_pixel(map_);
-  if (per_px > kMaxBevCellsPerPixel) {
+  cells_per_pixel_ = bev_cells_per_pixel(map_);
+  if (cells_per_pixel_ > kMaxBevCellsPerPixel) {
+    const double per_px = cells_per_pixel_;
     std::ostringstream s;
     s.precision(3);
     s << "the image is too coarse for the BEV grid: its " << map_.cells.size() << " cells read "
       << static_cast<double>(map_.cells.size()) / per_px << " pixels (" << per_px << " cells a pixel, more than "
-      << kMaxBevCellsPerPixel << "): set bev.res to at least " << config_.bev.res * std::sqrt(per_px / kWarnBevCellsPerPixel)
+      << kMaxBevCellsPerPixel << "): set bev.res to at least " << bev_res_for_image(config_.bev.res, per_px)
       << " m, or a smaller grid";
     throw ConfigError(s.str());
   }

@@ -157,14 +157,14 @@ class OdometryPipeline:
             # a camera at another rate than the LUT's)
             lut = np.ascontiguousarray(self.lut.motions, np.float32)
             core_cfg.lut_dt = float(np.median(self.lut.dt))
-        per_px = _core.bev_cells_per_pixel(core_cfg.camera, core_cfg.bev)
-        if per_px > _core.WARN_BEV_CELLS_PER_PIXEL:  # above MAX_BEV_CELLS_PER_PIXEL, Odometry refuses it
-            res = core_cfg.bev.res * math.sqrt(per_px / _core.WARN_BEV_CELLS_PER_PIXEL)
+        odo = _core.Odometry(core_cfg, lut)  # refuses above MAX_BEV_CELLS_PER_PIXEL
+        per_px = odo.cells_per_pixel
+        if per_px > _core.WARN_BEV_CELLS_PER_PIXEL:
+            res = _core.bev_res_for_image(core_cfg.bev.res, per_px)
             warnings.warn(f"the image is coarse for the BEV grid: {per_px:.1f} cells a pixel (over "
                           f"{_core.WARN_BEV_CELLS_PER_PIXEL:g}), the search fits interpolation as much as the "
                           f"road; bev.res = {res:.2f} m or more would read it at its own resolution",
                           RuntimeWarning, stacklevel=2)
-        odo = _core.Odometry(core_cfg, lut)
         if odo.device_note and self.config["device"] == "auto":
             warnings.warn(f"device='auto' runs on the CPU: {odo.device_note}", RuntimeWarning, stacklevel=2)
         return odo

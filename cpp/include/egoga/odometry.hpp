@@ -2,6 +2,7 @@
 /// The per-frame odometry step: one estimator object, one call per frame.
 
 #include <atomic>
+#include <cmath>
 #include <cstddef>
 #include <cstdint>
 #include <deque>
@@ -131,6 +132,11 @@ constexpr double kDistanceTolerance = 0.2;
 /// cells a pixel: pairs 9-33 % long with the attitude genes on); the Python pipeline warns there.
 constexpr double kMaxBevCellsPerPixel = 64.0;
 constexpr double kWarnBevCellsPerPixel = 4.0;
+/// The cell size [m] at which a grid of cell size `res` with `cells_per_pixel` would read about
+/// kWarnBevCellsPerPixel cells a pixel (cells go with 1/res^2; the pixels they read barely change).
+inline double bev_res_for_image(double res, double cells_per_pixel) {
+  return cells_per_pixel > kWarnBevCellsPerPixel ? res * std::sqrt(cells_per_pixel / kWarnBevCellsPerPixel) : res;
+}
 /// A pair the speed gate refuses is scanned along dx at this many motions within the gate's bound
 /// (Odometry::near_expected): 0.0175 m apart for KITTI's 0.35 m at 10 Hz.
 constexpr int kNearExpectedSamples = 41;
@@ -303,6 +309,8 @@ class Odometry {
 
   const OdometryConfig& config() const { return config_; }
   const BevMap& bev_map() const { return map_; }
+  /// bev_cells_per_pixel of this estimator's map (the constructor refuses above kMaxBevCellsPerPixel).
+  double cells_per_pixel() const { return cells_per_pixel_; }
   Backend& backend() { return *backend_; }
   /// The backend's name ("cpu", "cuda:<name>").
   std::string device() const { return backend_->name(); }
@@ -336,6 +344,7 @@ class Odometry {
   mutable std::atomic<bool> busy_{false};  // Exclusive
   OdometryConfig config_;
   BevMap map_;
+  double cells_per_pixel_ = 0.0;
   std::unique_ptr<Backend> backend_;
   std::string device_note_;
   int frames_ = 0;

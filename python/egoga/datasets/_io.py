@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import re
 import warnings
@@ -32,17 +33,25 @@ def list_images(folder: Path) -> list[Path]:
     return files
 
 
-def image_size(path: Path) -> tuple[int, int]:
-    """(width, height) of an image file, read from its header."""
+@contextlib.contextmanager
+def _opened(path: Path, problem: str):
+    """A Pillow image of `path`, with a missing or undecodable file as a FrameError naming it
+    (``problem``: "cannot read image" for a header, "cannot decode image" for the pixels)."""
     from PIL import Image, UnidentifiedImageError
 
     try:
         with Image.open(path) as im:
-            return int(im.width), int(im.height)
+            yield im
     except FileNotFoundError:
         raise FrameError(path, "frame file not found") from None
-    except (UnidentifiedImageError, OSError) as e:
-        raise FrameError(path, f"cannot read image: {e}") from None
+    except (UnidentifiedImageError, OSError, ValueError) as e:
+        raise FrameError(path, f"{problem}: {e}") from None
+
+
+def image_size(path: Path) -> tuple[int, int]:
+    """(width, height) of an image file, read from its header."""
+    with _opened(path, "cannot read image") as im:
+        return int(im.width), int(im.height)
 
 
 #: Pillow modes of one channel wider than 8 bits, scaled to 8 bits by the sequence's bit depth.
@@ -63,18 +72,11 @@ def frame_bits(path: Path, calib_path: Path, calib: dict) -> int:
         if len(v) != 1 or not (math.isfinite(v[0]) and v[0] == int(v[0]) and 8 <= v[0] <= 16):
             raise CalibrationError(calib_path, f"bit_depth must be one whole number of bits from 8 to 16, got {v}")
         return int(v[0])
-    from PIL import Image, UnidentifiedImageError
-
-    try:
-        with Image.open(path) as im:
-            if im.mode not in WIDE_MODES:
-                return 8
-            im.load()
-            top = int(np.asarray(im).max())
-    except FileNotFoundError:
-        raise FrameError(path, "frame file not found") from None
-    except (UnidentifiedImageError, OSError, ValueError) as e:
-        raise FrameError(path, f"cannot decode image: {e}") from None
+    with _opened(path, "cannot decode image") as im:
+        if im.mode not in WIDE_MODES:
+            return 8
+        im.load()
+        top = int(np.asarray(im).max())
     bits = max(8, int(top).bit_length())
     return min(16, bits + (bits % 2 if bits > 8 else 0))
 
@@ -88,21 +90,12 @@ def load_gray(path: Path, size: tuple[int, int] | None = None, bits: int = 8) ->
     and what lies above ``2**bits - 1`` is clipped. 8-bit images ignore it. Floating-point images are
     refused: their range is not known.
     """
-    from PIL import Image, UnidentifiedImageError
-
-    try:
-        with Image.open(path) as im:
-            im.load()
-            if im.mode == "F":
-                raise FrameError(path, "floating-point image: its range is not known; save the frames as "
-                                       "8- or 16-bit images")
-            if im.mode not in ("L",) + WIDE_MODES:
-                im = im.convert("L")
-            arr = np.asarray(im)
-    except FileNotFoundError:
-        raise FrameError(path, "frame file not found") from None
-    except (UnidentifiedImageError, OSError, ValueError) as e:
-        raise FrameError(path, f"cannot decode image: {e}") from None
+    with _opened(path, "cannot decode image") as im:
+        im.load()
+        if im.mode == "F":
+            raise FrameError(path, "floating-point image: its range is not known; save the frames as "
+                                   "8- or 16-bit images")
+        arr = np.asarray(im if im.mode in ("L",) + WIDE_MODES else im.convert("L"))
     if arr.ndim != 2:
         raise FrameError(path, f"expected a grayscale image, got an array of shape {arr.shape}")
     if arr.dtype != np.uint8:  # wider than 8 bits: the sequence's scale
