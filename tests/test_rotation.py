@@ -123,6 +123,27 @@ def test_rotation_of_a_street_is_recovered_with_its_signs(yaw, pitch, roll):
     assert only_yaw[0] == est.dtheta and math.isnan(only_yaw[1]) and math.isnan(only_yaw[2])
 
 
+def test_a_turn_beyond_the_pyramid_is_tracked_on_the_second_try():
+    """A turn of 0.12 rad in one pair moves the far field by about 50 px and the facades by more: the
+    default pyramid (3 levels, 11 px window) loses the tracks (no estimate), and the second try over
+    two more levels finds the turn. Measured: 0.004 deg off with 245 inliers (sigma 0.005 deg); a pair
+    the first try holds keeps the first try's estimate."""
+    fe = _front_end()
+    a, b = _pair(0.12, 0.0, 0.0, forward=1.0)
+    first = fe._estimate_at(a, b, fe.levels)
+    assert first is None or not first.precise(fe.max_sigma)
+    est = fe.estimate(a, b)
+    assert est is not None and est.precise(fe.max_sigma)
+    assert abs(math.degrees(est.dtheta - 0.12)) < 0.05
+    # a pair the first try estimates precisely: that estimate, untouched by the second try
+    a, b = _pair(0.035, 0.004, -0.003, forward=1.0)
+    assert fe.estimate(a, b) == fe._estimate_at(a, b, fe.levels)
+    # with the deepest pyramid configured there is no deeper one to try
+    deep = _front_end(levels=6)
+    a, b = _pair(0.12, 0.0, 0.0, forward=1.0)
+    assert deep.estimate(a, b) == deep._estimate_at(a, b, 6)
+
+
 def test_a_standing_camera_that_turns_is_a_pure_rotation():
     a, b = _pair(0.02, 0.0, 0.0, forward=0.0)
     est = _front_end().estimate(a, b)
@@ -220,6 +241,41 @@ def test_kitti_rotations_match_ground_truth(kitti_root):
     # Measured: 0.026 / 0.016 / 0.020 deg mean on the 50 pairs of 06 (docs/PERFORMANCE.md).
     assert e.mean(axis=0).max() < 0.05, e.mean(axis=0)
     assert precise == len(ds) - 1
+
+
+def test_kitti_turns_at_a_low_frame_rate_keep_their_rotation(kitti_root):
+    """The shared KITTI 07 frames taken every fourth (2.5 Hz): in its two turns the image moves up to
+    180 px a pair and the default pyramid tracks no rotation for 11 of the 39 pairs; the second try
+    estimates all but one of them. Measured: 28 of 39 pairs on the first try, 38 with the second;
+    mean yaw error 0.031 deg (largest 0.13) against the ground truth, whose 7-12 ms lag is worth up
+    to 0.3 deg a pair in these turns (30 deg/s)."""
+    from egoga import config as config_mod
+    from egoga.datasets import open_dataset
+    from egoga.trajectory import to_homogeneous
+
+    ds = open_dataset("kitti", root=kitti_root, sequence="07")
+    cfg = config_mod.load_config(None, {"device": "cpu"})
+    cam = config_mod.resolve_camera(cfg, ds.camera)
+    T_vc = config_mod.T_vehicle_camera(cam)
+    fe = ImageRotation.for_camera(cam, T_vc, max_sigma=math.radians(config_mod.max_sigma_deg(cfg, cam)))
+    G = to_homogeneous(ds.gt_T_world_cam)
+    idx = list(range(0, len(ds), 4))
+    first = estimated = 0
+    errs = []
+    for k0, k1 in zip(idx, idx[1:]):
+        a, b = ds[k0].image, ds[k1].image
+        e0 = fe._estimate_at(a, b, fe.levels)
+        first += e0 is not None and e0.precise(fe.max_sigma)
+        est = fe.estimate(a, b)
+        if est is None or not est.precise(fe.max_sigma):
+            continue
+        estimated += 1
+        T = T_vc @ np.linalg.inv(G[k0]) @ G[k1] @ np.linalg.inv(T_vc)
+        errs.append(abs(est.dtheta - vehicle_rotation_angles(T[:3, :3])[0]))
+    pairs = len(idx) - 1
+    assert first <= pairs - 8, (first, pairs)  # the premise: the default pyramid loses the turns
+    assert estimated >= pairs - 2, (estimated, pairs)
+    assert math.degrees(float(np.mean(errs))) < 0.1, np.degrees(errs)
 
 
 def _drive(pitch, n=12, seed=0):

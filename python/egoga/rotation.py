@@ -204,16 +204,16 @@ class ImageRotation:
                    **options)
 
     def tracks(self, prev: np.ndarray, cur: np.ndarray, mask: np.ndarray | None = None, quality: float = 0.01,
-               min_distance: float = 10.0) -> tuple[np.ndarray, np.ndarray]:
+               min_distance: float = 10.0, levels: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Corners of `prev` and where they are in `cur`, forward-backward checked: (N, 2) each. `mask`
         (uint8, nonzero where corners may be taken), `quality` (of the best corner) and `min_distance` [px]
-        are Shi-Tomasi's."""
+        are Shi-Tomasi's; `levels`: the pyramid's (None: the configured ``levels``)."""
         none = np.zeros((0, 2)), np.zeros((0, 2))
         try:
             p0 = cv2.goodFeaturesToTrack(prev, self.features, quality, min_distance, mask=mask, blockSize=7)
             if p0 is None or len(p0) < self.min_inliers:
                 return none
-            lk = dict(winSize=(self.window_px, self.window_px), maxLevel=self.levels)
+            lk = dict(winSize=(self.window_px, self.window_px), maxLevel=self.levels if levels is None else int(levels))
             p1, st, _ = cv2.calcOpticalFlowPyrLK(prev, cur, p0, None, **lk)
             pb, st2, _ = cv2.calcOpticalFlowPyrLK(cur, prev, p1, None, **lk)
         except cv2.error:  # an image OpenCV cannot track in (too small for the window, ...): no estimate
@@ -387,8 +387,31 @@ class ImageRotation:
         return np.hstack([q, np.ones((len(q), 1))]) @ self.K_inv.T
 
     def estimate(self, prev: np.ndarray, cur: np.ndarray) -> RotationEstimate | None:
-        """The rotation from frame `prev` to frame `cur` (8-bit images), or None."""
-        q0, q1 = self.tracks(prev, cur)
+        """The rotation from frame `prev` to frame `cur` (8-bit images), or None.
+
+        A pair the configured pyramid cannot track into an estimate (None, or one above ``max_sigma``)
+        is tracked once more over ``RETRY_LEVELS`` more levels, and the more precise of the two kept.
+        Lucas-Kanade follows a flow of about its half-window times 2^(levels+1) pixels: some 75 px
+        with the default 11 px and 3 levels. A turn at a low frame rate moves the image further (KITTI
+        at 2.5 Hz: up to 180 px, about 12 deg a pair), and its tracks were lost; the deeper pyramid
+        follows 300 px. Where the shallow pyramid holds, the deep one is no better (its coarsest levels
+        are a few rows high): on the KITTI subsets at 10 Hz every pair is estimated on the first try,
+        and over 5 levels the yaw is as close (docs/PERFORMANCE.md). So the second try costs only the
+        pairs that need it, and leaves the others' estimates as they were."""
+        first = self._estimate_at(prev, cur, self.levels)
+        deeper = min(self.levels + self.RETRY_LEVELS, 6)
+        if (first is not None and first.precise(self.max_sigma)) or deeper == self.levels:
+            return first
+        second = self._estimate_at(prev, cur, deeper)
+        if second is None or (first is not None and first.sigma[0] <= second.sigma[0]):
+            return first
+        return second
+
+    #: estimate()'s second try tracks over this many more pyramid levels (at most 6 in all).
+    RETRY_LEVELS = 2
+
+    def _estimate_at(self, prev: np.ndarray, cur: np.ndarray, levels: int) -> RotationEstimate | None:
+        q0, q1 = self.tracks(prev, cur, levels=levels)
         found = self.camera_rotation(q0, q1)
         if found is None:
             return None
