@@ -133,6 +133,16 @@ def test_bad_device_and_segments(tmp_path):
     assert not (tmp_path / "o").exists()
 
 
+def test_camera_option_is_checked(tmp_path):
+    """--camera names a KITTI image folder: refused, with exit 2 and no output, for another dataset or
+    another name."""
+    res = _invoke("run", "-n", 3, "--camera", "image_2", "--out", tmp_path / "o")
+    assert res.exit_code == 2 and "--camera applies to the kitti dataset only" in res.output
+    res = _invoke("run", "-d", "kitti", "-r", tmp_path, "-s", "00", "--camera", "image_9", "--out", tmp_path / "o")
+    assert res.exit_code == 2 and "image_0, image_1, image_2, image_3" in res.output
+    assert not (tmp_path / "o").exists()
+
+
 def test_missing_config_file(tmp_path):
     res = _invoke("run", "--config", tmp_path / "nope.toml", "--out", tmp_path / "o")
     assert res.exit_code == 2

@@ -278,6 +278,63 @@ def test_kitti_frames_take_their_times_and_poses_by_number(tmp_path):
         KittiDataset(root=tmp_path, sequence="00", pitch=0.01, height=1.65)
 
 
+def _turning_poses(n: int) -> np.ndarray:
+    """(n, 3, 4) camera-0 poses of a drive along a left arc (1 m and 0.05 rad a frame), KITTI convention."""
+    out = np.zeros((n, 3, 4))
+    for i in range(n):
+        a = 0.05 * i  # a left turn is a negative rotation about the camera's y axis (down)
+        R = np.array([[np.cos(a), 0.0, -np.sin(a)], [0.0, 1.0, 0.0], [np.sin(a), 0.0, np.cos(a)]])
+        out[i, :, :3] = R
+        out[i, :, 3] = [-(1 - np.cos(a)) / 0.05, 0.0, np.sin(a) / 0.05]
+    return out
+
+
+def test_kitti_colour_camera_is_read_and_written_as_camera_0(tmp_path):
+    """image_2 (KITTI's left colour camera, P2 = K [I | t] with t = 0.4 m here): the frames are read as
+    grey, the camera sits at -t in camera 0, the ground truth is this camera's (C^-1 G C: the rotations
+    are camera 0's, the translations differ by the turn's (I - R) t: a camera left of camera 0 drives the
+    inner, shorter arc of a left turn), the pipeline maps its poses back
+    onto camera 0's file exactly, and the LUT and lateral fit take the other sequences' camera-0 poses
+    through the same offset."""
+    from egoga import trajectory
+    from egoga.datasets.kitti import KittiDataset, estimate_lateral, leave_one_out_lut_source
+    from egoga.pipeline import OdometryPipeline
+
+    seq = _kitti_tree(tmp_path, n=4)
+    (seq / "image_2").mkdir()
+    for i in range(4):
+        grey = _texture(i)
+        Image.fromarray(np.stack([grey, grey, grey], axis=-1)).save(seq / "image_2" / f"{i:06d}.png")
+    (seq / "calib.txt").write_text("P0: 150 0 80 0 0 150 20 0 0 0 1 0\nP2: 150 0 80 60 0 150 20 0 0 0 1 0\n")
+    (tmp_path / "poses").mkdir()
+    G = _turning_poses(30)
+    for name, poses in (("00", G[:4]), ("01", G)):
+        np.savetxt(tmp_path / "poses" / f"{name}.txt", poses.reshape(len(poses), 12))
+    ds = KittiDataset(root=tmp_path, sequence="00", camera="image_2", pitch=0.01, height=1.65)
+    assert ds[1].image.dtype == np.uint8 and ds[1].image.ndim == 2
+    np.testing.assert_array_equal(ds[1].image, _texture(1))
+    np.testing.assert_allclose(ds.T_reference_camera[:3, 3], [-0.4, 0.0, 0.0])
+    np.testing.assert_allclose(ds.gt_T_world_cam[:, :, :3], G[:4, :, :3], atol=1e-12)
+    t = np.array([0.4, 0.0, 0.0])
+    expected = G[:4, :, 3] - np.einsum("nij,j->ni", G[:4, :, :3] - np.eye(3), t)  # C = [I | -t]
+    np.testing.assert_allclose(ds.gt_T_world_cam[:, :, 3], expected, atol=1e-12)
+    assert np.abs(ds.gt_T_world_cam[3, :, 3] - G[3, :, 3]).max() > 5e-3  # the offset shows in the turn
+    pipe = OdometryPipeline(ds, config_mod.load_config(None, {"device": "cpu"}))
+    np.testing.assert_allclose(pipe.in_reference_camera(ds.gt_T_world_cam), G[:4], atol=1e-12)
+    # the other sequences' camera-0 poses, as this camera's, through this camera's mounting
+    T_vc = config_mod.T_vehicle_camera(ds.camera)
+    as_this = (np.linalg.inv(ds.T_reference_camera) @ trajectory.to_homogeneous(G) @ ds.T_reference_camera)
+    src = ds.lut_source(T_vc)
+    np.testing.assert_allclose(src.motions, trajectory.kitti_to_vehicle_motions(as_this, T_vc), atol=1e-12)
+    assert np.abs(src.motions - leave_one_out_lut_source(tmp_path, "00", T_vc).motions).max() > 5e-3
+    fit = estimate_lateral(tmp_path / "poses", "00", ds.vehicle_from_reference(T_vc))
+    assert (ds.camera.lever_arm, ds.camera.crab_angle) == fit[:2]
+    # camera 0 of the same tree: no offset, its poses as they are
+    ds0 = KittiDataset(root=tmp_path, sequence="00", pitch=0.01, height=1.65)
+    assert ds0.T_reference_camera is None
+    np.testing.assert_array_equal(ds0.gt_T_world_cam, G[:4])
+
+
 def test_kitti_without_poses(tmp_path):
     """An unannotated tree (no poses/): no ground truth, 10 Hz times, KITTI's mounting pitch (warned: no
     other sequence to estimate it from; a level camera would scale every forward motion), and no LUT

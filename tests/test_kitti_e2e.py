@@ -648,3 +648,47 @@ def test_a_replayed_drive_keeps_its_attitude_on_the_mounting(kitti_root):
     assert r.summary["scale"]["ratio"] == pytest.approx(1.0, abs=0.025)
     pitch = np.array([f["pitch"] for f in r.per_frame[1:]])
     assert np.abs(pitch[-100:]).mean() < 0.004
+
+
+def test_a_run_on_another_camera_writes_camera_0s_poses(kitti_root, tmp_path):
+    """`egoga run --camera image_2` on a tree whose image_2 holds 06's frames and whose P2 puts that
+    camera 0.06 m to the side (KITTI's colour camera): the written KITTI file is camera 0's, so the
+    devkit's figures on it against poses/06.txt are the summary's, and the estimate stays close to a
+    run on image_0 (the frames are camera 0's, so only the 6 cm lever of the turns differs; measured: a
+    mean forward error of 0.0292 against 0.0302 m a pair, t_err 2.34 against 2.28 %, r_err equal)."""
+    from egoga import metrics
+
+    n = 31
+    root = tmp_path / "k"
+    seq = root / "sequences" / "06"
+    (seq / "image_2").mkdir(parents=True)
+    (root / "poses").mkdir()
+    for p in (kitti_root / "poses").glob("*.txt"):
+        (root / "poses" / p.name).symlink_to(p.resolve())
+    src = kitti_root / "sequences" / "06"
+    calib = (src / "calib.txt").read_text()
+    p0 = next(line for line in calib.splitlines() if line.startswith("P0:")).split()[1:]
+    p2 = p0[:3] + [repr(float(p0[0]) * 0.06)] + p0[4:]  # K [I | (0.06, 0, 0)]
+    (seq / "calib.txt").write_text(calib + "\n" + "P2: " + " ".join(p2) + "\n")
+    (seq / "times.txt").symlink_to((src / "times.txt").resolve())
+    for f in sorted((src / "image_0").glob("*.png"))[:n]:
+        (seq / "image_2" / f.name).symlink_to(f.resolve())
+    runner = CliRunner()
+    outs = {}
+    for cam, r in (("image_2", root), ("image_0", kitti_root)):
+        outs[cam] = tmp_path / cam
+        res = runner.invoke(app, ["run", "-d", "kitti", "-r", str(r), "-s", "06", "--camera", cam, "-n", str(n),
+                                  "--device", "cpu", "--no-plot", "--no-progress", "--out", str(outs[cam])])
+        assert res.exit_code == 0, res.output
+    s = json.loads((outs["image_2"] / "summary.json").read_text())
+    np.testing.assert_allclose(s["camera_in_reference_m"], [-0.06, 0.0, 0.0], atol=1e-12)
+    written = formats.read_kitti_poses(outs["image_2"] / "06_poses_kitti.txt")
+    gt = formats.read_kitti_poses(kitti_root / "poses" / "06.txt")[:n]
+    devkit = metrics.kitti_segment_errors(gt, written, lengths=s["kitti"]["lengths"])
+    assert devkit["t_err_pct"] == pytest.approx(s["kitti"]["t_err_pct"], rel=1e-9)
+    assert devkit["r_err_deg_per_100m"] == pytest.approx(s["kitti"]["r_err_deg_per_100m"], rel=1e-9)
+    s0 = json.loads((outs["image_0"] / "summary.json").read_text())
+    assert s0["camera_in_reference_m"] is None
+    e, e0 = s["per_frame_error"]["dx_mean_abs_m"], s0["per_frame_error"]["dx_mean_abs_m"]
+    assert abs(e - e0) < 0.01, (e, e0)
+    assert abs(s["kitti"]["t_err_pct"] - s0["kitti"]["t_err_pct"]) < 1.0, (s["kitti"], s0["kitti"])

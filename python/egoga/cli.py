@@ -56,12 +56,18 @@ def _fail_cleanly(fn):
     return wrapper
 
 
+#: The image folders of a KITTI sequence (`egoga run --camera`): grey left and right, colour left and right.
+KITTI_CAMERAS = ("image_0", "image_1", "image_2", "image_3")
+
+
 @app.command()
 @_fail_cleanly
 def run(
     dataset: str = typer.Option("synthetic", "--dataset", "-d", help="kitti | folder | synthetic | indoor | replay"),
     root: Optional[Path] = typer.Option(None, "--root", "-r", help="dataset root (kitti: holds sequences/, poses/)"),
     sequence: Optional[str] = typer.Option(None, "--sequence", "-s", help="sequence id, e.g. 06"),
+    camera: Optional[str] = typer.Option(None, "--camera", help="kitti: the image folder, image_0 (default) to "
+                                         "image_3; the written poses stay camera 0's"),
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="result folder [default: results/<seq>_<time>]"),
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="TOML or JSON config file"),
     device: Optional[str] = typer.Option(None, "--device", help="auto | cpu | cuda (overrides the config)"),
@@ -90,7 +96,14 @@ def run(
             lengths = [float(v) for v in segments.split(",") if v.strip()]
         except ValueError:
             raise typer.BadParameter("--segments takes comma-separated lengths in metres") from None
-    ds = open_dataset(dataset, root=root, sequence=sequence, max_frames=max_frames)
+    options = {}
+    if camera is not None:
+        if dataset != "kitti":
+            raise typer.BadParameter("--camera applies to the kitti dataset only")
+        if camera not in KITTI_CAMERAS:
+            raise typer.BadParameter(f"--camera takes one of {', '.join(KITTI_CAMERAS)}, got {camera!r}")
+        options["camera"] = camera
+    ds = open_dataset(dataset, root=root, sequence=sequence, max_frames=max_frames, **options)
     cfg = config_mod.load_config(config, overrides, base=ds.config_defaults)
     if out is None:
         out = Path("results") / f"{ds.sequence}_{time.strftime('%Y%m%d-%H%M%S')}"

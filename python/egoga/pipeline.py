@@ -375,6 +375,9 @@ class OdometryPipeline:
             "egoga_version": __version__,
             "dataset": self.dataset.name,
             "sequence": r.sequence,
+            # the camera's position in the reference camera whose poses are written (None: it is the reference)
+            "camera_in_reference_m": None if self.dataset.T_reference_camera is None
+            else [float(v) for v in np.asarray(self.dataset.T_reference_camera)[:3, 3]],
             "frames": r.frames,
             "pairs": pairs,
             "seconds": r.seconds,
@@ -415,7 +418,9 @@ class OdometryPipeline:
             s["scale"] = {"estimated_path_m": est_path, "gt_path_m": s["path_length_m"],
                           "ratio": est_path / s["path_length_m"] if s["path_length_m"] > 0 else None}
             lengths = self.segment_lengths or (STANDARD_LENGTHS if s["path_length_m"] >= 800 else SHORT_LENGTHS)
-            s["kitti"] = metrics.kitti_segment_errors(self.gt_kitti_poses(), r.T_cam0_cam, lengths=lengths)
+            # in the written poses' frame, so that the devkit on the KITTI file gives these figures
+            s["kitti"] = metrics.kitti_segment_errors(self.in_reference_camera(self.gt_kitti_poses()),
+                                                      self.in_reference_camera(r.T_cam0_cam), lengths=lengths)
             s["ate"] = metrics.ate_se2(r.poses, gt)
             for k, rec in enumerate(r.per_frame[1:]):
                 rec["gt_dx"], rec["gt_dy"], rec["gt_dtheta"] = (float(v) for v in gt_m[k])
@@ -451,14 +456,27 @@ class OdometryPipeline:
                 "pairs": len(searched), "pitch_rad": stats("pitch", cam.pitch), "roll_rad": stats("roll", cam.roll)}
 
     # -- output ------------------------------------------------------------------------------
+    def in_reference_camera(self, T: np.ndarray) -> np.ndarray:
+        """Camera poses T ((N, 3, 4) or (N, 4, 4), KITTI convention) of the camera the run used as the
+        poses of the rig's reference camera (``Dataset.T_reference_camera``: KITTI's camera 0), C T C^-1,
+        (N, 3, 4); the poses themselves when the camera is the reference."""
+        C = self.dataset.T_reference_camera
+        T = np.asarray(T, float)
+        if C is None:
+            return T
+        if T.shape[1] == 3:
+            T = np.concatenate([T, np.tile([0.0, 0.0, 0.0, 1.0], (len(T), 1, 1))], axis=1)
+        return (C @ T @ np.linalg.inv(C))[:, :3, :]
+
     def write(self, r: RunResult) -> None:
         """Write every result file into ``out_dir``: all of them, or none on failure."""
         from egoga import formats
 
         seq = r.sequence
         with formats.staged_folder(self.out_dir) as tmp:
-            formats.write_kitti_poses(tmp / f"{seq}_poses_kitti.txt", r.T_cam0_cam)
-            formats.write_tum(tmp / f"{seq}_poses_tum.txt", r.timestamps, r.T_cam0_cam)
+            written = self.in_reference_camera(r.T_cam0_cam)
+            formats.write_kitti_poses(tmp / f"{seq}_poses_kitti.txt", written)
+            formats.write_tum(tmp / f"{seq}_poses_tum.txt", r.timestamps, written)
             formats.write_csv(tmp / f"{seq}_poses.csv", np.arange(r.frames), r.timestamps, r.poses)
             formats.atomic_write_text(tmp / f"{seq}_frames.csv", _frames_csv(r.per_frame))
             formats.atomic_write_text(tmp / "config.json", json.dumps(r.config, indent=2) + "\n")

@@ -166,6 +166,19 @@ def intrinsics_from_calib(path: Path, calib: dict[str, list[float]], key: str = 
     return fx, fy, cx, cy
 
 
+def camera_offset(path: Path, calib: dict[str, list[float]], key: str) -> np.ndarray:
+    """The translation t [m] of a rectified camera's projection ``key`` = K [I | t] (KITTI's P1-P3): a
+    point at X in the reference camera (P0's, whose t is 0) is at X + t in this one. Zero for a
+    calibration without ``key`` (a 3x3 ``K``: the camera is the reference)."""
+    if key not in calib:
+        return np.zeros(3)
+    P = np.asarray(calib[key], dtype=float).reshape(3, 4)  # intrinsics_from_calib checked its shape
+    t = np.linalg.solve(P[:, :3], P[:, 3])
+    if not np.all(np.isfinite(t)):
+        raise CalibrationError(path, f"{key}'s translation column is not finite")
+    return t
+
+
 def _check_pinhole(path: Path, name: str, K: list, fx: float) -> None:
     """The camera model is a pinhole without skew: the 3x3 part must read [[fx 0 cx] [0 fy cy] [0 0 1]].
     A skew or a bottom row other than (0, 0, 1) would be dropped silently by (fx, fy, cx, cy)."""

@@ -86,6 +86,9 @@ class Dataset:
             "other sequences' poses" or "KITTI fit of 00-10").
         axes_source: where ``camera.axes_pitch`` came from, the same way (KITTI: "egoga's runs on other
             sequences (...)").
+        T_reference_camera: (4, 4) pose of this camera in the rig's reference camera, whose frame the
+            written KITTI and TUM poses are in (KITTI: camera 0, for a run on image_1-image_3), or None
+            when the camera is the reference. ``gt_T_world_cam`` is this camera's, as the estimate is.
         config_defaults: config sections this kind of data needs instead of the defaults (e.g. the
             indoor camera's millimetre search spreads), or None; ``egoga run`` layers them under the
             config file and the command line (``config.load_config(..., base=...)``).
@@ -101,6 +104,7 @@ class Dataset:
     height_source: str = "dataset"
     lateral_source: str = "dataset"
     axes_source: str = "none: the image's axes"
+    T_reference_camera: np.ndarray | None = None
     config_defaults: dict | None = None
 
     def __len__(self) -> int:

@@ -196,6 +196,12 @@ def checked_pitch(pitch: float, source: str, files: list, fx: float, fy: float, 
 class KittiDataset(Dataset):
     """One KITTI odometry sequence (left grayscale camera ``image_0`` by default).
 
+    ``camera`` names another of the sequence's image folders (``image_2``: the left colour camera,
+    read as grey). The pose files hold camera 0's poses; for another camera its projection's
+    translation (P1-P3) gives its pose in camera 0 (``T_reference_camera``), the ground truth is
+    turned into this camera's, and the pipeline writes camera 0's poses again, as the devkit reads
+    them.
+
     Ground truth is read from ``ROOT/poses/NN.txt`` when present: it must hold at least one pose
     per frame. Only the first N poses are used when the image folder holds the first N frames.
     The camera's height is the effective height calibrated on egoga's runs of the *other*
@@ -226,7 +232,12 @@ class KittiDataset(Dataset):
             self.files = self.files[: int(max_frames)]
         calib_path = seq_dir / "calib.txt"
         calib = _io.parse_calib(calib_path)
-        fx, fy, cx, cy = _io.intrinsics_from_calib(calib_path, calib, "P" + camera.split("_")[-1])
+        key = "P" + camera.split("_")[-1]
+        fx, fy, cx, cy = _io.intrinsics_from_calib(calib_path, calib, key)
+        offset = _io.camera_offset(calib_path, calib, key)
+        if np.any(offset != 0.0):  # camera 1-3: 0.06 m (colour) or 0.54 m (right) off camera 0
+            self.T_reference_camera = np.eye(4)
+            self.T_reference_camera[:3, 3] = -offset
         width, height_px = _io.image_size(self.files[0])
         self.bits = _io.frame_bits(self.files[0], calib_path, calib)
         self.frame_numbers = _io.frame_numbers(self.files)
@@ -246,7 +257,7 @@ class KittiDataset(Dataset):
         from egoga.config import T_vehicle_camera
 
         lever, crab, self.lateral_source = estimate_lateral(self.root / "poses", self.sequence,
-                                                            T_vehicle_camera(self.camera))
+                                                            self.vehicle_from_reference(T_vehicle_camera(self.camera)))
         from egoga.calibration import kitti_axes_pitch
 
         axes, self.axes_source = kitti_axes_pitch(self.sequence)
@@ -260,7 +271,19 @@ class KittiDataset(Dataset):
         poses_path = self.root / "poses" / f"{self.sequence}.txt"
         self.poses_path = poses_path if poses_path.is_file() else None
         if self.poses_path is not None:
-            self.gt_T_world_cam = _io.first_poses(poses_path, n, "sequence", self.frame_numbers)
+            gt = _io.first_poses(poses_path, n, "sequence", self.frame_numbers)
+            if self.T_reference_camera is not None:  # camera 0's poses as this camera's: C^-1 G C
+                C = self.T_reference_camera
+                G = np.concatenate([gt, np.tile([0.0, 0.0, 0.0, 1.0], (n, 1, 1))], axis=1)
+                gt = (np.linalg.inv(C) @ G @ C)[:, :3, :]
+            self.gt_T_world_cam = gt
+
+    def vehicle_from_reference(self, T_vehicle_camera: np.ndarray) -> np.ndarray:
+        """The mounting of the reference camera (camera 0, whose frame the pose files are in) in this
+        run's vehicle frame, from this camera's ``T_vehicle_camera``."""
+        if self.T_reference_camera is None:
+            return np.asarray(T_vehicle_camera)
+        return np.asarray(T_vehicle_camera) @ np.linalg.inv(self.T_reference_camera)
 
     def __getitem__(self, index: int) -> Frame:
         path = self.files[index]
@@ -270,7 +293,7 @@ class KittiDataset(Dataset):
     def lut_source(self, T_vehicle_camera: np.ndarray) -> LutSource | None:
         """Leave-one-sequence-out: motions of every other pose file under ROOT/poses
         (:func:`leave_one_out_lut_source`)."""
-        return leave_one_out_lut_source(self.root, self.sequence, T_vehicle_camera)
+        return leave_one_out_lut_source(self.root, self.sequence, self.vehicle_from_reference(T_vehicle_camera))
 
 
 def leave_one_out_lut_source(root: Path, sequence: str, T_vehicle_camera: np.ndarray) -> LutSource | None:
