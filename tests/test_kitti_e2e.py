@@ -592,26 +592,36 @@ def test_the_roll_leak_bounds_a_roll_bias_over_a_whole_sequence(kitti_root, tmp_
         assert raw["t_err"] > written["t_err"] + 0.05 and raw["r_err"] > written["r_err"] + 0.02
 
 
-def test_dropped_frames_keep_the_image_rotation(kitti_root):
-    """07's first 60 frames with every second one dropped (5 Hz, about 1 m a pair): the tracked corners'
-    yaw sigma passes 0.01 deg on some pairs. A real road's gate (config.MAX_SIGMA_DEG_ROAD, 0.03) keeps
-    them measured; the synthetic road's 0.01 hands them to the BEV search, whose yaw is the weak part.
-    Measured: 28 of 29 pairs measured and 0.028 deg mean yaw error (0.15 at most), against 22 of 29 and
-    0.097 deg (0.65 at most) at 0.01."""
+def test_dropped_frames_keep_the_image_rotation(kitti_root, monkeypatch):
+    """07's first 60 frames with every second one dropped (5 Hz, about 1 m a pair): on some pairs the
+    tracked corners' yaw sigma passes 0.01 deg on the first try (3 pyramid levels). A real road's gate
+    (config.MAX_SIGMA_DEG_ROAD, 0.03) keeps them measured; at the synthetic road's 0.01 the second try
+    (5 levels) is precise enough for them; with neither, they go to the BEV search, whose yaw is the
+    weak part. Measured: 29 of 29 pairs measured at 0.023 deg mean yaw error (0.08 at most); 29 at
+    0.024 deg with the strict gate; without the second try 28 at 0.032 deg (0.28 at most), and with
+    the strict gate 22 at 0.110 deg (0.78 at most)."""
     from egoga.datasets import open_dataset
     from egoga.pipeline import OdometryPipeline
+    from egoga.rotation import ImageRotation
 
     src = open_dataset("kitti", root=kitti_root, sequence="07", max_frames=60)
-    runs = {}
-    for sig in (None, 0.01):
+
+    def run(sig):
         cfg = config_mod.load_config(None, {"device": "cpu", "disturb": {"drop_every": 2},
                                             "rotation": {"max_sigma_deg": sig}})
-        runs[sig] = OdometryPipeline(src, cfg).run().summary
-    road, strict = runs[None], runs[0.01]
+        return OdometryPipeline(src, cfg).run().summary
+
+    road, strict = run(None), run(0.01)
+    monkeypatch.setattr(ImageRotation, "RETRY_LEVELS", 0)
+    road_once, strict_once = run(None), run(0.01)
     assert road["rotation_max_sigma_deg"] == config_mod.MAX_SIGMA_DEG_ROAD and strict["rotation_max_sigma_deg"] == 0.01
-    assert road["rotation_prior_pairs"] >= 27 and road["rotation_prior_pairs"] >= strict["rotation_prior_pairs"] + 4
-    yaw, yaw_strict = (r["per_frame_error"]["dtheta_mean_abs_deg"] for r in (road, strict))
-    assert yaw < 0.05 and yaw < 0.5 * yaw_strict, (yaw, yaw_strict)
+    yaw = {k: r["per_frame_error"]["dtheta_mean_abs_deg"] for k, r in
+           (("road", road), ("strict", strict), ("road_once", road_once), ("strict_once", strict_once))}
+    for r in (road, strict, road_once):
+        assert r["rotation_prior_pairs"] >= 27, r["rotation_prior_pairs"]
+    assert strict_once["rotation_prior_pairs"] <= road_once["rotation_prior_pairs"] - 4
+    assert max(yaw["road"], yaw["strict"], yaw["road_once"]) < 0.05, yaw
+    assert yaw["strict_once"] > 2 * yaw["road"], yaw
 
 
 def test_a_log_that_starts_at_motorway_speed(kitti_root):
