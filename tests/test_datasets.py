@@ -305,7 +305,8 @@ def test_kitti_colour_camera_is_read_and_written_as_camera_0(tmp_path):
     for i in range(4):
         grey = _texture(i)
         Image.fromarray(np.stack([grey, grey, grey], axis=-1)).save(seq / "image_2" / f"{i:06d}.png")
-    (seq / "calib.txt").write_text("P0: 150 0 80 0 0 150 20 0 0 0 1 0\nP2: 150 0 80 60 0 150 20 0 0 0 1 0\n")
+    # P2 = K [I | t] with t = (0.4, 0.02, 0.01) m: KITTI's colour camera also has small t_y and t_z
+    (seq / "calib.txt").write_text("P0: 150 0 80 0 0 150 20 0 0 0 1 0\nP2: 150 0 80 60.8 0 150 20 3.2 0 0 1 0.01\n")
     (tmp_path / "poses").mkdir()
     G = _turning_poses(30)
     for name, poses in (("00", G[:4]), ("01", G)):
@@ -313,9 +314,9 @@ def test_kitti_colour_camera_is_read_and_written_as_camera_0(tmp_path):
     ds = KittiDataset(root=tmp_path, sequence="00", camera="image_2", pitch=0.01, height=1.65)
     assert ds[1].image.dtype == np.uint8 and ds[1].image.ndim == 2
     np.testing.assert_array_equal(ds[1].image, _texture(1))
-    np.testing.assert_allclose(ds.T_reference_camera[:3, 3], [-0.4, 0.0, 0.0])
+    t = np.array([0.4, 0.02, 0.01])
+    np.testing.assert_allclose(ds.T_reference_camera[:3, 3], -t, atol=1e-12)
     np.testing.assert_allclose(ds.gt_T_world_cam[:, :, :3], G[:4, :, :3], atol=1e-12)
-    t = np.array([0.4, 0.0, 0.0])
     expected = G[:4, :, 3] - np.einsum("nij,j->ni", G[:4, :, :3] - np.eye(3), t)  # C = [I | -t]
     np.testing.assert_allclose(ds.gt_T_world_cam[:, :, 3], expected, atol=1e-12)
     assert np.abs(ds.gt_T_world_cam[3, :, 3] - G[3, :, 3]).max() > 5e-3  # the offset shows in the turn
@@ -329,10 +330,24 @@ def test_kitti_colour_camera_is_read_and_written_as_camera_0(tmp_path):
     assert np.abs(src.motions - leave_one_out_lut_source(tmp_path, "00", T_vc).motions).max() > 5e-3
     fit = estimate_lateral(tmp_path / "poses", "00", ds.vehicle_from_reference(T_vc))
     assert (ds.camera.lever_arm, ds.camera.crab_angle) == fit[:2]
+    # a disturbed run keeps the camera's place: its poses are still written as camera 0's
+    disturbed = OdometryPipeline(ds, config_mod.load_config(None, {"device": "cpu", "disturb": {"drop_every": 2}}))
+    kept = disturbed.dataset.source_index
+    np.testing.assert_allclose(disturbed.in_reference_camera(disturbed.dataset.gt_T_world_cam), G[kept], atol=1e-12)
     # camera 0 of the same tree: no offset, its poses as they are
     ds0 = KittiDataset(root=tmp_path, sequence="00", pitch=0.01, height=1.65)
     assert ds0.T_reference_camera is None
     np.testing.assert_array_equal(ds0.gt_T_world_cam, G[:4])
+    # a P0 with a translation of its own: the offsets are taken from it
+    (seq / "calib.txt").write_text("P0: 150 0 80 30 0 150 20 0 0 0 1 0\nP2: 150 0 80 90 0 150 20 0 0 0 1 0\n")
+    assert KittiDataset(root=tmp_path, sequence="00", pitch=0.01, height=1.65).T_reference_camera is None
+    shifted = KittiDataset(root=tmp_path, sequence="00", camera="image_2", pitch=0.01, height=1.65)
+    np.testing.assert_allclose(shifted.T_reference_camera[:3, 3], [-0.4, 0.0, 0.0], atol=1e-12)
+    # a calibration that cannot place the camera (K alone, or no P2) is refused, not read as camera 0
+    for calib in ("K: 150 0 80 0 150 20 0 0 1\n", "P0: 150 0 80 0 0 150 20 0 0 0 1 0\n"):
+        (seq / "calib.txt").write_text(calib)
+        with pytest.raises(CalibrationError, match="no P2 .* its pose in camera 0"):
+            KittiDataset(root=tmp_path, sequence="00", camera="image_2", pitch=0.01, height=1.65)
 
 
 def test_kitti_without_poses(tmp_path):

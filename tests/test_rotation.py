@@ -125,23 +125,28 @@ def test_rotation_of_a_street_is_recovered_with_its_signs(yaw, pitch, roll):
 
 def test_a_turn_beyond_the_pyramid_is_tracked_on_the_second_try():
     """A turn of 0.12 rad in one pair moves the far field by about 50 px and the facades by more: the
-    default pyramid (3 levels, 11 px window) loses the tracks (no estimate), and the second try over
-    two more levels finds the turn. Measured: 0.004 deg off with 245 inliers (sigma 0.005 deg); a pair
-    the first try holds keeps the first try's estimate."""
+    default pyramid (3 levels, 11 px window) loses most tracks (no estimate), and the second try over
+    two more levels finds the turn. Measured: 0.004 deg off with 245 inliers (sigma 0.005 deg). A pair
+    the first try holds keeps the first try's estimate, and so does one that is only imprecise (its
+    tracks held: a deeper pyramid would not mend it)."""
     fe = _front_end()
     a, b = _pair(0.12, 0.0, 0.0, forward=1.0)
-    first = fe._estimate_at(a, b, fe.levels)
-    assert first is None or not first.precise(fe.max_sigma)
+    first, kept = fe._estimate_at(a, b, fe.levels)
+    assert (first is None or not first.precise(fe.max_sigma)) and kept < fe.RETRY_BELOW, kept
     est = fe.estimate(a, b)
     assert est is not None and est.precise(fe.max_sigma)
     assert abs(math.degrees(est.dtheta - 0.12)) < 0.05
     # a pair the first try estimates precisely: that estimate, untouched by the second try
     a, b = _pair(0.035, 0.004, -0.003, forward=1.0)
-    assert fe.estimate(a, b) == fe._estimate_at(a, b, fe.levels)
+    first, kept = fe._estimate_at(a, b, fe.levels)
+    assert first.precise(fe.max_sigma) and fe.estimate(a, b) == first
+    # a gate no estimate passes: imprecise, but with its tracks kept there is no second try
+    strict = _front_end(max_sigma=1e-9)
+    assert kept >= strict.RETRY_BELOW and strict.estimate(a, b) == first
     # with the deepest pyramid configured there is no deeper one to try
     deep = _front_end(levels=6)
     a, b = _pair(0.12, 0.0, 0.0, forward=1.0)
-    assert deep.estimate(a, b) == deep._estimate_at(a, b, 6)
+    assert deep.estimate(a, b) == deep._estimate_at(a, b, 6)[0]
 
 
 def test_a_standing_camera_that_turns_is_a_pure_rotation():
@@ -264,7 +269,7 @@ def test_kitti_turns_at_a_low_frame_rate_keep_their_rotation(kitti_root):
     errs = []
     for k0, k1 in zip(idx, idx[1:]):
         a, b = ds[k0].image, ds[k1].image
-        e0 = fe._estimate_at(a, b, fe.levels)
+        e0, _ = fe._estimate_at(a, b, fe.levels)
         first += e0 is not None and e0.precise(fe.max_sigma)
         est = fe.estimate(a, b)
         if est is None or not est.precise(fe.max_sigma):

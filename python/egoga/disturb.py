@@ -150,6 +150,7 @@ class DisturbedDataset(Dataset):
         self.height_source = dataset.height_source
         self.lateral_source = dataset.lateral_source
         self.axes_source = dataset.axes_source
+        self.T_reference_camera = dataset.T_reference_camera
         if hasattr(dataset, "root"):
             self.root = dataset.root
         up = self.spec["speedup"]

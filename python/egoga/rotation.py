@@ -208,18 +208,23 @@ class ImageRotation:
         """Corners of `prev` and where they are in `cur`, forward-backward checked: (N, 2) each. `mask`
         (uint8, nonzero where corners may be taken), `quality` (of the best corner) and `min_distance` [px]
         are Shi-Tomasi's; `levels`: the pyramid's (None: the configured ``levels``)."""
-        none = np.zeros((0, 2)), np.zeros((0, 2))
+        q0, q1, _ = self._tracks(prev, cur, mask, quality, min_distance, self.levels if levels is None else levels)
+        return q0, q1
+
+    def _tracks(self, prev, cur, mask, quality, min_distance, levels) -> tuple[np.ndarray, np.ndarray, int]:
+        """tracks() and the number of corners it started from (0 when too few to track)."""
+        none = np.zeros((0, 2)), np.zeros((0, 2)), 0
         try:
             p0 = cv2.goodFeaturesToTrack(prev, self.features, quality, min_distance, mask=mask, blockSize=7)
             if p0 is None or len(p0) < self.min_inliers:
                 return none
-            lk = dict(winSize=(self.window_px, self.window_px), maxLevel=self.levels if levels is None else int(levels))
+            lk = dict(winSize=(self.window_px, self.window_px), maxLevel=int(levels))
             p1, st, _ = cv2.calcOpticalFlowPyrLK(prev, cur, p0, None, **lk)
             pb, st2, _ = cv2.calcOpticalFlowPyrLK(cur, prev, p1, None, **lk)
         except cv2.error:  # an image OpenCV cannot track in (too small for the window, ...): no estimate
             return none
         ok = (st[:, 0] == 1) & (st2[:, 0] == 1) & (np.linalg.norm(pb - p0, axis=2)[:, 0] < self.fb_px)
-        return p0[ok, 0].astype(np.float64), p1[ok, 0].astype(np.float64)
+        return p0[ok, 0].astype(np.float64), p1[ok, 0].astype(np.float64), len(p0)
 
     def _to_angles(self, R: np.ndarray) -> np.ndarray:
         """(dtheta, dpitch, droll) of camera rotation R (x_k+1 = R x_k + t) in the vehicle frame."""
@@ -389,29 +394,40 @@ class ImageRotation:
     def estimate(self, prev: np.ndarray, cur: np.ndarray) -> RotationEstimate | None:
         """The rotation from frame `prev` to frame `cur` (8-bit images), or None.
 
-        A pair the configured pyramid cannot track into an estimate (None, or one above ``max_sigma``)
-        is tracked once more over ``RETRY_LEVELS`` more levels, and the more precise of the two kept.
-        Lucas-Kanade follows a flow of about its half-window times 2^(levels+1) pixels: some 75 px
-        with the default 11 px and 3 levels. A turn at a low frame rate moves the image further (KITTI
-        at 2.5 Hz: up to 180 px, about 12 deg a pair), and its tracks were lost; the deeper pyramid
-        follows 300 px. Where the shallow pyramid holds, the deep one is no better (its coarsest levels
-        are a few rows high): on the KITTI subsets at 10 Hz every pair is estimated on the first try,
-        and over 5 levels the yaw is as close (docs/PERFORMANCE.md). So the second try costs only the
-        pairs that need it, and leaves the others' estimates as they were."""
-        first = self._estimate_at(prev, cur, self.levels)
+        A pair the configured pyramid cannot follow is tracked once more over ``RETRY_LEVELS`` more
+        levels, and the more precise of the two estimates kept. Lucas-Kanade follows a flow of about
+        its half-window times 2^(levels+1) pixels: some 75 px with the default 11 px and 3 levels. A
+        turn at a low frame rate moves the image further (KITTI at 2.5 Hz: up to 180 px, about 12 deg a
+        pair), and most tracks are lost; the deeper pyramid follows 300 px. The second try is made when
+        the first gives no estimate or one above ``max_sigma`` *and* kept fewer than ``RETRY_BELOW``
+        of its corners: on KITTI at 5 and 2.5 Hz the pairs that needed it kept 1-11 %, while a pair
+        that is imprecise for other reasons keeps more (the synthetic road's frames, all just above
+        their 0.01 deg gate: 29-46 %) and a deeper pyramid would not mend it. Where the shallow pyramid
+        holds, the deep one is no better (its coarsest levels are a few rows high): on the KITTI subsets
+        at 10 Hz no pair takes the second try, and over 5 levels the yaw would be as close
+        (docs/PERFORMANCE.md)."""
+        first, kept = self._estimate_at(prev, cur, self.levels)
         deeper = min(self.levels + self.RETRY_LEVELS, 6)
-        if (first is not None and first.precise(self.max_sigma)) or deeper == self.levels:
+        if (first is not None and first.precise(self.max_sigma)) or deeper == self.levels or kept >= self.RETRY_BELOW:
             return first
-        second = self._estimate_at(prev, cur, deeper)
+        second, _ = self._estimate_at(prev, cur, deeper)
         if second is None or (first is not None and first.sigma[0] <= second.sigma[0]):
             return first
         return second
 
-    #: estimate()'s second try tracks over this many more pyramid levels (at most 6 in all).
+    #: estimate()'s second try tracks over this many more pyramid levels (at most 6 in all) ...
     RETRY_LEVELS = 2
+    #: ... when the first kept fewer than this share of its corners.
+    RETRY_BELOW = 0.25
 
-    def _estimate_at(self, prev: np.ndarray, cur: np.ndarray, levels: int) -> RotationEstimate | None:
-        q0, q1 = self.tracks(prev, cur, levels=levels)
+    def _estimate_at(self, prev: np.ndarray, cur: np.ndarray, levels: int) -> tuple[RotationEstimate | None, float]:
+        """estimate() over a pyramid of `levels`, and the share of the corners it kept (1 when there were
+        too few corners to track: a deeper pyramid finds no more)."""
+        q0, q1, corners = self._tracks(prev, cur, None, 0.01, 10.0, levels)
+        kept = len(q0) / corners if corners else 1.0
+        return self._estimate_from(prev, q0, q1), kept
+
+    def _estimate_from(self, prev: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> RotationEstimate | None:
         found = self.camera_rotation(q0, q1)
         if found is None:
             return None

@@ -167,13 +167,18 @@ def intrinsics_from_calib(path: Path, calib: dict[str, list[float]], key: str = 
 
 
 def camera_offset(path: Path, calib: dict[str, list[float]], key: str) -> np.ndarray:
-    """The translation t [m] of a rectified camera's projection ``key`` = K [I | t] (KITTI's P1-P3): a
-    point at X in the reference camera (P0's, whose t is 0) is at X + t in this one. Zero for a
-    calibration without ``key`` (a 3x3 ``K``: the camera is the reference)."""
+    """The translation t [m] of a rectified camera's projection ``key`` = K [I | t] (KITTI's P0-P3): a
+    point at X in the rectified frame (KITTI's camera 0, whose t is 0) is at X + t in this camera.
+    Zero for a calibration without ``key`` (a 3x3 ``K``: the camera is the reference)."""
     if key not in calib:
         return np.zeros(3)
-    P = np.asarray(calib[key], dtype=float).reshape(3, 4)  # intrinsics_from_calib checked its shape
-    t = np.linalg.solve(P[:, :3], P[:, 3])
+    if len(calib[key]) != 12:
+        raise CalibrationError(path, f"{key} must hold 12 numbers (3x4 projection), got {len(calib[key])}")
+    P = np.asarray(calib[key], dtype=float).reshape(3, 4)
+    try:
+        t = np.linalg.solve(P[:, :3], P[:, 3])
+    except np.linalg.LinAlgError:
+        raise CalibrationError(path, f"{key}'s 3x3 part is singular") from None
     if not np.all(np.isfinite(t)):
         raise CalibrationError(path, f"{key}'s translation column is not finite")
     return t

@@ -10,7 +10,7 @@ import numpy as np
 
 from egoga.datasets import _io
 from egoga.datasets.base import CameraSpec, Dataset, Frame, LutSource
-from egoga.errors import ConfigError, DataError, PosesError
+from egoga.errors import CalibrationError, ConfigError, DataError, PosesError
 
 #: KITTI's camera height above the road [m] (the recording platform's documentation). A run uses the
 #: effective height calibrated on egoga's runs of the other sequences instead
@@ -233,8 +233,11 @@ class KittiDataset(Dataset):
         calib_path = seq_dir / "calib.txt"
         calib = _io.parse_calib(calib_path)
         key = "P" + camera.split("_")[-1]
+        if key != "P0" and key not in calib:  # K alone would read it as camera 0, where the poses are
+            raise CalibrationError(calib_path, f"no {key} (3x4 projection) for {camera}: its pose in camera 0, "
+                                               f"whose frame the pose files are in, is not known")
         fx, fy, cx, cy = _io.intrinsics_from_calib(calib_path, calib, key)
-        offset = _io.camera_offset(calib_path, calib, key)
+        offset = _io.camera_offset(calib_path, calib, key) - _io.camera_offset(calib_path, calib, "P0")
         if np.any(offset != 0.0):  # camera 1-3: 0.06 m (colour) or 0.54 m (right) off camera 0
             self.T_reference_camera = np.eye(4)
             self.T_reference_camera[:3, 3] = -offset
