@@ -439,16 +439,15 @@ class ImageRotation:
         return RotationEstimate(float(yaw), float(pitch), float(roll), n, model, tuple(float(v) for v in sigma),
                                 float(dist))
 
-    def estimate_pairs(self, pairs, pool) -> list[RotationEstimate | None]:
-        """estimate() of every (prev, cur) pair over the executor `pool`, keeping only the precise ones
-        (None for a pair without a previous frame, refused, or above max_sigma)."""
-        def one(ab):
-            if ab[0] is None:
-                return None
-            e = self.estimate(*ab)
-            return e if e is not None and e.precise(self.max_sigma) else None
+    def precise_estimate(self, prev: np.ndarray, cur: np.ndarray) -> RotationEstimate | None:
+        """estimate(), kept only when it is precise (at most ``max_sigma``): what the search is handed."""
+        e = self.estimate(prev, cur)
+        return e if e is not None and e.precise(self.max_sigma) else None
 
-        return list(pool.map(one, pairs))
+    def estimate_pairs(self, pairs, pool) -> list[RotationEstimate | None]:
+        """precise_estimate() of every (prev, cur) pair over the executor `pool` (None for a pair without
+        a previous frame, refused, or above max_sigma)."""
+        return list(pool.map(lambda ab: None if ab[0] is None else self.precise_estimate(*ab), pairs))
 
 
 @contextlib.contextmanager
