@@ -10,7 +10,7 @@ import pytest
 
 from egoga import config as config_mod
 from egoga.datasets import open_dataset
-from egoga.errors import ConfigError, FrameError
+from egoga.errors import ConfigError, FrameError, UsageError
 from egoga.estimator import Estimator
 from egoga.pipeline import OdometryPipeline
 
@@ -76,3 +76,26 @@ def test_bad_frames_and_arguments():
         Estimator(ds.camera, config=3)
     with pytest.raises(ConfigError):
         Estimator(ds.camera, config={"device": "tpu"})
+
+
+def test_one_thread_at_a_time():
+    """A step that enters while another thread is inside one is refused (UsageError), and the stream
+    goes on as if it had not been made."""
+    import threading
+
+    ds = open_dataset("synthetic", max_frames=3)
+    with pytest.warns(UserWarning, match="built-in road motions"):
+        est = Estimator(ds.camera, config={"device": "cpu"})
+    est.step(ds[0].image, 0.0)
+    assert est._busy.acquire(blocking=False)  # as another thread inside step() holds it
+    try:
+        with pytest.raises(UsageError, match="one thread at a time"):
+            est.step(ds[1].image, 0.1)
+    finally:
+        est._busy.release()
+    assert est.odometry.frames == 1
+    out = []
+    t = threading.Thread(target=lambda: out.append(est.step(ds[1].image, 0.1)))
+    t.start()
+    t.join()
+    assert out[0].index == 1 and est.odometry.frames == 2

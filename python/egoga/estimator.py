@@ -25,6 +25,7 @@ estimators are independent.
 
 from __future__ import annotations
 
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +34,7 @@ import numpy as np
 from egoga import _core
 from egoga import config as config_mod
 from egoga.datasets.base import CameraSpec, Dataset
-from egoga.errors import ConfigError, FrameError
+from egoga.errors import ConfigError, FrameError, UsageError
 
 
 class _Stream(Dataset):
@@ -83,6 +84,7 @@ class Estimator:
         self._standstill = bool(r["standstill"])
         self._distance = self.rotation is not None and self.rotation.road_height is not None
         self._last = (None, None)  # the previous frame and its grey-level moments, as the pipeline keeps them
+        self._busy = threading.Lock()
 
     @property
     def lut(self):
@@ -99,6 +101,15 @@ class Estimator:
         ``flags``, ...; the first frame's motion is zero). The image must be uint8 grey of the
         camera's size, the timestamp finite and later than the previous one (FrameError otherwise,
         and nothing is registered)."""
+        if not self._busy.acquire(blocking=False):  # the front end's state is the stream's, as the core's is
+            raise UsageError("Estimator.step entered while another thread is inside it: one estimator follows "
+                             "one stream from one thread at a time")
+        try:
+            return self._step(image, timestamp)
+        finally:
+            self._busy.release()
+
+    def _step(self, image, timestamp):
         img = np.asarray(image)
         cam = self.camera
         if img.dtype != np.uint8 or img.shape != (cam.height_px, cam.width):
@@ -117,5 +128,6 @@ class Estimator:
 
     def reset(self) -> None:
         """Forget the stream: the next frame starts a new trajectory at the origin."""
-        self.odometry.reset()
-        self._last = (None, None)
+        with self._busy:
+            self.odometry.reset()
+            self._last = (None, None)
