@@ -61,9 +61,9 @@ def test_bad_frames_and_arguments():
         est = Estimator(ds.camera, config={"device": "cpu"})
     assert est.lut is not None and len(est.lut.motions) > 0
     est.step(ds[0].image, 0.0)
-    with pytest.raises(FrameError, match="uint8 of shape"):
+    with pytest.raises(FrameError, match="uint8 grey of shape"):
         est.step(ds[1].image.astype(np.float32), 0.1)
-    with pytest.raises(FrameError, match="uint8 of shape"):
+    with pytest.raises(FrameError, match="uint8 grey of shape"):
         est.step(ds[1].image[:-1], 0.1)
     with pytest.raises(FrameError):  # not later than the previous frame: nothing registered
         est.step(ds[1].image, 0.0)

@@ -113,7 +113,7 @@ class Estimator:
         img = np.asarray(image)
         cam = self.camera
         if img.dtype != np.uint8 or img.shape != (cam.height_px, cam.width):
-            raise FrameError("<stream>", f"frame is {img.dtype} of shape {img.shape}, the camera expects uint8 of "
+            raise FrameError("<stream>", f"frame is {img.dtype} of shape {img.shape}, the camera expects uint8 grey of "
                                          f"shape ({cam.height_px}, {cam.width})")
         last = self._last
         prior = None
