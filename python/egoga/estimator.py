@@ -31,7 +31,6 @@ from typing import Any
 
 import numpy as np
 
-from egoga import _core
 from egoga import config as config_mod
 from egoga.datasets.base import CameraSpec, Dataset
 from egoga.errors import ConfigError, FrameError, UsageError
@@ -79,10 +78,7 @@ class Estimator:
         self.camera = self._pipe.camera  # resolved: the config's camera section over the given one
         self.odometry = self._pipe.make_odometry()
         self.rotation = self._pipe.make_rotation()
-        r = cfg["rotation"]
-        self._lock = tuple(r["lock"])
-        self._standstill = bool(r["standstill"])
-        self._distance = self.rotation is not None and self.rotation.road_height is not None
+        self._prior_options = self._pipe.prior_options(self.rotation)
         self._last = (None, None)  # the previous frame and its grey-level moments, as the pipeline keeps them
         self._busy = threading.Lock()
 
@@ -115,15 +111,14 @@ class Estimator:
         if img.dtype != np.uint8 or img.shape != (cam.height_px, cam.width):
             raise FrameError("<stream>", f"frame is {img.dtype} of shape {img.shape}, the camera expects uint8 grey of "
                                          f"shape ({cam.height_px}, {cam.width})")
-        last = self._last
-        prior = None
+        last, prior = self._last, None
         if self.rotation is not None:
             (pair,), last = self._pipe.rotation_pairs([img], last)
             est = self.rotation.precise_estimate(*pair) if pair[0] is not None else None
             if est is not None:
-                prior = est.as_prior(self._lock, self._standstill, self._distance)
+                prior = est.as_prior(*self._prior_options)
         result = self.odometry.register_frame(np.ascontiguousarray(img), float(timestamp), prior)
-        self._last = last if self.rotation is not None else (img, None)
+        self._last = last  # only once the core took the frame: a refused one leaves the stream as it was
         return result
 
     def reset(self) -> None:

@@ -182,6 +182,12 @@ class OdometryPipeline:
                                         road_distance=config_mod.road_distance(self.config, self.camera),
                                         max_sigma=math.radians(config_mod.max_sigma_deg(self.config, self.camera)))
 
+    def prior_options(self, rotation) -> tuple[tuple[str, ...], bool, bool]:
+        """(genes kept, standstill, distance): how RotationEstimate.as_prior hands this run's front end
+        `rotation` (make_rotation) to the core."""
+        r = self.config["rotation"]
+        return tuple(r["lock"]), bool(r["standstill"]), rotation is not None and rotation.road_height is not None
+
     def rotation_pairs(self, images: list, last=(None, None)) -> tuple[list, tuple]:
         """The (previous, current) image pairs of consecutive frames as the rotation front end takes them:
         with normalize_intensity each pair's second frame mapped onto its first's grey-level moments
@@ -214,9 +220,7 @@ class OdometryPipeline:
         cam = self.dataset.camera
         chunk = self.chunk
         rotation = self.make_rotation()
-        lock = tuple(self.config["rotation"]["lock"])
-        standstill = bool(self.config["rotation"]["standstill"])
-        distance = rotation is not None and rotation.road_height is not None
+        lock, standstill, distance = self.prior_options(rotation)
         rot_seconds = [0.0]
         prev_frame = [(None, None)]  # the previous chunk's last frame and its grey-level moments
 
@@ -460,13 +464,12 @@ class OdometryPipeline:
         """Camera poses T ((N, 3, 4) or (N, 4, 4), KITTI convention) of the camera the run used as the
         poses of the rig's reference camera (``Dataset.T_reference_camera``: KITTI's camera 0), C T C^-1,
         (N, 3, 4); the poses themselves when the camera is the reference."""
+        from egoga.trajectory import to_homogeneous
+
         C = self.dataset.T_reference_camera
-        T = np.asarray(T, float)
         if C is None:
-            return T
-        if T.shape[1] == 3:
-            T = np.concatenate([T, np.tile([0.0, 0.0, 0.0, 1.0], (len(T), 1, 1))], axis=1)
-        return (C @ T @ np.linalg.inv(C))[:, :3, :]
+            return np.asarray(T, float)
+        return (C @ to_homogeneous(T) @ np.linalg.inv(C))[:, :3, :]
 
     def write(self, r: RunResult) -> None:
         """Write every result file into ``out_dir``: all of them, or none on failure."""

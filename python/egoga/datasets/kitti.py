@@ -276,9 +276,10 @@ class KittiDataset(Dataset):
         if self.poses_path is not None:
             gt = _io.first_poses(poses_path, n, "sequence", self.frame_numbers)
             if self.T_reference_camera is not None:  # camera 0's poses as this camera's: C^-1 G C
+                from egoga.trajectory import to_homogeneous
+
                 C = self.T_reference_camera
-                G = np.concatenate([gt, np.tile([0.0, 0.0, 0.0, 1.0], (n, 1, 1))], axis=1)
-                gt = (np.linalg.inv(C) @ G @ C)[:, :3, :]
+                gt = (np.linalg.inv(C) @ to_homogeneous(gt) @ C)[:, :3, :]
             self.gt_T_world_cam = gt
 
     def vehicle_from_reference(self, T_vehicle_camera: np.ndarray) -> np.ndarray:
