@@ -307,9 +307,10 @@ def load_pairs(paths: Sequence[str | Path], truncate_gt: bool = False, fmt: str 
 
     For two folders, every ``*.txt`` in the estimate folder is one sequence, named by its stem (minus
     ``_poses_kitti`` / ``_poses_tum``, as ``egoga run`` writes: of its two files of one run the KITTI one),
-    paired with ``<name>.txt`` in the ground-truth folder. KITTI files pair pose k with pose k; two TUM files are associated by timestamp
-    (nearest within ``t_max_diff`` seconds). A ground truth longer than the estimate is an error unless
-    ``truncate_gt`` (then its first poses are used: an estimate of a sequence's first frames).
+    paired with ``<name>.txt`` in the ground-truth folder. KITTI files pair pose k with pose k; two TUM
+    files are associated by timestamp (nearest within ``t_max_diff`` seconds). A ground truth longer
+    than the estimate is an error unless ``truncate_gt`` (then its first poses are used: an estimate of
+    a sequence's first frames).
     """
     ps = [Path(p) for p in paths]
     if not ps or len(ps) % 2:

@@ -204,15 +204,17 @@ class ImageRotation:
                    **options)
 
     def tracks(self, prev: np.ndarray, cur: np.ndarray, mask: np.ndarray | None = None, quality: float = 0.01,
-               min_distance: float = 10.0, levels: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+               min_distance: float = 10.0) -> tuple[np.ndarray, np.ndarray]:
         """Corners of `prev` and where they are in `cur`, forward-backward checked: (N, 2) each. `mask`
         (uint8, nonzero where corners may be taken), `quality` (of the best corner) and `min_distance` [px]
-        are Shi-Tomasi's; `levels`: the pyramid's (None: the configured ``levels``)."""
-        q0, q1, _ = self._tracks(prev, cur, mask, quality, min_distance, self.levels if levels is None else levels)
+        are Shi-Tomasi's."""
+        q0, q1, _ = self._tracks(prev, cur, self.levels, mask, quality, min_distance)
         return q0, q1
 
-    def _tracks(self, prev, cur, mask, quality, min_distance, levels) -> tuple[np.ndarray, np.ndarray, int]:
-        """tracks() and the number of corners it started from (0 when too few to track)."""
+    def _tracks(self, prev, cur, levels: int, mask=None, quality: float = 0.01,
+                min_distance: float = 10.0) -> tuple[np.ndarray, np.ndarray, int]:
+        """tracks() over a pyramid of `levels`, and the number of corners it started from (0 when too few
+        to track)."""
         none = np.zeros((0, 2)), np.zeros((0, 2)), 0
         try:
             p0 = cv2.goodFeaturesToTrack(prev, self.features, quality, min_distance, mask=mask, blockSize=7)
@@ -336,10 +338,11 @@ class ImageRotation:
         that puts the tracks in front: ``forward_sign``), from its tracks q0 -> q1 (images of `shape`)
         that start on the road ahead (``road_mask``): triangulated with (R, t), those near their median
         height kept, a plane fitted (iterated least squares), and the camera height over the plane's
-        distance; negative when the camera moved backwards along the vehicle's forward axis (reversing). This is the monocular cue of
-        libviso2's VISO2-M, with no BEV. NaN when fewer than 8 such tracks remain. A car ahead hides
-        part of the road but does not lie on the plane, so it does not scale the result as it does the
-        BEV search (KITTI 06 with a car 10-15 m ahead: 1.07 of the ground truth's path, as without it)."""
+        distance; negative when the camera moved backwards along the vehicle's forward axis (reversing).
+        This is the monocular cue of libviso2's VISO2-M, with no BEV. NaN when fewer than 8 such tracks
+        remain. A car ahead hides part of the road but does not lie on the plane, so it does not scale the
+        result as it does the BEV search (KITTI 06 with a car 10-15 m ahead: 1.07 of the ground truth's
+        path, as without it)."""
         if self.road_height is None or len(q0) == 0:
             return math.nan
         m = self.road_mask(shape)
@@ -423,21 +426,18 @@ class ImageRotation:
     def _estimate_at(self, prev: np.ndarray, cur: np.ndarray, levels: int) -> tuple[RotationEstimate | None, float]:
         """estimate() over a pyramid of `levels`, and the share of the corners it kept (1 when there were
         too few corners to track: a deeper pyramid finds no more)."""
-        q0, q1, corners = self._tracks(prev, cur, None, 0.01, 10.0, levels)
+        q0, q1, corners = self._tracks(prev, cur, levels)
         kept = len(q0) / corners if corners else 1.0
-        return self._estimate_from(prev, q0, q1), kept
-
-    def _estimate_from(self, prev: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> RotationEstimate | None:
         found = self.camera_rotation(q0, q1)
         if found is None:
-            return None
+            return None, kept
         R, n, model, sigma, t = found
         if not np.all(np.isfinite(R)) or _angle(R) > self.max_angle:
-            return None
+            return None, kept
         yaw, pitch, roll = self._to_angles(R)  # camera k+1 in camera k, in vehicle axes
         dist = self.road_distance(q0, q1, R, t, prev.shape) if t is not None else math.nan
         return RotationEstimate(float(yaw), float(pitch), float(roll), n, model, tuple(float(v) for v in sigma),
-                                float(dist))
+                                float(dist)), kept
 
     def precise_estimate(self, prev: np.ndarray, cur: np.ndarray) -> RotationEstimate | None:
         """estimate(), kept only when it is precise (at most ``max_sigma``): what the search is handed."""
