@@ -1126,6 +1126,35 @@ def test_speed_gate_measures_against_a_measured_distance():
             odo.register_frame(imgs[1], 0.1, bad)
 
 
+def test_a_distance_that_agrees_with_the_recent_speeds_vouches_for_no_lure():
+    """The block's lure (about zero motion at pair 7, against 1.09 m) with a slack so wide (0.8 m) that it
+    lies inside the tolerance of a measured distance of 0.95 m (0.2 d + 0.8 = 0.99 m) but off the recent
+    speeds (1.11-1.13 m, bound 0.9 m). That distance agrees with the recent speeds, so it vouches for
+    nothing they did not: the pair is refused and takes the distance, as without one it takes the
+    constant velocity. A distance of 0.05 m, itself off the recent speeds (the speed did change), vouches
+    for a search near it: kept. (Before, a search inside the distance's tolerance was kept whatever the
+    distance: at 3.6 m a pair, 0.2 d is twice the recent speeds' bound, and KITTI 01 at speedup 3 read
+    23.8 % with the road distance where it had read 13.9 % without.)"""
+    ds, imgs, lut = _road_with_a_block((6, 7), 2)
+    oc = config_mod.core_config(config_mod.load_config(None, {"device": "cpu"}), ds.camera)
+    oc.speed_slack = 0.8
+
+    def pair7(distance):
+        odo = _core.Odometry(oc, lut)
+        out = [odo.register_frame(imgs[i], 0.1 * i) for i in range(7)]
+        assert not any(r.flags & _core.FLAG_FALLBACK for r in out)  # pairs 1-6: the recent speeds
+        prior = None if distance is None else (0.0, 0.0, 0.0, False, distance)
+        return odo.register_frame(imgs[7], 0.7, prior)
+
+    gate = _core.FLAG_IMPLAUSIBLE | _core.FLAG_FALLBACK
+    plain = pair7(None)
+    assert plain.flags & gate == gate, plain.flags
+    agrees = pair7(0.95)
+    assert agrees.flags & gate == gate and agrees.motion[0] == pytest.approx(0.95), (agrees.flags, agrees.motion)
+    vouched = pair7(0.05)
+    assert not vouched.flags & gate and abs(vouched.motion[0]) < 0.2, (vouched.flags, vouched.motion)
+
+
 def test_kinematic_dy_is_the_arc_of_the_rear_axle():
     """odometry.hpp kinematic_dy against the geometry: the rear axle L behind the origin drives a
     circular arc along its heading (turned by the crab angle), and the origin rides on the body."""

@@ -208,6 +208,60 @@ def test_road_distance_on_the_synthetic_road():
     assert math.isnan(up.road_distance(q, q + 1.0, np.eye(3), np.array([0.0, 0.0, -1.0]), ds[0].image.shape))
 
 
+def test_road_homography_maps_the_road_through_the_motion():
+    """The plane's homography that prewarped_road_distance warps with, for a motion with every gene
+    (x_k+1 = R x_k + s t): the image of a road point in frame k+1 is H applied to its image in frame k,
+    to rounding."""
+    fe = _front_end(road_height=CAM_HEIGHT)
+    T_v = np.eye(4)
+    T_v[:3, :3] = _vehicle_R(0.05, 0.01, -0.02)
+    T_v[:3, 3] = [2.5, 0.3, 0.0]
+    T_vc = np.eye(4)
+    T_vc[:3, :3] = R_VC
+    T_vc[:3, 3] = [0.0, 0.0, CAM_HEIGHT]
+    T12 = np.linalg.inv(T_vc) @ T_v @ T_vc  # camera k+1 in camera k
+    R = T12[:3, :3].T
+    st = -R @ T12[:3, 3]
+    s = float(np.linalg.norm(st))
+    H = fe._road_homography(R, st / s, s)
+    X = np.array([[x, CAM_HEIGHT, z] for x in (-3.0, 0.0, 2.0) for z in (5.0, 10.0, 20.0)])  # on the road
+
+    def image(P):
+        p = P @ K.T
+        return p[:, :2] / p[:, 2:]
+
+    p0 = image(X)
+    ph = np.hstack([p0, np.ones((len(p0), 1))]) @ H.T
+    assert np.abs(ph[:, :2] / ph[:, 2:] - image(X @ R.T + st)).max() < 1e-9
+
+
+@pytest.mark.parametrize("forward", [2.0, 3.0])
+@pytest.mark.parametrize("yaw", [0.0, 0.03])
+def test_a_long_step_keeps_its_road_distance_through_the_prewarp(forward, yaw):
+    """2-3 m a pair on the rendered street (a car at 2.5 Hz): the road 5-25 m ahead moves and stretches
+    too far for the plain tracks, which leave no road distance (the premise, asserted); tracked again on
+    the second frame warped by the road's homography, the distance is the translation within 4 %
+    (measured 2.90-3.02 m for 2 and 3 m), and negative when the pair is played backwards. At 1 m a pair
+    the plain tracks hold it and the estimate keeps theirs."""
+    fe = _front_end(road_height=CAM_HEIGHT)
+    a, b = _pair(yaw, 0.0, 0.0, forward)
+    q0, q1, _ = fe._tracks(a, b, fe.levels)
+    R, _, model, _, t = fe.camera_rotation(q0, q1)
+    assert model == "essential" and math.isnan(fe.road_distance(q0, q1, R, t, a.shape))
+    e = fe.estimate(a, b)
+    assert e is not None and abs(e.distance / forward - 1.0) < 0.04, e.distance
+    back = fe.estimate(b, a)
+    assert back is not None and abs(-back.distance / forward - 1.0) < 0.04, back.distance
+    a, b = _pair(yaw, 0.0, 0.0, 1.0)
+    q0, q1, _ = fe._tracks(a, b, fe.levels)
+    R, _, _, _, t = fe.camera_rotation(q0, q1)
+    plain = fe.road_distance(q0, q1, R, t, a.shape)
+    assert abs(plain - 1.0) < 0.02 and fe.estimate(a, b).distance == plain
+    # a featureless frame: no corners on the road, no distance
+    flat = np.full_like(a, 128)
+    assert math.isnan(fe.prewarped_road_distance(flat, flat, R, t))
+
+
 def vehicle_rotation_matrix_pitch(a: float) -> np.ndarray:
     """Ry(a) in the vehicle frame (positive tilts x down)."""
     c, s = math.cos(a), math.sin(a)
@@ -281,6 +335,38 @@ def test_kitti_turns_at_a_low_frame_rate_keep_their_rotation(kitti_root):
     assert first <= pairs - 8, (first, pairs)  # the premise: the default pyramid loses the turns
     assert estimated >= pairs - 2, (estimated, pairs)
     assert math.degrees(float(np.mean(errs))) < 0.1, np.degrees(errs)
+
+
+@pytest.mark.parametrize("sequence, least", [("07", 20), ("00", 30)])
+def test_kitti_at_a_low_frame_rate_keeps_its_road_distance(kitti_root, sequence, least):
+    """The shared frames every fourth (2.5 Hz, up to 4 m a pair): the plain tracks give a road distance
+    on 3 of 07's and 7 of 00's 39 pairs; with the prewarp 25 and 34, median 0.974 and 0.982 of the
+    ground truth's translation, 19 and 28 of them within 10 %."""
+    from egoga import config as config_mod
+    from egoga.datasets import open_dataset
+
+    ds = open_dataset("kitti", root=kitti_root, sequence=sequence)
+    cfg = config_mod.load_config(None, {"device": "cpu"})
+    cam = config_mod.resolve_camera(cfg, ds.camera)
+    fe = ImageRotation.for_camera(cam, config_mod.T_vehicle_camera(cam), road_distance=True)
+    P = np.asarray(ds.gt_T_world_cam)[:, :3, 3]
+    idx = list(range(0, len(ds), 4))
+    plain = 0
+    ratios = []
+    for k0, k1 in zip(idx, idx[1:]):
+        a, b = ds[k0].image, ds[k1].image
+        q0, q1, _ = fe._tracks(a, b, fe.levels)
+        found = fe.camera_rotation(q0, q1)
+        if found is not None and found[4] is not None:
+            plain += math.isfinite(fe.road_distance(q0, q1, found[0], found[4], a.shape))
+        e = fe.estimate(a, b)
+        if e is not None and math.isfinite(e.distance):
+            ratios.append(e.distance / float(np.linalg.norm(P[k1] - P[k0])))
+    r = np.array(ratios)
+    assert plain <= 8, plain  # the premise: the plain tracks lose the road ahead
+    assert len(r) >= least, len(r)
+    assert 0.95 < float(np.median(r)) < 1.03, np.median(r)
+    assert (np.abs(r - 1.0) < 0.1).mean() >= 0.7, r
 
 
 def _drive(pitch, n=12, seed=0):

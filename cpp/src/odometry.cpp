@@ -210,9 +210,14 @@ bool Odometry::implausible(double dx, double dt, double distance) {
   const bool off_history = history && std::abs(dx - ch) > bh;
   if (!std::isfinite(distance)) return off_history;
   const bool off_distance = std::abs(dx - distance) > kDistanceTolerance * std::abs(distance) + config_.speed_slack;
-  // With both references a pair is refused only when it leaves both: the road points have outliers
-  // too (0.80-1.16 of the truth, 5-95 %), and a search that agrees with the recent speeds is not a collapse.
-  return history ? (off_history && off_distance) : off_distance;
+  if (!history) return off_distance;
+  // With both references a search that agrees with the recent speeds is kept whatever the distance
+  // says: the road points have outliers too (0.80-1.16 of the truth, 5-95 %). One that leaves them is
+  // kept only when the distance vouches for it: near it, and the distance itself off the recent
+  // speeds (the speed did change). A distance that agrees with the recent speeds vouches for nothing
+  // they did not: its own tolerance is the wider at speed (0.2 |d|), and a lure inside it is a lure.
+  const bool distance_off_history = std::abs(distance - ch) > bh;
+  return off_history && (off_distance || !distance_off_history);
 }
 
 namespace {

@@ -380,6 +380,87 @@ class ImageRotation:
         ahead = float(np.dot(self.R_vc.T @ np.array([1.0, 0.0, 0.0]), -R.T @ t))
         return math.copysign(self.road_height / d, ahead)
 
+    #: prewarped_road_distance's guesses of the pair's translation [m] (a factor 2 apart: 0.25 m is 2.5 m/s at
+    #: 10 Hz, 4 m 10 m/s at 2.5 Hz), ...
+    PREWARP_GUESSES = (0.25, 0.5, 1.0, 2.0, 4.0)
+    #: ... the corners it tracks on the road ahead, ...
+    PREWARP_CORNERS = 400
+    #: ... and how close the distance must come back to the translation it was warped with.
+    PREWARP_FIXED = 0.05
+    #: The warped frame's residual flow is small: two pyramid levels above it, and the rows tracked start
+    #: this many pixels above the road ahead [px].
+    PREWARP_LEVELS = 2
+    PREWARP_MARGIN = 32
+
+    def _road_homography(self, R: np.ndarray, t: np.ndarray, s: float) -> np.ndarray:
+        """The homography of the road plane at the camera's height (pixels of camera k to camera k+1) for
+        rotation R and the translation s t (x_k+1 = R x_k + s t, t a unit vector in camera axes)."""
+        n_down = -(self.R_vc.T @ np.array([0.0, 0.0, 1.0]))
+        return self.K @ (R + (s / self.road_height) * np.outer(t, n_down)) @ self.K_inv
+
+    def _prewarped_distance_at(self, prev_rows, cur, top: int, p0, R, t, s) -> tuple[float, int]:
+        """The road distance from corners `p0` of `prev_rows` (the previous frame's rows from `top` on)
+        tracked in `cur` warped onto them by the road's homography at translation `s`, and the number of
+        tracks it used (forward-backward checked)."""
+        H = self._road_homography(R, t, s)
+        shift = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, float(top)], [0.0, 0.0, 1.0]])
+        size = (cur.shape[1], cur.shape[0] - top)
+        warped = cv2.warpPerspective(cur, H @ shift, size, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+        lk = dict(winSize=(self.window_px, self.window_px), maxLevel=self.PREWARP_LEVELS)
+        try:
+            p1, st, _ = cv2.calcOpticalFlowPyrLK(prev_rows, warped, p0, None, **lk)
+            pb, st2, _ = cv2.calcOpticalFlowPyrLK(warped, prev_rows, p1, None, **lk)
+        except cv2.error:
+            return math.nan, 0
+        ok = (st[:, 0] == 1) & (st2[:, 0] == 1) & (np.linalg.norm(pb - p0, axis=2)[:, 0] < self.fb_px)
+        if int(ok.sum()) < 10:
+            return math.nan, int(ok.sum())
+        q0 = p0[ok, 0].astype(np.float64) + (0.0, top)
+        q1 = cv2.perspectiveTransform((p1[ok, 0].astype(np.float64) + (0.0, top)).reshape(1, -1, 2), H)[0]
+        return self.road_distance(q0, q1, R, t, (cur.shape[0], cur.shape[1])), len(q0)
+
+    def prewarped_road_distance(self, prev: np.ndarray, cur: np.ndarray, R: np.ndarray, t: np.ndarray) -> float:
+        """road_distance() for a pair whose road corners the plain tracks lost, NaN if it finds none.
+
+        The road ahead moves fast and stretches: at 2.5 Hz and 3 m a pair a point 7 m ahead moves some
+        100 px and grows by half, which Lucas-Kanade cannot follow, and a road of little texture gives
+        too few corners among the frame's. So corners are taken on the road ahead alone
+        (``PREWARP_CORNERS``, at a lower quality), and `cur` is warped onto `prev` by the road's
+        homography for the pair's rotation R and direction t at a guessed translation: the road's
+        residual flow is then small and unstretched. Of the ``PREWARP_GUESSES``, the one that keeps the
+        most tracks is refined (warped again at the distance it gave, up to three times); the distance is
+        kept only when it comes back to the translation it was warped with to ``PREWARP_FIXED``, so a
+        guess that merely kept many tracks on a texture that does not pin the motion gives none. Only
+        the rows from just above the road ahead down are warped and tracked."""
+        if self.road_height is None:
+            return math.nan
+        mask = self.road_mask(prev.shape)
+        rows = np.flatnonzero(mask.any(axis=1))
+        if len(rows) == 0:
+            return math.nan
+        top = max(int(rows[0]) - self.PREWARP_MARGIN, 0)
+        try:
+            p0 = cv2.goodFeaturesToTrack(prev[top:], self.PREWARP_CORNERS, 0.001, 7.0, mask=mask[top:], blockSize=7)
+        except cv2.error:
+            return math.nan
+        if p0 is None or len(p0) < 10:
+            return math.nan
+        prev_rows = np.ascontiguousarray(prev[top:])
+        best = max((self._prewarped_distance_at(prev_rows, cur, top, p0, R, t, s) for s in self.PREWARP_GUESSES),
+                   key=lambda dn: dn[1] if math.isfinite(dn[0]) else -1)
+        d = best[0]
+        for _ in range(3):
+            if not (math.isfinite(d) and abs(d) > 0.05):
+                return math.nan
+            again, _n = self._prewarped_distance_at(prev_rows, cur, top, p0, R, t, abs(d))
+            if not math.isfinite(again):
+                return math.nan
+            fixed = abs(abs(again) - abs(d)) < self.PREWARP_FIXED * abs(d)
+            d = again
+            if fixed:
+                return d
+        return math.nan
+
     def essential(self, q0: np.ndarray, q1: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         """The essential matrix of tracks q0 -> q1 (RANSAC at ransac_px) and its inlier mask, or None
         when OpenCV finds none or fewer than min_inliers tracks agree."""
@@ -435,7 +516,11 @@ class ImageRotation:
         if not np.all(np.isfinite(R)) or _angle(R) > self.max_angle:
             return None, kept
         yaw, pitch, roll = self._to_angles(R)  # camera k+1 in camera k, in vehicle axes
-        dist = self.road_distance(q0, q1, R, t, prev.shape) if t is not None else math.nan
+        dist = math.nan
+        if t is not None:
+            dist = self.road_distance(q0, q1, R, t, prev.shape)
+            if not math.isfinite(dist):
+                dist = self.prewarped_road_distance(prev, cur, R, t)
         return RotationEstimate(float(yaw), float(pitch), float(roll), n, model, tuple(float(v) for v in sigma),
                                 float(dist)), kept
 

@@ -122,8 +122,10 @@ constexpr std::size_t kSpeedGateHistory = 3;
 /// as a frozen and resumed camera gives) is real.
 constexpr int kSpeedGateMaxRun = 3;
 /// With a measured distance d (RotationPrior::distance), the speed gate refuses a searched forward motion
-/// more than kDistanceTolerance |d| + speed_slack off d. The image's road points give d within 0.80-1.16 of
-/// the ground truth's translation (5-95 %) on the shared KITTI subsets.
+/// more than kDistanceTolerance |d| + speed_slack off d, unless it agrees with the recent speeds; one off
+/// the recent speeds but within that of d is kept only where d is off them too (Odometry::implausible).
+/// The image's road points give d within 0.80-1.16 of the ground truth's translation (5-95 %) on the
+/// shared KITTI subsets.
 constexpr double kDistanceTolerance = 0.2;
 /// The estimator refuses a BEV whose cells outnumber the image pixels they read by more than this
 /// (bev_cells_per_pixel): nearly every cell is then interpolated between the same few pixels (an
