@@ -645,6 +645,38 @@ def test_a_log_that_starts_at_motorway_speed(kitti_root):
     assert s["kitti"]["t_err_pct"] < 6.0
 
 
+def test_a_fast_drive_keeps_its_road_distance(kitti_root, monkeypatch):
+    """07 and 01 at three times their speed (every third frame at 10 Hz: up to 3.7 and 3.6 m a pair). The
+    road ahead moves too far for the plain tracks; tracked again on the prewarped frame
+    (ImageRotation.prewarped_road_distance) the pairs have their road distance, the speed gate's
+    reference. Measured on 07: t_err 6.1 % with it, 11.5 % without (a lure the gate then had no
+    distance to refuse, and fallbacks on the constant velocity where the speed changed). On 01 the
+    distances, within 0.2 d + speed_slack of a search that had left the recent speeds, kept it until the
+    gate asked that the distance itself be off them: 23.8 % before, 13.4 % now (13.9 % without the
+    prewarp)."""
+    from egoga.datasets import open_dataset
+    from egoga.pipeline import OdometryPipeline
+    from egoga.rotation import ImageRotation
+
+    cfg = config_mod.load_config(None, {"device": "cpu", "disturb": {"speedup": 3}})
+
+    def run(sequence):
+        src = open_dataset("kitti", root=kitti_root, sequence=sequence)
+        return OdometryPipeline(src, cfg, segment_lengths=(10, 20, 30, 40, 50)).run()
+
+    def with_distance(r):
+        return sum(math.isfinite(f["road_distance"]) for f in r.per_frame[1:])
+
+    fast = run("07")
+    assert with_distance(fast) >= 36, with_distance(fast)  # measured 40 of 52; without the prewarp 12
+    assert fast.summary["kitti"]["t_err_pct"] < 8.0
+    assert run("01").summary["kitti"]["t_err_pct"] < 15.0
+    monkeypatch.setattr(ImageRotation, "prewarped_road_distance", lambda self, *a: math.nan)
+    plain = run("07")
+    assert with_distance(plain) <= with_distance(fast) - 15, (with_distance(plain), with_distance(fast))
+    assert plain.summary["kitti"]["t_err_pct"] > 10.0
+
+
 def test_a_replayed_drive_keeps_its_attitude_on_the_mounting(kitti_root):
     """The synthetic road along KITTI 09's first 500 poses (egoga.datasets.replay: the drive's motion, no
     images; the truth's pitch is 0 throughout). Where the image measures few of the pitch changes, the
