@@ -653,7 +653,7 @@ def test_a_fast_drive_keeps_its_road_distance(kitti_root, monkeypatch):
     distance to refuse, and fallbacks on the constant velocity where the speed changed). On 01 the
     distances, within 0.2 d + speed_slack of a search that had left the recent speeds, kept it until the
     gate asked that the distance itself be off them: 23.8 % before, 13.4 % now (13.9 % without the
-    prewarp)."""
+    prewarp, so that bound checks the gate, not the prewarp)."""
     from egoga.datasets import open_dataset
     from egoga.pipeline import OdometryPipeline
     from egoga.rotation import ImageRotation

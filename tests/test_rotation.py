@@ -131,14 +131,14 @@ def test_a_turn_beyond_the_pyramid_is_tracked_on_the_second_try():
     tracks held: a deeper pyramid would not mend it)."""
     fe = _front_end()
     a, b = _pair(0.12, 0.0, 0.0, forward=1.0)
-    first, kept = fe._estimate_at(a, b, fe.levels)
+    first, kept, _ = fe._estimate_at(a, b, fe.levels)
     assert (first is None or not first.precise(fe.max_sigma)) and kept < fe.RETRY_BELOW, kept
     est = fe.estimate(a, b)
     assert est is not None and est.precise(fe.max_sigma)
     assert abs(math.degrees(est.dtheta - 0.12)) < 0.05
     # a pair the first try estimates precisely: that estimate, untouched by the second try
     a, b = _pair(0.035, 0.004, -0.003, forward=1.0)
-    first, kept = fe._estimate_at(a, b, fe.levels)
+    first, kept, _ = fe._estimate_at(a, b, fe.levels)
     assert first.precise(fe.max_sigma) and fe.estimate(a, b) == first
     # a gate no estimate passes: imprecise, but with its tracks kept there is no second try
     strict = _front_end(max_sigma=1e-9)
@@ -240,18 +240,20 @@ def test_road_homography_maps_the_road_through_the_motion():
 def test_a_long_step_keeps_its_road_distance_through_the_prewarp(forward, yaw):
     """2-3 m a pair on the rendered street (a car at 2.5 Hz): the road 5-25 m ahead moves and stretches
     too far for the plain tracks, which leave no road distance (the premise, asserted); tracked again on
-    the second frame warped by the road's homography, the distance is the translation within 4 %
-    (measured 2.90-3.02 m for 2 and 3 m), and negative when the pair is played backwards. At 1 m a pair
-    the plain tracks hold it and the estimate keeps theirs."""
+    the second frame warped by the road's homography, the distance is the translation within 5 %, and
+    negative when the pair is played backwards. Measured: 2.01-2.02 m for 2 m and 2.90-2.95 m for 3 m
+    (backwards -1.99 and -2.97); the plain tracks' distance on this road reads up to 4 % off at 1 m a
+    pair (test_road_distance_on_the_synthetic_road), and the road's far rows blur more at 3 m. At 1 m a
+    pair the plain tracks hold it and the estimate keeps theirs."""
     fe = _front_end(road_height=CAM_HEIGHT)
     a, b = _pair(yaw, 0.0, 0.0, forward)
     q0, q1, _ = fe._tracks(a, b, fe.levels)
     R, _, model, _, t = fe.camera_rotation(q0, q1)
     assert model == "essential" and math.isnan(fe.road_distance(q0, q1, R, t, a.shape))
     e = fe.estimate(a, b)
-    assert e is not None and abs(e.distance / forward - 1.0) < 0.04, e.distance
+    assert e is not None and abs(e.distance / forward - 1.0) < 0.05, e.distance
     back = fe.estimate(b, a)
-    assert back is not None and abs(-back.distance / forward - 1.0) < 0.04, back.distance
+    assert back is not None and abs(-back.distance / forward - 1.0) < 0.05, back.distance
     a, b = _pair(yaw, 0.0, 0.0, 1.0)
     q0, q1, _ = fe._tracks(a, b, fe.levels)
     R, _, _, _, t = fe.camera_rotation(q0, q1)
@@ -323,7 +325,7 @@ def test_kitti_turns_at_a_low_frame_rate_keep_their_rotation(kitti_root):
     errs = []
     for k0, k1 in zip(idx, idx[1:]):
         a, b = ds[k0].image, ds[k1].image
-        e0, _ = fe._estimate_at(a, b, fe.levels)
+        e0, _, _ = fe._estimate_at(a, b, fe.levels)
         first += e0 is not None and e0.precise(fe.max_sigma)
         est = fe.estimate(a, b)
         if est is None or not est.precise(fe.max_sigma):

@@ -189,8 +189,14 @@ bool Odometry::expected_motion(double dt, double distance, double* centre, doubl
   const bool history = recent_motion(dt, &ch, &bh);
   *measured = std::isfinite(distance) && (!history || std::abs(distance - ch) <= bh);
   if (*measured) {
-    *centre = distance;
-    *bound = kDistanceTolerance * std::abs(distance) + config_.speed_slack;
+    double lo = distance - (kDistanceTolerance * std::abs(distance) + config_.speed_slack);
+    double hi = distance + (kDistanceTolerance * std::abs(distance) + config_.speed_slack);
+    if (history) {  // both hold the motion (and both hold d): it lies where their bounds overlap
+      lo = std::max(lo, ch - bh);
+      hi = std::min(hi, ch + bh);
+    }
+    *centre = 0.5 * (lo + hi);
+    *bound = 0.5 * (hi - lo);
     return true;
   }
   *centre = ch;
@@ -215,7 +221,8 @@ bool Odometry::implausible(double dx, double dt, double distance) {
   // says: the road points have outliers too (0.80-1.16 of the truth, 5-95 %). One that leaves them is
   // kept only when the distance vouches for it: near it, and the distance itself off the recent
   // speeds (the speed did change). A distance that agrees with the recent speeds vouches for nothing
-  // they did not: its own tolerance is the wider at speed (0.2 |d|), and a lure inside it is a lure.
+  // they did not: where its tolerance is the wider (0.2 |d| > max_accel dt^2: above 5 m/s at 10 Hz),
+  // a lure inside it is still a lure.
   const bool distance_off_history = std::abs(distance - ch) > bh;
   return off_history && (off_distance || !distance_off_history);
 }

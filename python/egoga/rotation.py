@@ -33,6 +33,7 @@ survive, or the rotation is implausible (over ``max_angle`` between two frames).
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -405,9 +406,9 @@ class ImageRotation:
         H = self._road_homography(R, t, s)
         shift = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, float(top)], [0.0, 0.0, 1.0]])
         size = (cur.shape[1], cur.shape[0] - top)
-        warped = cv2.warpPerspective(cur, H @ shift, size, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
         lk = dict(winSize=(self.window_px, self.window_px), maxLevel=self.PREWARP_LEVELS)
         try:
+            warped = cv2.warpPerspective(cur, H @ shift, size, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
             p1, st, _ = cv2.calcOpticalFlowPyrLK(prev_rows, warped, p0, None, **lk)
             pb, st2, _ = cv2.calcOpticalFlowPyrLK(warped, prev_rows, p1, None, **lk)
         except cv2.error:
@@ -429,9 +430,12 @@ class ImageRotation:
         homography for the pair's rotation R and direction t at a guessed translation: the road's
         residual flow is then small and unstretched. Of the ``PREWARP_GUESSES``, the one that keeps the
         most tracks is refined (warped again at the distance it gave, up to three times); the distance is
-        kept only when it comes back to the translation it was warped with to ``PREWARP_FIXED``, so a
-        guess that merely kept many tracks on a texture that does not pin the motion gives none. Only
-        the rows from just above the road ahead down are warped and tracked."""
+        kept only when it comes back to the translation it was warped with to ``PREWARP_FIXED``. That
+        check is what refuses a road that does not pin the motion (texture only across it: the tracks then
+        hold still at any guess, the most of them at the smallest), and it does so only because such
+        tracks drift by more than that from warp to warp (5-20 % on a rendered road striped along the
+        drive), not by a measure of the texture. Only the rows from just above the road ahead down are
+        warped and tracked."""
         if self.road_height is None:
             return math.nan
         mask = self.road_mask(prev.shape)
@@ -490,39 +494,41 @@ class ImageRotation:
         holds, the deep one is no better (its coarsest levels are a few rows high): on the KITTI subsets
         at 10 Hz no pair takes the second try, and over 5 levels the yaw would be as close
         (docs/PERFORMANCE.md)."""
-        first, kept = self._estimate_at(prev, cur, self.levels)
+        first, kept, geometry = self._estimate_at(prev, cur, self.levels)
         deeper = min(self.levels + self.RETRY_LEVELS, 6)
-        if (first is not None and first.precise(self.max_sigma)) or deeper == self.levels or kept >= self.RETRY_BELOW:
-            return first
-        second, _ = self._estimate_at(prev, cur, deeper)
-        if second is None or (first is not None and first.sigma[0] <= second.sigma[0]):
-            return first
-        return second
+        if not ((first is not None and first.precise(self.max_sigma)) or deeper == self.levels
+                or kept >= self.RETRY_BELOW):
+            second, _, second_geometry = self._estimate_at(prev, cur, deeper)
+            if second is not None and (first is None or second.sigma[0] < first.sigma[0]):
+                first, geometry = second, second_geometry
+        if first is not None and geometry is not None and self.road_height is not None \
+                and not math.isfinite(first.distance):
+            # the plain tracks lost the road ahead: once, for the estimate kept
+            first = dataclasses.replace(first, distance=float(self.prewarped_road_distance(prev, cur, *geometry)))
+        return first
 
     #: estimate()'s second try tracks over this many more pyramid levels (at most 6 in all) ...
     RETRY_LEVELS = 2
     #: ... when the first kept fewer than this share of its corners.
     RETRY_BELOW = 0.25
 
-    def _estimate_at(self, prev: np.ndarray, cur: np.ndarray, levels: int) -> tuple[RotationEstimate | None, float]:
-        """estimate() over a pyramid of `levels`, and the share of the corners it kept (1 when there were
-        too few corners to track: a deeper pyramid finds no more)."""
+    def _estimate_at(self, prev: np.ndarray, cur: np.ndarray,
+                     levels: int) -> tuple[RotationEstimate | None, float, tuple | None]:
+        """estimate() over a pyramid of `levels` with the plain tracks' road distance, the share of the
+        corners it kept (1 when there were too few corners to track: a deeper pyramid finds no more), and
+        the pair's (R, unit t) where it has a translation (else None)."""
         q0, q1, corners = self._tracks(prev, cur, levels)
         kept = len(q0) / corners if corners else 1.0
         found = self.camera_rotation(q0, q1)
         if found is None:
-            return None, kept
+            return None, kept, None
         R, n, model, sigma, t = found
         if not np.all(np.isfinite(R)) or _angle(R) > self.max_angle:
-            return None, kept
+            return None, kept, None
         yaw, pitch, roll = self._to_angles(R)  # camera k+1 in camera k, in vehicle axes
-        dist = math.nan
-        if t is not None:
-            dist = self.road_distance(q0, q1, R, t, prev.shape)
-            if not math.isfinite(dist):
-                dist = self.prewarped_road_distance(prev, cur, R, t)
-        return RotationEstimate(float(yaw), float(pitch), float(roll), n, model, tuple(float(v) for v in sigma),
-                                float(dist)), kept
+        dist = self.road_distance(q0, q1, R, t, prev.shape) if t is not None else math.nan
+        return (RotationEstimate(float(yaw), float(pitch), float(roll), n, model, tuple(float(v) for v in sigma),
+                                 float(dist)), kept, None if t is None else (R, t))
 
     def precise_estimate(self, prev: np.ndarray, cur: np.ndarray) -> RotationEstimate | None:
         """estimate(), kept only when it is precise (at most ``max_sigma``): what the search is handed."""
