@@ -652,7 +652,7 @@ def test_a_fast_drive_keeps_its_road_distance(kitti_root, monkeypatch):
     reference. Measured on 07: t_err 6.1 % with it, 11.5 % without (a lure the gate then had no
     distance to refuse, and fallbacks on the constant velocity where the speed changed). On 01 the
     distances, within 0.2 d + speed_slack of a search that had left the recent speeds, kept it until the
-    gate asked that the distance itself be off them: 23.8 % before, 13.4 % now (13.9 % without the
+    gate asked that the distance itself be off them: 23.8 % before, 12.7 % now (13.9 % without the
     prewarp, so that bound checks the gate, not the prewarp)."""
     from egoga.datasets import open_dataset
     from egoga.pipeline import OdometryPipeline
