@@ -668,7 +668,7 @@ def test_a_fast_drive_keeps_its_road_distance(kitti_root, monkeypatch):
         return sum(math.isfinite(f["road_distance"]) for f in r.per_frame[1:])
 
     fast = run("07")
-    assert with_distance(fast) >= 36, with_distance(fast)  # measured 40 of 52; without the prewarp 12
+    assert with_distance(fast) >= 36, with_distance(fast)  # measured 40 of 53; without the prewarp 12
     assert fast.summary["kitti"]["t_err_pct"] < 8.0
     assert run("01").summary["kitti"]["t_err_pct"] < 15.0
     monkeypatch.setattr(ImageRotation, "prewarped_road_distance", lambda self, *a: math.nan)
