@@ -259,6 +259,14 @@ def test_a_long_step_keeps_its_road_distance_through_the_prewarp(forward, yaw):
     R, _, _, _, t = fe.camera_rotation(q0, q1)
     plain = fe.road_distance(q0, q1, R, t, a.shape)
     assert abs(plain - 1.0) < 0.02 and fe.estimate(a, b).distance == plain
+    # the prewarp is spent once on the estimate kept, and never on one the precision gate refuses
+    a, b = _pair(yaw, 0.0, 0.0, forward)
+    calls = []
+    strict = _front_end(road_height=CAM_HEIGHT, max_sigma=1e-9)
+    real = strict.prewarped_road_distance
+    strict.prewarped_road_distance = lambda *args: calls.append(1) or real(*args)
+    assert strict.precise_estimate(a, b) is None and calls == []
+    assert math.isfinite(strict.estimate(a, b).distance) and calls == [1]
     # a featureless frame: no corners on the road, no distance
     flat = np.full_like(a, 128)
     assert math.isnan(fe.prewarped_road_distance(flat, flat, R, t))

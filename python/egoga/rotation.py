@@ -221,13 +221,18 @@ class ImageRotation:
             p0 = cv2.goodFeaturesToTrack(prev, self.features, quality, min_distance, mask=mask, blockSize=7)
             if p0 is None or len(p0) < self.min_inliers:
                 return none
-            lk = dict(winSize=(self.window_px, self.window_px), maxLevel=int(levels))
-            p1, st, _ = cv2.calcOpticalFlowPyrLK(prev, cur, p0, None, **lk)
-            pb, st2, _ = cv2.calcOpticalFlowPyrLK(cur, prev, p1, None, **lk)
+            p1, ok = self._fb_track(prev, cur, p0, int(levels))
         except cv2.error:  # an image OpenCV cannot track in (too small for the window, ...): no estimate
             return none
-        ok = (st[:, 0] == 1) & (st2[:, 0] == 1) & (np.linalg.norm(pb - p0, axis=2)[:, 0] < self.fb_px)
         return p0[ok, 0].astype(np.float64), p1[ok, 0].astype(np.float64), len(p0)
+
+    def _fb_track(self, prev, cur, p0, levels: int) -> tuple[np.ndarray, np.ndarray]:
+        """Lucas-Kanade of corners `p0` (N, 1, 2) from `prev` into `cur` over `levels` pyramid levels:
+        where they are in `cur`, and which came back to within ``fb_px`` (raises cv2.error)."""
+        lk = dict(winSize=(self.window_px, self.window_px), maxLevel=levels)
+        p1, st, _ = cv2.calcOpticalFlowPyrLK(prev, cur, p0, None, **lk)
+        pb, st2, _ = cv2.calcOpticalFlowPyrLK(cur, prev, p1, None, **lk)
+        return p1, (st[:, 0] == 1) & (st2[:, 0] == 1) & (np.linalg.norm(pb - p0, axis=2)[:, 0] < self.fb_px)
 
     def _to_angles(self, R: np.ndarray) -> np.ndarray:
         """(dtheta, dpitch, droll) of camera rotation R (x_k+1 = R x_k + t) in the vehicle frame."""
@@ -406,14 +411,11 @@ class ImageRotation:
         H = self._road_homography(R, t, s)
         shift = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, float(top)], [0.0, 0.0, 1.0]])
         size = (cur.shape[1], cur.shape[0] - top)
-        lk = dict(winSize=(self.window_px, self.window_px), maxLevel=self.PREWARP_LEVELS)
         try:
             warped = cv2.warpPerspective(cur, H @ shift, size, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
-            p1, st, _ = cv2.calcOpticalFlowPyrLK(prev_rows, warped, p0, None, **lk)
-            pb, st2, _ = cv2.calcOpticalFlowPyrLK(warped, prev_rows, p1, None, **lk)
+            p1, ok = self._fb_track(prev_rows, warped, p0, self.PREWARP_LEVELS)
         except cv2.error:
             return math.nan, 0
-        ok = (st[:, 0] == 1) & (st2[:, 0] == 1) & (np.linalg.norm(pb - p0, axis=2)[:, 0] < self.fb_px)
         if int(ok.sum()) < 10:
             return math.nan, int(ok.sum())
         q0 = p0[ok, 0].astype(np.float64) + (0.0, top)
@@ -494,6 +496,10 @@ class ImageRotation:
         holds, the deep one is no better (its coarsest levels are a few rows high): on the KITTI subsets
         at 10 Hz no pair takes the second try, and over 5 levels the yaw would be as close
         (docs/PERFORMANCE.md)."""
+        return self._with_road_distance(prev, cur, *self._best_estimate(prev, cur))
+
+    def _best_estimate(self, prev, cur) -> tuple[RotationEstimate | None, tuple | None]:
+        """estimate() before the prewarped road distance: the estimate kept and its (R, unit t) or None."""
         first, kept, geometry = self._estimate_at(prev, cur, self.levels)
         deeper = min(self.levels + self.RETRY_LEVELS, 6)
         if not ((first is not None and first.precise(self.max_sigma)) or deeper == self.levels
@@ -501,11 +507,13 @@ class ImageRotation:
             second, _, second_geometry = self._estimate_at(prev, cur, deeper)
             if second is not None and (first is None or second.sigma[0] < first.sigma[0]):
                 first, geometry = second, second_geometry
-        if first is not None and geometry is not None and self.road_height is not None \
-                and not math.isfinite(first.distance):
-            # the plain tracks lost the road ahead: once, for the estimate kept
-            first = dataclasses.replace(first, distance=float(self.prewarped_road_distance(prev, cur, *geometry)))
-        return first
+        return first, geometry
+
+    def _with_road_distance(self, prev, cur, e: RotationEstimate | None, geometry) -> RotationEstimate | None:
+        """`e` with the prewarped road distance where the plain tracks lost the road ahead."""
+        if e is None or geometry is None or self.road_height is None or math.isfinite(e.distance):
+            return e
+        return dataclasses.replace(e, distance=float(self.prewarped_road_distance(prev, cur, *geometry)))
 
     #: estimate()'s second try tracks over this many more pyramid levels (at most 6 in all) ...
     RETRY_LEVELS = 2
@@ -532,8 +540,10 @@ class ImageRotation:
 
     def precise_estimate(self, prev: np.ndarray, cur: np.ndarray) -> RotationEstimate | None:
         """estimate(), kept only when it is precise (at most ``max_sigma``): what the search is handed."""
-        e = self.estimate(prev, cur)
-        return e if e is not None and e.precise(self.max_sigma) else None
+        e, geometry = self._best_estimate(prev, cur)
+        if e is None or not e.precise(self.max_sigma):
+            return None  # refused: no prewarp spent on it
+        return self._with_road_distance(prev, cur, e, geometry)
 
     def estimate_pairs(self, pairs, pool) -> list[RotationEstimate | None]:
         """precise_estimate() of every (prev, cur) pair over the executor `pool` (None for a pair without
