@@ -37,7 +37,8 @@ int main() {
   for (int r = 0; r < 120; ++r)
     for (int c = 0; c < 160; ++c) {
       const auto tex = [](double x, double y) {
-        return static_cast<std::uint8_t>(128 + 50 * std::sin(9.1 * x + 1.3) * std::cos(7.3 * y) + 40 * std::sin(4.2 * x - 5.7 * y));
+        return static_cast<std::uint8_t>(128 + 50 * std::sin(9.1 * x + 1.3) * std::cos(7.3 * y) +
+                                         40 * std::sin(4.2 * x - 5.7 * y));
       };
       const double x = (60 - r) * 0.01, y = (80 - c) * 0.01;
       a[r * 160 + c] = tex(x, y);

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -555,7 +556,6 @@ def test_a_camera_pitched_otherwise_is_caught_by_its_own_frames(kitti_root, tmp_
     unchecked = OdometryPipeline(plain, cfg).run().summary
     err, err_off = checked["per_frame_error"]["dx_mean_abs_m"], unchecked["per_frame_error"]["dx_mean_abs_m"]
     assert err < 0.08 and err < 0.3 * err_off, (err, err_off)
-    import warnings
 
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # the real camera: no warning, the other sequences' pitch
@@ -569,12 +569,7 @@ def test_the_roll_leak_bounds_a_roll_bias_over_a_whole_sequence(kitti_root, tmp_
     0.015 deg per pair costs less with the default leak than summed as measured. The image's rotations
     seen in axes pitched against the ground truth's cost t_err and r_err unless written in its axes,
     which gives back the untilted figures (the same noise draws) to rounding."""
-    import importlib.util
-
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_lift.py"
-    spec = importlib.util.spec_from_file_location("bench_lift", path)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = _benchmark("bench_lift")
     out = tmp_path / "lift.json"
     assert bench.main(["--root", str(kitti_root), "--sequences", "00,05", "--leaks", f"0,{config_mod.ROLL_LEAK_PER_M}",
                        "--biases", "0:0,0:0.015", "--json", str(out)]) == 0
@@ -734,3 +729,36 @@ def test_a_run_on_another_camera_writes_camera_0s_poses(kitti_root, tmp_path):
     e, e0 = s["per_frame_error"]["dx_mean_abs_m"], s0["per_frame_error"]["dx_mean_abs_m"]
     assert abs(e - e0) < 0.01, (e, e0)
     assert abs(s["kitti"]["t_err_pct"] - s0["kitti"]["t_err_pct"]) < 1.0, (s["kitti"], s0["kitti"])
+
+
+def _benchmark(name: str):
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_an_exact_road_motion_of_real_texture_is_found_to_millimetres(kitti_root):
+    """benchmarks/bench_road_warp.py on ten frames of 07: each frame warped by the road plane's
+    homography for a known forward motion is its pair's second frame, so the BEV, its bilinear sample
+    and the GA alone stand between the truth and the answer. The cost's minimum lies within 2 mm of it
+    on average at every tenth of a BEV cell (measured within 0.6 mm over 20 frames, 0.6-2.1 mm
+    standard deviation: no pixel locking) and within 8 mm on every frame; the GA, seeded 5 % long with
+    the rotation genes at the truth, within 0.6 % of the motion on average and 2.5 % at most (measured
+    0.03-0.14 % and 1.5 % at 0.8 and 2.5 m a pair). A BEV that sampled half a cell off, or a cost whose
+    camera height were 1 % off the road's, would miss by 50 and 8 mm."""
+    bench = _benchmark("bench_road_warp")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the LUT's source
+        ds, odo, K, R_vc, height = bench.setup(str(kitti_root), "07", 160)
+    frames = list(range(3, 160, 16))
+    for tenth in (0, 3, 5, 7):
+        d = 0.80 + 0.01 * tenth
+        scan, _ = bench.errors(ds, odo, K, R_vc, height, d, frames, search=False)
+        assert abs(scan.mean()) < 0.002 and np.abs(scan).max() < 0.008, (d, scan)
+    for d in (0.8, 2.5):
+        _, ga = bench.errors(ds, odo, K, R_vc, height, d, frames, search=True)
+        assert abs(ga.mean()) < 0.006 * d and np.abs(ga).max() < 0.025 * d, (d, ga)

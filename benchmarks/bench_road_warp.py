@@ -1,0 +1,127 @@
+"""The cost's and the search's own error, on real road texture moved by an exact road motion.
+
+Each KITTI frame k of a sequence, warped by the road plane's homography for a known forward motion d
+(the default camera of the run: its intrinsics, mounting and calibrated height), is the pair's second
+frame. On the road every pixel then moves exactly as the planar model says, so what the cost's
+minimum and the GA miss there is their own error (the BEV's resampling, the bilinear sample, the GA's
+convergence), apart from everything a real pair adds (objects above the road, a road that is not one
+plane, the body's pitching, lighting, the front end's rotation).
+
+Two tables:
+- the cost's minimum along dx (a 2 mm scan about d, a parabola through the lowest three) at d = 0.80,
+  0.81, ..., 0.89 m: every tenth of a 0.10 m BEV cell, which shows pixel locking if there is any;
+- the cost's minimum and one GA search (rotation genes locked at the truth, as the image front end
+  hands them; absolute pitch and roll searched; seeded from a prior 5 % long) at 0.3, 0.8, 1.5 and
+  2.5 m a pair.
+
+    python benchmarks/bench_road_warp.py --root ../shared/data/kitti --sequence 07
+
+Millimetres; mean and standard deviation over the frames.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "python"))
+
+#: Scan of the cost along dx about the truth: half-width and step [m].
+SCAN_HALF, SCAN_STEP = 0.12, 0.002
+
+
+def setup(root: str, sequence: str, frames: int):
+    """(dataset, the run's C++ estimator, K, R_vehicle_camera, camera height) of a default KITTI run."""
+    from egoga import config as config_mod
+    from egoga.datasets import open_dataset
+    from egoga.pipeline import OdometryPipeline
+
+    ds = open_dataset("kitti", root=root, sequence=sequence, max_frames=frames)
+    cfg = config_mod.load_config(None, {}, base=ds.config_defaults)
+    pipe = OdometryPipeline(ds, cfg)
+    cam = pipe.camera
+    K = np.array([[cam.fx, 0.0, cam.cx], [0.0, cam.fy, cam.cy], [0.0, 0.0, 1.0]])
+    return ds, pipe.make_odometry(), K, np.asarray(pipe.T_vehicle_camera)[:3, :3], float(cam.height)
+
+
+def road_homography(K: np.ndarray, R_vc: np.ndarray, height: float, dx: float) -> np.ndarray:
+    """The homography that takes frame k's pixels of the road (the vehicle frame's z = 0, the camera
+    `height` above it, mounted by R_vc: columns the camera axes in the vehicle frame) to frame k+1's
+    after the vehicle moved dx forward."""
+    import cv2
+
+    def project(P, centre):
+        q = (K @ (R_vc.T @ (P - centre).T)).T
+        return q[:, :2] / q[:, 2:3]
+
+    road = np.array([[x, y, 0.0] for x in np.linspace(5.0, 30.0, 6) for y in np.linspace(-5.0, 5.0, 5)])
+    H, _ = cv2.findHomography(project(road, np.array([0.0, 0.0, height])),
+                              project(road, np.array([dx, 0.0, height])))
+    return H
+
+
+def warped(image: np.ndarray, H: np.ndarray) -> np.ndarray:
+    """`image` as the moved camera sees its road (Lanczos resampling, so the warp adds no blur of its own)."""
+    import cv2
+
+    return cv2.warpPerspective(image, H, (image.shape[1], image.shape[0]), flags=cv2.INTER_LANCZOS4)
+
+
+def scan_minimum(odo, d: float) -> float:
+    """The dx of the lowest cost about d in the loaded BEV slots 0 and 1 (the other genes zero)."""
+    xs = d + np.arange(-SCAN_HALF, SCAN_HALF + 1e-9, SCAN_STEP)
+    cands = np.zeros((len(xs), 3), np.float32)
+    cands[:, 0] = xs
+    cost = np.asarray(odo.evaluate(0, 1, cands)[0], float)
+    i = int(np.clip(np.argmin(cost), 1, len(xs) - 2))
+    y0, y1, y2 = cost[i - 1], cost[i], cost[i + 1]
+    curv = y0 - 2.0 * y1 + y2
+    return float(xs[i] + (0.5 * (y0 - y2) / curv * SCAN_STEP if curv > 0 else 0.0))
+
+
+def errors(ds, odo, K, R_vc, height, d: float, frames, search: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame: the scan's minimum minus d, and the GA's dx minus d (NaN unless `search`) [m]."""
+    H = road_homography(K, R_vc, height, d)
+    scan, ga = [], []
+    for j, k in enumerate(frames):
+        image = ds[k].image
+        odo.load_frame(image, 0)
+        odo.load_frame(warped(image, H), 1)
+        scan.append(scan_minimum(odo, d) - d)
+        if search:  # locked rotation genes (1 | 2 | 4) at the truth, zero; seeded 5 % long
+            ga.append(odo.search(0, 1, (1.05 * d, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), j + 1, 7)["motion"][0] - d)
+        else:
+            ga.append(np.nan)
+    return np.array(scan), np.array(ga)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--root", required=True, help="KITTI odometry root (sequences/NN/image_0, poses/)")
+    ap.add_argument("--sequence", default="07")
+    ap.add_argument("--frames", type=int, default=160, help="frames of the sequence read")
+    ap.add_argument("--every", type=int, default=8, help="every this many frames is one base frame")
+    args = ap.parse_args(argv)
+    warnings.simplefilter("ignore")
+    ds, odo, K, R_vc, height = setup(args.root, args.sequence, args.frames)
+    frames = list(range(3, len(ds), args.every))
+    print(f"KITTI {args.sequence}: {len(frames)} base frames, camera height {height:.4f} m")
+    print("\n| d [m] | sub-cell | cost minimum: mean / std [mm] |\n|---|---|---|")
+    for tenth in range(10):
+        d = 0.80 + 0.01 * tenth
+        e, _ = errors(ds, odo, K, R_vc, height, d, frames, search=False)
+        print(f"| {d:.2f} | {tenth / 10:.1f} | {1e3 * e.mean():+.2f} / {1e3 * e.std():.2f} |", flush=True)
+    print("\n| d [m] | cost minimum: mean / std [mm] | GA: mean / std / max [mm] | GA mean [% of d] |\n"
+          "|---|---|---|---|")
+    for d in (0.3, 0.8, 1.5, 2.5):
+        e, g = errors(ds, odo, K, R_vc, height, d, frames, search=True)
+        print(f"| {d:.1f} | {1e3 * e.mean():+.2f} / {1e3 * e.std():.2f} | {1e3 * g.mean():+.2f} / "
+              f"{1e3 * g.std():.2f} / {1e3 * np.abs(g).max():.1f} | {100 * g.mean() / d:+.2f} |", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
