@@ -7,12 +7,15 @@ minimum and the GA miss there is their own error (the BEV's resampling, the bili
 convergence), apart from everything a real pair adds (objects above the road, a road that is not one
 plane, the body's pitching, lighting, the front end's rotation).
 
-Two tables:
+Three tables:
 - the cost's minimum along dx (a 2 mm scan about d, a parabola through the lowest three) at d = 0.80,
   0.81, ..., 0.89 m: every tenth of a 0.10 m BEV cell, which shows pixel locking if there is any;
 - the cost's minimum and one GA search (rotation genes locked at the truth, as the image front end
   hands them; absolute pitch and roll searched; seeded from a prior 5 % long) at 0.3, 0.8, 1.5 and
-  2.5 m a pair.
+  2.5 m a pair;
+- the GA at 0.8 m a pair on a road that is not one plane: a vertical curve (height c x² in vehicle k's
+  frame, the car pitching with it, the pitch change locked at its truth), and on the plane with the
+  locked pitch change 0.01 deg off, as the image front end's own noise puts it.
 
     python benchmarks/bench_road_warp.py --root ../shared/data/kitti --sequence 07
 
@@ -70,6 +73,43 @@ def warped(image: np.ndarray, H: np.ndarray) -> np.ndarray:
     return cv2.warpPerspective(image, H, (image.shape[1], image.shape[0]), flags=cv2.INTER_LANCZOS4)
 
 
+def _Ry(a: float) -> np.ndarray:
+    """Rotation about the vehicle's y axis; positive tilts x down (the core's pitch)."""
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def curved_road_maps(K: np.ndarray, R_vc: np.ndarray, height: float, shape: tuple[int, int], dx: float,
+                     curvature: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """cv2.remap maps that give frame k+1 of a road whose height is ``curvature * x**2`` in vehicle k's
+    frame (a sag for curvature > 0; a vertical curve of radius 1 / curvature), the car moved dx along
+    it and pitched with it (its wheels on the road), the camera `height` above the road; and that
+    pitch change as the core's dpitch gene (down positive) [rad]. Rays that miss the road map outside."""
+    rows, cols = shape
+    uu, vv = np.meshgrid(np.arange(cols, dtype=float), np.arange(rows, dtype=float))
+    rays = (R_vc @ (np.linalg.inv(K) @ np.stack([uu.ravel(), vv.ravel(), np.ones(uu.size)]))).T
+    dpitch = -float(np.arctan(2.0 * curvature * dx))  # the road's slope under the car at k+1, nose up on a rise
+    D = rays @ _Ry(dpitch).T
+    C = np.array([dx, 0.0, height + curvature * dx * dx])
+    # C + t D on z = curvature x^2
+    a = curvature * D[:, 0] ** 2
+    b = 2.0 * curvature * C[0] * D[:, 0] - D[:, 2]
+    c0 = curvature * C[0] ** 2 - C[2]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        if curvature == 0.0:
+            t = -c0 / b
+        else:
+            root = np.sqrt(b * b - 4.0 * a * c0)
+            t1, t2 = (-b - root) / (2.0 * a), (-b + root) / (2.0 * a)
+            t = np.where((t1 > 0) & ((t1 < t2) | (t2 <= 0)), t1, t2)
+        P = C + t[:, None] * D
+        q = (K @ (R_vc.T @ (P - np.array([0.0, 0.0, height])).T)).T
+        mu, mv = (q[:, 0] / q[:, 2]).reshape(shape), (q[:, 1] / q[:, 2]).reshape(shape)
+    bad = ~(t > 0).reshape(shape) | ~np.isfinite(mu) | ~np.isfinite(mv)
+    mu[bad], mv[bad] = -1.0, -1.0
+    return mu.astype(np.float32), mv.astype(np.float32), dpitch
+
+
 def scan_minimum(odo, d: float) -> float:
     """The dx of the lowest cost about d in the loaded BEV slots 0 and 1 (the other genes zero)."""
     xs = d + np.arange(-SCAN_HALF, SCAN_HALF + 1e-9, SCAN_STEP)
@@ -98,6 +138,23 @@ def errors(ds, odo, K, R_vc, height, d: float, frames, search: bool) -> tuple[np
     return np.array(scan), np.array(ga)
 
 
+def curved_errors(ds, odo, K, R_vc, height, d: float, curvature: float, frames, dpitch_error: float = 0.0):
+    """Per frame: the GA's dx minus d on the curved road (curved_road_maps) [m], the rotation genes
+    locked at the truth (the pitch change `dpitch_error` [rad] off it), seeded 5 % long."""
+    import cv2
+
+    shape = ds[frames[0]].image.shape
+    mu, mv, dpitch = curved_road_maps(K, R_vc, height, shape, d, curvature)
+    out = []
+    for j, k in enumerate(frames):
+        image = ds[k].image
+        odo.load_frame(image, 0)
+        odo.load_frame(cv2.remap(image, mu, mv, cv2.INTER_LANCZOS4, borderMode=cv2.BORDER_REPLICATE), 1)
+        prior = (1.05 * d, 0.0, 0.0, 0.0, dpitch + dpitch_error, 0.0, 0.0)
+        out.append(odo.search(0, 1, prior, j + 1, 7)["motion"][0] - d)
+    return np.array(out)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--root", required=True, help="KITTI odometry root (sequences/NN/image_0, poses/)")
@@ -120,6 +177,16 @@ def main(argv=None) -> int:
         e, g = errors(ds, odo, K, R_vc, height, d, frames, search=True)
         print(f"| {d:.1f} | {1e3 * e.mean():+.2f} / {1e3 * e.std():.2f} | {1e3 * g.mean():+.2f} / "
               f"{1e3 * g.std():.2f} / {1e3 * np.abs(g).max():.1f} | {100 * g.mean() / d:+.2f} |", flush=True)
+    d = 0.8
+    print(f"\n| road profile, d = {d} m | locked pitch change off by [deg] | GA: mean / std [mm] | mean [% of d] |"
+          "\n|---|---|---|---|")
+    for curvature, off in ((0.0, 0.0), (0.0, -0.01), (0.0, 0.01), (2e-4, 0.0), (-2e-4, 0.0), (5e-4, 0.0),
+                           (-5e-4, 0.0)):
+        g = curved_errors(ds, odo, K, R_vc, height, d, curvature, frames, np.radians(off))
+        kind = "sag" if curvature > 0 else "crest"
+        name = "plane" if curvature == 0 else f"{kind}, radius {1 / abs(curvature):.0f} m"
+        print(f"| {name} | {off:+.2f} | {1e3 * g.mean():+.2f} / {1e3 * g.std():.2f} | {100 * g.mean() / d:+.2f} |",
+              flush=True)
     return 0
 
 
