@@ -4,8 +4,12 @@ Each KITTI frame k of a sequence, warped by the road plane's homography for a kn
 (the default camera of the run: its intrinsics, mounting and calibrated height), is the pair's second
 frame. On the road every pixel then moves exactly as the planar model says, so what the cost's
 minimum and the GA miss there is their own error (the BEV's resampling, the bilinear sample, the GA's
-convergence), apart from everything a real pair adds (objects above the road, a road that is not one
-plane, the body's pitching, lighting, the front end's rotation).
+convergence). Left out is everything a real pair adds: objects above the road, a road that is not one
+plane, the body's pitching, lighting, the front end's rotation. So is everything that differs between
+two real frames: the second frame here is interpolated from the first (OpenCV's warp, whose
+coordinates are rounded to 1/32 px), so it shares the first's blur, aliasing and noise and has no
+sharper view of the near road. What it bounds is the BEV's own resampling, its bilinear sample and the
+search. The car pitches about the camera's centre, as the core's attitude genes do.
 
 Three tables:
 - the cost's minimum along dx (a 2 mm scan about d, a parabola through the lowest three) at d = 0.80,
@@ -126,13 +130,13 @@ def errors(ds, odo, K, R_vc, height, d: float, frames, search: bool) -> tuple[np
     """Per frame: the scan's minimum minus d, and the GA's dx minus d (NaN unless `search`) [m]."""
     H = road_homography(K, R_vc, height, d)
     scan, ga = [], []
-    for j, k in enumerate(frames):
+    for k in frames:
         image = ds[k].image
         odo.load_frame(image, 0)
         odo.load_frame(warped(image, H), 1)
         scan.append(scan_minimum(odo, d) - d)
         if search:  # locked rotation genes (1 | 2 | 4) at the truth, zero; seeded 5 % long
-            ga.append(odo.search(0, 1, (1.05 * d, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), j + 1, 7)["motion"][0] - d)
+            ga.append(odo.search(0, 1, (1.05 * d, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), k + 1, 7)["motion"][0] - d)
         else:
             ga.append(np.nan)
     return np.array(scan), np.array(ga)
@@ -146,12 +150,12 @@ def curved_errors(ds, odo, K, R_vc, height, d: float, curvature: float, frames, 
     shape = ds[frames[0]].image.shape
     mu, mv, dpitch = curved_road_maps(K, R_vc, height, shape, d, curvature)
     out = []
-    for j, k in enumerate(frames):
+    for k in frames:
         image = ds[k].image
         odo.load_frame(image, 0)
         odo.load_frame(cv2.remap(image, mu, mv, cv2.INTER_LANCZOS4, borderMode=cv2.BORDER_REPLICATE), 1)
         prior = (1.05 * d, 0.0, 0.0, 0.0, dpitch + dpitch_error, 0.0, 0.0)
-        out.append(odo.search(0, 1, prior, j + 1, 7)["motion"][0] - d)
+        out.append(odo.search(0, 1, prior, k + 1, 7)["motion"][0] - d)
     return np.array(out)
 
 
@@ -166,17 +170,19 @@ def main(argv=None) -> int:
     ds, odo, K, R_vc, height = setup(args.root, args.sequence, args.frames)
     frames = list(range(3, len(ds), args.every))
     print(f"KITTI {args.sequence}: {len(frames)} base frames, camera height {height:.4f} m")
-    print("\n| d [m] | sub-cell | cost minimum: mean / std [mm] |\n|---|---|---|")
+    print("\n| d [m] | sub-cell | cost minimum: mean / std / max [mm] |\n|---|---|---|")
     for tenth in range(10):
         d = 0.80 + 0.01 * tenth
         e, _ = errors(ds, odo, K, R_vc, height, d, frames, search=False)
-        print(f"| {d:.2f} | {tenth / 10:.1f} | {1e3 * e.mean():+.2f} / {1e3 * e.std():.2f} |", flush=True)
-    print("\n| d [m] | cost minimum: mean / std [mm] | GA: mean / std / max [mm] | GA mean [% of d] |\n"
-          "|---|---|---|---|")
+        print(f"| {d:.2f} | {tenth / 10:.1f} | {1e3 * e.mean():+.2f} / {1e3 * e.std():.2f} / "
+              f"{1e3 * np.abs(e).max():.1f} |", flush=True)
+    print("\n| d [m] | cost minimum: mean / std / max [mm] | GA: mean / std / max [mm] | GA mean, median abs. "
+          "[% of d] |\n|---|---|---|---|")
     for d in (0.3, 0.8, 1.5, 2.5):
         e, g = errors(ds, odo, K, R_vc, height, d, frames, search=True)
-        print(f"| {d:.1f} | {1e3 * e.mean():+.2f} / {1e3 * e.std():.2f} | {1e3 * g.mean():+.2f} / "
-              f"{1e3 * g.std():.2f} / {1e3 * np.abs(g).max():.1f} | {100 * g.mean() / d:+.2f} |", flush=True)
+        print(f"| {d:.1f} | {1e3 * e.mean():+.2f} / {1e3 * e.std():.2f} / {1e3 * np.abs(e).max():.1f} | "
+              f"{1e3 * g.mean():+.2f} / {1e3 * g.std():.2f} / {1e3 * np.abs(g).max():.1f} | "
+              f"{100 * g.mean() / d:+.2f}, {100 * np.median(np.abs(g)) / d:.2f} |", flush=True)
     d = 0.8
     print(f"\n| road profile, d = {d} m | locked pitch change off by [deg] | GA: mean / std [mm] | mean [% of d] |"
           "\n|---|---|---|---|")

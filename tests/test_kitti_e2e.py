@@ -742,14 +742,16 @@ def _benchmark(name: str):
 
 
 def test_an_exact_road_motion_of_real_texture_is_found_to_millimetres(kitti_root):
-    """benchmarks/bench_road_warp.py on ten frames of 07: each frame warped by the road plane's
-    homography for a known forward motion is its pair's second frame, so the BEV, its bilinear sample
-    and the GA alone stand between the truth and the answer. The cost's minimum lies within 2 mm of it
-    on average at every tenth of a BEV cell (measured within 0.6 mm over 20 frames, 0.6-2.1 mm
-    standard deviation: no pixel locking) and within 8 mm on every frame; the GA, seeded 5 % long with
-    the rotation genes at the truth, within 0.6 % of the motion on average and 2.5 % at most (measured
-    0.03-0.14 % and 1.5 % at 0.8 and 2.5 m a pair). A BEV that sampled half a cell off, or a cost whose
-    camera height were 1 % off the road's, would miss by 50 and 8 mm."""
+    """benchmarks/bench_road_warp.py on ten of its twenty frames of 07 (the same GA draws): each frame
+    warped by the road plane's homography for a known forward motion is its pair's second frame, so the
+    BEV's resampling, its bilinear sample and the GA alone stand between the truth and the answer. The
+    cost's minimum lies within 2 mm of it on average at four tenths of a BEV cell (the benchmark: within
+    0.6 mm at every tenth over 20 frames, std 0.6-2.1 mm, so no pixel locking) and within 8 mm on every
+    frame (at most 5.4 mm); the GA, seeded 5 % long with the rotation genes at the truth, within 0.6 % of
+    the motion on average and 2.5 % on every frame (0.01 / 0.17 % and 0.7 / 1.75 % at 0.8 / 2.5 m a pair).
+    It cannot see a calibration error, since the warp uses the camera the core does; it sees the core's
+    own BEV geometry: a warped sample half a cell off the reference cells misses by 50 mm, and a BEV
+    whose scale is 1 % off its camera by 8 mm (a warp built for a camera 1 % higher reads -8.1 mm)."""
     bench = _benchmark("bench_road_warp")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the LUT's source
