@@ -21,12 +21,23 @@ at the ground truth's (the translation's direction free, 2 parameters), and with
 Printed: the RMS residual [px], the median rise of the sum of squares in units of the free fit's mean
 square (a rise of a few is noise; hundreds mean the tracks reject the held rotation), and the mean
 angle between the free and the ground truth's rotation, in all and about the camera's y axis.
+
+    python benchmarks/bench_rotation.py --root ../shared/data/kitti --closure 07,00
+
+The front end's own noise, with no ground truth: for frames k = 0, 2, 4, ... the rotation change from
+frame k to k+2 against the sum of the two pairs' (k to k+1, k+1 to k+2), pairs that pass the run's
+sigma gate (rotation.max_sigma_deg, 0.03 deg on a real road).
+Printed per sequence: the std of that closure in yaw, pitch and roll [deg], and what it bounds, the
+noise a pair does not share with its neighbours: the closure's std over sqrt(3) when the skip pair is as
+noisy as a pair, over sqrt(2) when it is noise-free. A per-frame error that both pairs share (one image's
+own) cancels in the closure and is not counted.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
@@ -156,6 +167,44 @@ def gt_fit(root: str, sequences: list[str]) -> list[dict]:
     return rows
 
 
+def _gated_change(fe: ImageRotation, a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+    """(dtheta, dpitch, droll) from image a to b as the pipeline hands it over (the sigma gate), or None."""
+    e = fe.estimate(a, b)
+    return None if e is None or not e.precise(fe.max_sigma) else np.array(e.as_prior())
+
+
+def closure(root: str, sequences: list[str]) -> list[dict]:
+    """The closure of the front end's rotation changes over frame triples (see the module doc)."""
+    cv2.setNumThreads(1)
+    rows = []
+    for seq in sequences:
+        ds = open_dataset("kitti", root=root, sequence=seq)
+        cfg = config_mod.load_config(None, {"device": "cpu"})
+        cam = config_mod.resolve_camera(cfg, ds.camera)
+        fe = ImageRotation.for_camera(cam, config_mod.T_vehicle_camera(cam),
+                                      max_sigma=math.radians(config_mod.max_sigma_deg(cfg, cam)))  # the run's gate
+        imgs = [ds[i].image for i in range(len(ds))]
+        gaps = []
+        for k in range(0, len(imgs) - 2, 2):
+            parts = [_gated_change(fe, imgs[a], imgs[b]) for a, b in ((k, k + 1), (k + 1, k + 2), (k, k + 2))]
+            if all(p is not None for p in parts):
+                gaps.append(parts[2] - parts[0] - parts[1])
+        g = np.degrees(np.array(gaps)) if gaps else np.full((1, 3), np.nan)
+        std = g.std(axis=0)
+        robust = 1.4826 * np.median(np.abs(g - np.median(g, axis=0)), axis=0)  # one outlier does not carry it
+        names = ("dtheta", "dpitch", "droll")
+        rows.append({"sequence": seq, "triples": len(gaps), "closure_std_deg": dict(zip(names, map(float, std))),
+                     "closure_robust_std_deg": dict(zip(names, map(float, robust))),
+                     "closure_max_abs_deg": dict(zip(names, map(float, np.abs(g).max(axis=0))))})
+        for label, v in (("std", std), ("robust std (1.4826 MAD)", robust)):
+            print(f"{seq}: {len(gaps)} triples, closure {label} yaw / pitch / roll {v[0]:.4f} / {v[1]:.4f} / "
+                  f"{v[2]:.4f} deg; a pair's own noise " + " / ".join(
+                      f"{x / 3 ** 0.5:.4f}-{x / 2 ** 0.5:.4f}" for x in v), flush=True)
+        print(f"{seq}: largest closure yaw / pitch / roll " + " / ".join(f"{x:.4f}" for x in np.abs(g).max(axis=0)),
+              flush=True)
+    return rows
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--root", required=True)
@@ -168,7 +217,13 @@ def main(argv=None) -> int:
                     help="--accuracy: leave each sequence's first N pairs unscored (KITTI 00 / 06's ground truth "
                          "carries one extrapolated motion over its first 13 / 11)")
     ap.add_argument("--gt-fit", default=None, help="comma-separated sequences: the ground-truth rotation fit instead")
+    ap.add_argument("--closure", default=None, help="comma-separated sequences: the rotation's closure instead")
     args = ap.parse_args(argv)
+    if args.closure:
+        rows = closure(args.root, [s.strip() for s in args.closure.split(",")])
+        if args.out:
+            Path(args.out).write_text(json.dumps({"date": time.strftime("%Y-%m-%d"), "closure": rows}, indent=2) + "\n")
+        return 0
     if args.gt_fit:
         rows = gt_fit(args.root, [s.strip() for s in args.gt_fit.split(",")])
         if args.out:

@@ -764,3 +764,17 @@ def test_an_exact_road_motion_of_real_texture_is_found_to_millimetres(kitti_root
     for d in (0.8, 2.5):
         _, ga = bench.errors(ds, odo, K, R_vc, height, d, frames, search=True)
         assert abs(ga.mean()) < 0.006 * d and np.abs(ga).max() < 0.025 * d, (d, ga)
+
+
+def test_the_front_ends_rotation_closes_over_frame_triples(kitti_root):
+    """benchmarks/bench_rotation.py --closure on 06: the rotation from frame k to k+2 against the sum of the two
+    pairs' (the run's sigma gate), with no ground truth. On 06's 25 triples the closure's robust std is 0.005-0.010
+    deg in yaw, pitch and roll (docs/PERFORMANCE.md). A front end whose estimates scattered by tenths of a degree,
+    or that failed on the longer steps, would read tenths of a degree or keep no triple. What all three estimates
+    share (an angle in the wrong axis, a bias) closes, and this test does not see it; the ground-truth tests do."""
+    bench = _benchmark("bench_rotation")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        (row,) = bench.closure(str(kitti_root), ["06"])
+    assert row["triples"] >= 20
+    assert all(v < 0.02 for v in row["closure_robust_std_deg"].values()), row
