@@ -24,13 +24,18 @@ angle between the free and the ground truth's rotation, in all and about the cam
 
     python benchmarks/bench_rotation.py --root ../shared/data/kitti --closure 07,00
 
-The front end's own noise, with no ground truth: for frames k = 0, 2, 4, ... the rotation change from
-frame k to k+2 against the sum of the two pairs' (k to k+1, k+1 to k+2), pairs that pass the run's
-sigma gate (rotation.max_sigma_deg, 0.03 deg on a real road).
-Printed per sequence: the std of that closure in yaw, pitch and roll [deg], and what it bounds, the
-noise a pair does not share with its neighbours: the closure's std over sqrt(3) when the skip pair is as
-noisy as a pair, over sqrt(2) when it is noise-free. A per-frame error that both pairs share (one image's
-own) cancels in the closure and is not counted.
+The front end's own noise, with no ground truth: for frames k = 0, 2, 4, ... the rotation from frame k
+to k+2 against the composition of the two pairs' (k to k+1, then k+1 to k+2), each split into yaw,
+pitch and roll as the front end splits it, over pairs that pass the run's sigma gate
+(rotation.max_sigma_deg, 0.03 deg on a real road; the pipeline's grey-level matching of the second
+frame is not applied). Printed per sequence: the closure's std and robust std (1.4826 MAD) in yaw,
+pitch and roll [deg], its largest value, and its robust std over the median of what the three fits'
+own first-order sigmas predict for it (sqrt(s01^2 + s12^2 + s02^2)).
+What the closure does not see: an error that telescopes (one frame's own offset, which its two pairs
+share with opposite signs) and an error proportional to the motion (a bias, an angle leaking into
+another axis) both cancel in it, while both enter a pair's change in full. So it gives a floor of the
+pairs' noise: at most its std over sqrt(2) if the three errors are independent, and less in
+proportion as the skip pair, twice the baseline, is noisier than a pair.
 """
 
 from __future__ import annotations
@@ -49,6 +54,7 @@ import numpy as np
 from egoga import config as config_mod
 from egoga.datasets import open_dataset
 from egoga.rotation import ImageRotation
+from egoga.trajectory import rotation_angles
 
 _FE = None
 
@@ -167,10 +173,23 @@ def gt_fit(root: str, sequences: list[str]) -> list[dict]:
     return rows
 
 
-def _gated_change(fe: ImageRotation, a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
-    """(dtheta, dpitch, droll) from image a to b as the pipeline hands it over (the sigma gate), or None."""
+def _gated_change(fe: ImageRotation, a: np.ndarray, b: np.ndarray):
+    """The estimate from image a to b that passes the run's sigma gate, or None."""
     e = fe.estimate(a, b)
-    return None if e is None or not e.precise(fe.max_sigma) else np.array(e.as_prior())
+    return None if e is None or not e.precise(fe.max_sigma) else e
+
+
+def _vehicle_rotation(e) -> np.ndarray:
+    """R_v = Rz(dtheta) Ry(dpitch) Rx(droll) of an estimate (the split egoga.rotation makes)."""
+    def rot(axis, a):
+        c, s = np.cos(a), np.sin(a)
+        R = np.eye(3)
+        i, j = [(1, 2), (2, 0), (0, 1)][axis]
+        R[i, i] = R[j, j] = c
+        R[i, j], R[j, i] = -s, s
+        return R
+
+    return rot(2, e.dtheta) @ rot(1, e.dpitch) @ rot(0, e.droll)
 
 
 def closure(root: str, sequences: list[str]) -> list[dict]:
@@ -184,24 +203,29 @@ def closure(root: str, sequences: list[str]) -> list[dict]:
         fe = ImageRotation.for_camera(cam, config_mod.T_vehicle_camera(cam),
                                       max_sigma=math.radians(config_mod.max_sigma_deg(cfg, cam)))  # the run's gate
         imgs = [ds[i].image for i in range(len(ds))]
-        gaps = []
+        gaps, predicted = [], []
         for k in range(0, len(imgs) - 2, 2):
-            parts = [_gated_change(fe, imgs[a], imgs[b]) for a, b in ((k, k + 1), (k + 1, k + 2), (k, k + 2))]
-            if all(p is not None for p in parts):
-                gaps.append(parts[2] - parts[0] - parts[1])
+            e01, e12, e02 = (_gated_change(fe, imgs[a], imgs[b]) for a, b in ((k, k + 1), (k + 1, k + 2), (k, k + 2)))
+            if e01 is None or e12 is None or e02 is None:
+                continue
+            composed = rotation_angles(_vehicle_rotation(e01) @ _vehicle_rotation(e12))
+            gap = np.array([e02.dtheta, e02.dpitch, e02.droll]) - composed
+            gap[0] = (gap[0] + np.pi) % (2 * np.pi) - np.pi
+            gaps.append(gap)
+            predicted.append(np.sqrt(np.square(e01.sigma) + np.square(e12.sigma) + np.square(e02.sigma)))
         g = np.degrees(np.array(gaps)) if gaps else np.full((1, 3), np.nan)
         std = g.std(axis=0)
         robust = 1.4826 * np.median(np.abs(g - np.median(g, axis=0)), axis=0)  # one outlier does not carry it
+        ratio = robust / np.degrees(np.median(np.array(predicted), axis=0)) if predicted else np.full(3, np.nan)
         names = ("dtheta", "dpitch", "droll")
         rows.append({"sequence": seq, "triples": len(gaps), "closure_std_deg": dict(zip(names, map(float, std))),
                      "closure_robust_std_deg": dict(zip(names, map(float, robust))),
-                     "closure_max_abs_deg": dict(zip(names, map(float, np.abs(g).max(axis=0))))})
-        for label, v in (("std", std), ("robust std (1.4826 MAD)", robust)):
-            print(f"{seq}: {len(gaps)} triples, closure {label} yaw / pitch / roll {v[0]:.4f} / {v[1]:.4f} / "
-                  f"{v[2]:.4f} deg; a pair's own noise " + " / ".join(
-                      f"{x / 3 ** 0.5:.4f}-{x / 2 ** 0.5:.4f}" for x in v), flush=True)
-        print(f"{seq}: largest closure yaw / pitch / roll " + " / ".join(f"{x:.4f}" for x in np.abs(g).max(axis=0)),
-              flush=True)
+                     "closure_max_abs_deg": dict(zip(names, map(float, np.abs(g).max(axis=0)))),
+                     "robust_over_predicted": dict(zip(names, map(float, ratio)))})
+        fmt = lambda v: " / ".join(f"{x:.4f}" for x in v)  # noqa: E731
+        print(f"{seq}: {len(gaps)} triples; closure yaw / pitch / roll [deg]: std {fmt(std)}, robust std "
+              f"{fmt(robust)}, largest {fmt(np.abs(g).max(axis=0))}; robust std over the fits' prediction "
+              + " / ".join(f"{x:.2f}" for x in ratio), flush=True)
     return rows
 
 

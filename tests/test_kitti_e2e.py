@@ -767,14 +767,17 @@ def test_an_exact_road_motion_of_real_texture_is_found_to_millimetres(kitti_root
 
 
 def test_the_front_ends_rotation_closes_over_frame_triples(kitti_root):
-    """benchmarks/bench_rotation.py --closure on 06: the rotation from frame k to k+2 against the sum of the two
-    pairs' (the run's sigma gate), with no ground truth. On 06's 25 triples the closure's robust std is 0.005-0.010
-    deg in yaw, pitch and roll (docs/PERFORMANCE.md). A front end whose estimates scattered by tenths of a degree,
-    or that failed on the longer steps, would read tenths of a degree or keep no triple. What all three estimates
-    share (an angle in the wrong axis, a bias) closes, and this test does not see it; the ground-truth tests do."""
+    """benchmarks/bench_rotation.py --closure on 06: the rotation from frame k to k+2 against the composition of
+    the two pairs' (the run's sigma gate), with no ground truth. The closure's robust std, in units of what the
+    three fits' own first-order sigmas predict for it, is 1.07-1.74 on 06 and 0.93-1.74 on all four subsets
+    (docs/PERFORMANCE.md): the fits' error model holds to within a factor of two. A front end that scattered more
+    than its fits claim (a factor of 3), or whose closure vanished with its estimates (under 0.3), fails, as does
+    one that loses the longer steps (fewer than 20 of 25 triples). What all three estimates share (an angle in the
+    wrong axis, a bias) closes, and this test does not see it; the ground-truth tests do."""
     bench = _benchmark("bench_rotation")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         (row,) = bench.closure(str(kitti_root), ["06"])
     assert row["triples"] >= 20
+    assert all(0.3 < v < 3.0 for v in row["robust_over_predicted"].values()), row
     assert all(v < 0.02 for v in row["closure_robust_std_deg"].values()), row
