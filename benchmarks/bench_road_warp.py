@@ -41,7 +41,9 @@ SCAN_HALF, SCAN_STEP = 0.12, 0.002
 
 
 def setup(root: str, sequence: str, frames: int):
-    """(dataset, the run's C++ estimator, K, R_vehicle_camera, camera height) of a default KITTI run."""
+    """(dataset, the run's C++ estimator, the run's image front end) of a default KITTI run: the front end
+    holds the camera the estimator has (K, the mounting R_vc, the calibrated height) and the road's
+    homography (egoga.rotation.ImageRotation)."""
     from egoga import config as config_mod
     from egoga.datasets import open_dataset
     from egoga.pipeline import OdometryPipeline
@@ -49,25 +51,17 @@ def setup(root: str, sequence: str, frames: int):
     ds = open_dataset("kitti", root=root, sequence=sequence, max_frames=frames)
     cfg = config_mod.load_config(None, {}, base=ds.config_defaults)
     pipe = OdometryPipeline(ds, cfg)
-    cam = pipe.camera
-    K = np.array([[cam.fx, 0.0, cam.cx], [0.0, cam.fy, cam.cy], [0.0, 0.0, 1.0]])
-    return ds, pipe.make_odometry(), K, np.asarray(pipe.T_vehicle_camera)[:3, :3], float(cam.height)
+    rot = pipe.make_rotation()
+    if rot is None or rot.road_height is None:
+        raise SystemExit("the run's front end has no road distance (rotation.road_distance): no camera height")
+    return ds, pipe.make_odometry(), rot
 
 
-def road_homography(K: np.ndarray, R_vc: np.ndarray, height: float, dx: float) -> np.ndarray:
-    """The homography that takes frame k's pixels of the road (the vehicle frame's z = 0, the camera
-    `height` above it, mounted by R_vc: columns the camera axes in the vehicle frame) to frame k+1's
-    after the vehicle moved dx forward."""
-    import cv2
-
-    def project(P, centre):
-        q = (K @ (R_vc.T @ (P - centre).T)).T
-        return q[:, :2] / q[:, 2:3]
-
-    road = np.array([[x, y, 0.0] for x in np.linspace(5.0, 30.0, 6) for y in np.linspace(-5.0, 5.0, 5)])
-    H, _ = cv2.findHomography(project(road, np.array([0.0, 0.0, height])),
-                              project(road, np.array([dx, 0.0, height])))
-    return H
+def road_homography(rot, dx: float) -> np.ndarray:
+    """The homography that takes frame k's pixels of the road to frame k+1's after the vehicle moved dx
+    forward: ImageRotation's road homography with no rotation and the camera's translation along the
+    vehicle's x axis (points move by minus it)."""
+    return rot._road_homography(np.eye(3), -(rot.R_vc.T @ np.array([1.0, 0.0, 0.0])), dx)
 
 
 def warped(image: np.ndarray, H: np.ndarray) -> np.ndarray:
@@ -77,23 +71,20 @@ def warped(image: np.ndarray, H: np.ndarray) -> np.ndarray:
     return cv2.warpPerspective(image, H, (image.shape[1], image.shape[0]), flags=cv2.INTER_LANCZOS4)
 
 
-def _Ry(a: float) -> np.ndarray:
-    """Rotation about the vehicle's y axis; positive tilts x down (the core's pitch)."""
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-
-
-def curved_road_maps(K: np.ndarray, R_vc: np.ndarray, height: float, shape: tuple[int, int], dx: float,
-                     curvature: float) -> tuple[np.ndarray, np.ndarray, float]:
+def curved_road_maps(rot, shape: tuple[int, int], dx: float, curvature: float) -> tuple[np.ndarray, np.ndarray, float]:
     """cv2.remap maps that give frame k+1 of a road whose height is ``curvature * x**2`` in vehicle k's
     frame (a sag for curvature > 0; a vertical curve of radius 1 / curvature), the car moved dx along
-    it and pitched with it (its wheels on the road), the camera `height` above the road; and that
-    pitch change as the core's dpitch gene (down positive) [rad]. Rays that miss the road map outside."""
+    it and pitched with it (its wheels on the road), the camera (the front end `rot`'s K, mounting and
+    height) above the road; and that pitch change as the core's dpitch gene (down positive) [rad]. Rays
+    that miss the road map outside."""
+    from egoga.trajectory import rotation_matrix
+
+    K, R_vc, height = rot.K, rot.R_vc, rot.road_height
     rows, cols = shape
     uu, vv = np.meshgrid(np.arange(cols, dtype=float), np.arange(rows, dtype=float))
-    rays = (R_vc @ (np.linalg.inv(K) @ np.stack([uu.ravel(), vv.ravel(), np.ones(uu.size)]))).T
+    rays = (R_vc @ (rot.K_inv @ np.stack([uu.ravel(), vv.ravel(), np.ones(uu.size)]))).T
     dpitch = -float(np.arctan(2.0 * curvature * dx))  # the road's slope under the car at k+1, nose up on a rise
-    D = rays @ _Ry(dpitch).T
+    D = rays @ rotation_matrix(0.0, dpitch, 0.0).T
     C = np.array([dx, 0.0, height + curvature * dx * dx])
     # C + t D on z = curvature x^2
     a = curvature * D[:, 0] ** 2
@@ -126,9 +117,9 @@ def scan_minimum(odo, d: float) -> float:
     return float(xs[i] + (0.5 * (y0 - y2) / curv * SCAN_STEP if curv > 0 else 0.0))
 
 
-def errors(ds, odo, K, R_vc, height, d: float, frames, search: bool) -> tuple[np.ndarray, np.ndarray]:
+def errors(ds, odo, rot, d: float, frames, search: bool) -> tuple[np.ndarray, np.ndarray]:
     """Per frame: the scan's minimum minus d, and the GA's dx minus d (NaN unless `search`) [m]."""
-    H = road_homography(K, R_vc, height, d)
+    H = road_homography(rot, d)
     scan, ga = [], []
     for k in frames:
         image = ds[k].image
@@ -142,13 +133,13 @@ def errors(ds, odo, K, R_vc, height, d: float, frames, search: bool) -> tuple[np
     return np.array(scan), np.array(ga)
 
 
-def curved_errors(ds, odo, K, R_vc, height, d: float, curvature: float, frames, dpitch_error: float = 0.0):
+def curved_errors(ds, odo, rot, d: float, curvature: float, frames, dpitch_error: float = 0.0):
     """Per frame: the GA's dx minus d on the curved road (curved_road_maps) [m], the rotation genes
     locked at the truth (the pitch change `dpitch_error` [rad] off it), seeded 5 % long."""
     import cv2
 
     shape = ds[frames[0]].image.shape
-    mu, mv, dpitch = curved_road_maps(K, R_vc, height, shape, d, curvature)
+    mu, mv, dpitch = curved_road_maps(rot, shape, d, curvature)
     out = []
     for k in frames:
         image = ds[k].image
@@ -167,19 +158,19 @@ def main(argv=None) -> int:
     ap.add_argument("--every", type=int, default=8, help="every this many frames is one base frame")
     args = ap.parse_args(argv)
     warnings.simplefilter("ignore")
-    ds, odo, K, R_vc, height = setup(args.root, args.sequence, args.frames)
+    ds, odo, rot = setup(args.root, args.sequence, args.frames)
     frames = list(range(3, len(ds), args.every))
-    print(f"KITTI {args.sequence}: {len(frames)} base frames, camera height {height:.4f} m")
+    print(f"KITTI {args.sequence}: {len(frames)} base frames, camera height {rot.road_height:.4f} m")
     print("\n| d [m] | sub-cell | cost minimum: mean / std / max [mm] |\n|---|---|---|")
     for tenth in range(10):
         d = 0.80 + 0.01 * tenth
-        e, _ = errors(ds, odo, K, R_vc, height, d, frames, search=False)
+        e, _ = errors(ds, odo, rot, d, frames, search=False)
         print(f"| {d:.2f} | {tenth / 10:.1f} | {1e3 * e.mean():+.2f} / {1e3 * e.std():.2f} / "
               f"{1e3 * np.abs(e).max():.1f} |", flush=True)
     print("\n| d [m] | cost minimum: mean / std / max [mm] | GA: mean / std / max [mm] | GA mean, median abs. "
           "[% of d] |\n|---|---|---|---|")
     for d in (0.3, 0.8, 1.5, 2.5):
-        e, g = errors(ds, odo, K, R_vc, height, d, frames, search=True)
+        e, g = errors(ds, odo, rot, d, frames, search=True)
         print(f"| {d:.1f} | {1e3 * e.mean():+.2f} / {1e3 * e.std():.2f} / {1e3 * np.abs(e).max():.1f} | "
               f"{1e3 * g.mean():+.2f} / {1e3 * g.std():.2f} / {1e3 * np.abs(g).max():.1f} | "
               f"{100 * g.mean() / d:+.2f}, {100 * np.median(np.abs(g)) / d:.2f} |", flush=True)
@@ -188,7 +179,7 @@ def main(argv=None) -> int:
           "\n|---|---|---|---|")
     for curvature, off in ((0.0, 0.0), (0.0, -0.01), (0.0, 0.01), (2e-4, 0.0), (-2e-4, 0.0), (5e-4, 0.0),
                            (-5e-4, 0.0)):
-        g = curved_errors(ds, odo, K, R_vc, height, d, curvature, frames, np.radians(off))
+        g = curved_errors(ds, odo, rot, d, curvature, frames, np.radians(off))
         kind = "sag" if curvature > 0 else "crest"
         name = "plane" if curvature == 0 else f"{kind}, radius {1 / abs(curvature):.0f} m"
         print(f"| {name} | {off:+.2f} | {1e3 * g.mean():+.2f} / {1e3 * g.std():.2f} | {100 * g.mean() / d:+.2f} |",

@@ -54,7 +54,7 @@ import numpy as np
 from egoga import config as config_mod
 from egoga.datasets import open_dataset
 from egoga.rotation import ImageRotation
-from egoga.trajectory import rotation_angles
+from egoga.trajectory import rotation_angles, rotation_matrix
 
 _FE = None
 
@@ -179,19 +179,6 @@ def _gated_change(fe: ImageRotation, a: np.ndarray, b: np.ndarray):
     return None if e is None or not e.precise(fe.max_sigma) else e
 
 
-def _vehicle_rotation(e) -> np.ndarray:
-    """R_v = Rz(dtheta) Ry(dpitch) Rx(droll) of an estimate (the split egoga.rotation makes)."""
-    def rot(axis, a):
-        c, s = np.cos(a), np.sin(a)
-        R = np.eye(3)
-        i, j = [(1, 2), (2, 0), (0, 1)][axis]
-        R[i, i] = R[j, j] = c
-        R[i, j], R[j, i] = -s, s
-        return R
-
-    return rot(2, e.dtheta) @ rot(1, e.dpitch) @ rot(0, e.droll)
-
-
 def closure(root: str, sequences: list[str]) -> list[dict]:
     """The closure of the front end's rotation changes over frame triples (see the module doc)."""
     cv2.setNumThreads(1)
@@ -208,7 +195,8 @@ def closure(root: str, sequences: list[str]) -> list[dict]:
             e01, e12, e02 = (_gated_change(fe, imgs[a], imgs[b]) for a, b in ((k, k + 1), (k + 1, k + 2), (k, k + 2)))
             if e01 is None or e12 is None or e02 is None:
                 continue
-            composed = rotation_angles(_vehicle_rotation(e01) @ _vehicle_rotation(e12))
+            composed = rotation_angles(rotation_matrix(e01.dtheta, e01.dpitch, e01.droll)
+                                       @ rotation_matrix(e12.dtheta, e12.dpitch, e12.droll))
             gap = np.array([e02.dtheta, e02.dpitch, e02.droll]) - composed
             gap[0] = (gap[0] + np.pi) % (2 * np.pi) - np.pi
             gaps.append(gap)

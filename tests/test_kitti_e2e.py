@@ -755,14 +755,14 @@ def test_an_exact_road_motion_of_real_texture_is_found_to_millimetres(kitti_root
     bench = _benchmark("bench_road_warp")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the LUT's source
-        ds, odo, K, R_vc, height = bench.setup(str(kitti_root), "07", 160)
+        ds, odo, rot = bench.setup(str(kitti_root), "07", 160)
     frames = list(range(3, 160, 16))
     for tenth in (0, 3, 5, 7):
         d = 0.80 + 0.01 * tenth
-        scan, _ = bench.errors(ds, odo, K, R_vc, height, d, frames, search=False)
+        scan, _ = bench.errors(ds, odo, rot, d, frames, search=False)
         assert abs(scan.mean()) < 0.002 and np.abs(scan).max() < 0.008, (d, scan)
     for d in (0.8, 2.5):
-        _, ga = bench.errors(ds, odo, K, R_vc, height, d, frames, search=True)
+        _, ga = bench.errors(ds, odo, rot, d, frames, search=True)
         assert abs(ga.mean()) < 0.006 * d and np.abs(ga).max() < 0.025 * d, (d, ga)
 
 

@@ -189,8 +189,9 @@ bool Odometry::expected_motion(double dt, double distance, double* centre, doubl
   const bool history = recent_motion(dt, &ch, &bh);
   *measured = std::isfinite(distance) && (!history || std::abs(distance - ch) <= bh);
   if (*measured) {
-    double lo = distance - (kDistanceTolerance * std::abs(distance) + config_.speed_slack);
-    double hi = distance + (kDistanceTolerance * std::abs(distance) + config_.speed_slack);
+    const double tol = distance_bound(distance);
+    double lo = distance - tol;
+    double hi = distance + tol;
     if (history) {  // both hold the motion (and both hold d): it lies where their bounds overlap
       lo = std::max(lo, ch - bh);
       hi = std::min(hi, ch + bh);
@@ -204,6 +205,10 @@ bool Odometry::expected_motion(double dt, double distance, double* centre, doubl
   return history;
 }
 
+double Odometry::distance_bound(double distance) const {
+  return kDistanceTolerance * std::abs(distance) + config_.speed_slack;
+}
+
 bool Odometry::implausible(double dx, double dt, double distance) {
   if (!(config_.max_accel > 0.0)) return false;
   if (gated_run_ >= kSpeedGateMaxRun) {  // the recent speeds no longer hold: start them again from here
@@ -215,7 +220,7 @@ bool Odometry::implausible(double dx, double dt, double distance) {
   const bool history = recent_motion(dt, &ch, &bh);
   const bool off_history = history && std::abs(dx - ch) > bh;
   if (!std::isfinite(distance)) return off_history;
-  const bool off_distance = std::abs(dx - distance) > kDistanceTolerance * std::abs(distance) + config_.speed_slack;
+  const bool off_distance = std::abs(dx - distance) > distance_bound(distance);
   if (!history) return off_distance;
   // With both references a search that agrees with the recent speeds is kept whatever the distance
   // says: the road points have outliers too (0.80-1.16 of the truth, 5-95 %). One that leaves them is

@@ -36,6 +36,7 @@ __all__ = [
     "project_se3_to_se2",
     "relative_motions",
     "rotation_angles",
+    "rotation_matrix",
     "se2_from_matrix",
     "se2_matrix",
     "se3_from_se2",
@@ -212,6 +213,12 @@ def kitti_to_vehicle_motions(T_world_cam: ArrayLike, T_vehicle_camera: ArrayLike
     return project_se3_to_se2(T_v_c @ T_ck_ck1 @ T_c_v).reshape(-1, 3)
 
 
+def rotation_matrix(yaw: ArrayLike, pitch: ArrayLike, roll: ArrayLike) -> np.ndarray:
+    """``Rz(yaw) Ry(pitch) Rx(roll)``, shape (..., 3, 3): the vehicle-frame rotation that
+    :func:`rotation_angles` splits (pitch down positive, roll left side up)."""
+    return _rot(2, yaw) @ _rot(1, pitch) @ _rot(0, roll)
+
+
 def rotation_angles(R: ArrayLike) -> np.ndarray:
     """(yaw, pitch, roll) of vehicle-frame rotations ``R = Rz(yaw) Ry(pitch) Rx(roll)``, shape (..., 3)
     for rotations (..., 3, 3): the split of the core's Motion (pitch down positive, roll left side up)."""
@@ -328,7 +335,7 @@ def align_axes(dtheta: ArrayLike, dpitch: ArrayLike, droll: ArrayLike, axes_pitc
     on = a != 0.0
     if np.any(on):
         A = _rot(1, a[on])
-        R = A @ (_rot(2, th[on]) @ _rot(1, dp[on]) @ _rot(0, dr[on])) @ np.swapaxes(A, -1, -2)
+        R = A @ rotation_matrix(th[on], dp[on], dr[on]) @ np.swapaxes(A, -1, -2)
         th[on], dp[on], dr[on] = rotation_angles(R).T
     return th, dp, dr
 
@@ -365,7 +372,7 @@ def lift_to_kitti(motions: ArrayLike, dpitch: ArrayLike, droll: ArrayLike, T_veh
     th, dp, dr = align_axes(m[:, 2], dp, dr, axes_pitch)
     dr = leaky_sum(dr, np.hypot(m[:, 0], m[:, 1]), roll_leak_per_m)
     D = np.tile(np.eye(4), (len(m), 1, 1))
-    D[:, :3, :3] = _rot(2, th) @ _rot(1, dp) @ _rot(0, dr)
+    D[:, :3, :3] = rotation_matrix(th, dp, dr)
     D[:, 0, 3] = m[:, 0]
     D[:, 1, 3] = m[:, 1]
     V = np.empty((len(m) + 1, 4, 4))

@@ -371,15 +371,19 @@ class Odometry {
   bool speed_known_ = false;
 
   /// max_accel's test of a searched forward motion `dx` over `dt` seconds (see OdometryConfig::max_accel):
-  /// off the recent speeds, or, with a measured `distance` (finite: RotationPrior::distance), off it
-  /// (by kDistanceTolerance) and off the recent speeds where there are three.
+  /// off the recent speeds; with a measured `distance` (finite: RotationPrior::distance) and no recent
+  /// speeds yet, off it (distance_bound); with both, off the recent speeds unless the distance vouches
+  /// for it (dx within its bound, and the distance itself off the recent speeds).
   bool implausible(double dx, double dt, double distance);
+  /// How far a forward motion may lie from a measured `distance` and still agree with it:
+  /// kDistanceTolerance |distance| + speed_slack.
+  double distance_bound(double distance) const;
   /// The recent speeds' expected forward motion and the gate's bound for a pair of `dt` seconds
   /// (max_accel dt^2 + speed_slack); false before there are kSpeedGateHistory speeds.
   bool recent_motion(double dt, double* centre, double* bound) const;
   /// The speed gate's expected forward motion and its bound for a pair of `dt` seconds: the measured
-  /// `distance` when finite and the recent speeds (if any) agree with it (`measured` true), else the
-  /// recent speeds'. False when there is neither.
+  /// `distance` when finite and the recent speeds (if any) agree with it (`measured` true; with recent
+  /// speeds, where the two bounds overlap), else the recent speeds'. False when there is neither.
   bool expected_motion(double dt, double distance, double* centre, double* bound, bool* measured) const;
   /// Takes a pair's forward motion `dx` as accel_scale's and (with `history`) the speed gate's newest
   /// speed; returns the factor accel_scale gives its translation (1 when off) and writes the
