@@ -73,7 +73,7 @@ def warped(image: np.ndarray, H: np.ndarray) -> np.ndarray:
 
 def curved_road_maps(rot, shape: tuple[int, int], dx: float, curvature: float) -> tuple[np.ndarray, np.ndarray, float]:
     """cv2.remap maps that give frame k+1 of a road whose height is ``curvature * x**2`` in vehicle k's
-    frame (a sag for curvature > 0; a vertical curve of radius 1 / curvature), the car moved dx along
+    frame (a sag for curvature > 0; a vertical curve of radius 1 / (2 curvature)), the car moved dx along
     it and pitched with it (its wheels on the road), the camera (the front end `rot`'s K, mounting and
     height) above the road; and that pitch change as the core's dpitch gene (down positive) [rad]. Rays
     that miss the road map outside."""
@@ -181,7 +181,7 @@ def main(argv=None) -> int:
                            (-5e-4, 0.0)):
         g = curved_errors(ds, odo, rot, d, curvature, frames, np.radians(off))
         kind = "sag" if curvature > 0 else "crest"
-        name = "plane" if curvature == 0 else f"{kind}, radius {1 / abs(curvature):.0f} m"
+        name = "plane" if curvature == 0 else f"{kind}, radius {1 / (2 * abs(curvature)):.0f} m"
         print(f"| {name} | {off:+.2f} | {1e3 * g.mean():+.2f} / {1e3 * g.std():.2f} | {100 * g.mean() / d:+.2f} |",
               flush=True)
     return 0
