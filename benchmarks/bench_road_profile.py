@@ -1,0 +1,212 @@
+"""Would the warp gain from knowing the road's vertical profile? An oracle with the ground truth's own.
+
+The core's BEV takes the road ahead as one plane. A vertical curve breaks that: on a road of height
+c x² the forward motion reads off by up to 2.4 % a pair (benchmarks/bench_road_warp.py). This script
+asks whether a road-profile term in the warp would lower the real pairs' error, before one is built, by
+flattening each frame's road in the image with a known profile and handing the core the flattened pair.
+
+Flattening a frame k: the pixel where the nominal road plane's point (X, y) projects is given the image
+at the road point (X, y, z_k(X)), z_k the road's height over the car's own tangent plane. A flattened
+pair is then a plane pair whose camera pitch change is the car's less the road's slope change between
+the two frames, so the locked pitch change handed to the core is dpitch + (slope_k - slope_k-1)
+(pitch down positive; the road's slope up positive). Both frames of a pair take their profile from
+one elevation profile, so they agree on every road point whatever its error.
+
+Two tables:
+- ``--check``: on bench_road_warp's curved roads (real KITTI texture, heights 2e-4 x² and 5e-4 x², radii
+  2.5 and 1 km, 0.8 m a pair, the GA as there), the GA's mean error raw and with both frames
+  flattened by the true profile. It shows that the flattening and the pitch change's share are right.
+- whole default runs with every frame flattened by the ground truth's profile: the elevation of the
+  camera's path along its arc (the poses' mean vehicle z as up), the slope a line over +-3 m, the
+  height ahead of frame k read on the same profile. ``-1`` flattens by the negated profile, a control
+  of the sign. A profile ahead of the ground truth's last pose fades to none over 5 m.
+
+    python benchmarks/bench_road_profile.py --root ../shared/data/kitti --check --sequence 07
+    python benchmarks/bench_road_profile.py --root ../shared/data/kitti --sequences 07,00,06,01
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import bench_road_warp  # noqa: E402
+
+SLOPE_HALF_M = 3.0  # the slope under the car: a line through the profile over +-3 m
+FADE_END_M = 5.0  # beyond the ground truth's last pose the profile fades to none over this
+
+
+class Flattener:
+    """cv2.remap maps that flatten a frame's road, for the camera of the run's front end `rot` (K, the
+    mounting R_vc, the calibrated height): pixel u, where the nominal plane's point (X, y) projects, takes
+    the image at (X, y, z(X)). Rays above the horizon, and X beyond 1.5 x_max (fading from x_max), are
+    left as they are."""
+
+    def __init__(self, rot, shape: tuple[int, int], x_max: float):
+        self.K, self.R_vc, self.h = rot.K, rot.R_vc, float(rot.road_height)
+        rows, cols = shape
+        uu, vv = np.meshgrid(np.arange(cols, dtype=float), np.arange(rows, dtype=float))
+        self.uu, self.vv, self.shape = uu.ravel(), vv.ravel(), shape
+        D = (self.R_vc @ (rot.K_inv @ np.stack([self.uu, self.vv, np.ones(uu.size)]))).T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(D[:, 2] < 0.0, -self.h / D[:, 2], np.nan)
+        self.ground = np.isfinite(t)
+        self.P0 = np.nan_to_num(t)[:, None] * D  # the plane's point, from the camera
+        self.X = self.P0[:, 0]
+        self.weight = np.where(self.ground, np.clip((1.5 * x_max - self.X) / (0.5 * x_max), 0.0, 1.0), 0.0)
+
+    def maps(self, height) -> tuple[np.ndarray, np.ndarray]:
+        """The maps for a road of height ``height(X)`` [m] (an array function) over the car's plane."""
+        P = self.P0.copy()
+        P[:, 2] = -self.h + self.weight * np.where(self.ground, height(self.X), 0.0)
+        q = (self.K @ (self.R_vc.T @ P.T)).T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            mu = np.where(self.ground, q[:, 0] / q[:, 2], self.uu)
+            mv = np.where(self.ground, q[:, 1] / q[:, 2], self.vv)
+        return mu.reshape(self.shape).astype(np.float32), mv.reshape(self.shape).astype(np.float32)
+
+    @staticmethod
+    def apply(image: np.ndarray, maps) -> np.ndarray:
+        import cv2
+
+        return np.ascontiguousarray(cv2.remap(image, maps[0], maps[1], cv2.INTER_LINEAR,
+                                              borderMode=cv2.BORDER_REPLICATE))
+
+
+def elevation_profile(T_world_cam, T_vehicle_camera) -> tuple[np.ndarray, np.ndarray]:
+    """(arc length s, elevation e) of the camera's path [m]: up is the poses' mean vehicle z axis, s the
+    path's length across it."""
+    from egoga import trajectory
+
+    G = trajectory.to_homogeneous(T_world_cam)
+    up = (G @ trajectory.invert_se3(T_vehicle_camera))[:, :3, 2].mean(axis=0)
+    up /= np.linalg.norm(up)
+    p = G[:, :3, 3]
+    e = (p - p[0]) @ up
+    across = p - np.outer(e, up)
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(across, axis=0), axis=1))])
+    return s, e
+
+
+def slopes(s: np.ndarray, e: np.ndarray, half: float = SLOPE_HALF_M) -> np.ndarray:
+    """The road's slope under each pose: a line through the profile over +-half metres."""
+    out = np.zeros(len(s))
+    for k in range(len(s)):
+        sel = np.abs(s - s[k]) <= half
+        out[k] = np.polyfit(s[sel] - s[k], e[sel], 1)[0] if sel.sum() >= 3 else 0.0
+    return out
+
+
+def check(root: str, sequence: str, frames_read: int = 160, every: int = 8, d: float = 0.8) -> list[dict]:
+    """The --check table: the GA's mean error [% of d] on bench_road_warp's curved roads, raw and flattened."""
+    import cv2
+
+    ds, odo, rot = bench_road_warp.setup(root, sequence, frames_read)
+    frames = list(range(3, len(ds), every))
+    shape = ds[frames[0]].image.shape
+    flat = Flattener(rot, shape, bench_road_warp_x_max(ds))
+    rows = []
+    for c in (2e-4, -2e-4, 5e-4, -5e-4):
+        mu, mv, dpitch = bench_road_warp.curved_road_maps(rot, shape, d, c)
+        fm = flat.maps(lambda X, c=c: c * X * X)
+        raw, flattened = [], []
+        for k in frames:
+            image = ds[k].image
+            moved = cv2.remap(image, mu, mv, cv2.INTER_LANCZOS4, borderMode=cv2.BORDER_REPLICATE)
+            for out, a, b, dp in ((raw, image, moved, dpitch),
+                                  (flattened, flat.apply(image, fm), flat.apply(moved, fm), dpitch + 2.0 * c * d)):
+                odo.load_frame(np.ascontiguousarray(a), 0)
+                odo.load_frame(np.ascontiguousarray(b), 1)
+                out.append(odo.search(0, 1, (1.05 * d, 0.0, 0.0, 0.0, dp, 0.0, 0.0), k + 1, 7)["motion"][0] - d)
+        rows.append({"height_coeff": c, "radius_m": 1.0 / (2.0 * abs(c)), "raw_pct": 100 * float(np.mean(raw)) / d,
+                     "flattened_pct": 100 * float(np.mean(flattened)) / d,
+                     "flattened_std_mm": 1e3 * float(np.std(flattened))})
+    return rows
+
+
+def bench_road_warp_x_max(ds) -> float:
+    from egoga import config as config_mod
+
+    return float(config_mod.load_config(None, {}, base=ds.config_defaults)["bev"]["x_max"])
+
+
+def oracle_run(root: str, sequence: str, sign: float) -> dict:
+    """A default run of `sequence` with every frame's road flattened by `sign` times the ground truth's
+    profile (0: the default run), and its KITTI scores."""
+    from egoga import config as config_mod
+    from egoga.datasets import open_dataset
+    from egoga.pipeline import OdometryPipeline
+
+    ds = open_dataset("kitti", root=root, sequence=sequence)
+    cfg = config_mod.load_config(None, {}, base=ds.config_defaults)
+    pipe = OdometryPipeline(ds, cfg)
+    s, e = elevation_profile(ds.gt_T_world_cam, pipe.T_vehicle_camera)
+    slope = slopes(s, e)
+    flat = Flattener(pipe.make_rotation(), ds[0].image.shape, float(cfg["bev"]["x_max"]))
+
+    def height(k: int, X: np.ndarray) -> np.ndarray:
+        """The road's height X ahead of frame k over its tangent, `sign` times the profile's."""
+        fade = np.clip((s[-1] - s[k] - X) / FADE_END_M, 0.0, 1.0)
+        return sign * fade * (np.interp(s[k] + X, s, e) - e[k] - X * slope[k])
+
+    class Flattened:
+        """The run's estimator, fed flattened frames and the flattened pairs' pitch changes."""
+
+        def __init__(self, odo):
+            self._odo, self._k = odo, 0
+
+        def __getattr__(self, name):
+            return getattr(self._odo, name)
+
+        def register_frames(self, images, stamps, priors):
+            ims, prs = [], []
+            for image, prior in zip(images, priors):
+                k = self._k
+                self._k += 1
+                ims.append(flat.apply(image, flat.maps(lambda X, k=k: height(k, X))) if sign else image)
+                if prior is not None and k > 0 and not math.isnan(prior[1]):
+                    prior = (prior[0], prior[1] + sign * (slope[k] - slope[k - 1])) + tuple(prior[2:])
+                prs.append(prior)
+            return self._odo.register_frames(ims, stamps, prs)
+
+    make = pipe.make_odometry
+    pipe.make_odometry = lambda: Flattened(make())
+    r = pipe.run()
+    k = r.summary["kitti"]
+    return {"sequence": sequence, "sign": sign, "t_err": k["t_err_pct"], "r_err": k["r_err_deg_per_100m"]}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--root", required=True, help="KITTI odometry root (sequences/NN/image_0, poses/)")
+    ap.add_argument("--check", action="store_true", help="the flattening on bench_road_warp's curved roads")
+    ap.add_argument("--sequence", default="07", help="--check: the sequence whose frames are warped")
+    ap.add_argument("--sequences", default="07,00,06,01", help="the oracle runs' sequences")
+    ap.add_argument("--signs", default="0,1,-1", help="the oracle's profile times these (0: the default run)")
+    args = ap.parse_args(argv)
+    warnings.simplefilter("ignore")
+    if args.check:
+        print(f"KITTI {args.sequence}, 0.8 m a pair\n\n| road | GA mean, raw [% of d] | flattened [% of d] | "
+              "flattened std [mm] |\n|---|---|---|---|")
+        for r in check(args.root, args.sequence):
+            kind = "sag" if r["height_coeff"] > 0 else "crest"
+            print(f"| {kind}, radius {r['radius_m']:.0f} m | {r['raw_pct']:+.2f} | {r['flattened_pct']:+.2f} | "
+                  f"{r['flattened_std_mm']:.1f} |", flush=True)
+        return 0
+    signs = [float(v) for v in args.signs.split(",")]
+    print("| sequence | " + " | ".join(f"profile x {v:g}: t_err % / r_err" for v in signs) + " |\n|---|"
+          + "---|" * len(signs))
+    for seq in args.sequences.split(","):
+        cells = [oracle_run(args.root, seq, v) for v in signs]
+        print(f"| {seq} | " + " | ".join(f"{c['t_err']:.2f} / {c['r_err']:.2f}" for c in cells) + " |", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
