@@ -10,7 +10,10 @@ at the road point (X, y, z_k(X)), z_k the road's height over the car's own tange
 pair is then a plane pair whose camera pitch change is the car's less the road's slope change between
 the two frames, so the locked pitch change handed to the core is dpitch + (slope_k - slope_k-1)
 (pitch down positive; the road's slope up positive). Both frames of a pair take their profile from
-one elevation profile, so they agree on every road point whatever its error.
+one elevation profile, so they agree on every road point whatever its error. Any slope works if the
+flattening and the pitch change use the same one; ``--slope-half 0`` takes none, flattening every
+frame onto the level, which leaves the car's pitch on a grade to the core's pitch gene and puts none of
+the profile's derivative (its noisiest part) into the locked pitch change.
 
 Two tables:
 - ``--check``: on bench_road_warp's curved roads (real KITTI texture, heights 2e-4 x² and 5e-4 x², radii
@@ -95,8 +98,11 @@ def elevation_profile(T_world_cam, T_vehicle_camera) -> tuple[np.ndarray, np.nda
 
 
 def slopes(s: np.ndarray, e: np.ndarray, half: float = SLOPE_HALF_M) -> np.ndarray:
-    """The road's slope under each pose: a line through the profile over +-half metres."""
+    """The road's slope under each pose: a line through the profile over +-half metres (half = 0: none,
+    every frame's road flattened onto the level)."""
     out = np.zeros(len(s))
+    if half <= 0.0:
+        return out
     for k in range(len(s)):
         sel = np.abs(s - s[k]) <= half
         out[k] = np.polyfit(s[sel] - s[k], e[sel], 1)[0] if sel.sum() >= 3 else 0.0
@@ -136,9 +142,9 @@ def bench_road_warp_x_max(ds) -> float:
     return float(config_mod.load_config(None, {}, base=ds.config_defaults)["bev"]["x_max"])
 
 
-def oracle_run(root: str, sequence: str, sign: float) -> dict:
+def oracle_run(root: str, sequence: str, sign: float, slope_half: float = SLOPE_HALF_M) -> dict:
     """A default run of `sequence` with every frame's road flattened by `sign` times the ground truth's
-    profile (0: the default run), and its KITTI scores."""
+    profile (0: the default run), over the slope of `slope_half` (slopes()), and its KITTI scores."""
     from egoga import config as config_mod
     from egoga.datasets import open_dataset
     from egoga.pipeline import OdometryPipeline
@@ -147,7 +153,7 @@ def oracle_run(root: str, sequence: str, sign: float) -> dict:
     cfg = config_mod.load_config(None, {}, base=ds.config_defaults)
     pipe = OdometryPipeline(ds, cfg)
     s, e = elevation_profile(ds.gt_T_world_cam, pipe.T_vehicle_camera)
-    slope = slopes(s, e)
+    slope = slopes(s, e, slope_half)
     flat = Flattener(pipe.make_rotation(), ds[0].image.shape, float(cfg["bev"]["x_max"]))
 
     def height(k: int, X: np.ndarray) -> np.ndarray:
@@ -189,6 +195,8 @@ def main(argv=None) -> int:
     ap.add_argument("--sequence", default="07", help="--check: the sequence whose frames are warped")
     ap.add_argument("--sequences", default="07,00,06,01", help="the oracle runs' sequences")
     ap.add_argument("--signs", default="0,1,-1", help="the oracle's profile times these (0: the default run)")
+    ap.add_argument("--slope-half", type=float, default=SLOPE_HALF_M,
+                    help="the slope under the car over +- this [m]; 0: flatten onto the level")
     args = ap.parse_args(argv)
     warnings.simplefilter("ignore")
     if args.check:
@@ -203,7 +211,7 @@ def main(argv=None) -> int:
     print("| sequence | " + " | ".join(f"profile x {v:g}: t_err % / r_err" for v in signs) + " |\n|---|"
           + "---|" * len(signs))
     for seq in args.sequences.split(","):
-        cells = [oracle_run(args.root, seq, v) for v in signs]
+        cells = [oracle_run(args.root, seq, v, args.slope_half) for v in signs]
         print(f"| {seq} | " + " | ".join(f"{c['t_err']:.2f} / {c['r_err']:.2f}" for c in cells) + " |", flush=True)
     return 0
 
