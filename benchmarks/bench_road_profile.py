@@ -11,18 +11,23 @@ pair is then a plane pair whose camera pitch change is the car's less the road's
 the two frames, so the locked pitch change handed to the core is dpitch + (slope_k - slope_k-1)
 (pitch down positive; the road's slope up positive). Both frames of a pair take their profile from
 one elevation profile, so they agree on every road point whatever its error. Any slope works if the
-flattening and the pitch change use the same one; ``--slope-half 0`` takes none, flattening every
-frame onto the level, which leaves the car's pitch on a grade to the core's pitch gene and puts none of
-the profile's derivative (its noisiest part) into the locked pitch change.
+flattening and the pitch change use the same one: an error in it tilts both frames' roads alike and
+leaves the pair a plane pair, off by h times the slope's change a pair. ``--slope-half 0`` takes none,
+flattening every frame onto the plane normal to the poses' mean vehicle z, which leaves the car's pitch
+on a grade to the core's pitch gene.
 
 Two tables:
 - ``--check``: on bench_road_warp's curved roads (real KITTI texture, heights 2e-4 x² and 5e-4 x², radii
   2.5 and 1 km, 0.8 m a pair, the GA as there), the GA's mean error raw and with both frames
   flattened by the true profile. It shows that the flattening and the pitch change's share are right.
 - whole default runs with every frame flattened by the ground truth's profile: the elevation of the
-  camera's path along its arc (the poses' mean vehicle z as up), the slope a line over +-3 m, the
-  height ahead of frame k read on the same profile. ``-1`` flattens by the negated profile, a control
-  of the sign. A profile ahead of the ground truth's last pose fades to none over 5 m.
+  camera's path along its arc (the poses' mean vehicle z as up), the slope from the profile over +-3 m, the
+  height ahead of frame k read on the same profile. The profile comes from the sequence's whole pose
+  file, so it reaches past the subset's last frame (fading to none over 5 m before the file's last pose).
+  ``-1`` flattens by the negated profile, a control of the sign. Heights are read along the arc straight
+  ahead, so in a turn a point beside the path takes the height of the arc at its distance.
+
+Both resample with Lanczos (as bench_road_warp's warps do), so the flattening adds little blur.
 
     python benchmarks/bench_road_profile.py --root ../shared/data/kitti --check --sequence 07
     python benchmarks/bench_road_profile.py --root ../shared/data/kitti --sequences 07,00,06,01
@@ -41,7 +46,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import bench_road_warp  # noqa: E402
 
-SLOPE_HALF_M = 3.0  # the slope under the car: a line through the profile over +-3 m
+SLOPE_HALF_M = 3.0  # the slope under the car: from the profile over +-3 m (slopes())
 FADE_END_M = 5.0  # beyond the ground truth's last pose the profile fades to none over this
 
 
@@ -78,7 +83,7 @@ class Flattener:
     def apply(image: np.ndarray, maps) -> np.ndarray:
         import cv2
 
-        return np.ascontiguousarray(cv2.remap(image, maps[0], maps[1], cv2.INTER_LINEAR,
+        return np.ascontiguousarray(cv2.remap(image, maps[0], maps[1], cv2.INTER_LANCZOS4,
                                               borderMode=cv2.BORDER_REPLICATE))
 
 
@@ -98,15 +103,31 @@ def elevation_profile(T_world_cam, T_vehicle_camera) -> tuple[np.ndarray, np.nda
 
 
 def slopes(s: np.ndarray, e: np.ndarray, half: float = SLOPE_HALF_M) -> np.ndarray:
-    """The road's slope under each pose: a line through the profile over +-half metres (half = 0: none,
-    every frame's road flattened onto the level)."""
+    """The road's slope under each pose: the derivative at the pose of a parabola through the profile over
+    +-half metres (a parabola, so that a window cut short at the profile's ends does not tilt it; half = 0:
+    none, every frame's road flattened onto the level)."""
     out = np.zeros(len(s))
     if half <= 0.0:
         return out
     for k in range(len(s)):
-        sel = np.abs(s - s[k]) <= half
-        out[k] = np.polyfit(s[sel] - s[k], e[sel], 1)[0] if sel.sum() >= 3 else 0.0
+        sel = np.flatnonzero(np.abs(s - s[k]) <= half)
+        if len(sel) < 3:  # poses sparser than the window: the three nearest
+            sel = np.argsort(np.abs(s - s[k]))[:3]
+        out[k] = np.polyfit(s[sel] - s[k], e[sel], 2)[1]
     return out
+
+
+def frame_height(s: np.ndarray, e: np.ndarray, slope: np.ndarray, i: int, X: np.ndarray) -> np.ndarray:
+    """The road's height X ahead of pose i over the plane of its slope [m]: e(s_i + X) - e(s_i) - X slope_i,
+    fading to none over FADE_END_M before the profile's end."""
+    fade = np.clip((s[-1] - s[i] - X) / FADE_END_M, 0.0, 1.0)
+    return fade * (np.interp(s[i] + X, s, e) - e[i] - X * slope[i])
+
+
+def pitch_change_offset(slope: np.ndarray, i_prev: int, i: int) -> float:
+    """What the flattened pair's pitch change adds to the camera's (pitch down positive): the road's slope
+    change (up positive) from pose i_prev to pose i."""
+    return float(slope[i] - slope[i_prev])
 
 
 def check(root: str, sequence: str, frames_read: int = 160, every: int = 8, d: float = 0.8) -> list[dict]:
@@ -116,9 +137,9 @@ def check(root: str, sequence: str, frames_read: int = 160, every: int = 8, d: f
     ds, odo, rot = bench_road_warp.setup(root, sequence, frames_read)
     frames = list(range(3, len(ds), every))
     shape = ds[frames[0]].image.shape
-    flat = Flattener(rot, shape, bench_road_warp_x_max(ds))
+    flat = Flattener(rot, shape, default_x_max(ds))
     rows = []
-    for c in (2e-4, -2e-4, 5e-4, -5e-4):
+    for c in (0.0, 2e-4, -2e-4, 5e-4, -5e-4):
         mu, mv, dpitch = bench_road_warp.curved_road_maps(rot, shape, d, c)
         fm = flat.maps(lambda X, c=c: c * X * X)
         raw, flattened = [], []
@@ -130,13 +151,15 @@ def check(root: str, sequence: str, frames_read: int = 160, every: int = 8, d: f
                 odo.load_frame(np.ascontiguousarray(a), 0)
                 odo.load_frame(np.ascontiguousarray(b), 1)
                 out.append(odo.search(0, 1, (1.05 * d, 0.0, 0.0, 0.0, dp, 0.0, 0.0), k + 1, 7)["motion"][0] - d)
-        rows.append({"height_coeff": c, "radius_m": 1.0 / (2.0 * abs(c)), "raw_pct": 100 * float(np.mean(raw)) / d,
+        rows.append({"height_coeff": c, "radius_m": 1.0 / (2.0 * abs(c)) if c else math.inf,
+                     "raw_pct": 100 * float(np.mean(raw)) / d, "raw_std_mm": 1e3 * float(np.std(raw)),
                      "flattened_pct": 100 * float(np.mean(flattened)) / d,
-                     "flattened_std_mm": 1e3 * float(np.std(flattened))})
+                     "flattened_std_mm": 1e3 * float(np.std(flattened)), "frames": len(frames)})
     return rows
 
 
-def bench_road_warp_x_max(ds) -> float:
+def default_x_max(ds) -> float:
+    """The default config's BEV x_max for `ds` [m]."""
     from egoga import config as config_mod
 
     return float(config_mod.load_config(None, {}, base=ds.config_defaults)["bev"]["x_max"])
@@ -146,20 +169,20 @@ def oracle_run(root: str, sequence: str, sign: float, slope_half: float = SLOPE_
     """A default run of `sequence` with every frame's road flattened by `sign` times the ground truth's
     profile (0: the default run), over the slope of `slope_half` (slopes()), and its KITTI scores."""
     from egoga import config as config_mod
+    from egoga import formats
     from egoga.datasets import open_dataset
     from egoga.pipeline import OdometryPipeline
 
     ds = open_dataset("kitti", root=root, sequence=sequence)
+    if ds.poses_path is None or ds.T_reference_camera is not None:
+        raise SystemExit(f"{sequence}: the oracle needs camera 0's pose file")
     cfg = config_mod.load_config(None, {}, base=ds.config_defaults)
     pipe = OdometryPipeline(ds, cfg)
-    s, e = elevation_profile(ds.gt_T_world_cam, pipe.T_vehicle_camera)
+    # the whole pose file, so that the profile reaches past the subset's last frame
+    s, e = elevation_profile(formats.read_kitti_poses(ds.poses_path), pipe.T_vehicle_camera)
     slope = slopes(s, e, slope_half)
+    rows = np.asarray(ds.frame_numbers, int)  # frame k's pose in the file
     flat = Flattener(pipe.make_rotation(), ds[0].image.shape, float(cfg["bev"]["x_max"]))
-
-    def height(k: int, X: np.ndarray) -> np.ndarray:
-        """The road's height X ahead of frame k over its tangent, `sign` times the profile's."""
-        fade = np.clip((s[-1] - s[k] - X) / FADE_END_M, 0.0, 1.0)
-        return sign * fade * (np.interp(s[k] + X, s, e) - e[k] - X * slope[k])
 
     class Flattened:
         """The run's estimator, fed flattened frames and the flattened pairs' pitch changes."""
@@ -173,11 +196,15 @@ def oracle_run(root: str, sequence: str, sign: float, slope_half: float = SLOPE_
         def register_frames(self, images, stamps, priors):
             ims, prs = [], []
             for image, prior in zip(images, priors):
-                k = self._k
+                k = self._k  # frames arrive in order, each once
                 self._k += 1
-                ims.append(flat.apply(image, flat.maps(lambda X, k=k: height(k, X))) if sign else image)
+                if sign:
+                    maps = flat.maps(lambda X, i=rows[k]: sign * frame_height(s, e, slope, i, X))
+                    image = flat.apply(image, maps)
+                ims.append(image)
                 if prior is not None and k > 0 and not math.isnan(prior[1]):
-                    prior = (prior[0], prior[1] + sign * (slope[k] - slope[k - 1])) + tuple(prior[2:])
+                    offset = sign * pitch_change_offset(slope, rows[k - 1], rows[k])
+                    prior = (prior[0], prior[1] + offset) + tuple(prior[2:])
                 prs.append(prior)
             return self._odo.register_frames(ims, stamps, prs)
 
@@ -200,11 +227,12 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     warnings.simplefilter("ignore")
     if args.check:
-        print(f"KITTI {args.sequence}, 0.8 m a pair\n\n| road | GA mean, raw [% of d] | flattened [% of d] | "
-              "flattened std [mm] |\n|---|---|---|---|")
+        print(f"KITTI {args.sequence}, 0.8 m a pair\n\n| road | GA raw: mean [% of d] / std [mm] | flattened: mean "
+              "[% of d] / std [mm] |\n|---|---|---|")
         for r in check(args.root, args.sequence):
-            kind = "sag" if r["height_coeff"] > 0 else "crest"
-            print(f"| {kind}, radius {r['radius_m']:.0f} m | {r['raw_pct']:+.2f} | {r['flattened_pct']:+.2f} | "
+            c = r["height_coeff"]
+            name = "plane" if c == 0 else f"{'sag' if c > 0 else 'crest'}, radius {r['radius_m']:.0f} m"
+            print(f"| {name} | {r['raw_pct']:+.2f} / {r['raw_std_mm']:.1f} | {r['flattened_pct']:+.2f} / "
                   f"{r['flattened_std_mm']:.1f} |", flush=True)
         return 0
     signs = [float(v) for v in args.signs.split(",")]

@@ -24,3 +24,14 @@ def kitti_root() -> Path:
     if not (root / "poses").is_dir():
         pytest.skip(f"KITTI data not found at {root}; set EGOGA_KITTI_ROOT")
     return root
+
+
+def load_benchmark(name: str):
+    """The module benchmarks/<name>.py, for the tests that run a benchmark's functions."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module

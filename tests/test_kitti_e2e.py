@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 import math
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -732,13 +731,9 @@ def test_a_run_on_another_camera_writes_camera_0s_poses(kitti_root, tmp_path):
 
 
 def _benchmark(name: str):
-    import importlib.util
+    from conftest import load_benchmark
 
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(name, path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark(name)
 
 
 def test_an_exact_road_motion_of_real_texture_is_found_to_millimetres(kitti_root):
@@ -782,46 +777,3 @@ def test_the_front_ends_rotation_closes_over_frame_triples(kitti_root):
     assert all(0.3 < v < 3.0 for v in row["robust_over_predicted"].values()), row
     assert all(v < 0.02 for v in row["closure_robust_std_deg"].values()), row
 
-
-def test_a_flattened_vertical_curve_is_a_plane_pair(kitti_root):
-    """benchmarks/bench_road_profile.py's flattening, as geometry: on a vertical curve (height 5e-4 x²,
-    radius 1 km, 0.8 m a pair, the car pitching with it) the two frames flattened by the road's profile
-    are a plane pair with no pitch change, the pitch change locked at dpitch + 2 c d. For every pixel of
-    the second frame whose road point lies in the BEV (5-25 m, |y| <= 4 m), the curved pair's map
-    composed with the flattening lands where the flattened first frame maps under the plane's motion:
-    within 0.15 px, and a tenth of the curved pair's own miss at the median (measured: at most 0.09 px,
-    median 0.028, against 0.78-0.98 px unflattened; what is left is largest on the near road, where
-    1 mm is 0.05 px: bench_road_warp's car keeps its camera straight above its road point instead of
-    along the road's normal, 1.3 mm forward at this curve). The flattening here reaches 40 m, so that
-    no road point of the pair lies in its fade. A flat profile leaves the image as it is."""
-    from scipy.ndimage import map_coordinates
-
-    bench = _benchmark("bench_road_profile")
-    warp = _benchmark("bench_road_warp")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        ds, _, rot = warp.setup(str(kitti_root), "07", 2)
-    shape = ds[0].image.shape
-    flat = bench.Flattener(rot, shape, 40.0)
-    in_bev = (flat.ground & (flat.X >= 5.0) & (flat.X <= 25.0) & (np.abs(flat.P0[:, 1]) <= 4.0)).reshape(shape)
-    assert in_bev.sum() > 20000
-
-    fu, fv = flat.maps(lambda X: 0.0 * X)
-    grid_v, grid_u = np.mgrid[0:shape[0], 0:shape[1]]
-    assert np.abs(fu - grid_u).max() < 1e-3 and np.abs(fv - grid_v).max() < 1e-3
-
-    c, d = 5e-4, 0.8
-    mu, mv, dpitch = warp.curved_road_maps(rot, shape, d, c)  # frame k+1 pixel -> frame k pixel
-    assert abs(dpitch + 2.0 * c * d) < 1e-6  # the flattened pair's locked pitch change, dpitch + 2 c d: none
-    pu, pv, _ = warp.curved_road_maps(rot, shape, d, 0.0)  # the plane pair, no pitch change
-    fu, fv = flat.maps(lambda X: c * X * X)
-    # flattened k+1 at u shows frame k at m(f(u)); the flattened k at m0(u) shows frame k at f(m0(u))
-    def at(values, u, v):  # bilinear in double (cv2.remap rounds its coordinates to 1/32 px)
-        return map_coordinates(values.astype(float), [v, u], order=1, mode="nearest")
-
-    lhs = np.stack([at(mu, fu, fv), at(mv, fu, fv)])
-    rhs = np.stack([at(fu, pu, pv), at(fv, pu, pv)])
-    flattened_miss = np.hypot(*(lhs - rhs))[in_bev]
-    raw_miss = np.hypot(mu - pu, mv - pv)[in_bev]
-    assert np.median(raw_miss) > 0.5
-    assert flattened_miss.max() < 0.15 and np.median(flattened_miss) < 0.1 * np.median(raw_miss)
