@@ -23,9 +23,12 @@ Two tables:
 - whole default runs with every frame flattened by the ground truth's profile: the elevation of the
   camera's path along its arc (the poses' mean vehicle z as up), the slope from the profile over +-3 m, the
   height ahead of frame k read on the same profile. The profile comes from the sequence's whole pose
-  file, so it reaches past the subset's last frame (fading to none over 5 m before the file's last pose).
-  ``-1`` flattens by the negated profile, a control of the sign. Heights are read along the arc straight
-  ahead, so in a turn a point beside the path takes the height of the arc at its distance.
+  file, so it reaches past the subset's last frame (past the file's last pose it goes on along its last
+  slope). ``-1`` flattens by the negated profile, a control of the sign. ``--profile RUN_DIR`` takes the
+  profile from a default run's own frames.csv instead (run_profile: no ground truth, but the road ahead
+  of a frame comes from the frames after it, so only a second pass over a log could use it). Heights are
+  read along the arc straight ahead, so in a turn a point beside the path takes the arc's height at its
+  distance.
 
 Both resample with Lanczos (as bench_road_warp's warps do), so the flattening adds little blur.
 
@@ -47,7 +50,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_road_warp  # noqa: E402
 
 SLOPE_HALF_M = 3.0  # the slope under the car: from the profile over +-3 m (slopes())
-FADE_END_M = 5.0  # beyond the ground truth's last pose the profile fades to none over this
 
 
 class Flattener:
@@ -118,10 +120,32 @@ def slopes(s: np.ndarray, e: np.ndarray, half: float = SLOPE_HALF_M) -> np.ndarr
 
 
 def frame_height(s: np.ndarray, e: np.ndarray, slope: np.ndarray, i: int, X: np.ndarray) -> np.ndarray:
-    """The road's height X ahead of pose i over the plane of its slope [m]: e(s_i + X) - e(s_i) - X slope_i,
-    fading to none over FADE_END_M before the profile's end."""
-    fade = np.clip((s[-1] - s[i] - X) / FADE_END_M, 0.0, 1.0)
-    return fade * (np.interp(s[i] + X, s, e) - e[i] - X * slope[i])
+    """The road's height X ahead of pose i over the plane of its slope [m]: e(s_i + X) - e(s_i) - X slope_i.
+    Past the profile's end it goes on along the last slope, one profile for every frame, so that two frames
+    still agree on every road point."""
+    at = s[i] + X
+    ahead = np.where(at > s[-1], e[-1] + slope[-1] * (at - s[-1]), np.interp(at, s, e))
+    return ahead - e[i] - X * slope[i]
+
+
+def run_profile(frames_csv, shift: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """(arc length s, elevation e) per frame from a run's own frames.csv, no ground truth: the road's slope
+    under frame k is the car's pitch in the world (the sum of the locked pitch changes) less its pitch over
+    the road as the search found it (the ``pitch`` column: the attitude gene, the BEV's plane 5-25 m
+    ahead), placed `shift` metres ahead of the frame; s sums the forward motions."""
+    import csv
+
+    with open(frames_csv, newline="") as f:
+        rows = list(csv.DictReader(f))
+    dx = np.array([0.0] + [abs(float(r["dx"])) for r in rows[1:]])
+    world = np.concatenate([[0.0], np.cumsum([float(r["dpitch"]) for r in rows[1:]])])  # down positive
+    over_road = np.array([float(r["pitch"]) for r in rows])
+    road_slope = over_road - world  # up positive
+    s = np.cumsum(dx)
+    at = s + shift
+    slope_at_s = np.interp(s, at, road_slope)
+    e = np.concatenate([[0.0], np.cumsum(0.5 * (slope_at_s[1:] + slope_at_s[:-1]) * np.diff(s))])
+    return s, e
 
 
 def pitch_change_offset(slope: np.ndarray, i_prev: int, i: int) -> float:
@@ -165,9 +189,11 @@ def default_x_max(ds) -> float:
     return float(config_mod.load_config(None, {}, base=ds.config_defaults)["bev"]["x_max"])
 
 
-def oracle_run(root: str, sequence: str, sign: float, slope_half: float = SLOPE_HALF_M) -> dict:
+def oracle_run(root: str, sequence: str, sign: float, slope_half: float = SLOPE_HALF_M, run_dir=None,
+               shift: float = 0.0) -> dict:
     """A default run of `sequence` with every frame's road flattened by `sign` times the ground truth's
-    profile (0: the default run), over the slope of `slope_half` (slopes()), and its KITTI scores."""
+    profile (0: the default run), or the profile of the run in `run_dir` (run_profile, `shift`), over the
+    slope of `slope_half` (slopes()), and its KITTI scores."""
     from egoga import config as config_mod
     from egoga import formats
     from egoga.datasets import open_dataset
@@ -178,10 +204,13 @@ def oracle_run(root: str, sequence: str, sign: float, slope_half: float = SLOPE_
         raise SystemExit(f"{sequence}: the oracle needs camera 0's pose file")
     cfg = config_mod.load_config(None, {}, base=ds.config_defaults)
     pipe = OdometryPipeline(ds, cfg)
-    # the whole pose file, so that the profile reaches past the subset's last frame
-    s, e = elevation_profile(formats.read_kitti_poses(ds.poses_path), pipe.T_vehicle_camera)
+    if run_dir is None:  # the whole pose file, so that the profile reaches past the subset's last frame
+        s, e = elevation_profile(formats.read_kitti_poses(ds.poses_path), pipe.T_vehicle_camera)
+        rows = np.asarray(ds.frame_numbers, int)  # frame k's pose in the file
+    else:
+        s, e = run_profile(Path(run_dir) / f"{sequence}_frames.csv", shift)
+        rows = np.arange(len(s))
     slope = slopes(s, e, slope_half)
-    rows = np.asarray(ds.frame_numbers, int)  # frame k's pose in the file
     flat = Flattener(pipe.make_rotation(), ds[0].image.shape, float(cfg["bev"]["x_max"]))
 
     class Flattened:
@@ -222,6 +251,9 @@ def main(argv=None) -> int:
     ap.add_argument("--sequence", default="07", help="--check: the sequence whose frames are warped")
     ap.add_argument("--sequences", default="07,00,06,01", help="the oracle runs' sequences")
     ap.add_argument("--signs", default="0,1,-1", help="the oracle's profile times these (0: the default run)")
+    ap.add_argument("--profile", default=None, help="a default run's folder, {seq} for the sequence (holding "
+                    "<seq>_frames.csv, from egoga run --out): its own profile replaces the ground truth's")
+    ap.add_argument("--shift", type=float, default=0.0, help="--profile: the slope sits this far ahead [m]")
     ap.add_argument("--slope-half", type=float, default=SLOPE_HALF_M,
                     help="the slope under the car over +- this [m]; 0: flatten onto the level")
     args = ap.parse_args(argv)
@@ -239,7 +271,8 @@ def main(argv=None) -> int:
     print("| sequence | " + " | ".join(f"profile x {v:g}: t_err % / r_err" for v in signs) + " |\n|---|"
           + "---|" * len(signs))
     for seq in args.sequences.split(","):
-        cells = [oracle_run(args.root, seq, v, args.slope_half) for v in signs]
+        run_dir = None if args.profile is None else Path(args.profile.replace("{seq}", seq))
+        cells = [oracle_run(args.root, seq, v, args.slope_half, run_dir, args.shift) for v in signs]
         print(f"| {seq} | " + " | ".join(f"{c['t_err']:.2f} / {c['r_err']:.2f}" for c in cells) + " |", flush=True)
     return 0
 

@@ -75,7 +75,7 @@ def test_the_profile_of_a_vertical_curve_in_a_pose_file():
     road, written as camera 0's poses: the benchmark's profile reads the road's height ahead of a frame over
     its slope as c X² (to 1 mm over 5-25 m ahead); the pitch-change offset it hands the core takes the
     road's slope change back out of the car's pitch change (their sum under 1e-5 rad, of 4e-4 a pair: a
-    wrong sign or a share 3 % off fails); and the height fades to none at the profile's end."""
+    wrong sign or a share 3 % off fails); and past the profile's end the road goes on along its last slope."""
     bench = load_benchmark("bench_road_profile")
     _, T_vc = _front_end()
     c = 2e-4
@@ -95,7 +95,10 @@ def test_the_profile_of_a_vertical_curve_in_a_pose_file():
     offsets = np.array([bench.pitch_change_offset(slope, k - 1, k) for k in range(1, len(x))])
     assert np.all(offsets > 3e-4)
     assert np.abs(offsets + gt_dpitch).max() < 1e-5
+    # past the profile's end the road goes on along its last slope, for every frame alike
     end = len(x) - 1
-    assert np.all(bench.frame_height(s, e, slope, end - 2, np.array([2.5, 3.0, 10.0])) == 0.0)
+    beyond = bench.frame_height(s, e, slope, end - 2, np.array([10.0]))[0]
+    expected = e[end] + slope[end] * (s[end - 2] + 10.0 - s[end]) - e[end - 2] - 10.0 * slope[end - 2]
+    assert abs(beyond - expected) < 1e-12 and 0.0 < beyond < c * 100.0  # a line under the parabola
     # the slope under sparse poses: three nearest, not none
     assert bench.slopes(s[::4], e[::4], 1.0)[20] > 0.0
