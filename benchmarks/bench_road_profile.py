@@ -190,10 +190,10 @@ def default_x_max(ds) -> float:
 
 
 def oracle_run(root: str, sequence: str, sign: float, slope_half: float = SLOPE_HALF_M, run_dir=None,
-               shift: float = 0.0) -> dict:
+               shift: float = 0.0, seed: int | None = None) -> dict:
     """A default run of `sequence` with every frame's road flattened by `sign` times the ground truth's
     profile (0: the default run), or the profile of the run in `run_dir` (run_profile, `shift`), over the
-    slope of `slope_half` (slopes()), and its KITTI scores."""
+    slope of `slope_half` (slopes()), and its KITTI scores; `seed` overrides the GA's."""
     from egoga import config as config_mod
     from egoga import formats
     from egoga.datasets import open_dataset
@@ -202,7 +202,7 @@ def oracle_run(root: str, sequence: str, sign: float, slope_half: float = SLOPE_
     ds = open_dataset("kitti", root=root, sequence=sequence)
     if ds.poses_path is None or ds.T_reference_camera is not None:
         raise SystemExit(f"{sequence}: the oracle needs camera 0's pose file")
-    cfg = config_mod.load_config(None, {}, base=ds.config_defaults)
+    cfg = config_mod.load_config(None, {} if seed is None else {"ga": {"seed": seed}}, base=ds.config_defaults)
     pipe = OdometryPipeline(ds, cfg)
     if run_dir is None:  # the whole pose file, so that the profile reaches past the subset's last frame
         s, e = elevation_profile(formats.read_kitti_poses(ds.poses_path), pipe.T_vehicle_camera)
@@ -254,6 +254,7 @@ def main(argv=None) -> int:
     ap.add_argument("--profile", default=None, help="a default run's folder, {seq} for the sequence (holding "
                     "<seq>_frames.csv, from egoga run --out): its own profile replaces the ground truth's")
     ap.add_argument("--shift", type=float, default=0.0, help="--profile: the slope sits this far ahead [m]")
+    ap.add_argument("--seed", type=int, default=None, help="the GA's seed (default: the config's)")
     ap.add_argument("--slope-half", type=float, default=SLOPE_HALF_M,
                     help="the slope under the car over +- this [m]; 0: flatten onto the level")
     args = ap.parse_args(argv)
@@ -272,7 +273,7 @@ def main(argv=None) -> int:
           + "---|" * len(signs))
     for seq in args.sequences.split(","):
         run_dir = None if args.profile is None else Path(args.profile.replace("{seq}", seq))
-        cells = [oracle_run(args.root, seq, v, args.slope_half, run_dir, args.shift) for v in signs]
+        cells = [oracle_run(args.root, seq, v, args.slope_half, run_dir, args.shift, args.seed) for v in signs]
         print(f"| {seq} | " + " | ".join(f"{c['t_err']:.2f} / {c['r_err']:.2f}" for c in cells) + " |", flush=True)
     return 0
 
