@@ -95,10 +95,46 @@ def test_the_profile_of_a_vertical_curve_in_a_pose_file():
     offsets = np.array([bench.pitch_change_offset(slope, k - 1, k) for k in range(1, len(x))])
     assert np.all(offsets > 3e-4)
     assert np.abs(offsets + gt_dpitch).max() < 1e-5
-    # past the profile's end the road goes on along its last slope, for every frame alike
+    # Past the profile's end the road goes on along its last slope, and the two frames of a pair agree on the
+    # height of every road point there (a profile faded per frame did not: the artefact of a first version).
     end = len(x) - 1
+    at = s[end] + np.array([2.0, 8.0, 20.0])  # points beyond the end, along the arc
+
+    def world_height(i):  # a road point's height as frame i reads it, back in the profile's frame
+        X = at - s[i]
+        return e[i] + X * slope[i] + bench.frame_height(s, e, slope, i, X)
+
+    np.testing.assert_allclose(world_height(end - 3), world_height(end - 2), atol=1e-12)
     beyond = bench.frame_height(s, e, slope, end - 2, np.array([10.0]))[0]
-    expected = e[end] + slope[end] * (s[end - 2] + 10.0 - s[end]) - e[end - 2] - 10.0 * slope[end - 2]
-    assert abs(beyond - expected) < 1e-12 and 0.0 < beyond < c * 100.0  # a line under the parabola
+    assert 0.0 < beyond < c * 100.0  # a line under the parabola
+
+
+def test_a_runs_own_profile_of_a_vertical_curve(tmp_path):
+    """bench_road_profile.run_profile on a run's frames.csv along a 2.5 km sag (0.8 m a pair): the car's
+    pitch in the world (the summed pitch changes: the road's slope under it, nose up on a rise, plus a body
+    pitch that sways) less its pitch over the road (the body's, as the search finds it) is the road's slope,
+    and its integral is the profile: the height 5-25 m ahead of a frame reads c X² to 2 mm (the road's slope
+    taken with the wrong sign, or as the world pitch alone with the body's 0.2 deg sway left in, fails). The
+    slope placed 10 m ahead moves the profile's slope by 2 c 10 and keeps its curvature."""
+    bench = load_benchmark("bench_road_profile")
+    c, d, n = 2e-4, 0.8, 120
+    x = d * np.arange(n)
+    body = np.radians(0.2) * np.sin(x / 7.0)  # down positive, the search's attitude over the road
+    world = -np.arctan(2.0 * c * x) + body  # down positive
+    lines = ["frame,dx,dpitch,pitch"] + [f"0,0.0,0.0,{float(body[0])!r}"]
+    lines += [f"{k},{d!r},{float(world[k] - world[k - 1])!r},{float(body[k])!r}" for k in range(1, n)]
+    path = tmp_path / "07_frames.csv"
+    path.write_text("\n".join(lines) + "\n")
+
+    s, e = bench.run_profile(path)
+    np.testing.assert_allclose(s, x, atol=1e-9)
+    slope = bench.slopes(s, e)
+    X = np.linspace(5.0, 25.0, 21)
+    for i in (10, 50, 80):
+        np.testing.assert_allclose(bench.frame_height(s, e, slope, i, X), c * X * X, atol=2e-3)
+    s10, e10 = bench.run_profile(path, shift=10.0)
+    shifted = bench.frame_height(s10, e10, bench.slopes(s10, e10), 50, X)
+    assert np.all(np.abs(shifted - c * X * X) < 2e-3)  # a parabola's curvature is the same 10 m on
+    np.testing.assert_allclose(bench.slopes(s10, e10)[40] - bench.slopes(s, e)[40], -2.0 * c * 10.0, atol=1e-4)
     # the slope under sparse poses: three nearest, not none
     assert bench.slopes(s[::4], e[::4], 1.0)[20] > 0.0
