@@ -71,10 +71,12 @@ class Flattener:
         self.X = self.P0[:, 0]
         self.weight = np.where(self.ground, np.clip((1.5 * x_max - self.X) / (0.5 * x_max), 0.0, 1.0), 0.0)
 
-    def maps(self, height) -> tuple[np.ndarray, np.ndarray]:
-        """The maps for a road of height ``height(X)`` [m] (an array function) over the car's plane."""
+    def maps(self, height, lateral: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """The maps for a road of height ``height(X)`` [m] (an array function; ``height(X, Y)`` with
+        `lateral`) over the car's plane."""
         P = self.P0.copy()
-        P[:, 2] = -self.h + self.weight * np.where(self.ground, height(self.X), 0.0)
+        z = height(self.X, self.P0[:, 1]) if lateral else height(self.X)
+        P[:, 2] = -self.h + self.weight * np.where(self.ground, z, 0.0)
         q = (self.K @ (self.R_vc.T @ P.T)).T
         with np.errstate(divide="ignore", invalid="ignore"):
             mu = np.where(self.ground, q[:, 0] / q[:, 2], self.uu)
@@ -123,9 +125,48 @@ def frame_height(s: np.ndarray, e: np.ndarray, slope: np.ndarray, i: int, X: np.
     """The road's height X ahead of pose i over the plane of its slope [m]: e(s_i + X) - e(s_i) - X slope_i.
     Past the profile's end it goes on along the last slope, one profile for every frame, so that two frames
     still agree on every road point."""
-    at = s[i] + X
+    return height_at(s, e, slope, i, s[i] + X, X)
+
+
+def height_at(s, e, slope, i, at, X):
+    """frame_height() of road points at arc positions `at` that lie X ahead of pose i."""
     ahead = np.where(at > s[-1], e[-1] + slope[-1] * (at - s[-1]), np.interp(at, s, e))
     return ahead - e[i] - X * slope[i]
+
+
+class NearestArc:
+    """Each road point's arc position as the nearest point of the camera's path (across the poses' up), so
+    that a point beside the path in a turn takes the height of the path beside it, not of the arc straight
+    ahead at its distance."""
+
+    def __init__(self, T_world_cam, T_vehicle_camera):
+        from scipy.spatial import cKDTree
+
+        from egoga import trajectory
+
+        G = trajectory.to_homogeneous(T_world_cam)
+        self.T_w_v = G @ trajectory.invert_se3(T_vehicle_camera)
+        up = self.T_w_v[:, :3, 2].mean(axis=0)
+        self.up = up / np.linalg.norm(up)
+        self.p0 = G[0, :3, 3]
+        self.across = self._across(G[:, :3, 3])
+        self.s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(self.across, axis=0), axis=1))])
+        t = np.gradient(self.across, axis=0)
+        self.tangent = t / np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-9)
+        self._tree = cKDTree
+
+    def _across(self, p):
+        return p - np.outer((p - self.p0) @ self.up, self.up)
+
+    def arc(self, i: int, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+        """The arc positions of the road points (X, Y, 0) of vehicle i, among the path's points from 10 m behind
+        it to 80 m ahead (a drive that comes back to a place must not take the later pass)."""
+        pts = (self.T_w_v[i] @ np.stack([X, Y, np.zeros_like(X), np.ones_like(X)]))[:3].T
+        q = self._across(pts)
+        near = np.flatnonzero((self.s >= self.s[i] - 10.0) & (self.s <= self.s[i] + 80.0))
+        _, j = self._tree(self.across[near]).query(q)
+        j = near[j]
+        return self.s[j] + np.einsum("ij,ij->i", q - self.across[j], self.tangent[j])
 
 
 def run_profile(frames_csv, shift: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
@@ -190,10 +231,11 @@ def default_x_max(ds) -> float:
 
 
 def oracle_run(root: str, sequence: str, sign: float, slope_half: float = SLOPE_HALF_M, run_dir=None,
-               shift: float = 0.0, seed: int | None = None) -> dict:
+               shift: float = 0.0, seed: int | None = None, nearest: bool = False) -> dict:
     """A default run of `sequence` with every frame's road flattened by `sign` times the ground truth's
     profile (0: the default run), or the profile of the run in `run_dir` (run_profile, `shift`), over the
-    slope of `slope_half` (slopes()), and its KITTI scores; `seed` overrides the GA's."""
+    slope of `slope_half` (slopes()), and its KITTI scores; `seed` overrides the GA's. With `nearest` (the
+    ground truth's profile only) a road point's height is the path's nearest point's (NearestArc)."""
     from egoga import config as config_mod
     from egoga import formats
     from egoga.datasets import open_dataset
@@ -204,9 +246,12 @@ def oracle_run(root: str, sequence: str, sign: float, slope_half: float = SLOPE_
         raise SystemExit(f"{sequence}: the oracle needs camera 0's pose file")
     cfg = config_mod.load_config(None, {} if seed is None else {"ga": {"seed": seed}}, base=ds.config_defaults)
     pipe = OdometryPipeline(ds, cfg)
+    arcs = None
     if run_dir is None:  # the whole pose file, so that the profile reaches past the subset's last frame
-        s, e = elevation_profile(formats.read_kitti_poses(ds.poses_path), pipe.T_vehicle_camera)
+        poses = formats.read_kitti_poses(ds.poses_path)
+        s, e = elevation_profile(poses, pipe.T_vehicle_camera)
         rows = np.asarray(ds.frame_numbers, int)  # frame k's pose in the file
+        arcs = NearestArc(poses, pipe.T_vehicle_camera) if nearest else None
     else:
         s, e = run_profile(Path(run_dir) / f"{sequence}_frames.csv", shift)
         rows = np.arange(len(s))
@@ -227,7 +272,11 @@ def oracle_run(root: str, sequence: str, sign: float, slope_half: float = SLOPE_
             for image, prior in zip(images, priors):
                 k = self._k  # frames arrive in order, each once
                 self._k += 1
-                if sign:
+                if sign and arcs is not None:
+                    maps = flat.maps(lambda X, Y, i=rows[k]: sign * height_at(s, e, slope, i, arcs.arc(i, X, Y), X),
+                                     lateral=True)
+                    image = flat.apply(image, maps)
+                elif sign:
                     maps = flat.maps(lambda X, i=rows[k]: sign * frame_height(s, e, slope, i, X))
                     image = flat.apply(image, maps)
                 ims.append(image)
@@ -255,6 +304,8 @@ def main(argv=None) -> int:
                     "<seq>_frames.csv, from egoga run --out): its own profile replaces the ground truth's")
     ap.add_argument("--shift", type=float, default=0.0, help="--profile: the slope sits this far ahead [m]")
     ap.add_argument("--seed", type=int, default=None, help="the GA's seed (default: the config's)")
+    ap.add_argument("--nearest", action="store_true",
+                    help="a road point's height from the path's nearest point, not the arc straight ahead")
     ap.add_argument("--slope-half", type=float, default=SLOPE_HALF_M,
                     help="the slope under the car over +- this [m]; 0: flatten onto the level")
     args = ap.parse_args(argv)
@@ -273,7 +324,8 @@ def main(argv=None) -> int:
           + "---|" * len(signs))
     for seq in args.sequences.split(","):
         run_dir = None if args.profile is None else Path(args.profile.replace("{seq}", seq))
-        cells = [oracle_run(args.root, seq, v, args.slope_half, run_dir, args.shift, args.seed) for v in signs]
+        cells = [oracle_run(args.root, seq, v, args.slope_half, run_dir, args.shift, args.seed, args.nearest)
+                 for v in signs]
         print(f"| {seq} | " + " | ".join(f"{c['t_err']:.2f} / {c['r_err']:.2f}" for c in cells) + " |", flush=True)
     return 0
 
