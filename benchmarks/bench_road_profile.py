@@ -59,11 +59,11 @@ class Flattener:
     left as they are."""
 
     def __init__(self, rot, shape: tuple[int, int], x_max: float):
-        self.K, self.R_vc, self.h = rot.K, rot.R_vc, float(rot.road_height)
+        self.rot, self.h = rot, float(rot.road_height)
         rows, cols = shape
         uu, vv = np.meshgrid(np.arange(cols, dtype=float), np.arange(rows, dtype=float))
         self.uu, self.vv, self.shape = uu.ravel(), vv.ravel(), shape
-        D = (self.R_vc @ (rot.K_inv @ np.stack([self.uu, self.vv, np.ones(uu.size)]))).T
+        D = bench_road_warp.pixel_rays(rot, shape)
         with np.errstate(divide="ignore", invalid="ignore"):
             t = np.where(D[:, 2] < 0.0, -self.h / D[:, 2], np.nan)
         self.ground = np.isfinite(t)
@@ -77,7 +77,7 @@ class Flattener:
         P = self.P0.copy()
         z = height(self.X, self.P0[:, 1]) if lateral else height(self.X)
         P[:, 2] = -self.h + self.weight * np.where(self.ground, z, 0.0)
-        q = (self.K @ (self.R_vc.T @ P.T)).T
+        q = bench_road_warp.project(self.rot, P)
         with np.errstate(divide="ignore", invalid="ignore"):
             mu = np.where(self.ground, q[:, 0] / q[:, 2], self.uu)
             mv = np.where(self.ground, q[:, 1] / q[:, 2], self.vv)
@@ -91,19 +91,35 @@ class Flattener:
                                               borderMode=cv2.BORDER_REPLICATE))
 
 
-def elevation_profile(T_world_cam, T_vehicle_camera) -> tuple[np.ndarray, np.ndarray]:
-    """(arc length s, elevation e) of the camera's path [m]: up is the poses' mean vehicle z axis, s the
-    path's length across it."""
-    from egoga import trajectory
+class PathFrame:
+    """The camera's path in the frame its elevation is read in: up is the poses' mean vehicle z axis, a
+    point's position across it is the point less its height over the first pose, and the arc length s is
+    the path's length across up."""
 
-    G = trajectory.to_homogeneous(T_world_cam)
-    up = (G @ trajectory.invert_se3(T_vehicle_camera))[:, :3, 2].mean(axis=0)
-    up /= np.linalg.norm(up)
-    p = G[:, :3, 3]
-    e = (p - p[0]) @ up
-    across = p - np.outer(e, up)
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(across, axis=0), axis=1))])
-    return s, e
+    def __init__(self, T_world_cam, T_vehicle_camera):
+        from egoga import trajectory
+
+        G = trajectory.to_homogeneous(T_world_cam)
+        self.T_w_v = G @ trajectory.invert_se3(T_vehicle_camera)
+        up = self.T_w_v[:, :3, 2].mean(axis=0)
+        self.up = up / np.linalg.norm(up)
+        self.p0 = G[0, :3, 3]
+        p = G[:, :3, 3]
+        self.e = self.height(p)
+        self.across = self.flat(p)
+        self.s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(self.across, axis=0), axis=1))])
+
+    def height(self, p: np.ndarray) -> np.ndarray:
+        return (p - self.p0) @ self.up
+
+    def flat(self, p: np.ndarray) -> np.ndarray:
+        return p - np.outer(self.height(p), self.up)
+
+
+def elevation_profile(T_world_cam, T_vehicle_camera) -> tuple[np.ndarray, np.ndarray]:
+    """(arc length s, elevation e) of the camera's path [m] (PathFrame)."""
+    path = PathFrame(T_world_cam, T_vehicle_camera)
+    return path.s, path.e
 
 
 def slopes(s: np.ndarray, e: np.ndarray, half: float = SLOPE_HALF_M) -> np.ndarray:
@@ -134,7 +150,7 @@ def height_at(s, e, slope, i, at, X):
     return ahead - e[i] - X * slope[i]
 
 
-class NearestArc:
+class NearestArc(PathFrame):
     """Each road point's arc position as the nearest point of the camera's path (across the poses' up), so
     that a point beside the path in a turn takes the height of the path beside it, not of the arc straight
     ahead at its distance."""
@@ -142,27 +158,16 @@ class NearestArc:
     def __init__(self, T_world_cam, T_vehicle_camera):
         from scipy.spatial import cKDTree
 
-        from egoga import trajectory
-
-        G = trajectory.to_homogeneous(T_world_cam)
-        self.T_w_v = G @ trajectory.invert_se3(T_vehicle_camera)
-        up = self.T_w_v[:, :3, 2].mean(axis=0)
-        self.up = up / np.linalg.norm(up)
-        self.p0 = G[0, :3, 3]
-        self.across = self._across(G[:, :3, 3])
-        self.s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(self.across, axis=0), axis=1))])
+        super().__init__(T_world_cam, T_vehicle_camera)
         t = np.gradient(self.across, axis=0)
         self.tangent = t / np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-9)
         self._tree = cKDTree
-
-    def _across(self, p):
-        return p - np.outer((p - self.p0) @ self.up, self.up)
 
     def arc(self, i: int, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
         """The arc positions of the road points (X, Y, 0) of vehicle i, among the path's points from 10 m behind
         it to 80 m ahead (a drive that comes back to a place must not take the later pass)."""
         pts = (self.T_w_v[i] @ np.stack([X, Y, np.zeros_like(X), np.ones_like(X)]))[:3].T
-        q = self._across(pts)
+        q = self.flat(pts)
         near = np.flatnonzero((self.s >= self.s[i] - 10.0) & (self.s <= self.s[i] + 80.0))
         _, j = self._tree(self.across[near]).query(q)
         j = near[j]
@@ -249,9 +254,10 @@ def oracle_run(root: str, sequence: str, sign: float, slope_half: float = SLOPE_
     arcs = None
     if run_dir is None:  # the whole pose file, so that the profile reaches past the subset's last frame
         poses = formats.read_kitti_poses(ds.poses_path)
-        s, e = elevation_profile(poses, pipe.T_vehicle_camera)
+        path = (NearestArc if nearest else PathFrame)(poses, pipe.T_vehicle_camera)
+        s, e = path.s, path.e
         rows = np.asarray(ds.frame_numbers, int)  # frame k's pose in the file
-        arcs = NearestArc(poses, pipe.T_vehicle_camera) if nearest else None
+        arcs = path if nearest else None
     else:
         s, e = run_profile(Path(run_dir) / f"{sequence}_frames.csv", shift)
         rows = np.arange(len(s))

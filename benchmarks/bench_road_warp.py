@@ -71,6 +71,18 @@ def warped(image: np.ndarray, H: np.ndarray) -> np.ndarray:
     return cv2.warpPerspective(image, H, (image.shape[1], image.shape[0]), flags=cv2.INTER_LANCZOS4)
 
 
+def pixel_rays(rot, shape: tuple[int, int]) -> np.ndarray:
+    """Every pixel's viewing ray in the vehicle frame (N, 3), row by row: R_vc K^-1 (u, v, 1)."""
+    rows, cols = shape
+    uu, vv = np.meshgrid(np.arange(cols, dtype=float), np.arange(rows, dtype=float))
+    return (rot.R_vc @ (rot.K_inv @ np.stack([uu.ravel(), vv.ravel(), np.ones(uu.size)]))).T
+
+
+def project(rot, P: np.ndarray) -> np.ndarray:
+    """Vehicle-frame points P (N, 3), taken from the camera centre, as homogeneous pixels (N, 3)."""
+    return (rot.K @ (rot.R_vc.T @ P.T)).T
+
+
 def curved_road_maps(rot, shape: tuple[int, int], dx: float, curvature: float) -> tuple[np.ndarray, np.ndarray, float]:
     """cv2.remap maps that give frame k+1 of a road whose height is ``curvature * x**2`` in vehicle k's
     frame (a sag for curvature > 0; a vertical curve of radius 1 / (2 curvature)), the car moved dx along
@@ -79,10 +91,8 @@ def curved_road_maps(rot, shape: tuple[int, int], dx: float, curvature: float) -
     that miss the road map outside."""
     from egoga.trajectory import rotation_matrix
 
-    K, R_vc, height = rot.K, rot.R_vc, rot.road_height
-    rows, cols = shape
-    uu, vv = np.meshgrid(np.arange(cols, dtype=float), np.arange(rows, dtype=float))
-    rays = (R_vc @ (rot.K_inv @ np.stack([uu.ravel(), vv.ravel(), np.ones(uu.size)]))).T
+    height = rot.road_height
+    rays = pixel_rays(rot, shape)
     dpitch = -float(np.arctan(2.0 * curvature * dx))  # the road's slope under the car at k+1, nose up on a rise
     D = rays @ rotation_matrix(0.0, dpitch, 0.0).T
     C = np.array([dx, 0.0, height + curvature * dx * dx])
@@ -98,7 +108,7 @@ def curved_road_maps(rot, shape: tuple[int, int], dx: float, curvature: float) -
             t1, t2 = (-b - root) / (2.0 * a), (-b + root) / (2.0 * a)
             t = np.where((t1 > 0) & ((t1 < t2) | (t2 <= 0)), t1, t2)
         P = C + t[:, None] * D
-        q = (K @ (R_vc.T @ (P - np.array([0.0, 0.0, height])).T)).T
+        q = project(rot, P - np.array([0.0, 0.0, height]))
         mu, mv = (q[:, 0] / q[:, 2]).reshape(shape), (q[:, 1] / q[:, 2]).reshape(shape)
     bad = ~(t > 0).reshape(shape) | ~np.isfinite(mu) | ~np.isfinite(mv)
     mu[bad], mv[bad] = -1.0, -1.0
