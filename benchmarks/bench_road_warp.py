@@ -23,6 +23,11 @@ Three tables:
 
     python benchmarks/bench_road_warp.py --root ../shared/data/kitti --sequence 07
 
+A fourth table, alone (``--sampling 2``), asks what the shared sampling hides: on the camera shrunk twice
+by pixel area, the GA on pairs whose second frame is warped from the shrunk first frame (as above)
+against pairs whose second frame is the full frame warped, then shrunk, so that each frame samples the
+road on its own pixels and the second sees the near road more sharply.
+
 Millimetres; mean and standard deviation over the frames.
 """
 from __future__ import annotations
@@ -160,17 +165,97 @@ def curved_errors(ds, odo, rot, d: float, curvature: float, frames, dpitch_error
     return np.array(out)
 
 
+def scaled_camera(camera, factor: int):
+    """`camera` (a CameraSpec) for its images shrunk `factor` times by pixel area (`shrunk`): each pixel the
+    mean of a factor x factor block of the full image, so pixel u of the shrunk image is centred at
+    factor * u + (factor - 1) / 2 of the full one."""
+    import dataclasses
+
+    off = 0.5 * (factor - 1)
+    return dataclasses.replace(camera, width=camera.width // factor, height_px=camera.height_px // factor,
+                               fx=camera.fx / factor, fy=camera.fy / factor, cx=(camera.cx - off) / factor,
+                               cy=(camera.cy - off) / factor)
+
+
+def to_scaled(factor: int) -> np.ndarray:
+    """The map of full-image pixels to the shrunk image's (scaled_camera), homogeneous."""
+    off = 0.5 * (factor - 1) / factor
+    return np.array([[1.0 / factor, 0.0, -off], [0.0, 1.0 / factor, -off], [0.0, 0.0, 1.0]])
+
+
+def shrunk(image: np.ndarray, factor: int) -> np.ndarray:
+    """`image` shrunk `factor` times by pixel area (float32; rows and columns past a whole block dropped)."""
+    import cv2
+
+    rows, cols = image.shape[0] // factor, image.shape[1] // factor
+    return cv2.resize(image[: rows * factor, : cols * factor].astype(np.float32), (cols, rows),
+                      interpolation=cv2.INTER_AREA)
+
+
+def scaled_odometry(ds, factor: int):
+    """The run's C++ estimator (config, LUT) for the dataset's camera shrunk `factor` times (scaled_camera)."""
+    from egoga import config as config_mod
+    from egoga.pipeline import OdometryPipeline
+
+    class Shrunk:  # the dataset as the pipeline reads it, with the shrunk camera
+        camera = scaled_camera(ds.camera, factor)
+
+        def __getattr__(self, name):
+            return getattr(ds, name)
+
+    cfg = config_mod.load_config(None, {}, base=ds.config_defaults)
+    pipe = OdometryPipeline(Shrunk(), cfg)
+    pipe.lut = OdometryPipeline(ds, cfg).build_lut()
+    return pipe.make_odometry()
+
+
+def sampling_errors(ds, odo, rot, d: float, frames, factor: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame, the GA's dx minus d [m] on the camera shrunk `factor` times (`odo`: scaled_odometry), for
+    two second frames of one exact road motion d: shared, warped from the shrunk first frame (it carries
+    that frame's blur and aliasing, as the other tables' pairs do); independent, the full frame warped and
+    then shrunk, so each frame of the pair samples the road on its own pixels and the second sees the near
+    road more sharply, as two real frames do (up to the full image's own resolution)."""
+    import cv2
+
+    H = road_homography(rot, d)
+    S = to_scaled(factor)
+    Hs = S @ H @ np.linalg.inv(S)
+    shared, independent = [], []
+    for k in frames:
+        image = ds[k].image.astype(np.float32)
+        first = shrunk(image, factor)
+        seconds = (cv2.warpPerspective(first, Hs, (first.shape[1], first.shape[0]), flags=cv2.INTER_LANCZOS4),
+                   shrunk(warped(image, H), factor))
+        for out, second in zip((shared, independent), seconds):
+            odo.load_frame(first, 0)
+            odo.load_frame(second, 1)
+            out.append(odo.search(0, 1, (1.05 * d, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), k + 1, 7)["motion"][0] - d)
+    return np.array(shared), np.array(independent)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--root", required=True, help="KITTI odometry root (sequences/NN/image_0, poses/)")
     ap.add_argument("--sequence", default="07")
     ap.add_argument("--frames", type=int, default=160, help="frames of the sequence read")
     ap.add_argument("--every", type=int, default=8, help="every this many frames is one base frame")
+    ap.add_argument("--sampling", type=int, default=0, metavar="FACTOR",
+                    help="only the sampling table: the camera shrunk FACTOR times, each frame of a pair sampled "
+                         "on its own pixels or the second warped from the first")
     args = ap.parse_args(argv)
     warnings.simplefilter("ignore")
     ds, odo, rot = setup(args.root, args.sequence, args.frames)
     frames = list(range(3, len(ds), args.every))
     print(f"KITTI {args.sequence}: {len(frames)} base frames, camera height {rot.road_height:.4f} m")
+    if args.sampling:
+        small = scaled_odometry(ds, args.sampling)
+        print(f"\n| d [m], camera shrunk {args.sampling}x | GA, second frame warped from the first: mean / std "
+              "[mm], median abs. [% of d] | GA, each frame sampled on its own pixels |\n|---|---|---|")
+        for d in (0.3, 0.8, 1.5):
+            cells = [f"{1e3 * g.mean():+.2f} / {1e3 * g.std():.2f}, {100 * np.median(np.abs(g)) / d:.2f}"
+                     for g in sampling_errors(ds, small, rot, d, frames, args.sampling)]
+            print(f"| {d:.1f} | {cells[0]} | {cells[1]} |", flush=True)
+        return 0
     print("\n| d [m] | sub-cell | cost minimum: mean / std / max [mm] |\n|---|---|---|")
     for tenth in range(10):
         d = 0.80 + 0.01 * tenth

@@ -138,3 +138,50 @@ def test_a_runs_own_profile_of_a_vertical_curve(tmp_path):
     np.testing.assert_allclose(bench.slopes(s10, e10)[40] - bench.slopes(s, e)[40], -2.0 * c * 10.0, atol=1e-4)
     # the slope under sparse poses: three nearest, not none
     assert bench.slopes(s[::4], e[::4], 1.0)[20] > 0.0
+
+
+def test_the_shrunk_camera_sees_the_full_cameras_road_motion():
+    """bench_road_warp's sampling table: the camera shrunk twice (scaled_camera) has the full camera's road
+    homography conjugated by the pixel map of `shrunk` (to_scaled), so the shared pair (warped in the shrunk
+    image) and the independent pair (warped in the full image, then shrunk) show the same road motion; and
+    `shrunk` puts the shrunk pixel u at 2u + 0.5 of the full image. A camera shrunk without the half-pixel
+    shift of its centre sees every road point a quarter of a pixel off."""
+    import dataclasses
+
+    from egoga.rotation import ImageRotation
+
+    warp = load_benchmark("bench_road_warp")
+    T_vc = config_mod.T_vehicle_camera(CAMERA)
+    full = ImageRotation.for_camera(CAMERA, T_vc, road_distance=True)
+    small_cam = warp.scaled_camera(CAMERA, 2)
+    assert (small_cam.width, small_cam.height_px) == (620, 188)
+    small = ImageRotation.for_camera(small_cam, T_vc, road_distance=True)
+    S = warp.to_scaled(2)
+
+    def moved(H, u, v):
+        q = H @ np.array([u, v, 1.0])
+        return q[:2] / q[2]
+
+    for d in (0.3, 1.5):
+        conj = S @ warp.road_homography(full, d) @ np.linalg.inv(S)
+        own = warp.road_homography(small, d)
+        for u, v in ((100.0, 150.0), (310.0, 120.0), (550.0, 180.0)):  # road pixels of the shrunk image
+            assert np.abs(moved(own, u, v) - moved(conj, u, v)).max() < 1e-6
+
+    # Road points 6-20 m ahead project where the full camera's projection lands under the pixel map.
+    naive = ImageRotation.for_camera(dataclasses.replace(small_cam, cx=CAMERA.cx / 2, cy=CAMERA.cy / 2), T_vc,
+                                     road_distance=True)
+    P = np.array([[6.0, 1.0, 0.0], [12.0, -2.0, 0.0], [20.0, 0.5, 0.0]]) - np.array([0.0, 0.0, CAMERA.height])
+
+    def pixels(rot):
+        q = warp.project(rot, P)
+        return q[:, :2] / q[:, 2:]
+
+    target = (np.hstack([pixels(full), np.ones((3, 1))]) @ S.T)[:, :2]
+    assert np.abs(pixels(small) - target).max() < 1e-9
+    assert np.abs(pixels(naive) - target).min() > 0.24  # the half-pixel shift of the centre, halved
+
+    ramp = np.tile(np.arange(40, dtype=np.float32), (6, 1)) * 3.0  # grey = 3 u
+    out = warp.shrunk(ramp, 2)
+    assert out.shape == (3, 20)
+    assert np.allclose(out, 3.0 * (2.0 * np.arange(20) + 0.5)[None, :])
