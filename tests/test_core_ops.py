@@ -1155,6 +1155,32 @@ def test_a_distance_that_agrees_with_the_recent_speeds_vouches_for_no_lure():
     assert not vouched.flags & gate and abs(vouched.motion[0]) < 0.2, (vouched.flags, vouched.motion)
 
 
+def test_a_fallback_takes_a_distance_only_where_it_and_the_recent_speeds_hold_each_other():
+    """The block's lure at pair 7 (about zero motion against 1.09 m), refused, and no minimum near the expected
+    motion: a fallback. With max_accel 50 m/s² the recent speeds' bound (50 dt² + 0.25 = 0.75 m) holds a
+    measured distance of 0.6 m, but the recent speeds (1.11-1.13 m) lie outside that distance's own tolerance
+    (0.2 d + 0.25 = 0.37 m): an outlier, as the road points give one at a low speed (KITTI 07, 0.155 m for
+    0.542 inside a bound of 0.35 m), so the pair keeps the constant velocity instead of taking it (before, it
+    took 0.6). A distance of 0.95 m, which each holds, is taken."""
+    ds, imgs, lut = _road_with_a_block((6, 7), 2)
+    oc = config_mod.core_config(config_mod.load_config(None, {"device": "cpu"}), ds.camera)
+    oc.max_accel = 50.0
+
+    def pair7(distance):
+        odo = _core.Odometry(oc, lut)
+        out = [odo.register_frame(imgs[i], 0.1 * i) for i in range(7)]
+        assert not any(r.flags & _core.FLAG_FALLBACK for r in out)  # pairs 1-6: the recent speeds
+        return out[-1], odo.register_frame(imgs[7], 0.7, (0.0, 0.0, 0.0, False, distance))
+
+    gate = _core.FLAG_IMPLAUSIBLE | _core.FLAG_FALLBACK
+    last, outlier = pair7(0.6)
+    assert outlier.flags & gate == gate, outlier.flags
+    assert outlier.motion[0] == pytest.approx(last.motion[0]), (outlier.motion, last.motion)  # constant velocity
+    assert abs(outlier.motion[0] - ds.motions[6][0]) < 0.1, (outlier.motion, ds.motions[6])
+    _, held = pair7(0.95)
+    assert held.flags & gate == gate and held.motion[0] == pytest.approx(0.95), (held.flags, held.motion)
+
+
 def test_kinematic_dy_is_the_arc_of_the_rear_axle():
     """odometry.hpp kinematic_dy against the geometry: the rear axle L behind the origin drives a
     circular arc along its heading (turned by the crab angle), and the origin rides on the body."""

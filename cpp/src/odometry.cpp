@@ -205,6 +205,18 @@ bool Odometry::expected_motion(double dt, double distance, double* centre, doubl
   return history;
 }
 
+bool Odometry::fallback_distance(double dt, double distance) const {
+  if (!std::isfinite(distance)) return false;
+  double centre = 0.0, bound = 0.0;
+  if (!recent_motion(dt, &centre, &bound)) return true;
+  // Each within the other's bound. The recent speeds' bound carries the searches' slack and the car's
+  // acceleration, so at a low speed it is wide against the motion (0.35 m at 10 Hz, 0.45 m a pair), and a
+  // road-point outlier a third of the motion long (KITTI 07, pair 145 of its first 160 frames: 0.155 m for
+  // 0.542) lies inside it; the recent speeds lie outside the outlier's own tolerance.
+  const double gap = std::abs(distance - centre);
+  return gap <= bound && gap <= distance_bound(distance);
+}
+
 double Odometry::distance_bound(double distance) const {
   return kDistanceTolerance * std::abs(distance) + config_.speed_slack;
 }
@@ -724,13 +736,10 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
       prior_dt_ = dt;
     }
     if ((r.flags & kFlagFallback) != 0u && (r.flags & kFlagStationary) == 0u) {
-      // A fallback with a measured distance (that the recent speeds do not contradict) takes it: a
-      // measurement of this pair beats carrying the last speed on. Without one, a pair the gate refused
-      // counts towards kSpeedGateMaxRun.
-      double centre = 0.0, bound = 0.0;
-      bool measured = false;
-      expected_motion(dt, distance, &centre, &bound, &measured);
-      if (measured) {
+      // A fallback with a measured distance takes it where it and the recent speeds (if any) hold each
+      // other: a measurement of this pair beats carrying the last speed on. Without one, a pair the gate
+      // refused counts towards kSpeedGateMaxRun.
+      if (fallback_distance(dt, distance)) {
         r.motion.dx = static_cast<float>(distance);
       } else if ((r.flags & kFlagImplausible) != 0u) {
         gated_run_ += 1;

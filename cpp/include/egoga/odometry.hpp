@@ -378,6 +378,9 @@ class Odometry {
   /// How far a forward motion may lie from a measured `distance` and still agree with it:
   /// kDistanceTolerance |distance| + speed_slack.
   double distance_bound(double distance) const;
+  /// Whether a fallback pair takes its measured `distance` (finite) as its forward motion: with recent
+  /// speeds, only where the distance lies within their bound and they lie within its (distance_bound).
+  bool fallback_distance(double dt, double distance) const;
   /// The recent speeds' expected forward motion and the gate's bound for a pair of `dt` seconds
   /// (max_accel dt^2 + speed_slack); false before there are kSpeedGateHistory speeds.
   bool recent_motion(double dt, double* centre, double* bound) const;
