@@ -192,6 +192,12 @@ def shrunk(image: np.ndarray, factor: int) -> np.ndarray:
                       interpolation=cv2.INTER_AREA)
 
 
+def grey(image: np.ndarray) -> np.ndarray:
+    """A float frame as the core takes it: rounded and clipped to 8 bits (Lanczos overshoots past 0 and 255,
+    and a plain cast would wrap those pixels round)."""
+    return np.clip(np.rint(image), 0, 255).astype(np.uint8)
+
+
 def scaled_odometry(ds, factor: int):
     """The run's C++ estimator (config, LUT) for the dataset's camera shrunk `factor` times (scaled_camera)."""
     from egoga import config as config_mod
@@ -227,8 +233,8 @@ def sampling_errors(ds, odo, rot, d: float, frames, factor: int) -> tuple[np.nda
         seconds = (cv2.warpPerspective(first, Hs, (first.shape[1], first.shape[0]), flags=cv2.INTER_LANCZOS4),
                    shrunk(warped(image, H), factor))
         for out, second in zip((shared, independent), seconds):
-            odo.load_frame(first, 0)
-            odo.load_frame(second, 1)
+            odo.load_frame(grey(first), 0)
+            odo.load_frame(grey(second), 1)
             out.append(odo.search(0, 1, (1.05 * d, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), k + 1, 7)["motion"][0] - d)
     return np.array(shared), np.array(independent)
 

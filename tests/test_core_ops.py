@@ -1181,6 +1181,37 @@ def test_a_fallback_takes_a_distance_only_where_it_and_the_recent_speeds_hold_ea
     assert held.flags & gate == gate and held.motion[0] == pytest.approx(0.95), (held.flags, held.motion)
 
 
+def test_an_outlier_distance_at_a_low_speed_leaves_the_scan_its_window():
+    """The same road at 0.55 m a pair (its own motions, the default gate: a bound of 0.35 m at 10 Hz) and the
+    block's lure at pair 7. A measured distance of 0.22 m lies inside the recent speeds' bound, but they lie
+    outside its own tolerance (0.2 d + 0.25 = 0.294 m, against a gap of some 0.33 m): it counts for nothing,
+    neither for the scan near the expected motion nor for the fallback. The scan looks within the recent
+    speeds' bound (here it finds no minimum inside that passes), and the fallback
+    keeps the constant velocity, within a few centimetres of the truth. Before, the distance counted: the scan
+    looked where its bound and theirs overlap (up to 0.51 m, short of the truth), and the fallback took
+    0.22 m."""
+    from egoga.datasets.synthetic import SyntheticDataset
+
+    ds = SyntheticDataset(frames=9, seed=3)
+    imgs = [ds[i].image.copy() for i in range(len(ds))]
+    h, w = imgs[0].shape
+    block = (slice(2 * h // 3, h), slice(w // 3, 2 * w // 3))
+    for i in (6, 7):
+        imgs[i][block] = ds[2].image[block]
+    lut = np.array([(dx, 0.0, 0.0) for dx in np.linspace(0.0, 1.2, 25)], np.float32)
+    oc = config_mod.core_config(config_mod.load_config(None, {"device": "cpu"}), ds.camera)
+    truth = float(ds.motions[6][0])
+    odo = _core.Odometry(oc, lut)
+    out = [odo.register_frame(imgs[i], 0.1 * i) for i in range(7)]
+    assert not any(r.flags & _core.FLAG_FALLBACK for r in out)
+    speeds = sorted(r.motion[0] for r in out[4:7])
+    assert 0.294 < speeds[1] - 0.22 <= 0.35, speeds  # inside the recent speeds' bound, outside the distance's
+    r = odo.register_frame(imgs[7], 0.7, (0.0, 0.0, 0.0, False, 0.22))
+    gate = _core.FLAG_IMPLAUSIBLE | _core.FLAG_FALLBACK
+    assert r.flags & gate == gate, r.flags
+    assert r.motion[0] == pytest.approx(out[6].motion[0]) and abs(r.motion[0] - truth) < 0.08, (r.motion, truth)
+
+
 def test_kinematic_dy_is_the_arc_of_the_rear_axle():
     """odometry.hpp kinematic_dy against the geometry: the rear axle L behind the origin drives a
     circular arc along its heading (turned by the crab angle), and the origin rides on the body."""

@@ -179,9 +179,14 @@ def test_the_shrunk_camera_sees_the_full_cameras_road_motion():
 
     target = (np.hstack([pixels(full), np.ones((3, 1))]) @ S.T)[:, :2]
     assert np.abs(pixels(small) - target).max() < 1e-9
-    assert np.abs(pixels(naive) - target).min() > 0.24  # the half-pixel shift of the centre, halved
+    assert np.allclose(pixels(naive) - target, 0.25, atol=1e-9)  # the half-pixel shift of the centre, halved
 
-    ramp = np.tile(np.arange(40, dtype=np.float32), (6, 1)) * 3.0  # grey = 3 u
-    out = warp.shrunk(ramp, 2)
+    # `shrunk` itself puts its pixels where the pixel map says: grey = 3 u + 5 v of the full image.
+    uu, vv = np.meshgrid(np.arange(40, dtype=np.float32), np.arange(6, dtype=np.float32))
+    out = warp.shrunk(3.0 * uu + 5.0 * vv, 2)
     assert out.shape == (3, 20)
-    assert np.allclose(out, 3.0 * (2.0 * np.arange(20) + 0.5)[None, :])
+    v_s, u_s = np.mgrid[0:3, 0:20]
+    full_uv = np.linalg.inv(S) @ np.stack([u_s.ravel(), v_s.ravel(), np.ones(u_s.size)])
+    assert np.allclose(out.ravel(), 3.0 * full_uv[0] + 5.0 * full_uv[1])
+    # and what the core is handed is rounded and clipped, not wrapped
+    assert list(warp.grey(np.array([-2.0, 0.4, 254.6, 294.9]))) == [0, 0, 255, 255]

@@ -187,7 +187,14 @@ bool Odometry::recent_motion(double dt, double* centre, double* bound) const {
 bool Odometry::expected_motion(double dt, double distance, double* centre, double* bound, bool* measured) const {
   double ch = 0.0, bh = 0.0;
   const bool history = recent_motion(dt, &ch, &bh);
-  *measured = std::isfinite(distance) && (!history || std::abs(distance - ch) <= bh);
+  // The distance counts where it and the recent speeds hold each other: it within their bound, and they
+  // within its own (distance_bound). Their bound carries the searches' slack and the car's acceleration,
+  // so at a low speed it is wide against the motion: at 10 Hz a bound of 0.35 m against 0.45 m a pair,
+  // which held a road-point outlier a third of the motion long (KITTI 07, pair 145 of its first 160
+  // frames: 0.155 m for 0.542); the recent speeds lay outside the outlier's own tolerance. Where both
+  // hold, the overlap of the two bounds below holds the distance and the recent speeds alike.
+  const double gap = history ? std::abs(distance - ch) : 0.0;
+  *measured = std::isfinite(distance) && (!history || (gap <= bh && gap <= distance_bound(distance)));
   if (*measured) {
     const double tol = distance_bound(distance);
     double lo = distance - tol;
@@ -203,18 +210,6 @@ bool Odometry::expected_motion(double dt, double distance, double* centre, doubl
   *centre = ch;
   *bound = bh;
   return history;
-}
-
-bool Odometry::fallback_distance(double dt, double distance) const {
-  if (!std::isfinite(distance)) return false;
-  double centre = 0.0, bound = 0.0;
-  if (!recent_motion(dt, &centre, &bound)) return true;
-  // Each within the other's bound. The recent speeds' bound carries the searches' slack and the car's
-  // acceleration, so at a low speed it is wide against the motion (0.35 m at 10 Hz, 0.45 m a pair), and a
-  // road-point outlier a third of the motion long (KITTI 07, pair 145 of its first 160 frames: 0.155 m for
-  // 0.542) lies inside it; the recent speeds lie outside the outlier's own tolerance.
-  const double gap = std::abs(distance - centre);
-  return gap <= bound && gap <= distance_bound(distance);
 }
 
 double Odometry::distance_bound(double distance) const {
@@ -737,9 +732,12 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
     }
     if ((r.flags & kFlagFallback) != 0u && (r.flags & kFlagStationary) == 0u) {
       // A fallback with a measured distance takes it where it and the recent speeds (if any) hold each
-      // other: a measurement of this pair beats carrying the last speed on. Without one, a pair the gate
-      // refused counts towards kSpeedGateMaxRun.
-      if (fallback_distance(dt, distance)) {
+      // other (expected_motion): a measurement of this pair beats carrying the last speed on. Otherwise a
+      // pair the gate refused counts towards kSpeedGateMaxRun.
+      double centre = 0.0, bound = 0.0;
+      bool measured = false;
+      expected_motion(dt, distance, &centre, &bound, &measured);
+      if (measured) {
         r.motion.dx = static_cast<float>(distance);
       } else if ((r.flags & kFlagImplausible) != 0u) {
         gated_run_ += 1;

@@ -378,15 +378,13 @@ class Odometry {
   /// How far a forward motion may lie from a measured `distance` and still agree with it:
   /// kDistanceTolerance |distance| + speed_slack.
   double distance_bound(double distance) const;
-  /// Whether a fallback pair takes its measured `distance` (finite) as its forward motion: with recent
-  /// speeds, only where the distance lies within their bound and they lie within its (distance_bound).
-  bool fallback_distance(double dt, double distance) const;
   /// The recent speeds' expected forward motion and the gate's bound for a pair of `dt` seconds
   /// (max_accel dt^2 + speed_slack); false before there are kSpeedGateHistory speeds.
   bool recent_motion(double dt, double* centre, double* bound) const;
   /// The speed gate's expected forward motion and its bound for a pair of `dt` seconds: the measured
-  /// `distance` when finite and the recent speeds (if any) agree with it (`measured` true; with recent
-  /// speeds, where the two bounds overlap), else the recent speeds'. False when there is neither.
+  /// `distance` when finite and it and the recent speeds (if any) hold each other, each within the other's
+  /// bound (`measured` true; with recent speeds, where the two bounds overlap), else the recent speeds'.
+  /// False when there is neither. A fallback takes the distance where `measured`.
   bool expected_motion(double dt, double distance, double* centre, double* bound, bool* measured) const;
   /// Takes a pair's forward motion `dx` as accel_scale's and (with `history`) the speed gate's newest
   /// speed; returns the factor accel_scale gives its translation (1 when off) and writes the
