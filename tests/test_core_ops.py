@@ -1044,21 +1044,33 @@ def test_stationary_rotation_prior_takes_the_pair_as_at_rest():
             free.register_frame(imgs[5], 0.5, bad)
 
 
-def _road_with_a_block(held, source):
-    """The synthetic road at 1.1 m a pair (seed 3, its motions doubled), a block of frame `source`'s road
-    texture pasted at the same place (the lower third, middle third of the width) in the frames `held`:
-    something that moves with the camera. Returns the dataset, its frames and a LUT reaching 2.4 m."""
+def _road_with_a_block(held, source, scale: float = 2.0):
+    """The synthetic road at 1.1 m a pair (seed 3, its motions times `scale`; 0.55 m a pair at scale 1), a block
+    of frame `source`'s road texture pasted at the same place (the lower third, middle third of the width) in
+    the frames `held`: something that moves with the camera. Returns the dataset, its frames and a LUT
+    reaching 1.2 `scale` m."""
     from egoga.datasets.synthetic import SyntheticDataset
 
     ds = SyntheticDataset(frames=9, seed=3)
-    ds.motions = ds.motions * 2.0
-    ds.gt_vehicle_poses = trajectory.compose_motions(ds.motions)
+    if scale != 1.0:
+        ds.motions = ds.motions * scale
+        ds.gt_vehicle_poses = trajectory.compose_motions(ds.motions)
     imgs = [ds[i].image.copy() for i in range(len(ds))]
     h, w = imgs[0].shape
     block = (slice(2 * h // 3, h), slice(w // 3, 2 * w // 3))
     for i in held:
         imgs[i][block] = ds[source].image[block]
-    return ds, imgs, np.array([(dx, 0.0, 0.0) for dx in np.linspace(0.0, 2.4, 25)], np.float32)
+    return ds, imgs, np.array([(dx, 0.0, 0.0) for dx in np.linspace(0.0, 1.2 * scale, 25)], np.float32)
+
+
+def _lure_at_pair7(oc, imgs, lut, distance):
+    """Pairs 1-6 of `imgs` (_road_with_a_block((6, 7), ...)) through a fresh estimator, none falling back, then
+    pair 7 with the measured `distance` (None: no rotation prior). Returns the results of frames 0-6 and pair 7's."""
+    odo = _core.Odometry(oc, lut)
+    out = [odo.register_frame(imgs[i], 0.1 * i) for i in range(7)]
+    assert not any(r.flags & _core.FLAG_FALLBACK for r in out)  # pairs 1-6: the recent speeds
+    prior = None if distance is None else (0.0, 0.0, 0.0, False, distance)
+    return out, odo.register_frame(imgs[7], 0.7, prior)
 
 
 def test_speed_gate_takes_the_cost_minimum_near_the_expected_motion():
@@ -1140,11 +1152,7 @@ def test_a_distance_that_agrees_with_the_recent_speeds_vouches_for_no_lure():
     oc.speed_slack = 0.8
 
     def pair7(distance):
-        odo = _core.Odometry(oc, lut)
-        out = [odo.register_frame(imgs[i], 0.1 * i) for i in range(7)]
-        assert not any(r.flags & _core.FLAG_FALLBACK for r in out)  # pairs 1-6: the recent speeds
-        prior = None if distance is None else (0.0, 0.0, 0.0, False, distance)
-        return odo.register_frame(imgs[7], 0.7, prior)
+        return _lure_at_pair7(oc, imgs, lut, distance)[1]
 
     gate = _core.FLAG_IMPLAUSIBLE | _core.FLAG_FALLBACK
     plain = pair7(None)
@@ -1165,19 +1173,13 @@ def test_a_fallback_takes_a_distance_only_where_it_and_the_recent_speeds_hold_ea
     ds, imgs, lut = _road_with_a_block((6, 7), 2)
     oc = config_mod.core_config(config_mod.load_config(None, {"device": "cpu"}), ds.camera)
     oc.max_accel = 50.0
-
-    def pair7(distance):
-        odo = _core.Odometry(oc, lut)
-        out = [odo.register_frame(imgs[i], 0.1 * i) for i in range(7)]
-        assert not any(r.flags & _core.FLAG_FALLBACK for r in out)  # pairs 1-6: the recent speeds
-        return out[-1], odo.register_frame(imgs[7], 0.7, (0.0, 0.0, 0.0, False, distance))
-
     gate = _core.FLAG_IMPLAUSIBLE | _core.FLAG_FALLBACK
-    last, outlier = pair7(0.6)
+    out, outlier = _lure_at_pair7(oc, imgs, lut, 0.6)
+    last = out[-1]
     assert outlier.flags & gate == gate, outlier.flags
     assert outlier.motion[0] == pytest.approx(last.motion[0]), (outlier.motion, last.motion)  # constant velocity
     assert abs(outlier.motion[0] - ds.motions[6][0]) < 0.1, (outlier.motion, ds.motions[6])
-    _, held = pair7(0.95)
+    _, held = _lure_at_pair7(oc, imgs, lut, 0.95)
     assert held.flags & gate == gate and held.motion[0] == pytest.approx(0.95), (held.flags, held.motion)
 
 
@@ -1190,26 +1192,16 @@ def test_an_outlier_distance_at_a_low_speed_leaves_the_scan_its_window():
     keeps the constant velocity, within a few centimetres of the truth. Before, the distance counted: the scan
     looked where its bound and theirs overlap (up to 0.51 m, short of the truth), and the fallback took
     0.22 m."""
-    from egoga.datasets.synthetic import SyntheticDataset
-
-    ds = SyntheticDataset(frames=9, seed=3)
-    imgs = [ds[i].image.copy() for i in range(len(ds))]
-    h, w = imgs[0].shape
-    block = (slice(2 * h // 3, h), slice(w // 3, 2 * w // 3))
-    for i in (6, 7):
-        imgs[i][block] = ds[2].image[block]
-    lut = np.array([(dx, 0.0, 0.0) for dx in np.linspace(0.0, 1.2, 25)], np.float32)
+    ds, imgs, lut = _road_with_a_block((6, 7), 2, scale=1.0)
     oc = config_mod.core_config(config_mod.load_config(None, {"device": "cpu"}), ds.camera)
     truth = float(ds.motions[6][0])
-    odo = _core.Odometry(oc, lut)
-    out = [odo.register_frame(imgs[i], 0.1 * i) for i in range(7)]
-    assert not any(r.flags & _core.FLAG_FALLBACK for r in out)
-    speeds = sorted(r.motion[0] for r in out[4:7])
-    assert 0.294 < speeds[1] - 0.22 <= 0.35, speeds  # inside the recent speeds' bound, outside the distance's
-    r = odo.register_frame(imgs[7], 0.7, (0.0, 0.0, 0.0, False, 0.22))
+    out, r = _lure_at_pair7(oc, imgs, lut, 0.22)
+    last = out[-1]
+    gap = sorted(x.motion[0] for x in out[4:7])[1] - 0.22  # from the recent speeds' median (pairs 4-6)
+    assert 0.294 < gap <= 0.35, gap  # inside the recent speeds' bound, outside the distance's
     gate = _core.FLAG_IMPLAUSIBLE | _core.FLAG_FALLBACK
     assert r.flags & gate == gate, r.flags
-    assert r.motion[0] == pytest.approx(out[6].motion[0]) and abs(r.motion[0] - truth) < 0.08, (r.motion, truth)
+    assert r.motion[0] == pytest.approx(last.motion[0]) and abs(r.motion[0] - truth) < 0.08, (r.motion, truth)
 
 
 def test_kinematic_dy_is_the_arc_of_the_rear_axle():
