@@ -1183,7 +1183,7 @@ def test_a_fallback_takes_a_distance_only_where_it_and_the_recent_speeds_hold_ea
     assert held.flags & gate == gate and held.motion[0] == pytest.approx(0.95), (held.flags, held.motion)
 
 
-def test_an_outlier_distance_at_a_low_speed_leaves_the_scan_its_window():
+def test_an_outlier_distance_at_a_low_speed_is_not_taken():
     """The same road at 0.55 m a pair (its own motions, the default gate: a bound of 0.35 m at 10 Hz) and the
     block's lure at pair 7. A measured distance of 0.22 m lies inside the recent speeds' bound, but they lie
     outside its own tolerance (0.2 d + 0.25 = 0.294 m, against a gap of some 0.33 m): it counts for nothing,
