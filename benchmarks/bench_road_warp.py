@@ -171,10 +171,10 @@ def scaled_camera(camera, factor: int):
     factor * u + (factor - 1) / 2 of the full one."""
     import dataclasses
 
-    off = 0.5 * (factor - 1)
+    S = to_scaled(factor)  # the shrunk camera's K is S K
     return dataclasses.replace(camera, width=camera.width // factor, height_px=camera.height_px // factor,
-                               fx=camera.fx / factor, fy=camera.fy / factor, cx=(camera.cx - off) / factor,
-                               cy=(camera.cy - off) / factor)
+                               fx=S[0, 0] * camera.fx, fy=S[1, 1] * camera.fy, cx=S[0, 0] * camera.cx + S[0, 2],
+                               cy=S[1, 1] * camera.cy + S[1, 2])
 
 
 def to_scaled(factor: int) -> np.ndarray:
@@ -232,8 +232,8 @@ def sampling_errors(ds, odo, rot, d: float, frames, factor: int) -> tuple[np.nda
         first = shrunk(image, factor)
         seconds = (cv2.warpPerspective(first, Hs, (first.shape[1], first.shape[0]), flags=cv2.INTER_LANCZOS4),
                    shrunk(warped(image, H), factor))
+        odo.load_frame(grey(first), 0)  # both pairs share the first frame's BEV; a search leaves the slots as they are
         for out, second in zip((shared, independent), seconds):
-            odo.load_frame(grey(first), 0)
             odo.load_frame(grey(second), 1)
             out.append(odo.search(0, 1, (1.05 * d, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), k + 1, 7)["motion"][0] - d)
     return np.array(shared), np.array(independent)

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from conftest import load_benchmark
 from egoga import config as config_mod
 from egoga import formats, trajectory
 from egoga.calibration import kitti_axes_pitch, kitti_height, read_axes_table
@@ -568,7 +569,7 @@ def test_the_roll_leak_bounds_a_roll_bias_over_a_whole_sequence(kitti_root, tmp_
     0.015 deg per pair costs less with the default leak than summed as measured. The image's rotations
     seen in axes pitched against the ground truth's cost t_err and r_err unless written in its axes,
     which gives back the untilted figures (the same noise draws) to rounding."""
-    bench = _benchmark("bench_lift")
+    bench = load_benchmark("bench_lift")
     out = tmp_path / "lift.json"
     assert bench.main(["--root", str(kitti_root), "--sequences", "00,05", "--leaks", f"0,{config_mod.ROLL_LEAK_PER_M}",
                        "--biases", "0:0,0:0.015", "--json", str(out)]) == 0
@@ -730,12 +731,6 @@ def test_a_run_on_another_camera_writes_camera_0s_poses(kitti_root, tmp_path):
     assert abs(s["kitti"]["t_err_pct"] - s0["kitti"]["t_err_pct"]) < 1.0, (s["kitti"], s0["kitti"])
 
 
-def _benchmark(name: str):
-    from conftest import load_benchmark
-
-    return load_benchmark(name)
-
-
 def test_an_exact_road_motion_of_real_texture_is_found_to_millimetres(kitti_root):
     """benchmarks/bench_road_warp.py on ten of its twenty frames of 07 (the same GA draws): each frame
     warped by the road plane's homography for a known forward motion is its pair's second frame, so the
@@ -747,7 +742,7 @@ def test_an_exact_road_motion_of_real_texture_is_found_to_millimetres(kitti_root
     It cannot see a calibration error, since the warp uses the camera the core does; it sees the core's
     own BEV geometry: a warped sample half a cell off the reference cells misses by 50 mm, and a BEV
     whose scale is 1 % off its camera by 8 mm (a warp built for a camera 1 % higher reads -8.1 mm)."""
-    bench = _benchmark("bench_road_warp")
+    bench = load_benchmark("bench_road_warp")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the LUT's source
         ds, odo, rot = bench.setup(str(kitti_root), "07", 160)
@@ -769,7 +764,7 @@ def test_the_front_ends_rotation_closes_over_frame_triples(kitti_root):
     than its fits claim (a factor of 3), or whose closure vanished with its estimates (under 0.3), fails, as does
     one that loses the longer steps (fewer than 20 of 25 triples). What all three estimates share (an angle in the
     wrong axis, a bias) closes, and this test does not see it; the ground-truth tests do."""
-    bench = _benchmark("bench_rotation")
+    bench = load_benchmark("bench_rotation")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         (row,) = bench.closure(str(kitti_root), ["06"])

@@ -193,10 +193,10 @@ bool Odometry::expected_motion(double dt, double distance, double* centre, doubl
   // which held a road-point outlier a third of the motion long (KITTI 07, pair 145 of its first 160
   // frames: 0.155 m for 0.542); the recent speeds lay outside the outlier's own tolerance. Where both
   // hold, the overlap of the two bounds below holds the distance and the recent speeds alike.
+  const double tol = distance_bound(distance);
   const double gap = history ? std::abs(distance - ch) : 0.0;
-  *measured = std::isfinite(distance) && (!history || (gap <= bh && gap <= distance_bound(distance)));
+  *measured = std::isfinite(distance) && (!history || (gap <= bh && gap <= tol));
   if (*measured) {
-    const double tol = distance_bound(distance);
     double lo = distance - tol;
     double hi = distance + tol;
     if (history) {  // both hold the motion (and both hold d): it lies where their bounds overlap
