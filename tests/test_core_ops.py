@@ -1204,6 +1204,37 @@ def test_an_outlier_distance_at_a_low_speed_is_not_taken():
     assert r.motion[0] == pytest.approx(last.motion[0]) and abs(r.motion[0] - truth) < 0.08, (r.motion, truth)
 
 
+def test_speeds_measured_before_a_stretch_without_one_do_not_refuse_the_speed_after_it():
+    """The synthetic road at 0.5 m a pair for six pairs, then a stretch of ten flat grey frames (textureless:
+    no speed measured, the constant velocity carried on) over which the car speeds up at 5 m/s² to 1.0 m a
+    pair. The first pair searched after the stretch reads 1.0 m, 0.5 m off the recent speeds, which were
+    measured 1.2 s earlier. Their bound grows with that time: max_accel dt 1.2 s + speed_slack = 1.45 m at
+    10 Hz, and the pair is taken; the recent speeds then start again from it (else the median of the two stale
+    ones would refuse the next pair). With the bound of consecutive pairs (max_accel dt² + speed_slack =
+    0.35 m), as before, it and the next two were refused and carried the stale 0.5 m on, 1.5 m short in all."""
+    from egoga.datasets.synthetic import SyntheticDataset
+
+    ds = SyntheticDataset(frames=22, seed=3)
+    dx = np.r_[np.full(6, 0.5), np.linspace(0.55, 1.0, 10), np.full(5, 1.0)]
+    ds.motions = np.c_[dx, np.zeros_like(dx), np.zeros_like(dx)].astype(ds.motions.dtype)
+    ds.gt_vehicle_poses = trajectory.compose_motions(ds.motions)
+    imgs = [ds[i].image for i in range(len(ds))]
+    flat = np.full_like(imgs[0], 128)
+    for i in range(7, 17):
+        imgs[i] = flat
+    oc = config_mod.core_config(config_mod.load_config(None, {"device": "cpu"}), ds.camera)
+    assert oc.max_accel == config_mod.MAX_ACCEL_ROAD and oc.speed_slack == pytest.approx(0.25)
+    lut = np.array([(d, 0.0, 0.0) for d in np.linspace(0.0, 1.2, 25)], np.float32)
+    odo = _core.Odometry(oc, lut)
+    rs = [odo.register_frame(im, 0.1 * i) for i, im in enumerate(imgs)]
+    assert all(r.flags & _core.FLAG_TEXTURELESS for r in rs[7:18])  # pairs 7-17 touch a flat frame
+    assert not any(r.flags & _core.FLAG_FALLBACK for r in rs[1:7])
+    for k in range(18, 22):  # the pairs after the stretch: searched and taken
+        r = rs[k]
+        assert not r.flags & (_core.FLAG_IMPLAUSIBLE | _core.FLAG_FALLBACK), (k, r.flags)
+        assert abs(r.motion[0] - dx[k - 1]) < 0.05, (k, r.motion, dx[k - 1])
+
+
 def test_kinematic_dy_is_the_arc_of_the_rear_axle():
     """odometry.hpp kinematic_dy against the geometry: the rear axle L behind the origin drives a
     circular arc along its heading (turned by the crab angle), and the origin rides on the body."""

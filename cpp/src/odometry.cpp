@@ -156,6 +156,7 @@ void Odometry::reset() {
   grey_ref_ = GreyMoments{};
   speeds_.clear();
   gate_speeds_.clear();
+  gate_time_ = 0.0;
   gated_run_ = 0;
   speed_known_ = false;
 }
@@ -180,7 +181,13 @@ bool Odometry::recent_motion(double dt, double* centre, double* bound) const {
   if (!(dt > 0.0) || gate_speeds_.size() < kSpeedGateHistory) return false;
   std::vector<double> v(gate_speeds_.begin(), gate_speeds_.end());
   *centre = median(v) * dt;
-  *bound = config_.max_accel * dt * dt + config_.speed_slack;
+  // The speed can have changed by max_accel over the time since the latest of them was measured: one
+  // pair's interval where the pairs follow each other (max_accel dt^2), more after pairs that measured
+  // no speed (textureless, low in confidence, refused, scanned). Otherwise speeds measured before a
+  // stretch without one would refuse the first pairs after it wherever the car changed its speed over
+  // the stretch, and those pairs would carry the stale speed on (a tunnel's glare, a lens washed out).
+  const double since = std::max(dt, last_timestamp_ + dt - gate_time_);
+  *bound = config_.max_accel * dt * since + config_.speed_slack;
   return true;
 }
 
@@ -380,8 +387,17 @@ double Odometry::accept_speed(double dx, double dt, double timestamp, FrameResul
   if (!(dt > 0.0)) return 1.0;
   if (config_.max_accel > 0.0) {
     if (history) {
+      // A speed that only the grown bound of a stretch without speeds took (recent_motion: off the recent
+      // speeds by more than consecutive pairs allow): the speeds before the stretch no longer hold, and
+      // their median would refuse the next pairs. Start them again from this one, as after
+      // kSpeedGateMaxRun refused pairs.
+      double ch = 0.0, bh = 0.0;
+      if (gate_time_ < last_timestamp_ && recent_motion(dt, &ch, &bh) &&
+          std::abs(dx - ch) > config_.max_accel * dt * dt + config_.speed_slack)
+        gate_speeds_.clear();
       gate_speeds_.push_back(dx / dt);
       if (gate_speeds_.size() > kSpeedGateHistory) gate_speeds_.pop_front();
+      gate_time_ = timestamp;
     }
     gated_run_ = 0;
   }
