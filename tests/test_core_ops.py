@@ -1204,27 +1204,43 @@ def test_an_outlier_distance_at_a_low_speed_is_not_taken():
     assert r.motion[0] == pytest.approx(last.motion[0]) and abs(r.motion[0] - truth) < 0.08, (r.motion, truth)
 
 
-def test_speeds_measured_before_a_stretch_without_one_do_not_refuse_the_speed_after_it():
+def _synthetic_camera():
+    from egoga.datasets.synthetic import SyntheticDataset
+
+    return SyntheticDataset(frames=2).camera
+
+
+def _road_with_a_flat_stretch(dx, flat):
+    """The synthetic road (seed 3) driven straight at the forward motions `dx` [m a pair] at 10 Hz, the frames
+    `flat` replaced by one flat grey (textureless: the pairs that touch them measure nothing), and a LUT
+    reaching 1.2 m."""
+    from egoga.datasets.synthetic import SyntheticDataset
+
+    ds = SyntheticDataset(frames=len(dx) + 1, seed=3)
+    ds.motions = np.c_[dx, np.zeros_like(dx), np.zeros_like(dx)].astype(ds.motions.dtype)
+    ds.gt_vehicle_poses = trajectory.compose_motions(ds.motions)
+    imgs = [ds[i].image for i in range(len(ds))]
+    for i in flat:
+        imgs[i] = np.full_like(imgs[0], 128)
+    return imgs, np.array([(d, 0.0, 0.0) for d in np.linspace(0.0, 1.2, 25)], np.float32)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_speeds_measured_before_a_stretch_without_one_do_not_refuse_the_speed_after_it(seed):
     """The synthetic road at 0.5 m a pair for six pairs, then a stretch of ten flat grey frames (textureless:
     no speed measured, the constant velocity carried on) over which the car speeds up at 5 m/s² to 1.0 m a
     pair. The first pair searched after the stretch reads 1.0 m, 0.5 m off the recent speeds, which were
     measured 1.2 s earlier. Their bound grows with that time: max_accel dt 1.2 s + speed_slack = 1.45 m at
     10 Hz, and the pair is taken; the recent speeds then start again from it (else the median of the two stale
-    ones would refuse the next pair). With the bound of consecutive pairs (max_accel dt² + speed_slack =
-    0.35 m), as before, it and the next two were refused and carried the stale 0.5 m on, 1.5 m short in all."""
-    from egoga.datasets.synthetic import SyntheticDataset
-
-    ds = SyntheticDataset(frames=22, seed=3)
+    ones would refuse the next pair, and it does without the restart). With the bound of consecutive pairs
+    (max_accel dt² + speed_slack = 0.35 m), as before, it and the next two were refused and carried the stale
+    0.5 m on (0.496 m), 1.5 m short in all. Each pair after the stretch must lie within half a BEV cell
+    (5 cm) of the truth: the road's pairs at these speeds read within 1-2 cm (0.993-1.006 m at GA seed 0)."""
     dx = np.r_[np.full(6, 0.5), np.linspace(0.55, 1.0, 10), np.full(5, 1.0)]
-    ds.motions = np.c_[dx, np.zeros_like(dx), np.zeros_like(dx)].astype(ds.motions.dtype)
-    ds.gt_vehicle_poses = trajectory.compose_motions(ds.motions)
-    imgs = [ds[i].image for i in range(len(ds))]
-    flat = np.full_like(imgs[0], 128)
-    for i in range(7, 17):
-        imgs[i] = flat
-    oc = config_mod.core_config(config_mod.load_config(None, {"device": "cpu"}), ds.camera)
+    imgs, lut = _road_with_a_flat_stretch(dx, range(7, 17))
+    cfg = config_mod.load_config(None, {"device": "cpu", "ga": {"seed": seed}})
+    oc = config_mod.core_config(cfg, _synthetic_camera())
     assert oc.max_accel == config_mod.MAX_ACCEL_ROAD and oc.speed_slack == pytest.approx(0.25)
-    lut = np.array([(d, 0.0, 0.0) for d in np.linspace(0.0, 1.2, 25)], np.float32)
     odo = _core.Odometry(oc, lut)
     rs = [odo.register_frame(im, 0.1 * i) for i, im in enumerate(imgs)]
     assert all(r.flags & _core.FLAG_TEXTURELESS for r in rs[7:18])  # pairs 7-17 touch a flat frame
@@ -1233,6 +1249,26 @@ def test_speeds_measured_before_a_stretch_without_one_do_not_refuse_the_speed_af
         r = rs[k]
         assert not r.flags & (_core.FLAG_IMPLAUSIBLE | _core.FLAG_FALLBACK), (k, r.flags)
         assert abs(r.motion[0] - dx[k - 1]) < 0.05, (k, r.motion, dx[k - 1])
+
+
+def test_a_short_stretch_without_speeds_still_refuses_a_repeated_frame():
+    """The gate's other side after a stretch: the road at 1.1 m a pair, two flat frames (three pairs that
+    measure nothing), and the first frame after them repeated. The repeat's pair, 0.4 s after the last pair
+    that measured anything, has a bound of 10 * 0.1 * 0.4 + 0.25 = 0.65 m, and its zero motion lies 1.1 m off
+    the recent speeds: it is refused (flags implausible and fallback) and keeps the constant velocity, as on a
+    road without the stretch. The pair after it moves 1.1 m again and is taken."""
+    dx = np.full(14, 1.1)
+    imgs, lut = _road_with_a_flat_stretch(dx, (7, 8))
+    imgs = imgs[:10] + [imgs[9]] + imgs[10:]  # frame 10 repeats frame 9: pair 10 reads zero
+    oc = config_mod.core_config(config_mod.load_config(None, {"device": "cpu"}), _synthetic_camera())
+    odo = _core.Odometry(oc, lut)
+    rs = [odo.register_frame(im, 0.1 * i) for i, im in enumerate(imgs)]
+    assert all(r.flags & _core.FLAG_TEXTURELESS for r in rs[7:10])
+    assert not any(r.flags & _core.FLAG_FALLBACK for r in rs[1:7])
+    gate = _core.FLAG_IMPLAUSIBLE | _core.FLAG_FALLBACK
+    assert rs[10].flags & gate == gate, rs[10].flags
+    assert abs(rs[10].motion[0] - 1.1) < 0.05, rs[10].motion  # constant velocity, not the repeat's stop
+    assert not rs[11].flags & gate and abs(rs[11].motion[0] - 1.1) < 0.05, (rs[11].flags, rs[11].motion)
 
 
 def test_kinematic_dy_is_the_arc_of_the_rear_axle():

@@ -181,12 +181,15 @@ bool Odometry::recent_motion(double dt, double* centre, double* bound) const {
   if (!(dt > 0.0) || gate_speeds_.size() < kSpeedGateHistory) return false;
   std::vector<double> v(gate_speeds_.begin(), gate_speeds_.end());
   *centre = median(v) * dt;
-  // The speed can have changed by max_accel over the time since the latest of them was measured: one
-  // pair's interval where the pairs follow each other (max_accel dt^2), more after pairs that measured
-  // no speed (textureless, low in confidence, refused, scanned). Otherwise speeds measured before a
-  // stretch without one would refuse the first pairs after it wherever the car changed its speed over
-  // the stretch, and those pairs would carry the stale speed on (a tunnel's glare, a lens washed out).
-  const double since = std::max(dt, last_timestamp_ + dt - gate_time_);
+  // The speed can have changed by max_accel over the time since the last pair that measured anything:
+  // one pair's interval where the pairs follow each other (max_accel dt^2), more after pairs that
+  // measured nothing (textureless, no overlap, low in confidence; step sets gate_time_). Otherwise
+  // speeds measured before such a stretch would refuse the first pairs after it wherever the car changed
+  // its speed over it, and those pairs would carry the stale speed on (a tunnel's glare, a washed-out
+  // lens). A pair the gate refused or scanned did measure, against these speeds, and kSpeedGateMaxRun
+  // bounds a run of those, so they do not age them. Nothing caps the bound: after a long stretch a stop
+  // is as plausible as any speed, and the gate refuses little until three new speeds are in.
+  const double since = dt + (last_timestamp_ - gate_time_);
   *bound = config_.max_accel * dt * since + config_.speed_slack;
   return true;
 }
@@ -387,17 +390,16 @@ double Odometry::accept_speed(double dx, double dt, double timestamp, FrameResul
   if (!(dt > 0.0)) return 1.0;
   if (config_.max_accel > 0.0) {
     if (history) {
-      // A speed that only the grown bound of a stretch without speeds took (recent_motion: off the recent
-      // speeds by more than consecutive pairs allow): the speeds before the stretch no longer hold, and
-      // their median would refuse the next pairs. Start them again from this one, as after
-      // kSpeedGateMaxRun refused pairs.
+      // A speed off the recent ones by more than consecutive pairs allow, taken after pairs that measured
+      // nothing (recent_motion's grown bound, a distance that vouched for it, a stop): the speeds before
+      // that stretch no longer hold, and their median would refuse the next pairs. They start again from
+      // this one, as after kSpeedGateMaxRun refused pairs (the gate then waits for three speeds again).
       double ch = 0.0, bh = 0.0;
       if (gate_time_ < last_timestamp_ && recent_motion(dt, &ch, &bh) &&
           std::abs(dx - ch) > config_.max_accel * dt * dt + config_.speed_slack)
         gate_speeds_.clear();
       gate_speeds_.push_back(dx / dt);
       if (gate_speeds_.size() > kSpeedGateHistory) gate_speeds_.pop_front();
-      gate_time_ = timestamp;
     }
     gated_run_ = 0;
   }
@@ -771,6 +773,10 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
     pose_ = compose(pose_, Pose2{r.motion.dx, r.motion.dy, r.motion.dtheta});
     r.pose = pose_;
   }
+  // The recent speeds' age (recent_motion) runs on over the pairs that measured nothing (a pair at rest
+  // measured its stop, on a textureless frame too).
+  if ((r.flags & kFlagStationary) != 0u || (r.flags & (kFlagTextureless | kFlagNoOverlap | kFlagLowConfidence)) == 0u)
+    gate_time_ = timestamp;
   last_timestamp_ = timestamp;
   last_std_ = step.stats.stddev;
   cur_slot_ = slot;

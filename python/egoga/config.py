@@ -14,7 +14,8 @@ Sections:
               null = true for a projecting camera, false for a camera looking down at a floor),
               accel_scale and accel_window (the body's pitch under acceleration), max_accel [m/s^2] and
               speed_slack [m] (the speed gate: a pair whose searched forward motion is more than
-              max_accel dt^2 + speed_slack off the recent speeds falls back, flagged implausible; max_accel
+              max_accel dt^2 + speed_slack off the recent speeds falls back, flagged implausible, with dt^2
+              growing to dt times the time since the last pair that measured anything; max_accel
               0 = off, null = MAX_ACCEL_ROAD for a projecting camera, 0 otherwise; speed_slack null = 2.5
               BEV cells),
               lateral ("kinematic": each pair's lateral motion from its forward motion and turn by the car's

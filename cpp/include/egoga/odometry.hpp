@@ -228,8 +228,9 @@ struct OdometryConfig {
   /// The speed gate (max_accel 0, the default: off). A pair whose searched forward motion dx differs
   /// from v dt, v the median of the last kSpeedGateHistory accepted searched speeds (dx / dt), by more
   /// than max_accel dt^2 + speed_slack is flagged kFlagImplausible and falls back on the
-  /// constant-velocity motion, at most kSpeedGateMaxRun pairs in a row. After pairs that gave no speed
-  /// the bound grows with the time since the latest one (recent_motion). max_accel is what the vehicle
+  /// constant-velocity motion, at most kSpeedGateMaxRun pairs in a row. After pairs that measured
+  /// nothing (textureless, no overlap, low confidence) the bound grows with the time since the last that
+  /// did (recent_motion). max_accel is what the vehicle
   /// can do (a car brakes and accelerates at under 10 m/s^2); speed_slack [m] holds the estimate's own
   /// noise, which does not shrink with dt (KITTI's shared subsets: |dx - v dt| up to 0.16 m at 10 Hz,
   /// 0.1 m cells). A search that collapses onto what moves with the camera (an occluder, a shadow, the
@@ -365,8 +366,8 @@ class Odometry {
   std::vector<std::uint8_t> norm_buf_;  // register_frame's normalised copy, reused frame after frame
   /// accel_scale: (end time, searched speed) of the pairs within accel_window seconds, oldest first.
   std::deque<std::pair<double, double>> speeds_;
-  /// max_accel: the latest accepted searched speeds (oldest first), the end time of the pair that gave
-  /// the latest, and the current run of gated pairs.
+  /// max_accel: the latest accepted searched speeds (oldest first), the end time of the last pair that
+  /// measured anything (not textureless, no-overlap or low-confidence), and the current run of gated pairs.
   std::deque<double> gate_speeds_;
   double gate_time_ = 0.0;
   int gated_run_ = 0;
@@ -382,7 +383,7 @@ class Odometry {
   /// kDistanceTolerance |distance| + speed_slack.
   double distance_bound(double distance) const;
   /// The recent speeds' expected forward motion and the gate's bound for a pair of `dt` seconds:
-  /// max_accel dt s + speed_slack, s the time from the end of the pair that gave the latest speed to the
+  /// max_accel dt s + speed_slack, s the time from the end of the last pair that measured anything to the
   /// end of this one (dt where the pairs follow each other: max_accel dt^2 + speed_slack); false before
   /// there are kSpeedGateHistory speeds.
   bool recent_motion(double dt, double* centre, double* bound) const;
