@@ -73,6 +73,10 @@ def test_defaults_are_off_and_the_pipeline_leaves_the_dataset_alone(clean):
     ({"speedup": 1}, r"disturb\.speedup must be 0 \(off\) or >= 2"),
     ({"speedup": -2}, r"disturb\.speedup must be 0 \(off\) or >= 2"),
     ({"speedup": True}, r"disturb\.speedup must be an integer"),
+    ({"washout_every": 1}, r"disturb\.washout_every must be 0 \(off\) or >= 2"),
+    ({"washout_every": 3.0}, r"disturb\.washout_every must be an integer"),
+    ({"washout_every": 4, "washout_frames": 4}, r"disturb\.washout_frames must be in \[1, washout_every\)"),
+    ({"washout_every": 4, "washout_frames": 0}, r"disturb\.washout_frames must be in \[1, washout_every\)"),
     ({"seed": -3}, r"disturb\.seed must be >= 0"),
     ({"noise": 3}, r"override\.disturb: unknown key 'noise'"),
 ])
@@ -179,6 +183,21 @@ def test_gain_and_offset_are_applied_per_frame(clean):
     assert np.all(diff[(clean[5].image > 20) & (clean[5].image < 235)] == round(o))
 
 
+def test_washed_out_frames_are_white_where_the_period_says_and_nowhere_else(clean):
+    """washout_every = 5, washout_frames = 2: source frames 3, 4, 8, 9 are uniform white (255) whatever else is
+    on (noise here), every other frame is the noise alone, frame 0 never; with a speedup the rule is on the
+    source index. It alone switches the disturbances on; washout_frames alone does not."""
+    d = DisturbedDataset(clean, {"washout_every": 5, "washout_frames": 2, "noise_sigma": 4.0, "seed": 1})
+    noisy = DisturbedDataset(clean, {"noise_sigma": 4.0, "seed": 1})
+    white = [i for i in range(FRAMES) if (d[i].image == 255).all()]
+    assert white == [3, 4, 8, 9]
+    for i in set(range(FRAMES)) - set(white):
+        np.testing.assert_array_equal(d[i].image, noisy[i].image)
+    fast = DisturbedDataset(clean, {"washout_every": 5, "washout_frames": 2, "speedup": 2})  # sources 0 2 4 6 8 10
+    assert [int(fast.source_index[i]) for i in range(len(fast)) if (fast[i].image == 255).all()] == [4, 8]
+    assert disturb.is_active({"washout_every": 5}) and not disturb.is_active({"washout_frames": 2})
+
+
 def test_a_speedup_keeps_every_nth_frame_at_the_sources_interval(clean):
     """speedup = 3: source frames 0, 3, 6, 9 at the source's own frame interval, with their ground truth;
     with drop_every the dropped frames are counted among the kept ones and keep their retimed stamps."""
@@ -242,7 +261,7 @@ def test_same_seed_same_frames_other_seed_other_frames(clean):
 
 @pytest.mark.parametrize("section", [
     {"noise_sigma": 8.0}, {"blur_px": 6.0}, {"occluder_fraction": 0.3}, {"gain_jitter": 0.1},
-    {"offset_jitter": 10.0}, {"drop_every": 3},
+    {"offset_jitter": 10.0}, {"drop_every": 3}, {"washout_every": 4, "washout_frames": 2},
 ])
 def test_pipeline_applies_the_config_switch_and_records_it(clean, lut_file, tmp_path, section):
     cfg = config_mod.load_config(None, dict(LIGHT, lut={"path": lut_file}, disturb=section))
@@ -264,6 +283,9 @@ def test_pipeline_applies_the_config_switch_and_records_it(clean, lut_file, tmp_
     # the frames the estimator saw are the disturbed ones
     if "drop_every" not in section:
         assert (pipe.dataset[3].image != clean[3].image).any()
+    if "washout_every" in section:  # the pairs that touch a white frame measure nothing and carry the speed on
+        flags = [f["flags"] for f in r.per_frame]
+        assert [k for k, f in enumerate(flags) if "textureless" in f] == [2, 3, 4, 6, 7, 8, 10, 11], flags
 
 
 # -- the experiment -------------------------------------------------------------------------------

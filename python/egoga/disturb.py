@@ -39,6 +39,14 @@ Disturbances, applied in this order (the scene, then the optics, then the sensor
     Additive zero-mean Gaussian sensor noise of standard deviation ``noise_sigma``, independent per
     pixel and frame.
 
+``washout_every``, ``washout_frames`` (int; 0 = off, else ``washout_every`` >= 2 and
+``1 <= washout_frames < washout_every``, default 1)
+    A saturated sensor (a tunnel's exit, the low sun in the lens): in every ``washout_every`` source
+    frames the last ``washout_frames`` (source indices ``i`` with ``i % washout_every >= washout_every
+    - washout_frames``) are uniform white, 255, whatever else is switched on. The pairs that touch one
+    have no texture, so the estimator measures nothing over such a stretch and carries its constant
+    velocity on. Source frame 0 is never washed out.
+
 The result is rounded and clipped to 8 bits once, at the end. ``seed`` (int >= 0) keys every draw.
 """
 
@@ -61,6 +69,8 @@ DEFAULTS: dict[str, Any] = {
     "offset_jitter": 0.0,
     "drop_every": 0,
     "speedup": 0,
+    "washout_every": 0,
+    "washout_frames": 1,
     "seed": 0,
 }
 
@@ -93,7 +103,7 @@ def check_spec(spec: dict[str, Any]) -> dict[str, Any]:
         "gain_jitter": _number(s, "gain_jitter", 0.0, 0.9, "(relative gain)"),
         "offset_jitter": _number(s, "offset_jitter", 0.0, 255.0, "[grey levels]"),
     }
-    for key in ("drop_every", "speedup", "seed"):
+    for key in ("drop_every", "speedup", "washout_every", "washout_frames", "seed"):
         v = s[key]
         if isinstance(v, bool) or not isinstance(v, int):
             raise ConfigError(f"disturb.{key} must be an integer, got {v!r}")
@@ -103,10 +113,18 @@ def check_spec(spec: dict[str, Any]) -> dict[str, Any]:
     if s["speedup"] == 1 or s["speedup"] < 0:
         raise ConfigError(f"disturb.speedup must be 0 (off) or >= 2 (keep every n-th frame at the source's "
                           f"frame interval), got {s['speedup']!r}")
+    if s["washout_every"] == 1 or s["washout_every"] < 0:
+        raise ConfigError(f"disturb.washout_every must be 0 (off) or >= 2 (wash out the last washout_frames of "
+                          f"every n frames), got {s['washout_every']!r}")
+    if s["washout_every"] >= 2 and not 1 <= s["washout_frames"] < s["washout_every"]:
+        raise ConfigError(f"disturb.washout_frames must be in [1, washout_every) = [1, {s['washout_every']}), "
+                          f"got {s['washout_frames']!r}")
     if s["seed"] < 0:
         raise ConfigError(f"disturb.seed must be >= 0, got {s['seed']!r}")
     out["drop_every"] = int(s["drop_every"])
     out["speedup"] = int(s["speedup"])
+    out["washout_every"] = int(s["washout_every"])
+    out["washout_frames"] = int(s["washout_frames"])
     out["seed"] = int(s["seed"])
     return out
 
@@ -115,7 +133,7 @@ def is_active(spec: dict[str, Any] | None) -> bool:
     """True when a ``disturb`` section switches any disturbance on (the seed alone does not)."""
     if not spec:
         return False
-    return any(spec.get(k, 0) for k in DEFAULTS if k != "seed")
+    return any(spec.get(k, 0) for k in DEFAULTS if k not in ("seed", "washout_frames"))
 
 
 def kept_indices(n: int, drop_every: int) -> np.ndarray:
@@ -186,9 +204,17 @@ class DisturbedDataset(Dataset):
         return self.base.lut_source(T_vehicle_camera)
 
     # -- the disturbances ------------------------------------------------------------------------
+    def washed_out(self, src: int) -> bool:
+        """True when source frame ``src`` is one of the saturated frames (``washout_every``)."""
+        n = self.spec["washout_every"]
+        return n >= 2 and src % n >= n - self.spec["washout_frames"]
+
     def disturb(self, image: np.ndarray, src: int) -> np.ndarray:
-        """Source frame ``src``'s image (uint8) disturbed: blur, occluders, gain/offset, noise."""
+        """Source frame ``src``'s image (uint8) disturbed: blur, occluders, gain/offset, noise; uniform white
+        where it is washed out."""
         s = self.spec
+        if self.washed_out(src):
+            return np.full_like(image, 255)
         img = image.astype(np.float32)
         if s["blur_px"] > 0:
             img = self.blur(img)
