@@ -1234,7 +1234,7 @@ def test_speeds_measured_before_a_stretch_without_one_do_not_refuse_the_speed_af
     10 Hz, and the pair is taken; the recent speeds then start again from it (else the median of the two stale
     ones would refuse the next pair, and it does without the restart). With the bound of consecutive pairs
     (max_accel dt² + speed_slack = 0.35 m), as before, it and the next two were refused and carried the stale
-    0.5 m on (0.496 m), 1.5 m short in all. Each pair after the stretch must lie within half a BEV cell
+    0.5 m on (0.496 m), 1.5 m short on those three. Each pair after the stretch must lie within half a BEV cell
     (5 cm) of the truth: the road's pairs at these speeds read within 1-2 cm (0.993-1.006 m at GA seed 0)."""
     dx = np.r_[np.full(6, 0.5), np.linspace(0.55, 1.0, 10), np.full(5, 1.0)]
     imgs, lut = _road_with_a_flat_stretch(dx, range(7, 17))
@@ -1256,7 +1256,8 @@ def test_a_short_stretch_without_speeds_still_refuses_a_repeated_frame():
     measure nothing), and the first frame after them repeated. The repeat's pair, 0.4 s after the last pair
     that measured anything, has a bound of 10 * 0.1 * 0.4 + 0.25 = 0.65 m, and its zero motion lies 1.1 m off
     the recent speeds: it is refused (flags implausible and fallback) and keeps the constant velocity, as on a
-    road without the stretch. The pair after it moves 1.1 m again and is taken."""
+    road without the stretch. The pair after it moves 1.1 m again and is taken. A guard against widening the bound
+    too far (the previous bound, 0.35 m, refuses it too), not a test of the mend."""
     dx = np.full(14, 1.1)
     imgs, lut = _road_with_a_flat_stretch(dx, (7, 8))
     imgs = imgs[:10] + [imgs[9]] + imgs[10:]  # frame 10 repeats frame 9: pair 10 reads zero

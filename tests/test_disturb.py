@@ -77,6 +77,9 @@ def test_defaults_are_off_and_the_pipeline_leaves_the_dataset_alone(clean):
     ({"washout_every": 3.0}, r"disturb\.washout_every must be an integer"),
     ({"washout_every": 4, "washout_frames": 4}, r"disturb\.washout_frames must be in \[1, washout_every\)"),
     ({"washout_every": 4, "washout_frames": 0}, r"disturb\.washout_frames must be in \[1, washout_every\)"),
+    ({"washout_frames": 8}, r"disturb\.washout_frames is set \(8\) but disturb\.washout_every is 0"),
+    ({"washout_every": 4, "washout_frames": True}, r"disturb\.washout_frames must be an integer"),
+    ({"washout_every": 4, "washout_frames": 2.5}, r"disturb\.washout_frames must be an integer"),
     ({"seed": -3}, r"disturb\.seed must be >= 0"),
     ({"noise": 3}, r"override\.disturb: unknown key 'noise'"),
 ])

@@ -5,7 +5,8 @@ modified frames. Each disturbance is switched on by a non-zero value in the conf
 (:data:`DEFAULTS`), and every frame is a pure function of ``(seed, source frame index)``, so a run is
 reproducible and frame ``i`` is disturbed alike whatever else is switched on.
 
-Disturbances, applied in this order (the scene, then the optics, then the sensor):
+Disturbances, applied in this order (the scene, then the optics, then the sensor; a washed-out frame
+replaces all of them):
 
 ``drop_every`` (int, 0 = off, else >= 2)
     Dropped frames: every ``drop_every``-th frame (source indices ``n-1, 2n-1, ...``) is removed.
@@ -39,13 +40,16 @@ Disturbances, applied in this order (the scene, then the optics, then the sensor
     Additive zero-mean Gaussian sensor noise of standard deviation ``noise_sigma``, independent per
     pixel and frame.
 
-``washout_every``, ``washout_frames`` (int; 0 = off, else ``washout_every`` >= 2 and
-``1 <= washout_frames < washout_every``, default 1)
+``washout_every`` (int, 0 = off, else >= 2), ``washout_frames`` (int in [1, washout_every), default 1)
     A saturated sensor (a tunnel's exit, the low sun in the lens): in every ``washout_every`` source
     frames the last ``washout_frames`` (source indices ``i`` with ``i % washout_every >= washout_every
-    - washout_frames``) are uniform white, 255, whatever else is switched on. The pairs that touch one
-    have no texture, so the estimator measures nothing over such a stretch and carries its constant
-    velocity on. Source frame 0 is never washed out.
+    - washout_frames``) are replaced by uniform white, 255 (checked first: the other disturbances do
+    not reach such a frame). The pairs that touch one have no texture, so the estimator measures
+    nothing over such a stretch and carries its constant velocity on. Source frame 0 is never washed
+    out. The rule is on the source index, so with ``speedup`` or ``drop_every`` a period can wash out
+    none of the kept frames (``speedup = 3, washout_every = 3``: only sources ``3k + 2``, none kept);
+    choose ``washout_every`` a multiple of ``speedup``. Set in a run's config only (``egoga experiment
+    robustness`` sweeps one key a disturbance).
 
 The result is rounded and clipped to 8 bits once, at the end. ``seed`` (int >= 0) keys every draw.
 """
@@ -119,6 +123,9 @@ def check_spec(spec: dict[str, Any]) -> dict[str, Any]:
     if s["washout_every"] >= 2 and not 1 <= s["washout_frames"] < s["washout_every"]:
         raise ConfigError(f"disturb.washout_frames must be in [1, washout_every) = [1, {s['washout_every']}), "
                           f"got {s['washout_frames']!r}")
+    if s["washout_every"] == 0 and s["washout_frames"] != DEFAULTS["washout_frames"]:
+        raise ConfigError(f"disturb.washout_frames is set ({s['washout_frames']!r}) but disturb.washout_every is 0 "
+                          f"(off): set washout_every too")
     if s["seed"] < 0:
         raise ConfigError(f"disturb.seed must be >= 0, got {s['seed']!r}")
     out["drop_every"] = int(s["drop_every"])

@@ -1,4 +1,5 @@
-"""Robustness experiment: the error of every disturbance of :mod:`egoga.disturb`, relative to the clean run.
+"""Robustness experiment: the error of each disturbance of :mod:`egoga.disturb` that one key sets (all but
+the washed-out frames, which take two: set them in a run's config), relative to the clean run.
 
 One clean run, then one run per disturbance and level (the config's ``disturb`` section set to that
 one disturbance), all on the same dataset, LUT, device and KITTI segment lengths (those the clean run
