@@ -316,6 +316,22 @@ def test_robustness_experiment_through_the_cli(tmp_path, lut_file):
     assert csv[0].split(",")[:2] == ["disturbance", "level"] and len(csv) == 5
 
 
+def test_robustness_experiment_washes_out_frames_of_every_period(tmp_path, lut_file):
+    """The washout's level is its frames of every robustness.WASHOUT_EVERY (20): at level 4 of 22 frames, source
+    frames 16-19 are white, so pairs 16-20 (the five that touch one) are textureless, and the run records both keys."""
+    from egoga.experiments import robustness
+
+    cfg = config_mod.load_config(None, dict(LIGHT, lut={"path": lut_file}))
+    res = robustness.run_robustness_experiment(max_frames=22, levels={"washout": (4,)}, device="cpu", config=cfg)
+    clean_row, row = res.rows
+    assert (row["disturbance"], row["level"]) == ("washout", 4) and isinstance(row["level"], int)
+    assert res.summary["runs"][1]["disturb"]["washout_every"] == robustness.WASHOUT_EVERY == 20
+    assert res.summary["runs"][1]["disturb"]["washout_frames"] == 4
+    assert clean_row["textureless"] == 0 and row["textureless"] == 5, row
+    with pytest.raises(ConfigError, match="washout takes integers"):
+        robustness.run_robustness_experiment(max_frames=22, levels={"washout": (2.5,)}, device="cpu", config=cfg)
+
+
 def test_robustness_experiment_writes_nothing_on_failure(tmp_path, lut_file, monkeypatch):
     """A failure in a later run leaves the result folder as it was (not even the folder is made)."""
     from egoga.experiments import robustness

@@ -535,15 +535,16 @@ def experiment_robustness(
                                        help="result folder [default: results/robustness_<seq>_<time>]"),
     levels: Optional[str] = typer.Option(
         None, "--levels", help="e.g. 'noise=5,10;blur=4,8' (noise, blur, occluders, gain, offset, drop, "
-                               "speedup) [default: three levels of each, two of speedup]"),
+                               "speedup, washout: frames of every 20) [default: three levels of each, two of "
+                               "speedup]"),
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="TOML or JSON base config file"),
     device: Optional[str] = typer.Option(None, "--device", help="auto | cpu | cuda (overrides the config)"),
     max_frames: Optional[int] = typer.Option(None, "--max-frames", "-n", help="use only the first N frames"),
     seed: int = typer.Option(0, "--seed", help="seed of the disturbances"),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="show a progress bar"),
 ) -> None:
-    """Error of each disturbance (noise, blur, occluders, gain, offset, dropped frames, a faster vehicle)
-    relative to the clean run, as one table: robustness.md, robustness.csv, summary.json."""
+    """Error of each disturbance (noise, blur, occluders, gain, offset, dropped frames, a faster vehicle,
+    washed-out frames) relative to the clean run, as one table: robustness.md, robustness.csv, summary.json."""
     from egoga import config as config_mod
     from egoga.experiments import robustness
 

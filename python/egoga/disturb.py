@@ -48,8 +48,7 @@ replaces all of them):
     nothing over such a stretch and carries its constant velocity on. Source frame 0 is never washed
     out. The rule is on the source index, so with ``speedup`` or ``drop_every`` a period can wash out
     none of the kept frames (``speedup = 3, washout_every = 3``: only sources ``3k + 2``, none kept);
-    choose ``washout_every`` a multiple of ``speedup``. Set in a run's config only (``egoga experiment
-    robustness`` sweeps one key a disturbance).
+    choose ``washout_every`` a multiple of ``speedup``.
 
 The result is rounded and clipped to 8 bits once, at the end. ``seed`` (int >= 0) keys every draw.
 """

@@ -1,5 +1,4 @@
-"""Robustness experiment: the error of each disturbance of :mod:`egoga.disturb` that one key sets (all but
-the washed-out frames, which take two: set them in a run's config), relative to the clean run.
+"""Robustness experiment: the error of every disturbance of :mod:`egoga.disturb`, relative to the clean run.
 
 One clean run, then one run per disturbance and level (the config's ``disturb`` section set to that
 one disturbance), all on the same dataset, LUT, device and KITTI segment lengths (those the clean run
@@ -26,6 +25,8 @@ from egoga import __version__, formats
 from egoga.errors import ConfigError
 from egoga.progress import ProgressBar
 
+#: The washout's period [source frames]: 2 s at 10 Hz.
+WASHOUT_EVERY = 20
 #: name -> (config key of the ``disturb`` section, unit, default levels)
 DISTURBANCES: dict[str, tuple[str, str, tuple[float, ...]]] = {
     "noise": ("noise_sigma", "sigma [grey levels]", (5.0, 10.0, 20.0)),
@@ -35,7 +36,10 @@ DISTURBANCES: dict[str, tuple[str, str, tuple[float, ...]]] = {
     "offset": ("offset_jitter", "+- grey levels", (5.0, 10.0, 20.0)),
     "drop": ("drop_every", "every n-th frame dropped", (4, 3, 2)),
     "speedup": ("speedup", "times the speed (every n-th frame, retimed)", (2, 3)),
+    "washout": ("washout_frames", f"frames washed out (white) of every {WASHOUT_EVERY}", (2, 4, 8)),
 }
+#: name -> the other keys of the ``disturb`` section that its runs set (the level sets the first).
+FIXED: dict[str, dict[str, Any]] = {"washout": {"washout_every": WASHOUT_EVERY}}
 
 #: Columns of robustness.csv, in order.
 COLUMNS = ("disturbance", "level", "frames", "pairs", "dx_mean_abs_m", "dy_mean_abs_m", "dtheta_mean_abs_deg",
@@ -80,7 +84,7 @@ def parse_levels(text: str) -> dict[str, tuple[float, ...]]:
 
 
 def _level_value(name: str, level: float):
-    if DISTURBANCES[name][0] in ("drop_every", "speedup"):
+    if DISTURBANCES[name][0] in ("drop_every", "speedup", "washout_frames"):
         if float(level) != int(level):
             raise ConfigError(f"levels: {name} takes integers ({DISTURBANCES[name][1]}), got {level!r}")
         return int(level)
@@ -125,6 +129,7 @@ def run_robustness_experiment(dataset: str = "synthetic", root=None, sequence: s
     for name, level in plan:  # every config checked before the first run
         cfg = copy.deepcopy(base)
         if name != "clean":
+            cfg["disturb"].update(FIXED.get(name, {}))
             cfg["disturb"][DISTURBANCES[name][0]] = level
         config_mod.validate(cfg)
         cfgs.append(cfg)
