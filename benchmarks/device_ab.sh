@@ -30,14 +30,14 @@ PY
       python3 -m egoga.cli run -d kitti -r "$EGOGA_KITTI_ROOT" -s "$s" --device cpu --no-plot --no-progress --out "/tmp/ab_cpu/$s" > /tmp/ab_cpu_$s.log 2>&1
       cmp "/tmp/ab_cpu/$s/${s}_poses_kitti.txt" "/tmp/ab_$tag/$s/${s}_poses_kitti.txt" && echo "$s: CUDA poses byte-identical to CPU"
     done
-    # frames without texture: fallbacks and bridged pairs through both backends
+    # frames without texture (their fallbacks) through both backends
     printf '[disturb]\nwashout_every = 20\nwashout_frames = 2\n' > /tmp/washout.toml
     for d in cuda cpu; do
       python3 -m egoga.cli run -d kitti -r "$EGOGA_KITTI_ROOT" -s 07 --device $d --config /tmp/washout.toml --no-plot \
         --no-progress --out "/tmp/ab_wash_$d" > "/tmp/ab_wash_$d.log" 2>&1 || tail -5 "/tmp/ab_wash_$d.log"
     done
     cmp /tmp/ab_wash_cuda/07_poses_kitti.txt /tmp/ab_wash_cpu/07_poses_kitti.txt && echo "07 washed out: CUDA poses byte-identical to CPU"
-    python3 -c "import json; m = json.load(open('/tmp/ab_wash_cuda/summary.json')); print('07 washed out', m['device'], m['bridged_pairs'], 'bridged', round(m['kitti']['t_err_pct'], 3))"
+    python3 -c "import json; m = json.load(open('/tmp/ab_wash_cuda/summary.json')); print('07 washed out', m['device'], 't_err', round(m['kitti']['t_err_pct'], 3))"
   fi
   python3 "$tree/benchmarks/bench_throughput.py" --root "$EGOGA_KITTI_ROOT" --sequence 07 --devices cuda --passes 3 --out "$OUT/bench_$tag.json" 2>&1 | tail -4
 done

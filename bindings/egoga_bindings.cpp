@@ -183,7 +183,6 @@ NB_MODULE(_core, m) {
   m.attr("FLAG_STATIONARY") = static_cast<int>(egoga::kFlagStationary);
   m.attr("FLAG_SPEED_SCAN") = static_cast<int>(egoga::kFlagSpeedScan);
   m.attr("FLAG_ATTITUDE_FREE") = static_cast<int>(egoga::kFlagAttitudeFree);
-  m.attr("FLAG_BRIDGED") = static_cast<int>(egoga::kFlagBridged);
   m.attr("SPEED_GATE_HISTORY") = static_cast<int>(egoga::kSpeedGateHistory);
   m.attr("SPEED_GATE_MAX_RUN") = egoga::kSpeedGateMaxRun;
   m.attr("ACQUIRE_SAMPLES") = egoga::kAcquireSamples;

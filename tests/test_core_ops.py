@@ -866,9 +866,7 @@ def test_normalized_run_registers_the_mapped_frames():
     single = [on.register_frame(im, ti) for im, ti in zip(images, t)]
     for a, b, c in zip(expect, got, single):
         assert a.motion == b.motion == c.motion and a.cost == b.cost == c.cost and a.flags == b.flags == c.flags
-    # the pair into the textureless frame falls back; the one out of it is searched from frame 2 across it,
-    # through register_frames' prefetch as through single frames (the results above are equal)
-    assert got[3].flags & _core.FLAG_TEXTURELESS and got[4].flags == _core.FLAG_BRIDGED, (got[3].flags, got[4].flags)
+    assert got[3].flags & _core.FLAG_TEXTURELESS and got[4].flags & _core.FLAG_TEXTURELESS
     off.reset()
     raw = off.register_frames(images, t)
     assert any(a.cost != b.cost for a, b in zip(raw[1:], got[1:]))  # the mapping did change the frames
@@ -1228,36 +1226,6 @@ def _road_with_a_flat_stretch(dx, flat):
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_a_pair_after_frames_without_texture_is_searched_from_the_last_frame_with_it(seed):
-    """Three flat frames (kBridgeMaxFrames) in the synthetic road while the car speeds up from 0.5 to 0.8 m a
-    pair (at 10 Hz, with the LUT's interval set to 0.1 s, as the pipeline sets it): the pairs into them fall
-    back on the constant velocity, and the first pair after them is searched from frame 6, the last with
-    texture, over four intervals (flag bridged, no fallback). Frame 10's pose is then measured again: within a
-    BEV cell (0.1 m) of the truth, where the constant velocity had left frame 9 over 0.3 m short (GA seeds 0-2:
-    -2.4, -6.3 and +2.6 cm along a bridge of 2.75 m), and the written motion of pair 10 is the rest (it takes
-    out the fallbacks' error). With four flat frames, one too many, nothing is bridged."""
-    dx = np.r_[np.full(6, 0.5), np.linspace(0.575, 0.8, 4), np.full(6, 0.8)]
-    imgs, lut = _road_with_a_flat_stretch(dx, range(7, 10))
-    cfg = config_mod.load_config(None, {"device": "cpu", "ga": {"seed": seed}})
-    oc = config_mod.core_config(cfg, _synthetic_camera())
-    oc.lut_dt = 0.1
-    gt = trajectory.compose_motions(np.c_[dx, np.zeros_like(dx), np.zeros_like(dx)])
-    odo = _core.Odometry(oc, lut)
-    rs = [odo.register_frame(im, 0.1 * i) for i, im in enumerate(imgs)]
-    assert all(r.flags == _core.FLAG_TEXTURELESS | _core.FLAG_FALLBACK for r in rs[7:10])
-    assert rs[10].flags == _core.FLAG_BRIDGED, rs[10].flags
-    assert gt[9][0] - rs[9].pose[0] > 0.3  # where the constant velocity had got to, against the truth
-    assert abs(rs[10].pose[0] - gt[10][0]) < 0.1 and abs(rs[10].pose[1] - gt[10][1]) < 0.1, (rs[10].pose, gt[10])
-    assert rs[10].motion[0] == pytest.approx(rs[10].pose[0] - rs[9].pose[0], abs=1e-4)  # written from frame 9
-    for k in range(11, 17):  # and the pairs after it are searched from one another again
-        assert rs[k].flags == 0 and abs(rs[k].motion[0] - dx[k - 1]) < 0.05, (k, rs[k].flags, rs[k].motion)
-    four, _ = _road_with_a_flat_stretch(dx, range(7, 11))
-    odo4 = _core.Odometry(oc, lut)
-    rs4 = [odo4.register_frame(im, 0.1 * i) for i, im in enumerate(four)]
-    assert not any(r.flags & _core.FLAG_BRIDGED for r in rs4) and rs4[11].flags & _core.FLAG_TEXTURELESS
-
-
-@pytest.mark.parametrize("seed", [0, 1, 2])
 def test_speeds_measured_before_a_stretch_without_one_do_not_refuse_the_speed_after_it(seed):
     """The synthetic road at 0.5 m a pair for six pairs, then a stretch of ten flat grey frames (textureless:
     no speed measured, the constant velocity carried on) over which the car speeds up at 5 m/s² to 1.0 m a
@@ -1266,8 +1234,7 @@ def test_speeds_measured_before_a_stretch_without_one_do_not_refuse_the_speed_af
     10 Hz, and the pair is taken; the recent speeds then start again from it (else the median of the two stale
     ones would refuse the next pair, and it does without the restart). With the bound of consecutive pairs
     (max_accel dt² + speed_slack = 0.35 m), as before, it and the next two were refused and carried the stale
-    0.5 m on (0.496 m), 1.5 m short on those three. (Ten frames are more than kBridgeMaxFrames, so the pair after
-    them is not searched from frame 6.) Each pair after the stretch must lie within half a BEV cell
+    0.5 m on (0.496 m), 1.5 m short on those three. Each pair after the stretch must lie within half a BEV cell
     (5 cm) of the truth: the road's pairs at these speeds read within 1-2 cm (0.993-1.006 m at GA seed 0)."""
     dx = np.r_[np.full(6, 0.5), np.linspace(0.55, 1.0, 10), np.full(5, 1.0)]
     imgs, lut = _road_with_a_flat_stretch(dx, range(7, 17))
@@ -1285,12 +1252,11 @@ def test_speeds_measured_before_a_stretch_without_one_do_not_refuse_the_speed_af
 
 
 def test_a_short_stretch_without_speeds_still_refuses_a_repeated_frame():
-    """The gate's other side after a stretch: the road at 1.1 m a pair, two flat frames (two pairs that
-    measure nothing, and the bridged pair from frame 6 to 9, whose speed is the stretch's mean), and the first
-    frame after them repeated. The repeat's pair, 0.4 s after the last pair that measured a speed at its end,
-    has a bound of 10 * 0.1 * 0.4 + 0.25 = 0.65 m, and its zero motion lies 1.1 m off the recent speeds: it is
-    refused (flags implausible and fallback) and keeps the constant velocity, as on a road without the
-    stretch. The pair after it moves 1.1 m again and is taken. A guard against widening the bound
+    """The gate's other side after a stretch: the road at 1.1 m a pair, two flat frames (three pairs that
+    measure nothing), and the first frame after them repeated. The repeat's pair, 0.4 s after the last pair
+    that measured anything, has a bound of 10 * 0.1 * 0.4 + 0.25 = 0.65 m, and its zero motion lies 1.1 m off
+    the recent speeds: it is refused (flags implausible and fallback) and keeps the constant velocity, as on a
+    road without the stretch. The pair after it moves 1.1 m again and is taken. A guard against widening the bound
     too far (the previous bound, 0.35 m, refuses it too), not a test of the mend."""
     dx = np.full(14, 1.1)
     imgs, lut = _road_with_a_flat_stretch(dx, (7, 8))
@@ -1298,8 +1264,7 @@ def test_a_short_stretch_without_speeds_still_refuses_a_repeated_frame():
     oc = config_mod.core_config(config_mod.load_config(None, {"device": "cpu"}), _synthetic_camera())
     odo = _core.Odometry(oc, lut)
     rs = [odo.register_frame(im, 0.1 * i) for i, im in enumerate(imgs)]
-    assert all(r.flags & _core.FLAG_TEXTURELESS for r in rs[7:9])
-    assert rs[9].flags == _core.FLAG_BRIDGED, rs[9].flags  # searched from frame 6, across the two flat ones
+    assert all(r.flags & _core.FLAG_TEXTURELESS for r in rs[7:10])
     assert not any(r.flags & _core.FLAG_FALLBACK for r in rs[1:7])
     gate = _core.FLAG_IMPLAUSIBLE | _core.FLAG_FALLBACK
     assert rs[10].flags & gate == gate, rs[10].flags

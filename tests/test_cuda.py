@@ -164,9 +164,8 @@ def test_batched_frames_reject_a_wrong_sized_frame_before_any_work():
 @pytest.mark.parametrize("normalize", [False, True], ids=["raw", "normalized"])
 def test_batched_frames_parity_with_prefetch(normalize, black):
     """The CUDA batch path (next frame uploaded during the search) gives the CPU's results exactly,
-    including textureless frames in the middle of the batch and the pair bridged over them from the frame
-    before (a held reference slot, the next frame not where the step before prefetched it); with
-    normalize_intensity the uploads come from the core's normalised copies."""
+    including one or three textureless frames in the middle of the batch; with normalize_intensity the
+    uploads come from the core's normalised copies."""
     ds = SyntheticDataset(frames=14, seed=5, black_frames=black)
     images = [ds[i].image for i in range(14)]
     if normalize:  # per-frame gain and offset, which the normalisation takes out
@@ -180,8 +179,7 @@ def test_batched_frames_parity_with_prefetch(normalize, black):
     b = gpu_.register_frames(images, ts)
     for x, y in zip(a, b):
         assert x.motion == y.motion and x.pose == y.pose and x.flags == y.flags and x.cost == y.cost
-    assert all(b[k].flags & _core.FLAG_TEXTURELESS for k in black)
-    assert b[black[-1] + 1].flags & _core.FLAG_BRIDGED
+    assert all(b[k].flags & _core.FLAG_TEXTURELESS for k in black + [black[-1] + 1])
 
 
 @gpu

@@ -286,10 +286,9 @@ def test_pipeline_applies_the_config_switch_and_records_it(clean, lut_file, tmp_
     # the frames the estimator saw are the disturbed ones
     if "drop_every" not in section:
         assert (pipe.dataset[3].image != clean[3].image).any()
-    if "washout_every" in section:  # the pairs into a white frame measure nothing and carry the speed on; the
-        flags = [f["flags"] for f in r.per_frame]  # pair out of two is searched from the frame before them
-        assert [k for k, f in enumerate(flags) if "textureless" in f] == [2, 3, 6, 7, 10, 11], flags
-        assert [k for k, f in enumerate(flags) if "bridged" in f] == [4, 8], flags
+    if "washout_every" in section:  # the pairs that touch a white frame measure nothing and carry the speed on
+        flags = [f["flags"] for f in r.per_frame]
+        assert [k for k, f in enumerate(flags) if "textureless" in f] == [2, 3, 4, 6, 7, 8, 10, 11], flags
 
 
 # -- the experiment -------------------------------------------------------------------------------

@@ -192,9 +192,6 @@ def test_in_memory_frame_of_another_size_is_a_frame_error(lut_file):
 @pytest.mark.parametrize("normalize", [False, True], ids=["raw", "normalized"])
 @pytest.mark.parametrize("level", [0, 255, 128], ids=["black", "saturated", "uniform_grey"])
 def test_textureless_frame_mid_sequence_falls_back_to_the_prior(tmp_path, lut_file, level, normalize):
-    """A uniform frame K: the pair into it falls back on the constant-velocity prior (textureless), and the pair
-    out of it is searched from frame K-1 across it (bridged), so frame K+1's pose is measured again and the
-    written motion of pair K+1 takes out what the prior got wrong at K."""
     # normalize_intensity must not stretch a uniform frame's nothing into texture
     root = tmp_path / "seq"
     ds = make_folder(root, frames=8)
@@ -203,24 +200,19 @@ def test_textureless_frame_mid_sequence_falls_back_to_the_prior(tmp_path, lut_fi
     r = _run(root, lut_file, **LIGHT, odometry={"normalize_intensity": normalize})
     flags = [f["flags"] for f in r.per_frame]
     assert np.all(np.isfinite(r.poses)) and r.frames == 8
-    assert set(flags[K]) == {"textureless", "fallback"}, flags  # the pair into the frame
-    assert math.isnan(r.per_frame[K]["cost"]) and r.per_frame[K]["evaluations"] == 0
-    assert flags[K + 1] == ["bridged"], flags  # the pair out of it: from frame K-1
-    assert r.per_frame[K + 1]["evaluations"] > 0 and math.isfinite(r.per_frame[K + 1]["cost"])
+    for k in (K, K + 1):  # the pairs into and out of the frame
+        assert set(flags[k]) == {"textureless", "fallback"}, flags
+        assert math.isnan(r.per_frame[k]["cost"]) and r.per_frame[k]["evaluations"] == 0
     assert all(flags[k] == [] for k in range(1, 8) if k not in (K, K + 1)), flags
     assert r.per_frame[K]["texture_std"] == 0.0
-    # the constant-velocity prior: the last registered motion, exactly
+    # the constant-velocity prior: the last registered motion, exactly, for both pairs
     np.testing.assert_array_equal(r.motions[K - 1], r.motions[K - 2])
-    # registered pairs (before and after) within one BEV cell; the prior within one cell too; the bridged pair's
-    # pose within one cell of the truth's
+    np.testing.assert_array_equal(r.motions[K], r.motions[K - 2])
+    # registered pairs (before and after) within one BEV cell; the prior within one cell too
     err = np.abs(r.motions - ds.motions)
     assert err[:, :2].max() < RES, err
-    gt = trajectory.compose_motions(ds.motions)
-    cell = LIGHT["bev"]["res"]  # this run's BEV cell (0.2 m)
-    assert np.abs(np.asarray(r.poses)[K + 1, :2] - gt[K + 1, :2]).max() < cell, (r.poses[K + 1], gt[K + 1])
-    assert r.summary["flagged_pairs"] == {"textureless": 1, "no_overlap": 0, "low_confidence": 0, "implausible": 0,
-                                         "fallback": 1}
-    assert r.summary["bridged_pairs"] == 1
+    assert r.summary["flagged_pairs"] == {"textureless": 2, "no_overlap": 0, "low_confidence": 0, "implausible": 0,
+                                         "fallback": 2}
 
 
 def test_black_first_frame_falls_back_with_no_motion(tmp_path, lut_file):

@@ -17,7 +17,7 @@ from egoga.errors import ConfigError, DataError
 from egoga.pipeline import OdometryPipeline
 
 FRAMES = 8
-BLACK = 4  # frame 4 is all black: pair 3->4 (record 4) has nothing to register; 3->5 (record 5) is bridged
+BLACK = 4  # frame 4 is all black: pairs 3->4 and 4->5 (records 4 and 5) have nothing to register
 
 
 @pytest.fixture(scope="module")
@@ -34,27 +34,23 @@ def test_textureless_frame_falls_back_to_the_prior(black_run):
     assert [f["frame"] for f in r.per_frame] == list(range(FRAMES))
     flags = [f["flags"] for f in r.per_frame]
     assert flags[0] == ["first"]
-    assert "textureless" in flags[BLACK] and "fallback" in flags[BLACK], flags
-    assert flags[BLACK + 1] == ["bridged"], flags  # searched from frame 3, across the black frame
+    for k in (BLACK, BLACK + 1):
+        assert "textureless" in flags[k] and "fallback" in flags[k], flags
     assert all(flags[k] == [] for k in range(1, FRAMES) if k not in (BLACK, BLACK + 1)), flags
     assert r.per_frame[BLACK]["texture_std"] == 0.0
     # the fallback is the constant-velocity prior: the last good motion (record 3), exactly
     good = r.motions[BLACK - 2]  # record 3 = motion 3 -> pair index 2
     np.testing.assert_array_equal(r.motions[BLACK - 1], good)
+    np.testing.assert_array_equal(r.motions[BLACK], good)
     assert np.isnan(r.per_frame[BLACK]["cost"]) and r.per_frame[BLACK]["evaluations"] == 0
-    assert r.per_frame[BLACK + 1]["evaluations"] > 0
     s = r.summary["flagged_pairs"]
-    assert s == {"textureless": 1, "no_overlap": 0, "low_confidence": 0, "implausible": 0, "fallback": 1}
-    assert r.summary["bridged_pairs"] == 1
+    assert s == {"textureless": 2, "no_overlap": 0, "low_confidence": 0, "implausible": 0, "fallback": 2}
     # the prior is close to the truth (speed changes slowly), and the search recovers after the black
-    # frame: every registered pair within one 0.1 m BEV cell and 0.22 deg (see test_synthetic.py); the
-    # bridged pair measures frame 5's pose from frame 3's, so it lands within a cell of the truth too
+    # frame: every registered pair within one 0.1 m BEV cell and 0.22 deg (see test_synthetic.py)
     err = np.abs(r.motions - ds.motions)
     registered = [k for k in range(FRAMES - 1) if k not in (BLACK - 1, BLACK)]
     assert err[registered, :2].max() < 0.1 and np.degrees(err[registered, 2]).max() < 0.22
     assert err[:, 0].max() < 0.1  # the constant-velocity guess: speed changes < 1 m/s over 0.2 s
-    gt = trajectory.compose_motions(ds.motions)
-    assert np.abs(r.poses[BLACK + 1, :2] - gt[BLACK + 1, :2]).max() < 0.1, (r.poses[BLACK + 1], gt[BLACK + 1])
     # the pose chain goes on through the fallback pairs
     np.testing.assert_allclose(trajectory.compose_motions(r.motions), r.poses, atol=1e-6)
 
@@ -67,8 +63,8 @@ def test_frames_csv_carries_the_flags(black_run):
     assert len(rows) == FRAMES
     assert [int(row["frame"]) for row in rows] == list(range(FRAMES))
     assert rows[0]["flags"] == "first"
-    assert set(rows[BLACK]["flags"].split("|")) == {"textureless", "fallback"}
-    assert rows[BLACK + 1]["flags"] == "bridged"
+    for k in (BLACK, BLACK + 1):
+        assert set(rows[k]["flags"].split("|")) == {"textureless", "fallback"}
     assert all(rows[k]["flags"] == "" for k in (1, 2, 3, 6, 7))
     for k in range(FRAMES):  # numbers written with repr: exact
         assert float(rows[k]["dx"]) == r.per_frame[k]["dx"]
@@ -237,10 +233,7 @@ def test_a_fallback_after_a_gap_keeps_the_constant_velocity(gap, black):
     r = OdometryPipeline(ds, cfg).run()
     for k in (black, black + 1):  # the pairs into and out of the black frame
         f = r.per_frame[k]
-        if k == black:
-            assert "textureless" in f["flags"] and "fallback" in f["flags"], (k, f["flags"])
-        else:  # searched from the frame before the black one; across a 3 s pause out of the BEV's reach
-            assert "bridged" in f["flags"], (k, f["flags"])
+        assert "textureless" in f["flags"] and "fallback" in f["flags"], (k, f["flags"])
         assert f["dx"] == pytest.approx(m[k - 1, 0], rel=0.05), (k, f["dx"], m[k - 1, 0])
 
 
@@ -340,7 +333,7 @@ def test_summary_reports_the_attitude_found(black_run):
     assert a["height_m"] == ds.camera.height and a["nominal_pitch_rad"] == ds.camera.pitch
     assert a["nominal_roll_rad"] == ds.camera.roll and a["pitch_from"] == "dataset" and a["height_from"] == "dataset"
     searched = [f for f in r.per_frame[1:] if "fallback" not in f["flags"]]
-    assert a["pairs"] == len(searched) == FRAMES - 2  # pair 3->4 fell back (3->5 is bridged)
+    assert a["pairs"] == len(searched) == FRAMES - 3  # pairs 3->4 and 4->5 fell back
     for key, nominal in (("pitch", ds.camera.pitch), ("roll", ds.camera.roll)):
         v = nominal + np.array([f[key] for f in searched])
         assert a[f"{key}_rad"]["median"] == pytest.approx(np.median(v), abs=1e-12)

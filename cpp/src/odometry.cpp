@@ -18,16 +18,6 @@ Pose2 compose(const Pose2& a, const Pose2& b) {
   return r;
 }
 
-Pose2 relative(const Pose2& a, const Pose2& b) {
-  const double c = std::cos(a.yaw), s = std::sin(a.yaw);
-  const double dx = b.x - a.x, dy = b.y - a.y;
-  Pose2 r;
-  r.x = c * dx + s * dy;
-  r.y = -s * dx + c * dy;
-  r.yaw = std::remainder(b.yaw - a.yaw, 2.0 * M_PI);
-  return r;
-}
-
 namespace {
 
 [[noreturn]] void fail(const std::string& what) { throw ConfigError(what); }
@@ -163,11 +153,6 @@ void Odometry::reset() {
   prior_dt_ = 0.0;
   last_timestamp_ = 0.0;
   last_std_ = 0.0;
-  pair_start_ = 0.0;
-  holding_ = false;
-  held_frames_ = 0;
-  ref_timestamp_ = 0.0;
-  ref_pose_ = Pose2{};
   grey_ref_ = GreyMoments{};
   speeds_.clear();
   gate_speeds_.clear();
@@ -204,7 +189,7 @@ bool Odometry::recent_motion(double dt, double* centre, double* bound) const {
   // lens). A pair the gate refused or scanned did measure, against these speeds, and kSpeedGateMaxRun
   // bounds a run of those, so they do not age them. Nothing caps the bound: after a long stretch a stop
   // is as plausible as any speed, and the gate refuses little until three new speeds are in.
-  const double since = dt + (pair_start_ - gate_time_);
+  const double since = dt + (last_timestamp_ - gate_time_);
   *bound = config_.max_accel * dt * since + config_.speed_slack;
   return true;
 }
@@ -410,7 +395,7 @@ double Odometry::accept_speed(double dx, double dt, double timestamp, FrameResul
       // that stretch no longer hold, and their median would refuse the next pairs. They start again from
       // this one, as after kSpeedGateMaxRun refused pairs (the gate then waits for three speeds again).
       double ch = 0.0, bh = 0.0;
-      if (gate_time_ < pair_start_ && recent_motion(dt, &ch, &bh) &&
+      if (gate_time_ < last_timestamp_ && recent_motion(dt, &ch, &bh) &&
           std::abs(dx - ch) > config_.max_accel * dt * dt + config_.speed_slack)
         gate_speeds_.clear();
       gate_speeds_.push_back(dx / dt);
@@ -606,20 +591,16 @@ std::vector<FrameResult> Odometry::register_frames(const std::vector<ImageView>&
 }
 
 FrameResult Odometry::step(const ImageView& image, double timestamp, const ImageView* next,
-                           const std::optional<RotationPrior>& rotation_in) {
+                           const std::optional<RotationPrior>& rotation) {
   FrameResult r;
   r.index = frames_;
   r.timestamp = timestamp;
   // Slots rotate over three: previous frame (reference), this frame, the next one (prefetch).
   const int slot = (frames_ == 0) ? 0 : (cur_slot_ + 1) % kSlots;
-  // A held reference (holding_): the pair runs from the last frame with texture, across those without.
-  const bool held = holding_ && frames_ > 0;
-  const Pose2 pose_before = pose_;  // the previous frame's: the reference's, unless one is held
   // Constant-velocity prior: the last accepted motion at this pair's own interval (a dropped frame, a
   // pause, a fallback in between: prior_ keeps the interval it was measured over, prior_dt_).
   Motion prior = prior_;
-  pair_start_ = held ? ref_timestamp_ : last_timestamp_;
-  const double dt = timestamp - pair_start_;
+  const double dt = timestamp - last_timestamp_;
   if (frames_ > 0 && prior_dt_ > 0.0 && dt > 0.0) {
     const double k = dt / prior_dt_;
     prior.dx = static_cast<float>(prior.dx * k);
@@ -628,9 +609,6 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
   }
   // Measured outside the search (NaN: not measured): the seeds, the search and any fallback keep it.
   std::uint32_t locked = 0u;
-  // The caller measured its rotation and distance between the previous frame and this one; a held pair
-  // spans more (the frames without texture), so it measures them itself.
-  const std::optional<RotationPrior> rotation = held ? std::nullopt : rotation_in;
   if (rotation.has_value() && frames_ > 0) {
     if (!std::isnan(rotation->dtheta)) {
       prior.dtheta = rotation->dtheta;
@@ -792,49 +770,16 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
     r.roll = static_cast<double>(r.motion.roll) + static_cast<double>(r.motion.droll);
     r.dpitch = static_cast<double>(r.motion.dpitch);
     r.droll = static_cast<double>(r.motion.droll);
-    if (held) {
-      // The pair's motion runs from the held reference: the pose is the reference's moved by it, and the
-      // written motion is that pose relative to the previous frame's (whose constant velocity it corrects).
-      const Pose2 p = compose(ref_pose_, Pose2{r.motion.dx, r.motion.dy, r.motion.dtheta});
-      const Pose2 rel = relative(pose_, p);
-      if (!step.textureless) r.flags |= kFlagBridged;
-      r.motion.dx = static_cast<float>(rel.x);
-      r.motion.dy = static_cast<float>(rel.y);
-      r.motion.dtheta = static_cast<float>(rel.yaw);
-      pose_ = p;
-    } else {
-      pose_ = compose(pose_, Pose2{r.motion.dx, r.motion.dy, r.motion.dtheta});
-    }
+    pose_ = compose(pose_, Pose2{r.motion.dx, r.motion.dy, r.motion.dtheta});
     r.pose = pose_;
   }
   // The recent speeds' age (recent_motion) runs on over the pairs that measured nothing (a pair at rest
-  // measured its stop, on a textureless frame too), and over a bridged pair: its speed is the stretch's
-  // mean, not the speed at its end.
-  if ((r.flags & kFlagStationary) != 0u ||
-      (r.flags & (kFlagTextureless | kFlagNoOverlap | kFlagLowConfidence | kFlagBridged)) == 0u)
+  // measured its stop, on a textureless frame too).
+  if ((r.flags & kFlagStationary) != 0u || (r.flags & (kFlagTextureless | kFlagNoOverlap | kFlagLowConfidence)) == 0u)
     gate_time_ = timestamp;
   last_timestamp_ = timestamp;
-  // A frame without texture, after a reference with it: the reference is held for the next pair (it is
-  // searched across this frame), and the next frame goes into this frame's slot, not where this step put
-  // it ahead. At most kBridgeMaxFrames such frames: a longer bridge needs a search over a motion the
-  // seeds and the BEV's overlap no longer hold (across 30 flat frames of the synthetic road at 0.5-1 m a
-  // pair, a bridged pair matched 8.4 m for 23.8), and the frames after it start from one another again.
-  if (frames_ > 0 && step.stats.stddev < config_.min_texture_std && last_std_ >= config_.min_texture_std &&
-      held_frames_ < kBridgeMaxFrames) {
-    if (!holding_) {
-      holding_ = true;
-      ref_timestamp_ = timestamp - dt;
-      ref_pose_ = pose_before;
-    }
-    held_frames_ += 1;
-    next_uploaded_ = false;
-  } else {
-    holding_ = false;
-    held_frames_ = 0;
-    ref_timestamp_ = timestamp;
-    last_std_ = step.stats.stddev;
-    cur_slot_ = slot;
-  }
+  last_std_ = step.stats.stddev;
+  cur_slot_ = slot;
   frames_ += 1;
   return r;
 }

@@ -38,7 +38,6 @@ FLAG_NAMES = {
     _core.FLAG_STATIONARY: "stationary",
     _core.FLAG_SPEED_SCAN: "speed_scan",
     _core.FLAG_ATTITUDE_FREE: "attitude_free",
-    _core.FLAG_BRIDGED: "bridged",
 }
 
 
@@ -402,7 +401,6 @@ class OdometryPipeline:
             "stationary_pairs": sum(1 for f in r.per_frame[1:] if "stationary" in f["flags"]),
             "speed_scan_pairs": sum(1 for f in r.per_frame[1:] if "speed_scan" in f["flags"]),
             "attitude_free_pairs": sum(1 for f in r.per_frame[1:] if "attitude_free" in f["flags"]),
-            "bridged_pairs": sum(1 for f in r.per_frame[1:] if "bridged" in f["flags"]),
             "device": r.device,
             "device_note": r.device_note or None,
             "lut_size": 0 if self.lut is None else int(len(self.lut.motions)),

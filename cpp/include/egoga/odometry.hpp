@@ -174,11 +174,6 @@ inline constexpr double kLutRescaleTolerance = 0.05;
 /// The LUT's scale per pair (OdometryConfig::lut_dt) is clamped to [1 / kLutScaleMax, kLutScaleMax]:
 /// a 10 Hz LUT on a 200 Hz camera, or a gap of 20 frames, and no further (broken timestamps).
 inline constexpr double kLutScaleMax = 20.0;
-/// Odometry::step holds the last frame with texture as the reference across at most this many frames
-/// without it, so that the pair after them is searched from that frame (kFlagBridged) over at most
-/// kBridgeMaxFrames + 1 intervals: as a camera at a quarter of the rate would pair its frames (KITTI at
-/// 2.5 Hz is measured, docs/PERFORMANCE.md). After a longer stretch the frames pair as they come.
-inline constexpr int kBridgeMaxFrames = 3;
 
 /// All options of the estimator.
 struct OdometryConfig {
@@ -365,15 +360,7 @@ class Odometry {
   /// pair's constant-velocity prior is prior_ scaled by its own interval over this one.
   double prior_dt_ = 0.0;
   double last_timestamp_ = 0.0;
-  double last_std_ = 0.0;  // the reference frame's texture std
-  /// The reference frame (cur_slot_) is one before the previous frame: the frames since had no texture, and
-  /// the next pair is searched from it across them (kFlagBridged), over ref_timestamp_ to its own time, and
-  /// written from ref_pose_. Otherwise the reference is the previous frame (ref_timestamp_ = last_timestamp_).
-  bool holding_ = false;
-  int held_frames_ = 0;  // frames without texture since the held reference
-  double ref_timestamp_ = 0.0;
-  Pose2 ref_pose_;
-  double pair_start_ = 0.0;  // the current pair's reference time (step): its start
+  double last_std_ = 0.0;
   GreyMoments grey_ref_;  // normalize_intensity's running reference (stddev 0: none yet)
   PixelBox footprint_;    // the pixels the BEV reads: where normalize_intensity maps a frame
   std::vector<std::uint8_t> norm_buf_;  // register_frame's normalised copy, reused frame after frame
@@ -396,9 +383,9 @@ class Odometry {
   /// kDistanceTolerance |distance| + speed_slack.
   double distance_bound(double distance) const;
   /// The recent speeds' expected forward motion and the gate's bound for a pair of `dt` seconds:
-  /// max_accel dt s + speed_slack, s the time from the end of the last pair that measured anything (a
-  /// bridged pair measures its stretch's mean speed: not it) to the end of this one (dt where the pairs
-  /// follow each other: max_accel dt^2 + speed_slack); false before there are kSpeedGateHistory speeds.
+  /// max_accel dt s + speed_slack, s the time from the end of the last pair that measured anything to the
+  /// end of this one (dt where the pairs follow each other: max_accel dt^2 + speed_slack); false before
+  /// there are kSpeedGateHistory speeds.
   bool recent_motion(double dt, double* centre, double* bound) const;
   /// The speed gate's expected forward motion and its bound for a pair of `dt` seconds: the measured
   /// `distance` when finite and it and the recent speeds (if any) hold each other, each within the other's

@@ -61,8 +61,6 @@ struct Pose2 {
 
 /// Compose two planar poses: returns a * b in SE(2).
 Pose2 compose(const Pose2& a, const Pose2& b);
-/// b relative to a: a^-1 * b in SE(2), so that compose(a, relative(a, b)) = b.
-Pose2 relative(const Pose2& a, const Pose2& b);
 
 /// A read-only view of an 8-bit grayscale image, rows of `stride` bytes.
 struct ImageView {
@@ -94,9 +92,6 @@ enum FrameFlags : std::uint32_t {
   /// good match, and a search with them free matched better: the motion is that search's, the measured
   /// yaw kept (Odometry::recheck_attitude).
   kFlagAttitudeFree = 1u << 9,
-  /// The frames before this one, back to the last with texture, had none: the pair was searched from that
-  /// frame, across them (Odometry::step), and the motion is written relative to the previous frame's pose.
-  kFlagBridged = 1u << 10,
 };
 
 }  // namespace egoga
