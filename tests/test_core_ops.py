@@ -9,6 +9,7 @@ import pytest
 
 from egoga import _core, trajectory
 from egoga import config as config_mod
+from egoga.datasets.synthetic import DEFAULT_CAMERA
 from egoga.errors import ConfigError
 
 
@@ -1204,16 +1205,10 @@ def test_an_outlier_distance_at_a_low_speed_is_not_taken():
     assert r.motion[0] == pytest.approx(last.motion[0]) and abs(r.motion[0] - truth) < 0.08, (r.motion, truth)
 
 
-def _synthetic_camera():
-    from egoga.datasets.synthetic import SyntheticDataset
-
-    return SyntheticDataset(frames=2).camera
-
-
 def _road_with_a_flat_stretch(dx, flat):
-    """The synthetic road (seed 3) driven straight at the forward motions `dx` [m a pair] at 10 Hz, the frames
-    `flat` replaced by one flat grey (textureless: the pairs that touch them measure nothing), and a LUT
-    reaching 1.2 m."""
+    """The synthetic road (seed 3, DEFAULT_CAMERA) driven straight at the forward motions `dx` [m a pair] at
+    10 Hz, the frames `flat` replaced by one flat grey (textureless: the pairs that touch them measure
+    nothing), and a LUT reaching 1.2 m."""
     from egoga.datasets.synthetic import SyntheticDataset
 
     ds = SyntheticDataset(frames=len(dx) + 1, seed=3)
@@ -1239,7 +1234,7 @@ def test_speeds_measured_before_a_stretch_without_one_do_not_refuse_the_speed_af
     dx = np.r_[np.full(6, 0.5), np.linspace(0.55, 1.0, 10), np.full(5, 1.0)]
     imgs, lut = _road_with_a_flat_stretch(dx, range(7, 17))
     cfg = config_mod.load_config(None, {"device": "cpu", "ga": {"seed": seed}})
-    oc = config_mod.core_config(cfg, _synthetic_camera())
+    oc = config_mod.core_config(cfg, DEFAULT_CAMERA)
     assert oc.max_accel == config_mod.MAX_ACCEL_ROAD and oc.speed_slack == pytest.approx(0.25)
     odo = _core.Odometry(oc, lut)
     rs = [odo.register_frame(im, 0.1 * i) for i, im in enumerate(imgs)]
@@ -1261,7 +1256,7 @@ def test_a_short_stretch_without_speeds_still_refuses_a_repeated_frame():
     dx = np.full(14, 1.1)
     imgs, lut = _road_with_a_flat_stretch(dx, (7, 8))
     imgs = imgs[:10] + [imgs[9]] + imgs[10:]  # frame 10 repeats frame 9: pair 10 reads zero
-    oc = config_mod.core_config(config_mod.load_config(None, {"device": "cpu"}), _synthetic_camera())
+    oc = config_mod.core_config(config_mod.load_config(None, {"device": "cpu"}), DEFAULT_CAMERA)
     odo = _core.Odometry(oc, lut)
     rs = [odo.register_frame(im, 0.1 * i) for i, im in enumerate(imgs)]
     assert all(r.flags & _core.FLAG_TEXTURELESS for r in rs[7:10])

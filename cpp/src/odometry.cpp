@@ -189,9 +189,12 @@ bool Odometry::recent_motion(double dt, double* centre, double* bound) const {
   // lens). A pair the gate refused or scanned did measure, against these speeds, and kSpeedGateMaxRun
   // bounds a run of those, so they do not age them. Nothing caps the bound: after a long stretch a stop
   // is as plausible as any speed, and the gate refuses little until three new speeds are in.
-  const double since = dt + (last_timestamp_ - gate_time_);
-  *bound = config_.max_accel * dt * since + config_.speed_slack;
+  *bound = speed_bound(dt, dt + (last_timestamp_ - gate_time_));
   return true;
+}
+
+double Odometry::speed_bound(double dt, double since) const {
+  return config_.max_accel * dt * since + config_.speed_slack;
 }
 
 bool Odometry::expected_motion(double dt, double distance, double* centre, double* bound, bool* measured) const {
@@ -395,8 +398,7 @@ double Odometry::accept_speed(double dx, double dt, double timestamp, FrameResul
       // that stretch no longer hold, and their median would refuse the next pairs. They start again from
       // this one, as after kSpeedGateMaxRun refused pairs (the gate then waits for three speeds again).
       double ch = 0.0, bh = 0.0;
-      if (gate_time_ < last_timestamp_ && recent_motion(dt, &ch, &bh) &&
-          std::abs(dx - ch) > config_.max_accel * dt * dt + config_.speed_slack)
+      if (gate_time_ < last_timestamp_ && recent_motion(dt, &ch, &bh) && std::abs(dx - ch) > speed_bound(dt, dt))
         gate_speeds_.clear();
       gate_speeds_.push_back(dx / dt);
       if (gate_speeds_.size() > kSpeedGateHistory) gate_speeds_.pop_front();

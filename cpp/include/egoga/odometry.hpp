@@ -387,6 +387,9 @@ class Odometry {
   /// end of this one (dt where the pairs follow each other: max_accel dt^2 + speed_slack); false before
   /// there are kSpeedGateHistory speeds.
   bool recent_motion(double dt, double* centre, double* bound) const;
+  /// The speed gate's bound on a pair of `dt` seconds whose speed may have changed for `since` seconds:
+  /// max_accel dt since + speed_slack (since = dt for consecutive pairs).
+  double speed_bound(double dt, double since) const;
   /// The speed gate's expected forward motion and its bound for a pair of `dt` seconds: the measured
   /// `distance` when finite and it and the recent speeds (if any) hold each other, each within the other's
   /// bound (`measured` true; with recent speeds, where the two bounds overlap), else the recent speeds'.
