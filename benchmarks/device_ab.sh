@@ -17,6 +17,7 @@ for tree in "$HEAD/.device/base" "$HEAD"; do
   if [ "$tree" = "$HEAD" ]; then
     printf '[disturb]\nwashout_every = 20\nwashout_frames = 2\n' > /tmp/washout.toml
     for d in cuda cpu; do
+      rm -rf "/tmp/ab_wash_$d"
       python3 -m egoga.cli run -d kitti -r "$EGOGA_KITTI_ROOT" -s 07 --device $d --config /tmp/washout.toml --no-plot \
         --no-progress --out "/tmp/ab_wash_$d" > "/tmp/ab_wash_$d.log" 2>&1 || tail -5 "/tmp/ab_wash_$d.log"
     done

@@ -10,6 +10,7 @@ export EGOGA_KITTI_ROOT=${EGOGA_KITTI_ROOT:-$PWD/.device/kitti} OMP_WAIT_POLICY=
 TESTS=${TESTS:-tests/test_cuda.py} SKIP_BENCH=1 bash benchmarks/device_run.sh 2>&1 | tail -8
 for s in ${SEQS:-06 07}; do
   for d in cuda cpu; do
+    rm -rf "/tmp/check_$d/$s"
     python3 -m egoga.cli run -d kitti -r "$EGOGA_KITTI_ROOT" -s "$s" --device $d --no-plot --no-progress \
       --out "/tmp/check_$d/$s" > "/tmp/check_${d}_$s.log" 2>&1 || tail -5 "/tmp/check_${d}_$s.log"
   done
