@@ -772,3 +772,41 @@ def test_the_front_ends_rotation_closes_over_frame_triples(kitti_root):
     assert all(0.3 < v < 3.0 for v in row["robust_over_predicted"].values()), row
     assert all(v < 0.02 for v in row["closure_robust_std_deg"].values()), row
 
+
+
+def test_a_washed_out_stretch_turns_with_the_rotation_measured_across_it(kitti_root):
+    """07's first 60 frames with frames 18-19, 38-39 and 58-59 washed out (`washout_every` 20,
+    `washout_frames` 2): each white frame fails both of its pairs, in the front end and on the BEV. The front
+    end measures frame 17 to 20 and 37 to 40 instead (`rotation.span_pairs`), and the three fallbacks of each
+    stretch turn by a third of it. 38-40 lie in the junction turn, where the yaw rate falls from 2.8 to 2.2
+    deg a pair: the constant velocity carries 8.97 deg over the three pairs for the truth's 7.45, the span
+    7.37 (measured; 18-20: 6.11 and 6.28 for 6.32). 58-59 run to the end of the frames: left to the core.
+    Splitting a run across a chunk's end (chunk 19) changes nothing."""
+    from egoga.datasets import open_dataset
+    from egoga.pipeline import OdometryPipeline
+
+    src = open_dataset("kitti", root=kitti_root, sequence="07", max_frames=60)
+
+    def run(span, chunk=32):
+        cfg = config_mod.load_config(None, {"device": "cpu", "disturb": {"washout_every": 20, "washout_frames": 2},
+                                            "rotation": {"span_pairs": span}})
+        return OdometryPipeline(src, cfg, chunk=chunk).run()
+
+    on, off, split = run(5), run(0), run(5, chunk=19)
+    np.testing.assert_array_equal(on.poses, split.poses)
+    assert on.summary["rotation_spanned_pairs"] == 6 and off.summary["rotation_spanned_pairs"] == 0
+    for r in (on, off):
+        assert [k for k, f in enumerate(r.per_frame) if "textureless" in f["flags"]] == [18, 19, 20, 38, 39, 40, 58, 59]
+    for gap in ((18, 19, 20), (38, 39, 40)):
+        rows = [on.per_frame[k] for k in gap]
+        assert all(f["rotation_span"] == 3 and {"rotation_prior", "fallback"} <= set(f["flags"]) for f in rows)
+        assert len({f["dtheta"] for f in rows}) == 1  # a third of the span each
+        truth = math.degrees(sum(f["gt_dtheta"] for f in rows))
+        spanned = math.degrees(sum(f["dtheta"] for f in rows))
+        carried = math.degrees(sum(off.per_frame[k]["dtheta"] for k in gap))
+        assert abs(spanned - truth) < 0.15, (gap, spanned, truth)  # measured 0.04 and 0.08 deg
+        if gap[0] == 38:
+            assert abs(carried - truth) > 1.0, (carried, truth)  # the turn's change the constant velocity misses
+    assert [on.per_frame[k]["rotation_span"] for k in (58, 59)] == [0, 0]
+    err_on, err_off = (r.summary["per_frame_error"]["dtheta_rmse_deg"] for r in (on, off))
+    assert err_on < 0.6 * err_off, (err_on, err_off)  # measured 0.057 against 0.128 deg

@@ -104,7 +104,7 @@ def default_config() -> dict[str, Any]:
         "lut": {"alpha": None, "seed": 0, "path": None},
         "rotation": {"source": None, "lock": ["dtheta", "dpitch", "droll"], "max_sigma_deg": None,
                      "standstill": True, "road_distance": True, "features": 1000, "min_inliers": 30,
-                     "ransac_px": 0.5, "window_px": 11, "levels": 3, "workers": 0},
+                     "ransac_px": 0.5, "window_px": 11, "levels": 3, "workers": 0, "span_pairs": 5},
         "disturb": dict(disturb_mod.DEFAULTS),
         "output": {"roll_leak_per_m": ROLL_LEAK_PER_M, "axes_pitch": None},
         "device": "auto",
@@ -248,6 +248,9 @@ def validate(cfg: dict[str, Any]) -> None:
         v = rot[key]
         if isinstance(v, bool) or not isinstance(v, int) or not 8 <= v <= 100000:
             raise ConfigError(f"rotation.{key} must be an integer in [8, 100000], got {v!r}")
+    v = rot["span_pairs"]
+    if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= 50:
+        raise ConfigError(f"rotation.span_pairs must be an integer in [0, 50] (0 or 1: off), got {v!r}")
     v = rot["window_px"]
     if isinstance(v, bool) or not isinstance(v, int) or v < 5 or v > 101 or v % 2 == 0:
         raise ConfigError(f"rotation.window_px must be an odd integer in [5, 101] (pixels), got {v!r}")

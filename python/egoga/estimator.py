@@ -19,6 +19,10 @@ the bird's-eye view. Fed the frames of a dataset, it gives the poses ``egoga run
         if r.flags:                               # egoga.pipeline.flag_names(r.flags): why a pair is flagged
             ...
 
+A stretch of frames without texture (washed out, blank) falls back on the constant velocity here:
+``egoga run`` measures its turn from the frame before it to the frame after it (``rotation.span_pairs``),
+which a stream cannot, since its pairs are due before the frame after them arrives.
+
 One Estimator follows one stream from one thread at a time (``UsageError`` otherwise); separate
 estimators are independent.
 """

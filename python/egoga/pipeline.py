@@ -55,6 +55,79 @@ def _grey_matched(image: np.ndarray, src: tuple[float, float], ref: tuple[float,
     return _core.map_grey_levels(image, src, ref)
 
 
+class _Spans:
+    """Frames without texture (washed out, blank: grey-level std under ``odometry.min_texture_std`` over the
+    whole image) measure nothing, in the image front end or on the BEV, and fail both of their pairs. A
+    stretch of such frames k..q-1 between two frames with texture is measured over its span instead, frame
+    k-1 to frame q, and split evenly over its pairs k..q (RotationEstimate.split). The core then falls back
+    with the measured turn and pitch and roll changes (and the span's road distance) instead of the
+    constant velocity's. Pairs the front end fails on for other reasons are left alone: the BEV search
+    measures those.
+
+    Chunks are decoded in order by one thread. A stretch that reaches the end of a chunk is followed into
+    the frames after it (decoded again by the next chunk); its shares for the next chunk's pairs wait in
+    ``carry``. A stretch of more than ``max_pairs`` pairs, one at the start of the sequence or running to
+    its end, and a span the front end cannot measure either are left to the core."""
+
+    def __init__(self, pipeline: OdometryPipeline, rotation, max_pairs: int, min_std: float):
+        self.pipeline = pipeline
+        self.rotation = rotation
+        self.max_pairs = max_pairs
+        self.min_std = min_std
+        self.carry: dict[int, Any] = {}
+        self.decided = 0  # the pairs up to this one were decided by an earlier chunk
+
+    def _image(self, k: int, first: int, images: list, before) -> np.ndarray:
+        if first <= k < first + len(images):
+            return images[k - first]
+        if k == first - 1 and before is not None:
+            return before
+        return self.pipeline.checked_frame(k).image
+
+    def _blank(self, image: np.ndarray) -> bool:
+        return _core.grey_moments(image)[1] < self.min_std
+
+    def _pair(self, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(a, b) as rotation_pairs hands a pair over: b on a's grey-level moments where it normalises."""
+        pairs, _ = self.pipeline.rotation_pairs([b], (a, _core.grey_moments(a)))
+        return pairs[0]
+
+    def fill(self, first: int, images: list, before, rots: list) -> list:
+        """`rots`, the front end's estimates of pairs first.. (pair k: frame k-1 to k, None where it
+        measured nothing) of the chunk `images` (`before`: the frame before it, None at the start), with
+        the pairs of each stretch without texture filled in by shares of its span."""
+        out = list(rots)
+        n = len(self.pipeline.dataset)
+        end = first + len(out)
+        image = lambda k: self._image(k, first, images, before)  # noqa: E731
+        k = max(first, 1)
+        while k < end:
+            if k <= self.decided:
+                if out[k - first] is None:
+                    out[k - first] = self.carry.pop(k, None)
+                k += 1
+                continue
+            # A stretch starts at frame k: frame k without texture, frame k-1 with it.
+            if out[k - first] is not None or not self._blank(image(k)) or self._blank(image(k - 1)):
+                k += 1
+                continue
+            q = k + 1  # the first frame after it with texture
+            while q < n and q - k < self.max_pairs and self._blank(image(q)):
+                q += 1
+            self.decided = q
+            if q < n and q - k < self.max_pairs and not self._blank(image(q)):
+                whole = self.rotation.precise_estimate(*self._pair(image(k - 1), image(q)))
+                if whole is not None:
+                    share = whole.split(q - k + 1)
+                    for j in range(k, q + 1):
+                        if j < end:
+                            out[j - first] = share if out[j - first] is None else out[j - first]
+                        else:
+                            self.carry[j] = share
+            k = min(q, end - 1) + 1
+        return out
+
+
 def _sha256(path) -> str:
     import hashlib
 
@@ -205,6 +278,16 @@ class OdometryPipeline:
         pairs = [(a, _grey_matched(b, mb, ma, min_std)) for (a, b), mb, ma in zip(pairs, moments, firsts)]
         return pairs, (images[-1], moments[-1])
 
+    def checked_frame(self, index: int):
+        """Frame `index` of the dataset, refused (FrameError, naming the file) unless it is 8-bit at the
+        camera's size; decode errors name the file too."""
+        cam = self.dataset.camera
+        f = self.dataset[index]
+        if f.image.shape != (cam.height_px, cam.width) or f.image.dtype != np.uint8:
+            raise FrameError(f.path, f"frame is {f.image.shape[1]}x{f.image.shape[0]} "
+                             f"{f.image.dtype}, the camera expects {cam.width}x{cam.height_px} uint8")
+        return f
+
     # -- run ---------------------------------------------------------------------------------
     def run(self) -> RunResult:
         """Process every frame, evaluate, and write the outputs (all of them or none)."""
@@ -217,25 +300,27 @@ class OdometryPipeline:
         times = np.zeros(n)
         est_seconds = 0.0
         t_wall = time.perf_counter()
-        cam = self.dataset.camera
         chunk = self.chunk
         rotation = self.make_rotation()
         lock, standstill, distance = self.prior_options(rotation)
         rot_seconds = [0.0]
         prev_frame = [(None, None)]  # the previous chunk's last frame and its grey-level moments
 
+        span_pairs = int(self.config["rotation"]["span_pairs"])
+        min_std = float(self.config["odometry"]["min_texture_std"])
+        spans = _Spans(self, rotation, span_pairs, min_std) if rotation is not None and span_pairs > 1 else None
+
         def decode(a: int, b: int):
-            frames = [self.dataset[i] for i in range(a, b)]  # decode errors name the file
-            for f in frames:
-                if f.image.shape != (cam.height_px, cam.width) or f.image.dtype != np.uint8:
-                    raise FrameError(f.path, f"frame is {f.image.shape[1]}x{f.image.shape[0]} "
-                                     f"{f.image.dtype}, the camera expects {cam.width}x{cam.height_px} uint8")
+            frames = [self.checked_frame(i) for i in range(a, b)]
             # The rotation of each pair from the image, here so that it overlaps the previous search.
             if rotation is None:
                 return frames, [None] * len(frames)
             t0 = time.perf_counter()
+            before = prev_frame[0][0]
             pairs, prev_frame[0] = self.rotation_pairs([f.image for f in frames], prev_frame[0])
             rots = rotation.estimate_pairs(pairs, rot_pool)
+            if spans is not None:
+                rots = spans.fill(a, [f.image for f in frames], before, rots)
             rot_seconds[0] += time.perf_counter() - t0
             return frames, rots
 
@@ -261,6 +346,7 @@ class OdometryPipeline:
                     times[r.index] = f.timestamp
                     rec = _frame_record(r)
                     rec["rotation"] = "" if e is None or r.index == 0 else e.model
+                    rec["rotation_span"] = 0 if e is None or r.index == 0 else e.span
                     rec["road_distance"] = e.distance if e is not None and r.index > 0 else math.nan
                     if e is not None and r.index > 0 and not r.flags & _core.FLAG_ATTITUDE_FREE:
                         # the output's: the measured ones the search kept (rotation.lock), unless the core
@@ -398,6 +484,7 @@ class OdometryPipeline:
             "axes": self.axes_summary(r.per_frame),
             "rotation_seconds": r.rotation_seconds,
             "rotation_prior_pairs": sum(1 for f in r.per_frame[1:] if "rotation_prior" in f["flags"]),
+            "rotation_spanned_pairs": sum(1 for f in r.per_frame[1:] if f.get("rotation_span", 0) > 1),
             "stationary_pairs": sum(1 for f in r.per_frame[1:] if "stationary" in f["flags"]),
             "speed_scan_pairs": sum(1 for f in r.per_frame[1:] if "speed_scan" in f["flags"]),
             "attitude_free_pairs": sum(1 for f in r.per_frame[1:] if "attitude_free" in f["flags"]),
@@ -512,7 +599,7 @@ def _frame_record(r) -> dict[str, Any]:
 
 FRAME_COLUMNS = ("frame", "timestamp", "dx", "dy", "dtheta", "x", "y", "yaw", "cost", "overlap", "generations",
                  "evaluations", "texture_std", "confidence", "pitch", "roll", "dpitch", "droll", "accel",
-                 "corridor_kappa", "rotation", "road_distance", "flags",
+                 "corridor_kappa", "rotation", "rotation_span", "road_distance", "flags",
                  "gt_dx", "gt_dy", "gt_dtheta")
 
 

@@ -61,6 +61,9 @@ class RotationEstimate:
     sigma: tuple[float, float, float] = (math.inf, math.inf, math.inf)
     #: the translation [m] from the road points ahead, negative backwards (ImageRotation.road_distance), NaN if none
     distance: float = math.nan
+    #: the pairs this estimate was measured over: 1 for its own pair, n for a share of a span of n pairs
+    #: whose frames in between the front end could not use (split)
+    span: int = 1
 
     def as_prior(self, genes=GENES, standstill: bool = False, distance: bool = False) -> tuple:
         """(dtheta, dpitch, droll) as ``Odometry.register_frame(rotation=...)`` takes it: NaN (the
@@ -73,6 +76,15 @@ class RotationEstimate:
         if distance:
             return angles + (still, float(self.distance))
         return angles + (True,) if still else angles
+
+    def split(self, n: int) -> RotationEstimate:
+        """One pair's share of this estimate measured over ``n`` consecutive pairs: its rotation and
+        distance divided evenly (the angles of one pair are small, so the shares compose to the whole to
+        first order), the model, inliers and sigma of the whole span's fit kept."""
+        if n < 1:
+            raise ValueError(f"a span holds at least one pair, got {n}")
+        return dataclasses.replace(self, dtheta=self.dtheta / n, dpitch=self.dpitch / n, droll=self.droll / n,
+                                   distance=self.distance / n, span=n * self.span)
 
     def precise(self, max_sigma: float) -> bool:
         """True when the yaw's standard deviation is at most ``max_sigma`` [rad]. Yaw is the gene the
