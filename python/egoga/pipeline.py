@@ -103,8 +103,9 @@ class _Spans:
         k = max(first, 1)
         while k < end:
             if k <= self.decided:
+                share = self.carry.pop(k, None)
                 if out[k - first] is None:
-                    out[k - first] = self.carry.pop(k, None)
+                    out[k - first] = share
                 k += 1
                 continue
             # A stretch starts at frame k: frame k without texture, frame k-1 with it.
