@@ -72,7 +72,7 @@ def run(
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="TOML or JSON config file"),
     device: Optional[str] = typer.Option(None, "--device", help="auto | cpu | cuda (overrides the config)"),
     lut: Optional[Path] = typer.Option(None, "--lut", help="LUT file (default: built leave-one-out)"),
-    max_frames: Optional[int] = typer.Option(None, "--max-frames", "-n", help="use only the first N frames"),
+    max_frames: Optional[int] = typer.Option(None, "--max-frames", "-n", min=1, help="use only the first N frames"),
     segments: Optional[str] = typer.Option(None, "--segments", help="KITTI segment lengths, e.g. 10,20,30"),
     plot: bool = typer.Option(True, "--plot/--no-plot", help="write a trajectory plot"),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="show a progress bar"),
@@ -380,7 +380,7 @@ def experiment_kitti(
         "linked", "--ablation-population", help="linked (population = K, as the paper) or a fixed population"),
     baselines: str = typer.Option("orb_vo,ecc_bev,phase_bev", "--baselines",
                                   help="baselines run on the same frames, or none"),
-    max_frames: Optional[int] = typer.Option(None, "--max-frames", "-n", help="use only the first N frames"),
+    max_frames: Optional[int] = typer.Option(None, "--max-frames", "-n", min=1, help="use only the first N frames"),
     device: Optional[str] = typer.Option(None, "--device", help="auto | cpu | cuda for egoga (overrides the config)"),
     segments: Optional[str] = typer.Option(
         None, "--segments", help="KITTI segment lengths [m] [default: 100-800 m when the longest path is at least "
@@ -539,7 +539,7 @@ def experiment_robustness(
                                "speedup]"),
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="TOML or JSON base config file"),
     device: Optional[str] = typer.Option(None, "--device", help="auto | cpu | cuda (overrides the config)"),
-    max_frames: Optional[int] = typer.Option(None, "--max-frames", "-n", help="use only the first N frames"),
+    max_frames: Optional[int] = typer.Option(None, "--max-frames", "-n", min=1, help="use only the first N frames"),
     seed: int = typer.Option(0, "--seed", help="seed of the disturbances"),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="show a progress bar"),
 ) -> None:

@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import contextlib
 import math
+import operator
 import re
 import warnings
 from pathlib import Path
 
 import numpy as np
 
-from egoga.errors import CalibrationError, FrameError
+from egoga.errors import CalibrationError, ConfigError, FrameError
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".pgm", ".bmp", ".tif", ".tiff")
 
@@ -31,6 +32,20 @@ def list_images(folder: Path) -> list[Path]:
     if not files:
         raise FrameError(folder, "image folder holds no images (" + ", ".join(IMAGE_SUFFIXES) + ")")
     return files
+
+
+def first_frames(files: list[Path], max_frames) -> list[Path]:
+    """``files``, or their first ``max_frames`` (a whole number, at least 1: 0 would leave no frame to
+    run, and a negative number would drop frames from the end as a slice does)."""
+    if max_frames is None:
+        return files
+    try:
+        n = operator.index(max_frames)
+    except TypeError:
+        n = None
+    if isinstance(max_frames, bool) or n is None or n < 1:
+        raise ConfigError(f"max_frames must be a whole number of frames, at least 1, got {max_frames!r}")
+    return files[:n]
 
 
 @contextlib.contextmanager

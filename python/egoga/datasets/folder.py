@@ -34,9 +34,8 @@ class FolderDataset(Dataset):
             raise ConfigError("the folder dataset needs --root (a folder of images)")
         self.root = Path(root)
         self.sequence = sequence or self.root.name
-        self.files = _io.list_images(self.root)
-        if max_frames is not None:
-            self.files = self.files[: int(max_frames)]
+        all_files = _io.list_images(self.root)
+        self.files = _io.first_frames(all_files, max_frames)
         calib_path = Path(calib) if calib is not None else self.root / "calib.txt"
         c = _io.parse_calib(calib_path)
         fx, fy, cx, cy = _io.intrinsics_from_calib(calib_path, c)

@@ -227,9 +227,8 @@ class KittiDataset(Dataset):
         seq_dir = self.root / "sequences" / self.sequence
         if not seq_dir.is_dir():
             raise DataError(seq_dir, "sequence folder not found")
-        self.files = _io.list_images(seq_dir / camera)
-        if max_frames is not None:
-            self.files = self.files[: int(max_frames)]
+        all_files = _io.list_images(seq_dir / camera)
+        self.files = _io.first_frames(all_files, max_frames)
         calib_path = seq_dir / "calib.txt"
         calib = _io.parse_calib(calib_path)
         key = "P" + camera.split("_")[-1]
