@@ -16,6 +16,7 @@ from typer.testing import CliRunner
 
 from egoga.cli import app
 from egoga.datasets import FolderDataset, KittiDataset
+from egoga.datasets.base import sequence_id
 from egoga.errors import ConfigError
 
 W, H = 160, 64
@@ -83,3 +84,50 @@ def test_max_frames_below_one_is_refused(tmp_path, n):
         KittiDataset(root=tmp_path, sequence="00", max_frames=n, pitch=0.01, height=1.65)
     with pytest.raises(ConfigError, match="max_frames must be a whole number of frames, at least 1"):
         FolderDataset(root=_folder(tmp_path), max_frames=n)
+
+
+# -- 6. the sequence id ------------------------------------------------------------------------
+
+def test_sequence_id_is_normalised_or_refused():
+    assert sequence_id("06/") == "06" and sequence_id("06") == "06" and sequence_id("my_log") == "my_log"
+    for bad in ("", "/", ".", "..", "06/image_0", "../06", " 06"):
+        with pytest.raises(ConfigError, match="without a path separator"):
+            sequence_id(bad)
+
+
+def test_kitti_sequence_with_a_trailing_slash(tmp_path):
+    """sequence="00/" read no ground truth (poses/00/.txt) and left nothing out of the LUT, the pitch and
+    the height: its own poses counted as another sequence's. It reads as "00"."""
+    _kitti(tmp_path)
+    ds = KittiDataset(root=tmp_path, sequence="00/", height=1.65)
+    ref = KittiDataset(root=tmp_path, sequence="00", height=1.65)
+    assert ds.sequence == "00" and ds.gt_T_world_cam is not None
+    np.testing.assert_array_equal(ds.gt_T_world_cam, ref.gt_T_world_cam)
+    assert ds.camera.pitch == ref.camera.pitch
+    assert ds.lut_source(np.eye(4)).sources == [str(tmp_path / "poses" / "01.txt")]
+    with pytest.raises(ConfigError, match="without a path separator"):
+        KittiDataset(root=tmp_path, sequence="../sequences/00")
+
+
+def test_cli_sequence_with_a_trailing_slash_and_no_empty_out_folder(tmp_path):
+    """-s 00/ failed after the whole run (a temporary path in the message) and left an empty --out."""
+    _kitti(tmp_path, other=False)
+    out = tmp_path / "results" / "run"
+    res = runner.invoke(app, ["run", "-d", "kitti", "-r", str(tmp_path), "-s", "00/", "-n", "3", "-o", str(out),
+                              "--device", "cpu", "--no-plot", "--no-progress"])
+    assert res.exit_code == 0, res.output
+    assert (out / "00_poses_kitti.txt").is_file()
+    res = runner.invoke(app, ["run", "-d", "kitti", "-r", str(tmp_path), "-s", "00/x", "-o", str(tmp_path / "o2"),
+                              "--device", "cpu", "--no-plot"])
+    _one_line_error(res, "without a path separator")
+    assert not (tmp_path / "o2").exists()
+
+
+# -- 14. / 15. ---------------------------------------------------------------------------------
+
+def test_folder_root_dot_is_named_after_the_folder(tmp_path, monkeypatch):
+    """-r . wrote files named "_poses_kitti.txt" (Path(".").name is "")."""
+    root = _folder(tmp_path)
+    monkeypatch.chdir(root)
+    assert FolderDataset(root=".").sequence == "log"
+    assert FolderDataset(root=".", sequence="mine").sequence == "mine"

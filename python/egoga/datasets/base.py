@@ -118,6 +118,19 @@ class Dataset:
         return None
 
 
+def sequence_id(sequence, what: str = "sequence") -> str:
+    """A sequence id as the output files and the leave-one-out use it: ``"06/"`` (a shell's completion of
+    the folder) reads as ``"06"``. Empty, ``.``, ``..`` or holding a path separator is a ConfigError: the
+    id names files (``06_poses_kitti.txt``) and picks the pose file that the LUT, the pitch and the
+    height leave out, which ``"06/"`` would not have left out."""
+    from egoga.errors import ConfigError
+
+    s = str(sequence).rstrip("/\\")
+    if s in ("", ".", "..") or any(c in s for c in "/\\") or s != s.strip():
+        raise ConfigError(f"{what} id must be a name such as 06, without a path separator, got {str(sequence)!r}")
+    return s
+
+
 def to_frame_image(img: np.ndarray, noise: float, rng_key) -> np.ndarray:
     """A rendered float image as an 8-bit frame: plus Gaussian sensor noise of std ``noise`` drawn from
     ``np.random.default_rng(rng_key)`` (none when ``noise <= 0`` or the key is None), rounded, clipped.

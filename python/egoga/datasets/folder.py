@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from egoga.datasets import _io
-from egoga.datasets.base import CameraSpec, Dataset, Frame
+from egoga.datasets.base import CameraSpec, Dataset, Frame, sequence_id
 from egoga.errors import CalibrationError, ConfigError, PosesError
 
 
@@ -33,7 +33,8 @@ class FolderDataset(Dataset):
         if root is None:
             raise ConfigError("the folder dataset needs --root (a folder of images)")
         self.root = Path(root)
-        self.sequence = sequence or self.root.name
+        # resolved: "-r ." names the run after the folder it is in, not ""
+        self.sequence = sequence_id(sequence or self.root.resolve().name)
         all_files = _io.list_images(self.root)
         self.files = _io.first_frames(all_files, max_frames)
         calib_path = Path(calib) if calib is not None else self.root / "calib.txt"

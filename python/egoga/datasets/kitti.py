@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from egoga.datasets import _io
-from egoga.datasets.base import CameraSpec, Dataset, Frame, LutSource
+from egoga.datasets.base import CameraSpec, Dataset, Frame, LutSource, sequence_id
 from egoga.errors import CalibrationError, ConfigError, DataError, PosesError
 
 #: KITTI's camera height above the road [m] (the recording platform's documentation). A run uses the
@@ -223,7 +223,7 @@ class KittiDataset(Dataset):
         if sequence is None:
             raise ConfigError("the kitti dataset needs --sequence (e.g. 00)")
         self.root = Path(root)
-        self.sequence = str(sequence)
+        self.sequence = sequence_id(sequence)
         seq_dir = self.root / "sequences" / self.sequence
         if not seq_dir.is_dir():
             raise DataError(seq_dir, "sequence folder not found")

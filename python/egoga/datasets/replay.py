@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from egoga.datasets.base import LutSource
+from egoga.datasets.base import LutSource, sequence_id
 from egoga.datasets.kitti import estimate_lateral, full_times, leave_one_out_lut_source
 from egoga.datasets.synthetic import DEFAULT_CAMERA, SyntheticDataset
 from egoga.errors import ConfigError, DataError
@@ -46,6 +46,7 @@ class ReplayDataset(SyntheticDataset):
         if sequence is None:
             raise ConfigError("the replay dataset needs --sequence (the pose file's name, e.g. 08)")
         self.root = Path(root)
+        sequence = sequence_id(sequence)
         self.poses_path = self.root / "poses" / f"{sequence}.txt"
         if not self.poses_path.is_file():
             raise DataError(self.poses_path, "pose file not found")
