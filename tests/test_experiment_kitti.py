@@ -163,7 +163,7 @@ def test_failure_writes_nothing(kitti_root, tmp_path, monkeypatch):
     with pytest.raises(Exception, match="No space left"):
         run_kitti_experiment(kitti_root, out, sequences=["06"], lut_sizes=(), baselines=(), max_frames=3,
                              device="cpu")
-    assert list(out.iterdir()) == []
+    assert not out.exists()  # not even the folder: it is created with the results
 
 
 @pytest.mark.kitti

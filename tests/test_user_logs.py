@@ -7,6 +7,7 @@ Every log is generated here (Pillow PNGs of smooth noise); nothing needs the KIT
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -14,10 +15,11 @@ import pytest
 from PIL import Image
 from typer.testing import CliRunner
 
+from egoga import formats as fm
 from egoga.cli import app
 from egoga.datasets import FolderDataset, KittiDataset
 from egoga.datasets.base import sequence_id
-from egoga.errors import ConfigError
+from egoga.errors import ConfigError, DataError
 
 W, H = 160, 64
 P0 = "P0: 150 0 80 0 0 150 20 0 0 0 1 0\n"
@@ -84,6 +86,82 @@ def test_max_frames_below_one_is_refused(tmp_path, n):
         KittiDataset(root=tmp_path, sequence="00", max_frames=n, pitch=0.01, height=1.65)
     with pytest.raises(ConfigError, match="max_frames must be a whole number of frames, at least 1"):
         FolderDataset(root=_folder(tmp_path), max_frames=n)
+
+
+# -- 5. results written whole ------------------------------------------------------------------
+
+def _old_results(out: Path) -> None:
+    out.mkdir()
+    for name in ("a.txt", "b.txt", "c.txt"):
+        (out / name).write_text("old\n")
+
+
+def _new_results(tmp: Path) -> None:
+    for name in ("a.txt", "b.txt", "c.txt"):
+        fm.atomic_write_text(tmp / name, "new\n")
+
+
+def _listing(out: Path) -> dict:
+    return {p.name: p.read_text() for p in out.iterdir()}
+
+
+def test_staged_folder_checks_every_destination_first(tmp_path):
+    """A folder in the way of a file (or a file in the way of a folder) failed at its own rename, after
+    the entries before it were replaced: old and new results mixed. It is refused before any rename."""
+    out = tmp_path / "out"
+    _old_results(out)
+    (out / "b.txt").unlink()
+    (out / "b.txt").mkdir()
+    (out / "b.txt" / "mine").write_text("a user's file\n")
+    with pytest.raises(DataError, match="a folder of this name is in the way of the file written") as ei:
+        with fm.staged_folder(out) as tmp:
+            _new_results(tmp)
+    assert ei.value.path == str(out / "b.txt")
+    assert (out / "a.txt").read_text() == "old\n" and (out / "b.txt" / "mine").is_file()
+    assert sorted(p.name for p in out.iterdir()) == ["a.txt", "b.txt", "c.txt"]  # no temporary folder left
+
+
+@pytest.mark.parametrize("failure", [OSError(28, "No space left on device"), KeyboardInterrupt()])
+def test_staged_folder_rolls_back_a_failed_or_interrupted_move(tmp_path, monkeypatch, failure):
+    """A rename failing (or Ctrl-C) part-way puts the results already moved back out and the previous
+    ones back in: the folder holds the old results, whole."""
+    out = tmp_path / "out"
+    _old_results(out)
+    real = os.replace
+
+    def replace(src, dst):
+        s = Path(src)
+        if s.name == "b.txt" and s.parent.name.startswith(".egoga-") and not s.parent.name.startswith(".egoga-old"):
+            raise failure
+        real(src, dst)
+
+    monkeypatch.setattr(fm.os, "replace", replace)
+    with pytest.raises(DataError if isinstance(failure, OSError) else KeyboardInterrupt):
+        with fm.staged_folder(out) as tmp:
+            _new_results(tmp)
+    assert _listing(out) == {"a.txt": "old\n", "b.txt": "old\n", "c.txt": "old\n"}
+    monkeypatch.undo()
+    with fm.staged_folder(out) as tmp:
+        _new_results(tmp)
+    assert _listing(out) == {"a.txt": "new\n", "b.txt": "new\n", "c.txt": "new\n"}
+
+
+def test_staged_folder_creates_the_folder_only_with_the_results(tmp_path):
+    """A new results folder (and the folders above it) appears only with the results in it: a failed
+    write leaves none, not even an empty one."""
+    out = tmp_path / "new" / "deep" / "out"
+    with pytest.raises(RuntimeError):
+        with fm.staged_folder(out) as tmp:
+            _new_results(tmp)
+            raise RuntimeError("failed half-way")
+    assert list(tmp_path.iterdir()) == []
+    with fm.staged_folder(out) as tmp:
+        _new_results(tmp)
+    assert _listing(out) == {"a.txt": "new\n", "b.txt": "new\n", "c.txt": "new\n"}
+    assert sorted(p.name for p in out.parent.iterdir()) == ["out"]
+    umask = os.umask(0o022)
+    os.umask(umask)
+    assert out.stat().st_mode & 0o777 == 0o777 & ~umask  # not mkdtemp's 0o700
 
 
 # -- 6. the sequence id ------------------------------------------------------------------------

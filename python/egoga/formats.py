@@ -53,18 +53,23 @@ CSV_HEADER = "frame,timestamp,x,y,yaw"
 # Atomic writes
 
 
-def _default_file_mode() -> int:
-    """Mode a plain ``open(path, "w")`` would give: 0o666 minus the process umask."""
+def _umask() -> int:
+    """The process umask, read without changing it where /proc allows."""
     try:
         with open("/proc/self/status", encoding="ascii") as f:
             for line in f:
                 if line.startswith("Umask:"):
-                    return 0o666 & ~int(line.split()[1], 8)
+                    return int(line.split()[1], 8)
     except (OSError, ValueError, IndexError):
         pass
     umask = os.umask(0o022)  # no other portable way to read it
     os.umask(umask)
-    return 0o666 & ~umask
+    return umask
+
+
+def _default_file_mode() -> int:
+    """Mode a plain ``open(path, "w")`` would give: 0o666 minus the process umask."""
+    return 0o666 & ~_umask()
 
 
 def atomic_write_text(path: PathLike, text: str, encoding: str = "utf-8") -> None:
@@ -106,33 +111,85 @@ def atomic_write_text(path: PathLike, text: str, encoding: str = "utf-8") -> Non
 def staged_folder(out: PathLike) -> Iterator[Path]:
     """A results folder written all together or not at all.
 
-    Yields a temporary folder inside ``out`` (created if needed). When the block ends without an
-    error, every entry of the temporary folder is moved into ``out`` by a same-filesystem rename (a
-    folder replaces a previous folder of the same name whole); on an error nothing is moved. The
-    temporary folder is removed in every case. OS errors are raised as
+    Yields a temporary folder. When the block ends without an error, its entries land in ``out``:
+
+    * a new ``out`` is the temporary folder itself (made beside it), renamed into place, so that it
+      appears whole, and is never created by a failed run;
+    * into an existing ``out`` (the temporary folder made inside it: ``out`` may be a mount point)
+      each entry is moved by a same-filesystem rename, a folder replacing a previous folder of the
+      same name whole, a file a file; a destination of the other kind is an error before the first
+      rename, and a failure or an interrupt part-way puts the entries already moved back
+      (:func:`_move_all`), so that ``out`` never holds old and new files mixed.
+
+    On an error in the block nothing is moved. The temporary folder is removed in every case, and so
+    are the folders above ``out`` made for it when ``out`` was not created. OS errors are raised as
     :class:`~egoga.errors.DataError` naming ``out``.
     """
     out = Path(out)
+    made = [p for p in out.parents if not p.exists()]  # innermost first, to be removed again on failure
     try:
-        out.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=".egoga-", dir=out))
+        if out.exists() and not out.is_dir():
+            raise FileExistsError("exists and is not a folder")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        inside = out.is_dir()
+        tmp = Path(tempfile.mkdtemp(prefix=".egoga-" if inside else f".{out.name}.egoga-",
+                                    dir=out if inside else out.parent))
     except OSError as e:
+        _remove_empty(made)
         raise DataError(out, f"cannot create the results folder: {e.strerror or e}") from None
     try:
         yield tmp
-        for entry in sorted(tmp.iterdir()):
-            dst = out / entry.name
-            if entry.is_dir() and dst.is_dir():
-                trash = Path(tempfile.mkdtemp(prefix=".egoga-old-", dir=out))
-                os.replace(dst, trash / entry.name)
-                os.replace(entry, dst)
-                shutil.rmtree(trash, ignore_errors=True)
-            else:
-                os.replace(entry, dst)
+        if out.is_dir():
+            _move_all(tmp, out)
+        else:
+            os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp's 0o700: the mode a plain mkdir gives instead
+            os.replace(tmp, out)
     except OSError as e:
         raise DataError(out, f"cannot write the results: {e.strerror or e}") from None
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+        if not out.exists():
+            _remove_empty(made)
+
+
+def _remove_empty(folders: list[Path]) -> None:
+    """Remove ``folders`` (innermost first) as far as they are empty."""
+    for d in folders:
+        with contextlib.suppress(OSError):
+            d.rmdir()
+
+
+def _move_all(src: Path, out: Path) -> None:
+    """Move every entry of ``src`` into the folder ``out``, replacing entries of the same name: all of
+    them, or none. Each destination is checked before the first rename; a previous entry is set aside
+    in a folder inside ``out`` before its replacement moves in, and on a failure or an interrupt
+    (any exception) the entries moved so far go back to ``src`` and the set-aside ones back in place."""
+    entries = sorted(src.iterdir())
+    for entry in entries:
+        dst = out / entry.name
+        if (dst.exists() or dst.is_symlink()) and dst.is_dir() != entry.is_dir():
+            raise DataError(dst, f"cannot write the results: a {'folder' if dst.is_dir() else 'file'} of this "
+                                 f"name is in the way of the {'folder' if entry.is_dir() else 'file'} written")
+    old = Path(tempfile.mkdtemp(prefix=".egoga-old-", dir=out))
+    moved: list[tuple[Path, Path, bool]] = []  # (entry, destination, a previous entry set aside)
+    try:
+        for entry in entries:
+            dst = out / entry.name
+            kept = dst.exists() or dst.is_symlink()
+            if kept:
+                os.replace(dst, old / entry.name)
+            moved.append((entry, dst, kept))
+            os.replace(entry, dst)
+    except BaseException:
+        for entry, dst, kept in reversed(moved):
+            with contextlib.suppress(OSError):
+                if not os.path.lexists(entry):  # it was moved in: back out
+                    os.replace(dst, entry)
+                if kept:
+                    os.replace(old / entry.name, dst)
+        raise
+    finally:
+        shutil.rmtree(old, ignore_errors=True)
 
 
 def to_jsonable(x):
