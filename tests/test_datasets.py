@@ -94,7 +94,7 @@ def test_folder_defaults_fps_and_max_frames(tmp_path):
 
 def test_folder_times_and_poses(tmp_path):
     root = _folder(tmp_path, n=3)
-    (root / "times.txt").write_text("10.0\n10.05\n10.2\n10.3\n")  # longer than the folder: first n used
+    (root / "times.txt").write_text("10.0\n10.05\n10.2\n")  # one line per image (longer: tests/test_user_logs.py)
     (root / "poses.txt").write_text("".join(f"1 0 0 0 0 1 0 0 0 0 1 {0.5 * i}\n" for i in range(3)))
     ds = FolderDataset(root=root)
     np.testing.assert_allclose(ds.timestamps, [10.0, 10.05, 10.2])

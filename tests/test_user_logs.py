@@ -19,7 +19,7 @@ from egoga import formats as fm
 from egoga.cli import app
 from egoga.datasets import FolderDataset, KittiDataset
 from egoga.datasets.base import sequence_id
-from egoga.errors import ConfigError, DataError
+from egoga.errors import ConfigError, DataError, PosesError
 
 W, H = 160, 64
 P0 = "P0: 150 0 80 0 0 150 20 0 0 0 1 0\n"
@@ -86,6 +86,28 @@ def test_max_frames_below_one_is_refused(tmp_path, n):
         KittiDataset(root=tmp_path, sequence="00", max_frames=n, pitch=0.01, height=1.65)
     with pytest.raises(ConfigError, match="max_frames must be a whole number of frames, at least 1"):
         FolderDataset(root=_folder(tmp_path), max_frames=n)
+
+
+# -- 2. folder times.txt / poses.txt one line per image -------------------------------------------
+
+def test_folder_times_and_poses_longer_than_the_images(tmp_path):
+    """A missing image shifted every later frame onto the previous frame's time and pose: a times.txt or
+    poses.txt of another length than the image list is refused, unless --max-frames reads its first lines."""
+    root = _folder(tmp_path, n=3)
+    (root / "times.txt").write_text("10.0\n10.05\n10.2\n10.3\n")
+    with pytest.raises(PosesError, match="holds 4 timestamps but the folder has 3 images: it must hold one line "
+                                         "per image") as ei:
+        FolderDataset(root=root)
+    assert ei.value.path == str(root / "times.txt")
+    (root / "times.txt").write_text("10.0\n10.05\n10.2\n")
+    (root / "poses.txt").write_text(_poses_text(4))
+    with pytest.raises(PosesError, match="holds 4 poses but the folder has 3 images") as ei:
+        FolderDataset(root=root)
+    assert ei.value.path == str(root / "poses.txt")
+    (root / "times.txt").write_text("10.0\n10.05\n10.2\n10.3\n")
+    ds = FolderDataset(root=root, max_frames=2)  # the first N lines of longer files
+    np.testing.assert_allclose(ds.timestamps, [10.0, 10.05])
+    np.testing.assert_allclose(ds.gt_T_world_cam[:, 2, 3], [0.0, 1.0])
 
 
 # -- 5. results written whole ------------------------------------------------------------------

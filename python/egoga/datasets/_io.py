@@ -243,29 +243,37 @@ def frame_numbers(files: list[Path]) -> np.ndarray:
     return idx
 
 
-def _rows(values, index: np.ndarray, path: Path, noun: str, what: str):
+def _rows(values, index: np.ndarray, path: Path, noun: str, what: str, exact: bool = False):
+    """``values[index]``; PosesError when ``values`` holds too few rows, or, ``exact``, not one per frame
+    (a file longer than the frame list: a missing image would shift every later frame onto an earlier
+    line)."""
     from egoga.errors import PosesError
 
     need = int(index[-1]) + 1 if len(index) else 0
     if len(values) < need:
         tail = f"{len(index)} frames" if need == len(index) else f"frames up to number {need - 1}"
         raise PosesError(path, f"holds {len(values)} {noun} but the {what} has {tail}")
+    if exact and len(values) != need:
+        raise PosesError(path, f"holds {len(values)} {noun} but the {what} has {need} images: it must hold one "
+                               f"line per image (an image missing from the folder would shift every later "
+                               f"frame onto an earlier line); --max-frames N reads the first N lines")
     return values[index]
 
 
-def first_timestamps(path: Path, n: int, what: str, index: np.ndarray | None = None) -> np.ndarray:
+def first_timestamps(path: Path, n: int, what: str, index: np.ndarray | None = None,
+                     exact: bool = False) -> np.ndarray:
     """The timestamps of a times.txt for the first ``n`` frames, or for the frame numbers ``index``
-    (:func:`frame_numbers`); PosesError if it holds too few (``what``: "sequence")."""
+    (:func:`frame_numbers`); PosesError if it holds too few (``what``: "sequence"), or, ``exact``, more."""
     from egoga.formats import read_times
 
     t = np.asarray(read_times(path), dtype=float)
-    return _rows(t, np.arange(n) if index is None else np.asarray(index), path, "timestamps", what)
+    return _rows(t, np.arange(n) if index is None else np.asarray(index), path, "timestamps", what, exact)
 
 
-def first_poses(path: Path, n: int, what: str, index: np.ndarray | None = None) -> np.ndarray:
+def first_poses(path: Path, n: int, what: str, index: np.ndarray | None = None, exact: bool = False) -> np.ndarray:
     """The poses of a KITTI pose file for the first ``n`` frames, or for the frame numbers ``index``;
-    PosesError if it holds too few."""
+    PosesError if it holds too few, or, ``exact``, more."""
     from egoga.formats import read_kitti_poses
 
     T = read_kitti_poses(path)
-    return _rows(T, np.arange(n) if index is None else np.asarray(index), path, "poses", what)
+    return _rows(T, np.arange(n) if index is None else np.asarray(index), path, "poses", what, exact)

@@ -65,14 +65,14 @@ class FolderDataset(Dataset):
         n = len(self.files)
         times_path = self.root / "times.txt"
         if times_path.is_file():
-            self.timestamps = _io.first_timestamps(times_path, n, "folder")
+            self.timestamps = _io.first_timestamps(times_path, n, "folder", exact=max_frames is None)
         else:
             if not fps > 0:
                 raise ConfigError("fps must be positive")
             self.timestamps = np.arange(n, dtype=float) / float(fps)
         poses_path = Path(poses) if poses is not None else self.root / "poses.txt"
         if poses_path.is_file():
-            self.gt_T_world_cam = _io.first_poses(poses_path, n, "folder")
+            self.gt_T_world_cam = _io.first_poses(poses_path, n, "folder", exact=max_frames is None)
         elif poses is not None:
             raise PosesError(poses_path, "pose file not found")
 
