@@ -15,7 +15,9 @@ import pytest
 from PIL import Image
 from typer.testing import CliRunner
 
+from egoga import evaluation as ev
 from egoga import formats as fm
+from egoga import metrics as mt
 from egoga.cli import app
 from egoga.datasets import FolderDataset, KittiDataset
 from egoga.datasets.base import sequence_id
@@ -108,6 +110,78 @@ def test_folder_times_and_poses_longer_than_the_images(tmp_path):
     ds = FolderDataset(root=root, max_frames=2)  # the first N lines of longer files
     np.testing.assert_allclose(ds.timestamps, [10.0, 10.05])
     np.testing.assert_allclose(ds.gt_T_world_cam[:, 2, 3], [0.0, 1.0])
+
+
+# -- 3. eval pairs by time ---------------------------------------------------------------------
+
+def _cam(z: np.ndarray, x: np.ndarray | None = None) -> np.ndarray:
+    T = np.tile(np.eye(4)[:3], (len(z), 1, 1))
+    T[:, 2, 3] = z
+    if x is not None:
+        T[:, 0, 3] = x
+    return T
+
+
+def _gap_run(tmp_path: Path, times_txt: bool):
+    """A KITTI ground truth of 60 frames (with times.txt or without) and an `egoga run`-style estimate
+    of it that skips frame 20: NN_poses_kitti.txt and its TUM twin."""
+    n = 60
+    t = 0.1 * np.arange(n) + 0.003 * np.sin(np.arange(n))  # KITTI's times wander around 10 Hz
+    z = np.cumsum(np.r_[0, 1.0 + 0.2 * np.sin(np.arange(n - 1) / 3)])  # the speed changes
+    gt = _cam(z, 0.01 * z**1.5)
+    (tmp_path / "poses").mkdir(parents=True)
+    fm.write_kitti_poses(tmp_path / "poses" / "00.txt", gt)
+    if times_txt:
+        (tmp_path / "sequences" / "00").mkdir(parents=True)
+        (tmp_path / "sequences" / "00" / "times.txt").write_text("".join(f"{v:.6e}\n" for v in t))
+        t = fm.read_times(tmp_path / "sequences" / "00" / "times.txt")
+    keep = np.r_[0:20, 21:n]
+    est = gt[keep].copy()
+    est[:, 2, 3] *= 1.02
+    run = tmp_path / "run"
+    run.mkdir()
+    fm.write_kitti_poses(run / "00_poses_kitti.txt", est)
+    fm.write_tum(run / "00_poses_tum.txt", t[keep], est)
+    return tmp_path / "poses" / "00.txt", run, gt, est, keep
+
+
+def test_eval_pairs_a_gapped_run_by_time(tmp_path):
+    """A run that skipped frame 20 was paired pose by pose with --truncate-gt: every later pose against
+    the next frame's ground truth. With the ground truth's times.txt the KITTI file (through its TUM
+    twin) and the TUM file are associated by time, and score what the run estimated."""
+    gt_path, run, gt, est, keep = _gap_run(tmp_path, times_txt=True)
+    direct = mt.kitti_segment_errors(gt[keep], est, (10, 20), step=1)
+    for est_path in (run / "00_poses_kitti.txt", run / "00_poses_tum.txt"):
+        for truncate in (False, True):
+            (pair,) = ev.load_pairs([gt_path, est_path], truncate_gt=truncate)
+            np.testing.assert_array_equal(pair.T_gt, gt[keep])
+            np.testing.assert_array_equal(pair.T_est, est)
+        rep = ev.evaluate_files([gt_path, est_path], lengths=(10, 20), step=1)
+        assert rep.sequences[0].frames == 59
+        assert rep.sequences[0].kitti["t_err_pct"] == pytest.approx(direct["t_err_pct"], rel=1e-12)
+    # the run folder against the poses folder: the same
+    (pair,) = ev.load_pairs([tmp_path / "poses", run])
+    np.testing.assert_array_equal(pair.T_gt, gt[keep])
+
+
+def test_eval_refuses_pose_by_pose_where_it_mispairs(tmp_path):
+    """Without the ground truth's timestamps: a gapped estimate, and a TUM file against a KITTI file, are
+    refused (the old message pointed to --truncate-gt, which pairs them wrongly)."""
+    gt_path, run, gt, est, keep = _gap_run(tmp_path, times_txt=False)
+    for truncate in (False, True):
+        with pytest.raises(PosesError, match=r"skips frames \(its timestamps step from .* at pose 20\)") as ei:
+            ev.load_pairs([gt_path, run / "00_poses_kitti.txt"], truncate_gt=truncate)
+        assert "--truncate-gt" not in str(ei.value)
+        with pytest.raises(PosesError, match="paired with the TUM trajectory .*give both as TUM files") as ei:
+            ev.load_pairs([gt_path, run / "00_poses_tum.txt"], truncate_gt=truncate)
+        assert ei.value.path == str(gt_path)
+    res = runner.invoke(app, ["eval", str(gt_path), str(run / "00_poses_tum.txt"), "--truncate-gt"])
+    _one_line_error(res, "give both as TUM files")
+    # an estimate of the first frames, without a gap, still pairs pose by pose with --truncate-gt
+    fm.write_tum(run / "00_poses_tum.txt", 0.1 * np.arange(20), est[:20])
+    fm.write_kitti_poses(run / "00_poses_kitti.txt", est[:20])
+    (pair,) = ev.load_pairs([gt_path, run / "00_poses_kitti.txt"], truncate_gt=True)
+    np.testing.assert_array_equal(pair.T_gt, gt[:20])
 
 
 # -- 5. results written whole ------------------------------------------------------------------

@@ -249,16 +249,64 @@ def _associate(t_gt: np.ndarray, t_est: np.ndarray, max_diff: float) -> tuple[np
     return gi[keep], ei[keep]
 
 
+def _kitti_times(path: Path, T: np.ndarray) -> np.ndarray | None:
+    """The timestamps of the poses ``T`` of a KITTI pose file (the format holds none), where egoga's layouts
+    keep them: an ``egoga run`` estimate ``NN_poses_kitti.txt`` has them in the ``NN_poses_tum.txt``
+    written with it (the same positions); a ground truth ``ROOT/poses/NN.txt`` in ``ROOT/times/NN.txt``
+    or ``ROOT/sequences/NN/times.txt`` (:func:`egoga.datasets.kitti.full_times`), a folder dataset's
+    ``poses.txt`` in the ``times.txt`` beside it. None when none is found that holds one per pose."""
+    from egoga.datasets.kitti import full_times
+
+    if path.name.endswith("_poses_kitti.txt"):
+        tum = path.with_name(path.name[: -len("_poses_kitti.txt")] + "_poses_tum.txt")
+        if tum.is_file():
+            t, T_tum = formats.read_tum(tum)
+            if len(t) == len(T) and np.allclose(T_tum[:, :, 3], T[:, :, 3], atol=1e-6):
+                return t
+        return None
+    times = full_times(path.parent.parent, path)
+    if times is None and path.name == "poses.txt" and (path.parent / "times.txt").is_file():
+        times = path.parent / "times.txt"
+    t = None if times is None else formats.read_times(times)
+    return t if t is not None and len(t) == len(T) else None
+
+
+def _first_gap(t: np.ndarray) -> int | None:
+    """The index of the first timestamp after a skipped frame: a step over 1.5 times the median step."""
+    dt = np.diff(t)
+    if not len(dt):
+        return None
+    gaps = np.flatnonzero(dt > 1.5 * np.median(dt))
+    return int(gaps[0]) + 1 if gaps.size else None
+
+
 def _load_pair(gt_path: Path, est_path: Path, name: str, truncate_gt: bool, fmt: str,
                t_max_diff: float) -> TrajectoryPair:
     t_gt, T_gt = _read(gt_path, fmt)
     t_est, T_est = _read(est_path, fmt)
-    if t_gt is not None and t_est is not None:  # both TUM: associate by timestamps
+    tum_gt, tum_est = t_gt is not None, t_est is not None
+    if not tum_gt:
+        t_gt = _kitti_times(gt_path, T_gt)
+    if not tum_est:
+        t_est = _kitti_times(est_path, T_est)
+    if t_gt is not None and t_est is not None:  # both have timestamps: associate by them
         gi, ei = _associate(t_gt, t_est, t_max_diff)
         if len(gi) < 2:
             raise PosesError(est_path, f"fewer than 2 timestamps match {gt_path} within {t_max_diff} s")
-        T_gt, T_est = T_gt[gi], T_est[ei]
-    elif len(T_gt) != len(T_est):
+        return TrajectoryPair(name=name, T_gt=T_gt[gi], T_est=T_est[ei], source=str(est_path))
+    # Pose k with pose k: right only for an estimate of every frame from the first on.
+    if tum_gt or tum_est:
+        kitti_path = est_path if tum_gt else gt_path
+        raise PosesError(kitti_path, f"a KITTI pose file without timestamps (none found where egoga keeps them) "
+                         f"paired with the TUM trajectory {gt_path if tum_gt else est_path}: pairing them pose by "
+                         f"pose would be wrong where the estimate skips frames; give both as TUM files")
+    gap = None if t_est is None else _first_gap(t_est)
+    if gap is not None:
+        raise PosesError(est_path, f"the estimate skips frames (its timestamps step from {t_est[gap - 1]!r} to "
+                         f"{t_est[gap]!r} s at pose {gap}) but the ground truth {gt_path} has no timestamps "
+                         f"to pair it by: pose by pose would pair every later pose with the wrong frame; give "
+                         f"the ground truth's times.txt (ROOT/sequences/NN/times.txt) or a TUM ground truth")
+    if len(T_gt) != len(T_est):
         if len(T_gt) > len(T_est) and truncate_gt:
             T_gt = T_gt[: len(T_est)]
         elif len(T_gt) > len(T_est):
@@ -307,10 +355,14 @@ def load_pairs(paths: Sequence[str | Path], truncate_gt: bool = False, fmt: str 
 
     For two folders, every ``*.txt`` in the estimate folder is one sequence, named by its stem (minus
     ``_poses_kitti`` / ``_poses_tum``, as ``egoga run`` writes: of its two files of one run the KITTI one),
-    paired with ``<name>.txt`` in the ground-truth folder. KITTI files pair pose k with pose k; two TUM
-    files are associated by timestamp (nearest within ``t_max_diff`` seconds). A ground truth longer
-    than the estimate is an error unless ``truncate_gt`` (then its first poses are used: an estimate of
-    a sequence's first frames).
+    paired with ``<name>.txt`` in the ground-truth folder. Poses are associated by timestamp (nearest
+    within ``t_max_diff`` seconds) when both sides have timestamps: TUM files, or KITTI files whose
+    timestamps egoga's layouts keep beside them (:func:`_kitti_times`: an ``egoga run`` estimate's TUM
+    twin, a KITTI ground truth's times.txt), so that an estimate that skips frames is scored against
+    the frames it has. Else KITTI files pair pose k with pose k, and a ground truth longer than the
+    estimate is an error unless ``truncate_gt`` (then its first poses are used: an estimate of a
+    sequence's first frames). Pose by pose is refused where it would pair the wrong frames: a TUM file
+    paired with a KITTI file without timestamps, an estimate whose timestamps skip frames.
     """
     ps = [Path(p) for p in paths]
     if not ps or len(ps) % 2:
