@@ -184,6 +184,22 @@ def test_eval_refuses_pose_by_pose_where_it_mispairs(tmp_path):
     np.testing.assert_array_equal(pair.T_gt, gt[:20])
 
 
+# -- 4. TUM timestamps in order ----------------------------------------------------------------
+
+def test_tum_timestamps_out_of_order_name_the_line(tmp_path):
+    """Scored in file order, a TUM file whose lines are not in time order paired each pose with the wrong
+    ground truth's; a repeated timestamp is as ambiguous."""
+    p = tmp_path / "est.tum"
+    p.write_text("# t x y z qx qy qz qw\n0.0 0 0 0 0 0 0 1\n0.2 0 0 2 0 0 0 1\n0.1 0 0 1 0 0 0 1\n")
+    with pytest.raises(PosesError, match=r"line 4: timestamp 0.1 is not after the previous one \(0.2, line 3\)"):
+        fm.read_tum(p)
+    p.write_text("0.0 0 0 0 0 0 0 1\n0.0 0 0 1 0 0 0 1\n")
+    with pytest.raises(PosesError, match="line 2: timestamp 0.0 is not after"):
+        fm.read_tum(p)
+    res = runner.invoke(app, ["eval", str(p), str(p)])
+    _one_line_error(res, str(p), "line 2")
+
+
 # -- 5. results written whole ------------------------------------------------------------------
 
 def _old_results(out: Path) -> None:

@@ -416,16 +416,22 @@ def read_tum(path: PathLike) -> tuple[np.ndarray, np.ndarray]:
     """Read a TUM trajectory: ``(timestamps (N,), T_world_cam (N, 3, 4))``.
 
     Lines starting with ``#`` are comments. Quaternions are normalised; a zero quaternion, a line of
-    other than 8 numbers or a non-finite number raise :class:`~egoga.errors.PosesError`.
+    other than 8 numbers, a non-finite number or a timestamp that is not after the previous one raise
+    :class:`~egoga.errors.PosesError`.
     """
     lines = _read_lines(path, "TUM trajectory")
     rows = []
+    prev = None  # (line number, timestamp) of the previous pose
     for i, line in enumerate(lines, start=1):
         if line.lstrip().startswith("#"):
             continue
         v = _parse_numbers(path, i, line, 8)
         if np.linalg.norm(v[4:]) < 1e-12:
             raise PosesError(path, f"line {i}: zero quaternion")
+        if prev is not None and not v[0] > prev[1]:  # a scorer pairing poses in file order would mispair them
+            raise PosesError(path, f"line {i}: timestamp {v[0]!r} is not after the previous one ({prev[1]!r}, "
+                                   f"line {prev[0]})")
+        prev = (i, v[0])
         rows.append(v)
     if not rows:
         raise PosesError(path, "holds no poses (only comments)")
