@@ -21,7 +21,7 @@ from egoga import metrics as mt
 from egoga.cli import app
 from egoga.datasets import FolderDataset, KittiDataset
 from egoga.datasets.base import sequence_id
-from egoga.errors import ConfigError, DataError, PosesError
+from egoga.errors import CalibrationError, ConfigError, DataError, PosesError
 
 W, H = 160, 64
 P0 = "P0: 150 0 80 0 0 150 20 0 0 0 1 0\n"
@@ -311,6 +311,22 @@ def test_cli_sequence_with_a_trailing_slash_and_no_empty_out_folder(tmp_path):
                               "--device", "cpu", "--no-plot"])
     _one_line_error(res, "without a path separator")
     assert not (tmp_path / "o2").exists()
+
+
+# -- 7. / 13. calib.txt ------------------------------------------------------------------------
+
+def test_calib_duplicate_key_names_both_lines(tmp_path):
+    root = _folder(tmp_path, calib=P0 + "camera_height: 1.2\nP0: 100 0 50 0 0 100 50 0 0 0 1 0\n")
+    with pytest.raises(CalibrationError, match=r"line 3: a second P0 entry \(the first is on line 1\)") as ei:
+        FolderDataset(root=root)
+    assert ei.value.path == str(root / "calib.txt")
+
+
+def test_calib_with_a_byte_order_mark(tmp_path):
+    """A BOM (Windows editors) glued itself to the first key: "no P0" for a file that has one."""
+    root = _folder(tmp_path, calib="")
+    (root / "calib.txt").write_bytes(b"\xef\xbb\xbf" + P0.encode())
+    assert FolderDataset(root=root).camera.fx == 150
 
 
 # -- 14. / 15. ---------------------------------------------------------------------------------

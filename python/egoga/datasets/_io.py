@@ -133,10 +133,11 @@ def parse_calib(path: Path) -> dict[str, list[float]]:
     if not path.is_file():
         raise CalibrationError(path, "calibration file not found")
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8-sig")  # -sig: an editor's byte-order mark is no part of the first key
     except (OSError, UnicodeDecodeError) as e:
         raise CalibrationError(path, f"cannot read calibration file: {e}") from None
     out: dict[str, list[float]] = {}
+    seen: dict[str, int] = {}
     for lineno, line in enumerate(text.splitlines(), 1):
         line = line.split("#", 1)[0].strip()
         if not line:
@@ -145,6 +146,9 @@ def parse_calib(path: Path) -> dict[str, list[float]]:
             raise CalibrationError(path, f"line {lineno}: expected 'key: values', got {line[:40]!r}")
         key, _, rest = line.partition(":")
         key = key.strip()
+        if key in seen:  # which of two P0 lines is meant is not known: neither silently wins
+            raise CalibrationError(path, f"line {lineno}: a second {key} entry (the first is on line {seen[key]})")
+        seen[key] = lineno
         words = rest.split()
         if key == "bev_mode":
             out[key] = words  # type: ignore[assignment]
