@@ -329,6 +329,27 @@ def test_calib_with_a_byte_order_mark(tmp_path):
     assert FolderDataset(root=root).camera.fx == 150
 
 
+# -- 8. / 9. file names ------------------------------------------------------------------------
+
+def test_folder_names_that_are_timestamps_sort_by_value(tmp_path):
+    """Digit runs compared one by one put .2 before .067: the frames out of order, each paired with
+    another's time."""
+    stems = ["1317384505.0", "1317384505.067", "1317384505.133", "1317384505.2", "1317384506"]
+    root = _folder(tmp_path, names=stems[::-1])  # written in another order than they sort
+    ds = FolderDataset(root=root)
+    assert [p.stem for p in ds.files] == stems
+    np.testing.assert_array_equal(ds[1].image, _texture(3))  # 1317384505.067 was written fourth
+
+
+def test_hidden_files_are_left_out_with_a_warning(tmp_path):
+    """macOS's ._000000.png resource forks are not frames."""
+    seq = _kitti(tmp_path)
+    (seq / "image_0" / "._000000.png").write_bytes(b"\x00\x05\x16\x07 AppleDouble")
+    with pytest.warns(UserWarning, match=r"1 hidden file\(s\) left out \(the first: ._000000.png\)"):
+        ds = KittiDataset(root=tmp_path, sequence="00", pitch=0.01, height=1.65)
+    assert [p.name for p in ds.files] == [f"{i:06d}.png" for i in range(4)]
+
+
 # -- 14. / 15. ---------------------------------------------------------------------------------
 
 def test_folder_root_dot_is_named_after_the_folder(tmp_path, monkeypatch):

@@ -7,6 +7,7 @@ import math
 import operator
 import re
 import warnings
+from decimal import Decimal
 from pathlib import Path
 
 import numpy as np
@@ -22,13 +23,27 @@ def _natural_key(p: Path) -> tuple:
     return tuple((0, int(w), w) if w.isdigit() else (1, 0, w) for w in parts if w), p.name
 
 
+#: A file stem that is a decimal number: a frame number (``000123``) or a timestamp (``1317384505.067``).
+_DECIMAL = re.compile(r"\d+(\.\d+)?")
+
+
 def list_images(folder: Path) -> list[Path]:
     """Image files of a folder, in frame order: sorted by name with the numbers in the names compared as
-    numbers, so that unpadded names (``frame_2``, ``frame_10``) keep their order, as zero-padded ones do."""
+    numbers, so that unpadded names (``frame_2``, ``frame_10``) keep their order, as zero-padded ones do.
+    Names that are all decimal numbers (timestamps: ``1317384505.067``) sort by their value, exactly
+    (Decimal): digit runs compared one by one would put ``.2`` before ``.067``. Hidden files (macOS's
+    ``._000000.png`` resource forks) are left out, with a warning."""
     if not folder.is_dir():
         raise FrameError(folder, "image folder not found")
-    files = sorted((p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file()),
-                   key=_natural_key)
+    files = [p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file()]
+    hidden = sorted(p.name for p in files if p.name.startswith("."))
+    if hidden:
+        warnings.warn(f"{folder}: {len(hidden)} hidden file(s) left out (the first: {hidden[0]})", stacklevel=2)
+        files = [p for p in files if not p.name.startswith(".")]
+    if files and all(_DECIMAL.fullmatch(p.stem) for p in files):
+        files.sort(key=lambda p: (Decimal(p.stem), p.name))
+    else:
+        files.sort(key=_natural_key)
     if not files:
         raise FrameError(folder, "image folder holds no images (" + ", ".join(IMAGE_SUFFIXES) + ")")
     return files
