@@ -21,7 +21,7 @@ from egoga import metrics as mt
 from egoga.cli import app
 from egoga.datasets import FolderDataset, KittiDataset
 from egoga.datasets.base import sequence_id
-from egoga.errors import CalibrationError, ConfigError, DataError, PosesError
+from egoga.errors import CalibrationError, ConfigError, DataError, FrameError, PosesError
 
 W, H = 160, 64
 P0 = "P0: 150 0 80 0 0 150 20 0 0 0 1 0\n"
@@ -339,6 +339,16 @@ def test_folder_names_that_are_timestamps_sort_by_value(tmp_path):
     ds = FolderDataset(root=root)
     assert [p.stem for p in ds.files] == stems
     np.testing.assert_array_equal(ds[1].image, _texture(3))  # 1317384505.067 was written fourth
+
+
+def test_kitti_non_numeric_file_is_named(tmp_path):
+    """One "000001 (1).png" turned frame-number indexing off: the frames after a gap shifted silently."""
+    seq = _kitti(tmp_path)
+    (seq / "image_0" / "000002.png").unlink()
+    Image.fromarray(_texture(9)).save(seq / "image_0" / "000001 (1).png")
+    with pytest.raises(FrameError, match="not a frame number") as ei:
+        KittiDataset(root=tmp_path, sequence="00", pitch=0.01, height=1.65)
+    assert ei.value.path == str(seq / "image_0" / "000001 (1).png")
 
 
 def test_hidden_files_are_left_out_with_a_warning(tmp_path):

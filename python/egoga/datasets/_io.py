@@ -244,11 +244,14 @@ def scalar(path: Path, calib: dict, key: str, default: float) -> float:
 def frame_numbers(files: list[Path]) -> np.ndarray:
     """Each file's frame number, for frames named by their number (KITTI's ``000123.png``): line k of
     times.txt and of the pose file belongs to frame k, so a frame missing from the folder must not
-    shift the later frames onto earlier lines. Names that are not all numbers count by position.
-    A gap in the numbers warns (each pair across it takes its own interval from times.txt); two files
-    of one number are a FrameError."""
-    if not all(p.stem.isdigit() for p in files):
-        return np.arange(len(files))
+    shift the later frames onto earlier lines. A name that is not a number is a FrameError naming it
+    (counting such a folder by position would shift every frame after a missing one). A gap in the
+    numbers warns (each pair across it takes its own interval from times.txt); two files of one number
+    are a FrameError."""
+    odd = next((p for p in files if not p.stem.isdigit()), None)
+    if odd is not None:
+        raise FrameError(odd, "not a frame number: the frames of a KITTI sequence are named by their number "
+                              "(000123.png), by which times.txt and the pose file are read; move the file away")
     idx = np.array([int(p.stem) for p in files], dtype=np.int64)
     dup = np.flatnonzero(np.diff(idx) == 0)
     if dup.size:
