@@ -360,6 +360,29 @@ def test_hidden_files_are_left_out_with_a_warning(tmp_path):
     assert [p.name for p in ds.files] == [f"{i:06d}.png" for i in range(4)]
 
 
+# -- 10. / 11. frames --------------------------------------------------------------------------
+
+def _gray16(seed: int, top: int) -> np.ndarray:
+    return (_texture(seed).astype(np.uint32) * top // 255).astype(np.uint16)
+
+
+def test_16_bit_depth_from_more_than_the_first_frame(tmp_path):
+    """A dark first frame (maximum under 256) set 8 bits for a 12-bit log: every later frame clipped
+    to white. The depth is the first, middle and last frames'; a frame brighter than that is an error."""
+    root = _folder(tmp_path, n=0)
+    tops = [200, 4095, 4095, 4095, 4095]
+    for i, top in enumerate(tops):
+        Image.fromarray(_gray16(i, top)).save(root / f"img_{i:03d}.png")
+    ds = FolderDataset(root=root)
+    assert ds.bits == 12
+    np.testing.assert_array_equal(ds[3].image, (_gray16(3, 4095) >> 4).astype(np.uint8))
+    Image.fromarray(_gray16(1, 65535)).save(root / "img_001.png")  # not sampled, brighter
+    ds = FolderDataset(root=root)
+    with pytest.raises(FrameError, match="frame uses 16 bits, more than the 12 .* set bit_depth:") as ei:
+        ds[1]
+    assert ei.value.path == str(root / "img_001.png")
+
+
 # -- 14. / 15. ---------------------------------------------------------------------------------
 
 def test_folder_root_dot_is_named_after_the_folder(tmp_path, monkeypatch):

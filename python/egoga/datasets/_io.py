@@ -88,37 +88,42 @@ def image_size(path: Path) -> tuple[int, int]:
 WIDE_MODES = ("I;16", "I;16B", "I;16L", "I;16N", "I")
 
 
-def frame_bits(path: Path, calib_path: Path, calib: dict) -> int:
+def frame_bits(files: list[Path], calib_path: Path, calib: dict) -> int:
     """The bit depth of a sequence's frames, decided once for the whole sequence, from which
     :func:`load_gray` scales every frame to 8 bits alike (a scale decided per frame would change the
     brightness from one frame to the next).
 
     The calibration's ``bit_depth:`` entry (8-16) when it has one; else 8 for 8-bit images; else, for
-    16-bit ones, the bits the first frame ``path`` uses, rounded up to an even depth (10, 12, 14 or 16):
-    a 12-bit sensor's frames in 16-bit PNGs are read as 12-bit, and a frame that uses the full 16 bits
-    as 16-bit. A later frame brighter than that range is clipped, with a warning."""
+    16-bit ones, the bits that the first, middle and last of ``files`` use, rounded up to an even depth
+    (10, 12, 14 or 16): a 12-bit sensor's frames in 16-bit PNGs are read as 12-bit, and frames that use
+    the full 16 bits as 16-bit. Three frames, not the first alone: a dark first frame (a tunnel, a
+    closed shutter) would set a depth that clips the whole log. A frame brighter than the sampled depth
+    is a FrameError when it is read (:func:`load_gray`, ``clip=False``)."""
     if "bit_depth" in calib:
         v = calib["bit_depth"]
         if len(v) != 1 or not (math.isfinite(v[0]) and v[0] == int(v[0]) and 8 <= v[0] <= 16):
             raise CalibrationError(calib_path, f"bit_depth must be one whole number of bits from 8 to 16, got {v}")
         return int(v[0])
-    with _opened(path, "cannot decode image") as im:
-        if im.mode not in WIDE_MODES:
-            return 8
-        im.load()
-        top = int(np.asarray(im).max())
-    bits = max(8, int(top).bit_length())
+    top = 0
+    for path in dict.fromkeys((files[0], files[len(files) // 2], files[-1])):
+        with _opened(path, "cannot decode image") as im:
+            if im.mode not in WIDE_MODES:
+                return 8
+            im.load()
+            top = max(top, int(np.asarray(im).max()))
+    bits = max(8, top.bit_length())
     return min(16, bits + (bits % 2 if bits > 8 else 0))
 
 
-def load_gray(path: Path, size: tuple[int, int] | None = None, bits: int = 8) -> np.ndarray:
+def load_gray(path: Path, size: tuple[int, int] | None = None, bits: int = 8, clip: bool = True) -> np.ndarray:
     """Decode an image as 8-bit grayscale (H, W); colour images are converted (ITU-R 601 luma).
 
     ``size`` = (width, height) the frame must have; a frame of another size raises FrameError.
     ``bits``: the sequence's bit depth (:func:`frame_bits`) for images wider than 8 bits (16-bit PNG or
-    TIFF, either byte order): their values are shifted down by ``bits - 8``, the same for every frame,
-    and what lies above ``2**bits - 1`` is clipped. 8-bit images ignore it. Floating-point images are
-    refused: their range is not known.
+    TIFF, either byte order): their values are shifted down by ``bits - 8``, the same for every frame.
+    What lies above ``2**bits - 1`` is clipped, with a warning, when ``clip`` (a depth the calibration
+    sets), else a FrameError (a depth sampled from a few frames, which this frame shows too low).
+    8-bit images ignore it. Floating-point images are refused: their range is not known.
     """
     with _opened(path, "cannot decode image") as im:
         im.load()
@@ -130,11 +135,15 @@ def load_gray(path: Path, size: tuple[int, int] | None = None, bits: int = 8) ->
         raise FrameError(path, f"expected a grayscale image, got an array of shape {arr.shape}")
     if arr.dtype != np.uint8:  # wider than 8 bits: the sequence's scale
         wide = np.clip(arr.astype(np.int64), 0, None)
-        if int(wide.max()) >> bits:
+        top = int(wide.max())
+        if top >> bits and not clip:
+            raise FrameError(path, f"frame uses {top.bit_length()} bits, more than the {bits} that the sequence's "
+                                   f"first, middle and last frames use and it is read at: set bit_depth: in the "
+                                   f"calibration file")
+        if top >> bits:
             # one message per folder (the warnings filter shows each text once)
-            warnings.warn(f"{path.parent}: frames exceed {bits} bits, the depth the sequence is read at (its "
-                          f"first frame's, unless bit_depth: in the calibration file sets it); their brightest "
-                          f"pixels are clipped", stacklevel=2)
+            warnings.warn(f"{path.parent}: frames exceed {bits} bits, the depth bit_depth: in the calibration "
+                          f"file sets; their brightest pixels are clipped", stacklevel=2)
         arr = np.minimum(wide >> (bits - 8), 255).astype(np.uint8)
     if size is not None and (arr.shape[1], arr.shape[0]) != tuple(size):
         raise FrameError(

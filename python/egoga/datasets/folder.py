@@ -21,9 +21,12 @@ class FolderDataset(Dataset):
     the vehicle's ``lever_arm:`` [m, the rear axle's distance behind the point below the camera] and
     ``crab_angle:`` [rad], with which each pair's lateral motion follows from its forward motion and
     turn (``odometry.lateral``; without them it is searched), and ``bit_depth:`` for 16-bit images (else
-    the first frame's, :func:`egoga.datasets._io.frame_bits`). Names sort with their numbers as numbers.
-    Timestamps come from ``times.txt`` (one per frame, seconds) when present, else ``index / fps``.
-    Ground truth: an optional KITTI pose file ``poses.txt`` beside the images (``poses=PATH``).
+    sampled from the frames, :func:`egoga.datasets._io.frame_bits`). Names sort with their numbers as
+    numbers (names that are all decimal numbers, timestamps, by their value).
+    Timestamps come from ``times.txt`` (one line per image, seconds) when present, else ``index / fps``.
+    Ground truth: an optional KITTI pose file ``poses.txt`` beside the images (``poses=PATH``), one
+    line per image. With ``max_frames`` either file may be longer: its first lines are read.
+    The sequence is named ``sequence``, else after the folder.
     """
 
     name = "folder"
@@ -44,7 +47,8 @@ class FolderDataset(Dataset):
         if len(mode) != 1 or mode[0] not in ("project", "image"):
             raise CalibrationError(calib_path, "bev_mode must be 'project' or 'image'")
         width, height = _io.image_size(self.files[0])
-        self.bits = _io.frame_bits(self.files[0], calib_path, c)
+        self.bits = _io.frame_bits(all_files, calib_path, c)
+        self.clip_bits = "bit_depth" in c  # a depth the calibration sets clips; a sampled one raises
         self.camera = CameraSpec(
             width=width, height_px=height, fx=fx, fy=fy, cx=cx, cy=cy,
             height=_io.scalar(calib_path, c, "camera_height", 1.65),
@@ -78,5 +82,5 @@ class FolderDataset(Dataset):
 
     def __getitem__(self, index: int) -> Frame:
         path = self.files[index]
-        img = _io.load_gray(path, (self.camera.width, self.camera.height_px), self.bits)
+        img = _io.load_gray(path, (self.camera.width, self.camera.height_px), self.bits, self.clip_bits)
         return Frame(image=img, timestamp=float(self.timestamps[index]), path=str(path))

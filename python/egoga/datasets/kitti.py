@@ -159,27 +159,29 @@ def mounting_pitch(poses_dir: Path, sequence: str | None) -> tuple[float, str]:
 
 
 @functools.lru_cache(maxsize=32)
-def _image_pitch(files: tuple[str, ...], K: tuple[float, ...], bits: int) -> tuple[float, int] | None:
+def _image_pitch(files: tuple[str, ...], K: tuple[float, ...], bits: int, clip: bool) -> tuple[float, int] | None:
     from egoga.rotation import direction_of_travel_pitch
 
     try:
         size = _io.image_size(files[0])
-        return direction_of_travel_pitch((_io.load_gray(f, size, bits) for f in files), np.asarray(K).reshape(3, 3))
+        return direction_of_travel_pitch((_io.load_gray(f, size, bits, clip) for f in files),
+                                         np.asarray(K).reshape(3, 3))
     except DataError:  # a bad frame: no check here; the run reports the frame when it reaches it
         return None
 
 
 def checked_pitch(pitch: float, source: str, files: list, fx: float, fy: float, cx: float, cy: float,
-                  max_pairs: int = 60, bits: int = 8) -> tuple[float, str]:
+                  max_pairs: int = 60, bits: int = 8, clip: bool = True) -> tuple[float, str]:
     """``(pitch, source)``, unless the sequence's own frames say the camera is mounted otherwise.
 
     The frames' direction of travel (:func:`egoga.rotation.direction_of_travel_pitch` over the first
     ``max_pairs`` pairs), less :data:`KITTI_IMAGE_PITCH_OFFSET`, replaces ``pitch`` with a warning when
     the two differ by more than :data:`KITTI_PITCH_CHECK_TOL`: a camera on another rig (sequence 03) or
     a mounting changed. Within the tolerance, and when too few pairs move, ``pitch`` stands. ``bits``:
-    the frames' bit depth (:func:`egoga.datasets._io.frame_bits`)."""
+    the frames' bit depth (:func:`egoga.datasets._io.frame_bits`), ``clip`` whether brighter frames clip
+    (:func:`egoga.datasets._io.load_gray`)."""
     K = (fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0)
-    est = _image_pitch(tuple(str(f) for f in files[: max_pairs + 1]), K, bits)
+    est = _image_pitch(tuple(str(f) for f in files[: max_pairs + 1]), K, bits, clip)
     if est is None:
         return pitch, source
     seen = est[0] - KITTI_IMAGE_PITCH_OFFSET
@@ -241,14 +243,15 @@ class KittiDataset(Dataset):
             self.T_reference_camera = np.eye(4)
             self.T_reference_camera[:3, 3] = -offset
         width, height_px = _io.image_size(self.files[0])
-        self.bits = _io.frame_bits(self.files[0], calib_path, calib)
+        self.bits = _io.frame_bits(all_files, calib_path, calib)
+        self.clip_bits = "bit_depth" in calib  # a depth the calibration sets clips; a sampled one raises
         self.frame_numbers = _io.frame_numbers(self.files)
         self.pitch_source = "given"
         if pitch == "auto":
             pitch, self.pitch_source = mounting_pitch(self.root / "poses", self.sequence)
             if check_pitch:
                 pitch, self.pitch_source = checked_pitch(pitch, self.pitch_source, self.files, fx, fy, cx, cy,
-                                                         bits=self.bits)
+                                                         bits=self.bits, clip=self.clip_bits)
         self.height_source = "given"
         if height == "auto":
             from egoga.calibration import kitti_height
@@ -290,7 +293,7 @@ class KittiDataset(Dataset):
 
     def __getitem__(self, index: int) -> Frame:
         path = self.files[index]
-        img = _io.load_gray(path, (self.camera.width, self.camera.height_px), self.bits)
+        img = _io.load_gray(path, (self.camera.width, self.camera.height_px), self.bits, self.clip_bits)
         return Frame(image=img, timestamp=float(self.timestamps[index]), path=str(path))
 
     def lut_source(self, T_vehicle_camera: np.ndarray) -> LutSource | None:
