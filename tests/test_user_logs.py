@@ -8,6 +8,8 @@ Every log is generated here (Pillow PNGs of smooth noise); nothing needs the KIT
 from __future__ import annotations
 
 import os
+import struct
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -381,6 +383,25 @@ def test_16_bit_depth_from_more_than_the_first_frame(tmp_path):
     with pytest.raises(FrameError, match="frame uses 16 bits, more than the 12 .* set bit_depth:") as ei:
         ds[1]
     assert ei.value.path == str(root / "img_001.png")
+
+
+def _png_chunk(kind: bytes, data: bytes) -> bytes:
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+
+def test_png_header_of_a_huge_size_is_a_frame_error(tmp_path):
+    """A corrupt header claiming 100000 x 100000 pixels raised Pillow's DecompressionBombError."""
+    root = _folder(tmp_path, n=2)
+    bomb = root / "img_000.png"
+    bomb.write_bytes(b"\x89PNG\r\n\x1a\n" + _png_chunk(b"IHDR", struct.pack(">IIBBBBB", 100000, 100000, 8, 0, 0, 0, 0))
+                     + _png_chunk(b"IDAT", zlib.compress(b"\x00" * 16)) + _png_chunk(b"IEND", b""))
+    with pytest.raises(FrameError, match="cannot read image: .*pixels") as ei:
+        FolderDataset(root=root)
+    assert ei.value.path == str(bomb)
+    res = runner.invoke(app, ["run", "-d", "folder", "-r", str(root), "-o", str(tmp_path / "out"),
+                              "--device", "cpu", "--no-plot"])
+    _one_line_error(res, str(bomb))
+    assert not (tmp_path / "out").exists()
 
 
 # -- 14. / 15. ---------------------------------------------------------------------------------

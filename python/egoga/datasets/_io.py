@@ -74,7 +74,8 @@ def _opened(path: Path, problem: str):
             yield im
     except FileNotFoundError:
         raise FrameError(path, "frame file not found") from None
-    except (UnidentifiedImageError, OSError, ValueError) as e:
+    # DecompressionBombError: a header that claims a size Pillow refuses to allocate (a corrupt file)
+    except (UnidentifiedImageError, Image.DecompressionBombError, OSError, ValueError) as e:
         raise FrameError(path, f"{problem}: {e}") from None
 
 
