@@ -404,6 +404,18 @@ def test_png_header_of_a_huge_size_is_a_frame_error(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+# -- 12. eval --delta --------------------------------------------------------------------------
+
+@pytest.mark.parametrize("delta", ["nan", "inf"])
+def test_eval_delta_not_finite(tmp_path, delta):
+    p = tmp_path / "gt.txt"
+    fm.write_kitti_poses(p, _cam(np.arange(30.0)))
+    res = runner.invoke(app, ["eval", str(p), str(p), "--delta", delta])
+    _one_line_error(res, "RPE delta in frames must be a positive integer")
+    with pytest.raises(ConfigError, match="positive integer"):
+        mt.rpe_pairs(np.zeros((5, 3)), float(delta))
+
+
 # -- 14. / 15. ---------------------------------------------------------------------------------
 
 def test_folder_root_dot_is_named_after_the_folder(tmp_path, monkeypatch):

@@ -294,7 +294,8 @@ def rpe_pairs(gt_poses: ArrayLike, delta: float = 1, unit: str = "frames", all_p
     g = _as_poses2(gt_poses, "gt_poses")
     n = len(g)
     if unit in ("frames", "f"):
-        if isinstance(delta, bool) or float(delta) != int(delta) or int(delta) < 1:
+        # finite first: int() of nan or inf raises a ValueError or an OverflowError of its own
+        if isinstance(delta, bool) or not math.isfinite(float(delta)) or float(delta) != int(delta) or int(delta) < 1:
             raise ConfigError(f"RPE delta in frames must be a positive integer, got {delta!r}")
         d = int(delta)
         if all_pairs:
