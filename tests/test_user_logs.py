@@ -7,6 +7,7 @@ Every log is generated here (Pillow PNGs of smooth noise); nothing needs the KIT
 
 from __future__ import annotations
 
+import json
 import os
 import struct
 import zlib
@@ -24,6 +25,7 @@ from egoga.cli import app
 from egoga.datasets import FolderDataset, KittiDataset
 from egoga.datasets.base import sequence_id
 from egoga.errors import CalibrationError, ConfigError, DataError, FrameError, PosesError
+from egoga.pipeline import OdometryPipeline
 
 W, H = 160, 64
 P0 = "P0: 150 0 80 0 0 150 20 0 0 0 1 0\n"
@@ -424,3 +426,16 @@ def test_folder_root_dot_is_named_after_the_folder(tmp_path, monkeypatch):
     monkeypatch.chdir(root)
     assert FolderDataset(root=".").sequence == "log"
     assert FolderDataset(root=".", sequence="mine").sequence == "mine"
+
+
+def test_pipeline_takes_a_partial_config(tmp_path):
+    """OdometryPipeline(ds, {"device": "cpu"}) raised KeyError 'camera': a partial dict (or None) is
+    resolved over the defaults, as Estimator does."""
+    root = _folder(tmp_path, n=3)
+    with pytest.warns(UserWarning, match="built-in road motions"):
+        r = OdometryPipeline(FolderDataset(root=root), {"device": "cpu"}, out_dir=tmp_path / "out").run()
+    assert r.frames == 3 and r.device == "cpu"
+    assert json.loads((tmp_path / "out" / "config.json").read_text())["device"] == "cpu"
+    assert OdometryPipeline(FolderDataset(root=root), None).config["camera"] is not None
+    with pytest.raises(ConfigError, match="unknown key 'devise'"):
+        OdometryPipeline(FolderDataset(root=root), {"devise": "cpu"})

@@ -89,7 +89,9 @@ class OdometryPipeline:
 
     Args:
         dataset: any :class:`egoga.datasets.Dataset`.
-        config: a resolved configuration dict (see :mod:`egoga.config`).
+        config: a configuration dict (see :mod:`egoga.config`): resolved, or the overrides of the defaults
+            (``{"device": "cpu"}``), or None for the defaults; either is resolved over the dataset's
+            ``config_defaults`` as ``egoga run`` does (:func:`egoga.config.load_config`).
         out_dir: folder for the result files (None: write nothing).
         segment_lengths: KITTI segment lengths [m]; None picks the standard 100-800 m when the
             ground-truth path is at least 800 m long, else 10-50 m.
@@ -98,10 +100,12 @@ class OdometryPipeline:
         chunk: frames decoded ahead and handed to the estimator per call.
     """
 
-    def __init__(self, dataset: Dataset, config: dict[str, Any], out_dir: str | Path | None = None,
+    def __init__(self, dataset: Dataset, config: dict[str, Any] | None = None, out_dir: str | Path | None = None,
                  segment_lengths=None, progress: bool = False, plot: bool = False, chunk: int = 32):
         from egoga import disturb
 
+        # a resolved config resolves to itself; a partial one gains the sections it leaves out
+        config = config_mod.load_config(None, config, base=dataset.config_defaults)
         if disturb.is_active(config.get("disturb")):  # robustness runs: the config's disturbances
             dataset = disturb.DisturbedDataset(dataset, config["disturb"])
         self.dataset = dataset
