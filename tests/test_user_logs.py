@@ -387,6 +387,17 @@ def test_16_bit_depth_from_more_than_the_first_frame(tmp_path):
     assert ei.value.path == str(root / "img_001.png")
 
 
+def test_16_bit_clipping_warns_once_per_folder(tmp_path):
+    """With bit_depth: set, brighter frames clip with one warning for the folder, not one a frame."""
+    root = _folder(tmp_path, n=0, calib=K + "bit_depth: 10\n")
+    for i in range(4):
+        Image.fromarray(_gray16(i, 4095)).save(root / f"img_{i:03d}.png")
+    res = runner.invoke(app, ["run", "-d", "folder", "-r", str(root), "-o", str(tmp_path / "out"),
+                              "--device", "cpu", "--no-plot", "--no-progress"])
+    assert res.exit_code == 0, res.output
+    assert res.stderr.count("exceed 10 bits") == 1, res.stderr
+
+
 def _png_chunk(kind: bytes, data: bytes) -> bytes:
     return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
 

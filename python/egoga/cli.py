@@ -43,7 +43,7 @@ def _fail_cleanly(fn):
     def wrapper(*args, **kwargs):
         try:
             with warnings.catch_warnings(record=True) as caught:
-                warnings.simplefilter("always")
+                warnings.simplefilter("default")  # each text once per place: the 16-bit clipping once per folder
                 result = fn(*args, **kwargs)
             for w in caught:
                 console.print(f"[yellow]warning:[/] {escape(str(w.message))}", soft_wrap=True,
