@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from egoga.datasets import _io
-from egoga.datasets.base import CameraSpec, Dataset, Frame
+from egoga.datasets.base import CameraSpec, Dataset, Frame, sequence_id
 from egoga.errors import CalibrationError, ConfigError, PosesError
 
 
@@ -21,9 +21,12 @@ class FolderDataset(Dataset):
     the vehicle's ``lever_arm:`` [m, the rear axle's distance behind the point below the camera] and
     ``crab_angle:`` [rad], with which each pair's lateral motion follows from its forward motion and
     turn (``odometry.lateral``; without them it is searched), and ``bit_depth:`` for 16-bit images (else
-    the first frame's, :func:`egoga.datasets._io.frame_bits`). Names sort with their numbers as numbers.
-    Timestamps come from ``times.txt`` (one per frame, seconds) when present, else ``index / fps``.
-    Ground truth: an optional KITTI pose file ``poses.txt`` beside the images (``poses=PATH``).
+    sampled from the frames, :func:`egoga.datasets._io.frame_bits`). Names sort with their numbers as
+    numbers (names that are all decimal numbers, timestamps, by their value).
+    Timestamps come from ``times.txt`` (one line per image, seconds) when present, else ``index / fps``.
+    Ground truth: an optional KITTI pose file ``poses.txt`` beside the images (``poses=PATH``), one
+    line per image. With ``max_frames`` either file may be longer: its first lines are read.
+    The sequence is named ``sequence``, else after the folder.
     """
 
     name = "folder"
@@ -33,10 +36,10 @@ class FolderDataset(Dataset):
         if root is None:
             raise ConfigError("the folder dataset needs --root (a folder of images)")
         self.root = Path(root)
-        self.sequence = sequence or self.root.name
-        self.files = _io.list_images(self.root)
-        if max_frames is not None:
-            self.files = self.files[: int(max_frames)]
+        # resolved: "-r ." names the run after the folder it is in, not ""
+        self.sequence = sequence_id(sequence or self.root.resolve().name)
+        all_files = _io.list_images(self.root)
+        self.files = _io.first_frames(all_files, max_frames)
         calib_path = Path(calib) if calib is not None else self.root / "calib.txt"
         c = _io.parse_calib(calib_path)
         fx, fy, cx, cy = _io.intrinsics_from_calib(calib_path, c)
@@ -44,7 +47,8 @@ class FolderDataset(Dataset):
         if len(mode) != 1 or mode[0] not in ("project", "image"):
             raise CalibrationError(calib_path, "bev_mode must be 'project' or 'image'")
         width, height = _io.image_size(self.files[0])
-        self.bits = _io.frame_bits(self.files[0], calib_path, c)
+        self.bits = _io.frame_bits(all_files, calib_path, c)
+        self.clip_bits = "bit_depth" in c  # a depth the calibration sets clips; a sampled one raises
         self.camera = CameraSpec(
             width=width, height_px=height, fx=fx, fy=fy, cx=cx, cy=cy,
             height=_io.scalar(calib_path, c, "camera_height", 1.65),
@@ -65,18 +69,18 @@ class FolderDataset(Dataset):
         n = len(self.files)
         times_path = self.root / "times.txt"
         if times_path.is_file():
-            self.timestamps = _io.first_timestamps(times_path, n, "folder")
+            self.timestamps = _io.first_timestamps(times_path, n, "folder", exact=max_frames is None)
         else:
             if not fps > 0:
                 raise ConfigError("fps must be positive")
             self.timestamps = np.arange(n, dtype=float) / float(fps)
         poses_path = Path(poses) if poses is not None else self.root / "poses.txt"
         if poses_path.is_file():
-            self.gt_T_world_cam = _io.first_poses(poses_path, n, "folder")
+            self.gt_T_world_cam = _io.first_poses(poses_path, n, "folder", exact=max_frames is None)
         elif poses is not None:
             raise PosesError(poses_path, "pose file not found")
 
     def __getitem__(self, index: int) -> Frame:
         path = self.files[index]
-        img = _io.load_gray(path, (self.camera.width, self.camera.height_px), self.bits)
+        img = _io.load_gray(path, (self.camera.width, self.camera.height_px), self.bits, self.clip_bits)
         return Frame(image=img, timestamp=float(self.timestamps[index]), path=str(path))
