@@ -778,7 +778,7 @@ def test_a_washed_out_stretch_turns_with_the_rotation_measured_across_it(kitti_r
     """07's first 60 frames with frames 18-19, 38-39 and 58-59 washed out (`washout_every` 20,
     `washout_frames` 2): each white frame fails both of its pairs, in the front end and on the BEV. The front
     end measures frame 17 to 20 and 37 to 40 instead (`rotation.span_pairs`), and the three fallbacks of each
-    stretch turn by a third of it. 38-40 lie in the junction turn, where the yaw rate falls from 2.8 to 2.2
+    stretch turn by its part of the span's time (a third, within KITTI's timestamp jitter). 38-40 lie in the junction turn, where the yaw rate falls from 2.8 to 2.2
     deg a pair: the constant velocity carries 8.97 deg over the three pairs for the truth's 7.45, the span
     7.37 (measured; 18-20: 6.11 and 6.28 for 6.32). 58-59 run to the end of the frames: left to the core.
     Splitting a run across a chunk's end (chunk 19) changes nothing."""
@@ -800,7 +800,11 @@ def test_a_washed_out_stretch_turns_with_the_rotation_measured_across_it(kitti_r
     for gap in ((18, 19, 20), (38, 39, 40)):
         rows = [on.per_frame[k] for k in gap]
         assert all(f["rotation_span"] == 3 and {"rotation_prior", "fallback"} <= set(f["flags"]) for f in rows)
-        assert len({f["dtheta"] for f in rows}) == 1  # a third of the span each
+        # each its part of the span's time: a third, within KITTI's timestamp jitter (under 1 %)
+        turn = sum(f["dtheta"] for f in rows)
+        dts = np.diff([on.per_frame[k]["timestamp"] for k in (gap[0] - 1,) + gap])
+        np.testing.assert_allclose([f["dtheta"] for f in rows], turn * dts / dts.sum(), rtol=1e-6)
+        assert np.all(np.abs(dts / dts.sum() - 1 / 3) < 0.01)
         truth = math.degrees(sum(f["gt_dtheta"] for f in rows))
         spanned = math.degrees(sum(f["dtheta"] for f in rows))
         carried = math.degrees(sum(off.per_frame[k]["dtheta"] for k in gap))

@@ -388,14 +388,27 @@ def test_lut_recorded_at_another_frame_rate_seeds_alike():
 
 # -- pairs the front end cannot measure, measured over their span -----------------------------------
 
+class _SpanTimes:
+    """The dataset _Spans reads: its length and timestamps."""
+
+    def __init__(self, timestamps: np.ndarray):
+        self.timestamps = timestamps
+
+    def __len__(self):
+        return len(self.timestamps)
+
+
 class _SpanFrames:
     """Frames for pipeline._Spans: 4x4 checkerboards (grey-level std about 20) holding their index in the
-    corner (uniform 255: a white frame), and a front end that measures a pair (a, b) as f(b) - f(a) with
-    f(k) = 0.001 k^2 rad (not linear, so a share of a span differs from the pairs' own), and nothing where
-    either frame is white or the pair is in `fail` (a textured pair the front end refuses)."""
+    corner (uniform 255: a white frame) at `times`, and a front end that measures a pair (a, b) as
+    f(b) - f(a) with f(k) = 0.001 k^2 rad (not linear, so a share of a span differs from the pairs' own),
+    and nothing where either frame is white, the pair is in `fail` (a textured pair the front end
+    refuses), or its second frame did not come through rotation_pairs (the pipeline's grey matching)."""
 
-    def __init__(self, n: int, white: set[int], fail: set[int] = frozenset()):
-        self.dataset = [None] * n
+    def __init__(self, white: set[int], times, fail: set[int] = frozenset()):
+        n = len(times)
+        self.dataset = _SpanTimes(np.asarray(times, float))
+        self.n = n
         board = np.where(np.indices((4, 4)).sum(0) % 2 == 0, 100, 140).astype(np.uint8)
         self.images = []
         for k in range(n):
@@ -403,7 +416,7 @@ class _SpanFrames:
             im[0, 0] = 255 if k in white else k
             self.images.append(im)
         self.fail = fail
-        self.config = {"odometry": {"min_texture_std": 2.0}}
+        self.matched: set[int] = set()
 
     def checked_frame(self, k):
         from types import SimpleNamespace
@@ -411,77 +424,90 @@ class _SpanFrames:
         return SimpleNamespace(image=self.images[k])
 
     def rotation_pairs(self, images, last):
-        return list(zip([last[0]] + images[:-1], images)), (images[-1], None)
+        seconds = [im.copy() for im in images]  # as grey matching hands over a new array
+        self.matched.update(id(im) for im in seconds)
+        return list(zip([last[0]] + images[:-1], seconds)), (images[-1], None)
 
-    def precise_estimate(self, a, b):
+    def precise_estimate(self, a, b, max_pairs=1):
         from egoga.rotation import RotationEstimate
 
-        if a[0, 0] == 255 or b[0, 0] == 255 or (int(b[0, 0]) == int(a[0, 0]) + 1 and int(b[0, 0]) in self.fail):
+        ia, ib = int(a[0, 0]), int(b[0, 0])
+        if ia == 255 or ib == 255 or (ib == ia + 1 and ib in self.fail) or id(b) not in self.matched:
             return None
-        if int(b[0, 0]) > int(a[0, 0]) + 1:
-            self.spans.append((int(a[0, 0]), int(b[0, 0])))
-        f = lambda im: 0.001 * float(im[0, 0]) ** 2  # noqa: E731
-        turn = f(b) - f(a)
-        return RotationEstimate(turn, 0.5 * turn, 0.0, 100, "essential", distance=float(b[0, 0] - a[0, 0]))
+        if ib > ia + 1:
+            self.spans.append((ia, ib, max_pairs))
+        f = lambda k: 0.001 * k * k  # noqa: E731
+        turn = f(ib) - f(ia)
+        return RotationEstimate(turn, 0.5 * turn, 0.0, 100, "essential", distance=float(ib - ia))
 
     def run(self, chunk: int, max_pairs: int = 5) -> list:
         from egoga.pipeline import _Spans
 
         self.spans = []
-
         spans = _Spans(self, self, max_pairs, 2.0)
         out, before = [], None
-        for a in range(0, len(self.images), chunk):
+        for a in range(0, self.n, chunk):
             images = self.images[a:a + chunk]
-            rots = [None if k == 0 else self.precise_estimate(self.images[k - 1], self.images[k])
-                    for k in range(a, a + len(images))]
+            pairs, _ = self.rotation_pairs(images, (before, None))
+            rots = [None if k == 0 else self.precise_estimate(*pairs[k - a]) for k in range(a, a + len(images))]
             out += spans.fill(a, images, before, rots)
             before = images[-1]
         return out
 
 
 def test_a_run_of_pairs_the_front_end_cannot_measure_is_measured_over_its_span():
-    """pipeline._Spans: white frames 5-6 (pairs 5-7) and 10 (pairs 10-11) are measured from the frame before
-    them to the frame after them and split evenly. Left to the core: white frames 20-25 (seven pairs, over
-    span_pairs = 5), frame 0 (no frame before it), the last frame (a stretch to the end), and pairs 14-15,
-    which the front end refuses on textured frames (the BEV search measures those). Every chunking gives
-    the same estimates, a stretch across a chunk's end included."""
-    n, white = 34, {0, 5, 6, 10, 20, 21, 22, 23, 24, 25, 33}
+    """pipeline._Spans on 49 frames at 10 Hz, frame 10 a dropped frame's interval (0.2 s) later than 9: white
+    frames 5-6 (pairs 5-7), 10 (pairs 10-11: 2/3 and 1/3 of the span), 14-17 (pairs 14-18: span_pairs = 5,
+    the most) and 47 (pairs 47-48, up to the last frame) are measured from the frame before them to the
+    frame after them and shared by time. Left to the core: white frames 22-26 (six pairs, over
+    span_pairs), frame 0 (no frame before it), pairs 31-32, which the front end refuses on textured frames
+    (the BEV search measures those), and a white last frame (a stretch to the end). Every chunking gives
+    the same estimates, a stretch across a chunk's end included, and measures each span once."""
+    times = np.arange(49) * 0.1
+    times[10:] += 0.1
+    white = {0, 5, 6, 10, 14, 15, 16, 17, 22, 23, 24, 25, 26, 47}
     f = lambda k: 0.001 * k * k  # noqa: E731
-    frames = _SpanFrames(n, white, fail={14, 15})
+    frames = _SpanFrames(white, times, fail={31, 32})
     ref = frames.run(chunk=32)
-    expected_spans = {5: (4, 7), 6: (4, 7), 7: (4, 7), 10: (9, 11), 11: (9, 11)}
-    for k in range(1, n):
+    spans = [(4, 7, 3), (9, 11, 2), (13, 18, 5), (46, 48, 2)]
+    assert frames.spans == spans
+    expected = {j: (a, b) for a, b, _ in spans for j in range(a + 1, b + 1)}
+    for k in range(1, 49):
         e = ref[k]
-        if k in expected_spans:
-            a, b = expected_spans[k]
-            share = (f(b) - f(a)) / (b - a)
+        if k in expected:
+            a, b = expected[k]
+            part = (times[k] - times[k - 1]) / (times[b] - times[a])
             assert e is not None and e.span == b - a, k
-            assert e.dtheta == pytest.approx(share, rel=1e-12) and e.dpitch == pytest.approx(0.5 * share, rel=1e-12)
-            assert e.distance == pytest.approx(1.0)  # (b - a) frames of 1 "m" over b - a pairs
-        elif k in (1, 14, 15, 33) or 20 <= k <= 26:
+            assert e.dtheta == pytest.approx(part * (f(b) - f(a)), rel=1e-12), k
+            assert e.dpitch == pytest.approx(0.5 * part * (f(b) - f(a)), rel=1e-12), k
+            assert e.distance == pytest.approx(part * (b - a)), k
+        elif k in (1, 31, 32) or 22 <= k <= 27:
             assert e is None, k
         else:
             assert e is not None and e.span == 1 and e.dtheta == pytest.approx(f(k) - f(k - 1)), k
+    assert [round((times[k] - times[k - 1]) / 0.3, 12) for k in (10, 11)] == [round(2 / 3, 12), round(1 / 3, 12)]
     # the shares compose to the whole span's measurement
-    assert sum(ref[k].dtheta for k in (5, 6, 7)) == pytest.approx(f(7) - f(4), rel=1e-12)
-    assert frames.spans == [(4, 7), (9, 11)]  # each span measured once
-    for chunk in (1, 2, 3, 5, 6, 7, 11):
+    for a, b, _ in spans:
+        assert sum(ref[k].dtheta for k in range(a + 1, b + 1)) == pytest.approx(f(b) - f(a), rel=1e-12)
+    for chunk in (1, 2, 3, 5, 6, 7, 11, 17):
         got = frames.run(chunk=chunk)
-        assert got == ref and frames.spans == [(4, 7), (9, 11)], chunk
+        assert got == ref and frames.spans == spans, chunk
     # off: the front end's own estimates, as they came
     off = frames.run(chunk=32, max_pairs=1)
-    assert [e is None for e in off] == [k in (0, 14, 15) or k in white or k - 1 in white for k in range(n)]
-
+    assert [e is None for e in off] == [k in (0, 31, 32) or k in white or k - 1 in white for k in range(49)]
+    # a white last frame: the stretch runs to the end, and nothing is measured over it
+    end = _SpanFrames({48}, times)
+    assert end.run(chunk=7)[48] is None and end.spans == []
 
 
 def test_a_share_of_a_span_divides_its_rotation_and_distance():
     from egoga.rotation import RotationEstimate
 
     e = RotationEstimate(0.3, 0.06, -0.03, 200, "essential", (1e-4, 1e-4, 1e-4), distance=2.4)
-    s = e.split(3)
-    assert (s.dtheta, s.dpitch, s.droll, s.distance, s.span) == pytest.approx((0.1, 0.02, -0.01, 0.8, 3))
+    s = e.share(0.25, 3)
+    assert (s.dtheta, s.dpitch, s.droll, s.distance, s.span) == pytest.approx((0.075, 0.015, -0.0075, 0.6, 3))
     assert (s.model, s.inliers, s.sigma) == (e.model, e.inliers, e.sigma)
-    assert s.split(2).span == 6
-    with pytest.raises(ValueError, match="at least one pair"):
-        e.split(0)
+    assert s.share(0.5, 2).span == 6
+    for bad in ((0.5, 0), (0.0, 2), (1.5, 2), (math.nan, 2)):
+        with pytest.raises(ValueError, match="a share is a fraction"):
+            e.share(*bad)

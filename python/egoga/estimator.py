@@ -4,7 +4,7 @@
 bar: the image rotation front end (:mod:`egoga.rotation`, with the pipeline's grey-level matching)
 measures the pair's rotation, and the C++ estimator (``egoga._core.Odometry``) searches the rest on
 the bird's-eye view. Fed the frames of a dataset, it gives the poses ``egoga run`` gives
-(``tests/test_estimator.py``).
+(``tests/test_estimator.py``), but over a stretch of frames without texture (below).
 
     from egoga.estimator import Estimator
     from egoga.datasets import CameraSpec

@@ -59,7 +59,8 @@ class _Spans:
     """Frames without texture (washed out, blank: grey-level std under ``odometry.min_texture_std`` over the
     whole image) measure nothing, in the image front end or on the BEV, and fail both of their pairs. A
     stretch of such frames k..q-1 between two frames with texture is measured over its span instead, frame
-    k-1 to frame q, and split evenly over its pairs k..q (RotationEstimate.split). The core then falls back
+    k-1 to frame q, and shared over its pairs k..q by their parts of the span's time (RotationEstimate.share:
+    a dropped frame makes a pair twice as long). The core then falls back
     with the measured turn and pitch and roll changes (and the span's road distance) instead of the
     constant velocity's. Pairs the front end fails on for other reasons are left alone: the BEV search
     measures those.
@@ -76,13 +77,17 @@ class _Spans:
         self.min_std = min_std
         self.carry: dict[int, Any] = {}
         self.decided = 0  # the pairs up to this one were decided by an earlier chunk
+        self.ahead: dict[int, np.ndarray] = {}  # frames after a chunk decoded for a stretch reaching past it
 
     def _image(self, k: int, first: int, images: list, before) -> np.ndarray:
         if first <= k < first + len(images):
             return images[k - first]
         if k == first - 1 and before is not None:
             return before
-        return self.pipeline.checked_frame(k).image
+        if k not in self.ahead:  # after the chunk: decoded here, and again with its own chunk
+            self.ahead = {j: v for j, v in self.ahead.items() if j > k - 8}
+            self.ahead[k] = self.pipeline.checked_frame(k).image
+        return self.ahead[k]
 
     def _blank(self, image: np.ndarray) -> bool:
         return _core.grey_moments(image)[1] < self.min_std
@@ -117,10 +122,13 @@ class _Spans:
                 q += 1
             self.decided = q
             if q < n and q - k < self.max_pairs and not self._blank(image(q)):
-                whole = self.rotation.precise_estimate(*self._pair(image(k - 1), image(q)))
-                if whole is not None:
-                    share = whole.split(q - k + 1)
+                pairs = q - k + 1
+                whole = self.rotation.precise_estimate(*self._pair(image(k - 1), image(q)), max_pairs=pairs)
+                t = np.asarray(self.pipeline.dataset.timestamps, float)
+                if whole is not None and t[q] > t[k - 1]:
                     for j in range(k, q + 1):
+                        # each pair's part of the span's time (a dropped frame makes a pair twice as long)
+                        share = whole.share((t[j] - t[j - 1]) / (t[q] - t[k - 1]), pairs)
                         if j < end:
                             out[j - first] = share if out[j - first] is None else out[j - first]
                         else:
@@ -448,7 +456,9 @@ class OdometryPipeline:
                                else self.dataset.axes_source,
                                "pairs": sum(1 for f in per_frame[1:] if f["rotation"])}
         G = self.dataset.gt_T_world_cam
-        measured = [k for k, f in enumerate(per_frame) if k > 0 and f["rotation"] and "fallback" not in f["flags"]]
+        # a textureless pair at rest is no fallback, but its rotation is a share of a span's (_Spans)
+        measured = [k for k, f in enumerate(per_frame) if k > 0 and f["rotation"]
+                    and not {"fallback", "textureless"} & set(f["flags"])]
         if G is None or not measured:
             return out
         gt_roll = trajectory.kitti_to_vehicle_rotations(G, self.T_vehicle_camera)[np.array(measured) - 1, 2]
@@ -525,7 +535,7 @@ class OdometryPipeline:
     def attitude_summary(self, per_frame: list[dict[str, Any]]) -> dict[str, Any]:
         """The camera's attitude on the road as the search found it: the nominal mounting the BEVs were
         resampled with, and the absolute pitch and roll (nominal + each searched pair's attitude
-        genes; fallback pairs left out) as median and 5th / 95th percentiles [rad]. ``height_from``
+        genes; fallback and textureless pairs left out) as median and 5th / 95th percentiles [rad]. ``height_from``
         says where the height came from ("config", or the dataset's ``height_source``). ``pitch_from``
         says where the nominal pitch came from: "config" (``camera.pitch``), or the dataset's
         ``pitch_source`` (KITTI: "other sequences' poses" or "KITTI mounting default"), else "dataset".
@@ -534,7 +544,7 @@ class OdometryPipeline:
         (docs/PERFORMANCE.md measures how far). A floor camera (image mode) has no
         attitude genes and reports the nominal."""
         cam = self.camera
-        searched = [f for f in per_frame[1:] if "fallback" not in f["flags"]]
+        searched = [f for f in per_frame[1:] if not {"fallback", "textureless"} & set(f["flags"])]
 
         def stats(key: str, nominal: float) -> dict[str, float] | None:
             if not searched:

@@ -77,14 +77,17 @@ class RotationEstimate:
             return angles + (still, float(self.distance))
         return angles + (True,) if still else angles
 
-    def split(self, n: int) -> RotationEstimate:
-        """One pair's share of this estimate measured over ``n`` consecutive pairs: its rotation and
-        distance divided evenly (the angles of one pair are small, so the shares compose to the whole to
+    def share(self, fraction: float, pairs: int) -> RotationEstimate:
+        """One pair's share of this estimate measured over ``pairs`` consecutive pairs: ``fraction`` of its
+        rotation and distance (the pair's part of the span's time: the car turns and moves at about one
+        rate over a short span, and the angles of a pair are small, so the shares compose to the whole to
         first order), the model, inliers and sigma of the whole span's fit kept."""
-        if n < 1:
-            raise ValueError(f"a span holds at least one pair, got {n}")
-        return dataclasses.replace(self, dtheta=self.dtheta / n, dpitch=self.dpitch / n, droll=self.droll / n,
-                                   distance=self.distance / n, span=n * self.span)
+        if pairs < 1 or not 0.0 < fraction <= 1.0:
+            raise ValueError(f"a share is a fraction in (0, 1] of a span of at least one pair, got {fraction!r} "
+                             f"of {pairs}")
+        f = float(fraction)
+        return dataclasses.replace(self, dtheta=self.dtheta * f, dpitch=self.dpitch * f, droll=self.droll * f,
+                                   distance=self.distance * f, span=pairs * self.span)
 
     def precise(self, max_sigma: float) -> bool:
         """True when the yaw's standard deviation is at most ``max_sigma`` [rad]. Yaw is the gene the
@@ -510,13 +513,13 @@ class ImageRotation:
         (docs/PERFORMANCE.md)."""
         return self._with_road_distance(prev, cur, *self._best_estimate(prev, cur))
 
-    def _best_estimate(self, prev, cur) -> tuple[RotationEstimate | None, tuple | None]:
+    def _best_estimate(self, prev, cur, max_pairs: int = 1) -> tuple[RotationEstimate | None, tuple | None]:
         """estimate() before the prewarped road distance: the estimate kept and its (R, unit t) or None."""
-        first, kept, geometry = self._estimate_at(prev, cur, self.levels)
+        first, kept, geometry = self._estimate_at(prev, cur, self.levels, max_pairs)
         deeper = min(self.levels + self.RETRY_LEVELS, 6)
         if not ((first is not None and first.precise(self.max_sigma)) or deeper == self.levels
                 or kept >= self.RETRY_BELOW):
-            second, _, second_geometry = self._estimate_at(prev, cur, deeper)
+            second, _, second_geometry = self._estimate_at(prev, cur, deeper, max_pairs)
             if second is not None and (first is None or second.sigma[0] < first.sigma[0]):
                 first, geometry = second, second_geometry
         return first, geometry
@@ -532,27 +535,30 @@ class ImageRotation:
     #: ... when the first kept fewer than this share of its corners.
     RETRY_BELOW = 0.25
 
-    def _estimate_at(self, prev: np.ndarray, cur: np.ndarray,
-                     levels: int) -> tuple[RotationEstimate | None, float, tuple | None]:
+    def _estimate_at(self, prev: np.ndarray, cur: np.ndarray, levels: int,
+                     max_pairs: int = 1) -> tuple[RotationEstimate | None, float, tuple | None]:
         """estimate() over a pyramid of `levels` with the plain tracks' road distance, the share of the
         corners it kept (1 when there were too few corners to track: a deeper pyramid finds no more), and
-        the pair's (R, unit t) where it has a translation (else None)."""
+        the pair's (R, unit t) where it has a translation (else None). `max_pairs`: the frames lie that many
+        intervals apart (a span), and the rotation may be that many times ``max_angle``."""
         q0, q1, corners = self._tracks(prev, cur, levels)
         kept = len(q0) / corners if corners else 1.0
         found = self.camera_rotation(q0, q1)
         if found is None:
             return None, kept, None
         R, n, model, sigma, t = found
-        if not np.all(np.isfinite(R)) or _angle(R) > self.max_angle:
+        if not np.all(np.isfinite(R)) or _angle(R) > self.max_angle * max_pairs:
             return None, kept, None
         yaw, pitch, roll = self._to_angles(R)  # camera k+1 in camera k, in vehicle axes
         dist = self.road_distance(q0, q1, R, t, prev.shape) if t is not None else math.nan
         return (RotationEstimate(float(yaw), float(pitch), float(roll), n, model, tuple(float(v) for v in sigma),
                                  float(dist)), kept, None if t is None else (R, t))
 
-    def precise_estimate(self, prev: np.ndarray, cur: np.ndarray) -> RotationEstimate | None:
-        """estimate(), kept only when it is precise (at most ``max_sigma``): what the search is handed."""
-        e, geometry = self._best_estimate(prev, cur)
+    def precise_estimate(self, prev: np.ndarray, cur: np.ndarray, max_pairs: int = 1) -> RotationEstimate | None:
+        """estimate(), kept only when it is precise (at most ``max_sigma``): what the search is handed.
+        `max_pairs`: the two frames lie that many intervals apart (egoga.pipeline's spans over frames
+        without texture)."""
+        e, geometry = self._best_estimate(prev, cur, max_pairs)
         if e is None or not e.precise(self.max_sigma):
             return None  # refused: no prewarp spent on it
         return self._with_road_distance(prev, cur, e, geometry)
