@@ -262,11 +262,18 @@ def test_same_seed_same_frames_other_seed_other_frames(clean):
 
 # -- through the pipeline's config switch ---------------------------------------------------------
 
+@pytest.fixture(scope="module")
+def undisturbed(clean, lut_file):
+    """The run the disturbed runs are compared with: the same light config, nothing disturbed (the search is
+    seeded, so a second clean run repeats every per-frame cost and texture_std exactly)."""
+    return OdometryPipeline(clean, config_mod.load_config(None, dict(LIGHT, lut={"path": lut_file}))).run()
+
+
 @pytest.mark.parametrize("section", [
     {"noise_sigma": 8.0}, {"blur_px": 6.0}, {"occluder_fraction": 0.3}, {"gain_jitter": 0.1},
     {"offset_jitter": 10.0}, {"drop_every": 3}, {"washout_every": 4, "washout_frames": 2},
 ])
-def test_pipeline_applies_the_config_switch_and_records_it(clean, lut_file, tmp_path, section):
+def test_pipeline_applies_the_config_switch_and_records_it(clean, lut_file, undisturbed, tmp_path, section):
     cfg = config_mod.load_config(None, dict(LIGHT, lut={"path": lut_file}, disturb=section))
     pipe = OdometryPipeline(clean, cfg, out_dir=tmp_path / "out")
     assert isinstance(pipe.dataset, DisturbedDataset) and pipe.dataset.base is clean
@@ -283,9 +290,36 @@ def test_pipeline_applies_the_config_switch_and_records_it(clean, lut_file, tmp_
     # the resolved config feeds back and disturbs the same way
     back = config_mod.load_config(tmp_path / "out" / "config.json")
     assert back["disturb"] == written["disturb"]
-    # the frames the estimator saw are the disturbed ones
-    if "drop_every" not in section:
-        assert (pipe.dataset[3].image != clean[3].image).any()
+    # The frames the estimator saw are the disturbed ones: the core's own per-frame record (the BEV's
+    # texture_std after normalisation, the pairs' costs) moves from the undisturbed run's the way each
+    # disturbance implies. Fed the source frames instead, the run repeats the undisturbed one exactly.
+    ts = np.array([f["texture_std"] for f in r.per_frame])
+    cost = np.array([f["cost"] for f in r.per_frame])
+    ts0 = np.array([f["texture_std"] for f in undisturbed.per_frame])
+    cost0 = np.array([f["cost"] for f in undisturbed.per_frame])
+    if "drop_every" not in section and "washout_every" not in section:
+        assert not np.array_equal(ts, ts0) and not np.array_equal(cost[1:], cost0[1:])
+    if "noise_sigma" in section:  # noise the search cannot align raises the pairs' cost: measured 1.09x on average
+        assert cost[1:].mean() > 1.03 * cost0[1:].mean(), (cost, cost0)
+    if "blur_px" in section:  # blur takes texture away in every frame: measured 0.88-0.91x
+        assert np.all(ts < 0.95 * ts0), ts / ts0
+    if "occluder_fraction" in section:  # dark and bright rectangles add contrast in every frame: 1.39-2.75x
+        assert np.all(ts > 1.2 * ts0), ts / ts0
+    if "gain_jitter" in section:
+        # frame 0 sets the normalisation's reference unmapped, so its texture scales by its own gain
+        # (1.025; measured 1.0252, the rest is the 8-bit rounding); later frames are mapped onto the reference
+        g0, _ = pipe.dataset.photometric(0)
+        assert abs(g0 - 1) > 0.01 and ts[0] / ts0[0] == pytest.approx(g0, abs=0.002)
+    if "offset_jitter" in section:
+        # an offset leaves the contrast alone (up to the clipping at 0 and 255: measured at most 1.1 %
+        # off) but shifts the grey levels, which changes the pairs' costs (0.85-1.03x, checked above)
+        assert np.allclose(ts, ts0, rtol=0.02), ts / ts0
+    if "drop_every" in section:
+        # (frame images are those of the source, so only the motions can tell): the pairs across a dropped
+        # frame move twice as far as those between neighbours (measured 2.07-2.15 m against 1.01-1.11 m)
+        steps = np.diff(pipe.dataset.source_index)
+        assert set(steps) == {1, 2}
+        assert r.motions[steps == 2, 0].min() > 1.5 * r.motions[steps == 1, 0].max(), (steps, r.motions[:, 0])
     if "washout_every" in section:  # the pairs that touch a white frame measure nothing and carry the speed on
         flags = [f["flags"] for f in r.per_frame]
         assert [k for k, f in enumerate(flags) if "textureless" in f] == [2, 3, 4, 6, 7, 8, 10, 11], flags
