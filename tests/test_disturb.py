@@ -342,6 +342,12 @@ def test_robustness_experiment_through_the_cli(tmp_path, lut_file):
     assert clean_row["ratio_dx"] == 1.0 and clean_row["pairs"] == 7 and drop_row["pairs"] == 3
     assert fast_row["pairs"] == 3 and s["runs"][3]["disturb"]["speedup"] == 2
     assert noise_row["ratio_dx"] == pytest.approx(noise_row["dx_mean_abs_m"] / clean_row["dx_mean_abs_m"])
+    # the noise reached the estimator: its run's errors are not the clean run's (seeded search, so a run on
+    # the clean frames repeats them exactly; measured 1.11x in dx, 0.84x in dy, 0.80x in dtheta, 1.14x in ATE at
+    # 8 frames, so a 2 % band is far inside the smallest change)
+    for key in ("dx_mean_abs_m", "dy_mean_abs_m", "dtheta_mean_abs_deg", "ate_rmse_m"):
+        assert noise_row[key] != pytest.approx(clean_row[key], rel=0.02), key
+    assert noise_row["ratio_dx"] != pytest.approx(1.0, rel=0.02)
     assert s["runs"][1]["disturb"]["noise_sigma"] == 10.0 and s["runs"][2]["disturb"]["drop_every"] == 2
     assert s["runs"][0]["summary"]["device"] == "cpu"
     md = (out / "robustness.md").read_text().splitlines()
