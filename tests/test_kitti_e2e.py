@@ -132,7 +132,8 @@ def test_config_feeds_back(run06):
 
 
 def test_config_rerun_reproduces_poses(run06, kitti_root, tmp_path):
-    """--config with the written config.json (pitch now explicit) reproduces the run exactly.
+    """--config with the written config.json (pitch now explicit) reproduces the run exactly, and a config
+    that differs from it takes effect.
 
     The estimator is causal, so the first 6 frames of a rerun equal the first 6 poses of the full run.
     """
@@ -146,6 +147,20 @@ def test_config_rerun_reproduces_poses(run06, kitti_root, tmp_path):
     _, _, p_again = formats.read_csv(out2 / "06_poses.csv")
     assert len(p_again) == 6
     assert np.array_equal(p_again, p_full[:6])
+    # the rerun ran the file's config, not the defaults: its resolved config is the first run's (run
+    # without --config it would record device "auto", not the file's "cpu")
+    first = json.loads((out / "config.json").read_text())
+    assert json.loads((out2 / "config.json").read_text()) == first
+    # and a setting of the file away from the defaults takes effect: another GA seed, another search
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps(dict(first, ga=dict(first["ga"], seed=first["ga"]["seed"] + 1))))
+    out3 = tmp_path / "other"
+    res = CliRunner().invoke(app, ["run", "--dataset", "kitti", "--root", str(kitti_root), "--sequence", "06",
+                                   "-n", "3", "--config", str(other), "--out", str(out3), "--no-plot"])
+    assert res.exit_code == 0, res.output
+    assert json.loads((out3 / "config.json").read_text())["ga"]["seed"] == first["ga"]["seed"] + 1
+    _, _, p_other = formats.read_csv(out3 / "06_poses.csv")
+    assert not np.array_equal(p_other, p_full[:3]), p_other
 
 
 def test_summary(run06):
