@@ -440,7 +440,9 @@ def test_lateral_kinematics_are_fitted_on_the_other_sequences_poses(tmp_path):
     assert (lever, crab) == (pytest.approx(1.2, abs=1e-6), pytest.approx(0.003, abs=1e-7))
     assert src == "other sequences' poses"
     _car_pose_file(poses / "02.txt", 0.6, 0.003, n=400, seed=1)  # a file rewritten is read again
-    assert 0.6 < estimate_lateral(poses, "05", T_vc)[0] < 1.2
+    # 01's 59 pairs at 1.2 m with 02's 399 at 0.6 m fit 0.6798 m (measured; the file cached before the
+    # rewrite would give 1.2 again, 02 alone 0.6): 5 mm is room for the platform's rounding only
+    assert estimate_lateral(poses, "05", T_vc)[0] == pytest.approx(0.680, abs=0.005)
     _car_pose_file(poses / "02.txt", 1.2, 0.003, seed=1)
     both = estimate_lateral(poses, None, T_vc)  # all three files: between the two cars
     assert 0.0 < both[0] < 1.2 and -0.01 < both[1] < 0.003
