@@ -238,22 +238,50 @@ def test_built_in_road_motions():
     np.testing.assert_array_equal(lm.road_motions(exclude=6).motions, r6.motions)  # 6 and "06" alike
     lut = lm.build_lut(r6.motions, r6.dt, 64, sources=r6.sources, weights=r6.weight)
     assert lut.k == 64 and lut.count.sum() == int(r6.weight.sum())  # every motion of the 10 sequences counted
+    # weighted k-means: its clusters hold the weighted motions closer than the unweighted clustering's do
+    # (weighted sum of squares in the same features: measured 226 against 307, 0.74x)
+    def weighted_ss(c):
+        return float(np.sum(r6.weight * np.sum((c.features - c.centres[c.labels]) ** 2, axis=1)))
+
+    weighted = lm.cluster_motions(r6.motions, r6.dt, 64, weights=r6.weight)
+    unweighted = lm.cluster_motions(r6.motions, r6.dt, 64)
+    assert weighted_ss(weighted) < 0.9 * weighted_ss(unweighted), (weighted_ss(weighted), weighted_ss(unweighted))
     assert np.max(lut.speed) > 20
     with pytest.raises(ConfigError, match="weights"):
         lm.build_lut(r6.motions, r6.dt, 8, weights=-r6.weight)
 
 
+def _centres(c: lm.MotionClusters) -> np.ndarray:
+    """The cluster means in (direction [rad], speed [m/s]), slowest first."""
+    raw = c.centres * c.feature_scale + c.feature_mean
+    return raw[np.argsort(raw[:, 1])]
+
+
 def test_weighted_clusters_count_their_weights():
-    """k-means sample weights: a motion of weight 3 pulls like three copies of it."""
+    """k-means sample weights: a motion of weight 3 pulls like three copies of it. Straight-ahead motions in
+    three speed groups 10 sigma apart, so that k = 3 has one optimum, the same whatever k-means' start
+    and the features' scaling (the copies' differs): the weighted clusters are the copies' to rounding."""
     rng = np.random.default_rng(4)
-    motions, dt = _driving_motions(rng, n=300, n_stationary=0)
-    copies = lm.build_lut(np.concatenate([motions, motions[:50], motions[:50]]),
-                          np.concatenate([dt, dt[:50], dt[:50]]), k=8, seed=1)
-    w = np.ones(len(motions))
+    n = 300
+    speed = rng.choice([3.0, 8.0, 14.0], n) + rng.normal(0, 0.5, n)
+    dt = np.full(n, 0.1)
+    motions = np.column_stack([speed * dt, np.zeros(n), rng.normal(0, 0.01, n)])
+    w = np.ones(n)
     w[:50] = 3
-    weighted = lm.build_lut(motions, dt, k=8, seed=1, weights=w)
-    assert weighted.count.sum() == copies.count.sum() == 400
-    np.testing.assert_allclose(np.sort(weighted.speed), np.sort(copies.speed), rtol=0.05)
+    many, many_dt = np.concatenate([motions, motions[:50], motions[:50]]), np.concatenate([dt, dt[:50], dt[:50]])
+    copies = _centres(lm.cluster_motions(many, many_dt, 3, seed=1))
+    weighted = _centres(lm.cluster_motions(motions, dt, 3, seed=1, weights=w))
+    unweighted = _centres(lm.cluster_motions(motions, dt, 3, seed=1))
+    # measured: the weighted means within 1.8e-15 m/s of the copies' (rounding), the unweighted 6-14 mm/s off
+    np.testing.assert_allclose(weighted, copies, rtol=0, atol=1e-9)
+    assert np.abs(unweighted - copies)[:, 1].min() > 1e-3, unweighted - copies
+    # the LUT: the copies' entries and counts, not the unweighted run's entries
+    lut_copies = lm.build_lut(many, many_dt, k=3, seed=1)
+    lut = lm.build_lut(motions, dt, k=3, seed=1, weights=w)
+    np.testing.assert_array_equal(lut.motions, lut_copies.motions)
+    np.testing.assert_array_equal(lut.count, lut_copies.count)
+    assert lut.count.sum() == 400
+    assert not np.array_equal(lm.build_lut(motions, dt, k=3, seed=1).motions, lut.motions)
 
 
 def test_write_road_motions_round_trip(tmp_path, monkeypatch):
