@@ -5,10 +5,10 @@
   line, exit code 2 and no output file (test_bad_input.py covers the same defects at frame 2 of 4);
 * a black, saturated or uniform frame: its two pairs flagged ``textureless`` + ``fallback``, the motion
   the constant-velocity prior, the trajectory finite, the next pairs registered again;
-* a duplicated frame: without the speed gate, zero motion for that pair (the zero-motion seed), with either
-  LUT; with it (a road camera's default), a repeated frame and the pair after it flagged ``implausible`` +
-  ``fallback`` with the constant-velocity motion, and a lasting change of speed let through after
-  kSpeedGateMaxRun pairs;
+* a duplicated frame: without the speed gate, zero motion for that pair (the zero-motion seed), with a
+  LUT that holds no stop; with it (a road camera's default), a repeated frame and the pair after it
+  flagged ``implausible`` + ``fallback`` with the constant-velocity motion, and a lasting change of
+  speed let through after kSpeedGateMaxRun pairs;
 * a motion faster than every LUT entry: found by following the prior, or flagged ``low_confidence`` +
   ``fallback`` (a best cost no better than that of unrelated frames);
 * a long run: resident memory grows only by the per-frame records.
@@ -20,7 +20,6 @@ file (the folder dataset has no LUT source of its own).
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import shutil
@@ -254,21 +253,11 @@ def _check_zero_motion(r, m):
     assert np.abs(r.motions - m)[:, :2].max() < RES  # and the pairs after it
 
 
-def test_duplicated_frame_is_zero_motion_when_the_lut_holds_a_stop(tmp_path, lut_file):
-    """Without the speed gate, a LUT with a stationary entry seeded (KITTI's leave-one-out LUT has one;
-    measured on 06 with frame 5 duplicated: 0.006 m) finds the exact match of a duplicated frame."""
-    root = tmp_path / "seq"
-    m = _duplicated(root)
-    lut = load_lut(lut_file)
-    # slot 8 (the first LUT seed) gets the stop; only the first population - prior_seeds = 56 entries seed
-    stop = dataclasses.replace(lut, motions=np.vstack([[0.0, 0.0, 0.0], lut.motions[:-1]]))
-    stop.save(tmp_path / "lut_stop.csv")
-    r = _run(root, tmp_path / "lut_stop.csv", odometry=NO_GATE)
-    assert r.per_frame[DUP + 1]["cost"] < 2.0  # the image matched itself (noise-free copy: only BEV interpolation)
-    _check_zero_motion(r, m)
-
-
 def test_duplicated_frame_is_zero_motion_with_the_default_lut(tmp_path, lut_file):
+    """Without the speed gate, a LUT with no stop (0.39-1.0 m a pair) finds the duplicated frame's exact
+    match all the same: the seed population's last slot holds no motion at all (seed_candidate). (A LUT
+    entry at rest would seed the same stop, so no pipeline run can tell it is there; that a LUT file's
+    zero row is read back is test_lut.py::test_save_load_round_trip's.)"""
     root = tmp_path / "seq"
     m = _duplicated(root)
     r = _run(root, lut_file, odometry=NO_GATE)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
@@ -99,6 +100,10 @@ def test_save_load_round_trip(tmp_path):
     rng = np.random.default_rng(33)
     motions, dt = _driving_motions(rng, n=300, n_stationary=10)
     lut = lm.build_lut(motions, dt, k=8, seed=1, sources=["/data/poses/00.txt", 'odd, "name".txt'])
+    # an entry exactly at rest (a LUT built on poses with a stop: KITTI's leave-one-out LUT holds one)
+    # is read back like any other
+    lut = dataclasses.replace(lut, motions=np.vstack([np.zeros((1, 3), np.float32), lut.motions[1:]]))
+    assert np.all(lut.motions[0] == 0)
     path = tmp_path / "lut.csv"
     lut.save(path)
     text = path.read_text().splitlines()
