@@ -275,7 +275,19 @@ def test_duplicated_frame_does_not_tilt_the_acceleration_correction(tmp_path, lu
     r = _run(root, lut_file, odometry={"accel_scale": 0.01, **NO_GATE})
     assert r.summary["accel_scale"] == 0.01
     _check_zero_motion(r, m)
-    assert max(abs(f["accel"]) for f in r.per_frame) < 2.0, [f["accel"] for f in r.per_frame]
+    accel = [f["accel"] for f in r.per_frame]
+    assert max(abs(a) for a in accel) < 2.0, accel
+    # the correction reached the core and acted: the pairs after the duplicate measure an acceleration
+    # (frames 5, 6: -1.61 and -0.76 m/s^2, measured) and read shorter than a rigid run's by accel_scale *
+    # accel (1.6 and 0.8 %: 16 and 8 mm, so more than 5 mm). Measured within 0.1 mm of that; 3 mm is
+    # below both corrections.
+    after = [k for k in range(DUP + 2, len(accel)) if accel[k] != 0.0]
+    assert after, accel
+    rigid = _run(root, lut_file, odometry={"accel_scale": 0.0, **NO_GATE})
+    for k in after:
+        expected = rigid.motions[k - 1, 0] * (1.0 + 0.01 * accel[k])
+        assert abs(r.motions[k - 1, 0] - expected) < 0.003, (k, r.motions[k - 1], rigid.motions[k - 1], accel[k])
+        assert abs(r.motions[k - 1, 0] - rigid.motions[k - 1, 0]) > 0.005, (k, r.motions[k - 1], rigid.motions[k - 1])
 
 
 def test_repeated_frame_falls_back_through_the_speed_gate(tmp_path, lut_file):
