@@ -158,8 +158,12 @@ def test_occluders_cover_the_fraction_and_move(clean, fraction):
         layer = d.occluder_layer(i)
         m = ~np.isnan(layer)
         masks.append(m)
-        # each of the three rectangles is rounded to whole pixels: +-1 row and column of error each
-        assert m.mean() == pytest.approx(fraction, abs=3 * (SMALL.width + SMALL.height_px) / n)
+        # Each rectangle's rows are whole, its width rounded to the nearest column: at most half a column
+        # of its rows off its third of the area, so the three together at most half a column of the
+        # frame's 47 rows off (0.0032 of the frame; measured 0.00007). One rectangle missing is a third
+        # of the fraction (0.033 at 0.1). They never overlap and wrap whole: the count is theirs exactly.
+        assert m.mean() == pytest.approx(fraction, abs=0.5 * SMALL.height_px / n)
+        assert m.sum() == sum(oc["rows"] * oc["cols"] for oc in d._occluders)
         img, ref = d[i].image, clean[i].image
         np.testing.assert_array_equal(img[~m], ref[~m])  # untouched outside
         np.testing.assert_array_equal(img[m], layer[m].astype(np.uint8))  # occluder levels inside
