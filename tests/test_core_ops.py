@@ -360,8 +360,13 @@ def test_seed_population_eq7():
     for i in range(4, 31):  # LUT motion, the prior's attitude, each perturbed within its bound
         base = np.concatenate([lut[(i - 4) % 10], prior[3:]])
         assert np.all(np.abs(pop[i] - base) <= sigma)
-    # Every gene is perturbed somewhere (the perturbations are uniform in [-sigma, sigma)).
-    assert np.all(np.max(np.abs(pop[1:31] - pop[0]), axis=0)[3:] > 0.3 * sigma[3:])
+    # Every gene of every perturbed slot (1-30) is perturbed, uniformly in [-sigma, sigma): |u| / sigma
+    # averages 0.5 (its standard error over 30 slots: 0.29 / sqrt(30) = 0.05) and its largest is near 1.
+    # Measured per gene: means 0.40-0.56 (bounds 0.3-0.7: four standard errors), largest 0.90-0.99.
+    bases = np.array([prior] * 3 + [np.concatenate([lut[(i - 4) % 10], prior[3:]]) for i in range(4, 31)])
+    u = np.abs(pop[1:31] - bases) / _all_sigmas(cfg, "seed")
+    assert np.all((u.mean(axis=0) > 0.3) & (u.mean(axis=0) < 0.7)), u.mean(axis=0)
+    assert np.all(u.max(axis=0) > 0.8), u.max(axis=0)
     # Deterministic in (seed, frame); another frame or seed gives other perturbations.
     prior = tuple(prior.tolist())
     np.testing.assert_array_equal(pop, _core.seed_population(cfg, lut, prior, 5))
