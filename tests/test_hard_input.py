@@ -37,6 +37,7 @@ from egoga.cli import app
 from egoga.datasets import FolderDataset, SyntheticDataset
 from egoga.datasets.base import Dataset, Frame
 from egoga.datasets.synthetic import DEFAULT_CAMERA
+from egoga.disturb import DisturbedDataset
 from egoga.errors import FrameError
 from egoga.lut import load_lut
 from egoga.pipeline import OdometryPipeline
@@ -169,7 +170,8 @@ def test_file_defect_mid_sequence_through_cli(tmp_path, lut_file, name):
 
 
 def test_in_memory_frame_of_another_size_is_a_frame_error(lut_file):
-    """A dataset that does not check sizes itself: the pipeline's (and the disturbance's) check names it."""
+    """A dataset that does not check sizes itself: the pipeline's check names it, and so does the
+    disturbance's, indexed on its own."""
     base = SyntheticDataset(frames=8, camera=SMALL)
 
     class Odd(Dataset):
@@ -184,6 +186,12 @@ def test_in_memory_frame_of_another_size_is_a_frame_error(lut_file):
         with pytest.raises(FrameError, match=r"frame is 155x46 uint8, the camera expects 155x47 uint8") as ei:
             pipe.run()
         assert ei.value.path == "<odd frame 6>"
+    # the disturbance's own check, before it disturbs anything (the pipeline's would name it as well)
+    d = DisturbedDataset(Odd(), {"blur_px": 3.0})
+    assert d[5].image.shape == (SMALL.height_px, SMALL.width)
+    with pytest.raises(FrameError, match=r"frame is 155x46 uint8, the camera expects 155x47 uint8") as ei:
+        d[6]
+    assert ei.value.path == "<odd frame 6>"
 
 
 # -- textureless frames ---------------------------------------------------------------------------
