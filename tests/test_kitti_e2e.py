@@ -264,16 +264,35 @@ def test_lut_build_gives_the_runs_own_table(kitti_root, tmp_path):
     np.testing.assert_array_equal(load_lut(lut_path).motions, own.motions)
 
 
-def test_rotation_threads_do_not_change_the_result(kitti_root):
+def test_rotation_threads_do_not_change_the_result(kitti_root, monkeypatch):
     """The front end's pairs spread over threads (rotation.workers), in chunks of 5 frames (pairs across
     chunk boundaries), give the one-thread, one-chunk run bit for bit."""
+    import threading
+
     from egoga import config as config_mod
+    from egoga import rotation
     from egoga.datasets import open_dataset
     from egoga.pipeline import OdometryPipeline
 
+    # the setting reaches the pool, and the pairs were estimated on more than one thread
+    pools, threads = [], []
+    pair_threads, precise = rotation.pair_threads, rotation.ImageRotation.precise_estimate
+
+    def counted_pool(workers):
+        pools.append(workers)
+        threads.append(set())
+        return pair_threads(workers)
+
+    def traced(self, *args, **kwargs):
+        threads[-1].add(threading.get_ident())
+        return precise(self, *args, **kwargs)
+
+    monkeypatch.setattr(rotation, "pair_threads", counted_pool)
+    monkeypatch.setattr(rotation.ImageRotation, "precise_estimate", traced)
     ds = open_dataset("kitti", root=kitti_root, sequence="06", max_frames=12)
     runs = [OdometryPipeline(ds, config_mod.load_config(None, {"device": "cpu", "rotation": {"workers": w}}),
                              chunk=c).run() for w, c in ((1, 32), (3, 5))]
+    assert pools == [1, 3] and len(threads[0]) == 1 and len(threads[1]) > 1, (pools, threads)
     assert runs[0].summary["rotation_prior_pairs"] >= 10
     assert runs[0].summary["rotation_prior_pairs"] == runs[1].summary["rotation_prior_pairs"]
     np.testing.assert_array_equal(runs[0].poses, runs[1].poses)
