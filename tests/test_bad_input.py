@@ -189,21 +189,25 @@ def test_defect_raises_typed_error(tmp_path, name):
     brk, cls, rel, problem, at_run = DEFECTS[name]
     seq = make_tree(tmp_path)
     brk(seq)
-    out = tmp_path / "out"
     if at_run:  # the tree opens (frame 0 is fine); decoding frame 2 fails mid-run
+        out = tmp_path / "out"
+        out.mkdir()  # an earlier run's results: a failed run leaves them as they were
+        (out / "00_poses_kitti.txt").write_text("earlier run\n")
         ds = KittiDataset(root=tmp_path, sequence="00")
         pipe = OdometryPipeline(ds, config_mod.load_config(None, CPU), out_dir=out)
         with pytest.warns(UserWarning, match="built-in road motions"), pytest.raises(cls) as ei:
             pipe.run()
-    else:
+        # nothing written over them or beside them, no staging folder left
+        assert [p.name for p in out.iterdir()] == ["00_poses_kitti.txt"]
+        assert (out / "00_poses_kitti.txt").read_text() == "earlier run\n"
+    else:  # found as the dataset opens: before a pipeline, which alone writes results, exists
         with pytest.raises(cls) as ei:
-            _run(tmp_path, out)
+            KittiDataset(root=tmp_path, sequence="00")
     e = ei.value
     assert isinstance(e, DataError) and isinstance(e, EgogaError)
     assert e.path == str(tmp_path / rel)
     assert str(e).startswith(str(tmp_path / rel) + ": ")
     assert re.search(problem, e.problem), e.problem
-    assert not out.exists()  # nothing written, not even the folder
 
 
 def test_frame_deleted_after_open(tmp_path):
