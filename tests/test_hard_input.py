@@ -5,10 +5,10 @@
   line, exit code 2 and no output file (test_bad_input.py covers the same defects at frame 2 of 4);
 * a black, saturated or uniform frame: its two pairs flagged ``textureless`` + ``fallback``, the motion
   the constant-velocity prior, the trajectory finite, the next pairs registered again;
-* a duplicated frame: without the speed gate, zero motion for that pair (the zero-motion seed), with either
-  LUT; with it (a road camera's default), a repeated frame and the pair after it flagged ``implausible`` +
-  ``fallback`` with the constant-velocity motion, and a lasting change of speed let through after
-  kSpeedGateMaxRun pairs;
+* a duplicated frame: without the speed gate, zero motion for that pair (the zero-motion seed), with a
+  LUT that holds no stop; with it (a road camera's default), a repeated frame and the pair after it
+  flagged ``implausible`` + ``fallback`` with the constant-velocity motion, and a lasting change of
+  speed let through after kSpeedGateMaxRun pairs;
 * a motion faster than every LUT entry: found by following the prior, or flagged ``low_confidence`` +
   ``fallback`` (a best cost no better than that of unrelated frames);
 * a long run: resident memory grows only by the per-frame records.
@@ -20,7 +20,6 @@ file (the folder dataset has no LUT source of its own).
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import shutil
@@ -38,6 +37,7 @@ from egoga.cli import app
 from egoga.datasets import FolderDataset, SyntheticDataset
 from egoga.datasets.base import Dataset, Frame
 from egoga.datasets.synthetic import DEFAULT_CAMERA
+from egoga.disturb import DisturbedDataset
 from egoga.errors import FrameError
 from egoga.lut import load_lut
 from egoga.pipeline import OdometryPipeline
@@ -170,7 +170,8 @@ def test_file_defect_mid_sequence_through_cli(tmp_path, lut_file, name):
 
 
 def test_in_memory_frame_of_another_size_is_a_frame_error(lut_file):
-    """A dataset that does not check sizes itself: the pipeline's (and the disturbance's) check names it."""
+    """A dataset that does not check sizes itself: the pipeline's check names it, and so does the
+    disturbance's, indexed on its own."""
     base = SyntheticDataset(frames=8, camera=SMALL)
 
     class Odd(Dataset):
@@ -185,6 +186,12 @@ def test_in_memory_frame_of_another_size_is_a_frame_error(lut_file):
         with pytest.raises(FrameError, match=r"frame is 155x46 uint8, the camera expects 155x47 uint8") as ei:
             pipe.run()
         assert ei.value.path == "<odd frame 6>"
+    # the disturbance's own check, before it disturbs anything (the pipeline's would name it as well)
+    d = DisturbedDataset(Odd(), {"blur_px": 3.0})
+    assert d[5].image.shape == (SMALL.height_px, SMALL.width)
+    with pytest.raises(FrameError, match=r"frame is 155x46 uint8, the camera expects 155x47 uint8") as ei:
+        d[6]
+    assert ei.value.path == "<odd frame 6>"
 
 
 # -- textureless frames ---------------------------------------------------------------------------
@@ -213,6 +220,13 @@ def test_textureless_frame_mid_sequence_falls_back_to_the_prior(tmp_path, lut_fi
     assert err[:, :2].max() < RES, err
     assert r.summary["flagged_pairs"] == {"textureless": 2, "no_overlap": 0, "low_confidence": 0, "implausible": 0,
                                          "fallback": 2}
+    if normalize:  # and the normalisation ran: the same frames without it read other textures
+        unmapped = _run(root, lut_file, **LIGHT, odometry={"normalize_intensity": False})
+        raw = [f["texture_std"] for f in unmapped.per_frame]
+        ts = [f["texture_std"] for f in r.per_frame]
+        assert ts[0] == raw[0] and ts[K] == raw[K] == 0.0  # the first frame sets the reference unmapped
+        # frames 1-3 mapped onto the reference's grey-level spread: measured 0.32-1.04 grey levels off the raw
+        assert all(abs(ts[k] - raw[k]) > 0.1 for k in range(1, K)), (ts, raw)
 
 
 def test_black_first_frame_falls_back_with_no_motion(tmp_path, lut_file):
@@ -254,21 +268,11 @@ def _check_zero_motion(r, m):
     assert np.abs(r.motions - m)[:, :2].max() < RES  # and the pairs after it
 
 
-def test_duplicated_frame_is_zero_motion_when_the_lut_holds_a_stop(tmp_path, lut_file):
-    """Without the speed gate, a LUT with a stationary entry seeded (KITTI's leave-one-out LUT has one;
-    measured on 06 with frame 5 duplicated: 0.006 m) finds the exact match of a duplicated frame."""
-    root = tmp_path / "seq"
-    m = _duplicated(root)
-    lut = load_lut(lut_file)
-    # slot 8 (the first LUT seed) gets the stop; only the first population - prior_seeds = 56 entries seed
-    stop = dataclasses.replace(lut, motions=np.vstack([[0.0, 0.0, 0.0], lut.motions[:-1]]))
-    stop.save(tmp_path / "lut_stop.csv")
-    r = _run(root, tmp_path / "lut_stop.csv", odometry=NO_GATE)
-    assert r.per_frame[DUP + 1]["cost"] < 2.0  # the image matched itself (noise-free copy: only BEV interpolation)
-    _check_zero_motion(r, m)
-
-
 def test_duplicated_frame_is_zero_motion_with_the_default_lut(tmp_path, lut_file):
+    """Without the speed gate, a LUT with no stop (0.39-1.0 m a pair) finds the duplicated frame's exact
+    match all the same: the seed population's last slot holds no motion at all (seed_candidate). (A LUT
+    entry at rest would seed the same stop, so no pipeline run can tell it is there; that a LUT file's
+    zero row is read back is test_lut.py::test_save_load_round_trip's.)"""
     root = tmp_path / "seq"
     m = _duplicated(root)
     r = _run(root, lut_file, odometry=NO_GATE)
@@ -286,7 +290,19 @@ def test_duplicated_frame_does_not_tilt_the_acceleration_correction(tmp_path, lu
     r = _run(root, lut_file, odometry={"accel_scale": 0.01, **NO_GATE})
     assert r.summary["accel_scale"] == 0.01
     _check_zero_motion(r, m)
-    assert max(abs(f["accel"]) for f in r.per_frame) < 2.0, [f["accel"] for f in r.per_frame]
+    accel = [f["accel"] for f in r.per_frame]
+    assert max(abs(a) for a in accel) < 2.0, accel
+    # the correction reached the core and acted: the pairs after the duplicate measure an acceleration
+    # (frames 5, 6: -1.61 and -0.76 m/s^2, measured) and read shorter than a rigid run's by accel_scale *
+    # accel (1.6 and 0.8 %: 16 and 8 mm, so more than 5 mm). Measured within 0.1 mm of that; 3 mm is
+    # below both corrections.
+    after = [k for k in range(DUP + 2, len(accel)) if accel[k] != 0.0]
+    assert after, accel
+    rigid = _run(root, lut_file, odometry={"accel_scale": 0.0, **NO_GATE})
+    for k in after:
+        expected = rigid.motions[k - 1, 0] * (1.0 + 0.01 * accel[k])
+        assert abs(r.motions[k - 1, 0] - expected) < 0.003, (k, r.motions[k - 1], rigid.motions[k - 1], accel[k])
+        assert abs(r.motions[k - 1, 0] - rigid.motions[k - 1, 0]) > 0.005, (k, r.motions[k - 1], rigid.motions[k - 1])
 
 
 def test_repeated_frame_falls_back_through_the_speed_gate(tmp_path, lut_file):

@@ -132,7 +132,8 @@ def test_config_feeds_back(run06):
 
 
 def test_config_rerun_reproduces_poses(run06, kitti_root, tmp_path):
-    """--config with the written config.json (pitch now explicit) reproduces the run exactly.
+    """--config with the written config.json (pitch now explicit) reproduces the run exactly, and a config
+    that differs from it takes effect.
 
     The estimator is causal, so the first 6 frames of a rerun equal the first 6 poses of the full run.
     """
@@ -146,6 +147,20 @@ def test_config_rerun_reproduces_poses(run06, kitti_root, tmp_path):
     _, _, p_again = formats.read_csv(out2 / "06_poses.csv")
     assert len(p_again) == 6
     assert np.array_equal(p_again, p_full[:6])
+    # the rerun ran the file's config, not the defaults: its resolved config is the first run's (run
+    # without --config it would record device "auto", not the file's "cpu")
+    first = json.loads((out / "config.json").read_text())
+    assert json.loads((out2 / "config.json").read_text()) == first
+    # and a setting of the file away from the defaults takes effect: another GA seed, another search
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps(dict(first, ga=dict(first["ga"], seed=first["ga"]["seed"] + 1))))
+    out3 = tmp_path / "other"
+    res = CliRunner().invoke(app, ["run", "--dataset", "kitti", "--root", str(kitti_root), "--sequence", "06",
+                                   "-n", "3", "--config", str(other), "--out", str(out3), "--no-plot"])
+    assert res.exit_code == 0, res.output
+    assert json.loads((out3 / "config.json").read_text())["ga"]["seed"] == first["ga"]["seed"] + 1
+    _, _, p_other = formats.read_csv(out3 / "06_poses.csv")
+    assert not np.array_equal(p_other, p_full[:3]), p_other
 
 
 def test_summary(run06):
@@ -249,16 +264,35 @@ def test_lut_build_gives_the_runs_own_table(kitti_root, tmp_path):
     np.testing.assert_array_equal(load_lut(lut_path).motions, own.motions)
 
 
-def test_rotation_threads_do_not_change_the_result(kitti_root):
+def test_rotation_threads_do_not_change_the_result(kitti_root, monkeypatch):
     """The front end's pairs spread over threads (rotation.workers), in chunks of 5 frames (pairs across
     chunk boundaries), give the one-thread, one-chunk run bit for bit."""
+    import threading
+
     from egoga import config as config_mod
+    from egoga import rotation
     from egoga.datasets import open_dataset
     from egoga.pipeline import OdometryPipeline
 
+    # the setting reaches the pool, and the pairs were estimated on more than one thread
+    pools, threads = [], []
+    pair_threads, precise = rotation.pair_threads, rotation.ImageRotation.precise_estimate
+
+    def counted_pool(workers):
+        pools.append(workers)
+        threads.append(set())
+        return pair_threads(workers)
+
+    def traced(self, *args, **kwargs):
+        threads[-1].add(threading.get_ident())
+        return precise(self, *args, **kwargs)
+
+    monkeypatch.setattr(rotation, "pair_threads", counted_pool)
+    monkeypatch.setattr(rotation.ImageRotation, "precise_estimate", traced)
     ds = open_dataset("kitti", root=kitti_root, sequence="06", max_frames=12)
     runs = [OdometryPipeline(ds, config_mod.load_config(None, {"device": "cpu", "rotation": {"workers": w}}),
                              chunk=c).run() for w, c in ((1, 32), (3, 5))]
+    assert pools == [1, 3] and len(threads[0]) == 1 and len(threads[1]) > 1, (pools, threads)
     assert runs[0].summary["rotation_prior_pairs"] >= 10
     assert runs[0].summary["rotation_prior_pairs"] == runs[1].summary["rotation_prior_pairs"]
     np.testing.assert_array_equal(runs[0].poses, runs[1].poses)
