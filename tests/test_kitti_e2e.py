@@ -810,12 +810,13 @@ def test_the_front_ends_rotation_closes_over_frame_triples(kitti_root):
 
 def test_a_washed_out_stretch_turns_with_the_rotation_measured_across_it(kitti_root):
     """07's first 60 frames with frames 18-19, 38-39 and 58-59 washed out (`washout_every` 20,
-    `washout_frames` 2): each white frame fails both of its pairs, in the front end and on the BEV. The front
-    end measures frame 17 to 20 and 37 to 40 instead (`rotation.span_pairs`), and the three fallbacks of each
-    stretch turn by its part of the span's time (a third, within KITTI's timestamp jitter). 38-40 lie in the junction turn, where the yaw rate falls from 2.8 to 2.2
-    deg a pair: the constant velocity carries 8.97 deg over the three pairs for the truth's 7.45, the span
-    7.37 (measured; 18-20: 6.11 and 6.28 for 6.32). 58-59 run to the end of the frames: left to the core.
-    Splitting a run across a chunk's end (chunk 19) changes nothing."""
+    `washout_frames` 2): each white frame fails both of its pairs, in the front end and on the BEV. The
+    front end measures frame 17 to 20 and 37 to 40 instead (`rotation.span_pairs`), and the three fallbacks
+    of each stretch turn by their parts of the span's time (a third each, within KITTI's timestamp jitter).
+    38-40 lie in the junction turn, where the yaw rate falls from 2.8 to 2.2 deg a pair: the constant
+    velocity carries 8.97 deg over the three pairs for the truth's 7.45, the span 7.37 (measured; 18-20:
+    6.11 and 6.28 for 6.32). 58-59 run to the end of the frames: left to the core. Splitting a stretch
+    across a chunk's end (chunk 19) changes nothing."""
     from egoga.datasets import open_dataset
     from egoga.pipeline import OdometryPipeline
 
