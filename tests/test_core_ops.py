@@ -422,6 +422,35 @@ def test_a_dropped_frame_is_seeded_at_its_own_interval():
             cfg.check()
 
 
+def test_the_constant_velocity_prior_is_scaled_at_most_a_hundred_times():
+    """A pair's constant-velocity prior is the last searched motion scaled by the pair's interval over
+    the one it was measured over, up to 100 times (kPriorScaleMax): a gap of three or of 50 intervals
+    still extrapolates in full, but a clock glitch (two frames 1 us apart) gave a textureless frame 0.1 s
+    later a fallback 1e5 times the pair's (5 km), and a gap of 1e300 s (or one whose difference
+    overflows to inf) an infinite one, after which the pose stayed NaN."""
+    ds, odo = _synthetic_odometry()
+    flat = np.full_like(ds[0].image, 128)  # textureless: the pair falls back on the prior
+
+    def fallback_after(times):
+        odo.reset()
+        for i, t in enumerate(times[:-1]):
+            odo.register_frame(ds[i].image, t)
+        prior = odo.prior[0]
+        r = odo.register_frame(flat, times[-1])
+        assert r.flags & _core.FLAG_FALLBACK and r.flags & _core.FLAG_TEXTURELESS
+        return r, prior
+
+    for times, scale in (([0.0, 0.1, 0.4], 3.0), ([0.0, 0.1, 5.1], 50.0), ([0.0, 1e-6, 0.1], 100.0)):
+        r, prior = fallback_after(times)  # two and 49 frames dropped, a clock glitch
+        assert prior > 0.3 and r.motion[0] == pytest.approx(scale * prior, rel=1e-5), times
+    for times in ([0.0, 0.1, 1e300], [-1.5e308, -1.4e308, 1.5e308]):  # the last interval overflows to inf
+        r, prior = fallback_after(times)
+        assert r.motion[0] == pytest.approx(100.0 * prior, rel=1e-6)
+        for i, t in enumerate((1.6e308, 1.7e308)):  # and the run goes on from a finite pose
+            r = odo.register_frame(ds[i + 2].image, t)
+            assert all(math.isfinite(v) for v in r.motion + r.pose), (times, r.motion, r.pose)
+
+
 def test_ga_search_recovers_a_known_warp():
     """The GA finds a motion applied exactly to a BEV (image mode: the image is the BEV)."""
     rng = np.random.default_rng(8)

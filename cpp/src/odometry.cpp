@@ -600,11 +600,15 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
   // Slots rotate over three: previous frame (reference), this frame, the next one (prefetch).
   const int slot = (frames_ == 0) ? 0 : (cur_slot_ + 1) % kSlots;
   // Constant-velocity prior: the last accepted motion at this pair's own interval (a dropped frame, a
-  // pause, a fallback in between: prior_ keeps the interval it was measured over, prior_dt_).
+  // pause, a fallback in between: prior_ keeps the interval it was measured over, prior_dt_). The scale
+  // stops at kPriorScaleMax: unbounded, a clock glitch (two frames 1 us apart) made a textureless frame's
+  // fallback 5 km long, a gap of 1e300 s an infinite one and the pose NaN from then on. prior_ is an
+  // accepted search's motion (inside the grid) or a stop, so the scaled prior, and with it every
+  // fallback, stays finite. Below 1 it is left alone: it only shrinks the prior towards a stop.
   Motion prior = prior_;
   const double dt = timestamp - last_timestamp_;
   if (frames_ > 0 && prior_dt_ > 0.0 && dt > 0.0) {
-    const double k = dt / prior_dt_;
+    const double k = std::min(kPriorScaleMax, dt / prior_dt_);
     prior.dx = static_cast<float>(prior.dx * k);
     prior.dy = static_cast<float>(prior.dy * k);
     prior.dtheta = static_cast<float>(prior.dtheta * k);

@@ -174,6 +174,11 @@ inline constexpr double kLutRescaleTolerance = 0.05;
 /// The LUT's scale per pair (OdometryConfig::lut_dt) is clamped to [1 / kLutScaleMax, kLutScaleMax]:
 /// a 10 Hz LUT on a 200 Hz camera, or a gap of 20 frames, and no further (broken timestamps).
 inline constexpr double kLutScaleMax = 20.0;
+/// The constant-velocity prior (the last accepted motion at each pair's own interval) is scaled at most
+/// this many times the interval it was measured over: a pause of 10 s at 10 Hz, and a fallback across it,
+/// still extrapolate; a clock glitch (two frames 1 us apart, then one 0.1 s later) no longer makes the
+/// next fallback 1e5 times the pair's motion, nor a gap of 1e300 s an infinite one.
+inline constexpr double kPriorScaleMax = 100.0;
 
 /// All options of the estimator.
 struct OdometryConfig {
