@@ -8,6 +8,7 @@
 #include <nanobind/stl/string.h>
 #include <nanobind/stl/vector.h>
 
+#include <limits>
 #include <optional>
 
 #include <cstring>
@@ -114,13 +115,41 @@ nb::ndarray<nb::numpy, float> genes_array(const std::vector<egoga::Motion>& ms) 
   return to_numpy(std::move(out), {ms.size(), 7});
 }
 
+/// An image argument: a 2-D uint8 array, taken as it is. Nothing is converted: a float frame in [0, 1]
+/// cast to uint8 is all black (textureless), a 16-bit one wraps round, and either gave a run of flagged
+/// or wrong pairs without an error.
+U8Image image_arg(nb::handle h) {
+  U8Image img;
+  if (nb::try_cast(h, img, /*convert=*/false)) return img;
+  std::string got = std::string("a ") + nb::inst_name(h).c_str();
+  const nb::object dtype = nb::getattr(h, "dtype", nb::none());
+  const nb::object shape = nb::getattr(h, "shape", nb::none());
+  if (!dtype.is_none() && !shape.is_none())
+    got = std::string("dtype ") + nb::str(dtype).c_str() + " of shape " + nb::str(shape).c_str();
+  throw egoga::FrameError("a frame must be a 2-D uint8 array (8-bit grey levels) in host memory, got " + got +
+                          ": convert it explicitly (egoga does not rescale grey levels)");
+}
+
+/// The ImageView of an image argument, refused unless every size and stride fits the core's int and
+/// the rows follow each other without overlap (a stride of 2^31 or more read wrong rows, or outside
+/// the array, where it was truncated to int).
 egoga::ImageView view_of(const U8Image& img) {
+  const std::size_t h = img.shape(0), w = img.shape(1);
+  const std::size_t max = static_cast<std::size_t>(std::numeric_limits<int>::max());
+  if (h == 0 || w == 0)
+    throw egoga::FrameError("empty frame (" + std::to_string(w) + "x" + std::to_string(h) + " pixels)");
+  if (h > max || w > max) throw egoga::FrameError("frame is larger than 2^31 - 1 pixels along a side");
+  if (img.stride(1) != 1) throw egoga::FrameError("frame rows must be contiguous (a C-ordered uint8 array)");
+  const std::int64_t stride = img.stride(0);
+  if (stride <= 0)
+    throw egoga::FrameError("negative or zero row stride (flipped or broadcast rows): pass np.ascontiguousarray(frame)");
+  if (static_cast<std::uint64_t>(stride) < w) throw egoga::FrameError("row stride smaller than the frame's width (overlapping rows)");
+  if (static_cast<std::uint64_t>(stride) > max) throw egoga::FrameError("row stride of 2^31 bytes or more: pass np.ascontiguousarray(frame)");
   egoga::ImageView v;
   v.data = img.data();
-  v.height = static_cast<int>(img.shape(0));
-  v.width = static_cast<int>(img.shape(1));
-  if (img.stride(1) != 1) throw egoga::FrameError("frame rows must be contiguous (a C-ordered uint8 array)");
-  v.stride = static_cast<int>(img.stride(0));
+  v.height = static_cast<int>(h);
+  v.width = static_cast<int>(w);
+  v.stride = static_cast<int>(stride);
   return v;
 }
 
@@ -311,7 +340,8 @@ NB_MODULE(_core, m) {
           "config"_a, "lut"_a)
       .def(
           "register_frame",
-          [](egoga::Odometry& o, const U8Image& img, double timestamp, nb::handle rotation) {
+          [](egoga::Odometry& o, nb::handle image, double timestamp, nb::handle rotation) {
+            const U8Image img = image_arg(image);
             const egoga::ImageView v = view_of(img);
             const std::optional<egoga::RotationPrior> rot = rotation_from(rotation);
             nb::gil_scoped_release release;
@@ -324,11 +354,20 @@ NB_MODULE(_core, m) {
           "translation's measured length [m] (NaN: none), which the speed gate then measures the search against.")
       .def(
           "register_frames",
-          [](egoga::Odometry& o, const std::vector<U8Image>& images, const std::vector<double>& timestamps,
+          [](egoga::Odometry& o, const std::vector<nb::object>& images, const std::vector<double>& timestamps,
              nb::handle rotations) {
+            std::vector<U8Image> arrays;  // hold the frames while the GIL is released
             std::vector<egoga::ImageView> views;
+            arrays.reserve(images.size());
             views.reserve(images.size());
-            for (const U8Image& img : images) views.push_back(view_of(img));
+            for (std::size_t i = 0; i < images.size(); ++i) {
+              try {
+                arrays.push_back(image_arg(images[i]));
+                views.push_back(view_of(arrays.back()));
+              } catch (const egoga::FrameError& e) {
+                throw egoga::FrameError("frame " + std::to_string(i) + " of the batch: " + e.what());
+              }
+            }
             std::vector<std::optional<egoga::RotationPrior>> rots;
             if (!rotations.is_none())
               for (nb::handle h : rotations) rots.push_back(rotation_from(h));
@@ -353,7 +392,8 @@ NB_MODULE(_core, m) {
                    "BEV cells over the image pixels they read (the constructor refuses more than MAX_BEV_CELLS_PER_PIXEL).")
       .def(
           "load_frame",
-          [](egoga::Odometry& o, const U8Image& img, int slot) {
+          [](egoga::Odometry& o, nb::handle image, int slot) {
+            const U8Image img = image_arg(image);
             const egoga::Odometry::Exclusive hold(o);
             const egoga::FrameStats s = o.backend().load_frame(view_of(img), slot);
             return nb::make_tuple(s.mean, s.stddev);
@@ -539,14 +579,15 @@ NB_MODULE(_core, m) {
       "cost"_a, "Ranking of a population by the GA's selection order (best first).");
   m.def(
       "grey_moments",
-      [](const U8Image& img) {
-        const egoga::GreyMoments g = egoga::grey_moments(view_of(img));
+      [](nb::handle image) {
+        const egoga::GreyMoments g = egoga::grey_moments(view_of(image_arg(image)));
         return nb::make_tuple(g.mean, g.stddev);
       },
       "image"_a, "(mean, standard deviation) of a frame's grey levels.");
   m.def(
       "map_grey_levels",
-      [](const U8Image& img, std::pair<double, double> from, std::pair<double, double> to) {
+      [](nb::handle image, std::pair<double, double> from, std::pair<double, double> to) {
+        const U8Image img = image_arg(image);
         const egoga::ImageView v = view_of(img);
         std::vector<std::uint8_t> buf;
         egoga::map_grey_levels(v, egoga::GreyMoments{from.first, from.second},

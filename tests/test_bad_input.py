@@ -352,3 +352,86 @@ def test_unknown_dataset_through_cli(tmp_path):
     assert res.exit_code == 2
     assert res.stderr.strip().splitlines() == [
         "error: unknown dataset 'euroc'; choose one of folder, indoor, kitti, replay, synthetic"]
+
+
+# -- arrays and values handed to the core (egoga._core) -------------------------------------------
+
+FW, FH = 64, 48  # a camera looking down at a floor: the image is the BEV
+
+
+def _floor_config():
+    from egoga import _core
+
+    cfg = _core.OdometryConfig()
+    cam = cfg.camera
+    cam.width, cam.height_px, cam.fx, cam.fy, cam.cx, cam.cy, cam.height = FW, FH, 200.0, 200.0, FW / 2, FH / 2, 2.0
+    cfg.camera = cam
+    bev = cfg.bev
+    bev.mode = _core.BevMode.image
+    cfg.bev = bev
+    cfg.device = _core.Device.cpu
+    ga = cfg.ga
+    ga.max_iter = 3
+    cfg.ga = ga
+    return cfg
+
+
+def _floor_odometry():
+    from egoga import _core
+
+    return _core.Odometry(_floor_config(), np.zeros((0, 3), np.float32))
+
+
+def _image_calls(odo):
+    """Every entry point of the core that takes a frame, as name -> call(frame)."""
+    from egoga import _core
+
+    return {
+        "register_frame": lambda a: odo.register_frame(a, 0.0),
+        "register_frames": lambda a: odo.register_frames([a], [0.0]),
+        "load_frame": lambda a: odo.load_frame(a, 0),
+        "grey_moments": _core.grey_moments,
+        "map_grey_levels": lambda a: _core.map_grey_levels(a, (100.0, 20.0), (110.0, 30.0)),
+    }
+
+
+@pytest.mark.parametrize("dtype", ["float64", "float32", "uint16", "int8", "bool"])
+def test_a_frame_that_is_not_uint8_is_a_frame_error(dtype):
+    """A float frame in [0, 1] was cast to an all-black (textureless) uint8 frame and a 16-bit one wrapped
+    round, without an error: nothing is converted, the dtype is named."""
+    frame = (_texture(1, FW, FH) / 255.0).astype(dtype) if dtype.startswith("float") else \
+        _texture(1, FW, FH).astype(dtype)
+    odo = _floor_odometry()
+    for name, call in _image_calls(odo).items():
+        with pytest.raises(FrameError, match=rf"2-D uint8 array .* got dtype {dtype} of shape \({FH}, {FW}\)"):
+            call(frame)
+        call(_texture(1, FW, FH))  # the uint8 frame itself is taken
+        odo.reset()
+    with pytest.raises(FrameError, match="frame 1 of the batch: a frame must be a 2-D uint8 array"):
+        odo.register_frames([_texture(1, FW, FH), frame], [0.0, 0.1])
+    with pytest.raises(FrameError, match="got a list"):
+        odo.register_frame(_texture(1, FW, FH).tolist(), 0.0)
+    assert odo.frames == 0
+
+
+def test_a_frame_whose_layout_the_core_cannot_take_is_a_frame_error():
+    """Sizes and strides are ints in the core: a row stride of 2^31 bytes or more was truncated (wrong
+    rows, or a read outside the array in grey_moments, which checks no camera size), and an empty,
+    flipped, broadcast or overlapping frame is refused by name on every entry point."""
+    from numpy.lib.stride_tricks import as_strided
+
+    buf = np.zeros(FW * FH, np.uint8)  # the views below are refused before anything reads them
+    cases = {
+        "empty frame": [np.zeros((0, 0), np.uint8), np.zeros((0, FW), np.uint8)],
+        "negative or zero row stride": [_texture(1, FW, FH)[::-1], np.broadcast_to(buf[:FW], (FH, FW))],
+        "row stride smaller than the frame's width": [as_strided(buf, (FH, FW), (FW // 2, 1))],
+        "row stride of 2\\^31 bytes or more": [as_strided(buf, (FH, FW), (2**31, 1)),
+                                               as_strided(buf, (FH, FW), (2**32 + FW, 1))],
+    }
+    odo = _floor_odometry()
+    for message, frames in cases.items():
+        for frame in frames:
+            for name, call in _image_calls(odo).items():
+                with pytest.raises(FrameError, match=message):
+                    call(frame)
+    assert odo.frames == 0

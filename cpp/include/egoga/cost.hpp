@@ -208,8 +208,9 @@ EGOGA_HD float sample_u8(const std::uint8_t* img, int stride, int width, int hei
   const std::uint8_t* p = img + static_cast<std::int64_t>(v0) * stride + u0;
   const float a = static_cast<float>(p[0]);
   const float b = static_cast<float>(p[1]);
-  const float cc = static_cast<float>(p[stride]);
-  const float d = static_cast<float>(p[stride + 1]);
+  const std::uint8_t* q = p + stride;  // the next row (stride + 1 would overflow int at INT_MAX)
+  const float cc = static_cast<float>(q[0]);
+  const float d = static_cast<float>(q[1]);
   const float top = a + fu * (b - a);
   const float bot = cc + fu * (d - cc);
   return top + fv * (bot - top);
