@@ -402,7 +402,7 @@ def test_a_frame_that_is_not_uint8_is_a_frame_error(dtype):
     frame = (_texture(1, FW, FH) / 255.0).astype(dtype) if dtype.startswith("float") else \
         _texture(1, FW, FH).astype(dtype)
     odo = _floor_odometry()
-    for name, call in _image_calls(odo).items():
+    for call in _image_calls(odo).values():
         with pytest.raises(FrameError, match=rf"2-D uint8 array .* got dtype {dtype} of shape \({FH}, {FW}\)"):
             call(frame)
         call(_texture(1, FW, FH))  # the uint8 frame itself is taken
@@ -431,7 +431,7 @@ def test_a_frame_whose_layout_the_core_cannot_take_is_a_frame_error():
     odo = _floor_odometry()
     for message, frames in cases.items():
         for frame in frames:
-            for name, call in _image_calls(odo).items():
+            for call in _image_calls(odo).values():
                 with pytest.raises(FrameError, match=message):
                     call(frame)
     assert odo.frames == 0
