@@ -89,7 +89,9 @@ def bench_device(pipe: OdometryPipeline, frames: list, device: str, passes: int,
                 lat.append(time.perf_counter() - a)
     pairs = passes * (len(frames) - 1)
     n_cells = odo.n_cells
-    # Breakdown: the frame upload + BEV alone, and the search alone (diagnostic entry points).
+    # Breakdown: the frame upload + BEV alone, and the search alone (diagnostic entry points, which take
+    # an estimator with no stream: load_frame would overwrite its slots).
+    odo.reset()
     t_load, t_search = [], []
     for k in range(1, min(len(frames), 60)):
         a = time.perf_counter()

@@ -395,10 +395,19 @@ NB_MODULE(_core, m) {
           [](egoga::Odometry& o, nb::handle image, int slot) {
             const U8Image img = image_arg(image);
             const egoga::Odometry::Exclusive hold(o);
+            // Every slot holds the stream's frames (the reference, the current one, the next): a diagnostic
+            // frame in one made the next register_frame measure against it, without an error.
+            if (o.frames() > 0)
+              throw egoga::UsageError("load_frame would overwrite the BEV slots of this estimator's stream (" +
+                                      std::to_string(o.frames()) +
+                                      " frames registered): call reset() first, or use another Odometry");
             const egoga::FrameStats s = o.backend().load_frame(view_of(img), slot);
             return nb::make_tuple(s.mean, s.stddev);
           },
-          "image"_a, "slot"_a, "Resample a frame into BEV slot 0 or 1 (diagnostics); returns (mean, std).")
+          "image"_a, "slot"_a,
+          "Resample a frame into BEV slot 0, 1 or 2 (diagnostics, with evaluate, search and bev); returns (mean, "
+          "std). Only on an estimator with no frames registered (new or reset): UsageError otherwise, as the "
+          "slots hold its stream's frames. evaluate, search and bev only read the slots.")
       .def(
           "evaluate",
           [](egoga::Odometry& o, int ref_slot, int cur_slot, const MotionArray& cands, nb::handle corridor) {

@@ -435,3 +435,22 @@ def test_a_frame_whose_layout_the_core_cannot_take_is_a_frame_error():
                 with pytest.raises(FrameError, match=message):
                     call(frame)
     assert odo.frames == 0
+
+
+def test_load_frame_is_refused_while_the_stream_holds_frames():
+    """Every BEV slot holds the stream's frames (the reference, the current one, the next): a diagnostic
+    load_frame into one made the next register_frame measure against it, without an error. It is a
+    UsageError until reset(), and the stream goes on as if it had not been called."""
+    from egoga.errors import UsageError
+
+    frames = [_texture(k, FW, FH) for k in range(3)]
+    clean, odo = _floor_odometry(), _floor_odometry()
+    for k, f in enumerate(frames[:2]):
+        clean.register_frame(f, 0.1 * k)
+        odo.register_frame(f, 0.1 * k)
+    for slot in (0, 1, 2):
+        with pytest.raises(UsageError, match=r"load_frame would overwrite .* \(2 frames registered\): call reset"):
+            odo.load_frame(frames[0], slot)
+    assert odo.register_frame(frames[2], 0.2).genes == clean.register_frame(frames[2], 0.2).genes
+    odo.reset()
+    assert odo.load_frame(frames[0], 1) == _floor_odometry().load_frame(frames[0], 1)
