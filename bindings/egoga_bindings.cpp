@@ -379,11 +379,22 @@ NB_MODULE(_core, m) {
       .def("reset", &egoga::Odometry::reset)
       .def_prop_ro("device", &egoga::Odometry::device)
       .def_prop_ro("device_note", &egoga::Odometry::device_note)
-      .def_prop_ro("frames", &egoga::Odometry::frames)
-      .def_prop_ro("prior", [](const egoga::Odometry& o) { return genes_tuple(o.prior()); },
-                   "The next search's prior (dx, dy, dtheta, pitch, dpitch, roll, droll): the last searched "
-                   "motion with the attitude's running mean.")
+      // The stream's state is read under the estimator's hold, as every call takes it: register_frame runs
+      // with the GIL released, and a read from another thread meanwhile raced with its writes.
+      .def_prop_ro("frames", [](const egoga::Odometry& o) {
+        const egoga::Odometry::Exclusive hold(o);
+        return o.frames();
+      })
+      .def_prop_ro(
+          "prior",
+          [](const egoga::Odometry& o) {
+            const egoga::Odometry::Exclusive hold(o);
+            return genes_tuple(o.prior());
+          },
+          "The next search's prior (dx, dy, dtheta, pitch, dpitch, roll, droll): the last searched "
+          "motion with the attitude's running mean.")
       .def_prop_ro("pose", [](const egoga::Odometry& o) {
+        const egoga::Odometry::Exclusive hold(o);
         const egoga::Pose2 p = o.pose();
         return nb::make_tuple(p.x, p.y, p.yaw);
       })

@@ -636,6 +636,44 @@ def test_one_estimator_is_used_from_one_thread_at_a_time():
     assert odo.frames == len(ds)
 
 
+def test_the_stream_state_is_read_under_the_estimators_hold():
+    """pose, prior and frames read the stream's state: from another thread while register_frames runs
+    (the GIL released) they raced with its writes (a torn pose). They take the hold every call takes, so
+    meanwhile they raise UsageError; before and after they read as always."""
+    import threading
+
+    from egoga.datasets import SyntheticDataset
+    from egoga.errors import UsageError
+
+    ds = SyntheticDataset(frames=40)
+    cfg = config_mod.core_config(config_mod.load_config(None, {"device": "cpu"}), ds.camera)
+    images, times = [ds[i].image for i in range(len(ds))], list(ds.timestamps)
+    odo = _core.Odometry(cfg, np.zeros((0, 3), np.float32))
+    assert odo.frames == 0 and odo.pose == (0.0, 0.0, 0.0)
+    out = {}
+
+    def run():
+        while "rs" not in out:
+            try:
+                out["rs"] = odo.register_frames(images, times)
+            except UsageError:  # a read below held it just then (it registers nothing): again
+                pass
+
+    th = threading.Thread(target=run)
+    th.start()
+    refused = set()
+    while th.is_alive() and len(refused) < 3:
+        for name in ("pose", "prior", "frames"):
+            try:
+                getattr(odo, name)
+            except UsageError:
+                if th.is_alive():
+                    refused.add(name)
+    th.join()
+    assert refused == {"pose", "prior", "frames"}
+    assert odo.frames == len(ds) and odo.pose == out["rs"][-1].pose
+
+
 def test_an_image_too_coarse_for_the_bev_is_refused_or_warned():
     """BEV cells a pixel: the built-in road camera 0.66. At 18 x 5 px it is 635, nearly every cell
     interpolated between the same pixels (pairs read 4.35 m for 0.56 m at confidence 0.9): the estimator
