@@ -433,8 +433,10 @@ class CudaBackend final : public Backend {
   std::string name() const override { return name_; }
 
   void configure(const BevMap& map, const GaParams& params, const std::vector<Motion>& lut) override {
-    if (params.population > kMaxPopulation)
-      throw BackendError("the CUDA backend supports populations up to 1024 candidates");
+    check_ga_params(params);
+    // The kernel's own limits: one block's shared copy of the population, sorted by a bitonic network.
+    if (params.population > kMaxPopulation || (params.population & (params.population - 1)) != 0)
+      throw BackendError("the CUDA backend supports populations of a power of two up to 1024 candidates");
     map_ = map;
     params_ = params;
     const std::size_t n = static_cast<std::size_t>(map.grid.rows) * map.grid.cols;

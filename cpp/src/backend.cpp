@@ -14,6 +14,36 @@ std::unique_ptr<Backend> make_cuda_backend();
 bool cuda_device_usable(std::string* why);
 #endif
 
+namespace {
+
+[[noreturn]] void fail(const std::string& what) { throw ConfigError(what); }
+
+bool finite_nonneg(float v) { return std::isfinite(v) && v >= 0.0f; }
+
+}  // namespace
+
+void check_ga_params(const GaParams& p) {
+  if (p.population < 4 || p.population > 1024 || (p.population & (p.population - 1)) != 0)
+    fail("ga.population must be a power of two in [4, 1024] (2^alpha), got " + std::to_string(p.population));
+  if (p.max_iter < 0 || p.max_iter > 100000) fail("ga.max_iter must be in [0, 100000]");
+  if (!std::isfinite(p.cost_threshold) || p.cost_threshold < 0.0) fail("ga.cost_threshold must be finite and >= 0");
+  if (p.stall_generations < 0) fail("ga.stall_generations must be >= 0");
+  if (!std::isfinite(p.stall_rel_tol) || p.stall_rel_tol < 0.0 || p.stall_rel_tol >= 1.0)
+    fail("ga.stall_rel_tol must be in [0, 1)");
+  if (p.prior_seeds < 1 || p.prior_seeds > p.population) fail("ga.prior_seeds must be in [1, population]");
+  for (const Motion* m : {&p.seed_sigma, &p.mutation_sigma})
+    if (!finite_nonneg(m->dx) || !finite_nonneg(m->dy) || !finite_nonneg(m->dtheta))
+      fail("ga.seed_sigma and ga.mutation_sigma must be finite and >= 0");
+  for (const PlaneSigma* m : {&p.plane_seed_sigma, &p.plane_mutation_sigma})
+    if (!finite_nonneg(m->pitch) || !finite_nonneg(m->dpitch) || !finite_nonneg(m->roll) || !finite_nonneg(m->droll))
+      fail("ga.plane_seed_sigma and ga.plane_mutation_sigma must be finite and >= 0");
+  if (!(p.mutation_decay > 0.0f && p.mutation_decay <= 1.0f)) fail("ga.mutation_decay must be in (0, 1]");
+  if (!(p.mutation_min_scale >= 0.0f && p.mutation_min_scale <= 1.0f)) fail("ga.mutation_min_scale must be in [0, 1]");
+  if (!(p.crossover_rate >= 0.0f && p.crossover_rate <= 1.0f)) fail("ga.crossover_rate must be in [0, 1]");
+  if (!(std::isfinite(p.clamp_sq) && p.clamp_sq > 0.0f)) fail("the squared residual clamp must be finite and > 0");
+  if (!(std::isfinite(p.lut_scale) && p.lut_scale > 0.0f)) fail("lut_scale must be finite and > 0");
+}
+
 GaParams search_params(const GaParams& base, const BevMap& map, const SearchControl& c, Corridor* corridor) {
   GaParams p = base;
   p.locked = c.locked;

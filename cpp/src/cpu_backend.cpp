@@ -62,6 +62,7 @@ class CpuBackend final : public Backend {
   std::string name() const override { return "cpu"; }
 
   void configure(const BevMap& map, const GaParams& params, const std::vector<Motion>& lut) override {
+    check_ga_params(params);
     map_ = map;
     params_ = params;
     lut_ = lut;

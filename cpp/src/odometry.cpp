@@ -22,8 +22,6 @@ namespace {
 
 [[noreturn]] void fail(const std::string& what) { throw ConfigError(what); }
 
-bool finite_nonneg(float v) { return std::isfinite(v) && v >= 0.0f; }
-
 /// Expected clamped squared difference E[min(d^2, c^2)] of two independent Gaussian grey levels of
 /// standard deviations s1 and s2 (d ~ N(0, s1^2 + s2^2)); c <= 0: no clamp, E[d^2].
 double unrelated_cost(double s1, double s2, double c) {
@@ -40,23 +38,7 @@ double unrelated_cost(double s1, double s2, double c) {
 }  // namespace
 
 void GaConfig::check() const {
-  if (population < 4 || population > 1024 || (population & (population - 1)) != 0) {
-    std::ostringstream s;
-    s << "ga.population must be a power of two in [4, 1024] (2^alpha), got " << population;
-    fail(s.str());
-  }
-  if (max_iter < 0 || max_iter > 100000) fail("ga.max_iter must be in [0, 100000]");
-  if (!std::isfinite(cost_threshold) || cost_threshold < 0.0) fail("ga.cost_threshold must be finite and >= 0");
-  if (stall_generations < 0) fail("ga.stall_generations must be >= 0");
-  if (!std::isfinite(stall_rel_tol) || stall_rel_tol < 0.0 || stall_rel_tol >= 1.0)
-    fail("ga.stall_rel_tol must be in [0, 1)");
-  if (prior_seeds < 1 || prior_seeds > population) fail("ga.prior_seeds must be in [1, population]");
-  for (const Motion* m : {&seed_sigma, &mutation_sigma})
-    if (!finite_nonneg(m->dx) || !finite_nonneg(m->dy) || !finite_nonneg(m->dtheta))
-      fail("ga.seed_sigma and ga.mutation_sigma must be finite and >= 0");
-  for (const PlaneSigma* m : {&plane_seed_sigma, &plane_mutation_sigma})
-    if (!finite_nonneg(m->pitch) || !finite_nonneg(m->dpitch) || !finite_nonneg(m->roll) || !finite_nonneg(m->droll))
-      fail("ga.plane_seed_sigma and ga.plane_mutation_sigma must be finite and >= 0");
+  check_ga_params(*this);
   if (!(plane_smoothing >= 0.0 && plane_smoothing <= 1.0)) fail("ga.plane_smoothing must be in [0, 1]");
   if (!(plane_leak >= 0.0 && plane_leak < 1.0)) fail("ga.plane_leak must be in [0, 1)");
   if (!(plane_motion_ref >= 0.0 && plane_motion_ref <= 100.0))
@@ -65,9 +47,6 @@ void GaConfig::check() const {
     fail("ga.corridor_half_width must be in [0, 1000] m (0: the whole BEV)");
   if (!(corridor_tight_radius >= 0.0 && corridor_tight_radius <= 1000.0))
     fail("ga.corridor_tight_radius must be in [0, 1000] m (0: no turn keeps a corridor that leaves the BEV)");
-  if (!(mutation_decay > 0.0f && mutation_decay <= 1.0f)) fail("ga.mutation_decay must be in (0, 1]");
-  if (!(mutation_min_scale >= 0.0f && mutation_min_scale <= 1.0f)) fail("ga.mutation_min_scale must be in [0, 1]");
-  if (!(crossover_rate >= 0.0f && crossover_rate <= 1.0f)) fail("ga.crossover_rate must be in [0, 1]");
   if (!(min_overlap > 0.0 && min_overlap <= 1.0)) fail("ga.min_overlap must be in (0, 1]");
   if (!(std::isfinite(residual_clamp) && residual_clamp >= 0.0))
     fail("ga.residual_clamp must be finite and >= 0 (grey levels; 0: the paper's plain MSE)");

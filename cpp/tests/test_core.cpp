@@ -253,6 +253,38 @@ int main() {
   }
   expect(threw, "population 48 throws ConfigError");
 
+  // A backend takes only parameters its operators can run, whoever configures it: population 0
+  // dereferenced null, 1 read freed memory, -4 threw std::length_error.
+  {
+    const egoga::BevMap map = egoga::build_bev_map(cfg.camera, cfg.bev);
+    egoga::GaParams ok;
+    egoga::make_cpu_backend()->configure(map, ok, lut);
+    for (const int population : {0, 1, -4, 6, 2048}) {
+      egoga::GaParams p;
+      p.population = population;
+      p.prior_seeds = 1;
+      threw = false;
+      try {
+        egoga::make_cpu_backend()->configure(map, p, lut);
+      } catch (const egoga::ConfigError&) {
+        threw = true;
+      }
+      expect(threw, "Backend::configure: a population other than a power of two in [4, 1024] throws ConfigError");
+    }
+    egoga::GaParams seeds, clamp;
+    seeds.prior_seeds = 65;
+    clamp.clamp_sq = INFINITY;
+    for (const egoga::GaParams& p : {seeds, clamp}) {
+      threw = false;
+      try {
+        egoga::make_cpu_backend()->configure(map, p, lut);
+      } catch (const egoga::ConfigError&) {
+        threw = true;
+      }
+      expect(threw, "Backend::configure: prior_seeds past the population, or an infinite clamp, throws ConfigError");
+    }
+  }
+
   if (failures == 0) std::printf("1 passed, 0 failed\n");
   return failures == 0 ? EXIT_SUCCESS : EXIT_FAILURE;
 }

@@ -73,6 +73,12 @@ struct SearchControl {
   float lut_scale = 1.0f;     ///< the LUT's motions seed this search times this (GaParams::lut_scale)
 };
 
+/// Throws ConfigError unless `p` is a search the operators can run: GaConfig::check's rules for the
+/// fields it shares with GaConfig (population a power of two in [4, 1024], prior_seeds in [1, population],
+/// ...), clamp_sq and lut_scale finite and positive. GaConfig::check and every Backend::configure call
+/// it: unchecked, a population of 0 dereferenced null, 1 read freed memory and -4 threw std::length_error.
+void check_ga_params(const GaParams& p);
+
 /// The least share of the grid's cells a tight turn's corridor (Corridor::tight_kappa) keeps; below it
 /// the whole grid is used. 3 %, 480 of KITTI's 16 000 cells: a turn of about 6 m radius, the arc 5-8 m
 /// ahead.
