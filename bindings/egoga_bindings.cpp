@@ -72,11 +72,7 @@ std::optional<egoga::RotationPrior> rotation_from(nb::handle h) {
     if (v[3] != 0.0f && v[3] != 1.0f) throw egoga::ConfigError("a rotation prior's stationary entry is 0 or 1 (False or True)");
     r.stationary = v[3] == 1.0f;
   }
-  if (v.size() == 5) {
-    if (!std::isnan(v[4]) && !(std::fabs(v[4]) < 1000.0f))
-      throw egoga::ConfigError("a rotation prior's distance is NaN (not measured) or in (-1000, 1000) m (negative: backwards)");
-    r.distance = v[4];
-  }
+  if (v.size() == 5) r.distance = v[4];  // checked by the core (check_rotation), as the angles
   return r;
 }
 

@@ -558,7 +558,8 @@ def test_register_frame_keeps_a_measured_rotation():
     assert not r3.flags & _core.FLAG_ROTATION_PRIOR
 
 
-@pytest.mark.parametrize("rot", [(math.inf, 0.0, 0.0), (0.0, 0.6, 0.0), (0.0, 0.0, -0.51)])
+@pytest.mark.parametrize("rot", [(math.inf, 0.0, 0.0), (0.0, 0.6, 0.0), (0.0, 0.0, -0.51), (0.0, 0.0, 0.0, False, 1e3),
+                                 (0.0, 0.0, 0.0, False, -math.inf)])
 def test_bad_rotation_prior_is_a_config_error(rot):
     ds, odo = _synthetic_odometry()
     odo.register_frame(ds[0].image, 0.0)

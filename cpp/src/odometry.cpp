@@ -496,6 +496,13 @@ void check_rotation(const std::optional<RotationPrior>& r, const std::string& wh
       throw ConfigError(where + "rotation prior must be NaN (not measured) or below 0.5 rad per frame, got (" +
                         std::to_string(r->dtheta) + ", " + std::to_string(r->dpitch) + ", " +
                         std::to_string(r->droll) + ")");
+  // A fallback takes a measured distance as the pair's forward motion: 3e38 m composed into the pose.
+  if (!std::isnan(r->distance) && !(std::fabs(r->distance) < 1000.0f)) {
+    std::ostringstream s;
+    s << where << "a rotation prior's distance is NaN (not measured) or in (-1000, 1000) m (negative: backwards), got "
+      << r->distance;
+    throw ConfigError(s.str());
+  }
 }
 
 }  // namespace

@@ -253,6 +253,22 @@ int main() {
   }
   expect(threw, "population 48 throws ConfigError");
 
+  // A measured distance beyond 1000 m (or infinite) is refused by the core, as the angles beyond 0.5 rad:
+  // a fallback takes the distance as its forward motion (3e38 m into the pose).
+  double t = 10.0;
+  for (const float d : {3.0e38f, -1000.0f, INFINITY}) {
+    threw = false;
+    const int n = odo.frames();
+    try {
+      egoga::RotationPrior rp{NAN, NAN, NAN};
+      rp.distance = d;
+      odo.register_frame(v1, t += 1.0, rp);
+    } catch (const egoga::ConfigError&) {
+      threw = true;
+    }
+    expect(threw && odo.frames() == n, "a rotation prior's distance of 1000 m or more throws ConfigError");
+  }
+
   // A backend takes only parameters its operators can run, whoever configures it: population 0
   // dereferenced null, 1 read freed memory, -4 threw std::length_error.
   {

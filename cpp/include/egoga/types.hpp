@@ -47,7 +47,8 @@ struct RotationPrior {
   /// The translation measured outside the search [m] (the image's road points, wheel odometry): its
   /// length, negative when the vehicle moved backwards (reversing); NaN: not measured. The speed gate
   /// then measures the searched forward motion against it instead of against the recent speeds
-  /// (OdometryConfig::max_accel, kDistanceTolerance), and a fallback takes it.
+  /// (OdometryConfig::max_accel, kDistanceTolerance), and a fallback takes it. Under 1000 m either way
+  /// (register_frame throws ConfigError otherwise), as the angles under 0.5 rad.
   float distance = std::numeric_limits<float>::quiet_NaN();
 };
 
