@@ -454,3 +454,33 @@ def test_load_frame_is_refused_while_the_stream_holds_frames():
     assert odo.register_frame(frames[2], 0.2).genes == clean.register_frame(frames[2], 0.2).genes
     odo.reset()
     assert odo.load_frame(frames[0], 1) == _floor_odometry().load_frame(frames[0], 1)
+
+
+@pytest.mark.parametrize("camera, bev, message", [
+    ({}, {"floor_res": 1e-50}, "cell size .* must be a normal float"),
+    ({}, {"floor_res": 1e300}, "cell size .* must be a normal float"),
+    ({}, {"floor_res": 1e38}, "grid's extent finite in float"),  # a normal float, 32 cells of it are not
+    ({"fx": 1e300, "fy": 1e300}, {}, "cell size .* must be a normal float"),
+    ({"height": 1e-60}, {}, "cell size .* must be a normal float"),
+    ({"cy": 1e300}, {}, "edges must lie within 65536 px"),
+    ({"cx": 1e7, "cy": 1e7}, {}, "edges must lie within 65536 px"),
+    ({"cx": -7e4}, {}, "edges must lie within 65536 px"),
+])
+def test_a_floor_grid_the_float_cost_cannot_resolve_is_a_config_error(camera, bev, message):
+    """Image mode (the image is the BEV): BevConfig.check takes any floor_res >= 0, and a grid of cell size
+    0 or inf in float (floor_res 1e-50 or 1e300, height / fx out of range), or with its edges 1e7 px off
+    the principal point, flagged every pair no_overlap for good or gave (0, 0, 0) motions."""
+    from egoga import _core
+
+    cfg = _floor_config()
+    cam, b = cfg.camera, cfg.bev
+    for k, v in camera.items():
+        setattr(cam, k, v)
+    for k, v in bev.items():
+        setattr(b, k, v)
+    cfg.camera, cfg.bev = cam, b
+    cfg.check()  # what the camera and the grid options say alone
+    with pytest.raises(ConfigError, match=message):
+        _core.build_bev_map(cfg.camera, cfg.bev)
+    with pytest.raises(ConfigError, match=message):
+        _core.Odometry(cfg, np.zeros((0, 3), np.float32))

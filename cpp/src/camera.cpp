@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <sstream>
 #include <vector>
 
@@ -111,6 +112,26 @@ BevMap build_bev_map(const CameraConfig& cam, const BevConfig& bev) {
     // The image is the BEV: row r = image row, column c = image column; image up is forward and
     // image right is vehicle right; the principal point is the vehicle origin.
     const double res = (bev.floor_res > 0.0) ? bev.floor_res : cam.height / cam.fx;
+    // The cost runs on the float grid: a cell size that is 0 or inf there (floor_res 1e-50 or 1e300,
+    // height / fx out of float's range), or an extent that overflows it, flagged every pair no_overlap or
+    // gave (0, 0, 0) motions; an edge farther than kMaxImageGridOffset pixels from the origin (the
+    // principal point) leaves the warp's float coordinates too coarse to resolve a motion of a cell.
+    const double far = std::max(std::max(std::fabs(cam.cx + 0.5), std::fabs(cam.width - cam.cx - 0.5)),
+                                std::max(std::fabs(cam.cy + 0.5), std::fabs(cam.height_px - cam.cy - 0.5)));
+    if (!(far <= kMaxImageGridOffset)) {
+      std::ostringstream s;
+      s << "image mode: the principal point (" << cam.cx << ", " << cam.cy << ") px is the vehicle origin; the image's "
+        << "edges must lie within " << kMaxImageGridOffset << " px of it";
+      fail(s.str());
+    }
+    const double flt_min = std::numeric_limits<float>::min(), flt_max = std::numeric_limits<float>::max();
+    if (!(res >= flt_min && res * std::max(far, 1.0) <= flt_max)) {
+      std::ostringstream s;
+      s << "image mode: the floor's cell size (bev.floor_res, or camera height / fx when 0) must be a normal "
+           "float, and the grid's extent finite in float, got "
+        << res << " m";
+      fail(s.str());
+    }
     g.rows = cam.height_px;
     g.cols = cam.width;
     g.res = static_cast<float>(res);

@@ -52,7 +52,8 @@ struct BevConfig {
   double x_max = 25.0;   ///< farthest forward distance [m]
   double y_min = -4.0;   ///< rightmost lateral offset [m]
   double y_max = 4.0;    ///< leftmost lateral offset [m]
-  /// kImage only: metres per image pixel on the floor (0: derive from height / fx).
+  /// kImage only: metres per image pixel on the floor (0: derive from height / fx). build_bev_map refuses
+  /// a cell size outside float's normal range and a principal point far off the image (kMaxImageGridOffset).
   double floor_res = 0.0;
   /// Anti-aliasing: each cell averages supersample x supersample image samples spread over its
   /// footprint (kProject only). Near the car a 0.1 m cell covers ~14 x 5 KITTI pixels; sampling its
@@ -74,6 +75,11 @@ struct BevMap {
   std::vector<std::uint8_t> valid4;   ///< 1 where the cell and its +1 row/col neighbours are valid
   std::vector<std::int32_t> cells;    ///< indices of valid cells, ascending (the reference cells of eq. 10)
 };
+
+/// BevMode::kImage: build_bev_map refuses a camera whose image edges lie farther than this from the
+/// principal point (the vehicle origin) [px]. The warp works in float cell coordinates, which resolve
+/// 1/128 cell there (1e7 px: a cell, and nothing moved).
+constexpr double kMaxImageGridOffset = 65536.0;
 
 /// Throws FrameError unless `image` has pixel data, a valid stride and the map's image size (the
 /// one frame check, used by the estimator and by every backend's direct entry points).
