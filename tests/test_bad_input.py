@@ -268,6 +268,7 @@ def test_intact_tree_through_cli(tmp_path):
     ({"ga": {"residual_clamp": float("nan")}}, r"ga\.residual_clamp must be finite and >= 0"),  # every pair fell back
     ({"ga": {"residual_clamp": -1.0}}, r"ga\.residual_clamp must be finite and >= 0"),
     ({"ga": {"residual_clamp": True}}, r"ga\.residual_clamp: invalid value True \(expected float, not a boolean\)"),
+    ({"ga": {"residual_clamp": 1e160}}, r"ga\.residual_clamp must be finite and >= 0, at most 1e6"),  # confidence NaN
     ({"ga": {"seed": True}}, r"ga\.seed: invalid value True \(expected int, not a boolean\)"),
     ({"ga": {"mutation_sigma": [True, 0.0, 0.0]}}, r"ga\.mutation_sigma: invalid value \[True, 0\.0, 0\.0\]"),
     ({"bev": {"floor_res": True}}, r"bev\.floor_res: invalid value True"),

@@ -48,8 +48,8 @@ void GaConfig::check() const {
   if (!(corridor_tight_radius >= 0.0 && corridor_tight_radius <= 1000.0))
     fail("ga.corridor_tight_radius must be in [0, 1000] m (0: no turn keeps a corridor that leaves the BEV)");
   if (!(min_overlap > 0.0 && min_overlap <= 1.0)) fail("ga.min_overlap must be in (0, 1]");
-  if (!(std::isfinite(residual_clamp) && residual_clamp >= 0.0))
-    fail("ga.residual_clamp must be finite and >= 0 (grey levels; 0: the paper's plain MSE)");
+  if (!(std::isfinite(residual_clamp) && residual_clamp >= 0.0 && residual_clamp <= kMaxResidualClamp))
+    fail("ga.residual_clamp must be finite and >= 0, at most 1e6 (grey levels; 0: the paper's plain MSE)");
 }
 
 GaParams GaConfig::params(std::size_t n_cells) const {

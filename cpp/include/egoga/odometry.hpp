@@ -17,6 +17,11 @@
 
 namespace egoga {
 
+/// The largest GaConfig::residual_clamp [grey levels]. 8-bit residuals stay under 256, so any clamp
+/// from 255 up is the plain MSE; past 1e154 its square overflowed, the float clamp_sq cast was
+/// undefined and every pair's confidence NaN (a low-confidence fallback).
+inline constexpr double kMaxResidualClamp = 1.0e6;
+
 /// Options of the genetic search (paper §3.4-3.7): the operator parameters (GaParams, every
 /// field documented there with its default) plus the overlap rule.
 struct GaConfig : GaParams {
