@@ -158,6 +158,13 @@ egoga::Motion motion_from(nb::handle h) {
   return motion_of(t.data(), t.size());
 }
 
+/// A search's generation: 0 (the seeds) to cfg.max_iter.
+void check_generation(const egoga::GaConfig& cfg, int generation) {
+  if (generation < 0 || generation > cfg.max_iter)
+    throw egoga::ConfigError("generation must be in [0, max_iter] = [0, " + std::to_string(cfg.max_iter) + "], got " +
+                             std::to_string(generation));
+}
+
 nb::tuple genes_tuple(const egoga::Motion& m) {
   return nb::make_tuple(m.dx, m.dy, m.dtheta, m.pitch, m.dpitch, m.roll, m.droll);
 }
@@ -520,6 +527,7 @@ NB_MODULE(_core, m) {
       "seed_population",
       [](const egoga::GaConfig& cfg, const MotionArray& lut, nb::handle prior, std::uint32_t frame,
          std::uint32_t locked, float lut_scale) {
+        cfg.check();
         const std::vector<egoga::Motion> l = motions_from(lut);
         if (!(std::isfinite(lut_scale) && lut_scale > 0.0f)) throw egoga::ConfigError("lut_scale must be finite and > 0");
         egoga::GaParams p = cfg.params(1);
@@ -537,6 +545,8 @@ NB_MODULE(_core, m) {
       "breed",
       [](const egoga::GaConfig& cfg, const MotionArray& elite, int generation, std::uint32_t frame,
          std::uint32_t locked) {
+        cfg.check();
+        check_generation(cfg, generation);
         const std::vector<egoga::Motion> e = motions_from(elite);
         egoga::GaParams p = cfg.params(1);
         p.locked = locked;
@@ -587,6 +597,8 @@ NB_MODULE(_core, m) {
       "lut_seed_count", [](const egoga::GaConfig& cfg, int lut_size) { return egoga::lut_seed_count(cfg.params(1), lut_size); },
       "config"_a, "lut_size"_a, "Number of LUT entries that seed a search (eq. 7).");
   m.def("mutation_scale", [](const egoga::GaConfig& cfg, int generation) {
+    cfg.check();
+    check_generation(cfg, generation);
     return egoga::mutation_scale(cfg.params(1), generation);
   });
   m.def(

@@ -343,6 +343,41 @@ def test_mutation_is_bounded_and_decays():
         assert np.max(offsets) > 0.5
 
 
+def test_mutation_scale_stops_at_its_floor_and_generations_are_checked():
+    """mutation_scale multiplied the decay once per generation: generation 2^31 - 1 took minutes with the
+    GIL held. It stops at the floor (or where a step changes nothing) with the same floats, and the
+    operator bindings take a checked config and a generation in [0, max_iter] only."""
+    for decay, floor in ((0.85, 0.05), (0.5, 0.1), (0.99, 0.0), (1.0, 0.05), (0.3, 1.0), (1e-30, 0.0)):
+        cfg = _core.GaConfig()
+        cfg.max_iter, cfg.mutation_decay, cfg.mutation_min_scale = 2000, decay, floor
+        s, d, f = np.float32(1.0), np.float32(decay), np.float32(floor)
+        for gen in range(cfg.max_iter + 1):
+            expect = f if s < f else s  # the full product, step by step in float32 as the core rounds it
+            assert _core.mutation_scale(cfg, gen) == float(expect), (decay, floor, gen)
+            if gen >= 1:
+                s = np.float32(s * d)
+    cfg = _core.GaConfig()
+    cfg.population = 8
+    elite = _elite(np.random.default_rng(1), n=4)
+    for gen in (-1, cfg.max_iter + 1, 2**31 - 1):
+        with pytest.raises(ConfigError, match=r"generation must be in \[0, max_iter\] = \[0, 40\]"):
+            _core.mutation_scale(cfg, gen)
+        with pytest.raises(ConfigError, match=r"generation must be in \[0, max_iter\]"):
+            _core.breed(cfg, elite, gen, 0)
+    lut = np.zeros((4, 3), np.float32)
+    for field, bad, message in (("population", 6, "power of two"), ("prior_seeds", 0, "prior_seeds"),
+                                ("mutation_decay", 0.0, "mutation_decay"), ("crossover_rate", 2.0, "crossover_rate")):
+        bad_cfg = _core.GaConfig()
+        bad_cfg.population = 8
+        setattr(bad_cfg, field, bad)
+        with pytest.raises(ConfigError, match=message):
+            _core.breed(bad_cfg, elite, 1, 0)
+        with pytest.raises(ConfigError, match=message):
+            _core.seed_population(bad_cfg, lut, (0.0, 0.0, 0.0), 0)
+        with pytest.raises(ConfigError, match=message):
+            _core.mutation_scale(bad_cfg, 1)
+
+
 def test_seed_population_eq7():
     rng = np.random.default_rng(7)
     cfg = _core.GaConfig()

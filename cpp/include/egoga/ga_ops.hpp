@@ -114,10 +114,18 @@ EGOGA_HD int lut_seed_count(const GaParams& p, int lut_size) {
   return slots < lut_size ? slots : lut_size;
 }
 
-/// Mutation half-width scale at generation g >= 1: decay^(g-1), floored at mutation_min_scale.
+/// Mutation half-width scale at generation g >= 1: decay^(g-1), floored at mutation_min_scale. The
+/// product is taken step by step (host and device round alike) and stops at the floor or where a step
+/// no longer changes it (decay 1, or 0 reached): the scale never grows again (0 < decay <= 1), so the
+/// result is the full product's, after the steps the floor takes (19 at the defaults), not one per
+/// generation (generation 2^31 - 1 took minutes).
 EGOGA_HD float mutation_scale(const GaParams& p, int generation) {
   float s = 1.0f;
-  for (int g = 1; g < generation; ++g) s *= p.mutation_decay;
+  for (int g = 1; g < generation && !(s < p.mutation_min_scale); ++g) {
+    const float next = s * p.mutation_decay;
+    if (next == s) break;
+    s = next;
+  }
   return (s < p.mutation_min_scale) ? p.mutation_min_scale : s;
 }
 
