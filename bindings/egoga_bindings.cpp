@@ -61,12 +61,20 @@ std::vector<egoga::Motion> motions_from(const MotionArray& a) {
   return out;
 }
 
+/// A sequence of numbers as floats; anything else (a string, a bare number, None) is a ConfigError that
+/// gives the expected `form` (nb::cast threw std::bad_cast, a RuntimeError without a word of what was wrong).
+std::vector<float> floats_of(nb::handle h, const char* form) {
+  std::vector<float> v;
+  if (!nb::try_cast(h, v)) throw egoga::ConfigError(std::string(form) + ", got " + nb::repr(h).c_str());
+  return v;
+}
+
 /// None, or a (dtheta, dpitch, droll[, stationary[, distance]]) sequence [rad, m]: a RotationPrior.
 std::optional<egoga::RotationPrior> rotation_from(nb::handle h) {
   if (h.is_none()) return std::nullopt;
-  const std::vector<float> v = nb::cast<std::vector<float>>(h);
-  if (v.size() < 3 || v.size() > 5)
-    throw egoga::ConfigError("a rotation prior is (dtheta, dpitch, droll[, stationary[, distance]]) or None");
+  const char* form = "a rotation prior is (dtheta, dpitch, droll[, stationary[, distance]]) or None";
+  const std::vector<float> v = floats_of(h, form);
+  if (v.size() < 3 || v.size() > 5) throw egoga::ConfigError(form);
   egoga::RotationPrior r{v[0], v[1], v[2]};
   if (v.size() >= 4) {
     if (v[3] != 0.0f && v[3] != 1.0f) throw egoga::ConfigError("a rotation prior's stationary entry is 0 or 1 (False or True)");
@@ -86,11 +94,11 @@ float checked_lever(float lever) {
 
 egoga::Corridor corridor_from(nb::handle h) {
   if (h.is_none()) return egoga::Corridor{};
-  const std::vector<float> v = nb::cast<std::vector<float>>(h);
-  if (v.size() < 2 || v.size() > 4)
-    throw egoga::ConfigError(
-        "a corridor is (kappa, half_width), (kappa, half_width, tight_kappa), (kappa, half_width, tight_kappa, "
-        "lever) or None");
+  const char* form =
+      "a corridor is (kappa, half_width), (kappa, half_width, tight_kappa), (kappa, half_width, tight_kappa, lever) "
+      "or None";
+  const std::vector<float> v = floats_of(h, form);
+  if (v.size() < 2 || v.size() > 4) throw egoga::ConfigError(form);
   egoga::Corridor c{v[0], v[1]};
   if (v.size() >= 3) {
     if (!(std::isfinite(v[2]) && v[2] >= 0.0f)) throw egoga::ConfigError("a corridor's tight_kappa must be >= 0");
@@ -152,9 +160,9 @@ egoga::ImageView view_of(const U8Image& img) {
 nb::tuple motion_tuple(const egoga::Motion& m) { return nb::make_tuple(m.dx, m.dy, m.dtheta); }
 
 egoga::Motion motion_from(nb::handle h) {
-  auto t = nb::cast<std::vector<float>>(h);
-  if (t.size() != 3 && t.size() != 7)
-    throw egoga::ConfigError("a motion is three numbers (dx, dy, dtheta), or seven with (pitch, dpitch, roll, droll)");
+  const char* form = "a motion is three numbers (dx, dy, dtheta), or seven with (pitch, dpitch, roll, droll)";
+  const std::vector<float> t = floats_of(h, form);
+  if (t.size() != 3 && t.size() != 7) throw egoga::ConfigError(form);
   return motion_of(t.data(), t.size());
 }
 
@@ -260,8 +268,9 @@ NB_MODULE(_core, m) {
           return nb::make_tuple(p.pitch, p.dpitch, p.roll, p.droll);
         },
         [member](egoga::GaConfig& c, nb::handle h) {
-          auto t = nb::cast<std::vector<float>>(h);
-          if (t.size() != 4) throw egoga::ConfigError("plane sigmas are four numbers (pitch, dpitch, roll, droll)");
+          const char* form = "plane sigmas are four numbers (pitch, dpitch, roll, droll)";
+          const std::vector<float> t = floats_of(h, form);
+          if (t.size() != 4) throw egoga::ConfigError(form);
           c.*member = egoga::PlaneSigma{t[0], t[1], t[2], t[3]};
         });
   };

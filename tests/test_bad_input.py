@@ -485,3 +485,29 @@ def test_a_floor_grid_the_float_cost_cannot_resolve_is_a_config_error(camera, be
         _core.build_bev_map(cfg.camera, cfg.bev)
     with pytest.raises(ConfigError, match=message):
         _core.Odometry(cfg, np.zeros((0, 3), np.float32))
+
+
+def test_a_malformed_sequence_argument_is_a_config_error():
+    """nb::cast threw std::bad_cast (a RuntimeError that said nothing of what was expected) for a rotation,
+    a motion, a corridor or a sigma that is not a sequence of numbers."""
+    from egoga import _core
+
+    odo = _floor_odometry()
+    odo.register_frame(_texture(0, FW, FH), 0.0)
+    frame, cands = _texture(1, FW, FH), np.zeros((1, 3), np.float32)
+    for rotation in (("a", 0, 0), 5, "abc"):
+        with pytest.raises(ConfigError, match=r"a rotation prior is \(dtheta, dpitch, droll.* got "):
+            odo.register_frame(frame, 0.1, rotation)
+        with pytest.raises(ConfigError, match=r"a rotation prior is"):
+            odo.register_frames([frame], [0.1], [rotation])
+    fresh = _floor_odometry()
+    with pytest.raises(ConfigError, match=r"a corridor is \(kappa, half_width\).* got 'abc'"):
+        fresh.evaluate(0, 1, cands, corridor="abc")
+    with pytest.raises(ConfigError, match=r"a motion is three numbers .* got 5"):
+        fresh.search(0, 1, 5, 0)
+    g = _core.GaConfig()
+    with pytest.raises(ConfigError, match=r"a motion is three numbers .* got 0\.1"):
+        g.seed_sigma = 0.1
+    with pytest.raises(ConfigError, match=r"plane sigmas are four numbers .* got 'abcd'"):
+        g.plane_seed_sigma = "abcd"
+    assert odo.frames == 1
