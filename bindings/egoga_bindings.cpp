@@ -8,6 +8,7 @@
 #include <nanobind/stl/string.h>
 #include <nanobind/stl/vector.h>
 
+#include <limits>
 #include <optional>
 
 #include <cstring>
@@ -60,22 +61,26 @@ std::vector<egoga::Motion> motions_from(const MotionArray& a) {
   return out;
 }
 
+/// A sequence of numbers as floats; anything else (a string, a bare number, None) is a ConfigError that
+/// gives the expected `form` (nb::cast threw std::bad_cast, a RuntimeError without a word of what was wrong).
+std::vector<float> floats_of(nb::handle h, const char* form) {
+  std::vector<float> v;
+  if (!nb::try_cast(h, v)) throw egoga::ConfigError(std::string(form) + ", got " + nb::repr(h).c_str());
+  return v;
+}
+
 /// None, or a (dtheta, dpitch, droll[, stationary[, distance]]) sequence [rad, m]: a RotationPrior.
 std::optional<egoga::RotationPrior> rotation_from(nb::handle h) {
   if (h.is_none()) return std::nullopt;
-  const std::vector<float> v = nb::cast<std::vector<float>>(h);
-  if (v.size() < 3 || v.size() > 5)
-    throw egoga::ConfigError("a rotation prior is (dtheta, dpitch, droll[, stationary[, distance]]) or None");
+  const char* form = "a rotation prior is (dtheta, dpitch, droll[, stationary[, distance]]) or None";
+  const std::vector<float> v = floats_of(h, form);
+  if (v.size() < 3 || v.size() > 5) throw egoga::ConfigError(form);
   egoga::RotationPrior r{v[0], v[1], v[2]};
   if (v.size() >= 4) {
     if (v[3] != 0.0f && v[3] != 1.0f) throw egoga::ConfigError("a rotation prior's stationary entry is 0 or 1 (False or True)");
     r.stationary = v[3] == 1.0f;
   }
-  if (v.size() == 5) {
-    if (!std::isnan(v[4]) && !(std::fabs(v[4]) < 1000.0f))
-      throw egoga::ConfigError("a rotation prior's distance is NaN (not measured) or in (-1000, 1000) m (negative: backwards)");
-    r.distance = v[4];
-  }
+  if (v.size() == 5) r.distance = v[4];  // checked by the core (check_rotation), as the angles
   return r;
 }
 
@@ -89,11 +94,11 @@ float checked_lever(float lever) {
 
 egoga::Corridor corridor_from(nb::handle h) {
   if (h.is_none()) return egoga::Corridor{};
-  const std::vector<float> v = nb::cast<std::vector<float>>(h);
-  if (v.size() < 2 || v.size() > 4)
-    throw egoga::ConfigError(
-        "a corridor is (kappa, half_width), (kappa, half_width, tight_kappa), (kappa, half_width, tight_kappa, "
-        "lever) or None");
+  const char* form =
+      "a corridor is (kappa, half_width), (kappa, half_width, tight_kappa), (kappa, half_width, tight_kappa, lever) "
+      "or None";
+  const std::vector<float> v = floats_of(h, form);
+  if (v.size() < 2 || v.size() > 4) throw egoga::ConfigError(form);
   egoga::Corridor c{v[0], v[1]};
   if (v.size() >= 3) {
     if (!(std::isfinite(v[2]) && v[2] >= 0.0f)) throw egoga::ConfigError("a corridor's tight_kappa must be >= 0");
@@ -114,23 +119,58 @@ nb::ndarray<nb::numpy, float> genes_array(const std::vector<egoga::Motion>& ms) 
   return to_numpy(std::move(out), {ms.size(), 7});
 }
 
+/// An image argument: a 2-D uint8 array, taken as it is. Nothing is converted: a float frame in [0, 1]
+/// cast to uint8 is all black (textureless), a 16-bit one wraps round, and either gave a run of flagged
+/// or wrong pairs without an error.
+U8Image image_arg(nb::handle h) {
+  U8Image img;
+  if (nb::try_cast(h, img, /*convert=*/false)) return img;
+  std::string got = std::string("a ") + nb::inst_name(h).c_str();
+  const nb::object dtype = nb::getattr(h, "dtype", nb::none());
+  const nb::object shape = nb::getattr(h, "shape", nb::none());
+  if (!dtype.is_none() && !shape.is_none())
+    got = std::string("dtype ") + nb::str(dtype).c_str() + " of shape " + nb::str(shape).c_str();
+  throw egoga::FrameError("a frame must be a 2-D uint8 array (8-bit grey levels) in host memory, got " + got +
+                          ": convert it explicitly (egoga does not rescale grey levels)");
+}
+
+/// The ImageView of an image argument, refused unless every size and stride fits the core's int and
+/// the rows follow each other without overlap (a stride of 2^31 or more read wrong rows, or outside
+/// the array, where it was truncated to int).
 egoga::ImageView view_of(const U8Image& img) {
+  const std::size_t h = img.shape(0), w = img.shape(1);
+  const std::size_t max = static_cast<std::size_t>(std::numeric_limits<int>::max());
+  if (h == 0 || w == 0)
+    throw egoga::FrameError("empty frame (" + std::to_string(w) + "x" + std::to_string(h) + " pixels)");
+  if (h > max || w > max) throw egoga::FrameError("frame is larger than 2^31 - 1 pixels along a side");
+  if (img.stride(1) != 1) throw egoga::FrameError("frame rows must be contiguous (a C-ordered uint8 array)");
+  const std::int64_t stride = img.stride(0);
+  if (stride <= 0)
+    throw egoga::FrameError("negative or zero row stride (flipped or broadcast rows): pass np.ascontiguousarray(frame)");
+  if (static_cast<std::uint64_t>(stride) < w) throw egoga::FrameError("row stride smaller than the frame's width (overlapping rows)");
+  if (static_cast<std::uint64_t>(stride) > max) throw egoga::FrameError("row stride of 2^31 bytes or more: pass np.ascontiguousarray(frame)");
   egoga::ImageView v;
   v.data = img.data();
-  v.height = static_cast<int>(img.shape(0));
-  v.width = static_cast<int>(img.shape(1));
-  if (img.stride(1) != 1) throw egoga::FrameError("frame rows must be contiguous (a C-ordered uint8 array)");
-  v.stride = static_cast<int>(img.stride(0));
+  v.height = static_cast<int>(h);
+  v.width = static_cast<int>(w);
+  v.stride = static_cast<int>(stride);
   return v;
 }
 
 nb::tuple motion_tuple(const egoga::Motion& m) { return nb::make_tuple(m.dx, m.dy, m.dtheta); }
 
 egoga::Motion motion_from(nb::handle h) {
-  auto t = nb::cast<std::vector<float>>(h);
-  if (t.size() != 3 && t.size() != 7)
-    throw egoga::ConfigError("a motion is three numbers (dx, dy, dtheta), or seven with (pitch, dpitch, roll, droll)");
+  const char* form = "a motion is three numbers (dx, dy, dtheta), or seven with (pitch, dpitch, roll, droll)";
+  const std::vector<float> t = floats_of(h, form);
+  if (t.size() != 3 && t.size() != 7) throw egoga::ConfigError(form);
   return motion_of(t.data(), t.size());
+}
+
+/// A search's generation: 0 (the seeds) to cfg.max_iter.
+void check_generation(const egoga::GaConfig& cfg, int generation) {
+  if (generation < 0 || generation > cfg.max_iter)
+    throw egoga::ConfigError("generation must be in [0, max_iter] = [0, " + std::to_string(cfg.max_iter) + "], got " +
+                             std::to_string(generation));
 }
 
 nb::tuple genes_tuple(const egoga::Motion& m) {
@@ -228,8 +268,9 @@ NB_MODULE(_core, m) {
           return nb::make_tuple(p.pitch, p.dpitch, p.roll, p.droll);
         },
         [member](egoga::GaConfig& c, nb::handle h) {
-          auto t = nb::cast<std::vector<float>>(h);
-          if (t.size() != 4) throw egoga::ConfigError("plane sigmas are four numbers (pitch, dpitch, roll, droll)");
+          const char* form = "plane sigmas are four numbers (pitch, dpitch, roll, droll)";
+          const std::vector<float> t = floats_of(h, form);
+          if (t.size() != 4) throw egoga::ConfigError(form);
           c.*member = egoga::PlaneSigma{t[0], t[1], t[2], t[3]};
         });
   };
@@ -311,7 +352,8 @@ NB_MODULE(_core, m) {
           "config"_a, "lut"_a)
       .def(
           "register_frame",
-          [](egoga::Odometry& o, const U8Image& img, double timestamp, nb::handle rotation) {
+          [](egoga::Odometry& o, nb::handle image, double timestamp, nb::handle rotation) {
+            const U8Image img = image_arg(image);
             const egoga::ImageView v = view_of(img);
             const std::optional<egoga::RotationPrior> rot = rotation_from(rotation);
             nb::gil_scoped_release release;
@@ -324,11 +366,20 @@ NB_MODULE(_core, m) {
           "translation's measured length [m] (NaN: none), which the speed gate then measures the search against.")
       .def(
           "register_frames",
-          [](egoga::Odometry& o, const std::vector<U8Image>& images, const std::vector<double>& timestamps,
+          [](egoga::Odometry& o, const std::vector<nb::object>& images, const std::vector<double>& timestamps,
              nb::handle rotations) {
+            std::vector<U8Image> arrays;  // hold the frames while the GIL is released
             std::vector<egoga::ImageView> views;
+            arrays.reserve(images.size());
             views.reserve(images.size());
-            for (const U8Image& img : images) views.push_back(view_of(img));
+            for (std::size_t i = 0; i < images.size(); ++i) {
+              try {
+                arrays.push_back(image_arg(images[i]));
+                views.push_back(view_of(arrays.back()));
+              } catch (const egoga::FrameError& e) {
+                throw egoga::FrameError("frame " + std::to_string(i) + " of the batch: " + e.what());
+              }
+            }
             std::vector<std::optional<egoga::RotationPrior>> rots;
             if (!rotations.is_none())
               for (nb::handle h : rotations) rots.push_back(rotation_from(h));
@@ -340,11 +391,22 @@ NB_MODULE(_core, m) {
       .def("reset", &egoga::Odometry::reset)
       .def_prop_ro("device", &egoga::Odometry::device)
       .def_prop_ro("device_note", &egoga::Odometry::device_note)
-      .def_prop_ro("frames", &egoga::Odometry::frames)
-      .def_prop_ro("prior", [](const egoga::Odometry& o) { return genes_tuple(o.prior()); },
-                   "The next search's prior (dx, dy, dtheta, pitch, dpitch, roll, droll): the last searched "
-                   "motion with the attitude's running mean.")
+      // The stream's state is read under the estimator's hold, as every call takes it: register_frame runs
+      // with the GIL released, and a read from another thread meanwhile raced with its writes.
+      .def_prop_ro("frames", [](const egoga::Odometry& o) {
+        const egoga::Odometry::Exclusive hold(o);
+        return o.frames();
+      })
+      .def_prop_ro(
+          "prior",
+          [](const egoga::Odometry& o) {
+            const egoga::Odometry::Exclusive hold(o);
+            return genes_tuple(o.prior());
+          },
+          "The next search's prior (dx, dy, dtheta, pitch, dpitch, roll, droll): the last searched "
+          "motion with the attitude's running mean.")
       .def_prop_ro("pose", [](const egoga::Odometry& o) {
+        const egoga::Odometry::Exclusive hold(o);
         const egoga::Pose2 p = o.pose();
         return nb::make_tuple(p.x, p.y, p.yaw);
       })
@@ -353,12 +415,22 @@ NB_MODULE(_core, m) {
                    "BEV cells over the image pixels they read (the constructor refuses more than MAX_BEV_CELLS_PER_PIXEL).")
       .def(
           "load_frame",
-          [](egoga::Odometry& o, const U8Image& img, int slot) {
+          [](egoga::Odometry& o, nb::handle image, int slot) {
+            const U8Image img = image_arg(image);
             const egoga::Odometry::Exclusive hold(o);
+            // Every slot holds the stream's frames (the reference, the current one, the next): a diagnostic
+            // frame in one made the next register_frame measure against it, without an error.
+            if (o.frames() > 0)
+              throw egoga::UsageError("load_frame would overwrite the BEV slots of this estimator's stream (" +
+                                      std::to_string(o.frames()) +
+                                      " frames registered): call reset() first, or use another Odometry");
             const egoga::FrameStats s = o.backend().load_frame(view_of(img), slot);
             return nb::make_tuple(s.mean, s.stddev);
           },
-          "image"_a, "slot"_a, "Resample a frame into BEV slot 0 or 1 (diagnostics); returns (mean, std).")
+          "image"_a, "slot"_a,
+          "Resample a frame into BEV slot 0, 1 or 2 (diagnostics, with evaluate, search and bev); returns (mean, "
+          "std). Only on an estimator with no frames registered (new or reset): UsageError otherwise, as the "
+          "slots hold its stream's frames. evaluate, search and bev only read the slots.")
       .def(
           "evaluate",
           [](egoga::Odometry& o, int ref_slot, int cur_slot, const MotionArray& cands, nb::handle corridor) {
@@ -464,6 +536,7 @@ NB_MODULE(_core, m) {
       "seed_population",
       [](const egoga::GaConfig& cfg, const MotionArray& lut, nb::handle prior, std::uint32_t frame,
          std::uint32_t locked, float lut_scale) {
+        cfg.check();
         const std::vector<egoga::Motion> l = motions_from(lut);
         if (!(std::isfinite(lut_scale) && lut_scale > 0.0f)) throw egoga::ConfigError("lut_scale must be finite and > 0");
         egoga::GaParams p = cfg.params(1);
@@ -481,6 +554,8 @@ NB_MODULE(_core, m) {
       "breed",
       [](const egoga::GaConfig& cfg, const MotionArray& elite, int generation, std::uint32_t frame,
          std::uint32_t locked) {
+        cfg.check();
+        check_generation(cfg, generation);
         const std::vector<egoga::Motion> e = motions_from(elite);
         egoga::GaParams p = cfg.params(1);
         p.locked = locked;
@@ -531,6 +606,8 @@ NB_MODULE(_core, m) {
       "lut_seed_count", [](const egoga::GaConfig& cfg, int lut_size) { return egoga::lut_seed_count(cfg.params(1), lut_size); },
       "config"_a, "lut_size"_a, "Number of LUT entries that seed a search (eq. 7).");
   m.def("mutation_scale", [](const egoga::GaConfig& cfg, int generation) {
+    cfg.check();
+    check_generation(cfg, generation);
     return egoga::mutation_scale(cfg.params(1), generation);
   });
   m.def(
@@ -539,14 +616,15 @@ NB_MODULE(_core, m) {
       "cost"_a, "Ranking of a population by the GA's selection order (best first).");
   m.def(
       "grey_moments",
-      [](const U8Image& img) {
-        const egoga::GreyMoments g = egoga::grey_moments(view_of(img));
+      [](nb::handle image) {
+        const egoga::GreyMoments g = egoga::grey_moments(view_of(image_arg(image)));
         return nb::make_tuple(g.mean, g.stddev);
       },
       "image"_a, "(mean, standard deviation) of a frame's grey levels.");
   m.def(
       "map_grey_levels",
-      [](const U8Image& img, std::pair<double, double> from, std::pair<double, double> to) {
+      [](nb::handle image, std::pair<double, double> from, std::pair<double, double> to) {
+        const U8Image img = image_arg(image);
         const egoga::ImageView v = view_of(img);
         std::vector<std::uint8_t> buf;
         egoga::map_grey_levels(v, egoga::GreyMoments{from.first, from.second},

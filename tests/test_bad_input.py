@@ -272,6 +272,7 @@ def test_intact_tree_through_cli(tmp_path):
     ({"ga": {"residual_clamp": float("nan")}}, r"ga\.residual_clamp must be finite and >= 0"),  # every pair fell back
     ({"ga": {"residual_clamp": -1.0}}, r"ga\.residual_clamp must be finite and >= 0"),
     ({"ga": {"residual_clamp": True}}, r"ga\.residual_clamp: invalid value True \(expected float, not a boolean\)"),
+    ({"ga": {"residual_clamp": 1e160}}, r"ga\.residual_clamp must be finite and >= 0, at most 1e6"),  # confidence NaN
     ({"ga": {"seed": True}}, r"ga\.seed: invalid value True \(expected int, not a boolean\)"),
     ({"ga": {"mutation_sigma": [True, 0.0, 0.0]}}, r"ga\.mutation_sigma: invalid value \[True, 0\.0, 0\.0\]"),
     ({"bev": {"floor_res": True}}, r"bev\.floor_res: invalid value True"),
@@ -360,3 +361,161 @@ def test_unknown_dataset_through_cli(tmp_path):
     assert res.exit_code == 2
     assert res.stderr.strip().splitlines() == [
         "error: unknown dataset 'euroc'; choose one of folder, indoor, kitti, replay, synthetic"]
+
+
+# -- arrays and values handed to the core (egoga._core) -------------------------------------------
+
+FW, FH = 64, 48  # a camera looking down at a floor: the image is the BEV
+
+
+def _floor_config():
+    from egoga import _core
+
+    cfg = _core.OdometryConfig()
+    cam = cfg.camera
+    cam.width, cam.height_px, cam.fx, cam.fy, cam.cx, cam.cy, cam.height = FW, FH, 200.0, 200.0, FW / 2, FH / 2, 2.0
+    cfg.camera = cam
+    bev = cfg.bev
+    bev.mode = _core.BevMode.image
+    cfg.bev = bev
+    cfg.device = _core.Device.cpu
+    ga = cfg.ga
+    ga.max_iter = 3
+    cfg.ga = ga
+    return cfg
+
+
+def _floor_odometry():
+    from egoga import _core
+
+    return _core.Odometry(_floor_config(), np.zeros((0, 3), np.float32))
+
+
+def _image_calls(odo):
+    """Every entry point of the core that takes a frame, as name -> call(frame)."""
+    from egoga import _core
+
+    return {
+        "register_frame": lambda a: odo.register_frame(a, 0.0),
+        "register_frames": lambda a: odo.register_frames([a], [0.0]),
+        "load_frame": lambda a: odo.load_frame(a, 0),
+        "grey_moments": _core.grey_moments,
+        "map_grey_levels": lambda a: _core.map_grey_levels(a, (100.0, 20.0), (110.0, 30.0)),
+    }
+
+
+@pytest.mark.parametrize("dtype", ["float64", "float32", "uint16", "int8", "bool"])
+def test_a_frame_that_is_not_uint8_is_a_frame_error(dtype):
+    """A float frame in [0, 1] was cast to an all-black (textureless) uint8 frame and a 16-bit one wrapped
+    round, without an error: nothing is converted, the dtype is named."""
+    frame = (_texture(1, FW, FH) / 255.0).astype(dtype) if dtype.startswith("float") else \
+        _texture(1, FW, FH).astype(dtype)
+    odo = _floor_odometry()
+    for call in _image_calls(odo).values():
+        with pytest.raises(FrameError, match=rf"2-D uint8 array .* got dtype {dtype} of shape \({FH}, {FW}\)"):
+            call(frame)
+        call(_texture(1, FW, FH))  # the uint8 frame itself is taken
+        odo.reset()
+    with pytest.raises(FrameError, match="frame 1 of the batch: a frame must be a 2-D uint8 array"):
+        odo.register_frames([_texture(1, FW, FH), frame], [0.0, 0.1])
+    with pytest.raises(FrameError, match="got a list"):
+        odo.register_frame(_texture(1, FW, FH).tolist(), 0.0)
+    assert odo.frames == 0
+
+
+def test_a_frame_whose_layout_the_core_cannot_take_is_a_frame_error():
+    """Sizes and strides are ints in the core: a row stride of 2^31 bytes or more was truncated (wrong
+    rows, or a read outside the array in grey_moments, which checks no camera size), and an empty,
+    flipped, broadcast or overlapping frame is refused by name on every entry point."""
+    from numpy.lib.stride_tricks import as_strided
+
+    buf = np.zeros(FW * FH, np.uint8)  # the views below are refused before anything reads them
+    cases = {
+        "empty frame": [np.zeros((0, 0), np.uint8), np.zeros((0, FW), np.uint8)],
+        "negative or zero row stride": [_texture(1, FW, FH)[::-1], np.broadcast_to(buf[:FW], (FH, FW))],
+        "row stride smaller than the frame's width": [as_strided(buf, (FH, FW), (FW // 2, 1))],
+        "row stride of 2\\^31 bytes or more": [as_strided(buf, (FH, FW), (2**31, 1)),
+                                               as_strided(buf, (FH, FW), (2**32 + FW, 1))],
+    }
+    odo = _floor_odometry()
+    for message, frames in cases.items():
+        for frame in frames:
+            for call in _image_calls(odo).values():
+                with pytest.raises(FrameError, match=message):
+                    call(frame)
+    assert odo.frames == 0
+
+
+def test_load_frame_is_refused_while_the_stream_holds_frames():
+    """Every BEV slot holds the stream's frames (the reference, the current one, the next): a diagnostic
+    load_frame into one made the next register_frame measure against it, without an error. It is a
+    UsageError until reset(), and the stream goes on as if it had not been called."""
+    from egoga.errors import UsageError
+
+    frames = [_texture(k, FW, FH) for k in range(3)]
+    clean, odo = _floor_odometry(), _floor_odometry()
+    for k, f in enumerate(frames[:2]):
+        clean.register_frame(f, 0.1 * k)
+        odo.register_frame(f, 0.1 * k)
+    for slot in (0, 1, 2):
+        with pytest.raises(UsageError, match=r"load_frame would overwrite .* \(2 frames registered\): call reset"):
+            odo.load_frame(frames[0], slot)
+    assert odo.register_frame(frames[2], 0.2).genes == clean.register_frame(frames[2], 0.2).genes
+    odo.reset()
+    assert odo.load_frame(frames[0], 1) == _floor_odometry().load_frame(frames[0], 1)
+
+
+@pytest.mark.parametrize("camera, bev, message", [
+    ({}, {"floor_res": 1e-50}, "cell size .* must be a normal float"),
+    ({}, {"floor_res": 1e300}, "cell size .* must be a normal float"),
+    ({}, {"floor_res": 1e38}, "grid's extent finite in float"),  # a normal float, 32 cells of it are not
+    ({"fx": 1e300, "fy": 1e300}, {}, "cell size .* must be a normal float"),
+    ({"height": 1e-60}, {}, "cell size .* must be a normal float"),
+    ({"cy": 1e300}, {}, "edges must lie within 65536 px"),
+    ({"cx": 1e7, "cy": 1e7}, {}, "edges must lie within 65536 px"),
+    ({"cx": -7e4}, {}, "edges must lie within 65536 px"),
+])
+def test_a_floor_grid_the_float_cost_cannot_resolve_is_a_config_error(camera, bev, message):
+    """Image mode (the image is the BEV): BevConfig.check takes any floor_res >= 0, and a grid of cell size
+    0 or inf in float (floor_res 1e-50 or 1e300, height / fx out of range), or with its edges 1e7 px off
+    the principal point, flagged every pair no_overlap for good or gave (0, 0, 0) motions."""
+    from egoga import _core
+
+    cfg = _floor_config()
+    cam, b = cfg.camera, cfg.bev
+    for k, v in camera.items():
+        setattr(cam, k, v)
+    for k, v in bev.items():
+        setattr(b, k, v)
+    cfg.camera, cfg.bev = cam, b
+    cfg.check()  # what the camera and the grid options say alone
+    with pytest.raises(ConfigError, match=message):
+        _core.build_bev_map(cfg.camera, cfg.bev)
+    with pytest.raises(ConfigError, match=message):
+        _core.Odometry(cfg, np.zeros((0, 3), np.float32))
+
+
+def test_a_malformed_sequence_argument_is_a_config_error():
+    """nb::cast threw std::bad_cast (a RuntimeError that said nothing of what was expected) for a rotation,
+    a motion, a corridor or a sigma that is not a sequence of numbers."""
+    from egoga import _core
+
+    odo = _floor_odometry()
+    odo.register_frame(_texture(0, FW, FH), 0.0)
+    frame, cands = _texture(1, FW, FH), np.zeros((1, 3), np.float32)
+    for rotation in (("a", 0, 0), 5, "abc"):
+        with pytest.raises(ConfigError, match=r"a rotation prior is \(dtheta, dpitch, droll.* got "):
+            odo.register_frame(frame, 0.1, rotation)
+        with pytest.raises(ConfigError, match=r"a rotation prior is"):
+            odo.register_frames([frame], [0.1], [rotation])
+    fresh = _floor_odometry()
+    with pytest.raises(ConfigError, match=r"a corridor is \(kappa, half_width\).* got 'abc'"):
+        fresh.evaluate(0, 1, cands, corridor="abc")
+    with pytest.raises(ConfigError, match=r"a motion is three numbers .* got 5"):
+        fresh.search(0, 1, 5, 0)
+    g = _core.GaConfig()
+    with pytest.raises(ConfigError, match=r"a motion is three numbers .* got 0\.1"):
+        g.seed_sigma = 0.1
+    with pytest.raises(ConfigError, match=r"plane sigmas are four numbers .* got 'abcd'"):
+        g.plane_seed_sigma = "abcd"
+    assert odo.frames == 1

@@ -343,6 +343,41 @@ def test_mutation_is_bounded_and_decays():
         assert np.max(offsets) > 0.5
 
 
+def test_mutation_scale_stops_at_its_floor_and_generations_are_checked():
+    """mutation_scale multiplied the decay once per generation: generation 2^31 - 1 took minutes with the
+    GIL held. It stops at the floor (or where a step changes nothing) with the same floats, and the
+    operator bindings take a checked config and a generation in [0, max_iter] only."""
+    for decay, floor in ((0.85, 0.05), (0.5, 0.1), (0.99, 0.0), (1.0, 0.05), (0.3, 1.0), (1e-30, 0.0)):
+        cfg = _core.GaConfig()
+        cfg.max_iter, cfg.mutation_decay, cfg.mutation_min_scale = 2000, decay, floor
+        s, d, f = np.float32(1.0), np.float32(decay), np.float32(floor)
+        for gen in range(cfg.max_iter + 1):
+            expect = f if s < f else s  # the full product, step by step in float32 as the core rounds it
+            assert _core.mutation_scale(cfg, gen) == float(expect), (decay, floor, gen)
+            if gen >= 1:
+                s = np.float32(s * d)
+    cfg = _core.GaConfig()
+    cfg.population = 8
+    elite = _elite(np.random.default_rng(1), n=4)
+    for gen in (-1, cfg.max_iter + 1, 2**31 - 1):
+        with pytest.raises(ConfigError, match=r"generation must be in \[0, max_iter\] = \[0, 40\]"):
+            _core.mutation_scale(cfg, gen)
+        with pytest.raises(ConfigError, match=r"generation must be in \[0, max_iter\]"):
+            _core.breed(cfg, elite, gen, 0)
+    lut = np.zeros((4, 3), np.float32)
+    for field, bad, message in (("population", 6, "power of two"), ("prior_seeds", 0, "prior_seeds"),
+                                ("mutation_decay", 0.0, "mutation_decay"), ("crossover_rate", 2.0, "crossover_rate")):
+        bad_cfg = _core.GaConfig()
+        bad_cfg.population = 8
+        setattr(bad_cfg, field, bad)
+        with pytest.raises(ConfigError, match=message):
+            _core.breed(bad_cfg, elite, 1, 0)
+        with pytest.raises(ConfigError, match=message):
+            _core.seed_population(bad_cfg, lut, (0.0, 0.0, 0.0), 0)
+        with pytest.raises(ConfigError, match=message):
+            _core.mutation_scale(bad_cfg, 1)
+
+
 def test_seed_population_eq7():
     rng = np.random.default_rng(7)
     cfg = _core.GaConfig()
@@ -425,6 +460,35 @@ def test_a_dropped_frame_is_seeded_at_its_own_interval():
         cfg.lut_dt = bad
         with pytest.raises(ConfigError, match="lut_dt"):
             cfg.check()
+
+
+def test_the_constant_velocity_prior_is_scaled_at_most_a_hundred_times():
+    """A pair's constant-velocity prior is the last searched motion scaled by the pair's interval over
+    the one it was measured over, up to 100 times (kPriorScaleMax): a gap of three or of 50 intervals
+    still extrapolates in full, but a clock glitch (two frames 1 us apart) gave a textureless frame 0.1 s
+    later a fallback 1e5 times the pair's (5 km), and a gap of 1e300 s (or one whose difference
+    overflows to inf) an infinite one, after which the pose stayed NaN."""
+    ds, odo = _synthetic_odometry()
+    flat = np.full_like(ds[0].image, 128)  # textureless: the pair falls back on the prior
+
+    def fallback_after(times):
+        odo.reset()
+        for i, t in enumerate(times[:-1]):
+            odo.register_frame(ds[i].image, t)
+        prior = odo.prior[0]
+        r = odo.register_frame(flat, times[-1])
+        assert r.flags & _core.FLAG_FALLBACK and r.flags & _core.FLAG_TEXTURELESS
+        return r, prior
+
+    for times, scale in (([0.0, 0.1, 0.4], 3.0), ([0.0, 0.1, 5.1], 50.0), ([0.0, 1e-6, 0.1], 100.0)):
+        r, prior = fallback_after(times)  # two and 49 frames dropped, a clock glitch
+        assert prior > 0.3 and r.motion[0] == pytest.approx(scale * prior, rel=1e-5), times
+    for times in ([0.0, 0.1, 1e300], [-1.5e308, -1.4e308, 1.5e308]):  # the last interval overflows to inf
+        r, prior = fallback_after(times)
+        assert r.motion[0] == pytest.approx(100.0 * prior, rel=1e-6)
+        for i, t in enumerate((1.6e308, 1.7e308)):  # and the run goes on from a finite pose
+            r = odo.register_frame(ds[i + 2].image, t)
+            assert all(math.isfinite(v) for v in r.motion + r.pose), (times, r.motion, r.pose)
 
 
 def test_ga_search_recovers_a_known_warp():
@@ -534,7 +598,8 @@ def test_register_frame_keeps_a_measured_rotation():
     assert not r3.flags & _core.FLAG_ROTATION_PRIOR
 
 
-@pytest.mark.parametrize("rot", [(math.inf, 0.0, 0.0), (0.0, 0.6, 0.0), (0.0, 0.0, -0.51)])
+@pytest.mark.parametrize("rot", [(math.inf, 0.0, 0.0), (0.0, 0.6, 0.0), (0.0, 0.0, -0.51), (0.0, 0.0, 0.0, False, 1e3),
+                                 (0.0, 0.0, 0.0, False, -math.inf)])
 def test_bad_rotation_prior_is_a_config_error(rot):
     ds, odo = _synthetic_odometry()
     odo.register_frame(ds[0].image, 0.0)
@@ -610,6 +675,44 @@ def test_one_estimator_is_used_from_one_thread_at_a_time():
     assert refused == 1 and alive  # refused while the first thread was inside (40 searches: seconds)
     assert [r.motion for r in out["rs"]] == [r.motion for r in alone]
     assert odo.frames == len(ds)
+
+
+def test_the_stream_state_is_read_under_the_estimators_hold():
+    """pose, prior and frames read the stream's state: from another thread while register_frames runs
+    (the GIL released) they raced with its writes (a torn pose). They take the hold every call takes, so
+    meanwhile they raise UsageError; before and after they read as always."""
+    import threading
+
+    from egoga.datasets import SyntheticDataset
+    from egoga.errors import UsageError
+
+    ds = SyntheticDataset(frames=40)
+    cfg = config_mod.core_config(config_mod.load_config(None, {"device": "cpu"}), ds.camera)
+    images, times = [ds[i].image for i in range(len(ds))], list(ds.timestamps)
+    odo = _core.Odometry(cfg, np.zeros((0, 3), np.float32))
+    assert odo.frames == 0 and odo.pose == (0.0, 0.0, 0.0)
+    out = {}
+
+    def run():
+        while "rs" not in out:
+            try:
+                out["rs"] = odo.register_frames(images, times)
+            except UsageError:  # a read below held it just then (it registers nothing): again
+                pass
+
+    th = threading.Thread(target=run)
+    th.start()
+    refused = set()
+    while th.is_alive() and len(refused) < 3:
+        for name in ("pose", "prior", "frames"):
+            try:
+                getattr(odo, name)
+            except UsageError:
+                if th.is_alive():
+                    refused.add(name)
+    th.join()
+    assert refused == {"pose", "prior", "frames"}
+    assert odo.frames == len(ds) and odo.pose == out["rs"][-1].pose
 
 
 def test_an_image_too_coarse_for_the_bev_is_refused_or_warned():

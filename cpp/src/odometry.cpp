@@ -22,8 +22,6 @@ namespace {
 
 [[noreturn]] void fail(const std::string& what) { throw ConfigError(what); }
 
-bool finite_nonneg(float v) { return std::isfinite(v) && v >= 0.0f; }
-
 /// Expected clamped squared difference E[min(d^2, c^2)] of two independent Gaussian grey levels of
 /// standard deviations s1 and s2 (d ~ N(0, s1^2 + s2^2)); c <= 0: no clamp, E[d^2].
 double unrelated_cost(double s1, double s2, double c) {
@@ -40,23 +38,7 @@ double unrelated_cost(double s1, double s2, double c) {
 }  // namespace
 
 void GaConfig::check() const {
-  if (population < 4 || population > 1024 || (population & (population - 1)) != 0) {
-    std::ostringstream s;
-    s << "ga.population must be a power of two in [4, 1024] (2^alpha), got " << population;
-    fail(s.str());
-  }
-  if (max_iter < 0 || max_iter > 100000) fail("ga.max_iter must be in [0, 100000]");
-  if (!std::isfinite(cost_threshold) || cost_threshold < 0.0) fail("ga.cost_threshold must be finite and >= 0");
-  if (stall_generations < 0) fail("ga.stall_generations must be >= 0");
-  if (!std::isfinite(stall_rel_tol) || stall_rel_tol < 0.0 || stall_rel_tol >= 1.0)
-    fail("ga.stall_rel_tol must be in [0, 1)");
-  if (prior_seeds < 1 || prior_seeds > population) fail("ga.prior_seeds must be in [1, population]");
-  for (const Motion* m : {&seed_sigma, &mutation_sigma})
-    if (!finite_nonneg(m->dx) || !finite_nonneg(m->dy) || !finite_nonneg(m->dtheta))
-      fail("ga.seed_sigma and ga.mutation_sigma must be finite and >= 0");
-  for (const PlaneSigma* m : {&plane_seed_sigma, &plane_mutation_sigma})
-    if (!finite_nonneg(m->pitch) || !finite_nonneg(m->dpitch) || !finite_nonneg(m->roll) || !finite_nonneg(m->droll))
-      fail("ga.plane_seed_sigma and ga.plane_mutation_sigma must be finite and >= 0");
+  check_ga_params(*this);
   if (!(plane_smoothing >= 0.0 && plane_smoothing <= 1.0)) fail("ga.plane_smoothing must be in [0, 1]");
   if (!(plane_leak >= 0.0 && plane_leak < 1.0)) fail("ga.plane_leak must be in [0, 1)");
   if (!(plane_motion_ref >= 0.0 && plane_motion_ref <= 100.0))
@@ -65,12 +47,9 @@ void GaConfig::check() const {
     fail("ga.corridor_half_width must be in [0, 1000] m (0: the whole BEV)");
   if (!(corridor_tight_radius >= 0.0 && corridor_tight_radius <= 1000.0))
     fail("ga.corridor_tight_radius must be in [0, 1000] m (0: no turn keeps a corridor that leaves the BEV)");
-  if (!(mutation_decay > 0.0f && mutation_decay <= 1.0f)) fail("ga.mutation_decay must be in (0, 1]");
-  if (!(mutation_min_scale >= 0.0f && mutation_min_scale <= 1.0f)) fail("ga.mutation_min_scale must be in [0, 1]");
-  if (!(crossover_rate >= 0.0f && crossover_rate <= 1.0f)) fail("ga.crossover_rate must be in [0, 1]");
   if (!(min_overlap > 0.0 && min_overlap <= 1.0)) fail("ga.min_overlap must be in (0, 1]");
-  if (!(std::isfinite(residual_clamp) && residual_clamp >= 0.0))
-    fail("ga.residual_clamp must be finite and >= 0 (grey levels; 0: the paper's plain MSE)");
+  if (!(std::isfinite(residual_clamp) && residual_clamp >= 0.0 && residual_clamp <= kMaxResidualClamp))
+    fail("ga.residual_clamp must be finite and >= 0, at most 1e6 (grey levels; 0: the paper's plain MSE)");
 }
 
 GaParams GaConfig::params(std::size_t n_cells) const {
@@ -517,6 +496,13 @@ void check_rotation(const std::optional<RotationPrior>& r, const std::string& wh
       throw ConfigError(where + "rotation prior must be NaN (not measured) or below 0.5 rad per frame, got (" +
                         std::to_string(r->dtheta) + ", " + std::to_string(r->dpitch) + ", " +
                         std::to_string(r->droll) + ")");
+  // A fallback takes a measured distance as the pair's forward motion: 3e38 m composed into the pose.
+  if (!std::isnan(r->distance) && !(std::fabs(r->distance) < 1000.0f)) {
+    std::ostringstream s;
+    s << where << "a rotation prior's distance is NaN (not measured) or in (-1000, 1000) m (negative: backwards), got "
+      << r->distance;
+    throw ConfigError(s.str());
+  }
 }
 
 }  // namespace
@@ -600,11 +586,15 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
   // Slots rotate over three: previous frame (reference), this frame, the next one (prefetch).
   const int slot = (frames_ == 0) ? 0 : (cur_slot_ + 1) % kSlots;
   // Constant-velocity prior: the last accepted motion at this pair's own interval (a dropped frame, a
-  // pause, a fallback in between: prior_ keeps the interval it was measured over, prior_dt_).
+  // pause, a fallback in between: prior_ keeps the interval it was measured over, prior_dt_). The scale
+  // stops at kPriorScaleMax: unbounded, a clock glitch (two frames 1 us apart) made a textureless frame's
+  // fallback 5 km long, a gap of 1e300 s an infinite one and the pose NaN from then on. prior_ is an
+  // accepted search's motion (inside the grid) or a stop, so the scaled prior, and with it every
+  // fallback, stays finite. Below 1 it is left alone: it only shrinks the prior towards a stop.
   Motion prior = prior_;
   const double dt = timestamp - last_timestamp_;
   if (frames_ > 0 && prior_dt_ > 0.0 && dt > 0.0) {
-    const double k = dt / prior_dt_;
+    const double k = std::min(kPriorScaleMax, dt / prior_dt_);
     prior.dx = static_cast<float>(prior.dx * k);
     prior.dy = static_cast<float>(prior.dy * k);
     prior.dtheta = static_cast<float>(prior.dtheta * k);
