@@ -35,3 +35,32 @@ def load_benchmark(name: str):
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def block_ahead(ds, whole=None):
+    """KITTI 06 (``ds``, or its first frames) with a block of 06's own road texture (from the middle frame of
+    ``whole``, default ``ds``) standing in every frame where a car's rear would, 10 m ahead: on the BEV it
+    holds still and pulls the search to zero motion, so the pair's road distance from the image (the prior's
+    distance, which the speed gate measures the search against) decides each pair's length."""
+    from egoga.datasets.base import Dataset, Frame
+
+    whole = ds if whole is None else whole
+    rows, cols = slice(190, 291), slice(548, 678)
+    block = whole[len(whole) // 2].image[rows, cols].copy()
+
+    class Ahead(Dataset):
+        name, sequence, camera = "kitti", "06", ds.camera
+        timestamps, gt_T_world_cam = ds.timestamps, ds.gt_T_world_cam
+
+        def __len__(self):
+            return len(ds)
+
+        def __getitem__(self, i):
+            img = ds[i].image.copy()
+            img[rows, cols] = block
+            return Frame(image=img, timestamp=float(ds.timestamps[i]))
+
+        def lut_source(self, T_vehicle_camera):
+            return ds.lut_source(T_vehicle_camera)
+
+    return Ahead()

@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from conftest import block_ahead
 from egoga import config as config_mod
 from egoga.datasets import open_dataset
 from egoga.errors import ConfigError, FrameError, UsageError
@@ -48,35 +49,6 @@ def test_a_stream_gives_the_pipelines_poses(tmp_path):
     np.testing.assert_array_equal(np.array([r.pose for r in again]), run.poses[:5])
 
 
-def _block_ahead(ds):
-    """``ds`` (KITTI 06) with a block of 06's own road texture standing in every frame where a car's rear
-    would, 10 m ahead (tests/test_kitti_e2e.py's car at the vehicle's speed): on the BEV it holds still
-    and pulls the search to zero motion, so the pair's road distance from the image (the prior's distance,
-    which the speed gate measures the search against) decides each pair's length."""
-    from egoga.datasets.base import Dataset, Frame
-
-    rows, cols = slice(190, 291), slice(548, 678)
-    whole = open_dataset("kitti", root=ds.root, sequence="06")
-    block = whole[len(whole) // 2].image[rows, cols].copy()
-
-    class Ahead(Dataset):
-        name, sequence, camera = "kitti", "06", ds.camera
-        timestamps, gt_T_world_cam = ds.timestamps, ds.gt_T_world_cam
-
-        def __len__(self):
-            return len(ds)
-
-        def __getitem__(self, i):
-            img = ds[i].image.copy()
-            img[rows, cols] = block
-            return Frame(image=img, timestamp=float(ds.timestamps[i]))
-
-        def lut_source(self, T_vehicle_camera):
-            return ds.lut_source(T_vehicle_camera)
-
-    return Ahead()
-
-
 @pytest.mark.parametrize("block", [False, True], ids=["clean", "block_ahead"])
 def test_a_kitti_stream_gives_the_pipelines_poses(kitti_root, tmp_path, block):
     """The shared 06, 21 frames, a projecting camera (rotation prior with the road distance, the speed
@@ -88,7 +60,7 @@ def test_a_kitti_stream_gives_the_pipelines_poses(kitti_root, tmp_path, block):
 
     ds = open_dataset("kitti", root=kitti_root, sequence="06", max_frames=21)
     if block:
-        ds = _block_ahead(ds)
+        ds = block_ahead(ds, open_dataset("kitti", root=ds.root, sequence="06"))
     run, est, steps = _same_as_the_pipeline(ds, tmp_path)
     assert est._prior_options[2] is True and run.summary["road_distance"] is True
     np.testing.assert_array_equal(np.array([r.pose for r in steps]), run.poses)

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from conftest import load_benchmark
+from conftest import block_ahead, load_benchmark
 from egoga import config as config_mod
 from egoga import formats, trajectory
 from egoga.calibration import kitti_axes_pitch, kitti_height, read_axes_table
@@ -414,35 +414,17 @@ def test_a_car_ahead_at_the_vehicles_speed_does_not_pull_the_motion_to_zero(kitt
     its length (ImageRotation.road_distance), which the speed gate measures the search against from the
     first pair on. Measured: 5.2 %; clean 06 2.4 %."""
     from egoga.datasets import open_dataset
-    from egoga.datasets.base import Dataset, Frame
     from egoga.pipeline import OdometryPipeline
 
     src = open_dataset("kitti", root=kitti_root, sequence="06")
-    rows, cols = slice(190, 291), slice(548, 678)
-    block = src[len(src) // 2].image[rows, cols].copy()
-
-    class Ahead(Dataset):
-        name, sequence, camera = "kitti", "06", src.camera
-        timestamps, gt_T_world_cam = src.timestamps, src.gt_T_world_cam
-
-        def __len__(self):
-            return len(src)
-
-        def __getitem__(self, i):
-            img = src[i].image.copy()
-            img[rows, cols] = block
-            return Frame(image=img, timestamp=float(src.timestamps[i]))
-
-        def lut_source(self, T_vehicle_camera):
-            return src.lut_source(T_vehicle_camera)
-
-    r = OdometryPipeline(Ahead(), config_mod.load_config(None, {"device": "cpu"})).run()
+    ahead = block_ahead(src)
+    r = OdometryPipeline(ahead, config_mod.load_config(None, {"device": "cpu"})).run()
     assert r.summary["kitti"]["t_err_pct"] < 15.0, r.summary["kitti"]
     assert r.summary["road_distance"] is True
     d = np.array([f["road_distance"] for f in r.per_frame[1:]])
     assert np.isfinite(d).mean() > 0.8
     no_road = config_mod.load_config(None, {"device": "cpu", "rotation": {"road_distance": False}})
-    off = OdometryPipeline(Ahead(), no_road).run()
+    off = OdometryPipeline(ahead, no_road).run()
     assert off.summary["kitti"]["t_err_pct"] > 50.0, off.summary["kitti"]
     assert off.summary["road_distance"] is False
     assert all(math.isnan(f["road_distance"]) for f in off.per_frame[1:])
