@@ -240,13 +240,19 @@ def test_built_in_road_motions():
     lut = lm.build_lut(r6.motions, r6.dt, 64, sources=r6.sources, weights=r6.weight)
     assert lut.k == 64 and lut.count.sum() == int(r6.weight.sum())  # every motion of the 10 sequences counted
     # weighted k-means: its clusters hold the weighted motions closer than the unweighted clustering's do
-    # (weighted sum of squares in the same features: measured 226 against 307, 0.74x)
-    def weighted_ss(c):
-        return float(np.sum(r6.weight * np.sum((c.features - c.centres[c.labels]) ** 2, axis=1)))
-
+    # (the weighted sum of squares k-means minimises, both partitions in the weighted run's features, each
+    # cluster about its weighted mean: measured 0.70x)
     weighted = lm.cluster_motions(r6.motions, r6.dt, 64, weights=r6.weight)
     unweighted = lm.cluster_motions(r6.motions, r6.dt, 64)
-    assert weighted_ss(weighted) < 0.9 * weighted_ss(unweighted), (weighted_ss(weighted), weighted_ss(unweighted))
+
+    def weighted_ss(labels):
+        f, w = weighted.features, r6.weight
+        return float(sum(np.sum(w[labels == c] * np.sum(
+            (f[labels == c] - np.average(f[labels == c], axis=0, weights=w[labels == c])) ** 2, axis=1))
+            for c in np.unique(labels)))
+
+    ss_w, ss_u = weighted_ss(weighted.labels), weighted_ss(unweighted.labels)
+    assert ss_w < 0.9 * ss_u, (ss_w, ss_u)
     assert np.max(lut.speed) > 20
     with pytest.raises(ConfigError, match="weights"):
         lm.build_lut(r6.motions, r6.dt, 8, weights=-r6.weight)
@@ -259,9 +265,9 @@ def _centres(c: lm.MotionClusters) -> np.ndarray:
 
 
 def test_weighted_clusters_count_their_weights():
-    """k-means sample weights: a motion of weight 3 pulls like three copies of it. Straight-ahead motions in
-    three speed groups 10 sigma apart, so that k = 3 has one optimum, the same whatever k-means' start
-    and the features' scaling (the copies' differs): the weighted clusters are the copies' to rounding."""
+    """k-means sample weights: a motion of weight 3 pulls like three copies of it, in features standardised
+    as the copies' are. Straight-ahead motions in three speed groups 10 sigma apart, so that k = 3 has one
+    optimum whatever k-means' start: the weighted clusters are the copies' to rounding."""
     rng = np.random.default_rng(4)
     n = 300
     speed = rng.choice([3.0, 8.0, 14.0], n) + rng.normal(0, 0.5, n)
@@ -271,6 +277,9 @@ def test_weighted_clusters_count_their_weights():
     w[:50] = 3
     many, many_dt = np.concatenate([motions, motions[:50], motions[:50]]), np.concatenate([dt, dt[:50], dt[:50]])
     copies = _centres(lm.cluster_motions(many, many_dt, 3, seed=1))
+    # the features a weight standardises are the copies' (a weighted mean and std): measured to 1e-15
+    np.testing.assert_allclose(lm.cluster_motions(motions, dt, 3, seed=1, weights=w).features,
+                               lm.cluster_motions(many, many_dt, 3, seed=1).features[:n], rtol=0, atol=1e-12)
     weighted = _centres(lm.cluster_motions(motions, dt, 3, seed=1, weights=w))
     unweighted = _centres(lm.cluster_motions(motions, dt, 3, seed=1))
     # measured: the weighted means within 1.8e-15 m/s of the copies' (rounding), the unweighted 6-14 mm/s off

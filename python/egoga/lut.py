@@ -261,8 +261,9 @@ def cluster_motions(
     direction, speed = motion_features(m, d)
     # stationary motions: their direction is noise, cluster them as straight ahead
     raw = np.stack([np.where(speed < stationary_speed, 0.0, direction), speed], axis=1)
-    mean = raw.mean(axis=0)
-    scale = raw.std(axis=0)
+    # standardised as the copies a weight stands for would be (np.average: the plain mean without weights)
+    mean = np.average(raw, axis=0, weights=w)
+    scale = np.sqrt(np.average((raw - mean) ** 2, axis=0, weights=w))
     scale[scale <= 0] = 1.0
     feats = (raw - mean) / scale
     n_distinct = len(np.unique(feats, axis=0))
