@@ -37,6 +37,10 @@ constexpr int kMaxPopulation = 1024;
 
 void check(cudaError_t e, const char* what) {
   if (e != cudaSuccess) {
+    // Clear the runtime's last error: left set, the next unrelated EGOGA_CK(cudaGetLastError()) (after any
+    // later launch, of this backend or another) reported this failure again. A sticky error (the context
+    // is lost) stays sticky whatever this does.
+    cudaGetLastError();
     std::ostringstream s;
     s << "CUDA error in " << what << ": " << cudaGetErrorName(e) << ": " << cudaGetErrorString(e);
     throw BackendError(s.str());
