@@ -15,6 +15,7 @@
 #include <algorithm>
 #include <cstdlib>
 #include <cstring>
+#include <exception>
 #include <memory>
 #include <sstream>
 #include <string>
@@ -415,6 +416,73 @@ struct PinnedBuffer {
   ~PinnedBuffer() { release(); }
 };
 
+/// A stream or an event the backend owns. Handles, not raw members: a constructor that threw after its
+/// first create leaked what it had created (a half-built object's destructor never runs, its members' do).
+template <typename H, cudaError_t (*Destroy)(H)>
+struct CudaHandle {
+  H h = nullptr;
+  CudaHandle() = default;
+  CudaHandle(const CudaHandle&) = delete;
+  CudaHandle& operator=(const CudaHandle&) = delete;
+  ~CudaHandle() { reset(); }
+  void reset() {
+    if (h) Destroy(h);
+    h = nullptr;
+  }
+  operator H() const { return h; }
+};
+using StreamHandle = CudaHandle<cudaStream_t, cudaStreamDestroy>;
+using EventHandle = CudaHandle<cudaEvent_t, cudaEventDestroy>;
+
+/// Makes `device` the calling thread's current device and gives the caller's back on the way out. The
+/// runtime's current device is per host thread: a backend call from a thread whose current device is
+/// another queued its work there, on this backend's streams and buffers. `quiet` (the destructor's):
+/// nothing thrown, a failure leaves the current device as it is.
+class DeviceGuard {
+ public:
+  DeviceGuard(int device, bool quiet) {
+    cudaError_t e = cudaGetDevice(&previous_);
+    if (e == cudaSuccess && previous_ != device) {
+      e = cudaSetDevice(device);
+      restore_ = e == cudaSuccess;
+    }
+    if (e != cudaSuccess) {
+      if (!quiet) check(e, "cudaSetDevice (the backend's device)");
+      cudaGetLastError();
+    }
+  }
+  ~DeviceGuard() {
+    if (restore_ && cudaSetDevice(previous_) != cudaSuccess) cudaGetLastError();
+  }
+  DeviceGuard(const DeviceGuard&) = delete;
+  DeviceGuard& operator=(const DeviceGuard&) = delete;
+
+ private:
+  int previous_ = 0;
+  bool restore_ = false;
+};
+
+/// On the way out of a call that throws, waits for both streams: a copy still queued could read the
+/// pinned staging buffer the next frame overwrites, or write a pinned result the next call reads. Their
+/// own errors are dropped (the exception in flight says what failed).
+class DrainOnThrow {
+ public:
+  DrainOnThrow(cudaStream_t a, cudaStream_t b) : a_(a), b_(b), in_flight_(std::uncaught_exceptions()) {}
+  ~DrainOnThrow() {
+    if (std::uncaught_exceptions() <= in_flight_) return;
+    if (a_) cudaStreamSynchronize(a_);
+    if (b_) cudaStreamSynchronize(b_);
+    cudaGetLastError();
+  }
+  DrainOnThrow(const DrainOnThrow&) = delete;
+  DrainOnThrow& operator=(const DrainOnThrow&) = delete;
+
+ private:
+  cudaStream_t a_;
+  cudaStream_t b_;
+  int in_flight_;
+};
+
 class CudaBackend final : public Backend {
  public:
   CudaBackend() {
@@ -424,19 +492,42 @@ class CudaBackend final : public Backend {
     name_ = std::string("cuda:") + prop.name;
     sm_count_ = prop.multiProcessorCount;
     if (!prop.cooperativeLaunch) throw BackendError("CUDA device " + std::string(prop.name) + " lacks cooperative launch");
-    EGOGA_CK(cudaStreamCreateWithFlags(&stream_, cudaStreamNonBlocking));
-    EGOGA_CK(cudaStreamCreateWithFlags(&prefetch_stream_, cudaStreamNonBlocking));
-    EGOGA_CK(cudaEventCreateWithFlags(&prefetch_done_, cudaEventDisableTiming));
+    EGOGA_CK(cudaStreamCreateWithFlags(&stream_.h, cudaStreamNonBlocking));
+    EGOGA_CK(cudaStreamCreateWithFlags(&prefetch_stream_.h, cudaStreamNonBlocking));
+    EGOGA_CK(cudaEventCreateWithFlags(&prefetch_done_.h, cudaEventDisableTiming));
   }
   ~CudaBackend() override {
-    if (prefetch_done_) cudaEventDestroy(prefetch_done_);
-    if (prefetch_stream_) cudaStreamDestroy(prefetch_stream_);
-    if (stream_) cudaStreamDestroy(stream_);
+    // On the backend's device, after the queued work (a prefetch still runs after process returns; a
+    // failed call may have left copies queued): freeing or destroying under it is undefined.
+    const DeviceGuard on(device_, true);
+    if (stream_) cudaStreamSynchronize(stream_);
+    if (prefetch_stream_) cudaStreamSynchronize(prefetch_stream_);
+    map_u_.release();
+    map_v_.release();
+    bev_.release();
+    valid_.release();
+    valid4_.release();
+    for (int b = 0; b < 2; ++b) {
+      img_[b].release();
+      h_img_[b].release();
+    }
+    cells_.release();
+    lut_.release();
+    accum_.release();
+    stats_.release();
+    result_.release();
+    h_stats_.release();
+    h_result_.release();
+    prefetch_done_.reset();
+    prefetch_stream_.reset();
+    stream_.reset();
+    cudaGetLastError();  // a destructor reports nothing: leave no error for the next call's check
   }
 
   std::string name() const override { return name_; }
 
   void configure(const BevMap& map, const GaParams& params, const std::vector<Motion>& lut) override {
+    const Call call(*this);
     check_ga_params(params);
     // The kernel's own limits: one block's shared copy of the population, sorted by a bitonic network.
     if (params.population > kMaxPopulation || (params.population & (params.population - 1)) != 0)
@@ -514,6 +605,7 @@ class CudaBackend final : public Backend {
   }
 
   FrameStats load_frame(const ImageView& image, int slot) override {
+    const Call call(*this);
     enqueue_frame(image, slot, stream_, 0);
     EGOGA_CK(cudaMemcpyAsync(h_stats_.ptr, stats_.ptr + slot, sizeof(StatsAccum), cudaMemcpyDeviceToHost, stream_));
     EGOGA_CK(cudaStreamSynchronize(stream_));
@@ -522,6 +614,7 @@ class CudaBackend final : public Backend {
 
   SearchResult search(int ref_slot, int cur_slot, const Motion& prior, std::uint32_t frame,
                       const SearchControl& control) override {
+    const Call call(*this);
     check_slot(ref_slot);
     check_slot(cur_slot);
     enqueue_search(ref_slot, cur_slot, 0.0, prior, control, frame, -1.0, true);
@@ -533,6 +626,7 @@ class CudaBackend final : public Backend {
   // The fused step: upload + BEV + textureless test + search, one synchronisation; the next
   // frame is copied, uploaded and resampled on a second stream while the search runs.
   StepResult process(const StepRequest& q) override {
+    const Call call(*this);
     check_slot(q.slot);
     if (q.uploaded) {
       // Resampled by the previous step on the prefetch stream: order the search after it.
@@ -566,6 +660,7 @@ class CudaBackend final : public Backend {
 
   std::vector<double> evaluate(int ref_slot, int cur_slot, const std::vector<Motion>& candidates,
                                std::vector<std::uint32_t>* overlap, const Corridor& corridor) override {
+    const Call call(*this);
     check_slot(ref_slot);
     check_slot(cur_slot);
     SearchControl control;
@@ -598,6 +693,7 @@ class CudaBackend final : public Backend {
   }
 
   std::vector<float> bev(int slot) const override {
+    const Call call(*this);
     check_slot(slot);
     std::vector<float> out(static_cast<std::size_t>(dm_.n));
     check(cudaMemcpy(out.data(), bev_.ptr + slot * dm_.n, out.size() * sizeof(float), cudaMemcpyDeviceToHost),
@@ -605,7 +701,21 @@ class CudaBackend final : public Backend {
     return out;
   }
 
+  void quiesce() override {
+    const Call call(*this);
+    EGOGA_CK(cudaStreamSynchronize(stream_));
+    EGOGA_CK(cudaStreamSynchronize(prefetch_stream_));
+  }
+
  private:
+  /// The scope of every call that touches CUDA: the backend's device current (DeviceGuard), and both
+  /// streams drained if the call throws (DrainOnThrow), before the caller's device is given back.
+  struct Call {
+    explicit Call(const CudaBackend& b) : device(b.device_, false), drain(b.stream_, b.prefetch_stream_) {}
+    DeviceGuard device;
+    DrainOnThrow drain;
+  };
+
   static void check_slot(int slot) {
     if (slot < 0 || slot >= kSlots) throw BackendError("BEV slot must be 0, 1 or 2");
   }
@@ -670,9 +780,9 @@ class CudaBackend final : public Backend {
   int blocks_ = 1;
   std::size_t smem_bytes_ = 0;
   std::string name_;
-  cudaStream_t stream_ = nullptr;           // searches, and frames not prefetched
-  cudaStream_t prefetch_stream_ = nullptr;  // the next frame's upload and BEV, during a search
-  cudaEvent_t prefetch_done_ = nullptr;
+  StreamHandle stream_;           // searches, and frames not prefetched
+  StreamHandle prefetch_stream_;  // the next frame's upload and BEV, during a search
+  EventHandle prefetch_done_;
   BevMap map_;
   GaParams params_;
   DeviceMap dm_{};

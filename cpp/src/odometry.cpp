@@ -124,6 +124,9 @@ Odometry::~Odometry() = default;
 
 void Odometry::reset() {
   const Exclusive hold(*this);
+  // Nothing of the old stream may still run: a prefetch (register_frames' next frame) reads a staging
+  // buffer and writes a slot that the new stream's first frames reuse.
+  backend_->quiesce();
   frames_ = 0;
   cur_slot_ = 0;
   next_uploaded_ = false;

@@ -148,6 +148,9 @@ class Backend {
   /// load_frame for the next frame); the CUDA backend fuses them into one stream sequence with a
   /// single host synchronisation, and uploads and resamples the next frame while the search runs.
   virtual StepResult process(const StepRequest& q);
+  /// Waits until none of the backend's work is queued or running (Odometry::reset): the CUDA backend's
+  /// prefetch of the next frame runs on after process returns. The CPU backend has none.
+  virtual void quiesce() {}
 
  protected:
   FrameStats slot_stats_[kSlots];  ///< statistics of the frame resampled into each slot
