@@ -696,8 +696,12 @@ class CudaBackend final : public Backend {
     const Call call(*this);
     check_slot(slot);
     std::vector<float> out(static_cast<std::size_t>(dm_.n));
-    check(cudaMemcpy(out.data(), bev_.ptr + slot * dm_.n, out.size() * sizeof(float), cudaMemcpyDeviceToHost),
-          "download BEV");
+    // On stream_, after the prefetch: a plain cudaMemcpy runs on the legacy default stream, which the
+    // non-blocking streams do not order against, so it could read a slot a queued BEV kernel still writes.
+    EGOGA_CK(cudaStreamWaitEvent(stream_, prefetch_done_, 0));
+    EGOGA_CK(cudaMemcpyAsync(out.data(), bev_.ptr + slot * dm_.n, out.size() * sizeof(float), cudaMemcpyDeviceToHost,
+                             stream_));
+    EGOGA_CK(cudaStreamSynchronize(stream_));
     return out;
   }
 
