@@ -16,7 +16,9 @@
 #include <cstdlib>
 #include <cstring>
 #include <exception>
+#include <map>
 #include <memory>
+#include <mutex>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -483,6 +485,22 @@ class DrainOnThrow {
   int in_flight_;
 };
 
+/// cudaFuncSetAttribute(ga_kernel, MaxDynamicSharedMemorySize) holds for the whole process (per device),
+/// not per backend: each configure set its own size, so estimator A (population 1024, ~123 KB) configured
+/// before B (population 64) had its limit lowered under it, and every later cooperative launch of A failed
+/// (cudaErrorCooperativeLaunchTooLarge). The permitted size only grows: raised to the largest size any
+/// backend on the device needs, never lowered; a larger permitted size changes nothing of a smaller launch
+/// (each passes its own size, which sets its occupancy). Called with `device` current.
+void permit_ga_smem(int device, std::size_t bytes) {
+  static std::mutex mutex;
+  static std::map<int, std::size_t> permitted;  // per device: the size set so far (0: not yet)
+  const std::lock_guard<std::mutex> lock(mutex);
+  std::size_t& now = permitted[device];
+  if (bytes <= now) return;
+  EGOGA_CK(cudaFuncSetAttribute(ga_kernel, cudaFuncAttributeMaxDynamicSharedMemorySize, static_cast<int>(bytes)));
+  now = bytes;
+}
+
 class CudaBackend final : public Backend {
  public:
   CudaBackend() {
@@ -491,7 +509,11 @@ class CudaBackend final : public Backend {
     EGOGA_CK(cudaGetDeviceProperties(&prop, device_));
     name_ = std::string("cuda:") + prop.name;
     sm_count_ = prop.multiProcessorCount;
+    smem_optin_ = prop.sharedMemPerBlockOptin;
     if (!prop.cooperativeLaunch) throw BackendError("CUDA device " + std::string(prop.name) + " lacks cooperative launch");
+    cudaFuncAttributes fa;
+    EGOGA_CK(cudaFuncGetAttributes(&fa, ga_kernel));
+    ga_static_smem_ = fa.sharedSizeBytes;
     EGOGA_CK(cudaStreamCreateWithFlags(&stream_.h, cudaStreamNonBlocking));
     EGOGA_CK(cudaStreamCreateWithFlags(&prefetch_stream_.h, cudaStreamNonBlocking));
     EGOGA_CK(cudaEventCreateWithFlags(&prefetch_done_.h, cudaEventDisableTiming));
@@ -532,6 +554,37 @@ class CudaBackend final : public Backend {
     // The kernel's own limits: one block's shared copy of the population, sorted by a bitonic network.
     if (params.population > kMaxPopulation || (params.population & (params.population - 1)) != 0)
       throw BackendError("the CUDA backend supports populations of a power of two up to 1024 candidates");
+    // The launch's shape first, and whether this card takes it, before anything of the backend changes.
+    const int n_cells = static_cast<int>(map.cells.size());
+    // One block per multiprocessor: each generation is latency-bound (one grid barrier), and the
+    // fewer the blocks the cheaper the barrier; each block holds ~n_cells / SMs reference cells.
+    int blocks = std::max(1, std::min(sm_count_, (n_cells + 31) / 32));
+    // Benchmarks may override the block count (never more than can be co-resident, checked below).
+    if (const char* env = std::getenv("EGOGA_CUDA_BLOCKS")) {
+      const int b = std::atoi(env);
+      if (b > 0) blocks = b;
+    }
+    const int slice = (n_cells + blocks - 1) / blocks;
+    const std::size_t smem = ga_smem_bytes(params.population, slice);
+    // Every block holds the population and its share of the reference cells in shared memory: past the
+    // card's opt-in limit per block cudaFuncSetAttribute failed with a bare "invalid argument".
+    if (smem + ga_static_smem_ > smem_optin_) {
+      std::ostringstream s;
+      s << "the CUDA backend's search does not fit " << name_.substr(5) << ": " << n_cells << " BEV cells over "
+        << blocks << " blocks (" << slice << " a block) and a population of " << params.population << " need "
+        << smem + ga_static_smem_ << " bytes of shared memory a block, the card allows " << smem_optin_
+        << " (sharedMemPerBlockOptin): use a coarser bev.res (fewer cells), a smaller ga.population, or the CPU "
+           "backend (device='cpu')";
+      throw BackendError(s.str());
+    }
+    permit_ga_smem(device_, smem);
+    // Occupancy at this launch's own size (the permitted size may be larger: another backend's).
+    int per_sm = 0;
+    EGOGA_CK(cudaOccupancyMaxActiveBlocksPerMultiprocessor(&per_sm, ga_kernel, kThreads, smem));
+    if (per_sm < 1) throw BackendError("the GA kernel does not fit on this CUDA device");
+    if (blocks > per_sm * sm_count_) throw BackendError("EGOGA_CUDA_BLOCKS exceeds the co-resident block limit");
+    blocks_ = blocks;
+    smem_bytes_ = smem;
     map_ = map;
     params_ = params;
     const std::size_t n = static_cast<std::size_t>(map.grid.rows) * map.grid.cols;
@@ -560,7 +613,7 @@ class CudaBackend final : public Backend {
     dm_.valid4 = valid4_.ptr;
     dm_.cells = cells_.ptr;
     dm_.n = static_cast<int>(n);
-    dm_.n_cells = static_cast<int>(map.cells.size());
+    dm_.n_cells = n_cells;
     dm_.taps = map.taps;
     dm_.grid = map.grid;
     dm_.img_w = map.image_width;
@@ -585,22 +638,6 @@ class CudaBackend final : public Backend {
       dm_.img_h = row1_ - row0_ + 1;
       dm_.map_v = map_v_.ptr;
     }
-    // One block per multiprocessor: each generation is latency-bound (one grid barrier), and the
-    // fewer the blocks the cheaper the barrier; each block holds ~n_cells / SMs reference cells.
-    blocks_ = std::max(1, std::min(sm_count_, (dm_.n_cells + 31) / 32));
-    // Benchmarks may override the block count (never more than can be co-resident, checked below).
-    if (const char* env = std::getenv("EGOGA_CUDA_BLOCKS")) {
-      const int b = std::atoi(env);
-      if (b > 0) blocks_ = b;
-    }
-    const int slice = (dm_.n_cells + blocks_ - 1) / blocks_;
-    smem_bytes_ = ga_smem_bytes(params.population, slice);
-    EGOGA_CK(cudaFuncSetAttribute(ga_kernel, cudaFuncAttributeMaxDynamicSharedMemorySize,
-                                  static_cast<int>(smem_bytes_)));
-    int per_sm = 0;
-    EGOGA_CK(cudaOccupancyMaxActiveBlocksPerMultiprocessor(&per_sm, ga_kernel, kThreads, smem_bytes_));
-    if (per_sm < 1) throw BackendError("the GA kernel does not fit on this CUDA device");
-    if (blocks_ > per_sm * sm_count_) throw BackendError("EGOGA_CUDA_BLOCKS exceeds the co-resident block limit");
     EGOGA_CK(cudaStreamSynchronize(stream_));
   }
 
@@ -783,6 +820,8 @@ class CudaBackend final : public Backend {
   int sm_count_ = 0;
   int blocks_ = 1;
   std::size_t smem_bytes_ = 0;
+  std::size_t smem_optin_ = 0;      // the card's shared memory a block, opted in (sharedMemPerBlockOptin)
+  std::size_t ga_static_smem_ = 0;  // ga_kernel's static shared memory, on top of the dynamic
   std::string name_;
   StreamHandle stream_;           // searches, and frames not prefetched
   StreamHandle prefetch_stream_;  // the next frame's upload and BEV, during a search
