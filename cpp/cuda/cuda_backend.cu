@@ -619,13 +619,21 @@ class CudaBackend final : public Backend {
     dm_.img_w = map.image_width;
     dm_.img_h = map.image_height;
     // Only the image rows the map samples travel (KITTI: the road below the horizon, ~40 %): the
-    // device map's v is shifted by the first row; v - row0 is exact in float (integer row0 <= v <
-    // 2^24), so the bilinear weights, and the BEV, are bit-identical to the host's.
+    // device map's v is shifted by the first row. The band spans the valid cells' taps only: an invalid
+    // cell keeps v = 0 in the map and is never resampled (bev_kernel skips it), and counted it started
+    // every band at row 0. Bit-identical to the host's BEV: 0 <= row0 <= v < 2^24, so ulp(v) <= 1 and
+    // the integer row0 is a multiple of it, as is v - row0 (no larger than v): v - row0 is exact. Then
+    // int(v - row0) = int(v) - row0; sample_u8's clamp to the band's last row pair, row1 - 1 - row0,
+    // picks the host's row (row1 = h - 1, the host's own clamp, or int(vmax) + 1 > int(v), where neither
+    // clamps); and its weight (v - row0) - (v0 - row0) is v - v0, exact alike. An invalid cell's shifted
+    // v (-row0) is never read.
     {
+      const std::size_t cells = map.valid.size();
       float vmin = static_cast<float>(map.image_height - 1), vmax = 0.0f;
-      for (float v : map.map_v) {
-        vmin = std::min(vmin, v);
-        vmax = std::max(vmax, v);
+      for (std::size_t k = 0; k < map.map_v.size(); ++k) {
+        if (!map.valid[k % cells]) continue;  // tap t of cell i at [t * cells + i]
+        vmin = std::min(vmin, map.map_v[k]);
+        vmax = std::max(vmax, map.map_v[k]);
       }
       row0_ = std::max(0, static_cast<int>(vmin));
       row1_ = std::min(map.image_height - 1, static_cast<int>(vmax) + 1);
