@@ -388,6 +388,10 @@ struct DeviceBuffer {
     if (n > 0) check(cudaMalloc(reinterpret_cast<void**>(&ptr), n * sizeof(T)), what);
     size = n;
   }
+  /// At least `n` elements: reallocated only to grow (evaluate's buffers, kept from call to call).
+  void reserve(std::size_t n, const char* what) {
+    if (n > size) resize(n, what);
+  }
   void upload(const T* src, std::size_t n, cudaStream_t st, const char* what) {
     resize(n, what);
     if (n > 0) check(cudaMemcpyAsync(ptr, src, n * sizeof(T), cudaMemcpyHostToDevice, st), what);
@@ -536,6 +540,8 @@ class CudaBackend final : public Backend {
     cells_.release();
     lut_.release();
     accum_.release();
+    eval_cands_.release();
+    eval_accum_.release();
     stats_.release();
     result_.release();
     h_stats_.release();
@@ -716,16 +722,20 @@ class CudaBackend final : public Backend {
     std::vector<double> cost(candidates.size(), kInvalidCost);
     if (overlap) overlap->assign(candidates.size(), 0u);
     if (n == 0) return cost;
-    DeviceBuffer<Motion> d_c;
-    DeviceBuffer<DeviceAccum> d_a;
-    d_c.upload(candidates.data(), candidates.size(), stream_, "upload candidates");
-    d_a.resize(candidates.size(), "allocate accumulators");
-    EGOGA_CK(cudaMemsetAsync(d_a.ptr, 0, d_a.size * sizeof(DeviceAccum), stream_));
-    evaluate_kernel<<<n, kThreads, 0, stream_>>>(dm_, params.clamp_sq, used, d_c.ptr, n, bev_.ptr + ref_slot * dm_.n,
-                                                 bev_.ptr + cur_slot * dm_.n, d_a.ptr);
+    // Buffers kept from call to call, grown on demand: a cudaMalloc and cudaFree a call (the speed gate's
+    // scans call this every refused pair) each synchronise the device, and can fail mid-stream.
+    eval_cands_.reserve(candidates.size(), "allocate candidates");
+    eval_accum_.reserve(candidates.size(), "allocate accumulators");
+    EGOGA_CK(cudaMemcpyAsync(eval_cands_.ptr, candidates.data(), candidates.size() * sizeof(Motion),
+                             cudaMemcpyHostToDevice, stream_));
+    EGOGA_CK(cudaMemsetAsync(eval_accum_.ptr, 0, candidates.size() * sizeof(DeviceAccum), stream_));
+    evaluate_kernel<<<n, kThreads, 0, stream_>>>(dm_, params.clamp_sq, used, eval_cands_.ptr, n,
+                                                 bev_.ptr + ref_slot * dm_.n, bev_.ptr + cur_slot * dm_.n,
+                                                 eval_accum_.ptr);
     EGOGA_CK(cudaGetLastError());
     std::vector<DeviceAccum> h(candidates.size());
-    EGOGA_CK(cudaMemcpyAsync(h.data(), d_a.ptr, h.size() * sizeof(DeviceAccum), cudaMemcpyDeviceToHost, stream_));
+    EGOGA_CK(cudaMemcpyAsync(h.data(), eval_accum_.ptr, h.size() * sizeof(DeviceAccum), cudaMemcpyDeviceToHost,
+                             stream_));
     EGOGA_CK(cudaStreamSynchronize(stream_));
     for (int i = 0; i < n; ++i) {
       CostAccum a;
@@ -846,6 +856,8 @@ class CudaBackend final : public Backend {
   DeviceBuffer<std::int32_t> cells_;
   DeviceBuffer<Motion> lut_;
   DeviceBuffer<DeviceAccum> accum_;
+  DeviceBuffer<Motion> eval_cands_;        // evaluate's candidates and accumulators (grown on demand)
+  DeviceBuffer<DeviceAccum> eval_accum_;
   DeviceBuffer<StatsAccum> stats_;
   DeviceBuffer<DeviceResult> result_;
   PinnedBuffer<StatsAccum> h_stats_;
