@@ -869,7 +869,7 @@ class CudaBackend final : public Backend {
 
 bool cuda_device_usable(std::string* why) {
   int n = 0;
-  const cudaError_t e = cudaGetDeviceCount(&n);
+  cudaError_t e = cudaGetDeviceCount(&n);
   if (e != cudaSuccess) {
     if (why) *why = std::string("no usable CUDA device (") + cudaGetErrorString(e) + ")";
     cudaGetLastError();  // clear the sticky-free error state
@@ -877,6 +877,27 @@ bool cuda_device_usable(std::string* why) {
   }
   if (n == 0) {
     if (why) *why = "no CUDA device is visible";
+    return false;
+  }
+  // What the backend's constructor needs of the current device (the one it takes): a device counted but
+  // without a kernel image for its architecture, or without cooperative launch, made has_cuda() true and
+  // device='auto' pick a backend that then failed.
+  int device = 0;
+  cudaFuncAttributes fa;
+  e = cudaGetDevice(&device);
+  if (e == cudaSuccess) e = cudaFuncGetAttributes(&fa, ga_kernel);
+  if (e != cudaSuccess) {
+    if (why)
+      *why = std::string("the CUDA device cannot run egoga's kernels (") + cudaGetErrorName(e) + ": " +
+             cudaGetErrorString(e) + "; is the card's architecture in the build's CMAKE_CUDA_ARCHITECTURES?)";
+    cudaGetLastError();
+    return false;
+  }
+  int cooperative = 0;
+  e = cudaDeviceGetAttribute(&cooperative, cudaDevAttrCooperativeLaunch, device);
+  if (e != cudaSuccess || !cooperative) {
+    if (why) *why = "the CUDA device lacks cooperative launch (the GA search is one cooperative kernel)";
+    cudaGetLastError();
     return false;
   }
   return true;
