@@ -474,11 +474,14 @@ def test_load_frame_is_refused_while_the_stream_holds_frames():
     ({"cy": 1e300}, {}, "edges must lie within 65536 px"),
     ({"cx": 1e7, "cy": 1e7}, {}, "edges must lie within 65536 px"),
     ({"cx": -7e4}, {}, "edges must lie within 65536 px"),
+    # 8000 x 4000 px: the image is the grid, past the projected grid's 16 M cells (int cell counts)
+    ({"width": 8000, "height_px": 4000, "cx": 4000.0, "cy": 2000.0}, {}, r"8000x4000 px exceeds its 16 M cells"),
 ])
 def test_a_floor_grid_the_float_cost_cannot_resolve_is_a_config_error(camera, bev, message):
     """Image mode (the image is the BEV): BevConfig.check takes any floor_res >= 0, and a grid of cell size
     0 or inf in float (floor_res 1e-50 or 1e300, height / fx out of range), or with its edges 1e7 px off
-    the principal point, flagged every pair no_overlap for good or gave (0, 0, 0) motions."""
+    the principal point, flagged every pair no_overlap for good or gave (0, 0, 0) motions; an image past the
+    projected grid's 16 M cells would overflow the backends' int cell counts."""
     from egoga import _core
 
     cfg = _floor_config()

@@ -51,7 +51,7 @@ void BevConfig::check() const {
   const double rows = std::round((x_max - x_min) / res);
   const double cols = std::round((y_max - y_min) / res);
   if (rows < 4 || cols < 4) fail("bev grid must be at least 4x4 cells; decrease bev.res");
-  if (rows * cols > 16.0e6) fail("bev grid exceeds 16 M cells; increase bev.res");
+  if (rows * cols > kMaxBevCells) fail("bev grid exceeds 16 M cells; increase bev.res");
 }
 
 void mounting_rotation(const CameraConfig& cam, double R[9]) {
@@ -110,7 +110,14 @@ BevMap build_bev_map(const CameraConfig& cam, const BevConfig& bev) {
   BevGrid& g = m.grid;
   if (bev.mode == BevMode::kImage) {
     // The image is the BEV: row r = image row, column c = image column; image up is forward and
-    // image right is vehicle right; the principal point is the vehicle origin.
+    // image right is vehicle right; the principal point is the vehicle origin. So the image's size is the
+    // grid's, held to the projected grid's cell limit: a larger one overflowed the backends' int cell counts.
+    if (static_cast<double>(cam.width) * static_cast<double>(cam.height_px) > kMaxBevCells) {
+      std::ostringstream s;
+      s << "image mode: the image is the BEV grid, and " << cam.width << "x" << cam.height_px
+        << " px exceeds its 16 M cells; downscale the frames";
+      fail(s.str());
+    }
     const double res = (bev.floor_res > 0.0) ? bev.floor_res : cam.height / cam.fx;
     // The cost runs on the float grid: a cell size that is 0 or inf there (floor_res 1e-50 or 1e300,
     // height / fx out of float's range), or an extent that overflows it, flagged every pair no_overlap or

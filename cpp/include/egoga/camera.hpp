@@ -76,6 +76,10 @@ struct BevMap {
   std::vector<std::int32_t> cells;    ///< indices of valid cells, ascending (the reference cells of eq. 10)
 };
 
+/// The most cells a BEV grid may have, in either mode (BevConfig::check for kProject, build_bev_map for
+/// kImage, whose grid is the image): the backends count cells, and index the three BEV slots, in int.
+constexpr double kMaxBevCells = 16.0e6;
+
 /// BevMode::kImage: build_bev_map refuses a camera whose image edges lie farther than this from the
 /// principal point (the vehicle origin) [px]. The warp works in float cell coordinates, which resolve
 /// 1/128 cell there (1e7 px: a cell, and nothing moved).
