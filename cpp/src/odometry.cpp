@@ -86,7 +86,10 @@ double kinematic_dy(double dx, double dtheta, double lever_arm, double crab_angl
          crab_angle * dx;
 }
 
-Odometry::Odometry(const OdometryConfig& config, const std::vector<Motion>& lut) : config_(config) {
+Odometry::Odometry(const OdometryConfig& config, const std::vector<Motion>& lut) : Odometry(config, lut, nullptr) {}
+
+Odometry::Odometry(const OdometryConfig& config, const std::vector<Motion>& lut, std::unique_ptr<Backend> custom)
+    : config_(config) {
   config_.check();
   for (const Motion& m : lut)
     if (!std::isfinite(m.dx) || !std::isfinite(m.dy) || !std::isfinite(m.dtheta))
@@ -107,6 +110,11 @@ Odometry::Odometry(const OdometryConfig& config, const std::vector<Motion>& lut)
   if (map_.grid.plane_h <= 0.0f) {  // the image is the BEV: no road plane to re-project
     config_.ga.plane_seed_sigma = PlaneSigma{};
     config_.ga.plane_mutation_sigma = PlaneSigma{};
+  }
+  if (custom) {
+    backend_ = std::move(custom);
+    backend_->configure(map_, config_.ga.params(map_.cells.size()), lut);
+    return;
   }
   backend_ = make_backend(config_.device, &device_note_);
   try {
@@ -539,9 +547,17 @@ FrameResult Odometry::register_frame(const ImageView& image, double timestamp,
   check_rotation(rotation, "");
   check_timestamp(timestamp, frames_ > 0 ? &last_timestamp_ : nullptr, "");
   next_uploaded_ = false;
-  // One buffer across calls: each step uploads its frame before it returns (no prefetch here).
-  const ImageView view = config_.normalize_intensity ? normalized(image, &norm_buf_) : image;
-  return step(view, timestamp, nullptr, rotation);
+  // normalized() moves the running grey reference on before the step: put back, with the step's own
+  // state (step), when the step throws.
+  const GreyMoments grey = grey_ref_;
+  try {
+    // One buffer across calls: each step uploads its frame before it returns (no prefetch here).
+    const ImageView view = config_.normalize_intensity ? normalized(image, &norm_buf_) : image;
+    return step(view, timestamp, nullptr, rotation);
+  } catch (...) {
+    grey_ref_ = grey;
+    throw;
+  }
 }
 
 std::vector<FrameResult> Odometry::register_frames(const std::vector<ImageView>& images,
@@ -569,20 +585,68 @@ std::vector<FrameResult> Odometry::register_frames(const std::vector<ImageView>&
   std::vector<FrameResult> out;
   out.reserve(images.size());
   next_uploaded_ = false;
-  ImageView cur = images.empty() ? ImageView{} : (norm ? normalized(images[0], &ring[0]) : images[0]);
-  for (std::size_t i = 0; i < images.size(); ++i) {
-    ImageView next{};
-    if (i + 1 < images.size()) next = norm ? normalized(images[i + 1], &ring[(i + 1) % 3]) : images[i + 1];
-    out.push_back(step(cur, timestamps[i], i + 1 < images.size() ? &next : nullptr,
-                       rotations.empty() ? std::nullopt : rotations[i]));
-    cur = next;
+  // A step that throws is undone (step); the grey reference goes back to before the failed frame's own
+  // normalisation (frame i + 1's runs before frame i's step): the estimator is as after frame i - 1.
+  GreyMoments grey = grey_ref_;  // before the current frame's normalisation
+  try {
+    ImageView cur = images.empty() ? ImageView{} : (norm ? normalized(images[0], &ring[0]) : images[0]);
+    for (std::size_t i = 0; i < images.size(); ++i) {
+      const GreyMoments grey_next = grey_ref_;
+      ImageView next{};
+      if (i + 1 < images.size()) next = norm ? normalized(images[i + 1], &ring[(i + 1) % 3]) : images[i + 1];
+      out.push_back(step(cur, timestamps[i], i + 1 < images.size() ? &next : nullptr,
+                         rotations.empty() ? std::nullopt : rotations[i]));
+      grey = grey_next;
+      cur = next;
+    }
+  } catch (...) {
+    grey_ref_ = grey;
+    next_uploaded_ = false;
+    throw;
   }
   next_uploaded_ = false;
   return out;
 }
 
+Odometry::StepState Odometry::step_state() const {
+  return StepState{frames_,   cur_slot_, next_uploaded_, pose_,      prior_,     prior_dt_,   last_timestamp_,
+                   last_std_, speeds_,   gate_speeds_,   gate_time_, gated_run_, speed_known_};
+}
+
+void Odometry::restore(StepState&& s) {
+  frames_ = s.frames;
+  cur_slot_ = s.cur_slot;
+  next_uploaded_ = s.next_uploaded;
+  pose_ = s.pose;
+  prior_ = s.prior;
+  prior_dt_ = s.prior_dt;
+  last_timestamp_ = s.last_timestamp;
+  last_std_ = s.last_std;
+  speeds_ = std::move(s.speeds);
+  gate_speeds_ = std::move(s.gate_speeds);
+  gate_time_ = s.gate_time;
+  gated_run_ = s.gated_run;
+  speed_known_ = s.speed_known;
+}
+
 FrameResult Odometry::step(const ImageView& image, double timestamp, const ImageView* next,
                            const std::optional<RotationPrior>& rotation) {
+  // Any backend call of a step can throw (the CUDA backend: an allocation or a launch that fails), and
+  // some come after the step has changed the estimator: implausible() restarts the speed gate's history
+  // before near_expected's scan, next_uploaded_ is set after process(). Put back, a step that throws
+  // leaves the estimator as it was (the slots it wrote are not the reference's), and the frame can be
+  // registered again.
+  StepState before = step_state();
+  try {
+    return advance(image, timestamp, next, rotation);
+  } catch (...) {
+    restore(std::move(before));
+    throw;
+  }
+}
+
+FrameResult Odometry::advance(const ImageView& image, double timestamp, const ImageView* next,
+                              const std::optional<RotationPrior>& rotation) {
   FrameResult r;
   r.index = frames_;
   r.timestamp = timestamp;

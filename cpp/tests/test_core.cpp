@@ -4,7 +4,10 @@
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
+#include <memory>
 #include <optional>
+#include <string>
+#include <type_traits>
 #include <vector>
 
 #include "egoga/backend.hpp"
@@ -38,6 +41,54 @@ std::vector<std::uint8_t> floor_image(double dx, double dy, double dth, int w, i
       img[static_cast<std::size_t>(r) * w + k] = static_cast<std::uint8_t>(std::lround(std::fmin(255, std::fmax(0, v))));
     }
   return img;
+}
+
+// A CPU backend whose `fail_at`-th call of process, search or evaluate (counted in *calls from 1; 0: none)
+// throws BackendError after it has done its work: a CUDA failure late in a call, as the estimator sees it.
+class FlakyBackend final : public egoga::Backend {
+ public:
+  FlakyBackend(int* calls, int fail_at) : inner_(egoga::make_cpu_backend()), calls_(calls), fail_at_(fail_at) {}
+  std::string name() const override { return "flaky"; }
+  void configure(const egoga::BevMap& map, const egoga::GaParams& params,
+                 const std::vector<egoga::Motion>& lut) override {
+    inner_->configure(map, params, lut);
+  }
+  egoga::FrameStats load_frame(const egoga::ImageView& image, int slot) override {
+    return inner_->load_frame(image, slot);
+  }
+  egoga::SearchResult search(int ref_slot, int cur_slot, const egoga::Motion& prior, std::uint32_t frame,
+                             const egoga::SearchControl& control) override {
+    const egoga::SearchResult r = inner_->search(ref_slot, cur_slot, prior, frame, control);
+    tick();
+    return r;
+  }
+  std::vector<double> evaluate(int ref_slot, int cur_slot, const std::vector<egoga::Motion>& candidates,
+                               std::vector<std::uint32_t>* overlap, const egoga::Corridor& corridor) override {
+    std::vector<double> r = inner_->evaluate(ref_slot, cur_slot, candidates, overlap, corridor);
+    tick();
+    return r;
+  }
+  std::vector<float> bev(int slot) const override { return inner_->bev(slot); }
+  egoga::StepResult process(const egoga::StepRequest& q) override {
+    const egoga::StepResult r = inner_->process(q);
+    tick();
+    return r;
+  }
+
+ private:
+  void tick() {
+    if (++*calls_ == fail_at_) throw egoga::BackendError("injected backend failure");
+  }
+  std::unique_ptr<egoga::Backend> inner_;
+  int* calls_;
+  int fail_at_;
+};
+
+bool same_result(const egoga::FrameResult& a, const egoga::FrameResult& b) {
+  return a.index == b.index && a.motion.dx == b.motion.dx && a.motion.dy == b.motion.dy &&
+         a.motion.dtheta == b.motion.dtheta && a.motion.pitch == b.motion.pitch && a.motion.roll == b.motion.roll &&
+         a.cost == b.cost && a.flags == b.flags && a.generations == b.generations && a.evaluations == b.evaluations &&
+         a.pose.x == b.pose.x && a.pose.y == b.pose.y && a.pose.yaw == b.pose.yaw;
 }
 
 }  // namespace
@@ -299,6 +350,85 @@ int main() {
       }
       expect(threw, "Backend::configure: prior_seeds past the population, or an infinite clamp, throws ConfigError");
     }
+  }
+
+  // A backend call that throws leaves the estimator as it was (Odometry::step): registering the frame
+  // again gives what a run without the failure gives, bit for bit, whichever call failed (a step's
+  // search, the first pair's speed scan, the speed gate's scan near the expected motion after three
+  // refused pairs restarted its history), single frames and batched. normalize_intensity on, and every
+  // other frame at half contrast: the running grey reference, moved on before the step, goes back too.
+  {
+    egoga::OdometryConfig fcfg = gcfg;  // a quarter of the pixels (2 cm each) and of the population: 31 runs
+    fcfg.camera.width = 120;
+    fcfg.camera.height_px = 90;
+    fcfg.camera.fx = fcfg.camera.fy = 100.0;
+    fcfg.camera.cx = 60.0;
+    fcfg.camera.cy = 45.0;
+    fcfg.ga.population = 16;
+    fcfg.ga.prior_seeds = 4;
+    fcfg.normalize_intensity = true;
+    std::vector<std::vector<std::uint8_t>> frames;
+    for (int k = 0; k < 5; ++k) frames.push_back(floor_image(0.07 * k, 0, 0, 120, 90, 0.02, 60, 45));
+    for (int k = 0; k < 4; ++k) frames.push_back(frames[4]);  // the camera repeats a frame: refused
+    frames.push_back(floor_image(0.07 * 5, 0, 0, 120, 90, 0.02, 60, 45));
+    for (std::size_t k = 1; k < frames.size(); k += 2)
+      for (std::uint8_t& px : frames[k]) px = static_cast<std::uint8_t>(px / 2 + 40);
+    std::vector<egoga::ImageView> views;
+    std::vector<double> ts;
+    std::vector<std::optional<egoga::RotationPrior>> rots(frames.size());
+    for (std::size_t k = 0; k < frames.size(); ++k) {
+      views.push_back(egoga::ImageView{frames[k].data(), 120, 90, 120});
+      ts.push_back(0.1 * static_cast<double>(k));
+    }
+    egoga::RotationPrior measured{NAN, NAN, NAN};
+    measured.distance = 0.07f;  // the fourth repeat: the distance keeps the scan going after the restart
+    rots[8] = measured;
+    int calls = 0;
+    std::vector<egoga::FrameResult> clean;
+    {
+      egoga::Odometry o(fcfg, lut, std::make_unique<FlakyBackend>(&calls, 0));
+      for (std::size_t k = 0; k < views.size(); ++k) clean.push_back(o.register_frame(views[k], ts[k], rots[k]));
+    }
+    const int n_calls = calls;
+    bool scanned = false;
+    for (const egoga::FrameResult& r : clean) scanned = scanned || (r.flags & egoga::kFlagImplausible) != 0;
+    expect(scanned && n_calls > static_cast<int>(views.size()), "backend failure: the drive reaches the gate's scans");
+    bool single_ok = true, batch_ok = true, undone = true;
+    for (int fail_at = 1; fail_at <= n_calls; ++fail_at) {
+      calls = 0;
+      egoga::Odometry o(fcfg, lut, std::make_unique<FlakyBackend>(&calls, fail_at));
+      for (std::size_t k = 0; k < views.size(); ++k) {
+        egoga::FrameResult r;
+        try {
+          r = o.register_frame(views[k], ts[k], rots[k]);
+        } catch (const egoga::BackendError&) {
+          const egoga::Pose2 now = o.pose(), was = k == 0 ? egoga::Pose2{} : clean[k - 1].pose;
+          undone = undone && o.frames() == static_cast<int>(k) && now.x == was.x && now.y == was.y &&
+                   now.yaw == was.yaw;
+          r = o.register_frame(views[k], ts[k], rots[k]);
+        }
+        single_ok = single_ok && same_result(r, clean[k]);
+      }
+      // Batched: the batch stops at the failed frame, the frames before it registered; the rest follows.
+      calls = 0;
+      egoga::Odometry b(fcfg, lut, std::make_unique<FlakyBackend>(&calls, fail_at));
+      std::vector<egoga::FrameResult> got;
+      while (b.frames() < static_cast<int>(views.size())) {
+        const std::ptrdiff_t from = b.frames();
+        const auto tail = [from](const auto& v) { return std::decay_t<decltype(v)>(v.begin() + from, v.end()); };
+        try {
+          for (const egoga::FrameResult& r : b.register_frames(tail(views), tail(ts), tail(rots))) got.push_back(r);
+        } catch (const egoga::BackendError&) {
+        }
+      }
+      for (const egoga::FrameResult& r : got) batch_ok = batch_ok && same_result(r, clean[r.index]);
+      const egoga::Pose2 end = b.pose(), want = clean.back().pose;
+      batch_ok = batch_ok && end.x == want.x && end.y == want.y && end.yaw == want.yaw;
+    }
+    expect(undone, "backend failure: the estimator keeps its frames and pose");
+    expect(single_ok, "backend failure: the frame registered again gives the run without the failure");
+    expect(batch_ok, "backend failure: a batch goes on from the failed frame as without the failure");
+    std::printf("backend failure: %d calls, each failed once\n", n_calls);
   }
 
   if (failures == 0) std::printf("1 passed, 0 failed\n");

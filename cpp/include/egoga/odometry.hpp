@@ -296,6 +296,9 @@ class Odometry {
  public:
   /// `lut`: the representative motions (eq. 6); may be empty (then all seeds sit on the prior).
   Odometry(const OdometryConfig& config, const std::vector<Motion>& lut);
+  /// As above on a backend of the caller's (a test's fake, a wrapper): configured here and owned from
+  /// here on; config.device is not consulted. Null: the backend config.device selects.
+  Odometry(const OdometryConfig& config, const std::vector<Motion>& lut, std::unique_ptr<Backend> custom);
   ~Odometry();
   Odometry(const Odometry&) = delete;
   Odometry& operator=(const Odometry&) = delete;
@@ -306,13 +309,17 @@ class Odometry {
   /// `rotation` (optional): the rotation from the previous frame measured outside the search
   /// (image features, a gyro); the search then keeps it and finds the translation and the attitude
   /// (flag kFlagRotationPrior), and a fallback motion keeps it too. Ignored on the first frame.
+  /// A backend error (BackendError: the CUDA backend out of memory, ...) leaves the estimator as it was
+  /// before the call: the same frame can be registered again.
   FrameResult register_frame(const ImageView& image, double timestamp,
                              const std::optional<RotationPrior>& rotation = std::nullopt);
 
   /// register_frame for a batch of consecutive frames, with the same results; a backend may
   /// overlap work on frame k+1 with the search of frame k (the CUDA backend uploads and resamples
   /// the next frame while the current search runs). Throws FrameError (naming the frame's index in
-  /// the batch) before any frame is registered if one has the wrong size or timestamp.
+  /// the batch) before any frame is registered if one has the wrong size or timestamp. A backend error
+  /// leaves the frames before the failed one registered (frames() says how many), and the estimator as
+  /// it was after the last of them.
   /// `rotations`: empty, or one optional RotationPrior per frame (as register_frame's).
   std::vector<FrameResult> register_frames(const std::vector<ImageView>& images,
                                            const std::vector<double>& timestamps,
@@ -352,8 +359,31 @@ class Odometry {
   };
 
  private:
+  /// What a step changes of the estimator (the running grey reference aside: register_frame and
+  /// register_frames keep that), saved before it and put back when it throws.
+  struct StepState {
+    int frames;
+    int cur_slot;
+    bool next_uploaded;
+    Pose2 pose;
+    Motion prior;
+    double prior_dt;
+    double last_timestamp;
+    double last_std;
+    std::deque<std::pair<double, double>> speeds;
+    std::deque<double> gate_speeds;
+    double gate_time;
+    int gated_run;
+    bool speed_known;
+  };
+  StepState step_state() const;
+  void restore(StepState&& s);
+
+  /// One frame's step (advance), undone if it throws.
   FrameResult step(const ImageView& image, double timestamp, const ImageView* next,
                    const std::optional<RotationPrior>& rotation);
+  FrameResult advance(const ImageView& image, double timestamp, const ImageView* next,
+                      const std::optional<RotationPrior>& rotation);
 
   mutable std::atomic<bool> busy_{false};  // Exclusive
   OdometryConfig config_;
