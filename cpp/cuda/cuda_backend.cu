@@ -52,6 +52,11 @@ void check(cudaError_t e, const char* what) {
 
 #define EGOGA_CK(call) check((call), #call)
 
+/// Before a launch: clears the calling thread's last error, which a <<<>>> launch reports its own failure
+/// through (cudaGetLastError after it). Left set by a failed call elsewhere in the program (a cudaMalloc of
+/// its own, the runtime linked statically into both), it was reported as this launch's failure.
+void clear_stale_error() { cudaGetLastError(); }
+
 /// Device-side copy of the BEV map.
 struct DeviceMap {
   const float* map_u;
@@ -729,6 +734,7 @@ class CudaBackend final : public Backend {
     EGOGA_CK(cudaMemcpyAsync(eval_cands_.ptr, candidates.data(), candidates.size() * sizeof(Motion),
                              cudaMemcpyHostToDevice, stream_));
     EGOGA_CK(cudaMemsetAsync(eval_accum_.ptr, 0, candidates.size() * sizeof(DeviceAccum), stream_));
+    clear_stale_error();
     evaluate_kernel<<<n, kThreads, 0, stream_>>>(dm_, params.clamp_sq, used, eval_cands_.ptr, n,
                                                  bev_.ptr + ref_slot * dm_.n, bev_.ptr + cur_slot * dm_.n,
                                                  eval_accum_.ptr);
@@ -806,6 +812,7 @@ class CudaBackend final : public Backend {
     EGOGA_CK(cudaMemcpyAsync(img_[buf].ptr, staging, w * rows, cudaMemcpyHostToDevice, st));
     EGOGA_CK(cudaMemsetAsync(stats_.ptr + slot, 0, sizeof(StatsAccum), st));
     const int blocks = std::min((dm_.n + kThreads - 1) / kThreads, 4 * sm_count_);
+    clear_stale_error();
     bev_kernel<<<blocks, kThreads, 0, st>>>(img_[buf].ptr, image.width, dm_, bev_.ptr + slot * dm_.n, stats_.ptr + slot);
     EGOGA_CK(cudaGetLastError());
   }
@@ -829,9 +836,9 @@ class CudaBackend final : public Backend {
     DeviceResult* result = result_.ptr;
     void* args[] = {&m, &a, &accum, &result};
     EGOGA_CK(cudaMemsetAsync(accum_.ptr, 0, accum_.size * sizeof(DeviceAccum), stream_));
+    // The cooperative launch returns its own failure (a cudaGetLastError after it read any stale one).
     EGOGA_CK(cudaLaunchCooperativeKernel(reinterpret_cast<void*>(ga_kernel), dim3(blocks_), dim3(kThreads), args,
                                          smem_bytes_, stream_));
-    EGOGA_CK(cudaGetLastError());
   }
 
   int device_ = 0;
