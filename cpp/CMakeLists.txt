@@ -78,6 +78,12 @@ if(EGOGA_BUILD_TESTS)
   enable_testing()
   add_executable(egoga_core_test tests/test_core.cpp)
   target_link_libraries(egoga_core_test PRIVATE egoga_core)
+  if(EGOGA_HAVE_CUDA_BACKEND)
+    # Its CUDA part (run where a device is usable) calls the runtime itself: the same static runtime as
+    # the backend's, so an error it leaves is one the backend sees.
+    target_link_libraries(egoga_core_test PRIVATE CUDA::cudart_static)
+    target_compile_definitions(egoga_core_test PRIVATE EGOGA_TEST_CUDA=1)
+  endif()
   add_test(NAME egoga_core_test COMMAND egoga_core_test)
 endif()
 

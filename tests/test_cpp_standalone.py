@@ -94,6 +94,24 @@ def test_core_builds_standalone_passes_its_test_and_installs_a_cmake_package(tmp
 
 
 @needs_cmake
+@pytest.mark.skipif(shutil.which("nvcc") is None, reason="no CUDA toolkit")
+def test_core_test_with_the_cuda_backend_on_a_gpu(tmp_path):
+    """The C++ test built with the CUDA backend, where a device is usable: its CUDA part (two estimators'
+    shared-memory limits, a failed cudaMalloc elsewhere, another current device) runs on the card."""
+    import egoga
+
+    if not egoga.has_cuda():
+        pytest.skip("no usable CUDA device")
+    build = tmp_path / "build"
+    _cmake("-S", CPP, "-B", build, *_gen(), "-DEGOGA_WITH_CUDA=ON", "-DEGOGA_BUILD_TESTS=ON",
+           "-DCMAKE_BUILD_TYPE=Release", "-DCMAKE_CUDA_ARCHITECTURES=native")
+    _cmake("--build", build, "-j", "4")
+    out = subprocess.run([str(build / "egoga_core_test")], capture_output=True, text=True)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "cuda: checked on cuda:" in out.stdout and "1 passed, 0 failed" in out.stdout
+
+
+@needs_cmake
 def test_core_as_a_subdirectory_of_another_project(tmp_path):
     """add_subdirectory: the same egoga::core target, and the parent's build type left alone."""
     app = _consumer(tmp_path / "sub", f'add_subdirectory("{CPP.as_posix()}" egoga)\n')

@@ -15,6 +15,10 @@
 #include "egoga/odometry.hpp"
 #include "egoga/philox.hpp"
 
+#if defined(EGOGA_TEST_CUDA)
+#include <cuda_runtime.h>
+#endif
+
 namespace {
 
 int failures = 0;
@@ -430,6 +434,76 @@ int main() {
     expect(batch_ok, "backend failure: a batch goes on from the failed frame as without the failure");
     std::printf("backend failure: %d calls, each failed once\n", n_calls);
   }
+
+#if defined(EGOGA_TEST_CUDA)
+  // The CUDA backend, where a device is usable (built with it: tests/test_cpp_standalone.py builds this
+  // with CUDA where it finds a GPU). Every run is the CPU's, bit for bit.
+  if (egoga::has_cuda()) {
+    egoga::OdometryConfig small = cfg;  // 120 x 90 px of 2 cm: a population of 1024 on the CPU too
+    small.camera.width = 120;
+    small.camera.height_px = 90;
+    small.camera.fx = small.camera.fy = 100.0;
+    small.camera.cx = 60.0;
+    small.camera.cy = 45.0;
+    const auto s0 = floor_image(0, 0, 0, 120, 90, 0.02, 60, 45);
+    const auto s1 = floor_image(0.07, -0.02, 0.01, 120, 90, 0.02, 60, 45);
+    const egoga::ImageView w0{s0.data(), 120, 90, 120}, w1{s1.data(), 120, 90, 120};
+    const auto on = [&](int population, egoga::Device device) {
+      egoga::OdometryConfig c = small;
+      c.ga.population = population;
+      c.device = device;
+      return c;
+    };
+    const auto pair = [&](egoga::Odometry& o, double t0) {
+      o.register_frame(w0, t0);
+      return o.register_frame(w1, t0 + 0.1);
+    };
+    egoga::Odometry cpu_big(on(1024, egoga::Device::kCpu), lut), cpu_small(on(64, egoga::Device::kCpu), lut);
+    const egoga::FrameResult want_big = pair(cpu_big, 0.0), want_small = pair(cpu_small, 0.0);
+    // The GA kernel's shared-memory limit holds for the process: the estimator of 64 candidates, configured
+    // after the one of 1024, lowered it under it, whose launches then failed for good.
+    egoga::Odometry big(on(1024, egoga::Device::kCuda), lut), little(on(64, egoga::Device::kCuda), lut);
+    bool ok = true;
+    try {
+      ok = same_result(pair(big, 0.0), want_big) && same_result(pair(little, 0.0), want_small) &&
+           same_result(pair(big, 10.0), pair(cpu_big, 10.0));
+    } catch (const egoga::BackendError& e) {
+      std::printf("%s\n", e.what());
+      ok = false;
+    }
+    expect(ok, "cuda: populations of 1024 and 64 (configured in that order) both search, as on the CPU");
+    // An error left by a failed call elsewhere (the same static runtime) is not this backend's.
+    void* huge = nullptr;
+    expect(cudaMalloc(&huge, std::size_t{1} << 50) != cudaSuccess, "cuda: a 1 PiB cudaMalloc fails");
+    ok = true;
+    try {
+      egoga::Odometry after(on(64, egoga::Device::kCuda), lut);
+      ok = same_result(pair(after, 0.0), want_small);
+    } catch (const egoga::BackendError& e) {
+      std::printf("%s\n", e.what());
+      ok = false;
+    }
+    expect(ok, "cuda: a failed cudaMalloc elsewhere does not fail the next launch");
+    // Another current device on the calling thread: the backend works on its own, and gives it back.
+    int devices = 0;
+    cudaGetDeviceCount(&devices);
+    if (devices >= 2) {
+      egoga::Odometry first(on(64, egoga::Device::kCuda), lut);  // on device 0 (current)
+      ok = cudaSetDevice(1) == cudaSuccess;
+      try {
+        ok = ok && same_result(pair(first, 0.0), want_small);
+      } catch (const egoga::BackendError& e) {
+        std::printf("%s\n", e.what());
+        ok = false;
+      }
+      int current = -1;
+      cudaGetDevice(&current);
+      expect(ok && current == 1, "cuda: called with device 1 current, a backend of device 0 runs there and keeps 1");
+      cudaSetDevice(0);
+    }
+    std::printf("cuda: checked on %s (%d devices)\n", big.device().c_str(), devices);
+  }
+#endif
 
   if (failures == 0) std::printf("1 passed, 0 failed\n");
   return failures == 0 ? EXIT_SUCCESS : EXIT_FAILURE;
