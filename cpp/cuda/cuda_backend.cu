@@ -584,8 +584,8 @@ class CudaBackend final : public Backend {
       s << "the CUDA backend's search does not fit " << name_.substr(5) << ": " << n_cells << " BEV cells over "
         << blocks << " blocks (" << slice << " a block) and a population of " << params.population << " need "
         << smem + ga_static_smem_ << " bytes of shared memory a block, the card allows " << smem_optin_
-        << " (sharedMemPerBlockOptin): use a coarser bev.res (fewer cells), a smaller ga.population, or the CPU "
-           "backend (device='cpu')";
+        << " (sharedMemPerBlockOptin): use a coarser bev.res (fewer cells; image mode: smaller frames), a smaller "
+           "ga.population, or the CPU backend (device='cpu')";
       throw BackendError(s.str());
     }
     permit_ga_smem(device_, smem);
