@@ -318,3 +318,96 @@ def test_attitude_recheck_parity():
     assert all(x.flags & _core.FLAG_ATTITUDE_FREE for x in cs[1:])
     for x, y in zip(cs + cb, gs + gb):
         assert x.motion == y.motion and x.pose == y.pose and x.flags == y.flags and x.cost == y.cost
+
+
+def _same(a, b):
+    return (a.motion == b.motion and a.pose == b.pose and a.flags == b.flags and a.cost == b.cost
+            and a.generations == b.generations)
+
+
+@gpu
+def test_a_small_population_configured_after_a_large_one_leaves_it_searching():
+    """The GA kernel's shared-memory limit holds for the whole process, not per estimator: one of 64
+    candidates configured after one of 1024 lowered it under it, and every later search of the larger
+    failed (cudaErrorCooperativeLaunchTooLarge). Built in that order, both search, as on the CPU."""
+    ds, _, big = _odometry("cuda", frames=3, population=1024)
+    _, _, small = _odometry("cuda", frames=3, population=64)
+    _, _, cpu_big = _odometry("cpu", frames=3, population=1024)
+    _, _, cpu_small = _odometry("cpu", frames=3, population=64)
+    for i in range(len(ds)):
+        f = ds[i]
+        for gpu_odo, cpu_odo in ((big, cpu_big), (small, cpu_small)):
+            assert _same(gpu_odo.register_frame(f.image, f.timestamp), cpu_odo.register_frame(f.image, f.timestamp))
+
+
+@gpu
+def test_a_grid_past_the_cards_shared_memory_is_a_clear_backend_error():
+    """Every block of the search holds the population and its share of the cells in shared memory: past the
+    card's opt-in limit (2000 x 1500 floor cells, 1024 candidates) configure failed with a bare "invalid
+    argument". It names the limit and the remedies; device=auto falls back to the CPU with that note."""
+    cfg = _core.OdometryConfig()
+    cam = cfg.camera
+    cam.width, cam.height_px, cam.cx, cam.cy, cam.height = 2000, 1500, 1000.0, 750.0, 2.0
+    cam.fx = cam.fy = 1000.0
+    cfg.camera = cam
+    bev = cfg.bev
+    bev.mode = _core.BevMode.image
+    cfg.bev = bev
+    ga = cfg.ga
+    ga.population = 1024
+    cfg.ga = ga
+    cfg.device = _core.Device.cuda
+    lut = np.zeros((0, 3), np.float32)
+    with pytest.raises(BackendError, match=r"3000000 BEV cells .* sharedMemPerBlockOptin\): use a coarser bev\.res"
+                                           r".* smaller ga\.population, or the CPU backend"):
+        _core.Odometry(cfg, lut)
+    cfg.device = _core.Device.auto
+    odo = _core.Odometry(cfg, lut)
+    assert odo.device == "cpu" and "sharedMemPerBlockOptin" in odo.device_note
+
+
+@gpu
+def test_bev_bit_identical_on_kitti(kitti_root):
+    """The CUDA backend uploads only the image rows the valid cells sample (KITTI: the road below the
+    horizon), the map's v shifted by the band's first row: the BEV is the CPU's bit for bit."""
+    from egoga.datasets import open_dataset
+
+    ds = open_dataset("kitti", root=kitti_root, sequence="07", max_frames=3)
+    odos = [OdometryPipeline(ds, config_mod.load_config(None, {"device": d})).make_odometry() for d in ("cpu", "cuda")]
+    for slot in range(3):
+        stats = [o.load_frame(ds[slot].image, slot) for o in odos]
+        assert stats[0] == stats[1]
+        np.testing.assert_array_equal(odos[0].bev(slot), odos[1].bev(slot))
+
+
+@gpu
+def test_reset_after_a_batch_and_the_slots_it_leaves():
+    """A batch leaves the same BEV slots on both backends (bev() reads them on the search stream, after the
+    prefetch), and reset() waits for the backend before a new stream: the next batch is the CPU's again."""
+    images, ts = _frames(8)
+    _, _, cpu = _odometry("cpu")
+    _, _, gpu_ = _odometry("cuda")
+    for _ in range(2):
+        a, b = cpu.register_frames(images, ts), gpu_.register_frames(images, ts)
+        assert all(_same(x, y) for x, y in zip(a, b))
+        for slot in range(3):
+            np.testing.assert_array_equal(cpu.bev(slot), gpu_.bev(slot))
+        cpu.reset()
+        gpu_.reset()
+
+
+@gpu
+def test_evaluate_alike_as_its_buffers_grow_and_shrink():
+    """evaluate() keeps its device buffers from call to call, grown on demand: a small call after a large
+    one (a larger buffer than it needs) and a larger one after it cost alike on both backends."""
+    ds, _, cpu = _odometry("cpu")
+    _, _, gpu_ = _odometry("cuda")
+    for odo in (cpu, gpu_):
+        odo.load_frame(ds[2].image, 0)
+        odo.load_frame(ds[3].image, 1)
+    for seed, n in enumerate((5, 300, 7, 1, 301)):
+        cands = _candidates(seed, n)
+        c_cpu, n_cpu = cpu.evaluate(0, 1, cands)
+        c_gpu, n_gpu = gpu_.evaluate(0, 1, cands)
+        np.testing.assert_array_equal(n_cpu, n_gpu)
+        np.testing.assert_array_equal(c_cpu, c_gpu)
