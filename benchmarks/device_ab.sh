@@ -3,6 +3,7 @@
 # turn, that tree's own benchmarks/device_kitti_check.sh (CUDA build, tests/test_cuda.py, KITTI 07 and 06
 # with --device cuda and cpu: t_err, r_err, pairs/s, CUDA = CPU) and the throughput benchmark; this tree
 # also checks CUDA = CPU on a 07 with washed-out frames (textureless fallbacks).
+#   HEAD_TESTS: the test files this tree runs (default TESTS, else tests/test_cuda.py), e.g. new GPU tests.
 #   data: .device/kitti (git-ignored; sequences/06, sequences/07, poses/), and the earlier tree in
 #   .device/base (e.g. `git archive <commit> | tar -x -C .device/base`), both named in carry.
 set -uo pipefail
@@ -13,7 +14,8 @@ HEAD=$PWD
 for tree in "$HEAD/.device/base" "$HEAD"; do
   tag=$(basename "$tree"); cd "$tree"
   echo "=== $tag $(date -u +%H:%M:%S)"
-  OUT="$OUT/$tag" bash benchmarks/device_kitti_check.sh
+  if [ "$tree" = "$HEAD" ]; then t=${HEAD_TESTS:-${TESTS:-tests/test_cuda.py}}; else t=${TESTS:-tests/test_cuda.py}; fi
+  OUT="$OUT/$tag" TESTS="$t" bash benchmarks/device_kitti_check.sh
   if [ "$tree" = "$HEAD" ]; then
     printf '[disturb]\nwashout_every = 20\nwashout_frames = 2\n' > /tmp/washout.toml
     for d in cuda cpu; do
