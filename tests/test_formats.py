@@ -305,25 +305,28 @@ def test_read_real_kitti_files(kitti_root):
 
 def test_staged_folder_moves_everything_or_nothing(tmp_path):
     out = tmp_path / "out"
+    summary = json.dumps({"egoga_version": "test", "files": ["a.txt", "runs", "summary.json"]})
     with fm.staged_folder(out) as tmp:
         fm.atomic_write_text(tmp / "a.txt", "a\n")
         (tmp / "runs").mkdir()
         fm.atomic_write_text(tmp / "runs" / "x.txt", "new\n")
-    assert sorted(p.name for p in out.iterdir()) == ["a.txt", "runs"]
+        fm.atomic_write_text(tmp / "summary.json", summary)
+    assert sorted(p.name for p in out.iterdir()) == ["a.txt", "runs", "summary.json"]
     assert (out / "runs" / "x.txt").read_text() == "new\n"
     # A failure inside the block moves nothing and leaves no temporary folder.
     with pytest.raises(RuntimeError):
         with fm.staged_folder(out) as tmp:
             fm.atomic_write_text(tmp / "b.txt", "b\n")
             raise RuntimeError("failed half-way")
-    assert sorted(p.name for p in out.iterdir()) == ["a.txt", "runs"]
-    # A folder replaces the previous folder of the same name whole.
+    assert sorted(p.name for p in out.iterdir()) == ["a.txt", "runs", "summary.json"]
+    # A folder of the previous result (it lists it) is replaced whole.
     (out / "runs" / "old.txt").write_text("stale\n")
     with fm.staged_folder(out) as tmp:
         (tmp / "runs").mkdir()
         fm.atomic_write_text(tmp / "runs" / "y.txt", "y\n")
+        fm.atomic_write_text(tmp / "summary.json", summary)
     assert sorted(p.name for p in (out / "runs").iterdir()) == ["y.txt"]
-    assert sorted(p.name for p in out.iterdir()) == ["a.txt", "runs"]
+    assert sorted(p.name for p in out.iterdir()) == ["runs", "summary.json"]  # a.txt: the previous result's
 
 
 def test_staged_folder_os_error_is_a_data_error(tmp_path):

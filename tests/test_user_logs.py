@@ -206,19 +206,25 @@ def test_tum_timestamps_out_of_order_name_the_line(tmp_path):
 
 # -- 5. results written whole ------------------------------------------------------------------
 
+# An egoga result lists its entries in its summary.json: only such a folder's entries are replaced.
+_SUMMARY = json.dumps({"egoga_version": "test", "files": ["a.txt", "b.txt", "c.txt", "summary.json"]})
+
+
 def _old_results(out: Path) -> None:
     out.mkdir()
     for name in ("a.txt", "b.txt", "c.txt"):
         (out / name).write_text("old\n")
+    (out / "summary.json").write_text(_SUMMARY)
 
 
 def _new_results(tmp: Path) -> None:
     for name in ("a.txt", "b.txt", "c.txt"):
         fm.atomic_write_text(tmp / name, "new\n")
+    fm.atomic_write_text(tmp / "summary.json", _SUMMARY)
 
 
 def _listing(out: Path) -> dict:
-    return {p.name: p.read_text() for p in out.iterdir()}
+    return {p.name: p.read_text() for p in out.iterdir() if p.name != "summary.json"}
 
 
 def test_staged_folder_checks_every_destination_first(tmp_path):
@@ -234,7 +240,7 @@ def test_staged_folder_checks_every_destination_first(tmp_path):
             _new_results(tmp)
     assert ei.value.path == str(out / "b.txt")
     assert (out / "a.txt").read_text() == "old\n" and (out / "b.txt" / "mine").is_file()
-    assert sorted(p.name for p in out.iterdir()) == ["a.txt", "b.txt", "c.txt"]  # no temporary folder left
+    assert sorted(p.name for p in out.iterdir()) == ["a.txt", "b.txt", "c.txt", "summary.json"]  # no temporary folder left
 
 
 @pytest.mark.parametrize("failure", [OSError(28, "No space left on device"), KeyboardInterrupt()])

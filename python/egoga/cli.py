@@ -165,7 +165,9 @@ def lut_build(
     from egoga import config as config_mod
     from egoga import lut as lut_mod
     from egoga.datasets.base import CameraSpec
+    from egoga.formats import check_out_path
 
+    check_out_path(out, [root])  # a LUT in ROOT/poses would be read as a sequence's ground truth
     if pitch is None:  # the same mounting as `egoga run --dataset kitti` uses
         from egoga.datasets.kitti import mounting_pitch
 
@@ -206,7 +208,9 @@ def calibrate_height(
 ) -> None:
     """The camera height at which the runs' path lengths match their ground truth (monocular scale)."""
     from egoga import calibration
+    from egoga.formats import check_out_path
 
+    check_out_path(out, runs)  # the table in a run folder would replace or mix with its results
     per_run = [calibration.scale_record(r) for r in runs]
     columns = ("sequence", "pairs", "estimated [m]", "ground truth [m]", "ratio", "height [m]")
 
@@ -240,7 +244,9 @@ def calibrate_axes(
     import math
 
     from egoga import calibration
+    from egoga.formats import check_out_path
 
+    check_out_path(out, runs)  # the table in a run folder would replace or mix with its results
     records = [calibration.axes_record(r) for r in runs]
     own = [calibration.axes_pitch([r]) for r in records]
     _print_records("axes per run", ("sequence", "pairs", "sum dtheta² [rad²]", "axes pitch [rad]"),
@@ -337,8 +343,9 @@ def eval_cmd(
     import json as json_mod
 
     from egoga import evaluation
-    from egoga.formats import atomic_write_text
+    from egoga.formats import atomic_write_text, check_out_path
 
+    check_out_path(json_out, paths, "--json")  # the report in place of a pose file it scores
     unit = {"f": "frames", "frames": "frames", "m": "m"}.get(delta_unit)
     if unit is None:
         raise typer.BadParameter("--delta-unit is f (frames) or m (metres)")

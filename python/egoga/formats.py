@@ -14,6 +14,7 @@ behind. Readers raise :class:`~egoga.errors.PosesError` naming the file and the 
 from __future__ import annotations
 
 import contextlib
+import json
 import math
 import os
 import shutil
@@ -29,13 +30,17 @@ from egoga.errors import ConfigError, DataError, PosesError
 
 __all__ = [
     "CSV_HEADER",
+    "STAGING_PREFIX",
     "atomic_write_text",
+    "check_out_path",
+    "check_results_folder",
     "quaternion_to_rotation",
     "read_csv",
     "read_kitti_poses",
     "read_times",
     "read_tum",
     "rotation_to_quaternion",
+    "previous_result",
     "staged_folder",
     "to_jsonable",
     "write_csv",
@@ -107,19 +112,105 @@ def atomic_write_text(path: PathLike, text: str, encoding: str = "utf-8") -> Non
             os.close(dir_fd)
 
 
+#: Prefix of the entries :func:`staged_folder` makes inside a results folder while it writes (and removes
+#: again): no result's entries, so the checks of a folder's entries pass them over.
+STAGING_PREFIX = ".egoga-"
+
+
+def check_out_path(out: PathLike | None, inputs, what: str = "--out") -> None:
+    """Refuse (ConfigError) an output ``out`` that is, holds or lies inside one of ``inputs`` (dataset
+    roots, run folders, pose files; None entries skipped) or the ``poses/`` or ``sequences/`` folder of
+    an input folder.
+
+    Results written there would replace or mix with what they were computed from: a KITTI root's
+    ``poses/``, whose files every later run reads as ground truth and LUT source, or an image folder,
+    whose next run reads the trajectory plot as a frame. Paths are compared resolved, so a symbolic
+    link (a tree of links to the shared data) is no way round it.
+    """
+    if out is None:
+        return
+    o = Path(out).resolve()
+    for inp in inputs:
+        if inp is None:
+            continue
+        base = Path(inp)
+        for p in (base, base / "poses", base / "sequences"):
+            if p is not base and not p.exists():
+                continue
+            r = p.resolve()
+            relation = ("is" if o == r else "lies inside" if r in o.parents else
+                        "holds" if o in r.parents else None)
+            if relation is not None:
+                what_in = "the input" if p is base else f"the {p.name}/ folder of the input"
+                raise ConfigError(f"{what} {out} {relation} {what_in} {inp}: results written there would "
+                                  "replace or mix with the data they come from; choose a folder outside it")
+
+
+def _listed_entries(summary: Path) -> set[str]:
+    """The entries an egoga result lists in its ``summary.json`` (``files``); empty for anything else."""
+    try:
+        s = json.loads(summary.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError):
+        return set()
+    files = s.get("files") if isinstance(s, dict) and "egoga_version" in s else None
+    if not isinstance(files, list):
+        return set()
+    return {f for f in files if isinstance(f, str) and f and "/" not in f and f not in (".", "..")}
+
+
+def previous_result(out: PathLike) -> set[str]:
+    """The entries of the existing folder ``out`` that new results landing there replace: none when it is
+    empty, every entry when it holds a previous egoga result and nothing else (each listed by the
+    ``files`` of its ``summary.json``; :data:`STAGING_PREFIX` entries passed over). A folder holding
+    anything else is refused (DataError): egoga never deletes what it did not write."""
+    out = Path(out)
+    entries = {p.name for p in out.iterdir() if not p.name.startswith(STAGING_PREFIX)}
+    foreign = sorted(entries - _listed_entries(out / "summary.json"))
+    if foreign:
+        shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
+        raise DataError(out, f"holds files that are not a previous egoga result ({shown}): write into a new "
+                             "or empty folder, or into one that holds only an egoga result (its summary.json "
+                             "lists its files)")
+    return entries
+
+
+def check_results_folder(out: PathLike) -> None:
+    """Raise DataError now, before a run, where :func:`staged_folder` would refuse ``out`` once the run
+    is done: a file, a folder it may not replace the entries of (:func:`previous_result`), or a place
+    that is not writable (``out``, or the nearest existing folder above a new one)."""
+    out = Path(out)
+    try:
+        if out.exists() or out.is_symlink():
+            if not out.is_dir():
+                raise DataError(out, "cannot create the results folder: exists and is not a folder")
+            previous_result(out)
+            where = out
+        else:
+            where = next(p for p in out.parents if p.exists())
+            if not where.is_dir():
+                raise DataError(out, f"cannot create the results folder: {where} is not a folder")
+        if not os.access(where, os.W_OK | os.X_OK):
+            raise DataError(out, f"cannot create the results folder: {where} is not writable")
+    except OSError as e:
+        raise DataError(out, f"cannot create the results folder: {e.strerror or e}") from None
+
+
 @contextlib.contextmanager
 def staged_folder(out: PathLike) -> Iterator[Path]:
-    """A results folder written all together or not at all.
+    """A results folder written all together or not at all, that never holds old and new results mixed.
 
     Yields a temporary folder. When the block ends without an error, its entries land in ``out``:
 
     * a new ``out`` is the temporary folder itself (made beside it), renamed into place, so that it
       appears whole, and is never created by a failed run;
-    * into an existing ``out`` (the temporary folder made inside it: ``out`` may be a mount point)
-      each entry is moved by a same-filesystem rename, a folder replacing a previous folder of the
-      same name whole, a file a file; a destination of the other kind is an error before the first
-      rename, and a failure or an interrupt part-way puts the entries already moved back
-      (:func:`_move_all`), so that ``out`` never holds old and new files mixed.
+    * an existing ``out`` (the temporary folder made inside it: ``out`` may be a mount point) must be
+      empty or hold a previous egoga result and nothing else (:func:`previous_result`: the entries
+      its ``summary.json`` lists), else it is refused before anything moves, so that no file egoga
+      did not write is ever replaced or deleted. Every entry of the previous result is set aside,
+      those the new results do not write again too, and the new entries move in by same-filesystem
+      renames; a folder entry of the previous result (``poses/``) goes whole, as egoga wrote it, and an
+      entry of the other kind than the new one (a folder where a file lands) is refused. A failure or
+      an interrupt part-way puts everything back (:func:`_move_all`).
 
     On an error in the block nothing is moved. The temporary folder is removed in every case, and so
     are the folders above ``out`` made for it when ``out`` was not created. OS errors are raised as
@@ -130,9 +221,11 @@ def staged_folder(out: PathLike) -> Iterator[Path]:
     try:
         if out.exists() and not out.is_dir():
             raise FileExistsError("exists and is not a folder")
-        out.parent.mkdir(parents=True, exist_ok=True)
         inside = out.is_dir()
-        tmp = Path(tempfile.mkdtemp(prefix=".egoga-" if inside else f".{out.name}.egoga-",
+        if inside:
+            previous_result(out)  # refused now, before the block computes anything to write
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=STAGING_PREFIX if inside else f".{out.name}{STAGING_PREFIX}",
                                     dir=out if inside else out.parent))
     except OSError as e:
         _remove_empty(made)
@@ -140,7 +233,7 @@ def staged_folder(out: PathLike) -> Iterator[Path]:
     try:
         yield tmp
         if out.is_dir():
-            _move_all(tmp, out)
+            _move_all(tmp, out, previous_result(out))  # as the folder is now, after the block
         else:
             os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp's 0o700: the mode a plain mkdir gives instead
             os.replace(tmp, out)
@@ -159,20 +252,25 @@ def _remove_empty(folders: list[Path]) -> None:
             d.rmdir()
 
 
-def _move_all(src: Path, out: Path) -> None:
-    """Move every entry of ``src`` into the folder ``out``, replacing entries of the same name: all of
-    them, or none. Each destination is checked before the first rename; a previous entry is set aside
-    in a folder inside ``out`` before its replacement moves in, and on a failure or an interrupt
-    (any exception) the entries moved so far go back to ``src`` and the set-aside ones back in place."""
+def _move_all(src: Path, out: Path, previous: set[str]) -> None:
+    """Move every entry of ``src`` into the folder ``out`` in place of the entries ``previous`` (a
+    previous result's, :func:`previous_result`): all of them, or none. Each destination is checked
+    before the first rename; every previous entry is set aside in a folder inside ``out`` before the
+    new ones move in, and on a failure or an interrupt (any exception) the entries moved so far go back
+    to ``src`` and the set-aside ones back in place."""
     entries = sorted(src.iterdir())
     for entry in entries:
         dst = out / entry.name
         if (dst.exists() or dst.is_symlink()) and dst.is_dir() != entry.is_dir():
             raise DataError(dst, f"cannot write the results: a {'folder' if dst.is_dir() else 'file'} of this "
                                  f"name is in the way of the {'folder' if entry.is_dir() else 'file'} written")
-    old = Path(tempfile.mkdtemp(prefix=".egoga-old-", dir=out))
-    moved: list[tuple[Path, Path, bool]] = []  # (entry, destination, a previous entry set aside)
+    stale = sorted(previous - {e.name for e in entries})  # the previous result's, not written again
+    old = Path(tempfile.mkdtemp(prefix=f"{STAGING_PREFIX}old-", dir=out))
+    moved: list[tuple[Path | None, Path, bool]] = []  # (entry or None, destination, a previous entry set aside)
     try:
+        for name in stale:
+            os.replace(out / name, old / name)
+            moved.append((None, out / name, True))
         for entry in entries:
             dst = out / entry.name
             kept = dst.exists() or dst.is_symlink()
@@ -183,10 +281,10 @@ def _move_all(src: Path, out: Path) -> None:
     except BaseException:
         for entry, dst, kept in reversed(moved):
             with contextlib.suppress(OSError):
-                if not os.path.lexists(entry):  # it was moved in: back out
+                if entry is not None and not os.path.lexists(entry):  # it was moved in: back out
                     os.replace(dst, entry)
                 if kept:
-                    os.replace(old / entry.name, dst)
+                    os.replace(old / dst.name, dst)
         raise
     finally:
         shutil.rmtree(old, ignore_errors=True)

@@ -50,7 +50,7 @@ def trajectory_distances(T: ArrayLike) -> np.ndarray:
 
 
 def check_segment_lengths(lengths: Sequence[float], step: int = 10) -> list:
-    """Segment lengths as a list (integral ones as int), checked positive and finite; step checked >= 1."""
+    """Segment lengths as a list (integral ones as int), checked positive, finite and distinct; step checked >= 1."""
     if int(step) != step or step < 1:
         raise ConfigError(f"step must be a positive integer, got {step}")
     try:
@@ -59,6 +59,8 @@ def check_segment_lengths(lengths: Sequence[float], step: int = 10) -> list:
         raise ConfigError(f"lengths must be numbers (metres), got {lengths!r}") from None
     if not lengths_used or any(not (L > 0 and math.isfinite(L)) for L in lengths_used):
         raise ConfigError(f"lengths must be positive and finite, got {list(lengths)}")
+    if len(set(lengths_used)) != len(lengths_used):  # a length twice would count its segments twice
+        raise ConfigError(f"lengths listed twice: {list(lengths)}")
     return lengths_used
 
 

@@ -184,16 +184,21 @@ class OdometryPipeline:
 
     def __init__(self, dataset: Dataset, config: dict[str, Any] | None = None, out_dir: str | Path | None = None,
                  segment_lengths=None, progress: bool = False, plot: bool = False, chunk: int = 32):
-        from egoga import disturb
+        from egoga import disturb, formats, metrics
 
         # a resolved config resolves to itself; a partial one gains the sections it leaves out
         config = config_mod.load_config(None, config, base=dataset.config_defaults)
+        # Bad segment lengths and an output folder the results cannot land in fail now, not after every
+        # frame; so does a folder in the dataset (formats.check_out_path).
+        self.segment_lengths = tuple(metrics.check_segment_lengths(segment_lengths)) if segment_lengths else None
+        self.out_dir = Path(out_dir) if out_dir is not None else None
+        if self.out_dir is not None:
+            formats.check_out_path(self.out_dir, [getattr(dataset, "root", None)])
+            formats.check_results_folder(self.out_dir)
         if disturb.is_active(config.get("disturb")):  # robustness runs: the config's disturbances
             dataset = disturb.DisturbedDataset(dataset, config["disturb"])
         self.dataset = dataset
         self.config = config
-        self.out_dir = Path(out_dir) if out_dir is not None else None
-        self.segment_lengths = tuple(segment_lengths) if segment_lengths else None
         self.progress = progress
         self.plot = plot
         if chunk < 1:
@@ -585,12 +590,14 @@ class OdometryPipeline:
             formats.write_csv(tmp / f"{seq}_poses.csv", np.arange(r.frames), r.timestamps, r.poses)
             formats.atomic_write_text(tmp / f"{seq}_frames.csv", _frames_csv(r.per_frame))
             formats.atomic_write_text(tmp / "config.json", json.dumps(r.config, indent=2) + "\n")
-            formats.atomic_write_text(tmp / "summary.json", json.dumps(r.summary, indent=2) + "\n")
             if self.plot:
                 from egoga import plots
 
                 plots.plot_trajectory(tmp / f"{seq}_trajectory.png", r.poses, r.gt_poses, title=seq)
-            names = sorted(p.name for p in tmp.iterdir())
+            # listed in the summary: a later run into this folder replaces exactly these (formats.staged_folder)
+            names = sorted([p.name for p in tmp.iterdir()] + ["summary.json"])
+            r.summary["files"] = names
+            formats.atomic_write_text(tmp / "summary.json", json.dumps(r.summary, indent=2) + "\n")
         r.out_dir = self.out_dir
         r.files = names
 

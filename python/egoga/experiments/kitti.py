@@ -207,6 +207,11 @@ def run_kitti_experiment(
 
     check_segment_lengths([1.0], step)  # a bad step fails now, not after every run
     lengths_arg = check_segment_lengths(segments, step) if segments else None
+    if out is not None:  # and so does a results folder the tables cannot land in, or one in the data
+        from egoga.formats import check_out_path, check_results_folder
+
+        check_out_path(out, [root])
+        check_results_folder(out)
 
     n_jobs = len(seqs) * (1 + len(baseline_classes) + sum(1 for c in ablation_cfgs if c[3] is not cfg))
     bar = ProgressBar(progress, n_jobs, "KITTI experiment", elapsed=True)

@@ -134,6 +134,9 @@ def run_robustness_experiment(dataset: str = "synthetic", root=None, sequence: s
         config_mod.validate(cfg)
         cfgs.append(cfg)
 
+    if out is not None:  # a results folder the table cannot land in, or one in the data, fails now
+        formats.check_out_path(out, [root])
+        formats.check_results_folder(out)
     ds = open_dataset(dataset, root=root, sequence=sequence, max_frames=max_frames)
     if ds.gt_vehicle_poses is None and ds.gt_T_world_cam is None:
         raise ConfigError(f"the robustness experiment needs ground truth; {ds.name} {ds.sequence} has none")
@@ -167,6 +170,8 @@ def run_robustness_experiment(dataset: str = "synthetic", root=None, sequence: s
     })
     result = RobustnessResult(rows=rows, summary=summary, markdown=md)
     if out is not None:
+        # listed in the summary: a later result into this folder replaces exactly these (formats.staged_folder)
+        summary["files"] = sorted(["robustness.md", "robustness.csv", "summary.json"])
         result.files = _write_all(Path(out), {
             "robustness.md": md,
             "robustness.csv": csv_table(rows),

@@ -1,0 +1,180 @@
+"""Commands as users type them: where results may go, what a re-run into a folder leaves, and the options
+and inputs that used to fail late, with a traceback or with a silently wrong result.
+
+Each bad input is one line on stderr and exit code 2, before any frame is run, and writes nothing.
+Trees that hold KITTI data are links to the shared data in tmp_path: nothing is written near it.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from egoga import formats as fm
+from egoga.cli import app
+from egoga.errors import ConfigError, DataError
+
+runner = CliRunner()
+
+
+def _one_line_error(res, *fragments: str) -> str:
+    assert res.exit_code == 2, res.output
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), res.stderr  # one line, no traceback
+    for f in fragments:
+        assert f in lines[0], lines[0]
+    return lines[0]
+
+
+def _tree(path: Path) -> dict:
+    """Every file under ``path`` (links followed no further than the tree) with its bytes."""
+    return {str(p.relative_to(path)): p.read_bytes() for p in sorted(path.rglob("*")) if p.is_file()
+            and not p.is_symlink()}
+
+
+@pytest.fixture
+def kroot(kitti_root, tmp_path) -> Path:
+    """A KITTI root of its own: a copy of the poses (small) and a link to the shared sequences."""
+    root = tmp_path / "kroot"
+    root.mkdir()
+    shutil.copytree(kitti_root / "poses", root / "poses")
+    (root / "sequences").symlink_to(kitti_root / "sequences")
+    return root
+
+
+FAST = ["--device", "cpu", "--no-progress"]
+
+
+def _run(out: Path, *args: str):
+    return runner.invoke(app, ["run", "-n", "3", *FAST, "--out", str(out), *args])
+
+
+# -- 1, 11. no results in an input ------------------------------------------------------------------
+
+@pytest.mark.parametrize("where", [".", "poses", "poses/new", "..", "sequences/07"])
+def test_experiment_kitti_refuses_an_out_in_or_around_its_root(kroot, where):
+    """`experiment kitti -r R -o R` deleted R/poses (the results' poses/ replaced it whole)."""
+    before = _tree(kroot)
+    out = (kroot / where) if where != ".." else kroot.parent
+    res = runner.invoke(app, ["experiment", "kitti", "-r", str(kroot), "-s", "07", "-n", "3", "--lut-sizes", "none",
+                              "--baselines", "none", *FAST, "-o", str(out)])
+    _one_line_error(res, "--out", "choose a folder outside it")
+    assert _tree(kroot) == before and sorted(p.name for p in kroot.iterdir()) == ["poses", "sequences"]
+
+
+def test_run_refuses_an_out_in_its_dataset_and_writes_nothing(kroot, tmp_path):
+    """`run -d folder -r F -o F` wrote the trajectory plot among the frames, which the next run read."""
+    folder = tmp_path / "f07"
+    folder.mkdir()
+    src = kroot / "sequences" / "07"
+    for i in range(3):
+        shutil.copy(src / "image_0" / f"{i:06d}.png", folder)
+    shutil.copy(src / "calib.txt", folder)
+    before = _tree(folder)
+    for out in (folder, folder / "results"):
+        _one_line_error(runner.invoke(app, ["run", "-d", "folder", "-r", str(folder), *FAST, "-o", str(out)]),
+                        "--out", "is" if out == folder else "lies inside")
+        assert _tree(folder) == before and len(list(folder.iterdir())) == 4
+    # the same through a link: the shared sequences folder itself
+    res = runner.invoke(app, ["run", "-d", "kitti", "-r", str(kroot), "-s", "07", "-n", "3", *FAST,
+                              "-o", str(kroot.resolve() / "sequences" / "07" / "out")])
+    _one_line_error(res, "the sequences/ folder of the input")
+
+
+def test_lut_and_calibration_tables_are_refused_in_their_inputs(kroot, tmp_path):
+    before = _tree(kroot)
+    res = runner.invoke(app, ["lut", "build", "-r", str(kroot), "-x", "07", "-a", "2", "-o",
+                              str(kroot / "poses" / "99.txt")])
+    _one_line_error(res, "--out", "lies inside")
+    assert _tree(kroot) == before
+    run = tmp_path / "run"
+    assert _run(run).exit_code == 0
+    summary = (run / "summary.json").read_bytes()
+    for cmd in ("height", "axes"):
+        res = runner.invoke(app, ["calibrate", cmd, str(run), "-o", str(run / "summary.json")])
+        _one_line_error(res, "--out", "lies inside the input")
+        assert (run / "summary.json").read_bytes() == summary
+    gt = kroot / "poses" / "07.txt"
+    res = runner.invoke(app, ["eval", str(gt), str(gt), "--json", str(gt)])
+    _one_line_error(res, "--json", "is the input")
+    assert _tree(kroot) == before
+
+
+def test_check_out_path_compares_resolved_paths(tmp_path):
+    root = tmp_path / "data"
+    (root / "poses").mkdir(parents=True)
+    link = tmp_path / "link"
+    link.symlink_to(root)
+    for out in (root, link, link / "poses", link / "x" / "y", tmp_path):
+        with pytest.raises(ConfigError, match="choose a folder outside it"):
+            fm.check_out_path(out, [root])
+    fm.check_out_path(tmp_path / "results", [root, None])  # beside it: fine
+    fm.check_out_path(None, [root])
+
+
+# -- 13. a re-run into a folder ---------------------------------------------------------------------
+
+def test_a_rerun_replaces_every_file_of_the_previous_result(tmp_path):
+    """06's summary stayed beside 07's poses, and an old trajectory plot after a --no-plot run."""
+    out = tmp_path / "mix"
+    assert _run(out, "-s", "07").exit_code == 0
+    assert (out / "07_trajectory.png").is_file()
+    assert _run(out, "-s", "06", "--no-plot").exit_code == 0
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["06_frames.csv", "06_poses.csv", "06_poses_kitti.txt", "06_poses_tum.txt", "config.json",
+                     "summary.json"]
+    assert json.loads((out / "summary.json").read_text())["files"] == names
+
+
+def test_a_folder_with_files_egoga_did_not_write_is_refused_before_the_run(tmp_path):
+    out = tmp_path / "mine"
+    (out / "poses").mkdir(parents=True)
+    (out / "poses" / "00.txt").write_text("a user's poses\n")
+    (out / "notes.txt").write_text("a user's notes\n")
+    before = _tree(out)
+    _one_line_error(_run(out), "not a previous egoga result", "notes.txt", "poses")
+    assert _tree(out) == before and sorted(p.name for p in out.iterdir()) == ["notes.txt", "poses"]
+    # a previous result with a file of the user's beside it: refused too, nothing replaced
+    shutil.rmtree(out)
+    assert _run(out).exit_code == 0
+    (out / "notes.txt").write_text("a user's notes\n")
+    before = _tree(out)
+    _one_line_error(_run(out), "not a previous egoga result", "notes.txt")
+    assert _tree(out) == before
+    # staged_folder itself refuses it (a folder filled while the run ran), before anything moves
+    with pytest.raises(DataError, match="not a previous egoga result"):
+        with fm.staged_folder(out) as tmp:
+            fm.atomic_write_text(tmp / "summary.json", "{}")
+    assert _tree(out) == before
+
+
+def test_an_empty_folder_takes_the_results(tmp_path):
+    out = tmp_path / "empty"
+    out.mkdir()
+    assert _run(out, "--no-plot").exit_code == 0
+    assert len(list(out.iterdir())) == 6
+
+
+# -- 14. an --out or --segments that cannot work fails before the run -------------------------------
+
+def test_a_file_or_unwritable_out_and_bad_segments_fail_before_any_frame(tmp_path, monkeypatch):
+    from egoga import pipeline
+
+    def no_frames(self):
+        raise AssertionError("the run started")
+
+    monkeypatch.setattr(pipeline.OdometryPipeline, "run", no_frames)
+    afile = tmp_path / "afile"
+    afile.write_text("x\n")
+    _one_line_error(_run(afile), "exists and is not a folder")
+    _one_line_error(_run(afile / "out"), "is not a folder")
+    for bad, what in (("0", "positive"), ("10,10", "twice"), ("10,nan", "positive")):
+        _one_line_error(_run(tmp_path / "s", "--segments", bad), what)
+    monkeypatch.setattr(fm.os, "access", lambda *a, **k: False)  # tests run as root: every folder is writable
+    _one_line_error(_run(tmp_path / "new" / "out"), "is not writable")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]
