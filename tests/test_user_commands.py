@@ -178,3 +178,31 @@ def test_a_file_or_unwritable_out_and_bad_segments_fail_before_any_frame(tmp_pat
     monkeypatch.setattr(fm.os, "access", lambda *a, **k: False)  # tests run as root: every folder is writable
     _one_line_error(_run(tmp_path / "new" / "out"), "is not writable")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]
+
+
+# -- 2. the LUT ablation when no segment fits ---------------------------------------------------------
+
+def test_lut_ablation_plot_says_no_segment_fits(tmp_path):
+    from PIL import Image
+
+    from egoga import plots
+
+    nan = float("nan")
+    for speeds in ([100.0, 50.0], [nan, nan]):
+        plots.plot_lut_ablation(tmp_path / "a.png", [16, 64], [nan, nan], [nan, nan], speeds)
+        with Image.open(tmp_path / "a.png") as im:
+            assert im.format == "PNG"
+    plots.plot_lut_ablation(tmp_path / "b.png", [16], [nan], [1.0], [nan])
+
+
+def test_experiment_kitti_writes_its_ablation_when_no_segment_fits(kroot, tmp_path):
+    """It crashed in the ablation plot after every run (a log axis over all-NaN t_err)."""
+    out = tmp_path / "ek"
+    args = ["experiment", "kitti", "-r", str(kroot), "-s", "07", "-n", "3", "--baselines", "none", *FAST]
+    res = runner.invoke(app, [*args, "--lut-sizes", "16", "--segments", "1000", "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    assert (out / "lut_ablation.png").is_file() and "lut_ablation.md" in res.stdout
+    # without an ablation the final line names no lut_ablation.md
+    res = runner.invoke(app, [*args, "--lut-sizes", "none", "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    assert not (out / "lut_ablation.md").exists() and "lut_ablation.md" not in res.stdout

@@ -438,7 +438,8 @@ def experiment_kitti(
             a.add_row(str(row.lut_size), str(row.population), _fmt(k["t_err_pct"]), _fmt(k["r_err_deg_per_100m"]),
                       _fmt(row.pairs_per_s, 1))
         out_console.print(a)
-    out_console.print(f"results in [bold]{escape(str(out))}[/] (table2.md, table3.md, lut_ablation.md, plots)")
+    tables = "table2.md, table3.md" + (", lut_ablation.md" if res.ablation else "")
+    out_console.print(f"results in [bold]{escape(str(out))}[/] ({tables}, plots)")
 
 # -- end evaluation and KITTI experiment -----------------------------------------------------------
 

@@ -114,26 +114,40 @@ def plot_error_vs_length(path: str | Path, per_method: Mapping[str, Mapping], ti
 
 def plot_lut_ablation(path: str | Path, sizes: Sequence[int], t_err_pct: Sequence[float],
                       r_err: Sequence[float], pairs_per_s: Sequence[float], title: str = "") -> None:
-    """Accuracy (t_err, r_err) and speed (pairs/s) against the LUT size K (log2 axis)."""
+    """Accuracy (t_err, r_err) and speed (pairs/s) against the LUT size K (log2 axis).
+
+    NaN values (no segment of the lengths fits the path, no time measured) are left out; a panel with
+    none left says so, as :func:`plot_error_vs_length` does."""
     plt = _pyplot()
     n = len(sizes)
     if n == 0 or not (len(t_err_pct) == len(r_err) == len(pairs_per_s) == n):
         raise ConfigError("plot_lut_ablation: sizes, errors and speeds must be equally long and non-empty")
+    k = np.asarray(sizes, dtype=float)
     fig, (ax_a, ax_s) = plt.subplots(1, 2, figsize=(10, 4.2), dpi=110)
-    ax_a.plot(sizes, t_err_pct, "o-", color="tab:green", label="t_err [%]")
-    ax_a.plot(sizes, r_err, "s--", color="tab:purple", label="r_err [deg/100 m]")
-    ax_a.set_ylabel("error")
-    ax_a.set_ylim(bottom=0)
-    ax_s.plot(sizes, pairs_per_s, "o-", color="tab:blue", label="pairs/s")
-    ax_s.set_ylabel("speed [pairs/s]")
-    ax_s.set_ylim(bottom=0)
-    for ax in (ax_a, ax_s):
+    panels = ((ax_a, "error", "no segment of these lengths fits the path",
+               ((t_err_pct, "o-", "tab:green", "t_err [%]"), (r_err, "s--", "tab:purple", "r_err [deg/100 m]"))),
+              (ax_s, "speed [pairs/s]", "no time measured", ((pairs_per_s, "o-", "tab:blue", "pairs/s"),)))
+    for ax, ylabel, empty, lines in panels:
+        drawn = 0
+        for values, fmt, color, label in lines:
+            v = np.asarray(values, dtype=float)
+            ok = np.isfinite(v)
+            if ok.any():
+                drawn += 1
+                ax.plot(k[ok], v[ok], fmt, color=color, label=label)
+        ax.set_ylabel(ylabel)
+        ax.set_ylim(bottom=0)
+        # the sizes' own range: a panel without data would keep (0, 1), which a log axis cannot show
         ax.set_xscale("log", base=2)
+        ax.set_xlim(k.min() / 1.4, k.max() * 1.4)
         ax.set_xticks(list(sizes))
         ax.set_xticklabels([str(int(s)) for s in sizes])
         ax.set_xlabel("LUT size K (= 2^alpha)")
         ax.grid(True, alpha=0.3)
-        ax.legend(loc="best", fontsize=8)
+        if drawn:
+            ax.legend(loc="best", fontsize=8)
+        else:
+            ax.text(0.5, 0.5, empty, ha="center", va="center", transform=ax.transAxes)
     if title:
         fig.suptitle(title)
     _save(fig, path)
