@@ -206,3 +206,36 @@ def test_experiment_kitti_writes_its_ablation_when_no_segment_fits(kroot, tmp_pa
     res = runner.invoke(app, [*args, "--lut-sizes", "none", "-o", str(out)])
     assert res.exit_code == 0, res.output
     assert not (out / "lut_ablation.md").exists() and "lut_ablation.md" not in res.stdout
+
+
+# -- 3, 4, 5. robustness levels ------------------------------------------------------------------------
+
+@pytest.fixture
+def no_run(monkeypatch):
+    """Fail the test if a run starts: the input must be refused before."""
+    from egoga import pipeline
+
+    def run(self):
+        raise AssertionError("the run started")
+
+    monkeypatch.setattr(pipeline.OdometryPipeline, "run", run)
+
+
+def _robustness(out: Path, *args: str):
+    return runner.invoke(app, ["experiment", "robustness", *FAST, "-o", str(out), *args])
+
+
+@pytest.mark.parametrize("levels, what", [
+    ("drop=inf", "drop takes finite numbers"), ("drop=nan", "drop takes finite numbers"),
+    ("washout=nan", "washout takes finite numbers"), ("noise=inf", "noise takes finite numbers"),
+    ("noise=5;noise=10", "noise is given twice"), ("blur=4,4", "lists a level twice"),
+    ("speedup=50", "speedup=50 leaves 1 of the 6 frames"), ("drop=2;speedup=6", "speedup=6 leaves 1 of the 6"),
+])
+def test_robustness_levels_are_refused_before_the_first_run(tmp_path, no_run, levels, what):
+    _one_line_error(_robustness(tmp_path / "rob", "-n", "6", "--levels", levels), what)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_robustness_of_one_frame_is_refused_before_the_first_run(kroot, tmp_path, no_run):
+    res = _robustness(tmp_path / "rob", "-d", "kitti", "-r", str(kroot), "-s", "07", "-n", "1", "--levels", "noise=5")
+    _one_line_error(res, "the clean run leaves 1 of the 1 frames")

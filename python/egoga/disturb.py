@@ -150,6 +150,14 @@ def kept_indices(n: int, drop_every: int) -> np.ndarray:
     return idx
 
 
+def source_indices(n: int, spec: dict[str, Any]) -> np.ndarray:
+    """The source frames (of ``n``) a disturbed dataset keeps: every ``speedup``-th, then every
+    ``drop_every``-th of those dropped."""
+    up = spec["speedup"]
+    frames = np.arange(n)[::up] if up >= 2 else np.arange(n)
+    return frames[kept_indices(len(frames), spec["drop_every"])]
+
+
 def retimed(timestamps: np.ndarray, speedup: int) -> np.ndarray:
     """Timestamps of every ``speedup``-th frame at the source's own interval: ``t_0 + (t - t_0) / speedup``."""
     t = np.asarray(timestamps, float)[::speedup]
@@ -179,11 +187,9 @@ class DisturbedDataset(Dataset):
             self.root = dataset.root
         up = self.spec["speedup"]
         # the sped-up frames (every up-th, retimed), then every drop_every-th of those dropped
-        frames = np.arange(len(dataset))[::up] if up >= 2 else np.arange(len(dataset))
         times = retimed(dataset.timestamps, up) if up >= 2 else np.asarray(dataset.timestamps, float)
-        keep = kept_indices(len(frames), self.spec["drop_every"])
-        self.source_index = frames[keep]
-        self.timestamps = times[keep]
+        self.source_index = source_indices(len(dataset), self.spec)
+        self.timestamps = times[kept_indices(len(times), self.spec["drop_every"])]
         if dataset.gt_T_world_cam is not None:
             self.gt_T_world_cam = np.asarray(dataset.gt_T_world_cam)[self.source_index]
         if dataset.gt_vehicle_poses is not None:
@@ -309,4 +315,4 @@ class DisturbedDataset(Dataset):
         return layer
 
 
-__all__ = ["DEFAULTS", "DisturbedDataset", "check_spec", "is_active", "kept_indices"]
+__all__ = ["DEFAULTS", "DisturbedDataset", "check_spec", "is_active", "kept_indices", "source_indices"]

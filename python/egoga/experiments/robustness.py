@@ -77,6 +77,10 @@ def parse_levels(text: str) -> dict[str, tuple[float, ...]]:
             raise ConfigError(f"levels: {name} takes comma-separated numbers, got {values.strip()!r}") from None
         if not vals:
             raise ConfigError(f"levels: {name} has no value")
+        if name in out:  # the second would replace the first's levels
+            raise ConfigError(f"levels: {name} is given twice; list its levels once, {name}=v1,v2")
+        if len(set(vals)) != len(vals):
+            raise ConfigError(f"levels: {name} lists a level twice, got {values.strip()!r}")
         out[name] = vals
     if not out:
         raise ConfigError("levels: no disturbance given")
@@ -84,6 +88,8 @@ def parse_levels(text: str) -> dict[str, tuple[float, ...]]:
 
 
 def _level_value(name: str, level: float):
+    if not math.isfinite(float(level)):  # before int(): nan and inf raise a ValueError or OverflowError of their own
+        raise ConfigError(f"levels: {name} takes finite numbers ({DISTURBANCES[name][1]}), got {level!r}")
     if DISTURBANCES[name][0] in ("drop_every", "speedup", "washout_frames"):
         if float(level) != int(level):
             raise ConfigError(f"levels: {name} takes integers ({DISTURBANCES[name][1]}), got {level!r}")
@@ -140,6 +146,12 @@ def run_robustness_experiment(dataset: str = "synthetic", root=None, sequence: s
     ds = open_dataset(dataset, root=root, sequence=sequence, max_frames=max_frames)
     if ds.gt_vehicle_poses is None and ds.gt_T_world_cam is None:
         raise ConfigError(f"the robustness experiment needs ground truth; {ds.name} {ds.sequence} has none")
+    for (name, level), cfg in zip(plan, cfgs):  # every run needs a pair to score, known before the first
+        n = len(disturb.source_indices(len(ds), cfg["disturb"]))
+        if n < 2:
+            what = "the clean run" if name == "clean" else f"{name}={level:g}"
+            raise ConfigError(f"levels: {what} leaves {n} of the {len(ds)} frames, a run needs at least 2 "
+                              "(more frames, --max-frames, or a lower level)")
     t0 = time.perf_counter()
     rows, runs, lut, lengths = [], [], None, tuple(segment_lengths) if segment_lengths else None
     with ProgressBar(progress, len(plan), f"robustness {ds.sequence}", elapsed=True) as bar:
