@@ -239,3 +239,50 @@ def test_robustness_levels_are_refused_before_the_first_run(tmp_path, no_run, le
 def test_robustness_of_one_frame_is_refused_before_the_first_run(kroot, tmp_path, no_run):
     res = _robustness(tmp_path / "rob", "-d", "kitti", "-r", str(kroot), "-s", "07", "-n", "1", "--levels", "noise=5")
     _one_line_error(res, "the clean run leaves 1 of the 1 frames")
+
+
+# -- 6, 9. config values ---------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("section, key, value, what", [
+    ("bev", "mode", [], "bev.mode must be"), ("bev", "mode", {}, "bev.mode must be"),
+    ("bev", "mode", 1, "bev.mode must be"), ("lut", "path", "", "lut.path must be"),
+    ("lut", "path", "  ", "lut.path must be"), ("camera", "height", 0.0, "camera.height must be above the road"),
+    ("camera", "height", -1.65, "camera.height must be above the road"),
+    ("rotation", "source", ["image"], "rotation.source must be"), ("odometry", "lateral", {}, "odometry.lateral"),
+    ("rotation", "lock", [["dtheta"]], "rotation.lock must be"),
+])
+def test_config_values_of_the_wrong_type_are_config_errors(tmp_path, section, key, value, what):
+    """{"bev": {"mode": []}} raised TypeError (unhashable) where a ConfigError was due."""
+    p = tmp_path / "cfg.json"
+    p.write_text(json.dumps({section: {key: value}}))
+    from egoga import config as config_mod
+
+    with pytest.raises(ConfigError, match=what):
+        config_mod.load_config(p)
+    _one_line_error(_run(tmp_path / "out", "-c", str(p)), what)
+    assert sorted(q.name for q in tmp_path.iterdir()) == ["cfg.json"]
+
+
+def test_a_relative_lut_path_is_the_config_files_and_written_back_absolute(tmp_path, monkeypatch):
+    """lut.path resolved against the working directory and was written back relative to config.json."""
+    from egoga import config as config_mod
+    from egoga import lut as lut_mod
+
+    cfgdir = tmp_path / "cfg"
+    cfgdir.mkdir()
+    rng = np.random.default_rng(0)
+    motions = np.column_stack([rng.uniform(0.5, 1.5, 40), rng.normal(0, 0.01, 40), rng.normal(0, 0.01, 40)])
+    lut_mod.build_lut(motions, 0.1, 4).save(cfgdir / "mylut.csv")
+    (cfgdir / "rel.toml").write_text('[lut]\npath = "mylut.csv"\n')
+    elsewhere = tmp_path / "work"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    cfg = config_mod.load_config(Path("../cfg/rel.toml"))
+    assert cfg["lut"]["path"] == str((cfgdir / "mylut.csv").resolve())
+    assert _run(tmp_path / "r1", "-c", "../cfg/rel.toml", "--no-plot").exit_code == 0
+    written = json.loads((tmp_path / "r1" / "config.json").read_text())
+    assert written["lut"]["path"] == str((cfgdir / "mylut.csv").resolve())
+    monkeypatch.chdir(tmp_path)  # the written config runs from anywhere
+    res = _run(tmp_path / "r2", "-c", str(tmp_path / "r1" / "config.json"), "--no-plot")
+    assert res.exit_code == 0, res.output
+    assert json.loads((tmp_path / "r2" / "summary.json").read_text())["lut_size"] == 4

@@ -21,7 +21,8 @@ Sections:
               lateral ("kinematic": each pair's lateral motion from its forward motion and turn by the car's
               lever_arm [m] and crab_angle [rad], null = the dataset's; "search": the search's own; null =
               kinematic where the dataset knows its car and the camera projects, see lateral_model)
-    lut:      alpha (K = 2^alpha, null = log2(ga.population)), seed, path (a LUT file, null = build)
+    lut:      alpha (K = 2^alpha, null = log2(ga.population)), seed, path (a LUT file, null = build; in a config
+              file relative to its folder, and absolute once loaded)
     rotation: source ("image": measured from tracked corners and kept by the search, see
               egoga.rotation; "none": searched by the GA; null = "image" for a projecting camera,
               "none" for a camera looking down at a floor), lock (the measured genes the search keeps,
@@ -152,6 +153,10 @@ def load_config(path: str | Path | None, overrides: dict[str, Any] | None = None
             raise ConfigError(f"{p}: a config file is a table of sections")
         data.pop("resolved_camera", None)  # written for reference in resolved configs
         data.pop("egoga_version", None)
+        lut = data.get("lut")
+        if isinstance(lut, dict) and isinstance(lut.get("path"), str) and lut["path"].strip():
+            # a file beside the config, wherever it is run from; absolute in the config.json written back
+            lut["path"] = str((p.parent / lut["path"]).resolve())
         cfg = merge(cfg, data, str(p))
     if overrides:
         cfg = merge(cfg, overrides, "override")
@@ -180,7 +185,7 @@ def validate(cfg: dict[str, Any]) -> None:
     if cfg["device"] not in DEVICES:
         raise ConfigError(f"device must be one of {', '.join(DEVICES)}, got {cfg['device']!r}")
     mode = cfg["bev"]["mode"]
-    if mode is not None and mode not in BEV_MODES:
+    if mode is not None and (not isinstance(mode, str) or mode not in BEV_MODES):  # a list or table: unhashable
         raise ConfigError(f"bev.mode must be 'project', 'image' or null, got {mode!r}")
     ga = _core.GaConfig()
     _set_fields(ga, cfg["ga"], "ga")
@@ -195,11 +200,14 @@ def validate(cfg: dict[str, Any]) -> None:
         v = cfg["camera"][key]
         if v is not None and (isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v))):
             raise ConfigError(f"camera.{key} must be a finite number or null, got {v!r}")
+    v = cfg["camera"]["height"]
+    if v is not None and v <= 0:  # every translation on the BEV scales with it
+        raise ConfigError(f"camera.height must be above the road (> 0 m) or null, got {v!r}")
     seed = cfg["lut"]["seed"]
     if not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed < 2**32:
         raise ConfigError(f"lut.seed must be an integer in [0, 2^32), got {seed!r}")
     path = cfg["lut"]["path"]
-    if path is not None and not isinstance(path, str):
+    if path is not None and (not isinstance(path, str) or not path.strip()):
         raise ConfigError(f"lut.path must be a file name or null, got {path!r}")
     v = cfg["odometry"]["min_texture_std"]
     if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
