@@ -39,11 +39,13 @@ def _tree(path: Path) -> dict:
 
 @pytest.fixture
 def kroot(kitti_root, tmp_path) -> Path:
-    """A KITTI root of its own: a copy of the poses (small) and a link to the shared sequences."""
+    """A KITTI root of its own: a copy of the poses (small) and links to the shared sequences and times."""
     root = tmp_path / "kroot"
     root.mkdir()
     shutil.copytree(kitti_root / "poses", root / "poses")
-    (root / "sequences").symlink_to(kitti_root / "sequences")
+    for name in ("sequences", "times"):
+        if (kitti_root / name).is_dir():
+            (root / name).symlink_to(kitti_root / name)
     return root
 
 
@@ -64,7 +66,7 @@ def test_experiment_kitti_refuses_an_out_in_or_around_its_root(kroot, where):
     res = runner.invoke(app, ["experiment", "kitti", "-r", str(kroot), "-s", "07", "-n", "3", "--lut-sizes", "none",
                               "--baselines", "none", *FAST, "-o", str(out)])
     _one_line_error(res, "--out", "choose a folder outside it")
-    assert _tree(kroot) == before and sorted(p.name for p in kroot.iterdir()) == ["poses", "sequences"]
+    assert _tree(kroot) == before and {p.name for p in kroot.iterdir()} <= {"poses", "sequences", "times"}
 
 
 def test_run_refuses_an_out_in_its_dataset_and_writes_nothing(kroot, tmp_path):
@@ -286,3 +288,44 @@ def test_a_relative_lut_path_is_the_config_files_and_written_back_absolute(tmp_p
     res = _run(tmp_path / "r2", "-c", str(tmp_path / "r1" / "config.json"), "--no-plot")
     assert res.exit_code == 0, res.output
     assert json.loads((tmp_path / "r2" / "summary.json").read_text())["lut_size"] == 4
+
+
+# -- 7. sequence names in the leave-one-out -------------------------------------------------------------
+
+def _scale_run(folder: Path, sequence: str, est: float) -> Path:
+    folder.mkdir()
+    (folder / "summary.json").write_text(json.dumps({
+        "egoga_version": "test", "sequence": sequence, "pairs": 10, "files": ["summary.json"],
+        "scale": {"estimated_path_m": est, "gt_path_m": 100.0}, "attitude": {"height_m": 1.65}}))
+    return folder
+
+
+def test_an_exclude_of_6_leaves_out_06(kroot, tmp_path):
+    """kitti_height("6") kept 06's own record: `lut build -x 6` and `-x 06` built other LUTs."""
+    from egoga import calibration
+
+    assert calibration.kitti_height("6") == calibration.kitti_height("06") == calibration.kitti_height(6)
+    assert "06" not in calibration.kitti_height("6")[1]
+    assert calibration.kitti_axes_pitch("7") == calibration.kitti_axes_pitch("07")
+    luts = []
+    for x in ("6", "06"):
+        out = tmp_path / f"lut{x}.csv"
+        res = runner.invoke(app, ["lut", "build", "-r", str(kroot), "-x", x, "-a", "2", "-o", str(out)])
+        assert res.exit_code == 0 and "warning" not in res.stderr, res.output
+        luts.append(out.read_bytes())
+    assert luts[0] == luts[1]
+    runs = [_scale_run(tmp_path / "run07", "07", 101.0), _scale_run(tmp_path / "run00", "00", 99.0)]
+    res = runner.invoke(app, ["calibrate", "height", *map(str, runs), "-x", "7"])
+    assert res.exit_code == 0 and "warning" not in res.stderr, res.output
+    assert "effective camera height from 00:" in res.stdout
+
+
+def test_an_exclude_that_names_nothing_is_warned(kroot, tmp_path):
+    res = runner.invoke(app, ["lut", "build", "-r", str(kroot), "-x", "99", "-a", "2", "-o", str(tmp_path / "l.csv")])
+    assert res.exit_code == 0, res.output
+    assert "warning: --exclude 99:" in res.stderr and "none is left out" in res.stderr
+    runs = [_scale_run(tmp_path / "run07", "07", 101.0), _scale_run(tmp_path / "run00", "00", 99.0)]
+    res = runner.invoke(app, ["calibrate", "height", *map(str, runs), "-x", "6"])
+    assert res.exit_code == 0, res.output
+    assert "warning: --exclude 6: no run is of that sequence" in res.stderr
+    assert "effective camera height from 00, 07:" in res.stdout

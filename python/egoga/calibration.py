@@ -45,6 +45,7 @@ from typing import Union
 
 from egoga.errors import ConfigError, DataError
 from egoga.formats import atomic_write_text
+from egoga.lut import _sequence_name
 
 __all__ = [
     "AXES_COLUMNS",
@@ -60,6 +61,7 @@ __all__ = [
     "effective_height",
     "kitti_height",
     "merge_scale_records",
+    "names_sequence",
     "read_scale_table",
     "scale_record",
     "write_axes_table",
@@ -120,10 +122,18 @@ class ScaleRecord:
         return self.estimated_path_m / self.gt_path_m
 
 
-def _other_records(records: Iterable, exclude: str | None) -> list:
+def _other_records(records: Iterable, exclude: str | int | None) -> list:
     """The records of every sequence but ``exclude``, by sequence: a table's sums (a height, an axes
-    pitch) then do not depend on its row order, not even in the last bit."""
-    return sorted((r for r in records if exclude is None or r.sequence != str(exclude)), key=lambda r: r.sequence)
+    pitch) then do not depend on its row order, not even in the last bit. Names compare as the
+    leave-one-out LUT's do (``lut._sequence_name``): ``6`` and ``"6"`` leave out 06's record too."""
+    ex = None if exclude is None else _sequence_name(exclude)
+    return sorted((r for r in records if _sequence_name(r.sequence) != ex), key=lambda r: r.sequence)
+
+
+def names_sequence(records: Iterable, sequence: str | int) -> bool:
+    """True when one of ``records`` is of ``sequence`` (compared as :func:`_other_records` does): an
+    ``--exclude`` that names none leaves nothing out, which is worth a warning."""
+    return any(_sequence_name(r.sequence) == _sequence_name(sequence) for r in records)
 
 
 def effective_height(records: Iterable[ScaleRecord], exclude: str | None = None) -> float | None:
@@ -250,7 +260,7 @@ def kitti_height(sequence: str | None, table: PathLike = KITTI_SCALE) -> tuple[f
     h = effective_height(records, exclude=sequence)
     if h is None:
         return KITTI_CAMERA_HEIGHT, "KITTI documentation"
-    others = sorted(r.sequence for r in records if r.sequence != str(sequence))
+    others = [r.sequence for r in _other_records(records, sequence)]
     return h, f"egoga's runs on other sequences ({', '.join(others)})"
 
 
@@ -338,5 +348,5 @@ def kitti_axes_pitch(sequence: str | None, table: PathLike = KITTI_AXES) -> tupl
     a = axes_pitch(records, exclude=sequence)
     if a is None:
         return 0.0, "none: no other sequence in the axes table turns enough"
-    others = sorted(r.sequence for r in records if r.sequence != str(sequence))
+    others = [r.sequence for r in _other_records(records, sequence)]
     return a, f"egoga's runs on other sequences ({', '.join(others)})"

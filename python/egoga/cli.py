@@ -168,6 +168,9 @@ def lut_build(
     from egoga.formats import check_out_path
 
     check_out_path(out, [root])  # a LUT in ROOT/poses would be read as a sequence's ground truth
+    if exclude is not None and not (root / "poses" / f"{lut_mod._sequence_name(exclude)}.txt").is_file():
+        warnings.warn(f"--exclude {exclude}: {root / 'poses'} holds no pose file of that sequence, none is left out",
+                      UserWarning, stacklevel=2)
     if pitch is None:  # the same mounting as `egoga run --dataset kitti` uses
         from egoga.datasets.kitti import mounting_pitch
 
@@ -194,7 +197,12 @@ def _print_records(title: str, columns: tuple, rows) -> None:
 
 
 def _used(records, exclude: Optional[str]) -> str:
-    return ", ".join(r.sequence for r in records if exclude is None or r.sequence != exclude)
+    """The sequences of ``records`` left once ``exclude`` is (warned when it names none of them)."""
+    from egoga import calibration
+
+    if exclude is not None and not calibration.names_sequence(records, exclude):
+        warnings.warn(f"--exclude {exclude}: no run is of that sequence, none is left out", UserWarning, stacklevel=2)
+    return ", ".join(r.sequence for r in calibration._other_records(records, exclude))
 
 
 @calibrate_app.command("height")
