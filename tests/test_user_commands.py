@@ -329,3 +329,23 @@ def test_an_exclude_that_names_nothing_is_warned(kroot, tmp_path):
     assert res.exit_code == 0, res.output
     assert "warning: --exclude 6: no run is of that sequence" in res.stderr
     assert "effective camera height from 00, 07:" in res.stdout
+
+
+# -- 8. experiment kitti with frames dropped by the config ----------------------------------------------
+
+def test_experiment_kitti_scores_the_disturbed_frames(kroot, tmp_path):
+    """With disturb.drop_every the ground truth was the undisturbed dataset's: a failure after every run."""
+    cfg = tmp_path / "drop2.json"
+    cfg.write_text(json.dumps({"disturb": {"drop_every": 2}}))
+    out = tmp_path / "ek"
+    res = runner.invoke(app, ["experiment", "kitti", "-r", str(kroot), "-s", "07", "-n", "12", "--baselines",
+                              "phase_bev", "--lut-sizes", "none", *FAST, "-c", str(cfg), "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    for method in ("gt", "egoga", "phase_bev"):
+        assert len(fm.read_kitti_poses(out / "poses" / method / "07.txt")) == 6  # 12 frames, every 2nd dropped
+    gt = fm.read_kitti_poses(kroot / "poses" / "07.txt")
+    np.testing.assert_array_equal(fm.read_kitti_poses(out / "poses" / "gt" / "07.txt"), gt[0:12:2])
+    cfg.write_text(json.dumps({"disturb": {"speedup": 20}}))
+    res = runner.invoke(app, ["experiment", "kitti", "-r", str(kroot), "-s", "07", "-n", "12", "--baselines",
+                              "none", "--lut-sizes", "none", *FAST, "-c", str(cfg), "-o", str(tmp_path / "e2")])
+    _one_line_error(res, "needs at least 2 frames, has 1 of its 12 once disturbed")

@@ -304,21 +304,25 @@ def _run(root, seqs, cfg, baseline_classes, ablation_cfgs, max_frames, lengths_a
     devices: dict[str, str] = {}
     for seq in seqs:
         ds = open_dataset("kitti", root=root, sequence=seq, max_frames=max_frames)
-        if len(ds) < 2:
-            raise DataError(root / "sequences" / seq, f"needs at least 2 frames, has {len(ds)}")
+        # Its mounting and ground truth (no frames are run): of the frames every method sees, the config's
+        # disturbed ones (disturb.drop_every, speedup) where it disturbs them.
+        pipe = OdometryPipeline(ds, cfg)
+        seen = pipe.dataset
+        if len(seen) < 2:
+            raise DataError(root / "sequences" / seq, f"needs at least 2 frames, has {len(seen)}"
+                            + (f" of its {len(ds)} once disturbed" if seen is not ds else ""))
         main = _run_egoga(ds, cfg, bar, f"{seq}: egoga")
         runs["egoga"][seq] = main
-        pipe = OdometryPipeline(ds, cfg)  # its mounting and ground truth (no frames are run)
         T_vc = pipe.T_vehicle_camera
-        gt[seq] = (np.asarray(ds.gt_T_world_cam, float), pipe.gt_vehicle_poses())
+        gt[seq] = (np.asarray(seen.gt_T_world_cam, float), pipe.gt_vehicle_poses())
         for name, cls in baseline_classes.items():
             bar.update(label=f"{seq}: {name}")
             est = cls(ds, cfg)
             res = est.run(progress=False)
             bar.update(advance=1)
             poses = np.asarray(res.poses, float)
-            if poses.shape != (len(ds), 3) or not np.all(np.isfinite(poses)):
-                raise EgogaError(f"baseline {name} on {seq}: expected {len(ds)} finite planar poses (N, 3), "
+            if poses.shape != (len(seen), 3) or not np.all(np.isfinite(poses)):
+                raise EgogaError(f"baseline {name} on {seq}: expected {len(seen)} finite planar poses (N, 3), "
                                  f"got shape {poses.shape}")
             flags = getattr(res, "flags", None) or []
             counts: dict[str, int] = {}
