@@ -476,7 +476,7 @@ def test_calibrate_lateral_command(tmp_path):
     straight = tmp_path / "straight.txt"
     _pose_file(straight, 0.019)
     res = runner.invoke(app, ["calibrate", "lateral", str(straight)])
-    assert res.exit_code == 2 and "no turn" in res.output
+    assert res.exit_code == 2 and "turns too little" in res.output
     res = runner.invoke(app, ["calibrate", "lateral", str(tmp_path / "missing.txt")])
     assert res.exit_code == 2 and "not found" in res.output
 

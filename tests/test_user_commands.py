@@ -349,3 +349,21 @@ def test_experiment_kitti_scores_the_disturbed_frames(kroot, tmp_path):
     res = runner.invoke(app, ["experiment", "kitti", "-r", str(kroot), "-s", "07", "-n", "12", "--baselines",
                               "none", "--lut-sizes", "none", *FAST, "-c", str(cfg), "-o", str(tmp_path / "e2")])
     _one_line_error(res, "needs at least 2 frames, has 1 of its 12 once disturbed")
+
+
+# -- 10. calibrate lateral on a drive that hardly turns ---------------------------------------------------
+
+def test_calibrate_lateral_refuses_a_drive_that_turns_too_little(kitti_root, tmp_path):
+    """A nearly straight drive printed a lever arm of 6.3 m (only a yaw range under 1e-3 rad was refused)."""
+    from egoga.datasets.kitti import fit_lateral
+
+    T = fm.read_kitti_poses(kitti_root / "poses" / "00.txt")[:50]  # 00's start: straight, 0.2 deg of yaw
+    p = tmp_path / "straight.txt"
+    fm.write_kitti_poses(p, T)
+    res = runner.invoke(app, ["calibrate", "lateral", str(p)])
+    msg = _one_line_error(res, "the drive turns too little to fit the lever arm", "49 moving pairs")
+    assert "lever arm 6" not in res.stdout and "all:" not in res.stdout, msg
+    m = np.column_stack([np.full(40, 1.0), np.zeros(40), np.full(40, 0.001)])  # a slow arc: sum 4e-5 rad²
+    assert fit_lateral(m) is None
+    res = runner.invoke(app, ["calibrate", "lateral", str(kitti_root / "poses" / "00.txt")])  # 00 turns enough
+    assert res.exit_code == 0 and "all: lever arm 0.8" in res.stdout, res.output

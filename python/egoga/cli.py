@@ -284,7 +284,8 @@ def calibrate_lateral(
     import numpy as np
 
     from egoga import formats, trajectory
-    from egoga.datasets.kitti import fit_lateral, travel_pitch
+    from egoga.datasets.kitti import MIN_LATERAL_YAW_SQ, fit_lateral, moving_pairs, travel_pitch
+    from egoga.errors import ConfigError
 
     T = [trajectory.to_homogeneous(formats.read_kitti_poses(p)) for p in poses]
     if pitch is None:
@@ -302,7 +303,12 @@ def calibrate_lateral(
     out_console.print(t)
     fit = fit_lateral(np.concatenate(motions))
     if fit is None:
-        raise EgogaError("the poses hold too few moving pairs, or no turn, to fit the lever arm")
+        moving = moving_pairs(np.concatenate(motions))
+        if len(moving) < 10:
+            raise ConfigError(f"the poses hold {len(moving)} moving pairs, too few to fit the lever arm (10 or more)")
+        raise ConfigError(f"the drive turns too little to fit the lever arm: sum of dtheta² "
+                          f"{float(np.sum(moving[:, 2] ** 2)):.3g} rad² over its {len(moving)} moving pairs, "
+                          f"under {MIN_LATERAL_YAW_SQ} (a right-angle turn); give poses of a drive with turns")
     out_console.print(f"all: lever arm {fit[0]:.3f} m, crab angle {fit[1]:.5f} rad  (calib.txt: lever_arm: "
                       f"{fit[0]:.3f}, crab_angle: {fit[1]:.5f}; config: {escape('[odometry]')} lever_arm = "
                       f"{fit[0]:.3f}, crab_angle = {fit[1]:.5f})", highlight=False)

@@ -104,21 +104,35 @@ def travel_pitch(poses: list, min_step: float = 0.5) -> float | None:
     return float(np.median(angles)) if len(angles) else None
 
 
-def fit_lateral(motions: np.ndarray, min_step: float = 0.05) -> tuple[float, float] | None:
+#: Least turning (sum of dtheta² over the moving pairs [rad²]) that pins the lever arm: it enters each
+#: pair's lateral motion as L sin t, so its standard error is a pair's lateral noise over the root of this
+#: sum; at 0.01 (a right-angle turn over 25 pairs) and KITTI's 2-3 mm a pair, 0.03 m. A nearly straight
+#: drive (0.0001) fitted 6.3 m. As egoga.calibration.MIN_YAW_SQ pins the axes' pitch.
+MIN_LATERAL_YAW_SQ = 0.01
+
+
+def moving_pairs(motions: np.ndarray, min_step: float = 0.05) -> np.ndarray:
+    """The planar motions (N, 3) of more than ``min_step`` metres forward: those :func:`fit_lateral` fits
+    (a stop's lateral motion is the ground truth's noise)."""
+    m = np.asarray(motions, dtype=float).reshape(-1, 3)
+    return m[m[:, 0] > min_step]
+
+
+def fit_lateral(motions: np.ndarray, min_step: float = 0.05,
+                min_yaw_sq: float = MIN_LATERAL_YAW_SQ) -> tuple[float, float] | None:
     """Least-squares lever arm [m] and crab angle [rad] of planar vehicle motions (N, 3).
 
     The model is the core's ``kinematic_dy``: ``dy = (dx + L (1 - cos t)) tan(t / 2) + L sin t + c dx``
     for a turn ``t``, linear in the lever arm ``L`` and the crab angle ``c``. Pairs of under
-    ``min_step`` metres forward (stops) are left out. None when fewer than 10 pairs remain or they
-    hold no turn to pin the lever arm.
+    ``min_step`` metres forward (stops) are left out (:func:`moving_pairs`). None when fewer than 10
+    pairs remain or they turn too little to pin the lever arm (sum of t² under ``min_yaw_sq``).
     """
-    m = np.asarray(motions, dtype=float).reshape(-1, 3)
-    dx, dy, t = m[m[:, 0] > min_step].T
-    if len(dx) < 10:
+    dx, dy, t = moving_pairs(motions, min_step).T
+    if len(dx) < 10 or float(np.sum(t * t)) < min_yaw_sq:
         return None
     A = np.column_stack([(1.0 - np.cos(t)) * np.tan(t / 2) + np.sin(t), dx])
     b = dy - dx * np.tan(t / 2)
-    if np.linalg.matrix_rank(A) < 2 or np.ptp(t) < 1e-3:
+    if np.linalg.matrix_rank(A) < 2:
         return None
     (lever, crab), *_ = np.linalg.lstsq(A, b, rcond=None)
     return float(lever), float(crab)
