@@ -367,3 +367,20 @@ def test_calibrate_lateral_refuses_a_drive_that_turns_too_little(kitti_root, tmp
     assert fit_lateral(m) is None
     res = runner.invoke(app, ["calibrate", "lateral", str(kitti_root / "poses" / "00.txt")])  # 00 turns enough
     assert res.exit_code == 0 and "all: lever arm 0.8" in res.stdout, res.output
+
+
+# -- 12. only NN.txt in poses/ is a sequence --------------------------------------------------------------
+
+def test_only_kitti_pose_file_names_are_sequences(kroot, tmp_path):
+    """Any *.txt in poses/ was taken as a sequence: a note, or a result written there, broke every run."""
+    from egoga import lut as lut_mod
+
+    (kroot / "poses" / "notes.txt").write_text("my notes\n")
+    shutil.copy(kroot / "poses" / "07.txt", kroot / "poses" / "07_poses_kitti.txt")
+    names = [f.name for f in lut_mod.leave_one_out_sources(kroot / "poses", "06")]
+    assert "notes.txt" not in names and "07_poses_kitti.txt" not in names and "06.txt" not in names
+    assert names == sorted(p.name for p in (kroot / "poses").iterdir() if p.stem.isdigit() and p.stem != "06")
+    out = tmp_path / "r"
+    assert _run(out, "-d", "kitti", "-r", str(kroot), "-s", "07", "--no-plot").exit_code == 0
+    assert not any("notes" in s or "_poses_kitti" in s for s in json.loads((out / "summary.json").read_text())
+                   ["lut_sources"])

@@ -47,6 +47,7 @@ __all__ = [
     "KITTI_DT",
     "LUT_COLUMNS",
     "LUT_MAGIC",
+    "POSE_FILE",
     "Lut",
     "MotionClusters",
     "build_lut",
@@ -365,8 +366,14 @@ def _sequence_name(sequence: str | int) -> str:
     return s.zfill(2) if s.isdigit() else s
 
 
+#: A KITTI pose file's name: the sequence's number (``06.txt``). Other text files in ``poses/`` (notes, a
+#: LUT, a result written there) are no sequence's ground truth.
+POSE_FILE = re.compile(r"\d+\.txt")
+
+
 def leave_one_out_sources(poses_dir: PathLike, sequence: str | int | None) -> list[Path]:
-    """Every ``*.txt`` pose file in ``poses_dir`` except that of ``sequence`` (sorted).
+    """Every KITTI pose file (:data:`POSE_FILE`, ``NN.txt``) in ``poses_dir`` except that of ``sequence``
+    (sorted).
 
     The paper's cross-validation: the LUT used on a sequence is built from all the other sequences.
     ``sequence`` is a name such as ``"06"`` (or ``6``); None excludes nothing. Raises
@@ -376,9 +383,10 @@ def leave_one_out_sources(poses_dir: PathLike, sequence: str | int | None) -> li
     if not d.is_dir():
         raise PosesError(d, "pose folder not found")
     exclude = None if sequence is None else _sequence_name(sequence)
-    files = sorted(f for f in d.glob("*.txt") if f.is_file() and f.stem != exclude)
+    files = sorted(f for f in d.glob("*.txt")
+                   if POSE_FILE.fullmatch(f.name) and f.is_file() and _sequence_name(f.stem) != exclude)
     if not files:
-        raise PosesError(d, f"no pose files (*.txt) left after excluding sequence {exclude}")
+        raise PosesError(d, f"no pose files (NN.txt) left after excluding sequence {exclude}")
     return files
 
 
