@@ -384,3 +384,46 @@ def test_only_kitti_pose_file_names_are_sequences(kroot, tmp_path):
     assert _run(out, "-d", "kitti", "-r", str(kroot), "-s", "07", "--no-plot").exit_code == 0
     assert not any("notes" in s or "_poses_kitti" in s for s in json.loads((out / "summary.json").read_text())
                    ["lut_sources"])
+
+
+# -- 15. LUT files ------------------------------------------------------------------------------------------
+
+def _lut_file(tmp_path: Path) -> Path:
+    from egoga import lut as lut_mod
+
+    rng = np.random.default_rng(1)
+    motions = np.column_stack([rng.uniform(0.5, 1.5, 40), rng.normal(0, 0.01, 40), rng.normal(0, 0.01, 40)])
+    p = tmp_path / "lut.csv"
+    lut_mod.build_lut(motions, 0.1, 8).save(p)
+    return p
+
+
+def test_a_truncated_lut_file_is_refused(tmp_path):
+    """The `# k:` header was ignored: a file cut short read as a smaller LUT."""
+    from egoga import lut as lut_mod
+
+    p = _lut_file(tmp_path)
+    assert lut_mod.load_lut(p).k == 8
+    lines = p.read_text().splitlines()
+    p.write_text("\n".join(lines[:-3]) + "\n")
+    with pytest.raises(DataError, match="holds 5 entries but its header says k: 8"):
+        lut_mod.load_lut(p)
+    _one_line_error(_run(tmp_path / "out", "--lut", str(p)), "holds 5 entries but its header says k: 8")
+    p.write_text("\n".join(line if not line.startswith("# k:") else "# k: eight" for line in lines) + "\n")
+    with pytest.raises(DataError, match="malformed entry count 'eight'"):
+        lut_mod.load_lut(p)
+    p.write_text("\n".join(line for line in lines if not line.startswith("# k:")) + "\n")
+    assert lut_mod.load_lut(p).k == 8  # a file without the header: as many as it holds
+
+
+@pytest.mark.parametrize("count", ["1e300", "9223372036854775808", "0", "2.5", "-1"])
+def test_a_lut_count_out_of_int64_is_refused(tmp_path, count):
+    """count=1e300 overflowed to int64's minimum."""
+    from egoga import lut as lut_mod
+
+    p = tmp_path / "big.csv"
+    p.write_text(f"{lut_mod.LUT_MAGIC}\n{','.join(lut_mod.LUT_COLUMNS)}\n1,0,0,0,10,0.1,{count}\n")
+    with pytest.raises(DataError, match="count a positive integer below 2\\^63"):
+        lut_mod.load_lut(p)
+    p.write_text(f"{lut_mod.LUT_MAGIC}\n{','.join(lut_mod.LUT_COLUMNS)}\n1,0,0,0,10,0.1,9223372036854774784\n")
+    assert lut_mod.load_lut(p).count[0] == 9223372036854774784  # the largest double below 2^63

@@ -154,10 +154,16 @@ def load_lut(path: PathLike) -> Lut:
     if not lines or lines[0].strip() != LUT_MAGIC:
         raise DataError(p, f"line 1: not an egoga LUT file (expected {LUT_MAGIC!r})")
     sources: list[str] = []
+    k = None  # the entries the header announces: a file cut short is refused, not read as a smaller LUT
     i = 1
     while i < len(lines) and lines[i].lstrip().startswith("#"):
         m = re.match(r"#\s*source:\s*(.*)$", lines[i].strip())
-        if m:
+        mk = re.match(r"#\s*k:\s*(.*)$", lines[i].strip())
+        if mk:
+            if not mk.group(1).strip().isdigit():
+                raise DataError(p, f"line {i + 1}: malformed entry count {mk.group(1).strip()!r}")
+            k = int(mk.group(1))
+        elif m:
             try:
                 s = json.loads(m.group(1))
             except json.JSONDecodeError:
@@ -181,11 +187,13 @@ def load_lut(path: PathLike) -> Lut:
             raise DataError(p, f"line {n}: not a number in {line.strip()!r}") from None
         if not all(math.isfinite(v) for v in values):
             raise DataError(p, f"line {n}: non-finite value")
-        if values[5] <= 0 or values[6] < 1 or not values[6].is_integer():
-            raise DataError(p, f"line {n}: dt must be > 0 and count a positive integer")
+        if values[5] <= 0 or not (1 <= values[6] < 2**63) or not values[6].is_integer():  # count: an int64
+            raise DataError(p, f"line {n}: dt must be > 0 and count a positive integer below 2^63")
         rows.append(values)
     if not rows:
         raise DataError(p, "LUT file holds no entries")
+    if k is not None and len(rows) != k:
+        raise DataError(p, f"holds {len(rows)} entries but its header says k: {k} (a file cut short or edited)")
     a = np.asarray(rows)
     return Lut(motions=a[:, :3], direction=a[:, 3], speed=a[:, 4], dt=a[:, 5], count=a[:, 6], source=sources)
 
