@@ -427,3 +427,23 @@ def test_a_lut_count_out_of_int64_is_refused(tmp_path, count):
         lut_mod.load_lut(p)
     p.write_text(f"{lut_mod.LUT_MAGIC}\n{','.join(lut_mod.LUT_COLUMNS)}\n1,0,0,0,10,0.1,9223372036854774784\n")
     assert lut_mod.load_lut(p).count[0] == 9223372036854774784  # the largest double below 2^63
+
+
+# -- 16. non-finite poses in the metrics ----------------------------------------------------------------------
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf")])
+def test_metrics_refuse_non_finite_poses(bad):
+    """ate_se2 / align_se2 raised numpy's LinAlgError on a NaN pose."""
+    from egoga import metrics
+
+    p = np.zeros((5, 3))
+    p[:, 0] = np.arange(5.0)
+    q = p.copy()
+    q[2, 1] = bad
+    for f in (metrics.ate_se2, metrics.align_se2, metrics.motion_errors):
+        with pytest.raises(ConfigError, match="row 2 of 5 is not finite"):
+            f(q, p)
+        with pytest.raises(ConfigError, match="gt.*row 2 of 5 is not finite"):
+            f(p, q)
+    with pytest.raises(ConfigError, match="is not finite"):
+        metrics.path_length(q)

@@ -58,9 +58,14 @@ def wrap_angle(angle: ArrayLike) -> np.ndarray:
 
 
 def _as_poses2(poses: ArrayLike, name: str) -> np.ndarray:
+    """Planar poses or motions (N, 3) as floats, checked finite: a NaN would reach an SVD (align_se2)
+    as a LinAlgError, or every sum as a NaN metric."""
     p = np.asarray(poses, dtype=float)
     if p.ndim != 2 or p.shape[1] != 3:
         raise ConfigError(f"{name}: expected an array of shape (N, 3) (x, y, yaw), got {p.shape}")
+    bad = np.flatnonzero(~np.all(np.isfinite(p), axis=1))
+    if bad.size:
+        raise ConfigError(f"{name}: row {int(bad[0])} of {len(p)} is not finite ({p[bad[0]].tolist()})")
     return p
 
 
