@@ -447,3 +447,28 @@ def test_metrics_refuse_non_finite_poses(bad):
             f(p, q)
     with pytest.raises(ConfigError, match="is not finite"):
         metrics.path_length(q)
+
+
+# -- the mounting of a road camera given by numbers ----------------------------------------------------------
+
+def test_road_mounting_out_of_range_is_refused(kroot, tmp_path):
+    """`lut build --pitch 3`, `--camera-height 0`, `eval --pitch 3`, `calibrate lateral --pitch 100` ran on."""
+    gt = str(kroot / "poses" / "07.txt")
+    lut = ["lut", "build", "-r", str(kroot), "-x", "07", "-a", "2", "-o", str(tmp_path / "l.csv")]
+    for args, what in (
+            (lut + ["--pitch", "3"], "camera pitch must be a finite angle of at most 0.5 rad"),
+            (lut + ["--camera-height", "0"], "camera height must be a finite height above the road"),
+            (lut + ["--camera-height", "-1.65"], "camera height must be"),
+            (["eval", gt, gt, "--pitch", "3"], "camera pitch must be"),
+            (["eval", gt, gt, "--pitch", "nan"], "camera pitch must be"),
+            (["eval", gt, gt, "--camera-height", "0"], "camera height must be"),
+            (["calibrate", "lateral", gt, "--pitch", "100"], "camera pitch must be"),
+            (["calibrate", "lateral", gt, "--roll", "-1"], "camera roll must be")):
+        _one_line_error(runner.invoke(app, args), what)
+    assert list(tmp_path.iterdir()) == [kroot]
+    from egoga import trajectory
+
+    with pytest.raises(ConfigError, match="> 0 m"):
+        trajectory.T_vehicle_camera(trajectory.level_mounting_rotation(), 0.0)
+    res = runner.invoke(app, ["eval", gt, gt, "--pitch", "0.0185"])
+    assert res.exit_code == 0, res.output

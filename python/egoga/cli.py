@@ -166,6 +166,7 @@ def lut_build(
     from egoga import lut as lut_mod
     from egoga.datasets.base import CameraSpec
     from egoga.formats import check_out_path
+    from egoga.trajectory import check_road_mounting
 
     check_out_path(out, [root])  # a LUT in ROOT/poses would be read as a sequence's ground truth
     if exclude is not None and not (root / "poses" / f"{lut_mod._sequence_name(exclude)}.txt").is_file():
@@ -179,6 +180,7 @@ def lut_build(
         from egoga.calibration import kitti_height
 
         height = kitti_height(exclude)[0]
+    check_road_mounting(pitch, height)
     spec = CameraSpec(width=2, height_px=2, fx=1, fy=1, cx=0, cy=0, height=height, pitch=pitch)
     T_vc = config_mod.T_vehicle_camera(spec)
     table = lut_mod.build_lut_from_kitti(root, exclude, 1 << alpha, T_vc, seed=seed)
@@ -292,6 +294,7 @@ def calibrate_lateral(
         pitch = travel_pitch(T)
         if pitch is None:
             raise EgogaError("the poses hold no motion over 0.5 m to take the mounting pitch from: give --pitch")
+    trajectory.check_road_mounting(pitch, roll=roll)
     T_vc = trajectory.T_vehicle_camera(trajectory.level_mounting_rotation(pitch, roll), 1.65)  # height: no effect
     motions = [trajectory.kitti_to_vehicle_motions(t, T_vc) for t in T]
     t = Table(title=escape(f"lateral kinematics (mounting pitch {pitch:.4f} rad)"))

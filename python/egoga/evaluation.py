@@ -120,8 +120,9 @@ def _mounting(pitch: float, camera_height: float) -> np.ndarray:
     from egoga import config as config_mod
     from egoga.datasets.base import CameraSpec
 
-    if not (math.isfinite(pitch) and math.isfinite(camera_height)):
-        raise ConfigError(f"pitch and camera height must be finite, got {pitch!r}, {camera_height!r}")
+    from egoga.trajectory import check_road_mounting
+
+    check_road_mounting(pitch, camera_height)
     spec = CameraSpec(width=2, height_px=2, fx=1, fy=1, cx=0, cy=0, height=camera_height, pitch=pitch)
     return config_mod.T_vehicle_camera(spec)
 

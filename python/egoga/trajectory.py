@@ -24,7 +24,9 @@ from egoga.errors import ConfigError
 __all__ = [
     "R_VEHICLE_CAMERA_LEVEL",
     "T_vehicle_camera",
+    "MAX_ROAD_PITCH",
     "align_axes",
+    "check_road_mounting",
     "compose_motions",
     "invert_se3",
     "kitti_to_vehicle_motions",
@@ -188,12 +190,30 @@ def T_vehicle_camera(R_vehicle_camera: ArrayLike, camera_height: float) -> np.nd
     if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0.0:
         raise ConfigError("R_vehicle_camera is not a rotation (not orthonormal or det -1)")
     h = float(camera_height)
-    if not np.isfinite(h) or h < 0.0:
-        raise ConfigError(f"camera_height must be a finite height above the road (m), got {camera_height}")
+    if not np.isfinite(h) or h <= 0.0:  # at 0 every point of the road projects to the horizon
+        raise ConfigError(f"camera_height must be a finite height above the road (> 0 m), got {camera_height}")
     T = np.eye(4)
     T[:3, :3] = R
     T[2, 3] = h
     return T
+
+
+#: The largest mounting pitch and roll [rad] of a road camera (29 deg) that the commands describing one
+#: by numbers take (``lut build``, ``eval``, ``calibrate lateral``): KITTI's is 0.019. Beyond it a camera
+#: sees hardly any road ahead (or only sky); such a value is degrees typed for radians, or a camera looking
+#: down at a floor (pi/2), which a road mounting does not describe.
+MAX_ROAD_PITCH = 0.5
+
+
+def check_road_mounting(pitch: float, camera_height: float | None = None, roll: float = 0.0) -> None:
+    """Refuse (ConfigError) a road camera's mounting out of range: a pitch or roll that is not finite or is
+    over :data:`MAX_ROAD_PITCH` in size, a camera height (when given) that is not above the road."""
+    for name, v in (("pitch", pitch), ("roll", roll)):
+        if not (math.isfinite(float(v)) and abs(float(v)) <= MAX_ROAD_PITCH):
+            raise ConfigError(f"camera {name} must be a finite angle of at most {MAX_ROAD_PITCH} rad "
+                              f"({math.degrees(MAX_ROAD_PITCH):.0f} deg) either way [rad, not degrees], got {v!r}")
+    if camera_height is not None and not (math.isfinite(float(camera_height)) and camera_height > 0):
+        raise ConfigError(f"camera height must be a finite height above the road (> 0 m), got {camera_height!r}")
 
 
 def _check_T_vc(T_vc: ArrayLike) -> np.ndarray:
