@@ -240,7 +240,7 @@ def test_staged_folder_checks_every_destination_first(tmp_path):
             _new_results(tmp)
     assert ei.value.path == str(out / "b.txt")
     assert (out / "a.txt").read_text() == "old\n" and (out / "b.txt" / "mine").is_file()
-    assert sorted(p.name for p in out.iterdir()) == ["a.txt", "b.txt", "c.txt", "summary.json"]  # no temporary folder left
+    assert sorted(p.name for p in out.iterdir()) == ["a.txt", "b.txt", "c.txt", "summary.json"]  # no temporary folder
 
 
 @pytest.mark.parametrize("failure", [OSError(28, "No space left on device"), KeyboardInterrupt()])

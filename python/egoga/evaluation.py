@@ -119,7 +119,6 @@ def default_lengths(path_lengths_m: Sequence[float]) -> tuple:
 def _mounting(pitch: float, camera_height: float) -> np.ndarray:
     from egoga import config as config_mod
     from egoga.datasets.base import CameraSpec
-
     from egoga.trajectory import check_road_mounting
 
     check_road_mounting(pitch, camera_height)
