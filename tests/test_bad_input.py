@@ -193,12 +193,14 @@ def test_defect_raises_typed_error(tmp_path, name):
         out = tmp_path / "out"
         out.mkdir()  # an earlier run's results: a failed run leaves them as they were
         (out / "00_poses_kitti.txt").write_text("earlier run\n")
+        (out / "summary.json").write_text(json.dumps({"egoga_version": "test",
+                                                      "files": ["00_poses_kitti.txt", "summary.json"]}))
         ds = KittiDataset(root=tmp_path, sequence="00")
         pipe = OdometryPipeline(ds, config_mod.load_config(None, CPU), out_dir=out)
         with pytest.warns(UserWarning, match="built-in road motions"), pytest.raises(cls) as ei:
             pipe.run()
         # nothing written over them or beside them, no staging folder left
-        assert [p.name for p in out.iterdir()] == ["00_poses_kitti.txt"]
+        assert sorted(p.name for p in out.iterdir()) == ["00_poses_kitti.txt", "summary.json"]
         assert (out / "00_poses_kitti.txt").read_text() == "earlier run\n"
     else:  # found as the dataset opens: before a pipeline, which alone writes results, exists
         with pytest.raises(cls) as ei:

@@ -69,23 +69,28 @@ def test_experiment_kitti_refuses_an_out_in_or_around_its_root(kroot, where):
     assert _tree(kroot) == before and {p.name for p in kroot.iterdir()} <= {"poses", "sequences", "times"}
 
 
-def test_run_refuses_an_out_in_its_dataset_and_writes_nothing(kroot, tmp_path):
+def test_run_refuses_an_out_that_is_its_image_folder(kroot, tmp_path):
     """`run -d folder -r F -o F` wrote the trajectory plot among the frames, which the next run read."""
     folder = tmp_path / "f07"
     folder.mkdir()
     src = kroot / "sequences" / "07"
     for i in range(3):
         shutil.copy(src / "image_0" / f"{i:06d}.png", folder)
-    shutil.copy(src / "calib.txt", folder)
+    p0 = next(line for line in (src / "calib.txt").read_text().splitlines() if line.startswith("P0:"))
+    (folder / "calib.txt").write_text(f"{p0}\ncamera_height: 1.65\npitch: 0.0185\n")
     before = _tree(folder)
-    for out in (folder, folder / "results"):
-        _one_line_error(runner.invoke(app, ["run", "-d", "folder", "-r", str(folder), *FAST, "-o", str(out)]),
-                        "--out", "is" if out == folder else "lies inside")
-        assert _tree(folder) == before and len(list(folder.iterdir())) == 4
-    # the same through a link: the shared sequences folder itself
+    run = ["run", "-d", "folder", "-r", str(folder), *FAST, "--no-plot"]
+    _one_line_error(runner.invoke(app, [*run, "-o", str(folder)]), "--out", "is the input")
+    assert _tree(folder) == before
+    # a folder of its own inside it is read by no later run (the frames are the folder's own files)
+    for _ in range(2):
+        res = runner.invoke(app, [*run, "--plot", "-o", str(folder / "results")])
+        assert res.exit_code == 0, res.output
+        assert json.loads((folder / "results" / "summary.json").read_text())["frames"] == 3
+    # the shared sequences folder through the link is refused as the link's own
     res = runner.invoke(app, ["run", "-d", "kitti", "-r", str(kroot), "-s", "07", "-n", "3", *FAST,
                               "-o", str(kroot.resolve() / "sequences" / "07" / "out")])
-    _one_line_error(res, "the sequences/ folder of the input")
+    _one_line_error(res, "lies inside the sequences/ folder of the dataset root")
 
 
 def test_lut_and_calibration_tables_are_refused_in_their_inputs(kroot, tmp_path):
@@ -112,10 +117,13 @@ def test_check_out_path_compares_resolved_paths(tmp_path):
     (root / "poses").mkdir(parents=True)
     link = tmp_path / "link"
     link.symlink_to(root)
-    for out in (root, link, link / "poses", link / "x" / "y", tmp_path):
+    for out in (root, link, link / "poses", link / "poses" / "x", tmp_path):
         with pytest.raises(ConfigError, match="choose a folder outside it"):
-            fm.check_out_path(out, [root])
-    fm.check_out_path(tmp_path / "results", [root, None])  # beside it: fine
+            fm.check_out_path(out, roots=[root])
+    fm.check_out_path(link / "results", roots=[root])  # read by no dataset
+    with pytest.raises(ConfigError, match="lies inside the input"):  # an input read whole
+        fm.check_out_path(link / "results", inputs=[root])
+    fm.check_out_path(tmp_path / "results", [root, None], [root, None])  # beside it: fine
     fm.check_out_path(None, [root])
 
 

@@ -168,7 +168,7 @@ def lut_build(
     from egoga.formats import check_out_path
     from egoga.trajectory import check_road_mounting
 
-    check_out_path(out, [root])  # a LUT in ROOT/poses would be read as a sequence's ground truth
+    check_out_path(out, roots=[root])  # a LUT in ROOT/poses would be read as a sequence's ground truth
     if exclude is not None and not (root / "poses" / f"{lut_mod._sequence_name(exclude)}.txt").is_file():
         warnings.warn(f"--exclude {exclude}: {root / 'poses'} holds no pose file of that sequence, none is left out",
                       UserWarning, stacklevel=2)
@@ -362,7 +362,7 @@ def eval_cmd(
     from egoga import evaluation
     from egoga.formats import atomic_write_text, check_out_path
 
-    check_out_path(json_out, paths, "--json")  # the report in place of a pose file it scores
+    check_out_path(json_out, paths, what="--json")  # the report in place of a pose file it scores
     unit = {"f": "frames", "frames": "frames", "m": "m"}.get(delta_unit)
     if unit is None:
         raise typer.BadParameter("--delta-unit is f (frames) or m (metres)")

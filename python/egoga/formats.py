@@ -30,6 +30,7 @@ from egoga.errors import ConfigError, DataError, PosesError
 
 __all__ = [
     "CSV_HEADER",
+    "ROOT_READS",
     "STAGING_PREFIX",
     "atomic_write_text",
     "check_out_path",
@@ -117,33 +118,35 @@ def atomic_write_text(path: PathLike, text: str, encoding: str = "utf-8") -> Non
 STAGING_PREFIX = ".egoga-"
 
 
-def check_out_path(out: PathLike | None, inputs, what: str = "--out") -> None:
-    """Refuse (ConfigError) an output ``out`` that is, holds or lies inside one of ``inputs`` (dataset
-    roots, run folders, pose files; None entries skipped) or the ``poses/`` or ``sequences/`` folder of
-    an input folder.
+#: The folders of a dataset root that a dataset reads (KITTI: the ground truth, the frames, the timestamps).
+ROOT_READS = ("poses", "sequences", "times")
 
-    Results written there would replace or mix with what they were computed from: a KITTI root's
-    ``poses/``, whose files every later run reads as ground truth and LUT source, or an image folder,
-    whose next run reads the trajectory plot as a frame. Paths are compared resolved, so a symbolic
-    link (a tree of links to the shared data) is no way round it.
+
+def check_out_path(out: PathLike | None, inputs=(), roots=(), what: str = "--out") -> None:
+    """Refuse (ConfigError) an output ``out`` that would replace or mix with the data it comes from.
+
+    ``out`` may not be, hold or lie inside one of ``inputs`` (what a command reads whole: run folders,
+    pose files), and may not be or hold one of the dataset ``roots``, nor lie inside a root's folders of
+    :data:`ROOT_READS`: a KITTI root's ``poses/``, whose files every later run reads as ground truth and
+    LUT source, or an image folder, whose next run reads the trajectory plot as a frame. A folder of its
+    own in a root (``ROOT/results/06``) is read by no dataset and is fine. None entries are skipped;
+    paths are compared resolved, so a link (a tree of links to the shared data) is no way round it.
     """
     if out is None:
         return
     o = Path(out).resolve()
-    for inp in inputs:
-        if inp is None:
-            continue
-        base = Path(inp)
-        for p in (base, base / "poses", base / "sequences"):
-            if p is not base and not p.exists():
-                continue
-            r = p.resolve()
-            relation = ("is" if o == r else "lies inside" if r in o.parents else
-                        "holds" if o in r.parents else None)
-            if relation is not None:
-                what_in = "the input" if p is base else f"the {p.name}/ folder of the input"
-                raise ConfigError(f"{what} {out} {relation} {what_in} {inp}: results written there would "
-                                  "replace or mix with the data they come from; choose a folder outside it")
+    checks = [(Path(p), Path(p), True) for p in inputs if p is not None]
+    for root in (Path(r) for r in roots if r is not None):
+        checks.append((root, root, False))
+        checks += [(root, root / d, True) for d in ROOT_READS if (root / d).exists()]
+    for given, p, whole in checks:
+        r = p.resolve()
+        relation = ("is" if o == r else "holds" if o in r.parents else
+                    "lies inside" if whole and r in o.parents else None)
+        if relation is not None:
+            what_in = "the input" if p == given else f"the {p.name}/ folder of the dataset root"
+            raise ConfigError(f"{what} {out} {relation} {what_in} {given}: results written there would "
+                              "replace or mix with the data they come from; choose a folder outside it")
 
 
 def _listed_entries(summary: Path) -> set[str]:

@@ -193,7 +193,7 @@ class OdometryPipeline:
         self.segment_lengths = tuple(metrics.check_segment_lengths(segment_lengths)) if segment_lengths else None
         self.out_dir = Path(out_dir) if out_dir is not None else None
         if self.out_dir is not None:
-            formats.check_out_path(self.out_dir, [getattr(dataset, "root", None)])
+            formats.check_out_path(self.out_dir, roots=[getattr(dataset, "root", None)])
             formats.check_results_folder(self.out_dir)
         if disturb.is_active(config.get("disturb")):  # robustness runs: the config's disturbances
             dataset = disturb.DisturbedDataset(dataset, config["disturb"])

@@ -210,7 +210,7 @@ def run_kitti_experiment(
     if out is not None:  # and so does a results folder the tables cannot land in, or one in the data
         from egoga.formats import check_out_path, check_results_folder
 
-        check_out_path(out, [root])
+        check_out_path(out, roots=[root])
         check_results_folder(out)
 
     n_jobs = len(seqs) * (1 + len(baseline_classes) + sum(1 for c in ablation_cfgs if c[3] is not cfg))

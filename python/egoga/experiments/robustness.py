@@ -141,7 +141,7 @@ def run_robustness_experiment(dataset: str = "synthetic", root=None, sequence: s
         cfgs.append(cfg)
 
     if out is not None:  # a results folder the table cannot land in, or one in the data, fails now
-        formats.check_out_path(out, [root])
+        formats.check_out_path(out, roots=[root])
         formats.check_results_folder(out)
     ds = open_dataset(dataset, root=root, sequence=sequence, max_frames=max_frames)
     if ds.gt_vehicle_poses is None and ds.gt_T_world_cam is None:
