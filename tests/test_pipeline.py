@@ -137,6 +137,7 @@ def test_failed_write_leaves_nothing_behind(tmp_path, monkeypatch):
     ds = SyntheticDataset(frames=3)
     old = out / f"{ds.sequence}_poses_kitti.txt"
     old.write_text("an earlier run\n")
+    (out / "summary.json").write_text(json.dumps({"egoga_version": "test", "files": [old.name, "summary.json"]}))
 
     def broken(path, *a, **k):
         raise DataError(path, "disk full")
@@ -145,7 +146,7 @@ def test_failed_write_leaves_nothing_behind(tmp_path, monkeypatch):
     pipe = OdometryPipeline(ds, config_mod.load_config(None, {"device": "cpu"}), out_dir=out)
     with pytest.raises(DataError, match="disk full"):
         pipe.run()
-    assert sorted(p.name for p in out.iterdir()) == [old.name]
+    assert sorted(p.name for p in out.iterdir()) == sorted([old.name, "summary.json"])
     assert old.read_text() == "an earlier run\n"
 
 
