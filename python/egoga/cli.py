@@ -165,7 +165,13 @@ def lut_build(
     from egoga import config as config_mod
     from egoga import lut as lut_mod
     from egoga.datasets.base import CameraSpec
+    from egoga.formats import check_out_path
+    from egoga.trajectory import check_road_mounting
 
+    check_out_path(out, roots=[root])  # a LUT in ROOT/poses would be read as a sequence's ground truth
+    if exclude is not None and not (root / "poses" / f"{lut_mod._sequence_name(exclude)}.txt").is_file():
+        warnings.warn(f"--exclude {exclude}: {root / 'poses'} holds no pose file of that sequence, none is left out",
+                      UserWarning, stacklevel=2)
     if pitch is None:  # the same mounting as `egoga run --dataset kitti` uses
         from egoga.datasets.kitti import mounting_pitch
 
@@ -174,6 +180,7 @@ def lut_build(
         from egoga.calibration import kitti_height
 
         height = kitti_height(exclude)[0]
+    check_road_mounting(pitch, height)
     spec = CameraSpec(width=2, height_px=2, fx=1, fy=1, cx=0, cy=0, height=height, pitch=pitch)
     T_vc = config_mod.T_vehicle_camera(spec)
     table = lut_mod.build_lut_from_kitti(root, exclude, 1 << alpha, T_vc, seed=seed)
@@ -192,7 +199,12 @@ def _print_records(title: str, columns: tuple, rows) -> None:
 
 
 def _used(records, exclude: Optional[str]) -> str:
-    return ", ".join(r.sequence for r in records if exclude is None or r.sequence != exclude)
+    """The sequences of ``records`` left once ``exclude`` is (warned when it names none of them)."""
+    from egoga import calibration
+
+    if exclude is not None and not calibration.names_sequence(records, exclude):
+        warnings.warn(f"--exclude {exclude}: no run is of that sequence, none is left out", UserWarning, stacklevel=2)
+    return ", ".join(r.sequence for r in calibration._other_records(records, exclude))
 
 
 @calibrate_app.command("height")
@@ -206,7 +218,9 @@ def calibrate_height(
 ) -> None:
     """The camera height at which the runs' path lengths match their ground truth (monocular scale)."""
     from egoga import calibration
+    from egoga.formats import check_out_path
 
+    check_out_path(out, runs)  # the table in a run folder would replace or mix with its results
     per_run = [calibration.scale_record(r) for r in runs]
     columns = ("sequence", "pairs", "estimated [m]", "ground truth [m]", "ratio", "height [m]")
 
@@ -240,7 +254,9 @@ def calibrate_axes(
     import math
 
     from egoga import calibration
+    from egoga.formats import check_out_path
 
+    check_out_path(out, runs)  # the table in a run folder would replace or mix with its results
     records = [calibration.axes_record(r) for r in runs]
     own = [calibration.axes_pitch([r]) for r in records]
     _print_records("axes per run", ("sequence", "pairs", "sum dtheta² [rad²]", "axes pitch [rad]"),
@@ -270,13 +286,15 @@ def calibrate_lateral(
     import numpy as np
 
     from egoga import formats, trajectory
-    from egoga.datasets.kitti import fit_lateral, travel_pitch
+    from egoga.datasets.kitti import MIN_LATERAL_YAW_SQ, fit_lateral, moving_pairs, travel_pitch
+    from egoga.errors import ConfigError
 
     T = [trajectory.to_homogeneous(formats.read_kitti_poses(p)) for p in poses]
     if pitch is None:
         pitch = travel_pitch(T)
         if pitch is None:
             raise EgogaError("the poses hold no motion over 0.5 m to take the mounting pitch from: give --pitch")
+    trajectory.check_road_mounting(pitch, roll=roll)
     T_vc = trajectory.T_vehicle_camera(trajectory.level_mounting_rotation(pitch, roll), 1.65)  # height: no effect
     motions = [trajectory.kitti_to_vehicle_motions(t, T_vc) for t in T]
     t = Table(title=escape(f"lateral kinematics (mounting pitch {pitch:.4f} rad)"))
@@ -288,7 +306,12 @@ def calibrate_lateral(
     out_console.print(t)
     fit = fit_lateral(np.concatenate(motions))
     if fit is None:
-        raise EgogaError("the poses hold too few moving pairs, or no turn, to fit the lever arm")
+        moving = moving_pairs(np.concatenate(motions))
+        if len(moving) < 10:
+            raise ConfigError(f"the poses hold {len(moving)} moving pairs, too few to fit the lever arm (10 or more)")
+        raise ConfigError(f"the drive turns too little to fit the lever arm: sum of dtheta² "
+                          f"{float(np.sum(moving[:, 2] ** 2)):.3g} rad² over its {len(moving)} moving pairs, "
+                          f"under {MIN_LATERAL_YAW_SQ} (a right-angle turn); give poses of a drive with turns")
     out_console.print(f"all: lever arm {fit[0]:.3f} m, crab angle {fit[1]:.5f} rad  (calib.txt: lever_arm: "
                       f"{fit[0]:.3f}, crab_angle: {fit[1]:.5f}; config: {escape('[odometry]')} lever_arm = "
                       f"{fit[0]:.3f}, crab_angle = {fit[1]:.5f})", highlight=False)
@@ -337,8 +360,9 @@ def eval_cmd(
     import json as json_mod
 
     from egoga import evaluation
-    from egoga.formats import atomic_write_text
+    from egoga.formats import atomic_write_text, check_out_path
 
+    check_out_path(json_out, paths, what="--json")  # the report in place of a pose file it scores
     unit = {"f": "frames", "frames": "frames", "m": "m"}.get(delta_unit)
     if unit is None:
         raise typer.BadParameter("--delta-unit is f (frames) or m (metres)")
@@ -431,7 +455,8 @@ def experiment_kitti(
             a.add_row(str(row.lut_size), str(row.population), _fmt(k["t_err_pct"]), _fmt(k["r_err_deg_per_100m"]),
                       _fmt(row.pairs_per_s, 1))
         out_console.print(a)
-    out_console.print(f"results in [bold]{escape(str(out))}[/] (table2.md, table3.md, lut_ablation.md, plots)")
+    tables = "table2.md, table3.md" + (", lut_ablation.md" if res.ablation else "")
+    out_console.print(f"results in [bold]{escape(str(out))}[/] ({tables}, plots)")
 
 # -- end evaluation and KITTI experiment -----------------------------------------------------------
 

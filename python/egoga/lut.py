@@ -47,6 +47,7 @@ __all__ = [
     "KITTI_DT",
     "LUT_COLUMNS",
     "LUT_MAGIC",
+    "POSE_FILE",
     "Lut",
     "MotionClusters",
     "build_lut",
@@ -153,10 +154,16 @@ def load_lut(path: PathLike) -> Lut:
     if not lines or lines[0].strip() != LUT_MAGIC:
         raise DataError(p, f"line 1: not an egoga LUT file (expected {LUT_MAGIC!r})")
     sources: list[str] = []
+    k = None  # the entries the header announces: a file cut short is refused, not read as a smaller LUT
     i = 1
     while i < len(lines) and lines[i].lstrip().startswith("#"):
         m = re.match(r"#\s*source:\s*(.*)$", lines[i].strip())
-        if m:
+        mk = re.match(r"#\s*k:\s*(.*)$", lines[i].strip())
+        if mk:
+            if not mk.group(1).strip().isdigit():
+                raise DataError(p, f"line {i + 1}: malformed entry count {mk.group(1).strip()!r}")
+            k = int(mk.group(1))
+        elif m:
             try:
                 s = json.loads(m.group(1))
             except json.JSONDecodeError:
@@ -180,11 +187,13 @@ def load_lut(path: PathLike) -> Lut:
             raise DataError(p, f"line {n}: not a number in {line.strip()!r}") from None
         if not all(math.isfinite(v) for v in values):
             raise DataError(p, f"line {n}: non-finite value")
-        if values[5] <= 0 or values[6] < 1 or not values[6].is_integer():
-            raise DataError(p, f"line {n}: dt must be > 0 and count a positive integer")
+        if values[5] <= 0 or not (1 <= values[6] < 2**63) or not values[6].is_integer():  # count: an int64
+            raise DataError(p, f"line {n}: dt must be > 0 and count a positive integer below 2^63")
         rows.append(values)
     if not rows:
         raise DataError(p, "LUT file holds no entries")
+    if k is not None and len(rows) != k:
+        raise DataError(p, f"holds {len(rows)} entries but its header says k: {k} (a file cut short or edited)")
     a = np.asarray(rows)
     return Lut(motions=a[:, :3], direction=a[:, 3], speed=a[:, 4], dt=a[:, 5], count=a[:, 6], source=sources)
 
@@ -365,8 +374,14 @@ def _sequence_name(sequence: str | int) -> str:
     return s.zfill(2) if s.isdigit() else s
 
 
+#: A KITTI pose file's name: the sequence's number (``06.txt``). Other text files in ``poses/`` (notes, a
+#: LUT, a result written there) are no sequence's ground truth.
+POSE_FILE = re.compile(r"\d+\.txt")
+
+
 def leave_one_out_sources(poses_dir: PathLike, sequence: str | int | None) -> list[Path]:
-    """Every ``*.txt`` pose file in ``poses_dir`` except that of ``sequence`` (sorted).
+    """Every KITTI pose file (:data:`POSE_FILE`, ``NN.txt``) in ``poses_dir`` except that of ``sequence``
+    (sorted).
 
     The paper's cross-validation: the LUT used on a sequence is built from all the other sequences.
     ``sequence`` is a name such as ``"06"`` (or ``6``); None excludes nothing. Raises
@@ -376,9 +391,10 @@ def leave_one_out_sources(poses_dir: PathLike, sequence: str | int | None) -> li
     if not d.is_dir():
         raise PosesError(d, "pose folder not found")
     exclude = None if sequence is None else _sequence_name(sequence)
-    files = sorted(f for f in d.glob("*.txt") if f.is_file() and f.stem != exclude)
+    files = sorted(f for f in d.glob("*.txt")
+                   if POSE_FILE.fullmatch(f.name) and f.is_file() and _sequence_name(f.stem) != exclude)
     if not files:
-        raise PosesError(d, f"no pose files (*.txt) left after excluding sequence {exclude}")
+        raise PosesError(d, f"no pose files (NN.txt) left after excluding sequence {exclude}")
     return files
 
 
