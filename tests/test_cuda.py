@@ -358,7 +358,7 @@ def test_a_grid_past_the_cards_shared_memory_is_a_clear_backend_error():
     cfg.ga = ga
     cfg.device = _core.Device.cuda
     lut = np.zeros((0, 3), np.float32)
-    with pytest.raises(BackendError, match=r"3000000 BEV cells .* sharedMemPerBlockOptin\): use a coarser bev\.res"
+    with pytest.raises(BackendError, match=r"3000000 BEV cells .*\(sharedMemPerBlockOptin\): use a coarser bev\.res"
                                            r".* smaller ga\.population, or the CPU backend"):
         _core.Odometry(cfg, lut)
     cfg.device = _core.Device.auto
