@@ -163,6 +163,29 @@ def test_a_folder_with_files_egoga_did_not_write_is_refused_before_the_run(tmp_p
     assert _tree(out) == before
 
 
+def test_a_result_written_before_summaries_listed_their_files_is_replaced(tmp_path):
+    """An earlier egoga's `run` and `experiment robustness` folders (summary.json with egoga_version but no
+    `files`) own the fixed names those wrote; a new result replaces them, and a user's file beside them
+    still refuses the folder."""
+    out = tmp_path / "old"
+    assert _run(out, "-s", "07").exit_code == 0
+    summary = json.loads((out / "summary.json").read_text())
+    del summary["files"]
+    (out / "summary.json").write_text(json.dumps(summary))
+    assert fm.previous_result(out) == {p.name for p in out.iterdir()}
+    assert _run(out, "-s", "07", "--no-plot").exit_code == 0
+    assert "07_trajectory.png" not in {p.name for p in out.iterdir()}
+    rob = tmp_path / "rob"
+    rob.mkdir()
+    for name in ("robustness.md", "robustness.csv"):
+        (rob / name).write_text("x\n")
+    (rob / "summary.json").write_text(json.dumps({"egoga_version": "0.1.0", "experiment": "robustness"}))
+    assert fm.previous_result(rob) == {"robustness.md", "robustness.csv", "summary.json"}
+    (rob / "notes.txt").write_text("a user's notes\n")
+    with pytest.raises(DataError, match="not a previous egoga result .*notes.txt"):
+        fm.previous_result(rob)
+
+
 def test_an_empty_folder_takes_the_results(tmp_path):
     out = tmp_path / "empty"
     out.mkdir()
@@ -467,7 +490,7 @@ def test_road_mounting_out_of_range_is_refused(kroot, tmp_path):
             (lut + ["--pitch", "3"], "camera pitch must be a finite angle of at most 0.5 rad"),
             (lut + ["--camera-height", "0"], "camera height must be a finite height above the road"),
             (lut + ["--camera-height", "-1.65"], "camera height must be"),
-            (["eval", gt, gt, "--pitch", "3"], "camera pitch must be"),
+            (["eval", gt, gt, "--pitch", "3"], "camera pitch must be a finite angle of at most pi/2 rad"),
             (["eval", gt, gt, "--pitch", "nan"], "camera pitch must be"),
             (["eval", gt, gt, "--camera-height", "0"], "camera height must be"),
             (["calibrate", "lateral", gt, "--pitch", "100"], "camera pitch must be"),
@@ -479,4 +502,7 @@ def test_road_mounting_out_of_range_is_refused(kroot, tmp_path):
     with pytest.raises(ConfigError, match="> 0 m"):
         trajectory.T_vehicle_camera(trajectory.level_mounting_rotation(), 0.0)
     res = runner.invoke(app, ["eval", gt, gt, "--pitch", "0.0185"])
+    assert res.exit_code == 0, res.output
+    # a floor camera looking straight down (egoga's indoor runs) is scored at its own mounting
+    res = runner.invoke(app, ["eval", gt, gt, "--pitch", repr(np.pi / 2), "--camera-height", "0.5"])
     assert res.exit_code == 0, res.output

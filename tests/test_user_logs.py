@@ -169,23 +169,30 @@ def test_eval_pairs_a_gapped_run_by_time(tmp_path):
 
 
 def test_eval_refuses_pose_by_pose_where_it_mispairs(tmp_path):
-    """Without the ground truth's timestamps: a gapped estimate, and a TUM file against a KITTI file, are
-    refused (the old message pointed to --truncate-gt, which pairs them wrongly)."""
+    """Without the ground truth's timestamps: a gapped estimate, KITTI or TUM, is refused (the old message
+    pointed to --truncate-gt, which pairs them wrongly), and so is a TUM ground truth against a KITTI estimate
+    without timestamps, whose gaps cannot be seen. A TUM estimate without a gap pairs pose by pose."""
     gt_path, run, gt, est, keep = _gap_run(tmp_path, times_txt=False)
     for truncate in (False, True):
-        with pytest.raises(PosesError, match=r"skips frames \(its timestamps step from .* at pose 20\)") as ei:
-            ev.load_pairs([gt_path, run / "00_poses_kitti.txt"], truncate_gt=truncate)
-        assert "--truncate-gt" not in str(ei.value)
-        with pytest.raises(PosesError, match="paired with the TUM trajectory .*give both as TUM files") as ei:
-            ev.load_pairs([gt_path, run / "00_poses_tum.txt"], truncate_gt=truncate)
-        assert ei.value.path == str(gt_path)
+        for name in ("00_poses_kitti.txt", "00_poses_tum.txt"):
+            with pytest.raises(PosesError, match=r"skips frames \(its timestamps step from .* at pose 20\)") as ei:
+                ev.load_pairs([gt_path, run / name], truncate_gt=truncate)
+            assert "--truncate-gt" not in str(ei.value)
     res = runner.invoke(app, ["eval", str(gt_path), str(run / "00_poses_tum.txt"), "--truncate-gt"])
-    _one_line_error(res, "give both as TUM files")
+    _one_line_error(res, "skips frames")
+    alone = tmp_path / "alone"  # a KITTI estimate with no TUM file beside it: no timestamps anywhere
+    alone.mkdir()
+    fm.write_kitti_poses(alone / "est.txt", est[:20])
+    fm.write_tum(tmp_path / "gt.tum", 0.1 * np.arange(len(gt)), gt)
+    with pytest.raises(PosesError, match="paired with the TUM trajectory .*give both as TUM files") as ei:
+        ev.load_pairs([tmp_path / "gt.tum", alone / "est.txt"], truncate_gt=True)
+    assert ei.value.path == str(alone / "est.txt")
     # an estimate of the first frames, without a gap, still pairs pose by pose with --truncate-gt
     fm.write_tum(run / "00_poses_tum.txt", 0.1 * np.arange(20), est[:20])
     fm.write_kitti_poses(run / "00_poses_kitti.txt", est[:20])
-    (pair,) = ev.load_pairs([gt_path, run / "00_poses_kitti.txt"], truncate_gt=True)
-    np.testing.assert_array_equal(pair.T_gt, gt[:20])
+    for name in ("00_poses_kitti.txt", "00_poses_tum.txt"):
+        (pair,) = ev.load_pairs([gt_path, run / name], truncate_gt=True)
+        np.testing.assert_array_equal(pair.T_gt, gt[:20])
 
 
 # -- 4. TUM timestamps in order ----------------------------------------------------------------
@@ -456,3 +463,10 @@ def test_pipeline_takes_a_partial_config(tmp_path):
     assert OdometryPipeline(FolderDataset(root=root), None).config["camera"] is not None
     with pytest.raises(ConfigError, match="unknown key 'devise'"):
         OdometryPipeline(FolderDataset(root=root), {"devise": "cpu"})
+    # a run's own config.json (with the resolved camera and the version it writes for reference) resolves to
+    # itself: the same poses
+    written = json.loads((tmp_path / "out" / "config.json").read_text())
+    assert "resolved_camera" in written and "egoga_version" in written
+    with pytest.warns(UserWarning, match="built-in road motions"):
+        again = OdometryPipeline(FolderDataset(root=root), written).run()
+    np.testing.assert_array_equal(again.poses, r.poses)

@@ -119,9 +119,14 @@ def default_lengths(path_lengths_m: Sequence[float]) -> tuple:
 def _mounting(pitch: float, camera_height: float) -> np.ndarray:
     from egoga import config as config_mod
     from egoga.datasets.base import CameraSpec
-    from egoga.trajectory import check_road_mounting
+    from egoga.errors import ConfigError
 
-    check_road_mounting(pitch, camera_height)
+    # any camera egoga runs: a road camera's small pitch, or a floor camera looking straight down (pi / 2)
+    if not (math.isfinite(float(pitch)) and abs(float(pitch)) <= math.pi / 2 + 1e-9):
+        raise ConfigError(f"camera pitch must be a finite angle of at most pi/2 rad either way [rad, not degrees], "
+                          f"got {pitch!r}")
+    if not (math.isfinite(float(camera_height)) and camera_height > 0):
+        raise ConfigError(f"camera height must be a finite height above the ground (> 0 m), got {camera_height!r}")
     spec = CameraSpec(width=2, height_px=2, fx=1, fy=1, cx=0, cy=0, height=camera_height, pitch=pitch)
     return config_mod.T_vehicle_camera(spec)
 
@@ -295,11 +300,12 @@ def _load_pair(gt_path: Path, est_path: Path, name: str, truncate_gt: bool, fmt:
             raise PosesError(est_path, f"fewer than 2 timestamps match {gt_path} within {t_max_diff} s")
         return TrajectoryPair(name=name, T_gt=T_gt[gi], T_est=T_est[ei], source=str(est_path))
     # Pose k with pose k: right only for an estimate of every frame from the first on.
-    if tum_gt or tum_est:
-        kitti_path = est_path if tum_gt else gt_path
-        raise PosesError(kitti_path, f"a KITTI pose file without timestamps (none found where egoga keeps them) "
-                         f"paired with the TUM trajectory {gt_path if tum_gt else est_path}: pairing them pose by "
-                         f"pose would be wrong where the estimate skips frames; give both as TUM files")
+    # A TUM estimate against a ground truth without timestamps: pose by pose where its own timestamps show it
+    # skips no frame (the gap check below). A TUM ground truth against an estimate without them cannot be checked.
+    if tum_gt:
+        raise PosesError(est_path, f"a KITTI pose file without timestamps (none found where egoga keeps them) "
+                         f"paired with the TUM trajectory {gt_path}: pairing them pose by pose would be wrong "
+                         f"where the estimate skips frames; give both as TUM files")
     gap = None if t_est is None else _first_gap(t_est)
     if gap is not None:
         raise PosesError(est_path, f"the estimate skips frames (its timestamps step from {t_est[gap - 1]!r} to "

@@ -150,12 +150,23 @@ def check_out_path(out: PathLike | None, inputs=(), roots=(), what: str = "--out
 
 
 def _listed_entries(summary: Path) -> set[str]:
-    """The entries an egoga result lists in its ``summary.json`` (``files``); empty for anything else."""
+    """The entries an egoga result lists in its ``summary.json`` (``files``); empty for anything else. A
+    result written before summaries listed their files (an ``egoga run`` or ``experiment robustness``
+    folder: ``egoga_version`` but no ``files``) owns the fixed names those wrote."""
     try:
         s = json.loads(summary.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, ValueError):
         return set()
-    files = s.get("files") if isinstance(s, dict) and "egoga_version" in s else None
+    if not (isinstance(s, dict) and "egoga_version" in s):
+        return set()
+    files = s.get("files")
+    if files is None:
+        files = ["summary.json", "config.json"]
+        if s.get("experiment") == "robustness":
+            files += ["robustness.md", "robustness.csv"]
+        elif isinstance(s.get("sequence"), str) and s["sequence"]:
+            files += [f"{s['sequence']}_{name}" for name in
+                      ("poses_kitti.txt", "poses_tum.txt", "poses.csv", "frames.csv", "trajectory.png")]
     if not isinstance(files, list):
         return set()
     return {f for f in files if isinstance(f, str) and f and "/" not in f and f not in (".", "..")}
