@@ -64,3 +64,14 @@ def block_ahead(ds, whole=None):
             return ds.lut_source(T_vehicle_camera)
 
     return Ahead()
+
+
+def one_line_error(res, *fragments: str) -> str:
+    """A CLI result that failed as bad input does: exit code 2 and one line on stderr, ``error: ...``, holding
+    each of ``fragments`` (no traceback); returns the line."""
+    assert res.exit_code == 2, res.output
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), res.stderr  # one line, no traceback
+    for f in fragments:
+        assert f in lines[0], lines[0]
+    return lines[0]

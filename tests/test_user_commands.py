@@ -15,20 +15,12 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from conftest import one_line_error
 from egoga import formats as fm
 from egoga.cli import app
 from egoga.errors import ConfigError, DataError
 
 runner = CliRunner()
-
-
-def _one_line_error(res, *fragments: str) -> str:
-    assert res.exit_code == 2, res.output
-    lines = res.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("error: "), res.stderr  # one line, no traceback
-    for f in fragments:
-        assert f in lines[0], lines[0]
-    return lines[0]
 
 
 def _tree(path: Path) -> dict:
@@ -65,7 +57,7 @@ def test_experiment_kitti_refuses_an_out_in_or_around_its_root(kroot, where):
     out = (kroot / where) if where != ".." else kroot.parent
     res = runner.invoke(app, ["experiment", "kitti", "-r", str(kroot), "-s", "07", "-n", "3", "--lut-sizes", "none",
                               "--baselines", "none", *FAST, "-o", str(out)])
-    _one_line_error(res, "--out", "choose a folder outside it")
+    one_line_error(res, "--out", "choose a folder outside it")
     assert _tree(kroot) == before and {p.name for p in kroot.iterdir()} <= {"poses", "sequences", "times"}
 
 
@@ -80,7 +72,7 @@ def test_run_refuses_an_out_that_is_its_image_folder(kroot, tmp_path):
     (folder / "calib.txt").write_text(f"{p0}\ncamera_height: 1.65\npitch: 0.0185\n")
     before = _tree(folder)
     run = ["run", "-d", "folder", "-r", str(folder), *FAST, "--no-plot"]
-    _one_line_error(runner.invoke(app, [*run, "-o", str(folder)]), "--out", "is the input")
+    one_line_error(runner.invoke(app, [*run, "-o", str(folder)]), "--out", "is the input")
     assert _tree(folder) == before
     # a folder of its own inside it is read by no later run (the frames are the folder's own files)
     for _ in range(2):
@@ -90,25 +82,25 @@ def test_run_refuses_an_out_that_is_its_image_folder(kroot, tmp_path):
     # the shared sequences folder through the link is refused as the link's own
     res = runner.invoke(app, ["run", "-d", "kitti", "-r", str(kroot), "-s", "07", "-n", "3", *FAST,
                               "-o", str(kroot.resolve() / "sequences" / "07" / "out")])
-    _one_line_error(res, "lies inside the sequences/ folder of the dataset root")
+    one_line_error(res, "lies inside the sequences/ folder of the dataset root")
 
 
 def test_lut_and_calibration_tables_are_refused_in_their_inputs(kroot, tmp_path):
     before = _tree(kroot)
     res = runner.invoke(app, ["lut", "build", "-r", str(kroot), "-x", "07", "-a", "2", "-o",
                               str(kroot / "poses" / "99.txt")])
-    _one_line_error(res, "--out", "lies inside")
+    one_line_error(res, "--out", "lies inside")
     assert _tree(kroot) == before
     run = tmp_path / "run"
     assert _run(run).exit_code == 0
     summary = (run / "summary.json").read_bytes()
     for cmd in ("height", "axes"):
         res = runner.invoke(app, ["calibrate", cmd, str(run), "-o", str(run / "summary.json")])
-        _one_line_error(res, "--out", "lies inside the input")
+        one_line_error(res, "--out", "lies inside the input")
         assert (run / "summary.json").read_bytes() == summary
     gt = kroot / "poses" / "07.txt"
     res = runner.invoke(app, ["eval", str(gt), str(gt), "--json", str(gt)])
-    _one_line_error(res, "--json", "is the input")
+    one_line_error(res, "--json", "is the input")
     assert _tree(kroot) == before
 
 
@@ -147,14 +139,14 @@ def test_a_folder_with_files_egoga_did_not_write_is_refused_before_the_run(tmp_p
     (out / "poses" / "00.txt").write_text("a user's poses\n")
     (out / "notes.txt").write_text("a user's notes\n")
     before = _tree(out)
-    _one_line_error(_run(out), "not a previous egoga result", "notes.txt", "poses")
+    one_line_error(_run(out), "not a previous egoga result", "notes.txt", "poses")
     assert _tree(out) == before and sorted(p.name for p in out.iterdir()) == ["notes.txt", "poses"]
     # a previous result with a file of the user's beside it: refused too, nothing replaced
     shutil.rmtree(out)
     assert _run(out).exit_code == 0
     (out / "notes.txt").write_text("a user's notes\n")
     before = _tree(out)
-    _one_line_error(_run(out), "not a previous egoga result", "notes.txt")
+    one_line_error(_run(out), "not a previous egoga result", "notes.txt")
     assert _tree(out) == before
     # staged_folder itself refuses it (a folder filled while the run ran), before anything moves
     with pytest.raises(DataError, match="not a previous egoga result"):
@@ -204,12 +196,12 @@ def test_a_file_or_unwritable_out_and_bad_segments_fail_before_any_frame(tmp_pat
     monkeypatch.setattr(pipeline.OdometryPipeline, "run", no_frames)
     afile = tmp_path / "afile"
     afile.write_text("x\n")
-    _one_line_error(_run(afile), "exists and is not a folder")
-    _one_line_error(_run(afile / "out"), "is not a folder")
+    one_line_error(_run(afile), "exists and is not a folder")
+    one_line_error(_run(afile / "out"), "is not a folder")
     for bad, what in (("0", "positive"), ("10,10", "twice"), ("10,nan", "positive")):
-        _one_line_error(_run(tmp_path / "s", "--segments", bad), what)
+        one_line_error(_run(tmp_path / "s", "--segments", bad), what)
     monkeypatch.setattr(fm.os, "access", lambda *a, **k: False)  # tests run as root: every folder is writable
-    _one_line_error(_run(tmp_path / "new" / "out"), "is not writable")
+    one_line_error(_run(tmp_path / "new" / "out"), "is not writable")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]
 
 
@@ -265,13 +257,13 @@ def _robustness(out: Path, *args: str):
     ("speedup=50", "speedup=50 leaves 1 of the 6 frames"), ("drop=2;speedup=6", "speedup=6 leaves 1 of the 6"),
 ])
 def test_robustness_levels_are_refused_before_the_first_run(tmp_path, no_run, levels, what):
-    _one_line_error(_robustness(tmp_path / "rob", "-n", "6", "--levels", levels), what)
+    one_line_error(_robustness(tmp_path / "rob", "-n", "6", "--levels", levels), what)
     assert list(tmp_path.iterdir()) == []
 
 
 def test_robustness_of_one_frame_is_refused_before_the_first_run(kroot, tmp_path, no_run):
     res = _robustness(tmp_path / "rob", "-d", "kitti", "-r", str(kroot), "-s", "07", "-n", "1", "--levels", "noise=5")
-    _one_line_error(res, "the clean run leaves 1 of the 1 frames")
+    one_line_error(res, "the clean run leaves 1 of the 1 frames")
 
 
 # -- 6, 9. config values ---------------------------------------------------------------------------------
@@ -292,7 +284,7 @@ def test_config_values_of_the_wrong_type_are_config_errors(tmp_path, section, ke
 
     with pytest.raises(ConfigError, match=what):
         config_mod.load_config(p)
-    _one_line_error(_run(tmp_path / "out", "-c", str(p)), what)
+    one_line_error(_run(tmp_path / "out", "-c", str(p)), what)
     assert sorted(q.name for q in tmp_path.iterdir()) == ["cfg.json"]
 
 
@@ -379,7 +371,7 @@ def test_experiment_kitti_scores_the_disturbed_frames(kroot, tmp_path):
     cfg.write_text(json.dumps({"disturb": {"speedup": 20}}))
     res = runner.invoke(app, ["experiment", "kitti", "-r", str(kroot), "-s", "07", "-n", "12", "--baselines",
                               "none", "--lut-sizes", "none", *FAST, "-c", str(cfg), "-o", str(tmp_path / "e2")])
-    _one_line_error(res, "needs at least 2 frames, has 1 of its 12 once disturbed")
+    one_line_error(res, "needs at least 2 frames, has 1 of its 12 once disturbed")
 
 
 # -- 10. calibrate lateral on a drive that hardly turns ---------------------------------------------------
@@ -392,7 +384,7 @@ def test_calibrate_lateral_refuses_a_drive_that_turns_too_little(kitti_root, tmp
     p = tmp_path / "straight.txt"
     fm.write_kitti_poses(p, T)
     res = runner.invoke(app, ["calibrate", "lateral", str(p)])
-    msg = _one_line_error(res, "the drive turns too little to fit the lever arm", "49 moving pairs")
+    msg = one_line_error(res, "the drive turns too little to fit the lever arm", "49 moving pairs")
     assert "lever arm 6" not in res.stdout and "all:" not in res.stdout, msg
     m = np.column_stack([np.full(40, 1.0), np.zeros(40), np.full(40, 0.001)])  # a slow arc: sum 4e-5 rad²
     assert fit_lateral(m) is None
@@ -439,7 +431,7 @@ def test_a_truncated_lut_file_is_refused(tmp_path):
     p.write_text("\n".join(lines[:-3]) + "\n")
     with pytest.raises(DataError, match="holds 5 entries but its header says k: 8"):
         lut_mod.load_lut(p)
-    _one_line_error(_run(tmp_path / "out", "--lut", str(p)), "holds 5 entries but its header says k: 8")
+    one_line_error(_run(tmp_path / "out", "--lut", str(p)), "holds 5 entries but its header says k: 8")
     p.write_text("\n".join(line if not line.startswith("# k:") else "# k: eight" for line in lines) + "\n")
     with pytest.raises(DataError, match="malformed entry count 'eight'"):
         lut_mod.load_lut(p)
@@ -495,7 +487,7 @@ def test_road_mounting_out_of_range_is_refused(kroot, tmp_path):
             (["eval", gt, gt, "--camera-height", "0"], "camera height must be"),
             (["calibrate", "lateral", gt, "--pitch", "100"], "camera pitch must be"),
             (["calibrate", "lateral", gt, "--roll", "-1"], "camera roll must be")):
-        _one_line_error(runner.invoke(app, args), what)
+        one_line_error(runner.invoke(app, args), what)
     assert list(tmp_path.iterdir()) == [kroot]
     from egoga import trajectory
 

@@ -18,6 +18,7 @@ import pytest
 from PIL import Image
 from typer.testing import CliRunner
 
+from conftest import one_line_error
 from egoga import evaluation as ev
 from egoga import formats as fm
 from egoga import metrics as mt
@@ -66,15 +67,6 @@ def _kitti(tmp_path: Path, n: int = 4, seq: str = "00", other: bool = True) -> P
     if other:
         (tmp_path / "poses" / "01.txt").write_text(_poses_text(40, 1.0))
     return d
-
-
-def _one_line_error(res, *fragments: str) -> str:
-    assert res.exit_code == 2, res.output
-    lines = res.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("error: "), res.stderr  # one line, no traceback
-    for f in fragments:
-        assert f in lines[0], lines[0]
-    return lines[0]
 
 
 # -- 1. --max-frames ---------------------------------------------------------------------------
@@ -179,7 +171,7 @@ def test_eval_refuses_pose_by_pose_where_it_mispairs(tmp_path):
                 ev.load_pairs([gt_path, run / name], truncate_gt=truncate)
             assert "--truncate-gt" not in str(ei.value)
     res = runner.invoke(app, ["eval", str(gt_path), str(run / "00_poses_tum.txt"), "--truncate-gt"])
-    _one_line_error(res, "skips frames")
+    one_line_error(res, "skips frames")
     alone = tmp_path / "alone"  # a KITTI estimate with no TUM file beside it: no timestamps anywhere
     alone.mkdir()
     fm.write_kitti_poses(alone / "est.txt", est[:20])
@@ -208,7 +200,7 @@ def test_tum_timestamps_out_of_order_name_the_line(tmp_path):
     with pytest.raises(PosesError, match="line 2: timestamp 0.0 is not after"):
         fm.read_tum(p)
     res = runner.invoke(app, ["eval", str(p), str(p)])
-    _one_line_error(res, str(p), "line 2")
+    one_line_error(res, str(p), "line 2")
 
 
 # -- 5. results written whole ------------------------------------------------------------------
@@ -326,7 +318,7 @@ def test_cli_sequence_with_a_trailing_slash_and_no_empty_out_folder(tmp_path):
     assert (out / "00_poses_kitti.txt").is_file()
     res = runner.invoke(app, ["run", "-d", "kitti", "-r", str(tmp_path), "-s", "00/x", "-o", str(tmp_path / "o2"),
                               "--device", "cpu", "--no-plot"])
-    _one_line_error(res, "without a path separator")
+    one_line_error(res, "without a path separator")
     assert not (tmp_path / "o2").exists()
 
 
@@ -426,7 +418,7 @@ def test_png_header_of_a_huge_size_is_a_frame_error(tmp_path):
     assert ei.value.path == str(bomb)
     res = runner.invoke(app, ["run", "-d", "folder", "-r", str(root), "-o", str(tmp_path / "out"),
                               "--device", "cpu", "--no-plot"])
-    _one_line_error(res, str(bomb))
+    one_line_error(res, str(bomb))
     assert not (tmp_path / "out").exists()
 
 
@@ -437,7 +429,7 @@ def test_eval_delta_not_finite(tmp_path, delta):
     p = tmp_path / "gt.txt"
     fm.write_kitti_poses(p, _cam(np.arange(30.0)))
     res = runner.invoke(app, ["eval", str(p), str(p), "--delta", delta])
-    _one_line_error(res, "RPE delta in frames must be a positive integer")
+    one_line_error(res, "RPE delta in frames must be a positive integer")
     with pytest.raises(ConfigError, match="positive integer"):
         mt.rpe_pairs(np.zeros((5, 3)), float(delta))
 
