@@ -498,3 +498,27 @@ def test_road_mounting_out_of_range_is_refused(kroot, tmp_path):
     # a floor camera looking straight down (egoga's indoor runs) is scored at its own mounting
     res = runner.invoke(app, ["eval", gt, gt, "--pitch", repr(np.pi / 2), "--camera-height", "0.5"])
     assert res.exit_code == 0, res.output
+
+
+def test_lut_build_on_a_root_of_first_frames_without_times(kroot, tmp_path):
+    """`lut build` took a sequence folder's times.txt, which covers only the frames shipped (the first 51 of
+    06), for the whole pose file's, and failed on a root without times/. It now passes over a times.txt shorter
+    than its poses and takes 0.1 s, as the runs' own LUT does (datasets.kitti.full_times); with times/ the
+    LUT's intervals are KITTI's own (measured 0.1036-0.1040 s a frame), within 5 % of that."""
+    from egoga import lut as lm
+
+    shutil.rmtree(kroot / "poses")
+    (kroot / "poses").mkdir()
+    for s in ("00", "06"):
+        shutil.copy(Path(kroot / "sequences").resolve().parent / "poses" / f"{s}.txt", kroot / "poses")
+    with_times = tmp_path / "with.csv"
+    res = runner.invoke(app, ["lut", "build", "-r", str(kroot), "-x", "07", "-a", "3", "-o", str(with_times)])
+    assert res.exit_code == 0, res.output
+    (kroot / "times").unlink()
+    without = tmp_path / "without.csv"
+    res = runner.invoke(app, ["lut", "build", "-r", str(kroot), "-x", "07", "-a", "3", "-o", str(without)])
+    assert res.exit_code == 0, res.output
+    a, b = lm.load_lut(with_times), lm.load_lut(without)
+    assert a.k == b.k == 8 and np.all(b.dt == 0.1)
+    np.testing.assert_allclose(a.dt, b.dt, rtol=0.05)
+    assert np.all(a.dt > 0.101)  # read from times/

@@ -398,11 +398,12 @@ def leave_one_out_sources(poses_dir: PathLike, sequence: str | int | None) -> li
     return files
 
 
-def _times_for(root: Path, name: str) -> Path | None:
-    for candidate in (root / "times" / f"{name}.txt", root / "sequences" / name / "times.txt"):
-        if candidate.is_file():
-            return candidate
-    return None
+def _times_for(root: Path, poses_file: Path) -> Path | None:
+    """The timestamps of a whole pose file (datasets.kitti.full_times: a sequence folder holding only the
+    first frames has a shorter times.txt, which is passed over), None for dt = 0.1 s."""
+    from egoga.datasets.kitti import full_times  # the datasets import this module
+
+    return full_times(root, poses_file)
 
 
 def build_lut_from_kitti(
@@ -415,15 +416,15 @@ def build_lut_from_kitti(
 ) -> Lut:
     """Build a LUT from all KITTI ground truth under ``root/poses`` except ``exclude_sequence``.
 
-    Timestamps come from ``root/times/NN.txt`` or else ``root/sequences/NN/times.txt`` when present
-    (and must then cover every pose), otherwise dt = 0.1 s. ``T_vehicle_camera`` (4x4) converts the
+    Timestamps come from ``root/times/NN.txt`` or else ``root/sequences/NN/times.txt``, where one covers
+    every pose (a sequence folder of the first frames alone has a shorter one), otherwise dt = 0.1 s. ``T_vehicle_camera`` (4x4) converts the
     camera poses to vehicle motions. The LUT's ``source`` lists the pose files used.
     """
     r = Path(root)
     files = leave_one_out_sources(r / "poses", exclude_sequence)
     motions, dts = [], []
     for f in files:
-        m, d = motions_from_kitti(f, _times_for(r, f.stem), T_vehicle_camera)
+        m, d = motions_from_kitti(f, _times_for(r, f), T_vehicle_camera)
         motions.append(m)
         dts.append(d)
     return build_lut(
@@ -460,7 +461,7 @@ def write_road_motions(root: PathLike, T_vehicle_camera: ArrayLike, path: PathLi
     files = leave_one_out_sources(r / "poses", None)
     motions, dts, counts, names = [], [], [], []
     for f in files:
-        m, d = motions_from_kitti(f, _times_for(r, f.stem), T_vehicle_camera)
+        m, d = motions_from_kitti(f, _times_for(r, f), T_vehicle_camera)
         cl = cluster_motions(m, d, min(int(clusters), len(m)), seed=seed)
         for c in range(len(cl.representatives)):
             members = cl.labels == c
