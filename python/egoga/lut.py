@@ -417,8 +417,9 @@ def build_lut_from_kitti(
     """Build a LUT from all KITTI ground truth under ``root/poses`` except ``exclude_sequence``.
 
     Timestamps come from ``root/times/NN.txt`` or else ``root/sequences/NN/times.txt``, where one covers
-    every pose (a sequence folder of the first frames alone has a shorter one), otherwise dt = 0.1 s. ``T_vehicle_camera`` (4x4) converts the
-    camera poses to vehicle motions. The LUT's ``source`` lists the pose files used.
+    every pose (a sequence folder of the first frames alone has a shorter one), otherwise dt = 0.1 s.
+    ``T_vehicle_camera`` (4x4) converts the camera poses to vehicle motions. The LUT's ``source`` lists
+    the pose files used.
     """
     r = Path(root)
     files = leave_one_out_sources(r / "poses", exclude_sequence)
