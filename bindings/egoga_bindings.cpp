@@ -538,10 +538,10 @@ NB_MODULE(_core, m) {
          std::uint32_t locked, float lut_scale) {
         cfg.check();
         const std::vector<egoga::Motion> l = motions_from(lut);
-        if (!(std::isfinite(lut_scale) && lut_scale > 0.0f)) throw egoga::ConfigError("lut_scale must be finite and > 0");
         egoga::GaParams p = cfg.params(1);
         p.locked = locked;
         p.lut_scale = lut_scale;
+        egoga::check_ga_params(p);  // the lut_scale with the rest
         std::vector<egoga::Motion> out;
         for (int i = 0; i < p.population; ++i)
           out.push_back(egoga::seed_candidate(i, p, l.data(), static_cast<int>(l.size()), motion_from(prior), frame));

@@ -36,7 +36,6 @@ namespace {
 
 constexpr int kThreads = 256;
 constexpr int kWarps = kThreads / 32;
-constexpr int kMaxPopulation = 1024;
 
 void check(cudaError_t e, const char* what) {
   if (e != cudaSuccess) {
@@ -529,7 +528,8 @@ class CudaBackend final : public Backend {
   }
   ~CudaBackend() override {
     // On the backend's device, after the queued work (a prefetch still runs after process returns; a
-    // failed call may have left copies queued): freeing or destroying under it is undefined.
+    // failed call may have left copies queued): freeing or destroying under it is undefined. Every device
+    // and pinned buffer member is released below, inside the guard: a new one must be added to the list.
     const DeviceGuard on(device_, true);
     if (stream_) cudaStreamSynchronize(stream_);
     if (prefetch_stream_) cudaStreamSynchronize(prefetch_stream_);
@@ -561,10 +561,9 @@ class CudaBackend final : public Backend {
 
   void configure(const BevMap& map, const GaParams& params, const std::vector<Motion>& lut) override {
     const Call call(*this);
+    // check_ga_params holds the kernel's own limits too: one block's shared copy of the population, sorted
+    // by a bitonic network (a power of two up to 1024 candidates).
     check_ga_params(params);
-    // The kernel's own limits: one block's shared copy of the population, sorted by a bitonic network.
-    if (params.population > kMaxPopulation || (params.population & (params.population - 1)) != 0)
-      throw BackendError("the CUDA backend supports populations of a power of two up to 1024 candidates");
     // The launch's shape first, and whether this card takes it, before anything of the backend changes.
     const int n_cells = static_cast<int>(map.cells.size());
     // One block per multiprocessor: each generation is latency-bound (one grid barrier), and the

@@ -30,6 +30,17 @@ void expect(bool ok, const char* what) {
   }
 }
 
+// True when f() throws egoga::ConfigError.
+template <class F>
+bool throws_config_error(F&& f) {
+  try {
+    f();
+  } catch (const egoga::ConfigError&) {
+    return true;
+  }
+  return false;
+}
+
 // A smooth random floor texture (sum of sinusoids), 240 x 180, 1 cm per pixel.
 std::vector<std::uint8_t> floor_image(double dx, double dy, double dth, int w, int h, double res, double cx,
                                       double cy) {
@@ -330,30 +341,20 @@ int main() {
     const egoga::BevMap map = egoga::build_bev_map(cfg.camera, cfg.bev);
     egoga::GaParams ok;
     egoga::make_cpu_backend()->configure(map, ok, lut);
+    std::vector<egoga::GaParams> bad;
     for (const int population : {0, 1, -4, 6, 2048}) {
-      egoga::GaParams p;
-      p.population = population;
-      p.prior_seeds = 1;
-      threw = false;
-      try {
-        egoga::make_cpu_backend()->configure(map, p, lut);
-      } catch (const egoga::ConfigError&) {
-        threw = true;
-      }
-      expect(threw, "Backend::configure: a population other than a power of two in [4, 1024] throws ConfigError");
+      bad.emplace_back();
+      bad.back().population = population;
+      bad.back().prior_seeds = 1;
     }
-    egoga::GaParams seeds, clamp;
-    seeds.prior_seeds = 65;
-    clamp.clamp_sq = INFINITY;
-    for (const egoga::GaParams& p : {seeds, clamp}) {
-      threw = false;
-      try {
-        egoga::make_cpu_backend()->configure(map, p, lut);
-      } catch (const egoga::ConfigError&) {
-        threw = true;
-      }
-      expect(threw, "Backend::configure: prior_seeds past the population, or an infinite clamp, throws ConfigError");
-    }
+    bad.emplace_back();
+    bad.back().prior_seeds = 65;  // past the population
+    bad.emplace_back();
+    bad.back().clamp_sq = INFINITY;
+    for (const egoga::GaParams& p : bad)
+      expect(throws_config_error([&] { egoga::make_cpu_backend()->configure(map, p, lut); }),
+             "Backend::configure: a population other than a power of two in [4, 1024], prior_seeds past the "
+             "population or an infinite clamp throws ConfigError");
   }
 
   // A backend call that throws leaves the estimator as it was (Odometry::step): registering the frame
