@@ -169,7 +169,8 @@ def lut_build(
     from egoga.trajectory import check_road_mounting
 
     check_out_path(out, roots=[root])  # a LUT in ROOT/poses would be read as a sequence's ground truth
-    if exclude is not None and not (root / "poses" / f"{lut_mod._sequence_name(exclude)}.txt").is_file():
+    if exclude is not None and (len(lut_mod.leave_one_out_sources(root / "poses", exclude))
+                                == len(lut_mod.leave_one_out_sources(root / "poses", None))):
         warnings.warn(f"--exclude {exclude}: {root / 'poses'} holds no pose file of that sequence, none is left out",
                       UserWarning, stacklevel=2)
     if pitch is None:  # the same mounting as `egoga run --dataset kitti` uses

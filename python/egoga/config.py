@@ -159,6 +159,8 @@ def load_config(path: str | Path | None, overrides: dict[str, Any] | None = None
             lut["path"] = str((p.parent / lut["path"]).resolve())
         cfg = merge(cfg, data, str(p))
     if overrides:
+        # a run's own resolved config (config.json, RunResult.config) as overrides: its reference keys go too
+        overrides = {k: v for k, v in overrides.items() if k not in ("resolved_camera", "egoga_version")}
         cfg = merge(cfg, overrides, "override")
     validate(cfg)
     return cfg

@@ -119,7 +119,6 @@ def default_lengths(path_lengths_m: Sequence[float]) -> tuple:
 def _mounting(pitch: float, camera_height: float) -> np.ndarray:
     from egoga import config as config_mod
     from egoga.datasets.base import CameraSpec
-    from egoga.errors import ConfigError
 
     # any camera egoga runs: a road camera's small pitch, or a floor camera looking straight down (pi / 2)
     if not (math.isfinite(float(pitch)) and abs(float(pitch)) <= math.pi / 2 + 1e-9):

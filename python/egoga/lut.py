@@ -368,9 +368,13 @@ def motions_from_kitti(
 
 
 def _sequence_name(sequence: str | int) -> str:
+    """A sequence as the leave-one-out compares it: datasets.base.sequence_id's id (``"06/"`` is 06), digits
+    padded to two (``6`` and ``"6"`` are 06)."""
+    from egoga.datasets.base import sequence_id
+
     if isinstance(sequence, int):
         return f"{sequence:02d}"
-    s = str(sequence)
+    s = sequence_id(sequence)
     return s.zfill(2) if s.isdigit() else s
 
 
@@ -398,14 +402,6 @@ def leave_one_out_sources(poses_dir: PathLike, sequence: str | int | None) -> li
     return files
 
 
-def _times_for(root: Path, poses_file: Path) -> Path | None:
-    """The timestamps of a whole pose file (datasets.kitti.full_times: a sequence folder holding only the
-    first frames has a shorter times.txt, which is passed over), None for dt = 0.1 s."""
-    from egoga.datasets.kitti import full_times  # the datasets import this module
-
-    return full_times(root, poses_file)
-
-
 def build_lut_from_kitti(
     root: PathLike,
     exclude_sequence: str | int | None,
@@ -421,11 +417,13 @@ def build_lut_from_kitti(
     ``T_vehicle_camera`` (4x4) converts the camera poses to vehicle motions. The LUT's ``source`` lists
     the pose files used.
     """
+    from egoga.datasets.kitti import full_times  # the datasets import this module
+
     r = Path(root)
     files = leave_one_out_sources(r / "poses", exclude_sequence)
     motions, dts = [], []
     for f in files:
-        m, d = motions_from_kitti(f, _times_for(r, f), T_vehicle_camera)
+        m, d = motions_from_kitti(f, full_times(r, f), T_vehicle_camera)
         motions.append(m)
         dts.append(d)
     return build_lut(
@@ -458,11 +456,13 @@ def write_road_motions(root: PathLike, T_vehicle_camera: ArrayLike, path: PathLi
         spec = CameraSpec(2, 2, 1, 1, 0, 0, height=KITTI_CAMERA_HEIGHT, pitch=KITTI_MOUNTING_PITCH)
         lut.write_road_motions("../shared/data/kitti", config.T_vehicle_camera(spec))
     """
+    from egoga.datasets.kitti import full_times  # the datasets import this module
+
     r = Path(root)
     files = leave_one_out_sources(r / "poses", None)
     motions, dts, counts, names = [], [], [], []
     for f in files:
-        m, d = motions_from_kitti(f, _times_for(r, f), T_vehicle_camera)
+        m, d = motions_from_kitti(f, full_times(r, f), T_vehicle_camera)
         cl = cluster_motions(m, d, min(int(clusters), len(m)), seed=seed)
         for c in range(len(cl.representatives)):
             members = cl.labels == c

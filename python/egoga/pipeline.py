@@ -186,10 +186,8 @@ class OdometryPipeline:
                  segment_lengths=None, progress: bool = False, plot: bool = False, chunk: int = 32):
         from egoga import disturb, formats, metrics
 
-        # a resolved config resolves to itself (a run's own, written for reference with its resolved camera
-        # and version, included); a partial one gains the sections it leaves out
-        if config is not None:
-            config = {k: v for k, v in config.items() if k not in ("resolved_camera", "egoga_version")}
+        # a resolved config resolves to itself (a run's own config.json included); a partial one gains the
+        # sections it leaves out
         config = config_mod.load_config(None, config, base=dataset.config_defaults)
         # Bad segment lengths and an output folder the results cannot land in fail now, not after every
         # frame; so does a folder in the dataset (formats.check_out_path).
