@@ -200,8 +200,8 @@ def T_vehicle_camera(R_vehicle_camera: ArrayLike, camera_height: float) -> np.nd
 
 #: The largest mounting pitch and roll [rad] of a road camera (29 deg) that the commands describing one
 #: by numbers take (``lut build``, ``calibrate lateral``; ``eval`` scores floor cameras too): KITTI's is
-#: 0.019. Beyond it a camera sees hardly any road ahead (or only sky); such a value is degrees typed for radians, or a camera looking
-#: down at a floor (pi/2), which a road mounting does not describe.
+#: 0.019. Beyond it a camera sees hardly any road ahead (or only sky); such a value is degrees typed for
+#: radians, or a camera looking down at a floor (pi/2), which a road mounting does not describe.
 MAX_ROAD_PITCH = 0.5
 
 
