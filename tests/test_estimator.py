@@ -116,3 +116,162 @@ def test_one_thread_at_a_time():
     t.start()
     t.join()
     assert out[0].index == 1 and est.odometry.frames == 2
+
+
+class _HashRotation:
+    """A front end for push's tests: nothing where either frame has no texture (grey-level std under 2),
+    else a yaw that a hash of the second frame's pixels gives (deterministic; no rotation of the road's),
+    scaled by the pairs it spans, so that a span's share differs from a pair's own and from the constant
+    velocity."""
+
+    road_height = None
+
+    def precise_estimate(self, a, b, max_pairs=1):
+        from egoga.rotation import RotationEstimate
+
+        if a.std() < 2 or b.std() < 2:
+            return None
+        turn = 1e-3 * max_pairs * ((int(b[::5, ::5].astype(np.int64).sum()) % 1000) / 1000 - 0.5)
+        return RotationEstimate(turn, 0.0, 0.0, 100, "essential", (1e-5, 1e-5, 1e-5))
+
+    def estimate_pairs(self, pairs, pool):
+        return [None if a is None else self.precise_estimate(a, b) for a, b in pairs]
+
+
+def _pushed(est, ds, counts=None):
+    out = []
+    for i in range(len(ds)):
+        got = est.push(ds[i].image, ds[i].timestamp)
+        if counts is not None:
+            counts.append(len(got))
+        out += got
+    return out + est.flush()
+
+
+def test_push_gives_the_pipelines_poses_over_stretches_without_texture(tmp_path, monkeypatch):
+    """The built-in road, 40 frames, white frames 0 (no frame before it), 6-7 (spanned: three pairs), 14-17
+    (four frames, five pairs: span_pairs, the most), 24-28 (five frames, over it: held until the fifth, then
+    let through) and 38-39 (to the end: flush), with a stub front end (_HashRotation) where the road's own does not span. push holds
+    each spanned stretch until the frame after it and then gives the stretch and that frame; its poses and
+    flags are the pipeline's (chunk 7: stretches across a chunk's end); step's are not."""
+    from egoga import disturb
+    from egoga.pipeline import flag_names
+
+    monkeypatch.setattr(OdometryPipeline, "make_rotation", lambda self: _HashRotation())
+    white = {0, 6, 7, 14, 15, 16, 17, 24, 25, 26, 27, 28, 38, 39}
+
+    class White(disturb.Dataset):
+        def __init__(self, src):
+            self.src, self.camera, self.timestamps = src, src.camera, src.timestamps
+            self.name, self.sequence = src.name, src.sequence
+
+        def __len__(self):
+            return len(self.src)
+
+        def __getitem__(self, i):
+            f = self.src[i]
+            if i in white:
+                f.image = np.full_like(f.image, 255)
+            return f
+
+    src = open_dataset("synthetic", max_frames=40)
+    ds = White(src)
+    cfg = config_mod.load_config(None, {"device": "cpu"}, base=src.config_defaults)
+    lut = OdometryPipeline(src, cfg).build_lut()
+    lut.save(tmp_path / "lut.csv")
+    cfg = config_mod.merge(cfg, {"lut": {"path": str(tmp_path / "lut.csv")}})
+    run = OdometryPipeline(ds, cfg, chunk=7).run()
+    assert [k for k, f in enumerate(run.per_frame) if f["rotation_span"] > 1] == [6, 7, 8, 14, 15, 16, 17, 18]
+    est = Estimator(src.camera, config=cfg)
+    counts: list[int] = []
+    pushed = _pushed(est, ds, counts)
+    held = [k for k, c in enumerate(counts) if c == 0]
+    # 24-27 are held until the fifth white frame shows the stretch too long, then let through with it
+    assert held == [6, 7, 14, 15, 16, 17, 24, 25, 26, 27, 38, 39], counts
+    assert (counts[8], counts[18], counts[28]) == (3, 5, 5)
+    assert [r.index for r in pushed] == list(range(40))
+    np.testing.assert_array_equal(np.array([r.pose for r in pushed]), run.poses)
+    assert [flag_names(r.flags) for r in pushed] == [list(f["flags"]) for f in run.per_frame]
+    stepped = Estimator(src.camera, config=cfg)
+    steps = np.array([stepped.step(ds[i].image, ds[i].timestamp).pose for i in range(40)])
+    np.testing.assert_array_equal(steps[:6], run.poses[:6])
+    assert np.abs(steps[6:, 2] - run.poses[6:, 2]).max() > 1e-4  # the spans' turns, which step cannot measure
+    # span_pairs 0: push is step
+    off = config_mod.merge(cfg, {"rotation": {"span_pairs": 0}})
+    np.testing.assert_array_equal(np.array([r.pose for r in _pushed(Estimator(src.camera, config=off), ds)]), steps)
+
+
+def test_push_refuses_what_it_cannot_hold(tmp_path, monkeypatch):
+    """While push holds a stretch: a timestamp not later than the last pushed frame's, or not finite, is
+    refused (FrameError) with nothing held or registered; step is refused (UsageError); a held frame is a
+    copy (the caller's buffer may be reused); reset forgets the stretch."""
+    monkeypatch.setattr(OdometryPipeline, "make_rotation", lambda self: _HashRotation())
+    ds = open_dataset("synthetic", max_frames=6)
+    with pytest.warns(UserWarning, match="built-in road motions"):
+        est = Estimator(ds.camera, config={"device": "cpu"})
+    white = np.full_like(ds[0].image, 255)
+    assert len(est.push(ds[0].image, 0.0)) == 1
+    buf = white.copy()
+    assert est.push(buf, 0.1) == []
+    buf[:] = ds[1].image  # the caller's buffer, reused: what is held is the white frame
+    for bad in (0.1, 0.05, math.nan, math.inf):
+        with pytest.raises(FrameError, match="timestamp"):
+            est.push(white, bad)
+    with pytest.raises(UsageError, match="holds 1 frames"):
+        est.step(ds[2].image, 0.2)
+    assert len(est._held) == 1 and est.odometry.frames == 1
+    got = est.push(ds[2].image, 0.2)
+    from egoga.pipeline import flag_names
+
+    assert [r.index for r in got] == [1, 2] and "textureless" in flag_names(got[0].flags)  # the white frame
+    assert est.push(white, 0.3) == []
+    est.reset()
+    assert est.flush() == [] and est.odometry.frames == 0
+    assert [r.index for r in est.push(ds[0].image, 0.0)] == [0]
+
+
+def test_a_reused_buffer_gives_the_poses_of_fresh_frames():
+    """A camera driver that fills one buffer for every frame: the front end's previous frame is the
+    estimator's own copy, so the poses are those of fresh arrays (with the caller's buffer kept, every
+    pair would be the frame against itself)."""
+    ds = open_dataset("synthetic", max_frames=8)
+    cfg = {"device": "cpu", "rotation": {"max_sigma_deg": 0.05}}
+    with pytest.warns(UserWarning, match="built-in road motions"):
+        fresh, reused = Estimator(ds.camera, config=cfg), Estimator(ds.camera, config=cfg)
+    buf = np.empty_like(ds[0].image)
+    a, b = [], []
+    for i in range(len(ds)):
+        a.append(fresh.step(ds[i].image.copy(), ds[i].timestamp).pose)
+        buf[:] = ds[i].image
+        b.append(reused.step(buf, ds[i].timestamp).pose)
+    np.testing.assert_array_equal(np.array(b), np.array(a))
+    assert np.abs(np.array(a)[-1, :2]).max() > 1.0
+
+
+def test_a_kitti_stream_pushed_spans_a_washed_out_stretch_as_the_pipeline_does(kitti_root, tmp_path):
+    """07's first 42 frames with frames 18-19 and 38-39 washed out (`washout_every` 20, 2 frames), the
+    image front end itself: push holds each stretch until frame 20 / 40 arrives, and gives the
+    pipeline's poses and flags on every frame, the two spans' turns included; step falls back on the
+    constant velocity there, through 38-40's junction turn: its yaw at frame 41 is 1.43 deg off the
+    truth's, push's 0.006 deg (measured)."""
+    from egoga.pipeline import flag_names
+
+    src = open_dataset("kitti", root=kitti_root, sequence="07", max_frames=42)
+    washout = {"washout_every": 20, "washout_frames": 2}
+    cfg = config_mod.load_config(None, {"device": "cpu"})
+    OdometryPipeline(src, cfg).build_lut().save(tmp_path / "lut.csv")
+    cfg = config_mod.merge(cfg, {"lut": {"path": str(tmp_path / "lut.csv")}})
+    pipe = OdometryPipeline(src, config_mod.merge(cfg, {"disturb": washout}))
+    ds = pipe.dataset  # the washed-out frames, as the pipeline sees them
+    run = pipe.run()
+    assert run.summary["rotation_spanned_pairs"] == 6
+    counts: list[int] = []
+    pushed = _pushed(Estimator(src.camera, config=cfg), ds, counts)
+    assert [k for k, c in enumerate(counts) if c != 1] == [18, 19, 20, 38, 39, 40] and counts[20] == counts[40] == 3
+    np.testing.assert_array_equal(np.array([r.pose for r in pushed]), run.poses)
+    assert [flag_names(r.flags) for r in pushed] == [list(f["flags"]) for f in run.per_frame]
+    stepped = Estimator(src.camera, config=cfg)
+    steps = np.array([stepped.step(ds[i].image, ds[i].timestamp).pose for i in range(len(ds))])
+    np.testing.assert_array_equal(steps[:18], run.poses[:18])
+    yaw_error = lambda poses: abs(math.degrees(poses[41, 2] - run.gt_poses[41, 2]))  # noqa: E731
+    assert yaw_error(run.poses) < 0.2 and yaw_error(steps) > 0.7, (yaw_error(run.poses), yaw_error(steps))

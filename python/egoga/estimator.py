@@ -4,7 +4,8 @@
 bar: the image rotation front end (:mod:`egoga.rotation`, with the pipeline's grey-level matching)
 measures the pair's rotation, and the C++ estimator (``egoga._core.Odometry``) searches the rest on
 the bird's-eye view. Fed the frames of a dataset, it gives the poses ``egoga run`` gives
-(``tests/test_estimator.py``), but over a stretch of frames without texture (below).
+(``tests/test_estimator.py``): ``push`` everywhere, ``step`` but over a stretch of frames without
+texture (below).
 
     from egoga.estimator import Estimator
     from egoga.datasets import CameraSpec
@@ -19,9 +20,18 @@ the bird's-eye view. Fed the frames of a dataset, it gives the poses ``egoga run
         if r.flags:                               # egoga.pipeline.flag_names(r.flags): why a pair is flagged
             ...
 
-A stretch of frames without texture (washed out, blank) falls back on the constant velocity here:
-``egoga run`` measures its turn from the frame before it to the frame after it (``rotation.span_pairs``),
-which a stream cannot, since its pairs are due before the frame after them arrives.
+Over a stretch of frames without texture (washed out, blank), ``egoga run`` measures the turn from
+the frame before the stretch to the frame after it (``rotation.span_pairs``), which ``step`` cannot: a
+pair is due before the frame after the stretch arrives, so ``step`` falls back on the constant velocity
+there. ``push`` gives ``egoga run``'s poses on every frame, spans included, by holding back the frames
+of such a stretch until the frame after it arrives (at most ``span_pairs - 1`` frames; longer stretches
+are let through with the constant velocity, as ``egoga run`` does):
+
+    for image, t in stream:
+        for r in est.push(image, t):              # [] while a stretch is held, then all of it
+            ...
+    for r in est.flush():                         # the end of the stream: what is still held
+        ...
 
 One Estimator follows one stream from one thread at a time (``UsageError`` otherwise); separate
 estimators are independent.
@@ -29,6 +39,8 @@ estimators are independent.
 
 from __future__ import annotations
 
+import contextlib
+import math
 import threading
 from pathlib import Path
 from typing import Any
@@ -85,6 +97,12 @@ class Estimator:
         self._prior_options = self._pipe.prior_options(self.rotation)
         self._last = (None, None)  # the previous frame and its grey-level moments, as the pipeline keeps them
         self._busy = threading.Lock()
+        # push(): the frames of a stretch without texture held back until the frame after it (_Held)
+        self._span_pairs = int(cfg["rotation"]["span_pairs"]) if self.rotation is not None else 0
+        self._min_std = float(cfg["odometry"]["min_texture_std"])
+        self._held: list[tuple[np.ndarray, float, Any]] = []
+        self._anchor: tuple[np.ndarray, float] | None = None  # the frame before the held stretch
+        self._previous: tuple[np.ndarray, float, bool] | None = None  # the last pushed frame, and if blank
 
     @property
     def lut(self):
@@ -101,27 +119,115 @@ class Estimator:
         ``flags``, ...; the first frame's motion is zero). The image must be uint8 grey of the
         camera's size, the timestamp finite and later than the previous one (FrameError otherwise,
         and nothing is registered)."""
+        with self._entered("step"):
+            if self._held:
+                raise UsageError(f"Estimator.step while push holds {len(self._held)} frames of a stretch without "
+                                 "texture: go on with push, or take them with flush() first")
+            img = self._checked(image)
+            result = self._step(img, timestamp)
+            self._previous = (img, float(timestamp), None)
+            return result
+
+    def push(self, image: np.ndarray, timestamp: float) -> list:
+        """Register the next frame as ``egoga run`` would: the FrameResults of the frames now due, in
+        order. That is this frame's alone, except over a stretch of frames without texture (grey-level
+        std under ``odometry.min_texture_std``) after a frame with texture: its frames are held back
+        (``[]``) until the frame after it arrives, which measures the stretch's turn over its span
+        (``rotation.span_pairs``: at most that many pairs, so one frame fewer held), and then come all
+        together with it. A longer stretch is let through as it comes, with the constant velocity. ``flush()`` gives
+        what is held at the end of a stream. The frame is checked as by ``step`` (FrameError, and
+        nothing is registered or held); a held frame is copied."""
+        with self._entered("push"):
+            img = self._checked(image)
+            t = float(timestamp)
+            previous = self._previous
+            if not math.isfinite(t):  # checked here, since a held frame reaches the core only later
+                raise FrameError("<stream>", f"timestamp is not finite ({timestamp})")
+            if previous is not None and not t > previous[1]:
+                raise FrameError("<stream>", f"timestamp {t} s is not later than the previous frame's ({previous[1]} s)")
+            if self._span_pairs <= 1:
+                result = self._step(img, t)
+                self._previous = (img, t, None)
+                return [result]
+            blank = self._blank(img)
+            if self._held:
+                self._previous = (img, t, blank)
+                if blank and len(self._held) < self._span_pairs - 1:
+                    self._held.append((img, t))
+                    return []
+                if blank:  # longer than span_pairs: let through, as egoga run leaves it to the core
+                    return self._release(None) + [self._step(img, t)]
+                return self._release((img, t))
+            if blank and previous is not None and not (self._blank(previous[0]) if previous[2] is None
+                                                       else previous[2]) and self._own(img) is None:
+                self._anchor = previous[:2]
+                self._held.append((img, t))
+                self._previous = (img, t, blank)
+                return []
+            result = self._step(img, t)
+            self._previous = (img, t, blank)
+            return [result]
+
+    def flush(self) -> list:
+        """The FrameResults of the frames ``push`` still holds (a stretch without texture at the end of
+        the stream, which nothing measures over: the constant velocity, as ``egoga run`` does)."""
+        with self._entered("flush"):
+            return self._release(None)
+
+    def _release(self, after: tuple[np.ndarray, float] | None) -> list:
+        """Register the held stretch, then `after` (the frame with texture after it): the stretch's pairs
+        and `after`'s take their shares of the span's measurement where the front end measured nothing
+        of their own (pipeline.span_shares); with `after` None, the held frames alone, without shares."""
+        from egoga.pipeline import span_shares
+
+        held, self._held = self._held + ([after] if after is not None else []), []
+        shares = None
+        if after is not None:
+            times = [self._anchor[1]] + [t for _, t in held]
+            shares = span_shares(self._pipe, self.rotation, self._anchor[0], after[0], times)
+        self._anchor = None
+        return [self._step(img, t, shares[j] if shares else None) for j, (img, t) in enumerate(held)]
+
+    @contextlib.contextmanager
+    def _entered(self, what: str):
         if not self._busy.acquire(blocking=False):  # the front end's state is the stream's, as the core's is
-            raise UsageError("Estimator.step entered while another thread is inside it: one estimator follows "
+            raise UsageError(f"Estimator.{what} entered while another thread is inside it: one estimator follows "
                              "one stream from one thread at a time")
         try:
-            return self._step(image, timestamp)
+            yield
         finally:
             self._busy.release()
 
-    def _step(self, image, timestamp):
+    def _own(self, img: np.ndarray):
+        """The front end's measurement of the pair (the previous frame, `img`), or None."""
+        (pair,), _ = self._pipe.rotation_pairs([img], self._last)
+        return self.rotation.precise_estimate(*pair)
+
+    def _blank(self, img: np.ndarray) -> bool:
+        from egoga import _core
+
+        return bool(_core.grey_moments(img)[1] < self._min_std)
+
+    def _checked(self, image) -> np.ndarray:
+        """The frame, refused unless uint8 grey of the camera's size; a copy of its own, since the
+        front end keeps the previous frame (and push a stretch's) while a camera's driver may reuse
+        its buffer for the next."""
         img = np.asarray(image)
         cam = self.camera
         if img.dtype != np.uint8 or img.shape != (cam.height_px, cam.width):
             raise FrameError("<stream>", f"frame is {img.dtype} of shape {img.shape}, the camera expects uint8 grey of "
                                          f"shape ({cam.height_px}, {cam.width})")
+        return np.array(img, order="C", copy=True)
+
+    def _step(self, img, timestamp, share=None):
         last, prior = self._last, None
         if self.rotation is not None:
             (pair,), last = self._pipe.rotation_pairs([img], last)
             est = self.rotation.precise_estimate(*pair) if pair[0] is not None else None
+            est = share if est is None else est
             if est is not None:
                 prior = est.as_prior(*self._prior_options)
-        result = self.odometry.register_frame(np.ascontiguousarray(img), float(timestamp), prior)
+        result = self.odometry.register_frame(img, float(timestamp), prior)
         self._last = last  # only once the core took the frame: a refused one leaves the stream as it was
         return result
 
@@ -130,3 +236,4 @@ class Estimator:
         with self._busy:
             self.odometry.reset()
             self._last = (None, None)
+            self._held, self._anchor, self._previous = [], None, None

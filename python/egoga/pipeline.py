@@ -55,6 +55,21 @@ def _grey_matched(image: np.ndarray, src: tuple[float, float], ref: tuple[float,
     return _core.map_grey_levels(image, src, ref)
 
 
+def span_shares(pipeline: OdometryPipeline, rotation, before: np.ndarray, after: np.ndarray, times) -> list | None:
+    """The front end's measurement from frame `before` to frame `after`, which lie len(times) - 1 pairs
+    apart (`times`: the timestamps of `before`, the frames between and `after`), shared over those pairs
+    by their parts of the span's time (a dropped frame makes a pair twice as long); None where the front
+    end measures nothing over the span. `after` is handed over as rotation_pairs hands a pair's second
+    frame: on `before`'s grey-level moments where the pipeline normalises."""
+    t = np.asarray(times, float)
+    pairs = len(t) - 1
+    (pair,), _ = pipeline.rotation_pairs([after], (before, _core.grey_moments(before)))
+    whole = rotation.precise_estimate(*pair, max_pairs=pairs)
+    if whole is None or not t[-1] > t[0]:
+        return None
+    return [whole.share((t[j] - t[j - 1]) / (t[-1] - t[0]), pairs) for j in range(1, pairs + 1)]
+
+
 class _Spans:
     """Frames without texture (washed out, blank: grey-level std under ``odometry.min_texture_std`` over the
     whole image) measure nothing, in the image front end or on the BEV, and fail both of their pairs. A
@@ -92,11 +107,6 @@ class _Spans:
     def _blank(self, image: np.ndarray) -> bool:
         return _core.grey_moments(image)[1] < self.min_std
 
-    def _pair(self, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(a, b) as rotation_pairs hands a pair over: b on a's grey-level moments where it normalises."""
-        pairs, _ = self.pipeline.rotation_pairs([b], (a, _core.grey_moments(a)))
-        return pairs[0]
-
     def fill(self, first: int, images: list, before, rots: list) -> list:
         """`rots`, the front end's estimates of pairs first.. (pair k: frame k-1 to k, None where it
         measured nothing) of the chunk `images` (`before`: the frame before it, None at the start), with
@@ -122,17 +132,13 @@ class _Spans:
                 q += 1
             self.decided = q
             if q < n and q - k < self.max_pairs and not self._blank(image(q)):
-                pairs = q - k + 1
-                whole = self.rotation.precise_estimate(*self._pair(image(k - 1), image(q)), max_pairs=pairs)
-                t = np.asarray(self.pipeline.dataset.timestamps, float)
-                if whole is not None and t[q] > t[k - 1]:
-                    for j in range(k, q + 1):
-                        # each pair's part of the span's time (a dropped frame makes a pair twice as long)
-                        share = whole.share((t[j] - t[j - 1]) / (t[q] - t[k - 1]), pairs)
-                        if j < end:
-                            out[j - first] = share if out[j - first] is None else out[j - first]
-                        else:
-                            self.carry[j] = share
+                t = np.asarray(self.pipeline.dataset.timestamps, float)[k - 1:q + 1]
+                shares = span_shares(self.pipeline, self.rotation, image(k - 1), image(q), t)
+                for j, share in zip(range(k, q + 1), shares or ()):
+                    if j < end:
+                        out[j - first] = share if out[j - first] is None else out[j - first]
+                    else:
+                        self.carry[j] = share
             k = min(q, end - 1) + 1
         return out
 
