@@ -144,7 +144,8 @@ class Estimator:
             if not math.isfinite(t):  # checked here, since a held frame reaches the core only later
                 raise FrameError("<stream>", f"timestamp is not finite ({timestamp})")
             if previous is not None and not t > previous[1]:
-                raise FrameError("<stream>", f"timestamp {t} s is not later than the previous frame's ({previous[1]} s)")
+                raise FrameError("<stream>", f"timestamp {t} s is not later than the previous frame's "
+                                             f"({previous[1]} s)")
             if self._span_pairs <= 1:
                 result = self._step(img, t)
                 self._previous = (img, t, None)
