@@ -152,8 +152,9 @@ def test_push_gives_the_pipelines_poses_over_stretches_without_texture(tmp_path,
     """The built-in road, 40 frames, white frames 0 (no frame before it), 6-7 (spanned: three pairs), 14-17
     (four frames, five pairs: span_pairs, the most), 24-28 (five frames, over it: held until the fifth, then
     let through) and 38-39 (to the end: flush), with a stub front end (_HashRotation), since the road's own
-    does not measure a span. push holds each spanned stretch until the frame after it and then gives the stretch and that frame; its poses and
-    flags are the pipeline's (chunk 7: stretches across a chunk's end); step's are not."""
+    does not measure a span. push holds each spanned stretch until the frame after it and then gives the
+    stretch and that frame; its poses and flags are the pipeline's (chunk 7: stretches across a chunk's
+    end); step's are not."""
     from egoga import disturb
     from egoga.pipeline import flag_names
 
