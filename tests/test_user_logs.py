@@ -90,7 +90,8 @@ def test_max_frames_below_one_is_refused(tmp_path, n):
 
 def test_folder_times_and_poses_longer_than_the_images(tmp_path):
     """A missing image shifted every later frame onto the previous frame's time and pose: a times.txt or
-    poses.txt of another length than the image list is refused, unless --max-frames reads its first lines."""
+    poses.txt of another length than the image list is refused, with --max-frames too (which reads the first
+    lines of files that match)."""
     root = _folder(tmp_path, n=3)
     (root / "times.txt").write_text("10.0\n10.05\n10.2\n10.3\n")
     with pytest.raises(PosesError, match="holds 4 timestamps but the folder has 3 images: it must hold one line "
@@ -103,7 +104,14 @@ def test_folder_times_and_poses_longer_than_the_images(tmp_path):
         FolderDataset(root=root)
     assert ei.value.path == str(root / "poses.txt")
     (root / "times.txt").write_text("10.0\n10.05\n10.2\n10.3\n")
-    ds = FolderDataset(root=root, max_frames=2)  # the first N lines of longer files
+    for what in ("times", "poses"):
+        with pytest.raises(PosesError, match=f"holds 4 {'timestamps' if what == 'times' else what} but the "
+                                             "folder has 3 images"):
+            FolderDataset(root=root, max_frames=2)
+        (root / "times.txt").write_text("10.0\n10.05\n10.2\n")
+    (root / "poses.txt").write_text(_poses_text(3))
+    ds = FolderDataset(root=root, max_frames=2)  # the first lines of files that match the folder
+    assert len(ds) == 2
     np.testing.assert_allclose(ds.timestamps, [10.0, 10.05])
     np.testing.assert_allclose(ds.gt_T_world_cam[:, 2, 3], [0.0, 1.0])
 

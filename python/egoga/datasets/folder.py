@@ -25,7 +25,8 @@ class FolderDataset(Dataset):
     numbers (names that are all decimal numbers, timestamps, by their value).
     Timestamps come from ``times.txt`` (one line per image, seconds) when present, else ``index / fps``.
     Ground truth: an optional KITTI pose file ``poses.txt`` beside the images (``poses=PATH``), one
-    line per image. With ``max_frames`` either file may be longer: its first lines are read.
+    line per image. Either file must hold one line per image of the folder, ``max_frames`` or not (a
+    missing image would shift every later frame onto another's line); ``max_frames`` reads the first.
     The sequence is named ``sequence``, else after the folder.
     """
 
@@ -69,14 +70,14 @@ class FolderDataset(Dataset):
         n = len(self.files)
         times_path = self.root / "times.txt"
         if times_path.is_file():
-            self.timestamps = _io.first_timestamps(times_path, n, "folder", exact=max_frames is None)
+            self.timestamps = _io.first_timestamps(times_path, len(all_files), "folder", exact=True)[:n]
         else:
             if not fps > 0:
                 raise ConfigError("fps must be positive")
             self.timestamps = np.arange(n, dtype=float) / float(fps)
         poses_path = Path(poses) if poses is not None else self.root / "poses.txt"
         if poses_path.is_file():
-            self.gt_T_world_cam = _io.first_poses(poses_path, n, "folder", exact=max_frames is None)
+            self.gt_T_world_cam = _io.first_poses(poses_path, len(all_files), "folder", exact=True)[:n]
         elif poses is not None:
             raise PosesError(poses_path, "pose file not found")
 
