@@ -347,7 +347,9 @@ NB_MODULE(_core, m) {
       .def(
           "__init__",
           [](egoga::Odometry* self, const egoga::OdometryConfig& cfg, const MotionArray& lut) {
-            new (self) egoga::Odometry(cfg, motions_from(lut));
+            const std::vector<egoga::Motion> motions = motions_from(lut);
+            nb::gil_scoped_release release;  // the BEV map's build, and a card's set-up
+            new (self) egoga::Odometry(cfg, motions);
           },
           "config"_a, "lut"_a)
       .def(
@@ -417,6 +419,8 @@ NB_MODULE(_core, m) {
           "load_frame",
           [](egoga::Odometry& o, nb::handle image, int slot) {
             const U8Image img = image_arg(image);
+            const egoga::ImageView v = view_of(img);
+            nb::gil_scoped_release release;  // the diagnostics run without the GIL, as register_frame does
             const egoga::Odometry::Exclusive hold(o);
             // Every slot holds the stream's frames (the reference, the current one, the next): a diagnostic
             // frame in one made the next register_frame measure against it, without an error.
@@ -424,8 +428,8 @@ NB_MODULE(_core, m) {
               throw egoga::UsageError("load_frame would overwrite the BEV slots of this estimator's stream (" +
                                       std::to_string(o.frames()) +
                                       " frames registered): call reset() first, or use another Odometry");
-            const egoga::FrameStats s = o.backend().load_frame(view_of(img), slot);
-            return nb::make_tuple(s.mean, s.stddev);
+            const egoga::FrameStats s = o.backend().load_frame(v, slot);
+            return std::make_pair(s.mean, s.stddev);
           },
           "image"_a, "slot"_a,
           "Resample a frame into BEV slot 0, 1 or 2 (diagnostics, with evaluate, search and bev); returns (mean, "
@@ -434,10 +438,15 @@ NB_MODULE(_core, m) {
       .def(
           "evaluate",
           [](egoga::Odometry& o, int ref_slot, int cur_slot, const MotionArray& cands, nb::handle corridor) {
-            const egoga::Odometry::Exclusive hold(o);
+            const std::vector<egoga::Motion> motions = motions_from(cands);
+            const auto band = corridor_from(corridor);
             std::vector<std::uint32_t> overlap;
-            std::vector<double> cost =
-                o.backend().evaluate(ref_slot, cur_slot, motions_from(cands), &overlap, corridor_from(corridor));
+            std::vector<double> cost;
+            {
+              nb::gil_scoped_release release;
+              const egoga::Odometry::Exclusive hold(o);
+              cost = o.backend().evaluate(ref_slot, cur_slot, motions, &overlap, band);
+            }
             const size_t n = cost.size();
             return nb::make_tuple(to_numpy(std::move(cost), {n}), to_numpy(std::move(overlap), {n}));
           },
@@ -454,8 +463,13 @@ NB_MODULE(_core, m) {
             control.locked = locked;
             control.lut_scale = lut_scale;
             control.corridor = corridor_from(corridor);
-            const egoga::Odometry::Exclusive hold(o);
-            const egoga::SearchResult r = o.backend().search(ref_slot, cur_slot, motion_from(prior), frame, control);
+            const egoga::Motion start = motion_from(prior);
+            egoga::SearchResult r;
+            {
+              nb::gil_scoped_release release;
+              const egoga::Odometry::Exclusive hold(o);
+              r = o.backend().search(ref_slot, cur_slot, start, frame, control);
+            }
             nb::dict d;
             d["motion"] = motion_tuple(r.motion);
             d["genes"] = genes_tuple(r.motion);
@@ -472,8 +486,13 @@ NB_MODULE(_core, m) {
           "bev",
           [](egoga::Odometry& o, int slot) {
             const egoga::BevGrid& g = o.bev_map().grid;
-            const egoga::Odometry::Exclusive hold(o);
-            return to_numpy(o.backend().bev(slot), {size_t(g.rows), size_t(g.cols)});
+            std::vector<float> cells;
+            {
+              nb::gil_scoped_release release;
+              const egoga::Odometry::Exclusive hold(o);
+              cells = o.backend().bev(slot);
+            }
+            return to_numpy(std::move(cells), {size_t(g.rows), size_t(g.cols)});
           },
           "slot"_a);
 

@@ -1556,3 +1556,44 @@ def test_a_measured_attitude_change_the_road_refuses_is_searched_instead():
     pop = oc.ga.population  # generations summed over both searches, as the evaluations are (pair 1: no scan)
     assert right[1].evaluations == pop + right[1].generations * (pop - pop // 2)
     assert wrong[1].evaluations == 2 * pop + wrong[1].generations * (pop - pop // 2)
+
+
+@pytest.mark.parametrize("call", ["search", "evaluate", "load_frame"])
+def test_the_diagnostics_let_other_threads_run(call, monkeypatch):
+    """search, evaluate, load_frame (and bev, the constructor) release the GIL while the core works, as
+    register_frame does: a Python thread counts on meanwhile. With the switch interval at 100 s no thread
+    is made to hand the GIL over, so the counter moves between the call's start and end only if the call
+    itself let go of it (the calls held it before: 0 counts)."""
+    import sys
+    import threading
+    import time
+
+    rng = np.random.default_rng(4)
+    odo, *_ = _two_frame_odometry(rng)
+    frame = rng.integers(0, 256, (DEFAULT_CAMERA.height_px, DEFAULT_CAMERA.width), dtype=np.uint8)
+    work = {
+        "search": lambda: odo.search(0, 1, (0.1, 0, 0, 0, 0, 0, 0), 1),
+        "evaluate": lambda: odo.evaluate(0, 1, np.tile(np.float32([[0.1, 0, 0]]), (20000, 1))),
+        "load_frame": lambda: [odo.load_frame(frame, 2) for _ in range(50)],
+    }[call]
+    counter, seen, done = [0], [], threading.Event()
+
+    def worker():
+        before = counter[0]
+        work()
+        seen.append(counter[0] - before)
+        done.set()
+
+    monkeypatch.setattr(sys, "getswitchinterval", sys.getswitchinterval)  # restored below
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(100.0)
+    try:
+        t = threading.Thread(target=worker)
+        t.start()
+        while not done.is_set():
+            counter[0] += 1
+            time.sleep(0)  # hands the GIL to the worker at its start, and back whenever it lets go
+        t.join()
+    finally:
+        sys.setswitchinterval(old)
+    assert seen[0] > 0, seen
