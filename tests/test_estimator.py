@@ -276,3 +276,93 @@ def test_a_kitti_stream_pushed_spans_a_washed_out_stretch_as_the_pipeline_does(k
     np.testing.assert_array_equal(steps[:18], run.poses[:18])
     yaw_error = lambda poses: abs(math.degrees(poses[41, 2] - run.gt_poses[41, 2]))  # noqa: E731
     assert yaw_error(run.poses) < 0.2 and yaw_error(steps) > 0.7, (yaw_error(run.poses), yaw_error(steps))
+
+
+def test_for_dataset_takes_the_datasets_config_defaults(tmp_path):
+    """The indoor floor camera's search settings (its dataset's config_defaults: millimetre spreads) are
+    what `egoga run` layers under a config; Estimator.for_dataset takes them with the camera, and gives
+    the pipeline's poses. With the camera alone (the road defaults) the stream drifts: measured 0.16 m
+    sideways by frame 59 of this loop, against the pipeline's 0.3 mm."""
+    ds = open_dataset("indoor", sequence="loop-gravel-1", max_frames=20)
+    cfg = config_mod.load_config(None, {"device": "cpu"}, base=ds.config_defaults)
+    OdometryPipeline(ds, cfg).build_lut().save(tmp_path / "lut.csv")
+    run = OdometryPipeline(ds, {"device": "cpu", "lut": {"path": str(tmp_path / "lut.csv")}}).run()
+    est = Estimator.for_dataset(ds, config={"device": "cpu"}, lut=tmp_path / "lut.csv")
+    assert est.config["ga"]["prior_seeds"] == ds.config_defaults["ga"]["prior_seeds"]
+    np.testing.assert_array_equal(np.array([est.step(ds[i].image, ds[i].timestamp).pose for i in range(20)]),
+                                  run.poses)
+    bare = Estimator(ds.camera, config={"device": "cpu"}, lut=tmp_path / "lut.csv")
+    assert bare.config["ga"]["prior_seeds"] != ds.config_defaults["ga"]["prior_seeds"]
+    with pytest.raises(ConfigError, match="must be an egoga dataset"):
+        Estimator.for_dataset(ds.camera)
+    with pytest.raises(ConfigError, match="defaults must be a dict"):
+        Estimator(ds.camera, defaults=[1])
+
+
+@pytest.mark.parametrize("where", ["span", "register"])
+def test_push_interrupted_goes_on_where_it_stopped(tmp_path, monkeypatch, where):
+    """A Ctrl-C inside push while it releases a stretch: in the span's measurement (before anything
+    changed: the stretch stays held, and the same frame pushed again releases it), or between two of the
+    stretch's frames registering (those the core took are returned by the next call, the rest registered
+    then). Either way every frame comes out once, in order, with the poses of an uninterrupted stream."""
+    from egoga import pipeline
+
+    monkeypatch.setattr(OdometryPipeline, "make_rotation", lambda self: _HashRotation())
+    src = open_dataset("synthetic", max_frames=12)
+    white = np.full_like(src[0].image, 255)
+    frames = [(white if k in (4, 5) else src[k].image, src.timestamps[k]) for k in range(12)]
+    cfg = {"device": "cpu", "ga": {"seed": 0}}
+    with pytest.warns(UserWarning, match="built-in road motions"):
+        ref_est, est = Estimator(src.camera, config=cfg), Estimator(src.camera, config=cfg)
+    ref = [r.pose for im, t in frames for r in ref_est.push(im, t)] + [r.pose for r in ref_est.flush()]
+    out = [r for im, t in frames[:6] for r in est.push(im, t)]
+    assert len(out) == 4 and len(est._held) == 2
+    if where == "span":
+        real = pipeline.span_shares
+
+        def interrupted(*a, **k):
+            raise KeyboardInterrupt
+
+        monkeypatch.setattr(pipeline, "span_shares", interrupted)
+        with pytest.raises(KeyboardInterrupt):
+            est.push(*frames[6])
+        assert len(est._held) == 2 and est.odometry.frames == 4
+        monkeypatch.setattr(pipeline, "span_shares", real)
+        out += est.push(*frames[6])  # the same frame again: it releases the stretch now
+    else:
+        real, calls = Estimator._step, []
+
+        def second_interrupted(self, *a, **k):
+            calls.append(1)
+            if len(calls) == 2:
+                raise KeyboardInterrupt
+            return real(self, *a, **k)
+
+        monkeypatch.setattr(Estimator, "_step", second_interrupted)
+        with pytest.raises(KeyboardInterrupt):
+            est.push(*frames[6])
+        # frame 4 registered (its result waits), 5 and 6 pending with their shares
+        assert est.odometry.frames == 5 and len(est._pending) == 2 and len(est._ready) == 1
+        monkeypatch.setattr(Estimator, "_step", real)
+        with pytest.raises(UsageError, match="holds 3 frames"):
+            est.step(*frames[7])
+        with pytest.raises(FrameError, match="not later"):  # frame 6 was taken: pushing it again is refused
+            est.push(*frames[6])
+        assert est.odometry.frames == 5
+    for im, t in frames[7:]:
+        out += est.push(im, t)
+    out += est.flush()
+    assert [r.index for r in out] == list(range(12))
+    np.testing.assert_array_equal(np.array([r.pose for r in out]), np.array(ref))
+
+
+def test_a_timestamp_is_a_number_of_seconds():
+    ds = open_dataset("synthetic", max_frames=3)
+    with pytest.warns(UserWarning, match="built-in road motions"):
+        est = Estimator(ds.camera, config={"device": "cpu"})
+    for bad in ("0.1", True, None, np.array([0.3]), math.nan):
+        for call in (est.step, est.push):
+            with pytest.raises(FrameError, match="timestamp"):
+                call(ds[0].image, bad)
+    assert est.odometry.frames == 0
+    assert est.step(ds[0].image, np.float32(0.0)).index == 0 and est.push(ds[1].image, np.int64(1))[0].index == 1

@@ -183,13 +183,14 @@ def test_in_memory_frame_of_another_size_is_a_frame_error(lut_file):
 
     for extra in ({}, {"disturb": {"blur_px": 3.0}}):
         pipe = OdometryPipeline(Odd(), _cfg(lut_file, **LIGHT, **extra), chunk=2)
-        with pytest.raises(FrameError, match=r"frame is 155x46 uint8, the camera expects 155x47 uint8") as ei:
+        with pytest.raises(FrameError, match=r"frame is 155x46 uint8 \(width x height\), the camera expects 155x47 "
+                           ) as ei:
             pipe.run()
         assert ei.value.path == "<odd frame 6>"
     # the disturbance's own check, before it disturbs anything (the pipeline's would name it as well)
     d = DisturbedDataset(Odd(), {"blur_px": 3.0})
     assert d[5].image.shape == (SMALL.height_px, SMALL.width)
-    with pytest.raises(FrameError, match=r"frame is 155x46 uint8, the camera expects 155x47 uint8") as ei:
+    with pytest.raises(FrameError, match=r"frame is 155x46 uint8 \(width x height\), the camera expects 155x47 ") as ei:
         d[6]
     assert ei.value.path == "<odd frame 6>"
 

@@ -512,3 +512,41 @@ def test_a_share_of_a_span_divides_its_rotation_and_distance():
     for bad in ((0.5, 0), (0.0, 2), (1.5, 2), (math.nan, 2)):
         with pytest.raises(ValueError, match="a share is a fraction"):
             e.share(*bad)
+
+
+def test_a_dataset_that_refills_one_buffer_or_hands_over_fortran_frames_gives_the_poses_of_fresh_ones():
+    """A user's dataset whose __getitem__ refills one buffer for every frame (the run keeps a chunk's frames
+    while it decodes the next: with the buffer kept, every frame read as the last one decoded, and the run
+    as a standstill, unflagged), or hands over Fortran-ordered or RGB frames."""
+    from egoga.datasets import open_dataset
+    from egoga.datasets.base import Dataset, Frame
+    from egoga.errors import FrameError
+
+    src = open_dataset("synthetic", max_frames=12)
+
+    class Refilled(Dataset):
+        def __init__(self, layout):
+            self.camera, self.timestamps, self.name, self.sequence = src.camera, src.timestamps, "mine", "mine"
+            self.layout = layout
+            self.buf = np.empty_like(src[0].image)
+
+        def __getitem__(self, i):
+            if self.layout == "fortran":
+                return Frame(np.asfortranarray(src[i].image), src.timestamps[i], f"f{i}.png")
+            if self.layout == "rgb":
+                return Frame(np.repeat(src[i].image[:, :, None], 3, axis=2), src.timestamps[i], f"f{i}.png")
+            self.buf[:] = src[i].image
+            return Frame(self.buf, src.timestamps[i], f"f{i}.png")
+
+    cfg = config_mod.load_config(None, {"device": "cpu", "ga": {"seed": 0}}, base=src.config_defaults)
+    lut = OdometryPipeline(src, cfg).build_lut()
+    fresh = OdometryPipeline(src, cfg, chunk=5)
+    fresh.lut = lut
+    ref = fresh.run().poses
+    assert ref[-1, 0] > 3.0  # the road moves
+    for layout in ("refilled", "fortran"):
+        pipe = OdometryPipeline(Refilled(layout), cfg, chunk=5)
+        pipe.lut = lut
+        np.testing.assert_array_equal(pipe.run().poses, ref, err_msg=layout)
+    with pytest.raises(FrameError, match=r"f0.png: frame is \d+x\d+x3 uint8 \(width x height x channels\)"):
+        OdometryPipeline(Refilled("rgb"), cfg).checked_frame(0)

@@ -60,8 +60,9 @@ from typing import Any
 
 import numpy as np
 
+from egoga.datasets import _io
 from egoga.datasets.base import Dataset, Frame
-from egoga.errors import ConfigError, FrameError
+from egoga.errors import ConfigError
 
 #: The config's ``disturb`` section: every disturbance off.
 DEFAULTS: dict[str, Any] = {
@@ -205,11 +206,8 @@ class DisturbedDataset(Dataset):
             raise IndexError(index)
         src = int(self.source_index[index])
         f = self.base[src]
-        cam = self.camera
-        if f.image.shape != (cam.height_px, cam.width) or f.image.dtype != np.uint8:  # as the pipeline's check
-            raise FrameError(f.path, f"frame is {f.image.shape[1]}x{f.image.shape[0]} {f.image.dtype}, "
-                             f"the camera expects {cam.width}x{cam.height_px} uint8")
-        return Frame(image=self.disturb(f.image, src), timestamp=float(self.timestamps[index]), path=f.path)
+        image = _io.checked_grey(f.image, self.camera, f.path)  # as the pipeline checks a frame
+        return Frame(image=self.disturb(image, src), timestamp=float(self.timestamps[index]), path=f.path)
 
     def lut_source(self, T_vehicle_camera: np.ndarray):
         """The wrapped dataset's LUT source (the estimator is not told about the disturbance)."""

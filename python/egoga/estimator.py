@@ -52,6 +52,19 @@ from egoga.datasets.base import CameraSpec, Dataset
 from egoga.errors import ConfigError, FrameError, UsageError
 
 
+def _timestamp(value) -> float:
+    """A frame's timestamp as a float: a real number (a Python or numpy int or float), finite; FrameError
+    otherwise (a string, a bool, None, an array)."""
+    import numbers
+
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise FrameError("<stream>", f"timestamp must be a number of seconds, got {type(value).__name__} {value!r}")
+    t = float(value)
+    if not math.isfinite(t):
+        raise FrameError("<stream>", f"timestamp is not finite ({t})")
+    return t
+
+
 class _Stream(Dataset):
     """A dataset of no frames: the camera, and no ground truth or LUT source of its own."""
 
@@ -73,18 +86,23 @@ class Estimator:
             :mod:`egoga.config`, e.g. ``{"device": "cuda"}``), or None for the defaults.
         lut: a LUT file (``egoga lut build``); None takes the config's ``lut.path``, else, for a
             road camera, egoga's built-in road motions (warned), else none.
+        defaults: config sections layered under ``config``, as a dataset's ``config_defaults`` are
+            under ``egoga run``'s (the indoor floor camera's search spreads); :meth:`for_dataset`
+            takes a dataset's camera and these together.
     """
 
     def __init__(self, camera: CameraSpec, config: str | Path | dict[str, Any] | None = None,
-                 lut: str | Path | None = None):
+                 lut: str | Path | None = None, defaults: dict[str, Any] | None = None):
         from egoga.pipeline import OdometryPipeline
 
         if not isinstance(camera, CameraSpec):
             raise ConfigError(f"camera must be an egoga.datasets.CameraSpec, got {type(camera).__name__}")
+        if defaults is not None and not isinstance(defaults, dict):
+            raise ConfigError(f"defaults must be a dict of config sections or None, got {type(defaults).__name__}")
         if isinstance(config, dict):
-            cfg = config_mod.load_config(None, config)
+            cfg = config_mod.load_config(None, config, base=defaults)
         elif config is None or isinstance(config, (str, Path)):
-            cfg = config_mod.load_config(config)
+            cfg = config_mod.load_config(config, base=defaults)
         else:
             raise ConfigError(f"config must be a file, a dict or None, got {type(config).__name__}")
         if lut is not None:
@@ -100,9 +118,22 @@ class Estimator:
         # push(): the frames of a stretch without texture held back until the frame after it (_Held)
         self._span_pairs = int(cfg["rotation"]["span_pairs"]) if self.rotation is not None else 0
         self._min_std = float(cfg["odometry"]["min_texture_std"])
-        self._held: list[tuple[np.ndarray, float, Any]] = []
+        self._held: list[tuple[np.ndarray, float]] = []
         self._anchor: tuple[np.ndarray, float] | None = None  # the frame before the held stretch
-        self._previous: tuple[np.ndarray, float, bool] | None = None  # the last pushed frame, and if blank
+        self._previous: tuple[np.ndarray, float, bool | None] | None = None  # the last frame taken, if blank
+        # A released stretch: the frames still to register, with their shares, and the results not yet
+        # returned. Both outlive an interruption (Ctrl-C between two frames), and the next call goes on.
+        self._pending: list[tuple[np.ndarray, float, Any]] = []
+        self._ready: list = []
+
+    @classmethod
+    def for_dataset(cls, dataset: Dataset, config: str | Path | dict[str, Any] | None = None,
+                    lut: str | Path | None = None) -> Estimator:
+        """An estimator for frames like `dataset`'s: its camera, and its ``config_defaults`` under
+        `config`, as ``egoga run`` on it takes them (so that fed its frames, it gives that run's poses)."""
+        if not isinstance(dataset, Dataset):
+            raise ConfigError(f"dataset must be an egoga dataset, got {type(dataset).__name__}")
+        return cls(dataset.camera, config, lut, defaults=dataset.config_defaults)
 
     @property
     def lut(self):
@@ -120,12 +151,14 @@ class Estimator:
         camera's size, the timestamp finite and later than the previous one (FrameError otherwise,
         and nothing is registered)."""
         with self._entered("step"):
-            if self._held:
-                raise UsageError(f"Estimator.step while push holds {len(self._held)} frames of a stretch without "
+            waiting = len(self._held) + len(self._pending) + len(self._ready)
+            if waiting:
+                raise UsageError(f"Estimator.step while push holds {waiting} frames of a stretch without "
                                  "texture: go on with push, or take them with flush() first")
             img = self._checked(image)
-            result = self._step(img, timestamp)
-            self._previous = (img, float(timestamp), None)
+            t = _timestamp(timestamp)
+            result = self._step(img, t)
+            self._previous = (img, t, None)
             return result
 
     def push(self, image: np.ndarray, timestamp: float) -> list:
@@ -139,55 +172,78 @@ class Estimator:
         nothing is registered or held); a held frame is copied."""
         with self._entered("push"):
             img = self._checked(image)
-            t = float(timestamp)
+            t = _timestamp(timestamp)
             previous = self._previous
-            if not math.isfinite(t):  # checked here, since a held frame reaches the core only later
-                raise FrameError("<stream>", f"timestamp is not finite ({timestamp})")
-            if previous is not None and not t > previous[1]:
+            if previous is not None and not t > previous[1]:  # here, since a held frame reaches the core later
                 raise FrameError("<stream>", f"timestamp {t} s is not later than the previous frame's "
                                              f"({previous[1]} s)")
+            self._drain()  # what an interrupted call left
             if self._span_pairs <= 1:
-                result = self._step(img, t)
-                self._previous = (img, t, None)
-                return [result]
+                self._take(img, t, None)
+                return self._delivered()
             blank = self._blank(img)
             if self._held:
-                self._previous = (img, t, blank)
                 if blank and len(self._held) < self._span_pairs - 1:
                     self._held.append((img, t))
-                    return []
-                if blank:  # longer than span_pairs: let through, as egoga run leaves it to the core
-                    return self._release(None) + [self._step(img, t)]
-                return self._release((img, t))
+                    self._previous = (img, t, blank)
+                elif blank:  # longer than span_pairs: let through, as egoga run leaves it to the core
+                    self._release(None)
+                    self._take(img, t, blank)
+                else:
+                    self._release((img, t))
+                return self._delivered()
             if blank and previous is not None and not (self._blank(previous[0]) if previous[2] is None
                                                        else previous[2]) and self._own(img) is None:
                 self._anchor = previous[:2]
                 self._held.append((img, t))
                 self._previous = (img, t, blank)
-                return []
-            result = self._step(img, t)
-            self._previous = (img, t, blank)
-            return [result]
+                return self._delivered()
+            self._take(img, t, blank)
+            return self._delivered()
 
     def flush(self) -> list:
         """The FrameResults of the frames ``push`` still holds (a stretch without texture at the end of
         the stream, which nothing measures over: the constant velocity, as ``egoga run`` does)."""
         with self._entered("flush"):
-            return self._release(None)
+            self._drain()
+            self._release(None)
+            return self._delivered()
 
-    def _release(self, after: tuple[np.ndarray, float] | None) -> list:
+    def _take(self, img: np.ndarray, t: float, blank: bool | None) -> None:
+        """Register one frame now (its own measurement), as the last frame taken."""
+        self._ready.append(self._step(img, t))
+        self._previous = (img, t, blank)
+
+    def _release(self, after: tuple[np.ndarray, float] | None) -> None:
         """Register the held stretch, then `after` (the frame with texture after it): the stretch's pairs
         and `after`'s take their shares of the span's measurement where the front end measured nothing
-        of their own (pipeline.span_shares); with `after` None, the held frames alone, without shares."""
+        of their own (pipeline.span_shares); with `after` None, the held frames alone, without shares.
+        The span is measured before anything changes, so an interruption there leaves the stretch held."""
         from egoga.pipeline import span_shares
 
-        held, self._held = self._held + ([after] if after is not None else []), []
+        frames = self._held + ([after] if after is not None else [])
+        if not frames:
+            return
         shares = None
         if after is not None:
-            times = [self._anchor[1]] + [t for _, t in held]
+            times = [self._anchor[1]] + [t for _, t in frames]
             shares = span_shares(self._pipe, self.rotation, self._anchor[0], after[0], times)
-        self._anchor = None
-        return [self._step(img, t, shares[j] if shares else None) for j, (img, t) in enumerate(held)]
+        self._pending = [(img, t, shares[j] if shares else None) for j, (img, t) in enumerate(frames)]
+        self._held, self._anchor = [], None
+        if after is not None:
+            self._previous = (after[0], after[1], False)  # taken: pending, as the stretch is
+        self._drain()
+
+    def _drain(self) -> None:
+        """Register the pending frames in order; each leaves the list only once the core took it."""
+        while self._pending:
+            img, t, share = self._pending[0]
+            self._ready.append(self._step(img, t, share))
+            self._pending.pop(0)
+
+    def _delivered(self) -> list:
+        out, self._ready = self._ready, []
+        return out
 
     @contextlib.contextmanager
     def _entered(self, what: str):
@@ -238,3 +294,4 @@ class Estimator:
             self.odometry.reset()
             self._last = (None, None)
             self._held, self._anchor, self._previous = [], None, None
+            self._pending, self._ready = [], []

@@ -304,14 +304,16 @@ class OdometryPipeline:
         return pairs, (images[-1], moments[-1])
 
     def checked_frame(self, index: int):
-        """Frame `index` of the dataset, refused (FrameError, naming the file) unless it is 8-bit at the
-        camera's size; decode errors name the file too."""
-        cam = self.dataset.camera
+        """Frame `index` of the dataset, refused (FrameError, naming the file) unless it is 8-bit grey at
+        the camera's size; decode errors name the file too. Its image is a C-ordered copy of the
+        dataset's: the run keeps a chunk's frames (and the previous chunk's last) while it decodes the
+        next, and a dataset may hand every frame over in one buffer it refills."""
+        from egoga.datasets import _io
+        from egoga.datasets.base import Frame
+
         f = self.dataset[index]
-        if f.image.shape != (cam.height_px, cam.width) or f.image.dtype != np.uint8:
-            raise FrameError(f.path, f"frame is {f.image.shape[1]}x{f.image.shape[0]} "
-                             f"{f.image.dtype}, the camera expects {cam.width}x{cam.height_px} uint8")
-        return f
+        img = _io.checked_grey(f.image, self.dataset.camera, f.path)
+        return Frame(image=np.array(img, order="C", copy=True), timestamp=f.timestamp, path=f.path)
 
     # -- run ---------------------------------------------------------------------------------
     def run(self) -> RunResult:

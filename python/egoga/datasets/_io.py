@@ -49,6 +49,18 @@ def list_images(folder: Path) -> list[Path]:
     return files
 
 
+def checked_grey(image, camera, path: str) -> np.ndarray:
+    """`image` as an array, refused (FrameError naming `path`) unless it is 8-bit grey at the size of
+    `camera` (a CameraSpec)."""
+    img = np.asarray(image)
+    if img.shape != (camera.height_px, camera.width) or img.dtype != np.uint8:
+        got = "x".join(str(v) for v in img.shape[1::-1]) + "".join(f"x{v}" for v in img.shape[2:])
+        axes = "width x height" + (" x channels" if img.ndim > 2 else "")
+        raise FrameError(path, f"frame is {got} {img.dtype} ({axes}), the camera expects "
+                         f"{camera.width}x{camera.height_px} uint8 grey")
+    return img
+
+
 def first_frames(files: list[Path], max_frames) -> list[Path]:
     """``files``, or their first ``max_frames`` (a whole number, at least 1: 0 would leave no frame to
     run, and a negative number would drop frames from the end as a slice does)."""
