@@ -131,7 +131,8 @@ std::unique_ptr<Backend> make_backend(Device device, std::string* note) {
     }
   }
 #else
-  const std::string why = "egoga was built without the CUDA backend (no CUDA toolkit at build time)";
+  const std::string why =
+      "egoga was built without the CUDA backend (no CUDA toolkit at build time, or EGOGA_WITH_CUDA=OFF)";
 #endif
   if (device == Device::kCuda) throw BackendError("device='cuda' requested but " + why);
   if (note) *note = why;

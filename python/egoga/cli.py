@@ -32,7 +32,7 @@ synth_app = typer.Typer(add_completion=False, help="Generate synthetic datasets 
 app.add_typer(synth_app, name="synth")
 calibrate_app = typer.Typer(add_completion=False,
                             help="Calibrate the camera and the vehicle from ground truth (the effective height, "
-                                 "the lateral kinematics).")
+                                 "the written poses' axes, the lateral kinematics).")
 app.add_typer(calibrate_app, name="calibrate")
 console = Console(stderr=True)
 out_console = Console(width=None if sys.stdout.isatty() else 110)
@@ -514,7 +514,7 @@ def experiment_indoor(
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="results folder [default: results/indoor_<time>]"),
     sequences: Optional[str] = typer.Option(None, "--sequences", "-s", help=_INDOOR_SEQUENCES_HELP),
     frames: Optional[int] = typer.Option(None, "--frames", help="frames per sequence [default: each motion's]"),
-    quick: bool = typer.Option(False, "--quick", help="the CI-sized suite (4 short sequences, about 75 pairs)"),
+    quick: bool = typer.Option(False, "--quick", help="the CI-sized suite (4 short sequences, 84 pairs)"),
     device: str = typer.Option("cpu", "--device", help="auto | cpu | cuda"),
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="config file merged over the indoor settings"),
     noise: float = typer.Option(1.0, "--noise", help="sensor noise [grey levels]"),
