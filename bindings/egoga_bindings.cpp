@@ -223,6 +223,7 @@ NB_MODULE(_core, m) {
   m.attr("FLAG_STATIONARY") = static_cast<int>(egoga::kFlagStationary);
   m.attr("FLAG_SPEED_SCAN") = static_cast<int>(egoga::kFlagSpeedScan);
   m.attr("FLAG_ATTITUDE_FREE") = static_cast<int>(egoga::kFlagAttitudeFree);
+  m.attr("FLAG_DISTANCE_FUSED") = static_cast<int>(egoga::kFlagDistanceFused);
   m.attr("SPEED_GATE_HISTORY") = static_cast<int>(egoga::kSpeedGateHistory);
   m.attr("SPEED_GATE_MAX_RUN") = egoga::kSpeedGateMaxRun;
   m.attr("ACQUIRE_SAMPLES") = egoga::kAcquireSamples;
@@ -313,6 +314,7 @@ NB_MODULE(_core, m) {
       .def_rw("normalize_intensity", &egoga::OdometryConfig::normalize_intensity)
       .def_rw("accel_scale", &egoga::OdometryConfig::accel_scale)
       .def_rw("accel_window", &egoga::OdometryConfig::accel_window)
+      .def_rw("distance_weight", &egoga::OdometryConfig::distance_weight)
       .def_rw("lut_dt", &egoga::OdometryConfig::lut_dt)
       .def_rw("nonholonomic", &egoga::OdometryConfig::nonholonomic)
       .def_rw("lever_arm", &egoga::OdometryConfig::lever_arm)

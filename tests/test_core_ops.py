@@ -1559,41 +1559,91 @@ def test_a_measured_attitude_change_the_road_refuses_is_searched_instead():
 
 
 @pytest.mark.parametrize("call", ["search", "evaluate", "load_frame"])
-def test_the_diagnostics_let_other_threads_run(call, monkeypatch):
+def test_the_diagnostics_let_other_threads_run(call):
     """search, evaluate, load_frame (and bev, the constructor) release the GIL while the core works, as
-    register_frame does: a Python thread counts on meanwhile. With the switch interval at 100 s no thread
-    is made to hand the GIL over, so the counter moves between the call's start and end only if the call
-    itself let go of it (the calls held it before: 0 counts)."""
+    register_frame does: a Python thread counts on meanwhile. The worker reads the counter just before the
+    call and just after it. The main thread counts only while it holds the GIL and waits (handing the GIL
+    over) between counts; with the switch interval at 100 s no thread is made to hand it over, so the
+    counter moves during the call only if the call let go of it (the calls held it before: 0 counts)."""
     import sys
     import threading
-    import time
 
     rng = np.random.default_rng(4)
     odo, *_ = _two_frame_odometry(rng)
-    frame = rng.integers(0, 256, (DEFAULT_CAMERA.height_px, DEFAULT_CAMERA.width), dtype=np.uint8)
+    frame = rng.integers(0, 256, (90, 160), dtype=np.uint8)  # _two_frame_odometry's camera
     work = {
         "search": lambda: odo.search(0, 1, (0.1, 0, 0, 0, 0, 0, 0), 1),
         "evaluate": lambda: odo.evaluate(0, 1, np.tile(np.float32([[0.1, 0, 0]]), (20000, 1))),
-        "load_frame": lambda: [odo.load_frame(frame, 2) for _ in range(50)],
+        "load_frame": lambda: [odo.load_frame(frame, 2) for _ in range(2000)],
     }[call]
-    counter, seen, done = [0], [], threading.Event()
+    counter, seen, started, done = [0], [], threading.Event(), threading.Event()
 
     def worker():
-        before = counter[0]
-        work()
-        seen.append(counter[0] - before)
-        done.set()
+        started.set()
+        try:
+            before = counter[0]
+            work()
+            seen.append(counter[0] - before)
+        except Exception as e:  # noqa: BLE001  (reported below, not left to hang the main thread)
+            seen.append(e)
+        finally:
+            done.set()
 
-    monkeypatch.setattr(sys, "getswitchinterval", sys.getswitchinterval)  # restored below
     old = sys.getswitchinterval()
     sys.setswitchinterval(100.0)
     try:
         t = threading.Thread(target=worker)
         t.start()
-        while not done.is_set():
+        started.wait()
+        while not done.wait(0.001):  # waits without the GIL; counts with it
             counter[0] += 1
-            time.sleep(0)  # hands the GIL to the worker at its start, and back whenever it lets go
         t.join()
     finally:
         sys.setswitchinterval(old)
-    assert seen[0] > 0, seen
+    assert isinstance(seen[0], int) and seen[0] > 0, seen
+
+
+def test_a_measured_distance_is_weighed_into_the_forward_motion_on_the_searchs_scale():
+    """odometry.distance_weight: the synthetic road at 0.5-0.6 m a pair, each pair's measured distance 7 %
+    long (a bias of the road points' height) with a +-3 % scatter, pair 16's 40 % long (a lost track). The
+    distance's scale is the median ratio of the searched motion to the distance over the pairs before (at
+    least 10), so from pair 11 each output dx is the search's plus 0.3 of the way to the distance on that
+    scale; pair 16's lies more than 15 % off and is left out, and counts in the scale's median as any other.
+    The searches are the same as with the weight 0 (the next pair's prior stays the search's), so the
+    outputs follow from them exactly."""
+    dx = 0.5 + 0.1 * np.sin(np.arange(24) / 3.0)
+    imgs, lut = _road_with_a_flat_stretch(dx, [])
+    scatter = 0.03 * np.where(np.arange(24) % 3 == 0, 1.0, -0.5)
+    dist = dx * 1.07 * (1 + scatter)
+    dist[15] = dx[15] * 1.4  # pair 16
+    runs = {}
+    for w in (0.0, 0.3):
+        cfg = config_mod.load_config(None, {"device": "cpu", "odometry": {"distance_weight": w}})
+        oc = config_mod.core_config(cfg, DEFAULT_CAMERA)
+        assert oc.distance_weight == w
+        odo = _core.Odometry(oc, lut)
+        runs[w] = [odo.register_frame(imgs[0], 0.0)] + [
+            odo.register_frame(im, 0.1 * k, (0.0, 0.0, 0.0, False, float(dist[k - 1])))
+            for k, im in enumerate(imgs[1:], start=1)]
+    base, fused = runs[0.0], runs[0.3]
+    assert [r.cost for r in base] == [r.cost for r in fused]  # the same searches
+    assert not any(r.flags & (_core.FLAG_FALLBACK | _core.FLAG_IMPLAUSIBLE) for r in base[1:])
+    ratios = []
+    for k in range(1, 25):
+        b, f, d = float(base[k].motion[0]), float(fused[k].motion[0]), float(dist[k - 1])
+        expect, on = b, False
+        if len(ratios) >= 10:
+            c = float(np.median(ratios[-100:]))
+            if abs(c * d - b) < 0.15 * b:
+                expect, on = b + 0.3 * (c * d - b), True
+        ratios.append(b / d)
+        assert bool(fused[k].flags & _core.FLAG_DISTANCE_FUSED) == on, k
+        assert not base[k].flags & _core.FLAG_DISTANCE_FUSED
+        assert f == pytest.approx(expect, rel=1e-6), k
+        assert on == (k >= 11 and k != 16), k
+    # the weighed pairs move towards the truth where the distance's scatter does: within 1 % of the search
+    moved = np.array([float(fused[k].motion[0]) - float(base[k].motion[0]) for k in range(11, 25)])
+    assert np.abs(moved).max() < 0.03 * 0.6 and np.abs(moved).max() > 0
+    for bad in (-0.1, 1.5, math.nan):
+        with pytest.raises(ConfigError, match="distance_weight"):
+            config_mod.load_config(None, {"odometry": {"distance_weight": bad}})

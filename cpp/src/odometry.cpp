@@ -68,6 +68,7 @@ void OdometryConfig::check() const {
   if (!(min_confidence >= 0.0 && min_confidence < 1.0)) fail("min_confidence must be in [0, 1)");
   if (!std::isfinite(lut_dt) || lut_dt < 0.0) fail("lut_dt must be finite and >= 0 (s; 0: none)");
   if (!(std::abs(accel_scale) <= 0.1)) fail("accel_scale must be a number in [-0.1, 0.1] (s^2/m; 0: none)");
+  if (!(distance_weight >= 0.0 && distance_weight <= 1.0)) fail("distance_weight must be a number in [0, 1] (0: none)");
   if (!(accel_window >= 0.05 && accel_window <= 10.0)) fail("accel_window must be in [0.05, 10] (s)");
   if (!(std::abs(lever_arm) <= 10.0)) fail("lever_arm must be a number in [-10, 10] (m)");
   if (!(std::abs(crab_angle) <= 0.1)) fail("crab_angle must be a number in [-0.1, 0.1] (rad)");
@@ -149,6 +150,7 @@ void Odometry::reset() {
   gate_time_ = 0.0;
   gated_run_ = 0;
   speed_known_ = false;
+  distance_ratios_.clear();
 }
 
 namespace {
@@ -213,6 +215,29 @@ bool Odometry::expected_motion(double dt, double distance, double* centre, doubl
   *centre = ch;
   *bound = bh;
   return history;
+}
+
+void Odometry::fuse_distance(double distance, FrameResult* r) {
+  const double dx = static_cast<double>(r->motion.dx);
+  if (!(config_.distance_weight > 0.0) || !std::isfinite(distance) || !(distance > kDistanceFuseMin) ||
+      !(dx > kDistanceFuseMin))
+    return;
+  if (distance_ratios_.size() >= kDistanceScaleMinPairs) {
+    std::vector<double> v(distance_ratios_.begin(), distance_ratios_.end());
+    const std::size_t mid = v.size() / 2;
+    std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(mid), v.end());
+    double c = v[mid];
+    if (v.size() % 2 == 0) c = 0.5 * (c + *std::max_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(mid)));
+    const double d = c * distance;  // the distance on the search's scale
+    if (std::abs(d - dx) < kDistanceFuseGate * dx) {
+      const double f = 1.0 + config_.distance_weight * (d - dx) / dx;
+      r->motion.dx = static_cast<float>(dx * f);
+      r->motion.dy = static_cast<float>(static_cast<double>(r->motion.dy) * f);
+      r->flags |= kFlagDistanceFused;
+    }
+  }
+  distance_ratios_.push_back(dx / distance);
+  while (distance_ratios_.size() > kDistanceScalePairs) distance_ratios_.pop_front();
 }
 
 double Odometry::distance_bound(double distance) const {
@@ -609,8 +634,8 @@ std::vector<FrameResult> Odometry::register_frames(const std::vector<ImageView>&
 }
 
 Odometry::StepState Odometry::step_state() const {
-  return StepState{frames_,   cur_slot_, next_uploaded_, pose_,      prior_,     prior_dt_,   last_timestamp_,
-                   last_std_, speeds_,   gate_speeds_,   gate_time_, gated_run_, speed_known_};
+  return StepState{frames_,   cur_slot_, next_uploaded_, pose_,      prior_,       prior_dt_,        last_timestamp_,
+                   last_std_, speeds_,   gate_speeds_,   gate_time_, gated_run_,   speed_known_,     distance_ratios_};
 }
 
 void Odometry::restore(StepState&& s) {
@@ -627,6 +652,7 @@ void Odometry::restore(StepState&& s) {
   gate_time_ = s.gate_time;
   gated_run_ = s.gated_run;
   speed_known_ = s.speed_known;
+  distance_ratios_ = std::move(s.distance_ratios);
 }
 
 FrameResult Odometry::step(const ImageView& image, double timestamp, const ImageView* next,
@@ -793,6 +819,7 @@ FrameResult Odometry::advance(const ImageView& image, double timestamp, const Im
         r.motion.dx = static_cast<float>(static_cast<double>(r.motion.dx) * f);
         r.motion.dy = static_cast<float>(static_cast<double>(r.motion.dy) * f);
       }
+      if (!scanned) fuse_distance(distance, &r);
       // Constant velocity for the motion; the running mean of the attitude seeds the next search.
       const float w = static_cast<float>(attitude_weight(
           config_.ga.plane_smoothing, config_.ga.plane_motion_ref,

@@ -12,7 +12,8 @@ Sections:
               normalize_intensity (each frame's grey levels mapped onto a running mean and standard deviation
               before the cost: invariant to per-frame gain and offset; false = the paper's raw grey levels;
               null = true for a projecting camera, false for a camera looking down at a floor),
-              accel_scale and accel_window (the body's pitch under acceleration), max_accel [m/s^2] and
+              accel_scale and accel_window (the body's pitch under acceleration), distance_weight (a
+              pair's road distance weighed into its forward motion, on the search's scale), max_accel [m/s^2] and
               speed_slack [m] (the speed gate: a pair whose searched forward motion is more than
               max_accel dt^2 + speed_slack off the recent speeds falls back, flagged implausible, with dt^2
               growing to dt times the time since the last pair that measured anything; max_accel
@@ -101,6 +102,7 @@ def default_config() -> dict[str, Any]:
         "ga": ga,
         "odometry": {"min_texture_std": core.min_texture_std, "min_confidence": _short(core.min_confidence),
                      "normalize_intensity": None, "accel_scale": None, "accel_window": _short(core.accel_window),
+                     "distance_weight": DISTANCE_WEIGHT_ROAD,
                      "max_accel": None, "speed_slack": None, "lateral": None, "lever_arm": None, "crab_angle": None},
         "lut": {"alpha": None, "seed": 0, "path": None},
         "rotation": {"source": None, "lock": ["dtheta", "dpitch", "droll"], "max_sigma_deg": None,
@@ -223,6 +225,9 @@ def validate(cfg: dict[str, Any]) -> None:
     v = cfg["odometry"]["accel_scale"]
     if v is not None and (isinstance(v, bool) or not (isinstance(v, (int, float)) and abs(v) <= 0.1)):
         raise ConfigError(f"odometry.accel_scale must be a number in [-0.1, 0.1] [s^2/m] or null, got {v!r}")
+    v = cfg["odometry"]["distance_weight"]
+    if isinstance(v, bool) or not (isinstance(v, (int, float)) and 0.0 <= v <= 1.0):
+        raise ConfigError(f"odometry.distance_weight must be a number in [0, 1] (0: none), got {v!r}")
     v = cfg["odometry"]["accel_window"]
     if isinstance(v, bool) or not (isinstance(v, (int, float)) and 0.05 <= v <= 10):
         raise ConfigError(f"odometry.accel_window must be a number in [0.05, 10] [s], got {v!r}")
@@ -353,6 +358,14 @@ def accel_scale(cfg: dict[str, Any], spec: CameraSpec) -> float:
     return ACCEL_SCALE_ROAD if resolve_camera(cfg, spec).bev_mode != "image" else 0.0
 
 
+#: odometry.distance_weight: a pair's road distance (rotation.road_distance, on the search's own scale)
+#: weighs this much in its output forward motion. The two errors are nearly independent (correlation
+#: -0.08 to +0.41 on the shared KITTI subsets) and the distance's per-pair scatter is 1.0-1.6 times the
+#: search's (std 3.96 / 2.63, 6.22 / 6.09, 18.9 / 12.1, 4.42 / 3.80 % on 06 / 00 / 07 / 01 against the
+#: ground truth): inverse-variance weights of 0.29-0.49, of which 0.3 (docs/PERFORMANCE.md, "The road
+#: distance weighed in"). Only where a distance is measured: a projecting camera's.
+DISTANCE_WEIGHT_ROAD = 0.3
+
 #: odometry.max_accel of a projecting camera on a car [m/s^2]: what a car brakes or accelerates at, at most.
 MAX_ACCEL_ROAD = 10.0
 #: odometry.speed_slack of a projecting camera, in BEV cells (bev.res): the searched forward motion's own
@@ -450,6 +463,7 @@ def core_config(cfg: dict[str, Any], spec: CameraSpec) -> _core.OdometryConfig:
     oc.normalize_intensity = normalize_intensity(cfg, spec)
     oc.accel_scale = accel_scale(cfg, spec)
     oc.accel_window = float(cfg["odometry"]["accel_window"])
+    oc.distance_weight = float(cfg["odometry"]["distance_weight"])
     oc.max_accel = max_accel(cfg, spec)
     oc.speed_slack = speed_slack(cfg)
     oc.nonholonomic, oc.lever_arm, oc.crab_angle = lateral_model(cfg, spec)

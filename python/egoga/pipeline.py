@@ -38,6 +38,7 @@ FLAG_NAMES = {
     _core.FLAG_STATIONARY: "stationary",
     _core.FLAG_SPEED_SCAN: "speed_scan",
     _core.FLAG_ATTITUDE_FREE: "attitude_free",
+    _core.FLAG_DISTANCE_FUSED: "distance_fused",
 }
 
 

@@ -132,6 +132,14 @@ constexpr int kSpeedGateMaxRun = 3;
 /// The image's road points give d within 0.80-1.16 of the ground truth's translation (5-95 %) on the
 /// shared KITTI subsets.
 constexpr double kDistanceTolerance = 0.2;
+/// OdometryConfig::distance_weight: the measured distances' scale is the median ratio of the searched
+/// forward motion to the distance over the last kDistanceScalePairs pairs that had both (each over
+/// kDistanceFuseMin m), once it holds kDistanceScaleMinPairs of them; a distance on that scale more than
+/// kDistanceFuseGate of the searched motion off it is not weighed in (a lost track, a lure).
+constexpr std::size_t kDistanceScalePairs = 100;
+constexpr std::size_t kDistanceScaleMinPairs = 10;
+constexpr double kDistanceFuseMin = 0.2;
+constexpr double kDistanceFuseGate = 0.15;
 /// The estimator refuses a BEV whose cells outnumber the image pixels they read by more than this
 /// (bev_cells_per_pixel): nearly every cell is then interpolated between the same few pixels (an
 /// 18 x 5 px image of the built-in road: 635 cells a pixel, and pairs read 4.35 m for 0.56 m at
@@ -225,6 +233,16 @@ struct OdometryConfig {
   /// (egoga.config.accel_scale; measured in docs/PERFORMANCE.md).
   double accel_scale = 0.0;
   double accel_window = 0.65;  ///< span of accel_scale's acceleration fit [s] (0.05-10): 7 pairs at 10 Hz
+  /// Weight in [0, 1] of a pair's measured distance (RotationPrior::distance, the image's road points)
+  /// in its output forward motion; 0 (the default): none, the distance only gates (max_accel). When set,
+  /// an accepted searched pair's output (dx, dy), after accel_scale, becomes dx + distance_weight
+  /// (c d - dx) over dx times itself, d the distance and c its scale on the search's (the median of the
+  /// searched motion over the distance of recent pairs, kDistanceScalePairs): the two measure the same
+  /// translation with errors nearly independent of each other, and the scale takes out the distance's
+  /// own bias (the road points' height). A distance more than kDistanceFuseGate off is left out (flag
+  /// kFlagDistanceFused marks the pairs weighed). Of the output only: the next pair's prior stays the
+  /// search's. The Python pipeline sets 0.3 (egoga.config; measured in docs/PERFORMANCE.md).
+  double distance_weight = 0.0;
   /// The car does not slide sideways (off, the default: the output's lateral motion is the
   /// search's). When set, each pair's output lateral motion is kinematic_dy of its forward motion and
   /// turn: the point lever_arm metres behind the vehicle origin (the rear axle) moves along the car's
@@ -375,6 +393,7 @@ class Odometry {
     double gate_time;
     int gated_run;
     bool speed_known;
+    std::deque<double> distance_ratios;
   };
   StepState step_state() const;
   void restore(StepState&& s);
@@ -411,6 +430,8 @@ class Odometry {
   std::deque<double> gate_speeds_;
   double gate_time_ = 0.0;
   int gated_run_ = 0;
+  /// distance_weight: the searched forward motion over the measured distance, per recent pair.
+  std::deque<double> distance_ratios_;
   /// A searched (or at-rest) speed has been accepted since the start: the prior carries a speed.
   bool speed_known_ = false;
 
@@ -422,6 +443,9 @@ class Odometry {
   /// How far a forward motion may lie from a measured `distance` and still agree with it:
   /// kDistanceTolerance |distance| + speed_slack.
   double distance_bound(double distance) const;
+  /// OdometryConfig::distance_weight on an accepted searched pair's output motion `r`, and the scale's
+  /// history.
+  void fuse_distance(double distance, FrameResult* r);
   /// The recent speeds' expected forward motion and the gate's bound for a pair of `dt` seconds:
   /// max_accel dt s + speed_slack, s the time from the end of the last pair that measured anything to the
   /// end of this one (dt where the pairs follow each other: max_accel dt^2 + speed_slack); false before

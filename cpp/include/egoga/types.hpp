@@ -93,6 +93,9 @@ enum FrameFlags : std::uint32_t {
   /// good match, and a search with them free matched better: the motion is that search's, the measured
   /// yaw kept (Odometry::recheck_attitude).
   kFlagAttitudeFree = 1u << 9,
+  /// The output's forward motion is the search's weighed with the caller's measured distance
+  /// (RotationPrior::distance) on the search's own scale (OdometryConfig::distance_weight).
+  kFlagDistanceFused = 1u << 10,
 };
 
 }  // namespace egoga
