@@ -276,6 +276,11 @@ def test_intact_tree_through_cli(tmp_path):
     ({"ga": {"residual_clamp": True}}, r"ga\.residual_clamp: invalid value True \(expected float, not a boolean\)"),
     ({"ga": {"residual_clamp": 1e160}}, r"ga\.residual_clamp must be finite and >= 0, at most 1e6"),  # confidence NaN
     ({"ga": {"seed": True}}, r"ga\.seed: invalid value True \(expected int, not a boolean\)"),
+    ({"ga": {"seed": -1}}, r"ga\.seed: invalid value -1 \(expected an integer in \[0, 2\^64\)\)"),
+    ({"ga": {"population": 2**31}},
+     r"ga\.population: invalid value 2147483648 \(expected an integer in \[-2\^31, 2\^31\)\)"),
+    ({"ga": {"population": np.True_}}, r"ga\.population: invalid value True \(expected int, not a boolean\)"),
+    ({"rotation": {"span_pairs": np.int64(51)}}, r"rotation\.span_pairs must be an integer in \[0, 50\].*got 51$"),
     ({"ga": {"mutation_sigma": [True, 0.0, 0.0]}}, r"ga\.mutation_sigma: invalid value \[True, 0\.0, 0\.0\]"),
     ({"bev": {"floor_res": True}}, r"bev\.floor_res: invalid value True"),
     ({"camera": {"height": True}}, r"camera\.height must be a finite number or null, got True"),
@@ -326,6 +331,43 @@ def test_bad_config_value(overrides, message):
         config_mod.load_config(None, overrides)
     assert isinstance(ei.value, EgogaError)
     assert "\n" not in str(ei.value)  # the CLI prints it as one line
+
+
+def _leaves(cfg):
+    for v in cfg.values():
+        if isinstance(v, dict):
+            yield from _leaves(v)
+        elif isinstance(v, list):
+            yield from v
+        else:
+            yield v
+
+
+def test_numpy_scalars_in_a_config_are_the_python_numbers_they_hold():
+    """np.int64(64) as ga.population passed validation and crashed the run at its end (config.json: int64 is not
+    JSON serializable), np.float32 camera.pitch and np.int64 lut.seed, lut.alpha or rotation.span_pairs were
+    refused: a numpy scalar (or array) in a config is the Python int, float or bool it holds, before validation.
+    A float32 reads as the shortest decimal that rounds to it, as the C++ structs' float fields do."""
+    numpy = {"ga": {"population": np.int64(32), "seed": np.uint32(3), "min_overlap": np.float32(0.25),
+                    "mutation_sigma": np.array([0.05, 0.02, 0.004]),
+                    "seed_sigma": [np.float32(0.1), np.int64(0), 0.005]},
+             "camera": {"pitch": np.float32(0.02), "height": np.int32(2)},
+             "bev": {"res": np.float64(0.2)},
+             "lut": {"seed": np.int64(1), "alpha": np.int64(4)},
+             "rotation": {"span_pairs": np.int64(3), "standstill": np.bool_(False), "workers": np.uint8(2)},
+             "odometry": {"min_confidence": np.float64(0.1), "normalize_intensity": np.True_}}
+    python = {"ga": {"population": 32, "seed": 3, "min_overlap": 0.25, "mutation_sigma": [0.05, 0.02, 0.004],
+                     "seed_sigma": [0.1, 0, 0.005]},
+              "camera": {"pitch": 0.02, "height": 2},
+              "bev": {"res": 0.2},
+              "lut": {"seed": 1, "alpha": 4},
+              "rotation": {"span_pairs": 3, "standstill": False, "workers": 2},
+              "odometry": {"min_confidence": 0.1, "normalize_intensity": True}}
+    cfg = config_mod.load_config(None, numpy)
+    assert cfg == config_mod.load_config(None, python)
+    assert all(type(v) in (int, float, bool, str, type(None)) for v in _leaves(cfg)), cfg
+    assert type(cfg["camera"]["height"]) is int and type(cfg["rotation"]["standstill"]) is bool
+    json.dumps(cfg)  # what the run writes as config.json
 
 
 def test_config_file_errors(tmp_path):

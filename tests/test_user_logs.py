@@ -470,3 +470,23 @@ def test_pipeline_takes_a_partial_config(tmp_path):
     with pytest.warns(UserWarning, match="built-in road motions"):
         again = OdometryPipeline(FolderDataset(root=root), written).run()
     np.testing.assert_array_equal(again.poses, r.poses)
+
+
+# -- configs as a library user hands them in ------------------------------------------------------
+
+def test_a_config_of_numpy_scalars_runs_and_writes_its_config(tmp_path):
+    """{"ga": {"population": np.int64(64)}} passed validation and the run failed after every frame: config.json
+    could not be written (int64 is not JSON serializable). Numpy scalars are the numbers they hold."""
+    root = _folder(tmp_path, n=3)
+    numpy = {"device": "cpu", "ga": {"population": np.int64(32), "seed": np.uint64(2)},
+             "camera": {"pitch": np.float32(0.02)}, "lut": {"seed": np.int64(1)},
+             "rotation": {"span_pairs": np.int64(3), "standstill": np.bool_(True)}}
+    python = {"device": "cpu", "ga": {"population": 32, "seed": 2}, "camera": {"pitch": 0.02}, "lut": {"seed": 1},
+              "rotation": {"span_pairs": 3, "standstill": True}}
+    with pytest.warns(UserWarning, match="built-in road motions"):
+        r = OdometryPipeline(FolderDataset(root=root), numpy, out_dir=tmp_path / "out").run()
+    written = json.loads((tmp_path / "out" / "config.json").read_text())
+    assert written["ga"]["population"] == 32 and written["camera"]["pitch"] == 0.02
+    assert written == r.config
+    assert OdometryPipeline(FolderDataset(root=root), python).resolved_config() == r.config
+

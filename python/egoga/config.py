@@ -53,6 +53,7 @@ from typing import Any
 
 from egoga import _core
 from egoga import disturb as disturb_mod
+from egoga._values import plain
 from egoga.datasets.base import CameraSpec
 from egoga.errors import ConfigError
 
@@ -113,7 +114,12 @@ def default_config() -> dict[str, Any]:
 
 
 def merge(base: dict[str, Any], overrides: dict[str, Any], where: str = "config") -> dict[str, Any]:
-    """``base`` updated by ``overrides``; a key absent from ``base`` raises ConfigError."""
+    """``base`` updated by ``overrides``; a key absent from ``base`` raises ConfigError.
+
+    A numpy scalar or array among the overrides becomes the Python value it holds
+    (:func:`egoga._values.plain`: ``np.int64(64)`` is 64, ``np.float32(0.02)`` is 0.02, ``np.True_`` is
+    True), so that validation judges it as the number or switch it is and the resolved config is
+    plain JSON."""
     out = copy.deepcopy(base)
     for key, value in overrides.items():
         if key not in out:
@@ -123,7 +129,7 @@ def merge(base: dict[str, Any], overrides: dict[str, Any], where: str = "config"
                 raise ConfigError(f"{where}.{key} must be a table of options")
             out[key] = merge(out[key], value, f"{where}.{key}")
         else:
-            out[key] = copy.deepcopy(value)
+            out[key] = plain(copy.deepcopy(value))
     return out
 
 
@@ -166,6 +172,22 @@ def load_config(path: str | Path | None, overrides: dict[str, Any] | None = None
     return cfg
 
 
+def _int_range(cls, key: str) -> str:
+    """The integers the C++ field ``key`` of a fresh ``cls()`` holds, as "an integer in [lo, hi)": its
+    signedness and width, probed (ga.seed is a std::uint64_t, the counts ints)."""
+    def holds(v: int) -> bool:
+        try:
+            setattr(cls(), key, v)
+        except (TypeError, RuntimeError, ValueError):
+            return False
+        return True
+
+    signed = holds(-1)
+    # the first width whose bound the field refuses: 2^(bits-1) for a signed field, 2^bits for an unsigned one
+    bits = next((b for b in (8, 16, 32) if not holds(2 ** (b - 1) if signed else 2**b)), 64)
+    return f"an integer in [-2^{bits - 1}, 2^{bits - 1})" if signed else f"an integer in [0, 2^{bits})"
+
+
 def _set_fields(obj, values: dict[str, Any], where: str) -> None:
     for key, value in values.items():
         items = value if isinstance(value, (list, tuple)) else [value]
@@ -177,6 +199,8 @@ def _set_fields(obj, values: dict[str, Any], where: str) -> None:
             setattr(obj, key, value)
         except (TypeError, RuntimeError):  # nanobind: a multi-line overload list, or std::bad_cast
             expected = type(getattr(obj, key)).__name__
+            if isinstance(value, int) and expected == "int":  # an integer the C++ field cannot hold
+                expected = _int_range(type(obj), key)
             raise ConfigError(f"{where}.{key}: invalid value {value!r} (expected {expected})") from None
         except ValueError as e:
             raise ConfigError(f"{where}.{key}: invalid value {value!r} ({e})") from None
