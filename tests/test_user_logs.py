@@ -490,3 +490,26 @@ def test_a_config_of_numpy_scalars_runs_and_writes_its_config(tmp_path):
     assert written == r.config
     assert OdometryPipeline(FolderDataset(root=root), python).resolved_config() == r.config
 
+
+def test_a_relative_lut_path_override_is_written_back_absolute(tmp_path, monkeypatch):
+    """{"lut": {"path": "lut06.csv"}} was kept relative: config.json held "lut06.csv", which --config then
+    resolved against the config file's folder (LUT file not found). Relative to the working directory, made
+    absolute on loading, as a config file's is against its folder."""
+    from egoga import config as config_mod
+    from egoga import lut as lut_mod
+
+    root = _folder(tmp_path, n=3)
+    work = tmp_path / "work"
+    work.mkdir()
+    road = lut_mod.road_motions()
+    lut_mod.build_lut(road.motions, road.dt, 64, weights=road.weight).save(work / "lut06.csv")
+    monkeypatch.chdir(work)
+    absolute = str((work / "lut06.csv").resolve())
+    assert config_mod.load_config(None, {"lut": {"path": "lut06.csv"}})["lut"]["path"] == absolute
+    r = OdometryPipeline(FolderDataset(root=root), {"device": "cpu", "lut": {"path": "lut06.csv"}},
+                         out_dir=tmp_path / "out").run()
+    assert json.loads((tmp_path / "out" / "config.json").read_text())["lut"]["path"] == absolute
+    monkeypatch.chdir(tmp_path)  # elsewhere: the written config feeds back
+    again = OdometryPipeline(FolderDataset(root=root), config_mod.load_config(tmp_path / "out" / "config.json")).run()
+    np.testing.assert_array_equal(again.poses, r.poses)
+

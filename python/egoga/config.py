@@ -22,7 +22,7 @@ Sections:
               lever_arm [m] and crab_angle [rad], null = the dataset's; "search": the search's own; null =
               kinematic where the dataset knows its car and the camera projects, see lateral_model)
     lut:      alpha (K = 2^alpha, null = log2(ga.population)), seed, path (a LUT file, null = build; in a config
-              file relative to its folder, and absolute once loaded)
+              file relative to its folder, in overrides to the working directory, and absolute once loaded)
     rotation: source ("image": measured from tracked corners and kept by the search, see
               egoga.rotation; "none": searched by the GA; null = "image" for a projecting camera,
               "none" for a camera looking down at a floor), lock (the measured genes the search keeps,
@@ -168,6 +168,11 @@ def load_config(path: str | Path | None, overrides: dict[str, Any] | None = None
         # a run's own resolved config (config.json, RunResult.config) as overrides: its reference keys go too
         overrides = {k: v for k, v in overrides.items() if k not in ("resolved_camera", "egoga_version")}
         cfg = merge(cfg, overrides, "override")
+    path = cfg["lut"]["path"]
+    if isinstance(path, str) and path.strip():
+        # a file named in the overrides (or the dataset's defaults) is the working directory's: absolute, so
+        # that the config.json written back names it from wherever it is fed back (a file's is absolute already)
+        cfg["lut"]["path"] = str(Path(path).resolve())
     validate(cfg)
     return cfg
 
