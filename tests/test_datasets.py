@@ -47,6 +47,16 @@ def test_unknown_dataset_is_a_config_error():
         open_dataset("euroc")
 
 
+def test_a_misspelt_dataset_option_is_a_config_error():
+    """open_dataset("kitti", ..., max_frame=5) raised a raw TypeError: the option is named, with the dataset's own."""
+    with pytest.raises(ConfigError, match=r"dataset 'kitti' has no option 'max_frame' \(did you mean 'max_frames'\?\); "
+                                          r"its options: camera, check_pitch, height, max_frames, pitch$"):
+        open_dataset("kitti", root="/nonexistent", sequence="06", max_frame=5)
+    with pytest.raises(ConfigError, match=r"dataset 'synthetic' has no option 'colour'; its options: .*body_pitch"):
+        open_dataset("synthetic", colour=True)
+    assert len(open_dataset("synthetic", frames=3)) == 3  # a known option still passes
+
+
 # -- folder --------------------------------------------------------------------------------------
 
 def test_folder_with_k_and_options(tmp_path):

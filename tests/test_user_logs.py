@@ -513,3 +513,29 @@ def test_a_relative_lut_path_override_is_written_back_absolute(tmp_path, monkeyp
     again = OdometryPipeline(FolderDataset(root=root), config_mod.load_config(tmp_path / "out" / "config.json")).run()
     np.testing.assert_array_equal(again.poses, r.poses)
 
+
+def test_pipeline_takes_a_config_file(tmp_path):
+    """OdometryPipeline(ds, "my.toml") raised AttributeError ('str' object has no attribute 'items'): a str or
+    Path is a config file, loaded over the dataset's config_defaults as egoga run does; another type is a
+    ConfigError."""
+    from pathlib import Path as P
+
+    from egoga import config as config_mod
+    from egoga.datasets import IndoorDataset
+
+    f = tmp_path / "my.toml"
+    f.write_text('device = "cpu"\n[ga]\nseed = 5\n')
+    root = _folder(tmp_path, n=3)
+    for config in (str(f), P(f)):
+        pipe = OdometryPipeline(FolderDataset(root=root), config)
+        assert pipe.config == config_mod.load_config(f) and pipe.config["ga"]["seed"] == 5
+    indoor = IndoorDataset(sequence="straight-noise-1", frames=4)
+    pipe = OdometryPipeline(indoor, str(f))
+    assert pipe.config == config_mod.load_config(f, base=indoor.config_defaults)
+    assert pipe.config["ga"]["prior_seeds"] == indoor.config_defaults["ga"]["prior_seeds"]
+    with pytest.raises(ConfigError, match="config file not found"):
+        OdometryPipeline(FolderDataset(root=root), tmp_path / "missing.toml")
+    for bad in (3, ["device", "cpu"], b"my.toml"):
+        with pytest.raises(ConfigError, match=r"config must be a dict of sections, a config file \(str or Path\) "
+                                              r"or None, got"):
+            OdometryPipeline(FolderDataset(root=root), bad)

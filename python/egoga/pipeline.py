@@ -178,8 +178,9 @@ class OdometryPipeline:
     Args:
         dataset: any :class:`egoga.datasets.Dataset`.
         config: a configuration dict (see :mod:`egoga.config`): resolved, or the overrides of the defaults
-            (``{"device": "cpu"}``), or None for the defaults; either is resolved over the dataset's
-            ``config_defaults`` as ``egoga run`` does (:func:`egoga.config.load_config`).
+            (``{"device": "cpu"}``), or a config file (str or Path, TOML or JSON), or None for the defaults;
+            each is resolved over the dataset's ``config_defaults`` as ``egoga run`` does
+            (:func:`egoga.config.load_config`).
         out_dir: folder for the result files (None: write nothing).
         segment_lengths: KITTI segment lengths [m]; None picks the standard 100-800 m when the
             ground-truth path is at least 800 m long, else 10-50 m.
@@ -188,13 +189,20 @@ class OdometryPipeline:
         chunk: frames decoded ahead and handed to the estimator per call.
     """
 
-    def __init__(self, dataset: Dataset, config: dict[str, Any] | None = None, out_dir: str | Path | None = None,
+    def __init__(self, dataset: Dataset, config: dict[str, Any] | str | Path | None = None,
+                 out_dir: str | Path | None = None,
                  segment_lengths=None, progress: bool = False, plot: bool = False, chunk: int = 32):
         from egoga import disturb, formats, metrics
 
         # a resolved config resolves to itself (a run's own config.json included); a partial one gains the
         # sections it leaves out
-        config = config_mod.load_config(None, config, base=dataset.config_defaults)
+        if isinstance(config, (str, Path)):
+            config = config_mod.load_config(config, base=dataset.config_defaults)
+        elif config is None or isinstance(config, dict):
+            config = config_mod.load_config(None, config, base=dataset.config_defaults)
+        else:
+            raise ConfigError(f"config must be a dict of sections, a config file (str or Path) or None, "
+                              f"got {type(config).__name__}")
         # Bad segment lengths and an output folder the results cannot land in fail now, not after every
         # frame; so does a folder in the dataset (formats.check_out_path).
         self.segment_lengths = tuple(metrics.check_segment_lengths(segment_lengths)) if segment_lengths else None
