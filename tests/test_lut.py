@@ -116,6 +116,32 @@ def test_save_load_round_trip(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["lut.csv"]
 
 
+def test_fractional_weights_give_a_lut_that_saves_and_loads(tmp_path):
+    """weights=np.full(200, 0.01) gave counts [0 0 0 ...] (each cluster's summed weight rounded): save wrote
+    them and load_lut refused the file (count a positive integer). A count is the motions the cluster stands
+    for, at least its representative's 1: file metadata, which neither the search nor the LUT's order reads."""
+    rng = np.random.default_rng(35)
+    motions, dt = _driving_motions(rng, n=190, n_stationary=10)
+    lut = lm.build_lut(motions, dt, 16, weights=np.full(200, 0.01))
+    assert lut.count.dtype == np.int64 and np.all(lut.count >= 1) and np.all(np.diff(lut.count) <= 0)
+    np.testing.assert_array_equal(lut.motions, lm.build_lut(motions, dt, 16).motions)  # a uniform weight
+    lut.save(tmp_path / "lut.csv")
+    back = lm.load_lut(tmp_path / "lut.csv")
+    for name in ("motions", "direction", "speed", "dt", "count"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(lut, name), err_msg=name)
+    heavy = lm.build_lut(motions, dt, 16, weights=np.full(200, 2.6))  # 2.6 per motion: rounded over the cluster
+    np.testing.assert_array_equal(heavy.count, np.rint(2.6 * lm.build_lut(motions, dt, 16).count))
+    w = np.ones(200)
+    w[7] = -1.0
+    with pytest.raises(ConfigError, match=r"weights\[7\] is -1\.0: each weight must be positive and finite"):
+        lm.build_lut(motions, dt, 16, weights=w)
+    w[7] = np.nan
+    with pytest.raises(ConfigError, match=r"weights\[7\] is nan: each weight must be positive and finite"):
+        lm.build_lut(motions, dt, 16, weights=w)
+    with pytest.raises(ConfigError, match=r"weights: expected 200 numbers \(one per motion\), got shape \(3,\)"):
+        lm.build_lut(motions, dt, 16, weights=[1, 2, 3])
+
+
 @pytest.mark.parametrize(
     "content,message",
     [

@@ -89,7 +89,10 @@ class Lut:
         motions: (K, 3) float32 ``(dx, dy, dtheta)`` per frame, metres and radians, vehicle frame.
         direction: (K,) eq. 3 direction ``atan2(dy, dx)`` of each representative (rad).
         speed: (K,) eq. 5 speed of each representative (m/s).
-        count: (K,) number of ground-truth motions in each cluster.
+        count: (K,) number of ground-truth motions in each cluster; built with weights, the motions it
+            stands for (its members' summed weights, rounded, and at least 1: its representative). Metadata
+            (the file's count column): the search is seeded from the motions alone, and the entries are
+            ordered by the clusters' unrounded sizes.
         dt: (K,) frame interval (s) of each representative.
         source: the pose files the LUT was built from.
     """
@@ -222,6 +225,22 @@ def _check_motions(motions: ArrayLike, dt: ArrayLike) -> tuple[np.ndarray, np.nd
     return m, d
 
 
+def _check_weights(weights: ArrayLike, n: int) -> np.ndarray:
+    try:
+        w = np.asarray(weights, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError(f"weights: expected {n} numbers (one per motion), got {weights!r}") from None
+    if w.shape != (n,):
+        raise ConfigError(f"weights: expected {n} numbers (one per motion), got shape {w.shape}")
+    bad = np.flatnonzero(~(np.isfinite(w) & (w > 0)))
+    if bad.size:
+        i = int(bad[0])
+        more = f" (and {bad.size - 1} more)" if bad.size > 1 else ""
+        raise ConfigError(f"weights[{i}] is {float(w[i])!r}: each weight must be positive and finite "
+                          f"(a motion counts as that many){more}")
+    return w
+
+
 @dataclass(eq=False)
 class MotionClusters:
     """The k-means clustering behind a LUT (kept for inspection and tests; not saved).
@@ -264,9 +283,7 @@ def cluster_motions(
         raise ConfigError(f"stationary_speed must be >= 0 (m/s), got {stationary_speed}")
     w = None
     if weights is not None:
-        w = np.asarray(weights, dtype=float)
-        if w.shape != (len(m),) or not np.all(np.isfinite(w)) or np.any(w <= 0):
-            raise ConfigError(f"weights: expected {len(m)} positive finite numbers, got shape {w.shape}")
+        w = _check_weights(weights, len(m))
     direction, speed = motion_features(m, d)
     # stationary motions: their direction is noise, cluster them as straight ahead
     raw = np.stack([np.where(speed < stationary_speed, 0.0, direction), speed], axis=1)
@@ -321,7 +338,8 @@ def build_lut(
     """Build a K-entry LUT from ground-truth motions (M, 3) and their frame intervals dt (M,) (s).
 
     ``k`` should be a power of two (``2**alpha``, paper section 3.1) but any ``1 <= k <= distinct
-    motions`` is accepted. Deterministic for a given ``seed``. See :func:`cluster_motions`.
+    motions`` is accepted. Deterministic for a given ``seed``. See :func:`cluster_motions`; with
+    ``weights`` an entry's count is its cluster's summed weight rounded, at least 1 (:class:`Lut`).
     """
     m, d = _check_motions(motions, dt)
     if isinstance(sources, (str, os.PathLike)):
@@ -334,7 +352,9 @@ def build_lut(
         direction=direction[r],
         speed=speed[r],
         count=np.bincount(cl.labels, minlength=len(r)) if weights is None
-        else np.rint(np.bincount(cl.labels, weights=np.asarray(weights, float), minlength=len(r))).astype(np.int64),
+        # the summed weights, rounded: at least the representative itself (weights below 1 summed to 0)
+        else np.maximum(1, np.rint(np.bincount(cl.labels, weights=np.asarray(weights, float),
+                                               minlength=len(r)))).astype(np.int64),
         dt=d[r],
         source=[str(x) for x in sources],
     )
