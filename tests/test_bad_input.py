@@ -407,6 +407,78 @@ def test_unknown_dataset_through_cli(tmp_path):
         "error: unknown dataset 'euroc'; choose one of folder, indoor, kitti, replay, synthetic"]
 
 
+# -- a camera's calibration (datasets.base.CameraSpec) ---------------------------------------------
+
+_CAM = dict(width=620, height_px=188, fx=359.4, fy=359.4, cx=303.6, cy=92.6)
+
+
+@pytest.mark.parametrize("field, value, message", [
+    ("pitch", float("nan"),
+     r"camera\.pitch must be a finite number in \[-pi/2, pi/2\] \[rad, positive down\], got nan"),
+    ("pitch", 2.0, r"camera\.pitch must be a finite number in \[-pi/2, pi/2\]"),
+    ("pitch", None, r"camera\.pitch must be a finite number .*got None"),
+    ("roll", float("inf"), r"camera\.roll must be a finite number in \[-0\.8, 0\.8\] \[rad\], got inf"),
+    ("height", "1.65", r"camera\.height must be a finite number > 0 \[m\], got '1\.65'"),
+    ("height", 0.0, r"camera\.height must be a finite number > 0 \[m\], got 0\.0"),
+    ("height", True, r"camera\.height must be a finite number > 0 \[m\], got True"),
+    ("width", 0, r"camera\.width must be an integer of at least 2 \[px\], got 0"),
+    ("height_px", 188.0, r"camera\.height_px must be an integer of at least 2 \[px\], got 188\.0"),
+    ("fx", -359.4, r"camera\.fx must be a finite number > 0 \[px\], got -359\.4"),
+    ("fy", float("nan"), r"camera\.fy must be a finite number > 0 \[px\], got nan"),
+    ("cx", None, r"camera\.cx must be a finite number \[px\], got None"),
+    ("bev_mode", "IMAGE", r"camera\.bev_mode must be 'project' or 'image', got 'IMAGE'"),
+    ("bev_mode", "floor", r"camera\.bev_mode must be 'project' or 'image', got 'floor'"),
+    ("floor_res", -0.01, r"camera\.floor_res must be a finite number >= 0 \[m per pixel, 0: height / fx\], got -0\.01"),
+    ("accel_scale", float("nan"), r"camera\.accel_scale must be a finite number or None \[s\^2/m\], got nan"),
+    ("lever_arm", float("nan"), r"camera\.lever_arm must be a finite number or None \[m\], got nan"),
+    ("crab_angle", None, r"camera\.crab_angle must be a finite number \[rad\], got None"),
+    ("axes_pitch", float("nan"), r"camera\.axes_pitch must be a finite number \[rad\], got nan"),
+    ("max_sigma_deg", 0.0, r"camera\.max_sigma_deg must be a finite number > 0 or None \[deg\], got 0\.0"),
+])
+def test_a_bad_camera_spec_is_a_config_error_naming_the_field(field, value, message):
+    """CameraSpec checked nothing: pitch=nan failed as "R_vehicle_camera: expected a finite 3x3 rotation",
+    bev_mode="IMAGE" as KeyError 'IMAGE', height="1.65" as a nanobind TypeError, axes_pitch=nan after every
+    frame. Each field is checked where the spec is made, and again when dataclasses.replace makes one."""
+    from dataclasses import replace
+
+    from egoga.datasets.base import CameraSpec
+
+    with pytest.raises(ConfigError, match=message):
+        CameraSpec(**{**_CAM, field: value})
+    with pytest.raises(ConfigError, match=message):
+        replace(CameraSpec(**_CAM), **{field: value})
+
+
+def test_camera_spec_holds_python_numbers():
+    """Numpy scalars (a calibration read with numpy) are the Python numbers they hold; the config's camera
+    overrides reach the spec through the same checks."""
+    from egoga.datasets.base import CameraSpec
+    from egoga.datasets.synthetic import DEFAULT_CAMERA
+
+    cam = CameraSpec(width=np.int64(620), height_px=np.int32(188), fx=np.float64(359.4), fy=359, cx=303.6, cy=92.6,
+                     pitch=np.float32(0.02), bev_mode=np.str_("project"), lever_arm=np.float32(0.85))
+    assert type(cam.width) is int and type(cam.height_px) is int and type(cam.fy) is float
+    assert cam.pitch == 0.02 and cam.lever_arm == 0.85 and type(cam.bev_mode) is str
+    assert cam == CameraSpec(width=620, height_px=188, fx=359.4, fy=359.0, cx=303.6, cy=92.6, pitch=0.02,
+                             lever_arm=0.85)
+    json.dumps(cam.__dict__)
+    cfg = config_mod.load_config(None, {"camera": {"pitch": 2.0}})  # finite, as the config checks
+    with pytest.raises(ConfigError, match=r"camera\.pitch must be a finite number in \[-pi/2, pi/2\].*got 2\.0"):
+        config_mod.resolve_camera(cfg, DEFAULT_CAMERA)
+
+
+def test_a_folder_calibration_out_of_range_names_its_file(tmp_path):
+    """A calib.txt value the camera cannot take (camera_height: -1) is a CalibrationError naming the file."""
+    from egoga.datasets import FolderDataset
+
+    root = make_tree(tmp_path) / "image_0"
+    (root / "calib.txt").write_text(P0 + "camera_height: -1\n")
+    with pytest.raises(CalibrationError, match=r"calib\.txt: camera\.height must be a finite number > 0 \[m\], "
+                                               r"got -1\.0") as ei:
+        FolderDataset(root=root)
+    assert ei.value.path == str(root / "calib.txt")
+
+
 # -- arrays and values handed to the core (egoga._core) -------------------------------------------
 
 FW, FH = 64, 48  # a camera looking down at a floor: the image is the BEV

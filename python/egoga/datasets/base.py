@@ -2,9 +2,41 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
+from dataclasses import dataclass, field, fields
 
 import numpy as np
+
+from egoga._values import plain
+from egoga.errors import ConfigError
+
+#: The largest |pitch| of a camera [rad]: a road camera's few degrees down to a floor camera's straight
+#: down (pi / 2, to the 1e-5 that CameraConfig::check allows).
+MAX_CAMERA_PITCH = 1.5708
+#: The largest |roll| of a camera [rad] (CameraConfig::check).
+MAX_CAMERA_ROLL = 0.8
+
+#: Each CameraSpec field's rule: (kind, the values it takes, as its error states them). "int": an
+#: integer; "number": a finite int or float, kept as a float; a trailing "?" allows None.
+_CAMERA_RULES = {
+    "width": ("int", lambda v: v >= 2, "an integer of at least 2 [px]"),
+    "height_px": ("int", lambda v: v >= 2, "an integer of at least 2 [px]"),
+    "fx": ("number", lambda v: v > 0, "a finite number > 0 [px]"),
+    "fy": ("number", lambda v: v > 0, "a finite number > 0 [px]"),
+    "cx": ("number", None, "a finite number [px]"),
+    "cy": ("number", None, "a finite number [px]"),
+    "height": ("number", lambda v: v > 0, "a finite number > 0 [m]"),
+    "pitch": ("number", lambda v: abs(v) <= MAX_CAMERA_PITCH, "a finite number in [-pi/2, pi/2] [rad, positive down]"),
+    "roll": ("number", lambda v: abs(v) <= MAX_CAMERA_ROLL, f"a finite number in [-{MAX_CAMERA_ROLL}, "
+                                                             f"{MAX_CAMERA_ROLL}] [rad]"),
+    "floor_res": ("number", lambda v: v >= 0, "a finite number >= 0 [m per pixel, 0: height / fx]"),
+    "accel_scale": ("number?", None, "a finite number or None [s^2/m]"),
+    "lever_arm": ("number?", None, "a finite number or None [m]"),
+    "crab_angle": ("number", None, "a finite number [rad]"),
+    "axes_pitch": ("number", None, "a finite number [rad]"),
+    "max_sigma_deg": ("number?", lambda v: v > 0, "a finite number > 0 or None [deg]"),
+}
+BEV_MODES = ("project", "image")
 
 
 @dataclass(frozen=True)
@@ -47,6 +79,31 @@ class CameraSpec:
     crab_angle: float = 0.0
     axes_pitch: float = 0.0
     max_sigma_deg: float | None = None
+
+    def __post_init__(self) -> None:
+        """Check every field (here and in each ``dataclasses.replace``): a ConfigError names the field and
+        its value. Numpy scalars become the Python numbers they hold, numbers the field's int or float."""
+        for f in fields(self):
+            value = plain(getattr(self, f.name))
+            if f.name == "bev_mode":
+                if not isinstance(value, str) or value not in BEV_MODES:
+                    raise ConfigError(f"camera.bev_mode must be 'project' or 'image', got {value!r}")
+            else:
+                value = _checked(f.name, value)
+            object.__setattr__(self, f.name, value)
+
+
+def _checked(name: str, value):
+    kind, ok, rule = _CAMERA_RULES[name]
+    if value is None and kind.endswith("?"):
+        return None
+    if kind.startswith("int"):
+        good = isinstance(value, int) and not isinstance(value, bool)
+    else:
+        good = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if not good or (ok is not None and not ok(value)):
+        raise ConfigError(f"camera.{name} must be {rule}, got {value!r}")
+    return int(value) if kind.startswith("int") else float(value)
 
 
 @dataclass

@@ -50,14 +50,17 @@ class FolderDataset(Dataset):
         width, height = _io.image_size(self.files[0])
         self.bits = _io.frame_bits(all_files, calib_path, c)
         self.clip_bits = "bit_depth" in c  # a depth the calibration sets clips; a sampled one raises
-        self.camera = CameraSpec(
-            width=width, height_px=height, fx=fx, fy=fy, cx=cx, cy=cy,
-            height=_io.scalar(calib_path, c, "camera_height", 1.65),
-            pitch=_io.scalar(calib_path, c, "pitch", 0.0),
-            roll=_io.scalar(calib_path, c, "roll", 0.0),
-            bev_mode=mode[0],
-            floor_res=_io.scalar(calib_path, c, "floor_res", 0.0),
-        )
+        try:  # a value the camera cannot take (camera_height: -1) is the calibration file's
+            self.camera = CameraSpec(
+                width=width, height_px=height, fx=fx, fy=fy, cx=cx, cy=cy,
+                height=_io.scalar(calib_path, c, "camera_height", 1.65),
+                pitch=_io.scalar(calib_path, c, "pitch", 0.0),
+                roll=_io.scalar(calib_path, c, "roll", 0.0),
+                bev_mode=mode[0],
+                floor_res=_io.scalar(calib_path, c, "floor_res", 0.0),
+            )
+        except ConfigError as e:
+            raise CalibrationError(calib_path, str(e)) from None
         if "crab_angle" in c and "lever_arm" not in c:
             raise CalibrationError(calib_path, "crab_angle needs lever_arm (the vehicle's lateral kinematics)")
         if "lever_arm" in c:
