@@ -276,6 +276,11 @@ def test_intact_tree_through_cli(tmp_path):
     ({"ga": {"residual_clamp": True}}, r"ga\.residual_clamp: invalid value True \(expected float, not a boolean\)"),
     ({"ga": {"residual_clamp": 1e160}}, r"ga\.residual_clamp must be finite and >= 0, at most 1e6"),  # confidence NaN
     ({"ga": {"seed": True}}, r"ga\.seed: invalid value True \(expected int, not a boolean\)"),
+    ({"ga": {"seed": -1}}, r"ga\.seed: invalid value -1 \(expected an integer in \[0, 2\^64\)\)"),
+    ({"ga": {"population": 2**31}},
+     r"ga\.population: invalid value 2147483648 \(expected an integer in \[-2\^31, 2\^31\)\)"),
+    ({"ga": {"population": np.True_}}, r"ga\.population: invalid value True \(expected int, not a boolean\)"),
+    ({"rotation": {"span_pairs": np.int64(51)}}, r"rotation\.span_pairs must be an integer in \[0, 50\].*got 51$"),
     ({"ga": {"mutation_sigma": [True, 0.0, 0.0]}}, r"ga\.mutation_sigma: invalid value \[True, 0\.0, 0\.0\]"),
     ({"bev": {"floor_res": True}}, r"bev\.floor_res: invalid value True"),
     ({"camera": {"height": True}}, r"camera\.height must be a finite number or null, got True"),
@@ -328,6 +333,43 @@ def test_bad_config_value(overrides, message):
     assert "\n" not in str(ei.value)  # the CLI prints it as one line
 
 
+def _leaves(cfg):
+    for v in cfg.values():
+        if isinstance(v, dict):
+            yield from _leaves(v)
+        elif isinstance(v, list):
+            yield from v
+        else:
+            yield v
+
+
+def test_numpy_scalars_in_a_config_are_the_python_numbers_they_hold():
+    """np.int64(64) as ga.population passed validation and crashed the run at its end (config.json: int64 is not
+    JSON serializable), np.float32 camera.pitch and np.int64 lut.seed, lut.alpha or rotation.span_pairs were
+    refused: a numpy scalar (or array) in a config is the Python int, float or bool it holds, before validation.
+    A float32 reads as the shortest decimal that rounds to it, as the C++ structs' float fields do."""
+    numpy = {"ga": {"population": np.int64(32), "seed": np.uint32(3), "min_overlap": np.float32(0.25),
+                    "mutation_sigma": np.array([0.05, 0.02, 0.004]),
+                    "seed_sigma": [np.float32(0.1), np.int64(0), 0.005]},
+             "camera": {"pitch": np.float32(0.02), "height": np.int32(2)},
+             "bev": {"res": np.float64(0.2)},
+             "lut": {"seed": np.int64(1), "alpha": np.int64(4)},
+             "rotation": {"span_pairs": np.int64(3), "standstill": np.bool_(False), "workers": np.uint8(2)},
+             "odometry": {"min_confidence": np.float64(0.1), "normalize_intensity": np.True_}}
+    python = {"ga": {"population": 32, "seed": 3, "min_overlap": 0.25, "mutation_sigma": [0.05, 0.02, 0.004],
+                     "seed_sigma": [0.1, 0, 0.005]},
+              "camera": {"pitch": 0.02, "height": 2},
+              "bev": {"res": 0.2},
+              "lut": {"seed": 1, "alpha": 4},
+              "rotation": {"span_pairs": 3, "standstill": False, "workers": 2},
+              "odometry": {"min_confidence": 0.1, "normalize_intensity": True}}
+    cfg = config_mod.load_config(None, numpy)
+    assert cfg == config_mod.load_config(None, python)
+    assert all(type(v) in (int, float, bool, str, type(None)) for v in _leaves(cfg)), cfg
+    assert type(cfg["camera"]["height"]) is int and type(cfg["rotation"]["standstill"]) is bool
+    json.dumps(cfg)  # what the run writes as config.json
+
+
 def test_config_file_errors(tmp_path):
     with pytest.raises(ConfigError, match="config file not found"):
         config_mod.load_config(tmp_path / "missing.toml")
@@ -363,6 +405,78 @@ def test_unknown_dataset_through_cli(tmp_path):
     assert res.exit_code == 2
     assert res.stderr.strip().splitlines() == [
         "error: unknown dataset 'euroc'; choose one of folder, indoor, kitti, replay, synthetic"]
+
+
+# -- a camera's calibration (datasets.base.CameraSpec) ---------------------------------------------
+
+_CAM = dict(width=620, height_px=188, fx=359.4, fy=359.4, cx=303.6, cy=92.6)
+
+
+@pytest.mark.parametrize("field, value, message", [
+    ("pitch", float("nan"),
+     r"camera\.pitch must be a finite number in \[-pi/2, pi/2\] \[rad, positive down\], got nan"),
+    ("pitch", 2.0, r"camera\.pitch must be a finite number in \[-pi/2, pi/2\]"),
+    ("pitch", None, r"camera\.pitch must be a finite number .*got None"),
+    ("roll", float("inf"), r"camera\.roll must be a finite number in \[-0\.8, 0\.8\] \[rad\], got inf"),
+    ("height", "1.65", r"camera\.height must be a finite number > 0 \[m\], got '1\.65'"),
+    ("height", 0.0, r"camera\.height must be a finite number > 0 \[m\], got 0\.0"),
+    ("height", True, r"camera\.height must be a finite number > 0 \[m\], got True"),
+    ("width", 0, r"camera\.width must be an integer of at least 2 \[px\], got 0"),
+    ("height_px", 188.0, r"camera\.height_px must be an integer of at least 2 \[px\], got 188\.0"),
+    ("fx", -359.4, r"camera\.fx must be a finite number > 0 \[px\], got -359\.4"),
+    ("fy", float("nan"), r"camera\.fy must be a finite number > 0 \[px\], got nan"),
+    ("cx", None, r"camera\.cx must be a finite number \[px\], got None"),
+    ("bev_mode", "IMAGE", r"camera\.bev_mode must be 'project' or 'image', got 'IMAGE'"),
+    ("bev_mode", "floor", r"camera\.bev_mode must be 'project' or 'image', got 'floor'"),
+    ("floor_res", -0.01, r"camera\.floor_res must be a finite number >= 0 \[m per pixel, 0: height / fx\], got -0\.01"),
+    ("accel_scale", float("nan"), r"camera\.accel_scale must be a finite number or None \[s\^2/m\], got nan"),
+    ("lever_arm", float("nan"), r"camera\.lever_arm must be a finite number or None \[m\], got nan"),
+    ("crab_angle", None, r"camera\.crab_angle must be a finite number \[rad\], got None"),
+    ("axes_pitch", float("nan"), r"camera\.axes_pitch must be a finite number \[rad\], got nan"),
+    ("max_sigma_deg", 0.0, r"camera\.max_sigma_deg must be a finite number > 0 or None \[deg\], got 0\.0"),
+])
+def test_a_bad_camera_spec_is_a_config_error_naming_the_field(field, value, message):
+    """CameraSpec checked nothing: pitch=nan failed as "R_vehicle_camera: expected a finite 3x3 rotation",
+    bev_mode="IMAGE" as KeyError 'IMAGE', height="1.65" as a nanobind TypeError, axes_pitch=nan after every
+    frame. Each field is checked where the spec is made, and again when dataclasses.replace makes one."""
+    from dataclasses import replace
+
+    from egoga.datasets.base import CameraSpec
+
+    with pytest.raises(ConfigError, match=message):
+        CameraSpec(**{**_CAM, field: value})
+    with pytest.raises(ConfigError, match=message):
+        replace(CameraSpec(**_CAM), **{field: value})
+
+
+def test_camera_spec_holds_python_numbers():
+    """Numpy scalars (a calibration read with numpy) are the Python numbers they hold; the config's camera
+    overrides reach the spec through the same checks."""
+    from egoga.datasets.base import CameraSpec
+    from egoga.datasets.synthetic import DEFAULT_CAMERA
+
+    cam = CameraSpec(width=np.int64(620), height_px=np.int32(188), fx=np.float64(359.4), fy=359, cx=303.6, cy=92.6,
+                     pitch=np.float32(0.02), bev_mode=np.str_("project"), lever_arm=np.float32(0.85))
+    assert type(cam.width) is int and type(cam.height_px) is int and type(cam.fy) is float
+    assert cam.pitch == 0.02 and cam.lever_arm == 0.85 and type(cam.bev_mode) is str
+    assert cam == CameraSpec(width=620, height_px=188, fx=359.4, fy=359.0, cx=303.6, cy=92.6, pitch=0.02,
+                             lever_arm=0.85)
+    json.dumps(cam.__dict__)
+    cfg = config_mod.load_config(None, {"camera": {"pitch": 2.0}})  # finite, as the config checks
+    with pytest.raises(ConfigError, match=r"camera\.pitch must be a finite number in \[-pi/2, pi/2\].*got 2\.0"):
+        config_mod.resolve_camera(cfg, DEFAULT_CAMERA)
+
+
+def test_a_folder_calibration_out_of_range_names_its_file(tmp_path):
+    """A calib.txt value the camera cannot take (camera_height: -1) is a CalibrationError naming the file."""
+    from egoga.datasets import FolderDataset
+
+    root = make_tree(tmp_path) / "image_0"
+    (root / "calib.txt").write_text(P0 + "camera_height: -1\n")
+    with pytest.raises(CalibrationError, match=r"calib\.txt: camera\.height must be a finite number > 0 \[m\], "
+                                               r"got -1\.0") as ei:
+        FolderDataset(root=root)
+    assert ei.value.path == str(root / "calib.txt")
 
 
 # -- arrays and values handed to the core (egoga._core) -------------------------------------------

@@ -470,3 +470,72 @@ def test_pipeline_takes_a_partial_config(tmp_path):
     with pytest.warns(UserWarning, match="built-in road motions"):
         again = OdometryPipeline(FolderDataset(root=root), written).run()
     np.testing.assert_array_equal(again.poses, r.poses)
+
+
+# -- configs as a library user hands them in ------------------------------------------------------
+
+def test_a_config_of_numpy_scalars_runs_and_writes_its_config(tmp_path):
+    """{"ga": {"population": np.int64(64)}} passed validation and the run failed after every frame: config.json
+    could not be written (int64 is not JSON serializable). Numpy scalars are the numbers they hold."""
+    root = _folder(tmp_path, n=3)
+    numpy = {"device": "cpu", "ga": {"population": np.int64(32), "seed": np.uint64(2)},
+             "camera": {"pitch": np.float32(0.02)}, "lut": {"seed": np.int64(1)},
+             "rotation": {"span_pairs": np.int64(3), "standstill": np.bool_(True)}}
+    python = {"device": "cpu", "ga": {"population": 32, "seed": 2}, "camera": {"pitch": 0.02}, "lut": {"seed": 1},
+              "rotation": {"span_pairs": 3, "standstill": True}}
+    with pytest.warns(UserWarning, match="built-in road motions"):
+        r = OdometryPipeline(FolderDataset(root=root), numpy, out_dir=tmp_path / "out").run()
+    written = json.loads((tmp_path / "out" / "config.json").read_text())
+    assert written["ga"]["population"] == 32 and written["camera"]["pitch"] == 0.02
+    assert written == r.config
+    assert OdometryPipeline(FolderDataset(root=root), python).resolved_config() == r.config
+
+
+def test_a_relative_lut_path_override_is_written_back_absolute(tmp_path, monkeypatch):
+    """{"lut": {"path": "lut06.csv"}} was kept relative: config.json held "lut06.csv", which --config then
+    resolved against the config file's folder (LUT file not found). Relative to the working directory, made
+    absolute on loading, as a config file's is against its folder."""
+    from egoga import config as config_mod
+    from egoga import lut as lut_mod
+
+    root = _folder(tmp_path, n=3)
+    work = tmp_path / "work"
+    work.mkdir()
+    road = lut_mod.road_motions()
+    lut_mod.build_lut(road.motions, road.dt, 64, weights=road.weight).save(work / "lut06.csv")
+    monkeypatch.chdir(work)
+    absolute = str((work / "lut06.csv").resolve())
+    assert config_mod.load_config(None, {"lut": {"path": "lut06.csv"}})["lut"]["path"] == absolute
+    r = OdometryPipeline(FolderDataset(root=root), {"device": "cpu", "lut": {"path": "lut06.csv"}},
+                         out_dir=tmp_path / "out").run()
+    assert json.loads((tmp_path / "out" / "config.json").read_text())["lut"]["path"] == absolute
+    monkeypatch.chdir(tmp_path)  # elsewhere: the written config feeds back
+    again = OdometryPipeline(FolderDataset(root=root), config_mod.load_config(tmp_path / "out" / "config.json")).run()
+    np.testing.assert_array_equal(again.poses, r.poses)
+
+
+def test_pipeline_takes_a_config_file(tmp_path):
+    """OdometryPipeline(ds, "my.toml") raised AttributeError ('str' object has no attribute 'items'): a str or
+    Path is a config file, loaded over the dataset's config_defaults as egoga run does; another type is a
+    ConfigError."""
+    from pathlib import Path as P
+
+    from egoga import config as config_mod
+    from egoga.datasets import IndoorDataset
+
+    f = tmp_path / "my.toml"
+    f.write_text('device = "cpu"\n[ga]\nseed = 5\n')
+    root = _folder(tmp_path, n=3)
+    for config in (str(f), P(f)):
+        pipe = OdometryPipeline(FolderDataset(root=root), config)
+        assert pipe.config == config_mod.load_config(f) and pipe.config["ga"]["seed"] == 5
+    indoor = IndoorDataset(sequence="straight-noise-1", frames=4)
+    pipe = OdometryPipeline(indoor, str(f))
+    assert pipe.config == config_mod.load_config(f, base=indoor.config_defaults)
+    assert pipe.config["ga"]["prior_seeds"] == indoor.config_defaults["ga"]["prior_seeds"]
+    with pytest.raises(ConfigError, match="config file not found"):
+        OdometryPipeline(FolderDataset(root=root), tmp_path / "missing.toml")
+    for bad in (3, ["device", "cpu"], b"my.toml"):
+        with pytest.raises(ConfigError, match=r"config must be a dict of sections, a config file \(str or Path\) "
+                                              r"or None, got"):
+            OdometryPipeline(FolderDataset(root=root), bad)

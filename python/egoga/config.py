@@ -23,7 +23,7 @@ Sections:
               lever_arm [m] and crab_angle [rad], null = the dataset's; "search": the search's own; null =
               kinematic where the dataset knows its car and the camera projects, see lateral_model)
     lut:      alpha (K = 2^alpha, null = log2(ga.population)), seed, path (a LUT file, null = build; in a config
-              file relative to its folder, and absolute once loaded)
+              file relative to its folder, in overrides to the working directory, and absolute once loaded)
     rotation: source ("image": measured from tracked corners and kept by the search, see
               egoga.rotation; "none": searched by the GA; null = "image" for a projecting camera,
               "none" for a camera looking down at a floor), lock (the measured genes the search keeps,
@@ -54,6 +54,7 @@ from typing import Any
 
 from egoga import _core
 from egoga import disturb as disturb_mod
+from egoga._values import plain
 from egoga.datasets.base import CameraSpec
 from egoga.errors import ConfigError
 
@@ -115,7 +116,12 @@ def default_config() -> dict[str, Any]:
 
 
 def merge(base: dict[str, Any], overrides: dict[str, Any], where: str = "config") -> dict[str, Any]:
-    """``base`` updated by ``overrides``; a key absent from ``base`` raises ConfigError."""
+    """``base`` updated by ``overrides``; a key absent from ``base`` raises ConfigError.
+
+    A numpy scalar or array among the overrides becomes the Python value it holds
+    (:func:`egoga._values.plain`: ``np.int64(64)`` is 64, ``np.float32(0.02)`` is 0.02, ``np.True_`` is
+    True), so that validation judges it as the number or switch it is and the resolved config is
+    plain JSON."""
     out = copy.deepcopy(base)
     for key, value in overrides.items():
         if key not in out:
@@ -125,7 +131,7 @@ def merge(base: dict[str, Any], overrides: dict[str, Any], where: str = "config"
                 raise ConfigError(f"{where}.{key} must be a table of options")
             out[key] = merge(out[key], value, f"{where}.{key}")
         else:
-            out[key] = copy.deepcopy(value)
+            out[key] = plain(copy.deepcopy(value))
     return out
 
 
@@ -164,8 +170,29 @@ def load_config(path: str | Path | None, overrides: dict[str, Any] | None = None
         # a run's own resolved config (config.json, RunResult.config) as overrides: its reference keys go too
         overrides = {k: v for k, v in overrides.items() if k not in ("resolved_camera", "egoga_version")}
         cfg = merge(cfg, overrides, "override")
+    path = cfg["lut"]["path"]
+    if isinstance(path, str) and path.strip():
+        # a file named in the overrides (or the dataset's defaults) is the working directory's: absolute, so
+        # that the config.json written back names it from wherever it is fed back (a file's is absolute already)
+        cfg["lut"]["path"] = str(Path(path).resolve())
     validate(cfg)
     return cfg
+
+
+def _int_range(cls, key: str) -> str:
+    """The integers the C++ field ``key`` of a fresh ``cls()`` holds, as "an integer in [lo, hi)": its
+    signedness and width, probed (ga.seed is a std::uint64_t, the counts ints)."""
+    def holds(v: int) -> bool:
+        try:
+            setattr(cls(), key, v)
+        except (TypeError, RuntimeError, ValueError):
+            return False
+        return True
+
+    signed = holds(-1)
+    # the first width whose bound the field refuses: 2^(bits-1) for a signed field, 2^bits for an unsigned one
+    bits = next((b for b in (8, 16, 32) if not holds(2 ** (b - 1) if signed else 2**b)), 64)
+    return f"an integer in [-2^{bits - 1}, 2^{bits - 1})" if signed else f"an integer in [0, 2^{bits})"
 
 
 def _set_fields(obj, values: dict[str, Any], where: str) -> None:
@@ -179,6 +206,8 @@ def _set_fields(obj, values: dict[str, Any], where: str) -> None:
             setattr(obj, key, value)
         except (TypeError, RuntimeError):  # nanobind: a multi-line overload list, or std::bad_cast
             expected = type(getattr(obj, key)).__name__
+            if isinstance(value, int) and expected == "int":  # an integer the C++ field cannot hold
+                expected = _int_range(type(obj), key)
             raise ConfigError(f"{where}.{key}: invalid value {value!r} (expected {expected})") from None
         except ValueError as e:
             raise ConfigError(f"{where}.{key}: invalid value {value!r} ({e})") from None
