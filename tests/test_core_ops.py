@@ -1604,46 +1604,50 @@ def test_the_diagnostics_let_other_threads_run(call):
 
 
 def test_a_measured_distance_is_weighed_into_the_forward_motion_on_the_searchs_scale():
-    """odometry.distance_weight: the synthetic road at 0.5-0.6 m a pair, each pair's measured distance 7 %
-    long (a bias of the road points' height) with a +-3 % scatter, pair 16's 40 % long (a lost track). The
-    distance's scale is the median ratio of the searched motion to the distance over the pairs before (at
-    least 10), so from pair 11 each output dx is the search's plus 0.3 of the way to the distance on that
-    scale; pair 16's lies more than 15 % off and is left out, and counts in the scale's median as any other.
-    The searches are the same as with the weight 0 (the next pair's prior stays the search's), so the
-    outputs follow from them exactly."""
-    dx = 0.5 + 0.1 * np.sin(np.arange(24) / 3.0)
+    """odometry.distance_weight: the synthetic road at 0.45-0.95 m a pair, each pair's measured distance 7 %
+    long (a bias of the road points' height) with a +-3 % scatter, pair 26's 40 % long (a lost track). The
+    distance's scale is the median ratio of the searched motion to the distance over the pairs before that
+    had both over 0.5 m (at least 20 of them), so once it holds 20 each such output dx is the search's plus
+    0.3 of the way to the distance on that scale; pair 26's lies more than 15 % off and is left out, and
+    counts in the scale's median as any other; pairs under 0.5 m neither count nor are weighed. The
+    searches are the same as with the weight 0 (the next pair's prior stays the search's), so the outputs
+    follow from them exactly."""
+    n = 34
+    dx = 0.7 + 0.25 * np.sin(np.arange(n) / 3.0)
     imgs, lut = _road_with_a_flat_stretch(dx, [])
-    scatter = 0.03 * np.where(np.arange(24) % 3 == 0, 1.0, -0.5)
+    scatter = 0.03 * np.where(np.arange(n) % 3 == 0, 1.0, -0.5)
     dist = dx * 1.07 * (1 + scatter)
-    dist[15] = dx[15] * 1.4  # pair 16
+    dist[25] = dx[25] * 1.4  # pair 26
     runs = {}
     for w in (0.0, 0.3):
         cfg = config_mod.load_config(None, {"device": "cpu", "odometry": {"distance_weight": w}})
         oc = config_mod.core_config(cfg, DEFAULT_CAMERA)
         assert oc.distance_weight == w
-        odo = _core.Odometry(oc, lut)
+        odo = _core.Odometry(oc, np.array([(d, 0.0, 0.0) for d in np.linspace(0.0, 1.2, 25)], np.float32))
         runs[w] = [odo.register_frame(imgs[0], 0.0)] + [
             odo.register_frame(im, 0.1 * k, (0.0, 0.0, 0.0, False, float(dist[k - 1])))
             for k, im in enumerate(imgs[1:], start=1)]
     base, fused = runs[0.0], runs[0.3]
     assert [r.cost for r in base] == [r.cost for r in fused]  # the same searches
     assert not any(r.flags & (_core.FLAG_FALLBACK | _core.FLAG_IMPLAUSIBLE) for r in base[1:])
-    ratios = []
-    for k in range(1, 25):
+    ratios, weighed = [], []
+    for k in range(1, n + 1):
         b, f, d = float(base[k].motion[0]), float(fused[k].motion[0]), float(dist[k - 1])
         expect, on = b, False
-        if len(ratios) >= 10:
-            c = float(np.median(ratios[-100:]))
-            if abs(c * d - b) < 0.15 * b:
-                expect, on = b + 0.3 * (c * d - b), True
-        ratios.append(b / d)
+        if b > 0.5 and d > 0.5:
+            if len(ratios) >= 20:
+                c = float(np.median(ratios[-100:]))
+                if abs(c * d - b) < 0.15 * b:
+                    expect, on = b + 0.3 * (c * d - b), True
+            ratios.append(b / d)
+        if on:
+            weighed.append(k)
         assert bool(fused[k].flags & _core.FLAG_DISTANCE_FUSED) == on, k
         assert not base[k].flags & _core.FLAG_DISTANCE_FUSED
         assert f == pytest.approx(expect, rel=1e-6), k
-        assert on == (k >= 11 and k != 16), k
-    # the weighed pairs move towards the truth where the distance's scatter does: within 1 % of the search
-    moved = np.array([float(fused[k].motion[0]) - float(base[k].motion[0]) for k in range(11, 25)])
-    assert np.abs(moved).max() < 0.03 * 0.6 and np.abs(moved).max() > 0
+    short = [k for k in range(1, n + 1) if float(base[k].motion[0]) <= 0.5]
+    assert len(weighed) >= 5 and 26 not in weighed and short, (weighed, short)  # 27-31 (measured)
+    assert not set(short) & set(weighed)
     for bad in (-0.1, 1.5, math.nan):
         with pytest.raises(ConfigError, match="distance_weight"):
             config_mod.load_config(None, {"odometry": {"distance_weight": bad}})

@@ -133,12 +133,14 @@ constexpr int kSpeedGateMaxRun = 3;
 /// shared KITTI subsets.
 constexpr double kDistanceTolerance = 0.2;
 /// OdometryConfig::distance_weight: the measured distances' scale is the median ratio of the searched
-/// forward motion to the distance over the last kDistanceScalePairs pairs that had both (each over
-/// kDistanceFuseMin m), once it holds kDistanceScaleMinPairs of them; a distance on that scale more than
-/// kDistanceFuseGate of the searched motion off it is not weighed in (a lost track, a lure).
+/// forward motion to the distance over the last kDistanceScalePairs pairs that had both, each over
+/// kDistanceFuseMin m (the road points' own scatter grows as the baseline shrinks: on KITTI 07's
+/// pull-away they read 35-42 % short), once it holds kDistanceScaleMinPairs of them (a median of 10 let
+/// such pairs set the scale); a distance on that scale more than kDistanceFuseGate of the searched motion
+/// off it is not weighed in (a lost track, a lure).
 constexpr std::size_t kDistanceScalePairs = 100;
-constexpr std::size_t kDistanceScaleMinPairs = 10;
-constexpr double kDistanceFuseMin = 0.2;
+constexpr std::size_t kDistanceScaleMinPairs = 20;
+constexpr double kDistanceFuseMin = 0.5;
 constexpr double kDistanceFuseGate = 0.15;
 /// The estimator refuses a BEV whose cells outnumber the image pixels they read by more than this
 /// (bev_cells_per_pixel): nearly every cell is then interpolated between the same few pixels (an
