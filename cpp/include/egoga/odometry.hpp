@@ -239,7 +239,8 @@ struct OdometryConfig {
   /// in its output forward motion; 0 (the default): none, the distance only gates (max_accel). When set,
   /// an accepted searched pair's output (dx, dy), after accel_scale, becomes dx + distance_weight
   /// (c d - dx) over dx times itself, d the distance and c its scale on the search's (the median of the
-  /// searched motion over the distance of recent pairs, kDistanceScalePairs): the two measure the same
+  /// searched motion over the distance of recent pairs over kDistanceFuseMin, kDistanceScalePairs, at least
+  /// kDistanceScaleMinPairs before any is weighed): the two measure the same
   /// translation with errors nearly independent of each other, and the scale takes out the distance's
   /// own bias (the road points' height). A distance more than kDistanceFuseGate off is left out (flag
   /// kFlagDistanceFused marks the pairs weighed). Of the output only: the next pair's prior stays the
