@@ -255,6 +255,42 @@ def test_eval_tum_matches_kitti(tmp_path):
     assert rep.sequences[0].kitti["r_err_deg_per_100m"] == pytest.approx(direct["r_err_deg_per_100m"], rel=1e-6)
 
 
+def test_association_pairs_each_gt_stamp_with_the_nearest_estimate():
+    """evo's sync.matching_time_indices pairs each ground-truth stamp with the nearest estimate stamp. Of
+    the estimates 0.092 and 0.1 both within 0.01 s of the ground truth's 0.1, the nearest is 0.1 (index 2),
+    not the first in file order (0.092). A tie goes to the earlier estimate (0.5 is 0.25 from 0.25 and
+    0.75, all exact in binary); an estimate nearest to two ground-truth stamps (0.002, 0.002 s from 0
+    and from 0.004, equal in floating point too) pairs once, with the earlier of them; pairs come in
+    time order whatever the files' order."""
+    gi, ei = ev._associate(np.array([0.0, 0.1, 0.2, 0.3]), np.array([0.0, 0.092, 0.1, 0.2, 0.3]), 0.01)
+    assert gi.tolist() == [0, 1, 2, 3] and ei.tolist() == [0, 2, 3, 4]
+    gi, ei = ev._associate(np.array([0.5]), np.array([0.25, 0.75]), 0.25)
+    assert gi.tolist() == [0] and ei.tolist() == [0]
+    gi, ei = ev._associate(np.array([0.0, 0.004, 0.1]), np.array([0.002, 0.1]), 0.01)
+    assert gi.tolist() == [0, 2] and ei.tolist() == [0, 1]
+    gi, ei = ev._associate(np.array([0.3, 0.0, 0.1, 0.2]), np.array([0.2, 0.1, 0.0]), 0.01)
+    assert gi.tolist() == [1, 2, 3] and ei.tolist() == [2, 1, 0]
+
+
+def test_high_rate_estimate_exact_at_the_gt_stamps_scores_zero(tmp_path):
+    """An estimate at 20 times the ground truth's rate (every 5 ms) that is the ground truth's own curve,
+    and so exact at every ground-truth stamp: paired with the nearest stamps, every score is 0. (Pairing
+    with the first estimate within 0.01 s took the one 5 ms early, 5 cm back at 10 m/s.)"""
+    def curve(t):  # 10 m/s along an arc turning 0.05 rad/s: planar vehicle poses
+        yaw = 0.05 * t
+        return np.stack([200 * np.sin(yaw), 200 * (1 - np.cos(yaw)), yaw], axis=1)
+
+    t_gt = np.arange(120) * 0.1
+    t_est = (t_gt[:, None] + np.arange(20) * 0.005).ravel()
+    formats.write_tum(tmp_path / "gt.tum", t_gt, _cam(curve(t_gt)))
+    formats.write_tum(tmp_path / "est.tum", t_est, _cam(curve(t_est)))
+    s = ev.evaluate_files([tmp_path / "gt.tum", tmp_path / "est.tum"], lengths=(10, 20)).sequences[0]
+    assert s.frames == 120 and s.kitti["segments"] > 0
+    assert s.kitti["t_err_pct"] == pytest.approx(0.0, abs=1e-9)
+    assert s.ate["rmse_m"] == pytest.approx(0.0, abs=1e-9)
+    assert s.rpe["trans_rmse_m"] == pytest.approx(0.0, abs=1e-9)
+
+
 def test_eval_bad_input_is_one_line_and_exit_2(tmp_path):
     g, e = _write_pair(tmp_path, "00", _straight(100), _straight(60))
     res = runner.invoke(app, ["eval", str(g), str(e)])

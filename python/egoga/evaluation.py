@@ -239,18 +239,34 @@ def _read(path: Path, fmt: str) -> tuple[np.ndarray | None, np.ndarray]:
 
 
 def _associate(t_gt: np.ndarray, t_est: np.ndarray, max_diff: float) -> tuple[np.ndarray, np.ndarray]:
-    """Indices (gt, est) of timestamps matched to the nearest one within ``max_diff`` seconds."""
-    order = np.argsort(t_gt)
-    ts = t_gt[order]
-    k = np.clip(np.searchsorted(ts, t_est), 1, max(len(ts) - 1, 1))
-    left, right = ts[np.maximum(k - 1, 0)], ts[np.minimum(k, len(ts) - 1)]
-    nearest = np.where(np.abs(t_est - left) <= np.abs(t_est - right), k - 1, k)
-    nearest = np.clip(nearest, 0, len(ts) - 1)
-    ok = np.abs(ts[nearest] - t_est) <= max_diff
-    gi, ei = order[nearest[ok]], np.flatnonzero(ok)
-    _, first = np.unique(gi, return_index=True)  # one estimate per ground-truth stamp
-    keep = np.sort(first)
-    return gi[keep], ei[keep]
+    """Indices (gt, est) pairing each ground-truth stamp with the nearest estimate stamp, within ``max_diff``
+    seconds, as evo's ``sync.matching_time_indices``: an estimate at a higher rate than the ground truth
+    is scored at the poses nearest the ground truth's stamps.
+
+    A tie (two estimate stamps equally near) goes to the earlier estimate stamp, as in evo. Each estimate
+    is used at most once: an estimate nearest to several ground-truth stamps pairs with the nearest of
+    them (a tie: the earlier), and the others stay unpaired (evo would pair it with each). The pairs are
+    ordered by the ground-truth time (and so by the estimate's). Equal stamps go by file order."""
+    t_gt, t_est = np.asarray(t_gt, float), np.asarray(t_est, float)
+    empty = np.zeros(0, np.int64)
+    if not len(t_gt) or not len(t_est):
+        return empty, empty
+    og, oe = np.argsort(t_gt, kind="stable"), np.argsort(t_est, kind="stable")
+    tg, te = t_gt[og], t_est[oe]
+    k = np.searchsorted(te, tg, side="left")  # te[k - 1] < tg <= te[k]
+    up = np.minimum(k, len(te) - 1)
+    lo = np.searchsorted(te, te[np.maximum(k - 1, 0)], side="left")  # the first of equal stamps
+    d_up = np.where(k < len(te), te[up] - tg, np.inf)
+    d_lo = np.where(k > 0, tg - te[lo], np.inf)
+    ep = np.where(d_lo <= d_up, lo, up)  # nearest estimate of each gt stamp; a tie: the earlier
+    d = np.minimum(d_lo, d_up)
+    gp = np.flatnonzero(d <= max_diff)
+    ep, d = ep[gp], d[gp]
+    order = np.lexsort((gp, d, ep))  # by estimate, then the nearest gt stamp first, then the earlier
+    first = np.ones(len(order), bool)
+    first[1:] = ep[order][1:] != ep[order][:-1]
+    keep = np.sort(order[first])  # gt-time order
+    return og[gp[keep]].astype(np.int64), oe[ep[keep]].astype(np.int64)
 
 
 def _kitti_times(path: Path, T: np.ndarray) -> np.ndarray | None:
