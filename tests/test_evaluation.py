@@ -163,11 +163,13 @@ def test_rpe_of_yaw_drift_is_rotation_only():
 
 
 def test_rpe_pairs_in_metres_follow_evo():
-    # 0.5 m per frame, delta 10 m: a frame is taken each time 10 m have been travelled since the last one
-    # (the first at frame 20, not frame 0), pairs between consecutive taken frames
+    """0.5 m per frame, delta 10 m: as evo's filter_pairs_by_path, frame 0 is taken, then a frame each
+    time 10 m (20 frames) have been travelled since the last one taken; pairs between consecutive taken
+    frames, so the first pair starts at frame 0 (evo: ids = [0] first). evo 1.38.1's filter_pairs_by_path
+    gives these five pairs on this path."""
     gt = _straight(101) * [0.5, 1, 1]
     pairs = mt.rpe_pairs(gt, 10, "m")
-    np.testing.assert_array_equal(pairs, [[20, 40], [40, 60], [60, 80], [80, 100]])
+    np.testing.assert_array_equal(pairs, [[0, 20], [20, 40], [40, 60], [60, 80], [80, 100]])
     res = mt.rpe_se2(gt * [1.1, 1, 1], gt, 10, "m")
     assert res["unit"] == "m" and res["trans_rmse_m"] == pytest.approx(1.0, rel=1e-9)  # 10 % of 10 m
     for bad in (dict(delta=0), dict(delta=1.5), dict(delta=1, unit="s"), dict(delta=5, unit="m", all_pairs=True)):

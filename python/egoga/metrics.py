@@ -288,10 +288,12 @@ def rpe_pairs(gt_poses: ArrayLike, delta: float = 1, unit: str = "frames", all_p
 
     * ``unit="frames"``: ``(0, d), (d, 2d), ...`` (evo's default); with ``all_pairs`` every ``(i, i + d)``.
       ``delta`` must be a positive integer.
-    * ``unit="m"``: walking the ground-truth positions, a frame is taken as soon as the path
-      travelled since the last frame taken (or since frame 0) reaches ``delta`` metres; consecutive
-      taken frames form the pairs (evo's ``filter_pairs_by_path``: the first pair therefore starts at
-      the first frame ``delta`` metres from the start, not at frame 0). ``all_pairs`` is not offered.
+    * ``unit="m"``: frame 0 is taken, then, walking the ground-truth positions, each frame at which the
+      path travelled since the last frame taken reaches ``delta`` metres; consecutive taken frames form
+      the pairs ``(0, j1), (j1, j2), ...`` (evo's ``filter_pairs_by_path`` with ``all_pairs=False``).
+      The pairs are picked along the ground truth's path, which is ``evo_rpe --pairs_from_reference``
+      (evo's default walks the estimate's path); the path is that of the planar positions given here
+      (evo walks the 3-D positions: the same pairs on flat ground). ``all_pairs`` is not offered.
     """
     g = _as_poses2(gt_poses, "gt_poses")
     n = len(g)
@@ -313,8 +315,8 @@ def rpe_pairs(gt_poses: ArrayLike, delta: float = 1, unit: str = "frames", all_p
                 and delta > 0):
             raise ConfigError(f"RPE delta in metres must be positive and finite, got {delta!r}")
         steps = np.concatenate([[0.0], np.linalg.norm(np.diff(g[:, :2], axis=0), axis=1)])
-        ids, acc = [], 0.0
-        for k in range(n):
+        ids, acc = [0], 0.0  # evo: the first pose is always taken
+        for k in range(1, n):
             acc += steps[k]
             if acc >= delta:
                 ids.append(k)
