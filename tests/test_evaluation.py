@@ -136,6 +136,63 @@ def test_ate_of_a_scale_error_on_a_line():
     assert res["rmse_m"] == pytest.approx(s * math.sqrt((n * n - 1) / 12), rel=1e-9)
 
 
+def _perturbed(T: np.ndarray) -> np.ndarray:
+    """KITTI camera poses (N, 4, 4) driven 3 % too far with a yaw drift of 3e-4 rad and a pitch drift of
+    1e-4 rad a frame (rotations about the camera's y and x axes): an estimate off the ground truth in 3-D."""
+    T = tr.to_homogeneous(T)
+    c, s, cp, sp = math.cos(3e-4), math.sin(3e-4), math.cos(1e-4), math.sin(1e-4)
+    drift = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]]) @ np.array([[1, 0, 0], [0, cp, -sp], [0, sp, cp]])
+    out = [T[0]]
+    for k in range(1, len(T)):
+        rel = np.linalg.inv(T[k - 1]) @ T[k]
+        rel[:3, 3] *= 1.03
+        rel[:3, :3] = rel[:3, :3] @ drift
+        out.append(out[-1] @ rel)
+    return np.array(out)
+
+
+def _horn_ate(est: np.ndarray, gt: np.ndarray) -> np.ndarray:
+    """Position errors after Horn's (1987) closed-form rigid alignment by unit quaternion: the rotation is
+    the eigenvector of the largest eigenvalue of the 4x4 matrix N built from the cross-covariance (no SVD,
+    so independent of metrics.align_se3's Umeyama), the translation matches the centroids."""
+    a, b = est - est.mean(0), gt - gt.mean(0)
+    S = a.T @ b
+    (sxx, sxy, sxz), (syx, syy, syz), (szx, szy, szz) = S
+    N = np.array([[sxx + syy + szz, syz - szy, szx - sxz, sxy - syx],
+                  [syz - szy, sxx - syy - szz, sxy + syx, szx + sxz],
+                  [szx - sxz, sxy + syx, -sxx + syy - szz, syz + szy],
+                  [sxy - syx, szx + sxz, syz + szy, -sxx - syy + szz]])
+    w, x, y, z = np.linalg.eigh(N)[1][:, -1]
+    R = np.array([[w * w + x * x - y * y - z * z, 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                  [2 * (x * y + w * z), w * w - x * x + y * y - z * z, 2 * (y * z - w * x)],
+                  [2 * (x * z - w * y), 2 * (y * z + w * x), w * w - x * x - y * y + z * z]])
+    return np.linalg.norm(a @ R.T - b, axis=1)
+
+
+def test_ate_3d_is_evo_ape_aligned(kitti_root):
+    """The 3-D ATE of KITTI 07's first 160 camera poses against a copy 3 % too long with yaw and pitch
+    drift (_perturbed): the camera positions after a rigid (rotation + translation, no scale) alignment.
+    It equals Horn's quaternion solution (an independent computation) and the figures evo 1.38.1 printed
+    for `evo_ape kitti gt.txt est.txt -a --save_results` on the same two files (written by
+    formats.write_kitti_poses; its stats.json, to 12 digits): rmse 0.850870843491, mean 0.788648779421,
+    median 0.887485067378, max 1.163874446741 m (they agree to ~1e-14; 1e-9 leaves room for other
+    LAPACKs). The planar ATE of the same pair differs (position + yaw only, on the vehicle poses)."""
+    gt = formats.read_kitti_poses(kitti_root / "poses" / "07.txt")[:160]
+    est = _perturbed(gt)
+    res = mt.ate_se3(est, gt)
+    d = _horn_ate(tr.to_homogeneous(est)[:, :3, 3], tr.to_homogeneous(gt)[:, :3, 3])
+    assert res["rmse_m"] == pytest.approx(math.sqrt(np.mean(d * d)), rel=1e-9)
+    assert res["max_m"] == pytest.approx(d.max(), rel=1e-9)
+    evo = {"rmse_m": 0.850870843491, "mean_m": 0.788648779421, "median_m": 0.887485067378,
+           "max_m": 1.163874446741}
+    for k, v in evo.items():
+        assert res[k] == pytest.approx(v, abs=1e-9), k
+    rep = ev.evaluate([ev.TrajectoryPair("07", gt, est)], lengths=(10,))
+    assert rep.sequences[0].ate_3d == res
+    assert rep.to_dict()["sequences"][0]["ate_3d"]["rmse_m"] == res["rmse_m"]
+    assert abs(rep.sequences[0].ate["rmse_m"] - res["rmse_m"]) > 1e-3
+
+
 def test_rpe_of_a_scale_error():
     n, s = 101, 0.03
     gt, est = _straight(n), _straight(n) * [1 + s, 1, 1]
@@ -222,6 +279,27 @@ def test_eval_cli_files_folders_json(tmp_path):
     # the same pairs given as files
     res2 = runner.invoke(app, ["eval", str(g1), str(e1), str(g2), str(e2), "--segments", "10,20"])
     assert res2.exit_code == 0 and f"{expected['t_err_pct']:.3f}" in res2.stdout
+
+
+def test_eval_labels_ate_and_rpe_planar_and_reports_the_3d_ate(tmp_path):
+    """One sequence (no "all" row): the table still says that its ATE and RPE are planar (SE(2)) and
+    prints the 3-D ATE beside them; the JSON holds ``ate_3d`` (metrics.ate_se3 of the camera poses) and a
+    ``keys`` entry saying what ``ate`` / ``rpe`` / ``ate_3d`` are. A straight drive 2 % too long, so the
+    3-D ATE is the planar one of test_ate_of_a_scale_error_on_a_line: 0.02 sqrt((n^2 - 1) / 12) m."""
+    n = 150
+    g, e = _write_pair(tmp_path, "00", _straight(n), _straight(n) * [1.02, 1, 1])
+    out = tmp_path / "report.json"
+    res = runner.invoke(app, ["eval", str(g), str(e), "--segments", "10,20", "--json", str(out)])
+    assert res.exit_code == 0, res.output
+    flat = " ".join(res.stdout.split())
+    assert "ATE and RPE planar: SE(2)" in flat and "ATE 3-D" in flat and "evo_ape -a" in flat
+    rep = json.loads(out.read_text())
+    ate_3d = rep["sequences"][0]["ate_3d"]
+    assert set(ate_3d) == {"rmse_m", "mean_m", "median_m", "max_m"}
+    assert ate_3d["rmse_m"] == pytest.approx(0.02 * math.sqrt((n * n - 1) / 12), rel=1e-9)
+    assert rep["pooled"]["ate_3d_rmse_m"] == pytest.approx(ate_3d["rmse_m"], rel=1e-12)
+    assert rep["keys"]["ate"].startswith("planar") and rep["keys"]["rpe"].startswith("planar")
+    assert "evo_ape" in rep["keys"]["ate_3d"]
 
 
 def test_eval_of_a_run_folder_scores_each_sequence_once(tmp_path):

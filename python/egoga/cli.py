@@ -357,7 +357,8 @@ def eval_cmd(
     t_max_diff: float = typer.Option(0.01, "--t-max-diff", help="TUM: largest timestamp difference matched [s]"),
     json_out: Optional[Path] = typer.Option(None, "--json", help="also write the report as JSON"),
 ) -> None:
-    """Score trajectories: KITTI devkit t_err / r_err (pooled over all pairs), planar ATE and RPE."""
+    """Score trajectories: KITTI devkit t_err / r_err (pooled over all pairs), planar ATE and RPE (SE(2)
+    vehicle poses), and the 3-D ATE of the camera positions (rigid alignment, as evo_ape -a)."""
     import json as json_mod
 
     from egoga import evaluation
@@ -370,22 +371,26 @@ def eval_cmd(
     report = evaluation.evaluate_files(
         paths, lengths=_parse_list(segments, "--segments"), step=step, rpe_delta=delta, rpe_unit=unit, pitch=pitch,
         camera_height=camera_height, truncate_gt=truncate_gt, fmt=fmt, t_max_diff=t_max_diff)
-    rpe = f"RPE {delta:g} {'frame' if unit == 'frames' else 'm'}"
-    t = Table(title=escape(report.metric_label),
-              caption="all: every segment of every sequence (the devkit's average); ATE after a planar "
-              "position + yaw alignment" if len(report.sequences) > 1 else None)
-    for col in ("sequence", "frames", "path [m]", "t_err [%]", "r_err [deg/100 m]", "segments", "ATE [m]",
-                f"{rpe} trans [m]", f"{rpe} rot [deg]"):
+    rpe = f"planar RPE {delta:g} {'frame' if unit == 'frames' else 'm'}"
+    caption = ("ATE and RPE planar: SE(2) vehicle poses (position on the road + yaw), the ATE after a planar "
+               "position + yaw alignment; ATE 3-D: camera positions after a rigid (rotation + translation, no "
+               "scale) alignment, as evo_ape -a")
+    if len(report.sequences) > 1:
+        caption = "all: every segment of every sequence (the devkit's average). " + caption
+    t = Table(title=escape(report.metric_label), caption=escape(caption))
+    for col in ("sequence", "frames", "path [m]", "t_err [%]", "r_err [deg/100 m]", "segments", "planar ATE [m]",
+                "ATE 3-D [m]", f"{rpe} trans [m]", f"{rpe} rot [deg]"):
         t.add_column(escape(col), justify="left" if col == "sequence" else "right")
     for s in report.sequences:
         t.add_row(escape(s.name), str(s.frames), _fmt(s.path_length_m, 1), _fmt(s.kitti["t_err_pct"], 3),
                   _fmt(s.kitti["r_err_deg_per_100m"], 3), str(s.kitti["segments"]), _fmt(s.ate["rmse_m"], 3),
-                  _fmt(s.rpe["trans_rmse_m"], 4), _fmt(s.rpe["rot_rmse_deg"], 4))
+                  _fmt(s.ate_3d["rmse_m"], 3), _fmt(s.rpe["trans_rmse_m"], 4), _fmt(s.rpe["rot_rmse_deg"], 4))
     if len(report.sequences) > 1:
         p = report.pooled
         t.add_row("all", str(p["frames"]), _fmt(p["path_length_m"], 1), _fmt(p["kitti"]["t_err_pct"], 3),
                   _fmt(p["kitti"]["r_err_deg_per_100m"], 3), str(p["kitti"]["segments"]), _fmt(p["ate_rmse_m"], 3),
-                  _fmt(p["rpe"]["trans_rmse_m"], 4), _fmt(p["rpe"]["rot_rmse_deg"], 4), style="bold")
+                  _fmt(p["ate_3d_rmse_m"], 3), _fmt(p["rpe"]["trans_rmse_m"], 4), _fmt(p["rpe"]["rot_rmse_deg"], 4),
+                  style="bold")
     out_console.print(t)
     if json_out is not None:
         atomic_write_text(json_out, json_mod.dumps(report.to_dict(), indent=2) + "\n")

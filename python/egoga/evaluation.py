@@ -1,4 +1,4 @@
-"""Scoring trajectories: KITTI devkit segment errors (pooled over sequences), planar ATE and RPE.
+"""Scoring trajectories: KITTI devkit segment errors (pooled over sequences), planar ATE and RPE, 3-D ATE.
 
 This module joins the maths of :mod:`egoga.metrics` to the files of :mod:`egoga.formats`; it is what
 ``egoga eval`` and the KITTI experiment call, so every method is scored by the same code.
@@ -8,10 +8,13 @@ This module joins the maths of :mod:`egoga.metrics` to the files of :mod:`egoga.
 * :func:`load_pairs` reads ground-truth / estimate files (KITTI or TUM) or folders of them.
 * :func:`evaluate_files` is both together: ``egoga eval`` from Python.
 
-Planar metrics (ATE, RPE) need vehicle-frame poses. Files hold camera poses, which are converted
-through a camera mounting (``pitch`` down-positive [rad], ``camera_height`` [m]); for KITTI the
-pipeline uses the pitch estimated from the other sequences (~0.0185 rad). The KITTI segment errors
-are computed on the camera poses themselves, exactly as the devkit does, and do not depend on it.
+The ATE (``ate``) and RPE (``rpe``) are planar: SE(2) on vehicle poses (position on the road and yaw),
+the ATE after a planar position + yaw alignment. They need vehicle-frame poses. Files hold camera poses,
+which are converted through a camera mounting (``pitch`` down-positive [rad], ``camera_height`` [m]); for
+KITTI the pipeline uses the pitch estimated from the other sequences (~0.0185 rad). The KITTI segment
+errors are computed on the camera poses themselves, exactly as the devkit does, and do not depend on it;
+so is the 3-D ATE (``ate_3d``): the camera positions after a rigid (rotation + translation, no scale)
+alignment, what ``evo_ape kitti GT EST -a`` reports.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from egoga import formats, metrics
 from egoga.errors import ConfigError, PosesError
 
 __all__ = [
+    "KEYS",
     "EvalReport",
     "SequenceEval",
     "TrajectoryPair",
@@ -58,14 +62,16 @@ class SequenceEval:
     frames: int
     path_length_m: float
     kitti: dict[str, Any]  # metrics.kitti_segment_errors
-    ate: dict[str, Any]  # metrics.ate_se2
-    rpe: dict[str, Any]  # metrics.rpe_se2
+    ate: dict[str, Any]  # metrics.ate_se2: planar, SE(2) vehicle poses aligned by position + yaw
+    rpe: dict[str, Any]  # metrics.rpe_se2: planar, SE(2) vehicle poses
+    ate_3d: dict[str, Any] = field(default_factory=dict)  # metrics.ate_se3: camera positions, rigid 3-D fit
     segments: dict[str, Any] = field(repr=False, default_factory=dict)  # metrics.kitti_segments
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready summary (segment arrays left out)."""
+        """JSON-ready summary (segment arrays left out): ``kitti``, ``ate`` (planar), ``rpe`` (planar),
+        ``ate_3d`` (3-D, ``evo_ape -a``); :data:`KEYS` says what each is."""
         return formats.to_jsonable({"name": self.name, "frames": self.frames, "path_length_m": self.path_length_m,
-                          "kitti": self.kitti, "ate": self.ate, "rpe": self.rpe})
+                          "kitti": self.kitti, "ate": self.ate, "rpe": self.rpe, "ate_3d": self.ate_3d})
 
 
 @dataclass
@@ -73,8 +79,8 @@ class EvalReport:
     """Per-sequence scores and the pooled ("all") row.
 
     ``pooled["kitti"]`` averages every segment of every sequence (the devkit's overall number);
-    ``pooled["ate_rmse_m"]`` is the RMSE over all frames of all sequences (each sequence aligned on
-    its own), ``pooled["rpe"]`` the RMSE over all RPE pairs.
+    ``pooled["ate_rmse_m"]`` (planar) and ``pooled["ate_3d_rmse_m"]`` are RMSEs over all frames of all
+    sequences (each sequence aligned on its own), ``pooled["rpe"]`` (planar) the RMSE over all RPE pairs.
     """
 
     sequences: list[SequenceEval]
@@ -91,9 +97,21 @@ class EvalReport:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready report."""
-        return formats.to_jsonable({"metric": self.metric_label, "lengths": self.lengths, "step": self.step,
-                          "rpe_delta": self.rpe_delta, "rpe_unit": self.rpe_unit,
+        return formats.to_jsonable({"metric": self.metric_label, "keys": KEYS, "lengths": self.lengths,
+                          "step": self.step, "rpe_delta": self.rpe_delta, "rpe_unit": self.rpe_unit,
                           "sequences": [s.to_dict() for s in self.sequences], "pooled": self.pooled})
+
+
+#: What each score of a report is (written into the JSON report as ``keys``).
+KEYS = {
+    "kitti": "KITTI devkit segment errors of the camera poses (3-D): t_err [%], r_err [deg/100 m]",
+    "ate": "planar ATE: SE(2) vehicle poses (position on the road + yaw) after a planar position + yaw "
+           "alignment, position errors [m]",
+    "rpe": "planar RPE: SE(2) relative poses of vehicle poses over the frame pairs of rpe_delta / rpe_unit "
+           "(picked on the ground truth: evo_rpe --pairs_from_reference), translation [m] and yaw [deg] errors",
+    "ate_3d": "3-D ATE: camera positions after a rigid (rotation + translation, no scale) Umeyama fit, "
+              "position errors [m] (evo_ape kitti GT EST -a)",
+}
 
 
 def kitti_label(lengths: Sequence[float], step: int = 10) -> str:
@@ -144,8 +162,9 @@ def evaluate(
 
     ``lengths`` None: :func:`default_lengths` of the ground-truth paths. Planar poses missing from a
     pair are derived from its camera poses through ``T_vehicle_camera`` (else a mounting of ``pitch``
-    and ``camera_height``). Per sequence: KITTI segment errors, ATE after a planar position + yaw
-    alignment (:func:`metrics.ate_se2`), RPE (:func:`metrics.rpe_se2`).
+    and ``camera_height``). Per sequence: KITTI segment errors, the planar ATE after a position + yaw
+    alignment (:func:`metrics.ate_se2`), the planar RPE (:func:`metrics.rpe_se2`), and the 3-D ATE of the
+    camera positions after a rigid alignment (:func:`metrics.ate_se3`, ``evo_ape -a``).
     """
     from egoga import trajectory
 
@@ -173,18 +192,20 @@ def evaluate(
         seqs.append(SequenceEval(
             name=p.name, frames=len(T_gt), path_length_m=metrics.path_length(g),
             kitti=metrics.summarize_segments(seg), ate=metrics.ate_se2(e, g),
-            rpe=metrics.rpe_se2(e, g, rpe_delta, rpe_unit), segments=seg))
+            rpe=metrics.rpe_se2(e, g, rpe_delta, rpe_unit), ate_3d=metrics.ate_se3(T_est, T_gt), segments=seg))
     return EvalReport(sequences=seqs, pooled=pool(seqs, lengths_used), lengths=lengths_used, step=int(step),
                       rpe_delta=rpe_delta, rpe_unit=seqs[0].rpe["unit"])
 
 
 def pool(seqs: Sequence[SequenceEval], lengths: Sequence[float]) -> dict[str, Any]:
-    """The "all" row of several sequences: devkit-pooled segment errors, pooled ATE and RPE RMSE."""
+    """The "all" row of several sequences: devkit-pooled segment errors, pooled ATE (planar, 3-D) and
+    planar RPE RMSE."""
     segs = {k: np.concatenate([np.asarray(s.segments[k], float) for s in seqs])
             for k in ("t_err", "r_err", "length")}
     segs["lengths"] = list(lengths)
     frames = np.array([s.frames for s in seqs])
     ate = np.array([s.ate["rmse_m"] for s in seqs])
+    ate_3d = np.array([s.ate_3d["rmse_m"] if s.ate_3d else math.nan for s in seqs])
     n_rpe = np.array([s.rpe["pairs"] for s in seqs])
 
     def pooled_rmse(key: str) -> float:
@@ -199,6 +220,7 @@ def pool(seqs: Sequence[SequenceEval], lengths: Sequence[float]) -> dict[str, An
         "path_length_m": float(sum(s.path_length_m for s in seqs)),
         "kitti": metrics.summarize_segments(segs),
         "ate_rmse_m": float(np.sqrt(np.sum(frames * ate * ate) / frames.sum())),
+        "ate_3d_rmse_m": float(np.sqrt(np.sum(frames * ate_3d * ate_3d) / frames.sum())),
         "rpe": {"pairs": int(n_rpe.sum()), "trans_rmse_m": pooled_rmse("trans_rmse_m"),
                 "rot_rmse_deg": pooled_rmse("rot_rmse_deg")},
     }

@@ -1,5 +1,5 @@
 """Evaluation maths: KITTI segment errors (one sequence or pooled), per-frame motion errors, planar ATE
-and drift, planar RPE.
+and drift, planar RPE, and the 3-D ATE of camera poses (``evo_ape -a``).
 
 No file I/O here (see :mod:`egoga.formats`). Radians inside; the returned dicts report angles in
 degrees (keys ending ``_deg``) and lengths in metres (keys ending ``_m``).
@@ -19,7 +19,9 @@ from egoga.trajectory import _as_poses2, to_homogeneous
 __all__ = [
     "KITTI_LENGTHS",
     "align_se2",
+    "align_se3",
     "ate_se2",
+    "ate_se3",
     "check_segment_lengths",
     "kitti_segment_errors",
     "kitti_segment_errors_pooled",
@@ -274,6 +276,34 @@ def ate_se2(est_poses: ArrayLike, gt_poses: ArrayLike) -> dict:
         "final_drift_pct": drift / length * 100.0 if length > 0 else math.nan,
         "path_length_m": length,
     }
+
+
+def align_se3(est_positions: ArrayLike, gt_positions: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+    """Best rigid transform ``(R, t)`` (no scale) mapping 3-D est positions (N, 3) onto gt: minimises
+    ``sum |R p_est + t - p_gt|^2`` (Umeyama 1991 without the scale; Horn's absolute orientation), as
+    evo's ``align`` (``evo_ape -a``)."""
+    e, g = np.asarray(est_positions, float), np.asarray(gt_positions, float)
+    if e.ndim != 2 or e.shape[1:] != (3,) or e.shape != g.shape or len(e) == 0:
+        raise ConfigError(f"est {np.shape(e)} and gt {np.shape(g)}: need (N, 3) positions each, N >= 1")
+    mu_e, mu_g = e.mean(axis=0), g.mean(axis=0)
+    H = (e - mu_e).T @ (g - mu_g)  # cross-covariance, est -> gt
+    U, _, Vt = np.linalg.svd(H)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0])  # no reflection
+    R = Vt.T @ D @ U.T
+    return R, mu_g - R @ mu_e
+
+
+def ate_se3(T_est: ArrayLike, T_gt: ArrayLike) -> dict:
+    """Absolute trajectory error of 3-D poses (N, 3, 4 | 4, 4): the positions (translation columns) after
+    the rigid alignment of :func:`align_se3` (rotation + translation, no scale). What ``evo_ape kitti GT
+    EST -a`` reports (its default pose relation, the translation part): ``rmse_m``, ``mean_m``,
+    ``median_m``, ``max_m`` of the position errors [m]."""
+    e = _as_pose_stack(T_est, "T_est")[:, :3, 3]
+    g = _as_pose_stack(T_gt, "T_gt")[:, :3, 3]
+    R, t = align_se3(e, g)
+    d = np.linalg.norm(e @ R.T + t - g, axis=1)
+    return {"rmse_m": float(np.sqrt(np.mean(d * d))), "mean_m": float(np.mean(d)),
+            "median_m": float(np.median(d)), "max_m": float(np.max(d))}
 
 
 def _in_first_frame(p: np.ndarray) -> np.ndarray:

@@ -420,7 +420,7 @@ def _table2(res: KittiExperimentResult) -> tuple[str, str]:
 
 def _rpe_label(rep) -> str:
     unit = "frame" if rep.rpe_unit == "frames" else "m"
-    return f"relative pose error over {rep.rpe_delta:g} {unit}{'s' if rep.rpe_delta != 1 else ''}"
+    return f"planar (SE(2)) relative pose error over {rep.rpe_delta:g} {unit}{'s' if rep.rpe_delta != 1 else ''}"
 
 
 def _csv(v) -> str:
