@@ -121,8 +121,39 @@ def test_kitti_segments_order_and_bad_lengths():
 
 
 def test_default_lengths_follow_the_longest_path():
-    assert ev.default_lengths([52.0, 117.0]) == (10, 20, 30, 40, 50)
-    assert ev.default_lengths([394.0, 3724.0]) == (100, 200, 300, 400, 500, 600, 700, 800)
+    """The devkit's 100-800 m from a longest path of 200 m (two of its lengths fit), else 10-50 m; one set
+    for all sequences. The shared KITTI subsets (52-117 m) keep 10-50 m; whole sequences as short as 04
+    (~394 m) or 03 (~560 m) get the devkit's lengths, as every published figure. A synthetic straight drive
+    of 301 frames 1 m apart is 300 m long (devkit lengths), one of 151 frames 150 m (short lengths)."""
+    short, devkit = (10, 20, 30, 40, 50), (100, 200, 300, 400, 500, 600, 700, 800)
+    assert ev.default_lengths([52.0, 117.0]) == short
+    assert ev.default_lengths([394.0, 3724.0]) == devkit
+    assert ev.default_lengths([394.0]) == ev.default_lengths([560.0]) == ev.default_lengths([200.0]) == devkit
+    assert ev.default_lengths([199.9]) == ev.default_lengths([]) == short
+    assert ev.default_lengths([150.0, 300.0]) == devkit  # one set for all: the longest decides
+    for n, want in ((301, devkit), (151, short)):
+        gt = _cam(_straight(n))
+        rep = ev.evaluate([ev.TrajectoryPair("s", gt, _cam(_straight(n) * [1.01, 1, 1]))])
+        assert rep.lengths == list(want) and rep.sequences[0].kitti["segments"] > 0
+
+
+def test_run_summary_picks_the_lengths_egoga_eval_picks():
+    """egoga run's summary.json uses egoga eval's rule on the same poses: a synthetic drive of 24 pairs
+    of 12.5 m (300 m) gets the devkit's 100-800 m, one of 6.25 m pairs (150 m) 10-50 m, and the summary's
+    KITTI figures are those of evaluate() on the ground truth and the written camera poses."""
+    from egoga.datasets import SyntheticDataset
+    from egoga.pipeline import OdometryPipeline
+
+    for step, want in ((12.5, list(mt.KITTI_LENGTHS)), (6.25, [10, 20, 30, 40, 50])):
+        ds = SyntheticDataset(frames=25, motions=np.tile([step, 0.0, 0.0], (24, 1)))
+        pipe = OdometryPipeline(ds, {"device": "cpu"})
+        r = pipe.run()
+        assert r.summary["kitti"]["lengths"] == want
+        rep = ev.evaluate([ev.TrajectoryPair("s", pipe.in_reference_camera(pipe.gt_kitti_poses()),
+                                             pipe.in_reference_camera(r.T_cam0_cam))])
+        assert rep.lengths == want
+        assert rep.sequences[0].kitti["segments"] == r.summary["kitti"]["segments"] > 0
+        assert rep.sequences[0].kitti["t_err_pct"] == pytest.approx(r.summary["kitti"]["t_err_pct"], rel=1e-12)
 
 
 # -- ATE and RPE ------------------------------------------------------------------------------------

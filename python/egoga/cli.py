@@ -343,8 +343,8 @@ def eval_cmd(
     paths: list[Path] = typer.Argument(..., help="GT EST [GT EST ...]: KITTI or TUM pose files, or two folders "
                                        "(each EST/NN.txt scored against GT/NN.txt)"),
     segments: Optional[str] = typer.Option(
-        None, "--segments", help="KITTI segment lengths [m], e.g. 10,20,30,40,50 [default: 100-800 m when the "
-        "longest ground-truth path is at least 800 m, else 10-50 m]"),
+        None, "--segments", help="KITTI segment lengths [m], e.g. 10,20,30,40,50 [default: the devkit's 100-800 m "
+        "when the longest ground-truth path is at least 200 m, else 10-50 m]"),
     step: int = typer.Option(10, "--step", help="segments start every STEP frames (the devkit: 10)"),
     delta: float = typer.Option(1, "--delta", help="RPE: distance of the frames compared"),
     delta_unit: str = typer.Option("f", "--delta-unit", help="RPE: f (frames) | m (metres of ground-truth path)"),
@@ -413,8 +413,8 @@ def experiment_kitti(
     max_frames: Optional[int] = typer.Option(None, "--max-frames", "-n", min=1, help="use only the first N frames"),
     device: Optional[str] = typer.Option(None, "--device", help="auto | cpu | cuda for egoga (overrides the config)"),
     segments: Optional[str] = typer.Option(
-        None, "--segments", help="KITTI segment lengths [m] [default: 100-800 m when the longest path is at least "
-        "800 m, else 10-50 m]"),
+        None, "--segments", help="KITTI segment lengths [m] [default: the devkit's 100-800 m when the longest path is "
+        "at least 200 m, else 10-50 m]"),
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="TOML or JSON config file"),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="show a progress bar"),
 ) -> None:

@@ -35,6 +35,7 @@ __all__ = [
     "EvalReport",
     "SequenceEval",
     "TrajectoryPair",
+    "DEVKIT_LENGTHS_FROM_M",
     "default_lengths",
     "evaluate",
     "evaluate_files",
@@ -124,14 +125,21 @@ def kitti_label(lengths: Sequence[float], step: int = 10) -> str:
     return f"KITTI devkit t_err [%] / r_err [deg/100 m], segments {span} every {step} frames"
 
 
+#: The longest ground-truth path [m] from which the default segment lengths are the devkit's 100–800 m.
+DEVKIT_LENGTHS_FROM_M = 200.0
+
+
 def default_lengths(path_lengths_m: Sequence[float]) -> tuple:
-    """The pipeline's rule applied to a set of sequences: 100–800 m when the longest path is at least
-    800 m (the devkit's lengths, which it uses for every sequence, short ones included), else 10–50 m.
-    One set of lengths for all sequences, so that the pooled number is a devkit-style average."""
+    """The default segment lengths of a set of sequences (``egoga eval``, ``egoga run``'s summary, the
+    KITTI experiment): the devkit's 100–800 m when the longest path is at least
+    :data:`DEVKIT_LENGTHS_FROM_M` (200 m: two of the devkit's lengths fit, so a sequence's figure
+    averages over more than one length), else 10–50 m. One set of lengths for all sequences, so that the
+    pooled number is a devkit-style average; the devkit itself uses 100–800 m for every sequence, short
+    ones included, so whole KITTI sequences (03: ~560 m, 04: ~394 m) are scored as every published figure."""
     from egoga.pipeline import SHORT_LENGTHS, STANDARD_LENGTHS
 
     longest = max(path_lengths_m) if len(path_lengths_m) else 0.0
-    return STANDARD_LENGTHS if longest >= 800.0 else SHORT_LENGTHS
+    return STANDARD_LENGTHS if longest >= DEVKIT_LENGTHS_FROM_M else SHORT_LENGTHS
 
 
 def _mounting(pitch: float, camera_height: float) -> np.ndarray:

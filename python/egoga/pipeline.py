@@ -23,7 +23,8 @@ from egoga import config as config_mod
 from egoga.datasets.base import Dataset
 from egoga.errors import ConfigError, EgogaError, FrameError
 
-#: KITTI devkit segment lengths [m], and the short ones used for sequences under 800 m.
+#: KITTI devkit segment lengths [m], and the short ones used for paths under 200 m
+#: (:func:`egoga.evaluation.default_lengths` picks between them).
 STANDARD_LENGTHS = (100, 200, 300, 400, 500, 600, 700, 800)
 SHORT_LENGTHS = (10, 20, 30, 40, 50)
 
@@ -181,8 +182,9 @@ class OdometryPipeline:
             (``{"device": "cpu"}``), or None for the defaults; either is resolved over the dataset's
             ``config_defaults`` as ``egoga run`` does (:func:`egoga.config.load_config`).
         out_dir: folder for the result files (None: write nothing).
-        segment_lengths: KITTI segment lengths [m]; None picks the standard 100-800 m when the
-            ground-truth path is at least 800 m long, else 10-50 m.
+        segment_lengths: KITTI segment lengths [m]; None picks the devkit's 100-800 m when the
+            ground-truth path is at least 200 m long, else 10-50 m (:func:`egoga.evaluation.default_lengths`,
+            as ``egoga eval``).
         progress: show a rich progress bar.
         plot: write a trajectory plot with the results.
         chunk: frames decoded ahead and handed to the estimator per call.
@@ -484,6 +486,7 @@ class OdometryPipeline:
     def summarize(self, r: RunResult) -> dict[str, Any]:
         """summary.json: timing, device, flags and, with ground truth, the error statistics."""
         from egoga import formats, metrics, trajectory
+        from egoga.evaluation import default_lengths
 
         pairs = max(r.frames - 1, 0)
         flagged = {name: sum(1 for f in r.per_frame[1:] if name in f["flags"]) for name in
@@ -535,10 +538,11 @@ class OdometryPipeline:
             est_path = float(metrics.path_length(r.poses))
             s["scale"] = {"estimated_path_m": est_path, "gt_path_m": s["path_length_m"],
                           "ratio": est_path / s["path_length_m"] if s["path_length_m"] > 0 else None}
-            lengths = self.segment_lengths or (STANDARD_LENGTHS if s["path_length_m"] >= 800 else SHORT_LENGTHS)
             # in the written poses' frame, so that the devkit on the KITTI file gives these figures
-            s["kitti"] = metrics.kitti_segment_errors(self.in_reference_camera(self.gt_kitti_poses()),
-                                                      self.in_reference_camera(r.T_cam0_cam), lengths=lengths)
+            T_gt = self.in_reference_camera(self.gt_kitti_poses())
+            # egoga eval's rule, on the same 3-D path, so that it picks the same lengths for the written files
+            lengths = self.segment_lengths or default_lengths([float(metrics.trajectory_distances(T_gt)[-1])])
+            s["kitti"] = metrics.kitti_segment_errors(T_gt, self.in_reference_camera(r.T_cam0_cam), lengths=lengths)
             s["ate"] = metrics.ate_se2(r.poses, gt)
             for k, rec in enumerate(r.per_frame[1:]):
                 rec["gt_dx"], rec["gt_dy"], rec["gt_dtheta"] = (float(v) for v in gt_m[k])

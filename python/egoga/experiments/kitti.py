@@ -171,8 +171,9 @@ def run_kitti_experiment(
         baselines: names in ``egoga.baselines.BASELINES``; empty: egoga only.
         max_frames: use only the first N frames of each sequence.
         device: "auto" | "cpu" | "cuda" for egoga (None: the config's).
-        segments: KITTI segment lengths [m] (None: 100–800 m when the longest path is at least
-            800 m, else 10–50 m; the same lengths for every sequence and method).
+        segments: KITTI segment lengths [m] (None: the devkit's 100–800 m when the longest path is at
+            least 200 m, else 10–50 m, :func:`egoga.evaluation.default_lengths`; the same lengths for
+            every sequence and method).
         config: a resolved egoga config (:func:`egoga.config.load_config`); None: the defaults.
         progress: show a rich progress bar on stderr.
         ablation_population: "linked" (the paper's coupling: population = K = 2^alpha) or a fixed
