@@ -416,3 +416,26 @@ def test_eval_bad_input_is_one_line_and_exit_2(tmp_path):
         ev.load_pairs([tmp_path / "gt", tmp_path])  # folder of estimates: bad.txt has no ground truth
     with pytest.raises(ConfigError):
         ev.load_pairs([g, tmp_path / "gt"])  # a file paired with a folder
+
+
+def test_error_messages_print_plain_numbers(tmp_path):
+    """Under numpy 2 the repr of a numpy scalar is np.float64(9.5): messages print the number. The gap
+    message: TUM stamps every 0.5 s (exact in binary) with the frame at 10.0 s missing, against a KITTI
+    ground truth without timestamps, steps from 9.5 to 10.5 s at pose 20. An RPE delta in metres given
+    as a numpy integer is a number like any other (it was refused)."""
+    n = 30
+    t = np.delete(np.arange(n + 1) * 0.5, 20)
+    formats.write_kitti_poses(tmp_path / "gt.txt", _cam(_straight(n + 1)))
+    formats.write_tum(tmp_path / "est.tum", t, _cam(np.delete(_straight(n + 1), 20, axis=0)))
+    with pytest.raises(PosesError, match=r"step from 9\.5 to 10\.5 s at pose 20\)"):
+        ev.load_pairs([tmp_path / "gt.txt", tmp_path / "est.tum"])
+    cases = [(lambda: mt.rpe_pairs(_straight(5), np.float64(1.5)), "got 1.5"),
+             (lambda: mt.rpe_pairs(_straight(5), np.float64(-2.0), "m"), "got -2.0"),
+             (lambda: mt.check_segment_lengths([10, np.float64(-5.0)]), "got [10, -5.0]"),
+             (lambda: ev.evaluate([ev.TrajectoryPair("a", _cam(_straight(5)), _cam(_straight(5)))],
+                                  pitch=np.float64(3.0)), "got 3.0")]
+    for call, text in cases:
+        with pytest.raises(ConfigError) as ei:
+            call()
+        assert text in str(ei.value) and "np." not in str(ei.value), str(ei.value)
+    np.testing.assert_array_equal(mt.rpe_pairs(_straight(5), np.int64(2), "m"), [[0, 2], [2, 4]])

@@ -149,9 +149,10 @@ def _mounting(pitch: float, camera_height: float) -> np.ndarray:
     # any camera egoga runs: a road camera's small pitch, or a floor camera looking straight down (pi / 2)
     if not (math.isfinite(float(pitch)) and abs(float(pitch)) <= math.pi / 2 + 1e-9):
         raise ConfigError(f"camera pitch must be a finite angle of at most pi/2 rad either way [rad, not degrees], "
-                          f"got {pitch!r}")
+                          f"got {metrics.plain(pitch)}")
     if not (math.isfinite(float(camera_height)) and camera_height > 0):
-        raise ConfigError(f"camera height must be a finite height above the ground (> 0 m), got {camera_height!r}")
+        raise ConfigError(f"camera height must be a finite height above the ground (> 0 m), "
+                          f"got {metrics.plain(camera_height)}")
     spec = CameraSpec(width=2, height_px=2, fx=1, fy=1, cx=0, cy=0, height=camera_height, pitch=pitch)
     return config_mod.T_vehicle_camera(spec)
 
@@ -265,7 +266,7 @@ def _read(path: Path, fmt: str) -> tuple[np.ndarray | None, np.ndarray]:
         return None, formats.read_kitti_poses(path)
     if kind == "tum":
         return formats.read_tum(path)
-    raise ConfigError(f"format must be auto, kitti or tum, got {fmt!r}")
+    raise ConfigError(f"format must be auto, kitti or tum, got {metrics.plain(fmt)}")
 
 
 def _associate(t_gt: np.ndarray, t_est: np.ndarray, max_diff: float) -> tuple[np.ndarray, np.ndarray]:
@@ -353,10 +354,11 @@ def _load_pair(gt_path: Path, est_path: Path, name: str, truncate_gt: bool, fmt:
                          f"where the estimate skips frames; give both as TUM files")
     gap = None if t_est is None else _first_gap(t_est)
     if gap is not None:
-        raise PosesError(est_path, f"the estimate skips frames (its timestamps step from {t_est[gap - 1]!r} to "
-                         f"{t_est[gap]!r} s at pose {gap}) but the ground truth {gt_path} has no timestamps "
-                         f"to pair it by: pose by pose would pair every later pose with the wrong frame; give "
-                         f"the ground truth's times.txt (ROOT/sequences/NN/times.txt) or a TUM ground truth")
+        before, after = metrics.plain(t_est[gap - 1]), metrics.plain(t_est[gap])
+        raise PosesError(est_path, f"the estimate skips frames (its timestamps step from {before} to {after} s "
+                         f"at pose {gap}) but the ground truth {gt_path} has no timestamps to pair it by: pose "
+                         f"by pose would pair every later pose with the wrong frame; give the ground truth's "
+                         f"times.txt (ROOT/sequences/NN/times.txt) or a TUM ground truth")
     if len(T_gt) != len(T_est):
         if len(T_gt) > len(T_est) and truncate_gt:
             T_gt = T_gt[: len(T_est)]

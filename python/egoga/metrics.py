@@ -8,6 +8,7 @@ degrees (keys ending ``_deg``) and lengths in metres (keys ending ``_m``).
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Sequence
 
 import numpy as np
@@ -38,6 +39,17 @@ __all__ = [
 KITTI_LENGTHS = (100, 200, 300, 400, 500, 600, 700, 800)
 
 
+def plain(v: object) -> str:
+    """``repr`` for messages, numpy scalars and arrays as Python numbers and lists (numpy 2's repr of a
+    scalar is ``np.float64(5.08)``)."""
+    if isinstance(v, np.ndarray):
+        v = v.tolist()
+    if isinstance(v, (list, tuple)):
+        inner = ", ".join(plain(x) for x in v)
+        return f"[{inner}]" if isinstance(v, list) else f"({inner}{',' if len(v) == 1 else ''})"
+    return repr(v.item() if isinstance(v, np.generic) else v)
+
+
 def _as_pose_stack(T: ArrayLike, name: str) -> np.ndarray:
     if np.ndim(T) != 3:
         raise ConfigError(f"{name}: expected poses of shape (N, 3, 4) or (N, 4, 4), got {np.shape(T)}")
@@ -58,11 +70,11 @@ def check_segment_lengths(lengths: Sequence[float], step: int = 10) -> list:
     try:
         lengths_used = [int(L) if float(L).is_integer() else float(L) for L in lengths]
     except (TypeError, ValueError):
-        raise ConfigError(f"lengths must be numbers (metres), got {lengths!r}") from None
+        raise ConfigError(f"lengths must be numbers (metres), got {plain(lengths)}") from None
     if not lengths_used or any(not (L > 0 and math.isfinite(L)) for L in lengths_used):
-        raise ConfigError(f"lengths must be positive and finite, got {list(lengths)}")
+        raise ConfigError(f"lengths must be positive and finite, got {plain(list(lengths))}")
     if len(set(lengths_used)) != len(lengths_used):  # a length twice would count its segments twice
-        raise ConfigError(f"lengths listed twice: {list(lengths)}")
+        raise ConfigError(f"lengths listed twice: {plain(list(lengths))}")
     return lengths_used
 
 
@@ -330,7 +342,7 @@ def rpe_pairs(gt_poses: ArrayLike, delta: float = 1, unit: str = "frames", all_p
     if unit in ("frames", "f"):
         # finite first: int() of nan or inf raises a ValueError or an OverflowError of its own
         if isinstance(delta, bool) or not math.isfinite(float(delta)) or float(delta) != int(delta) or int(delta) < 1:
-            raise ConfigError(f"RPE delta in frames must be a positive integer, got {delta!r}")
+            raise ConfigError(f"RPE delta in frames must be a positive integer, got {plain(delta)}")
         d = int(delta)
         if all_pairs:
             i = np.arange(0, max(n - d, 0))
@@ -341,9 +353,9 @@ def rpe_pairs(gt_poses: ArrayLike, delta: float = 1, unit: str = "frames", all_p
     if unit in ("m", "meters", "metres"):
         if all_pairs:
             raise ConfigError("RPE with delta in metres uses consecutive pairs only (all_pairs=False)")
-        if not (isinstance(delta, (int, float)) and not isinstance(delta, bool) and math.isfinite(delta)
-                and delta > 0):
-            raise ConfigError(f"RPE delta in metres must be positive and finite, got {delta!r}")
+        if not (isinstance(delta, numbers.Real) and not isinstance(delta, (bool, np.bool_))
+                and math.isfinite(delta) and delta > 0):
+            raise ConfigError(f"RPE delta in metres must be positive and finite, got {plain(delta)}")
         steps = np.concatenate([[0.0], np.linalg.norm(np.diff(g[:, :2], axis=0), axis=1)])
         ids, acc = [0], 0.0  # evo: the first pose is always taken
         for k in range(1, n):
@@ -355,7 +367,7 @@ def rpe_pairs(gt_poses: ArrayLike, delta: float = 1, unit: str = "frames", all_p
         if len(ids_a) < 2:
             return np.zeros((0, 2), np.int64)
         return np.stack([ids_a[:-1], ids_a[1:]], axis=1)
-    raise ConfigError(f"RPE unit must be 'frames' or 'm', got {unit!r}")
+    raise ConfigError(f"RPE unit must be 'frames' or 'm', got {plain(unit)}")
 
 
 def rpe_se2(est_poses: ArrayLike, gt_poses: ArrayLike, delta: float = 1, unit: str = "frames",
