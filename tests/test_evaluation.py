@@ -121,8 +121,39 @@ def test_kitti_segments_order_and_bad_lengths():
 
 
 def test_default_lengths_follow_the_longest_path():
-    assert ev.default_lengths([52.0, 117.0]) == (10, 20, 30, 40, 50)
-    assert ev.default_lengths([394.0, 3724.0]) == (100, 200, 300, 400, 500, 600, 700, 800)
+    """The devkit's 100-800 m from a longest path of 200 m (two of its lengths fit), else 10-50 m; one set
+    for all sequences. The shared KITTI subsets (52-117 m) keep 10-50 m; whole sequences as short as 04
+    (~394 m) or 03 (~560 m) get the devkit's lengths, as every published figure. A synthetic straight drive
+    of 301 frames 1 m apart is 300 m long (devkit lengths), one of 151 frames 150 m (short lengths)."""
+    short, devkit = (10, 20, 30, 40, 50), (100, 200, 300, 400, 500, 600, 700, 800)
+    assert ev.default_lengths([52.0, 117.0]) == short
+    assert ev.default_lengths([394.0, 3724.0]) == devkit
+    assert ev.default_lengths([394.0]) == ev.default_lengths([560.0]) == ev.default_lengths([200.0]) == devkit
+    assert ev.default_lengths([199.9]) == ev.default_lengths([]) == short
+    assert ev.default_lengths([150.0, 300.0]) == devkit  # one set for all: the longest decides
+    for n, want in ((301, devkit), (151, short)):
+        gt = _cam(_straight(n))
+        rep = ev.evaluate([ev.TrajectoryPair("s", gt, _cam(_straight(n) * [1.01, 1, 1]))])
+        assert rep.lengths == list(want) and rep.sequences[0].kitti["segments"] > 0
+
+
+def test_run_summary_picks_the_lengths_egoga_eval_picks():
+    """egoga run's summary.json uses egoga eval's rule on the same poses: a synthetic drive of 24 pairs
+    of 12.5 m (300 m) gets the devkit's 100-800 m, one of 6.25 m pairs (150 m) 10-50 m, and the summary's
+    KITTI figures are those of evaluate() on the ground truth and the written camera poses."""
+    from egoga.datasets import SyntheticDataset
+    from egoga.pipeline import OdometryPipeline
+
+    for step, want in ((12.5, list(mt.KITTI_LENGTHS)), (6.25, [10, 20, 30, 40, 50])):
+        ds = SyntheticDataset(frames=25, motions=np.tile([step, 0.0, 0.0], (24, 1)))
+        pipe = OdometryPipeline(ds, {"device": "cpu"})
+        r = pipe.run()
+        assert r.summary["kitti"]["lengths"] == want
+        rep = ev.evaluate([ev.TrajectoryPair("s", pipe.in_reference_camera(pipe.gt_kitti_poses()),
+                                             pipe.in_reference_camera(r.T_cam0_cam))])
+        assert rep.lengths == want
+        assert rep.sequences[0].kitti["segments"] == r.summary["kitti"]["segments"] > 0
+        assert rep.sequences[0].kitti["t_err_pct"] == pytest.approx(r.summary["kitti"]["t_err_pct"], rel=1e-12)
 
 
 # -- ATE and RPE ------------------------------------------------------------------------------------
@@ -134,6 +165,63 @@ def test_ate_of_a_scale_error_on_a_line():
     n, s = 101, 0.03
     res = mt.ate_se2(_straight(n) * [1 + s, 1, 1], _straight(n))
     assert res["rmse_m"] == pytest.approx(s * math.sqrt((n * n - 1) / 12), rel=1e-9)
+
+
+def _perturbed(T: np.ndarray) -> np.ndarray:
+    """KITTI camera poses (N, 4, 4) driven 3 % too far with a yaw drift of 3e-4 rad and a pitch drift of
+    1e-4 rad a frame (rotations about the camera's y and x axes): an estimate off the ground truth in 3-D."""
+    T = tr.to_homogeneous(T)
+    c, s, cp, sp = math.cos(3e-4), math.sin(3e-4), math.cos(1e-4), math.sin(1e-4)
+    drift = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]]) @ np.array([[1, 0, 0], [0, cp, -sp], [0, sp, cp]])
+    out = [T[0]]
+    for k in range(1, len(T)):
+        rel = np.linalg.inv(T[k - 1]) @ T[k]
+        rel[:3, 3] *= 1.03
+        rel[:3, :3] = rel[:3, :3] @ drift
+        out.append(out[-1] @ rel)
+    return np.array(out)
+
+
+def _horn_ate(est: np.ndarray, gt: np.ndarray) -> np.ndarray:
+    """Position errors after Horn's (1987) closed-form rigid alignment by unit quaternion: the rotation is
+    the eigenvector of the largest eigenvalue of the 4x4 matrix N built from the cross-covariance (no SVD,
+    so independent of metrics.align_se3's Umeyama), the translation matches the centroids."""
+    a, b = est - est.mean(0), gt - gt.mean(0)
+    S = a.T @ b
+    (sxx, sxy, sxz), (syx, syy, syz), (szx, szy, szz) = S
+    N = np.array([[sxx + syy + szz, syz - szy, szx - sxz, sxy - syx],
+                  [syz - szy, sxx - syy - szz, sxy + syx, szx + sxz],
+                  [szx - sxz, sxy + syx, -sxx + syy - szz, syz + szy],
+                  [sxy - syx, szx + sxz, syz + szy, -sxx - syy + szz]])
+    w, x, y, z = np.linalg.eigh(N)[1][:, -1]
+    R = np.array([[w * w + x * x - y * y - z * z, 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                  [2 * (x * y + w * z), w * w - x * x + y * y - z * z, 2 * (y * z - w * x)],
+                  [2 * (x * z - w * y), 2 * (y * z + w * x), w * w - x * x - y * y + z * z]])
+    return np.linalg.norm(a @ R.T - b, axis=1)
+
+
+def test_ate_3d_is_evo_ape_aligned(kitti_root):
+    """The 3-D ATE of KITTI 07's first 160 camera poses against a copy 3 % too long with yaw and pitch
+    drift (_perturbed): the camera positions after a rigid (rotation + translation, no scale) alignment.
+    It equals Horn's quaternion solution (an independent computation) and the figures evo 1.38.1 printed
+    for `evo_ape kitti gt.txt est.txt -a --save_results` on the same two files (written by
+    formats.write_kitti_poses; its stats.json, to 12 digits): rmse 0.850870843491, mean 0.788648779421,
+    median 0.887485067378, max 1.163874446741 m (they agree to ~1e-14; 1e-9 leaves room for other
+    LAPACKs). The planar ATE of the same pair differs (position + yaw only, on the vehicle poses)."""
+    gt = formats.read_kitti_poses(kitti_root / "poses" / "07.txt")[:160]
+    est = _perturbed(gt)
+    res = mt.ate_se3(est, gt)
+    d = _horn_ate(tr.to_homogeneous(est)[:, :3, 3], tr.to_homogeneous(gt)[:, :3, 3])
+    assert res["rmse_m"] == pytest.approx(math.sqrt(np.mean(d * d)), rel=1e-9)
+    assert res["max_m"] == pytest.approx(d.max(), rel=1e-9)
+    evo = {"rmse_m": 0.850870843491, "mean_m": 0.788648779421, "median_m": 0.887485067378,
+           "max_m": 1.163874446741}
+    for k, v in evo.items():
+        assert res[k] == pytest.approx(v, abs=1e-9), k
+    rep = ev.evaluate([ev.TrajectoryPair("07", gt, est)], lengths=(10,))
+    assert rep.sequences[0].ate_3d == res
+    assert rep.to_dict()["sequences"][0]["ate_3d"]["rmse_m"] == res["rmse_m"]
+    assert abs(rep.sequences[0].ate["rmse_m"] - res["rmse_m"]) > 1e-3
 
 
 def test_rpe_of_a_scale_error():
@@ -163,11 +251,13 @@ def test_rpe_of_yaw_drift_is_rotation_only():
 
 
 def test_rpe_pairs_in_metres_follow_evo():
-    # 0.5 m per frame, delta 10 m: a frame is taken each time 10 m have been travelled since the last one
-    # (the first at frame 20, not frame 0), pairs between consecutive taken frames
+    """0.5 m per frame, delta 10 m: as evo's filter_pairs_by_path, frame 0 is taken, then a frame each
+    time 10 m (20 frames) have been travelled since the last one taken; pairs between consecutive taken
+    frames, so the first pair starts at frame 0 (evo: ids = [0] first). evo 1.38.1's filter_pairs_by_path
+    gives these five pairs on this path."""
     gt = _straight(101) * [0.5, 1, 1]
     pairs = mt.rpe_pairs(gt, 10, "m")
-    np.testing.assert_array_equal(pairs, [[20, 40], [40, 60], [60, 80], [80, 100]])
+    np.testing.assert_array_equal(pairs, [[0, 20], [20, 40], [40, 60], [60, 80], [80, 100]])
     res = mt.rpe_se2(gt * [1.1, 1, 1], gt, 10, "m")
     assert res["unit"] == "m" and res["trans_rmse_m"] == pytest.approx(1.0, rel=1e-9)  # 10 % of 10 m
     for bad in (dict(delta=0), dict(delta=1.5), dict(delta=1, unit="s"), dict(delta=5, unit="m", all_pairs=True)):
@@ -222,6 +312,27 @@ def test_eval_cli_files_folders_json(tmp_path):
     assert res2.exit_code == 0 and f"{expected['t_err_pct']:.3f}" in res2.stdout
 
 
+def test_eval_labels_ate_and_rpe_planar_and_reports_the_3d_ate(tmp_path):
+    """One sequence (no "all" row): the table still says that its ATE and RPE are planar (SE(2)) and
+    prints the 3-D ATE beside them; the JSON holds ``ate_3d`` (metrics.ate_se3 of the camera poses) and a
+    ``keys`` entry saying what ``ate`` / ``rpe`` / ``ate_3d`` are. A straight drive 2 % too long, so the
+    3-D ATE is the planar one of test_ate_of_a_scale_error_on_a_line: 0.02 sqrt((n^2 - 1) / 12) m."""
+    n = 150
+    g, e = _write_pair(tmp_path, "00", _straight(n), _straight(n) * [1.02, 1, 1])
+    out = tmp_path / "report.json"
+    res = runner.invoke(app, ["eval", str(g), str(e), "--segments", "10,20", "--json", str(out)])
+    assert res.exit_code == 0, res.output
+    flat = " ".join(res.stdout.split())
+    assert "ATE and RPE planar: SE(2)" in flat and "ATE 3-D" in flat and "evo_ape -a" in flat
+    rep = json.loads(out.read_text())
+    ate_3d = rep["sequences"][0]["ate_3d"]
+    assert set(ate_3d) == {"rmse_m", "mean_m", "median_m", "max_m"}
+    assert ate_3d["rmse_m"] == pytest.approx(0.02 * math.sqrt((n * n - 1) / 12), rel=1e-9)
+    assert rep["pooled"]["ate_3d_rmse_m"] == pytest.approx(ate_3d["rmse_m"], rel=1e-12)
+    assert rep["keys"]["ate"].startswith("planar") and rep["keys"]["rpe"].startswith("planar")
+    assert "evo_ape" in rep["keys"]["ate_3d"]
+
+
 def test_eval_of_a_run_folder_scores_each_sequence_once(tmp_path):
     """``egoga run`` writes each sequence's poses twice (NN_poses_kitti.txt, NN_poses_tum.txt): a folder
     of runs is scored on the KITTI file alone, so the pooled row counts each sequence once. Two other
@@ -255,6 +366,42 @@ def test_eval_tum_matches_kitti(tmp_path):
     assert rep.sequences[0].kitti["r_err_deg_per_100m"] == pytest.approx(direct["r_err_deg_per_100m"], rel=1e-6)
 
 
+def test_association_pairs_each_gt_stamp_with_the_nearest_estimate():
+    """evo's sync.matching_time_indices pairs each ground-truth stamp with the nearest estimate stamp. Of
+    the estimates 0.092 and 0.1 both within 0.01 s of the ground truth's 0.1, the nearest is 0.1 (index 2),
+    not the first in file order (0.092). A tie goes to the earlier estimate (0.5 is 0.25 from 0.25 and
+    0.75, all exact in binary); an estimate nearest to two ground-truth stamps (0.002, 0.002 s from 0
+    and from 0.004, equal in floating point too) pairs once, with the earlier of them; pairs come in
+    time order whatever the files' order."""
+    gi, ei = ev._associate(np.array([0.0, 0.1, 0.2, 0.3]), np.array([0.0, 0.092, 0.1, 0.2, 0.3]), 0.01)
+    assert gi.tolist() == [0, 1, 2, 3] and ei.tolist() == [0, 2, 3, 4]
+    gi, ei = ev._associate(np.array([0.5]), np.array([0.25, 0.75]), 0.25)
+    assert gi.tolist() == [0] and ei.tolist() == [0]
+    gi, ei = ev._associate(np.array([0.0, 0.004, 0.1]), np.array([0.002, 0.1]), 0.01)
+    assert gi.tolist() == [0, 2] and ei.tolist() == [0, 1]
+    gi, ei = ev._associate(np.array([0.3, 0.0, 0.1, 0.2]), np.array([0.2, 0.1, 0.0]), 0.01)
+    assert gi.tolist() == [1, 2, 3] and ei.tolist() == [2, 1, 0]
+
+
+def test_high_rate_estimate_exact_at_the_gt_stamps_scores_zero(tmp_path):
+    """An estimate at 20 times the ground truth's rate (every 5 ms) that is the ground truth's own curve,
+    and so exact at every ground-truth stamp: paired with the nearest stamps, every score is 0. (Pairing
+    with the first estimate within 0.01 s took the one 5 ms early, 5 cm back at 10 m/s.)"""
+    def curve(t):  # 10 m/s along an arc turning 0.05 rad/s: planar vehicle poses
+        yaw = 0.05 * t
+        return np.stack([200 * np.sin(yaw), 200 * (1 - np.cos(yaw)), yaw], axis=1)
+
+    t_gt = np.arange(120) * 0.1
+    t_est = (t_gt[:, None] + np.arange(20) * 0.005).ravel()
+    formats.write_tum(tmp_path / "gt.tum", t_gt, _cam(curve(t_gt)))
+    formats.write_tum(tmp_path / "est.tum", t_est, _cam(curve(t_est)))
+    s = ev.evaluate_files([tmp_path / "gt.tum", tmp_path / "est.tum"], lengths=(10, 20)).sequences[0]
+    assert s.frames == 120 and s.kitti["segments"] > 0
+    assert s.kitti["t_err_pct"] == pytest.approx(0.0, abs=1e-9)
+    assert s.ate["rmse_m"] == pytest.approx(0.0, abs=1e-9)
+    assert s.rpe["trans_rmse_m"] == pytest.approx(0.0, abs=1e-9)
+
+
 def test_eval_bad_input_is_one_line_and_exit_2(tmp_path):
     g, e = _write_pair(tmp_path, "00", _straight(100), _straight(60))
     res = runner.invoke(app, ["eval", str(g), str(e)])
@@ -269,3 +416,26 @@ def test_eval_bad_input_is_one_line_and_exit_2(tmp_path):
         ev.load_pairs([tmp_path / "gt", tmp_path])  # folder of estimates: bad.txt has no ground truth
     with pytest.raises(ConfigError):
         ev.load_pairs([g, tmp_path / "gt"])  # a file paired with a folder
+
+
+def test_error_messages_print_plain_numbers(tmp_path):
+    """Under numpy 2 the repr of a numpy scalar is np.float64(9.5): messages print the number. The gap
+    message: TUM stamps every 0.5 s (exact in binary) with the frame at 10.0 s missing, against a KITTI
+    ground truth without timestamps, steps from 9.5 to 10.5 s at pose 20. An RPE delta in metres given
+    as a numpy integer is a number like any other (it was refused)."""
+    n = 30
+    t = np.delete(np.arange(n + 1) * 0.5, 20)
+    formats.write_kitti_poses(tmp_path / "gt.txt", _cam(_straight(n + 1)))
+    formats.write_tum(tmp_path / "est.tum", t, _cam(np.delete(_straight(n + 1), 20, axis=0)))
+    with pytest.raises(PosesError, match=r"step from 9\.5 to 10\.5 s at pose 20\)"):
+        ev.load_pairs([tmp_path / "gt.txt", tmp_path / "est.tum"])
+    cases = [(lambda: mt.rpe_pairs(_straight(5), np.float64(1.5)), "got 1.5"),
+             (lambda: mt.rpe_pairs(_straight(5), np.float64(-2.0), "m"), "got -2.0"),
+             (lambda: mt.check_segment_lengths([10, np.float64(-5.0)]), "got [10, -5.0]"),
+             (lambda: ev.evaluate([ev.TrajectoryPair("a", _cam(_straight(5)), _cam(_straight(5)))],
+                                  pitch=np.float64(3.0)), "got 3.0")]
+    for call, text in cases:
+        with pytest.raises(ConfigError) as ei:
+            call()
+        assert text in str(ei.value) and "np." not in str(ei.value), str(ei.value)
+    np.testing.assert_array_equal(mt.rpe_pairs(_straight(5), np.int64(2), "m"), [[0, 2], [2, 4]])

@@ -1,4 +1,4 @@
-"""Scoring trajectories: KITTI devkit segment errors (pooled over sequences), planar ATE and RPE.
+"""Scoring trajectories: KITTI devkit segment errors (pooled over sequences), planar ATE and RPE, 3-D ATE.
 
 This module joins the maths of :mod:`egoga.metrics` to the files of :mod:`egoga.formats`; it is what
 ``egoga eval`` and the KITTI experiment call, so every method is scored by the same code.
@@ -8,10 +8,13 @@ This module joins the maths of :mod:`egoga.metrics` to the files of :mod:`egoga.
 * :func:`load_pairs` reads ground-truth / estimate files (KITTI or TUM) or folders of them.
 * :func:`evaluate_files` is both together: ``egoga eval`` from Python.
 
-Planar metrics (ATE, RPE) need vehicle-frame poses. Files hold camera poses, which are converted
-through a camera mounting (``pitch`` down-positive [rad], ``camera_height`` [m]); for KITTI the
-pipeline uses the pitch estimated from the other sequences (~0.0185 rad). The KITTI segment errors
-are computed on the camera poses themselves, exactly as the devkit does, and do not depend on it.
+The ATE (``ate``) and RPE (``rpe``) are planar: SE(2) on vehicle poses (position on the road and yaw),
+the ATE after a planar position + yaw alignment. They need vehicle-frame poses. Files hold camera poses,
+which are converted through a camera mounting (``pitch`` down-positive [rad], ``camera_height`` [m]); for
+KITTI the pipeline uses the pitch estimated from the other sequences (~0.0185 rad). The KITTI segment
+errors are computed on the camera poses themselves, exactly as the devkit does, and do not depend on it;
+so is the 3-D ATE (``ate_3d``): the camera positions after a rigid (rotation + translation, no scale)
+alignment, what ``evo_ape kitti GT EST -a`` reports.
 """
 
 from __future__ import annotations
@@ -28,9 +31,11 @@ from egoga import formats, metrics
 from egoga.errors import ConfigError, PosesError
 
 __all__ = [
+    "KEYS",
     "EvalReport",
     "SequenceEval",
     "TrajectoryPair",
+    "DEVKIT_LENGTHS_FROM_M",
     "default_lengths",
     "evaluate",
     "evaluate_files",
@@ -58,14 +63,16 @@ class SequenceEval:
     frames: int
     path_length_m: float
     kitti: dict[str, Any]  # metrics.kitti_segment_errors
-    ate: dict[str, Any]  # metrics.ate_se2
-    rpe: dict[str, Any]  # metrics.rpe_se2
+    ate: dict[str, Any]  # metrics.ate_se2: planar, SE(2) vehicle poses aligned by position + yaw
+    rpe: dict[str, Any]  # metrics.rpe_se2: planar, SE(2) vehicle poses
+    ate_3d: dict[str, Any] = field(default_factory=dict)  # metrics.ate_se3: camera positions, rigid 3-D fit
     segments: dict[str, Any] = field(repr=False, default_factory=dict)  # metrics.kitti_segments
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready summary (segment arrays left out)."""
+        """JSON-ready summary (segment arrays left out): ``kitti``, ``ate`` (planar), ``rpe`` (planar),
+        ``ate_3d`` (3-D, ``evo_ape -a``); :data:`KEYS` says what each is."""
         return formats.to_jsonable({"name": self.name, "frames": self.frames, "path_length_m": self.path_length_m,
-                          "kitti": self.kitti, "ate": self.ate, "rpe": self.rpe})
+                          "kitti": self.kitti, "ate": self.ate, "rpe": self.rpe, "ate_3d": self.ate_3d})
 
 
 @dataclass
@@ -73,8 +80,8 @@ class EvalReport:
     """Per-sequence scores and the pooled ("all") row.
 
     ``pooled["kitti"]`` averages every segment of every sequence (the devkit's overall number);
-    ``pooled["ate_rmse_m"]`` is the RMSE over all frames of all sequences (each sequence aligned on
-    its own), ``pooled["rpe"]`` the RMSE over all RPE pairs.
+    ``pooled["ate_rmse_m"]`` (planar) and ``pooled["ate_3d_rmse_m"]`` are RMSEs over all frames of all
+    sequences (each sequence aligned on its own), ``pooled["rpe"]`` (planar) the RMSE over all RPE pairs.
     """
 
     sequences: list[SequenceEval]
@@ -91,9 +98,21 @@ class EvalReport:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready report."""
-        return formats.to_jsonable({"metric": self.metric_label, "lengths": self.lengths, "step": self.step,
-                          "rpe_delta": self.rpe_delta, "rpe_unit": self.rpe_unit,
+        return formats.to_jsonable({"metric": self.metric_label, "keys": KEYS, "lengths": self.lengths,
+                          "step": self.step, "rpe_delta": self.rpe_delta, "rpe_unit": self.rpe_unit,
                           "sequences": [s.to_dict() for s in self.sequences], "pooled": self.pooled})
+
+
+#: What each score of a report is (written into the JSON report as ``keys``).
+KEYS = {
+    "kitti": "KITTI devkit segment errors of the camera poses (3-D): t_err [%], r_err [deg/100 m]",
+    "ate": "planar ATE: SE(2) vehicle poses (position on the road + yaw) after a planar position + yaw "
+           "alignment, position errors [m]",
+    "rpe": "planar RPE: SE(2) relative poses of vehicle poses over the frame pairs of rpe_delta / rpe_unit "
+           "(picked on the ground truth: evo_rpe --pairs_from_reference), translation [m] and yaw [deg] errors",
+    "ate_3d": "3-D ATE: camera positions after a rigid (rotation + translation, no scale) Umeyama fit, "
+              "position errors [m] (evo_ape kitti GT EST -a)",
+}
 
 
 def kitti_label(lengths: Sequence[float], step: int = 10) -> str:
@@ -106,14 +125,21 @@ def kitti_label(lengths: Sequence[float], step: int = 10) -> str:
     return f"KITTI devkit t_err [%] / r_err [deg/100 m], segments {span} every {step} frames"
 
 
+#: The longest ground-truth path [m] from which the default segment lengths are the devkit's 100–800 m.
+DEVKIT_LENGTHS_FROM_M = 200.0
+
+
 def default_lengths(path_lengths_m: Sequence[float]) -> tuple:
-    """The pipeline's rule applied to a set of sequences: 100–800 m when the longest path is at least
-    800 m (the devkit's lengths, which it uses for every sequence, short ones included), else 10–50 m.
-    One set of lengths for all sequences, so that the pooled number is a devkit-style average."""
+    """The default segment lengths of a set of sequences (``egoga eval``, ``egoga run``'s summary, the
+    KITTI experiment): the devkit's 100–800 m when the longest path is at least
+    :data:`DEVKIT_LENGTHS_FROM_M` (200 m: two of the devkit's lengths fit, so a sequence's figure
+    averages over more than one length), else 10–50 m. One set of lengths for all sequences, so that the
+    pooled number is a devkit-style average; the devkit itself uses 100–800 m for every sequence, short
+    ones included, so whole KITTI sequences (03: ~560 m, 04: ~394 m) are scored as every published figure."""
     from egoga.pipeline import SHORT_LENGTHS, STANDARD_LENGTHS
 
     longest = max(path_lengths_m) if len(path_lengths_m) else 0.0
-    return STANDARD_LENGTHS if longest >= 800.0 else SHORT_LENGTHS
+    return STANDARD_LENGTHS if longest >= DEVKIT_LENGTHS_FROM_M else SHORT_LENGTHS
 
 
 def _mounting(pitch: float, camera_height: float) -> np.ndarray:
@@ -123,9 +149,10 @@ def _mounting(pitch: float, camera_height: float) -> np.ndarray:
     # any camera egoga runs: a road camera's small pitch, or a floor camera looking straight down (pi / 2)
     if not (math.isfinite(float(pitch)) and abs(float(pitch)) <= math.pi / 2 + 1e-9):
         raise ConfigError(f"camera pitch must be a finite angle of at most pi/2 rad either way [rad, not degrees], "
-                          f"got {pitch!r}")
+                          f"got {metrics.plain(pitch)}")
     if not (math.isfinite(float(camera_height)) and camera_height > 0):
-        raise ConfigError(f"camera height must be a finite height above the ground (> 0 m), got {camera_height!r}")
+        raise ConfigError(f"camera height must be a finite height above the ground (> 0 m), "
+                          f"got {metrics.plain(camera_height)}")
     spec = CameraSpec(width=2, height_px=2, fx=1, fy=1, cx=0, cy=0, height=camera_height, pitch=pitch)
     return config_mod.T_vehicle_camera(spec)
 
@@ -144,8 +171,9 @@ def evaluate(
 
     ``lengths`` None: :func:`default_lengths` of the ground-truth paths. Planar poses missing from a
     pair are derived from its camera poses through ``T_vehicle_camera`` (else a mounting of ``pitch``
-    and ``camera_height``). Per sequence: KITTI segment errors, ATE after a planar position + yaw
-    alignment (:func:`metrics.ate_se2`), RPE (:func:`metrics.rpe_se2`).
+    and ``camera_height``). Per sequence: KITTI segment errors, the planar ATE after a position + yaw
+    alignment (:func:`metrics.ate_se2`), the planar RPE (:func:`metrics.rpe_se2`), and the 3-D ATE of the
+    camera positions after a rigid alignment (:func:`metrics.ate_se3`, ``evo_ape -a``).
     """
     from egoga import trajectory
 
@@ -173,18 +201,20 @@ def evaluate(
         seqs.append(SequenceEval(
             name=p.name, frames=len(T_gt), path_length_m=metrics.path_length(g),
             kitti=metrics.summarize_segments(seg), ate=metrics.ate_se2(e, g),
-            rpe=metrics.rpe_se2(e, g, rpe_delta, rpe_unit), segments=seg))
+            rpe=metrics.rpe_se2(e, g, rpe_delta, rpe_unit), ate_3d=metrics.ate_se3(T_est, T_gt), segments=seg))
     return EvalReport(sequences=seqs, pooled=pool(seqs, lengths_used), lengths=lengths_used, step=int(step),
                       rpe_delta=rpe_delta, rpe_unit=seqs[0].rpe["unit"])
 
 
 def pool(seqs: Sequence[SequenceEval], lengths: Sequence[float]) -> dict[str, Any]:
-    """The "all" row of several sequences: devkit-pooled segment errors, pooled ATE and RPE RMSE."""
+    """The "all" row of several sequences: devkit-pooled segment errors, pooled ATE (planar, 3-D) and
+    planar RPE RMSE."""
     segs = {k: np.concatenate([np.asarray(s.segments[k], float) for s in seqs])
             for k in ("t_err", "r_err", "length")}
     segs["lengths"] = list(lengths)
     frames = np.array([s.frames for s in seqs])
     ate = np.array([s.ate["rmse_m"] for s in seqs])
+    ate_3d = np.array([s.ate_3d["rmse_m"] if s.ate_3d else math.nan for s in seqs])
     n_rpe = np.array([s.rpe["pairs"] for s in seqs])
 
     def pooled_rmse(key: str) -> float:
@@ -199,6 +229,7 @@ def pool(seqs: Sequence[SequenceEval], lengths: Sequence[float]) -> dict[str, An
         "path_length_m": float(sum(s.path_length_m for s in seqs)),
         "kitti": metrics.summarize_segments(segs),
         "ate_rmse_m": float(np.sqrt(np.sum(frames * ate * ate) / frames.sum())),
+        "ate_3d_rmse_m": float(np.sqrt(np.sum(frames * ate_3d * ate_3d) / frames.sum())),
         "rpe": {"pairs": int(n_rpe.sum()), "trans_rmse_m": pooled_rmse("trans_rmse_m"),
                 "rot_rmse_deg": pooled_rmse("rot_rmse_deg")},
     }
@@ -235,22 +266,38 @@ def _read(path: Path, fmt: str) -> tuple[np.ndarray | None, np.ndarray]:
         return None, formats.read_kitti_poses(path)
     if kind == "tum":
         return formats.read_tum(path)
-    raise ConfigError(f"format must be auto, kitti or tum, got {fmt!r}")
+    raise ConfigError(f"format must be auto, kitti or tum, got {metrics.plain(fmt)}")
 
 
 def _associate(t_gt: np.ndarray, t_est: np.ndarray, max_diff: float) -> tuple[np.ndarray, np.ndarray]:
-    """Indices (gt, est) of timestamps matched to the nearest one within ``max_diff`` seconds."""
-    order = np.argsort(t_gt)
-    ts = t_gt[order]
-    k = np.clip(np.searchsorted(ts, t_est), 1, max(len(ts) - 1, 1))
-    left, right = ts[np.maximum(k - 1, 0)], ts[np.minimum(k, len(ts) - 1)]
-    nearest = np.where(np.abs(t_est - left) <= np.abs(t_est - right), k - 1, k)
-    nearest = np.clip(nearest, 0, len(ts) - 1)
-    ok = np.abs(ts[nearest] - t_est) <= max_diff
-    gi, ei = order[nearest[ok]], np.flatnonzero(ok)
-    _, first = np.unique(gi, return_index=True)  # one estimate per ground-truth stamp
-    keep = np.sort(first)
-    return gi[keep], ei[keep]
+    """Indices (gt, est) pairing each ground-truth stamp with the nearest estimate stamp, within ``max_diff``
+    seconds, as evo's ``sync.matching_time_indices``: an estimate at a higher rate than the ground truth
+    is scored at the poses nearest the ground truth's stamps.
+
+    A tie (two estimate stamps equally near) goes to the earlier estimate stamp, as in evo. Each estimate
+    is used at most once: an estimate nearest to several ground-truth stamps pairs with the nearest of
+    them (a tie: the earlier), and the others stay unpaired (evo would pair it with each). The pairs are
+    ordered by the ground-truth time (and so by the estimate's). Equal stamps go by file order."""
+    t_gt, t_est = np.asarray(t_gt, float), np.asarray(t_est, float)
+    empty = np.zeros(0, np.int64)
+    if not len(t_gt) or not len(t_est):
+        return empty, empty
+    og, oe = np.argsort(t_gt, kind="stable"), np.argsort(t_est, kind="stable")
+    tg, te = t_gt[og], t_est[oe]
+    k = np.searchsorted(te, tg, side="left")  # te[k - 1] < tg <= te[k]
+    up = np.minimum(k, len(te) - 1)
+    lo = np.searchsorted(te, te[np.maximum(k - 1, 0)], side="left")  # the first of equal stamps
+    d_up = np.where(k < len(te), te[up] - tg, np.inf)
+    d_lo = np.where(k > 0, tg - te[lo], np.inf)
+    ep = np.where(d_lo <= d_up, lo, up)  # nearest estimate of each gt stamp; a tie: the earlier
+    d = np.minimum(d_lo, d_up)
+    gp = np.flatnonzero(d <= max_diff)
+    ep, d = ep[gp], d[gp]
+    order = np.lexsort((gp, d, ep))  # by estimate, then the nearest gt stamp first, then the earlier
+    first = np.ones(len(order), bool)
+    first[1:] = ep[order][1:] != ep[order][:-1]
+    keep = np.sort(order[first])  # gt-time order
+    return og[gp[keep]].astype(np.int64), oe[ep[keep]].astype(np.int64)
 
 
 def _kitti_times(path: Path, T: np.ndarray) -> np.ndarray | None:
@@ -307,10 +354,11 @@ def _load_pair(gt_path: Path, est_path: Path, name: str, truncate_gt: bool, fmt:
                          f"where the estimate skips frames; give both as TUM files")
     gap = None if t_est is None else _first_gap(t_est)
     if gap is not None:
-        raise PosesError(est_path, f"the estimate skips frames (its timestamps step from {t_est[gap - 1]!r} to "
-                         f"{t_est[gap]!r} s at pose {gap}) but the ground truth {gt_path} has no timestamps "
-                         f"to pair it by: pose by pose would pair every later pose with the wrong frame; give "
-                         f"the ground truth's times.txt (ROOT/sequences/NN/times.txt) or a TUM ground truth")
+        before, after = metrics.plain(t_est[gap - 1]), metrics.plain(t_est[gap])
+        raise PosesError(est_path, f"the estimate skips frames (its timestamps step from {before} to {after} s "
+                         f"at pose {gap}) but the ground truth {gt_path} has no timestamps to pair it by: pose "
+                         f"by pose would pair every later pose with the wrong frame; give the ground truth's "
+                         f"times.txt (ROOT/sequences/NN/times.txt) or a TUM ground truth")
     if len(T_gt) != len(T_est):
         if len(T_gt) > len(T_est) and truncate_gt:
             T_gt = T_gt[: len(T_est)]

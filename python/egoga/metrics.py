@@ -1,5 +1,5 @@
 """Evaluation maths: KITTI segment errors (one sequence or pooled), per-frame motion errors, planar ATE
-and drift, planar RPE.
+and drift, planar RPE, and the 3-D ATE of camera poses (``evo_ape -a``).
 
 No file I/O here (see :mod:`egoga.formats`). Radians inside; the returned dicts report angles in
 degrees (keys ending ``_deg``) and lengths in metres (keys ending ``_m``).
@@ -8,6 +8,7 @@ degrees (keys ending ``_deg``) and lengths in metres (keys ending ``_m``).
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Sequence
 
 import numpy as np
@@ -19,7 +20,9 @@ from egoga.trajectory import _as_poses2, to_homogeneous
 __all__ = [
     "KITTI_LENGTHS",
     "align_se2",
+    "align_se3",
     "ate_se2",
+    "ate_se3",
     "check_segment_lengths",
     "kitti_segment_errors",
     "kitti_segment_errors_pooled",
@@ -34,6 +37,17 @@ __all__ = [
 
 #: Segment lengths (m) of the KITTI odometry benchmark.
 KITTI_LENGTHS = (100, 200, 300, 400, 500, 600, 700, 800)
+
+
+def plain(v: object) -> str:
+    """``repr`` for messages, numpy scalars and arrays as Python numbers and lists (numpy 2's repr of a
+    scalar is ``np.float64(5.08)``)."""
+    if isinstance(v, np.ndarray):
+        v = v.tolist()
+    if isinstance(v, (list, tuple)):
+        inner = ", ".join(plain(x) for x in v)
+        return f"[{inner}]" if isinstance(v, list) else f"({inner}{',' if len(v) == 1 else ''})"
+    return repr(v.item() if isinstance(v, np.generic) else v)
 
 
 def _as_pose_stack(T: ArrayLike, name: str) -> np.ndarray:
@@ -56,11 +70,11 @@ def check_segment_lengths(lengths: Sequence[float], step: int = 10) -> list:
     try:
         lengths_used = [int(L) if float(L).is_integer() else float(L) for L in lengths]
     except (TypeError, ValueError):
-        raise ConfigError(f"lengths must be numbers (metres), got {lengths!r}") from None
+        raise ConfigError(f"lengths must be numbers (metres), got {plain(lengths)}") from None
     if not lengths_used or any(not (L > 0 and math.isfinite(L)) for L in lengths_used):
-        raise ConfigError(f"lengths must be positive and finite, got {list(lengths)}")
+        raise ConfigError(f"lengths must be positive and finite, got {plain(list(lengths))}")
     if len(set(lengths_used)) != len(lengths_used):  # a length twice would count its segments twice
-        raise ConfigError(f"lengths listed twice: {list(lengths)}")
+        raise ConfigError(f"lengths listed twice: {plain(list(lengths))}")
     return lengths_used
 
 
@@ -276,6 +290,34 @@ def ate_se2(est_poses: ArrayLike, gt_poses: ArrayLike) -> dict:
     }
 
 
+def align_se3(est_positions: ArrayLike, gt_positions: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+    """Best rigid transform ``(R, t)`` (no scale) mapping 3-D est positions (N, 3) onto gt: minimises
+    ``sum |R p_est + t - p_gt|^2`` (Umeyama 1991 without the scale; Horn's absolute orientation), as
+    evo's ``align`` (``evo_ape -a``)."""
+    e, g = np.asarray(est_positions, float), np.asarray(gt_positions, float)
+    if e.ndim != 2 or e.shape[1:] != (3,) or e.shape != g.shape or len(e) == 0:
+        raise ConfigError(f"est {np.shape(e)} and gt {np.shape(g)}: need (N, 3) positions each, N >= 1")
+    mu_e, mu_g = e.mean(axis=0), g.mean(axis=0)
+    H = (e - mu_e).T @ (g - mu_g)  # cross-covariance, est -> gt
+    U, _, Vt = np.linalg.svd(H)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0])  # no reflection
+    R = Vt.T @ D @ U.T
+    return R, mu_g - R @ mu_e
+
+
+def ate_se3(T_est: ArrayLike, T_gt: ArrayLike) -> dict:
+    """Absolute trajectory error of 3-D poses (N, 3, 4 | 4, 4): the positions (translation columns) after
+    the rigid alignment of :func:`align_se3` (rotation + translation, no scale). What ``evo_ape kitti GT
+    EST -a`` reports (its default pose relation, the translation part): ``rmse_m``, ``mean_m``,
+    ``median_m``, ``max_m`` of the position errors [m]."""
+    e = _as_pose_stack(T_est, "T_est")[:, :3, 3]
+    g = _as_pose_stack(T_gt, "T_gt")[:, :3, 3]
+    R, t = align_se3(e, g)
+    d = np.linalg.norm(e @ R.T + t - g, axis=1)
+    return {"rmse_m": float(np.sqrt(np.mean(d * d))), "mean_m": float(np.mean(d)),
+            "median_m": float(np.median(d)), "max_m": float(np.max(d))}
+
+
 def _in_first_frame(p: np.ndarray) -> np.ndarray:
     """Position of the last pose in the frame of the first (inv(P_0) * P_end)."""
     c, s = math.cos(p[0, 2]), math.sin(p[0, 2])
@@ -288,17 +330,19 @@ def rpe_pairs(gt_poses: ArrayLike, delta: float = 1, unit: str = "frames", all_p
 
     * ``unit="frames"``: ``(0, d), (d, 2d), ...`` (evo's default); with ``all_pairs`` every ``(i, i + d)``.
       ``delta`` must be a positive integer.
-    * ``unit="m"``: walking the ground-truth positions, a frame is taken as soon as the path
-      travelled since the last frame taken (or since frame 0) reaches ``delta`` metres; consecutive
-      taken frames form the pairs (evo's ``filter_pairs_by_path``: the first pair therefore starts at
-      the first frame ``delta`` metres from the start, not at frame 0). ``all_pairs`` is not offered.
+    * ``unit="m"``: frame 0 is taken, then, walking the ground-truth positions, each frame at which the
+      path travelled since the last frame taken reaches ``delta`` metres; consecutive taken frames form
+      the pairs ``(0, j1), (j1, j2), ...`` (evo's ``filter_pairs_by_path`` with ``all_pairs=False``).
+      The pairs are picked along the ground truth's path, which is ``evo_rpe --pairs_from_reference``
+      (evo's default walks the estimate's path); the path is that of the planar positions given here
+      (evo walks the 3-D positions: the same pairs on flat ground). ``all_pairs`` is not offered.
     """
     g = _as_poses2(gt_poses, "gt_poses")
     n = len(g)
     if unit in ("frames", "f"):
         # finite first: int() of nan or inf raises a ValueError or an OverflowError of its own
         if isinstance(delta, bool) or not math.isfinite(float(delta)) or float(delta) != int(delta) or int(delta) < 1:
-            raise ConfigError(f"RPE delta in frames must be a positive integer, got {delta!r}")
+            raise ConfigError(f"RPE delta in frames must be a positive integer, got {plain(delta)}")
         d = int(delta)
         if all_pairs:
             i = np.arange(0, max(n - d, 0))
@@ -309,12 +353,12 @@ def rpe_pairs(gt_poses: ArrayLike, delta: float = 1, unit: str = "frames", all_p
     if unit in ("m", "meters", "metres"):
         if all_pairs:
             raise ConfigError("RPE with delta in metres uses consecutive pairs only (all_pairs=False)")
-        if not (isinstance(delta, (int, float)) and not isinstance(delta, bool) and math.isfinite(delta)
-                and delta > 0):
-            raise ConfigError(f"RPE delta in metres must be positive and finite, got {delta!r}")
+        if not (isinstance(delta, numbers.Real) and not isinstance(delta, (bool, np.bool_))
+                and math.isfinite(delta) and delta > 0):
+            raise ConfigError(f"RPE delta in metres must be positive and finite, got {plain(delta)}")
         steps = np.concatenate([[0.0], np.linalg.norm(np.diff(g[:, :2], axis=0), axis=1)])
-        ids, acc = [], 0.0
-        for k in range(n):
+        ids, acc = [0], 0.0  # evo: the first pose is always taken
+        for k in range(1, n):
             acc += steps[k]
             if acc >= delta:
                 ids.append(k)
@@ -323,7 +367,7 @@ def rpe_pairs(gt_poses: ArrayLike, delta: float = 1, unit: str = "frames", all_p
         if len(ids_a) < 2:
             return np.zeros((0, 2), np.int64)
         return np.stack([ids_a[:-1], ids_a[1:]], axis=1)
-    raise ConfigError(f"RPE unit must be 'frames' or 'm', got {unit!r}")
+    raise ConfigError(f"RPE unit must be 'frames' or 'm', got {plain(unit)}")
 
 
 def rpe_se2(est_poses: ArrayLike, gt_poses: ArrayLike, delta: float = 1, unit: str = "frames",

@@ -171,8 +171,9 @@ def run_kitti_experiment(
         baselines: names in ``egoga.baselines.BASELINES``; empty: egoga only.
         max_frames: use only the first N frames of each sequence.
         device: "auto" | "cpu" | "cuda" for egoga (None: the config's).
-        segments: KITTI segment lengths [m] (None: 100–800 m when the longest path is at least
-            800 m, else 10–50 m; the same lengths for every sequence and method).
+        segments: KITTI segment lengths [m] (None: the devkit's 100–800 m when the longest path is at
+            least 200 m, else 10–50 m, :func:`egoga.evaluation.default_lengths`; the same lengths for
+            every sequence and method).
         config: a resolved egoga config (:func:`egoga.config.load_config`); None: the defaults.
         progress: show a rich progress bar on stderr.
         ablation_population: "linked" (the paper's coupling: population = K = 2^alpha) or a fixed
@@ -420,7 +421,7 @@ def _table2(res: KittiExperimentResult) -> tuple[str, str]:
 
 def _rpe_label(rep) -> str:
     unit = "frame" if rep.rpe_unit == "frames" else "m"
-    return f"relative pose error over {rep.rpe_delta:g} {unit}{'s' if rep.rpe_delta != 1 else ''}"
+    return f"planar (SE(2)) relative pose error over {rep.rpe_delta:g} {unit}{'s' if rep.rpe_delta != 1 else ''}"
 
 
 def _csv(v) -> str:
