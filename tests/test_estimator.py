@@ -366,3 +366,52 @@ def test_a_timestamp_is_a_number_of_seconds():
                 call(ds[0].image, bad)
     assert est.odometry.frames == 0
     assert est.step(ds[0].image, np.float32(0.0)).index == 0 and est.push(ds[1].image, np.int64(1))[0].index == 1
+
+
+class _InterruptedAfter:
+    """The estimator's core, with a KeyboardInterrupt raised as register_frame returns on call `at`
+    (after the core took the frame: where a Ctrl-C during the call lands in Python)."""
+
+    def __init__(self, odometry, at):
+        self.odometry, self.at, self.calls = odometry, at, 0
+
+    def __getattr__(self, name):
+        return getattr(self.odometry, name)
+
+    def register_frame(self, *a, **k):
+        self.calls += 1
+        r = self.odometry.register_frame(*a, **k)
+        if self.calls == self.at:
+            raise KeyboardInterrupt
+        return r
+
+
+@pytest.mark.parametrize("call", ["step", "push", "drain"])
+def test_a_ctrl_c_as_the_core_returns_leaves_the_stream_in_step(monkeypatch, call):
+    """A Ctrl-C raised as the core's register_frame returns, after it took the frame (frame 3; with
+    "drain", frame 5 of a released stretch): the stream goes on in step with the core. The front end's
+    previous frame is the frame the core took (else the next pair's measured turn spans two pairs), a
+    released stretch does not register it again (else every later call is refused, not later than the
+    previous frame), and the frames after it come out with the poses of an uninterrupted stream. Only the
+    interrupted frame's own result is lost."""
+    monkeypatch.setattr(OdometryPipeline, "make_rotation", lambda self: _HashRotation())
+    src = open_dataset("synthetic", max_frames=10)
+    white = np.full_like(src[0].image, 255)
+    frames = [(white if call == "drain" and k in (4, 5) else src[k].image, src.timestamps[k]) for k in range(10)]
+    cfg = {"device": "cpu", "ga": {"seed": 0}}
+    with pytest.warns(UserWarning, match="built-in road motions"):
+        ref_est, est = Estimator(src.camera, config=cfg), Estimator(src.camera, config=cfg)
+    feed = (lambda e, im, t: [e.step(im, t)]) if call == "step" else (lambda e, im, t: e.push(im, t))
+    ref = [r for im, t in frames for r in feed(ref_est, im, t)]
+    est.odometry = _InterruptedAfter(est.odometry, 6 if call == "drain" else 4)
+    out, interrupted = [], 0
+    for im, t in frames:
+        try:
+            out += feed(est, im, t)
+        except KeyboardInterrupt:
+            interrupted += 1
+    out += est.flush() if call != "step" else []
+    lost = 5 if call == "drain" else 3
+    assert interrupted == 1 and est.odometry.frames == 10
+    assert [r.index for r in out] == [k for k in range(10) if k != lost]
+    np.testing.assert_array_equal(np.array([r.pose for r in out]), np.array([r.pose for r in ref if r.index != lost]))

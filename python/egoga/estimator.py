@@ -155,11 +155,7 @@ class Estimator:
             if waiting:
                 raise UsageError(f"Estimator.step while push holds {waiting} frames of a stretch without "
                                  "texture: go on with push, or take them with flush() first")
-            img = self._checked(image)
-            t = _timestamp(timestamp)
-            result = self._step(img, t)
-            self._previous = (img, t, None)
-            return result
+            return self._step(self._checked(image), _timestamp(timestamp))
 
     def push(self, image: np.ndarray, timestamp: float) -> list:
         """Register the next frame as ``egoga run`` would: the FrameResults of the frames now due, in
@@ -211,8 +207,7 @@ class Estimator:
 
     def _take(self, img: np.ndarray, t: float, blank: bool | None) -> None:
         """Register one frame now (its own measurement), as the last frame taken."""
-        self._ready.append(self._step(img, t))
-        self._previous = (img, t, blank)
+        self._ready.append(self._step(img, t, blank=blank))
 
     def _release(self, after: tuple[np.ndarray, float] | None) -> None:
         """Register the held stretch, then `after` (the frame with texture after it): the stretch's pairs
@@ -238,8 +233,12 @@ class Estimator:
         """Register the pending frames in order; each leaves the list only once the core took it."""
         while self._pending:
             img, t, share = self._pending[0]
-            self._ready.append(self._step(img, t, share))
-            self._pending.pop(0)
+            taken = self.odometry.frames
+            try:
+                self._ready.append(self._step(img, t, share, previous=False))
+            finally:
+                if self.odometry.frames != taken:  # the core took it, an interrupt after its return or not
+                    self._pending.pop(0)
 
     def _delivered(self) -> list:
         out, self._ready = self._ready, []
@@ -276,7 +275,12 @@ class Estimator:
                                          f"shape ({cam.height_px}, {cam.width})")
         return np.array(img, order="C", copy=True)
 
-    def _step(self, img, timestamp, share=None):
+    def _step(self, img, timestamp, share=None, blank=None, previous=True):
+        """Register one frame with the core (`share`: the pair's share of a span, where the front end
+        measures nothing of its own). The stream's bookkeeping (the front end's previous frame, and with
+        `previous` the last frame taken) follows the core's frame count, not this call's return: a Ctrl-C
+        raised as the core's call returns, after it took the frame, leaves the stream in step with the
+        core (that frame's result is lost; ``pose`` holds its pose)."""
         last, prior = self._last, None
         if self.rotation is not None:
             (pair,), last = self._pipe.rotation_pairs([img], last)
@@ -284,9 +288,14 @@ class Estimator:
             est = share if est is None else est
             if est is not None:
                 prior = est.as_prior(*self._prior_options)
-        result = self.odometry.register_frame(img, float(timestamp), prior)
-        self._last = last  # only once the core took the frame: a refused one leaves the stream as it was
-        return result
+        taken = self.odometry.frames
+        try:
+            return self.odometry.register_frame(img, float(timestamp), prior)
+        finally:
+            if self.odometry.frames != taken:  # only once the core took the frame: a refused one changes nothing
+                self._last = last
+                if previous:
+                    self._previous = (img, float(timestamp), blank)
 
     def reset(self) -> None:
         """Forget the stream: the next frame starts a new trajectory at the origin."""
