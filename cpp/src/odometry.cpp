@@ -224,11 +224,7 @@ void Odometry::fuse_distance(double distance, FrameResult* r) {
     return;
   if (distance_ratios_.size() >= kDistanceScaleMinPairs) {
     std::vector<double> v(distance_ratios_.begin(), distance_ratios_.end());
-    const std::size_t mid = v.size() / 2;
-    std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(mid), v.end());
-    double c = v[mid];
-    if (v.size() % 2 == 0) c = 0.5 * (c + *std::max_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(mid)));
-    const double d = c * distance;  // the distance on the search's scale
+    const double d = median(v) * distance;  // the distance on the search's scale
     if (std::abs(d - dx) < kDistanceFuseGate * dx) {
       const double f = 1.0 + config_.distance_weight * (d - dx) / dx;
       r->motion.dx = static_cast<float>(dx * f);
