@@ -149,6 +149,18 @@ def check_out_path(out: PathLike | None, inputs=(), roots=(), what: str = "--out
                               "replace or mix with the data they come from; choose a folder outside it")
 
 
+def write_summary(folder: PathLike, summary: dict, jsonable: bool = False) -> list[str]:
+    """Write ``summary.json`` last into a staged result `folder` (staged_folder), listing in its ``files``
+    every entry the folder holds and summary.json itself: a later result into the same folder replaces
+    exactly these. With `jsonable`, numpy values and NaN go through to_jsonable. Returns the entries."""
+    folder = Path(folder)
+    files = sorted({p.name for p in folder.iterdir()} | {"summary.json"})
+    summary["files"] = files
+    text = json.dumps(to_jsonable(summary) if jsonable else summary, indent=2)
+    atomic_write_text(folder / "summary.json", text + "\n")
+    return files
+
+
 def _listed_entries(summary: Path) -> set[str]:
     """The entries an egoga result lists in its ``summary.json`` (``files``); empty for anything else. A
     result written before summaries listed their files (an ``egoga run`` or ``experiment robustness``

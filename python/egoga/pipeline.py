@@ -617,9 +617,7 @@ class OdometryPipeline:
 
                 plots.plot_trajectory(tmp / f"{seq}_trajectory.png", r.poses, r.gt_poses, title=seq)
             # listed in the summary: a later run into this folder replaces exactly these (formats.staged_folder)
-            names = sorted([p.name for p in tmp.iterdir()] + ["summary.json"])
-            r.summary["files"] = names
-            formats.atomic_write_text(tmp / "summary.json", json.dumps(r.summary, indent=2) + "\n")
+            names = formats.write_summary(tmp, r.summary)
         r.out_dir = self.out_dir
         r.files = names
 

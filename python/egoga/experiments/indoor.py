@@ -315,7 +315,4 @@ def _write(tmp: Path, res: IndoorExperimentResult) -> list[str]:
     formats.atomic_write_text(tmp / "indoor.csv", csv)
     res.summary["plotted"] = plot_loops(tmp / "loops.png", res)
     formats.atomic_write_text(tmp / "config.json", json.dumps(res.config, indent=2) + "\n")
-    names = sorted(p.name for p in tmp.iterdir()) + ["summary.json"]
-    res.summary["files"] = names
-    formats.atomic_write_text(tmp / "summary.json", json.dumps(formats.to_jsonable(res.summary), indent=2) + "\n")
-    return names
+    return formats.write_summary(tmp, res.summary, jsonable=True)

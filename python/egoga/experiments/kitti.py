@@ -588,9 +588,7 @@ def _write(out: Path, res: KittiExperimentResult, cfg: dict) -> list[str]:
                 T = res.gt[seq][0] if m == "gt" else res.runs[m][seq].T_cam
                 formats.write_kitti_poses(tmp / "poses" / m / f"{seq}.txt", T)
         formats.atomic_write_text(tmp / "config.json", json.dumps(cfg, indent=2) + "\n")
-        names = sorted(p.name for p in tmp.iterdir()) + ["summary.json"]
-        res.summary["files"] = names
-        formats.atomic_write_text(tmp / "summary.json", json.dumps(res.summary, indent=2) + "\n")
+        names = formats.write_summary(tmp, res.summary)
     return names
 
 

@@ -13,7 +13,6 @@ trajectory errors (t_err, r_err, ATE) are the comparable figures.
 from __future__ import annotations
 
 import copy
-import json
 import math
 import time
 from collections.abc import Mapping, Sequence
@@ -182,13 +181,10 @@ def run_robustness_experiment(dataset: str = "synthetic", root=None, sequence: s
     })
     result = RobustnessResult(rows=rows, summary=summary, markdown=md)
     if out is not None:
-        # listed in the summary: a later result into this folder replaces exactly these (formats.staged_folder)
-        summary["files"] = sorted(["robustness.md", "robustness.csv", "summary.json"])
-        result.files = _write_all(Path(out), {
-            "robustness.md": md,
-            "robustness.csv": csv_table(rows),
-            "summary.json": json.dumps(summary, indent=2) + "\n",
-        })
+        with formats.staged_folder(Path(out)) as tmp:  # all of them, or none on failure
+            formats.atomic_write_text(tmp / "robustness.md", md)
+            formats.atomic_write_text(tmp / "robustness.csv", csv_table(rows))
+            result.files = formats.write_summary(tmp, summary)
         result.out_dir = Path(out)
     return result
 
@@ -242,14 +238,6 @@ def csv_table(rows: list[dict[str, Any]]) -> str:
                 cells.append(repr(v) if isinstance(v, float) else str(v))
         lines.append(",".join(cells))
     return "\n".join(lines) + "\n"
-
-
-def _write_all(out: Path, texts: dict[str, str]) -> list[str]:
-    """Write every file into ``out``: all of them, or none on failure."""
-    with formats.staged_folder(out) as tmp:
-        for name, text in texts.items():
-            formats.atomic_write_text(tmp / name, text)
-    return sorted(texts)
 
 
 __all__ = ["DISTURBANCES", "RobustnessResult", "csv_table", "markdown_table", "parse_levels",
