@@ -78,9 +78,9 @@ def test_bad_frames_and_arguments():
         est = Estimator(ds.camera, config={"device": "cpu"})
     assert est.lut is not None and len(est.lut.motions) > 0
     est.step(ds[0].image, 0.0)
-    with pytest.raises(FrameError, match="uint8 grey of shape"):
+    with pytest.raises(FrameError, match=r"float32 \(width x height\), the camera expects \d+x\d+ uint8 grey"):
         est.step(ds[1].image.astype(np.float32), 0.1)
-    with pytest.raises(FrameError, match="uint8 grey of shape"):
+    with pytest.raises(FrameError, match=r"uint8 \(width x height\), the camera expects \d+x\d+ uint8 grey"):
         est.step(ds[1].image[:-1], 0.1)
     with pytest.raises(FrameError):  # not later than the previous frame: nothing registered
         est.step(ds[1].image, 0.0)

@@ -268,11 +268,9 @@ class Estimator:
         """The frame, refused unless uint8 grey of the camera's size; a copy of its own, since the
         front end keeps the previous frame (and push a stretch's) while a camera's driver may reuse
         its buffer for the next."""
-        img = np.asarray(image)
-        cam = self.camera
-        if img.dtype != np.uint8 or img.shape != (cam.height_px, cam.width):
-            raise FrameError("<stream>", f"frame is {img.dtype} of shape {img.shape}, the camera expects uint8 grey of "
-                                         f"shape ({cam.height_px}, {cam.width})")
+        from egoga.datasets import _io
+
+        img = _io.checked_grey(image, self.camera, "<stream>")  # as the pipeline checks a dataset's frame
         return np.array(img, order="C", copy=True)
 
     def _step(self, img, timestamp, share=None, blank=None, previous=True):

@@ -42,12 +42,9 @@ KITTI_LENGTHS = (100, 200, 300, 400, 500, 600, 700, 800)
 def plain(v: object) -> str:
     """``repr`` for messages, numpy scalars and arrays as Python numbers and lists (numpy 2's repr of a
     scalar is ``np.float64(5.08)``)."""
-    if isinstance(v, np.ndarray):
-        v = v.tolist()
-    if isinstance(v, (list, tuple)):
-        inner = ", ".join(plain(x) for x in v)
-        return f"[{inner}]" if isinstance(v, list) else f"({inner}{',' if len(v) == 1 else ''})"
-    return repr(v.item() if isinstance(v, np.generic) else v)
+    from egoga import _values
+
+    return repr(_values.plain(v))
 
 
 def _as_pose_stack(T: ArrayLike, name: str) -> np.ndarray:
