@@ -340,30 +340,73 @@ def test_a_small_population_configured_after_a_large_one_leaves_it_searching():
             assert _same(gpu_odo.register_frame(f.image, f.timestamp), cpu_odo.register_frame(f.image, f.timestamp))
 
 
-@gpu
-def test_a_grid_past_the_cards_shared_memory_is_a_clear_backend_error():
-    """Every block of the search holds the population and its share of the cells in shared memory: past the
-    card's opt-in limit (2000 x 1500 floor cells, 1024 candidates) configure failed with a bare "invalid
-    argument". It names the limit and the remedies; device=auto falls back to the CPU with that note."""
+def _floor_config(device, width: int, height: int, population: int):
+    """A bare core config of a floor camera in image mode: one BEV cell a pixel, width x height cells."""
     cfg = _core.OdometryConfig()
     cam = cfg.camera
-    cam.width, cam.height_px, cam.cx, cam.cy, cam.height = 2000, 1500, 1000.0, 750.0, 2.0
+    cam.width, cam.height_px, cam.cx, cam.cy, cam.height = width, height, width / 2.0, height / 2.0, 2.0
     cam.fx = cam.fy = 1000.0
     cfg.camera = cam
     bev = cfg.bev
     bev.mode = _core.BevMode.image
     cfg.bev = bev
     ga = cfg.ga
-    ga.population = 1024
+    ga.population = population
     cfg.ga = ga
-    cfg.device = _core.Device.cuda
+    cfg.device = device
+    return cfg
+
+
+def _floor_frames(width: int, height: int, n: int = 3):
+    """Smooth random texture, each frame shifted 3 px right and 2 px down of the last (seeded)."""
+    rng = np.random.default_rng(5)
+    big = rng.normal(size=(height // 4 + 20, width // 4 + 20))
+    big = np.kron(big, np.ones((4, 4)))
+    frames = []
+    for i in range(n):
+        f = big[2 * i: 2 * i + height, 3 * i: 3 * i + width]
+        frames.append(np.ascontiguousarray(np.clip(128 + 40 * f, 0, 255).astype(np.uint8)))
+    return frames
+
+
+@gpu
+@pytest.mark.parametrize("population", [16, 256])
+def test_search_parity_with_the_reference_in_global_memory(population, monkeypatch):
+    """Where a block's share of the reference cells does not fit its shared memory it stays in global memory
+    (forced here with EGOGA_CUDA_REF_GLOBAL=1 on a grid that fits): the same motions, costs and generations
+    as the CPU's, bit for bit, since the costs are integer sums in whatever memory their operands lie."""
+    monkeypatch.setenv("EGOGA_CUDA_REF_GLOBAL", "1")
+    ds, _, cpu = _odometry("cpu", frames=12, population=population, prior_seeds=min(8, population))
+    _, _, gpu_ = _odometry("cuda", frames=12, population=population, prior_seeds=min(8, population))
+    for i in range(len(ds)):
+        f = ds[i]
+        a = cpu.register_frame(f.image, f.timestamp)
+        b = gpu_.register_frame(f.image, f.timestamp)
+        assert _same(a, b) and a.evaluations == b.evaluations and a.genes == b.genes
+
+
+@gpu
+def test_a_grid_past_the_cards_shared_memory_searches_from_global_memory(monkeypatch):
+    """A block's share of the reference cells past the card's opt-in shared memory (600 x 400 floor cells over
+    4 blocks: 60 000 cells, 720 kB a block) was refused; it is kept in global memory, and the search gives
+    the CPU's results. 2000 x 1500 cells (the earlier refusal) now configure on CUDA and on device=auto."""
+    monkeypatch.setenv("EGOGA_CUDA_BLOCKS", "4")
     lut = np.zeros((0, 3), np.float32)
-    with pytest.raises(BackendError, match=r"3000000 BEV cells .*\(sharedMemPerBlockOptin\): use a coarser bev\.res"
-                                           r".* smaller ga\.population, or the CPU backend"):
-        _core.Odometry(cfg, lut)
-    cfg.device = _core.Device.auto
-    odo = _core.Odometry(cfg, lut)
-    assert odo.device == "cpu" and "sharedMemPerBlockOptin" in odo.device_note
+    gpu_ = _core.Odometry(_floor_config(_core.Device.cuda, 600, 400, 64), lut)
+    cpu = _core.Odometry(_floor_config(_core.Device.cpu, 600, 400, 64), lut)
+    assert gpu_.device.startswith("cuda")
+    for i, frame in enumerate(_floor_frames(600, 400)):
+        a = cpu.register_frame(frame, 0.1 * i)
+        b = gpu_.register_frame(frame, 0.1 * i)
+        assert _same(a, b) and a.evaluations == b.evaluations
+        if i:  # the floor moved 3 px right and 2 px down a frame (2 mm cells): the search finds it
+            assert a.generations > 0 and a.flags == 0
+            np.testing.assert_allclose(a.motion[:2], (-0.004, -0.006), atol=0.0015)
+    monkeypatch.delenv("EGOGA_CUDA_BLOCKS")
+    big = _core.Odometry(_floor_config(_core.Device.cuda, 2000, 1500, 1024), lut)
+    assert big.device.startswith("cuda")
+    auto = _core.Odometry(_floor_config(_core.Device.auto, 2000, 1500, 1024), lut)
+    assert auto.device.startswith("cuda") and auto.device_note == ""
 
 
 @gpu

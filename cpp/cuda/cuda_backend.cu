@@ -259,6 +259,9 @@ struct SearchArgs {
   double ref_std;               // texture std of the reference frame
   double min_texture_std;
   int has_ref;                  // 0 for the first frame: nothing to search
+  /// The blocks' reference slices in global memory, 3 * slice floats a block (value, row, column), where
+  /// they do not fit a block's shared memory beside the population; nullptr: in shared memory.
+  float* ref_slices;
 };
 
 // One odometry step's search (eq. 7-14) in one cooperative launch: grid.sync() is the only barrier
@@ -282,7 +285,10 @@ __global__ void __launch_bounds__(kThreads) ga_kernel(DeviceMap m, SearchArgs a,
   s.count = reinterpret_cast<std::uint32_t*>(s.tmp_pop + P);
   s.tmp_count = s.count + P;
   s.order = reinterpret_cast<int*>(s.tmp_count + P);
-  s.ref_value = reinterpret_cast<float*>(s.order + P);
+  // The slice in shared memory after the population, or this block's part of the global slices (written
+  // and read by this block alone: the __syncthreads below publishes the block's writes to itself).
+  s.ref_value = a.ref_slices ? a.ref_slices + static_cast<std::size_t>(blockIdx.x) * 3 * per_block
+                             : reinterpret_cast<float*>(s.order + P);
   s.ref_r = s.ref_value + per_block;
   s.ref_c = s.ref_r + per_block;
   __shared__ int stop_flag;
@@ -543,6 +549,7 @@ class CudaBackend final : public Backend {
       h_img_[b].release();
     }
     cells_.release();
+    ref_slices_.release();
     lut_.release();
     accum_.release();
     eval_cands_.release();
@@ -575,16 +582,21 @@ class CudaBackend final : public Backend {
       if (b > 0) blocks = b;
     }
     const int slice = (n_cells + blocks - 1) / blocks;
-    const std::size_t smem = ga_smem_bytes(params.population, slice);
-    // Every block holds the population and its share of the reference cells in shared memory: past the
-    // card's opt-in limit per block cudaFuncSetAttribute failed with a bare "invalid argument".
+    // Every block holds the population in shared memory, and its share of the reference cells there too
+    // where they fit beside it. A larger grid (a fine bev.res, a large floor image, a card with few
+    // multiprocessors) keeps the shares in global memory, read through the caches: slower, the same costs.
+    // Benchmarks and tests may ask for global shares where shared would fit (EGOGA_CUDA_REF_GLOBAL=1).
+    const char* ref_env = std::getenv("EGOGA_CUDA_REF_GLOBAL");
+    const bool ref_global = (ref_env && std::strcmp(ref_env, "1") == 0) ||
+                            ga_smem_bytes(params.population, slice) + ga_static_smem_ > smem_optin_;
+    const std::size_t smem = ga_smem_bytes(params.population, ref_global ? 0 : slice);
+    // Past the card's opt-in limit per block cudaFuncSetAttribute failed with a bare "invalid argument".
     if (smem + ga_static_smem_ > smem_optin_) {
       std::ostringstream s;
-      s << "the CUDA backend's search does not fit " << name_.substr(5) << ": " << n_cells << " BEV cells over "
-        << blocks << " blocks (" << slice << " a block) and a population of " << params.population << " need "
-        << smem + ga_static_smem_ << " bytes of shared memory a block, the card allows " << smem_optin_
-        << " (sharedMemPerBlockOptin): use a coarser bev.res (fewer cells; image mode: smaller frames), a smaller "
-           "ga.population, or the CPU backend (device='cpu')";
+      s << "the CUDA backend's search does not fit " << name_.substr(5) << ": a population of "
+        << params.population << " needs " << smem + ga_static_smem_
+        << " bytes of shared memory a block, the card allows " << smem_optin_
+        << " (sharedMemPerBlockOptin): use a smaller ga.population, or the CPU backend (device='cpu')";
       throw BackendError(s.str());
     }
     permit_ga_smem(device_, smem);
@@ -595,6 +607,7 @@ class CudaBackend final : public Backend {
     if (blocks > per_sm * sm_count_) throw BackendError("EGOGA_CUDA_BLOCKS exceeds the co-resident block limit");
     blocks_ = blocks;
     smem_bytes_ = smem;
+    ref_global_ = ref_global;
     map_ = map;
     params_ = params;
     const std::size_t n = static_cast<std::size_t>(map.grid.rows) * map.grid.cols;
@@ -606,6 +619,7 @@ class CudaBackend final : public Backend {
     lut_size_ = static_cast<int>(lut.size());
     bev_.resize(kSlots * n, "allocate BEVs");
     EGOGA_CK(cudaMemsetAsync(bev_.ptr, 0, kSlots * n * sizeof(float), stream_));
+    ref_slices_.resize(ref_global ? 3 * static_cast<std::size_t>(blocks) * slice : 0, "allocate reference slices");
     accum_.resize(3 * static_cast<std::size_t>(params.population), "allocate accumulators");
     EGOGA_CK(cudaMemsetAsync(accum_.ptr, 0, accum_.size * sizeof(DeviceAccum), stream_));
     stats_.resize(kSlots, "allocate statistics");
@@ -831,6 +845,7 @@ class CudaBackend final : public Backend {
     a.ref_std = ref_std;
     a.min_texture_std = min_texture_std;
     a.has_ref = has_ref ? 1 : 0;
+    a.ref_slices = ref_global_ ? ref_slices_.ptr : nullptr;
     DeviceAccum* accum = accum_.ptr;
     DeviceResult* result = result_.ptr;
     void* args[] = {&m, &a, &accum, &result};
@@ -844,6 +859,7 @@ class CudaBackend final : public Backend {
   int sm_count_ = 0;
   int blocks_ = 1;
   std::size_t smem_bytes_ = 0;
+  bool ref_global_ = false;         // the reference slices in global memory (ref_slices_), not shared
   std::size_t smem_optin_ = 0;      // the card's shared memory a block, opted in (sharedMemPerBlockOptin)
   std::size_t ga_static_smem_ = 0;  // ga_kernel's static shared memory, on top of the dynamic
   std::string name_;
@@ -860,6 +876,7 @@ class CudaBackend final : public Backend {
   DeviceBuffer<std::uint8_t> valid_, valid4_;
   DeviceBuffer<std::uint8_t> img_[2];  // main and prefetch copies of the uploaded band
   DeviceBuffer<std::int32_t> cells_;
+  DeviceBuffer<float> ref_slices_;  // the blocks' reference slices where shared memory cannot hold them
   DeviceBuffer<Motion> lut_;
   DeviceBuffer<DeviceAccum> accum_;
   DeviceBuffer<Motion> eval_cands_;        // evaluate's candidates and accumulators (grown on demand)
