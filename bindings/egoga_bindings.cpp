@@ -4,6 +4,7 @@
 #include <cmath>
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
+#include <nanobind/stl/optional.h>
 #include <nanobind/stl/pair.h>
 #include <nanobind/stl/string.h>
 #include <nanobind/stl/vector.h>
@@ -401,6 +402,14 @@ NB_MODULE(_core, m) {
         const egoga::Odometry::Exclusive hold(o);
         return o.frames();
       })
+      .def_prop_ro(
+          "last_result",
+          [](const egoga::Odometry& o) {
+            const egoga::Odometry::Exclusive hold(o);
+            return o.last_result();
+          },
+          "The last registered frame's FrameResult (None before the first frame and after reset): where a "
+          "Ctrl-C after register_frame returned lost it, `frames` tells that the frame was taken.")
       .def_prop_ro(
           "prior",
           [](const egoga::Odometry& o) {

@@ -387,13 +387,13 @@ class _InterruptedAfter:
 
 
 @pytest.mark.parametrize("call", ["step", "push", "drain"])
-def test_a_ctrl_c_as_the_core_returns_leaves_the_stream_in_step(monkeypatch, call):
+def test_a_ctrl_c_as_the_core_returns_leaves_the_stream_in_step_and_loses_no_result(monkeypatch, call):
     """A Ctrl-C raised as the core's register_frame returns, after it took the frame (frame 3; with
     "drain", frame 5 of a released stretch): the stream goes on in step with the core. The front end's
     previous frame is the frame the core took (else the next pair's measured turn spans two pairs), a
     released stretch does not register it again (else every later call is refused, not later than the
-    previous frame), and the frames after it come out with the poses of an uninterrupted stream. Only the
-    interrupted frame's own result is lost."""
+    previous frame), and the frames after it come out with the poses of an uninterrupted stream. push gives
+    the interrupted frame's result with the next call's; after step, ``last_result`` holds it."""
     monkeypatch.setattr(OdometryPipeline, "make_rotation", lambda self: _HashRotation())
     src = open_dataset("synthetic", max_frames=10)
     white = np.full_like(src[0].image, 255)
@@ -404,14 +404,19 @@ def test_a_ctrl_c_as_the_core_returns_leaves_the_stream_in_step(monkeypatch, cal
     feed = (lambda e, im, t: [e.step(im, t)]) if call == "step" else (lambda e, im, t: e.push(im, t))
     ref = [r for im, t in frames for r in feed(ref_est, im, t)]
     est.odometry = _InterruptedAfter(est.odometry, 6 if call == "drain" else 4)
+    assert est.last_result is None
     out, interrupted = [], 0
     for im, t in frames:
         try:
             out += feed(est, im, t)
         except KeyboardInterrupt:
             interrupted += 1
+            if call == "step":
+                out.append(est.last_result)
     out += est.flush() if call != "step" else []
-    lost = 5 if call == "drain" else 3
     assert interrupted == 1 and est.odometry.frames == 10
-    assert [r.index for r in out] == [k for k in range(10) if k != lost]
-    np.testing.assert_array_equal(np.array([r.pose for r in out]), np.array([r.pose for r in ref if r.index != lost]))
+    assert [r.index for r in out] == list(range(10))
+    np.testing.assert_array_equal(np.array([r.pose for r in out]), np.array([r.pose for r in ref]))
+    assert [r.flags for r in out] == [r.flags for r in ref] and est.last_result.index == 9
+    est.reset()
+    assert est.last_result is None

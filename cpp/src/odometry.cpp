@@ -137,6 +137,7 @@ void Odometry::reset() {
   // buffer and writes a slot that the new stream's first frames reuse.
   backend_->quiesce();
   frames_ = 0;
+  last_result_.reset();
   cur_slot_ = 0;
   next_uploaded_ = false;
   pose_ = Pose2{};
@@ -863,6 +864,7 @@ FrameResult Odometry::advance(const ImageView& image, double timestamp, const Im
   last_std_ = step.stats.stddev;
   cur_slot_ = slot;
   frames_ += 1;
+  last_result_ = r;
   return r;
 }
 

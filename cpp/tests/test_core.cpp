@@ -144,6 +144,17 @@ int main() {
   expect(std::fabs(odo.pose().x - r1.motion.dx) < 1e-6, "pose composed");
   std::printf("motion %.4f %.4f %.5f cost %.2f generations %d\n", r1.motion.dx, r1.motion.dy, r1.motion.dtheta,
               r1.cost, r1.generations);
+  // The last result is kept for a caller whose return was interrupted: register_frame's, register_frames'
+  // last, nothing before the first frame and after reset.
+  expect(odo.last_result().has_value() && same_result(*odo.last_result(), r1), "last_result: register_frame's");
+  {
+    egoga::Odometry b(cfg, lut);
+    expect(!b.last_result().has_value(), "last_result: none before the first frame");
+    const std::vector<egoga::FrameResult> rs = b.register_frames({v0, v1}, {0.0, 0.1});
+    expect(b.last_result().has_value() && same_result(*b.last_result(), rs.back()), "last_result: the batch's last");
+    b.reset();
+    expect(!b.last_result().has_value(), "last_result: none after reset");
+  }
 
   // Photometric normalisation: the pair at half contrast, and again with the second frame at
   // twice that contrast plus one level (exact in 8 bits): both are mapped onto the same reference,

@@ -141,6 +141,12 @@ class Estimator:
         return self._pipe.lut
 
     @property
+    def last_result(self):
+        """The FrameResult of the last frame the core registered (None before the first): after a Ctrl-C
+        that interrupted ``step`` as the core returned, the interrupted frame's result."""
+        return self.odometry.last_result
+
+    @property
     def pose(self) -> tuple[float, float, float]:
         """(x, y, yaw) of the latest frame in the first frame's vehicle frame [m, m, rad]."""
         return tuple(self.odometry.pose)
@@ -207,7 +213,18 @@ class Estimator:
 
     def _take(self, img: np.ndarray, t: float, blank: bool | None) -> None:
         """Register one frame now (its own measurement), as the last frame taken."""
-        self._ready.append(self._step(img, t, blank=blank))
+        taken, ready = self.odometry.frames, len(self._ready)
+        try:
+            self._ready.append(self._step(img, t, blank=blank))
+        finally:
+            self._recover(taken, ready)
+
+    def _recover(self, taken: int, ready: int) -> None:
+        """After a registration that began at the core's frame count `taken` with `ready` results waiting:
+        where the core took the frame but its result never reached the list (a Ctrl-C as the core's call
+        returned), the core's ``last_result`` is that result, and the next call returns it."""
+        if self.odometry.frames != taken and len(self._ready) == ready:
+            self._ready.append(self.odometry.last_result)
 
     def _release(self, after: tuple[np.ndarray, float] | None) -> None:
         """Register the held stretch, then `after` (the frame with texture after it): the stretch's pairs
@@ -233,11 +250,12 @@ class Estimator:
         """Register the pending frames in order; each leaves the list only once the core took it."""
         while self._pending:
             img, t, share = self._pending[0]
-            taken = self.odometry.frames
+            taken, ready = self.odometry.frames, len(self._ready)
             try:
                 self._ready.append(self._step(img, t, share, previous=False))
             finally:
                 if self.odometry.frames != taken:  # the core took it, an interrupt after its return or not
+                    self._recover(taken, ready)
                     self._pending.pop(0)
 
     def _delivered(self) -> list:
@@ -278,7 +296,8 @@ class Estimator:
         measures nothing of its own). The stream's bookkeeping (the front end's previous frame, and with
         `previous` the last frame taken) follows the core's frame count, not this call's return: a Ctrl-C
         raised as the core's call returns, after it took the frame, leaves the stream in step with the
-        core (that frame's result is lost; ``pose`` holds its pose)."""
+        core. push returns that frame's result with the next call's (``_recover``); after ``step``,
+        ``last_result`` holds it."""
         last, prior = self._last, None
         if self.rotation is not None:
             (pair,), last = self._pipe.rotation_pairs([img], last)

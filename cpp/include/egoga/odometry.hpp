@@ -362,6 +362,10 @@ class Odometry {
   Pose2 pose() const { return pose_; }
   /// Number of frames registered since construction or reset.
   int frames() const { return frames_; }
+  /// The result of the last registered frame (what register_frame returned, or register_frames' last
+  /// entry), empty before the first frame and after reset(). A caller interrupted after the call returned
+  /// (a Ctrl-C in a binding) finds the frame's result here: frames() says whether the frame was taken.
+  const std::optional<FrameResult>& last_result() const { return last_result_; }
   /// The constant-velocity prior of the next search: the last searched motion, with the running
   /// mean of the attitude as its pitch and roll (GaConfig::plane_smoothing).
   Motion prior() const { return prior_; }
@@ -414,6 +418,7 @@ class Odometry {
   std::unique_ptr<Backend> backend_;
   std::string device_note_;
   int frames_ = 0;
+  std::optional<FrameResult> last_result_;  // set as a step completes (after it nothing throws)
   int cur_slot_ = 0;
   bool next_uploaded_ = false;  // the previous step resampled this frame already (inside a batch)
   Pose2 pose_;
