@@ -69,6 +69,7 @@ def test_table2_rows_are_the_sequences_and_agree_with_the_pose_files(experiment,
     md = (out / "table2.md").read_text()
     # the shared subsets are < 800 m: the 10-50 m lengths, named in the table
     assert "KITTI devkit t_err [%] / r_err [deg/100 m], segments 10–50 m every 10 frames" in md
+    assert "| planar ATE [m] | planar RPE trans [m] | planar RPE rot [deg] |" in md  # SE(2) poses, as evo's
     assert sum(line.startswith("| ") for line in md.splitlines()) == 1 + len(seqs) + 1  # header, rows, all
     pairs = []
     for r in rows[:-1]:
@@ -101,7 +102,7 @@ def test_table3_and_ablation(experiment):
     eg_all = next(r for r in rows if r["method"] == "egoga" and r["sequence"] == "all")
     assert eg_all["t_err_pct"] == t2_all["t_err_pct"]  # one scoring for both tables
     md = (out / "table3.md").read_text()
-    assert "segments 10–50 m every 10 frames" in md
+    assert "segments 10–50 m every 10 frames" in md and "| all planar ATE [m] |" in md
     assert all(f"| {m} |" in md for m in methods)
 
     abl = [r for r in _rows(out / "lut_ablation.csv") if r["sequence"] == "all"]

@@ -439,7 +439,7 @@ def experiment_kitti(
         progress=progress and sys.stderr.isatty())
     t = Table(title=escape(f"KITTI {', '.join(res.sequences)}: {res.metric}"))
     for col in ["method"] + [f"{s} t_err / r_err" for s in res.sequences] + ["all t_err [%]", "all r_err",
-                                                                            "all ATE [m]", "pairs/s"]:
+                                                                            "all planar ATE [m]", "pairs/s"]:
         t.add_column(escape(col), justify="left" if col == "method" else "right")
     for m in res.methods:
         rep, runs = res.reports[m], res.runs[m]
@@ -587,8 +587,8 @@ def experiment_robustness(
                                                device=device, max_frames=max_frames, config=cfg, seed=seed,
                                                progress=progress and sys.stderr.isatty())
     t = Table(title=escape(f"egoga robustness - {res.summary['dataset']} {res.summary['sequence']}"))
-    for col in ("disturbance", "level", "dx [m]", "yaw [deg]", "t_err [%]", "ATE [m]", "flagged", "x t_err",
-                "x ATE"):
+    for col in ("disturbance", "level", "dx [m]", "yaw [deg]", "t_err [%]", "planar ATE [m]", "flagged",
+                "x t_err", "x ATE"):
         t.add_column(escape(col), justify="left" if col == "disturbance" else "right")
     for r in res.rows:
         t.add_row(r["disturbance"], "-" if r["level"] is None else f"{r['level']:g}",

@@ -386,8 +386,8 @@ def _devices(runs: dict[str, MethodRun]) -> str:
 
 def _table2(res: KittiExperimentResult) -> tuple[str, str]:
     rep, runs = res.reports["egoga"], res.runs["egoga"]
-    head = ["seq", "frames", "path [m]", "t_err [%]", "r_err [deg/100 m]", "segments", "ATE [m]",
-            "RPE trans [m]", "RPE rot [deg]", "pairs/s", "device"]
+    head = ["seq", "frames", "path [m]", "t_err [%]", "r_err [deg/100 m]", "segments", "planar ATE [m]",
+            "planar RPE trans [m]", "planar RPE rot [deg]", "pairs/s", "device"]
     csv = ["sequence,frames,path_m,t_err_pct,r_err_deg_per_100m,segments,ate_rmse_m,rpe_trans_rmse_m,"
            "rpe_rot_rmse_deg,pairs_per_s,device"]
     rows = []
@@ -432,7 +432,7 @@ def _csv(v) -> str:
 
 def _table3(res: KittiExperimentResult) -> tuple[str, str]:
     head = ["method"] + [f"{s} t_err / r_err" for s in res.sequences] + [
-        "all t_err [%]", "all r_err [deg/100 m]", "all ATE [m]", "pairs/s", "device", "flagged pairs"]
+        "all t_err [%]", "all r_err [deg/100 m]", "all planar ATE [m]", "pairs/s", "device", "flagged pairs"]
     md = [
         "# Table 3: egoga and baselines on the same frames",
         "",
@@ -476,7 +476,7 @@ def _table3(res: KittiExperimentResult) -> tuple[str, str]:
 
 def _table_ablation(res: KittiExperimentResult) -> tuple[str, str]:
     head = ["K", "alpha", "population", "LUT seeds/search", "t_err [%]", "r_err [deg/100 m]", "segments",
-            "ATE [m]"] + [f"{s} t_err" for s in res.sequences] + ["pairs/s"]
+            "planar ATE [m]"] + [f"{s} t_err" for s in res.sequences] + ["pairs/s"]
     pops = sorted({row.population for row in res.ablation})
     linked = all(row.population == row.lut_size for row in res.ablation)
     pop_txt = ("population = K (the paper's 2^alpha candidates)" if linked

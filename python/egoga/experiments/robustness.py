@@ -213,7 +213,7 @@ def _fmt(v, digits: int) -> str:
 def markdown_table(rows: list[dict[str, Any]]) -> str:
     """The table as markdown: errors, flags, and each error's ratio to the clean run's (x)."""
     head = ("| disturbance | level | pairs | dx [m] | dy [m] | yaw [deg] | t_err [%] | r_err [deg/100 m] | "
-            "ATE [m] | flagged | x dx | x dy | x yaw | x t_err | x ATE |")
+            "planar ATE [m] | flagged | x dx | x dy | x yaw | x t_err | x ATE |")
     lines = [head, "|" + "---|" * 15]
     for r in rows:
         level = "-" if r["level"] is None else f"{r['level']:g}"
