@@ -90,10 +90,15 @@ def test_candidates_off_the_grid_cost_alike():
 
 
 @gpu
+@pytest.mark.parametrize("ref", ["shared", "global"])
 @pytest.mark.parametrize("population", [16, 64, 256])
-def test_search_parity(population):
+def test_search_parity(population, ref, monkeypatch):
     """Same frames, seed and settings: the same motions, generations and costs (bit for bit: the shared
-    host-device operators round alike and every reduction is an integer sum)."""
+    host-device operators round alike and every reduction is an integer sum). With `ref` "global" the
+    blocks keep their reference cells in global memory, as where shared memory cannot hold them
+    (EGOGA_CUDA_REF_GLOBAL=1): the same sums in whatever memory their operands lie."""
+    if ref == "global":
+        monkeypatch.setenv("EGOGA_CUDA_REF_GLOBAL", "1")
     ds, _, cpu = _odometry("cpu", frames=12, population=population, prior_seeds=min(8, population))
     _, _, gpu_ = _odometry("cuda", frames=12, population=population, prior_seeds=min(8, population))
     for i in range(len(ds)):
@@ -367,22 +372,6 @@ def _floor_frames(width: int, height: int, n: int = 3):
         f = big[2 * i: 2 * i + height, 3 * i: 3 * i + width]
         frames.append(np.ascontiguousarray(np.clip(128 + 40 * f, 0, 255).astype(np.uint8)))
     return frames
-
-
-@gpu
-@pytest.mark.parametrize("population", [16, 256])
-def test_search_parity_with_the_reference_in_global_memory(population, monkeypatch):
-    """Where a block's share of the reference cells does not fit its shared memory it stays in global memory
-    (forced here with EGOGA_CUDA_REF_GLOBAL=1 on a grid that fits): the same motions, costs and generations
-    as the CPU's, bit for bit, since the costs are integer sums in whatever memory their operands lie."""
-    monkeypatch.setenv("EGOGA_CUDA_REF_GLOBAL", "1")
-    ds, _, cpu = _odometry("cpu", frames=12, population=population, prior_seeds=min(8, population))
-    _, _, gpu_ = _odometry("cuda", frames=12, population=population, prior_seeds=min(8, population))
-    for i in range(len(ds)):
-        f = ds[i]
-        a = cpu.register_frame(f.image, f.timestamp)
-        b = gpu_.register_frame(f.image, f.timestamp)
-        assert _same(a, b) and a.evaluations == b.evaluations and a.genes == b.genes
 
 
 @gpu
