@@ -21,6 +21,7 @@
 #include <mutex>
 #include <sstream>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "egoga/backend.hpp"
@@ -51,10 +52,16 @@ void check(cudaError_t e, const char* what) {
 
 #define EGOGA_CK(call) check((call), #call)
 
-/// Before a launch: clears the calling thread's last error, which a <<<>>> launch reports its own failure
-/// through (cudaGetLastError after it). Left set by a failed call elsewhere in the program (a cudaMalloc of
-/// its own, the runtime linked statically into both), it was reported as this launch's failure.
-void clear_stale_error() { cudaGetLastError(); }
+/// A <<<>>> launch of `kernel` on `stream`, checked: a launch reports its own failure through the calling
+/// thread's last error (cudaGetLastError after it), so that is cleared first. Left set by a failed call
+/// elsewhere in the program (a cudaMalloc of its own, the runtime linked statically into both), it was
+/// reported as this launch's failure. (The cooperative launch returns its own error: EGOGA_CK it.)
+template <typename... Params, typename... Args>
+void launch(void (*kernel)(Params...), int blocks, cudaStream_t stream, const char* what, Args&&... args) {
+  cudaGetLastError();
+  kernel<<<blocks, kThreads, 0, stream>>>(std::forward<Args>(args)...);
+  check(cudaGetLastError(), what);
+}
 
 /// Device-side copy of the BEV map.
 struct DeviceMap {
@@ -747,11 +754,8 @@ class CudaBackend final : public Backend {
     EGOGA_CK(cudaMemcpyAsync(eval_cands_.ptr, candidates.data(), candidates.size() * sizeof(Motion),
                              cudaMemcpyHostToDevice, stream_));
     EGOGA_CK(cudaMemsetAsync(eval_accum_.ptr, 0, candidates.size() * sizeof(DeviceAccum), stream_));
-    clear_stale_error();
-    evaluate_kernel<<<n, kThreads, 0, stream_>>>(dm_, params.clamp_sq, used, eval_cands_.ptr, n,
-                                                 bev_.ptr + ref_slot * dm_.n, bev_.ptr + cur_slot * dm_.n,
-                                                 eval_accum_.ptr);
-    EGOGA_CK(cudaGetLastError());
+    launch(evaluate_kernel, n, stream_, "evaluate_kernel launch", dm_, params.clamp_sq, used, eval_cands_.ptr, n,
+           bev_.ptr + ref_slot * dm_.n, bev_.ptr + cur_slot * dm_.n, eval_accum_.ptr);
     std::vector<DeviceAccum> h(candidates.size());
     EGOGA_CK(cudaMemcpyAsync(h.data(), eval_accum_.ptr, h.size() * sizeof(DeviceAccum), cudaMemcpyDeviceToHost,
                              stream_));
@@ -825,9 +829,8 @@ class CudaBackend final : public Backend {
     EGOGA_CK(cudaMemcpyAsync(img_[buf].ptr, staging, w * rows, cudaMemcpyHostToDevice, st));
     EGOGA_CK(cudaMemsetAsync(stats_.ptr + slot, 0, sizeof(StatsAccum), st));
     const int blocks = std::min((dm_.n + kThreads - 1) / kThreads, 4 * sm_count_);
-    clear_stale_error();
-    bev_kernel<<<blocks, kThreads, 0, st>>>(img_[buf].ptr, image.width, dm_, bev_.ptr + slot * dm_.n, stats_.ptr + slot);
-    EGOGA_CK(cudaGetLastError());
+    launch(bev_kernel, blocks, st, "bev_kernel launch", img_[buf].ptr, image.width, dm_, bev_.ptr + slot * dm_.n,
+           stats_.ptr + slot);
   }
 
   void enqueue_search(int ref_slot, int cur_slot, double ref_std, const Motion& prior, const SearchControl& control,
