@@ -283,9 +283,11 @@ def test_intact_tree_through_cli(tmp_path):
     ({"rotation": {"span_pairs": np.int64(51)}}, r"rotation\.span_pairs must be an integer in \[0, 50\].*got 51$"),
     ({"ga": {"mutation_sigma": [True, 0.0, 0.0]}}, r"ga\.mutation_sigma: invalid value \[True, 0\.0, 0\.0\]"),
     ({"bev": {"floor_res": True}}, r"bev\.floor_res: invalid value True"),
-    ({"camera": {"height": True}}, r"camera\.height must be a finite number or null, got True"),
+    ({"camera": {"height": True}}, r"camera\.height must be a finite number > 0 \[m\] or null \(the dataset's\), got True"),
     ({"lut": {"path": 3}}, r"lut\.path must be a file name or null"),
-    ({"camera": {"pitch": float("nan")}}, r"camera\.pitch must be a finite number or null"),
+    ({"camera": {"pitch": float("nan")}}, r"camera\.pitch must be a finite number in \[-pi/2, pi/2\].* or null"),
+    ({"camera": {"pitch": 3.0}}, r"camera\.pitch must be a finite number in \[-pi/2, pi/2\].*, got 3\.0"),
+    ({"camera": {"height": -1.65}}, r"camera\.height must be a finite number > 0 \[m\].*, got -1\.65"),
     ({"odometry": {"min_texture_std": "low"}}, r"odometry\.min_texture_std must be a finite number"),
     ({"odometry": {"min_texture_std": -1.0}}, r"odometry\.min_texture_std must be a finite number >= 0"),
     ({"odometry": {"normalize_intensity": 1}}, r"odometry\.normalize_intensity must be true, false or null, got 1"),
@@ -462,7 +464,11 @@ def test_camera_spec_holds_python_numbers():
     assert cam == CameraSpec(width=620, height_px=188, fx=359.4, fy=359.0, cx=303.6, cy=92.6, pitch=0.02,
                              lever_arm=0.85)
     json.dumps(cam.__dict__)
-    cfg = config_mod.load_config(None, {"camera": {"pitch": 2.0}})  # finite, as the config checks
+    with pytest.raises(ConfigError, match=r"camera\.pitch must be a finite number in \[-pi/2, pi/2\].* or null "
+                                          r"\(the dataset's\), got 2\.0"):  # the config checks it by the spec's rule
+        config_mod.load_config(None, {"camera": {"pitch": 2.0}})
+    cfg = config_mod.load_config(None)
+    cfg["camera"]["pitch"] = 2.0  # past the config's check: the resolved spec refuses it too
     with pytest.raises(ConfigError, match=r"camera\.pitch must be a finite number in \[-pi/2, pi/2\].*got 2\.0"):
         config_mod.resolve_camera(cfg, DEFAULT_CAMERA)
 

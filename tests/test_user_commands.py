@@ -271,8 +271,8 @@ def test_robustness_of_one_frame_is_refused_before_the_first_run(kroot, tmp_path
 @pytest.mark.parametrize("section, key, value, what", [
     ("bev", "mode", [], "bev.mode must be"), ("bev", "mode", {}, "bev.mode must be"),
     ("bev", "mode", 1, "bev.mode must be"), ("lut", "path", "", "lut.path must be"),
-    ("lut", "path", "  ", "lut.path must be"), ("camera", "height", 0.0, "camera.height must be above the road"),
-    ("camera", "height", -1.65, "camera.height must be above the road"),
+    ("lut", "path", "  ", "lut.path must be"), ("camera", "height", 0.0, "camera.height must be a finite number > 0"),
+    ("camera", "height", -1.65, "camera.height must be a finite number > 0"),
     ("rotation", "source", ["image"], "rotation.source must be"), ("odometry", "lateral", {}, "odometry.lateral"),
     ("rotation", "lock", [["dtheta"]], "rotation.lock must be"),
 ])
@@ -482,9 +482,9 @@ def test_road_mounting_out_of_range_is_refused(kroot, tmp_path):
             (lut + ["--pitch", "3"], "camera pitch must be a finite angle of at most 0.5 rad"),
             (lut + ["--camera-height", "0"], "camera height must be a finite height above the road"),
             (lut + ["--camera-height", "-1.65"], "camera height must be"),
-            (["eval", gt, gt, "--pitch", "3"], "camera pitch must be a finite angle of at most pi/2 rad"),
-            (["eval", gt, gt, "--pitch", "nan"], "camera pitch must be"),
-            (["eval", gt, gt, "--camera-height", "0"], "camera height must be"),
+            (["eval", gt, gt, "--pitch", "3"], "camera.pitch must be a finite number in [-pi/2, pi/2]"),
+            (["eval", gt, gt, "--pitch", "nan"], "camera.pitch must be"),
+            (["eval", gt, gt, "--camera-height", "0"], "camera.height must be a finite number > 0"),
             (["calibrate", "lateral", gt, "--pitch", "100"], "camera pitch must be"),
             (["calibrate", "lateral", gt, "--roll", "-1"], "camera roll must be")):
         one_line_error(runner.invoke(app, args), what)

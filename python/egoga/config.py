@@ -55,7 +55,7 @@ from typing import Any
 from egoga import _core
 from egoga import disturb as disturb_mod
 from egoga._values import plain
-from egoga.datasets.base import CameraSpec
+from egoga.datasets.base import CameraSpec, camera_field
 from egoga.errors import ConfigError
 
 DEVICES = ("auto", "cpu", "cuda")
@@ -229,13 +229,9 @@ def validate(cfg: dict[str, Any]) -> None:
     alpha = cfg["lut"]["alpha"]
     if alpha is not None and (not isinstance(alpha, int) or isinstance(alpha, bool) or not 0 <= alpha <= 12):
         raise ConfigError(f"lut.alpha must be an integer in [0, 12] (K = 2^alpha), got {alpha!r}")
-    for key in ("height", "pitch", "roll"):
-        v = cfg["camera"][key]
-        if v is not None and (isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v))):
-            raise ConfigError(f"camera.{key} must be a finite number or null, got {v!r}")
-    v = cfg["camera"]["height"]
-    if v is not None and v <= 0:  # every translation on the BEV scales with it
-        raise ConfigError(f"camera.height must be above the road (> 0 m) or null, got {v!r}")
+    for key in ("height", "pitch", "roll"):  # CameraSpec's rules, which the resolved camera meets again
+        if cfg["camera"][key] is not None:
+            camera_field(key, cfg["camera"][key], " or null (the dataset's)")
     seed = cfg["lut"]["seed"]
     if not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed < 2**32:
         raise ConfigError(f"lut.seed must be an integer in [0, 2^32), got {seed!r}")

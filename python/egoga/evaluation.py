@@ -146,13 +146,8 @@ def _mounting(pitch: float, camera_height: float) -> np.ndarray:
     from egoga import config as config_mod
     from egoga.datasets.base import CameraSpec
 
-    # any camera egoga runs: a road camera's small pitch, or a floor camera looking straight down (pi / 2)
-    if not (math.isfinite(float(pitch)) and abs(float(pitch)) <= math.pi / 2 + 1e-9):
-        raise ConfigError(f"camera pitch must be a finite angle of at most pi/2 rad either way [rad, not degrees], "
-                          f"got {metrics.plain(pitch)}")
-    if not (math.isfinite(float(camera_height)) and camera_height > 0):
-        raise ConfigError(f"camera height must be a finite height above the ground (> 0 m), "
-                          f"got {metrics.plain(camera_height)}")
+    # any camera egoga runs (a road camera's small pitch, or a floor camera looking straight down, pi / 2):
+    # CameraSpec's rules check both
     spec = CameraSpec(width=2, height_px=2, fx=1, fy=1, cx=0, cy=0, height=camera_height, pitch=pitch)
     return config_mod.T_vehicle_camera(spec)
 

@@ -93,7 +93,13 @@ class CameraSpec:
             object.__setattr__(self, f.name, value)
 
 
-def _checked(name: str, value):
+def camera_field(name: str, value, alternative: str = ""):
+    """`value` checked against CameraSpec's rule for field `name` (a ConfigError naming the field, its rule,
+    `alternative` after it, and the value), as the int or float it is held as."""
+    return _checked(name, value, alternative)
+
+
+def _checked(name: str, value, alternative: str = ""):
     kind, ok, rule = _CAMERA_RULES[name]
     if value is None and kind.endswith("?"):
         return None
@@ -102,7 +108,7 @@ def _checked(name: str, value):
     else:
         good = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
     if not good or (ok is not None and not ok(value)):
-        raise ConfigError(f"camera.{name} must be {rule}, got {value!r}")
+        raise ConfigError(f"camera.{name} must be {rule}{alternative}, got {value!r}")
     return int(value) if kind.startswith("int") else float(value)
 
 
