@@ -89,17 +89,13 @@ class CameraSpec:
                 if not isinstance(value, str) or value not in BEV_MODES:
                     raise ConfigError(f"camera.bev_mode must be 'project' or 'image', got {value!r}")
             else:
-                value = _checked(f.name, value)
+                value = camera_field(f.name, value)
             object.__setattr__(self, f.name, value)
 
 
 def camera_field(name: str, value, alternative: str = ""):
     """`value` checked against CameraSpec's rule for field `name` (a ConfigError naming the field, its rule,
     `alternative` after it, and the value), as the int or float it is held as."""
-    return _checked(name, value, alternative)
-
-
-def _checked(name: str, value, alternative: str = ""):
     kind, ok, rule = _CAMERA_RULES[name]
     if value is None and kind.endswith("?"):
         return None
