@@ -509,6 +509,8 @@ class OdometryPipeline:
             # the camera's position in the reference camera whose poses are written (None: it is the reference)
             "camera_in_reference_m": None if self.dataset.T_reference_camera is None
             else [float(v) for v in np.asarray(self.dataset.T_reference_camera)[:3, 3]],
+            # the lens distortion the frames were resampled from onto the pinhole camera run (None: a pinhole)
+            "lens": self.dataset.lens,
             "frames": r.frames,
             "pairs": pairs,
             "seconds": r.seconds,

@@ -151,6 +151,9 @@ class Dataset:
         config_defaults: config sections this kind of data needs instead of the defaults (e.g. the
             indoor camera's millimetre search spreads), or None; ``egoga run`` layers them under the
             config file and the command line (``config.load_config(..., base=...)``).
+        lens: the lens distortion the frames were resampled from onto the pinhole ``camera``
+            (egoga.datasets.lens.Undistortion), as ``summary.json`` reports it: the coefficients ``D``
+            and the lens's own intrinsics; None for a pinhole (rectified) camera.
     """
 
     name: str = "dataset"
@@ -165,6 +168,7 @@ class Dataset:
     axes_source: str = "none: the image's axes"
     T_reference_camera: np.ndarray | None = None
     config_defaults: dict | None = None
+    lens: dict | None = None
 
     def __len__(self) -> int:
         return int(len(self.timestamps))

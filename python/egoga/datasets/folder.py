@@ -9,6 +9,7 @@ import numpy as np
 
 from egoga.datasets import _io
 from egoga.datasets.base import CameraSpec, Dataset, Frame, sequence_id
+from egoga.datasets.lens import COEFFICIENT_COUNTS, Undistortion
 from egoga.errors import CalibrationError, ConfigError, PosesError
 
 
@@ -17,7 +18,9 @@ class FolderDataset(Dataset):
 
     The calibration file holds ``key: numbers`` lines: ``P0:`` (3x4 projection, KITTI style) or
     ``K:`` (3x3 intrinsics, row-major), and optionally ``camera_height:`` [m], ``pitch:`` [rad,
-    positive down], ``roll:`` [rad], ``bev_mode: project|image``, ``floor_res:`` [m/px, image mode], and
+    positive down], ``roll:`` [rad], ``D:`` (the lens's distortion coefficients, OpenCV's k1 k2 p1 p2 [k3 ...]:
+    each frame is resampled onto a pinhole camera first, :class:`egoga.datasets.lens.Undistortion`),
+    ``bev_mode: project|image``, ``floor_res:`` [m/px, image mode], and
     the vehicle's ``lever_arm:`` [m, the rear axle's distance behind the point below the camera] and
     ``crab_angle:`` [rad], with which each pair's lateral motion follows from its forward motion and
     turn (``odometry.lateral``; without them it is searched), and ``bit_depth:`` for 16-bit images (else
@@ -48,6 +51,21 @@ class FolderDataset(Dataset):
         if len(mode) != 1 or mode[0] not in ("project", "image"):
             raise CalibrationError(calib_path, "bev_mode must be 'project' or 'image'")
         width, height = _io.image_size(self.files[0])
+        self.undistortion = None
+        if "D" in c:  # a lens that is no pinhole: its frames resampled onto one, whose intrinsics egoga uses
+            D = c["D"]
+            if len(D) not in COEFFICIENT_COUNTS:
+                raise CalibrationError(calib_path, f"D must hold {', '.join(map(str, COEFFICIENT_COUNTS))} numbers "
+                                                   f"(OpenCV's distortion coefficients k1 k2 p1 p2 [k3 ...]), got "
+                                                   f"{len(D)}")
+            if any(v != 0.0 for v in D):
+                try:
+                    self.undistortion = Undistortion(fx, fy, cx, cy, D, (width, height))
+                except ConfigError as e:
+                    raise CalibrationError(calib_path, str(e)) from None
+                self.lens = {"D": [float(v) for v in D], "fx": fx, "fy": fy, "cx": cx, "cy": cy}
+                u = self.undistortion
+                fx, fy, cx, cy = u.fx, u.fy, u.cx, u.cy
         self.bits = _io.frame_bits(all_files, calib_path, c)
         self.clip_bits = "bit_depth" in c  # a depth the calibration sets clips; a sampled one raises
         try:  # a value the camera cannot take (camera_height: -1) is the calibration file's
@@ -87,4 +105,6 @@ class FolderDataset(Dataset):
     def __getitem__(self, index: int) -> Frame:
         path = self.files[index]
         img = _io.load_gray(path, (self.camera.width, self.camera.height_px), self.bits, self.clip_bits)
+        if self.undistortion is not None:
+            img = self.undistortion(img)
         return Frame(image=img, timestamp=float(self.timestamps[index]), path=str(path))
