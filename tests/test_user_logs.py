@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import os
 import struct
+import warnings
 import zlib
 from pathlib import Path
 
@@ -344,6 +345,23 @@ def test_calib_with_a_byte_order_mark(tmp_path):
     root = _folder(tmp_path, calib="")
     (root / "calib.txt").write_bytes(b"\xef\xbb\xbf" + P0.encode())
     assert FolderDataset(root=root).camera.fx == 150
+
+
+def test_calib_misspelt_key_is_refused_and_an_unread_one_named(tmp_path):
+    """``camera_heigth: 1.2`` was passed over, and the run took 1.65 m: every forward motion 37 % long, with
+    no word. A key near one the folder reads is refused, naming the one meant; another key it does not
+    read is named in a warning; KITTI's own calib.txt keys (the other cameras, the laser) pass quietly."""
+    root = _folder(tmp_path, calib=K + "camera_heigth: 1.2\n")
+    with pytest.raises(CalibrationError, match=r"unknown key 'camera_heigth': did you mean 'camera_height'\?") as ei:
+        FolderDataset(root=root)
+    assert ei.value.path == str(root / "calib.txt")
+    (root / "calib.txt").write_text(K + "baseline: 0.54\n")
+    with pytest.warns(UserWarning, match=r"keys not read, ignored: baseline \(the keys read: P0, K, D, "):
+        assert FolderDataset(root=root).camera.height == 1.65
+    (root / "calib.txt").write_text(P0 + "P1: 150 0 80 -80 0 150 20 0 0 0 1 0\nTr: " + " ".join(["0"] * 12) + "\n")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert FolderDataset(root=root).camera.fx == 150
 
 
 # -- 8. / 9. file names ------------------------------------------------------------------------

@@ -12,6 +12,29 @@ from egoga.datasets.base import CameraSpec, Dataset, Frame, sequence_id
 from egoga.datasets.lens import COEFFICIENT_COUNTS, Undistortion
 from egoga.errors import CalibrationError, ConfigError, PosesError
 
+#: The calibration keys the folder dataset reads, ...
+CALIB_KEYS = ("P0", "K", "D", "camera_height", "pitch", "roll", "bev_mode", "floor_res", "lever_arm", "crab_angle",
+              "bit_depth")
+#: ... and those of a KITTI odometry calib.txt it passes over (the other cameras, the laser scanner).
+KITTI_CALIB_KEYS = ("P1", "P2", "P3", "Tr", "Tr_velo_to_cam", "Tr_imu_to_velo", "R0_rect")
+
+
+def _check_keys(path: Path, calib: dict) -> None:
+    """A key near one it reads is a misspelling (``camera_heigth: 1.2`` left the height at 1.65 m with no
+    word): a CalibrationError naming it. Any other key it does not read is named in a warning."""
+    import difflib
+    import warnings
+
+    unread = [k for k in calib if k not in CALIB_KEYS + KITTI_CALIB_KEYS]
+    for key in unread:
+        near = difflib.get_close_matches(key, CALIB_KEYS, n=1, cutoff=0.75)
+        if near:
+            raise CalibrationError(path, f"unknown key {key!r}: did you mean {near[0]!r}? (the keys read: "
+                                         f"{', '.join(CALIB_KEYS)})")
+    if unread:
+        warnings.warn(f"{path}: keys not read, ignored: {', '.join(unread)} (the keys read: {', '.join(CALIB_KEYS)})",
+                      UserWarning, stacklevel=3)
+
 
 class FolderDataset(Dataset):
     """Images of one folder in name order, with ``calib.txt`` beside them (or ``calib=PATH``).
@@ -46,6 +69,7 @@ class FolderDataset(Dataset):
         self.files = _io.first_frames(all_files, max_frames)
         calib_path = Path(calib) if calib is not None else self.root / "calib.txt"
         c = _io.parse_calib(calib_path)
+        _check_keys(calib_path, c)
         fx, fy, cx, cy = _io.intrinsics_from_calib(calib_path, c)
         mode = c.get("bev_mode", ["project"])
         if len(mode) != 1 or mode[0] not in ("project", "image"):
