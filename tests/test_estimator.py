@@ -4,6 +4,7 @@ its refusals."""
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -366,6 +367,22 @@ def test_a_timestamp_is_a_number_of_seconds():
                 call(ds[0].image, bad)
     assert est.odometry.frames == 0
     assert est.step(ds[0].image, np.float32(0.0)).index == 0 and est.push(ds[1].image, np.int64(1))[0].index == 1
+
+
+def test_timestamps_in_another_unit_are_named():
+    """A stream stamped in milliseconds (100 for 0.1 s) or in a unit larger than seconds: every speed, the
+    speed gate and the LUT's scaling to the interval in the wrong unit, with no error. Its first interval
+    is named in a warning."""
+    ds = open_dataset("synthetic", max_frames=3)
+    for t1, unit in ((100.0, "milliseconds or nanoseconds"), (1e-5, "a unit larger than seconds")):
+        with pytest.warns(UserWarning, match="built-in road motions"):
+            est = Estimator(ds.camera, config={"device": "cpu"})
+        est.step(ds[0].image, 0.0)
+        with pytest.warns(UserWarning, match=rf"<stream>: frames {t1:g} s apart, outside the 0.0001-10 s .*{unit}"):
+            est.step(ds[1].image, t1)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            est.step(ds[2].image, 2 * t1)  # once, at the stream's first interval
 
 
 class _InterruptedAfter:

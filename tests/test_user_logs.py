@@ -89,6 +89,20 @@ def test_max_frames_below_one_is_refused(tmp_path, n):
 
 # -- 2. folder times.txt / poses.txt one line per image -------------------------------------------
 
+def test_folder_times_in_nanoseconds_are_named(tmp_path):
+    """times.txt of a ROS log in nanoseconds (1.7e18 + 1e8 per frame), read as seconds: the run went on with
+    every speed 1e9 times too slow. Its median interval is named in a warning; seconds give none."""
+    root = _folder(tmp_path, n=4)
+    (root / "times.txt").write_text("".join(f"{1_700_000_000_000_000_000 + 100_000_000 * i}\n" for i in range(4)))
+    with pytest.warns(UserWarning, match=r"folder log: frames 1e\+08 s apart, .* milliseconds or nanoseconds"):
+        OdometryPipeline(FolderDataset(root=root), {"device": "cpu"}).run()
+    (root / "times.txt").write_text("".join(f"{0.1 * i}\n" for i in range(4)))
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        OdometryPipeline(FolderDataset(root=root), {"device": "cpu"}).run()
+    assert not [w for w in seen if "apart" in str(w.message)]
+
+
 def test_folder_times_and_poses_longer_than_the_images(tmp_path):
     """A missing image shifted every later frame onto the previous frame's time and pose: a times.txt or
     poses.txt of another length than the image list is refused, with --max-frames too (which reads the first

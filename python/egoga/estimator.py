@@ -125,6 +125,7 @@ class Estimator:
         # returned. Both outlive an interruption (Ctrl-C between two frames), and the next call goes on.
         self._pending: list[tuple[np.ndarray, float, Any]] = []
         self._ready: list = []
+        self._first_time = 0.0  # the stream's first timestamp (its first interval is checked)
 
     @classmethod
     def for_dataset(cls, dataset: Dataset, config: str | Path | dict[str, Any] | None = None,
@@ -313,6 +314,12 @@ class Estimator:
                 self._last = last
                 if previous:
                     self._previous = (img, float(timestamp), blank)
+                if taken == 0:
+                    self._first_time = float(timestamp)
+                elif taken == 1:  # the stream's first interval: seconds, as the pipeline checks a dataset's
+                    from egoga.pipeline import check_frame_interval
+
+                    check_frame_interval(float(timestamp) - self._first_time, "<stream>")
 
     def reset(self) -> None:
         """Forget the stream: the next frame starts a new trajectory at the origin."""

@@ -57,6 +57,21 @@ def _grey_matched(image: np.ndarray, src: tuple[float, float], ref: tuple[float,
     return _core.map_grey_levels(image, src, ref)
 
 
+#: Frame intervals [s] a camera on a vehicle takes: outside them the timestamps are likely not in seconds.
+FRAME_INTERVAL_RANGE = (1e-4, 10.0)
+
+
+def check_frame_interval(interval: float, where: str) -> None:
+    """Warn where the frames' (median) interval [s] lies outside FRAME_INTERVAL_RANGE: timestamps in
+    milliseconds or nanoseconds read as seconds give every speed, and the speed gate's and the LUT's
+    scaling by the interval, in the wrong unit, with no error."""
+    lo, hi = FRAME_INTERVAL_RANGE
+    if math.isfinite(interval) and interval > 0 and not lo <= interval <= hi:
+        unit = "milliseconds or nanoseconds" if interval > hi else "a unit larger than seconds"
+        warnings.warn(f"{where}: frames {interval:.6g} s apart, outside the {lo:g}-{hi:g} s of a camera on a "
+                      f"vehicle: are the timestamps in {unit}? egoga's are seconds", UserWarning, stacklevel=3)
+
+
 def span_shares(pipeline: OdometryPipeline, rotation, before: np.ndarray, after: np.ndarray, times) -> list | None:
     """The front end's measurement from frame `before` to frame `after`, which lie len(times) - 1 pairs
     apart (`times`: the timestamps of `before`, the frames between and `after`), shared over those pairs
@@ -333,6 +348,9 @@ class OdometryPipeline:
         n = len(self.dataset)
         if n < 1:
             raise FrameError(getattr(self.dataset, "root", "<dataset>"), "the dataset holds no frames")
+        if n > 1:
+            check_frame_interval(float(np.median(np.diff(np.asarray(self.dataset.timestamps, float)))),
+                                 f"{self.dataset.name} {self.dataset.sequence}")
         per_frame: list[dict[str, Any]] = []
         poses = np.zeros((n, 3))
         times = np.zeros(n)
