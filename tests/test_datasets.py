@@ -619,3 +619,40 @@ def test_a_replay_runs_through_the_pipeline(tmp_path):
     e = result.summary["per_frame_error"]
     assert e["dx_mean_abs_m"] < 0.04 and e["dy_mean_abs_m"] < 0.005, e  # measured 0.017 and 0.0009
     assert (tmp_path / "out" / "05_poses_kitti.txt").is_file()
+
+
+def _road_folder(tmp_path: Path, extra: str, n: int = 31) -> Path:
+    """The synthetic road's first frames (camera pitch 0.02 rad) as a folder, calib.txt = K + `extra`."""
+    from egoga.datasets.synthetic import DEFAULT_CAMERA as c
+
+    root = tmp_path / f"road{len(list(tmp_path.iterdir()))}"
+    root.mkdir()
+    ds = SyntheticDataset(frames=n, seed=3)
+    for i in range(n):
+        Image.fromarray(ds[i].image).save(root / f"{i:04d}.png")
+    (root / "calib.txt").write_text(f"K: {c.fx} 0 {c.cx} 0 {c.fy} {c.cy} 0 0 1\ncamera_height: 1.65\n{extra}")
+    return root
+
+
+def test_a_road_folder_takes_its_pitch_from_its_frames_and_checks_a_given_one(tmp_path):
+    """A road camera's pitch was the calibration's, else 0 (level) with no word; one in degrees or of the
+    wrong sign ran on (the synthetic road at 0.35 rad for its 0.02: t_err 104 %). Without ``pitch:`` the
+    frames' own direction of travel gives it (0.0211 for 0.02); a given pitch off the frames' by more than
+    the KITTI check's 0.012 rad is named in a warning and kept; one that agrees passes quietly."""
+    import warnings
+
+    with pytest.warns(UserWarning, match=r"has no pitch: line: the frames' own direction of travel puts the camera at"):
+        ds = FolderDataset(root=_road_folder(tmp_path, ""))
+    assert ds.camera.pitch == pytest.approx(0.02, abs=0.003) and ds.pitch_source.startswith("the frames' direction")
+    with pytest.warns(UserWarning, match=r"pitch 0\.35 rad, but the frames' own direction of travel puts the camera at "
+                                         r"0\.02\d+ rad \(-0\.32\d+, 30 pairs\): check it"):
+        ds = FolderDataset(root=_road_folder(tmp_path, "pitch: 0.35\n"))
+    assert ds.camera.pitch == 0.35
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        ds = FolderDataset(root=_road_folder(tmp_path, "pitch: 0.02\n"))
+    assert ds.camera.pitch == 0.02 and ds.pitch_source.endswith("calib.txt")
+    still = tmp_path / "still"
+    still.mkdir()
+    with pytest.warns(UserWarning, match=r"too few of the first frames move to measure it from: a level camera"):
+        assert FolderDataset(root=_folder(still, n=3)).camera.pitch == 0.0

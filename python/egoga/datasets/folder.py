@@ -10,7 +10,7 @@ import numpy as np
 from egoga.datasets import _io
 from egoga.datasets.base import CameraSpec, Dataset, Frame, sequence_id
 from egoga.datasets.lens import COEFFICIENT_COUNTS, Undistortion
-from egoga.errors import CalibrationError, ConfigError, PosesError
+from egoga.errors import CalibrationError, ConfigError, DataError, PosesError
 
 #: The calibration keys the folder dataset reads, ...
 CALIB_KEYS = ("P0", "K", "D", "camera_height", "pitch", "roll", "bev_mode", "floor_res", "lever_arm", "crab_angle",
@@ -96,7 +96,7 @@ class FolderDataset(Dataset):
             self.camera = CameraSpec(
                 width=width, height_px=height, fx=fx, fy=fy, cx=cx, cy=cy,
                 height=_io.scalar(calib_path, c, "camera_height", 1.65),
-                pitch=_io.scalar(calib_path, c, "pitch", 0.0),
+                pitch=_io.scalar(calib_path, c, "pitch", 0.0),  # checked against the frames below
                 roll=_io.scalar(calib_path, c, "roll", 0.0),
                 bev_mode=mode[0],
                 floor_res=_io.scalar(calib_path, c, "floor_res", 0.0),
@@ -112,6 +112,9 @@ class FolderDataset(Dataset):
                 raise CalibrationError(calib_path, "lever_arm must be within +-10 m and crab_angle within +-0.1 rad")
             self.camera = replace(self.camera, lever_arm=lever, crab_angle=crab)
             self.lateral_source = str(calib_path)
+        if mode[0] == "project":  # a road camera: its pitch as its own frames show it
+            pitch, self.pitch_source = self._frames_pitch(calib_path, "pitch" in c)
+            self.camera = replace(self.camera, pitch=pitch)
         n = len(self.files)
         times_path = self.root / "times.txt"
         if times_path.is_file():
@@ -126,9 +129,50 @@ class FolderDataset(Dataset):
         elif poses is not None:
             raise PosesError(poses_path, "pose file not found")
 
+    #: The frames' pitch is measured over this many first pairs (``egoga.rotation.direction_of_travel_pitch``).
+    PITCH_PAIRS = 60
+
+    def _frames_pitch(self, calib_path: Path, given: bool) -> tuple[float, str]:
+        """(pitch, its source) of a road camera: the calibration's ``pitch:``, with a warning where the frames'
+        own direction of travel puts the camera more than ``KITTI_PITCH_CHECK_TOL`` away (a pitch in degrees, of
+        the wrong sign, or of another mounting: the synthetic road read at 0.35 rad for its 0.02 gave 104 %
+        t_err). Without one, the frames' (less the method's own bias, ``KITTI_IMAGE_PITCH_OFFSET``: -0.005 rad
+        on the synthetic road too), else a level camera, each with a warning. A level camera had been taken
+        without a word."""
+        import warnings
+
+        from egoga.datasets.kitti import KITTI_IMAGE_PITCH_OFFSET, KITTI_PITCH_CHECK_TOL
+        from egoga.rotation import direction_of_travel_pitch
+
+        K = np.array([[self.camera.fx, 0.0, self.camera.cx], [0.0, self.camera.fy, self.camera.cy], [0.0, 0.0, 1.0]])
+        frames = (self._image(i) for i in range(min(len(self.files), self.PITCH_PAIRS + 1)))
+        try:
+            with warnings.catch_warnings():  # the frames' own warnings (16-bit clipping) come with the run's
+                warnings.simplefilter("ignore")
+                est = direction_of_travel_pitch(frames, K, max_pairs=self.PITCH_PAIRS)
+        except DataError:  # a bad frame: the run reports it when it reaches it
+            est = None
+        seen = None if est is None else est[0] - KITTI_IMAGE_PITCH_OFFSET
+        if given:
+            pitch = self.camera.pitch
+            if seen is not None and abs(seen - pitch) > KITTI_PITCH_CHECK_TOL:
+                warnings.warn(f"{calib_path}: pitch {pitch:g} rad, but the frames' own direction of travel puts the "
+                              f"camera at {seen:.4f} rad ({seen - pitch:+.4f}, {est[1]} pairs): check it (radians, "
+                              "positive down); without pitch: the frames' is used", UserWarning, stacklevel=3)
+            return pitch, str(calib_path)
+        if seen is None:
+            warnings.warn(f"{calib_path} has no pitch: line, and too few of the first frames move to measure it "
+                          "from: a level camera (pitch 0) is assumed; set pitch: [rad, positive down]", UserWarning,
+                          stacklevel=3)
+            return 0.0, "level camera (no pitch: given, too little motion to measure it)"
+        warnings.warn(f"{calib_path} has no pitch: line: the frames' own direction of travel puts the camera at "
+                      f"{seen:.4f} rad ({est[1]} pairs); set pitch: [rad, positive down] to override",
+                      UserWarning, stacklevel=3)
+        return seen, f"the frames' direction of travel ({est[1]} pairs)"
+
+    def _image(self, index: int) -> np.ndarray:
+        img = _io.load_gray(self.files[index], (self.camera.width, self.camera.height_px), self.bits, self.clip_bits)
+        return self.undistortion(img) if self.undistortion is not None else img
+
     def __getitem__(self, index: int) -> Frame:
-        path = self.files[index]
-        img = _io.load_gray(path, (self.camera.width, self.camera.height_px), self.bits, self.clip_bits)
-        if self.undistortion is not None:
-            img = self.undistortion(img)
-        return Frame(image=img, timestamp=float(self.timestamps[index]), path=str(path))
+        return Frame(image=self._image(index), timestamp=float(self.timestamps[index]), path=str(self.files[index]))
