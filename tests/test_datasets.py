@@ -655,4 +655,15 @@ def test_a_road_folder_takes_its_pitch_from_its_frames_and_checks_a_given_one(tm
     still = tmp_path / "still"
     still.mkdir()
     with pytest.warns(UserWarning, match=r"too few of the first frames move to measure it from: a level camera"):
-        assert FolderDataset(root=_folder(still, n=3)).camera.pitch == 0.0
+        ds = FolderDataset(root=_folder(still, n=3))
+    assert ds.camera.pitch == 0.0
+
+
+def test_a_folder_without_a_camera_height_names_the_one_it_assumes(tmp_path):
+    """Every motion scales with the camera's height, which one camera cannot see: 1.65 m taken with no word
+    for a log whose calibration leaves it out. It is named in a warning, and in the summary's source."""
+    with pytest.warns(UserWarning, match=r"has no camera_height: line: 1\.65 m is assumed, and every motion scales"):
+        ds = FolderDataset(root=_folder(tmp_path, n=2))
+    assert ds.height_source.startswith("default")
+    root = _road_folder(tmp_path, "pitch: 0.02\n")
+    assert FolderDataset(root=root).height_source == str(root / "calib.txt")

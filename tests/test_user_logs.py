@@ -372,8 +372,8 @@ def test_calib_misspelt_key_is_refused_and_an_unread_one_named(tmp_path):
     (root / "calib.txt").write_text(K + "baseline: 0.54\n")
     with pytest.warns(UserWarning, match=r"keys not read, ignored: baseline \(the keys read: P0, K, D, "):
         assert FolderDataset(root=root).camera.height == 1.65
-    (root / "calib.txt").write_text(P0 + "pitch: 0\nP1: 150 0 80 -80 0 150 20 0 0 0 1 0\nTr: " + " ".join(["0"] * 12)
-                                    + "\n")
+    (root / "calib.txt").write_text(P0 + "camera_height: 1.65\npitch: 0\nP1: 150 0 80 -80 0 150 20 0 0 0 1 0\nTr: "
+                                    + " ".join(["0"] * 12) + "\n")
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert FolderDataset(root=root).camera.fx == 150

@@ -112,6 +112,14 @@ class FolderDataset(Dataset):
                 raise CalibrationError(calib_path, "lever_arm must be within +-10 m and crab_angle within +-0.1 rad")
             self.camera = replace(self.camera, lever_arm=lever, crab_angle=crab)
             self.lateral_source = str(calib_path)
+        if "camera_height" not in c:  # the scale of every motion, which one camera cannot see
+            import warnings
+
+            warnings.warn(f"{calib_path} has no camera_height: line: {self.camera.height} m is assumed, and every "
+                          "motion scales with it; set camera_height: [m]", UserWarning, stacklevel=2)
+            self.height_source = "default (no camera_height: given)"
+        else:
+            self.height_source = str(calib_path)
         if mode[0] == "project":  # a road camera: its pitch as its own frames show it
             pitch, self.pitch_source = self._frames_pitch(calib_path, "pitch" in c)
             self.camera = replace(self.camera, pitch=pitch)
