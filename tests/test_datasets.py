@@ -631,6 +631,7 @@ def _road_folder(tmp_path: Path, extra: str, n: int = 31) -> Path:
     for i in range(n):
         Image.fromarray(ds[i].image).save(root / f"{i:04d}.png")
     (root / "calib.txt").write_text(f"K: {c.fx} 0 {c.cx} 0 {c.fy} {c.cy} 0 0 1\ncamera_height: 1.65\n{extra}")
+    (root / "times.txt").write_text("".join(f"{t}\n" for t in ds.timestamps))
     return root
 
 
@@ -667,3 +668,12 @@ def test_a_folder_without_a_camera_height_names_the_one_it_assumes(tmp_path):
     assert ds.height_source.startswith("default")
     root = _road_folder(tmp_path, "pitch: 0.02\n")
     assert FolderDataset(root=root).height_source == str(root / "calib.txt")
+
+
+
+def test_a_folder_without_times_names_the_interval_it_assumes(tmp_path):
+    """Without times.txt the frames are 1 / fps apart, 0.1 s by default, with no word: a 30 Hz log's speeds,
+    speed gate and LUT scaling then read three times slow. The interval is named in a warning."""
+    with pytest.warns(UserWarning, match=r"has no times\.txt: its frames are taken 0\.1 s apart \(fps 10\)"):
+        ds = FolderDataset(root=_folder(tmp_path, n=2))
+    np.testing.assert_array_equal(ds.timestamps, [0.0, 0.1])

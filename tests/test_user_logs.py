@@ -374,6 +374,7 @@ def test_calib_misspelt_key_is_refused_and_an_unread_one_named(tmp_path):
         assert FolderDataset(root=root).camera.height == 1.65
     (root / "calib.txt").write_text(P0 + "camera_height: 1.65\npitch: 0\nP1: 150 0 80 -80 0 150 20 0 0 0 1 0\nTr: "
                                     + " ".join(["0"] * 12) + "\n")
+    (root / "times.txt").write_text("".join(f"{0.1 * i}\n" for i in range(4)))
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert FolderDataset(root=root).camera.fx == 150

@@ -130,6 +130,11 @@ class FolderDataset(Dataset):
         else:
             if not fps > 0:
                 raise ConfigError("fps must be positive")
+            import warnings
+
+            warnings.warn(f"{self.root} has no times.txt: its frames are taken {1.0 / fps:g} s apart (fps {fps:g}); "
+                          "the speeds, the speed gate and the LUT's scaling follow the interval: add times.txt "
+                          "(seconds, one line per image) for a camera at another rate", UserWarning, stacklevel=2)
             self.timestamps = np.arange(n, dtype=float) / float(fps)
         poses_path = Path(poses) if poses is not None else self.root / "poses.txt"
         if poses_path.is_file():
