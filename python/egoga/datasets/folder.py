@@ -175,11 +175,11 @@ class FolderDataset(Dataset):
             return pitch, str(calib_path)
         if seen is None:
             warnings.warn(f"{calib_path} has no pitch: line, and too few of the first frames move to measure it "
-                          "from: a level camera (pitch 0) is assumed; set pitch: [rad, positive down]", UserWarning,
-                          stacklevel=3)
+                          "from: a level camera (pitch 0) is assumed; set pitch: [rad, positive down] or camera.pitch",
+                          UserWarning, stacklevel=3)
             return 0.0, "level camera (no pitch: given, too little motion to measure it)"
         warnings.warn(f"{calib_path} has no pitch: line: the frames' own direction of travel puts the camera at "
-                      f"{seen:.4f} rad ({est[1]} pairs); set pitch: [rad, positive down] to override",
+                      f"{seen:.4f} rad ({est[1]} pairs); pitch: [rad, positive down] or camera.pitch overrides it",
                       UserWarning, stacklevel=3)
         return seen, f"the frames' direction of travel ({est[1]} pairs)"
 
