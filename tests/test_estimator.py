@@ -4,6 +4,7 @@ its refusals."""
 from __future__ import annotations
 
 import math
+import re
 import warnings
 
 import numpy as np
@@ -383,6 +384,33 @@ def test_timestamps_in_another_unit_are_named():
         with warnings.catch_warnings():
             warnings.simplefilter("error")
             est.step(ds[2].image, 2 * t1)  # once, at the stream's first interval
+
+
+def test_a_stream_names_a_pitch_its_frames_disagree_with(monkeypatch):
+    """A stream's camera with a pitch far off the frames' own direction of travel (0.3 rad for the synthetic
+    road's 0.02: a pitch in degrees, or CameraSpec's default 0 for a camera that looks down) ran on, every
+    motion wrong. After PITCH_PAIRS measured pairs (15 here) it is named in a warning, once; the frames' pitch
+    is ``frames_pitch``. A pitch that agrees passes quietly. (Measured pairs: the road default's max_sigma,
+    which the synthetic camera narrows.)"""
+    from dataclasses import replace
+
+    monkeypatch.setattr(Estimator, "PITCH_PAIRS", 15)
+    ds = open_dataset("synthetic", max_frames=17)
+    for pitch, warned in ((0.3, True), (0.02, False)):
+        cam = replace(ds.camera, pitch=pitch, max_sigma_deg=None)
+        with pytest.warns(UserWarning, match="built-in road motions"):
+            est = Estimator(cam, config={"device": "cpu"})
+        with warnings.catch_warnings(record=True) as seen:
+            warnings.simplefilter("always")
+            for k in range(17):
+                est.step(ds[k].image, ds.timestamps[k])
+        named = [w for w in seen if "direction of travel" in str(w.message)]
+        assert len(named) == (1 if warned else 0), [str(w.message) for w in seen]
+        assert est.frames_pitch == pytest.approx(0.02, abs=0.006)
+        if warned:
+            assert re.search(r"<stream>: the camera's pitch is 0\.3 rad, but its frames' own direction of travel over "
+                             r"15 pairs puts it at 0\.0\d+ rad \(-0\.2\d+\): check CameraSpec\.pitch",
+                             str(named[0].message))
 
 
 class _InterruptedAfter:

@@ -42,6 +42,14 @@ def test_exit_and_files(run06):
     assert "pairs/s" in res.stdout
 
 
+def test_the_summary_holds_the_frames_own_pitch(run06):
+    """summary.json's attitude holds the camera's pitch as the frames' direction of travel shows it, a check of
+    the nominal one (06: 0.0246 against 0.0185 from the other sequences' poses), over every measured pair."""
+    a = json.loads((run06[0] / "summary.json").read_text())["attitude"]
+    assert a["frames_pitch_pairs"] >= 40
+    assert abs(a["frames_pitch_rad"] - a["nominal_pitch_rad"]) < 0.012
+
+
 def test_kitti_file(run06):
     out, _ = run06
     lines = (out / "06_poses_kitti.txt").read_text().splitlines()

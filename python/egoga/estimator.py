@@ -42,6 +42,7 @@ from __future__ import annotations
 import contextlib
 import math
 import threading
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -126,6 +127,7 @@ class Estimator:
         self._pending: list[tuple[np.ndarray, float, Any]] = []
         self._ready: list = []
         self._first_time = 0.0  # the stream's first timestamp (its first interval is checked)
+        self._travel: list[float] = []  # the first PITCH_PAIRS pairs' directions of travel (travel_pitch)
 
     @classmethod
     def for_dataset(cls, dataset: Dataset, config: str | Path | dict[str, Any] | None = None,
@@ -140,6 +142,29 @@ class Estimator:
     def lut(self):
         """The LUT the search seeds from (egoga.lut.Lut), or None."""
         return self._pipe.lut
+
+    #: The camera's pitch is checked against its frames' direction of travel over this many first measured pairs.
+    PITCH_PAIRS = 60
+
+    @property
+    def frames_pitch(self) -> float | None:
+        """The camera's pitch [rad, down positive] as the stream's first frames show it (their direction of
+        travel over up to PITCH_PAIRS measured pairs, ``pipeline.frames_pitch``), None before 10 pairs."""
+        from egoga.pipeline import frames_pitch
+
+        return frames_pitch(self._travel)
+
+    def _check_pitch(self) -> None:
+        """Warn where the camera's pitch lies more than the KITTI check's tolerance off its frames' own (a pitch
+        in degrees, of the wrong sign, the default 0 of a camera that looks down at the road)."""
+        from egoga.datasets.kitti import KITTI_PITCH_CHECK_TOL
+
+        seen, pitch = self.frames_pitch, self.camera.pitch
+        if self.camera.bev_mode == "project" and seen is not None and abs(seen - pitch) > KITTI_PITCH_CHECK_TOL:
+            warnings.warn(f"<stream>: the camera's pitch is {self.camera.pitch:g} rad, but its frames' own direction "
+                          f"of travel over {len(self._travel)} pairs puts it at {seen:.4f} rad "
+                          f"({seen - self.camera.pitch:+.4f}): check CameraSpec.pitch (radians, positive down)",
+                          UserWarning, stacklevel=4)
 
     @property
     def last_result(self):
@@ -303,6 +328,10 @@ class Estimator:
         if self.rotation is not None:
             (pair,), last = self._pipe.rotation_pairs([img], last)
             est = self.rotation.precise_estimate(*pair) if pair[0] is not None else None
+            if est is not None and math.isfinite(est.travel_pitch) and len(self._travel) < self.PITCH_PAIRS:
+                self._travel.append(est.travel_pitch)
+                if len(self._travel) == self.PITCH_PAIRS:
+                    self._check_pitch()
             est = share if est is None else est
             if est is not None:
                 prior = est.as_prior(*self._prior_options)
@@ -328,3 +357,4 @@ class Estimator:
             self._last = (None, None)
             self._held, self._anchor, self._previous = [], None, None
             self._pending, self._ready = [], []
+            self._travel = []

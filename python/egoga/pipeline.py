@@ -57,6 +57,22 @@ def _grey_matched(image: np.ndarray, src: tuple[float, float], ref: tuple[float,
     return _core.map_grey_levels(image, src, ref)
 
 
+#: The camera's pitch from its frames' direction of travel needs this many measured pairs (as
+#: egoga.rotation.direction_of_travel_pitch's ``min_pairs``).
+TRAVEL_MIN_PAIRS = 10
+
+
+def frames_pitch(travel_pitches) -> float | None:
+    """The camera's pitch [rad, down positive] as its frames' direction of travel shows it: the median of the
+    pairs' ``RotationEstimate.travel_pitch`` less the method's own bias (``KITTI_IMAGE_PITCH_OFFSET``: -0.0068
+    rad on KITTI, -0.005 on the synthetic road); None with fewer than TRAVEL_MIN_PAIRS."""
+    from egoga.datasets.kitti import KITTI_IMAGE_PITCH_OFFSET
+
+    if len(travel_pitches) < TRAVEL_MIN_PAIRS:
+        return None
+    return float(np.median(np.asarray(travel_pitches, float))) - KITTI_IMAGE_PITCH_OFFSET
+
+
 #: Frame intervals [s] a camera on a vehicle takes: outside them the timestamps are likely not in seconds.
 FRAME_INTERVAL_RANGE = (1e-4, 10.0)
 
@@ -184,6 +200,8 @@ class RunResult:
     summary: dict[str, Any]
     config: dict[str, Any]
     rotation_seconds: float = 0.0  # the image rotation front end (egoga.rotation), wall time in the decode thread
+    #: each measured pair's direction of travel in camera axes (RotationEstimate.travel_pitch) [rad]
+    travel_pitches: list[float] = field(default_factory=list)
     gt_poses: np.ndarray | None = None
     out_dir: Path | None = None
     files: list[str] = field(default_factory=list)
@@ -352,6 +370,7 @@ class OdometryPipeline:
             check_frame_interval(float(np.median(np.diff(np.asarray(self.dataset.timestamps, float)))),
                                  f"{self.dataset.name} {self.dataset.sequence}")
         per_frame: list[dict[str, Any]] = []
+        travel: list[float] = []
         poses = np.zeros((n, 3))
         times = np.zeros(n)
         est_seconds = 0.0
@@ -398,6 +417,8 @@ class OdometryPipeline:
                 results = odo.register_frames([f.image for f in frames], [f.timestamp for f in frames], priors)
                 est_seconds += time.perf_counter() - t0
                 for f, r, e in zip(frames, results, rots):
+                    if e is not None and r.index > 0 and math.isfinite(e.travel_pitch):
+                        travel.append(e.travel_pitch)
                     poses[r.index] = r.pose
                     times[r.index] = f.timestamp
                     rec = _frame_record(r)
@@ -424,7 +445,7 @@ class OdometryPipeline:
         result = RunResult(
             sequence=self.dataset.sequence, device=odo.device, device_note=odo.device_note, frames=n,
             seconds=est_seconds, wall_seconds=wall, rotation_seconds=rot_seconds[0], poses=poses, motions=motions,
-            timestamps=times,
+            timestamps=times, travel_pitches=travel,
             T_cam0_cam=T_cam0_cam, per_frame=per_frame, summary={}, config=self.resolved_config(),
         )
         result.gt_poses = self.gt_vehicle_poses()
@@ -558,7 +579,7 @@ class OdometryPipeline:
             "flagged_pairs": flagged,
             "evaluations_per_pair": float(np.mean([f["evaluations"] for f in r.per_frame[1:]])) if pairs else 0.0,
             "generations_per_pair": float(np.mean([f["generations"] for f in r.per_frame[1:]])) if pairs else 0.0,
-            "attitude": self.attitude_summary(r.per_frame),
+            "attitude": self.attitude_summary(r.per_frame, r.travel_pitches),
         }
         gt = r.gt_poses
         if gt is not None and pairs > 0:
@@ -579,13 +600,17 @@ class OdometryPipeline:
                 rec["gt_dx"], rec["gt_dy"], rec["gt_dtheta"] = (float(v) for v in gt_m[k])
         return formats.to_jsonable(s)
 
-    def attitude_summary(self, per_frame: list[dict[str, Any]]) -> dict[str, Any]:
+    def attitude_summary(self, per_frame: list[dict[str, Any]], travel_pitches=()) -> dict[str, Any]:
         """The camera's attitude on the road as the search found it: the nominal mounting the BEVs were
         resampled with, and the absolute pitch and roll (nominal + each searched pair's attitude
         genes; fallback and textureless pairs left out) as median and 5th / 95th percentiles [rad]. ``height_from``
         says where the height came from ("config", or the dataset's ``height_source``). ``pitch_from``
         says where the nominal pitch came from: "config" (``camera.pitch``), or the dataset's
         ``pitch_source`` (KITTI: "other sequences' poses" or "KITTI mounting default"), else "dataset".
+        ``frames_pitch_rad`` is the camera's pitch as its frames' direction of travel shows it (the median of
+        the front end's measured pairs, ``RotationEstimate.travel_pitch``, less the method's bias
+        ``KITTI_IMAGE_PITCH_OFFSET``; None under ``TRAVEL_MIN_PAIRS`` pairs), over ``frames_pitch_pairs``: a
+        check of the nominal pitch, as the KITTI and folder datasets make on their first frames.
         One pair pins the absolute pitch weakly (it trades off against the forward motion), so each
         pair's pitch leans towards the seeds' running mean, which starts at the nominal
         (docs/PERFORMANCE.md measures how far). A floor camera (image mode) has no
@@ -606,7 +631,8 @@ class OdometryPipeline:
                 "nominal_pitch_rad": cam.pitch, "nominal_roll_rad": cam.roll,
                 "pitch_from": "config" if self.config["camera"]["pitch"] is not None
                 else self.dataset.pitch_source,
-                "pairs": len(searched), "pitch_rad": stats("pitch", cam.pitch), "roll_rad": stats("roll", cam.roll)}
+                "pairs": len(searched), "pitch_rad": stats("pitch", cam.pitch), "roll_rad": stats("roll", cam.roll),
+                "frames_pitch_rad": frames_pitch(travel_pitches), "frames_pitch_pairs": len(travel_pitches)}
 
     # -- output ------------------------------------------------------------------------------
     def in_reference_camera(self, T: np.ndarray) -> np.ndarray:

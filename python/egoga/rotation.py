@@ -44,6 +44,9 @@ from egoga.errors import ConfigError
 
 #: The rotation genes of the core's Motion, in RotationPrior order.
 GENES = ("dtheta", "dpitch", "droll")
+#: A pair's direction of travel counts (RotationEstimate.travel_pitch) where its tracks moved at least this far
+#: at the median [px], as in direction_of_travel_pitch: a shorter baseline pins no direction.
+TRAVEL_MIN_FLOW_PX = 2.0
 #: The road ahead that ImageRotation.road_distance tracks: (x forward, y left) corners on the nominal plane [m].
 ROAD_CORNERS = ((5.0, 3.0), (5.0, -3.0), (25.0, -3.0), (25.0, 3.0))
 
@@ -64,6 +67,10 @@ class RotationEstimate:
     #: the pairs this estimate was measured over: 1 for its own pair, n for a share of a span of n pairs
     #: whose frames in between the front end could not use (split)
     span: int = 1
+    #: the elevation of the pair's direction of travel in camera k's axes [rad, down positive: the camera's
+    #: pitch against its motion, as direction_of_travel_pitch takes it], where the pair has a translation
+    #: and its tracks moved at least TRAVEL_MIN_FLOW_PX at the median; NaN otherwise (and for a share)
+    travel_pitch: float = math.nan
 
     def as_prior(self, genes=GENES, standstill: bool = False, distance: bool = False) -> tuple:
         """(dtheta, dpitch, droll) as ``Odometry.register_frame(rotation=...)`` takes it: NaN (the
@@ -87,7 +94,7 @@ class RotationEstimate:
                              f"of {pairs}")
         f = float(fraction)
         return dataclasses.replace(self, dtheta=self.dtheta * f, dpitch=self.dpitch * f, droll=self.droll * f,
-                                   distance=self.distance * f, span=pairs * self.span)
+                                   distance=self.distance * f, span=pairs * self.span, travel_pitch=math.nan)
 
     def precise(self, max_sigma: float) -> bool:
         """True when the yaw's standard deviation is at most ``max_sigma`` [rad]. Yaw is the gene the
@@ -551,8 +558,13 @@ class ImageRotation:
             return None, kept, None
         yaw, pitch, roll = self._to_angles(R)  # camera k+1 in camera k, in vehicle axes
         dist = self.road_distance(q0, q1, R, t, prev.shape) if t is not None else math.nan
+        travel = math.nan
+        if t is not None and np.median(np.linalg.norm(q1 - q0, axis=1)) >= TRAVEL_MIN_FLOW_PX:
+            c = -R.T @ t  # camera k+1's centre in camera k's axes, along the line of travel either way
+            c = c if c[2] >= 0 else -c
+            travel = math.atan2(-c[1], math.hypot(c[0], c[2]))
         return (RotationEstimate(float(yaw), float(pitch), float(roll), n, model, tuple(float(v) for v in sigma),
-                                 float(dist)), kept, None if t is None else (R, t))
+                                 float(dist), travel_pitch=float(travel)), kept, None if t is None else (R, t))
 
     def precise_estimate(self, prev: np.ndarray, cur: np.ndarray, max_pairs: int = 1) -> RotationEstimate | None:
         """estimate(), kept only when it is precise (at most ``max_sigma``): what the search is handed.
