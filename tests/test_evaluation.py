@@ -439,3 +439,20 @@ def test_error_messages_print_plain_numbers(tmp_path):
             call()
         assert text in str(ei.value) and "np." not in str(ei.value), str(ei.value)
     np.testing.assert_array_equal(mt.rpe_pairs(_straight(5), np.int64(2), "m"), [[0, 2], [2, 4]])
+
+
+def test_every_ablation_row_but_the_defaults_changes_the_config():
+    """benchmarks/bench_ablation.py: each row that takes a part out resolves to a valid config other than the
+    default's (a row that ran the default under another name would report a part as worth nothing); the
+    default and its level output run the default config. No data needed."""
+    from conftest import load_benchmark
+    from egoga import config as config_mod
+
+    bench = load_benchmark("bench_ablation")
+    base = config_mod.load_config(None, {})
+    for name, (_, _, overrides) in bench.ROWS.items():
+        cfg = config_mod.load_config(None, overrides)
+        if name in ("default", "flat_output"):
+            assert cfg == base, name
+        else:
+            assert cfg != base, name

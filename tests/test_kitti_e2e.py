@@ -587,6 +587,35 @@ def test_a_camera_pitched_otherwise_is_caught_by_its_own_frames(kitti_root, tmp_
     assert real.camera.pitch == mounting_pitch(kitti_root / "poses", "06")[0]
 
 
+def test_the_ablation_scores_a_run_as_the_pipeline_does(kitti_root, tmp_path):
+    """benchmarks/bench_ablation.py on 06 at GA seed 0, the default and the paper's setting: the default row's
+    t_err and r_err are the pipeline's own summary's for the same config; its level output keeps t_err within
+    a few tenths but loses the lift's r_err (on 06 the ground truth written level alone reads 1.96
+    deg/100 m); the paper's row has no front end and is written level, and reads worse on both."""
+    bench = load_benchmark("bench_ablation")
+    out = tmp_path / "ablation.json"
+    assert bench.main(["--root", str(kitti_root), "--sequences", "06", "--seeds", "0", "--rows", "paper",
+                       "--out", str(out)]) == 0
+    r = json.loads(out.read_text())
+    rows = {row["row"]: row["seeds"][0] for row in r["rows"]}
+    assert list(rows) == ["default", "paper"]
+    from egoga.datasets.kitti import KittiDataset
+    from egoga.pipeline import OdometryPipeline
+
+    ds = KittiDataset(kitti_root, "06")
+    k = OdometryPipeline(ds, config_mod.load_config(None, {"device": "cpu"})).run().summary["kitti"]
+    default = rows["default"]
+    assert default["per_sequence"]["lifted"]["06"]["t_err_pct"] == pytest.approx(k["t_err_pct"], rel=1e-12)
+    assert default["pooled"]["lifted"]["r_err_deg_per_100m"] == pytest.approx(k["r_err_deg_per_100m"], rel=1e-12)
+    flat = default["pooled"]["flat"]
+    assert abs(flat["t_err_pct"] - k["t_err_pct"]) < 0.3 and flat["r_err_deg_per_100m"] > k["r_err_deg_per_100m"] + 0.3
+    paper = rows["paper"]
+    assert paper["pooled"]["flat"] == paper["pooled"]["lifted"] and paper["front_end_ms_per_pair"] == 0.0
+    assert paper["pooled"]["lifted"]["t_err_pct"] > k["t_err_pct"] + 1.0
+    assert paper["per_frame_mean_abs"]["dtheta_deg"] > 2 * default["per_frame_mean_abs"]["dtheta_deg"]
+    assert "| every part above" in r["table"] and "| the 3-D lift" in r["table"]
+
+
 def test_the_roll_leak_bounds_a_roll_bias_over_a_whole_sequence(kitti_root, tmp_path):
     """benchmarks/bench_lift.py on the ground truth of 00 and 05 (full length, 100-800 m segments): the
     true changes lift the planar motions almost exactly, the flat output does not, and a roll bias of
