@@ -48,6 +48,8 @@ ROWS: dict[str, tuple[str, str, dict]] = {
     "plain_mse": ("the residual clamp (the paper's plain MSE)", "cost", {"ga": {"residual_clamp": 0.0}}),
     "whole_bev": ("the corridor on the car's path (the whole BEV)", "cost",
                   {"ga": {"corridor_half_width": 0.0}}),
+    "coarse_bev": ("the fine BEV (0.2 m cells, supersample 2: a pyramid's coarse level alone)", "coarse-to-fine",
+                   {"bev": {"res": 0.2, "supersample": 2}}),
     "no_image_rotation": ("the image front end (yaw, pitch and roll changes searched by the GA; no road distance, "
                           "no standstill)", "rotation from the far field", {"rotation": {"source": "none"}}),
     "no_confidence_fallback": ("the low-confidence fallback", "confidence", {"odometry": {"min_confidence": 0.0}}),
