@@ -62,7 +62,7 @@ ROWS: dict[str, tuple[str, str, dict]] = {
     "no_accel_scale": ("the body's pitch under acceleration", "later", {"odometry": {"accel_scale": 0.0}}),
     "searched_lateral": ("the car's kinematics (the lateral motion searched)", "later",
                          {"odometry": {"lateral": "search"}}),
-    "paper": ("every part above (the paper's search, on the BEV)", "all",
+    "paper": ("every part above but the coarse BEV (the paper's search, on the fine BEV)", "all",
               {"ga": {"plane_seed_sigma": [0.0, 0.0, 0.0, 0.0], "plane_mutation_sigma": [0.0, 0.0, 0.0, 0.0],
                       "residual_clamp": 0.0, "corridor_half_width": 0.0},
                "camera": {"height": 1.65},

@@ -613,7 +613,7 @@ def test_the_ablation_scores_a_run_as_the_pipeline_does(kitti_root, tmp_path):
     assert paper["pooled"]["flat"] == paper["pooled"]["lifted"] and paper["front_end_ms_per_pair"] == 0.0
     assert paper["pooled"]["lifted"]["t_err_pct"] > k["t_err_pct"] + 1.0
     assert paper["per_frame_mean_abs"]["dtheta_deg"] > 2 * default["per_frame_mean_abs"]["dtheta_deg"]
-    assert "| every part above" in r["table"] and "| the 3-D lift" in r["table"]
+    assert "| every part above but the coarse BEV" in r["table"] and "| the 3-D lift" in r["table"]
 
 
 def test_the_roll_leak_bounds_a_roll_bias_over_a_whole_sequence(kitti_root, tmp_path):
