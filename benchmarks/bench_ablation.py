@@ -2,6 +2,8 @@
 
     python benchmarks/bench_ablation.py --root ../shared/data/kitti --seeds 0,1,2 --out ablation.json
     python benchmarks/bench_ablation.py --root ../shared/data/kitti --rows default,no_image_rotation
+    python benchmarks/bench_ablation.py --root ../shared/data/kitti --rows no_confidence_fallback,no_speed_gate \
+        --config disturbed.toml       # under every row: here a [disturb] section
 
 Every row is the default configuration with one part switched off (``ROWS``: the config overrides that
 do it), run over the shared subsets at each GA seed, and scored as ``bench_accuracy.py`` scores a run:
@@ -84,7 +86,7 @@ def run_row(name: str, args, seeds: list[int], sequences: list[str]) -> dict:
         ov = copy.deepcopy(overrides)
         ov["device"] = args.device
         ov.setdefault("ga", {})["seed"] = seed
-        cfg = config_mod.load_config(None, ov)
+        cfg = config_mod.load_config(args.config, ov)
         pairs, per_seq, errs = [], {}, []
         core_s = front_s = 0.0
         n_pairs = 0
@@ -171,6 +173,8 @@ def main(argv=None) -> int:
     ap.add_argument("--rows", default=None, help=f"rows, comma-separated [default: all of {', '.join(ROWS)}; "
                                                  "flat_output comes with default]")
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--config", default=None, help="a config file under every row (e.g. a [disturb] section: the "
+                                                   "parts' worth on a disturbed log)")
     ap.add_argument("--out", default=None, help="JSON file of every run's figures and the table")
     args = ap.parse_args(argv)
     rows = [v.strip() for v in args.rows.split(",")] if args.rows else list(ROWS)
@@ -187,8 +191,8 @@ def main(argv=None) -> int:
     print(text)
     if args.out:
         Path(args.out).write_text(json.dumps({"date": time.strftime("%Y-%m-%d"), "device": args.device,
-                                              "seeds": seeds, "sequences": sequences, "rows": results,
-                                              "table": text}, indent=2) + "\n")
+                                              "config": args.config, "seeds": seeds, "sequences": sequences,
+                                              "rows": results, "table": text}, indent=2) + "\n")
     return 0
 
 
