@@ -90,6 +90,7 @@ def run_row(name: str, args, seeds: list[int], sequences: list[str]) -> dict:
         pairs, per_seq, errs = [], {}, []
         core_s = front_s = 0.0
         n_pairs = 0
+        lengths = None
         for seq in sequences:
             ds = open_dataset("kitti", root=args.root, sequence=seq)
             pipe = OdometryPipeline(ds, cfg)
@@ -97,6 +98,9 @@ def run_row(name: str, args, seeds: list[int], sequences: list[str]) -> dict:
             s = r.summary
             T_gt = trajectory.to_homogeneous(pipe.gt_kitti_poses())
             T_est = trajectory.to_homogeneous(r.T_cam0_cam)
+            if lengths is not None and s["kitti"]["lengths"] != lengths:  # pooled segments must share their lengths
+                raise SystemExit(f"{seq} scores {s['kitti']['lengths']} m segments and {sequences[0]} {lengths}: "
+                                 "run sequences of such different lengths apart")
             lengths = s["kitti"]["lengths"]
             runs = {"lifted": T_est, "flat": _flat(pipe, r)}
             if name == "paper":  # the paper's output is level too
