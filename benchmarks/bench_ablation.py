@@ -52,8 +52,9 @@ ROWS: dict[str, tuple[str, str, dict]] = {
                   {"ga": {"corridor_half_width": 0.0}}),
     "coarse_bev": ("the fine BEV (0.2 m cells, supersample 2: a pyramid's coarse level alone)", "coarse-to-fine",
                    {"bev": {"res": 0.2, "supersample": 2}}),
-    "no_image_rotation": ("the image front end (yaw, pitch and roll changes searched by the GA; no road distance, "
-                          "no standstill)", "rotation from the far field", {"rotation": {"source": "none"}}),
+    "no_image_rotation": ("the image front end (yaw and pitch changes searched by the GA, the roll change held at 0; "
+                          "no road distance, no standstill)", "rotation from the far field",
+                          {"rotation": {"source": "none"}}),
     "no_confidence_fallback": ("the low-confidence fallback", "confidence", {"odometry": {"min_confidence": 0.0}}),
     "no_speed_gate": ("the speed gate", "confidence", {"odometry": {"max_accel": 0.0}}),
     "flat_output": ("the 3-D lift (the default runs written level)", "3-D lift", {}),
@@ -96,7 +97,10 @@ def run_row(name: str, args, seeds: list[int], sequences: list[str]) -> dict:
             pipe = OdometryPipeline(ds, cfg)
             r = pipe.run()
             s = r.summary
-            T_gt = trajectory.to_homogeneous(pipe.gt_kitti_poses())
+            gt = pipe.gt_kitti_poses()
+            if gt is None:
+                raise SystemExit(f"{seq}: no ground-truth poses under {args.root}/poses to score the row against")
+            T_gt = trajectory.to_homogeneous(gt)
             T_est = trajectory.to_homogeneous(r.T_cam0_cam)
             if lengths is not None and s["kitti"]["lengths"] != lengths:  # pooled segments must share their lengths
                 raise SystemExit(f"{seq} scores {s['kitti']['lengths']} m segments and {sequences[0]} {lengths}: "
@@ -174,29 +178,32 @@ def main(argv=None) -> int:
     ap.add_argument("--root", required=True)
     ap.add_argument("--sequences", default="00,07,06,01")
     ap.add_argument("--seeds", default="0,1,2", help="GA seeds, comma-separated")
-    ap.add_argument("--rows", default=None, help=f"rows, comma-separated [default: all of {', '.join(ROWS)}; "
-                                                 "flat_output comes with default]")
-    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--rows", default=None, help=f"rows, comma-separated [default: all of {', '.join(ROWS)}]; "
+                                                 "the default row always runs first, and flat_output comes with it")
+    ap.add_argument("--device", default="cpu", help="cpu | cuda | auto; it overrides a --config file's device")
     ap.add_argument("--config", default=None, help="a config file under every row (e.g. a [disturb] section: the "
                                                    "parts' worth on a disturbed log)")
-    ap.add_argument("--out", default=None, help="JSON file of every run's figures and the table")
+    ap.add_argument("--out", default=None, help="JSON file of every run's figures and the table, written again "
+                                                "after each row")
     args = ap.parse_args(argv)
     rows = [v.strip() for v in args.rows.split(",")] if args.rows else list(ROWS)
     unknown = [r for r in rows if r not in ROWS]
     if unknown:
         ap.error(f"unknown rows {unknown} (known: {', '.join(ROWS)})")
-    rows = [r for r in rows if r != "flat_output"]
-    if "default" not in rows:
-        rows.insert(0, "default")
+    rows = ["default"] + [r for r in rows if r not in ("default", "flat_output")]
     seeds = [int(v) for v in args.seeds.split(",")]
     sequences = [v.strip() for v in args.sequences.split(",")]
-    results = [run_row(name, args, seeds, sequences) for name in rows]
-    text = table(results)
+    results = []
+    for name in rows:
+        results.append(run_row(name, args, seeds, sequences))
+        text = table(results)
+        if args.out:  # after each row: an interrupted run keeps the rows it finished
+            tmp = Path(args.out).with_name(Path(args.out).name + ".part")
+            tmp.write_text(json.dumps({"date": time.strftime("%Y-%m-%d"), "device": args.device,
+                                       "config": args.config, "seeds": seeds, "sequences": sequences,
+                                       "rows": results, "table": text}, indent=2) + "\n")
+            tmp.replace(args.out)
     print(text)
-    if args.out:
-        Path(args.out).write_text(json.dumps({"date": time.strftime("%Y-%m-%d"), "device": args.device,
-                                              "config": args.config, "seeds": seeds, "sequences": sequences,
-                                              "rows": results, "table": text}, indent=2) + "\n")
     return 0
 
 

@@ -442,17 +442,32 @@ def test_error_messages_print_plain_numbers(tmp_path):
 
 
 def test_every_ablation_row_but_the_defaults_changes_the_config():
-    """benchmarks/bench_ablation.py: each row that takes a part out resolves to a valid config other than the
-    default's (a row that ran the default under another name would report a part as worth nothing); the
-    default and its level output run the default config. No data needed."""
+    """benchmarks/bench_ablation.py: each row that takes a part out resolves, for a KITTI-like camera, to another run
+    than the default's: another core config, rotation source or road distance (a row whose override is what the
+    default already resolves to, such as odometry.max_accel = 10, would run the default under another name and read
+    its part as worth nothing); the default and its level output run the default. No data needed."""
     from conftest import load_benchmark
     from egoga import config as config_mod
+    from egoga.datasets.base import CameraSpec
 
     bench = load_benchmark("bench_ablation")
-    base = config_mod.load_config(None, {})
+    cam = CameraSpec(width=1241, height_px=376, fx=718.856, fy=718.856, cx=607.19, cy=185.22, height=1.67,
+                     pitch=0.0187, lever_arm=0.85, crab_angle=0.0)
+
+    def resolved(cfg):
+        oc = config_mod.core_config(cfg, cam)
+        fields = config_mod._fields(oc)
+        for key in ("camera", "bev", "ga"):
+            fields[key] = config_mod._fields(getattr(oc, key))
+        return (fields, config_mod.rotation_source(cfg, cam), config_mod.road_distance(cfg, cam))
+
+    base = resolved(config_mod.load_config(None, {}))
+    assert base[0]["max_accel"] > 0 and base[0]["normalize_intensity"] and base[0]["nonholonomic"]
+    assert base[1] == "image" and base[2]
     for name, (_, _, overrides) in bench.ROWS.items():
-        cfg = config_mod.load_config(None, overrides)
+        run = resolved(config_mod.load_config(None, overrides))
         if name in ("default", "flat_output"):
-            assert cfg == base, name
+            assert run == base, name
         else:
-            assert cfg != base, name
+            assert run != base, name
+    assert resolved(config_mod.load_config(None, {"odometry": {"max_accel": base[0]["max_accel"]}})) == base

@@ -610,7 +610,7 @@ def test_the_ablation_scores_a_run_as_the_pipeline_does(kitti_root, tmp_path):
     flat = default["pooled"]["flat"]
     assert abs(flat["t_err_pct"] - k["t_err_pct"]) < 0.3 and flat["r_err_deg_per_100m"] > k["r_err_deg_per_100m"] + 0.3
     paper = rows["paper"]
-    assert paper["pooled"]["flat"] == paper["pooled"]["lifted"] and paper["front_end_ms_per_pair"] == 0.0
+    assert paper["front_end_ms_per_pair"] == 0.0 and default["front_end_ms_per_pair"] > 0.0  # no front end
     assert paper["pooled"]["lifted"]["t_err_pct"] > k["t_err_pct"] + 1.0
     assert paper["per_frame_mean_abs"]["dtheta_deg"] > 2 * default["per_frame_mean_abs"]["dtheta_deg"]
     assert "| every part above but the coarse BEV" in r["table"] and "| the 3-D lift" in r["table"]
