@@ -50,6 +50,7 @@ import numpy as np
 
 from egoga import config as config_mod
 from egoga.datasets.base import CameraSpec, Dataset
+from egoga.datasets.kitti import FRAMES_PITCH_PAIRS
 from egoga.errors import ConfigError, FrameError, UsageError
 
 
@@ -144,7 +145,7 @@ class Estimator:
         return self._pipe.lut
 
     #: The camera's pitch is checked against its frames' direction of travel over this many first measured pairs.
-    PITCH_PAIRS = 60
+    PITCH_PAIRS = FRAMES_PITCH_PAIRS
 
     @property
     def frames_pitch(self) -> float | None:

@@ -57,16 +57,12 @@ def _grey_matched(image: np.ndarray, src: tuple[float, float], ref: tuple[float,
     return _core.map_grey_levels(image, src, ref)
 
 
-#: The camera's pitch from its frames' direction of travel needs this many measured pairs (as
-#: egoga.rotation.direction_of_travel_pitch's ``min_pairs``).
-TRAVEL_MIN_PAIRS = 10
-
-
 def frames_pitch(travel_pitches) -> float | None:
     """The camera's pitch [rad, down positive] as its frames' direction of travel shows it: the median of the
     pairs' ``RotationEstimate.travel_pitch`` less the method's own bias (``KITTI_IMAGE_PITCH_OFFSET``: -0.0068
-    rad on KITTI, -0.005 on the synthetic road); None with fewer than TRAVEL_MIN_PAIRS."""
+    rad on KITTI, -0.005 on the synthetic road); None with fewer than ``egoga.rotation.TRAVEL_MIN_PAIRS``."""
     from egoga.datasets.kitti import KITTI_IMAGE_PITCH_OFFSET
+    from egoga.rotation import TRAVEL_MIN_PAIRS
 
     if len(travel_pitches) < TRAVEL_MIN_PAIRS:
         return None
@@ -609,8 +605,9 @@ class OdometryPipeline:
         ``pitch_source`` (KITTI: "other sequences' poses" or "KITTI mounting default"), else "dataset".
         ``frames_pitch_rad`` is the camera's pitch as its frames' direction of travel shows it (the median of
         the front end's measured pairs, ``RotationEstimate.travel_pitch``, less the method's bias
-        ``KITTI_IMAGE_PITCH_OFFSET``; None under ``TRAVEL_MIN_PAIRS`` pairs), over ``frames_pitch_pairs``: a
-        check of the nominal pitch, as the KITTI and folder datasets make on their first frames.
+        ``KITTI_IMAGE_PITCH_OFFSET``; None under ``egoga.rotation.TRAVEL_MIN_PAIRS`` pairs), over
+        ``frames_pitch_pairs``: a check of the nominal pitch, as the KITTI and folder datasets make on their first
+        frames.
         One pair pins the absolute pitch weakly (it trades off against the forward motion), so each
         pair's pitch leans towards the seeds' running mean, which starts at the nominal
         (docs/PERFORMANCE.md measures how far). A floor camera (image mode) has no

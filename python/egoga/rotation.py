@@ -47,6 +47,18 @@ GENES = ("dtheta", "dpitch", "droll")
 #: A pair's direction of travel counts (RotationEstimate.travel_pitch) where its tracks moved at least this far
 #: at the median [px], as in direction_of_travel_pitch: a shorter baseline pins no direction.
 TRAVEL_MIN_FLOW_PX = 2.0
+#: The camera's pitch from its frames' directions of travel needs this many of them (direction_of_travel_pitch,
+#: and pipeline.frames_pitch over a run's pairs).
+TRAVEL_MIN_PAIRS = 10
+
+
+def travel_elevation(c) -> float:
+    """The elevation [rad, down positive] of a direction of travel ``c`` in camera axes (x right, y down, z
+    ahead): the camera's pitch against its motion, as both a pair's ``travel_pitch`` and
+    direction_of_travel_pitch read it."""
+    return math.atan2(-c[1], math.hypot(c[0], c[2]))
+
+
 #: The road ahead that ImageRotation.road_distance tracks: (x forward, y left) corners on the nominal plane [m].
 ROAD_CORNERS = ((5.0, 3.0), (5.0, -3.0), (25.0, -3.0), (25.0, 3.0))
 
@@ -562,7 +574,7 @@ class ImageRotation:
         if t is not None and np.median(np.linalg.norm(q1 - q0, axis=1)) >= TRAVEL_MIN_FLOW_PX:
             c = -R.T @ t  # camera k+1's centre in camera k's axes, along the line of travel either way
             c = c if c[2] >= 0 else -c
-            travel = math.atan2(-c[1], math.hypot(c[0], c[2]))
+            travel = travel_elevation(c)
         return (RotationEstimate(float(yaw), float(pitch), float(roll), n, model, tuple(float(v) for v in sigma),
                                  float(dist), travel_pitch=float(travel)), kept, None if t is None else (R, t))
 
@@ -599,8 +611,8 @@ def pair_threads(workers: int):
         cv2.setNumThreads(previous)
 
 
-def direction_of_travel_pitch(images, K, max_pairs: int = 60, min_flow_px: float = 2.0,
-                              min_pairs: int = 10) -> tuple[float, int] | None:
+def direction_of_travel_pitch(images, K, max_pairs: int = 60, min_flow_px: float = TRAVEL_MIN_FLOW_PX,
+                              min_pairs: int = TRAVEL_MIN_PAIRS) -> tuple[float, int] | None:
     """The camera's pitch as its own frames show it: the median elevation of the direction of travel.
 
     For consecutive 8-bit frames of ``images`` (an iterable, at most ``max_pairs`` + 1 read), each
@@ -631,7 +643,7 @@ def direction_of_travel_pitch(images, K, max_pairs: int = 60, min_flow_px: float
                 if R is not None:
                     c = (-R.T @ t).ravel()  # the second camera's centre in the first camera's axes
                     if c[2] > 0:
-                        elevations.append(math.atan2(-c[1], math.hypot(c[0], c[2])))
+                        elevations.append(travel_elevation(c))
         prev = img
     if len(elevations) < min_pairs:
         return None

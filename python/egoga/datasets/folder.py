@@ -9,8 +9,9 @@ import numpy as np
 
 from egoga.datasets import _io
 from egoga.datasets.base import CameraSpec, Dataset, Frame, sequence_id
+from egoga.datasets.kitti import FRAMES_PITCH_PAIRS
 from egoga.datasets.lens import COEFFICIENT_COUNTS, Undistortion
-from egoga.errors import CalibrationError, ConfigError, DataError, PosesError
+from egoga.errors import CalibrationError, ConfigError, PosesError
 
 #: The calibration keys the folder dataset reads, ...
 CALIB_KEYS = ("P0", "K", "D", "camera_height", "pitch", "roll", "bev_mode", "floor_res", "lever_arm", "crab_angle",
@@ -142,8 +143,8 @@ class FolderDataset(Dataset):
         elif poses is not None:
             raise PosesError(poses_path, "pose file not found")
 
-    #: The frames' pitch is measured over this many first pairs (``egoga.rotation.direction_of_travel_pitch``).
-    PITCH_PAIRS = 60
+    #: The frames' pitch is measured over this many first pairs (``datasets.kitti.frames_pitch_seen``).
+    PITCH_PAIRS = FRAMES_PITCH_PAIRS
 
     def _frames_pitch(self, calib_path: Path, given: bool) -> tuple[float, str]:
         """(pitch, its source) of a road camera: the calibration's ``pitch:``, with a warning where the frames'
@@ -154,18 +155,14 @@ class FolderDataset(Dataset):
         without a word."""
         import warnings
 
-        from egoga.datasets.kitti import KITTI_IMAGE_PITCH_OFFSET, KITTI_PITCH_CHECK_TOL
-        from egoga.rotation import direction_of_travel_pitch
+        from egoga.datasets.kitti import KITTI_PITCH_CHECK_TOL, frames_pitch_seen
 
-        K = np.array([[self.camera.fx, 0.0, self.camera.cx], [0.0, self.camera.fy, self.camera.cy], [0.0, 0.0, 1.0]])
+        K = [[self.camera.fx, 0.0, self.camera.cx], [0.0, self.camera.fy, self.camera.cy], [0.0, 0.0, 1.0]]
         frames = (self._image(i) for i in range(min(len(self.files), self.PITCH_PAIRS + 1)))
-        try:
-            with warnings.catch_warnings():  # the frames' own warnings (16-bit clipping) come with the run's
-                warnings.simplefilter("ignore")
-                est = direction_of_travel_pitch(frames, K, max_pairs=self.PITCH_PAIRS)
-        except DataError:  # a bad frame: the run reports it when it reaches it
-            est = None
-        seen = None if est is None else est[0] - KITTI_IMAGE_PITCH_OFFSET
+        with warnings.catch_warnings():  # the frames' own warnings (16-bit clipping) come with the run's
+            warnings.simplefilter("ignore")
+            est = frames_pitch_seen(frames, K, max_pairs=self.PITCH_PAIRS)
+        seen = None if est is None else est[0]
         if given:
             pitch = self.camera.pitch
             if seen is not None and abs(seen - pitch) > KITTI_PITCH_CHECK_TOL:

@@ -172,20 +172,37 @@ def mounting_pitch(poses_dir: Path, sequence: str | None) -> tuple[float, str]:
     return KITTI_MOUNTING_PITCH, "KITTI mounting default"
 
 
-@functools.lru_cache(maxsize=32)
-def _image_pitch(files: tuple[str, ...], K: tuple[float, ...], bits: int, clip: bool) -> tuple[float, int] | None:
+#: A road camera's pitch is read from its frames' first this many pairs (a KITTI sequence's check, a folder's
+#: pitch, the Estimator's check).
+FRAMES_PITCH_PAIRS = 60
+
+
+def frames_pitch_seen(images, K, max_pairs: int = FRAMES_PITCH_PAIRS) -> tuple[float, int] | None:
+    """``(pitch, pairs)``: the camera's mounting pitch as the frames ``images`` (an iterable of 8-bit frames)
+    show it, :func:`egoga.rotation.direction_of_travel_pitch` over at most ``max_pairs`` pairs less the
+    method's own bias :data:`KITTI_IMAGE_PITCH_OFFSET`, and the pairs it used. None where too few pairs move,
+    or a frame does not decode (the run reports that frame when it reaches it)."""
     from egoga.rotation import direction_of_travel_pitch
 
     try:
-        size = _io.image_size(files[0])
-        return direction_of_travel_pitch((_io.load_gray(f, size, bits, clip) for f in files),
-                                         np.asarray(K).reshape(3, 3))
-    except DataError:  # a bad frame: no check here; the run reports the frame when it reaches it
+        est = direction_of_travel_pitch(images, np.asarray(K, float).reshape(3, 3), max_pairs=max_pairs)
+    except DataError:
         return None
+    return None if est is None else (est[0] - KITTI_IMAGE_PITCH_OFFSET, est[1])
+
+
+@functools.lru_cache(maxsize=32)
+def _image_pitch(files: tuple[str, ...], K: tuple[float, ...], bits: int, clip: bool) -> tuple[float, int] | None:
+    def frames():
+        size = _io.image_size(files[0])
+        for f in files:
+            yield _io.load_gray(f, size, bits, clip)
+
+    return frames_pitch_seen(frames(), K, max_pairs=len(files) - 1)
 
 
 def checked_pitch(pitch: float, source: str, files: list, fx: float, fy: float, cx: float, cy: float,
-                  max_pairs: int = 60, bits: int = 8, clip: bool = True) -> tuple[float, str]:
+                  max_pairs: int = FRAMES_PITCH_PAIRS, bits: int = 8, clip: bool = True) -> tuple[float, str]:
     """``(pitch, source)``, unless the sequence's own frames say the camera is mounted otherwise.
 
     The frames' direction of travel (:func:`egoga.rotation.direction_of_travel_pitch` over the first
@@ -198,7 +215,7 @@ def checked_pitch(pitch: float, source: str, files: list, fx: float, fy: float, 
     est = _image_pitch(tuple(str(f) for f in files[: max_pairs + 1]), K, bits, clip)
     if est is None:
         return pitch, source
-    seen = est[0] - KITTI_IMAGE_PITCH_OFFSET
+    seen = est[0]
     if abs(seen - pitch) <= KITTI_PITCH_CHECK_TOL:
         return pitch, source
     import warnings
