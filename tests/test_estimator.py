@@ -413,6 +413,26 @@ def test_a_stream_names_a_pitch_its_frames_disagree_with(monkeypatch):
                              str(named[0].message))
 
 
+def test_a_frame_the_core_refuses_adds_nothing_to_the_frames_pitch():
+    """A frame the core refuses (its timestamp not later than the previous frame's) has been measured by the
+    front end already; its direction of travel must not count among the stream's pitch pairs, as nothing else
+    of it does."""
+    from dataclasses import replace
+
+    ds = open_dataset("synthetic", max_frames=8)
+    with pytest.warns(UserWarning, match="built-in road motions"):
+        est = Estimator(replace(ds.camera, max_sigma_deg=None), config={"device": "cpu"})
+    for k in range(6):
+        est.step(ds[k].image, ds.timestamps[k])
+    counted = list(est._travel)
+    assert len(counted) >= 3  # the synthetic road's pairs measure their direction of travel
+    with pytest.raises(FrameError, match="not later"):
+        est.step(ds[6].image, ds.timestamps[5])
+    assert est._travel == counted and est.odometry.frames == 6
+    est.step(ds[6].image, ds.timestamps[6])  # the same frame, in time: it counts once
+    assert len(est._travel) == len(counted) + 1
+
+
 class _InterruptedAfter:
     """The estimator's core, with a KeyboardInterrupt raised as register_frame returns on call `at`
     (after the core took the frame: where a Ctrl-C during the call lands in Python)."""

@@ -325,14 +325,12 @@ class Estimator:
         raised as the core's call returns, after it took the frame, leaves the stream in step with the
         core. push returns that frame's result with the next call's (``_recover``); after ``step``,
         ``last_result`` holds it."""
-        last, prior = self._last, None
+        last, prior, travel = self._last, None, math.nan
         if self.rotation is not None:
             (pair,), last = self._pipe.rotation_pairs([img], last)
             est = self.rotation.precise_estimate(*pair) if pair[0] is not None else None
-            if est is not None and math.isfinite(est.travel_pitch) and len(self._travel) < self.PITCH_PAIRS:
-                self._travel.append(est.travel_pitch)
-                if len(self._travel) == self.PITCH_PAIRS:
-                    self._check_pitch()
+            if est is not None:
+                travel = est.travel_pitch
             est = share if est is None else est
             if est is not None:
                 prior = est.as_prior(*self._prior_options)
@@ -342,6 +340,10 @@ class Estimator:
         finally:
             if self.odometry.frames != taken:  # only once the core took the frame: a refused one changes nothing
                 self._last = last
+                if math.isfinite(travel) and len(self._travel) < self.PITCH_PAIRS:
+                    self._travel.append(travel)
+                    if len(self._travel) == self.PITCH_PAIRS:
+                        self._check_pitch()
                 if previous:
                     self._previous = (img, float(timestamp), blank)
                 if taken == 0:
