@@ -128,9 +128,13 @@ class _HashRotation:
 
     road_height = None
 
+    def __init__(self):
+        self.pairs_measured = 0  # calls for one pair's own rotation (max_pairs 1), not a span's
+
     def precise_estimate(self, a, b, max_pairs=1):
         from egoga.rotation import RotationEstimate
 
+        self.pairs_measured += max_pairs == 1
         if a.std() < 2 or b.std() < 2:
             return None
         turn = 1e-3 * max_pairs * ((int(b[::5, ::5].astype(np.int64).sum()) % 1000) / 1000 - 0.5)
@@ -160,7 +164,8 @@ def test_push_gives_the_pipelines_poses_over_stretches_without_texture(tmp_path,
     from egoga import disturb
     from egoga.pipeline import flag_names
 
-    monkeypatch.setattr(OdometryPipeline, "make_rotation", lambda self: _HashRotation())
+    fronts: list[_HashRotation] = []
+    monkeypatch.setattr(OdometryPipeline, "make_rotation", lambda self: fronts.append(_HashRotation()) or fronts[-1])
     white = {0, 6, 7, 14, 15, 16, 17, 24, 25, 26, 27, 28, 38, 39}
 
     class White(disturb.Dataset):
@@ -195,6 +200,7 @@ def test_push_gives_the_pipelines_poses_over_stretches_without_texture(tmp_path,
     assert [r.index for r in pushed] == list(range(40))
     np.testing.assert_array_equal(np.array([r.pose for r in pushed]), run.poses)
     assert [flag_names(r.flags) for r in pushed] == [list(f["flags"]) for f in run.per_frame]
+    assert fronts[-1].pairs_measured == 39  # each pair once (a stretch's first frame was measured twice)
     stepped = Estimator(src.camera, config=cfg)
     steps = np.array([stepped.step(ds[i].image, ds[i].timestamp).pose for i in range(40)])
     np.testing.assert_array_equal(steps[:6], run.poses[:6])

@@ -121,11 +121,12 @@ class Estimator:
         self._span_pairs = int(cfg["rotation"]["span_pairs"]) if self.rotation is not None else 0
         self._min_std = float(cfg["odometry"]["min_texture_std"])
         self._held: list[tuple[np.ndarray, float]] = []
-        self._anchor: tuple[np.ndarray, float] | None = None  # the frame before the held stretch
+        # the frame before the held stretch (image, time) and the first held frame's _own measurement
+        self._anchor: tuple[np.ndarray, float, Any] | None = None
         self._previous: tuple[np.ndarray, float, bool | None] | None = None  # the last frame taken, if blank
         # A released stretch: the frames still to register, with their shares, and the results not yet
         # returned. Both outlive an interruption (Ctrl-C between two frames), and the next call goes on.
-        self._pending: list[tuple[np.ndarray, float, Any]] = []
+        self._pending: list[tuple[np.ndarray, float, Any, Any]] = []  # (image, time, share, measured)
         self._ready: list = []
         self._first_time = 0.0  # the stream's first timestamp (its first interval is checked)
         self._travel: list[float] = []  # the first PITCH_PAIRS pairs' directions of travel (travel_pitch)
@@ -221,13 +222,16 @@ class Estimator:
                 else:
                     self._release((img, t))
                 return self._delivered()
+            measured = None
             if blank and previous is not None and not (self._blank(previous[0]) if previous[2] is None
-                                                       else previous[2]) and self._own(img) is None:
-                self._anchor = previous[:2]
-                self._held.append((img, t))
-                self._previous = (img, t, blank)
-                return self._delivered()
-            self._take(img, t, blank)
+                                                       else previous[2]):
+                measured = self._own(img)
+                if measured[0] is None:
+                    self._anchor = previous[:2] + (measured,)  # the first held frame's own (failed) measurement
+                    self._held.append((img, t))
+                    self._previous = (img, t, blank)
+                    return self._delivered()
+            self._take(img, t, blank, measured)
             return self._delivered()
 
     def flush(self) -> list:
@@ -238,11 +242,12 @@ class Estimator:
             self._release(None)
             return self._delivered()
 
-    def _take(self, img: np.ndarray, t: float, blank: bool | None) -> None:
-        """Register one frame now (its own measurement), as the last frame taken."""
+    def _take(self, img: np.ndarray, t: float, blank: bool | None, measured=None) -> None:
+        """Register one frame now (its own measurement; `measured`: ``_own``'s, where push took it
+        already), as the last frame taken."""
         taken, ready = self.odometry.frames, len(self._ready)
         try:
-            self._ready.append(self._step(img, t, blank=blank))
+            self._ready.append(self._step(img, t, blank=blank, measured=measured))
         finally:
             self._recover(taken, ready)
 
@@ -267,7 +272,8 @@ class Estimator:
         if after is not None:
             times = [self._anchor[1]] + [t for _, t in frames]
             shares = span_shares(self._pipe, self.rotation, self._anchor[0], after[0], times)
-        self._pending = [(img, t, shares[j] if shares else None) for j, (img, t) in enumerate(frames)]
+        self._pending = [(img, t, shares[j] if shares else None, self._anchor[2] if j == 0 else None)
+                         for j, (img, t) in enumerate(frames)]
         self._held, self._anchor = [], None
         if after is not None:
             self._previous = (after[0], after[1], False)  # taken: pending, as the stretch is
@@ -276,10 +282,10 @@ class Estimator:
     def _drain(self) -> None:
         """Register the pending frames in order; each leaves the list only once the core took it."""
         while self._pending:
-            img, t, share = self._pending[0]
+            img, t, share, measured = self._pending[0]
             taken, ready = self.odometry.frames, len(self._ready)
             try:
-                self._ready.append(self._step(img, t, share, previous=False))
+                self._ready.append(self._step(img, t, share, previous=False, measured=measured))
             finally:
                 if self.odometry.frames != taken:  # the core took it, an interrupt after its return or not
                     self._recover(taken, ready)
@@ -300,9 +306,10 @@ class Estimator:
             self._busy.release()
 
     def _own(self, img: np.ndarray):
-        """The front end's measurement of the pair (the previous frame, `img`), or None."""
-        (pair,), _ = self._pipe.rotation_pairs([img], self._last)
-        return self.rotation.precise_estimate(*pair)
+        """The front end's measurement of the pair (the previous frame, `img`), or None, with the front
+        end's `last` after `img`: (estimate, last), which ``_step`` takes instead of measuring again."""
+        (pair,), last = self._pipe.rotation_pairs([img], self._last)
+        return (self.rotation.precise_estimate(*pair) if pair[0] is not None else None), last
 
     def _blank(self, img: np.ndarray) -> bool:
         from egoga import _core
@@ -318,17 +325,17 @@ class Estimator:
         img = _io.checked_grey(image, self.camera, "<stream>")  # as the pipeline checks a dataset's frame
         return np.array(img, order="C", copy=True)
 
-    def _step(self, img, timestamp, share=None, blank=None, previous=True):
+    def _step(self, img, timestamp, share=None, blank=None, previous=True, measured=None):
         """Register one frame with the core (`share`: the pair's share of a span, where the front end
         measures nothing of its own). The stream's bookkeeping (the front end's previous frame, and with
         `previous` the last frame taken) follows the core's frame count, not this call's return: a Ctrl-C
         raised as the core's call returns, after it took the frame, leaves the stream in step with the
         core. push returns that frame's result with the next call's (``_recover``); after ``step``,
-        ``last_result`` holds it."""
+        ``last_result`` holds it. `measured`: ``_own``'s (estimate, last) of this frame against the same
+        previous frame, taken as it is (the front end measures each pair once)."""
         last, prior, travel = self._last, None, math.nan
         if self.rotation is not None:
-            (pair,), last = self._pipe.rotation_pairs([img], last)
-            est = self.rotation.precise_estimate(*pair) if pair[0] is not None else None
+            est, last = measured if measured is not None else self._own(img)
             if est is not None:
                 travel = est.travel_pitch
             est = share if est is None else est
