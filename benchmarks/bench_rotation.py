@@ -22,6 +22,17 @@ Printed: the RMS residual [px], the median rise of the sum of squares in units o
 square (a rise of a few is noise; hundreds mean the tracks reject the held rotation), and the mean
 angle between the free and the ground truth's rotation, in all and about the camera's y axis.
 
+    python benchmarks/bench_rotation.py --root ../shared/data/kitti --direction 00,01,06,07
+
+Whether the pair's translation direction, held where the car's motion says it lies, takes the per-sequence
+biases out of the rotation changes (the five-point fit trades a rotation for a shift of the direction of
+travel along each axis): the front end's inliers of every pair refitted on the Sampson distance with the
+direction's elevation held at the mounting pitch or at the ground truth's, with its azimuth following the
+car's kinematics (the camera ``lever_arm`` ahead of a rear axle that does not slide, turned ``crab_angle``;
+the pair's length is the ground truth's), and with the whole direction at the ground truth's. Printed per
+sequence and fit: the bias and mean |error| of the yaw, pitch and roll changes against the ground truth
+[millidegrees a pair].
+
     python benchmarks/bench_rotation.py --root ../shared/data/kitti --closure 07,00
 
 The front end's own noise, with no ground truth: for frames k = 0, 2, 4, ... the rotation from frame k
@@ -173,6 +184,88 @@ def gt_fit(root: str, sequences: list[str]) -> list[dict]:
     return rows
 
 
+def _direction(elev: float, azim: float) -> np.ndarray:
+    """A unit direction in camera axes (x right, y down, z ahead) of elevation `elev` (up positive) and
+    azimuth `azim` (right positive) [rad]."""
+    return np.array([math.sin(azim) * math.cos(elev), -math.sin(elev), math.cos(azim) * math.cos(elev)])
+
+
+def _direction_refits(fe: ImageRotation, R, x1, x2, c, cg, pitch: float, lever: float, crab: float) -> dict:
+    """One pair's (yaw, pitch, roll) changes from the fits of ``direction_fit``: `R` and `c` are the
+    five-point fit's rotation and direction of travel (camera k+1's centre in camera k's axes), `cg` the
+    ground truth's."""
+    from scipy.optimize import least_squares
+
+    from egoga.rotation import _exp_so3, _sampson, travel_elevation, vehicle_rotation_angles
+
+    f, R_vc, d = float(fe.K[0, 0]), fe.R_vc, float(np.linalg.norm(cg))
+
+    def kinematic(Rp, elev_v):  # vehicle axes: the camera `lever` ahead of a rear axle that does not slide
+        th = vehicle_rotation_angles(R_vc @ Rp.T @ R_vc.T)[0]
+        a = math.atan2(d * math.sin(th / 2) + lever * math.sin(th) + crab * d,
+                       d * math.cos(th / 2) + lever * (math.cos(th) - 1.0))
+        return R_vc.T @ np.array([math.cos(a) * math.cos(elev_v), math.sin(a) * math.cos(elev_v), math.sin(elev_v)])
+
+    def refit(centre, extra0):
+        def res(p):
+            Rp = _exp_so3(p[:3]) @ R
+            return f * _sampson(Rp, -Rp @ centre(Rp, p[3:]), x1, x2)
+        sol = least_squares(res, np.concatenate([np.zeros(3), extra0]))
+        return fe._to_angles(_exp_so3(sol.x[:3]) @ R)
+
+    az0, cv = math.atan2(c[0], c[2]), R_vc @ c
+    elev_gt = travel_elevation(cg)
+    return {"free (the front end)": fe._to_angles(R),
+            "elevation at the mounting": refit(lambda Rp, p: _direction(pitch, p[0]), [az0]),
+            "elevation at the truth's": refit(lambda Rp, p: _direction(elev_gt, p[0]), [az0]),
+            "azimuth from the kinematics": refit(lambda Rp, p: kinematic(Rp, p[0]),
+                                                 [math.atan2(cv[2], math.hypot(cv[0], cv[1]))]),
+            "direction at the truth's": refit(lambda Rp, p: cg / d, [])}
+
+
+def direction_fit(root: str, sequences: list[str]) -> list[dict]:
+    """The rotation changes refitted with the translation's direction held (see the module doc)."""
+    from egoga.trajectory import kitti_to_vehicle_rotations, to_homogeneous
+
+    cv2.setNumThreads(1)
+    rows = []
+    for seq in sequences:
+        ds = open_dataset("kitti", root=root, sequence=seq)
+        cam = config_mod.resolve_camera(config_mod.load_config(None, {"device": "cpu"}), ds.camera)
+        T_vc = np.asarray(config_mod.T_vehicle_camera(cam))
+        fe = ImageRotation.for_camera(cam, T_vc)
+        G = to_homogeneous(ds.gt_T_world_cam)
+        gt = kitti_to_vehicle_rotations(G, T_vc)
+        fits, truth = {}, []
+        for k in range(len(ds) - 1):
+            q0, q1 = fe.tracks(ds[k].image, ds[k + 1].image)
+            found = fe.essential(q0, q1)
+            if found is None:
+                continue
+            R1, R2, t = cv2.decomposeEssentialMat(found[0])
+            R = R1 if np.trace(R1) >= np.trace(R2) else R2
+            keep = found[1].ravel() > 0
+            x1, x2 = fe._normalised(q0[keep]), fe._normalised(q1[keep])
+            c = -R.T @ fe.forward_sign(R, t.ravel(), x1, x2)  # camera k+1's centre in camera k's axes
+            Tg = np.linalg.inv(G[k + 1]) @ G[k]
+            cg = -Tg[:3, :3].T @ Tg[:3, 3]
+            for name, v in _direction_refits(fe, R, x1, x2, c, cg, float(cam.pitch), float(cam.lever_arm or 0.0),
+                                             float(cam.crab_angle or 0.0)).items():
+                fits.setdefault(name, []).append(v)
+            truth.append(gt[k])
+        g = np.array(truth)
+        row = {"sequence": seq, "pairs": len(g), "fits": {}}
+        print(f"{seq}: {len(g)} pairs; yaw / pitch / roll change against the ground truth [mdeg a pair]", flush=True)
+        for name, v in fits.items():
+            e = 1e3 * np.degrees(np.array(v) - g)
+            row["fits"][name] = {"bias_mdeg": [float(x) for x in e.mean(axis=0)],
+                                 "mean_abs_mdeg": [float(x) for x in np.abs(e).mean(axis=0)]}
+            print(f"    {name:28s} bias " + " / ".join(f"{x:+6.2f}" for x in e.mean(axis=0)) + "   mean |.| "
+                  + " / ".join(f"{x:6.2f}" for x in np.abs(e).mean(axis=0)), flush=True)
+        rows.append(row)
+    return rows
+
+
 def _gated_change(fe: ImageRotation, a: np.ndarray, b: np.ndarray):
     """The estimate from image a to b that passes the run's sigma gate, or None."""
     e = fe.estimate(a, b)
@@ -230,7 +323,15 @@ def main(argv=None) -> int:
                          "carries one extrapolated motion over its first 13 / 11)")
     ap.add_argument("--gt-fit", default=None, help="comma-separated sequences: the ground-truth rotation fit instead")
     ap.add_argument("--closure", default=None, help="comma-separated sequences: the rotation's closure instead")
+    ap.add_argument("--direction", default=None,
+                    help="comma-separated sequences: the rotation with the translation's direction held instead")
     args = ap.parse_args(argv)
+    if args.direction:
+        rows = direction_fit(args.root, [s.strip() for s in args.direction.split(",")])
+        if args.out:
+            Path(args.out).write_text(json.dumps({"date": time.strftime("%Y-%m-%d"), "direction": rows},
+                                                 indent=2) + "\n")
+        return 0
     if args.closure:
         rows = closure(args.root, [s.strip() for s in args.closure.split(",")])
         if args.out:
