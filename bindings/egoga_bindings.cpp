@@ -323,6 +323,8 @@ NB_MODULE(_core, m) {
       .def_rw("max_accel", &egoga::OdometryConfig::max_accel)
       .def_rw("speed_slack", &egoga::OdometryConfig::speed_slack)
       .def_rw("device", &egoga::OdometryConfig::device)
+      .def_rw("cuda_device", &egoga::OdometryConfig::cuda_device,
+              "The CUDA device's ordinal among the visible ones; -1: the calling thread's current device.")
       .def("check", &egoga::OdometryConfig::check);
 
   nb::class_<egoga::FrameResult>(m, "FrameResult")
@@ -395,6 +397,8 @@ NB_MODULE(_core, m) {
           "register_frame for consecutive frames; the CUDA backend overlaps the next frame's upload with the search.")
       .def("reset", &egoga::Odometry::reset)
       .def_prop_ro("device", &egoga::Odometry::device)
+      .def_prop_ro("cuda_device", &egoga::Odometry::cuda_device,
+                   "The CUDA device ordinal the backend runs on; -1 on the CPU.")
       .def_prop_ro("device_note", &egoga::Odometry::device_note)
       // The stream's state is read under the estimator's hold, as every call takes it: register_frame runs
       // with the GIL released, and a read from another thread meanwhile raced with its writes.
@@ -675,5 +679,7 @@ NB_MODULE(_core, m) {
       "(u0, v0, u1, v1), half-open: the pixels the BEV resampling reads, where normalize_intensity "
       "maps a frame.");
   m.def("has_cuda", &egoga::has_cuda, "True when a CUDA device is usable by egoga.");
+  m.def("cuda_device_count", &egoga::cuda_device_count,
+        "The number of CUDA devices visible to the process (0 without the CUDA backend or a driver).");
   m.def("built_with_cuda", &egoga::built_with_cuda, "True when egoga was compiled with the CUDA backend.");
 }

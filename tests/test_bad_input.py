@@ -258,7 +258,7 @@ def test_intact_tree_through_cli(tmp_path):
 
 @pytest.mark.parametrize("overrides, message", [
     ({"ga": {"population": 48}}, r"ga\.population must be a power of two.*48"),
-    ({"device": "tpu"}, r"device must be one of auto, cpu, cuda, got 'tpu'"),
+    ({"device": "tpu"}, r"device must be one of auto, cpu, cuda or cuda:N \(N a CUDA device's ordinal\), got 'tpu'"),
     ({"bev": {"res": 0.0}}, r"bev\.res must be finite and positive"),
     ({"bev": {"res": -0.1}}, r"bev\.res must be finite and positive"),
     ({"bev": {"res": "fine"}}, r"bev\.res: invalid value 'fine' \(expected float\)"),

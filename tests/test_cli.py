@@ -127,7 +127,8 @@ def test_resolved_config_feeds_back_through_cli(tmp_path):
 def test_bad_device_and_segments(tmp_path):
     res = _invoke("run", "-n", 3, "--device", "tpu", "--out", tmp_path / "o")
     assert res.exit_code == 2
-    assert res.stderr.strip().splitlines() == ["error: device must be one of auto, cpu, cuda, got 'tpu'"]
+    assert res.stderr.strip().splitlines() == [
+        "error: device must be one of auto, cpu, cuda or cuda:N (N a CUDA device's ordinal), got 'tpu'"]
     res = _invoke("run", "-n", 3, "--segments", "10,x", "--out", tmp_path / "o")
     assert res.exit_code == 2 and "--segments" in res.stderr
     assert not (tmp_path / "o").exists()

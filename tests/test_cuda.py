@@ -9,7 +9,7 @@ import egoga
 from egoga import _core
 from egoga import config as config_mod
 from egoga.datasets.synthetic import SyntheticDataset
-from egoga.errors import BackendError
+from egoga.errors import BackendError, ConfigError
 from egoga.pipeline import OdometryPipeline
 
 gpu = pytest.mark.skipif(not egoga.has_cuda(), reason="no usable CUDA device")
@@ -40,6 +40,66 @@ def test_auto_falls_back_to_cpu_with_a_warning():
 def test_auto_picks_cuda():
     _, _, odo = _odometry("auto")
     assert odo.device.startswith("cuda")
+
+
+@pytest.mark.parametrize("bad", ["cuda:", "cuda:-1", "cuda:x", "cuda:1:2", "gpu", "CUDA", ["cuda"], 0])
+def test_a_device_setting_is_auto_cpu_cuda_or_a_cuda_ordinal(bad):
+    assert config_mod.parse_device("cuda:3") == ("cuda", 3) and config_mod.parse_device("cuda") == ("cuda", -1)
+    with pytest.raises(ConfigError, match="cuda:N"):
+        config_mod.load_config(None, {"device": bad})
+    oc = config_mod.core_config(config_mod.load_config(None, {"device": "cuda:2"}), SyntheticDataset(frames=2).camera)
+    assert oc.device == _core.Device.cuda and oc.cuda_device == 2
+    oc.device = _core.Device.cpu  # an ordinal with the CPU backend is a contradiction, not a silent CPU run
+    with pytest.raises(ConfigError, match="cuda_device"):
+        oc.check()
+
+
+def test_auto_resolves_to_a_setting_a_rerun_can_take():
+    """robustness reran its disturbed runs on the clean run's device, written as the backend's name: on a card
+    "cuda:NVIDIA ..." is no setting, and every run after the clean one stopped with an AttributeError."""
+    assert config_mod.resolved_device("auto", "cuda:NVIDIA H100 80GB HBM3") == "cuda"
+    assert config_mod.resolved_device("auto", "cpu") == "cpu"
+    assert config_mod.resolved_device("cuda:1", "cuda:NVIDIA H100 80GB HBM3") == "cuda:1"
+
+
+@pytest.mark.skipif(egoga.has_cuda(), reason="a CUDA device is usable here")
+def test_a_named_cuda_device_without_one_raises_naming_it():
+    with pytest.raises(BackendError, match="device='cuda:1' requested"):
+        _odometry("cuda:1")
+    assert egoga.cuda_device_count() == 0 or egoga.built_with_cuda()
+
+
+@gpu
+def test_a_cuda_device_by_ordinal_runs_there_and_an_absent_one_is_named():
+    """device = "cuda:N" runs the search on card N (its results the current card's, bit for bit); a card that is
+    not visible stops with the count, on device=auto too (a card named and absent is no reason for the CPU)."""
+    n = egoga.cuda_device_count()
+    ds, _, base = _odometry("cuda")
+    assert base.cuda_device == 0
+    runs = {}
+    for k in range(min(n, 2)):
+        _, pipe, odo = _odometry(f"cuda:{k}")
+        assert odo.cuda_device == k and odo.device.startswith("cuda")
+        runs[k] = [odo.register_frame(ds[i].image, ds.timestamps[i]).pose for i in range(len(ds))]
+    ref = [base.register_frame(ds[i].image, ds.timestamps[i]).pose for i in range(len(ds))]
+    for poses in runs.values():
+        assert poses == ref
+    with pytest.raises(BackendError, match=f"CUDA device {n} requested, but {n} "):
+        _odometry(f"cuda:{n}")
+    oc = config_mod.core_config(config_mod.load_config(None, {"device": "auto"}), ds.camera)
+    oc.cuda_device = n
+    with pytest.raises(BackendError, match=f"CUDA device {n} requested"):
+        _core.Odometry(oc, np.zeros((0, 3), np.float32))
+
+
+@gpu
+def test_a_robustness_run_on_auto_reruns_on_the_card(tmp_path):
+    """The disturbed runs take the clean run's device as a setting (they stopped after the clean run on a card)."""
+    from egoga.experiments import robustness
+
+    cfg = config_mod.load_config(None, {"bev": {"res": 0.2}, "ga": {"population": 16, "max_iter": 10}})
+    res = robustness.run_robustness_experiment(max_frames=8, levels={"noise": (10,)}, device="auto", config=cfg)
+    assert len(res.rows) == 2 and {r["summary"]["device"][:5] for r in res.summary["runs"]} == {"cuda:"}
 
 
 def _candidates(seed: int, n: int) -> np.ndarray:

@@ -524,8 +524,15 @@ void permit_ga_smem(int device, std::size_t bytes) {
 
 class CudaBackend final : public Backend {
  public:
-  CudaBackend() {
-    EGOGA_CK(cudaGetDevice(&device_));
+  /// On CUDA device `device` (-1: the calling thread's current one). Its streams and events are created
+  /// there, under a guard that gives the caller's current device back.
+  explicit CudaBackend(int device) {
+    if (device >= 0) {
+      device_ = device;
+    } else {
+      EGOGA_CK(cudaGetDevice(&device_));
+    }
+    const DeviceGuard on(device_, false);
     cudaDeviceProp prop;
     EGOGA_CK(cudaGetDeviceProperties(&prop, device_));
     name_ = std::string("cuda:") + prop.name;
@@ -572,6 +579,7 @@ class CudaBackend final : public Backend {
   }
 
   std::string name() const override { return name_; }
+  int cuda_device() const override { return device_; }
 
   void configure(const BevMap& map, const GaParams& params, const std::vector<Motion>& lut) override {
     const Call call(*this);
@@ -893,7 +901,16 @@ class CudaBackend final : public Backend {
 
 }  // namespace
 
-bool cuda_device_usable(std::string* why) {
+int visible_cuda_devices() {
+  int n = 0;
+  if (cudaGetDeviceCount(&n) != cudaSuccess) {
+    cudaGetLastError();
+    return 0;
+  }
+  return n;
+}
+
+bool cuda_device_usable(std::string* why, int ordinal) {
   int n = 0;
   cudaError_t e = cudaGetDeviceCount(&n);
   if (e != cudaSuccess) {
@@ -908,10 +925,16 @@ bool cuda_device_usable(std::string* why) {
   // What the backend's constructor needs of the current device (the one it takes): a device counted but
   // without a kernel image for its architecture, or without cooperative launch, made has_cuda() true and
   // device='auto' pick a backend that then failed.
-  int device = 0;
+  int device = ordinal;
   cudaFuncAttributes fa;
-  e = cudaGetDevice(&device);
-  if (e == cudaSuccess) e = cudaFuncGetAttributes(&fa, ga_kernel);
+  if (device < 0) e = cudaGetDevice(&device);
+  if (e == cudaSuccess && device >= n) e = cudaErrorInvalidDevice;
+  // The kernel's attributes are the current device's: asked on the one the backend will take.
+  std::unique_ptr<DeviceGuard> on;
+  if (e == cudaSuccess) {
+    on = std::make_unique<DeviceGuard>(device, true);
+    e = cudaFuncGetAttributes(&fa, ga_kernel);
+  }
   if (e != cudaSuccess) {
     if (why)
       *why = std::string("the CUDA device cannot run egoga's kernels (") + cudaGetErrorName(e) + ": " +
@@ -929,6 +952,6 @@ bool cuda_device_usable(std::string* why) {
   return true;
 }
 
-std::unique_ptr<Backend> make_cuda_backend() { return std::make_unique<CudaBackend>(); }
+std::unique_ptr<Backend> make_cuda_backend(int device) { return std::make_unique<CudaBackend>(device); }
 
 }  // namespace egoga

@@ -10,8 +10,9 @@ namespace egoga {
 
 #if defined(EGOGA_WITH_CUDA)
 // Defined in cpp/cuda/cuda_backend.cu.
-std::unique_ptr<Backend> make_cuda_backend();
-bool cuda_device_usable(std::string* why);
+std::unique_ptr<Backend> make_cuda_backend(int device);
+bool cuda_device_usable(std::string* why, int device = -1);
+int visible_cuda_devices();
 #endif
 
 namespace {
@@ -118,13 +119,29 @@ bool has_cuda() {
 #endif
 }
 
-std::unique_ptr<Backend> make_backend(Device device, std::string* note) {
+int cuda_device_count() {
+#if defined(EGOGA_WITH_CUDA)
+  return visible_cuda_devices();
+#else
+  return 0;
+#endif
+}
+
+std::unique_ptr<Backend> make_backend(Device device, std::string* note, int cuda_device) {
   if (device == Device::kCpu) return make_cpu_backend();
+  const std::string asked = cuda_device >= 0 ? "cuda:" + std::to_string(cuda_device) : std::string("cuda");
 #if defined(EGOGA_WITH_CUDA)
   std::string why;
-  if (cuda_device_usable(&why)) {
+  if (cuda_device >= 0) {
+    const int n = visible_cuda_devices();
+    if (cuda_device >= n)
+      throw BackendError("CUDA device " + std::to_string(cuda_device) + " requested, but " + std::to_string(n) +
+                         (n == 1 ? " is" : " are") + " visible (ordinals 0.." + std::to_string(n - 1) +
+                         "; CUDA_VISIBLE_DEVICES sets which)");
+  }
+  if (cuda_device_usable(&why, cuda_device)) {
     try {
-      return make_cuda_backend();
+      return make_cuda_backend(cuda_device);
     } catch (const BackendError& e) {
       if (device == Device::kCuda) throw;
       why = e.what();  // device=auto: fall back to the CPU below
@@ -134,7 +151,7 @@ std::unique_ptr<Backend> make_backend(Device device, std::string* note) {
   const std::string why =
       "egoga was built without the CUDA backend (no CUDA toolkit at build time, or EGOGA_WITH_CUDA=OFF)";
 #endif
-  if (device == Device::kCuda) throw BackendError("device='cuda' requested but " + why);
+  if (device == Device::kCuda) throw BackendError("device='" + asked + "' requested but " + why);
   if (note) *note = why;
   return make_cpu_backend();
 }

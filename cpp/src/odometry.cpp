@@ -74,6 +74,8 @@ void OdometryConfig::check() const {
   if (!(std::abs(crab_angle) <= 0.1)) fail("crab_angle must be a number in [-0.1, 0.1] (rad)");
   if (!(max_accel >= 0.0 && max_accel <= 1000.0)) fail("max_accel must be in [0, 1000] (m/s^2; 0: no speed gate)");
   if (!(speed_slack >= 0.0 && speed_slack <= 100.0)) fail("speed_slack must be in [0, 100] (m)");
+  if (cuda_device < -1) fail("cuda_device must be a device ordinal >= 0, or -1 (the current device)");
+  if (cuda_device >= 0 && device == Device::kCpu) fail("cuda_device names a CUDA device, but device is cpu");
 }
 
 double attitude_weight(double plane_smoothing, double plane_motion_ref, double distance) {
@@ -117,7 +119,7 @@ Odometry::Odometry(const OdometryConfig& config, const std::vector<Motion>& lut,
     backend_->configure(map_, config_.ga.params(map_.cells.size()), lut);
     return;
   }
-  backend_ = make_backend(config_.device, &device_note_);
+  backend_ = make_backend(config_.device, &device_note_, config_.cuda_device);
   try {
     backend_->configure(map_, config_.ga.params(map_.cells.size()), lut);
   } catch (const BackendError& e) {

@@ -252,6 +252,13 @@ int main() {
       refused = true;
     }
     expect(refused, "speed gate: a negative max_accel throws ConfigError");
+    egoga::OdometryConfig below = gcfg;
+    below.cuda_device = -2;
+    egoga::OdometryConfig on_cpu = gcfg;
+    on_cpu.device = egoga::Device::kCpu;
+    on_cpu.cuda_device = 0;
+    expect(throws_config_error([&] { below.check(); }) && throws_config_error([&] { on_cpu.check(); }),
+           "a cuda_device under -1, or one with device cpu, throws ConfigError");
   }
 
   // A stationary rotation prior: the pair is at rest whatever the frames show (what moved was the
@@ -513,6 +520,31 @@ int main() {
       expect(ok && current == 1, "cuda: called with device 1 current, a backend of device 0 runs there and keeps 1");
       cudaSetDevice(0);
     }
+    // A backend on a named card: device 1 while the thread's current device is 0; a card not visible is named.
+    if (devices >= 2) {
+      egoga::OdometryConfig c1 = on(64, egoga::Device::kCuda);
+      c1.cuda_device = 1;
+      ok = true;
+      try {
+        egoga::Odometry second(c1, lut);
+        ok = second.cuda_device() == 1 && same_result(pair(second, 0.0), want_small);
+      } catch (const egoga::BackendError& e) {
+        std::printf("%s\n", e.what());
+        ok = false;
+      }
+      int current = -1;
+      cudaGetDevice(&current);
+      expect(ok && current == 0, "cuda: cuda_device 1 runs on device 1, as device 0 does, and leaves 0 current");
+    }
+    egoga::OdometryConfig absent = on(64, egoga::Device::kAuto);
+    absent.cuda_device = devices;
+    bool named = false;
+    try {
+      egoga::Odometry none(absent, lut);
+    } catch (const egoga::BackendError& e) {
+      named = std::string(e.what()).find("CUDA device " + std::to_string(devices) + " requested") != std::string::npos;
+    }
+    expect(named, "cuda: a cuda_device not visible throws BackendError naming it, on device=auto too");
     std::printf("cuda: checked on %s (%d devices)\n", big.device().c_str(), devices);
   }
 #endif

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 from egoga import errors
-from egoga._core import built_with_cuda, has_cuda
+from egoga._core import built_with_cuda, cuda_device_count, has_cuda
 
 __version__ = "0.1.0"
 
-__all__ = ["__version__", "built_with_cuda", "errors", "has_cuda"]
+__all__ = ["__version__", "built_with_cuda", "cuda_device_count", "errors", "has_cuda"]

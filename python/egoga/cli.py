@@ -70,7 +70,7 @@ def run(
                                          "image_3; the written poses stay camera 0's"),
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="result folder [default: results/<seq>_<time>]"),
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="TOML or JSON config file"),
-    device: Optional[str] = typer.Option(None, "--device", help="auto | cpu | cuda (overrides the config)"),
+    device: Optional[str] = typer.Option(None, "--device", help="auto | cpu | cuda | cuda:N (overrides the config)"),
     lut: Optional[Path] = typer.Option(None, "--lut", help="LUT file (default: built leave-one-out)"),
     max_frames: Optional[int] = typer.Option(None, "--max-frames", "-n", min=1, help="use only the first N frames"),
     segments: Optional[str] = typer.Option(None, "--segments", help="KITTI segment lengths, e.g. 10,20,30"),
@@ -411,7 +411,8 @@ def experiment_kitti(
     baselines: str = typer.Option("orb_vo,ecc_bev,phase_bev", "--baselines",
                                   help="baselines run on the same frames, or none"),
     max_frames: Optional[int] = typer.Option(None, "--max-frames", "-n", min=1, help="use only the first N frames"),
-    device: Optional[str] = typer.Option(None, "--device", help="auto | cpu | cuda for egoga (overrides the config)"),
+    device: Optional[str] = typer.Option(None, "--device",
+                                         help="auto | cpu | cuda | cuda:N for egoga (overrides the config)"),
     segments: Optional[str] = typer.Option(
         None, "--segments", help="KITTI segment lengths [m] [default: the devkit's 100-800 m when the longest path is "
         "at least 200 m, else 10-50 m]"),
@@ -520,7 +521,7 @@ def experiment_indoor(
     sequences: Optional[str] = typer.Option(None, "--sequences", "-s", help=_INDOOR_SEQUENCES_HELP),
     frames: Optional[int] = typer.Option(None, "--frames", help="frames per sequence [default: each motion's]"),
     quick: bool = typer.Option(False, "--quick", help="the CI-sized suite (4 short sequences, 84 pairs)"),
-    device: str = typer.Option("cpu", "--device", help="auto | cpu | cuda"),
+    device: str = typer.Option("cpu", "--device", help="auto | cpu | cuda | cuda:N"),
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="config file merged over the indoor settings"),
     noise: float = typer.Option(1.0, "--noise", help="sensor noise [grey levels]"),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="show a progress bar"),
@@ -569,7 +570,7 @@ def experiment_robustness(
                                "speedup, washout: frames of every 20) [default: three levels of each, two of "
                                "speedup]"),
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="TOML or JSON base config file"),
-    device: Optional[str] = typer.Option(None, "--device", help="auto | cpu | cuda (overrides the config)"),
+    device: Optional[str] = typer.Option(None, "--device", help="auto | cpu | cuda | cuda:N (overrides the config)"),
     max_frames: Optional[int] = typer.Option(None, "--max-frames", "-n", min=1, help="use only the first N frames"),
     seed: int = typer.Option(0, "--seed", help="seed of the disturbances"),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="show a progress bar"),
@@ -610,6 +611,7 @@ def info() -> None:
     out_console.print(f"egoga {egoga.__version__}")
     out_console.print(f"built with CUDA: {egoga.built_with_cuda()}")
     out_console.print(f"CUDA device usable: {egoga.has_cuda()}")
+    out_console.print(f"CUDA devices visible: {egoga.cuda_device_count()}")
 
 
 def main() -> None:  # pragma: no cover - console entry point

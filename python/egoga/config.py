@@ -41,7 +41,8 @@ Sections:
               axes_pitch (the written poses' camera axes pitched against the image's [rad], each pair's
               rotation re-expressed in them; null = the dataset's, KITTI: its ground truth's, see
               egoga.calibration)
-    device:   "auto" | "cpu" | "cuda"
+    device:   "auto" | "cpu" | "cuda" | "cuda:N" (CUDA device N of the visible ones; "cuda": the current one,
+              device 0 unless the thread set another)
 """
 
 from __future__ import annotations
@@ -58,7 +59,7 @@ from egoga._values import plain
 from egoga.datasets.base import CameraSpec, camera_field
 from egoga.errors import ConfigError
 
-DEVICES = ("auto", "cpu", "cuda")
+DEVICES = ("auto", "cpu", "cuda")  # and "cuda:N" (parse_device)
 ROTATION_SOURCES = (None, "image", "none")
 ROTATION_GENES = ("dtheta", "dpitch", "droll")
 BEV_MODES = {"project": _core.BevMode.project, "image": _core.BevMode.image}
@@ -213,10 +214,30 @@ def _set_fields(obj, values: dict[str, Any], where: str) -> None:
             raise ConfigError(f"{where}.{key}: invalid value {value!r} ({e})") from None
 
 
+def parse_device(device) -> tuple[str, int]:
+    """``(kind, ordinal)`` of a ``device`` setting: "auto", "cpu" and "cuda" with ordinal -1 (the thread's
+    current CUDA device), "cuda:N" as ("cuda", N). ConfigError for anything else."""
+    if isinstance(device, str):
+        if device in DEVICES:
+            return device, -1
+        head, sep, tail = device.partition(":")
+        if head == "cuda" and sep and tail.isascii() and tail.isdigit() and int(tail) < 2**31:
+            return "cuda", int(tail)
+    raise ConfigError(f"device must be one of {', '.join(DEVICES)} or cuda:N (N a CUDA device's ordinal), "
+                      f"got {device!r}")
+
+
+def resolved_device(requested: str, backend: str) -> str:
+    """The ``device`` setting that gives again the backend a run with ``requested`` took (``backend``:
+    ``Odometry.device``, "cpu" or "cuda:<card>"): "auto" becomes "cpu" or "cuda", a named device stays."""
+    if requested != "auto":
+        return requested
+    return "cpu" if backend == "cpu" else "cuda"
+
+
 def validate(cfg: dict[str, Any]) -> None:
     """Raise ConfigError if a value is out of range (the C++ ``check()`` does the numeric part)."""
-    if cfg["device"] not in DEVICES:
-        raise ConfigError(f"device must be one of {', '.join(DEVICES)}, got {cfg['device']!r}")
+    parse_device(cfg["device"])
     mode = cfg["bev"]["mode"]
     if mode is not None and (not isinstance(mode, str) or mode not in BEV_MODES):  # a list or table: unhashable
         raise ConfigError(f"bev.mode must be 'project', 'image' or null, got {mode!r}")
@@ -492,7 +513,8 @@ def core_config(cfg: dict[str, Any], spec: CameraSpec) -> _core.OdometryConfig:
     oc.max_accel = max_accel(cfg, spec)
     oc.speed_slack = speed_slack(cfg)
     oc.nonholonomic, oc.lever_arm, oc.crab_angle = lateral_model(cfg, spec)
-    oc.device = getattr(_core.Device, cfg["device"])
+    kind, oc.cuda_device = parse_device(cfg["device"])
+    oc.device = getattr(_core.Device, kind)
     oc.check()
     return oc
 

@@ -198,6 +198,8 @@ class RunResult:
     rotation_seconds: float = 0.0  # the image rotation front end (egoga.rotation), wall time in the decode thread
     #: each measured pair's direction of travel in camera axes (RotationEstimate.travel_pitch) [rad]
     travel_pitches: list[float] = field(default_factory=list)
+    #: the CUDA device ordinal the search ran on (config ``device = "cuda:N"``, or the current one); -1 on the CPU
+    cuda_device: int = -1
     gt_poses: np.ndarray | None = None
     out_dir: Path | None = None
     files: list[str] = field(default_factory=list)
@@ -440,6 +442,7 @@ class OdometryPipeline:
                                               axes_pitch=self.axes_per_pair(per_frame))
         result = RunResult(
             sequence=self.dataset.sequence, device=odo.device, device_note=odo.device_note, frames=n,
+            cuda_device=odo.cuda_device,
             seconds=est_seconds, wall_seconds=wall, rotation_seconds=rot_seconds[0], poses=poses, motions=motions,
             timestamps=times, travel_pitches=travel,
             T_cam0_cam=T_cam0_cam, per_frame=per_frame, summary={}, config=self.resolved_config(),
@@ -567,6 +570,7 @@ class OdometryPipeline:
             "speed_scan_pairs": sum(1 for f in r.per_frame[1:] if "speed_scan" in f["flags"]),
             "attitude_free_pairs": sum(1 for f in r.per_frame[1:] if "attitude_free" in f["flags"]),
             "device": r.device,
+            "cuda_device": r.cuda_device if r.cuda_device >= 0 else None,
             "device_note": r.device_note or None,
             "lut_size": 0 if self.lut is None else int(len(self.lut.motions)),
             "lut_sources": [] if self.lut is None else list(self.lut.sources),

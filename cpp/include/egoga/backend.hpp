@@ -129,6 +129,8 @@ class Backend {
   virtual ~Backend() = default;
   /// "cpu" or "cuda:<device name>".
   virtual std::string name() const = 0;
+  /// The CUDA device ordinal the backend runs on; -1 for the CPU.
+  virtual int cuda_device() const { return -1; }
   /// Set the camera's BEV map, the search parameters and the LUT (eq. 6 entries).
   virtual void configure(const BevMap& map, const GaParams& params, const std::vector<Motion>& lut) = 0;
   /// Resample an 8-bit frame into BEV slot `slot` (0 or 1); returns the BEV's texture statistics.
@@ -163,12 +165,18 @@ std::vector<int> selection_order(const std::vector<double>& cost);
 /// True when the library was built with CUDA and at least one device is usable.
 bool has_cuda();
 
+/// The number of CUDA devices visible to the process (0 without the CUDA backend or a driver).
+int cuda_device_count();
+
 /// True when the library was built with the CUDA backend (a device may still be absent).
 bool built_with_cuda();
 
-/// Make a backend. For kAuto without a usable CUDA device, returns the CPU backend and writes
-/// the reason into `note` (if not null). For kCuda without one, throws BackendError.
-std::unique_ptr<Backend> make_backend(Device device, std::string* note);
+/// Make a backend on CUDA device `cuda_device` (-1: the calling thread's current one; see
+/// OdometryConfig::cuda_device). For kAuto without a usable CUDA device, returns the CPU backend and
+/// writes the reason into `note` (if not null). For kCuda without one, throws BackendError; in a build
+/// with the CUDA backend so does a cuda_device that is not visible, for kAuto too (a card named and
+/// absent is no reason to run on the CPU).
+std::unique_ptr<Backend> make_backend(Device device, std::string* note, int cuda_device = -1);
 
 /// Make the CPU backend (std::thread or OpenMP parallel over candidates).
 std::unique_ptr<Backend> make_cpu_backend();

@@ -273,6 +273,11 @@ struct OdometryConfig {
   double lever_arm = 0.0;   ///< [m] (-10..10): the rear axle's distance behind the vehicle origin
   double crab_angle = 0.0;  ///< [rad] (-0.1..0.1): the car's axis, turned from the vehicle frame's x axis
   Device device = Device::kAuto;
+  /// The CUDA device the backend runs on (an ordinal among the visible ones, 0..count-1); -1: the
+  /// calling thread's current device (device 0 unless the caller set another). Two estimators on two
+  /// cards of one process each name theirs; CUDA_VISIBLE_DEVICES picks which cards are visible. Not
+  /// read on the CPU backend.
+  int cuda_device = -1;
   /// Throws ConfigError if any option is out of range.
   void check() const;
 };
@@ -356,6 +361,8 @@ class Odometry {
   Backend& backend() { return *backend_; }
   /// The backend's name ("cpu", "cuda:<name>").
   std::string device() const { return backend_->name(); }
+  /// The CUDA device ordinal the backend runs on (OdometryConfig::cuda_device, resolved); -1 on the CPU.
+  int cuda_device() const { return backend_->cuda_device(); }
   /// Why `device=auto` chose the CPU (empty otherwise).
   const std::string& device_note() const { return device_note_; }
   /// Current pose (that of the last registered frame).

@@ -161,8 +161,10 @@ def run_robustness_experiment(dataset: str = "synthetic", root=None, sequence: s
             if name == "clean":
                 lut = pipe.lut
                 lengths = tuple(r.summary["kitti"]["lengths"])
-                base_device = r.device
-                for c in cfgs:  # 'auto' resolved once: one fallback warning, the same device for all
+                # 'auto' resolved once: one fallback warning, the same device for all (r.device names the
+                # card, "cuda:<name>", which is no device setting)
+                base_device = config_mod.resolved_device(base["device"], r.device)
+                for c in cfgs:
                     c["device"] = base_device
             rows.append(_row(name, level, r.summary))
             runs.append({"disturbance": name, "level": level, "disturb": r.config["disturb"], "summary": r.summary})
