@@ -140,19 +140,21 @@ def _sampson_fit(Rg, tg, free: list, x1, x2, f: float):
     return float(sol.fun @ sol.fun), w
 
 
-def gt_fit(root: str, sequences: list[str]) -> list[dict]:
-    """The free and the held fits of each sequence (see the module doc)."""
-    import math
-
+def _sequence(root: str, seq: str):
+    """A KITTI sequence's dataset, resolved camera, front end (the default's) and ground-truth poses (N, 4, 4)."""
     from egoga.trajectory import to_homogeneous
 
+    ds = open_dataset("kitti", root=root, sequence=seq)
+    cam = config_mod.resolve_camera(config_mod.load_config(None, {"device": "cpu"}), ds.camera)
+    return ds, cam, ImageRotation.for_camera(cam, config_mod.T_vehicle_camera(cam)), to_homogeneous(ds.gt_T_world_cam)
+
+
+def gt_fit(root: str, sequences: list[str]) -> list[dict]:
+    """The free and the held fits of each sequence (see the module doc)."""
     cv2.setNumThreads(1)
     rows = []
     for seq in sequences:
-        ds = open_dataset("kitti", root=root, sequence=seq)
-        cam = config_mod.resolve_camera(config_mod.load_config(None, {"device": "cpu"}), ds.camera)
-        fe = ImageRotation.for_camera(cam, config_mod.T_vehicle_camera(cam))
-        G = to_homogeneous(ds.gt_T_world_cam)
+        ds, _, fe, G = _sequence(root, seq)
         f = float(fe.K[0, 0])
         out = []
         for k in range(0, len(ds) - 1, 2):
@@ -225,17 +227,13 @@ def _direction_refits(fe: ImageRotation, R, x1, x2, c, cg, pitch: float, lever: 
 
 def direction_fit(root: str, sequences: list[str]) -> list[dict]:
     """The rotation changes refitted with the translation's direction held (see the module doc)."""
-    from egoga.trajectory import kitti_to_vehicle_rotations, to_homogeneous
+    from egoga.trajectory import kitti_to_vehicle_rotations
 
     cv2.setNumThreads(1)
     rows = []
     for seq in sequences:
-        ds = open_dataset("kitti", root=root, sequence=seq)
-        cam = config_mod.resolve_camera(config_mod.load_config(None, {"device": "cpu"}), ds.camera)
-        T_vc = np.asarray(config_mod.T_vehicle_camera(cam))
-        fe = ImageRotation.for_camera(cam, T_vc)
-        G = to_homogeneous(ds.gt_T_world_cam)
-        gt = kitti_to_vehicle_rotations(G, T_vc)
+        ds, cam, fe, G = _sequence(root, seq)
+        gt = kitti_to_vehicle_rotations(G, config_mod.T_vehicle_camera(cam))
         fits, truth = {}, []
         for k in range(len(ds) - 1):
             q0, q1 = fe.tracks(ds[k].image, ds[k + 1].image)
