@@ -63,10 +63,14 @@ def test_auto_resolves_to_a_setting_a_rerun_can_take():
 
 
 @pytest.mark.skipif(egoga.has_cuda(), reason="a CUDA device is usable here")
+@pytest.mark.filterwarnings("ignore:the LUT is built from egoga's built-in road motions")
 def test_a_named_cuda_device_without_one_raises_naming_it():
+    from egoga.estimator import Estimator
+
     with pytest.raises(BackendError, match="device='cuda:1' requested"):
         _odometry("cuda:1")
-    assert egoga.cuda_device_count() == 0 or egoga.built_with_cuda()
+    with pytest.raises(BackendError, match="device='cuda:0' requested"):  # the stream's estimator takes it too
+        Estimator(SyntheticDataset(frames=2).camera, config={"device": "cuda:0"})
 
 
 @gpu
