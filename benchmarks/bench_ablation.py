@@ -180,7 +180,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", default="0,1,2", help="GA seeds, comma-separated")
     ap.add_argument("--rows", default=None, help=f"rows, comma-separated [default: all of {', '.join(ROWS)}]; "
                                                  "the default row always runs first, and flat_output comes with it")
-    ap.add_argument("--device", default="cpu", help="cpu | cuda | auto; it overrides a --config file's device")
+    ap.add_argument("--device", default="cpu", help="cpu | cuda | cuda:N | auto; it overrides a --config file's device")
     ap.add_argument("--config", default=None, help="a config file under every row (e.g. a [disturb] section: the "
                                                    "parts' worth on a disturbed log)")
     ap.add_argument("--out", default=None, help="JSON file of every run's figures and the table, written again "

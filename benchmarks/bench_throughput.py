@@ -157,7 +157,7 @@ def main(argv=None) -> int:
               f"{fe['front_end_ms_per_pair_one_thread']:.1f} ms per pair on one; {fe['pairs_with_rotation']} of "
               f"{len(frames) - 1} pairs kept its rotation")
     for dev in [d.strip() for d in args.devices.split(",") if d.strip()]:
-        if dev == "cuda" and not egoga.has_cuda():
+        if dev.startswith("cuda") and not egoga.has_cuda():
             print(f"skip {dev}: no usable CUDA device", file=sys.stderr)
             continue
         passes = args.cpu_passes if dev == "cpu" else args.passes

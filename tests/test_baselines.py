@@ -195,6 +195,15 @@ def test_black_frame_falls_back(name, cfg, with_black_frame):
 
 
 @pytest.mark.parametrize("name", NAMES)
+def test_a_card_named_for_egoga_leaves_the_baselines_on_the_cpu(name, synthetic, synthetic_results):
+    """`egoga experiment kitti --device cuda:N` runs the baselines beside egoga: they took the named card with the
+    CPU backend they force, which the core refuses (a cuda_device with device cpu), and the table stopped."""
+    named = config_mod.load_config(None, {"device": "cuda:1"})
+    r = BASELINES[name](synthetic, named).run()
+    np.testing.assert_array_equal(r.poses, synthetic_results[name].poses)
+
+
+@pytest.mark.parametrize("name", NAMES)
 def test_frame_of_another_size_names_the_file(name, cfg):
     ds = _cached(SyntheticDataset(frames=3))
     bad = ds.frames[1]

@@ -88,11 +88,11 @@ def test_a_cuda_device_by_ordinal_runs_there_and_an_absent_one_is_named():
     ref = [base.register_frame(ds[i].image, ds.timestamps[i]).pose for i in range(len(ds))]
     for poses in runs.values():
         assert poses == ref
-    with pytest.raises(BackendError, match=f"CUDA device {n} requested, but {n} "):
+    with pytest.raises(BackendError, match=f"device='cuda:{n}' requested, but CUDA device {n} is not visible: {n} "):
         _odometry(f"cuda:{n}")
     oc = config_mod.core_config(config_mod.load_config(None, {"device": "auto"}), ds.camera)
     oc.cuda_device = n
-    with pytest.raises(BackendError, match=f"CUDA device {n} requested"):
+    with pytest.raises(BackendError, match=f"CUDA device {n} is not visible"):
         _core.Odometry(oc, np.zeros((0, 3), np.float32))
 
 

@@ -469,11 +469,14 @@ class DeviceGuard {
       e = cudaSetDevice(device);
       restore_ = e == cudaSuccess;
     }
+    error_ = e;
     if (e != cudaSuccess) {
       if (!quiet) check(e, "cudaSetDevice (the backend's device)");
       cudaGetLastError();
     }
   }
+  /// What making the device current returned (quiet: the caller's to test).
+  cudaError_t error() const { return error_; }
   ~DeviceGuard() {
     if (restore_ && cudaSetDevice(previous_) != cudaSuccess) cudaGetLastError();
   }
@@ -483,6 +486,7 @@ class DeviceGuard {
  private:
   int previous_ = 0;
   bool restore_ = false;
+  cudaError_t error_ = cudaSuccess;
 };
 
 /// On the way out of a call that throws, waits for both streams: a copy still queued could read the
@@ -533,18 +537,26 @@ class CudaBackend final : public Backend {
       EGOGA_CK(cudaGetDevice(&device_));
     }
     const DeviceGuard on(device_, false);
-    cudaDeviceProp prop;
-    EGOGA_CK(cudaGetDeviceProperties(&prop, device_));
-    name_ = std::string("cuda:") + prop.name;
-    sm_count_ = prop.multiProcessorCount;
-    smem_optin_ = prop.sharedMemPerBlockOptin;
-    if (!prop.cooperativeLaunch) throw BackendError("CUDA device " + std::string(prop.name) + " lacks cooperative launch");
-    cudaFuncAttributes fa;
-    EGOGA_CK(cudaFuncGetAttributes(&fa, ga_kernel));
-    ga_static_smem_ = fa.sharedSizeBytes;
-    EGOGA_CK(cudaStreamCreateWithFlags(&stream_.h, cudaStreamNonBlocking));
-    EGOGA_CK(cudaStreamCreateWithFlags(&prefetch_stream_.h, cudaStreamNonBlocking));
-    EGOGA_CK(cudaEventCreateWithFlags(&prefetch_done_.h, cudaEventDisableTiming));
+    try {
+      cudaDeviceProp prop;
+      EGOGA_CK(cudaGetDeviceProperties(&prop, device_));
+      name_ = std::string("cuda:") + prop.name;
+      sm_count_ = prop.multiProcessorCount;
+      smem_optin_ = prop.sharedMemPerBlockOptin;
+      if (!prop.cooperativeLaunch)
+        throw BackendError("CUDA device " + std::string(prop.name) + " lacks cooperative launch");
+      cudaFuncAttributes fa;
+      EGOGA_CK(cudaFuncGetAttributes(&fa, ga_kernel));
+      ga_static_smem_ = fa.sharedSizeBytes;
+      EGOGA_CK(cudaStreamCreateWithFlags(&stream_.h, cudaStreamNonBlocking));
+      EGOGA_CK(cudaStreamCreateWithFlags(&prefetch_stream_.h, cudaStreamNonBlocking));
+      EGOGA_CK(cudaEventCreateWithFlags(&prefetch_done_.h, cudaEventDisableTiming));
+    } catch (...) {  // what was created goes on its own device, as the destructor releases it
+      prefetch_done_.reset();
+      prefetch_stream_.reset();
+      stream_.reset();
+      throw;
+    }
   }
   ~CudaBackend() override {
     // On the backend's device, after the queued work (a prefetch still runs after process returns; a
@@ -933,11 +945,12 @@ bool cuda_device_usable(std::string* why, int ordinal) {
   std::unique_ptr<DeviceGuard> on;
   if (e == cudaSuccess) {
     on = std::make_unique<DeviceGuard>(device, true);
-    e = cudaFuncGetAttributes(&fa, ga_kernel);
+    e = on->error();
+    if (e == cudaSuccess) e = cudaFuncGetAttributes(&fa, ga_kernel);
   }
   if (e != cudaSuccess) {
     if (why)
-      *why = std::string("the CUDA device cannot run egoga's kernels (") + cudaGetErrorName(e) + ": " +
+      *why = "CUDA device " + std::to_string(device) + " cannot run egoga's kernels (" + cudaGetErrorName(e) + ": " +
              cudaGetErrorString(e) + "; is the card's architecture in the build's CMAKE_CUDA_ARCHITECTURES?)";
     cudaGetLastError();
     return false;

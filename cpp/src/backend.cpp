@@ -133,11 +133,12 @@ std::unique_ptr<Backend> make_backend(Device device, std::string* note, int cuda
 #if defined(EGOGA_WITH_CUDA)
   std::string why;
   if (cuda_device >= 0) {
+    // Where no card is visible at all, cuda_device_usable below says why (no driver, none installed, ...).
     const int n = visible_cuda_devices();
-    if (cuda_device >= n)
-      throw BackendError("CUDA device " + std::to_string(cuda_device) + " requested, but " + std::to_string(n) +
-                         (n == 1 ? " is" : " are") + " visible (ordinals 0.." + std::to_string(n - 1) +
-                         "; CUDA_VISIBLE_DEVICES sets which)");
+    if (n > 0 && cuda_device >= n)
+      throw BackendError("device='" + asked + "' requested, but CUDA device " + std::to_string(cuda_device) +
+                         " is not visible: " + std::to_string(n) + (n == 1 ? " is" : " are") + " (ordinals 0.." +
+                         std::to_string(n - 1) + "; CUDA_VISIBLE_DEVICES sets which)");
   }
   if (cuda_device_usable(&why, cuda_device)) {
     try {

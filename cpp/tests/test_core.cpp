@@ -542,7 +542,8 @@ int main() {
     try {
       egoga::Odometry none(absent, lut);
     } catch (const egoga::BackendError& e) {
-      named = std::string(e.what()).find("CUDA device " + std::to_string(devices) + " requested") != std::string::npos;
+      named = std::string(e.what()).find("CUDA device " + std::to_string(devices) + " is not visible") !=
+              std::string::npos;
     }
     expect(named, "cuda: a cuda_device not visible throws BackendError naming it, on device=auto too");
     std::printf("cuda: checked on %s (%d devices)\n", big.device().c_str(), devices);

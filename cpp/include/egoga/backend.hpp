@@ -174,7 +174,7 @@ bool built_with_cuda();
 /// Make a backend on CUDA device `cuda_device` (-1: the calling thread's current one; see
 /// OdometryConfig::cuda_device). For kAuto without a usable CUDA device, returns the CPU backend and
 /// writes the reason into `note` (if not null). For kCuda without one, throws BackendError; in a build
-/// with the CUDA backend so does a cuda_device that is not visible, for kAuto too (a card named and
+/// with the CUDA backend so does a cuda_device past the visible cards, for kAuto too (a card named and
 /// absent is no reason to run on the CPU).
 std::unique_ptr<Backend> make_backend(Device device, std::string* note, int cuda_device = -1);
 

@@ -103,7 +103,7 @@ def run_indoor_experiment(out: str | Path | None, sequences: Sequence | None = N
         out: results folder (None: write nothing).
         sequences, n_sequences, frames, quick: the suite (see :func:`resolve_suite`); by default the
             24 sequences of :func:`egoga.datasets.indoor.default_suite`.
-        device: "cpu", "cuda" or "auto".
+        device: "cpu", "cuda", "cuda:N" or "auto".
         config: a config file merged over the indoor settings.
         progress: show a progress bar per sequence.
         noise: sensor noise of the rendered frames [grey levels].

@@ -170,7 +170,7 @@ def run_kitti_experiment(
         lut_sizes: LUT sizes K (powers of two) of the ablation; empty: no ablation.
         baselines: names in ``egoga.baselines.BASELINES``; empty: egoga only.
         max_frames: use only the first N frames of each sequence.
-        device: "auto" | "cpu" | "cuda" for egoga (None: the config's).
+        device: "auto" | "cpu" | "cuda" | "cuda:N" for egoga (None: the config's).
         segments: KITTI segment lengths [m] (None: the devkit's 100–800 m when the longest path is at
             least 200 m, else 10–50 m, :func:`egoga.evaluation.default_lengths`; the same lengths for
             every sequence and method).

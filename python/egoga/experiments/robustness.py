@@ -108,7 +108,7 @@ def run_robustness_experiment(dataset: str = "synthetic", root=None, sequence: s
         dataset, root, sequence, max_frames: the dataset, as for ``egoga run`` (default: synthetic).
         out: result folder (None: write nothing).
         levels: disturbance name -> levels (default :data:`DISTURBANCES`'s); e.g. ``{"noise": (5, 10)}``.
-        device: "auto" | "cpu" | "cuda" (overrides ``config``'s).
+        device: "auto" | "cpu" | "cuda" | "cuda:N" (overrides ``config``'s).
         progress: show a progress bar over the runs.
         config: a resolved base configuration (default: the defaults); its ``disturb`` section is
             replaced by each run's.
