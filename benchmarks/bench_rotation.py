@@ -28,10 +28,10 @@ Whether the pair's translation direction, held where the car's motion says it li
 biases out of the rotation changes (the five-point fit trades a rotation for a shift of the direction of
 travel along each axis): the front end's inliers of every pair refitted on the Sampson distance with the
 direction's elevation held at the mounting pitch or at the ground truth's, with its azimuth following the
-car's kinematics (the camera ``lever_arm`` ahead of a rear axle that does not slide, turned ``crab_angle``;
-the pair's length is the ground truth's), and with the whole direction at the ground truth's. Printed per
-sequence and fit: the bias and mean |error| of the yaw, pitch and roll changes against the ground truth
-[millidegrees a pair].
+car's kinematics (the core's ``kinematic_dy``, as the default's lateral motion: the vehicle origin
+``lever_arm`` ahead of a rear axle that does not slide, turned ``crab_angle``; the pair's forward motion is the
+ground truth's), and with the whole direction at the ground truth's. Printed per sequence and fit: the bias and
+mean |error| of the yaw, pitch and roll changes against the ground truth [millidegrees a pair].
 
     python benchmarks/bench_rotation.py --root ../shared/data/kitti --closure 07,00
 
@@ -198,14 +198,15 @@ def _direction_refits(fe: ImageRotation, R, x1, x2, c, cg, pitch: float, lever: 
     ground truth's."""
     from scipy.optimize import least_squares
 
+    from egoga import _core
     from egoga.rotation import _exp_so3, _sampson, travel_elevation, vehicle_rotation_angles
 
     f, R_vc, d = float(fe.K[0, 0]), fe.R_vc, float(np.linalg.norm(cg))
+    dx = float((R_vc @ cg)[0])  # the truth's forward motion in vehicle axes
 
-    def kinematic(Rp, elev_v):  # vehicle axes: the camera `lever` ahead of a rear axle that does not slide
+    def kinematic(Rp, elev_v):  # vehicle axes: the core's lateral model (a rear axle that does not slide)
         th = vehicle_rotation_angles(R_vc @ Rp.T @ R_vc.T)[0]
-        a = math.atan2(d * math.sin(th / 2) + lever * math.sin(th) + crab * d,
-                       d * math.cos(th / 2) + lever * (math.cos(th) - 1.0))
+        a = math.atan2(_core.kinematic_dy(dx, th, lever, crab), dx)
         return R_vc.T @ np.array([math.cos(a) * math.cos(elev_v), math.sin(a) * math.cos(elev_v), math.sin(elev_v)])
 
     def refit(centre, extra0):
