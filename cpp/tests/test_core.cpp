@@ -482,60 +482,49 @@ int main() {
     // The GA kernel's shared-memory limit holds for the process: the estimator of 64 candidates, configured
     // after the one of 1024, lowered it under it, whose launches then failed for good.
     egoga::Odometry big(on(1024, egoga::Device::kCuda), lut), little(on(64, egoga::Device::kCuda), lut);
-    bool ok = true;
-    try {
-      ok = same_result(pair(big, 0.0), want_big) && same_result(pair(little, 0.0), want_small) &&
-           same_result(pair(big, 10.0), pair(cpu_big, 10.0));
-    } catch (const egoga::BackendError& e) {
-      std::printf("%s\n", e.what());
-      ok = false;
-    }
-    expect(ok, "cuda: populations of 1024 and 64 (configured in that order) both search, as on the CPU");
+    // f() with a BackendError printed and read as false: a failed launch fails the check, not the program.
+    const auto holds = [](const auto& f) {
+      try {
+        return static_cast<bool>(f());
+      } catch (const egoga::BackendError& e) {
+        std::printf("%s\n", e.what());
+        return false;
+      }
+    };
+    expect(holds([&] {
+             return same_result(pair(big, 0.0), want_big) && same_result(pair(little, 0.0), want_small) &&
+                    same_result(pair(big, 10.0), pair(cpu_big, 10.0));
+           }),
+           "cuda: populations of 1024 and 64 (configured in that order) both search, as on the CPU");
     // An error left by a failed call elsewhere (the same static runtime) is not this backend's.
     void* huge = nullptr;
     expect(cudaMalloc(&huge, std::size_t{1} << 50) != cudaSuccess, "cuda: a 1 PiB cudaMalloc fails");
-    ok = true;
-    try {
-      egoga::Odometry after(on(64, egoga::Device::kCuda), lut);
-      ok = same_result(pair(after, 0.0), want_small);
-    } catch (const egoga::BackendError& e) {
-      std::printf("%s\n", e.what());
-      ok = false;
-    }
-    expect(ok, "cuda: a failed cudaMalloc elsewhere does not fail the next launch");
-    // Another current device on the calling thread: the backend works on its own, and gives it back.
+    expect(holds([&] {
+             egoga::Odometry after(on(64, egoga::Device::kCuda), lut);
+             return same_result(pair(after, 0.0), want_small);
+           }),
+           "cuda: a failed cudaMalloc elsewhere does not fail the next launch");
     int devices = 0;
     cudaGetDeviceCount(&devices);
     if (devices >= 2) {
+      // Another current device on the calling thread: the backend works on its own, and gives it back.
       egoga::Odometry first(on(64, egoga::Device::kCuda), lut);  // on device 0 (current)
-      ok = cudaSetDevice(1) == cudaSuccess;
-      try {
-        ok = ok && same_result(pair(first, 0.0), want_small);
-      } catch (const egoga::BackendError& e) {
-        std::printf("%s\n", e.what());
-        ok = false;
-      }
+      bool ok = cudaSetDevice(1) == cudaSuccess && holds([&] { return same_result(pair(first, 0.0), want_small); });
       int current = -1;
       cudaGetDevice(&current);
       expect(ok && current == 1, "cuda: called with device 1 current, a backend of device 0 runs there and keeps 1");
       cudaSetDevice(0);
-    }
-    // A backend on a named card: device 1 while the thread's current device is 0; a card not visible is named.
-    if (devices >= 2) {
+      // A backend on a named card: device 1 while the thread's current device is 0.
       egoga::OdometryConfig c1 = on(64, egoga::Device::kCuda);
       c1.cuda_device = 1;
-      ok = true;
-      try {
+      ok = holds([&] {
         egoga::Odometry second(c1, lut);
-        ok = second.cuda_device() == 1 && same_result(pair(second, 0.0), want_small);
-      } catch (const egoga::BackendError& e) {
-        std::printf("%s\n", e.what());
-        ok = false;
-      }
-      int current = -1;
+        return second.cuda_device() == 1 && same_result(pair(second, 0.0), want_small);
+      });
       cudaGetDevice(&current);
       expect(ok && current == 0, "cuda: cuda_device 1 runs on device 1, as device 0 does, and leaves 0 current");
     }
+    // A card not visible is named, on device=auto too.
     egoga::OdometryConfig absent = on(64, egoga::Device::kAuto);
     absent.cuda_device = devices;
     bool named = false;
