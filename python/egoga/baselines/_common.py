@@ -121,9 +121,9 @@ class Baseline:
         self.camera = config_mod.resolve_camera(config, dataset.camera)
         self.T_vehicle_camera = config_mod.T_vehicle_camera(self.camera)
         self.min_texture_std = float(config["odometry"]["min_texture_std"])
-        core_cfg = config_mod.core_config(config, dataset.camera)
-        core_cfg.device = _core.Device.cpu  # the baselines are CPU methods; the BEV is the same on any device
-        core_cfg.cuda_device = -1  # (a card named by device = "cuda:N" is egoga's, not theirs)
+        # The baselines are CPU methods (the BEV is the same on any device); a card that config's device names
+        # (cuda:N) is egoga's, not theirs.
+        core_cfg = config_mod.core_config(config_mod.merge(config, {"device": "cpu"}), dataset.camera)
         self._core_cfg = core_cfg
         bev_map = _core.build_bev_map(core_cfg.camera, core_cfg.bev)
         self.grid = BevGrid(float(bev_map["res"]), float(bev_map["x_max"]), float(bev_map["y_max"]),
