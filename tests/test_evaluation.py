@@ -471,3 +471,52 @@ def test_every_ablation_row_but_the_defaults_changes_the_config():
         else:
             assert run != base, name
     assert resolved(config_mod.load_config(None, {"odometry": {"max_accel": base[0]["max_accel"]}})) == base
+
+
+def test_the_oracle_benchmark_replaces_only_the_picked_pairs_component():
+    """benchmarks/bench_oracle.py: the estimated poses rebuilt with the picked pairs' translation length, or their
+    rotation, from the ground truth; every other pair, and the other component, stays the estimate's. No data
+    needed: a seeded 3-D drive and an estimate 8 % long with a yaw, pitch and roll error on every pair."""
+    from conftest import load_benchmark
+    from egoga import trajectory as tr
+
+    bench = load_benchmark("bench_oracle")
+    rng = np.random.default_rng(3)
+    n = 30
+
+    def compose(rel):
+        T = [np.eye(4)]
+        for m in rel:
+            T.append(T[-1] @ m)
+        return np.array(T)
+
+    def motion(yaw, pitch, roll, t):
+        m = np.eye(4)
+        m[:3, :3] = tr.rotation_matrix(yaw, pitch, roll)
+        m[:3, 3] = t
+        return m
+
+    speeds = rng.uniform(0.1, 1.2, n)
+    gt_rel = [motion(*rng.normal(0, 0.02, 3), [0.02, 0.01, s]) for s in speeds]
+    est_rel = [motion(*(rng.normal(0, 0.02, 3) + 0.003), m[:3, 3] * 1.08 + [0.004, 0.0, 0.0]) for m in gt_rel]
+    T_gt, T_est = compose(gt_rel), compose(est_rel)
+    pick = speeds < 0.5
+    assert 0 < pick.sum() < n
+
+    length = bench.relative(bench.rebuild(T_est, T_gt, pick, "length"))
+    e, g = bench.relative(T_est), bench.relative(T_gt)
+    norm = lambda r: np.linalg.norm(r[:, :3, 3], axis=1)  # noqa: E731
+    np.testing.assert_allclose(norm(length)[pick], norm(g)[pick], rtol=1e-9)
+    np.testing.assert_allclose(norm(length)[~pick], norm(e)[~pick], rtol=1e-9)
+    np.testing.assert_allclose(length[:, :3, :3], e[:, :3, :3], atol=1e-12)  # the rotation kept
+    unit = lambda r: r[:, :3, 3] / norm(r)[:, None]  # noqa: E731
+    np.testing.assert_allclose(unit(length), unit(e), atol=1e-9)  # and the translation's direction
+
+    rot = bench.relative(bench.rebuild(T_est, T_gt, pick, "rotation"))
+    np.testing.assert_allclose(rot[pick, :3, :3], g[pick, :3, :3], atol=1e-9)
+    np.testing.assert_allclose(rot[~pick, :3, :3], e[~pick, :3, :3], atol=1e-9)
+    np.testing.assert_allclose(rot[:, :3, 3], e[:, :3, 3], atol=1e-9)
+
+    every = bench.rebuild(bench.rebuild(T_est, T_gt, speeds < 99, "rotation"), T_gt, speeds < 99, "length")
+    assert not np.allclose(every[:, :3, 3], T_gt[:, :3, 3], atol=1e-3)  # the directions are still the estimate's
+    np.testing.assert_allclose(bench.rebuild(T_est, T_gt, speeds < 0, "length"), T_est, atol=1e-12)

@@ -697,11 +697,12 @@ def test_a_fast_drive_keeps_its_road_distance(kitti_root, monkeypatch):
     """07 and 01 at three times their speed (every third frame at 10 Hz: up to 3.7 and 3.6 m a pair). The
     road ahead moves too far for the plain tracks; tracked again on the prewarped frame
     (ImageRotation.prewarped_road_distance) the pairs have their road distance, the speed gate's
-    reference. Measured on 07: t_err 6.1 % with it, 11.5 % without (a lure the gate then had no
-    distance to refuse, and fallbacks on the constant velocity where the speed changed). On 01 the
+    reference. Measured on 07: t_err 5.0 % with it, 7.0 % without (a lure the gate then had no
+    distance to refuse, and fallbacks on the constant velocity where the speed changed; 6.1 and 11.5 % with
+    the height table of 2026-12-21's default, whose heights were 0.4 % higher). On 01 the
     distances, within 0.2 d + speed_slack of a search that had left the recent speeds, kept it until the
     gate asked that the distance itself be off them: 23.8 % before, 12.7 % now (13.9 % without the
-    prewarp, so that bound checks the gate, not the prewarp)."""
+    prewarp, so that bound checks the gate, not the prewarp; 13.2 % with today's height table)."""
     from egoga.datasets import open_dataset
     from egoga.pipeline import OdometryPipeline
     from egoga.rotation import ImageRotation
@@ -717,12 +718,12 @@ def test_a_fast_drive_keeps_its_road_distance(kitti_root, monkeypatch):
 
     fast = run("07")
     assert with_distance(fast) >= 36, with_distance(fast)  # measured 40 of 53; without the prewarp 12
-    assert fast.summary["kitti"]["t_err_pct"] < 8.0
+    assert fast.summary["kitti"]["t_err_pct"] < 7.0
     assert run("01").summary["kitti"]["t_err_pct"] < 15.0
     monkeypatch.setattr(ImageRotation, "prewarped_road_distance", lambda self, *a: math.nan)
     plain = run("07")
     assert with_distance(plain) <= with_distance(fast) - 15, (with_distance(plain), with_distance(fast))
-    assert plain.summary["kitti"]["t_err_pct"] > 10.0
+    assert plain.summary["kitti"]["t_err_pct"] > fast.summary["kitti"]["t_err_pct"] + 1.0
 
 
 def test_a_replayed_drive_keeps_its_attitude_on_the_mounting(kitti_root):

@@ -1,0 +1,103 @@
+"""Where the remaining KITTI error sits, by the pairs' speed: egoga's written poses rebuilt with some pairs'
+translation length or rotation replaced by the ground truth's, scored by the same devkit metric.
+
+    python benchmarks/bench_oracle.py --root ../shared/data/kitti --runs RUN_00 RUN_07 RUN_06 RUN_01
+
+Each RUN is an ``egoga run`` folder of a KITTI sequence (its ``SEQ_poses_kitti.txt``, camera-0 poses, the
+first one the identity). For each threshold of ``--below`` (metres a pair, the ground truth's translation
+length), every pair slower than it gets, in one row, the ground truth's translation length (the estimated
+direction kept) and, in another, the ground truth's rotation (the estimated translation kept); the poses are
+composed again from the first and scored pooled over the runs (devkit segment errors, ``--segments``). A
+threshold of 0 is the run itself; one above every pair replaces that component on every pair. What such an
+oracle gains is the most a better measurement of those pairs alone could gain: a keyframe scheme for slow
+pairs, say, cannot do better than the length oracle below its speed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from egoga import formats, metrics, trajectory
+
+
+def relative(T: np.ndarray) -> np.ndarray:
+    """Consecutive relative poses inv(T_k) T_{k+1} of homogeneous poses (N, 4, 4) -> (N-1, 4, 4). The full
+    inverse, not the transposed rotation: KITTI's printed rotations are orthonormal to about 1e-6 only, and the
+    ground truth's own relative poses, composed again, must give its poses back."""
+    return np.einsum("nij,njk->nik", np.linalg.inv(T[:-1]), T[1:])
+
+
+def rebuild(T_est: np.ndarray, T_gt: np.ndarray, pick: np.ndarray, what: str) -> np.ndarray:
+    """The estimated poses with the picked pairs' translation length (``what = "length"``) or rotation
+    (``"rotation"``) taken from the ground truth, composed again from the estimate's first pose."""
+    rel_e, rel_g = relative(T_est), relative(T_gt)
+    rel = rel_e.copy()
+    if what == "length":
+        n_e = np.linalg.norm(rel_e[:, :3, 3], axis=1)
+        n_g = np.linalg.norm(rel_g[:, :3, 3], axis=1)
+        ratio = np.where(n_e > 1e-9, n_g / np.maximum(n_e, 1e-9), 1.0)
+        rel[pick, :3, 3] *= ratio[pick, None]
+    elif what == "rotation":
+        rel[pick, :3, :3] = rel_g[pick, :3, :3]
+    else:
+        raise ValueError(what)
+    out = np.empty_like(T_est)
+    out[0] = T_est[0]
+    for k in range(len(rel)):
+        out[k + 1] = out[k] @ rel[k]
+    return out
+
+
+def load_run(run: Path, root: Path) -> tuple[str, np.ndarray, np.ndarray]:
+    files = sorted(run.glob("*_poses_kitti.txt"))
+    if len(files) != 1:
+        raise SystemExit(f"{run}: expected one *_poses_kitti.txt, found {len(files)}")
+    seq = files[0].name.split("_poses_kitti")[0]
+    T_est = trajectory.to_homogeneous(formats.read_kitti_poses(files[0]))
+    T_gt = trajectory.to_homogeneous(formats.read_kitti_poses(root / "poses" / f"{seq}.txt"))[: len(T_est)]
+    if len(T_gt) != len(T_est):
+        raise SystemExit(f"{run}: {len(T_est)} poses, but the ground truth of {seq} has {len(T_gt)}")
+    return seq, T_est, T_gt
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--root", type=Path, required=True, help="KITTI root holding poses/")
+    ap.add_argument("--runs", type=Path, nargs="+", required=True, help="egoga run folders of KITTI sequences")
+    ap.add_argument("--below", default="0,0.3,0.5,0.7,1000", help="pair speeds [m a pair], comma-separated")
+    ap.add_argument("--segments", default="10,20,30,40,50", help="KITTI segment lengths [m]")
+    ap.add_argument("--json", type=Path, default=None, help="write every figure here")
+    args = ap.parse_args(argv)
+    lengths = [float(v) for v in args.segments.split(",")]
+    runs = [load_run(r, args.root) for r in args.runs]
+    seqs = [s for s, _, _ in runs]
+    rows = []
+    print(f"{'replaced':9} {'below [m]':>9} {'pairs':>6}  pooled t_err / r_err   "
+          f"per run t_err / r_err ({', '.join(seqs)})")
+    for what in ("length", "rotation"):
+        for below in (float(v) for v in args.below.split(",")):
+            pairs, picked = [], 0
+            for _, T_est, T_gt in runs:
+                d = np.linalg.norm(np.diff(T_gt[:, :3, 3], axis=0), axis=1)
+                pick = d < below
+                picked += int(pick.sum())
+                pairs.append((T_gt, rebuild(T_est, T_gt, pick, what)))
+            r = metrics.kitti_segment_errors_pooled(pairs, lengths=lengths)
+            per = [(p["t_err_pct"], p["r_err_deg_per_100m"]) for p in r["per_sequence"]]
+            rows.append({"replaced": what, "below_m": below, "pairs": picked, "t_err_pct": r["t_err_pct"],
+                         "r_err_deg_per_100m": r["r_err_deg_per_100m"],
+                         "per_run": dict(zip(seqs, per))})
+            print(f"{what:9} {below:9.2f} {picked:6d}  {r['t_err_pct']:6.2f} / {r['r_err_deg_per_100m']:5.2f}       "
+                  + "  ".join(f"{t:.2f} / {e:.2f}" for t, e in per))
+    if args.json:
+        formats.atomic_write_text(args.json, json.dumps({"runs": [str(r) for r in args.runs], "rows": rows},
+                                                        indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
