@@ -238,7 +238,7 @@ class KittiDataset(Dataset):
     Ground truth is read from ``ROOT/poses/NN.txt`` when present: it must hold at least one pose
     per frame. Only the first N poses are used when the image folder holds the first N frames.
     The camera's height is the effective height calibrated on egoga's runs of the *other*
-    sequences (:func:`egoga.calibration.kitti_height`, about 1.68 m against the documented 1.65 m)
+    sequences (:func:`egoga.calibration.kitti_height`, about 1.665 m against the documented 1.65 m)
     unless given (``height=`` or the config's ``camera.height``); ``height_source`` says which. Its
     pitch is estimated from the other sequences' poses (:func:`estimate_pitch`) unless given
     (``pitch=`` or the config's ``camera.pitch``), and is :data:`KITTI_MOUNTING_PITCH` (with a warning)
