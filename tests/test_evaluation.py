@@ -520,3 +520,24 @@ def test_the_oracle_benchmark_replaces_only_the_picked_pairs_component():
     every = bench.rebuild(bench.rebuild(T_est, T_gt, speeds < 99, "rotation"), T_gt, speeds < 99, "length")
     assert not np.allclose(every[:, :3, 3], T_gt[:, :3, 3], atol=1e-3)  # the directions are still the estimate's
     np.testing.assert_allclose(bench.rebuild(T_est, T_gt, speeds < 0, "length"), T_est, atol=1e-12)
+
+
+def test_the_oracle_benchmarks_pitch_gate_touches_only_the_pairs_that_pitch_fast():
+    """bench_oracle.pitch_gated: a pair over the threshold takes the constant-acceleration motion of the three pairs
+    chosen before it (gate10: only where the search leaves it by over 10 %); the pairs under it, and the first four,
+    keep the search's motion. No data needed."""
+    from conftest import load_benchmark
+
+    bench = load_benchmark("bench_oracle")
+    dx = np.array([0.0, 0.50, 0.52, 0.54, 0.56, 0.80, 0.60, 0.61, 0.62])
+    dp = np.array([0.0, 0.5, 0.5, 0.5, 0.0, 0.3, 0.3, 0.0, 0.05])
+    accel = bench.pitch_gated(dx, dp, 0.2, "accel")
+    np.testing.assert_array_equal(accel[[0, 1, 2, 3, 4, 7, 8]], dx[[0, 1, 2, 3, 4, 7, 8]])
+    assert accel[5] == pytest.approx(np.mean(dx[2:5]) + (dx[4] - dx[2]) / 2)  # 0.58 for the search's 0.80
+    assert accel[6] == pytest.approx(np.mean(accel[3:6]) + (accel[5] - accel[3]) / 2)  # from the motions chosen
+    gate = bench.pitch_gated(dx, dp, 0.2, "gate10")
+    assert gate[5] == pytest.approx(accel[5])  # 38 % off the prior: replaced
+    assert gate[6] == dx[6]  # 0.60 against its prior's 0.58: 3 % off, kept
+    np.testing.assert_array_equal(bench.pitch_gated(dx, dp, 0.6, "accel"), dx)  # nothing over the threshold
+    near = np.full_like(dx, 0.4)
+    np.testing.assert_array_equal(bench.pitch_gated(dx, dp, 0.2, "alternative", near)[[5, 6]], [0.4, 0.4])
