@@ -24,11 +24,11 @@ forward motion of another run of the same frames (``--alt-runs``), each pair's t
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 from egoga import formats, metrics, trajectory
 
@@ -116,6 +116,13 @@ def pitch_gated(dx: np.ndarray, dpitch_deg: np.ndarray, threshold: float, mode: 
     return out
 
 
+def frames_columns(run: Path, *names: str) -> list[np.ndarray]:
+    """Columns of a run's ``*_frames.csv`` as float arrays, one row a frame (pair k: frame k-1 to k)."""
+    with open(next(run.glob("*_frames.csv")), newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    return [np.array([float(r[n]) for r in rows]) for n in names]
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--root", type=Path, required=True, help="KITTI root holding poses/")
@@ -165,16 +172,14 @@ def main(argv=None) -> int:
     else:
         if args.alt_runs and len(args.alt_runs) != len(args.runs):
             raise SystemExit("--alt-runs needs one run per --runs run, in the same order")
-        frames = [pd.read_csv(next(r.glob("*_frames.csv"))) for r in args.runs]
-        alts = [pd.read_csv(next(r.glob("*_frames.csv")))["dx"].to_numpy(float) for r in args.alt_runs]
+        frames = [frames_columns(r, "dx", "dpitch") for r in args.runs]
+        alts = [frames_columns(r, "dx")[0] for r in args.alt_runs]
         modes = GATE_MODES + (("alternative",) if alts else ())
         for threshold in (float(v) for v in args.pitch_gate.split(",")):
             for mode in modes:
                 pairs, picked = [], 0
-                for i, ((_, T_est, T_gt), f) in enumerate(zip(runs, frames)):
-                    dx = f["dx"].to_numpy(float)
-                    out = pitch_gated(dx, np.degrees(f["dpitch"].to_numpy(float)), threshold, mode,
-                                      alts[i] if alts else None)
+                for i, ((_, T_est, T_gt), (dx, dpitch)) in enumerate(zip(runs, frames)):
+                    out = pitch_gated(dx, np.degrees(dpitch), threshold, mode, alts[i] if alts else None)
                     picked += int(np.sum(out[1:] != dx[1:]))
                     factor = np.where(dx[1:] > 1e-6, out[1:] / np.maximum(dx[1:], 1e-6), 1.0)
                     pairs.append((T_gt, rescaled(T_est, factor)))
