@@ -40,25 +40,35 @@ def relative(T: np.ndarray) -> np.ndarray:
     return np.einsum("nij,njk->nik", np.linalg.inv(T[:-1]), T[1:])
 
 
+def compose(first: np.ndarray, rel: np.ndarray) -> np.ndarray:
+    """Poses from ``first`` (4x4) and consecutive relative poses ``rel`` (N-1, 4, 4): :func:`relative` undone."""
+    out = np.empty((len(rel) + 1, 4, 4))
+    out[0] = first
+    for k in range(len(rel)):
+        out[k + 1] = out[k] @ rel[k]
+    return out
+
+
+def rescaled(T_est: np.ndarray, factor: np.ndarray) -> np.ndarray:
+    """The estimated poses with each pair's translation scaled by ``factor`` (one per pair), composed again."""
+    rel = relative(T_est)
+    rel[:, :3, 3] *= np.asarray(factor, float)[:, None]
+    return compose(T_est[0], rel)
+
+
 def rebuild(T_est: np.ndarray, T_gt: np.ndarray, pick: np.ndarray, what: str) -> np.ndarray:
     """The estimated poses with the picked pairs' translation length (``what = "length"``) or rotation
     (``"rotation"``) taken from the ground truth, composed again from the estimate's first pose."""
     rel_e, rel_g = relative(T_est), relative(T_gt)
-    rel = rel_e.copy()
     if what == "length":
         n_e = np.linalg.norm(rel_e[:, :3, 3], axis=1)
         n_g = np.linalg.norm(rel_g[:, :3, 3], axis=1)
         ratio = np.where(n_e > 1e-9, n_g / np.maximum(n_e, 1e-9), 1.0)
-        rel[pick, :3, 3] *= ratio[pick, None]
-    elif what == "rotation":
-        rel[pick, :3, :3] = rel_g[pick, :3, :3]
-    else:
-        raise ValueError(what)
-    out = np.empty_like(T_est)
-    out[0] = T_est[0]
-    for k in range(len(rel)):
-        out[k + 1] = out[k] @ rel[k]
-    return out
+        return rescaled(T_est, np.where(pick, ratio, 1.0))
+    if what == "rotation":
+        rel_e[pick, :3, :3] = rel_g[pick, :3, :3]
+        return compose(T_est[0], rel_e)
+    raise ValueError(what)
 
 
 def load_run(run: Path, root: Path) -> tuple[str, np.ndarray, np.ndarray]:
@@ -71,17 +81,6 @@ def load_run(run: Path, root: Path) -> tuple[str, np.ndarray, np.ndarray]:
     if len(T_gt) != len(T_est):
         raise SystemExit(f"{run}: {len(T_est)} poses, but the ground truth of {seq} has {len(T_gt)}")
     return seq, T_est, T_gt
-
-
-def rescaled(T_est: np.ndarray, factor: np.ndarray) -> np.ndarray:
-    """The estimated poses with each pair's translation scaled by ``factor`` (one per pair), composed again."""
-    rel = relative(T_est)
-    rel[:, :3, 3] *= np.asarray(factor, float)[:, None]
-    out = np.empty_like(T_est)
-    out[0] = T_est[0]
-    for k in range(len(rel)):
-        out[k + 1] = out[k] @ rel[k]
-    return out
 
 
 #: what a pair that pitches fast takes in the pitch-gate rows: the constant-acceleration motion of the three
