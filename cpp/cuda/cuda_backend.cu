@@ -19,6 +19,7 @@
 #include <map>
 #include <memory>
 #include <mutex>
+#include <optional>
 #include <sstream>
 #include <string>
 #include <utility>
@@ -942,9 +943,9 @@ bool cuda_device_usable(std::string* why, int ordinal) {
   if (device < 0) e = cudaGetDevice(&device);
   if (e == cudaSuccess && device >= n) e = cudaErrorInvalidDevice;
   // The kernel's attributes are the current device's: asked on the one the backend will take.
-  std::unique_ptr<DeviceGuard> on;
+  std::optional<DeviceGuard> on;
   if (e == cudaSuccess) {
-    on = std::make_unique<DeviceGuard>(device, true);
+    on.emplace(device, true);
     e = on->error();
     if (e == cudaSuccess) e = cudaFuncGetAttributes(&fa, ga_kernel);
   }
