@@ -117,8 +117,14 @@ def pitch_gated(dx: np.ndarray, dpitch_deg: np.ndarray, threshold: float, mode: 
 
 def frames_columns(run: Path, *names: str) -> list[np.ndarray]:
     """Columns of a run's ``*_frames.csv`` as float arrays, one row a frame (pair k: frame k-1 to k)."""
-    with open(next(run.glob("*_frames.csv")), newline="") as fh:
+    files = sorted(run.glob("*_frames.csv"))
+    if len(files) != 1:
+        raise SystemExit(f"{run}: expected one *_frames.csv, found {len(files)}")
+    with open(files[0], newline="") as fh:
         rows = list(csv.DictReader(fh))
+    missing = [n for n in names if rows and n not in rows[0]]
+    if missing:
+        raise SystemExit(f"{files[0]}: no column {', '.join(missing)}")
     return [np.array([float(r[n]) for r in rows]) for n in names]
 
 
