@@ -372,6 +372,18 @@ NB_MODULE(_core, m) {
           "entry True says the camera did not translate (the pair is taken as at rest, flag stationary), a fifth is the "
           "translation's measured length [m] (NaN: none), which the speed gate then measures the search against.")
       .def(
+          "texture_std",
+          [](const egoga::Odometry& o, nb::handle image) {
+            const U8Image img = image_arg(image);
+            const egoga::ImageView v = view_of(img);
+            nb::gil_scoped_release release;
+            return o.texture_std(v);
+          },
+          "image"_a,
+          "Grey-level standard deviation of the frame's BEV as the frame is (without normalize_intensity's "
+          "map): 0 for a frame washed out wherever the BEV reads it, whatever the rest of the image holds. "
+          "Changes nothing; safe from another thread while a frame registers.")
+      .def(
           "register_frames",
           [](egoga::Odometry& o, const std::vector<nb::object>& images, const std::vector<double>& timestamps,
              nb::handle rotations) {

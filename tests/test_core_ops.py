@@ -10,7 +10,7 @@ import pytest
 from egoga import _core, trajectory
 from egoga import config as config_mod
 from egoga.datasets.synthetic import DEFAULT_CAMERA
-from egoga.errors import ConfigError
+from egoga.errors import ConfigError, FrameError
 
 
 def test_philox_known_answers():
@@ -979,6 +979,35 @@ def test_normalized_run_registers_the_mapped_frames():
     off.reset()
     raw = off.register_frames(images, t)
     assert any(a.cost != b.cost for a, b in zip(raw[1:], got[1:]))  # the mapping did change the frames
+
+
+def test_texture_std_is_the_bevs_whatever_the_sky_holds():
+    """Odometry.texture_std: the std of the frame's BEV as the step computes it (FrameResult.texture_std,
+    raw grey levels), untouched by the rows the BEV does not read; a frame washed out on the road with a
+    textured sky reads 0, as the step's own test reads it with normalize_intensity (which maps the frame by
+    its whole image's moments) and flags it textureless; it changes nothing; a frame of another size is a
+    FrameError."""
+    from egoga import config as config_mod
+
+    ds, off = _normalized_odometry(False, frames=3)
+    _, on = _normalized_odometry(True, frames=3)
+    core = config_mod.core_config(config_mod.load_config(None, {}), ds.camera)
+    v0 = _core.bev_footprint(core.camera, core.bev)[1]
+    images = [ds[i].image for i in range(3)]
+    stds = [off.texture_std(im) for im in images]
+    assert off.frames == 0 and min(stds) > 10
+    got = off.register_frames(images, list(ds.timestamps))
+    assert [r.texture_std for r in got] == stds
+    sky = images[1].copy()
+    sky[:v0] = np.random.default_rng(0).integers(0, 255, sky[:v0].shape, dtype=np.uint8)
+    assert on.texture_std(sky) == stds[1]  # the rows above the footprint are not read
+    washed = np.full_like(images[1], 255)
+    washed[:v0] = sky[:v0]
+    assert _core.grey_moments(washed)[1] > 50 and on.texture_std(washed) == 0.0
+    r = on.register_frames([images[0], washed], list(ds.timestamps[:2]))[1]
+    assert r.texture_std == 0.0 and r.flags & _core.FLAG_TEXTURELESS
+    with pytest.raises(FrameError):
+        on.texture_std(images[0][:, :-1])
 
 
 def test_normalized_run_takes_out_a_per_frame_gain():

@@ -78,6 +78,8 @@ def test_defaults_are_off_and_the_pipeline_leaves_the_dataset_alone(clean):
     ({"washout_every": 4, "washout_frames": 4}, r"disturb\.washout_frames must be in \[1, washout_every\)"),
     ({"washout_every": 4, "washout_frames": 0}, r"disturb\.washout_frames must be in \[1, washout_every\)"),
     ({"washout_frames": 8}, r"disturb\.washout_frames is set \(8\) but disturb\.washout_every is 0"),
+    ({"washout_sky": 0.3}, r"disturb\.washout_sky is set \(0\.3\) but disturb\.washout_every is 0"),
+    ({"washout_every": 4, "washout_sky": 1.0}, r"disturb\.washout_sky must be a number in \[0, 0\.9\]"),
     ({"washout_every": 4, "washout_frames": True}, r"disturb\.washout_frames must be an integer"),
     ({"washout_every": 4, "washout_frames": 2.5}, r"disturb\.washout_frames must be an integer"),
     ({"seed": -3}, r"disturb\.seed must be >= 0"),
@@ -203,6 +205,15 @@ def test_washed_out_frames_are_white_where_the_period_says_and_nowhere_else(clea
     fast = DisturbedDataset(clean, {"washout_every": 5, "washout_frames": 2, "speedup": 2})  # sources 0 2 4 6 8 10
     assert [int(fast.source_index[i]) for i in range(len(fast)) if (fast[i].image == 255).all()] == [4, 8]
     assert disturb.is_active({"washout_every": 5}) and not disturb.is_active({"washout_frames": 2})
+    # washout_sky: a washed-out frame keeps its top rows as the source shows them, the rest white
+    sky = DisturbedDataset(clean, {"washout_every": 5, "washout_frames": 2, "washout_sky": 0.25})
+    rows = int(round(0.25 * clean[3].image.shape[0]))
+    for i in range(FRAMES):
+        if i in white:
+            np.testing.assert_array_equal(sky[i].image[:rows], clean[i].image[:rows])
+            assert (sky[i].image[rows:] == 255).all() and not (sky[i].image == 255).all()
+        else:
+            np.testing.assert_array_equal(sky[i].image, clean[i].image)
 
 
 def test_a_speedup_keeps_every_nth_frame_at_the_sources_interval(clean):

@@ -121,7 +121,8 @@ def test_one_thread_at_a_time():
 
 
 class _HashRotation:
-    """A front end for push's tests: nothing where either frame has no texture (grey-level std under 2),
+    """A front end for push's tests: nothing where either frame has no texture on the road (grey-level std
+    of its lowest third under 2),
     else a yaw that a hash of the second frame's pixels gives (deterministic; no rotation of the road's),
     scaled by the pairs it spans, so that a span's share differs from a pair's own and from the constant
     velocity."""
@@ -135,7 +136,7 @@ class _HashRotation:
         from egoga.rotation import RotationEstimate
 
         self.pairs_measured += max_pairs == 1
-        if a.std() < 2 or b.std() < 2:
+        if any(im[2 * len(im) // 3:].std() < 2 for im in (a, b)):  # blank, or washed out on the road
             return None
         turn = 1e-3 * max_pairs * ((int(b[::5, ::5].astype(np.int64).sum()) % 1000) / 1000 - 0.5)
         return RotationEstimate(turn, 0.0, 0.0, 100, "essential", (1e-5, 1e-5, 1e-5))
@@ -154,14 +155,17 @@ def _pushed(est, ds, counts=None):
     return out + est.flush()
 
 
-def test_push_gives_the_pipelines_poses_over_stretches_without_texture(tmp_path, monkeypatch):
+@pytest.mark.parametrize("sky", [False, True], ids=["white", "white-on-the-road"])
+def test_push_gives_the_pipelines_poses_over_stretches_without_texture(tmp_path, monkeypatch, sky):
     """The built-in road, 40 frames, white frames 0 (no frame before it), 6-7 (spanned: three pairs), 14-17
     (four frames, five pairs: span_pairs, the most), 24-28 (five frames, over it: held until the fifth, then
     let through) and 38-39 (to the end: flush), with a stub front end (_HashRotation), since the road's own
     does not measure a span. push holds each spanned stretch until the frame after it and then gives the
     stretch and that frame; its poses and flags are the pipeline's (chunk 7: stretches across a chunk's
-    end); step's are not."""
-    from egoga import disturb
+    end); step's are not. `sky`: the white frames keep texture above the rows the BEV reads (a dark corner
+    of a frame the sun washes out), which lifts the whole image's std to about 60 grey levels while its BEV
+    stays blank: the same stretches, found by the BEV's std as the core's textureless test finds them."""
+    from egoga import _core, disturb
     from egoga.pipeline import flag_names
 
     fronts: list[_HashRotation] = []
@@ -179,12 +183,18 @@ def test_push_gives_the_pipelines_poses_over_stretches_without_texture(tmp_path,
         def __getitem__(self, i):
             f = self.src[i]
             if i in white:
-                f.image = np.full_like(f.image, 255)
+                im = np.full_like(f.image, 255)
+                if sky:  # seeded noise in the rows above the BEV's footprint
+                    im[:v0] = np.random.default_rng(i).integers(0, 200, im[:v0].shape, dtype=np.uint8)
+                f.image = im
             return f
 
     src = open_dataset("synthetic", max_frames=40)
-    ds = White(src)
     cfg = config_mod.load_config(None, {"device": "cpu"}, base=src.config_defaults)
+    core = config_mod.core_config(cfg, src.camera)
+    v0 = _core.bev_footprint(core.camera, core.bev)[1]
+    ds = White(src)
+    assert (_core.grey_moments(ds[6].image)[1] > 30) == sky  # a whole-image test would miss the stretch
     lut = OdometryPipeline(src, cfg).build_lut()
     lut.save(tmp_path / "lut.csv")
     cfg = config_mod.merge(cfg, {"lut": {"path": str(tmp_path / "lut.csv")}})

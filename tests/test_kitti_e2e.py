@@ -836,19 +836,29 @@ def test_a_washed_out_stretch_turns_with_the_rotation_measured_across_it(kitti_r
     38-40 lie in the junction turn, where the yaw rate falls from 2.8 to 2.2 deg a pair: the constant
     velocity carries 8.97 deg over the three pairs for the truth's 7.45, the span 7.37 (measured; 18-20:
     6.11 and 6.28 for 6.32). 58-59 run to the end of the frames: left to the core. Splitting a stretch
-    across a chunk's end (chunk 19) changes nothing."""
+    across a chunk's end (chunk 19) changes nothing. White frames that keep their top 30 % of rows as the
+    scene shows them (`washout_sky`: the whole image has texture, the road none) are the same stretches:
+    the same spans, and the same shares of them, for the pairs into and out of each stretch, while the
+    front end measures the pair between its two frames on their top rows (19: 2.051 deg for the truth's
+    2.072; 39: 2.487 for 2.483; 59, at the end, too)."""
     from egoga.datasets import open_dataset
     from egoga.pipeline import OdometryPipeline
 
     src = open_dataset("kitti", root=kitti_root, sequence="07", max_frames=60)
 
-    def run(span, chunk=32):
-        cfg = config_mod.load_config(None, {"device": "cpu", "disturb": {"washout_every": 20, "washout_frames": 2},
-                                            "rotation": {"span_pairs": span}})
+    def run(span, chunk=32, sky=0.0):
+        washout = {"washout_every": 20, "washout_frames": 2, "washout_sky": sky}
+        cfg = config_mod.load_config(None, {"device": "cpu", "disturb": washout, "rotation": {"span_pairs": span}})
         return OdometryPipeline(src, cfg, chunk=chunk).run()
 
-    on, off, split = run(5), run(0), run(5, chunk=19)
+    on, off, split, sky = run(5), run(0), run(5, chunk=19), run(5, sky=0.3)
     np.testing.assert_array_equal(on.poses, split.poses)
+    assert [f["rotation_span"] for f in sky.per_frame] == [1 if k in (19, 39, 59) else f["rotation_span"]
+                                                           for k, f in enumerate(on.per_frame)]
+    shared = (18, 20, 38, 40)
+    assert [sky.per_frame[k]["dtheta"] for k in shared] == [on.per_frame[k]["dtheta"] for k in shared]
+    for k in (19, 39, 59):
+        assert abs(math.degrees(sky.per_frame[k]["dtheta"] - sky.per_frame[k]["gt_dtheta"])) < 0.05, k
     assert on.summary["rotation_spanned_pairs"] == 6 and off.summary["rotation_spanned_pairs"] == 0
     for r in (on, off):
         assert [k for k, f in enumerate(r.per_frame) if "textureless" in f["flags"]] == [18, 19, 20, 38, 39, 40, 58, 59]

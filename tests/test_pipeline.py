@@ -445,7 +445,7 @@ class _SpanFrames:
         from egoga.pipeline import _Spans
 
         self.spans = []
-        spans = _Spans(self, self, max_pairs, 2.0)
+        spans = _Spans(self, self, max_pairs, 2.0, lambda im: float(im.std()))  # 4x4 frames: the whole is the BEV
         out, before = [], None
         for a in range(0, self.n, chunk):
             images = self.images[a:a + chunk]

@@ -32,6 +32,40 @@ StepResult Backend::process(const StepRequest& q) {
   return r;
 }
 
+FrameStats resample_bev(const BevMap& map, const ImageView& image, float* out) {
+  check_frame(image, map);
+  const int n = map.grid.rows * map.grid.cols;
+  StatsAccum total;
+#if defined(EGOGA_HAVE_OPENMP)
+#pragma omp parallel
+#endif
+  {
+    StatsAccum local;
+#if defined(EGOGA_HAVE_OPENMP)
+#pragma omp for schedule(static)
+#endif
+    for (int i = 0; i < n; ++i) {
+      if (!map.valid[i]) {
+        if (out != nullptr) out[i] = 0.0f;
+        continue;
+      }
+      const float v = bev_cell_value(image.data, image.stride, image.width, image.height, map.map_u.data(),
+                                     map.map_v.data(), n, map.taps, i);
+      if (out != nullptr) out[i] = v;
+      accumulate_stat(v, &local);
+    }
+#if defined(EGOGA_HAVE_OPENMP)
+#pragma omp critical
+#endif
+    {
+      total.s1 += local.s1;
+      total.s2 += local.s2;
+      total.n += local.n;
+    }
+  }
+  return finish_stats(total);
+}
+
 std::vector<int> selection_order(const std::vector<double>& cost) {
   std::vector<int> order(cost.size());
   std::iota(order.begin(), order.end(), 0);
@@ -72,37 +106,7 @@ class CpuBackend final : public Backend {
 
   FrameStats load_frame(const ImageView& image, int slot) override {
     check_slot(slot);
-    check_frame(image, map_);
-    std::vector<float>& out = bev_[slot];
-    const int n = static_cast<int>(out.size());
-    StatsAccum total;
-#if defined(EGOGA_HAVE_OPENMP)
-#pragma omp parallel
-#endif
-    {
-      StatsAccum local;
-#if defined(EGOGA_HAVE_OPENMP)
-#pragma omp for schedule(static)
-#endif
-      for (int i = 0; i < n; ++i) {
-        if (!map_.valid[i]) {
-          out[i] = 0.0f;
-          continue;
-        }
-        out[i] = bev_cell_value(image.data, image.stride, image.width, image.height, map_.map_u.data(),
-                                map_.map_v.data(), n, map_.taps, i);
-        accumulate_stat(out[i], &local);
-      }
-#if defined(EGOGA_HAVE_OPENMP)
-#pragma omp critical
-#endif
-      {
-        total.s1 += local.s1;
-        total.s2 += local.s2;
-        total.n += local.n;
-      }
-    }
-    slot_stats_[slot] = finish_stats(total);
+    slot_stats_[slot] = resample_bev(map_, image, bev_[slot].data());
     return slot_stats_[slot];
   }
 

@@ -564,6 +564,10 @@ void check_timestamp(double t, const double* last, const std::string& where) {
 
 }  // namespace
 
+double Odometry::texture_std(const ImageView& image) const {
+  return resample_bev(map_, image, nullptr).stddev;
+}
+
 FrameResult Odometry::register_frame(const ImageView& image, double timestamp,
                                      const std::optional<RotationPrior>& rotation) {
   const Exclusive hold(*this);

@@ -142,6 +142,9 @@ int main() {
   // an 8-bit 240 x 180 image of this texture allows.
   expect(std::fabs(r1.motion.dtheta - 0.01) < 3e-3, "dtheta recovered to 3 mrad");
   expect(std::fabs(odo.pose().x - r1.motion.dx) < 1e-6, "pose composed");
+  // texture_std: the BEV's std as the step computes it (here the image is the BEV), changing nothing.
+  expect(odo.texture_std(v1) == r1.texture_std && r1.texture_std > 10.0 && odo.frames() == 2,
+         "texture_std: the step's BEV std");
   std::printf("motion %.4f %.4f %.5f cost %.2f generations %d\n", r1.motion.dx, r1.motion.dy, r1.motion.dtheta,
               r1.cost, r1.generations);
   // The last result is kept for a caller whose return was interrupted: register_frame's, register_frames'

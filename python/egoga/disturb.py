@@ -49,6 +49,10 @@ replaces all of them):
     out. The rule is on the source index, so with ``speedup`` or ``drop_every`` a period can wash out
     none of the kept frames (``speedup = 3, washout_every = 3``: only sources ``3k + 2``, none kept);
     choose ``washout_every`` a multiple of ``speedup``.
+``washout_sky`` (float in [0, 0.9], default 0)
+    A washed-out frame keeps the top ``washout_sky`` of its rows as the source frame shows them (the
+    sky, trees and facades that the glare on the road leaves dark): its whole image then has texture,
+    its road none. Needs ``washout_every``.
 
 The result is rounded and clipped to 8 bits once, at the end. ``seed`` (int >= 0) keys every draw.
 """
@@ -75,6 +79,7 @@ DEFAULTS: dict[str, Any] = {
     "speedup": 0,
     "washout_every": 0,
     "washout_frames": 1,
+    "washout_sky": 0.0,
     "seed": 0,
 }
 
@@ -106,6 +111,7 @@ def check_spec(spec: dict[str, Any]) -> dict[str, Any]:
         "occluder_fraction": _number(s, "occluder_fraction", 0.0, MAX_OCCLUDER_FRACTION, "(of the frame)"),
         "gain_jitter": _number(s, "gain_jitter", 0.0, 0.9, "(relative gain)"),
         "offset_jitter": _number(s, "offset_jitter", 0.0, 255.0, "[grey levels]"),
+        "washout_sky": _number(s, "washout_sky", 0.0, 0.9, "(of the rows, from the top)"),
     }
     for key in ("drop_every", "speedup", "washout_every", "washout_frames", "seed"):
         v = s[key]
@@ -125,6 +131,9 @@ def check_spec(spec: dict[str, Any]) -> dict[str, Any]:
                           f"got {s['washout_frames']!r}")
     if s["washout_every"] == 0 and s["washout_frames"] != DEFAULTS["washout_frames"]:
         raise ConfigError(f"disturb.washout_frames is set ({s['washout_frames']!r}) but disturb.washout_every is 0 "
+                          f"(off): set washout_every too")
+    if s["washout_every"] == 0 and out["washout_sky"] > 0:
+        raise ConfigError(f"disturb.washout_sky is set ({s['washout_sky']!r}) but disturb.washout_every is 0 "
                           f"(off): set washout_every too")
     if s["seed"] < 0:
         raise ConfigError(f"disturb.seed must be >= 0, got {s['seed']!r}")
@@ -221,10 +230,13 @@ class DisturbedDataset(Dataset):
 
     def disturb(self, image: np.ndarray, src: int) -> np.ndarray:
         """Source frame ``src``'s image (uint8) disturbed: blur, occluders, gain/offset, noise; uniform white
-        where it is washed out."""
+        where it is washed out, but for its top ``washout_sky`` of the rows, as the source shows them."""
         s = self.spec
         if self.washed_out(src):
-            return np.full_like(image, 255)
+            out = np.full_like(image, 255)
+            rows = int(round(s["washout_sky"] * image.shape[0]))
+            out[:rows] = image[:rows]
+            return out
         img = image.astype(np.float32)
         if s["blur_px"] > 0:
             img = self.blur(img)

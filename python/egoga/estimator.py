@@ -193,8 +193,8 @@ class Estimator:
 
     def push(self, image: np.ndarray, timestamp: float) -> list:
         """Register the next frame as ``egoga run`` would: the FrameResults of the frames now due, in
-        order. That is this frame's alone, except over a stretch of frames without texture (grey-level
-        std under ``odometry.min_texture_std``) after a frame with texture: its frames are held back
+        order. That is this frame's alone, except over a stretch of frames without texture (their BEV's
+        grey-level std under ``odometry.min_texture_std``) after a frame with texture: its frames are held back
         (``[]``) until the frame after it arrives, which measures the stretch's turn over its span
         (``rotation.span_pairs``: at most that many pairs, so one frame fewer held), and then come all
         together with it. A longer stretch is let through as it comes, with the constant velocity. ``flush()`` gives
@@ -312,9 +312,9 @@ class Estimator:
         return (self.rotation.precise_estimate(*pair) if pair[0] is not None else None), last
 
     def _blank(self, img: np.ndarray) -> bool:
-        from egoga import _core
-
-        return bool(_core.grey_moments(img)[1] < self._min_std)
+        """No texture on the road: the frame's BEV under ``odometry.min_texture_std``, as egoga run's spans
+        take it (pipeline._Spans)."""
+        return bool(self.odometry.texture_std(img) < self._min_std)
 
     def _checked(self, image) -> np.ndarray:
         """The frame, refused unless uint8 grey of the camera's size; a copy of its own, since the

@@ -100,8 +100,9 @@ def span_shares(pipeline: OdometryPipeline, rotation, before: np.ndarray, after:
 
 
 class _Spans:
-    """Frames without texture (washed out, blank: grey-level std under ``odometry.min_texture_std`` over the
-    whole image) measure nothing, in the image front end or on the BEV, and fail both of their pairs. A
+    """Frames without texture (washed out, blank: their BEV's grey-level std under ``odometry.min_texture_std``,
+    ``texture``'s, the core's textureless test; a frame washed out on the road but not in a corner of the sky
+    is one) measure nothing, in the image front end or on the BEV, and fail both of their pairs. A
     stretch of such frames k..q-1 between two frames with texture is measured over its span instead, frame
     k-1 to frame q, and shared over its pairs k..q by their parts of the span's time (RotationEstimate.share:
     a dropped frame makes a pair twice as long). The core then falls back
@@ -114,11 +115,12 @@ class _Spans:
     ``carry``. A stretch of more than ``max_pairs`` pairs, one at the start of the sequence or running to
     its end, and a span the front end cannot measure either are left to the core."""
 
-    def __init__(self, pipeline: OdometryPipeline, rotation, max_pairs: int, min_std: float):
+    def __init__(self, pipeline: OdometryPipeline, rotation, max_pairs: int, min_std: float, texture):
         self.pipeline = pipeline
         self.rotation = rotation
         self.max_pairs = max_pairs
         self.min_std = min_std
+        self.texture = texture  # image -> its BEV's grey-level std (the core's Odometry.texture_std)
         self.carry: dict[int, Any] = {}
         self.decided = 0  # the pairs up to this one were decided by an earlier chunk
         self.ahead: dict[int, np.ndarray] = {}  # frames after a chunk decoded for a stretch reaching past it
@@ -134,7 +136,7 @@ class _Spans:
         return self.ahead[k]
 
     def _blank(self, image: np.ndarray) -> bool:
-        return _core.grey_moments(image)[1] < self.min_std
+        return self.texture(image) < self.min_std
 
     def fill(self, first: int, images: list, before, rots: list) -> list:
         """`rots`, the front end's estimates of pairs first.. (pair k: frame k-1 to k, None where it
@@ -381,7 +383,8 @@ class OdometryPipeline:
 
         span_pairs = int(self.config["rotation"]["span_pairs"])
         min_std = float(self.config["odometry"]["min_texture_std"])
-        spans = _Spans(self, rotation, span_pairs, min_std) if rotation is not None and span_pairs > 1 else None
+        spans = (_Spans(self, rotation, span_pairs, min_std, odo.texture_std)
+                 if rotation is not None and span_pairs > 1 else None)
 
         def decode(a: int, b: int):
             frames = [self.checked_frame(i) for i in range(a, b)]

@@ -181,4 +181,10 @@ std::unique_ptr<Backend> make_backend(Device device, std::string* note, int cuda
 /// Make the CPU backend (std::thread or OpenMP parallel over candidates).
 std::unique_ptr<Backend> make_cpu_backend();
 
+/// Resample an 8-bit frame onto `map`'s BEV on the host (bev_cell_value over the valid cells; OpenMP
+/// when available) and return the BEV's texture statistics; `out` (if not null) receives the BEV,
+/// row-major, 0 in invalid cells, and must hold grid.rows x grid.cols values. The CPU backend's
+/// load_frame. Throws FrameError unless the frame has `map`'s camera size.
+FrameStats resample_bev(const BevMap& map, const ImageView& image, float* out);
+
 }  // namespace egoga

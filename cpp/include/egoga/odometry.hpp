@@ -376,6 +376,13 @@ class Odometry {
   /// The constant-velocity prior of the next search: the last searched motion, with the running
   /// mean of the attitude as its pitch and roll (GaConfig::plane_smoothing).
   Motion prior() const { return prior_; }
+  /// The grey-level standard deviation of `image`'s BEV, resampled as the frame is, without
+  /// normalize_intensity's map. The step's textureless test (kFlagTextureless, FrameResult::texture_std)
+  /// takes the mapped frame's, which differs by the map's gain, and not at all for a frame uniform
+  /// wherever the BEV reads it (washed out on the road, whatever the rest of the image holds): both
+  /// read 0 there. It reads the BEV map only and changes nothing, so it may run on another thread
+  /// while a frame registers. Throws FrameError on a frame of another size.
+  double texture_std(const ImageView& image) const;
 
   /// Holds the estimator for one call (register_frame, register_frames, reset; the bindings' diagnostics
   /// take it too): constructed while another holds it, it throws UsageError.
