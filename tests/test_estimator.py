@@ -74,6 +74,25 @@ def test_a_kitti_stream_gives_the_pipelines_poses(kitti_root, tmp_path, block):
         assert run.motions[:, 0].min() > 1.0, run.motions[:, 0]
 
 
+def test_the_entry_points_are_egogas_own_and_load_on_first_use():
+    import subprocess
+    import sys
+
+    code = ("import sys, egoga; assert 'egoga.pipeline' not in sys.modules; "
+            "from egoga import Estimator, CameraSpec, OdometryPipeline, open_dataset; "
+            "import egoga.estimator, egoga.datasets, egoga.pipeline; "
+            "assert Estimator is egoga.estimator.Estimator and CameraSpec is egoga.datasets.CameraSpec; "
+            "assert OdometryPipeline is egoga.pipeline.OdometryPipeline; "
+            "assert open_dataset is egoga.datasets.open_dataset; "
+            "assert set(egoga.__all__) <= set(dir(egoga))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    import egoga
+
+    with pytest.raises(AttributeError, match="no attribute 'Estimater'"):
+        egoga.Estimater  # noqa: B018
+
+
 def test_bad_frames_and_arguments():
     ds = open_dataset("synthetic", max_frames=3)
     with pytest.warns(UserWarning, match="built-in road motions"):
