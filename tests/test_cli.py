@@ -58,6 +58,22 @@ def test_help_lists_commands():
         assert cmd in res.stdout
 
 
+@pytest.mark.parametrize("cmd, shown", [
+    (("eval",), ("KITTI segment lengths [m]", "[default: the devkit's 100-800 m", "positive down [rad]")),
+    (("lut", "build"), ("above the road [m] [default: the effective height", "positive down [rad]")),
+])
+def test_help_keeps_its_units_and_defaults(cmd, shown):
+    """Square brackets in the help (units, a default said in words) are text, not markup to drop: with rich
+    markup on, "[m]" and "[default: ...]" vanished from every option's help."""
+    import re
+
+    res = _invoke(*cmd, "--help")
+    assert res.exit_code == 0, res.output
+    text = re.sub(r"\s+", " ", res.stdout)
+    for s in shown:
+        assert s in text, (s, text[:2000])
+
+
 # -- config files --------------------------------------------------------------------------------
 
 TOML = """\

@@ -21,7 +21,9 @@ from rich.table import Table
 
 from egoga.errors import EgogaError
 
-app = typer.Typer(add_completion=False, no_args_is_help=False, rich_markup_mode="rich",
+# No markup in the help: its square brackets are units ("[m]") and defaults said in words ("[default: ...]"),
+# which rich markup dropped as tags.
+app = typer.Typer(add_completion=False, no_args_is_help=False, rich_markup_mode=None,
                   help="egoga: planar ego-motion from camera frames by genetic search on a bird's-eye view.")
 lut_app = typer.Typer(add_completion=False, help="Build motion lookup tables (Algorithm 1).")
 app.add_typer(lut_app, name="lut")
