@@ -1010,6 +1010,26 @@ def test_texture_std_is_the_bevs_whatever_the_sky_holds():
         on.texture_std(images[0][:, :-1])
 
 
+def test_a_frame_of_noise_alone_is_textureless_whatever_its_normalisation():
+    """A washed-out frame with its sensor's noise left (246 +- 3 grey levels): its whole image's std (3) is over
+    min_texture_std (2), so normalize_intensity maps it with a gain of about 6 (the reference's std, 18, over
+    3), and its BEV's std (1.4 as the camera gave it: the cells average the noise down) would read 8 on the
+    mapped frame. The textureless test takes the gain out: the pair is textureless, as Odometry.texture_std says, and
+    no search runs on the noise (without the gain taken out it did, and fell back only for its low
+    confidence). FrameResult.texture_std is the camera's, the mapped BEV's over the gain."""
+    ds, on = _normalized_odometry(True, frames=4)
+    _, off = _normalized_odometry(False, frames=4)
+    noise = np.clip(np.rint(246 + 3 * np.random.default_rng(1).standard_normal(ds[0].image.shape)), 0, 255)
+    noise = noise.astype(np.uint8)
+    assert _core.grey_moments(noise)[1] > 2.9 and on.texture_std(noise) < 1.5
+    images = [ds[0].image, ds[1].image, noise, ds[3].image]
+    for odo in (on, off):
+        r = odo.register_frames(images, list(ds.timestamps))
+        assert [bool(x.flags & _core.FLAG_TEXTURELESS) for x in r] == [False, False, True, True]
+        assert r[2].generations == 0 and r[2].texture_std == pytest.approx(on.texture_std(noise), abs=0.05)
+        assert r[1].texture_std == pytest.approx(on.texture_std(images[1]), rel=0.02)
+
+
 def test_normalized_run_takes_out_a_per_frame_gain():
     """Every other frame at twice the contrast (exact in 8 bits): with normalize_intensity the run is
     as accurate as on the unchanged frames; on raw grey levels every pair is lost."""

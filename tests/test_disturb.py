@@ -79,6 +79,8 @@ def test_defaults_are_off_and_the_pipeline_leaves_the_dataset_alone(clean):
     ({"washout_every": 4, "washout_frames": 0}, r"disturb\.washout_frames must be in \[1, washout_every\)"),
     ({"washout_frames": 8}, r"disturb\.washout_frames is set \(8\) but disturb\.washout_every is 0"),
     ({"washout_sky": 0.3}, r"disturb\.washout_sky is set \(0\.3\) but disturb\.washout_every is 0"),
+    ({"washout_noise": 3}, r"disturb\.washout_noise is set \(3\) but disturb\.washout_every is 0"),
+    ({"washout_every": 4, "washout_noise": -1.0}, r"disturb\.washout_noise must be a number in \[0, 40\]"),
     ({"washout_every": 4, "washout_sky": 1.0}, r"disturb\.washout_sky must be a number in \[0, 0\.9\]"),
     ({"washout_every": 4, "washout_frames": True}, r"disturb\.washout_frames must be an integer"),
     ({"washout_every": 4, "washout_frames": 2.5}, r"disturb\.washout_frames must be an integer"),
@@ -214,6 +216,14 @@ def test_washed_out_frames_are_white_where_the_period_says_and_nowhere_else(clea
             assert (sky[i].image[rows:] == 255).all() and not (sky[i].image == 255).all()
         else:
             np.testing.assert_array_equal(sky[i].image, clean[i].image)
+    # washout_noise: 255 - 3 sigma plus that noise, seeded, under the sky's rows
+    spec = {"washout_every": 5, "washout_frames": 2, "washout_noise": 3.0, "washout_sky": 0.25}
+    noisy = DisturbedDataset(clean, spec)
+    im = noisy[3].image
+    np.testing.assert_array_equal(im[:rows], clean[3].image[:rows])
+    assert abs(im[rows:].mean() - 246) < 0.2 and abs(im[rows:].std() - 3) < 0.2
+    np.testing.assert_array_equal(noisy[3].image, im)  # the same draw again
+    assert not np.array_equal(noisy[4].image[rows:], im[rows:])
 
 
 def test_a_speedup_keeps_every_nth_frame_at_the_sources_interval(clean):

@@ -840,19 +840,26 @@ def test_a_washed_out_stretch_turns_with_the_rotation_measured_across_it(kitti_r
     scene shows them (`washout_sky`: the whole image has texture, the road none) are the same stretches:
     the same spans, and the same shares of them, for the pairs into and out of each stretch, while the
     front end measures the pair between its two frames on their top rows (19: 2.051 deg for the truth's
-    2.072; 39: 2.487 for 2.483; 59, at the end, too)."""
+    2.072; 39: 2.487 for 2.483; 59, at the end, too). Frames of sensor noise alone instead of white
+    (`washout_noise` 3: 246 +- 3 grey levels, a whole-image std over min_texture_std) are white ones to the
+    core's textureless test and to the front end, which had measured a confident rotation between two of
+    them."""
     from egoga.datasets import open_dataset
     from egoga.pipeline import OdometryPipeline
 
     src = open_dataset("kitti", root=kitti_root, sequence="07", max_frames=60)
 
-    def run(span, chunk=32, sky=0.0):
-        washout = {"washout_every": 20, "washout_frames": 2, "washout_sky": sky}
+    def run(span, chunk=32, sky=0.0, noise=0.0):
+        washout = {"washout_every": 20, "washout_frames": 2, "washout_sky": sky, "washout_noise": noise}
         cfg = config_mod.load_config(None, {"device": "cpu", "disturb": washout, "rotation": {"span_pairs": span}})
         return OdometryPipeline(src, cfg, chunk=chunk).run()
 
-    on, off, split, sky = run(5), run(0), run(5, chunk=19), run(5, sky=0.3)
+    on, off, split, sky, noisy = run(5), run(0), run(5, chunk=19), run(5, sky=0.3), run(5, noise=3.0)
     np.testing.assert_array_equal(on.poses, split.poses)
+    # frames of noise alone (246 +- 3) are white ones: the same textureless pairs, spans and shares
+    assert [f["flags"] for f in noisy.per_frame] == [f["flags"] for f in on.per_frame]
+    assert [(f["rotation_span"], f["dtheta"]) for f in noisy.per_frame[:41]] == \
+        [(f["rotation_span"], f["dtheta"]) for f in on.per_frame[:41]]
     assert [f["rotation_span"] for f in sky.per_frame] == [1 if k in (19, 39, 59) else f["rotation_span"]
                                                            for k, f in enumerate(on.per_frame)]
     shared = (18, 20, 38, 40)

@@ -501,6 +501,38 @@ def test_a_run_of_pairs_the_front_end_cannot_measure_is_measured_over_its_span()
     assert end.run(chunk=7)[48] is None and end.spans == []
 
 
+def test_the_front_end_gets_no_pair_of_a_frame_without_texture():
+    """rotation_pairs hands a pair to the front end without its first frame (so it measures nothing there,
+    as for the first pair) where either frame has no texture at the front end's scale: white, or sensor
+    noise alone (246 +- 3 grey levels, whose whole-image std of 3 is over min_texture_std; two such KITTI-
+    sized frames of independent noise gave the front end 61 essential inliers and a yaw of 0.09 deg at a
+    sigma of 0.007 deg, a confident measurement of nothing). A frame white but for its textured top rows
+    keeps its pairs: the front end tracks its sky. Across chunks (`last`) the same."""
+    from egoga import _core
+    from egoga.datasets import open_dataset
+    from egoga.rotation import coarse_texture_std
+
+    ds = open_dataset("synthetic", max_frames=6)
+    pipe = OdometryPipeline(ds, {"device": "cpu"})
+    img = [ds[i].image for i in range(6)]
+    rng = np.random.default_rng(0)
+    noise = [np.clip(np.rint(246 + 3 * rng.standard_normal(img[0].shape)), 0, 255).astype(np.uint8) for _ in range(2)]
+    sky = np.full_like(img[0], 255)
+    sky[:60] = img[4][:60]
+    frames = [img[0], img[1], noise[0], noise[1], img[3], np.full_like(img[0], 255), img[5], sky, img[2]]
+    assert _core.grey_moments(noise[0])[1] > 2.9 and coarse_texture_std(noise[0]) < 1.0
+    assert coarse_texture_std(sky) > 20 and coarse_texture_std(img[0]) > 10
+    pairs, _ = pipe.rotation_pairs(frames)
+    first = [a is not None for a, _ in pairs]
+    assert first == [False, True, False, False, False, False, False, True, True]
+    assert all(b is frames[k] or a is not None for k, (a, b) in enumerate(pairs))  # no first frame: b as it is
+    head, mid = pipe.rotation_pairs(frames[:3])
+    tail, _ = pipe.rotation_pairs(frames[3:], mid)
+    assert [a is not None for a, _ in head + tail] == first
+    for (a, b), (c, d) in zip(pairs, head + tail):
+        assert (a is None) == (c is None) and np.array_equal(b, d)
+
+
 def test_a_share_of_a_span_divides_its_rotation_and_distance():
     from egoga.rotation import RotationEstimate
 

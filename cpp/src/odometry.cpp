@@ -147,6 +147,7 @@ void Odometry::reset() {
   prior_dt_ = 0.0;
   last_timestamp_ = 0.0;
   last_std_ = 0.0;
+  last_texture_std_ = 0.0;
   grey_ref_ = GreyMoments{};
   speeds_.clear();
   gate_speeds_.clear();
@@ -506,9 +507,10 @@ ImageView map_grey_levels(const ImageView& in, const GreyMoments& from, const Gr
   return ImageView{buf->data(), in.width, in.height, in.width};
 }
 
-ImageView Odometry::normalized(const ImageView& image, std::vector<std::uint8_t>* buf) {
+ImageView Odometry::normalized(const ImageView& image, std::vector<std::uint8_t>* buf, double* gain) {
   // Moments over the whole frame (over the footprint only, the pooled KITTI t_err was 0.3 worse at
   // two GA seeds); the map only where the BEV reads.
+  *gain = 1.0;
   const GreyMoments m = grey_moments(image);
   if (!(m.stddev >= config_.min_texture_std) || !(m.stddev > 0.0)) return image;  // nothing to map
   if (!(grey_ref_.stddev > 0.0)) {  // the first textured frame sets the reference
@@ -516,6 +518,7 @@ ImageView Odometry::normalized(const ImageView& image, std::vector<std::uint8_t>
     return image;
   }
   const ImageView out = map_grey_levels(image, m, grey_ref_, buf, footprint_);
+  *gain = grey_ref_.stddev / m.stddev;
   grey_ref_.mean = (1.0 - kGreyReferenceRate) * grey_ref_.mean + kGreyReferenceRate * m.mean;
   grey_ref_.stddev = (1.0 - kGreyReferenceRate) * grey_ref_.stddev + kGreyReferenceRate * m.stddev;
   return out;
@@ -580,8 +583,9 @@ FrameResult Odometry::register_frame(const ImageView& image, double timestamp,
   const GreyMoments grey = grey_ref_;
   try {
     // One buffer across calls: each step uploads its frame before it returns (no prefetch here).
-    const ImageView view = config_.normalize_intensity ? normalized(image, &norm_buf_) : image;
-    return step(view, timestamp, nullptr, rotation);
+    double gain = 1.0;
+    const ImageView view = config_.normalize_intensity ? normalized(image, &norm_buf_, &gain) : image;
+    return step(view, timestamp, nullptr, rotation, gain);
   } catch (...) {
     grey_ref_ = grey;
     throw;
@@ -617,15 +621,19 @@ std::vector<FrameResult> Odometry::register_frames(const std::vector<ImageView>&
   // normalisation (frame i + 1's runs before frame i's step): the estimator is as after frame i - 1.
   GreyMoments grey = grey_ref_;  // before the current frame's normalisation
   try {
-    ImageView cur = images.empty() ? ImageView{} : (norm ? normalized(images[0], &ring[0]) : images[0]);
+    double gain = 1.0, next_gain = 1.0;
+    ImageView cur = images.empty() ? ImageView{} : (norm ? normalized(images[0], &ring[0], &gain) : images[0]);
     for (std::size_t i = 0; i < images.size(); ++i) {
       const GreyMoments grey_next = grey_ref_;
       ImageView next{};
-      if (i + 1 < images.size()) next = norm ? normalized(images[i + 1], &ring[(i + 1) % 3]) : images[i + 1];
+      next_gain = 1.0;
+      if (i + 1 < images.size())
+        next = norm ? normalized(images[i + 1], &ring[(i + 1) % 3], &next_gain) : images[i + 1];
       out.push_back(step(cur, timestamps[i], i + 1 < images.size() ? &next : nullptr,
-                         rotations.empty() ? std::nullopt : rotations[i]));
+                         rotations.empty() ? std::nullopt : rotations[i], gain));
       grey = grey_next;
       cur = next;
+      gain = next_gain;
     }
   } catch (...) {
     grey_ref_ = grey;
@@ -637,8 +645,9 @@ std::vector<FrameResult> Odometry::register_frames(const std::vector<ImageView>&
 }
 
 Odometry::StepState Odometry::step_state() const {
-  return StepState{frames_,   cur_slot_, next_uploaded_, pose_,      prior_,       prior_dt_,        last_timestamp_,
-                   last_std_, speeds_,   gate_speeds_,   gate_time_, gated_run_,   speed_known_,     distance_ratios_};
+  return StepState{frames_,   cur_slot_,   next_uploaded_, pose_,          prior_,      prior_dt_,
+                   last_timestamp_, last_std_, last_texture_std_, speeds_, gate_speeds_, gate_time_,
+                   gated_run_, speed_known_, distance_ratios_};
 }
 
 void Odometry::restore(StepState&& s) {
@@ -650,6 +659,7 @@ void Odometry::restore(StepState&& s) {
   prior_dt_ = s.prior_dt;
   last_timestamp_ = s.last_timestamp;
   last_std_ = s.last_std;
+  last_texture_std_ = s.last_texture_std;
   speeds_ = std::move(s.speeds);
   gate_speeds_ = std::move(s.gate_speeds);
   gate_time_ = s.gate_time;
@@ -659,7 +669,7 @@ void Odometry::restore(StepState&& s) {
 }
 
 FrameResult Odometry::step(const ImageView& image, double timestamp, const ImageView* next,
-                           const std::optional<RotationPrior>& rotation) {
+                           const std::optional<RotationPrior>& rotation, double gain) {
   // Any backend call of a step can throw (the CUDA backend: an allocation or a launch that fails), and
   // some come after the step has changed the estimator: implausible() restarts the speed gate's history
   // before near_expected's scan, next_uploaded_ is set after process(). Put back, a step that throws
@@ -667,7 +677,7 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
   // registered again.
   StepState before = step_state();
   try {
-    return advance(image, timestamp, next, rotation);
+    return advance(image, timestamp, next, rotation, gain);
   } catch (...) {
     restore(std::move(before));
     throw;
@@ -675,7 +685,7 @@ FrameResult Odometry::step(const ImageView& image, double timestamp, const Image
 }
 
 FrameResult Odometry::advance(const ImageView& image, double timestamp, const ImageView* next,
-                              const std::optional<RotationPrior>& rotation) {
+                              const std::optional<RotationPrior>& rotation, double gain) {
   FrameResult r;
   r.index = frames_;
   r.timestamp = timestamp;
@@ -735,18 +745,22 @@ FrameResult Odometry::advance(const ImageView& image, double timestamp, const Im
   q.slot = slot;
   q.uploaded = next_uploaded_ && frames_ > 0;
   q.ref_slot = frames_ == 0 ? -1 : cur_slot_;
-  q.ref_std = last_std_;
+  // The textureless test on the grey levels the camera gave: normalize_intensity's gain would lift a
+  // frame of sensor noise alone (a washed-out or black frame, 245 +- 3 grey levels) over the threshold,
+  // and the search would run on noise. The backends compare the mapped BEV's std, so the threshold
+  // and the reference's raw std are put on this frame's scale.
+  q.ref_std = last_texture_std_ * gain;
   q.prior = prior;
   q.frame = static_cast<std::uint32_t>(frames_);
-  q.min_texture_std = config_.min_texture_std;
+  q.min_texture_std = config_.min_texture_std * gain;
   q.next = next;
   q.next_slot = (slot + 1) % kSlots;
   const StepResult step = backend_->process(q);
   next_uploaded_ = next != nullptr;
-  r.texture_std = step.stats.stddev;
+  r.texture_std = step.stats.stddev / gain;
   if (frames_ == 0) {
     r.flags = kFlagFirstFrame;
-    if (step.stats.stddev < config_.min_texture_std) r.flags |= kFlagTextureless;
+    if (step.stats.stddev < q.min_texture_std) r.flags |= kFlagTextureless;
     r.pose = pose_;
   } else {
     SearchResult s = step.search;
@@ -868,6 +882,7 @@ FrameResult Odometry::advance(const ImageView& image, double timestamp, const Im
     gate_time_ = timestamp;
   last_timestamp_ = timestamp;
   last_std_ = step.stats.stddev;
+  last_texture_std_ = r.texture_std;
   cur_slot_ = slot;
   frames_ += 1;
   last_result_ = r;

@@ -53,6 +53,11 @@ replaces all of them):
     A washed-out frame keeps the top ``washout_sky`` of its rows as the source frame shows them (the
     sky, trees and facades that the glare on the road leaves dark): its whole image then has texture,
     its road none. Needs ``washout_every``.
+``washout_noise`` (float, grey levels, default 0)
+    A washed-out frame is ``255 - 3 washout_noise`` plus Gaussian noise of that standard deviation,
+    independent per pixel and frame, instead of uniform white: a sensor just short of saturation, its
+    noise left (3: 246 +- 3). Its whole image's std is then the noise's, over ``min_texture_std``, with
+    no texture in it. Needs ``washout_every``.
 
 The result is rounded and clipped to 8 bits once, at the end. ``seed`` (int >= 0) keys every draw.
 """
@@ -80,6 +85,7 @@ DEFAULTS: dict[str, Any] = {
     "washout_every": 0,
     "washout_frames": 1,
     "washout_sky": 0.0,
+    "washout_noise": 0.0,
     "seed": 0,
 }
 
@@ -88,7 +94,7 @@ OCCLUDER_LEVELS = (20.0, 235.0, 20.0)
 MAX_OCCLUDER_FRACTION = 0.5
 
 # Purposes of the random streams (one Philox-like SeedSequence key per purpose).
-_NOISE, _PHOTO, _OCCL = 1, 2, 3
+_NOISE, _PHOTO, _OCCL, _WASH = 1, 2, 3, 4
 
 
 def _number(spec: dict[str, Any], key: str, lo: float, hi: float, unit: str) -> float:
@@ -112,6 +118,7 @@ def check_spec(spec: dict[str, Any]) -> dict[str, Any]:
         "gain_jitter": _number(s, "gain_jitter", 0.0, 0.9, "(relative gain)"),
         "offset_jitter": _number(s, "offset_jitter", 0.0, 255.0, "[grey levels]"),
         "washout_sky": _number(s, "washout_sky", 0.0, 0.9, "(of the rows, from the top)"),
+        "washout_noise": _number(s, "washout_noise", 0.0, 40.0, "[grey levels]"),
     }
     for key in ("drop_every", "speedup", "washout_every", "washout_frames", "seed"):
         v = s[key]
@@ -132,9 +139,10 @@ def check_spec(spec: dict[str, Any]) -> dict[str, Any]:
     if s["washout_every"] == 0 and s["washout_frames"] != DEFAULTS["washout_frames"]:
         raise ConfigError(f"disturb.washout_frames is set ({s['washout_frames']!r}) but disturb.washout_every is 0 "
                           f"(off): set washout_every too")
-    if s["washout_every"] == 0 and out["washout_sky"] > 0:
-        raise ConfigError(f"disturb.washout_sky is set ({s['washout_sky']!r}) but disturb.washout_every is 0 "
-                          f"(off): set washout_every too")
+    for key in ("washout_sky", "washout_noise"):
+        if s["washout_every"] == 0 and out[key] > 0:
+            raise ConfigError(f"disturb.{key} is set ({s[key]!r}) but disturb.washout_every is 0 (off): set "
+                              f"washout_every too")
     if s["seed"] < 0:
         raise ConfigError(f"disturb.seed must be >= 0, got {s['seed']!r}")
     out["drop_every"] = int(s["drop_every"])
@@ -229,11 +237,17 @@ class DisturbedDataset(Dataset):
         return n >= 2 and src % n >= n - self.spec["washout_frames"]
 
     def disturb(self, image: np.ndarray, src: int) -> np.ndarray:
-        """Source frame ``src``'s image (uint8) disturbed: blur, occluders, gain/offset, noise; uniform white
-        where it is washed out, but for its top ``washout_sky`` of the rows, as the source shows them."""
+        """Source frame ``src``'s image (uint8) disturbed: blur, occluders, gain/offset, noise; where it is
+        washed out uniform white (or white less ``washout_noise``'s noise), but for its top ``washout_sky`` of
+        the rows, as the source shows them."""
         s = self.spec
         if self.washed_out(src):
             out = np.full_like(image, 255)
+            sigma = s["washout_noise"]
+            if sigma > 0:
+                rng = np.random.default_rng([s["seed"], src, _WASH])
+                noise = rng.standard_normal(image.shape, dtype=np.float32) * np.float32(sigma)
+                out = np.clip(np.rint(np.float32(255.0 - 3.0 * sigma) + noise), 0, 255).astype(np.uint8)
             rows = int(round(s["washout_sky"] * image.shape[0]))
             out[:rows] = image[:rows]
             return out

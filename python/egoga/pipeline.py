@@ -93,7 +93,7 @@ def span_shares(pipeline: OdometryPipeline, rotation, before: np.ndarray, after:
     t = np.asarray(times, float)
     pairs = len(t) - 1
     (pair,), _ = pipeline.rotation_pairs([after], (before, _core.grey_moments(before)))
-    whole = rotation.precise_estimate(*pair, max_pairs=pairs)
+    whole = rotation.precise_estimate(*pair, max_pairs=pairs) if pair[0] is not None else None
     if whole is None or not t[-1] > t[0]:
         return None
     return [whole.share((t[j] - t[j - 1]) / (t[-1] - t[0]), pairs) for j in range(1, pairs + 1)]
@@ -333,18 +333,26 @@ class OdometryPipeline:
     def rotation_pairs(self, images: list, last=(None, None)) -> tuple[list, tuple]:
         """The (previous, current) image pairs of consecutive frames as the rotation front end takes them:
         with normalize_intensity each pair's second frame mapped onto its first's grey-level moments
-        (tracking assumes constant brightness too). `last`: (image, moments) of the frame before
-        `images[0]` ((None, None) at the start); returns the pairs and the new `last`."""
+        (tracking assumes constant brightness too). A pair either of whose frames has no texture at the
+        front end's scale (`rotation.coarse_texture_std` under ``odometry.min_texture_std``: blank, washed
+        out, sensor noise alone) is handed over without its first frame, as the first pair is: the front end
+        measures nothing there. `last`: (image, moments) of the frame before `images[0]` ((None, None) at the
+        start); returns the pairs and the new `last`."""
+        from egoga.rotation import coarse_texture_std
+
         normalize = config_mod.normalize_intensity(self.config, self.dataset.camera)
         min_std = float(self.config["odometry"]["min_texture_std"])
-        pairs = list(zip([last[0]] + images[:-1], images))
         if not images:
-            return pairs, last
+            return [], last
+        textured = [im is not None and coarse_texture_std(im) >= min_std for im in [last[0]] + images]
+        pairs = [(a if ta and tb else None, b) for a, b, ta, tb in
+                 zip([last[0]] + images[:-1], images, textured[:-1], textured[1:])]
         if not normalize:
             return pairs, (images[-1], None)
         moments = [_core.grey_moments(im) for im in images]  # once per frame
         firsts = [last[1]] + moments[:-1]
-        pairs = [(a, _grey_matched(b, mb, ma, min_std)) for (a, b), mb, ma in zip(pairs, moments, firsts)]
+        pairs = [(a, _grey_matched(b, mb, ma, min_std) if a is not None else b)
+                 for (a, b), mb, ma in zip(pairs, moments, firsts)]
         return pairs, (images[-1], moments[-1])
 
     def checked_frame(self, index: int):

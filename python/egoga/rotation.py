@@ -27,7 +27,10 @@ Method, per pair (OpenCV):
    conventions of the core's Motion (pitch down positive, roll left side up).
 
 No estimate (None, and the GA searches the rotation as before) when too few tracks or inliers
-survive, or the rotation is implausible (over ``max_angle`` between two frames).
+survive, or the rotation is implausible (over ``max_angle`` between two frames). The pipeline hands over
+no pair of a frame without texture at the scale of :func:`coarse_texture_std` (sensor noise alone: two
+frames of independent noise keep Lucas-Kanade's tracks where they started, and their fit is a
+confident identity).
 """
 
 from __future__ import annotations
@@ -50,6 +53,23 @@ TRAVEL_MIN_FLOW_PX = 2.0
 #: The camera's pitch from its frames' directions of travel needs this many of them (direction_of_travel_pitch,
 #: and pipeline.frames_pitch over a run's pairs).
 TRAVEL_MIN_PAIRS = 10
+
+
+#: coarse_texture_std averages the frame over blocks of this many pixels a side (a KITTI BEV cell near the car
+#: averages 4 x 4 samples, bev.supersample).
+TEXTURE_BLOCK_PX = 4
+
+
+def coarse_texture_std(image: np.ndarray, block: int = TEXTURE_BLOCK_PX) -> float:
+    """The grey-level standard deviation of an 8-bit frame averaged over ``block`` x ``block`` pixels: the
+    scene's texture with the sensor's noise averaged down by ``block`` (a frame of noise alone, 245 +- 3 grey
+    levels, reads 0.75; KITTI's frames 40-70; a frame white but for a textured sky as much as its sky holds)."""
+    h, w = image.shape[:2]
+    if h < block or w < block:
+        return float(np.std(image))
+    small = cv2.resize(np.asarray(image, np.float32)[: h - h % block, : w - w % block], (w // block, h // block),
+                       interpolation=cv2.INTER_AREA)
+    return float(small.std())
 
 
 def travel_elevation(c) -> float:

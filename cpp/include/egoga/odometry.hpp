@@ -200,7 +200,9 @@ struct OdometryConfig {
   CameraConfig camera;
   BevConfig bev;
   GaConfig ga;
-  double min_texture_std = 2.0;  ///< BEV std (grey levels) below which a frame is textureless
+  /// BEV std (grey levels, as the camera gave them: normalize_intensity's gain taken out) below which a
+  /// frame is textureless.
+  double min_texture_std = 2.0;
   /// A pair whose confidence (FrameResult::confidence) is below this is flagged low_confidence and
   /// falls back on the constant-velocity motion; 0 never falls back. Measured: KITTI pairs 0.51-0.99
   /// (shared subsets), the synthetic road 0.67-0.81 at 155 x 47 px, frames that do not overlap 0-0.13.
@@ -292,7 +294,9 @@ struct FrameResult {
   double overlap = 0.0;      ///< valid overlap of the best candidate, fraction of reference cells
   int generations = 0;       ///< generations run after the seed, summed over every search of the pair
   std::uint64_t evaluations = 0;  ///< candidate evaluations performed
-  double texture_std = 0.0;  ///< BEV standard deviation of this frame (grey levels)
+  /// BEV standard deviation of this frame (grey levels) as the camera gave it: normalize_intensity's gain
+  /// taken out. Under OdometryConfig::min_texture_std the frame is textureless (kFlagTextureless).
+  double texture_std = 0.0;
   /// 1 - cost / (the clamped MSE of two unrelated frames of these textures, taken as independent
   /// Gaussian grey levels): 1 for a perfect registration, about 0 for frames that do not overlap.
   double confidence = 0.0;
@@ -377,11 +381,11 @@ class Odometry {
   /// mean of the attitude as its pitch and roll (GaConfig::plane_smoothing).
   Motion prior() const { return prior_; }
   /// The grey-level standard deviation of `image`'s BEV, resampled as the frame is, without
-  /// normalize_intensity's map. The step's textureless test (kFlagTextureless, FrameResult::texture_std)
-  /// takes the mapped frame's, which differs by the map's gain, and not at all for a frame uniform
-  /// wherever the BEV reads it (washed out on the road, whatever the rest of the image holds): both
-  /// read 0 there. It reads the BEV map only and changes nothing, so it may run on another thread
-  /// while a frame registers. Throws FrameError on a frame of another size.
+  /// normalize_intensity's map: what the step's textureless test reads (FrameResult::texture_std,
+  /// kFlagTextureless: the mapped frame's over the map's gain), to the map's rounding to 8 bits. 0 for a
+  /// frame uniform wherever the BEV reads it (washed out on the road, whatever the rest of the image
+  /// holds). It reads the BEV map only and changes nothing, so it may run on another thread while a
+  /// frame registers. Throws FrameError on a frame of another size.
   double texture_std(const ImageView& image) const;
 
   /// Holds the estimator for one call (register_frame, register_frames, reset; the bindings' diagnostics
@@ -409,6 +413,7 @@ class Odometry {
     double prior_dt;
     double last_timestamp;
     double last_std;
+    double last_texture_std;
     std::deque<std::pair<double, double>> speeds;
     std::deque<double> gate_speeds;
     double gate_time;
@@ -420,10 +425,11 @@ class Odometry {
   void restore(StepState&& s);
 
   /// One frame's step (advance), undone if it throws.
+  /// `gain`: normalize_intensity's gain on `image` (normalized), which the textureless test takes out.
   FrameResult step(const ImageView& image, double timestamp, const ImageView* next,
-                   const std::optional<RotationPrior>& rotation);
+                   const std::optional<RotationPrior>& rotation, double gain);
   FrameResult advance(const ImageView& image, double timestamp, const ImageView* next,
-                      const std::optional<RotationPrior>& rotation);
+                      const std::optional<RotationPrior>& rotation, double gain);
 
   mutable std::atomic<bool> busy_{false};  // Exclusive
   OdometryConfig config_;
@@ -441,7 +447,8 @@ class Odometry {
   /// pair's constant-velocity prior is prior_ scaled by its own interval over this one.
   double prior_dt_ = 0.0;
   double last_timestamp_ = 0.0;
-  double last_std_ = 0.0;
+  double last_std_ = 0.0;          // the last frame's BEV std as registered (the pair confidence's)
+  double last_texture_std_ = 0.0;  // the same without normalize_intensity's gain (the textureless test's)
   GreyMoments grey_ref_;  // normalize_intensity's running reference (stddev 0: none yet)
   PixelBox footprint_;    // the pixels the BEV reads: where normalize_intensity maps a frame
   std::vector<std::uint8_t> norm_buf_;  // register_frame's normalised copy, reused frame after frame
@@ -521,8 +528,9 @@ class Odometry {
                         std::uint32_t frame, SearchResult* s, FrameResult* r);
 
   /// normalize_intensity: `image` mapped onto the running reference (into `buf`), which then moves
-  /// towards the frame's own moments; `image` itself when there is nothing to map.
-  ImageView normalized(const ImageView& image, std::vector<std::uint8_t>* buf);
+  /// towards the frame's own moments; `image` itself when there is nothing to map. `*gain`: the map's
+  /// gain on the grey levels (1 where nothing was mapped).
+  ImageView normalized(const ImageView& image, std::vector<std::uint8_t>* buf, double* gain);
 };
 
 }  // namespace egoga
