@@ -3,8 +3,8 @@
 # (benchmarks/device_run.sh), then the default on KITTI 06 and 07 with --device cuda and --device cpu,
 # whose KITTI pose files must be byte-identical, with each run's t_err, r_err and pairs/s.
 #   data: .device/kitti (git-ignored) holding sequences/06, sequences/07 (image_0, calib.txt,
-#   times.txt) and poses/00-10.txt, named in carry. CONFIG=FILE runs the sequences once more with that
-#   config (a disturbance, say), SEQS names them (default 06 07).
+#   times.txt) and poses/00-10.txt, named in carry. CONFIG="FILE ..." runs the sequences once more with
+#   each config (a disturbance, say), SEQS names them (default 06 07).
 set -uo pipefail
 OUT=${OUT:-/tmp/egoga-out}; mkdir -p "$OUT"
 export EGOGA_KITTI_ROOT=${EGOGA_KITTI_ROOT:-$PWD/.device/kitti} OMP_WAIT_POLICY=passive
@@ -30,4 +30,4 @@ PY
   done
 }
 check default
-if [ -n "${CONFIG:-}" ]; then check "$(basename "$CONFIG" .toml)" -c "$CONFIG"; fi
+for c in ${CONFIG:-}; do check "$(basename "$c" .toml)" -c "$c"; done
