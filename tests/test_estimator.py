@@ -229,7 +229,10 @@ def test_push_gives_the_pipelines_poses_over_stretches_without_texture(tmp_path,
     assert [r.index for r in pushed] == list(range(40))
     np.testing.assert_array_equal(np.array([r.pose for r in pushed]), run.poses)
     assert [flag_names(r.flags) for r in pushed] == [list(f["flags"]) for f in run.per_frame]
-    assert fronts[-1].pairs_measured == 39  # each pair once (a stretch's first frame was measured twice)
+    # each pair once (a stretch's first frame was measured twice); no pair of a white frame is handed to the
+    # front end, but a frame textured in its sky has texture for it
+    handed = 39 if sky else sum(k not in white and k - 1 not in white for k in range(1, 40))
+    assert fronts[-1].pairs_measured == handed == (39 if sky else 22)
     stepped = Estimator(src.camera, config=cfg)
     steps = np.array([stepped.step(ds[i].image, ds[i].timestamp).pose for i in range(40)])
     np.testing.assert_array_equal(steps[:6], run.poses[:6])

@@ -221,13 +221,16 @@ def test_textureless_frame_mid_sequence_falls_back_to_the_prior(tmp_path, lut_fi
     assert err[:, :2].max() < RES, err
     assert r.summary["flagged_pairs"] == {"textureless": 2, "no_overlap": 0, "low_confidence": 0, "implausible": 0,
                                          "fallback": 2}
-    if normalize:  # and the normalisation ran: the same frames without it read other textures
+    if normalize:  # and the normalisation ran: the same frames without it give other costs
         unmapped = _run(root, lut_file, **LIGHT, odometry={"normalize_intensity": False})
         raw = [f["texture_std"] for f in unmapped.per_frame]
         ts = [f["texture_std"] for f in r.per_frame]
         assert ts[0] == raw[0] and ts[K] == raw[K] == 0.0  # the first frame sets the reference unmapped
-        # frames 1-3 mapped onto the reference's grey-level spread: measured 0.32-1.04 grey levels off the raw
-        assert all(abs(ts[k] - raw[k]) > 0.1 for k in range(1, K)), (ts, raw)
+        # texture_std is the camera's (the map's gain taken out): the raw frames' to the map's rounding to 8 bits
+        # (measured up to 0.05 grey levels), where the mapped BEVs read 0.32-1.04 off
+        assert all(0 < abs(ts[k] - raw[k]) < 0.2 for k in range(1, K)), (ts, raw)
+        # frames 1-3 mapped onto the reference's grey-level spread: their searches' costs are other ones
+        assert all(r.per_frame[k]["cost"] != unmapped.per_frame[k]["cost"] for k in range(1, K))
 
 
 def test_black_first_frame_falls_back_with_no_motion(tmp_path, lut_file):
