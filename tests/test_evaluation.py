@@ -324,6 +324,13 @@ def test_eval_labels_ate_and_rpe_planar_and_reports_the_3d_ate(tmp_path):
     assert res.exit_code == 0, res.output
     flat = " ".join(res.stdout.split())
     assert "ATE and RPE planar: SE(2)" in flat and "ATE 3-D" in flat and "evo_ape -a" in flat
+    # a long name (another system's file, KITTI_00_ORB) is folded where the table is wider than a pipe's 110
+    # columns, not cut to "KITTI_0…"
+    g2, e2 = _write_pair(tmp_path, "KITTI_00_ORB_SLAM2_stereo", _straight(n), _straight(n))
+    res2 = runner.invoke(app, ["eval", str(g2), str(e2), "--segments", "10,20"])
+    assert res2.exit_code == 0 and "…" not in res2.stdout, res2.stdout
+    cells = "".join(line.split("│")[1].strip() for line in res2.stdout.splitlines() if line.startswith("│"))
+    assert "KITTI_00_ORB_SLAM2_stereo" in cells, res2.stdout
     rep = json.loads(out.read_text())
     ate_3d = rep["sequences"][0]["ate_3d"]
     assert set(ate_3d) == {"rmse_m", "mean_m", "median_m", "max_m"}

@@ -382,7 +382,9 @@ def eval_cmd(
     t = Table(title=escape(report.metric_label), caption=escape(caption))
     for col in ("sequence", "frames", "path [m]", "t_err [%]", "r_err [deg/100 m]", "segments", "planar ATE [m]",
                 "ATE 3-D [m]", f"{rpe} trans [m]", f"{rpe} rot [deg]"):
-        t.add_column(escape(col), justify="left" if col == "sequence" else "right")
+        # the sequence's name is folded, not cut, where the table is wider than the console (a pipe: 110)
+        t.add_column(escape(col), justify="left" if col == "sequence" else "right",
+                     overflow="fold" if col == "sequence" else "ellipsis")
     for s in report.sequences:
         t.add_row(escape(s.name), str(s.frames), _fmt(s.path_length_m, 1), _fmt(s.kitti["t_err_pct"], 3),
                   _fmt(s.kitti["r_err_deg_per_100m"], 3), str(s.kitti["segments"]), _fmt(s.ate["rmse_m"], 3),
