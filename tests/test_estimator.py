@@ -289,16 +289,17 @@ def test_a_reused_buffer_gives_the_poses_of_fresh_frames():
     assert np.abs(np.array(a)[-1, :2]).max() > 1.0
 
 
-def test_a_kitti_stream_pushed_spans_a_washed_out_stretch_as_the_pipeline_does(kitti_root, tmp_path):
-    """07's first 42 frames with frames 18-19 and 38-39 washed out (`washout_every` 20, 2 frames), the
-    image front end itself: push holds each stretch until frame 20 / 40 arrives, and gives the
-    pipeline's poses and flags on every frame, the two spans' turns included; step falls back on the
-    constant velocity there, through 38-40's junction turn: its yaw at frame 41 is 1.43 deg off the
-    truth's, push's 0.006 deg (measured)."""
+@pytest.mark.parametrize("noise", [0.0, 3.0], ids=["white", "noise"])
+def test_a_kitti_stream_pushed_spans_a_washed_out_stretch_as_the_pipeline_does(kitti_root, tmp_path, noise):
+    """07's first 42 frames with frames 18-19 and 38-39 washed out (`washout_every` 20, 2 frames; white, or
+    246 +- 3 grey levels of noise alone), the image front end itself: push holds each stretch until frame
+    20 / 40 arrives, and gives the pipeline's poses and flags on every frame, the two spans' turns
+    included; step falls back on the constant velocity there, through 38-40's junction turn: its yaw at
+    frame 41 is 1.43 deg off the truth's, push's 0.006 deg (measured, white)."""
     from egoga.pipeline import flag_names
 
     src = open_dataset("kitti", root=kitti_root, sequence="07", max_frames=42)
-    washout = {"washout_every": 20, "washout_frames": 2}
+    washout = {"washout_every": 20, "washout_frames": 2, "washout_noise": noise}
     cfg = config_mod.load_config(None, {"device": "cpu"})
     OdometryPipeline(src, cfg).build_lut().save(tmp_path / "lut.csv")
     cfg = config_mod.merge(cfg, {"lut": {"path": str(tmp_path / "lut.csv")}})
