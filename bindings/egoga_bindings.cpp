@@ -245,6 +245,7 @@ NB_MODULE(_core, m) {
       .def_rw("height", &egoga::CameraConfig::height)
       .def_rw("pitch", &egoga::CameraConfig::pitch)
       .def_rw("roll", &egoga::CameraConfig::roll)
+      .def_rw("vehicle_rows", &egoga::CameraConfig::vehicle_rows)
       .def("check", &egoga::CameraConfig::check);
 
   nb::class_<egoga::BevConfig>(m, "BevConfig")

@@ -110,3 +110,31 @@ def test_image_mode_is_the_identity_grid():
     # The principal point is the vehicle origin: x(row) = (cy - row) * res.
     r0 = int(round(cam.cy))
     assert m["x_max"] - (r0 + 0.5) * m["res"] == pytest.approx((cam.cy - r0) * m["res"], abs=1e-6)
+
+
+@pytest.mark.parametrize("mode", ["project", "image"])
+def test_the_vehicles_own_rows_are_never_read(mode):
+    """camera.vehicle_rows: no valid cell's tap reads the rows at the image's bottom that show the vehicle (its
+    bonnet), the bilinear sample's second row included; the cells that would are invalid, the rest as before;
+    a value the image cannot hold is a ConfigError naming the field."""
+    from egoga.errors import ConfigError
+
+    cam = _camera(pitch=0.02)
+    b = _core.BevConfig()
+    if mode == "image":
+        cam.pitch = math.pi / 2
+        b.mode = _core.BevMode.image
+    full = _core.build_bev_map(cam, b)
+    cam.vehicle_rows = 40
+    m = _core.build_bev_map(cam, b)
+    valid = m["valid"].astype(bool)
+    assert 0 < valid.sum() < full["valid"].astype(bool).sum()
+    assert np.floor(m["map_v"][:, valid]).max() + 1 <= cam.height_px - 41  # the last scene row, 329
+    kept = valid & full["valid"].astype(bool)
+    np.testing.assert_array_equal(valid, kept)  # nothing new becomes valid
+    inside = np.floor(full["map_v"]).max(axis=0) + 1 <= cam.height_px - 41  # cells whose taps all lie above
+    assert np.all(valid[full["valid"].astype(bool) & inside])
+    for bad in (-1, cam.height_px - 1):
+        cam.vehicle_rows = bad
+        with pytest.raises(ConfigError, match="vehicle_rows"):
+            _core.build_bev_map(cam, b)

@@ -80,6 +80,8 @@ def test_defaults_are_off_and_the_pipeline_leaves_the_dataset_alone(clean):
     ({"washout_frames": 8}, r"disturb\.washout_frames is set \(8\) but disturb\.washout_every is 0"),
     ({"washout_sky": 0.3}, r"disturb\.washout_sky is set \(0\.3\) but disturb\.washout_every is 0"),
     ({"washout_noise": 3}, r"disturb\.washout_noise is set \(3\) but disturb\.washout_every is 0"),
+    ({"bonnet_rows": -2}, r"disturb\.bonnet_rows must be >= 0"),
+    ({"bonnet_rows": 2.5}, r"disturb\.bonnet_rows must be an integer"),
     ({"washout_every": 4, "washout_noise": -1.0}, r"disturb\.washout_noise must be a number in \[0, 40\]"),
     ({"washout_every": 4, "washout_sky": 1.0}, r"disturb\.washout_sky must be a number in \[0, 0\.9\]"),
     ({"washout_every": 4, "washout_frames": True}, r"disturb\.washout_frames must be an integer"),
@@ -224,6 +226,18 @@ def test_washed_out_frames_are_white_where_the_period_says_and_nowhere_else(clea
     assert abs(im[rows:].mean() - 246) < 0.2 and abs(im[rows:].std() - 3) < 0.2
     np.testing.assert_array_equal(noisy[3].image, im)  # the same draw again
     assert not np.array_equal(noisy[4].image[rows:], im[rows:])
+
+
+def test_a_bonnet_is_the_same_in_every_frame_and_nowhere_else(clean):
+    """bonnet_rows = 12: the bottom 12 rows of every frame are one surface (seeded: another seed, another
+    surface), the rest of each frame the source's."""
+    d = DisturbedDataset(clean, {"bonnet_rows": 12})
+    first = d[0].image[-12:]
+    assert 30 < first.mean() < 90 and first.std() > 10
+    for i in range(FRAMES):
+        np.testing.assert_array_equal(d[i].image[-12:], first)
+        np.testing.assert_array_equal(d[i].image[:-12], clean[i].image[:-12])
+    assert not np.array_equal(DisturbedDataset(clean, {"bonnet_rows": 12, "seed": 1})[0].image[-12:], first)
 
 
 def test_a_speedup_keeps_every_nth_frame_at_the_sources_interval(clean):

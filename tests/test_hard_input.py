@@ -492,3 +492,27 @@ def test_long_run_memory_grows_only_by_the_frame_records():
     # 0.21-0.99, so a pair may dip under the 0.25 threshold and fall back (measured: 1 of 999 with
     # normalize_intensity, 0 without); every frame is still registered, none lost.
     assert res["flagged_pairs"]["fallback"] <= 5 and res["flagged_pairs"]["no_overlap"] == 0, res["flagged_pairs"]
+
+
+def test_a_bonnet_in_view_is_read_by_neither_the_bev_nor_the_front_end():
+    """The built-in road, 40 frames, with the vehicle's own bonnet over the bottom 20 rows (`disturb.bonnet_rows`:
+    a fixed textured surface that moves with the camera, over the BEV's nearest road). Read, it pulls the pairs
+    towards no motion and hands the front end tracks that do not move: forward error 0.045 m a pair and r_err 26.6
+    (measured) against the clean road's 0.018 m and 2.7. With `camera.vehicle_rows = 20` nothing reads those rows,
+    the normalisation's moments included: the poses are those of the clean road under the same mask, to the bit."""
+    from egoga import config as config_mod
+    from egoga.datasets import open_dataset
+    from egoga.pipeline import OdometryPipeline
+
+    src = open_dataset("synthetic", max_frames=40)
+
+    def run(bonnet, rows):
+        over = {"device": "cpu", "disturb": {"bonnet_rows": bonnet}, "camera": {"vehicle_rows": rows or None}}
+        return OdometryPipeline(src, config_mod.load_config(None, over, base=src.config_defaults)).run()
+
+    read, masked, clean_masked = run(20, 0), run(20, 20), run(0, 20)
+    err = read.summary["per_frame_error"]["dx_mean_abs_m"], read.summary["kitti"]["r_err_deg_per_100m"]
+    assert err[0] > 0.04 and err[1] > 10.0, err
+    np.testing.assert_array_equal(masked.poses, clean_masked.poses)
+    assert masked.summary["per_frame_error"]["dx_mean_abs_m"] < 0.6 * err[0]
+    assert masked.summary["kitti"]["r_err_deg_per_100m"] < 0.2 * err[1]

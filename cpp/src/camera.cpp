@@ -34,6 +34,12 @@ void CameraConfig::check() const {
   if (!finite_positive(height)) fail("camera height above the road must be finite and positive");
   if (!std::isfinite(pitch) || std::fabs(pitch) > 1.5708) fail("camera pitch must be finite, |pitch| <= pi/2");
   if (!std::isfinite(roll) || std::fabs(roll) > 0.8) fail("camera roll must be finite, |roll| <= 0.8 rad");
+  if (vehicle_rows < 0 || vehicle_rows > height_px - 2) {
+    std::ostringstream s;
+    s << "camera vehicle_rows (the rows at the image's bottom that show the vehicle) must be in [0, " << height_px - 2
+      << "] for an image " << height_px << " px high, got " << vehicle_rows;
+    fail(s.str());
+  }
 }
 
 void BevConfig::check() const {
@@ -161,6 +167,8 @@ BevMap build_bev_map(const CameraConfig& cam, const BevConfig& bev) {
   m.valid.assign(n, 0);
   m.valid4.assign(n, 0);
   const double umax = cam.width - 1, vmax = cam.height_px - 1;
+  // The last row the BEV may read: above the vehicle's own rows, with the bilinear sample's second row.
+  const double vscene = cam.vehicle_rows > 0 ? cam.height_px - cam.vehicle_rows - 2 : vmax;
   auto clamp = [](double a, double lo, double hi) { return a < lo ? lo : (a > hi ? hi : a); };
   for (int r = 0; r < g.rows; ++r) {
     for (int c = 0; c < g.cols; ++c) {
@@ -169,14 +177,14 @@ BevMap build_bev_map(const CameraConfig& cam, const BevConfig& bev) {
       if (bev.mode == BevMode::kImage) {
         m.map_u[i] = static_cast<float>(c);
         m.map_v[i] = static_cast<float>(r);
-        m.valid[i] = 1;
+        m.valid[i] = r <= vscene ? 1 : 0;
         continue;
       }
       const double x = g.x_max - (r + 0.5) * g.res;
       const double y = g.y_max - (c + 0.5) * g.res;
       // A cell is valid when its centre sees the road inside the image.
       if (!project_road_point(cam, x, y, &u, &v)) continue;
-      if (!(u >= 0.0 && u <= umax && v >= 0.0 && v <= vmax)) continue;
+      if (!(u >= 0.0 && u <= umax && v >= 0.0 && v <= vscene)) continue;
       m.valid[i] = 1;
       for (int a = 0; a < ss; ++a)
         for (int b = 0; b < ss; ++b) {
@@ -189,7 +197,7 @@ BevMap build_bev_map(const CameraConfig& cam, const BevConfig& bev) {
           }
           const std::size_t t = static_cast<std::size_t>(a * ss + b);
           m.map_u[t * n + i] = static_cast<float>(clamp(ut, 0.0, umax));
-          m.map_v[t * n + i] = static_cast<float>(clamp(vt, 0.0, vmax));
+          m.map_v[t * n + i] = static_cast<float>(clamp(vt, 0.0, vscene));
         }
     }
   }

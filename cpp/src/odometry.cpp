@@ -511,7 +511,10 @@ ImageView Odometry::normalized(const ImageView& image, std::vector<std::uint8_t>
   // Moments over the whole frame (over the footprint only, the pooled KITTI t_err was 0.3 worse at
   // two GA seeds); the map only where the BEV reads.
   *gain = 1.0;
-  const GreyMoments m = grey_moments(image);
+  // The scene's moments: the vehicle's own rows (camera.vehicle_rows, a bonnet) are no exposure of it.
+  const int rows = config_.camera.vehicle_rows;
+  const GreyMoments m = grey_moments(rows > 0 ? ImageView{image.data, image.width, image.height - rows, image.stride}
+                                              : image);
   if (!(m.stddev >= config_.min_texture_std) || !(m.stddev > 0.0)) return image;  // nothing to map
   if (!(grey_ref_.stddev > 0.0)) {  // the first textured frame sets the reference
     grey_ref_ = m;

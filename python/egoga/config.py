@@ -5,7 +5,9 @@ config (defaults + file + command line + the dataset's calibration) is written n
 result, and can be fed back with ``--config``.
 
 Sections:
-    camera:   height [m], pitch [rad, positive down], roll [rad]: ``null`` keeps the dataset's value
+    camera:   height [m], pitch [rad, positive down], roll [rad], vehicle_rows (rows at the image's bottom that
+              show the vehicle itself, its bonnet: neither the BEV nor the front end reads them): ``null`` keeps
+              the dataset's value
     bev:      mode ("project" | "image" | null = dataset's), res, x_min, x_max, y_min, y_max [m], floor_res
     ga:       the genetic search (egoga._core.GaConfig fields)
     odometry: min_texture_std [grey levels], min_confidence (below it a pair falls back, flagged low_confidence),
@@ -99,7 +101,7 @@ def default_config() -> dict[str, Any]:
     ga = _fields(_core.GaConfig())
     core = _core.OdometryConfig()
     return {
-        "camera": {"height": None, "pitch": None, "roll": None},
+        "camera": {"height": None, "pitch": None, "roll": None, "vehicle_rows": None},
         "bev": bev,
         "ga": ga,
         "odometry": {"min_texture_std": core.min_texture_std, "min_confidence": _short(core.min_confidence),
@@ -250,7 +252,7 @@ def validate(cfg: dict[str, Any]) -> None:
     alpha = cfg["lut"]["alpha"]
     if alpha is not None and (not isinstance(alpha, int) or isinstance(alpha, bool) or not 0 <= alpha <= 12):
         raise ConfigError(f"lut.alpha must be an integer in [0, 12] (K = 2^alpha), got {alpha!r}")
-    for key in ("height", "pitch", "roll"):  # CameraSpec's rules, which the resolved camera meets again
+    for key in ("height", "pitch", "roll", "vehicle_rows"):  # CameraSpec's rules, met again by the resolved camera
         if cfg["camera"][key] is not None:
             camera_field(key, cfg["camera"][key], " or null (the dataset's)")
     seed = cfg["lut"]["seed"]
@@ -494,7 +496,7 @@ def core_config(cfg: dict[str, Any], spec: CameraSpec) -> _core.OdometryConfig:
     c = _core.CameraConfig()
     _set_fields(c, {"width": cam.width, "height_px": cam.height_px, "fx": cam.fx, "fy": cam.fy,
                     "cx": cam.cx, "cy": cam.cy, "height": cam.height, "pitch": cam.pitch,
-                    "roll": cam.roll}, "camera")
+                    "roll": cam.roll, "vehicle_rows": cam.vehicle_rows}, "camera")
     oc.camera = c
     b = _core.BevConfig()
     _set_fields(b, {k: v for k, v in cfg["bev"].items() if k not in ("mode", "floor_res")}, "bev")

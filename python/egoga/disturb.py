@@ -40,6 +40,11 @@ replaces all of them):
     Additive zero-mean Gaussian sensor noise of standard deviation ``noise_sigma``, independent per
     pixel and frame.
 
+``bonnet_rows`` (int, 0 = off)
+    The vehicle's own bonnet in view: the bottom ``bonnet_rows`` rows of every frame are one fixed textured
+    surface (grey levels about 60 +- 25 in 4-pixel blocks, drawn once from ``seed``), which moves with the
+    camera. ``camera.vehicle_rows`` tells egoga to read none of them.
+
 ``washout_every`` (int, 0 = off, else >= 2), ``washout_frames`` (int in [1, washout_every), default 1)
     A saturated sensor (a tunnel's exit, the low sun in the lens): in every ``washout_every`` source
     frames the last ``washout_frames`` (source indices ``i`` with ``i % washout_every >= washout_every
@@ -86,6 +91,7 @@ DEFAULTS: dict[str, Any] = {
     "washout_frames": 1,
     "washout_sky": 0.0,
     "washout_noise": 0.0,
+    "bonnet_rows": 0,
     "seed": 0,
 }
 
@@ -94,7 +100,7 @@ OCCLUDER_LEVELS = (20.0, 235.0, 20.0)
 MAX_OCCLUDER_FRACTION = 0.5
 
 # Purposes of the random streams (one Philox-like SeedSequence key per purpose).
-_NOISE, _PHOTO, _OCCL, _WASH = 1, 2, 3, 4
+_NOISE, _PHOTO, _OCCL, _WASH, _BONNET = 1, 2, 3, 4, 5
 
 
 def _number(spec: dict[str, Any], key: str, lo: float, hi: float, unit: str) -> float:
@@ -120,7 +126,7 @@ def check_spec(spec: dict[str, Any]) -> dict[str, Any]:
         "washout_sky": _number(s, "washout_sky", 0.0, 0.9, "(of the rows, from the top)"),
         "washout_noise": _number(s, "washout_noise", 0.0, 40.0, "[grey levels]"),
     }
-    for key in ("drop_every", "speedup", "washout_every", "washout_frames", "seed"):
+    for key in ("drop_every", "speedup", "washout_every", "washout_frames", "bonnet_rows", "seed"):
         v = s[key]
         if isinstance(v, bool) or not isinstance(v, int):
             raise ConfigError(f"disturb.{key} must be an integer, got {v!r}")
@@ -145,10 +151,13 @@ def check_spec(spec: dict[str, Any]) -> dict[str, Any]:
                               f"washout_every too")
     if s["seed"] < 0:
         raise ConfigError(f"disturb.seed must be >= 0, got {s['seed']!r}")
+    if s["bonnet_rows"] < 0:
+        raise ConfigError(f"disturb.bonnet_rows must be >= 0 (rows at the frame's bottom), got {s['bonnet_rows']!r}")
     out["drop_every"] = int(s["drop_every"])
     out["speedup"] = int(s["speedup"])
     out["washout_every"] = int(s["washout_every"])
     out["washout_frames"] = int(s["washout_frames"])
+    out["bonnet_rows"] = int(s["bonnet_rows"])
     out["seed"] = int(s["seed"])
     return out
 
@@ -252,6 +261,8 @@ class DisturbedDataset(Dataset):
             out[:rows] = image[:rows]
             return out
         img = image.astype(np.float32)
+        if s["bonnet_rows"] > 0:  # the scene's nearest part: the optics and the sensor act on it too
+            img[max(img.shape[0] - s["bonnet_rows"], 0):] = self.bonnet(img.shape)
         if s["blur_px"] > 0:
             img = self.blur(img)
         if self._occluders is not None:
@@ -265,6 +276,14 @@ class DisturbedDataset(Dataset):
             rng = np.random.default_rng([s["seed"], src, _NOISE])
             img = img + rng.standard_normal(img.shape, dtype=np.float32) * np.float32(s["noise_sigma"])
         return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+    def bonnet(self, shape: tuple[int, int]) -> np.ndarray:
+        """The ``bonnet_rows`` x width surface that ``bonnet_rows`` pastes over the bottom of every frame (float32
+        grey levels, drawn once from ``seed``; fewer rows where the frame is shorter)."""
+        rows = min(self.spec["bonnet_rows"], int(shape[0]))
+        rng = np.random.default_rng([self.spec["seed"], _BONNET])
+        blocks = rng.normal(60.0, 25.0, (self.spec["bonnet_rows"] // 4 + 1, int(shape[1]) // 4 + 1)).clip(0, 255)
+        return np.kron(blocks, np.ones((4, 4)))[:rows, : int(shape[1])].astype(np.float32)
 
     def photometric(self, src: int) -> tuple[float, float]:
         """(gain, offset [grey levels]) of source frame ``src``."""

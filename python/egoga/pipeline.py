@@ -92,7 +92,7 @@ def span_shares(pipeline: OdometryPipeline, rotation, before: np.ndarray, after:
     frame: on `before`'s grey-level moments where the pipeline normalises."""
     t = np.asarray(times, float)
     pairs = len(t) - 1
-    (pair,), _ = pipeline.rotation_pairs([after], (before, _core.grey_moments(before)))
+    (pair,), _ = pipeline.rotation_pairs([after], (before, pipeline.scene_moments(before)))
     whole = rotation.precise_estimate(*pair, max_pairs=pairs) if pair[0] is not None else None
     if whole is None or not t[-1] > t[0]:
         return None
@@ -330,6 +330,16 @@ class OdometryPipeline:
         r = self.config["rotation"]
         return tuple(r["lock"]), bool(r["standstill"]), rotation is not None and rotation.road_height is not None
 
+    def scene(self, image: np.ndarray) -> np.ndarray:
+        """The rows of a frame that show the scene: all but the camera's ``vehicle_rows`` (a bonnet in view),
+        which are no texture or exposure of it."""
+        rows = self.camera.vehicle_rows
+        return image[: image.shape[0] - rows] if rows else image
+
+    def scene_moments(self, image: np.ndarray) -> tuple[float, float]:
+        """(mean, std) of the grey levels of a frame's scene (``scene``), as the core normalises it."""
+        return _core.grey_moments(self.scene(image))
+
     def rotation_pairs(self, images: list, last=(None, None)) -> tuple[list, tuple]:
         """The (previous, current) image pairs of consecutive frames as the rotation front end takes them:
         with normalize_intensity each pair's second frame mapped onto its first's grey-level moments
@@ -344,12 +354,12 @@ class OdometryPipeline:
         min_std = float(self.config["odometry"]["min_texture_std"])
         if not images:
             return [], last
-        textured = [im is not None and coarse_texture_std(im) >= min_std for im in [last[0]] + images]
+        textured = [im is not None and coarse_texture_std(self.scene(im)) >= min_std for im in [last[0]] + images]
         pairs = [(a if ta and tb else None, b) for a, b, ta, tb in
                  zip([last[0]] + images[:-1], images, textured[:-1], textured[1:])]
         if not normalize:
             return pairs, (images[-1], None)
-        moments = [_core.grey_moments(im) for im in images]  # once per frame
+        moments = [self.scene_moments(im) for im in images]  # once per frame
         firsts = [last[1]] + moments[:-1]
         pairs = [(a, _grey_matched(b, mb, ma, min_std) if a is not None else b)
                  for (a, b), mb, ma in zip(pairs, moments, firsts)]

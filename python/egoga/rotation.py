@@ -219,7 +219,7 @@ class ImageRotation:
     def __init__(self, K, R_vehicle_camera, features: int = 1000, min_inliers: int = 30, ransac_px: float = 0.5,
                  fb_px: float = 0.5, pure_tol: float = 0.003, pure_inliers: float = 0.7, max_angle: float = 0.3,
                  max_sigma: float = math.radians(0.01), window_px: int = 11, levels: int = 3,
-                 road_height: float | None = None):
+                 road_height: float | None = None, vehicle_rows: int = 0):
         self.K = np.asarray(K, dtype=float).reshape(3, 3)
         self.K_inv = np.linalg.inv(self.K)
         self.R_vc = np.asarray(R_vehicle_camera, dtype=float).reshape(3, 3)
@@ -247,7 +247,11 @@ class ImageRotation:
         if road_height is not None and not (math.isfinite(road_height) and road_height > 0):
             raise ConfigError(f"the camera height for the road distance must be positive, got {road_height}")
         self.road_height = None if road_height is None else float(road_height)
+        if isinstance(vehicle_rows, bool) or not isinstance(vehicle_rows, int) or vehicle_rows < 0:
+            raise ConfigError(f"vehicle_rows must be an integer >= 0, got {vehicle_rows!r}")
+        self.vehicle_rows = int(vehicle_rows)
         self._road_masks: dict[tuple[int, int], np.ndarray] = {}
+        self._scene_masks: dict[tuple[int, int], np.ndarray] = {}
 
     @classmethod
     def for_camera(cls, camera, T_vehicle_camera, road_distance: bool = False, **options) -> ImageRotation:
@@ -255,8 +259,21 @@ class ImageRotation:
         road_distance: each estimate also carries the translation's length from the road ahead at the
         camera's height (``road_distance``)."""
         K = np.array([[camera.fx, 0.0, camera.cx], [0.0, camera.fy, camera.cy], [0.0, 0.0, 1.0]])
+        options.setdefault("vehicle_rows", int(camera.vehicle_rows))
         return cls(K, np.asarray(T_vehicle_camera)[:3, :3], road_height=float(camera.height) if road_distance else None,
                    **options)
+
+    def scene_mask(self, shape: tuple[int, int]) -> np.ndarray | None:
+        """uint8 mask of the scene: 255 above the ``vehicle_rows`` at the image's bottom that show the vehicle
+        itself, 0 on them (cached); None without such rows."""
+        if self.vehicle_rows == 0:
+            return None
+        key = (int(shape[0]), int(shape[1]))
+        if key not in self._scene_masks:
+            mask = np.full(key, 255, np.uint8)
+            mask[max(key[0] - self.vehicle_rows, 0):] = 0
+            self._scene_masks[key] = mask
+        return self._scene_masks[key]
 
     def tracks(self, prev: np.ndarray, cur: np.ndarray, mask: np.ndarray | None = None, quality: float = 0.01,
                min_distance: float = 10.0) -> tuple[np.ndarray, np.ndarray]:
@@ -271,6 +288,9 @@ class ImageRotation:
         """tracks() over a pyramid of `levels`, and the number of corners it started from (0 when too few
         to track)."""
         none = np.zeros((0, 2)), np.zeros((0, 2)), 0
+        scene = self.scene_mask(prev.shape)
+        if scene is not None:  # no corner on the vehicle's own rows, and no track that ends on them
+            mask = scene if mask is None else cv2.bitwise_and(mask, scene)
         try:
             p0 = cv2.goodFeaturesToTrack(prev, self.features, quality, min_distance, mask=mask, blockSize=7)
             if p0 is None or len(p0) < self.min_inliers:
@@ -278,6 +298,8 @@ class ImageRotation:
             p1, ok = self._fb_track(prev, cur, p0, int(levels))
         except cv2.error:  # an image OpenCV cannot track in (too small for the window, ...): no estimate
             return none
+        if scene is not None:
+            ok &= p1[:, 0, 1] < prev.shape[0] - self.vehicle_rows
         return p0[ok, 0].astype(np.float64), p1[ok, 0].astype(np.float64), len(p0)
 
     def _fb_track(self, prev, cur, p0, levels: int) -> tuple[np.ndarray, np.ndarray]:
@@ -389,6 +411,8 @@ class ImageRotation:
             if np.all(p[:, 2] > 0):  # else part of that road lies behind the camera: no mask (no distance)
                 poly = np.clip(p[:, :2] / p[:, 2:3], -4.0 * max(key), 4.0 * max(key))
                 cv2.fillConvexPoly(mask, np.rint(poly).astype(np.int32), 255)
+            if self.vehicle_rows:
+                mask[max(key[0] - self.vehicle_rows, 0):] = 0  # the vehicle's own rows are no road
             self._road_masks[key] = mask
         return self._road_masks[key]
 

@@ -26,6 +26,9 @@ struct CameraConfig {
   double height = 1.65; ///< camera height above the road [m] (KITTI: 1.65)
   double pitch = 0.0;   ///< downward tilt of the optical axis [rad]
   double roll = 0.0;    ///< roll about the optical axis [rad]
+  /// Rows at the bottom of the image that show the vehicle itself (its bonnet), not the scene: the BEV
+  /// reads none of them (build_bev_map), nor does the Python image front end. 0: none.
+  int vehicle_rows = 0;
   /// Throws ConfigError if a value is missing, non-finite or out of range.
   void check() const;
 };

@@ -35,6 +35,7 @@ _CAMERA_RULES = {
     "crab_angle": ("number", None, "a finite number [rad]"),
     "axes_pitch": ("number", None, "a finite number [rad]"),
     "max_sigma_deg": ("number?", lambda v: v > 0, "a finite number > 0 or None [deg]"),
+    "vehicle_rows": ("int", lambda v: v >= 0, "an integer >= 0 [rows at the image's bottom that show the vehicle]"),
 }
 BEV_MODES = ("project", "image")
 
@@ -60,7 +61,8 @@ class CameraSpec:
     whose measured yaw has a larger first-order standard deviation is searched instead); None leaves it
     to egoga's default for a real road (``config.MAX_SIGMA_DEG_ROAD``), where the BEV's own yaw is the
     weak part. The synthetic road sets 0.01: its BEV is an exact plane, whose searched yaw beats its
-    tracks.
+    tracks. ``vehicle_rows``: rows at the image's bottom that show the vehicle itself (a bonnet in view),
+    which neither the BEV nor the image front end reads (0: none).
     """
 
     width: int
@@ -79,6 +81,7 @@ class CameraSpec:
     crab_angle: float = 0.0
     axes_pitch: float = 0.0
     max_sigma_deg: float | None = None
+    vehicle_rows: int = 0
 
     def __post_init__(self) -> None:
         """Check every field (here and in each ``dataclasses.replace``): a ConfigError names the field and
