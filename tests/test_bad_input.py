@@ -289,6 +289,8 @@ def test_intact_tree_through_cli(tmp_path):
     ({"camera": {"pitch": float("nan")}}, r"camera\.pitch must be a finite number in \[-pi/2, pi/2\].* or null"),
     ({"camera": {"pitch": 3.0}}, r"camera\.pitch must be a finite number in \[-pi/2, pi/2\].*, got 3\.0"),
     ({"camera": {"height": -1.65}}, r"camera\.height must be a finite number > 0 \[m\].*, got -1\.65"),
+    ({"camera": {"vehicle_rows": -1}}, r"camera\.vehicle_rows must be an integer >= 0 .* or null .*, got -1"),
+    ({"camera": {"vehicle_rows": 2.5}}, r"camera\.vehicle_rows must be an integer >= 0"),
     ({"odometry": {"min_texture_std": "low"}}, r"odometry\.min_texture_std must be a finite number"),
     ({"odometry": {"min_texture_std": -1.0}}, r"odometry\.min_texture_std must be a finite number >= 0"),
     ({"odometry": {"normalize_intensity": 1}}, r"odometry\.normalize_intensity must be true, false or null, got 1"),
@@ -645,3 +647,14 @@ def test_a_malformed_sequence_argument_is_a_config_error():
     with pytest.raises(ConfigError, match=r"plane sigmas are four numbers .* got 'abcd'"):
         g.plane_seed_sigma = "abcd"
     assert odo.frames == 1
+
+
+def test_vehicle_rows_the_image_cannot_hold_are_a_config_error():
+    """camera.vehicle_rows over the image's height (less the two rows the BEV needs) is refused by the core's
+    camera check, in one line naming the field and the image's height."""
+    from egoga.datasets import open_dataset
+    from egoga.pipeline import OdometryPipeline
+
+    ds = open_dataset("synthetic", max_frames=3)
+    with pytest.raises(ConfigError, match=r"vehicle_rows .* must be in \[0, 186\] for an image 188 px high, got 187"):
+        OdometryPipeline(ds, {"device": "cpu", "camera": {"vehicle_rows": 187}}).run()
