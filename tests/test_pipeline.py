@@ -424,6 +424,9 @@ class _SpanFrames:
 
         return SimpleNamespace(image=self.images[k])
 
+    def scene_moments(self, image):
+        return None  # rotation_pairs below takes no moments
+
     def rotation_pairs(self, images, last):
         seconds = [im.copy() for im in images]  # as grey matching hands over a new array
         self.matched.update(id(im) for im in seconds)

@@ -501,7 +501,7 @@ class OdometryPipeline:
         """The config as run, with the dataset's resolved calibration for reference."""
         cfg = json.loads(json.dumps(self.config))
         cam = self.camera
-        cfg["camera"] = {"height": cam.height, "pitch": cam.pitch, "roll": cam.roll}
+        cfg["camera"] = {"height": cam.height, "pitch": cam.pitch, "roll": cam.roll, "vehicle_rows": cam.vehicle_rows}
         cfg["bev"]["mode"] = cam.bev_mode
         cfg["resolved_camera"] = {k: getattr(cam, k) for k in cam.__dataclass_fields__}
         cfg["egoga_version"] = __version__
