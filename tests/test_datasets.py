@@ -93,6 +93,19 @@ def test_folder_calib_gives_the_vehicles_lateral_kinematics(tmp_path):
             open_dataset("folder", root=root)
 
 
+def test_folder_calib_names_the_vehicles_own_rows(tmp_path):
+    """vehicle_rows: in a folder's calib.txt is the camera's (a bonnet in view); a fraction, a negative count or
+    more rows than the image holds is the calibration file's error."""
+    root = _folder(tmp_path, calib="K: 150 0 80 0 150 20 0 0 1\nvehicle_rows: 6\n")
+    assert open_dataset("folder", root=root).camera.vehicle_rows == 6
+    (root / "calib.txt").write_text("K: 150 0 80 0 150 20 0 0 1\n")
+    assert open_dataset("folder", root=root).camera.vehicle_rows == 0
+    for bad in ("2.5", "-1", str(H - 1), "3 4"):
+        (root / "calib.txt").write_text(f"K: 150 0 80 0 150 20 0 0 1\nvehicle_rows: {bad}\n")
+        with pytest.raises(CalibrationError, match="vehicle_rows"):
+            open_dataset("folder", root=root)
+
+
 def test_folder_defaults_fps_and_max_frames(tmp_path):
     root = _folder(tmp_path, n=5)
     ds = FolderDataset(root=root, fps=4.0, max_frames=3)

@@ -15,7 +15,7 @@ from egoga.errors import CalibrationError, ConfigError, PosesError
 
 #: The calibration keys the folder dataset reads, ...
 CALIB_KEYS = ("P0", "K", "D", "camera_height", "pitch", "roll", "bev_mode", "floor_res", "lever_arm", "crab_angle",
-              "bit_depth")
+              "bit_depth", "vehicle_rows")
 #: ... and those of a KITTI odometry calib.txt it passes over (the other cameras, the laser scanner).
 KITTI_CALIB_KEYS = ("P1", "P2", "P3", "Tr", "Tr_velo_to_cam", "Tr_imu_to_velo", "R0_rect")
 
@@ -93,6 +93,10 @@ class FolderDataset(Dataset):
                 fx, fy, cx, cy = u.fx, u.fy, u.cx, u.cy
         self.bits = _io.frame_bits(all_files, calib_path, c)
         self.clip_bits = "bit_depth" in c  # a depth the calibration sets clips; a sampled one raises
+        rows = _io.scalar(calib_path, c, "vehicle_rows", 0.0)  # a bonnet in view: the rows at the image's bottom
+        if not (rows.is_integer() and 0 <= rows <= height - 2):
+            raise CalibrationError(calib_path, f"vehicle_rows must be a whole number of rows in [0, {height - 2}] "
+                                               f"(the image's bottom rows that show the vehicle), got {rows:g}")
         try:  # a value the camera cannot take (camera_height: -1) is the calibration file's
             self.camera = CameraSpec(
                 width=width, height_px=height, fx=fx, fy=fy, cx=cx, cy=cy,
@@ -101,6 +105,7 @@ class FolderDataset(Dataset):
                 roll=_io.scalar(calib_path, c, "roll", 0.0),
                 bev_mode=mode[0],
                 floor_res=_io.scalar(calib_path, c, "floor_res", 0.0),
+                vehicle_rows=int(rows),
             )
         except ConfigError as e:
             raise CalibrationError(calib_path, str(e)) from None
