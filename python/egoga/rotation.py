@@ -411,8 +411,9 @@ class ImageRotation:
             if np.all(p[:, 2] > 0):  # else part of that road lies behind the camera: no mask (no distance)
                 poly = np.clip(p[:, :2] / p[:, 2:3], -4.0 * max(key), 4.0 * max(key))
                 cv2.fillConvexPoly(mask, np.rint(poly).astype(np.int32), 255)
-            if self.vehicle_rows:
-                mask[max(key[0] - self.vehicle_rows, 0):] = 0  # the vehicle's own rows are no road
+            scene = self.scene_mask(key)
+            if scene is not None:  # the vehicle's own rows are no road
+                mask = cv2.bitwise_and(mask, scene)
             self._road_masks[key] = mask
         return self._road_masks[key]
 

@@ -94,6 +94,10 @@ class CameraSpec:
             else:
                 value = camera_field(f.name, value)
             object.__setattr__(self, f.name, value)
+        if self.vehicle_rows > self.height_px - 2:  # the core's CameraConfig::check, said before a run
+            top, rows = self.height_px - 2, self.vehicle_rows
+            raise ConfigError(f"camera.vehicle_rows (the rows at the image's bottom that show the vehicle) must be in "
+                              f"[0, {top}] for an image {self.height_px} px high, got {rows}")
 
 
 def camera_field(name: str, value, alternative: str = ""):

@@ -93,10 +93,9 @@ class FolderDataset(Dataset):
                 fx, fy, cx, cy = u.fx, u.fy, u.cx, u.cy
         self.bits = _io.frame_bits(all_files, calib_path, c)
         self.clip_bits = "bit_depth" in c  # a depth the calibration sets clips; a sampled one raises
-        rows = _io.scalar(calib_path, c, "vehicle_rows", 0.0)  # a bonnet in view: the rows at the image's bottom
-        if not (rows.is_integer() and 0 <= rows <= height - 2):
-            raise CalibrationError(calib_path, f"vehicle_rows must be a whole number of rows in [0, {height - 2}] "
-                                               f"(the image's bottom rows that show the vehicle), got {rows:g}")
+        rows = _io.scalar(calib_path, c, "vehicle_rows", 0.0)  # a bonnet in view (its range: CameraSpec's)
+        if not rows.is_integer():
+            raise CalibrationError(calib_path, f"vehicle_rows must be a whole number of rows, got {rows:g}")
         try:  # a value the camera cannot take (camera_height: -1) is the calibration file's
             self.camera = CameraSpec(
                 width=width, height_px=height, fx=fx, fy=fy, cx=cx, cy=cy,
