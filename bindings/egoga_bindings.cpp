@@ -246,6 +246,28 @@ NB_MODULE(_core, m) {
       .def_rw("pitch", &egoga::CameraConfig::pitch)
       .def_rw("roll", &egoga::CameraConfig::roll)
       .def_rw("vehicle_rows", &egoga::CameraConfig::vehicle_rows)
+      .def_prop_rw(
+          "scene_mask",
+          [](const egoga::CameraConfig& c) -> nb::object {
+            if (c.scene_mask.empty()) return nb::none();
+            const std::size_t w = static_cast<std::size_t>(std::max(c.width, 1));
+            return nb::cast(to_numpy(c.scene_mask, {c.scene_mask.size() / w, w}));
+          },
+          [](egoga::CameraConfig& c, nb::handle mask) {
+            if (mask.is_none()) {
+              c.scene_mask.clear();
+              return;
+            }
+            const egoga::ImageView v = view_of(image_arg(mask));
+            std::vector<std::uint8_t> bytes(static_cast<std::size_t>(v.width) * static_cast<std::size_t>(v.height));
+            for (int r = 0; r < v.height; ++r)
+              std::copy_n(v.data + static_cast<std::int64_t>(r) * v.stride, v.width,
+                          bytes.data() + static_cast<std::size_t>(r) * static_cast<std::size_t>(v.width));
+            c.scene_mask = std::move(bytes);
+          },
+          nb::arg("mask").none(),
+          "The vehicle anywhere in the image: a (height_px, width) uint8 array, 0 where a pixel shows the vehicle, "
+          "non-zero where it shows the scene; None: none (a copy either way).")
       .def("check", &egoga::CameraConfig::check);
 
   nb::class_<egoga::BevConfig>(m, "BevConfig")
@@ -663,11 +685,27 @@ NB_MODULE(_core, m) {
       "cost"_a, "Ranking of a population by the GA's selection order (best first).");
   m.def(
       "grey_moments",
-      [](nb::handle image) {
-        const egoga::GreyMoments g = egoga::grey_moments(view_of(image_arg(image)));
+      [](nb::handle image, nb::handle scene) {
+        const egoga::ImageView v = view_of(image_arg(image));
+        if (scene.is_none()) {
+          const egoga::GreyMoments g = egoga::grey_moments(v);
+          return nb::make_tuple(g.mean, g.stddev);
+        }
+        const egoga::ImageView s = view_of(image_arg(scene));
+        if (s.width != v.width || s.height != v.height)
+          throw egoga::ConfigError("grey_moments: the scene mask must be the frame's size, " + std::to_string(v.width) +
+                                   "x" + std::to_string(v.height) + ", got " + std::to_string(s.width) + "x" +
+                                   std::to_string(s.height));
+        std::vector<std::uint8_t> keep(static_cast<std::size_t>(s.width) * static_cast<std::size_t>(s.height));
+        for (int r = 0; r < s.height; ++r)
+          std::copy_n(s.data + static_cast<std::int64_t>(r) * s.stride, s.width,
+                      keep.data() + static_cast<std::size_t>(r) * static_cast<std::size_t>(s.width));
+        const egoga::GreyMoments g = egoga::grey_moments(v, egoga::PixelBox{}, keep.data());
         return nb::make_tuple(g.mean, g.stddev);
       },
-      "image"_a, "(mean, standard deviation) of a frame's grey levels.");
+      "image"_a, "scene"_a = nb::none(),
+      "(mean, standard deviation) of a frame's grey levels; with `scene` (a uint8 mask of its size), over the "
+      "pixels where the mask is non-zero only.");
   m.def(
       "map_grey_levels",
       [](nb::handle image, std::pair<double, double> from, std::pair<double, double> to) {

@@ -40,6 +40,29 @@ void CameraConfig::check() const {
       << "] for an image " << height_px << " px high, got " << vehicle_rows;
     fail(s.str());
   }
+  if (!scene_mask.empty()) {
+    const std::size_t n = static_cast<std::size_t>(width) * static_cast<std::size_t>(height_px);
+    if (scene_mask.size() != n) {
+      std::ostringstream s;
+      s << "camera scene_mask must hold one byte per pixel of the " << width << "x" << height_px << " image (" << n
+        << "), got " << scene_mask.size();
+      fail(s.str());
+    }
+    if (std::find_if(scene_mask.begin(), scene_mask.end(), [](std::uint8_t b) { return b != 0; }) ==
+        scene_mask.end())
+      fail("camera scene_mask marks every pixel as the vehicle (0): nothing of the scene is left to read");
+  }
+}
+
+std::vector<std::uint8_t> scene_pixels(const CameraConfig& cam) {
+  if (cam.vehicle_rows <= 0 && cam.scene_mask.empty()) return {};
+  const std::size_t w = static_cast<std::size_t>(cam.width), h = static_cast<std::size_t>(cam.height_px);
+  std::vector<std::uint8_t> scene(w * h, 1);
+  if (!cam.scene_mask.empty())
+    for (std::size_t i = 0; i < w * h; ++i) scene[i] = cam.scene_mask[i] != 0;
+  const std::size_t rows = static_cast<std::size_t>(std::max(0, std::min(cam.vehicle_rows, cam.height_px)));
+  std::fill(scene.begin() + static_cast<std::ptrdiff_t>((h - rows) * w), scene.end(), std::uint8_t{0});
+  return scene;
 }
 
 void BevConfig::check() const {
@@ -167,8 +190,16 @@ BevMap build_bev_map(const CameraConfig& cam, const BevConfig& bev) {
   m.valid.assign(n, 0);
   m.valid4.assign(n, 0);
   const double umax = cam.width - 1, vmax = cam.height_px - 1;
-  // The last row the BEV may read: above the vehicle's own rows, with the bilinear sample's second row.
-  const double vscene = cam.vehicle_rows > 0 ? cam.height_px - cam.vehicle_rows - 2 : vmax;
+  // The vehicle's own pixels (vehicle_rows, scene_mask): a cell is valid only where none of its taps' bilinear
+  // samples reads one (rows and columns int(x) and int(x) + 1, int(x) clamped to size - 2, as sample_u8 reads).
+  const std::vector<std::uint8_t> scene = scene_pixels(cam);
+  const int w = cam.width, h = cam.height_px;
+  auto scene_only = [&](double u, double v) {
+    if (scene.empty()) return true;
+    const int iu = std::min(static_cast<int>(u), w - 2), iv = std::min(static_cast<int>(v), h - 2);
+    const std::uint8_t* p = scene.data() + static_cast<std::size_t>(iv) * static_cast<std::size_t>(w) + iu;
+    return (p[0] & p[1] & p[w] & p[w + 1]) != 0;
+  };
   auto clamp = [](double a, double lo, double hi) { return a < lo ? lo : (a > hi ? hi : a); };
   for (int r = 0; r < g.rows; ++r) {
     for (int c = 0; c < g.cols; ++c) {
@@ -177,15 +208,15 @@ BevMap build_bev_map(const CameraConfig& cam, const BevConfig& bev) {
       if (bev.mode == BevMode::kImage) {
         m.map_u[i] = static_cast<float>(c);
         m.map_v[i] = static_cast<float>(r);
-        m.valid[i] = r <= vscene ? 1 : 0;
+        m.valid[i] = scene_only(c, r) ? 1 : 0;
         continue;
       }
       const double x = g.x_max - (r + 0.5) * g.res;
       const double y = g.y_max - (c + 0.5) * g.res;
       // A cell is valid when its centre sees the road inside the image.
       if (!project_road_point(cam, x, y, &u, &v)) continue;
-      if (!(u >= 0.0 && u <= umax && v >= 0.0 && v <= vscene)) continue;
-      m.valid[i] = 1;
+      if (!(u >= 0.0 && u <= umax && v >= 0.0 && v <= vmax)) continue;
+      bool reads_scene = true;
       for (int a = 0; a < ss; ++a)
         for (int b = 0; b < ss; ++b) {
           const double xt = x + ((a + 0.5) / ss - 0.5) * g.res;
@@ -197,8 +228,14 @@ BevMap build_bev_map(const CameraConfig& cam, const BevConfig& bev) {
           }
           const std::size_t t = static_cast<std::size_t>(a * ss + b);
           m.map_u[t * n + i] = static_cast<float>(clamp(ut, 0.0, umax));
-          m.map_v[t * n + i] = static_cast<float>(clamp(vt, 0.0, vscene));
+          m.map_v[t * n + i] = static_cast<float>(clamp(vt, 0.0, vmax));
+          reads_scene = reads_scene && scene_only(m.map_u[t * n + i], m.map_v[t * n + i]);
         }
+      if (reads_scene) {
+        m.valid[i] = 1;
+      } else {  // an invalid cell's map stays zero, as one that sees no road
+        for (std::size_t t = 0; t < static_cast<std::size_t>(m.taps); ++t) m.map_u[t * n + i] = m.map_v[t * n + i] = 0.0f;
+      }
     }
   }
   for (int r = 0; r + 1 < g.rows; ++r)

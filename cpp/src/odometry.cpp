@@ -110,6 +110,7 @@ Odometry::Odometry(const OdometryConfig& config, const std::vector<Motion>& lut,
     throw ConfigError(s.str());
   }
   footprint_ = bev_footprint(map_);
+  scene_ = scene_pixels(config_.camera);
   if (map_.grid.plane_h <= 0.0f) {  // the image is the BEV: no road plane to re-project
     config_.ga.plane_seed_sigma = PlaneSigma{};
     config_.ga.plane_mutation_sigma = PlaneSigma{};
@@ -450,7 +451,7 @@ PixelBox bev_footprint(const BevMap& map) {
   return PixelBox{u0, v0, u1, v1};
 }
 
-GreyMoments grey_moments(const ImageView& in, const PixelBox& box) {
+GreyMoments grey_moments(const ImageView& in, const PixelBox& box, const std::uint8_t* scene) {
   const PixelBox b = resolved(box, in);
   // An integer histogram, rows spread over threads: the same moments whatever the thread count.
   std::uint64_t hist[256] = {};
@@ -464,14 +465,23 @@ GreyMoments grey_moments(const ImageView& in, const PixelBox& box) {
 #endif
     for (int v = b.v0; v < b.v1; ++v) {
       const std::uint8_t* row = in.data + static_cast<std::int64_t>(v) * in.stride;
-      for (int u = b.u0; u < b.u1; ++u) local[row[u]] += 1u;
+      if (scene == nullptr) {
+        for (int u = b.u0; u < b.u1; ++u) local[row[u]] += 1u;
+      } else {
+        const std::uint8_t* keep = scene + static_cast<std::int64_t>(v) * in.width;
+        for (int u = b.u0; u < b.u1; ++u) local[row[u]] += keep[u] != 0;
+      }
     }
 #if defined(EGOGA_HAVE_OPENMP)
 #pragma omp critical(egoga_grey_hist)
 #endif
     for (int g = 0; g < 256; ++g) hist[g] += local[g];
   }
-  const double n = static_cast<double>(b.u1 - b.u0) * static_cast<double>(b.v1 - b.v0);
+  double n = static_cast<double>(b.u1 - b.u0) * static_cast<double>(b.v1 - b.v0);
+  if (scene != nullptr) {
+    n = 0.0;
+    for (int g = 0; g < 256; ++g) n += static_cast<double>(hist[g]);
+  }
   double sum = 0.0, sum2 = 0.0;
   for (int g = 0; g < 256; ++g) {
     sum += static_cast<double>(g) * static_cast<double>(hist[g]);
@@ -511,10 +521,8 @@ ImageView Odometry::normalized(const ImageView& image, std::vector<std::uint8_t>
   // Moments over the whole frame (over the footprint only, the pooled KITTI t_err was 0.3 worse at
   // two GA seeds); the map only where the BEV reads.
   *gain = 1.0;
-  // The scene's moments: the vehicle's own rows (camera.vehicle_rows, a bonnet) are no exposure of it.
-  const int rows = config_.camera.vehicle_rows;
-  const GreyMoments m = grey_moments(rows > 0 ? ImageView{image.data, image.width, image.height - rows, image.stride}
-                                              : image);
+  // The scene's moments: the vehicle's own pixels (camera.vehicle_rows, scene_mask: a bonnet) are no exposure of it.
+  const GreyMoments m = grey_moments(image, PixelBox{}, scene_.empty() ? nullptr : scene_.data());
   if (!(m.stddev >= config_.min_texture_std) || !(m.stddev > 0.0)) return image;  // nothing to map
   if (!(grey_ref_.stddev > 0.0)) {  // the first textured frame sets the reference
     grey_ref_ = m;

@@ -6,8 +6,10 @@ result, and can be fed back with ``--config``.
 
 Sections:
     camera:   height [m], pitch [rad, positive down], roll [rad], vehicle_rows (rows at the image's bottom that
-              show the vehicle itself, its bonnet: neither the BEV nor the front end reads them): ``null`` keeps
-              the dataset's value
+              show the vehicle itself, its bonnet: neither the BEV nor the front end reads them), scene_mask (an
+              image file of the frames' size, black where a pixel shows the vehicle, a bonnet's curved edge or a
+              mount, and read as vehicle_rows are; in a config file relative to its folder, in overrides to the
+              working directory, and absolute once loaded): ``null`` keeps the dataset's value
     bev:      mode ("project" | "image" | null = dataset's), res, x_min, x_max, y_min, y_max [m], floor_res
     ga:       the genetic search (egoga._core.GaConfig fields)
     odometry: min_texture_std [grey levels], min_confidence (below it a pair falls back, flagged low_confidence),
@@ -101,7 +103,7 @@ def default_config() -> dict[str, Any]:
     ga = _fields(_core.GaConfig())
     core = _core.OdometryConfig()
     return {
-        "camera": {"height": None, "pitch": None, "roll": None, "vehicle_rows": None},
+        "camera": {"height": None, "pitch": None, "roll": None, "vehicle_rows": None, "scene_mask": None},
         "bev": bev,
         "ga": ga,
         "odometry": {"min_texture_std": core.min_texture_std, "min_confidence": _short(core.min_confidence),
@@ -164,20 +166,22 @@ def load_config(path: str | Path | None, overrides: dict[str, Any] | None = None
             raise ConfigError(f"{p}: a config file is a table of sections")
         data.pop("resolved_camera", None)  # written for reference in resolved configs
         data.pop("egoga_version", None)
-        lut = data.get("lut")
-        if isinstance(lut, dict) and isinstance(lut.get("path"), str) and lut["path"].strip():
-            # a file beside the config, wherever it is run from; absolute in the config.json written back
-            lut["path"] = str((p.parent / lut["path"]).resolve())
+        for section, key in (("lut", "path"), ("camera", "scene_mask")):
+            sec = data.get(section)
+            if isinstance(sec, dict) and isinstance(sec.get(key), str) and sec[key].strip():
+                # a file beside the config, wherever it is run from; absolute in the config.json written back
+                sec[key] = str((p.parent / sec[key]).resolve())
         cfg = merge(cfg, data, str(p))
     if overrides:
         # a run's own resolved config (config.json, RunResult.config) as overrides: its reference keys go too
         overrides = {k: v for k, v in overrides.items() if k not in ("resolved_camera", "egoga_version")}
         cfg = merge(cfg, overrides, "override")
-    path = cfg["lut"]["path"]
-    if isinstance(path, str) and path.strip():
-        # a file named in the overrides (or the dataset's defaults) is the working directory's: absolute, so
-        # that the config.json written back names it from wherever it is fed back (a file's is absolute already)
-        cfg["lut"]["path"] = str(Path(path).resolve())
+    for section, key in (("lut", "path"), ("camera", "scene_mask")):
+        path = cfg[section][key]
+        if isinstance(path, str) and path.strip():
+            # a file named in the overrides (or the dataset's defaults) is the working directory's: absolute, so
+            # that the config.json written back names it from wherever it is fed back (a file's is absolute already)
+            cfg[section][key] = str(Path(path).resolve())
     validate(cfg)
     return cfg
 
@@ -255,6 +259,9 @@ def validate(cfg: dict[str, Any]) -> None:
     for key in ("height", "pitch", "roll", "vehicle_rows"):  # CameraSpec's rules, met again by the resolved camera
         if cfg["camera"][key] is not None:
             camera_field(key, cfg["camera"][key], " or null (the dataset's)")
+    mask = cfg["camera"]["scene_mask"]
+    if mask is not None and (not isinstance(mask, str) or not mask.strip()):
+        raise ConfigError(f"camera.scene_mask must be an image file's path or null (the dataset's), got {mask!r}")
     seed = cfg["lut"]["seed"]
     if not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed < 2**32:
         raise ConfigError(f"lut.seed must be an integer in [0, 2^32), got {seed!r}")
@@ -497,6 +504,8 @@ def core_config(cfg: dict[str, Any], spec: CameraSpec) -> _core.OdometryConfig:
     _set_fields(c, {"width": cam.width, "height_px": cam.height_px, "fx": cam.fx, "fy": cam.fy,
                     "cx": cam.cx, "cy": cam.cy, "height": cam.height, "pitch": cam.pitch,
                     "roll": cam.roll, "vehicle_rows": cam.vehicle_rows}, "camera")
+    if cam.scene_mask is not None:
+        c.scene_mask = cam.scene_mask_pixels()
     oc.camera = c
     b = _core.BevConfig()
     _set_fields(b, {k: v for k, v in cfg["bev"].items() if k not in ("mode", "floor_res")}, "bev")

@@ -45,6 +45,12 @@ replaces all of them):
     surface (grey levels about 60 +- 25 in 4-pixel blocks, drawn once from ``seed``), which moves with the
     camera. ``camera.vehicle_rows`` tells egoga to read none of them.
 
+``bonnet_curve`` (float in [0, 1), 0 = a band of rows)
+    A curved bonnet: its edge is ``bonnet_rows`` high at the image's centre column and drops along a parabola
+    by this share of it at the image's left and right edges, as a bonnet's rounded front does in view. Its
+    pixels (:meth:`DisturbedDataset.bonnet_scene`) are what ``camera.scene_mask`` tells egoga to read none of;
+    ``camera.vehicle_rows = bonnet_rows`` masks its whole band, the road beside it too.
+
 ``washout_every`` (int, 0 = off, else >= 2), ``washout_frames`` (int in [1, washout_every), default 1)
     A saturated sensor (a tunnel's exit, the low sun in the lens): in every ``washout_every`` source
     frames the last ``washout_frames`` (source indices ``i`` with ``i % washout_every >= washout_every
@@ -92,6 +98,7 @@ DEFAULTS: dict[str, Any] = {
     "washout_sky": 0.0,
     "washout_noise": 0.0,
     "bonnet_rows": 0,
+    "bonnet_curve": 0.0,
     "seed": 0,
 }
 
@@ -125,6 +132,7 @@ def check_spec(spec: dict[str, Any]) -> dict[str, Any]:
         "offset_jitter": _number(s, "offset_jitter", 0.0, 255.0, "[grey levels]"),
         "washout_sky": _number(s, "washout_sky", 0.0, 0.9, "(of the rows, from the top)"),
         "washout_noise": _number(s, "washout_noise", 0.0, 40.0, "[grey levels]"),
+        "bonnet_curve": _number(s, "bonnet_curve", 0.0, 0.99, "(of bonnet_rows, dropped at the image's sides)"),
     }
     for key in ("drop_every", "speedup", "washout_every", "washout_frames", "bonnet_rows", "seed"):
         v = s[key]
@@ -157,6 +165,9 @@ def check_spec(spec: dict[str, Any]) -> dict[str, Any]:
     out["speedup"] = int(s["speedup"])
     out["washout_every"] = int(s["washout_every"])
     out["washout_frames"] = int(s["washout_frames"])
+    if s["bonnet_rows"] == 0 and out["bonnet_curve"] > 0:
+        raise ConfigError(f"disturb.bonnet_curve is set ({s['bonnet_curve']!r}) but disturb.bonnet_rows is 0 (off): "
+                          f"set bonnet_rows too")
     out["bonnet_rows"] = int(s["bonnet_rows"])
     out["seed"] = int(s["seed"])
     return out
@@ -262,7 +273,12 @@ class DisturbedDataset(Dataset):
             return out
         img = image.astype(np.float32)
         if s["bonnet_rows"] > 0:  # the scene's nearest part: the optics and the sensor act on it too
-            img[max(img.shape[0] - s["bonnet_rows"], 0):] = self.bonnet(img.shape)
+            top = max(img.shape[0] - s["bonnet_rows"], 0)
+            if s["bonnet_curve"] > 0:
+                on = self.bonnet_scene(img.shape)[top:] == 0
+                img[top:][on] = self.bonnet(img.shape)[on]
+            else:
+                img[top:] = self.bonnet(img.shape)
         if s["blur_px"] > 0:
             img = self.blur(img)
         if self._occluders is not None:
@@ -284,6 +300,16 @@ class DisturbedDataset(Dataset):
         rng = np.random.default_rng([self.spec["seed"], _BONNET])
         blocks = rng.normal(60.0, 25.0, (self.spec["bonnet_rows"] // 4 + 1, int(shape[1]) // 4 + 1)).clip(0, 255)
         return np.kron(blocks, np.ones((4, 4)))[:rows, : int(shape[1])].astype(np.float32)
+
+    def bonnet_scene(self, shape: tuple[int, int]) -> np.ndarray:
+        """The frame's scene mask under ``bonnet_rows`` and ``bonnet_curve``: uint8 of `shape`, 0 on the bonnet,
+        255 elsewhere (what ``camera.scene_mask`` takes)."""
+        h, w = int(shape[0]), int(shape[1])
+        u = (np.arange(w) + 0.5 - w / 2.0) / (w / 2.0)  # -1 .. 1 across the image
+        high = np.rint(self.spec["bonnet_rows"] * (1.0 - self.spec["bonnet_curve"] * u * u)).astype(int)
+        mask = np.full((h, w), 255, np.uint8)
+        mask[np.arange(h)[:, None] >= h - high[None, :]] = 0
+        return mask
 
     def photometric(self, src: int) -> tuple[float, float]:
         """(gain, offset [grey levels]) of source frame ``src``."""

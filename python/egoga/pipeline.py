@@ -6,6 +6,7 @@ frames to it, times it, evaluates the trajectory against ground truth and writes
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -330,15 +331,16 @@ class OdometryPipeline:
         r = self.config["rotation"]
         return tuple(r["lock"]), bool(r["standstill"]), rotation is not None and rotation.road_height is not None
 
-    def scene(self, image: np.ndarray) -> np.ndarray:
-        """The rows of a frame that show the scene: all but the camera's ``vehicle_rows`` (a bonnet in view),
-        which are no texture or exposure of it."""
-        rows = self.camera.vehicle_rows
-        return image[: image.shape[0] - rows] if rows else image
+    @functools.cached_property
+    def scene_pixels(self) -> np.ndarray | None:
+        """The pixels of a frame that show the scene: 255, 0 on the camera's ``vehicle_rows`` and where its
+        ``scene_mask`` marks the vehicle (a bonnet in view), which are no texture or exposure of it; None where
+        neither marks a pixel (``CameraSpec.scene_pixels``)."""
+        return self.camera.scene_pixels()
 
     def scene_moments(self, image: np.ndarray) -> tuple[float, float]:
-        """(mean, std) of the grey levels of a frame's scene (``scene``), as the core normalises it."""
-        return _core.grey_moments(self.scene(image))
+        """(mean, std) of the grey levels of a frame's scene (``scene_pixels``), as the core normalises it."""
+        return _core.grey_moments(image, self.scene_pixels)
 
     def rotation_pairs(self, images: list, last=(None, None)) -> tuple[list, tuple]:
         """The (previous, current) image pairs of consecutive frames as the rotation front end takes them:
@@ -354,7 +356,8 @@ class OdometryPipeline:
         min_std = float(self.config["odometry"]["min_texture_std"])
         if not images:
             return [], last
-        textured = [im is not None and coarse_texture_std(self.scene(im)) >= min_std for im in [last[0]] + images]
+        scene = self.scene_pixels
+        textured = [im is not None and coarse_texture_std(im, scene) >= min_std for im in [last[0]] + images]
         pairs = [(a if ta and tb else None, b) for a, b, ta, tb in
                  zip([last[0]] + images[:-1], images, textured[:-1], textured[1:])]
         if not normalize:
@@ -501,9 +504,12 @@ class OdometryPipeline:
         """The config as run, with the dataset's resolved calibration for reference."""
         cfg = json.loads(json.dumps(self.config))
         cam = self.camera
-        cfg["camera"] = {"height": cam.height, "pitch": cam.pitch, "roll": cam.roll, "vehicle_rows": cam.vehicle_rows}
+        # scene_mask: the config's own (a dataset's mask is the dataset's again when the config is fed back)
+        cfg["camera"] = {"height": cam.height, "pitch": cam.pitch, "roll": cam.roll, "vehicle_rows": cam.vehicle_rows,
+                         "scene_mask": self.config["camera"]["scene_mask"]}
         cfg["bev"]["mode"] = cam.bev_mode
         cfg["resolved_camera"] = {k: getattr(cam, k) for k in cam.__dataclass_fields__}
+        cfg["resolved_camera"]["scene_mask"] = cam.scene_mask_record()
         cfg["egoga_version"] = __version__
         return cfg
 
@@ -597,6 +603,10 @@ class OdometryPipeline:
             "lut_sources": [] if self.lut is None else list(self.lut.sources),
             # the LUT file's content, when the run read one: a changed file under the same config.json shows
             "lut_file_sha256": _sha256(self.config["lut"]["path"]) if self.config["lut"]["path"] else None,
+            # the scene mask's, likewise (camera.scene_mask: the pixels that show the vehicle)
+            "scene_mask": self.camera.scene_mask_record(),
+            "scene_mask_sha256": (_sha256(self.camera.scene_mask) if isinstance(self.camera.scene_mask, str)
+                                  else None),
             "flagged_pairs": flagged,
             "evaluations_per_pair": float(np.mean([f["evaluations"] for f in r.per_frame[1:]])) if pairs else 0.0,
             "generations_per_pair": float(np.mean([f["generations"] for f in r.per_frame[1:]])) if pairs else 0.0,

@@ -43,7 +43,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from egoga.errors import ConfigError
+from egoga.errors import ConfigError, FrameError
 
 #: The rotation genes of the core's Motion, in RotationPrior order.
 GENES = ("dtheta", "dpitch", "droll")
@@ -60,11 +60,22 @@ TRAVEL_MIN_PAIRS = 10
 TEXTURE_BLOCK_PX = 4
 
 
-def coarse_texture_std(image: np.ndarray, block: int = TEXTURE_BLOCK_PX) -> float:
+def coarse_texture_std(image: np.ndarray, scene: np.ndarray | None = None, block: int = TEXTURE_BLOCK_PX) -> float:
     """The grey-level standard deviation of an 8-bit frame averaged over ``block`` x ``block`` pixels: the
     scene's texture with the sensor's noise averaged down by ``block`` (a frame of noise alone, 245 +- 3 grey
-    levels, reads 0.75; KITTI's frames 40-70; a frame white but for a textured sky as much as its sky holds)."""
+    levels, reads 0.75; KITTI's frames 40-70; a frame white but for a textured sky as much as its sky holds).
+    `scene` (uint8, the frame's size, 0 where a pixel shows the vehicle): over the blocks wholly in the scene
+    only (none: 0)."""
     h, w = image.shape[:2]
+    if scene is not None and not scene.all():
+        keep = scene != 0
+        if h < block or w < block:
+            return float(np.std(image[keep])) if keep.any() else 0.0
+        hb, wb = h - h % block, w - w % block
+        small = cv2.resize(np.asarray(image, np.float32)[:hb, :wb], (w // block, h // block),
+                           interpolation=cv2.INTER_AREA)
+        whole = keep[:hb, :wb].reshape(h // block, block, w // block, block).all(axis=(1, 3))
+        return float(small[whole].std()) if whole.any() else 0.0
     if h < block or w < block:
         return float(np.std(image))
     small = cv2.resize(np.asarray(image, np.float32)[: h - h % block, : w - w % block], (w // block, h // block),
@@ -214,12 +225,16 @@ class ImageRotation:
         max_angle: rotations larger than this between two frames are rejected [rad].
         max_sigma: estimate_pairs keeps an estimate only when it is this precise (RotationEstimate.precise) [rad].
         window_px, levels: the Lucas-Kanade window (pixels, odd) and pyramid levels above the image.
+        road_height: the camera's height over the road for ``road_distance`` [m] (None: no distance).
+        vehicle_rows, scene_mask: the vehicle's own pixels, where no corner is taken and no track may end: the
+            rows at the image's bottom, and a uint8 (H, W) mask, 0 where a pixel shows the vehicle (the
+            camera's ``scene_mask`` file as ``egoga.datasets.base.read_scene_mask`` reads it).
     """
 
     def __init__(self, K, R_vehicle_camera, features: int = 1000, min_inliers: int = 30, ransac_px: float = 0.5,
                  fb_px: float = 0.5, pure_tol: float = 0.003, pure_inliers: float = 0.7, max_angle: float = 0.3,
                  max_sigma: float = math.radians(0.01), window_px: int = 11, levels: int = 3,
-                 road_height: float | None = None, vehicle_rows: int = 0):
+                 road_height: float | None = None, vehicle_rows: int = 0, scene_mask: np.ndarray | None = None):
         self.K = np.asarray(K, dtype=float).reshape(3, 3)
         self.K_inv = np.linalg.inv(self.K)
         self.R_vc = np.asarray(R_vehicle_camera, dtype=float).reshape(3, 3)
@@ -250,6 +265,12 @@ class ImageRotation:
         if isinstance(vehicle_rows, bool) or not isinstance(vehicle_rows, int) or vehicle_rows < 0:
             raise ConfigError(f"vehicle_rows must be an integer >= 0, got {vehicle_rows!r}")
         self.vehicle_rows = int(vehicle_rows)
+        if scene_mask is not None:
+            scene_mask = np.asarray(scene_mask)
+            if scene_mask.ndim != 2 or scene_mask.dtype != np.uint8 or not scene_mask.any():
+                raise ConfigError("scene_mask must be a 2-D uint8 array, 0 where a pixel shows the vehicle, with some "
+                                  f"scene left; got {scene_mask.dtype} of shape {scene_mask.shape}")
+        self._scene_given = scene_mask
         self._road_masks: dict[tuple[int, int], np.ndarray] = {}
         self._scene_masks: dict[tuple[int, int], np.ndarray] = {}
 
@@ -260,17 +281,24 @@ class ImageRotation:
         camera's height (``road_distance``)."""
         K = np.array([[camera.fx, 0.0, camera.cx], [0.0, camera.fy, camera.cy], [0.0, 0.0, 1.0]])
         options.setdefault("vehicle_rows", int(camera.vehicle_rows))
+        if getattr(camera, "scene_mask", None) is not None:
+            options.setdefault("scene_mask", camera.scene_mask_pixels())
         return cls(K, np.asarray(T_vehicle_camera)[:3, :3], road_height=float(camera.height) if road_distance else None,
                    **options)
 
     def scene_mask(self, shape: tuple[int, int]) -> np.ndarray | None:
-        """uint8 mask of the scene: 255 above the ``vehicle_rows`` at the image's bottom that show the vehicle
-        itself, 0 on them (cached); None without such rows."""
-        if self.vehicle_rows == 0:
+        """uint8 mask of the scene: 255 where a pixel shows it, 0 on the ``vehicle_rows`` at the image's bottom
+        and where ``scene_mask`` marks the vehicle (cached); None without either. A frame of another size
+        than ``scene_mask``'s is a FrameError."""
+        if self.vehicle_rows == 0 and self._scene_given is None:
             return None
         key = (int(shape[0]), int(shape[1]))
         if key not in self._scene_masks:
-            mask = np.full(key, 255, np.uint8)
+            given = self._scene_given
+            if given is not None and given.shape != key:
+                raise FrameError("<frame>", f"the frame is {key[1]}x{key[0]} pixels, the camera's scene_mask "
+                                            f"{given.shape[1]}x{given.shape[0]}")
+            mask = np.full(key, 255, np.uint8) if given is None else np.where(given != 0, 255, 0).astype(np.uint8)
             mask[max(key[0] - self.vehicle_rows, 0):] = 0
             self._scene_masks[key] = mask
         return self._scene_masks[key]
@@ -298,8 +326,11 @@ class ImageRotation:
             p1, ok = self._fb_track(prev, cur, p0, int(levels))
         except cv2.error:  # an image OpenCV cannot track in (too small for the window, ...): no estimate
             return none
-        if scene is not None:
-            ok &= p1[:, 0, 1] < prev.shape[0] - self.vehicle_rows
+        if scene is not None:  # the end's pixel, the image's edge for one beyond it
+            end = np.floor(np.nan_to_num(p1[:, 0], nan=0.0, posinf=1e9, neginf=-1e9))
+            col = np.clip(end[:, 0], 0, scene.shape[1] - 1).astype(int)
+            row = np.clip(end[:, 1], 0, scene.shape[0] - 1).astype(int)
+            ok &= scene[row, col] != 0
         return p0[ok, 0].astype(np.float64), p1[ok, 0].astype(np.float64), len(p0)
 
     def _fb_track(self, prev, cur, p0, levels: int) -> tuple[np.ndarray, np.ndarray]:
@@ -657,7 +688,8 @@ def pair_threads(workers: int):
 
 
 def direction_of_travel_pitch(images, K, max_pairs: int = 60, min_flow_px: float = TRAVEL_MIN_FLOW_PX,
-                              min_pairs: int = TRAVEL_MIN_PAIRS) -> tuple[float, int] | None:
+                              min_pairs: int = TRAVEL_MIN_PAIRS,
+                              scene: np.ndarray | None = None) -> tuple[float, int] | None:
     """The camera's pitch as its own frames show it: the median elevation of the direction of travel.
 
     For consecutive 8-bit frames of ``images`` (an iterable, at most ``max_pairs`` + 1 read), each
@@ -667,9 +699,12 @@ def direction_of_travel_pitch(images, K, max_pairs: int = 60, min_flow_px: float
     camera's downward pitch relative to the road, as :func:`egoga.datasets.kitti.estimate_pitch` takes
     it from ground truth. On KITTI this image estimate reads 0.003-0.009 rad lower than the ground
     truth's (docs/PERFORMANCE.md), too coarse to replace it but enough to tell a mounting 1.5 deg off.
+    `scene` (uint8 of the frames' size, 0 where a pixel shows the vehicle: a bonnet, ``CameraSpec.scene_pixels``)
+    takes no corner there and keeps no track that ends there: a bonnet's tracks stand still, and pull the median
+    flow of a pair under ``min_flow_px``.
     Returns ``(pitch, pairs used)``, or None with fewer than ``min_pairs`` usable pairs.
     """
-    rot = ImageRotation(K, np.eye(3))
+    rot = ImageRotation(K, np.eye(3), scene_mask=scene)
     elevations = []
     prev = None
     for i, img in enumerate(images):

@@ -29,9 +29,18 @@ struct CameraConfig {
   /// Rows at the bottom of the image that show the vehicle itself (its bonnet), not the scene: the BEV
   /// reads none of them (build_bev_map), nor does the Python image front end. 0: none.
   int vehicle_rows = 0;
+  /// The vehicle anywhere in the image (a bonnet's curved edge, a mount, a wiper at rest, a logo burned
+  /// in): width * height_px bytes, row-major, 0 where a pixel shows the vehicle and non-zero where it shows
+  /// the scene, as OpenCV's and COLMAP's masks are read. Empty: every pixel above vehicle_rows shows the
+  /// scene. The BEV reads none of the vehicle's pixels, as none of vehicle_rows (scene_pixels).
+  std::vector<std::uint8_t> scene_mask;
   /// Throws ConfigError if a value is missing, non-finite or out of range.
   void check() const;
 };
+
+/// The pixels of `cam`'s image that show the scene: width * height_px bytes, 1 where neither vehicle_rows
+/// nor scene_mask marks the vehicle, 0 where one does; empty where neither marks a pixel.
+std::vector<std::uint8_t> scene_pixels(const CameraConfig& cam);
 
 /// How the BEV is made from each frame.
 enum class BevMode : int {

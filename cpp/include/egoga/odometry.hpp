@@ -84,8 +84,9 @@ struct PixelBox {
   int u0 = 0, v0 = 0, u1 = 0, v1 = 0;
 };
 
-/// The moments over `box` of `image`.
-GreyMoments grey_moments(const ImageView& image, const PixelBox& box = {});
+/// The moments over `box` of `image`; with `scene` (width * height bytes, as scene_pixels gives), over
+/// its pixels where `scene` is non-zero only.
+GreyMoments grey_moments(const ImageView& image, const PixelBox& box = {}, const std::uint8_t* scene = nullptr);
 
 /// The affine grey-level map that takes moments `from` to `to`, applied to the pixels of `box` of
 /// `in` (rounded, clipped to 8 bits) into `buf` (width x height, contiguous; the pixels outside
@@ -451,6 +452,7 @@ class Odometry {
   double last_texture_std_ = 0.0;  // the same without normalize_intensity's gain (the textureless test's)
   GreyMoments grey_ref_;  // normalize_intensity's running reference (stddev 0: none yet)
   PixelBox footprint_;    // the pixels the BEV reads: where normalize_intensity maps a frame
+  std::vector<std::uint8_t> scene_;  // scene_pixels(camera): its moments are the frame's exposure (empty: all)
   std::vector<std::uint8_t> norm_buf_;  // register_frame's normalised copy, reused frame after frame
   /// accel_scale: (end time, searched speed) of the pairs within accel_window seconds, oldest first.
   std::deque<std::pair<double, double>> speeds_;

@@ -190,6 +190,9 @@ def parse_calib(path: Path) -> dict[str, list[float]]:
         if key == "bev_mode":
             out[key] = words  # type: ignore[assignment]
             continue
+        if key == "scene_mask":  # a file's name, spaces and all
+            out[key] = [rest.strip()]  # type: ignore[list-item]
+            continue
         try:
             out[key] = [float(w) for w in words]
         except ValueError:

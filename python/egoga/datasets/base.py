@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import functools
 import math
+import os
 from dataclasses import dataclass, field, fields
+from pathlib import Path
 
 import numpy as np
 
@@ -62,7 +65,12 @@ class CameraSpec:
     to egoga's default for a real road (``config.MAX_SIGMA_DEG_ROAD``), where the BEV's own yaw is the
     weak part. The synthetic road sets 0.01: its BEV is an exact plane, whose searched yaw beats its
     tracks. ``vehicle_rows``: rows at the image's bottom that show the vehicle itself (a bonnet in view),
-    which neither the BEV nor the image front end reads (0: none).
+    which neither the BEV nor the image front end reads (0: none). ``scene_mask``: the vehicle anywhere in
+    the image (a bonnet's curved edge, a mount, a logo burned in), of the frames' size, 0 (black) where a pixel
+    shows the vehicle and non-zero where it shows the scene, as OpenCV's and COLMAP's masks are read; read as
+    ``vehicle_rows`` are, by nothing (None: none). An image file's path (read here, :func:`read_scene_mask`, so
+    a missing or mis-sized file is a ConfigError where the camera is made; held as its absolute path) or a
+    2-D array (held as a read-only uint8 copy, 255 on the scene). It takes no part in comparing two cameras.
     """
 
     width: int
@@ -82,11 +90,15 @@ class CameraSpec:
     axes_pitch: float = 0.0
     max_sigma_deg: float | None = None
     vehicle_rows: int = 0
+    scene_mask: str | np.ndarray | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
         """Check every field (here and in each ``dataclasses.replace``): a ConfigError names the field and
         its value. Numpy scalars become the Python numbers they hold, numbers the field's int or float."""
         for f in fields(self):
+            if f.name == "scene_mask":  # an array is no field value to make plain
+                object.__setattr__(self, f.name, self._scene_mask_value(self.scene_mask))
+                continue
             value = plain(getattr(self, f.name))
             if f.name == "bev_mode":
                 if not isinstance(value, str) or value not in BEV_MODES:
@@ -98,6 +110,91 @@ class CameraSpec:
             top, rows = self.height_px - 2, self.vehicle_rows
             raise ConfigError(f"camera.vehicle_rows (the rows at the image's bottom that show the vehicle) must be in "
                               f"[0, {top}] for an image {self.height_px} px high, got {rows}")
+        if isinstance(self.scene_mask, str):
+            read_scene_mask(self.scene_mask, self.width, self.height_px)
+        elif self.scene_mask is not None and self.scene_mask.shape != (self.height_px, self.width):
+            h, w = self.scene_mask.shape
+            raise ConfigError(f"camera.scene_mask is {w}x{h} pixels, the frames {self.width}x{self.height_px}")
+
+    @staticmethod
+    def _scene_mask_value(value):
+        if value is None:
+            return None
+        if isinstance(value, (str, os.PathLike)):
+            if not str(value).strip():
+                raise ConfigError("camera.scene_mask must be an image file's path, a 2-D array or None, got ''")
+            return str(Path(value).resolve())
+        if isinstance(value, np.ndarray) and value.ndim == 2 and (value.dtype == bool or
+                                                                   np.issubdtype(value.dtype, np.integer)):
+            if value.flags.writeable or value.dtype != np.uint8 or not np.isin(value, (0, 255)).all():
+                value = np.where(value != 0, 255, 0).astype(np.uint8)
+                value.setflags(write=False)
+            if not value.any():
+                raise ConfigError("camera.scene_mask is 0 everywhere: it marks every pixel as the vehicle, and leaves "
+                                  "nothing of the scene to read")
+            return value
+        what = f"{value.dtype} array of shape {value.shape}" if isinstance(value, np.ndarray) else type(value).__name__
+        raise ConfigError(f"camera.scene_mask must be an image file's path, a 2-D integer or bool array (0 where a "
+                          f"pixel shows the vehicle) or None, got {what}")
+
+    def scene_pixels(self) -> np.ndarray | None:
+        """uint8 (height_px, width): 255 where a pixel shows the scene, 0 where ``vehicle_rows`` or ``scene_mask``
+        marks the vehicle (the core's ``scene_pixels``); None where neither marks a pixel. Read-only."""
+        mask = self.scene_mask_pixels()
+        if self.vehicle_rows == 0 and mask is None:
+            return None
+        scene = np.full((self.height_px, self.width), 255, np.uint8) if mask is None else mask.copy()
+        scene[self.height_px - self.vehicle_rows:] = 0
+        scene.setflags(write=False)
+        return scene
+
+    def scene_mask_pixels(self) -> np.ndarray | None:
+        """``scene_mask`` as the core takes it (uint8, 255 on the scene, 0 on the vehicle; read-only), its file
+        read where it names one; None without one."""
+        if isinstance(self.scene_mask, str):
+            return read_scene_mask(self.scene_mask, self.width, self.height_px)
+        return self.scene_mask
+
+    def scene_mask_record(self) -> str | None:
+        """``scene_mask`` as a config and summary.json name it: the file's path, ``"array sha256:<hex>"`` of one
+        given as an array, None without one."""
+        if self.scene_mask is None or isinstance(self.scene_mask, str):
+            return self.scene_mask
+        import hashlib
+
+        return "array sha256:" + hashlib.sha256(np.ascontiguousarray(self.scene_mask).tobytes()).hexdigest()
+
+
+def read_scene_mask(path, width: int, height: int) -> np.ndarray:
+    """The scene mask image at `path` as the core takes it: uint8 (height, width), 255 where a pixel shows the
+    scene, 0 where it shows the vehicle (a colour or 16-bit file is read as grey; any non-zero level is the
+    scene). A ConfigError where the file cannot be read as an image, is not `width` x `height`, or marks every
+    pixel as the vehicle. Read once per file version (read-only array)."""
+    p = Path(path)
+    try:
+        st = p.stat()
+    except OSError as e:
+        raise ConfigError(f"camera.scene_mask: cannot read {p}: {e.strerror or e}") from None
+    return _read_scene_mask(str(p.resolve()), st.st_mtime_ns, st.st_size, int(width), int(height))
+
+
+@functools.lru_cache(maxsize=8)
+def _read_scene_mask(path: str, mtime_ns: int, size: int, width: int, height: int) -> np.ndarray:
+    import cv2
+
+    img = cv2.imread(path, cv2.IMREAD_ANYDEPTH | cv2.IMREAD_GRAYSCALE) if Path(path).is_file() else None
+    if img is None or img.ndim != 2:
+        raise ConfigError(f"camera.scene_mask: {path} is not an image file OpenCV can read (a PNG of the frames' "
+                          f"size, black where the vehicle is)")
+    if img.shape != (height, width):
+        raise ConfigError(f"camera.scene_mask: {path} is {img.shape[1]}x{img.shape[0]} pixels, the frames "
+                          f"{width}x{height}")
+    mask = np.where(img != 0, 255, 0).astype(np.uint8)
+    if not mask.any():
+        raise ConfigError(f"camera.scene_mask: {path} is black everywhere: it marks every pixel as the vehicle, "
+                          f"and leaves nothing of the scene to read")
+    mask.setflags(write=False)
+    return mask
 
 
 def camera_field(name: str, value, alternative: str = ""):

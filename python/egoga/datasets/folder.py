@@ -8,14 +8,14 @@ from pathlib import Path
 import numpy as np
 
 from egoga.datasets import _io
-from egoga.datasets.base import CameraSpec, Dataset, Frame, sequence_id
+from egoga.datasets.base import CameraSpec, Dataset, Frame, read_scene_mask, sequence_id
 from egoga.datasets.kitti import FRAMES_PITCH_PAIRS
 from egoga.datasets.lens import COEFFICIENT_COUNTS, Undistortion
 from egoga.errors import CalibrationError, ConfigError, PosesError
 
 #: The calibration keys the folder dataset reads, ...
 CALIB_KEYS = ("P0", "K", "D", "camera_height", "pitch", "roll", "bev_mode", "floor_res", "lever_arm", "crab_angle",
-              "bit_depth", "vehicle_rows")
+              "bit_depth", "vehicle_rows", "scene_mask")
 #: ... and those of a KITTI odometry calib.txt it passes over (the other cameras, the laser scanner).
 KITTI_CALIB_KEYS = ("P1", "P2", "P3", "Tr", "Tr_velo_to_cam", "Tr_imu_to_velo", "R0_rect")
 
@@ -44,7 +44,10 @@ class FolderDataset(Dataset):
     ``K:`` (3x3 intrinsics, row-major), and optionally ``camera_height:`` [m], ``pitch:`` [rad,
     positive down], ``roll:`` [rad], ``D:`` (the lens's distortion coefficients, OpenCV's k1 k2 p1 p2 [k3 ...]:
     each frame is resampled onto a pinhole camera first, :class:`egoga.datasets.lens.Undistortion`),
-    ``bev_mode: project|image``, ``floor_res:`` [m/px, image mode], and
+    ``bev_mode: project|image``, ``floor_res:`` [m/px, image mode], the vehicle itself in view (a bonnet):
+    ``vehicle_rows:`` (the rows at the image's bottom that show it) and ``scene_mask:`` (an image file beside
+    the calibration, of the frames' size, black where a pixel shows the vehicle; on the raw frames where ``D:``
+    resamples them), which nothing reads, the frames' own pitch included, and
     the vehicle's ``lever_arm:`` [m, the rear axle's distance behind the point below the camera] and
     ``crab_angle:`` [rad], with which each pair's lateral motion follows from its forward motion and
     turn (``odometry.lateral``; without them it is searched), and ``bit_depth:`` for 16-bit images (else
@@ -96,6 +99,20 @@ class FolderDataset(Dataset):
         rows = _io.scalar(calib_path, c, "vehicle_rows", 0.0)  # a bonnet in view (its range: CameraSpec's)
         if not rows.is_integer():
             raise CalibrationError(calib_path, f"vehicle_rows must be a whole number of rows, got {rows:g}")
+        mask = None
+        if "scene_mask" in c:  # the vehicle anywhere in view: a file beside the calibration, on the raw frames
+            name = c["scene_mask"][0]
+            if not name:
+                raise CalibrationError(calib_path, "scene_mask: names no file (an image of the frames' size, black "
+                                                   "where the vehicle is)")
+            try:
+                mask = read_scene_mask(calib_path.parent / name, width, height)
+            except ConfigError as e:
+                raise CalibrationError(calib_path, str(e)) from None
+            if self.undistortion is not None:  # onto the pinhole the frames are resampled onto
+                mask = self.undistortion.scene_mask(mask)
+            else:
+                mask = str(calib_path.parent / name)
         try:  # a value the camera cannot take (camera_height: -1) is the calibration file's
             self.camera = CameraSpec(
                 width=width, height_px=height, fx=fx, fy=fy, cx=cx, cy=cy,
@@ -105,6 +122,7 @@ class FolderDataset(Dataset):
                 bev_mode=mode[0],
                 floor_res=_io.scalar(calib_path, c, "floor_res", 0.0),
                 vehicle_rows=int(rows),
+                scene_mask=mask,
             )
         except ConfigError as e:
             raise CalibrationError(calib_path, str(e)) from None
@@ -165,7 +183,7 @@ class FolderDataset(Dataset):
         frames = (self._image(i) for i in range(min(len(self.files), self.PITCH_PAIRS + 1)))
         with warnings.catch_warnings():  # the frames' own warnings (16-bit clipping) come with the run's
             warnings.simplefilter("ignore")
-            est = frames_pitch_seen(frames, K, max_pairs=self.PITCH_PAIRS)
+            est = frames_pitch_seen(frames, K, max_pairs=self.PITCH_PAIRS, scene=self.camera.scene_pixels())
         seen = None if est is None else est[0]
         if given:
             pitch = self.camera.pitch

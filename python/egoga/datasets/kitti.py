@@ -177,15 +177,17 @@ def mounting_pitch(poses_dir: Path, sequence: str | None) -> tuple[float, str]:
 FRAMES_PITCH_PAIRS = 60
 
 
-def frames_pitch_seen(images, K, max_pairs: int = FRAMES_PITCH_PAIRS) -> tuple[float, int] | None:
+def frames_pitch_seen(images, K, max_pairs: int = FRAMES_PITCH_PAIRS,
+                      scene: np.ndarray | None = None) -> tuple[float, int] | None:
     """``(pitch, pairs)``: the camera's mounting pitch as the frames ``images`` (an iterable of 8-bit frames)
     show it, :func:`egoga.rotation.direction_of_travel_pitch` over at most ``max_pairs`` pairs less the
-    method's own bias :data:`KITTI_IMAGE_PITCH_OFFSET`, and the pairs it used. None where too few pairs move,
+    method's own bias :data:`KITTI_IMAGE_PITCH_OFFSET`, and the pairs it used; `scene`: the camera's scene
+    pixels (``CameraSpec.scene_pixels``: no track on the vehicle's own). None where too few pairs move,
     or a frame does not decode (the run reports that frame when it reaches it)."""
     from egoga.rotation import direction_of_travel_pitch
 
     try:
-        est = direction_of_travel_pitch(images, np.asarray(K, float).reshape(3, 3), max_pairs=max_pairs)
+        est = direction_of_travel_pitch(images, np.asarray(K, float).reshape(3, 3), max_pairs=max_pairs, scene=scene)
     except DataError:
         return None
     return None if est is None else (est[0] - KITTI_IMAGE_PITCH_OFFSET, est[1])

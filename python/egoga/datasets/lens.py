@@ -64,3 +64,14 @@ class Undistortion:
             raise ConfigError(f"the undistortion is for {self.size[0]}x{self.size[1]} frames, got "
                               f"{image.shape[1]}x{image.shape[0]}")
         return cv2.remap(image, self._maps[0], self._maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+    def scene_mask(self, mask: np.ndarray) -> np.ndarray:
+        """A scene mask of the raw frames (uint8, 0 where a pixel shows the vehicle) on the pinhole the frames are
+        resampled onto: a resampled pixel is the scene only where every raw pixel it reads is (read-only)."""
+        import cv2
+
+        out = cv2.remap(np.where(mask != 0, 255, 0).astype(np.uint8), self._maps[0], self._maps[1], cv2.INTER_LINEAR,
+                        borderMode=cv2.BORDER_REPLICATE)
+        out = np.where(out == 255, 255, 0).astype(np.uint8)
+        out.setflags(write=False)
+        return out
