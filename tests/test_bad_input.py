@@ -658,3 +658,45 @@ def test_vehicle_rows_the_image_cannot_hold_are_a_config_error():
     ds = open_dataset("synthetic", max_frames=3)
     with pytest.raises(ConfigError, match=r"vehicle_rows .* must be in \[0, 186\] for an image 188 px high, got 187"):
         OdometryPipeline(ds, {"device": "cpu", "camera": {"vehicle_rows": 187}}).run()
+
+
+def test_a_scene_mask_that_does_not_fit_is_a_config_error_before_the_run(tmp_path):
+    """camera.scene_mask: a file that is missing, no image, of another size than the frames or black everywhere
+    (every pixel the vehicle), and a value that is no path, are each a ConfigError in one line naming the key
+    and what is wrong, raised where the run's camera is resolved, before any frame. An array given to CameraSpec
+    is checked alike; a 0/1 mask of bools reads as 0 vehicle, else scene."""
+    import cv2
+
+    from egoga.datasets import open_dataset
+    from egoga.datasets.base import CameraSpec
+    from egoga.pipeline import OdometryPipeline
+
+    ds = open_dataset("synthetic", max_frames=3)
+    h, w = ds.camera.height_px, ds.camera.width
+    cv2.imwrite(str(tmp_path / "small.png"), np.full((h - 1, w), 255, np.uint8))
+    cv2.imwrite(str(tmp_path / "black.png"), np.zeros((h, w), np.uint8))
+    (tmp_path / "notes.png").write_text("not an image")
+    cases = [
+        (str(tmp_path / "missing.png"), r"camera\.scene_mask: cannot read .*missing\.png"),
+        (str(tmp_path / "notes.png"), r"camera\.scene_mask: .*notes\.png is not an image file OpenCV can read"),
+        (str(tmp_path / "small.png"), r"camera\.scene_mask: .*small\.png is 620x187 pixels, the frames 620x188"),
+        (str(tmp_path / "black.png"), r"camera\.scene_mask: .*black\.png is black everywhere"),
+        (3, r"camera\.scene_mask must be an image file's path or null"),
+        ("  ", r"camera\.scene_mask must be an image file's path or null"),
+    ]
+    for value, message in cases:
+        with pytest.raises(ConfigError, match=message):
+            OdometryPipeline(ds, {"device": "cpu", "camera": {"scene_mask": value}})
+    cam = dict(width=w, height_px=h, fx=300.0, fy=300.0, cx=w / 2, cy=h / 2)
+    with pytest.raises(ConfigError, match=r"camera\.scene_mask is 620x187 pixels, the frames 620x188"):
+        CameraSpec(**cam, scene_mask=np.ones((h - 1, w), bool))
+    with pytest.raises(ConfigError, match=r"camera\.scene_mask is 0 everywhere"):
+        CameraSpec(**cam, scene_mask=np.zeros((h, w), bool))
+    with pytest.raises(ConfigError, match=r"a 2-D integer or bool array .* got float64 array of shape \(188, 620\)"):
+        CameraSpec(**cam, scene_mask=np.ones((h, w)))
+    keep = np.ones((h, w), bool)
+    keep[-5:] = False
+    spec = CameraSpec(**cam, scene_mask=keep)
+    assert spec.scene_mask.dtype == np.uint8 and not spec.scene_mask.flags.writeable
+    assert set(np.unique(spec.scene_mask)) == {0, 255} and (spec.scene_mask[-5:] == 0).all()
+    assert spec.scene_mask_record().startswith("array sha256:")

@@ -138,3 +138,77 @@ def test_the_vehicles_own_rows_are_never_read(mode):
         cam.vehicle_rows = bad
         with pytest.raises(ConfigError, match="vehicle_rows"):
             _core.build_bev_map(cam, b)
+
+
+def _taps_read(m, mask, cells):
+    """For each of `cells` (flat indices), whether every tap's bilinear sample (sample_u8: int(x) and int(x) + 1,
+    int(x) clamped to size - 2) reads only pixels `mask` marks as the scene."""
+    h, w = mask.shape
+    u = m["map_u"].reshape(m["taps"], -1)[:, cells]
+    v = m["map_v"].reshape(m["taps"], -1)[:, cells]
+    iu, iv = np.minimum(u.astype(int), w - 2), np.minimum(v.astype(int), h - 2)
+    ok = np.ones(len(cells), bool)
+    for a in (0, 1):
+        for b in (0, 1):
+            ok &= (mask[iv + a, iu + b] != 0).all(axis=0)
+    return ok
+
+
+@pytest.mark.parametrize("mode", ["project", "image"])
+def test_the_scene_masks_vehicle_pixels_are_never_read(mode):
+    """camera.scene_mask (0 where a pixel shows the vehicle: a bonnet's curved edge, a box): no valid cell's tap
+    reads such a pixel, its bilinear neighbours included; every cell whose taps all read the scene stays valid,
+    and nothing new becomes valid. vehicle_rows is the same rule: a mask 0 on the bottom 40 rows gives the map
+    of vehicle_rows = 40, and both together the map of their union."""
+    cam = _camera(pitch=0.02)
+    b = _core.BevConfig()
+    if mode == "image":
+        cam.pitch = math.pi / 2
+        b.mode = _core.BevMode.image
+    full = _core.build_bev_map(cam, b)
+    h, w = cam.height_px, cam.width
+    rr, cc = np.mgrid[0:h, 0:w]
+    mask = np.full((h, w), 255, np.uint8)
+    mask[rr >= h - 60 + np.rint(40 * ((cc - w / 2) / (w / 2)) ** 2)] = 0  # a curved bonnet: 60 rows high mid-image
+    mask[250:280, 300:420] = 0  # and a box on the road
+    cam.scene_mask = mask
+    m = _core.build_bev_map(cam, b)
+    valid, was = m["valid"].astype(bool).ravel(), full["valid"].astype(bool).ravel()
+    assert 0 < valid.sum() < was.sum()
+    assert not np.any(valid & ~was)  # nothing new becomes valid
+    assert _taps_read(m, mask, np.flatnonzero(valid)).all()
+    np.testing.assert_array_equal(valid, was & _taps_read(full, mask, np.arange(valid.size)))
+    # vehicle_rows and a mask of the same rows: one rule
+    rows_mask = np.full((h, w), 255, np.uint8)
+    rows_mask[h - 40:] = 0
+    cam.scene_mask = None
+    cam.vehicle_rows = 40
+    by_rows = _core.build_bev_map(cam, b)
+    cam.vehicle_rows = 0
+    cam.scene_mask = rows_mask
+    by_mask = _core.build_bev_map(cam, b)
+    for key in ("valid", "map_u", "map_v", "cells"):
+        np.testing.assert_array_equal(by_rows[key], by_mask[key])
+    cam.scene_mask = mask
+    cam.vehicle_rows = 40
+    both = _core.build_bev_map(cam, b)
+    cam.vehicle_rows = 0
+    cam.scene_mask = np.minimum(mask, rows_mask)
+    np.testing.assert_array_equal(both["valid"], _core.build_bev_map(cam, b)["valid"])
+
+
+def test_a_scene_mask_the_camera_cannot_take_is_a_config_error():
+    """The core's camera check: a mask of another size than the image, or one with no scene left, is a
+    ConfigError saying which; None clears it."""
+    from egoga.errors import ConfigError
+
+    cam = _camera(pitch=0.02)
+    b = _core.BevConfig()
+    cam.scene_mask = np.full((cam.height_px - 1, cam.width), 255, np.uint8)
+    with pytest.raises(ConfigError, match=r"scene_mask must hold one byte per pixel of the 1226x370 image"):
+        _core.build_bev_map(cam, b)
+    cam.scene_mask = np.zeros((cam.height_px, cam.width), np.uint8)
+    with pytest.raises(ConfigError, match=r"scene_mask marks every pixel as the vehicle"):
+        _core.build_bev_map(cam, b)
+    cam.scene_mask = None
+    assert cam.scene_mask is None and _core.build_bev_map(cam, b)["cells"].size > 0

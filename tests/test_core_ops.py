@@ -1700,3 +1700,27 @@ def test_a_measured_distance_is_weighed_into_the_forward_motion_on_the_searchs_s
     for bad in (-0.1, 1.5, math.nan):
         with pytest.raises(ConfigError, match="distance_weight"):
             config_mod.load_config(None, {"odometry": {"distance_weight": bad}})
+
+
+def test_the_scenes_moments_and_coarse_texture_leave_the_vehicles_pixels_out():
+    """grey_moments with a scene mask counts the mask's non-zero pixels only (numpy's moments of them, to
+    rounding); coarse_texture_std takes only the 4-pixel blocks wholly in the scene: a bottom-rows mask gives
+    the crop's value, and a white frame with a textured bonnet reads as without texture under its mask."""
+    from egoga.rotation import coarse_texture_std
+
+    rng = np.random.default_rng(3)
+    img = rng.integers(0, 256, (64, 96), dtype=np.uint8)
+    scene = np.full(img.shape, 255, np.uint8)
+    scene[40:, 20:70] = 0
+    mean, std = _core.grey_moments(img, scene)
+    kept = img[scene != 0].astype(float)
+    assert mean == pytest.approx(kept.mean(), abs=1e-9) and std == pytest.approx(kept.std(), abs=1e-9)
+    assert _core.grey_moments(img, None) == _core.grey_moments(img)
+    with pytest.raises(ConfigError, match="the scene mask must be the frame's size"):
+        _core.grey_moments(img, scene[1:])
+    rows = np.full(img.shape, 255, np.uint8)
+    rows[-10:] = 0
+    assert coarse_texture_std(img, rows) == pytest.approx(coarse_texture_std(img[:-10]), rel=1e-6)
+    white = np.full(img.shape, 255, np.uint8)
+    white[40:, 20:70] = img[40:, 20:70]  # a bonnet's texture on a washed-out frame
+    assert coarse_texture_std(white) > 10 and coarse_texture_std(white, scene) == 0.0

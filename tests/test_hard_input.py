@@ -518,3 +518,59 @@ def test_a_bonnet_in_view_is_read_by_neither_the_bev_nor_the_front_end():
     np.testing.assert_array_equal(masked.poses, clean_masked.poses)
     assert masked.summary["per_frame_error"]["dx_mean_abs_m"] < 0.85 * err[0]
     assert masked.summary["kitti"]["r_err_deg_per_100m"] < 0.2 * err[1]
+
+
+def test_a_curved_bonnet_is_read_by_nothing_under_its_scene_mask(tmp_path):
+    """A bonnet whose edge is 30 rows high mid-image and drops to 12 at the sides (`disturb.bonnet_curve` 0.6) on
+    the built-in road, 40 frames. Its exact mask as a PNG (`camera.scene_mask`, black on the bonnet) makes the poses
+    those of the clean road under the same mask, to the bit: neither the BEV, the normalisation's moments, the
+    front end's corners and tracks nor its texture test reads a bonnet pixel. Masking the whole band instead
+    (`camera.vehicle_rows = 30`) also throws away the road beside the bonnet: t_err 2.72 % against the mask's 1.70
+    over 80 frames (measured; the bonnet read: 10.0 %, r_err 42.7)."""
+    import cv2
+
+    from egoga import config as config_mod
+    from egoga.datasets import open_dataset
+    from egoga.disturb import DisturbedDataset, check_spec
+    from egoga.pipeline import OdometryPipeline
+
+    src = open_dataset("synthetic", max_frames=40)
+    bonnet = {"bonnet_rows": 30, "bonnet_curve": 0.6}
+    scene = DisturbedDataset(src, check_spec(bonnet)).bonnet_scene((src.camera.height_px, src.camera.width))
+    assert (scene == 0).sum(axis=0).max() == 30 and (scene == 0).sum(axis=0).min() == 12
+    cv2.imwrite(str(tmp_path / "mask.png"), scene)
+
+    def run(disturb, camera):
+        over = {"device": "cpu", "disturb": disturb, "camera": camera}
+        return OdometryPipeline(src, config_mod.load_config(None, over, base=src.config_defaults)).run()
+
+    mask = {"scene_mask": str(tmp_path / "mask.png")}
+    read, masked, clean_masked = run(bonnet, {}), run(bonnet, mask), run({}, mask)
+    band = run(bonnet, {"vehicle_rows": 30})
+    np.testing.assert_array_equal(masked.poses, clean_masked.poses)
+    t = {k: r.summary["kitti"]["t_err_pct"] for k, r in (("read", read), ("mask", masked), ("band", band))}
+    assert t["mask"] < t["band"] < t["read"], t
+    assert masked.summary["kitti"]["r_err_deg_per_100m"] < 0.2 * read.summary["kitti"]["r_err_deg_per_100m"]
+    assert masked.summary["scene_mask"] == str(tmp_path / "mask.png")
+
+
+def test_the_frames_own_pitch_reads_past_a_bonnet_under_its_mask():
+    """A road camera's pitch as its frames' direction of travel shows it (a folder without `pitch:`, the KITTI
+    check: `frames_pitch_seen`) skips a pair whose median corner flow is under 2 px. A bonnet's corners do not
+    move, so with a curved bonnet 40 rows high over the built-in road no pair counts and no pitch is read
+    (measured: None for 0.0215 on the clean frames). Given the camera's scene pixels, no corner is taken on it:
+    0.0188 (the truth 0.02; the mask takes the nearest road's tracks too)."""
+    from egoga.datasets import open_dataset
+    from egoga.datasets.kitti import frames_pitch_seen
+    from egoga.disturb import DisturbedDataset, check_spec
+
+    src = open_dataset("synthetic", max_frames=61)
+    cam = src.camera
+    K = [[cam.fx, 0, cam.cx], [0, cam.fy, cam.cy], [0, 0, 1]]
+    clean = frames_pitch_seen((src[i].image for i in range(61)), K)
+    dd = DisturbedDataset(src, check_spec({"bonnet_rows": 40, "bonnet_curve": 0.5}))
+    scene = dd.bonnet_scene((cam.height_px, cam.width))
+    assert clean is not None and abs(clean[0] - cam.pitch) < 0.003
+    assert frames_pitch_seen((dd[i].image for i in range(61)), K) is None
+    masked = frames_pitch_seen((dd[i].image for i in range(61)), K, scene=scene)
+    assert masked is not None and masked[1] >= 50 and abs(masked[0] - cam.pitch) < 0.003, masked

@@ -146,3 +146,33 @@ def test_an_undistortion_refuses_a_frame_of_another_size():
     u = Undistortion(150, 150, 80, 32, BARREL, (160, 64))
     with pytest.raises(ConfigError, match="for 160x64 frames, got 64x160"):
         u(np.zeros((160, 64), np.uint8))
+
+
+def test_a_folders_scene_mask_is_undistorted_with_its_frames(tmp_path):
+    """scene_mask: in a folder's calib.txt names a mask of the raw frames; where D: resamples the frames onto a
+    pinhole the mask is resampled with them, and a pixel stays the scene only where every raw pixel it reads
+    is: a frame white on the scene and black on a curved bonnet reads white wherever the undistorted mask says
+    scene."""
+    root = tmp_path / "log"
+    root.mkdir()
+    rr, cc = np.mgrid[0:64, 0:160]
+    bonnet = rr >= 52 + np.rint(8 * ((cc - 80) / 80.0) ** 2)
+    frame = np.where(bonnet, 0, 255).astype(np.uint8)
+    for i in range(2):
+        Image.fromarray(frame).save(root / f"{i}.png")
+    Image.fromarray(np.where(bonnet, 0, 255).astype(np.uint8)).save(root / "bonnet mask.png")
+    (root / "calib.txt").write_text("K: 150 0 80 0 150 32 0 0 1\nD: -0.2 0.05 0.001 -0.001\npitch: 0.05\n"
+                                    "scene_mask: bonnet mask.png\n")
+    ds = FolderDataset(root=root)
+    mask = ds.camera.scene_mask_pixels()
+    assert mask.shape == (64, 160) and 0 < (mask == 0).sum() < mask.size
+    assert (ds[0].image[mask == 255] == 255).all()  # no scene pixel holds any of the bonnet
+    assert (ds[0].image[mask == 0] < 255).all()  # and the mask no more than the bonnet (one pixel's border)
+    (root / "calib.txt").write_text("K: 150 0 80 0 150 32 0 0 1\npitch: 0.05\nscene_mask: bonnet mask.png\n")
+    plain = FolderDataset(root=root).camera
+    assert plain.scene_mask == str((root / "bonnet mask.png").resolve())
+    np.testing.assert_array_equal(plain.scene_mask_pixels() == 0, bonnet)
+    for line, match in (("scene_mask: gone.png", r"cannot read .*gone\.png"), ("scene_mask:", r"names no file")):
+        (root / "calib.txt").write_text(f"K: 150 0 80 0 150 32 0 0 1\npitch: 0.05\n{line}\n")
+        with pytest.raises(CalibrationError, match=match):
+            FolderDataset(root=root)

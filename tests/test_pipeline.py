@@ -585,3 +585,36 @@ def test_a_dataset_that_refills_one_buffer_or_hands_over_fortran_frames_gives_th
         np.testing.assert_array_equal(pipe.run().poses, ref, err_msg=layout)
     with pytest.raises(FrameError, match=r"f0.png: frame is \d+x\d+x3 uint8 \(width x height x channels\)"):
         OdometryPipeline(Refilled("rgb"), cfg).checked_frame(0)
+
+
+def test_a_scene_mask_in_a_config_file_is_its_folders_and_feeds_back(tmp_path, monkeypatch):
+    """camera.scene_mask in a config file names a file beside it, wherever egoga runs from; config.json names it
+    by its absolute path and summary.json by its content's sha256 too, and the written config fed back runs the
+    same poses."""
+    import cv2
+
+    from egoga.datasets import open_dataset
+
+    src = open_dataset("synthetic", max_frames=6)
+    (tmp_path / "conf").mkdir()
+    scene = np.full((src.camera.height_px, src.camera.width), 255, np.uint8)
+    scene[-25:, 150:470] = 0
+    cv2.imwrite(str(tmp_path / "conf" / "mask.png"), scene)
+    (tmp_path / "conf" / "run.toml").write_text('device = "cpu"\n[camera]\nscene_mask = "mask.png"\n')
+    monkeypatch.chdir(tmp_path)
+    cfg = config_mod.load_config(tmp_path / "conf" / "run.toml", base=src.config_defaults)
+    assert cfg["camera"]["scene_mask"] == str((tmp_path / "conf" / "mask.png").resolve())
+    r = OdometryPipeline(src, cfg, out_dir=tmp_path / "run", plot=False).run()
+    written = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert written["camera"]["scene_mask"] == cfg["camera"]["scene_mask"]
+    assert written["resolved_camera"]["scene_mask"] == cfg["camera"]["scene_mask"]
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    import hashlib
+
+    assert summary["scene_mask_sha256"] == hashlib.sha256((tmp_path / "conf" / "mask.png").read_bytes()).hexdigest()
+    back = config_mod.load_config(tmp_path / "run" / "config.json")
+    again = OdometryPipeline(src, back, plot=False).run()
+    np.testing.assert_array_equal(again.poses, r.poses)
+    unmasked = OdometryPipeline(src, config_mod.load_config(None, {"device": "cpu"}, base=src.config_defaults),
+                                plot=False).run()
+    assert not np.array_equal(unmasked.poses, r.poses)  # the mask took part

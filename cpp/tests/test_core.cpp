@@ -1,6 +1,7 @@
 // Standalone test of the C++ core (no Python): built with -DEGOGA_BUILD_TESTS=ON, run by ctest and
 // by tests/test_cpp_standalone.py. Exits non-zero on the first failed check.
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
@@ -354,6 +355,43 @@ int main() {
       threw = true;
     }
     expect(threw && odo.frames() == n, "a rotation prior's distance of 1000 m or more throws ConfigError");
+  }
+
+  // camera.scene_mask: the vehicle's pixels anywhere in view are read by no valid cell, the bilinear sample's
+  // neighbours included; vehicle_rows is the same rule (a mask 0 on the bottom rows gives the same map); a mask of
+  // another size or with no scene left throws ConfigError.
+  {
+    egoga::CameraConfig cam = cfg.camera;
+    egoga::BevConfig bev = cfg.bev;
+    const int w = cam.width, h = cam.height_px;
+    std::vector<std::uint8_t> mask(static_cast<std::size_t>(w) * h, 255);
+    for (int r = 0; r < h; ++r)
+      for (int c = 0; c < w; ++c)
+        if ((r > 150 && std::abs(c - 120) < 60) || (r > 40 && r < 60 && c > 30 && c < 50))
+          mask[static_cast<std::size_t>(r) * w + c] = 0;  // a bonnet's middle and a box
+    cam.scene_mask = mask;
+    const egoga::BevMap m = egoga::build_bev_map(cam, bev);
+    bool clean = true;
+    std::size_t kept = 0;
+    for (const std::int32_t i : m.cells) {
+      const int iu = std::min(static_cast<int>(m.map_u[i]), w - 2), iv = std::min(static_cast<int>(m.map_v[i]), h - 2);
+      for (int a = 0; a < 2; ++a)
+        for (int b = 0; b < 2; ++b) clean = clean && mask[static_cast<std::size_t>(iv + a) * w + iu + b] != 0;
+      ++kept;
+    }
+    expect(clean && kept > 0 && kept < static_cast<std::size_t>(w) * h, "no valid cell reads a scene_mask pixel");
+    egoga::CameraConfig rows = cfg.camera, as_mask = cfg.camera;
+    rows.vehicle_rows = 25;
+    as_mask.scene_mask.assign(static_cast<std::size_t>(w) * h, 1);
+    std::fill(as_mask.scene_mask.end() - 25 * w, as_mask.scene_mask.end(), std::uint8_t{0});
+    const egoga::BevMap a = egoga::build_bev_map(rows, bev), b = egoga::build_bev_map(as_mask, bev);
+    expect(a.valid == b.valid && a.map_u == b.map_u && a.map_v == b.map_v && a.cells.size() < m.valid.size(),
+           "vehicle_rows and a scene_mask 0 on the same rows give the same BEV map");
+    egoga::CameraConfig bad = cfg.camera;
+    bad.scene_mask.assign(10, 1);
+    expect(throws_config_error([&] { bad.check(); }), "a scene_mask of another size throws ConfigError");
+    bad.scene_mask.assign(static_cast<std::size_t>(w) * h, 0);
+    expect(throws_config_error([&] { bad.check(); }), "a scene_mask with no scene left throws ConfigError");
   }
 
   // A backend takes only parameters its operators can run, whoever configures it: population 0
