@@ -507,3 +507,30 @@ def test_evaluate_alike_as_its_buffers_grow_and_shrink():
         c_gpu, n_gpu = gpu_.evaluate(0, 1, cands)
         np.testing.assert_array_equal(n_cpu, n_gpu)
         np.testing.assert_array_equal(c_cpu, c_gpu)
+
+
+@gpu
+@pytest.mark.parametrize("batched", [False, True], ids=["one_call_a_frame", "batched"])
+def test_a_scene_masks_run_is_the_cpus(tmp_path, batched):
+    """camera.scene_mask (a curved bonnet and a box, 0 on them): the map and the moments are the host's, so the
+    card's BEV and search give the CPU's results to the bit, frame by frame and batched, normalised."""
+    import cv2
+
+    ds = SyntheticDataset(frames=12, seed=5)
+    h, w = ds.camera.height_px, ds.camera.width
+    rr, cc = np.mgrid[0:h, 0:w]
+    scene = np.full((h, w), 255, np.uint8)
+    scene[rr >= h - 30 + np.rint(18 * ((cc - w / 2) / (w / 2)) ** 2)] = 0
+    scene[120:140, 380:460] = 0
+    cv2.imwrite(str(tmp_path / "mask.png"), scene)
+    images = [np.clip(np.rint(ds[i].image * (1.0 + 0.1 * (-1) ** i)), 0, 255).astype(np.uint8) for i in range(12)]
+    ts = [ds[i].timestamp for i in range(12)]
+    runs = []
+    for device in ("cpu", "cuda"):
+        cfg = config_mod.load_config(None, {"device": device, "camera": {"scene_mask": str(tmp_path / "mask.png")},
+                                            "odometry": {"normalize_intensity": True}})
+        odo = OdometryPipeline(ds, cfg).make_odometry()
+        runs.append(odo.register_frames(images, ts) if batched and device == "cuda"
+                    else [odo.register_frame(i, t) for i, t in zip(images, ts)])
+    for x, y in zip(*runs):
+        assert x.motion == y.motion and x.pose == y.pose and x.flags == y.flags and x.cost == y.cost
