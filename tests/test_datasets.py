@@ -106,6 +106,29 @@ def test_folder_calib_names_the_vehicles_own_rows(tmp_path):
             open_dataset("folder", root=root)
 
 
+def test_a_config_that_names_the_vehicles_pixels_after_the_frames_pitch_is_warned(tmp_path):
+    """A folder without pitch: reads its camera's pitch from its frames where it opens, before a config applies:
+    a config's camera.vehicle_rows or scene_mask the calibration does not hold is warned, naming calib.txt's keys
+    (the frames' tracks held the vehicle's pixels); none where the calibration holds them, or the config the pitch."""
+    import warnings
+
+    from egoga.pipeline import OdometryPipeline
+
+    root = _folder(tmp_path, calib="K: 150 0 80 0 150 20 0 0 1\ncamera_height: 1.5\n")
+    with pytest.warns(UserWarning, match=r"read from the frames before the config's camera\.vehicle_rows .*calib\.txt"):
+        OdometryPipeline(open_dataset("folder", root=root), {"device": "cpu", "camera": {"vehicle_rows": 6}})
+    def warned(over) -> bool:
+        with warnings.catch_warnings(record=True) as seen:
+            warnings.simplefilter("always")
+            OdometryPipeline(open_dataset("folder", root=root), {"device": "cpu", "camera": over})
+        return any("before the config" in str(w.message) for w in seen)
+
+    assert warned({"scene_mask": None, "vehicle_rows": 6})
+    assert not warned({"vehicle_rows": 6, "pitch": 0.02}) and not warned({"vehicle_rows": None})
+    (root / "calib.txt").write_text("K: 150 0 80 0 150 20 0 0 1\ncamera_height: 1.5\nvehicle_rows: 6\n")
+    assert not warned({"vehicle_rows": 6})
+
+
 def test_folder_defaults_fps_and_max_frames(tmp_path):
     root = _folder(tmp_path, n=5)
     ds = FolderDataset(root=root, fps=4.0, max_frames=3)

@@ -257,8 +257,26 @@ class OdometryPipeline:
             raise ConfigError("chunk must be at least 1")
         self.chunk = int(chunk)
         self.camera = config_mod.resolve_camera(config, dataset.camera)
+        self._warn_pitch_read_with_the_vehicle(config, dataset)
         self.T_vehicle_camera = config_mod.T_vehicle_camera(self.camera)
         self.lut = None
+
+    def _warn_pitch_read_with_the_vehicle(self, config: dict, dataset: Dataset) -> None:
+        """A dataset that read its camera's pitch from its own frames (a folder without ``pitch:``) read it where it
+        opened, before this config: vehicle pixels the config names (``camera.vehicle_rows``, ``scene_mask``) and the
+        dataset did not were in those frames' tracks, and a bonnet's do not move (too few moving pairs: a level
+        camera). Warned, naming where to put them."""
+        cam = config["camera"]
+        source = str(getattr(dataset, "pitch_source", ""))
+        if cam["pitch"] is not None or not source.startswith(("the frames'", "level camera")):
+            return
+        rows = cam["vehicle_rows"] is not None and cam["vehicle_rows"] != dataset.camera.vehicle_rows
+        mask = cam["scene_mask"] is not None and cam["scene_mask"] != dataset.camera.scene_mask_record()
+        if rows or mask:
+            warnings.warn(f"the camera's pitch ({source}) was read from the frames before the config's camera."
+                          f"{'vehicle_rows' if rows else 'scene_mask'} applied, so the vehicle's own pixels were "
+                          "in its tracks: name them in the dataset's calibration (calib.txt's vehicle_rows: or "
+                          "scene_mask:), or set camera.pitch", UserWarning, stacklevel=3)
 
     # -- setup -------------------------------------------------------------------------------
     def build_lut(self):
