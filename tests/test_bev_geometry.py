@@ -112,6 +112,16 @@ def test_image_mode_is_the_identity_grid():
     assert m["x_max"] - (r0 + 0.5) * m["res"] == pytest.approx((cam.cy - r0) * m["res"], abs=1e-6)
 
 
+def _camera_and_bev(mode: str):
+    """A KITTI-like road camera and its default BEV, or (mode "image") the same camera looking straight down."""
+    cam = _camera(pitch=0.02)
+    b = _core.BevConfig()
+    if mode == "image":
+        cam.pitch = math.pi / 2
+        b.mode = _core.BevMode.image
+    return cam, b
+
+
 @pytest.mark.parametrize("mode", ["project", "image"])
 def test_the_vehicles_own_rows_are_never_read(mode):
     """camera.vehicle_rows: no valid cell's tap reads the rows at the image's bottom that show the vehicle (its
@@ -119,11 +129,7 @@ def test_the_vehicles_own_rows_are_never_read(mode):
     a value the image cannot hold is a ConfigError naming the field."""
     from egoga.errors import ConfigError
 
-    cam = _camera(pitch=0.02)
-    b = _core.BevConfig()
-    if mode == "image":
-        cam.pitch = math.pi / 2
-        b.mode = _core.BevMode.image
+    cam, b = _camera_and_bev(mode)
     full = _core.build_bev_map(cam, b)
     cam.vehicle_rows = 40
     m = _core.build_bev_map(cam, b)
@@ -160,11 +166,7 @@ def test_the_scene_masks_vehicle_pixels_are_never_read(mode):
     reads such a pixel, its bilinear neighbours included; every cell whose taps all read the scene stays valid,
     and nothing new becomes valid. vehicle_rows is the same rule: a mask 0 on the bottom 40 rows gives the map
     of vehicle_rows = 40, and both together the map of their union."""
-    cam = _camera(pitch=0.02)
-    b = _core.BevConfig()
-    if mode == "image":
-        cam.pitch = math.pi / 2
-        b.mode = _core.BevMode.image
+    cam, b = _camera_and_bev(mode)
     full = _core.build_bev_map(cam, b)
     h, w = cam.height_px, cam.width
     rr, cc = np.mgrid[0:h, 0:w]
