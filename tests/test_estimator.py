@@ -51,6 +51,29 @@ def test_a_stream_gives_the_pipelines_poses(tmp_path):
     np.testing.assert_array_equal(np.array([r.pose for r in again]), run.poses[:5])
 
 
+def test_a_stream_with_a_scene_mask_array_gives_the_pipelines_poses_with_its_file(tmp_path):
+    """A CameraSpec's scene_mask given as an array (a bool mask: False on a bonnet) streams the poses of the
+    pipeline run with the same mask as a PNG in its config, and they differ from the unmasked stream's."""
+    import dataclasses
+
+    import cv2
+
+    ds = open_dataset("synthetic", max_frames=15)
+    h, w = ds.camera.height_px, ds.camera.width
+    keep = np.ones((h, w), bool)
+    keep[-28:, 120:500] = False
+    cv2.imwrite(str(tmp_path / "mask.png"), np.where(keep, 255, 0).astype(np.uint8))
+    run, _, _ = _same_as_the_pipeline(ds, tmp_path, {"camera": {"scene_mask": str(tmp_path / "mask.png")}})
+    cfg = config_mod.load_config(None, {"device": "cpu", "lut": {"path": str(tmp_path / "lut.csv")}},
+                                 base=ds.config_defaults)
+    poses = {}
+    for name, camera in (("array", dataclasses.replace(ds.camera, scene_mask=keep)), ("none", ds.camera)):
+        est = Estimator(camera, config=cfg)
+        poses[name] = np.array([est.step(ds[i].image, ds[i].timestamp).pose for i in range(len(ds))])
+    np.testing.assert_array_equal(poses["array"], run.poses)
+    assert not np.array_equal(poses["none"], run.poses)
+
+
 @pytest.mark.parametrize("block", [False, True], ids=["clean", "block_ahead"])
 def test_a_kitti_stream_gives_the_pipelines_poses(kitti_root, tmp_path, block):
     """The shared 06, 21 frames, a projecting camera (rotation prior with the road distance, the speed
