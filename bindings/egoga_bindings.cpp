@@ -158,6 +158,15 @@ egoga::ImageView view_of(const U8Image& img) {
   return v;
 }
 
+/// The pixels of `v` row after row without padding (a copy).
+std::vector<std::uint8_t> packed(const egoga::ImageView& v) {
+  std::vector<std::uint8_t> bytes(static_cast<std::size_t>(v.width) * static_cast<std::size_t>(v.height));
+  for (int r = 0; r < v.height; ++r)
+    std::copy_n(v.data + static_cast<std::int64_t>(r) * v.stride, v.width,
+                bytes.data() + static_cast<std::size_t>(r) * static_cast<std::size_t>(v.width));
+  return bytes;
+}
+
 nb::tuple motion_tuple(const egoga::Motion& m) { return nb::make_tuple(m.dx, m.dy, m.dtheta); }
 
 egoga::Motion motion_from(nb::handle h) {
@@ -258,12 +267,7 @@ NB_MODULE(_core, m) {
               c.scene_mask.clear();
               return;
             }
-            const egoga::ImageView v = view_of(image_arg(mask));
-            std::vector<std::uint8_t> bytes(static_cast<std::size_t>(v.width) * static_cast<std::size_t>(v.height));
-            for (int r = 0; r < v.height; ++r)
-              std::copy_n(v.data + static_cast<std::int64_t>(r) * v.stride, v.width,
-                          bytes.data() + static_cast<std::size_t>(r) * static_cast<std::size_t>(v.width));
-            c.scene_mask = std::move(bytes);
+            c.scene_mask = packed(view_of(image_arg(mask)));
           },
           nb::arg("mask").none(),
           "The vehicle anywhere in the image: a (height_px, width) uint8 array, 0 where a pixel shows the vehicle, "
@@ -684,6 +688,21 @@ NB_MODULE(_core, m) {
       [](const std::vector<double>& cost) { return egoga::selection_order(cost); },
       "cost"_a, "Ranking of a population by the GA's selection order (best first).");
   m.def(
+      "scene_pixels",
+      [](const egoga::CameraConfig& c) -> nb::object {
+        if (c.width < 1 || c.height_px < 1) throw egoga::ConfigError("scene_pixels: the camera's image size is unset");
+        if (!c.scene_mask.empty() &&
+            c.scene_mask.size() != static_cast<std::size_t>(c.width) * static_cast<std::size_t>(c.height_px))
+          throw egoga::ConfigError("scene_pixels: the camera's scene_mask is not one byte per pixel of its image");
+        std::vector<std::uint8_t> scene = egoga::scene_pixels(c);
+        if (scene.empty()) return nb::none();
+        for (std::uint8_t& b : scene) b = b ? 255 : 0;
+        return nb::cast(to_numpy(std::move(scene), {static_cast<std::size_t>(c.height_px), static_cast<std::size_t>(c.width)}));
+      },
+      "camera"_a,
+      "The pixels of the camera's image that show the scene, as the core joins vehicle_rows and scene_mask: a "
+      "(height_px, width) uint8 array, 255 on the scene and 0 on the vehicle; None where neither marks a pixel.");
+  m.def(
       "grey_moments",
       [](nb::handle image, nb::handle scene) {
         const egoga::ImageView v = view_of(image_arg(image));
@@ -696,11 +715,10 @@ NB_MODULE(_core, m) {
           throw egoga::ConfigError("grey_moments: the scene mask must be the frame's size, " + std::to_string(v.width) +
                                    "x" + std::to_string(v.height) + ", got " + std::to_string(s.width) + "x" +
                                    std::to_string(s.height));
-        std::vector<std::uint8_t> keep(static_cast<std::size_t>(s.width) * static_cast<std::size_t>(s.height));
-        for (int r = 0; r < s.height; ++r)
-          std::copy_n(s.data + static_cast<std::int64_t>(r) * s.stride, s.width,
-                      keep.data() + static_cast<std::size_t>(r) * static_cast<std::size_t>(s.width));
-        const egoga::GreyMoments g = egoga::grey_moments(v, egoga::PixelBox{}, keep.data());
+        // the core reads the mask row after row: a packed array as it is, another one packed first
+        std::vector<std::uint8_t> keep;
+        if (s.stride != s.width) keep = packed(s);
+        const egoga::GreyMoments g = egoga::grey_moments(v, egoga::PixelBox{}, keep.empty() ? s.data : keep.data());
         return nb::make_tuple(g.mean, g.stddev);
       },
       "image"_a, "scene"_a = nb::none(),

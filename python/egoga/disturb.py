@@ -274,11 +274,8 @@ class DisturbedDataset(Dataset):
         img = image.astype(np.float32)
         if s["bonnet_rows"] > 0:  # the scene's nearest part: the optics and the sensor act on it too
             top = max(img.shape[0] - s["bonnet_rows"], 0)
-            if s["bonnet_curve"] > 0:
-                on = self.bonnet_scene(img.shape)[top:] == 0
-                img[top:][on] = self.bonnet(img.shape)[on]
-            else:
-                img[top:] = self.bonnet(img.shape)
+            on = self.bonnet_scene(img.shape)[top:] == 0
+            img[top:][on] = self.bonnet(img.shape)[on]
         if s["blur_px"] > 0:
             img = self.blur(img)
         if self._occluders is not None:
@@ -295,21 +292,32 @@ class DisturbedDataset(Dataset):
 
     def bonnet(self, shape: tuple[int, int]) -> np.ndarray:
         """The ``bonnet_rows`` x width surface that ``bonnet_rows`` pastes over the bottom of every frame (float32
-        grey levels, drawn once from ``seed``; fewer rows where the frame is shorter)."""
-        rows = min(self.spec["bonnet_rows"], int(shape[0]))
-        rng = np.random.default_rng([self.spec["seed"], _BONNET])
-        blocks = rng.normal(60.0, 25.0, (self.spec["bonnet_rows"] // 4 + 1, int(shape[1]) // 4 + 1)).clip(0, 255)
-        return np.kron(blocks, np.ones((4, 4)))[:rows, : int(shape[1])].astype(np.float32)
+        grey levels, drawn once from ``seed``; fewer rows where the frame is shorter; read-only, made once a
+        frame size)."""
+        return self._bonnet(int(shape[0]), int(shape[1]))[0]
 
     def bonnet_scene(self, shape: tuple[int, int]) -> np.ndarray:
         """The frame's scene mask under ``bonnet_rows`` and ``bonnet_curve``: uint8 of `shape`, 0 on the bonnet,
-        255 elsewhere (what ``camera.scene_mask`` takes)."""
-        h, w = int(shape[0]), int(shape[1])
+        255 elsewhere (what ``camera.scene_mask`` takes; read-only, made once a frame size)."""
+        return self._bonnet(int(shape[0]), int(shape[1]))[1]
+
+    def _bonnet(self, h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+        made = self.__dict__.setdefault("_bonnets", {})  # by frame size
+        if (h, w) not in made:
+            made[(h, w)] = self._make_bonnet(h, w)
+        return made[(h, w)]
+
+    def _make_bonnet(self, h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+        rng = np.random.default_rng([self.spec["seed"], _BONNET])
+        blocks = rng.normal(60.0, 25.0, (self.spec["bonnet_rows"] // 4 + 1, w // 4 + 1)).clip(0, 255)
+        surface = np.kron(blocks, np.ones((4, 4)))[:min(self.spec["bonnet_rows"], h), :w].astype(np.float32)
         u = (np.arange(w) + 0.5 - w / 2.0) / (w / 2.0)  # -1 .. 1 across the image
         high = np.rint(self.spec["bonnet_rows"] * (1.0 - self.spec["bonnet_curve"] * u * u)).astype(int)
         mask = np.full((h, w), 255, np.uint8)
         mask[np.arange(h)[:, None] >= h - high[None, :]] = 0
-        return mask
+        surface.setflags(write=False)
+        mask.setflags(write=False)
+        return surface, mask
 
     def photometric(self, src: int) -> tuple[float, float]:
         """(gain, offset [grey levels]) of source frame ``src``."""

@@ -67,20 +67,15 @@ def coarse_texture_std(image: np.ndarray, scene: np.ndarray | None = None, block
     `scene` (uint8, the frame's size, 0 where a pixel shows the vehicle): over the blocks wholly in the scene
     only (none: 0)."""
     h, w = image.shape[:2]
-    if scene is not None and not scene.all():
-        keep = scene != 0
-        if h < block or w < block:
-            return float(np.std(image[keep])) if keep.any() else 0.0
-        hb, wb = h - h % block, w - w % block
-        small = cv2.resize(np.asarray(image, np.float32)[:hb, :wb], (w // block, h // block),
-                           interpolation=cv2.INTER_AREA)
-        whole = keep[:hb, :wb].reshape(h // block, block, w // block, block).all(axis=(1, 3))
-        return float(small[whole].std()) if whole.any() else 0.0
+    keep = None if scene is None else scene != 0
     if h < block or w < block:
-        return float(np.std(image))
-    small = cv2.resize(np.asarray(image, np.float32)[: h - h % block, : w - w % block], (w // block, h // block),
-                       interpolation=cv2.INTER_AREA)
-    return float(small.std())
+        pixels = image if keep is None else image[keep]
+        return float(np.std(pixels)) if pixels.size else 0.0
+    hb, wb = h - h % block, w - w % block
+    small = cv2.resize(np.asarray(image, np.float32)[:hb, :wb], (w // block, h // block), interpolation=cv2.INTER_AREA)
+    if keep is not None:
+        small = small[keep[:hb, :wb].reshape(h // block, block, w // block, block).all(axis=(1, 3))]
+    return float(small.std()) if small.size else 0.0
 
 
 def travel_elevation(c) -> float:
@@ -226,15 +221,15 @@ class ImageRotation:
         max_sigma: estimate_pairs keeps an estimate only when it is this precise (RotationEstimate.precise) [rad].
         window_px, levels: the Lucas-Kanade window (pixels, odd) and pyramid levels above the image.
         road_height: the camera's height over the road for ``road_distance`` [m] (None: no distance).
-        vehicle_rows, scene_mask: the vehicle's own pixels, where no corner is taken and no track may end: the
-            rows at the image's bottom, and a uint8 (H, W) mask, 0 where a pixel shows the vehicle (the
-            camera's ``scene_mask`` file as ``egoga.datasets.base.read_scene_mask`` reads it).
+        scene_mask: the vehicle's own pixels, where no corner is taken and no track may end: a uint8 (H, W) mask
+            of the frames, 0 where a pixel shows the vehicle (the camera's ``vehicle_rows`` and ``scene_mask``
+            joined, ``CameraSpec.scene_pixels``); None: none.
     """
 
     def __init__(self, K, R_vehicle_camera, features: int = 1000, min_inliers: int = 30, ransac_px: float = 0.5,
                  fb_px: float = 0.5, pure_tol: float = 0.003, pure_inliers: float = 0.7, max_angle: float = 0.3,
                  max_sigma: float = math.radians(0.01), window_px: int = 11, levels: int = 3,
-                 road_height: float | None = None, vehicle_rows: int = 0, scene_mask: np.ndarray | None = None):
+                 road_height: float | None = None, scene_mask: np.ndarray | None = None):
         self.K = np.asarray(K, dtype=float).reshape(3, 3)
         self.K_inv = np.linalg.inv(self.K)
         self.R_vc = np.asarray(R_vehicle_camera, dtype=float).reshape(3, 3)
@@ -262,17 +257,13 @@ class ImageRotation:
         if road_height is not None and not (math.isfinite(road_height) and road_height > 0):
             raise ConfigError(f"the camera height for the road distance must be positive, got {road_height}")
         self.road_height = None if road_height is None else float(road_height)
-        if isinstance(vehicle_rows, bool) or not isinstance(vehicle_rows, int) or vehicle_rows < 0:
-            raise ConfigError(f"vehicle_rows must be an integer >= 0, got {vehicle_rows!r}")
-        self.vehicle_rows = int(vehicle_rows)
         if scene_mask is not None:
             scene_mask = np.asarray(scene_mask)
             if scene_mask.ndim != 2 or scene_mask.dtype != np.uint8 or not scene_mask.any():
                 raise ConfigError("scene_mask must be a 2-D uint8 array, 0 where a pixel shows the vehicle, with some "
                                   f"scene left; got {scene_mask.dtype} of shape {scene_mask.shape}")
-        self._scene_given = scene_mask
+        self._scene = scene_mask
         self._road_masks: dict[tuple[int, int], np.ndarray] = {}
-        self._scene_masks: dict[tuple[int, int], np.ndarray] = {}
 
     @classmethod
     def for_camera(cls, camera, T_vehicle_camera, road_distance: bool = False, **options) -> ImageRotation:
@@ -280,28 +271,17 @@ class ImageRotation:
         road_distance: each estimate also carries the translation's length from the road ahead at the
         camera's height (``road_distance``)."""
         K = np.array([[camera.fx, 0.0, camera.cx], [0.0, camera.fy, camera.cy], [0.0, 0.0, 1.0]])
-        options.setdefault("vehicle_rows", int(camera.vehicle_rows))
-        if getattr(camera, "scene_mask", None) is not None:
-            options.setdefault("scene_mask", camera.scene_mask_pixels())
+        options.setdefault("scene_mask", camera.scene_pixels())
         return cls(K, np.asarray(T_vehicle_camera)[:3, :3], road_height=float(camera.height) if road_distance else None,
                    **options)
 
     def scene_mask(self, shape: tuple[int, int]) -> np.ndarray | None:
-        """uint8 mask of the scene: 255 where a pixel shows it, 0 on the ``vehicle_rows`` at the image's bottom
-        and where ``scene_mask`` marks the vehicle (cached); None without either. A frame of another size
-        than ``scene_mask``'s is a FrameError."""
-        if self.vehicle_rows == 0 and self._scene_given is None:
-            return None
-        key = (int(shape[0]), int(shape[1]))
-        if key not in self._scene_masks:
-            given = self._scene_given
-            if given is not None and given.shape != key:
-                raise FrameError("<frame>", f"the frame is {key[1]}x{key[0]} pixels, the camera's scene_mask "
-                                            f"{given.shape[1]}x{given.shape[0]}")
-            mask = np.full(key, 255, np.uint8) if given is None else np.where(given != 0, 255, 0).astype(np.uint8)
-            mask[max(key[0] - self.vehicle_rows, 0):] = 0
-            self._scene_masks[key] = mask
-        return self._scene_masks[key]
+        """The uint8 mask of the scene for frames of `shape` (``scene_mask``, 0 where a pixel shows the vehicle);
+        None without one. A frame of another size than the mask's is a FrameError."""
+        if self._scene is not None and self._scene.shape != (int(shape[0]), int(shape[1])):
+            raise FrameError("<frame>", f"the frame is {shape[1]}x{shape[0]} pixels, the camera's scene mask "
+                                        f"{self._scene.shape[1]}x{self._scene.shape[0]}")
+        return self._scene
 
     def tracks(self, prev: np.ndarray, cur: np.ndarray, mask: np.ndarray | None = None, quality: float = 0.01,
                min_distance: float = 10.0) -> tuple[np.ndarray, np.ndarray]:
@@ -317,7 +297,7 @@ class ImageRotation:
         to track)."""
         none = np.zeros((0, 2)), np.zeros((0, 2)), 0
         scene = self.scene_mask(prev.shape)
-        if scene is not None:  # no corner on the vehicle's own rows, and no track that ends on them
+        if scene is not None:  # no corner on the vehicle's own pixels, and no track that ends on them
             mask = scene if mask is None else cv2.bitwise_and(mask, scene)
         try:
             p0 = cv2.goodFeaturesToTrack(prev, self.features, quality, min_distance, mask=mask, blockSize=7)
@@ -443,7 +423,7 @@ class ImageRotation:
                 poly = np.clip(p[:, :2] / p[:, 2:3], -4.0 * max(key), 4.0 * max(key))
                 cv2.fillConvexPoly(mask, np.rint(poly).astype(np.int32), 255)
             scene = self.scene_mask(key)
-            if scene is not None:  # the vehicle's own rows are no road
+            if scene is not None:  # the vehicle's own pixels are no road
                 mask = cv2.bitwise_and(mask, scene)
             self._road_masks[key] = mask
         return self._road_masks[key]

@@ -140,12 +140,14 @@ class CameraSpec:
     def scene_pixels(self) -> np.ndarray | None:
         """uint8 (height_px, width): 255 where a pixel shows the scene, 0 where ``vehicle_rows`` or ``scene_mask``
         marks the vehicle (the core's ``scene_pixels``); None where neither marks a pixel. Read-only."""
-        mask = self.scene_mask_pixels()
-        if self.vehicle_rows == 0 and mask is None:
-            return None
-        scene = np.full((self.height_px, self.width), 255, np.uint8) if mask is None else mask.copy()
-        scene[self.height_px - self.vehicle_rows:] = 0
-        scene.setflags(write=False)
+        from egoga import _core
+
+        c = _core.CameraConfig()
+        c.width, c.height_px, c.vehicle_rows = self.width, self.height_px, self.vehicle_rows
+        c.scene_mask = self.scene_mask_pixels()
+        scene = _core.scene_pixels(c)  # the core's own join, which its BEV map reads
+        if scene is not None:
+            scene.setflags(write=False)
         return scene
 
     def scene_mask_pixels(self) -> np.ndarray | None:
