@@ -500,23 +500,29 @@ def test_a_bonnet_in_view_is_read_by_neither_the_bev_nor_the_front_end():
     towards no motion and hands the front end tracks that do not move: forward error 0.045 m a pair and r_err 26.6
     (measured) against the clean road's 0.018 m and 2.7. With `camera.vehicle_rows = 20` nothing reads those rows,
     the normalisation's moments included: the poses are those of the clean road under the same mask, to the bit.
-    The mask's own cost is the near road it takes away (20 of the image's 188 rows): masked, the forward error
-    reads 0.033 m, between the clean road's and the bonnet's; its r_err 2.3 is the clean road's again."""
+    The mask's own cost is the near road it takes away (20 of the image's 188 rows), and at 40 frames a single GA
+    seed's forward error scatters with it (masked over read, seeds 0-5: 0.74, 0.39, 0.42, 0.55, 0.40, 0.54): the
+    forward errors are compared as their means over GA seeds 0-3 (0.026 m masked against 0.051 read, measured);
+    its r_err 2.3 is the clean road's again."""
     from egoga import config as config_mod
     from egoga.datasets import open_dataset
     from egoga.pipeline import OdometryPipeline
 
     src = open_dataset("synthetic", max_frames=40)
 
-    def run(bonnet, rows):
-        over = {"device": "cpu", "disturb": {"bonnet_rows": bonnet}, "camera": {"vehicle_rows": rows or None}}
+    def run(bonnet, rows, seed=0):
+        over = {"device": "cpu", "disturb": {"bonnet_rows": bonnet}, "camera": {"vehicle_rows": rows or None},
+                "ga": {"seed": seed}}
         return OdometryPipeline(src, config_mod.load_config(None, over, base=src.config_defaults)).run()
 
     read, masked, clean_masked = run(20, 0), run(20, 20), run(0, 20)
     err = read.summary["per_frame_error"]["dx_mean_abs_m"], read.summary["kitti"]["r_err_deg_per_100m"]
     assert err[0] > 0.04 and err[1] > 10.0, err
     np.testing.assert_array_equal(masked.poses, clean_masked.poses)
-    assert masked.summary["per_frame_error"]["dx_mean_abs_m"] < 0.85 * err[0]
+    dx = lambda r: r.summary["per_frame_error"]["dx_mean_abs_m"]  # noqa: E731
+    read_dx = [dx(read)] + [dx(run(20, 0, seed)) for seed in (1, 2, 3)]
+    masked_dx = [dx(masked)] + [dx(run(20, 20, seed)) for seed in (1, 2, 3)]
+    assert np.mean(masked_dx) < 0.6 * np.mean(read_dx), (masked_dx, read_dx)
     assert masked.summary["kitti"]["r_err_deg_per_100m"] < 0.2 * err[1]
 
 
