@@ -106,27 +106,75 @@ def test_folder_calib_names_the_vehicles_own_rows(tmp_path):
             open_dataset("folder", root=root)
 
 
-def test_a_config_that_names_the_vehicles_pixels_after_the_frames_pitch_is_warned(tmp_path):
-    """A folder without pitch: reads its camera's pitch from its frames where it opens, before a config applies:
-    a config's camera.vehicle_rows or scene_mask the calibration does not hold is warned, naming calib.txt's keys
-    (the frames' tracks held the vehicle's pixels); none where the calibration holds them, or the config the pitch."""
-    import warnings
+def test_a_config_that_names_the_vehicles_pixels_after_the_frames_pitch_reads_it_again(tmp_path):
+    """A folder without pitch: reads its camera's pitch from its frames where it opens, before a config applies.
+    Under a curved bonnet 40 rows high on the built-in road no pair's corners move enough, so the folder alone
+    takes a level camera. A config's camera.scene_mask (or vehicle_rows) the calibration does not hold now has the
+    run read the pitch again past those pixels, warned with both readings: the very pitch the folder reads with
+    the mask in its calib.txt, to the bit (the same frames, the same mask): 0.0172 rad for the truth's 0.02
+    (measured; the clean frames read 0.0215, the level camera is 0.02 off), within 0.004 (0.0168 by the bonnet's
+    band of rows). A bonnet the config paints (disturb.bonnet_rows) is read on the run's own frames: the same
+    pitch again. A config's pitch, or the calibration's own mask, reads nothing again; a dataset that cannot
+    read its frames' pitch again is warned, naming calib.txt's keys."""
+    import cv2
 
+    from egoga.datasets.synthetic import DEFAULT_CAMERA as c
+    from egoga.disturb import DisturbedDataset, check_spec
     from egoga.pipeline import OdometryPipeline
 
-    root = _folder(tmp_path, calib="K: 150 0 80 0 150 20 0 0 1\ncamera_height: 1.5\n")
-    with pytest.warns(UserWarning, match=r"read from the frames before the config's camera\.vehicle_rows .*calib\.txt"):
-        OdometryPipeline(open_dataset("folder", root=root), {"device": "cpu", "camera": {"vehicle_rows": 6}})
-    def warned(over) -> bool:
+    bonnet = {"bonnet_rows": 40, "bonnet_curve": 0.5}
+    clean_root, root = _road_folder(tmp_path, "", n=61), tmp_path / "bonnet"
+    root.mkdir()
+    with pytest.warns(UserWarning, match=r"has no pitch: line: the frames' own direction"):
+        painted = DisturbedDataset(FolderDataset(root=clean_root), check_spec(bonnet))
+    for i in range(61):
+        Image.fromarray(painted[i].image).save(root / f"{i:04d}.png")
+    cv2.imwrite(str(tmp_path / "mask.png"), painted.bonnet_scene((c.height_px, c.width)))
+    calib = f"K: {c.fx} 0 {c.cx} 0 {c.fy} {c.cy} 0 0 1\ncamera_height: 1.65\n"
+    (root / "calib.txt").write_text(calib)
+    (root / "times.txt").write_text((clean_root / "times.txt").read_text())
+    with pytest.warns(UserWarning, match=r"too few of the first frames move to measure it from: a level camera"):
+        ds = FolderDataset(root=root)
+    assert ds.camera.pitch == 0.0 and ds.pitch_source.startswith("level camera")
+    mask = {"scene_mask": str(tmp_path / "mask.png")}
+    with pytest.warns(UserWarning, match=r"read again from the frames past the config's camera\.scene_mask: "
+                                         r"0\.0\d+ rad \(\d+ pairs; 0\.0000 with the vehicle's pixels"):
+        p = OdometryPipeline(ds, {"device": "cpu", "camera": mask})
+    assert p.camera.pitch == pytest.approx(0.02, abs=0.004) and p.dataset_camera.pitch == p.camera.pitch
+    assert p.pitch_source.startswith("the frames' direction of travel") and "camera.scene_mask" in p.pitch_source
+    assert p.attitude_summary([])["pitch_from"] == p.pitch_source and ds.camera.pitch == 0.0  # the dataset's own
+    (root / "calib.txt").write_text(calib + "scene_mask: ../mask.png\n")
+    with pytest.warns(UserWarning, match=r"has no pitch: line: the frames' own direction"):
+        assert FolderDataset(root=root).camera.pitch == p.camera.pitch
+    with pytest.warns(UserWarning, match=r"read again from the frames past the config's camera\.scene_mask"):
+        clean = FolderDataset(root=clean_root)
+        q = OdometryPipeline(clean, {"device": "cpu", "camera": mask, "disturb": bonnet})
+    assert q.camera.pitch == p.camera.pitch
+    with pytest.warns(UserWarning, match=r"read again from the frames past the config's camera\.vehicle_rows: "):
+        rows = OdometryPipeline(ds, {"device": "cpu", "camera": {"vehicle_rows": 40}})
+    assert rows.camera.pitch == pytest.approx(0.02, abs=0.004)
+
+    def read_again(dataset, over) -> bool:
+        import warnings
+
         with warnings.catch_warnings(record=True) as seen:
             warnings.simplefilter("always")
-            OdometryPipeline(open_dataset("folder", root=root), {"device": "cpu", "camera": over})
-        return any("before the config" in str(w.message) for w in seen)
+            OdometryPipeline(dataset, {"device": "cpu", "camera": over})
+        return any("read again" in str(w.message) or "before the config" in str(w.message) for w in seen)
 
-    assert warned({"scene_mask": None, "vehicle_rows": 6})
-    assert not warned({"vehicle_rows": 6, "pitch": 0.02}) and not warned({"vehicle_rows": None})
-    (root / "calib.txt").write_text("K: 150 0 80 0 150 20 0 0 1\ncamera_height: 1.5\nvehicle_rows: 6\n")
-    assert not warned({"vehicle_rows": 6})
+    assert not read_again(ds, {**mask, "pitch": 0.02}) and not read_again(ds, {"vehicle_rows": None})
+    with pytest.warns(UserWarning, match=r"has no pitch: line"):
+        assert not read_again(FolderDataset(root=root), mask)  # the calibration's own mask
+    (tmp_path / "still").mkdir()
+    with pytest.warns(UserWarning, match=r"too few of the first frames move"):
+        still = FolderDataset(root=_folder(tmp_path / "still", n=3))
+    with pytest.warns(UserWarning, match=r"past the config's camera\.vehicle_rows: too few .*a level camera"):
+        level = OdometryPipeline(still, {"device": "cpu", "camera": {"vehicle_rows": 6}})
+    assert level.camera.pitch == 0.0 and level.pitch_source.startswith("level camera (too little motion past")
+    other = open_dataset("synthetic", frames=3)
+    other.pitch_source = "the frames' direction of travel (30 pairs)"  # a dataset without pitch_seen
+    with pytest.warns(UserWarning, match=r"read from the frames before the config's camera\.vehicle_rows .*calib\.txt"):
+        OdometryPipeline(other, {"device": "cpu", "camera": {"vehicle_rows": 6}})
 
 
 def test_folder_defaults_fps_and_max_frames(tmp_path):

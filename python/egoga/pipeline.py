@@ -13,7 +13,7 @@ import os
 import time
 import warnings
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -256,27 +256,60 @@ class OdometryPipeline:
         if chunk < 1:
             raise ConfigError("chunk must be at least 1")
         self.chunk = int(chunk)
+        #: The dataset's camera as this run takes it: its own, or with its pitch read again from the frames past
+        #: the vehicle pixels the config names (``_pitch_past_the_vehicle``); ``pitch_source`` says which.
+        self.dataset_camera = dataset.camera
+        self.pitch_source = dataset.pitch_source
         self.camera = config_mod.resolve_camera(config, dataset.camera)
-        self._warn_pitch_read_with_the_vehicle(config, dataset)
+        self._pitch_past_the_vehicle(config, dataset)
         self.T_vehicle_camera = config_mod.T_vehicle_camera(self.camera)
         self.lut = None
 
-    def _warn_pitch_read_with_the_vehicle(self, config: dict, dataset: Dataset) -> None:
+    def _pitch_past_the_vehicle(self, config: dict, dataset: Dataset) -> None:
         """A dataset that read its camera's pitch from its own frames (a folder without ``pitch:``) read it where it
         opened, before this config: vehicle pixels the config names (``camera.vehicle_rows``, ``scene_mask``) and the
-        dataset did not were in those frames' tracks, and a bonnet's do not move (too few moving pairs: a level
-        camera). Warned, naming where to put them."""
+        dataset did not were in those frames' tracks, and a bonnet's do not move (on the built-in road under a
+        curved bonnet 40 rows high: no pitch at all, so a level camera, for 0.0188 rad past it). Such a pitch is
+        read again here, from the run's own frames, past those pixels (warned, with both readings). A dataset that
+        cannot read its frames' pitch again (KITTI, whose frames overrule its poses' pitch only on another rig)
+        is warned, naming where to put the pixels."""
         cam = config["camera"]
         source = str(getattr(dataset, "pitch_source", ""))
         if cam["pitch"] is not None or not source.startswith(("the frames'", "level camera")):
             return
         rows = cam["vehicle_rows"] is not None and cam["vehicle_rows"] != dataset.camera.vehicle_rows
         mask = cam["scene_mask"] is not None and cam["scene_mask"] != dataset.camera.scene_mask_record()
-        if rows or mask:
-            warnings.warn(f"the camera's pitch ({source}) was read from the frames before the config's camera."
-                          f"{'vehicle_rows' if rows else 'scene_mask'} applied, so the vehicle's own pixels were "
-                          "in its tracks: name them in the dataset's calibration (calib.txt's vehicle_rows: or "
-                          "scene_mask:), or set camera.pitch", UserWarning, stacklevel=3)
+        if not (rows or mask):
+            return
+        key = "vehicle_rows" if rows else "scene_mask"
+        if rows and mask:
+            key = "vehicle_rows and scene_mask"
+        reader = getattr(getattr(dataset, "base", dataset), "pitch_seen", None)
+        if reader is None:
+            warnings.warn(f"the camera's pitch ({source}) was read from the frames before the config's camera.{key} "
+                          "applied, so the vehicle's own pixels were in its tracks: name them in the dataset's "
+                          "calibration (calib.txt's vehicle_rows: or scene_mask:), or set camera.pitch",
+                          UserWarning, stacklevel=3)
+            return
+        from egoga.datasets.folder import FolderDataset
+
+        images = (dataset[i].image for i in range(min(len(dataset), FolderDataset.PITCH_PAIRS + 1)))
+        est = reader(images, self.camera)
+        before = dataset.camera.pitch
+        if est is None:
+            pitch, self.pitch_source = 0.0, f"level camera (too little motion past the config's camera.{key})"
+            warnings.warn(f"the camera's pitch, read again from the frames past the config's camera.{key}: too "
+                          "few of the first frames move to measure it, so a level camera (pitch 0) is assumed "
+                          f"({before:.4f} rad with the vehicle's pixels in their tracks); set camera.pitch",
+                          UserWarning, stacklevel=3)
+        else:
+            pitch = est[0]
+            self.pitch_source = f"the frames' direction of travel ({est[1]} pairs, past the config's camera.{key})"
+            warnings.warn(f"the camera's pitch, read again from the frames past the config's camera.{key}: "
+                          f"{pitch:.4f} rad ({est[1]} pairs; {before:.4f} with the vehicle's pixels in their tracks); "
+                          "camera.pitch overrides it", UserWarning, stacklevel=3)
+        self.dataset_camera = replace(dataset.camera, pitch=float(pitch))
+        self.camera = config_mod.resolve_camera(config, self.dataset_camera)
 
     # -- setup -------------------------------------------------------------------------------
     def build_lut(self):
@@ -309,7 +342,7 @@ class OdometryPipeline:
 
     def make_odometry(self) -> _core.Odometry:
         """The C++ estimator for this dataset's camera and this run's LUT."""
-        core_cfg = config_mod.core_config(self.config, self.dataset.camera)
+        core_cfg = config_mod.core_config(self.config, self.dataset_camera)
         if self.lut is None:
             self.lut = self.build_lut()
         if self.lut is None:
@@ -332,7 +365,7 @@ class OdometryPipeline:
 
     def make_rotation(self):
         """The image rotation front end (egoga.rotation.ImageRotation), or None when the GA searches it."""
-        if config_mod.rotation_source(self.config, self.dataset.camera) != "image":
+        if config_mod.rotation_source(self.config, self.dataset_camera) != "image":
             return None
         from egoga.rotation import ImageRotation
 
@@ -370,7 +403,7 @@ class OdometryPipeline:
         start); returns the pairs and the new `last`."""
         from egoga.rotation import coarse_texture_std
 
-        normalize = config_mod.normalize_intensity(self.config, self.dataset.camera)
+        normalize = config_mod.normalize_intensity(self.config, self.dataset_camera)
         min_std = float(self.config["odometry"]["min_texture_std"])
         if not images:
             return [], last
@@ -395,7 +428,7 @@ class OdometryPipeline:
         from egoga.datasets.base import Frame
 
         f = self.dataset[index]
-        img = _io.checked_grey(f.image, self.dataset.camera, f.path)
+        img = _io.checked_grey(f.image, self.dataset_camera, f.path)
         return Frame(image=np.array(img, order="C", copy=True), timestamp=f.timestamp, path=f.path)
 
     # -- run ---------------------------------------------------------------------------------
@@ -535,7 +568,7 @@ class OdometryPipeline:
         """summary.json's ``lateral``: "kinematic" (the lateral motion derived from the forward motion and
         turn, OdometryConfig::nonholonomic) with its lever arm, crab angle and where they came from
         ("config", or the dataset's ``lateral_source``), or "search"."""
-        on, lever, crab = config_mod.lateral_model(self.config, self.dataset.camera)
+        on, lever, crab = config_mod.lateral_model(self.config, self.dataset_camera)
         if not on:
             return {"model": "search"}
         od = self.config["odometry"]
@@ -547,7 +580,7 @@ class OdometryPipeline:
         """Each pair's axes pitch for the lift (``output.axes_pitch``): the image's rotations are
         re-expressed in the written poses' axes; a rotation the search found on the BEV is in the
         mounting's axes already (0)."""
-        a = config_mod.axes_pitch(self.config, self.dataset.camera)
+        a = config_mod.axes_pitch(self.config, self.dataset_camera)
         return np.array([a if f["rotation"] else 0.0 for f in per_frame[1:]], dtype=float)
 
     def axes_summary(self, per_frame: list[dict[str, Any]]) -> dict[str, Any]:
@@ -559,7 +592,7 @@ class OdometryPipeline:
         image measured, in the mounting's vehicle axes, sum dtheta² and sum dtheta * (droll_gt - droll)."""
         from egoga import calibration, trajectory
 
-        out: dict[str, Any] = {"pitch_rad": config_mod.axes_pitch(self.config, self.dataset.camera),
+        out: dict[str, Any] = {"pitch_rad": config_mod.axes_pitch(self.config, self.dataset_camera),
                                "from": "config" if self.config["output"]["axes_pitch"] is not None
                                else self.dataset.axes_source,
                                "pairs": sum(1 for f in per_frame[1:] if f["rotation"])}
@@ -599,12 +632,12 @@ class OdometryPipeline:
             "seconds": r.seconds,
             "wall_seconds": r.wall_seconds,
             "pairs_per_s": pairs / r.seconds if r.seconds > 0 else None,
-            "rotation_source": config_mod.rotation_source(self.config, self.dataset.camera),
-            "rotation_max_sigma_deg": config_mod.max_sigma_deg(self.config, self.dataset.camera),
-            "road_distance": config_mod.road_distance(self.config, self.dataset.camera),
-            "normalize_intensity": config_mod.normalize_intensity(self.config, self.dataset.camera),
-            "accel_scale": config_mod.accel_scale(self.config, self.dataset.camera),
-            "max_accel": config_mod.max_accel(self.config, self.dataset.camera),
+            "rotation_source": config_mod.rotation_source(self.config, self.dataset_camera),
+            "rotation_max_sigma_deg": config_mod.max_sigma_deg(self.config, self.dataset_camera),
+            "road_distance": config_mod.road_distance(self.config, self.dataset_camera),
+            "normalize_intensity": config_mod.normalize_intensity(self.config, self.dataset_camera),
+            "accel_scale": config_mod.accel_scale(self.config, self.dataset_camera),
+            "max_accel": config_mod.max_accel(self.config, self.dataset_camera),
             "speed_slack": config_mod.speed_slack(self.config),
             "lateral": self.lateral_summary(),
             "axes": self.axes_summary(r.per_frame),
@@ -655,7 +688,8 @@ class OdometryPipeline:
         genes; fallback and textureless pairs left out) as median and 5th / 95th percentiles [rad]. ``height_from``
         says where the height came from ("config", or the dataset's ``height_source``). ``pitch_from``
         says where the nominal pitch came from: "config" (``camera.pitch``), or the dataset's
-        ``pitch_source`` (KITTI: "other sequences' poses" or "KITTI mounting default"), else "dataset".
+        ``pitch_source`` (KITTI: "other sequences' poses" or "KITTI mounting default"), else "dataset", or the
+        frames' read again past the config's vehicle pixels (``_pitch_past_the_vehicle``).
         ``frames_pitch_rad`` is the camera's pitch as its frames' direction of travel shows it (the median of
         the front end's measured pairs, ``RotationEstimate.travel_pitch``, less the method's bias
         ``KITTI_IMAGE_PITCH_OFFSET``; None under ``egoga.rotation.TRAVEL_MIN_PAIRS`` pairs), over
@@ -679,8 +713,7 @@ class OdometryPipeline:
                 "height_from": "config" if self.config["camera"]["height"] is not None
                 else self.dataset.height_source,
                 "nominal_pitch_rad": cam.pitch, "nominal_roll_rad": cam.roll,
-                "pitch_from": "config" if self.config["camera"]["pitch"] is not None
-                else self.dataset.pitch_source,
+                "pitch_from": "config" if self.config["camera"]["pitch"] is not None else self.pitch_source,
                 "pairs": len(searched), "pitch_rad": stats("pitch", cam.pitch), "roll_rad": stats("roll", cam.roll),
                 "frames_pitch_rad": frames_pitch(travel_pitches), "frames_pitch_pairs": len(travel_pitches)}
 

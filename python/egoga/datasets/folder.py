@@ -177,13 +177,10 @@ class FolderDataset(Dataset):
         without a word."""
         import warnings
 
-        from egoga.datasets.kitti import KITTI_PITCH_CHECK_TOL, frames_pitch_seen
+        from egoga.datasets.kitti import KITTI_PITCH_CHECK_TOL
 
-        K = [[self.camera.fx, 0.0, self.camera.cx], [0.0, self.camera.fy, self.camera.cy], [0.0, 0.0, 1.0]]
         frames = (self._image(i) for i in range(min(len(self.files), self.PITCH_PAIRS + 1)))
-        with warnings.catch_warnings():  # the frames' own warnings (16-bit clipping) come with the run's
-            warnings.simplefilter("ignore")
-            est = frames_pitch_seen(frames, K, max_pairs=self.PITCH_PAIRS, scene=self.camera.scene_pixels())
+        est = self.pitch_seen(frames, self.camera)
         seen = None if est is None else est[0]
         if given:
             pitch = self.camera.pitch
@@ -201,6 +198,19 @@ class FolderDataset(Dataset):
                       f"{seen:.4f} rad ({est[1]} pairs); pitch: [rad, positive down] or camera.pitch overrides it",
                       UserWarning, stacklevel=3)
         return seen, f"the frames' direction of travel ({est[1]} pairs)"
+
+    @classmethod
+    def pitch_seen(cls, images, camera: CameraSpec) -> tuple[float, int] | None:
+        """``(pitch, pairs)`` of ``camera`` as the frames ``images`` show it (``datasets.kitti.frames_pitch_seen``
+        over the first ``PITCH_PAIRS`` pairs, no track on the camera's vehicle pixels), None where too few move."""
+        import warnings
+
+        from egoga.datasets.kitti import frames_pitch_seen
+
+        K = [[camera.fx, 0.0, camera.cx], [0.0, camera.fy, camera.cy], [0.0, 0.0, 1.0]]
+        with warnings.catch_warnings():  # the frames' own warnings (16-bit clipping) come with the run's
+            warnings.simplefilter("ignore")
+            return frames_pitch_seen(images, K, max_pairs=cls.PITCH_PAIRS, scene=camera.scene_pixels())
 
     def _image(self, index: int) -> np.ndarray:
         img = _io.load_gray(self.files[index], (self.camera.width, self.camera.height_px), self.bits, self.clip_bits)
