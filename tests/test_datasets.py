@@ -114,10 +114,12 @@ def test_a_config_that_names_the_vehicles_pixels_after_the_frames_pitch_reads_it
     the mask in its calib.txt, to the bit (the same frames, the same mask): 0.0172 rad for the truth's 0.02
     (measured; the clean frames read 0.0215, the level camera is 0.02 off), within 0.004 (0.0168 by the bonnet's
     band of rows). A bonnet the config paints (disturb.bonnet_rows) is read on the run's own frames: the same
-    pitch again. A config's pitch, or the calibration's own mask, reads nothing again; a dataset that cannot
-    read its frames' pitch again is warned, naming calib.txt's keys."""
+    pitch again, and so do the comparison's baselines. A config's pitch, or the calibration's own mask, reads nothing
+    again; a dataset that cannot read its frames' pitch again is warned, naming calib.txt's keys."""
     import cv2
 
+    from egoga import config as config_mod
+    from egoga.baselines import BASELINES
     from egoga.datasets.synthetic import DEFAULT_CAMERA as c
     from egoga.disturb import DisturbedDataset, check_spec
     from egoga.pipeline import OdometryPipeline
@@ -143,6 +145,9 @@ def test_a_config_that_names_the_vehicles_pixels_after_the_frames_pitch_reads_it
     assert p.camera.pitch == pytest.approx(0.02, abs=0.004) and p.dataset_camera.pitch == p.camera.pitch
     assert p.pitch_source.startswith("the frames' direction of travel") and "camera.scene_mask" in p.pitch_source
     assert p.attitude_summary([])["pitch_from"] == p.pitch_source and ds.camera.pitch == 0.0  # the dataset's own
+    with pytest.warns(UserWarning, match=r"read again from the frames past the config's camera\.scene_mask"):
+        ecc = BASELINES["ecc_bev"](ds, config_mod.load_config(None, {"device": "cpu", "camera": mask}))
+    assert ecc.camera.pitch == p.camera.pitch and ecc.pitch_source == p.pitch_source  # the comparison's frames too
     (root / "calib.txt").write_text(calib + "scene_mask: ../mask.png\n")
     with pytest.warns(UserWarning, match=r"has no pitch: line: the frames' own direction"):
         assert FolderDataset(root=root).camera.pitch == p.camera.pitch

@@ -13,7 +13,7 @@ import os
 import time
 import warnings
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -257,59 +257,11 @@ class OdometryPipeline:
             raise ConfigError("chunk must be at least 1")
         self.chunk = int(chunk)
         #: The dataset's camera as this run takes it: its own, or with its pitch read again from the frames past
-        #: the vehicle pixels the config names (``_pitch_past_the_vehicle``); ``pitch_source`` says which.
-        self.dataset_camera = dataset.camera
-        self.pitch_source = dataset.pitch_source
-        self.camera = config_mod.resolve_camera(config, dataset.camera)
-        self._pitch_past_the_vehicle(config, dataset)
+        #: the vehicle pixels the config names (``config.dataset_camera``); ``pitch_source`` says which.
+        self.dataset_camera, self.pitch_source = config_mod.dataset_camera(config, dataset)
+        self.camera = config_mod.resolve_camera(config, self.dataset_camera)
         self.T_vehicle_camera = config_mod.T_vehicle_camera(self.camera)
         self.lut = None
-
-    def _pitch_past_the_vehicle(self, config: dict, dataset: Dataset) -> None:
-        """A dataset that read its camera's pitch from its own frames (a folder without ``pitch:``) read it where it
-        opened, before this config: vehicle pixels the config names (``camera.vehicle_rows``, ``scene_mask``) and the
-        dataset did not were in those frames' tracks, and a bonnet's do not move (on the built-in road under a
-        curved bonnet 40 rows high: no pitch at all, so a level camera, for 0.0188 rad past it). Such a pitch is
-        read again here, from the run's own frames, past those pixels (warned, with both readings). A dataset that
-        cannot read its frames' pitch again (KITTI, whose frames overrule its poses' pitch only on another rig)
-        is warned, naming where to put the pixels."""
-        cam = config["camera"]
-        source = str(getattr(dataset, "pitch_source", ""))
-        if cam["pitch"] is not None or not source.startswith(("the frames'", "level camera")):
-            return
-        rows = cam["vehicle_rows"] is not None and cam["vehicle_rows"] != dataset.camera.vehicle_rows
-        mask = cam["scene_mask"] is not None and cam["scene_mask"] != dataset.camera.scene_mask_record()
-        if not (rows or mask):
-            return
-        key = "vehicle_rows" if rows else "scene_mask"
-        if rows and mask:
-            key = "vehicle_rows and scene_mask"
-        reader = getattr(getattr(dataset, "base", dataset), "pitch_seen", None)
-        if reader is None:
-            warnings.warn(f"the camera's pitch ({source}) was read from the frames before the config's camera.{key} "
-                          "applied, so the vehicle's own pixels were in its tracks: name them in the dataset's "
-                          "calibration (calib.txt's vehicle_rows: or scene_mask:), or set camera.pitch",
-                          UserWarning, stacklevel=3)
-            return
-        from egoga.datasets.folder import FolderDataset
-
-        images = (dataset[i].image for i in range(min(len(dataset), FolderDataset.PITCH_PAIRS + 1)))
-        est = reader(images, self.camera)
-        before = dataset.camera.pitch
-        if est is None:
-            pitch, self.pitch_source = 0.0, f"level camera (too little motion past the config's camera.{key})"
-            warnings.warn(f"the camera's pitch, read again from the frames past the config's camera.{key}: too "
-                          "few of the first frames move to measure it, so a level camera (pitch 0) is assumed "
-                          f"({before:.4f} rad with the vehicle's pixels in their tracks); set camera.pitch",
-                          UserWarning, stacklevel=3)
-        else:
-            pitch = est[0]
-            self.pitch_source = f"the frames' direction of travel ({est[1]} pairs, past the config's camera.{key})"
-            warnings.warn(f"the camera's pitch, read again from the frames past the config's camera.{key}: "
-                          f"{pitch:.4f} rad ({est[1]} pairs; {before:.4f} with the vehicle's pixels in their tracks); "
-                          "camera.pitch overrides it", UserWarning, stacklevel=3)
-        self.dataset_camera = replace(dataset.camera, pitch=float(pitch))
-        self.camera = config_mod.resolve_camera(config, self.dataset_camera)
 
     # -- setup -------------------------------------------------------------------------------
     def build_lut(self):
@@ -689,7 +641,7 @@ class OdometryPipeline:
         says where the height came from ("config", or the dataset's ``height_source``). ``pitch_from``
         says where the nominal pitch came from: "config" (``camera.pitch``), or the dataset's
         ``pitch_source`` (KITTI: "other sequences' poses" or "KITTI mounting default"), else "dataset", or the
-        frames' read again past the config's vehicle pixels (``_pitch_past_the_vehicle``).
+        frames' read again past the config's vehicle pixels (``config.dataset_camera``).
         ``frames_pitch_rad`` is the camera's pitch as its frames' direction of travel shows it (the median of
         the front end's measured pairs, ``RotationEstimate.travel_pitch``, less the method's bias
         ``KITTI_IMAGE_PITCH_OFFSET``; None under ``egoga.rotation.TRAVEL_MIN_PAIRS`` pairs), over

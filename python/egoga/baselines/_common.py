@@ -118,12 +118,13 @@ class Baseline:
             dataset = disturb.DisturbedDataset(dataset, config["disturb"])
         self.dataset = dataset
         self.config = config
-        self.camera = config_mod.resolve_camera(config, dataset.camera)
+        self.dataset_camera, self.pitch_source = config_mod.dataset_camera(config, dataset)
+        self.camera = config_mod.resolve_camera(config, self.dataset_camera)
         self.T_vehicle_camera = config_mod.T_vehicle_camera(self.camera)
         self.min_texture_std = float(config["odometry"]["min_texture_std"])
         # The baselines are CPU methods (the BEV is the same on any device); a card that config's device names
         # (cuda:N) is egoga's, not theirs.
-        core_cfg = config_mod.core_config(config_mod.merge(config, {"device": "cpu"}), dataset.camera)
+        core_cfg = config_mod.core_config(config_mod.merge(config, {"device": "cpu"}), self.dataset_camera)
         self._core_cfg = core_cfg
         bev_map = _core.build_bev_map(core_cfg.camera, core_cfg.bev)
         self.grid = BevGrid(float(bev_map["res"]), float(bev_map["x_max"]), float(bev_map["y_max"]),
@@ -164,7 +165,7 @@ class Baseline:
     # -- the loop -----------------------------------------------------------------------------
     def run(self, progress: bool = False) -> BaselineResult:
         """Estimate every consecutive pair of the dataset."""
-        ds, cam = self.dataset, self.dataset.camera
+        ds, cam = self.dataset, self.dataset_camera
         n = len(ds)
         if n < 1:
             raise FrameError(getattr(ds, "root", "<dataset>"), "the dataset holds no frames")
