@@ -139,23 +139,24 @@ def test_a_config_that_names_the_vehicles_pixels_after_the_frames_pitch_reads_it
         ds = FolderDataset(root=root)
     assert ds.camera.pitch == 0.0 and ds.pitch_source.startswith("level camera")
     mask = {"scene_mask": str(tmp_path / "mask.png")}
-    with pytest.warns(UserWarning, match=r"read again from the frames past the config's camera\.scene_mask: "
-                                         r"0\.0\d+ rad \(\d+ pairs; 0\.0000 with the vehicle's pixels"):
+    with pytest.warns(UserWarning, match=r"taken again from the frames past the config's camera\.scene_mask: 0\.0\d+ "
+                                         r"rad \(the frames' direction of travel \(60 pairs\), read past the config's "
+                                         r"camera\.scene_mask; 0\.0000 with the vehicle's pixels"):
         p = OdometryPipeline(ds, {"device": "cpu", "camera": mask})
     assert p.camera.pitch == pytest.approx(0.02, abs=0.004) and p.dataset_camera.pitch == p.camera.pitch
     assert p.pitch_source.startswith("the frames' direction of travel") and "camera.scene_mask" in p.pitch_source
     assert p.attitude_summary([])["pitch_from"] == p.pitch_source and ds.camera.pitch == 0.0  # the dataset's own
-    with pytest.warns(UserWarning, match=r"read again from the frames past the config's camera\.scene_mask"):
+    with pytest.warns(UserWarning, match=r"taken again from the frames past the config's camera\.scene_mask"):
         ecc = BASELINES["ecc_bev"](ds, config_mod.load_config(None, {"device": "cpu", "camera": mask}))
     assert ecc.camera.pitch == p.camera.pitch and ecc.pitch_source == p.pitch_source  # the comparison's frames too
     (root / "calib.txt").write_text(calib + "scene_mask: ../mask.png\n")
     with pytest.warns(UserWarning, match=r"has no pitch: line: the frames' own direction"):
         assert FolderDataset(root=root).camera.pitch == p.camera.pitch
-    with pytest.warns(UserWarning, match=r"read again from the frames past the config's camera\.scene_mask"):
+    with pytest.warns(UserWarning, match=r"taken again from the frames past the config's camera\.scene_mask"):
         clean = FolderDataset(root=clean_root)
         q = OdometryPipeline(clean, {"device": "cpu", "camera": mask, "disturb": bonnet})
     assert q.camera.pitch == p.camera.pitch
-    with pytest.warns(UserWarning, match=r"read again from the frames past the config's camera\.vehicle_rows: "):
+    with pytest.warns(UserWarning, match=r"taken again from the frames past the config's camera\.vehicle_rows: "):
         rows = OdometryPipeline(ds, {"device": "cpu", "camera": {"vehicle_rows": 40}})
     assert rows.camera.pitch == pytest.approx(0.02, abs=0.004)
 
@@ -165,7 +166,7 @@ def test_a_config_that_names_the_vehicles_pixels_after_the_frames_pitch_reads_it
         with warnings.catch_warnings(record=True) as seen:
             warnings.simplefilter("always")
             OdometryPipeline(dataset, {"device": "cpu", "camera": over})
-        return any("read again" in str(w.message) or "before the config" in str(w.message) for w in seen)
+        return any("taken again" in str(w.message) or "before the config" in str(w.message) for w in seen)
 
     assert not read_again(ds, {**mask, "pitch": 0.02}) and not read_again(ds, {"vehicle_rows": None})
     with pytest.warns(UserWarning, match=r"has no pitch: line"):
@@ -173,13 +174,55 @@ def test_a_config_that_names_the_vehicles_pixels_after_the_frames_pitch_reads_it
     (tmp_path / "still").mkdir()
     with pytest.warns(UserWarning, match=r"too few of the first frames move"):
         still = FolderDataset(root=_folder(tmp_path / "still", n=3))
-    with pytest.warns(UserWarning, match=r"past the config's camera\.vehicle_rows: too few .*a level camera"):
-        level = OdometryPipeline(still, {"device": "cpu", "camera": {"vehicle_rows": 6}})
-    assert level.camera.pitch == 0.0 and level.pitch_source.startswith("level camera (too little motion past")
+    level = OdometryPipeline(still, {"device": "cpu", "camera": {"vehicle_rows": 6}})  # still level: no word
+    assert level.camera.pitch == 0.0 and level.pitch_source.startswith("level camera (no pitch: given, too little")
+    assert level.pitch_source.endswith("read past the config's camera.vehicle_rows")
     other = open_dataset("synthetic", frames=3)
     other.pitch_source = "the frames' direction of travel (30 pairs)"  # a dataset without pitch_seen
     with pytest.warns(UserWarning, match=r"read from the frames before the config's camera\.vehicle_rows .*calib\.txt"):
         OdometryPipeline(other, {"device": "cpu", "camera": {"vehicle_rows": 6}})
+
+
+def test_a_kitti_logs_pitch_is_checked_again_past_a_configs_vehicle_pixels(tmp_path):
+    """KITTI takes its camera's pitch from the other sequences' poses and checks it against the sequence's own
+    frames, which overrule it on another rig (sequence 03). Under a curved bonnet 40 rows high no pair's corners
+    move enough, so the check passes the pitch of another rig (0.05 rad here, for the frames' 0.02). A config's
+    camera.scene_mask has the check made again past the bonnet: the frames overrule it (0.0172, as the folder's
+    read, warned). With the poses' pitch of the same rig (0.02) the check passes it again, with no word."""
+    import warnings
+
+    import cv2
+
+    from egoga.datasets.synthetic import DEFAULT_CAMERA as c
+    from egoga.disturb import DisturbedDataset, check_spec
+    from egoga.pipeline import OdometryPipeline
+
+    road = SyntheticDataset(frames=61, seed=3)
+    painted = DisturbedDataset(road, check_spec({"bonnet_rows": 40, "bonnet_curve": 0.5}))
+    seq = tmp_path / "sequences" / "05"
+    (seq / "image_0").mkdir(parents=True)
+    for i in range(61):
+        Image.fromarray(painted[i].image).save(seq / "image_0" / f"{i:06d}.png")
+    (seq / "calib.txt").write_text(f"P0: {c.fx} 0 {c.cx} 0 0 {c.fy} {c.cy} 0 0 0 1 0\n")
+    cv2.imwrite(str(tmp_path / "mask.png"), painted.bonnet_scene((c.height_px, c.width)))
+    mask = {"device": "cpu", "camera": {"scene_mask": str(tmp_path / "mask.png")}}
+    (tmp_path / "poses").mkdir()
+    for rig in (0.05, 0.02):
+        _pose_file(tmp_path / "poses" / "01.txt", rig)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # no times.txt, no pose file of its own
+            ds = KittiDataset(root=tmp_path, sequence="05", height=1.65)
+        assert ds.camera.pitch == pytest.approx(rig) and ds.pitch_source == "other sequences' poses"  # passed
+        with warnings.catch_warnings(record=True) as seen:
+            warnings.simplefilter("always")
+            p = OdometryPipeline(ds, mask)
+        told = [str(w.message) for w in seen if "taken again" in str(w.message)]
+        if rig == 0.05:
+            assert p.camera.pitch == pytest.approx(0.02, abs=0.004) and len(told) == 1, told
+            assert p.pitch_source.startswith("the frames' direction of travel (60 pairs; the other sequences' poses")
+        else:
+            assert p.camera.pitch == ds.camera.pitch and not told, told
+            assert p.pitch_source == "other sequences' poses, read past the config's camera.scene_mask"
 
 
 def test_folder_defaults_fps_and_max_frames(tmp_path):

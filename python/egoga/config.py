@@ -499,47 +499,44 @@ def resolve_camera(cfg: dict[str, Any], spec: CameraSpec) -> CameraSpec:
 def dataset_camera(cfg: dict[str, Any], dataset) -> tuple[CameraSpec, str]:
     """``(camera, pitch_source)``: the dataset's camera as a run under ``cfg`` takes it, and where its pitch came from.
 
-    A dataset that read its camera's pitch from its own frames (a folder without ``pitch:``) read it where it
-    opened, before this config: vehicle pixels the config names (``camera.vehicle_rows``, ``scene_mask``) and the
-    dataset did not were in those frames' tracks, and a bonnet's do not move (on the built-in road under a curved
-    bonnet 40 rows high: no pitch at all, so a level camera, for 0.0188 rad past it). Such a pitch is read again
-    from the run's own frames (``dataset``: a disturbed one's, if so), past those pixels, and warned with both
-    readings. A dataset that cannot read its frames' pitch again (KITTI, whose frames overrule its poses' pitch
-    only on another rig) keeps its own, warned, naming where to put the pixels. Otherwise the dataset's camera."""
+    A dataset whose camera's pitch comes from its own frames (a folder without ``pitch:`` reads it; KITTI checks
+    its other sequences' pitch against them) took it where it opened, before this config: vehicle pixels the
+    config names (``camera.vehicle_rows``, ``scene_mask``) and the dataset did not were in those frames' tracks,
+    and a bonnet's do not move (on the built-in road under a curved bonnet 40 rows high: no pitch at all, so a
+    level camera, for 0.0172 rad past it). Such a pitch is taken again from the run's own frames (``dataset``: a
+    disturbed one's, if so) past those pixels (the dataset's ``pitch_past``), and warned where it changes. A
+    dataset that cannot and read its pitch from its frames keeps it, warned, naming where to put the pixels.
+    Otherwise the dataset's camera."""
     import warnings
     from dataclasses import replace
 
     spec, source = dataset.camera, str(getattr(dataset, "pitch_source", ""))
     cam = cfg["camera"]
-    if cam["pitch"] is not None or not source.startswith(("the frames'", "level camera")):
-        return spec, source
     rows = cam["vehicle_rows"] is not None and cam["vehicle_rows"] != spec.vehicle_rows
     mask = cam["scene_mask"] is not None and cam["scene_mask"] != spec.scene_mask_record()
-    if not (rows or mask):
+    if cam["pitch"] is not None or not (rows or mask):
         return spec, source
     key = "vehicle_rows and scene_mask" if rows and mask else "vehicle_rows" if rows else "scene_mask"
-    reader = getattr(getattr(dataset, "base", dataset), "pitch_seen", None)
+    reader = getattr(getattr(dataset, "base", dataset), "pitch_past", None)
     if reader is None:
-        warnings.warn(f"the camera's pitch ({source}) was read from the frames before the config's camera.{key} "
-                      "applied, so the vehicle's own pixels were in its tracks: name them in the dataset's "
-                      "calibration (calib.txt's vehicle_rows: or scene_mask:), or set camera.pitch",
-                      UserWarning, stacklevel=3)
+        if source.startswith(("the frames'", "level camera")):
+            warnings.warn(f"the camera's pitch ({source}) was read from the frames before the config's camera."
+                          f"{key} applied, so the vehicle's own pixels were in its tracks: name them in the "
+                          "dataset's calibration (calib.txt's vehicle_rows: or scene_mask:), or set camera.pitch",
+                          UserWarning, stacklevel=3)
         return spec, source
-    from egoga.datasets.folder import FolderDataset
+    from egoga.datasets.kitti import FRAMES_PITCH_PAIRS
 
-    images = (dataset[i].image for i in range(min(len(dataset), FolderDataset.PITCH_PAIRS + 1)))
-    est = reader(images, resolve_camera(cfg, spec))
-    if est is None:
-        warnings.warn(f"the camera's pitch, read again from the frames past the config's camera.{key}: too few of "
-                      "the first frames move to measure it, so a level camera (pitch 0) is assumed "
-                      f"({spec.pitch:.4f} rad with the vehicle's pixels in their tracks); set camera.pitch",
-                      UserWarning, stacklevel=3)
-        return replace(spec, pitch=0.0), f"level camera (too little motion past the config's camera.{key})"
-    warnings.warn(f"the camera's pitch, read again from the frames past the config's camera.{key}: {est[0]:.4f} "
-                  f"rad ({est[1]} pairs; {spec.pitch:.4f} with the vehicle's pixels in their tracks); camera.pitch "
-                  "overrides it", UserWarning, stacklevel=3)
-    return (replace(spec, pitch=float(est[0])),
-            f"the frames' direction of travel ({est[1]} pairs, past the config's camera.{key})")
+    images = (dataset[i].image for i in range(min(len(dataset), FRAMES_PITCH_PAIRS + 1)))
+    past = reader(images, resolve_camera(cfg, spec))
+    if past is None:
+        return spec, source
+    pitch, source = float(past[0]), f"{past[1]}, read past the config's camera.{key}"
+    if pitch != spec.pitch:
+        warnings.warn(f"the camera's pitch, taken again from the frames past the config's camera.{key}: {pitch:.4f} "
+                      f"rad ({source}; {spec.pitch:.4f} with the vehicle's pixels in their tracks); camera.pitch "
+                      "overrides it", UserWarning, stacklevel=3)
+    return replace(spec, pitch=pitch), source
 
 
 def core_config(cfg: dict[str, Any], spec: CameraSpec) -> _core.OdometryConfig:

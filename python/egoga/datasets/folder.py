@@ -143,6 +143,7 @@ class FolderDataset(Dataset):
             self.height_source = "default (no camera_height: given)"
         else:
             self.height_source = str(calib_path)
+        self._pitch_from_frames = mode[0] == "project" and "pitch" not in c  # pitch_past reads it again
         if mode[0] == "project":  # a road camera: its pitch as its own frames show it
             pitch, self.pitch_source = self._frames_pitch(calib_path, "pitch" in c)
             self.camera = replace(self.camera, pitch=pitch)
@@ -198,6 +199,17 @@ class FolderDataset(Dataset):
                       f"{seen:.4f} rad ({est[1]} pairs); pitch: [rad, positive down] or camera.pitch overrides it",
                       UserWarning, stacklevel=3)
         return seen, f"the frames' direction of travel ({est[1]} pairs)"
+
+    def pitch_past(self, images, camera: CameraSpec) -> tuple[float, str] | None:
+        """``(pitch, source)`` of a folder without ``pitch:`` as the frames ``images`` show it past ``camera``'s
+        vehicle pixels (a config's, ``config.dataset_camera``), a level camera where too few move; None where the
+        calibration gives the pitch (or the camera looks down at a floor)."""
+        if not self._pitch_from_frames:
+            return None
+        est = self.pitch_seen(images, camera)
+        if est is None:
+            return 0.0, "level camera (no pitch: given, too little motion to measure it)"
+        return est[0], f"the frames' direction of travel ({est[1]} pairs)"
 
     @classmethod
     def pitch_seen(cls, images, camera: CameraSpec) -> tuple[float, int] | None:

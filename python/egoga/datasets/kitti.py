@@ -214,7 +214,13 @@ def checked_pitch(pitch: float, source: str, files: list, fx: float, fy: float, 
     the frames' bit depth (:func:`egoga.datasets._io.frame_bits`), ``clip`` whether brighter frames clip
     (:func:`egoga.datasets._io.load_gray`)."""
     K = (fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0)
-    est = _image_pitch(tuple(str(f) for f in files[: max_pairs + 1]), K, bits, clip)
+    return pitch_checked_by(_image_pitch(tuple(str(f) for f in files[: max_pairs + 1]), K, bits, clip), pitch, source)
+
+
+def pitch_checked_by(est: tuple[float, int] | None, pitch: float, source: str) -> tuple[float, str]:
+    """``(pitch, source)`` as :func:`checked_pitch` decides it, given the frames' own ``est`` (``(pitch, pairs)``
+    of :func:`frames_pitch_seen`, or None): the frames' where they lie more than :data:`KITTI_PITCH_CHECK_TOL`
+    away (warned), else ``pitch``."""
     if est is None:
         return pitch, source
     seen = est[0]
@@ -224,7 +230,7 @@ def checked_pitch(pitch: float, source: str, files: list, fx: float, fy: float, 
 
     warnings.warn(f"the frames' own direction of travel puts the camera pitch at {seen:.4f} rad, {seen - pitch:+.4f} "
                   f"from the {source} ({pitch:.4f}): using the frames' (set camera.pitch to override)",
-                  stacklevel=3)
+                  stacklevel=4)
     return seen, f"the frames' direction of travel ({est[1]} pairs; the {source} gave {pitch:.4f})"
 
 
@@ -280,9 +286,11 @@ class KittiDataset(Dataset):
         self.clip_bits = "bit_depth" in calib  # a depth the calibration sets clips; a sampled one raises
         self.frame_numbers = _io.frame_numbers(self.files)
         self.pitch_source = "given"
+        self._unchecked_pitch = None  # (pitch, source) before the frames' check: pitch_seen checks it again
         if pitch == "auto":
             pitch, self.pitch_source = mounting_pitch(self.root / "poses", self.sequence)
             if check_pitch:
+                self._unchecked_pitch = (pitch, self.pitch_source)
                 pitch, self.pitch_source = checked_pitch(pitch, self.pitch_source, self.files, fx, fy, cx, cy,
                                                          bits=self.bits, clip=self.clip_bits)
         self.height_source = "given"
@@ -328,6 +336,20 @@ class KittiDataset(Dataset):
         path = self.files[index]
         img = _io.load_gray(path, (self.camera.width, self.camera.height_px), self.bits, self.clip_bits)
         return Frame(image=img, timestamp=float(self.timestamps[index]), path=str(path))
+
+    def pitch_past(self, images, camera: CameraSpec) -> tuple[float, str] | None:
+        """``(pitch, source)``: the other sequences' pitch checked again against the frames ``images`` as they show
+        it past ``camera``'s vehicle pixels (a config's, ``config.dataset_camera``; :func:`pitch_checked_by`); None
+        where the pitch was given or not checked."""
+        if self._unchecked_pitch is None:
+            return None
+        import warnings
+
+        K = [[camera.fx, 0.0, camera.cx], [0.0, camera.fy, camera.cy], [0.0, 0.0, 1.0]]
+        with warnings.catch_warnings():  # the frames' own warnings come with the run's
+            warnings.simplefilter("ignore")
+            est = frames_pitch_seen(images, K, scene=camera.scene_pixels())
+        return pitch_checked_by(est, *self._unchecked_pitch)
 
     def lut_source(self, T_vehicle_camera: np.ndarray) -> LutSource | None:
         """Leave-one-sequence-out: motions of every other pose file under ROOT/poses
