@@ -505,7 +505,8 @@ def dataset_camera(cfg: dict[str, Any], dataset) -> tuple[CameraSpec, str]:
     and a bonnet's do not move (on the built-in road under a curved bonnet 40 rows high: no pitch at all, so a
     level camera, for 0.0172 rad past it). Such a pitch is taken again from the run's own frames (``dataset``: a
     disturbed one's, if so) past those pixels (the dataset's ``pitch_past``), and warned where it changes. A
-    dataset that cannot and read its pitch from its frames keeps it, warned, naming where to put the pixels.
+    dataset without ``pitch_past`` whose pitch came from its frames keeps it, warned, naming where to put the
+    pixels.
     Otherwise the dataset's camera."""
     import warnings
     from dataclasses import replace

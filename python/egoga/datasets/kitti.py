@@ -286,7 +286,7 @@ class KittiDataset(Dataset):
         self.clip_bits = "bit_depth" in calib  # a depth the calibration sets clips; a sampled one raises
         self.frame_numbers = _io.frame_numbers(self.files)
         self.pitch_source = "given"
-        self._unchecked_pitch = None  # (pitch, source) before the frames' check: pitch_seen checks it again
+        self._unchecked_pitch = None  # (pitch, source) before the frames' check: pitch_past checks it again
         if pitch == "auto":
             pitch, self.pitch_source = mounting_pitch(self.root / "poses", self.sequence)
             if check_pitch:
