@@ -312,6 +312,30 @@ def test_a_reused_buffer_gives_the_poses_of_fresh_frames():
     assert np.abs(np.array(a)[-1, :2]).max() > 1.0
 
 
+def test_a_streams_frame_has_its_texture_measured_once(monkeypatch):
+    """The front end's texture test (rotation.coarse_texture_std, 0.24 ms a KITTI frame) was made twice on every
+    streamed frame: once as the pair's second frame, and again as the next pair's first. The stream now keeps the
+    result with the frame, as the pipeline does over a chunk's: one test a frame, and the same poses."""
+    import egoga.rotation as rotation
+
+    ds = open_dataset("synthetic", max_frames=8)
+    cfg = {"device": "cpu", "rotation": {"max_sigma_deg": 0.05}}
+    calls = []
+    real = rotation.coarse_texture_std
+
+    def counted(image, scene=None):
+        calls.append(1)
+        return real(image, scene)
+
+    with pytest.warns(UserWarning, match="built-in road motions"):
+        plain, est = Estimator(ds.camera, config=cfg), Estimator(ds.camera, config=cfg)
+    expected = [plain.step(ds[i].image, ds[i].timestamp).pose for i in range(len(ds))]
+    monkeypatch.setattr(rotation, "coarse_texture_std", counted)
+    got = [est.step(ds[i].image, ds[i].timestamp).pose for i in range(len(ds))]
+    assert len(calls) == len(ds), len(calls)  # was 2 * 8 - 1
+    np.testing.assert_array_equal(np.array(got), np.array(expected))
+
+
 @pytest.mark.parametrize("noise", [0.0, 3.0], ids=["white", "noise"])
 def test_a_kitti_stream_pushed_spans_a_washed_out_stretch_as_the_pipeline_does(kitti_root, tmp_path, noise):
     """07's first 42 frames with frames 18-19 and 38-39 washed out (`washout_every` 20, 2 frames; white, or

@@ -115,7 +115,7 @@ class Estimator:
         self.odometry = self._pipe.make_odometry()
         self.rotation = self._pipe.make_rotation()
         self._prior_options = self._pipe.prior_options(self.rotation)
-        self._last = (None, None)  # the previous frame and its grey-level moments, as the pipeline keeps them
+        self._last = (None, None)  # the previous frame, its moments (and texture), as the pipeline keeps them
         self._busy = threading.Lock()
         # push(): the frames of a stretch without texture held back until the frame after it (_Held)
         self._span_pairs = int(cfg["rotation"]["span_pairs"]) if self.rotation is not None else 0

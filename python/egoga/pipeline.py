@@ -352,7 +352,8 @@ class OdometryPipeline:
         front end's scale (`rotation.coarse_texture_std` under ``odometry.min_texture_std``: blank, washed
         out, sensor noise alone) is handed over without its first frame, as the first pair is: the front end
         measures nothing there. `last`: (image, moments) of the frame before `images[0]` ((None, None) at the
-        start); returns the pairs and the new `last`."""
+        start), or the (image, moments, textured) this returns as the new `last` (a frame's texture is then
+        measured once, also when the frames come one a call, as the Estimator hands them)."""
         from egoga.rotation import coarse_texture_std
 
         normalize = config_mod.normalize_intensity(self.config, self.dataset_camera)
@@ -360,16 +361,17 @@ class OdometryPipeline:
         if not images:
             return [], last
         scene = self.scene_pixels
-        textured = [im is not None and coarse_texture_std(im, scene) >= min_std for im in [last[0]] + images]
+        before = last[2] if len(last) > 2 else last[0] is not None and coarse_texture_std(last[0], scene) >= min_std
+        textured = [bool(before)] + [coarse_texture_std(im, scene) >= min_std for im in images]
         pairs = [(a if ta and tb else None, b) for a, b, ta, tb in
                  zip([last[0]] + images[:-1], images, textured[:-1], textured[1:])]
         if not normalize:
-            return pairs, (images[-1], None)
+            return pairs, (images[-1], None, textured[-1])
         moments = [self.scene_moments(im) for im in images]  # once per frame
         firsts = [last[1]] + moments[:-1]
         pairs = [(a, _grey_matched(b, mb, ma, min_std) if a is not None else b)
                  for (a, b), mb, ma in zip(pairs, moments, firsts)]
-        return pairs, (images[-1], moments[-1])
+        return pairs, (images[-1], moments[-1], textured[-1])
 
     def checked_frame(self, index: int):
         """Frame `index` of the dataset, refused (FrameError, naming the file) unless it is 8-bit grey at
