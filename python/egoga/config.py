@@ -504,8 +504,8 @@ def dataset_camera(cfg: dict[str, Any], dataset) -> tuple[CameraSpec, str]:
     config names (``camera.vehicle_rows``, ``scene_mask``) and the dataset did not were in those frames' tracks,
     and a bonnet's do not move (on the built-in road under a curved bonnet 40 rows high: no pitch at all, so a
     level camera, for 0.0172 rad past it). Such a pitch is taken again from the run's own frames (``dataset``: a
-    disturbed one's, if so) past those pixels (the dataset's ``pitch_past``), and warned where it changes. A
-    dataset without ``pitch_past`` whose pitch came from its frames keeps it, warned, naming where to put the
+    disturbed one's, if so) past those pixels (``Dataset.pitch_past``), and warned where it changes. A dataset
+    whose pitch came from its frames and that cannot take it again keeps it, warned, naming where to put the
     pixels.
     Otherwise the dataset's camera."""
     import warnings
@@ -518,19 +518,16 @@ def dataset_camera(cfg: dict[str, Any], dataset) -> tuple[CameraSpec, str]:
     if cam["pitch"] is not None or not (rows or mask):
         return spec, source
     key = "vehicle_rows and scene_mask" if rows and mask else "vehicle_rows" if rows else "scene_mask"
-    reader = getattr(getattr(dataset, "base", dataset), "pitch_past", None)
-    if reader is None:
+    from egoga.datasets.kitti import FRAMES_PITCH_PAIRS
+
+    images = (dataset[i].image for i in range(min(len(dataset), FRAMES_PITCH_PAIRS + 1)))
+    past = dataset.pitch_past(images, resolve_camera(cfg, spec)) if hasattr(dataset, "pitch_past") else None
+    if past is None:
         if source.startswith(("the frames'", "level camera")):
             warnings.warn(f"the camera's pitch ({source}) was read from the frames before the config's camera."
                           f"{key} applied, so the vehicle's own pixels were in its tracks: name them in the "
                           "dataset's calibration (calib.txt's vehicle_rows: or scene_mask:), or set camera.pitch",
                           UserWarning, stacklevel=3)
-        return spec, source
-    from egoga.datasets.kitti import FRAMES_PITCH_PAIRS
-
-    images = (dataset[i].image for i in range(min(len(dataset), FRAMES_PITCH_PAIRS + 1)))
-    past = reader(images, resolve_camera(cfg, spec))
-    if past is None:
         return spec, source
     pitch, source = float(past[0]), f"{past[1]}, read past the config's camera.{key}"
     if pitch != spec.pitch:

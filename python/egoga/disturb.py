@@ -238,6 +238,10 @@ class DisturbedDataset(Dataset):
     def __len__(self) -> int:
         return int(len(self.source_index))
 
+    def pitch_past(self, images, camera):
+        """The wrapped dataset's (``Dataset.pitch_past``), from these disturbed frames ``images``."""
+        return self.base.pitch_past(images, camera)
+
     def __getitem__(self, index: int) -> Frame:
         if not 0 <= index < len(self):
             raise IndexError(index)

@@ -286,6 +286,14 @@ class Dataset:
         """Motions for building this sequence's default LUT, or None when the dataset has none."""
         return None
 
+    def pitch_past(self, images, camera: CameraSpec) -> tuple[float, str] | None:
+        """``(pitch, pitch_source)`` as this dataset takes its camera's pitch from the frames ``images`` (its first
+        ones, as the run reads them) past the vehicle pixels of ``camera`` (a config's ``vehicle_rows`` or
+        ``scene_mask``, which came after the dataset opened: ``config.dataset_camera``); None where its pitch does
+        not come from its frames (the default). A folder without ``pitch:`` reads it; KITTI checks its other
+        sequences' pitch."""
+        return None
+
 
 def sequence_id(sequence, what: str = "sequence") -> str:
     """A sequence id as the output files and the leave-one-out use it: ``"06/"`` (a shell's completion of
