@@ -9,7 +9,7 @@ import numpy as np
 
 from egoga.datasets import _io
 from egoga.datasets.base import CameraSpec, Dataset, Frame, read_scene_mask, sequence_id
-from egoga.datasets.kitti import FRAMES_PITCH_PAIRS
+from egoga.datasets.kitti import FRAMES_PITCH_PAIRS, camera_pitch_seen
 from egoga.datasets.lens import COEFFICIENT_COUNTS, Undistortion
 from egoga.errors import CalibrationError, ConfigError, PosesError
 
@@ -181,7 +181,7 @@ class FolderDataset(Dataset):
         from egoga.datasets.kitti import KITTI_PITCH_CHECK_TOL
 
         frames = (self._image(i) for i in range(min(len(self.files), self.PITCH_PAIRS + 1)))
-        est = self.pitch_seen(frames, self.camera)
+        est = camera_pitch_seen(frames, self.camera, self.PITCH_PAIRS)
         seen = None if est is None else est[0]
         if given:
             pitch = self.camera.pitch
@@ -206,23 +206,10 @@ class FolderDataset(Dataset):
         calibration gives the pitch (or the camera looks down at a floor)."""
         if not self._pitch_from_frames:
             return None
-        est = self.pitch_seen(images, camera)
+        est = camera_pitch_seen(images, camera, self.PITCH_PAIRS)
         if est is None:
             return 0.0, "level camera (no pitch: given, too little motion to measure it)"
         return est[0], f"the frames' direction of travel ({est[1]} pairs)"
-
-    @classmethod
-    def pitch_seen(cls, images, camera: CameraSpec) -> tuple[float, int] | None:
-        """``(pitch, pairs)`` of ``camera`` as the frames ``images`` show it (``datasets.kitti.frames_pitch_seen``
-        over the first ``PITCH_PAIRS`` pairs, no track on the camera's vehicle pixels), None where too few move."""
-        import warnings
-
-        from egoga.datasets.kitti import frames_pitch_seen
-
-        K = [[camera.fx, 0.0, camera.cx], [0.0, camera.fy, camera.cy], [0.0, 0.0, 1.0]]
-        with warnings.catch_warnings():  # the frames' own warnings (16-bit clipping) come with the run's
-            warnings.simplefilter("ignore")
-            return frames_pitch_seen(images, K, max_pairs=cls.PITCH_PAIRS, scene=camera.scene_pixels())
 
     def _image(self, index: int) -> np.ndarray:
         img = _io.load_gray(self.files[index], (self.camera.width, self.camera.height_px), self.bits, self.clip_bits)

@@ -193,6 +193,17 @@ def frames_pitch_seen(images, K, max_pairs: int = FRAMES_PITCH_PAIRS,
     return None if est is None else (est[0] - KITTI_IMAGE_PITCH_OFFSET, est[1])
 
 
+def camera_pitch_seen(images, camera: CameraSpec, max_pairs: int = FRAMES_PITCH_PAIRS) -> tuple[float, int] | None:
+    """:func:`frames_pitch_seen` of ``camera`` (its intrinsics, no track on its vehicle pixels), the frames' own
+    warnings (16-bit clipping) left to the run, which reads them again."""
+    import warnings
+
+    K = [[camera.fx, 0.0, camera.cx], [0.0, camera.fy, camera.cy], [0.0, 0.0, 1.0]]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return frames_pitch_seen(images, K, max_pairs=max_pairs, scene=camera.scene_pixels())
+
+
 @functools.lru_cache(maxsize=32)
 def _image_pitch(files: tuple[str, ...], K: tuple[float, ...], bits: int, clip: bool) -> tuple[float, int] | None:
     def frames():
@@ -343,13 +354,7 @@ class KittiDataset(Dataset):
         where the pitch was given or not checked."""
         if self._unchecked_pitch is None:
             return None
-        import warnings
-
-        K = [[camera.fx, 0.0, camera.cx], [0.0, camera.fy, camera.cy], [0.0, 0.0, 1.0]]
-        with warnings.catch_warnings():  # the frames' own warnings come with the run's
-            warnings.simplefilter("ignore")
-            est = frames_pitch_seen(images, K, scene=camera.scene_pixels())
-        return pitch_checked_by(est, *self._unchecked_pitch)
+        return pitch_checked_by(camera_pitch_seen(images, camera), *self._unchecked_pitch)
 
     def lut_source(self, T_vehicle_camera: np.ndarray) -> LutSource | None:
         """Leave-one-sequence-out: motions of every other pose file under ROOT/poses
