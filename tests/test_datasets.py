@@ -12,7 +12,7 @@ from egoga import config as config_mod
 from egoga.calibration import kitti_height
 from egoga.datasets import DATASETS, FolderDataset, KittiDataset, SyntheticDataset, open_dataset
 from egoga.datasets.kitti import estimate_pitch
-from egoga.errors import CalibrationError, ConfigError, DataError, PosesError
+from egoga.errors import CalibrationError, ConfigError, DataError, FrameError, PosesError
 
 W, H = 160, 64
 
@@ -115,7 +115,9 @@ def test_a_config_that_names_the_vehicles_pixels_after_the_frames_pitch_reads_it
     (measured; the clean frames read 0.0215, the level camera is 0.02 off), within 0.004 (0.0168 by the bonnet's
     band of rows). A bonnet the config paints (disturb.bonnet_rows) is read on the run's own frames: the same
     pitch again, and so do the comparison's baselines. A config's pitch, or the calibration's own mask, reads nothing
-    again; a dataset that cannot read its frames' pitch again is warned, naming calib.txt's keys."""
+    again; a dataset that cannot read its frames' pitch again is warned, naming calib.txt's keys, and a frame that no
+    longer decodes keeps the dataset's pitch (warned), where it had ended the read as too little motion: a level
+    camera."""
     import cv2
 
     from egoga import config as config_mod
@@ -156,6 +158,21 @@ def test_a_config_that_names_the_vehicles_pixels_after_the_frames_pitch_reads_it
         clean = FolderDataset(root=clean_root)
         q = OdometryPipeline(clean, {"device": "cpu", "camera": mask, "disturb": bonnet})
     assert q.camera.pitch == p.camera.pitch
+
+    class Broken(FolderDataset):  # the clean folder, whose 11th frame stops decoding once it has opened
+        broken = False
+
+        def _image(self, index):
+            if self.broken and index == 10:
+                raise FrameError(self.files[index], "truncated")
+            return super()._image(index)
+
+    with pytest.warns(UserWarning, match=r"has no pitch: line"):
+        broken = Broken(root=clean_root)
+    broken.broken = True
+    with pytest.warns(UserWarning, match=r"could not be taken again .*truncated; it is kept as the dataset read it"):
+        kept = OdometryPipeline(broken, {"device": "cpu", "camera": mask, "disturb": bonnet})
+    assert kept.camera.pitch == broken.camera.pitch > 0.015 and kept.pitch_source == broken.pitch_source  # not level
     with pytest.warns(UserWarning, match=r"taken again from the frames past the config's camera\.vehicle_rows: "):
         rows = OdometryPipeline(ds, {"device": "cpu", "camera": {"vehicle_rows": 40}})
     assert rows.camera.pitch == pytest.approx(0.02, abs=0.004)

@@ -519,9 +519,25 @@ def dataset_camera(cfg: dict[str, Any], dataset) -> tuple[CameraSpec, str]:
         return spec, source
     key = "vehicle_rows and scene_mask" if rows and mask else "vehicle_rows" if rows else "scene_mask"
     from egoga.datasets.kitti import FRAMES_PITCH_PAIRS
+    from egoga.errors import DataError
 
-    images = (dataset[i].image for i in range(min(len(dataset), FRAMES_PITCH_PAIRS + 1)))
-    past = dataset.pitch_past(images, resolve_camera(cfg, spec)) if hasattr(dataset, "pitch_past") else None
+    failed: list[DataError] = []
+
+    def images():  # a frame that does not decode ends the read (the run names it when it reaches it)
+        for i in range(min(len(dataset), FRAMES_PITCH_PAIRS + 1)):
+            try:
+                image = dataset[i].image
+            except DataError as e:
+                failed.append(e)
+                return
+            yield image
+
+    past = dataset.pitch_past(images(), resolve_camera(cfg, spec)) if hasattr(dataset, "pitch_past") else None
+    if failed:
+        warnings.warn(f"the camera's pitch ({source}) could not be taken again from the frames past the config's "
+                      f"camera.{key}: {failed[0]}; it is kept as the dataset read it, the vehicle's pixels in its "
+                      "tracks; set camera.pitch", UserWarning, stacklevel=3)
+        return spec, source
     if past is None:
         if source.startswith(("the frames'", "level camera")):
             warnings.warn(f"the camera's pitch ({source}) was read from the frames before the config's camera."
