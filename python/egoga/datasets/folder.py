@@ -194,11 +194,19 @@ class FolderDataset(Dataset):
             warnings.warn(f"{calib_path} has no pitch: line, and too few of the first frames move to measure it "
                           "from: a level camera (pitch 0) is assumed; set pitch: [rad, positive down] or camera.pitch",
                           UserWarning, stacklevel=3)
+        else:
+            warnings.warn(f"{calib_path} has no pitch: line: the frames' own direction of travel puts the camera at "
+                          f"{seen:.4f} rad ({est[1]} pairs); pitch: [rad, positive down] or camera.pitch overrides it",
+                          UserWarning, stacklevel=3)
+        return self._read_pitch(est)
+
+    @staticmethod
+    def _read_pitch(est: tuple[float, int] | None) -> tuple[float, str]:
+        """(pitch, source) of a folder without ``pitch:`` from its frames' ``est`` (``camera_pitch_seen``): theirs,
+        else a level camera."""
+        if est is None:
             return 0.0, "level camera (no pitch: given, too little motion to measure it)"
-        warnings.warn(f"{calib_path} has no pitch: line: the frames' own direction of travel puts the camera at "
-                      f"{seen:.4f} rad ({est[1]} pairs); pitch: [rad, positive down] or camera.pitch overrides it",
-                      UserWarning, stacklevel=3)
-        return seen, f"the frames' direction of travel ({est[1]} pairs)"
+        return est[0], f"the frames' direction of travel ({est[1]} pairs)"
 
     def pitch_past(self, images, camera: CameraSpec) -> tuple[float, str] | None:
         """``(pitch, source)`` of a folder without ``pitch:`` as the frames ``images`` show it past ``camera``'s
@@ -206,10 +214,7 @@ class FolderDataset(Dataset):
         calibration gives the pitch (or the camera looks down at a floor)."""
         if not self._pitch_from_frames:
             return None
-        est = camera_pitch_seen(images, camera, self.PITCH_PAIRS)
-        if est is None:
-            return 0.0, "level camera (no pitch: given, too little motion to measure it)"
-        return est[0], f"the frames' direction of travel ({est[1]} pairs)"
+        return self._read_pitch(camera_pitch_seen(images, camera, self.PITCH_PAIRS))
 
     def _image(self, index: int) -> np.ndarray:
         img = _io.load_gray(self.files[index], (self.camera.width, self.camera.height_px), self.bits, self.clip_bits)
