@@ -506,8 +506,7 @@ def dataset_camera(cfg: dict[str, Any], dataset) -> tuple[CameraSpec, str]:
     level camera, for 0.0172 rad past it). Such a pitch is taken again from the run's own frames (``dataset``: a
     disturbed one's, if so) past those pixels (``Dataset.pitch_past``), and warned where it changes. A dataset
     whose pitch came from its frames and that cannot take it again keeps it, warned, naming where to put the
-    pixels.
-    Otherwise the dataset's camera."""
+    pixels; so does one whose frames stop decoding during the read. Otherwise the dataset's camera."""
     import warnings
     from dataclasses import replace
 
